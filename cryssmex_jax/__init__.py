@@ -1,0 +1,1 @@
+"""cryssmex_jax."""

@@ -1,0 +1,115 @@
+"""AALpy comparison: the forward pass over an IOAlergia model vs hand-computed probabilities."""
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("aalpy")
+
+from aalpy.automata import StochasticMealyMachine
+
+from experiments.compare import (
+    PROB_FLOOR,
+    compare_aalpy,
+    learn_ioalergia,
+    score_sequences,
+    smm_forward,
+    to_aalpy_traces,
+)
+
+
+def _known_smm():
+    """A (initial): x=0 -> (A, y=0, .5) | (B, y=1, .5); x=1 -> (A, y=2, 1). B: x=0 -> (B, y=1, 1)."""
+    return StochasticMealyMachine.from_state_setup(
+        {
+            "A": {0: [("A", 0, 0.5), ("B", 1, 0.5)], 1: [("A", 2, 1.0)]},
+            "B": {0: [("B", 1, 1.0)]},
+        }
+    )
+
+
+def test_forward_matches_hand_computed():
+    model = _known_smm()
+    out_p, mass = smm_forward(model, [np.array([0, 0, 1]), np.array([1, 5])], n_outputs=3)
+    # trace 1: b1 = (.5, .5); b2 = (.25, .75); x=1 is unseen at B: .75 of the mass is lost.
+    np.testing.assert_allclose(out_p[0], [[0.5, 0.5, 0.0], [0.25, 0.75, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(mass[0], [1.0, 1.0, 0.25])
+    # trace 2: x=1 -> y=2 surely; x=5 never seen: no mass, all-zero row; padding row is zero too.
+    np.testing.assert_allclose(out_p[1], [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(mass[1, :2], [1.0, 0.0])
+
+    s = score_sequences(out_p, mass, [np.array([1, 1, 2]), np.array([2, 0])])
+    # argmax ties go to the lowest index: step 1 of trace 1 predicts y=0 (wrong).
+    assert s["n_steps"] == 5
+    assert s["accuracy"] == pytest.approx(3 / 5)
+    expected_ll = (math.log(0.5) + math.log(0.75) + 0.0 + 0.0 + math.log(PROB_FLOOR)) / 5
+    assert s["log_likelihood_per_step"] == pytest.approx(expected_ll)
+    assert s["no_mass_fraction"] == pytest.approx(1 / 5)
+
+
+def _sample(rng, n, t):
+    """Traces of the known SMM (ground truth for learning)."""
+    traces = []
+    for _ in range(n):
+        state = "A"
+        xs, ys = [], []
+        for _ in range(t):
+            x = int(rng.integers(0, 2)) if state == "A" else 0
+            if state == "A" and x == 0:
+                if rng.random() < 0.5:
+                    y = 0
+                else:
+                    y, state = 1, "B"
+            elif state == "A":
+                y = 2
+            else:
+                y = 1
+            xs.append(x)
+            ys.append(y)
+        traces.append((np.array(xs), np.array(ys)))
+    return traces
+
+
+def test_ioalergia_recovers_known_model_and_compare_dict():
+    rng = np.random.default_rng(0)
+    train, held = _sample(rng, 300, 6), _sample(rng, 50, 6)
+    model = learn_ioalergia(train, eps=0.05)
+    assert len(model.states) == 2
+    # The learned probabilities are the empirical frequencies at the true state A.
+    counts = {0: 0, 1: 0}
+    for xs, ys in train:
+        in_a = True
+        for x, y in zip(xs, ys, strict=True):
+            if in_a and x == 0:
+                counts[int(y)] += 1
+            in_a = in_a and y != 1
+    probs = {y: p for _, y, p in model.initial_state.transitions[0]}
+    assert probs[0] == pytest.approx(counts[0] / (counts[0] + counts[1]))
+    assert probs[1] == pytest.approx(counts[1] / (counts[0] + counts[1]))
+
+    class Cfg:
+        eps = 0.05
+
+    r = compare_aalpy(train, held, Cfg(), n_outputs=3)
+    assert r["method"] == "AALpy IOAlergia"
+    assert set(r) >= {
+        "accuracy",
+        "log_likelihood_per_step",
+        "no_mass_fraction",
+        "n_states",
+        "seconds",
+    }
+    assert r["n_states"] == 2 and r["no_mass_fraction"] == 0.0
+    # Under the true model the per-step log-likelihood is bounded by the entropy of the coin flips.
+    assert -math.log(2) - 0.1 < r["log_likelihood_per_step"] <= 0.0
+    assert 0.5 < r["accuracy"] <= 1.0
+
+
+def test_bad_input_is_a_value_error():
+    with pytest.raises(ValueError, match="eps"):
+        learn_ioalergia([(np.array([0]), np.array([1]))], eps=0.0)
+    with pytest.raises(ValueError, match="differ in length"):
+        to_aalpy_traces([(np.array([0, 1]), np.array([1]))])
+    with pytest.raises(ValueError, match="padding"):
+        to_aalpy_traces([(np.array([0, -1]), np.array([1, -1]))])

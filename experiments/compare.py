@@ -145,12 +145,15 @@ def smm_forward(
 
 
 def score_sequences(
-    output_probs: np.ndarray, mass: np.ndarray, outputs: Sequence[np.ndarray]
+    output_probs: np.ndarray,
+    mass: np.ndarray,
+    outputs: Sequence[np.ndarray],
+    prob_floor: float = PROB_FLOOR,
 ) -> dict[str, float]:
     """Held-out scores of predictions [N, T, Y] / [N, T] against true outputs (int[T_i] each).
 
     accuracy = mean over steps of ``argmax output_probs == y`` (no mass: wrong);
-    log_likelihood_per_step = mean ``log max(output_probs[y], 1e-6)`` (no mass: log 1e-6);
+    log_likelihood_per_step = mean ``log max(output_probs[y], prob_floor)`` (no mass: the floor);
     no_mass_fraction = fraction of steps with ``mass == 0``.
     """
     ys = _pad(outputs, -1)
@@ -162,7 +165,7 @@ def score_sequences(
     pred = np.argmax(output_probs, axis=-1)
     p_true = np.take_along_axis(output_probs, np.maximum(ys, 0)[..., None], axis=-1)[..., 0]
     p_true = np.where(has, p_true, 0.0)
-    ll = np.log(np.maximum(p_true, PROB_FLOOR))
+    ll = np.log(np.maximum(p_true, prob_floor))
     return {
         "accuracy": float(np.sum((pred == ys) & has & valid) / n_steps),
         "log_likelihood_per_step": float(np.sum(np.where(valid, ll, 0.0)) / n_steps),
@@ -172,7 +175,12 @@ def score_sequences(
 
 
 def compare_aalpy(
-    train: Sequence[Trace], held_out: Sequence[Trace], cfg: Any, *, n_outputs: int | None = None
+    train: Sequence[Trace],
+    held_out: Sequence[Trace],
+    cfg: Any,
+    *,
+    n_outputs: int | None = None,
+    prob_floor: float = PROB_FLOOR,
 ) -> dict[str, Any]:
     """Learn IOAlergia on ``train`` and score it on ``held_out`` (the issue's AALpy comparison).
 
@@ -182,6 +190,8 @@ def compare_aalpy(
         cfg: ``experiments.config.CompareConfig`` (any object with ``.eps``).
         n_outputs: size of the output alphabet (default: ``len(mjx_polyflap.LABELS)`` = 5,
             or max symbol + 1 if larger).
+        prob_floor: the log-likelihood floor (pass ``EvaluationConfig.eps`` so the row is
+            scored exactly like the CrySSMEx row of ``experiments.evaluate``).
 
     Returns:
         {"method": "AALpy IOAlergia", "accuracy", "log_likelihood_per_step",
@@ -197,7 +207,7 @@ def compare_aalpy(
     model = learn_ioalergia(train, eps)
     seconds = time.perf_counter() - t0
     out_p, mass = smm_forward(model, [np.asarray(x) for x, _ in held_out], n_y)
-    scores = score_sequences(out_p, mass, [np.asarray(y) for _, y in held_out])
+    scores = score_sequences(out_p, mass, [np.asarray(y) for _, y in held_out], prob_floor)
     result = {
         "method": "AALpy IOAlergia",
         "accuracy": scores["accuracy"],

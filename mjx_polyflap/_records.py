@@ -1,0 +1,197 @@
+"""Records derived from simulated frames: poses, tilt θ, labels y_t, outcomes, inputs x_t, motor
+features (seed paper §"Data": f_t, p_t, m_t, x_t, y_t). Pure NumPy, float64.
+
+Pose convention: position of the body frame (polyflap: fold-line centre; finger: ball centre) and
+roll/pitch/yaw with ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (ZYX, i.e. intrinsic yaw-pitch-roll),
+yaw in (-π, π], pitch in [-π/2, π/2].
+
+Tilt θ = rotation of the polyflap about its fold line, computed as the elevation of the lying
+flap's direction (from the fold to its free edge, body -y) above the horizontal:
+``θ = atan2(d_z, |d_xy|)`` with ``d = R @ (0, -1, 0)``. θ = 0 at rest; θ > 0 when the lying flap
+lifts, i.e. the polyflap falls over onto its standing flap ("θ increases", y = +1); θ < 0 when the
+fold lifts and it tilts back over the lying flap's free edge. θ is in [-π/2, π/2]; a polyflap
+flipped onto its standing flap has θ = π - fold (π/2 at a 90° fold).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mjx_polyflap._actions import Actions
+from mjx_polyflap._config import (
+    ANGLE_MAX,
+    ANGLE_MIN,
+    N_POSITIONS,
+    N_SPEEDS,
+    EncodingConfig,
+    LabelConfig,
+    PushConfig,
+)
+
+LABELS = (-1.0, 1.0, 0.0, -0.5, 0.5)
+OUTCOMES = ("no contact", "slid", "tilted", "flipped")
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) [..., 4] -> rotation matrix [..., 3, 3]."""
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def matrix_to_rpy(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix [..., 3, 3] -> (roll, pitch, yaw) [..., 3], ZYX convention."""
+    yaw = np.arctan2(r[..., 1, 0], r[..., 0, 0])
+    pitch = np.arcsin(np.clip(-r[..., 2, 0], -1.0, 1.0))
+    roll = np.arctan2(r[..., 2, 1], r[..., 2, 2])
+    return np.stack([roll, pitch, yaw], -1)
+
+
+def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`matrix_to_rpy` (slow reference for tests)."""
+    r, p, y = np.moveaxis(np.asarray(rpy, dtype=np.float64), -1, 0)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            np.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
+
+
+def poses_from_qpos(qpos: np.ndarray) -> np.ndarray:
+    """Free-joint qpos [..., 7] (pos, quat wxyz) -> 6-D pose [..., 6] (x, y, z, roll, pitch, yaw)."""
+    return np.concatenate([qpos[..., :3], matrix_to_rpy(quat_to_matrix(qpos[..., 3:7]))], -1)
+
+
+def tilt_from_qpos(qpos: np.ndarray) -> np.ndarray:
+    """Tilt θ [...] (rad) from free-joint qpos [..., 7]; see module docstring."""
+    d = -quat_to_matrix(qpos[..., 3:7])[..., :, 1]  # [..., 3], body -y in world
+    return np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1]))
+
+
+def output_labels(
+    tilt: np.ndarray,
+    position: np.ndarray,
+    push_axis: np.ndarray,
+    length: np.ndarray,
+    labels: LabelConfig,
+) -> np.ndarray:
+    """y_t for t = 1..T_i (smlearning rule): |Δθ| > tilt_threshold -> sign(Δθ) (±1); else
+    |Δp·axis| > move_threshold -> ±0.5; else 0. NaN after ``length``.
+
+    ``tilt`` [N, F], ``position`` [N, F, 3], ``push_axis`` [N, 3] unit -> float [N, F-1].
+    """
+    dth = np.diff(tilt, axis=1)  # [N, F-1]
+    dp = np.einsum("nfk,nk->nf", np.diff(position, axis=1), push_axis)  # [N, F-1]
+    y = np.where(
+        np.abs(dth) > labels.tilt_threshold,
+        np.sign(dth),
+        np.where(np.abs(dp) > labels.move_threshold, 0.5 * np.sign(dp), 0.0),
+    )
+    t = np.arange(y.shape[1])[None, :]
+    return np.where(t < length[:, None], y, np.nan)
+
+
+def outcome_classes(
+    tilt: np.ndarray, position: np.ndarray, length: np.ndarray, labels: LabelConfig
+) -> np.ndarray:
+    """Outcome index [N] into OUTCOMES: flipped (max θ > flipped), tilted (max |θ| > tilted), slid
+    (max displacement of the fold-line centre from its start > contact_move), else no contact.
+    ``tilt`` [N, F], ``position`` [N, F, 3]."""
+    f = np.arange(tilt.shape[1])[None, :]
+    valid = f <= length[:, None]
+    max_t = np.where(valid, tilt, -np.inf).max(axis=1)
+    max_abs = np.where(valid, np.abs(tilt), 0.0).max(axis=1)
+    disp = np.linalg.norm(position - position[:, :1], axis=-1)
+    max_d = np.where(valid, disp, 0.0).max(axis=1)
+    return np.where(
+        max_t > labels.flipped,
+        3,
+        np.where(max_abs > labels.tilted, 2, np.where(max_d > labels.contact_move, 1, 0)),
+    ).astype(np.int64)
+
+
+def label_symbols(outputs: np.ndarray) -> np.ndarray:
+    """Index of y_t in LABELS (int), -1 where NaN."""
+    out = np.full(outputs.shape, -1, dtype=np.int64)
+    for i, v in enumerate(LABELS):
+        out[outputs == v] = i
+    return out
+
+
+def frames_per_speed(push: PushConfig) -> tuple[int, ...]:
+    """Recorded steps T for each speed: (duration + settle) / sample_period (rounded)."""
+    return tuple(round((d + push.settle) / push.sample_period) for d in push.durations)
+
+
+def input_radices(encoding: EncodingConfig, push: PushConfig) -> list[tuple[str, int]]:
+    """Mixed-radix digits (name, radix), most significant first, of the input symbol."""
+    n_angles = ANGLE_MAX - ANGLE_MIN + 1
+    radices = []
+    if encoding.position:
+        radices.append(("position", N_POSITIONS))
+    if encoding.speed:
+        radices.append(("speed", N_SPEEDS))
+    if encoding.angle == "exact":
+        radices.append(("angle", n_angles))
+    elif encoding.angle == "bin":
+        radices.append(("angle", math.ceil(n_angles / encoding.angle_bin_deg)))
+    if encoding.time_step:
+        radices.append(("time_step", max(frames_per_speed(push))))
+    return radices
+
+
+def encode_inputs(
+    actions: Actions, length: np.ndarray, encoding: EncodingConfig, push: PushConfig
+) -> tuple[np.ndarray, int]:
+    """Input symbols x_t (seed paper: the motor command with the time step encoded in the symbol).
+
+    Mixed radix over the enabled parts, most significant first: start position (18), speed (3),
+    angle (61 exact / ceil(61 / angle_bin_deg) bins / absent), time step t-1 (T_max of the config,
+    i.e. the longest speed's step count, NOT of the dataset), so the same (action, t) gets the
+    same code in every dataset of this encoding. Returns (int [N, T_max] with -1 after
+    ``length``, n_symbols = product of the radices).
+    """
+    length = np.asarray(length, dtype=np.int64)
+    t_max = max(frames_per_speed(push))
+    n = len(actions)
+    t = np.arange(t_max, dtype=np.int64)[None, :]  # [1, T_max]
+    digits = {
+        "position": actions.start_position[:, None],
+        "speed": actions.speed[:, None],
+        "angle": (actions.angle - ANGLE_MIN)[:, None]
+        if encoding.angle == "exact"
+        else ((actions.angle - ANGLE_MIN) // encoding.angle_bin_deg)[:, None],
+        "time_step": t,
+    }
+    code = np.zeros((n, t_max), dtype=np.int64)
+    n_symbols = 1
+    for name, radix in input_radices(encoding, push):
+        code = code * radix + digits[name]
+        n_symbols *= radix
+    code = np.where(t < length[:, None], code, -1)
+    return code, int(n_symbols)
+
+
+def motor_features(actions: Actions, lines: dict[str, np.ndarray]) -> np.ndarray:
+    """m: start pose f (x, y, z of the ball), speed s (m/s) and angle Θ (rad), each normalised to
+    mean 0, sd 1 over the dataset (a constant column becomes 0). float [N, 5]."""
+    speed = 1.0 / lines["duration"]  # proportional to m/s for a fixed distance
+    raw = np.concatenate(
+        [lines["start"], speed[:, None], np.radians(actions.angle.astype(np.float64))[:, None]], 1
+    )
+    mean = raw.mean(axis=0, keepdims=True)
+    sd = raw.std(axis=0, keepdims=True)
+    return np.where(sd > 1e-12, (raw - mean) / np.where(sd > 1e-12, sd, 1.0), 0.0)

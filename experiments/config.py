@@ -1,0 +1,543 @@
+"""Experiment configuration: TOML files -> frozen, typed, validated dataclasses.
+
+One generic loader (:func:`from_table`) walks the fields of any dataclass
+(``dataclasses.fields`` + ``typing.get_type_hints``), converts TOML lists to
+tuples, checks every value against the field's annotated type, recurses into
+nested dataclasses, and turns every problem into a :class:`ConfigError` that
+names the file, the dotted key and what is allowed. Range checks live in the
+dataclasses' own ``__post_init__`` (the libraries' configs raise ``ValueError``
+naming the field); the loader re-raises them with the file and section.
+
+A config file maps its tables to the dataclasses::
+
+    name = "paper"                 # top level: ExperimentConfig's own scalars
+    description = "one line, shown by --list"
+    seed = 0
+    [scene] [actions] [push] [labels] [encoding] [simulation]   -> mjx_polyflap.*Config
+    [extract]                                                     -> cryssmex_jax.ExtractConfig
+    [events] [evaluation] [report] [active] [compare]             -> this module
+    [sweep]                                                       -> experiments.sweep (sweep files only)
+
+``--set section.key=value`` overrides parse ``value`` as a TOML value
+(``--set actions.n=20``, ``--set encoding.angle='"bin"'``; a bare word such as
+``--set encoding.angle=bin`` is taken as a string).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import tomllib
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import cryssmex_jax as cx
+import mjx_polyflap as mp
+
+__all__ = [
+    "ActiveConfig",
+    "CompareConfig",
+    "ConfigError",
+    "EvaluationConfig",
+    "EventsConfig",
+    "ExperimentConfig",
+    "ReportConfig",
+    "apply_overrides",
+    "canonical_json",
+    "config_diff",
+    "config_from_dict",
+    "config_hash",
+    "config_to_dict",
+    "from_table",
+    "load_config",
+    "load_table",
+    "parse_override",
+]
+
+POSE_COMPONENTS = ("x", "y", "z", "roll", "pitch", "yaw")
+
+
+class ConfigError(ValueError):
+    """A config file or override is wrong; the message names file, dotted key and what is allowed."""
+
+
+# --------------------------------------------------------------------------- experiments' own configs
+
+
+@dataclasses.dataclass(frozen=True)
+class EventsConfig:
+    """How a recorded push becomes a CrySSMEx event sequence (seed paper, Sec. 3: state = polyflap pose).
+
+    state:  polyflap pose components that form the state vector s_t, a subset of
+            ("x", "y", "z", "roll", "pitch", "yaw") in that order; x/y/z in m, angles in rad.
+    scale:  per-component multiplier applied before quantization (1 / unit), one per entry of
+            `state`; CrySSMEx quantizes by Euclidean distance, so this sets how many metres of
+            position count as much as one radian of tilt. Empty = all 1.0.
+    """
+
+    state: tuple[str, ...] = POSE_COMPONENTS
+    scale: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.state:
+            raise ValueError(f"state: must name at least one of {POSE_COMPONENTS}, got ()")
+        for c in self.state:
+            if c not in POSE_COMPONENTS:
+                raise ValueError(f"state: unknown component {c!r}; allowed: {POSE_COMPONENTS}")
+        if len(set(self.state)) != len(self.state):
+            raise ValueError(f"state: components must be distinct, got {self.state}")
+        if self.scale and len(self.scale) != len(self.state):
+            raise ValueError(
+                f"scale: needs one entry per state component ({len(self.state)}), got {len(self.scale)}"
+            )
+        for s in self.scale:
+            if not (math.isfinite(s) and s > 0):
+                raise ValueError(f"scale: entries must be finite and > 0, got {s}")
+
+    @property
+    def indices(self) -> tuple[int, ...]:
+        """Column indices of the chosen components in a 6-D pose."""
+        return tuple(POSE_COMPONENTS.index(c) for c in self.state)
+
+    @property
+    def scales(self) -> tuple[float, ...]:
+        return self.scale if self.scale else (1.0,) * len(self.state)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationConfig:
+    """Held-out evaluation of the extracted machine.
+
+    held_out_fraction: fraction of the pushes (actions) held out from extraction, in [0, 0.9];
+                       at least one push stays in training; 0 = no held-out set.
+    seed:              seed of the train/held-out split (numpy default_rng).
+    eps:               probability floor for log-likelihood of steps without mass, in (0, 0.5).
+    """
+
+    held_out_fraction: float = 0.2
+    seed: int = 0
+    eps: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.held_out_fraction <= 0.9):
+            raise ValueError(
+                f"held_out_fraction: must be in [0, 0.9], got {self.held_out_fraction}"
+            )
+        if self.seed < 0:
+            raise ValueError(f"seed: must be >= 0, got {self.seed}")
+        if not (0.0 < self.eps < 0.5):
+            raise ValueError(f"eps: must be in (0, 0.5), got {self.eps}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportConfig:
+    """What the report stage draws.
+
+    render_frame:  render a scene frame with mjx_polyflap.render_frame (needs an OpenGL context).
+    frame_push:    index (into the dataset) of the push whose frame is rendered, >= 0
+                   (clipped to the dataset size).
+    frame_index:   frame of that push to render, -1 = the last recorded frame.
+    max_drawn_states: automata with more states than this get a summary picture instead of a graph.
+    dpi:           resolution of the PNG figures, in [50, 400] dots per inch.
+    """
+
+    render_frame: bool = True
+    frame_push: int = 0
+    frame_index: int = -1
+    max_drawn_states: int = 30
+    dpi: int = 110
+
+    def __post_init__(self) -> None:
+        if self.frame_push < 0:
+            raise ValueError(f"frame_push: must be >= 0, got {self.frame_push}")
+        if self.frame_index < -1:
+            raise ValueError(f"frame_index: must be >= -1, got {self.frame_index}")
+        if not (1 <= self.max_drawn_states <= 200):
+            raise ValueError(f"max_drawn_states: must be in [1, 200], got {self.max_drawn_states}")
+        if not (50 <= self.dpi <= 400):
+            raise ValueError(f"dpi: must be in [50, 400], got {self.dpi}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActiveConfig:
+    """Active learning (issue 5; run by experiments.active.run_active).
+
+    initial_pushes: pushes drawn (seeded) before the first extraction, >= 1.
+    batch_size:     pushes added per round, >= 1.
+    rounds:         number of acquisition rounds, >= 1.
+    strategies:     selection strategies compared, from ("uncertainty", "random").
+    seeds:          one run per seed and strategy, each >= 0.
+    """
+
+    initial_pushes: int = 6
+    batch_size: int = 6
+    rounds: int = 5
+    strategies: tuple[str, ...] = ("uncertainty", "random")
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+
+    def __post_init__(self) -> None:
+        for name in ("initial_pushes", "batch_size", "rounds"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        allowed = ("uncertainty", "random")
+        if not self.strategies:
+            raise ValueError(f"strategies: must name at least one of {allowed}")
+        for s in self.strategies:
+            if s not in allowed:
+                raise ValueError(f"strategies: unknown strategy {s!r}; allowed: {allowed}")
+        if not self.seeds:
+            raise ValueError("seeds: must hold at least one seed")
+        for s in self.seeds:
+            if s < 0:
+                raise ValueError(f"seeds: must be >= 0, got {s}")
+
+
+@dataclasses.dataclass(frozen=True)
+class CompareConfig:
+    """Comparison with AALpy (experiments.compare.compare_aalpy).
+
+    aalpy: run passive IOAlergia on the same train pushes and add its row to the held-out table.
+    eps:   IOAlergia's compatibility parameter (Hoeffding bound), in (0, 2].
+    """
+
+    aalpy: bool = True
+    eps: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.eps <= 2.0):
+            raise ValueError(f"eps: must be in (0, 2], got {self.eps}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """A whole experiment: simulation (mjx_polyflap), extraction (cryssmex_jax), evaluation, report.
+
+    name:        run name, used for the default run directory runs/<name>-<timestamp>;
+                 letters, digits, '-', '_', '.'.
+    description: one line, shown by `python -m experiments --list`.
+    seed:        master seed of the experiment, recorded in the summary and passed to the
+                 active-learning driver; the split and the action sample have their own seeds
+                 ([evaluation].seed, [actions].seed) so each part can be varied alone.
+    events:      how pushes become CrySSMEx events (experiments' own; not in mp.Config).
+    active / compare: optional; absent table = None.
+    """
+
+    name: str = "experiment"
+    description: str = ""
+    seed: int = 0
+    scene: mp.SceneConfig = dataclasses.field(default_factory=mp.SceneConfig)
+    actions: mp.ActionConfig = dataclasses.field(default_factory=mp.ActionConfig)
+    push: mp.PushConfig = dataclasses.field(default_factory=mp.PushConfig)
+    labels: mp.LabelConfig = dataclasses.field(default_factory=mp.LabelConfig)
+    encoding: mp.EncodingConfig = dataclasses.field(default_factory=mp.EncodingConfig)
+    simulation: mp.SimConfig = dataclasses.field(default_factory=mp.SimConfig)
+    extract: cx.ExtractConfig = dataclasses.field(default_factory=cx.ExtractConfig)
+    evaluation: EvaluationConfig = dataclasses.field(default_factory=EvaluationConfig)
+    report: ReportConfig = dataclasses.field(default_factory=ReportConfig)
+    active: ActiveConfig | None = None
+    compare: CompareConfig | None = None
+    events: EventsConfig = dataclasses.field(default_factory=EventsConfig)
+
+    def __post_init__(self) -> None:
+        if not re.fullmatch(r"[A-Za-z0-9_.\-]{1,80}", self.name):
+            raise ValueError(
+                f"name: must be 1..80 characters from letters, digits, '-', '_', '.', got {self.name!r}"
+            )
+        if "\n" in self.description:
+            raise ValueError("description: must be one line")
+        if self.seed < 0:
+            raise ValueError(f"seed: must be >= 0, got {self.seed}")
+        self.sim_config()  # cross-section checks of mp.Config (e.g. sample_period vs timestep)
+
+    def sim_config(self) -> mp.Config:
+        """The mjx_polyflap part of this experiment as one mp.Config."""
+        return mp.Config(
+            scene=self.scene,
+            actions=self.actions,
+            push=self.push,
+            labels=self.labels,
+            encoding=self.encoding,
+            simulation=self.simulation,
+        )
+
+
+# --------------------------------------------------------------------------- the generic loader
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if tp is type(None):
+        return "none"
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp) if a is not type(None))
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"list of {_type_name(args[0])}"
+        return "list [" + ", ".join(_type_name(a) for a in args) + "]"
+    if dataclasses.is_dataclass(tp):
+        return f"table [{tp.__name__}]"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _describe(value: Any) -> str:
+    kind = {bool: "bool", int: "int", float: "float", str: "string", list: "list", dict: "table"}
+    name = kind.get(type(value), type(value).__name__)
+    text = repr(value)
+    if len(text) > 60:
+        text = text[:57] + "..."
+    return f"{name} {text}"
+
+
+def _convert(value: Any, tp: Any, where: str, key: str) -> Any:
+    """Check `value` (a TOML value) against the annotation `tp`; return it converted."""
+
+    def bad() -> ConfigError:
+        return ConfigError(f"{where}: {key}: expected {_type_name(tp)}, got {_describe(value)}")
+
+    origin = typing.get_origin(tp)
+    if tp is Any or tp is object:
+        return value
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise bad()
+        return from_table(tp, value, where, key=key)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None and len(args) < len(typing.get_args(tp)):
+            return None
+        errors = []
+        for a in args:
+            try:
+                return _convert(value, a, where, key)
+            except ConfigError as e:
+                errors.append(e)
+        if len(args) == 1:
+            raise errors[0]
+        raise bad()
+    if origin is typing.Literal:
+        if value not in typing.get_args(tp) or type(value) is bool:
+            raise ConfigError(
+                f"{where}: {key}: expected one of "
+                + ", ".join(repr(a) for a in typing.get_args(tp))
+                + f", got {_describe(value)}"
+            )
+        return value
+    if tp is bool:
+        if type(value) is not bool:
+            raise bad()
+        return value
+    if tp is int:
+        if type(value) is not int:
+            raise bad()
+        return value
+    if tp is float:
+        if type(value) not in (int, float):
+            raise bad()
+        return float(value)
+    if tp is str:
+        if type(value) is not str:
+            raise bad()
+        return value
+    if origin in (tuple, list, Sequence) or tp in (tuple, list):
+        if not isinstance(value, list | tuple):
+            raise bad()
+        args = typing.get_args(tp)
+        if not args:
+            items = list(value)
+        elif (len(args) == 2 and args[1] is Ellipsis) or origin in (list, Sequence):
+            items = [_convert(v, args[0], where, f"{key}[{i}]") for i, v in enumerate(value)]
+        else:
+            if len(value) != len(args):
+                raise ConfigError(
+                    f"{where}: {key}: expected a list of {len(args)} items "
+                    f"({_type_name(tp)}), got {len(value)}"
+                )
+            items = [
+                _convert(v, a, where, f"{key}[{i}]")
+                for i, (v, a) in enumerate(zip(value, args, strict=True))
+            ]
+        return tuple(items) if origin is not list else items
+    if origin is dict or tp is dict:
+        if not isinstance(value, Mapping):
+            raise bad()
+        return dict(value)
+    if isinstance(tp, type):
+        if not isinstance(value, tp):
+            raise bad()
+        return value
+    return value  # an annotation we cannot check (e.g. a TypeVar): take the value as given
+
+
+def from_table(cls: type, table: Mapping[str, Any], where: str, *, key: str = "") -> Any:
+    """Build the frozen dataclass `cls` from a TOML table, checking keys and types.
+
+    where: the file (or other source) named in error messages, e.g. "configs/paper.toml".
+    key:   dotted prefix of this table in the file, e.g. "scene" (errors say "scene.mass").
+    Missing keys take the dataclass defaults. Raises ConfigError for an unknown key (listing the
+    allowed ones), a wrong type (naming the expected type) and for the ValueError of the
+    dataclass' own __post_init__ (range checks), re-raised with file and section.
+    """
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"from_table needs a dataclass type, got {cls!r}")
+    if not isinstance(table, Mapping):
+        raise ConfigError(
+            f"{where}: {key or '<top level>'}: expected a table, got {_describe(table)}"
+        )
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    prefix = f"{key}." if key else ""
+    unknown = [k for k in table if k not in fields]
+    if unknown:
+        section = f"[{key}]" if key else "the top level"
+        raise ConfigError(
+            f"{where}: unknown key {prefix + unknown[0]!r}; allowed keys in {section}: "
+            + ", ".join(fields)
+        )
+    kwargs = {k: _convert(v, hints[k], where, prefix + k) for k, v in table.items()}
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as e:
+        section = f"[{key}]" if key else "top level"
+        raise ConfigError(f"{where}: {section} {cls.__name__}: {e}") from e
+
+
+# --------------------------------------------------------------------------- files and overrides
+
+
+def load_table(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file; a syntax error becomes a ConfigError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read config file: {e.strerror or e}") from e
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+
+
+_BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*")
+
+
+def parse_override(text: str) -> tuple[tuple[str, ...], Any]:
+    """Parse one `--set section.key=value` into (dotted key path, TOML value)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected section.key=value (missing '=')")
+    dotted, raw = text.split("=", 1)
+    dotted = dotted.strip()
+    parts = tuple(p.strip() for p in dotted.split("."))
+    if not dotted or any(not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", p) for p in parts):
+        raise ConfigError(f"--set {text!r}: bad key {dotted!r}; expected section.key=value")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError as e:
+        if _BARE_WORD.fullmatch(raw) and raw not in ("true", "false", "inf", "nan"):
+            value = raw  # a bare word: take it as a string
+        else:
+            raise ConfigError(
+                f"--set {text!r}: value {raw!r} is not a TOML value ({e}); "
+                "write strings as '\"text\"', lists as [1, 2]"
+            ) from e
+    return parts, value
+
+
+def apply_overrides(table: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Return a copy of `table` with every `--set a.b=value` applied (value parsed as TOML)."""
+    out = json.loads(json.dumps(table))  # deep copy of plain TOML data
+    for text in overrides:
+        parts, value = parse_override(text)
+        node = out
+        for i, p in enumerate(parts[:-1]):
+            child = node.setdefault(p, {})
+            if not isinstance(child, dict):
+                raise ConfigError(
+                    f"--set {text!r}: {'.'.join(parts[: i + 1])} is a value, not a table"
+                )
+            node = child
+        node[parts[-1]] = value
+    return out
+
+
+def _check_sections(table: Mapping[str, Any], where: str, allowed: Sequence[str]) -> None:
+    for k in table:
+        if k not in allowed:
+            raise ConfigError(
+                f"{where}: unknown key {k!r}; allowed at the top level: " + ", ".join(allowed)
+            )
+
+
+def config_from_dict(table: Mapping[str, Any], where: str = "<config>") -> ExperimentConfig:
+    """Build and validate an ExperimentConfig from a plain (TOML-shaped) dict."""
+    table = dict(table)
+    table.pop("sweep", None)
+    return from_table(ExperimentConfig, table, where)
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentConfig:
+    """Load `path` (TOML), apply `--set` overrides, validate -> ExperimentConfig.
+
+    A sweep file (one with a [sweep] table) loads as its base config; use
+    experiments.sweep.load_sweep for the combinations.
+    """
+    where = str(path)
+    table = apply_overrides(load_table(path), overrides)
+    if overrides:
+        where += " (with --set " + " ".join(overrides) + ")"
+    return config_from_dict(table, where)
+
+
+# --------------------------------------------------------------------------- canonical form
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if hasattr(value, "item") and callable(value.item):  # numpy scalar
+        return value.item()
+    return value
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A config (any dataclass tree) as a plain JSON-able dict; tuples become lists, None stays."""
+    return _plain(config)
+
+
+def canonical_json(config: Any) -> str:
+    """Canonical JSON text of a config (sorted keys, fixed separators): for storing and diffing."""
+    return json.dumps(config_to_dict(config), sort_keys=True, indent=1, allow_nan=False) + "\n"
+
+
+def config_hash(config: Any) -> str:
+    """sha256 of the canonical JSON of a config (or of one section of it)."""
+    return hashlib.sha256(canonical_json(config).encode()).hexdigest()
+
+
+def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two plain config dicts (sorted)."""
+    keys = sorted(set(a) | set(b))
+    out: list[str] = []
+    for k in keys:
+        dotted = f"{prefix}{k}"
+        va, vb = a.get(k, "<absent>"), b.get(k, "<absent>")
+        if isinstance(va, Mapping) and isinstance(vb, Mapping):
+            out.extend(config_diff(va, vb, dotted + "."))
+        elif va != vb:
+            out.append(dotted)
+    return out

@@ -1,0 +1,592 @@
+"""The report stage: summary.json, report.md, figures, machine.dot.
+
+Figures are drawn with matplotlib (Agg, no display): the per-iteration |Q| / remaining entropy
+plot, the outcome of every push on the action grid (start position x angle, one panel per speed),
+a rendered scene frame (mjx_polyflap.render_frame), and the automaton. There is no Graphviz
+binary on the target machines, so the automaton is drawn here (:func:`draw_machine`): states as
+circles layered by breadth-first distance from the resting pose's state, arrows labelled with the
+inputs / outputs they carry. A machine with more than ``report.max_drawn_states`` states gets a
+summary picture instead (:func:`draw_machine_summary`): its states' model vectors as polyflap
+poses, and the graph of its most visited states. If ``dot`` is on PATH, machine.svg is rendered
+from machine.dot too.
+"""
+
+from __future__ import annotations
+
+import collections
+import importlib.metadata
+import math
+import platform
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import mjx_polyflap as mp
+from experiments import _io
+from experiments.config import ExperimentConfig, config_to_dict
+
+__all__ = [
+    "PAPER",
+    "draw_machine",
+    "draw_machine_summary",
+    "machine_edges",
+    "package_versions",
+    "plot_iterations",
+    "plot_outcomes",
+    "write_report",
+]
+
+# The seed paper's extraction: 90 actions -> converged after 45 iterations with 74 states.
+PAPER = {"n_actions": 90, "iterations": 45, "n_states": 74, "converged": True}
+OUTCOME_COLOURS = ("#bbbbbb", "#4c72b0", "#dd8452", "#c44e52")  # no contact, slid, tilted, flipped
+_PACKAGES = (
+    "jax",
+    "jaxlib",
+    "mujoco",
+    "mujoco-mjx",
+    "numpy",
+    "orbax-checkpoint",
+    "matplotlib",
+    "polyflap-automata",
+    "aalpy",
+)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages a run depends on (plus Python)."""
+    out = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _label(y: int) -> str:
+    v = mp.LABELS[int(y)]
+    return f"{v:+g}" if v else "0"
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def plot_iterations(history: list[dict], path: Path, dpi: int = 110) -> None:
+    """|Q| and remaining entropy (Σ n·H_Y + Σ n·H_Q) per extraction iteration (cryssmex.md §4)."""
+    plt = _plt()
+    it = [int(r.get("iteration", i + 1)) for i, r in enumerate(history)]
+    q = [int(r.get("n_states", 0)) for r in history]
+    hy = [float(r.get("sum_n_HY", 0.0)) for r in history]
+    hq = [float(r.get("sum_n_HQ", 0.0)) for r in history]
+    fig, ax = plt.subplots(figsize=(7, 3.6), dpi=dpi)
+    ax.plot(it, q, "o-", color="#4c72b0", ms=3, label="|Q|")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("states |Q|", color="#4c72b0")
+    ax2 = ax.twinx()
+    ax2.plot(it, hy, "s--", color="#dd8452", ms=3, label="Σ n·H_Y")
+    ax2.plot(it, hq, "^:", color="#55a868", ms=3, label="Σ n·H_Q")
+    ax2.set_ylabel("remaining entropy")
+    lines = ax.get_lines() + ax2.get_lines()
+    ax.legend(lines, [str(ln.get_label()) for ln in lines], loc="upper left", fontsize=8)
+    ax.set_title("CrySSMEx extraction")
+    fig.tight_layout()
+    _io.write_with(path, lambda p: fig.savefig(p, format="png"))
+    plt.close(fig)
+
+
+def plot_outcomes(dataset: Any, path: Path, dpi: int = 110) -> None:
+    """Outcome class of every simulated push on the grid: start position x angle, a panel per speed."""
+    plt = _plt()
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    acts = dataset.actions
+    pos, spd, ang = (
+        np.asarray(acts.start_position),
+        np.asarray(acts.speed),
+        np.asarray(acts.angle),
+    )
+    grid = np.full((3, 18, 61), np.nan)  # [speed, position, angle - 60]
+    grid[spd, pos, ang - 60] = np.asarray(dataset.outcome, dtype=np.float64)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.2), dpi=dpi, sharey=True)
+    cmap = ListedColormap(OUTCOME_COLOURS)
+    cmap.set_bad("white")
+    for s, ax in enumerate(axes):
+        ax.imshow(
+            np.ma.masked_invalid(grid[s]),
+            cmap=cmap,
+            vmin=-0.5,
+            vmax=3.5,
+            aspect="auto",
+            origin="lower",
+            extent=(59.5, 120.5, -0.5, 17.5),
+            interpolation="nearest",
+        )
+        ax.set_title(f"speed {s} ({('low', 'medium', 'high')[s]})")
+        ax.set_xlabel("push angle Θ (deg)")
+        ax.axhline(8.5, color="k", lw=0.5)
+    axes[0].set_yticks(range(18))
+    axes[0].set_yticklabels(
+        [f"{p} {('F', 'B')[p // 9]}{'LCT'[(p % 9) // 3]}{'lmr'[p % 3]}" for p in range(18)],
+        fontsize=6,
+    )
+    axes[0].set_ylabel("start position (F/B front/back, L/C/T height, l/m/r side)")
+    handles = [Patch(color=c, label=n) for c, n in zip(OUTCOME_COLOURS, mp.OUTCOMES, strict=True)]
+    handles.append(Patch(facecolor="white", edgecolor="k", label="not simulated"))
+    fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    _io.write_with(path, lambda p: fig.savefig(p, format="png"))
+    plt.close(fig)
+
+
+def machine_edges(machine: Any) -> dict[tuple[int, int], dict[int, list[int]]]:
+    """{(q, q'): {y: sorted inputs x}} over the machine's observed transitions."""
+    t = machine.transitions
+    edges: dict[tuple[int, int], dict[int, set[int]]] = collections.defaultdict(
+        lambda: collections.defaultdict(set)
+    )
+    for q, x, y, q2, n in zip(t.q, t.x, t.y, t.next_q, t.count, strict=True):
+        if n > 0:
+            edges[(int(q), int(q2))][int(y)].add(int(x))
+    return {k: {y: sorted(xs) for y, xs in v.items()} for k, v in edges.items()}
+
+
+def _inputs_text(xs: list[int]) -> str:
+    if len(xs) <= 3:
+        return ",".join(map(str, xs))
+    return f"{xs[0]}..{xs[-1]} ({len(xs)})"
+
+
+def _layout(states: list[int], edges: dict, initial: int) -> dict[int, tuple[float, float]]:
+    """Layered layout: layer = BFS distance from `initial`; unreachable states in a last layer."""
+    succ = collections.defaultdict(set)
+    for q, q2 in edges:
+        if q != q2:
+            succ[q].add(q2)
+    depth = {initial: 0} if initial in states else {}
+    frontier = [initial] if depth else []
+    while frontier:
+        nxt = []
+        for q in frontier:
+            for q2 in sorted(succ[q]):
+                if q2 not in depth and q2 in states:
+                    depth[q2] = depth[q] + 1
+                    nxt.append(q2)
+        frontier = nxt
+    last = max(depth.values(), default=-1) + 1
+    layers = collections.defaultdict(list)
+    for q in states:
+        layers[depth.get(q, last)].append(q)
+    pos = {}
+    for d, qs in layers.items():
+        for i, q in enumerate(sorted(qs)):
+            pos[q] = (float(d), (i - (len(qs) - 1) / 2.0) * 1.3)
+    return pos
+
+
+def draw_machine(
+    machine: Any,
+    path: Path,
+    *,
+    initial: int = 0,
+    states: list[int] | None = None,
+    title: str = "",
+    dpi: int = 110,
+) -> None:
+    """Draw the automaton (or the sub-graph of `states`) as a picture (PNG).
+
+    States are circles, layered left to right by breadth-first distance from `initial` (the state
+    of the resting polyflap). Each arrow q -> q' is labelled with one line per output y:
+    "y: inputs" (the input symbols whose transition from q emits y and reaches q'; long lists are
+    shown as first..last (count)). Moore reading (seed paper, Fig. 2): the outputs on the arrows
+    into a state are the outputs that state stands for.
+    """
+    plt = _plt()
+    from matplotlib.patches import Circle, FancyArrowPatch
+
+    all_edges = machine_edges(machine)
+    states = sorted(states if states is not None else range(int(machine.n_states)))
+    sset = set(states)
+    edges = {k: v for k, v in all_edges.items() if k[0] in sset and k[1] in sset}
+    pos = _layout(states, edges, initial)
+    n_layers = max((p[0] for p in pos.values()), default=0) + 1
+    height = max((abs(p[1]) for p in pos.values()), default=0) * 2 + 2
+    fig, ax = plt.subplots(
+        figsize=(min(3 + 2.6 * n_layers, 22), min(2.5 + 1.1 * height, 16)), dpi=dpi
+    )
+    r = 0.28
+    for q in states:
+        x, y = pos[q]
+        ax.add_patch(Circle((x, y), r, fc="#e8eef8" if q != initial else "#c9dcf5", ec="k", lw=1.2))
+        ax.text(x, y, f"q{q}", ha="center", va="center", fontsize=9, weight="bold")
+    for (q, q2), by_y in sorted(edges.items()):
+        text = "\n".join(f"{_label(y)}: {_inputs_text(xs)}" for y, xs in sorted(by_y.items()))
+        (x1, y1), (x2, y2) = pos[q], pos[q2]
+        if q == q2:
+            ax.add_patch(
+                FancyArrowPatch(
+                    (x1 - 0.12, y1 + r * 0.9),
+                    (x1 + 0.12, y1 + r * 0.9),
+                    connectionstyle="arc3,rad=-2.2",
+                    arrowstyle="-|>",
+                    mutation_scale=10,
+                    lw=0.9,
+                    color="#555555",
+                )
+            )
+            ax.text(
+                x1, y1 + r + 0.34, text, ha="center", va="bottom", fontsize=6.5, color="#333333"
+            )
+            continue
+        ax.add_patch(
+            FancyArrowPatch(
+                (x1, y1),
+                (x2, y2),
+                connectionstyle="arc3,rad=0.15",
+                arrowstyle="-|>",
+                mutation_scale=11,
+                lw=0.9,
+                color="#555555",
+                shrinkA=r * 72 * 0.9,
+                shrinkB=r * 72 * 0.9,
+            )
+        )
+        mx, my = (x1 + x2) / 2 + 0.08 * (y2 - y1), (y1 + y2) / 2 - 0.08 * (x2 - x1)
+        ax.text(
+            mx,
+            my,
+            text,
+            ha="center",
+            va="center",
+            fontsize=6.5,
+            color="#222222",
+            bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 0.5},
+        )
+    xs = [p[0] for p in pos.values()] or [0.0]
+    ys = [p[1] for p in pos.values()] or [0.0]
+    ax.set_xlim(min(xs) - 0.8, max(xs) + 0.8)
+    ax.set_ylim(min(ys) - 0.9, max(ys) + 1.4)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    ax.set_title(
+        title or f"extracted machine: {len(states)} states (edge label = output: inputs)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    _io.write_with(path, lambda p: fig.savefig(p, format="png"))
+    plt.close(fig)
+
+
+def draw_machine_summary(
+    machine: Any, config: ExperimentConfig, path: Path, *, initial: int = 0, dpi: int = 110
+) -> None:
+    """Legible picture of a big machine: its states' model vectors as polyflap poses.
+
+    Left: each state's model vectors (unscaled back to metres / radians) in the first two chosen
+    pose components; right: the next two (e.g. tilt angles), marker size ~ events leaving the
+    state. The graph of the most visited states is drawn separately (machine_top.png).
+    """
+    plt = _plt()
+    comps = list(config.events.state)
+    scale = np.asarray(config.events.scales)
+    t = machine.transitions
+    visits = np.bincount(
+        np.asarray(t.q, dtype=np.int64),
+        weights=np.asarray(t.count, np.float64),
+        minlength=int(machine.n_states),
+    )
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), dpi=dpi)
+    pairs = [(0, 1), (2, 3) if len(comps) >= 4 else (0, min(1, len(comps) - 1))]
+    if len(comps) >= 6:
+        pairs[1] = (3, 4)
+    cmap = plt.get_cmap("tab20")
+    for ax, (i, j) in zip(axes, pairs, strict=True):
+        for q in range(int(machine.n_states)):
+            v = np.asarray(machine.model_vectors(q), dtype=np.float64).reshape(-1, len(comps))
+            if v.size == 0:
+                continue
+            v = v / scale[None, :]
+            size = 8 + 60 * math.sqrt(visits[q] / max(visits.max(), 1.0))
+            ax.scatter(v[:, i], v[:, j], s=size, color=cmap(q % 20), alpha=0.7, lw=0)
+        ax.set_xlabel(f"{comps[i]} ({'m' if comps[i] in 'xyz' else 'rad'})")
+        ax.set_ylabel(f"{comps[j]} ({'m' if comps[j] in 'xyz' else 'rad'})")
+        ax.grid(alpha=0.3)
+    fig.suptitle(
+        f"{int(machine.n_states)} states: model vectors as polyflap poses "
+        "(colour = state, size ~ events leaving it)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    _io.write_with(path, lambda p: fig.savefig(p, format="png"))
+    plt.close(fig)
+
+
+def _render_svg(dot_path: Path) -> Path | None:
+    exe = shutil.which("dot")
+    if exe is None:
+        return None
+    svg = dot_path.with_suffix(".svg")
+    try:
+        _io.write_with(
+            svg,
+            lambda p: subprocess.run(
+                [exe, "-Tsvg", str(dot_path), "-o", str(p)],
+                check=True,
+                timeout=120,
+                capture_output=True,
+            ),
+        )
+    except (subprocess.SubprocessError, OSError):
+        return None
+    return svg
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "–"
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _encoding_text(config: ExperimentConfig, ev: dict, rows: list[dict]) -> str:
+    enc = config.encoding
+    parts = [
+        n
+        for n, on in (
+            ("start position", enc.position),
+            ("speed", enc.speed),
+            ("time step", enc.time_step),
+        )
+        if on
+    ]
+    if enc.angle != "none":
+        parts.insert(2, "angle" if enc.angle == "exact" else f"angle in {enc.angle_bin_deg}° bins")
+    n_obs, one = ev["n_inputs_observed"], ev["n_symbols_in_one_push_only"]
+    lines = [
+        f"Input symbol = enumeration of ({', '.join(parts) or 'nothing'}); alphabet size "
+        f"{ev['n_input_symbols']}, {n_obs} symbols observed in the training pushes, "
+        f"{one} of them ({100.0 * one / max(n_obs, 1):.0f} %) in one push only, "
+        f"{ev['mean_pushes_per_symbol']:.2f} pushes per symbol on average.",
+        "",
+    ]
+    held = [r for r in rows if r.get("method") == "CrySSMEx"]
+    unseen = held[0].get("unseen_input_fraction") if held else None
+    if n_obs and one == n_obs:
+        lines.append(
+            "Every input symbol occurs in one push only: the machine is a lookup table (one state "
+            "suffices to be deterministic, the pose carries nothing), and it knows nothing about "
+            "an unseen push"
+            + (
+                f" ({100 * unseen:.0f} % of held-out steps have a symbol never seen)."
+                if unseen is not None
+                else "."
+            )
+        )
+    else:
+        lines.append(
+            "Symbols recur across pushes, so one symbol can be followed by different outputs in "
+            "different pushes; the machine is deterministic only when the polyflap pose "
+            "(quantized into states) tells those situations apart: the states have to carry the "
+            "difference."
+        )
+    return "\n".join(lines)
+
+
+def write_report(
+    config: ExperimentConfig,
+    out: Path,
+    dataset: Any,
+    machine: Any,
+    events: dict,
+    extraction: dict,
+    rows: list[dict],
+    timings: dict[str, float],
+    resumed: tuple[str, ...],
+) -> tuple[list[str], bool]:
+    """Write summary.json, report.md, the figures and machine.dot; returns (files, skipped)."""
+    if (out / "summary.json").is_file() and (out / "report.md").is_file():
+        return list(_io.read_json(out / "summary.json")["files"]), True
+    rep = config.report
+    files: list[str] = [
+        "config.json",
+        "dataset.npz",
+        "events.json",
+        "checkpoints/",
+        "machine.json",
+        "extraction.json",
+        "evaluation.json",
+        "timings.json",
+    ]
+    notes: list[str] = []
+
+    plot_iterations(extraction["history"], out / "iterations.png", rep.dpi)
+    plot_outcomes(dataset, out / "outcomes.png", rep.dpi)
+    files += ["iterations.png", "outcomes.png"]
+
+    frame_ok = False
+    if rep.render_frame and len(dataset.actions):
+        i = min(rep.frame_push, len(dataset.actions) - 1)
+        f = (
+            int(dataset.length[i])
+            if rep.frame_index < 0
+            else min(rep.frame_index, int(dataset.length[i]))
+        )
+        try:
+            _io.write_with(
+                out / "frame.png", lambda p: mp.render_frame(config.sim_config(), dataset, i, f, p)
+            )
+            frame_ok = True
+            files.append("frame.png")
+        except (
+            Exception
+        ) as e:  # rendering needs an OpenGL context; the report says why it is absent
+            notes.append(f"scene frame not rendered: {type(e).__name__}: {e}")
+
+    # Initial state = the quantized resting pose (first frame of the first push).
+    cols = np.asarray(config.events.indices)
+    start = np.asarray(dataset.poses[0, 0], np.float64)[cols] * np.asarray(config.events.scales)
+    initial = int(np.asarray(machine.quantize(start[None, :]))[0])
+    kind = "moore" if config.name.startswith("five") else "mealy"
+    _io.write_text(out / "machine.dot", machine.to_dot(kind=kind))
+    files.append("machine.dot")
+    if _render_svg(out / "machine.dot") is not None:
+        files.append("machine.svg")
+    n_states = int(machine.n_states)
+    if n_states <= rep.max_drawn_states:
+        draw_machine(machine, out / "machine.png", initial=initial, dpi=rep.dpi)
+        files.append("machine.png")
+    else:
+        draw_machine_summary(machine, config, out / "machine.png", initial=initial, dpi=rep.dpi)
+        t = machine.transitions
+        visits = np.bincount(
+            np.asarray(t.q, np.int64), weights=np.asarray(t.count, np.float64), minlength=n_states
+        )
+        top = sorted(np.argsort(-visits, kind="stable")[: min(12, rep.max_drawn_states)].tolist())
+        if initial not in top:
+            top = sorted([initial, *top[:-1]])
+        draw_machine(
+            machine,
+            out / "machine_top.png",
+            initial=initial,
+            states=top,
+            dpi=rep.dpi,
+            title=f"the {len(top)} most visited of {n_states} states",
+        )
+        files += ["machine.png", "machine_top.png"]
+
+    outcome_counts = collections.Counter(int(o) for o in np.asarray(dataset.outcome))
+    versions = package_versions()
+    summary = {
+        "name": config.name,
+        "description": config.description,
+        "n_actions": len(dataset.actions),
+        "n_train_pushes": events["n_train_pushes"],
+        "n_held_out_pushes": events["n_held_out_pushes"],
+        "n_events": events["n_events"],
+        "n_inputs": events["n_inputs_observed"],
+        "n_input_symbols": events["n_input_symbols"],
+        "n_symbols_in_one_push_only": events["n_symbols_in_one_push_only"],
+        "n_outputs": extraction["n_outputs"],
+        "iterations": extraction["iterations"],
+        "n_states": extraction["n_states"],
+        "converged": extraction["converged"],
+        "stop_reason": extraction["stop_reason"],
+        "outcomes": {mp.OUTCOMES[k]: outcome_counts.get(k, 0) for k in range(len(mp.OUTCOMES))},
+        "evaluation": rows,
+        "timings": dict(timings),
+        "resumed_stages": list(resumed),
+        "package_versions": versions,
+        "dataset_hash": events["dataset_hash"],
+        "paper": PAPER,
+        "config": config_to_dict(config),
+        "notes": notes,
+    }
+    files += ["summary.json", "report.md"]
+    summary["files"] = files
+
+    lines = [f"# {config.name}", "", config.description, ""]
+    lines += [
+        "## Result beside the paper",
+        "",
+        "| | paper (seed paper, Sec. 4) | this run |",
+        "|---|---|---|",
+        f"| actions | {PAPER['n_actions']} | {len(dataset.actions)} |",
+        f"| events (training) | – | {events['n_events']} |",
+        f"| input symbols observed | – | {events['n_inputs_observed']} |",
+        f"| iterations | {PAPER['iterations']} | {extraction['iterations']} |",
+        f"| states | {PAPER['n_states']} | {extraction['n_states']} |",
+        f"| converged (deterministic) | yes | {_fmt(extraction['converged'])} "
+        f"({extraction['stop_reason']}) |",
+        "",
+    ]
+    lines += ["## Extraction", "", "![|Q| and remaining entropy per iteration](iterations.png)", ""]
+    lines += ["## Pushes", "", "| outcome | pushes |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in summary["outcomes"].items()]
+    lines += ["", "![outcome of every push on the action grid](outcomes.png)", ""]
+    if frame_ok:
+        lines += ["## Scene", "", "![rendered scene frame](frame.png)", ""]
+    lines += [
+        "## Automaton",
+        "",
+        f"{n_states} states; the resting pose quantizes to q{initial}. "
+        "Graphviz source: `machine.dot`; reload with `cx.Machine.from_json`.",
+        "",
+        "![automaton](machine.png)",
+        "",
+    ]
+    if n_states > rep.max_drawn_states:
+        lines += ["![most visited states](machine_top.png)", ""]
+    lines += [
+        "## Held-out evaluation",
+        "",
+        f"{events['n_held_out_pushes']} held-out pushes (seeded split, fraction "
+        f"{config.evaluation.held_out_fraction}), starting from the quantized first pose and "
+        "feeding the input symbols. Accuracy: the most probable next output is the true one. "
+        "Log-likelihood: mean ln max(p(true output), eps) per step with "
+        f"eps = {config.evaluation.eps:g}; a step without mass (no observed transition, or "
+        "an input symbol never seen) counts as wrong and scores ln eps.",
+        "",
+        "| method | accuracy | log-lik./step | no-mass steps | unseen-symbol steps | states | steps |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['method']} | {r['error']} | | | | | |")
+            continue
+        lines.append(
+            f"| {r['method']} | {_fmt(r.get('accuracy'))} | {_fmt(r.get('log_likelihood_per_step'))} "
+            f"| {_fmt(r.get('no_mass_fraction'))} | {_fmt(r.get('unseen_input_fraction'))} "
+            f"| {_fmt(r.get('n_states'))} | {_fmt(r.get('n_steps'))} |"
+        )
+    lines += ["", "## Input encoding", "", _encoding_text(config, events, rows), ""]
+    lines += ["## Timings", "", "| stage | seconds |", "|---|---|"]
+    lines += [f"| {k} | {v:.1f} |" for k, v in timings.items()]
+    if resumed:
+        lines += ["", f"Resumed: {', '.join(resumed)} reused from an earlier run."]
+    lines += ["", "## Versions", "", ", ".join(f"{k} {v}" for k, v in versions.items()), ""]
+    if notes:
+        lines += ["## Notes", "", *[f"- {n}" for n in notes], ""]
+    lines += ["## Files", "", ", ".join(f"`{f}`" for f in files), ""]
+    _io.write_text(out / "report.md", "\n".join(lines))
+    _io.write_json(out / "summary.json", summary)
+    return files, False

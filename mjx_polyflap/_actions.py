@@ -170,6 +170,5 @@ def push_lines(scene: SceneConfig, push: PushConfig, actions: Actions) -> dict[s
 def finger_position(start, direction, duration, distance, t):
     """Ball centre at time ``t`` (works for numpy and jax arrays, one push): the straight line at
     constant speed, clamped at the end point. ``start``/``direction`` [3], ``duration``/``t`` []."""
-    frac = t / duration
-    frac = frac * (frac < 1.0) + (frac >= 1.0)  # min(frac, 1) without dtype promotion issues
+    frac = (t / duration).clip(max=1.0)  # array method: works for numpy and jax alike
     return start + direction * (distance * frac)

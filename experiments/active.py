@@ -133,7 +133,7 @@ def _sim_hash(config: Any) -> str:
 def build_pool(config: Any, out_dir: str | Path, *, progress: bool = True) -> ActivePool:
     """Simulate the ``[actions]`` pool once (one batched ``mp.simulate``), or reload it.
 
-    The dataset is kept in ``out_dir/active/pool`` with the hash of the simulation config;
+    The dataset is kept in ``out_dir/active/pool.npz`` with the hash of the simulation config;
     a stored pool of another config is refused (``ValueError`` naming both hashes).
     """
     import mjx_polyflap as mp
@@ -141,7 +141,7 @@ def build_pool(config: Any, out_dir: str | Path, *, progress: bool = True) -> Ac
 
     root = Path(out_dir) / "active"
     root.mkdir(parents=True, exist_ok=True)
-    meta_path, data_path = root / "pool.json", root / "pool"
+    meta_path, data_path = root / "pool.json", root / "pool.npz"
     want = _sim_hash(config)
     if meta_path.is_file() and data_path.exists():
         meta = read_json(meta_path)
@@ -452,24 +452,33 @@ def _report(config: Any, pool: ActivePool, summary: dict, out: Path) -> str:
     return "\n".join(lines)
 
 
-def _check_stored_config(config: Any, root: Path) -> None:
-    """Refuse to resume into a directory whose round records came from another config."""
-    from experiments._io import read_json, write_json
-    from experiments.config import config_diff, config_to_dict
+def _check_stored_config(config: Any, out: Path) -> None:
+    """Refuse to resume into a directory whose rounds came from another config.
 
-    path = root / "config.json"
-    want = config_to_dict(config)
-    want.pop("description", None)
+    The resolved config is stored as ``out_dir/config.json`` (canonical JSON, as every run
+    directory of ``experiments``); ``description`` and ``report.*`` may change.
+    """
+    from experiments._io import read_json, write_text
+    from experiments.config import canonical_json, config_diff, config_to_dict
+
+    path = out / "config.json"
+    new = config_to_dict(config)
     if path.is_file():
-        have = read_json(path)
-        diff = config_diff(have, json.loads(json.dumps(want)))
-        if diff:
+        diff = config_diff(read_json(path), json.loads(json.dumps(new)))
+        hard = [k for k in diff if not (k == "description" or k.startswith("report."))]
+        if hard:
             raise ValueError(
-                f"{path}: this run directory holds active-learning rounds of another config "
-                f"(differing keys: {', '.join(diff)}); use a fresh --out directory"
+                f"{out}: the stored config differs from the requested one in {', '.join(hard)} "
+                "(use another --out, or --force with python -m experiments)"
             )
-    else:
-        write_json(path, want)
+    elif out.is_dir() and any(
+        p.name != "active" and not p.name.startswith(".tmp-") for p in out.iterdir()
+    ):
+        raise ValueError(
+            f"{out}: not empty and has no config.json, so it is not a run directory; "
+            "refusing to write into it (choose another --out)"
+        )
+    write_text(path, canonical_json(config))
 
 
 def run_active(config: Any, out_dir: str | Path, *, progress: bool = True) -> dict[str, Any]:
@@ -484,12 +493,12 @@ def run_active(config: Any, out_dir: str | Path, *, progress: bool = True) -> di
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    _check_stored_config(config, out)
     pool = build_pool(config, out, progress=progress)
     a = config.active
     split_pool(len(pool), config, a.seeds[0])  # validate sizes before any extraction
     root = out / "active"
     (root / "cache").mkdir(parents=True, exist_ok=True)
-    _check_stored_config(config, root)
     bar = None
     if progress:
         from tqdm.auto import tqdm

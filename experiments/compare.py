@@ -195,7 +195,8 @@ def compare_aalpy(
 
     Returns:
         {"method": "AALpy IOAlergia", "accuracy", "log_likelihood_per_step",
-        "no_mass_fraction", "n_states", "seconds" (learning time), "eps", "n_steps"}.
+        "no_mass_fraction", "n_states", "seconds" (learning time), "eps", "n_steps",
+        "unseen_input_fraction" (held-out steps whose input symbol training never had)}.
     """
     eps = getattr(cfg, "eps", None)
     if eps is None:
@@ -208,6 +209,9 @@ def compare_aalpy(
     seconds = time.perf_counter() - t0
     out_p, mass = smm_forward(model, [np.asarray(x) for x, _ in held_out], n_y)
     scores = score_sequences(out_p, mass, [np.asarray(y) for _, y in held_out], prob_floor)
+    seen = {int(v) for x, _ in train for v in np.asarray(x).reshape(-1)}
+    held_x = [int(v) for x, _ in held_out for v in np.asarray(x).reshape(-1)]
+    unseen = float(np.mean([v not in seen for v in held_x])) if held_x else math.nan
     result = {
         "method": "AALpy IOAlergia",
         "accuracy": scores["accuracy"],
@@ -217,6 +221,7 @@ def compare_aalpy(
         "seconds": seconds,
         "eps": float(eps),
         "n_steps": scores["n_steps"],
+        "unseen_input_fraction": unseen,
     }
     assert math.isfinite(result["log_likelihood_per_step"])
     return result

@@ -101,6 +101,7 @@ def test_ioalergia_recovers_known_model_and_compare_dict():
         "seconds",
     }
     assert r["n_states"] == 2 and r["no_mass_fraction"] == 0.0
+    assert r["unseen_input_fraction"] == 0.0
     # Under the true model the per-step log-likelihood is bounded by the entropy of the coin flips.
     assert -math.log(2) - 0.1 < r["log_likelihood_per_step"] <= 0.0
     assert 0.5 < r["accuracy"] <= 1.0
@@ -113,3 +114,30 @@ def test_bad_input_is_a_value_error():
         to_aalpy_traces([(np.array([0, 1]), np.array([1]))])
     with pytest.raises(ValueError, match="padding"):
         to_aalpy_traces([(np.array([0, -1]), np.array([1, -1]))])
+
+
+def test_scores_equal_the_experiments_evaluation_rule():
+    """The AALpy row is scored exactly like the CrySSMEx rows of experiments.evaluate."""
+    from experiments.evaluate import evaluate_distributions
+
+    rng = np.random.default_rng(1)
+    lengths = [5, 3, 7]
+    probs, outs = [], []
+    for t in lengths:
+        p = rng.dirichlet(np.ones(4), size=t)
+        p[rng.random(t) < 0.3] = 0.0  # no-mass rows
+        p[:, 2] = np.where(rng.random(t) < 0.2, 0.0, p[:, 2])  # true outputs with probability 0
+        p = np.where(
+            p.sum(1, keepdims=True) > 0, p / np.maximum(p.sum(1, keepdims=True), 1e-300), 0
+        )
+        probs.append(p)
+        outs.append(rng.integers(0, 4, size=t))
+    padded = np.zeros((3, 7, 4))
+    mass = np.zeros((3, 7))
+    for i, p in enumerate(probs):
+        padded[i, : len(p)] = p
+        mass[i, : len(p)] = p.sum(1)
+    mine = score_sequences(padded, mass, outs, prob_floor=1e-4)
+    theirs = evaluate_distributions(probs, outs, 1e-4)
+    for k in ("accuracy", "log_likelihood_per_step", "no_mass_fraction", "n_steps"):
+        assert mine[k] == pytest.approx(theirs[k], abs=1e-12), k

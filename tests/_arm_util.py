@@ -1,0 +1,81 @@
+"""Shared helpers of the ARM tests: the arm-only MuJoCo model, the grid's finger paths, and a
+slow reference for the IK's "finger as vertical as the limits allow"."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+
+import mujoco
+import numpy as np
+
+from mjx_polyflap import _katana
+
+
+@functools.cache
+def arm_model() -> mujoco.MjModel:
+    """The arm alone (radian compiler), for FK checks against MuJoCo."""
+    xml = f'<mujoco><compiler angle="radian"/><worldbody>{_katana.arm_xml()}</worldbody></mujoco>'
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+def mujoco_finger(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """MuJoCo's ball centre [3] and flange->ball unit axis [3] for joints q [5]."""
+    model = arm_model()
+    data = mujoco.MjData(model)
+    data.qpos[_katana.arm_qpos_adr(model)] = q
+    mujoco.mj_kinematics(model, data)
+    ball = data.xpos[model.body(_katana.FINGER_BODY).id].copy()
+    flange = data.xpos[model.body("katana_wrist_link").id]
+    return ball, (ball - flange) / _katana.FINGER_LENGTH
+
+
+def grid_paths(n_points: int = 11) -> tuple[list[tuple[int, int, int]], np.ndarray]:
+    """All 18 x 61 push lines (speed only changes timing, not the path) of the default scene,
+    sampled at ``n_points`` evenly spaced points from start to end: (actions, float [1098, n, 3])."""
+    from mjx_polyflap import _actions, _config
+
+    scene, push = _config.SceneConfig(), _config.PushConfig()
+    grid = list(itertools.product(range(18), [0], range(60, 121)))
+    lines = _actions.push_lines(scene, push, _actions.Actions.from_list(grid))
+    s = np.linspace(0.0, 1.0, n_points)
+    pts = lines["start"][:, None, :] + lines["direction"][:, None, :] * (
+        push.distance * s[None, :, None]
+    )
+    return grid, pts
+
+
+def reference_min_tilt(target: np.ndarray, n_phi: int = 3601) -> float:
+    """Slow reference: the smallest finger tilt from vertical (rad) over all exact IK solutions.
+
+    Scans the finger pitch phi over a dense grid; for each, the wrist point is fixed, the
+    two-link (J2, J3) problem has at most two closed-form elbow solutions, J4 follows, and a
+    solution counts if all joints are inside ``JOINT_LIMITS`` (J1 = target azimuth, or the
+    azimuth + pi leaning back over the top). Returns inf if no phi works.
+    """
+    l2, l3, l4 = _katana.LINK_LENGTHS
+    lf = l4 + _katana.FINGER_LENGTH
+    lim = _katana.JOINT_LIMITS
+    x, y, z = (float(v) for v in target)
+    best = math.inf
+    for back in (False, True):
+        yaw = math.atan2(y, x) + (math.pi if back else 0.0)
+        yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+        if not lim[0, 0] <= yaw <= lim[0, 1]:
+            continue
+        r = math.hypot(x, y) * (-1.0 if back else 1.0)
+        for phi in np.linspace(-math.pi, math.pi, n_phi):
+            wr, wz = r - lf * math.cos(phi), z - _katana.BASE_HEIGHT - lf * math.sin(phi)
+            d2 = wr * wr + wz * wz
+            c3 = (d2 - l2 * l2 - l3 * l3) / (2 * l2 * l3)
+            if abs(c3) > 1:
+                continue
+            for q3 in (math.acos(c3), -math.acos(c3)):
+                q2 = math.atan2(wz, wr) - math.atan2(l3 * math.sin(q3), l2 + l3 * math.cos(q3))
+                q4 = q2 + q3 - phi
+                q = np.array([yaw, q2, q3, q4])
+                q[1:] = (q[1:] + math.pi) % (2 * math.pi) - math.pi
+                if np.all((q >= lim[:4, 0]) & (q <= lim[:4, 1])):
+                    best = min(best, math.acos(min(1.0, max(-1.0, -math.sin(phi)))))
+    return best

@@ -143,6 +143,29 @@ def load_dataset_for(config: ExperimentConfig, path: Path) -> Any | None:
     return ds
 
 
+def physics_key(config: ExperimentConfig) -> str:
+    """Canonical JSON of the sim config without its encoding: equal keys = the same physics."""
+    return canonical_json(dataclasses.replace(config.sim_config(), encoding=mp.EncodingConfig()))
+
+
+def with_encoding(dataset: Any, config: ExperimentConfig) -> Any:
+    """`dataset` re-encoded for `config` when it holds the same physics (only [encoding] differs).
+
+    The input symbols are a pure function of the actions, lengths, encoding and push protocol
+    (mp.encode_inputs), so a dataset of the same simulated pushes needs no new simulation.
+    Raises ValueError if the physics differ.
+    """
+    target = config.sim_config()
+    if dataset.config == target:
+        return dataset
+    if dataclasses.replace(dataset.config, encoding=target.encoding) != target:
+        raise ValueError("with_encoding: the dataset was simulated with other physics")
+    inputs, n_symbols = mp.encode_inputs(
+        dataset.actions, dataset.length, target.encoding, target.push
+    )
+    return dataclasses.replace(dataset, inputs=inputs, n_input_symbols=n_symbols, config=target)
+
+
 def _stage_simulate(config: ExperimentConfig, out: Path, dataset: Any | None) -> tuple[Any, bool]:
     path = out / "dataset.npz"
     ds = load_dataset_for(config, path)

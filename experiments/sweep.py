@@ -141,7 +141,7 @@ def _row(method: str, summary: Any) -> dict[str, Any]:
 
 def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> SweepResult:
     """Run every combination of `sweep` under `out_dir` (resumable run by run)."""
-    from experiments.pipeline import load_dataset_for, run
+    from experiments.pipeline import load_dataset_for, physics_key, run, with_encoding
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -155,16 +155,18 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> Swee
             file=sys.stderr,
             flush=True,
         )
-        sim_key = canonical_json(config.sim_config())
-        ds = datasets.get(sim_key)
-        if ds is None:
-            ds = load_dataset_for(config, run_dir / "dataset.npz") if not force else None
+        key = physics_key(config)
+        ds = datasets.get(key)
+        if ds is not None:
+            ds = with_encoding(ds, config)  # same pushes, other input symbols: no new simulation
+        elif not force:
+            ds = load_dataset_for(config, run_dir / "dataset.npz")
         summary = run(config, run_dir, force=force, dataset=ds)
         if ds is None:
             import mjx_polyflap as mp
 
             ds = mp.load_dataset(run_dir / "dataset.npz")
-        datasets[sim_key] = ds
+        datasets[key] = ds
         summaries.append(summary)
         m, per, maj = (
             _row("CrySSMEx", summary),

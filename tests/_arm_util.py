@@ -79,3 +79,32 @@ def reference_min_tilt(target: np.ndarray, n_phi: int = 3601) -> float:
                 if np.all((q >= lim[:4, 0]) & (q <= lim[:4, 1])):
                     best = min(best, math.acos(min(1.0, max(-1.0, -math.sin(phi)))))
     return best
+
+
+def kinematic_dataset(actions: list[tuple[int, int, int]], period: float = 0.1):
+    """A Dataset-like record of pushes with the polyflap left at rest: the finger on its push
+    line at every ``period``, the arm posed by ``solve_ik`` (for render tests that must not wait
+    for a physics simulation). Fields: actions, length [N], poses [N, T+1, 6], finger
+    [N, T+1, 6], joints [N, T+1, 5], ik_error [N, T+1]."""
+    from types import SimpleNamespace
+
+    from mjx_polyflap import _actions, _config, _ik
+
+    scene, push = _config.SceneConfig(), _config.PushConfig()
+    acts = _actions.Actions.from_list(actions)
+    lines = _actions.push_lines(scene, push, acts)
+    steps = np.rint((lines["duration"] + push.settle) / period).astype(np.int64)  # [N]
+    t_max = int(steps.max())
+    t = np.arange(t_max + 1) * period  # [T+1]
+    frac = np.minimum(t[None, :] / lines["duration"][:, None], 1.0)  # [N, T+1]
+    finger = np.zeros((len(acts), t_max + 1, 6))
+    finger[..., :3] = lines["start"][:, None, :] + lines["direction"][:, None, :] * (
+        push.distance * frac[..., None]
+    )
+    joints, err = _ik.solve_ik(finger[..., :3])
+    poses = np.zeros((len(acts), t_max + 1, 6))
+    poses[..., :3] = np.asarray(scene.position)
+    poses[..., 5] = np.radians(scene.yaw_deg)
+    return SimpleNamespace(
+        actions=acts, length=steps, poses=poses, finger=finger, joints=joints, ik_error=err
+    )

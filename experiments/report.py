@@ -121,8 +121,7 @@ def plot_outcomes(dataset: Any, path: Path, dpi: int = 110) -> None:
     grid = np.full((3, 18, 61), np.nan)  # [speed, position, angle - 60]
     grid[spd, pos, ang - 60] = np.asarray(dataset.outcome, dtype=np.float64)
     fig, axes = plt.subplots(1, 3, figsize=(12, 4.2), dpi=dpi, sharey=True)
-    cmap = ListedColormap(OUTCOME_COLOURS)
-    cmap.set_bad("white")
+    cmap = ListedColormap(OUTCOME_COLOURS).with_extremes(bad="white")
     for s, ax in enumerate(axes):
         ax.imshow(
             np.ma.masked_invalid(grid[s]),
@@ -580,7 +579,9 @@ def write_report(
         )
     lines += ["", "## Input encoding", "", _encoding_text(config, events, rows), ""]
     lines += ["## Timings", "", "| stage | seconds |", "|---|---|"]
-    lines += [f"| {k} | {v:.1f} |" for k, v in timings.items()]
+    order = ("simulate", "events", "extract", "evaluate", "report")
+    for k in sorted(timings, key=lambda k: order.index(k) if k in order else len(order)):
+        lines.append(f"| {k} | {timings[k]:.1f} |")
     if resumed:
         lines += ["", f"Resumed: {', '.join(resumed)} reused from an earlier run."]
     lines += ["", "## Versions", "", ", ".join(f"{k} {v}" for k, v in versions.items()), ""]

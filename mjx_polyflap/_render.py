@@ -51,8 +51,8 @@ __all__ = [
 # Free camera that frames the arm (base at the origin, shoulder 0.2 m up) and the
 # polyflap at (0.2, 0.2, 0): the arm's plane is seen almost side-on, the lying flap from above.
 DEFAULT_CAMERA = {
-    "lookat": (0.16, 0.12, 0.11),  # m
-    "distance": 0.85,  # m
+    "lookat": (0.18, 0.14, 0.1),  # m
+    "distance": 0.8,  # m
     "azimuth": -65.0,  # deg, about +z from +x
     "elevation": -28.0,  # deg
 }

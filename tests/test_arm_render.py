@@ -148,3 +148,24 @@ def test_render_animation_rejects_bad_arguments(dataset, config, tmp_path):
         _render.render_animation(config, dataset, 0, tmp_path / "x.gif", fps=0)
     with pytest.raises(ValueError, match="push_index=5"):
         _render.render_animation(config, dataset, 5, tmp_path / "x.gif")
+
+
+def test_render_a_simulated_push_through_the_public_api(tmp_path):
+    """SIM's native simulation of one push -> Dataset (saved and loaded) -> public render API."""
+    import mjx_polyflap as mp
+
+    cfg = mp.Config(
+        actions=mp.ActionConfig(mode="list", actions=((4, 2, 90),)),
+        push=mp.PushConfig(sample_period=0.25),
+        simulation=mp.SimConfig(backend="mujoco"),
+    )
+    ds = mp.load_dataset(mp.simulate(cfg, progress=False).save(tmp_path / "d.npz"))
+    assert ds.joints.shape[-1] == _katana.N_JOINTS and ds.ik_error.max() < _ik.REACH_TOLERANCE
+    last = int(ds.length[0])
+    a = _png(mp.render_frame(cfg, ds, 0, 0, tmp_path / "first.png", width=W, height=H))
+    b = _png(mp.render_frame(cfg, ds, 0, last, tmp_path / "last.png", width=W, height=H))
+    assert a.shape == b.shape == (H, W, 3)
+    assert np.abs(a[20:].astype(int) - b[20:].astype(int)).mean() > 0.5
+    gif = mp.render_animation(cfg, ds, 0, tmp_path / "push.gif", width=W, height=H)
+    with Image.open(gif) as im:
+        assert im.n_frames == last + 1

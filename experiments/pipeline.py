@@ -163,6 +163,8 @@ def with_encoding(dataset: Any, config: ExperimentConfig) -> Any:
     inputs, n_symbols = mp.encode_inputs(
         dataset.actions, dataset.length, target.encoding, target.push
     )
+    # encode_inputs pads to the config's longest push; the dataset stores its own longest only.
+    inputs = inputs[:, : dataset.inputs.shape[1]]
     return dataclasses.replace(dataset, inputs=inputs, n_input_symbols=n_symbols, config=target)
 
 

@@ -46,6 +46,24 @@ def grid_paths(n_points: int = 11) -> tuple[list[tuple[int, int, int]], np.ndarr
     return grid, pts
 
 
+def grid_frames() -> tuple[list[tuple[int, int, int]], np.ndarray]:
+    """Ball-centre targets of every recorded frame of all 3,294 grid pushes of the default
+    config, built like ``simulate`` does (frame k at t = k * sample_period on the line, clamped
+    at its end during settling): (actions, float [3294, F+1, 3])."""
+    from mjx_polyflap import _actions, _config
+
+    scene, push = _config.SceneConfig(), _config.PushConfig()
+    grid = list(itertools.product(range(18), range(3), range(60, 121)))
+    lines = _actions.push_lines(scene, push, _actions.Actions.from_list(grid))
+    n_frames = int(np.rint((max(push.durations) + push.settle) / push.sample_period))
+    t = np.arange(n_frames + 1) * push.sample_period
+    frac = np.minimum(t[None, :] / lines["duration"][:, None], 1.0)  # [N, F+1]
+    pts = lines["start"][:, None, :] + lines["direction"][:, None, :] * (
+        push.distance * frac[..., None]
+    )
+    return grid, pts
+
+
 def reference_min_tilt(target: np.ndarray, n_phi: int = 3601) -> float:
     """Slow reference: the smallest finger tilt from vertical (rad) over all exact IK solutions.
 

@@ -94,42 +94,48 @@ def test_fk_matches_mujoco_on_random_configurations():
 
 @pytest.fixture(scope="module")
 def grid_solution():
-    """IK of all 1098 grid push lines (18 start positions x 61 angles) at 11 points each."""
-    grid, pts = util.grid_paths(11)
-    q, err = _ik.solve_ik(pts)
-    return grid, pts, q, err
+    """IK of every recorded frame of all 3,294 grid pushes (unique targets, as simulate does)."""
+    grid, pts = util.grid_frames()
+    uniq, inverse = np.unique(pts.reshape(-1, 3), axis=0, return_inverse=True)
+    q, err = _ik.solve_ik(uniq)
+    shape = pts.shape[:2]
+    return (
+        grid,
+        pts,
+        q[inverse.reshape(-1)].reshape((*shape, 5)),
+        err[inverse.reshape(-1)].reshape(shape),
+    )
 
 
-def test_ik_reaches_every_grid_path(grid_solution):
+@pytest.mark.slow
+def test_ik_reaches_every_frame_of_every_grid_action(grid_solution):
     grid, pts, q, err = grid_solution
-    assert q.shape == (1098, 11, 5) and err.shape == (1098, 11)
+    assert len(grid) == 3294 and q.shape == (3294, pts.shape[1], 5) and err.shape == pts.shape[:2]
     assert q.dtype == np.float64 and err.dtype == np.float64
-    bad = sorted({grid[i][0] for i in np.nonzero((err > _ik.REACH_TOLERANCE).any(axis=1))[0]})
-    assert not bad, f"start positions with unreachable path points: {bad}"
-    assert err.max() < 1e-4  # far below the 2 mm tolerance (measured max ~1e-5 m)
+    bad = [grid[i] for i in np.nonzero((err > _ik.REACH_TOLERANCE).any(axis=1))[0]]
+    assert not bad, f"unreachable grid actions: {bad}"
+    assert err.max() < 1e-4  # far below the 2 mm tolerance (measured max 1.2e-5 m)
     assert _within_limits(q)
     assert np.all(q[..., 4] == 0.0)
     # The reported error is the true one: MuJoCo puts the ball where IK says.
     rng = np.random.default_rng(1)
-    for i, k in zip(rng.integers(0, 1098, 20), rng.integers(0, 11, 20), strict=True):
+    for i, k in zip(rng.integers(0, len(grid), 20), rng.integers(0, pts.shape[1], 20), strict=True):
         ball, _ = util.mujoco_finger(q[i, k])
         assert abs(np.linalg.norm(ball - pts[i, k]) - err[i, k]) < 2e-6
         assert np.linalg.norm(ball - pts[i, k]) < _ik.REACH_TOLERANCE
 
 
-def test_ik_all_start_positions_with_vertical_finger_where_possible(grid_solution):
+def test_ik_all_start_positions_with_vertical_finger_where_possible():
     """Secondary goal: finger as vertical as the limits allow (slow closed-form reference)."""
-    grid, pts, q, _ = grid_solution
-    tilt = np.asarray(jax.vmap(_ik.finger_tilt)(jnp.asarray(q[:, 0], jnp.float32)))
-    seen = set()
-    for i, (pos, _, angle) in enumerate(grid):
-        if pos in seen or angle != 90:
-            continue
-        seen.add(pos)
-        ref = util.reference_min_tilt(pts[i, 0])
+    grid, pts = util.grid_paths(1)  # the 18 start positions (x 61 angles: the same point)
+    starts = pts[[grid.index((pos, 0, 90)) for pos in range(18)], 0]  # [18, 3]
+    q, err = _ik.solve_ik(starts)
+    assert np.all(err < _ik.REACH_TOLERANCE) and _within_limits(q)
+    tilt = np.asarray(jax.vmap(_ik.finger_tilt)(jnp.asarray(q, jnp.float32)))
+    for pos in range(18):
+        ref = util.reference_min_tilt(starts[pos])
         assert np.isfinite(ref)
-        assert tilt[i] <= ref + np.radians(1.0), (pos, np.degrees(tilt[i]), np.degrees(ref))
-    assert len(seen) == 18
+        assert tilt[pos] <= ref + np.radians(1.0), (pos, np.degrees(tilt[pos]), np.degrees(ref))
 
 
 def test_ik_unreachable_target_reports_large_error():
@@ -160,23 +166,36 @@ def test_ik_keeps_batch_shape_and_is_deterministic():
     assert q0.shape == (5,) and e0.shape == ()
 
 
-def test_ik_jit_equals_nojit_and_vmap_equals_loop():
+def test_ik_vmap_equals_loop():
     targets = jnp.asarray(
         [[0.25, 0.15, 0.05], [0.1, 0.35, 0.09], [0.42, 0.2, 0.02], [-0.1, 0.3, 0.05]], jnp.float32
     )
-    cfg = _ik.IKConfig(iterations=(1, 1))  # eager execution below is slow: one step each
+    cfg = _ik.IKConfig(iterations=(4, 2))
     one = jax.jit(_ik.solve_one, static_argnums=1)
-    batched = jax.jit(jax.vmap(_ik.solve_one, in_axes=(0, None)), static_argnums=1)
-    qb, eb = batched(targets, cfg)
+    qb, eb = jax.jit(jax.vmap(_ik.solve_one, in_axes=(0, None)), static_argnums=1)(targets, cfg)
     for i in range(targets.shape[0]):
         qi, ei = one(targets[i], cfg)
         np.testing.assert_allclose(np.asarray(qi), np.asarray(qb[i]), atol=1e-5)
         np.testing.assert_allclose(float(ei), float(eb[i]), atol=1e-6)
-        if i == 0:
-            with jax.disable_jit():
-                qn, en = _ik.solve_one(targets[0], cfg)
-            np.testing.assert_allclose(np.asarray(qn), np.asarray(qi), atol=1e-5)
-            np.testing.assert_allclose(float(en), float(ei), atol=1e-6)
+
+
+def test_ik_step_jit_equals_nojit():
+    """The LM stage (the kernel solve_one repeats) compiled and executed op by op agree.
+
+    Eager execution of the whole multi-start solver takes many seconds on a loaded CPU, so
+    this runs two projected-LM steps from one start near J4's upper limit."""
+    lim = jnp.asarray(LIM[:4], jnp.float32)
+    q0 = jnp.asarray([0.9, 0.45, -0.3, 1.8], jnp.float32)
+    target = jnp.asarray([0.3, 0.3, 0.05], jnp.float32)
+
+    def stage(q, t):
+        return _ik._lm_stage(q, t, 0.1, 2, lim[:, 0], lim[:, 1])
+
+    q_jit = jax.jit(stage)(q0, target)
+    with jax.disable_jit():
+        q_eager = stage(q0, target)
+    np.testing.assert_allclose(np.asarray(q_eager), np.asarray(q_jit), atol=1e-5)
+    assert not np.allclose(np.asarray(q_jit), np.asarray(q0))  # it did move
 
 
 def test_ik_second_call_does_not_recompile():

@@ -182,7 +182,8 @@ def render_pose(
     """One PNG of the scene in a given state, without a dataset.
 
     Args:
-      scene_config: ``SceneConfig`` (fold angle, sizes, ... of the polyflap).
+      scene_config: ``SceneConfig`` (fold angle, sizes, ... of the polyflap), or a
+        ``Config`` (its ``scene`` is used).
       polyflap_pose: [6] x, y, z (m), roll, pitch, yaw (rad) of the polyflap body.
       joints: [5] Katana joint angles J1..J5 (rad), e.g. from ``solve_ik``.
       finger_pos: [3] ball centre (m).
@@ -193,8 +194,9 @@ def render_pose(
     Returns:
       the written path.
     """
+    scene = getattr(scene_config, "scene", scene_config)
     img = _render_states(
-        scene_config,
+        scene,
         [(polyflap_pose, joints, finger_pos)],
         width=width,
         height=height,

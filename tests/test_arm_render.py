@@ -67,6 +67,11 @@ def test_render_pose_sets_polyflap_orientation(config, tmp_path):
     )
     img = _png(path)
     assert img.shape == (H, W, 3) and img.std() > 10
+    # a full Config works too and gives the same picture
+    again = _render.render_pose(
+        config, pose, q, [0.2, 0.15, 0.05], tmp_path / "again.png", width=W, height=H
+    )
+    assert np.array_equal(_png(again), img)
 
 
 def test_render_frame_png_size_and_content(dataset, config, tmp_path):

@@ -23,7 +23,9 @@ mostly-down posture), then ``iterations[1]`` steps with the weight cut to
 Each stage is projected Levenberg–Marquardt: a Gauss–Newton step on the
 joints that are free (a joint at a bound whose gradient pushes it outwards is
 frozen for that step: the active set that keeps plain damped least squares
-from sticking on J4's limit), box projection onto the limits, and a
+from sticking on J4's limit; measured on the grid's push lines, dropping it
+leaves 1,304 of 23,058 points more than 0.1 mm off, up to 1.5 mm, where with
+it the worst is 0.012 mm), box projection onto the limits, and a
 multiplicative damping schedule that accepts only cost decreases. Several
 fixed starts (J1 seeded with the target's azimuth, forward and over-the-top
 postures) run in parallel; the answer is, among starts whose position error

@@ -169,30 +169,37 @@ def _inputs_text(xs: list[int]) -> str:
 
 
 def _layout(states: list[int], edges: dict, initial: int) -> dict[int, tuple[float, float]]:
-    """Layered layout: layer = BFS distance from `initial`; unreachable states in a last layer."""
+    """States on a circle in breadth-first order from `initial` (at the top), clockwise.
+
+    Unreachable states follow in index order. Radius grows with the number of states so that
+    neighbouring circles and their labels do not overlap.
+    """
     succ = collections.defaultdict(set)
     for q, q2 in edges:
         if q != q2:
             succ[q].add(q2)
-    depth = {initial: 0} if initial in states else {}
-    frontier = [initial] if depth else []
+    order: list[int] = []
+    seen = set()
+    frontier = [initial] if initial in states else []
+    seen.update(frontier)
     while frontier:
+        order.extend(frontier)
         nxt = []
         for q in frontier:
             for q2 in sorted(succ[q]):
-                if q2 not in depth and q2 in states:
-                    depth[q2] = depth[q] + 1
+                if q2 not in seen and q2 in states:
+                    seen.add(q2)
                     nxt.append(q2)
         frontier = nxt
-    last = max(depth.values(), default=-1) + 1
-    layers = collections.defaultdict(list)
-    for q in states:
-        layers[depth.get(q, last)].append(q)
-    pos = {}
-    for d, qs in layers.items():
-        for i, q in enumerate(sorted(qs)):
-            pos[q] = (float(d), (i - (len(qs) - 1) / 2.0) * 1.3)
-    return pos
+    order += [q for q in states if q not in seen]
+    n = len(order)
+    if n == 1:
+        return {order[0]: (0.0, 0.0)}
+    radius = max(1.6, 0.62 * n / math.pi * 1.9)
+    return {
+        q: (radius * math.sin(2 * math.pi * i / n), radius * math.cos(2 * math.pi * i / n))
+        for i, q in enumerate(order)
+    }
 
 
 def draw_machine(
@@ -206,11 +213,11 @@ def draw_machine(
 ) -> None:
     """Draw the automaton (or the sub-graph of `states`) as a picture (PNG).
 
-    States are circles, layered left to right by breadth-first distance from `initial` (the state
-    of the resting polyflap). Each arrow q -> q' is labelled with one line per output y:
-    "y: inputs" (the input symbols whose transition from q emits y and reaches q'; long lists are
-    shown as first..last (count)). Moore reading (seed paper, Fig. 2): the outputs on the arrows
-    into a state are the outputs that state stands for.
+    States are circles on a ring, in breadth-first order from `initial` (the state of the resting
+    polyflap, shaded, at the top). Moore reading (seed paper, Fig. 2): each circle lists the
+    outputs with which the state is entered. Each arrow q -> q' is labelled with one line per
+    output y: "y: inputs" (the input symbols whose transition from q emits y and reaches q'; long
+    lists shown as first..last (count)); self-loops point away from the ring's centre.
     """
     plt = _plt()
     from matplotlib.patches import Circle, FancyArrowPatch
@@ -220,67 +227,60 @@ def draw_machine(
     sset = set(states)
     edges = {k: v for k, v in all_edges.items() if k[0] in sset and k[1] in sset}
     pos = _layout(states, edges, initial)
-    n_layers = max((p[0] for p in pos.values()), default=0) + 1
-    height = max((abs(p[1]) for p in pos.values()), default=0) * 2 + 2
-    fig, ax = plt.subplots(
-        figsize=(min(3 + 2.6 * n_layers, 22), min(2.5 + 1.1 * height, 16)), dpi=dpi
-    )
-    r = 0.28
+    entered: dict[int, set[int]] = collections.defaultdict(set)
+    for (_, q2), by_y in edges.items():
+        entered[q2].update(by_y)
+    extent = max((math.hypot(*p) for p in pos.values()), default=0.0) + 1.6
+    size = min(4.0 + 1.5 * extent, 20.0)
+    fig, ax = plt.subplots(figsize=(size, size), dpi=dpi)
+    r = 0.34
+    arrow = {"arrowstyle": "-|>", "mutation_scale": 11, "lw": 0.9, "color": "#555555"}
+    label = {
+        "fontsize": 6.5,
+        "color": "#222222",
+        "ha": "center",
+        "va": "center",
+        "bbox": {"fc": "white", "ec": "none", "alpha": 0.75, "pad": 0.4},
+    }
     for q in states:
         x, y = pos[q]
-        ax.add_patch(Circle((x, y), r, fc="#e8eef8" if q != initial else "#c9dcf5", ec="k", lw=1.2))
-        ax.text(x, y, f"q{q}", ha="center", va="center", fontsize=9, weight="bold")
+        ax.add_patch(
+            Circle((x, y), r, fc="#c9dcf5" if q == initial else "#eef2f8", ec="k", lw=1.2, zorder=3)
+        )
+        outs = ",".join(_label(v) for v in sorted(entered.get(q, ())))
+        ax.text(x, y + 0.07, f"q{q}", ha="center", va="center", fontsize=9, weight="bold", zorder=4)
+        ax.text(x, y - 0.13, outs, ha="center", va="center", fontsize=6, zorder=4)
     for (q, q2), by_y in sorted(edges.items()):
         text = "\n".join(f"{_label(y)}: {_inputs_text(xs)}" for y, xs in sorted(by_y.items()))
         (x1, y1), (x2, y2) = pos[q], pos[q2]
         if q == q2:
-            ax.add_patch(
-                FancyArrowPatch(
-                    (x1 - 0.12, y1 + r * 0.9),
-                    (x1 + 0.12, y1 + r * 0.9),
-                    connectionstyle="arc3,rad=-2.2",
-                    arrowstyle="-|>",
-                    mutation_scale=10,
-                    lw=0.9,
-                    color="#555555",
-                )
-            )
-            ax.text(
-                x1, y1 + r + 0.34, text, ha="center", va="bottom", fontsize=6.5, color="#333333"
-            )
+            norm = math.hypot(x1, y1)
+            ux, uy = (x1 / norm, y1 / norm) if norm > 1e-9 else (0.0, 1.0)
+            px, py = -uy, ux
+            a = (x1 + ux * r * 0.8 + px * 0.14, y1 + uy * r * 0.8 + py * 0.14)
+            b = (x1 + ux * r * 0.8 - px * 0.14, y1 + uy * r * 0.8 - py * 0.14)
+            ax.add_patch(FancyArrowPatch(a, b, connectionstyle="arc3,rad=-2.0", **arrow))
+            ax.text(x1 + ux * (r + 0.55), y1 + uy * (r + 0.55), text, **label)
             continue
-        ax.add_patch(
-            FancyArrowPatch(
-                (x1, y1),
-                (x2, y2),
-                connectionstyle="arc3,rad=0.15",
-                arrowstyle="-|>",
-                mutation_scale=11,
-                lw=0.9,
-                color="#555555",
-                shrinkA=r * 72 * 0.9,
-                shrinkB=r * 72 * 0.9,
-            )
-        )
-        mx, my = (x1 + x2) / 2 + 0.08 * (y2 - y1), (y1 + y2) / 2 - 0.08 * (x2 - x1)
-        ax.text(
-            mx,
-            my,
-            text,
-            ha="center",
-            va="center",
-            fontsize=6.5,
-            color="#222222",
-            bbox={"fc": "white", "ec": "none", "alpha": 0.8, "pad": 0.5},
-        )
-    xs = [p[0] for p in pos.values()] or [0.0]
-    ys = [p[1] for p in pos.values()] or [0.0]
-    ax.set_xlim(min(xs) - 0.8, max(xs) + 0.8)
-    ax.set_ylim(min(ys) - 0.9, max(ys) + 1.4)
+        dx, dy = x2 - x1, y2 - y1
+        d = math.hypot(dx, dy)
+        ux, uy = dx / d, dy / d
+        rad = 0.18
+        a = (x1 + ux * r, y1 + uy * r)
+        b = (x2 - ux * r, y2 - uy * r)
+        ax.add_patch(FancyArrowPatch(a, b, connectionstyle=f"arc3,rad={rad}", **arrow))
+        # midpoint of matplotlib's arc3 Bezier: halfway to its control point
+        mx = (a[0] + b[0]) / 2 + 0.5 * rad * (b[1] - a[1])
+        my = (a[1] + b[1]) / 2 - 0.5 * rad * (b[0] - a[0])
+        ax.text(mx, my, text, **label)
+    ax.set_xlim(-extent, extent)
+    ax.set_ylim(-extent, extent)
     ax.set_aspect("equal")
     ax.axis("off")
     ax.set_title(
-        title or f"extracted machine: {len(states)} states (edge label = output: inputs)",
+        title
+        or f"extracted machine: {len(states)} states (in circles: outputs on entry; "
+        "arrows: output: input symbols)",
         fontsize=10,
     )
     fig.tight_layout()

@@ -35,9 +35,12 @@ if _gl_context._MUJOCO_GL == "" and os.environ["MUJOCO_GL"] == "egl":
     # mujoco was imported (by another module) before MUJOCO_GL was set, so it chose GLFW,
     # which needs an X display. Use EGL as the setdefault above intended: Renderer looks the
     # context class up on this module when it is constructed.
-    from mujoco.egl import GLContext as _EGLContext
-
-    _gl_context.GLContext = _EGLContext
+    try:
+        from mujoco.egl import GLContext as _EGLContext
+    except (ImportError, OSError):  # no EGL here: keep MuJoCo's choice, Renderer will say why
+        pass
+    else:
+        _gl_context.GLContext = _EGLContext
 
 __all__ = [
     "DEFAULT_CAMERA",

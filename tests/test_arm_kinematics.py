@@ -211,13 +211,11 @@ def test_ik_answer_does_not_depend_on_batch_composition():
     """Chunks are fixed-size: a target gets bit-identical joints alone, in a sub-batch, or in
     a multi-chunk batch (so a push's joints never depend on which other pushes are simulated)."""
     rng = np.random.default_rng(3)
-    t = np.stack(
-        [rng.uniform(0.1, 0.4, 600), rng.uniform(0, 0.4, 600), rng.uniform(0.02, 0.09, 600)], -1
-    )
-    cfg = _ik.IKConfig(chunk_size=256)  # 600 targets = 3 chunks, the last one padded
-    q_all, e_all = _ik.solve_ik(t, config=cfg)
-    for sl in (slice(0, 1), slice(250, 262), slice(590, 600)):
-        q, e = _ik.solve_ik(t[sl], config=cfg)
+    n = 5000  # two chunks of the default 4096 (the second one padded): no extra compile
+    t = np.stack([rng.uniform(0.1, 0.4, n), rng.uniform(0, 0.4, n), rng.uniform(0.02, 0.09, n)], -1)
+    q_all, e_all = _ik.solve_ik(t)
+    for sl in (slice(0, 1), slice(4090, 4102), slice(4990, 5000)):
+        q, e = _ik.solve_ik(t[sl])
         assert np.array_equal(q, q_all[sl]) and np.array_equal(e, e_all[sl])
 
 

@@ -1,0 +1,150 @@
+"""Equivalent states: support-based greatest-fixpoint compatibility, one greedy grouping, refinement.
+
+Project spec §4 ("Equivalence" and its lessons), after Jacobsson 2006 §3.4:
+
+1. **Compatibility** ``C`` (greatest fixpoint): start with all pairs compatible;
+   remove ``(a, b)`` when, for some input ``x`` observed at both, a transition
+   ``(a, x, y, q1)`` has no transition ``(b, x, y, q2)`` with ``C[q1, q2]``, or
+   the other way round. This compares output *supports* (a missing ``y`` is a
+   conflict) and is recursive on successor sets; inputs observed at only one
+   state are don't-cares. Repeat until stable.
+2. **Group once**: states in order of decreasing ``n(q)`` (best observed first,
+   ties by lower id) join the first block all of whose members they are
+   compatible with, else open a new block.
+3. **Refine** on (output, next block): with ``C`` replaced by "same block",
+   the same test says whether two members agree; each block is regrouped
+   greedily (same order) on agreement; repeat until the number of blocks stops
+   changing (blocks only split, so this terminates).
+
+Everything is an array program over the sparse list of distinct transitions
+(capacity ``mcap``) and ``[qcap, qcap]`` / ``[mcap, qcap]`` tables.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from cryssmex_jax._histogram import _changed
+
+
+def _dense_rank(valid, *keys):
+    """int32 [M]: rank of each row's key tuple among the valid rows (lexicographic)."""
+    m = keys[0].shape[0]
+    big = jnp.iinfo(jnp.int32).max
+    ks = tuple(jnp.where(valid, k, big) for k in keys)
+    idx = jnp.arange(m, dtype=jnp.int32)
+    *sk, perm = jax.lax.sort((*ks, idx), num_keys=len(ks) + 1)
+    r_sorted = jnp.cumsum(_changed(*sk).astype(jnp.int32)) - 1
+    return jnp.zeros(m, jnp.int32).at[perm].set(r_sorted), r_sorted[-1] + 1
+
+
+def _greedy(compat, order, n_states):
+    """Greedy blocks: each state (in ``order``) joins the first block it is compatible with in full."""
+    qcap = compat.shape[0]
+    ar = jnp.arange(qcap, dtype=jnp.int32)
+
+    def body(i, carry):
+        blk, nb = carry
+        s = order[i]
+        member = blk >= 0
+        conflict = (member & ~compat[s]).astype(jnp.int32)
+        bad = jax.ops.segment_max(conflict, jnp.where(member, blk, qcap), num_segments=qcap) > 0
+        ok = (ar < nb) & ~bad
+        has = jnp.any(ok)
+        b = jnp.where(has, jnp.argmax(ok).astype(jnp.int32), nb)
+        live = i < n_states
+        blk = jnp.where(live & (ar == s), b, blk)
+        nb = jnp.where(live & ~has, nb + 1, nb)
+        return blk, nb
+
+    blk0 = jnp.full(qcap, -1, jnp.int32)
+    return jax.lax.fori_loop(0, qcap, body, (blk0, jnp.asarray(0, jnp.int32)))
+
+
+def equivalence_blocks(
+    t_q, t_x, t_y, t_next, t_valid, n_q, n_states, qcap: int, mode: str = "output"
+):
+    """Blocks of equivalent states (module docstring).
+
+    ``t_*`` int32 [mcap]: distinct transitions sorted by (q, x, y, q'), valid rows
+    first (``t_valid``); ``n_q`` int32 [>= qcap] events leaving each state.
+    Returns ``block`` int32 [qcap] (-1 for no state), ``survivor`` int32 [qcap]
+    (the best-observed member of each block), ``n_blocks`` int32 [].
+    """
+    mcap = t_q.shape[0]
+    ar = jnp.arange(qcap, dtype=jnp.int32)
+    xr, n_x = _dense_rank(t_valid, t_x)
+    xyr, n_xy = _dense_rank(t_valid, t_x, t_y)
+    big = jnp.iinfo(jnp.int32).max
+    key_qx = jnp.where(t_valid, t_q * n_x + xr, big)  # nondecreasing in (q, x, y, q') order
+    key_qxy = jnp.where(t_valid, t_q * n_xy + xyr, big)
+    probe_qx = ar[None, :] * n_x + xr[:, None]  # [mcap, qcap]: (b, x of row)
+    pos = jnp.searchsorted(key_qx, probe_qx)
+    obs = key_qx[jnp.clip(pos, 0, mcap - 1)] == probe_qx  # b observes the row's input
+    probe_qxy = ar[None, :] * n_xy + xyr[:, None]
+    lo = jnp.searchsorted(key_qxy, probe_qxy, side="left")  # b's rows with the same (x, y)
+    hi = jnp.searchsorted(key_qxy, probe_qxy, side="right")
+    active = t_valid[:, None] & obs & (ar < n_states)[None, :]
+    if mode != "support":
+        # A (q, x) that is nondeterministic at either state (in its output for mode "output",
+        # in (y, q') for mode "deterministic") is a conflict: the split that made it is kept
+        # until the pair is resolved (see ExtractConfig.merge).
+        lo_qx = jnp.searchsorted(key_qx, probe_qx, side="left")
+        hi_qx = jnp.searchsorted(key_qx, probe_qx, side="right")
+        row_lo = jnp.searchsorted(key_qx, key_qx, side="left")
+        row_hi = jnp.searchsorted(key_qx, key_qx, side="right")
+        if mode == "deterministic":
+            nd_b = (hi_qx - lo_qx) > 1  # [mcap, qcap]: (b, x of row) has several rows
+            nd_row = (row_hi - row_lo) > 1  # [mcap]
+        else:
+            last = jnp.clip(hi_qx - 1, 0, mcap - 1)
+            nd_b = t_y[jnp.clip(lo_qx, 0, mcap - 1)] != t_y[last]  # rows sorted by y in (q, x)
+            nd_row = t_y[jnp.clip(row_lo, 0, mcap - 1)] != t_y[jnp.clip(row_hi - 1, 0, mcap - 1)]
+        hard = active & (nd_b | nd_row[:, None]) & (ar[None, :] != t_q[:, None])
+    else:
+        hard = jnp.zeros_like(active)
+    row_state = jnp.where(t_valid, t_q, qcap)
+    succ = jnp.where(t_valid, t_next, 0)
+
+    def conflicts(c):
+        # e[t, b]: some row of b with t's (x, y) has a successor q2 with c[q1(t), q2].
+        g = c[:, succ].astype(jnp.int32)  # [qcap, mcap]
+        p = jnp.concatenate([jnp.zeros((qcap, 1), jnp.int32), jnp.cumsum(g, axis=1)], axis=1)
+        r = succ[:, None]
+        e = (p[r, hi] - p[r, lo]) > 0  # [mcap, qcap]
+        viol = ((active & ~e) | hard).astype(jnp.int32)
+        v = jax.ops.segment_max(viol, row_state, num_segments=qcap) > 0  # [qcap, qcap]
+        return v | v.T
+
+    def fix_cond(carry):
+        return carry[1]
+
+    def fix_body(carry):
+        c, _ = carry
+        c2 = c & ~conflicts(c)
+        return c2, jnp.any(c2 != c)
+
+    compat, _ = jax.lax.while_loop(
+        fix_cond, fix_body, (jnp.ones((qcap, qcap), bool), jnp.asarray(True))
+    )
+
+    nq = jnp.where(ar < n_states, n_q[:qcap], -1)
+    _, order = jax.lax.sort((-nq, ar), num_keys=2)
+    blk, nb = _greedy(compat, order, n_states)
+
+    def ref_cond(carry):
+        return carry[2]
+
+    def ref_body(carry):
+        blk, nb, _ = carry
+        same = (blk[:, None] == blk[None, :]) & (blk >= 0)[:, None]
+        agree = same & ~conflicts(same)
+        blk2, nb2 = _greedy(agree, order, n_states)
+        return blk2, nb2, nb2 != nb
+
+    blk, nb, _ = jax.lax.while_loop(ref_cond, ref_body, (blk, nb, jnp.asarray(True)))
+    pos_in_order = jnp.zeros(qcap, jnp.int32).at[order].set(ar)
+    first = jax.ops.segment_min(pos_in_order, jnp.where(blk >= 0, blk, qcap), num_segments=qcap)
+    survivor = jnp.where(ar < nb, order[jnp.clip(first, 0, qcap - 1)], -1)
+    return blk, survivor, nb

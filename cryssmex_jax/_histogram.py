@@ -1,0 +1,178 @@
+"""Counting the SSM of a quantization: sort flat event keys, segment-sum, entropies (spec §2).
+
+``n(q, x, y, q')`` and ``n(q, x)`` come from ``jax.lax.sort`` over several
+int32 key operands (lexicographic, no packed key that would overflow at
+``|Q|·|X|·|Y|·|Q|``), then run-length segment sums. Memory is O(n_events);
+there is no dense ``|Q|×|X|×|Y|×|Q|`` tensor. Entropies are in nats:
+``n·H = Σ_c c·log(n/c)`` over the counts ``c`` of one ``(q, x)`` pair.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from cryssmex_jax._quantizer import Quantizer, quantize
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Analysis:
+    """The SSM of one quantization, as flat arrays (``N`` = n_events, ``cap`` = quantizer capacity).
+
+    ==============  =================  =================================================
+    q, next_q       int32 [N]          Λ(s), Λ(s') per event
+    partition       int32 [2N]         (q, next_q) renumbered by first occurrence
+    t_q .. t_next   int32 [N]          events sorted by (q, x, y, q')
+    t_first         bool [N]           first event of each distinct (q, x, y, q')
+    t_count         int32 [N]          n(q, x, y, q') at first positions
+    pair_*          [N]                per observed (q, x) pair (index < n_pairs):
+                                       q, x, n, n·H_Y, n·H_Q, #outputs, #next states
+    order           int32 [N]          candidate pairs, weakest first (n_cand valid)
+    n_q             int32 [cap]        n(q) = events leaving state q
+    scalars         int32 / float32    n_states, n_pairs, n_trans, n_cand, n_nondet,
+                                       output_phase, sum_nHY, sum_nHQ
+    ==============  =================  =================================================
+    """
+
+    q: jax.Array
+    next_q: jax.Array
+    partition: jax.Array
+    t_q: jax.Array
+    t_x: jax.Array
+    t_y: jax.Array
+    t_next: jax.Array
+    t_first: jax.Array
+    t_count: jax.Array
+    pair_q: jax.Array
+    pair_x: jax.Array
+    pair_n: jax.Array
+    pair_nHY: jax.Array
+    pair_nHQ: jax.Array
+    pair_ny: jax.Array
+    pair_nq: jax.Array
+    order: jax.Array
+    n_q: jax.Array
+    n_states: jax.Array
+    n_pairs: jax.Array
+    n_trans: jax.Array
+    n_cand: jax.Array
+    n_nondet: jax.Array
+    output_phase: jax.Array
+    sum_nHY: jax.Array
+    sum_nHQ: jax.Array
+
+
+def _changed(*keys: jax.Array) -> jax.Array:
+    """bool [N]: True where any key differs from the previous element (True at 0)."""
+    diff = jnp.zeros(keys[0].shape[0] - 1, bool)
+    for k in keys:
+        diff = diff | (k[1:] != k[:-1])
+    return jnp.concatenate([jnp.ones(1, bool), diff])
+
+
+def _pair_entropy(first_sub, sub_pair, pair_n, n):
+    """Σ_c c·log(n_pair/c) and #sub-keys per pair, from the run starts of a (pair, sub-key) sort."""
+    sub_id = jnp.cumsum(first_sub.astype(jnp.int32)) - 1
+    ones = jnp.ones(n, jnp.int32)
+    sub_n = jax.ops.segment_sum(ones, sub_id, num_segments=n)  # [N]
+    seg_pair = jnp.zeros(n, jnp.int32).at[sub_id].set(sub_pair)  # pair of each sub-run
+    valid = jnp.arange(n) < sub_id[-1] + 1
+    c = sub_n.astype(jnp.float32)
+    tot = pair_n[seg_pair].astype(jnp.float32)
+    term = jnp.where(valid, c * jnp.log(tot / jnp.maximum(c, 1.0)), 0.0)
+    nh = jax.ops.segment_sum(term, jnp.where(valid, seg_pair, n), num_segments=n)
+    count = jax.ops.segment_sum(
+        valid.astype(jnp.int32), jnp.where(valid, seg_pair, n), num_segments=n
+    )
+    return nh, count
+
+
+def analyze(
+    quant: Quantizer,
+    state: jax.Array,
+    x: jax.Array,
+    y: jax.Array,
+    next_state: jax.Array,
+    chunk: int,
+) -> Analysis:
+    """Quantize both ends of every event and count the SSM ``n(q, x, y, q')`` (spec §2, eq. for P).
+
+    ``state``/``next_state`` float32 [N, D]; ``x``/``y`` int32 [N].
+    """
+    n = x.shape[0]
+    cap = quant.capacity
+    q = quantize(quant, state, chunk)
+    qn = quantize(quant, next_state, chunk)
+    idx = jnp.arange(n, dtype=jnp.int32)
+
+    # Canonical partition of the 2N vectors: state ids renumbered by first occurrence.
+    allq = jnp.concatenate([q, qn])
+    first = jax.ops.segment_min(jnp.arange(2 * n, dtype=jnp.int32), allq, num_segments=cap)
+    _, order_states = jax.lax.sort((first, jnp.arange(cap, dtype=jnp.int32)), num_keys=2)
+    rank = jnp.zeros(cap, jnp.int32).at[order_states].set(jnp.arange(cap, dtype=jnp.int32))
+    partition = rank[allq]
+
+    # Sort 1: (q, x, y, q') -> transitions, pairs, output entropy.
+    a_q, a_x, a_y, a_n = jax.lax.sort((q, x, y, qn), num_keys=4)
+    new_pair = _changed(a_q, a_x)
+    new_t = _changed(a_q, a_x, a_y, a_n)
+    pair_id = jnp.cumsum(new_pair.astype(jnp.int32)) - 1
+    n_pairs = pair_id[-1] + 1
+    t_id = jnp.cumsum(new_t.astype(jnp.int32)) - 1
+    ones = jnp.ones(n, jnp.int32)
+    pair_n = jax.ops.segment_sum(ones, pair_id, num_segments=n)
+    t_n = jax.ops.segment_sum(ones, t_id, num_segments=n)
+    t_count = jnp.where(new_t, t_n[t_id], 0)
+    pair_q = jnp.zeros(n, jnp.int32).at[pair_id].set(a_q)
+    pair_x = jnp.zeros(n, jnp.int32).at[pair_id].set(a_x)
+    pair_nt = jax.ops.segment_sum(new_t.astype(jnp.int32), pair_id, num_segments=n)
+    new_qxy = _changed(a_q, a_x, a_y)
+    pair_nHY, pair_ny = _pair_entropy(new_qxy, pair_id, pair_n, n)
+
+    # Sort 2: (q, x, q') -> next-state entropy (same pair order as sort 1).
+    b_q, b_x, b_n = jax.lax.sort((q, x, qn), num_keys=3)
+    pair_id_b = jnp.cumsum(_changed(b_q, b_x).astype(jnp.int32)) - 1
+    pair_nHQ, pair_nq = _pair_entropy(_changed(b_q, b_x, b_n), pair_id_b, pair_n, n)
+
+    pair_valid = idx < n_pairs
+    output_phase = jnp.any(pair_valid & (pair_ny > 1))
+    cand = pair_valid & jnp.where(output_phase, pair_ny > 1, pair_nq > 1)
+    score = jnp.where(output_phase, pair_nHY, pair_nHQ)
+    # Weakest first: largest n·H, ties by larger n, then lower q, then lower x.
+    key0 = jnp.where(cand, 0, 1).astype(jnp.int32)
+    *_, order = jax.lax.sort(
+        (key0, -jnp.where(cand, score, 0.0), -pair_n, pair_q, pair_x, idx), num_keys=5
+    )
+    n_q = jax.ops.segment_sum(ones, q, num_segments=cap)
+    n_states = jnp.sum((quant.kind == 2).astype(jnp.int32))
+    return Analysis(
+        q=q,
+        next_q=qn,
+        partition=partition,
+        t_q=a_q,
+        t_x=a_x,
+        t_y=a_y,
+        t_next=a_n,
+        t_first=new_t,
+        t_count=t_count,
+        pair_q=pair_q,
+        pair_x=pair_x,
+        pair_n=pair_n,
+        pair_nHY=pair_nHY,
+        pair_nHQ=pair_nHQ,
+        pair_ny=pair_ny,
+        pair_nq=pair_nq,
+        order=order,
+        n_q=n_q,
+        n_states=n_states,
+        n_pairs=n_pairs,
+        n_trans=t_id[-1] + 1,
+        n_cand=jnp.sum(cand.astype(jnp.int32)),
+        n_nondet=jnp.sum((pair_valid & (pair_nt > 1)).astype(jnp.int32)),
+        output_phase=output_phase,
+        sum_nHY=jnp.sum(jnp.where(pair_valid, pair_nHY, 0.0)),
+        sum_nHQ=jnp.sum(jnp.where(pair_valid, pair_nHQ, 0.0)),
+    )

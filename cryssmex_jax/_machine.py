@@ -1,0 +1,325 @@
+"""The extracted machine: CVQ arrays + sparse transition counts (spec §2, §3, §5).
+
+Host-side (NumPy) object. ``quantize`` runs the compiled DAG descent of
+:mod:`cryssmex_jax._quantizer` (jitted here, at the public entry point).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cryssmex_jax._quantizer import LEAF, Quantizer
+from cryssmex_jax._quantizer import quantize as _quantize_kernel
+
+_FORMAT = "cryssmex_jax.Machine"
+_VERSION = 1
+
+
+@functools.partial(jax.jit, static_argnames="chunk")
+def _quantize_jit(quant: Quantizer, vectors: jax.Array, chunk: int) -> jax.Array:
+    return _quantize_kernel(quant, vectors, chunk)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Transitions:
+    """Observed transition counts ``n(q, x, y, q')``, sorted lexicographically by (q, x, y, next_q).
+
+    All fields int64 [R] (R = number of distinct observed transitions).
+    """
+
+    q: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    next_q: np.ndarray
+    count: np.ndarray
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            a = np.asarray(getattr(self, f.name), np.int64).reshape(-1)
+            a.setflags(write=False)
+            object.__setattr__(self, f.name, a)
+        n = self.q.shape[0]
+        if any(getattr(self, f.name).shape[0] != n for f in dataclasses.fields(self)):
+            raise ValueError("Transitions: fields q, x, y, next_q, count must have the same length")
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+
+class Machine:
+    """A substochastic sequential machine ``⟨Q, X, Y, P⟩`` with its state quantizer (spec §2–§3).
+
+    ``P(q', y | q, x) = n(q, x, y, q') / n(q, x)`` from :attr:`transitions`;
+    unobserved ``(q, x)`` rows carry no mass.
+    """
+
+    def __init__(
+        self,
+        *,
+        kind: np.ndarray,
+        mv_start: np.ndarray,
+        mv_count: np.ndarray,
+        vectors: np.ndarray,
+        child: np.ndarray,
+        transitions: Transitions,
+        n_inputs: int,
+        n_outputs: int,
+        capacity: int,
+        chunk_size: int = 16384,
+    ):
+        self._kind = np.asarray(kind, np.int32)
+        self._mv_start = np.asarray(mv_start, np.int32)
+        self._mv_count = np.asarray(mv_count, np.int32)
+        self._vectors = np.asarray(vectors, np.float32)
+        self._child = np.asarray(child, np.int32)
+        for a in (self._kind, self._mv_start, self._mv_count, self._vectors, self._child):
+            a.setflags(write=False)
+        self.transitions = transitions
+        self.n_inputs = int(n_inputs)
+        self.n_outputs = int(n_outputs)
+        self.capacity = int(capacity)
+        self.chunk_size = int(chunk_size)
+        live = self._kind == LEAF
+        self.n_states = int(live.sum())
+        self._leaf_state = np.where(live, np.cumsum(live) - 1, -1)
+        self._state_node = np.flatnonzero(live)
+        n_nodes = self._kind.shape[0]
+        if self.capacity < n_nodes:
+            raise ValueError(f"Machine: capacity {capacity} < number of nodes {n_nodes}")
+        t = transitions
+        if len(t) and (t.q.max() >= self.n_states or t.next_q.max() >= self.n_states):
+            raise ValueError("Machine: transitions refer to a state >= n_states")
+        # n(q, x): run lengths over the (q, x) prefix of the sorted rows.
+        key = np.stack([t.q, t.x], axis=1)
+        if len(t):
+            starts = np.concatenate([[True], np.any(key[1:] != key[:-1], axis=1)])
+        else:
+            starts = np.zeros(0, bool)
+        self._pair_start = np.flatnonzero(starts)
+        self._pair_end = np.append(self._pair_start[1:], len(t))
+        self._pair_n = (
+            np.add.reduceat(t.count, self._pair_start) if len(t) else np.zeros(0, np.int64)
+        )
+        self._pair_q = t.q[self._pair_start]
+        self._pair_x = t.x[self._pair_start]
+
+    # ----------------------------------------------------------------- properties
+    @property
+    def dim(self) -> int:
+        return int(self._vectors.shape[1])
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self._kind.shape[0])
+
+    @property
+    def is_deterministic(self) -> bool:
+        """Every observed ``(q, x)`` has exactly one ``(y, q')`` with mass (spec §2)."""
+        return bool(np.all(self._pair_end - self._pair_start == 1))
+
+    def quantizer(self) -> Quantizer:
+        """The CVQ as a :class:`Quantizer` pytree at :attr:`capacity` (arrays padded)."""
+        cap, n = self.capacity, self.n_nodes
+
+        def pad(a):
+            return jnp.asarray(np.pad(a, [(0, cap - a.shape[0])] + [(0, 0)] * (a.ndim - 1)))
+
+        return Quantizer(
+            kind=pad(self._kind),
+            mv_start=pad(self._mv_start),
+            mv_count=pad(self._mv_count),
+            vectors=pad(self._vectors),
+            child=pad(self._child),
+            n_nodes=jnp.asarray(n, jnp.int32),
+            n_mv=jnp.asarray(n - 1, jnp.int32),
+        )
+
+    # ----------------------------------------------------------------- using it
+    def quantize(self, vectors) -> np.ndarray:
+        """Λ(v): [N, D] -> int [N], nearest model vector at each node down to a leaf (spec §3)."""
+        v = np.asarray(vectors, np.float32)
+        if v.ndim != 2 or v.shape[1] != self.dim:
+            raise ValueError(f"quantize: expected vectors [N, {self.dim}], got shape {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("quantize: vectors contain NaN or inf")
+        if v.shape[0] == 0:
+            return np.zeros(0, np.int64)
+        return np.asarray(_quantize_jit(self.quantizer(), jnp.asarray(v), self.chunk_size)).astype(
+            np.int64
+        )
+
+    def _pair_index(self, q: int, x: int) -> int:
+        """Index of observed pair (q, x), or -1."""
+        if x >= self.n_inputs or len(self._pair_q) == 0:
+            return -1
+        i = np.searchsorted(
+            self._pair_q * (self.n_inputs + 1) + self._pair_x, q * (self.n_inputs + 1) + x
+        )
+        if i < len(self._pair_q) and self._pair_q[i] == q and self._pair_x[i] == x:
+            return int(i)
+        return -1
+
+    def transition(self, q: int, x: int) -> np.ndarray:
+        """float64 [n_outputs, n_states]: ``p(q', y | q, x)``; all zero for an unobserved pair (spec §2)."""
+        q, x = int(q), int(x)
+        if not 0 <= q < self.n_states:
+            raise ValueError(f"transition: state q={q} out of range 0..{self.n_states - 1}")
+        if x < 0:
+            raise ValueError(f"transition: input x={x} must be >= 0")
+        out = np.zeros((self.n_outputs, self.n_states))
+        i = self._pair_index(q, x)
+        if i >= 0:
+            sl = slice(self._pair_start[i], self._pair_end[i])
+            t = self.transitions
+            out[t.y[sl], t.next_q[sl]] = t.count[sl] / self._pair_n[i]
+        return out
+
+    def predict_outputs(self, start_vector, inputs) -> np.ndarray:
+        """float64 [T, n_outputs]: output distributions along ``inputs`` from ``start_vector`` (spec §5).
+
+        ``P(y) ∝ Σ_q P(q) Σ_q' p(q', y | q, x)``; ``P'(q') ∝ Σ_q P(q) Σ_y p(q', y | q, x)``.
+        A row is all 0 where the machine has no mass (unobserved transition); the
+        state distribution is renormalised over the mass that remains.
+        """
+        s = np.asarray(start_vector, np.float32).reshape(1, -1)
+        xs = np.asarray(inputs)
+        if xs.ndim != 1 or (xs.size and xs.dtype.kind not in "iu"):
+            raise ValueError("predict_outputs: inputs must be a 1-D integer array")
+        if xs.size and xs.min() < 0:
+            raise ValueError(f"predict_outputs: input symbol {xs.min()} is negative")
+        p = np.zeros(self.n_states)
+        p[self.quantize(s)[0]] = 1.0
+        out = np.zeros((xs.shape[0], self.n_outputs))
+        t = self.transitions
+        for step, x in enumerate(xs):
+            joint = np.zeros((self.n_outputs, self.n_states))
+            for q in np.flatnonzero(p):
+                i = self._pair_index(int(q), int(x))
+                if i < 0:
+                    continue
+                sl = slice(self._pair_start[i], self._pair_end[i])
+                np.add.at(joint, (t.y[sl], t.next_q[sl]), p[q] * t.count[sl] / self._pair_n[i])
+            mass = joint.sum()
+            if mass <= 0:
+                break
+            out[step] = joint.sum(axis=1) / mass
+            p = joint.sum(axis=0) / mass
+        return out
+
+    def model_vectors(self, q: int) -> np.ndarray:
+        """float32 [k, D]: the model vectors whose pointer leads to state ``q``'s leaf (spec §5)."""
+        q = int(q)
+        if not 0 <= q < self.n_states:
+            raise ValueError(f"model_vectors: state q={q} out of range 0..{self.n_states - 1}")
+        n_mv = self.n_nodes - 1
+        hits = np.flatnonzero(self._child[:n_mv] == self._state_node[q])
+        return self._vectors[hits].copy()
+
+    # ----------------------------------------------------------------- serialisation
+    def to_dict(self) -> dict:
+        t = self.transitions
+        return {
+            "format": _FORMAT,
+            "version": _VERSION,
+            "n_states": self.n_states,
+            "n_inputs": self.n_inputs,
+            "n_outputs": self.n_outputs,
+            "dim": self.dim,
+            "capacity": self.capacity,
+            "chunk_size": self.chunk_size,
+            "kind": self._kind.tolist(),
+            "mv_start": self._mv_start.tolist(),
+            "mv_count": self._mv_count.tolist(),
+            # float32 -> Python float is exact, and repr round-trips: lossless.
+            "vectors": self._vectors.astype(np.float64).tolist(),
+            "child": self._child.tolist(),
+            "transitions": {
+                "q": t.q.tolist(),
+                "x": t.x.tolist(),
+                "y": t.y.tolist(),
+                "next_q": t.next_q.tolist(),
+                "count": t.count.tolist(),
+            },
+        }
+
+    def to_json(self) -> str:
+        """Lossless JSON text (sorted keys; same machine -> same bytes)."""
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, text: str) -> Machine:
+        """Inverse of :meth:`to_json`; raises ``ValueError`` on a malformed document."""
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"Machine.from_json: not JSON ({err})") from None
+        if not isinstance(d, dict) or d.get("format") != _FORMAT:
+            raise ValueError(f"Machine.from_json: 'format' must be {_FORMAT!r}")
+        if d.get("version") != _VERSION:
+            raise ValueError(f"Machine.from_json: unsupported version {d.get('version')!r}")
+        try:
+            vectors = np.asarray(d["vectors"], np.float32).reshape(-1, int(d["dim"]))
+            m = cls(
+                kind=np.asarray(d["kind"], np.int32),
+                mv_start=np.asarray(d["mv_start"], np.int32),
+                mv_count=np.asarray(d["mv_count"], np.int32),
+                vectors=vectors,
+                child=np.asarray(d["child"], np.int32),
+                transitions=Transitions(
+                    **{k: d["transitions"][k] for k in ("q", "x", "y", "next_q", "count")}
+                ),
+                n_inputs=d["n_inputs"],
+                n_outputs=d["n_outputs"],
+                capacity=d["capacity"],
+                chunk_size=d["chunk_size"],
+            )
+        except KeyError as err:
+            raise ValueError(f"Machine.from_json: missing key {err}") from None
+        if m.n_states != d["n_states"]:
+            raise ValueError(
+                f"Machine.from_json: n_states {d['n_states']} does not match the quantizer"
+            )
+        return m
+
+    def to_dot(self, kind: str = "mealy") -> str:
+        """Graphviz text. ``"mealy"``: edges ``x / y (p)``; ``"moore"``: the output attached to
+        the state reached (states labelled with the outputs observed on entry), edges ``x (p)``."""
+        if kind not in ("mealy", "moore"):
+            raise ValueError(f"to_dot: kind={kind!r}; allowed values are 'mealy', 'moore'")
+        t = self.transitions
+        pair_of_row = np.repeat(np.arange(len(self._pair_n)), self._pair_end - self._pair_start)
+        prob = t.count / self._pair_n[pair_of_row] if len(t) else np.zeros(0)
+        lines = [f"digraph {kind} {{", "  rankdir=LR;", "  node [shape=circle];"]
+        for q in range(self.n_states):
+            label = f"q{q}"
+            if kind == "moore":
+                ys = sorted(set(t.y[t.next_q == q].tolist()))
+                label += "\\n" + ("/".join(f"y{y}" for y in ys) if ys else "-")
+            lines.append(f'  q{q} [label="{label}"];')
+        if kind == "mealy":
+            for i in range(len(t)):
+                lines.append(
+                    f'  q{t.q[i]} -> q{t.next_q[i]} [label="x{t.x[i]} / y{t.y[i]} ({prob[i]:.3g})"];'
+                )
+        else:
+            # Aggregate over outputs: one edge per (q, x, q').
+            agg: dict[tuple[int, int, int], float] = {}
+            for i in range(len(t)):
+                k = (int(t.q[i]), int(t.x[i]), int(t.next_q[i]))
+                agg[k] = agg.get(k, 0.0) + float(prob[i])
+            for (q, x, qn), p in agg.items():
+                lines.append(f'  q{q} -> q{qn} [label="x{x} ({p:.3g})"];')
+        lines.append("}")
+        return "\n".join(lines) + "\n"
+
+    def __repr__(self) -> str:
+        return (
+            f"Machine(n_states={self.n_states}, n_inputs={self.n_inputs}, "
+            f"n_outputs={self.n_outputs}, deterministic={self.is_deterministic})"
+        )

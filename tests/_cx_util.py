@@ -1,0 +1,125 @@
+"""Ground-truth machines for the cryssmex_jax tests: random minimal Mealy machines embedded in R^d."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundTruth:
+    delta: np.ndarray  # int [Q, X] next state
+    lam: np.ndarray  # int [Q, X] output
+    centers: np.ndarray  # float [Q, d] cluster centres
+    noise: float  # per-coordinate standard deviation of the embedding noise
+
+    @property
+    def n_states(self) -> int:
+        return int(self.delta.shape[0])
+
+
+def n_minimal_states(delta: np.ndarray, lam: np.ndarray) -> int:
+    """Number of states of the minimal Mealy machine equivalent to (delta, lam) (Moore refinement)."""
+    n_q = delta.shape[0]
+    _, block = np.unique(lam, axis=0, return_inverse=True)
+    block = block.reshape(-1)
+    while True:
+        sig = np.concatenate([lam, block[delta]], axis=1)
+        _, new = np.unique(sig, axis=0, return_inverse=True)
+        new = new.reshape(-1)
+        if len(np.unique(new)) == len(np.unique(block)):
+            return len(np.unique(new))
+        block = new
+    return n_q
+
+
+def _reachable(delta: np.ndarray) -> bool:
+    seen, todo = {0}, [0]
+    while todo:
+        q = todo.pop()
+        for nq in delta[q]:
+            if int(nq) not in seen:
+                seen.add(int(nq))
+                todo.append(int(nq))
+    return len(seen) == delta.shape[0]
+
+
+def random_mealy(rng, n_states: int, n_inputs: int, n_outputs: int):
+    """A random minimal, connected Mealy machine (rejection sampling)."""
+    for _ in range(10_000):
+        delta = rng.integers(0, n_states, size=(n_states, n_inputs))
+        lam = rng.integers(0, n_outputs, size=(n_states, n_inputs))
+        if _reachable(delta) and n_minimal_states(delta, lam) == n_states:
+            return delta, lam
+    raise RuntimeError("no minimal machine found")
+
+
+def random_centers(rng, n_states: int, dim: int, min_dist: float) -> np.ndarray:
+    """Cluster centres in [0, 1]^d with pairwise distance >= min_dist (rejection sampling)."""
+    for _ in range(10_000):
+        c = rng.uniform(0.0, 1.0, size=(n_states, dim))
+        d = np.linalg.norm(c[:, None] - c[None, :], axis=-1) + np.eye(n_states) * 1e9
+        if d.min() >= min_dist:
+            return c
+    raise RuntimeError("could not place centres")
+
+
+def ground_truth(seed: int, n_states: int, n_inputs: int, n_outputs: int, dim: int) -> GroundTruth:
+    rng = np.random.default_rng(seed)
+    delta, lam = random_mealy(rng, n_states, n_inputs, n_outputs)
+    min_dist = 0.08 if dim == 2 else 0.3
+    centers = random_centers(rng, n_states, dim, min_dist)
+    # Noise well inside the cell: its norm is ~ noise * sqrt(d) << min_dist / 2.
+    noise = min_dist / (12.0 * np.sqrt(dim))
+    return GroundTruth(delta, lam, centers, float(noise))
+
+
+def sample(gt: GroundTruth, rng, n_sequences: int, length: int):
+    """Sequences (states [T+1, d], inputs [T], outputs [T]) from random start states."""
+    states, inputs, outputs, hidden = [], [], [], []
+    n_q, n_x = gt.delta.shape
+    d = gt.centers.shape[1]
+    for _ in range(n_sequences):
+        q = int(rng.integers(n_q))
+        xs = rng.integers(0, n_x, size=length)
+        qs = [q]
+        ys = []
+        for x in xs:
+            ys.append(int(gt.lam[q, x]))
+            q = int(gt.delta[q, x])
+            qs.append(q)
+        qs = np.asarray(qs)
+        vec = gt.centers[qs] + rng.normal(0.0, gt.noise, size=(length + 1, d))
+        states.append(vec.astype(np.float32))
+        inputs.append(xs.astype(np.int64))
+        outputs.append(np.asarray(ys, np.int64))
+        hidden.append(qs)
+    return states, inputs, outputs, hidden
+
+
+def stochastic_sequences(rng, n_sequences: int, length: int, p: float = 0.5, dim: int = 2):
+    """A 4-state automaton, 1 input; from state 0 the output is 1 w.p. ``p`` (then state 1) else 0
+    (then state 2); states 1, 2 -> 3 (output 0), 3 -> 0 (output 1). Same vectors per state."""
+    centers = np.array([[0, 0], [1, 0], [0, 1], [1, 1]], np.float32)[:, :dim]
+    states, inputs, outputs = [], [], []
+    for _ in range(n_sequences):
+        q = int(rng.integers(4))
+        qs, ys = [q], []
+        for _ in range(length):
+            if q == 0:
+                if rng.random() < p:
+                    y, q = 1, 1
+                else:
+                    y, q = 0, 2
+            elif q in (1, 2):
+                y, q = 0, 3
+            else:
+                y, q = 1, 0
+            ys.append(y)
+            qs.append(q)
+        vec = centers[np.asarray(qs)] + rng.normal(0.0, 0.01, size=(length + 1, centers.shape[1]))
+        states.append(vec.astype(np.float32))
+        inputs.append(np.zeros(length, np.int64))
+        outputs.append(np.asarray(ys, np.int64))
+    return states, inputs, outputs

@@ -143,14 +143,15 @@ class ReportConfig:
     frame_push:    index (into the dataset) of the push whose frame is rendered, >= 0
                    (clipped to the dataset size).
     frame_index:   frame of that push to render, -1 = the last recorded frame.
-    max_drawn_states: automata with more states than this get a summary picture instead of a graph.
+    max_drawn_states: automata with more states than this (or more than 4x as many arrows q -> q')
+                   get a summary picture instead of the full graph, in [1, 200].
     dpi:           resolution of the PNG figures, in [50, 400] dots per inch.
     """
 
     render_frame: bool = True
     frame_push: int = 0
     frame_index: int = -1
-    max_drawn_states: int = 30
+    max_drawn_states: int = 12
     dpi: int = 110
 
     def __post_init__(self) -> None:

@@ -5,7 +5,8 @@ plot, the outcome of every push on the action grid (start position x angle, one 
 a rendered scene frame (mjx_polyflap.render_frame), and the automaton. There is no Graphviz
 binary on the target machines, so the automaton is drawn here (:func:`draw_machine`): states as
 circles layered by breadth-first distance from the resting pose's state, arrows labelled with the
-inputs / outputs they carry. A machine with more than ``report.max_drawn_states`` states gets a
+inputs / outputs they carry. A machine with more than ``report.max_drawn_states`` states (or more
+than 4x as many arrows) gets a
 summary picture instead (:func:`draw_machine_summary`): its states' model vectors as polyflap
 poses, and the graph of its most visited states. If ``dot`` is on PATH, machine.svg is rendered
 from machine.dot too.
@@ -162,6 +163,15 @@ def machine_edges(machine: Any) -> dict[tuple[int, int], dict[int, list[int]]]:
     return {k: {y: sorted(xs) for y, xs in v.items()} for k, v in edges.items()}
 
 
+def edge_counts(machine: Any) -> dict[tuple[int, int], int]:
+    """{(q, q'): number of events} over the machine's observed transitions."""
+    t = machine.transitions
+    out: dict[tuple[int, int], int] = collections.Counter()
+    for q, q2, n in zip(t.q, t.next_q, t.count, strict=True):
+        out[(int(q), int(q2))] += int(n)
+    return dict(out)
+
+
 def _inputs_text(xs: list[int]) -> str:
     if len(xs) <= 3:
         return ",".join(map(str, xs))
@@ -210,6 +220,7 @@ def draw_machine(
     states: list[int] | None = None,
     title: str = "",
     dpi: int = 110,
+    counts_only: bool = False,
 ) -> None:
     """Draw the automaton (or the sub-graph of `states`) as a picture (PNG).
 
@@ -218,11 +229,13 @@ def draw_machine(
     outputs with which the state is entered. Each arrow q -> q' is labelled with one line per
     output y: "y: inputs" (the input symbols whose transition from q emits y and reaches q'; long
     lists shown as first..last (count)); self-loops point away from the ring's centre.
+    counts_only: label arrows with their number of events instead (for summary pictures).
     """
     plt = _plt()
     from matplotlib.patches import Circle, FancyArrowPatch
 
     all_edges = machine_edges(machine)
+    counts = edge_counts(machine)
     states = sorted(states if states is not None else range(int(machine.n_states)))
     sset = set(states)
     edges = {k: v for k, v in all_edges.items() if k[0] in sset and k[1] in sset}
@@ -252,6 +265,8 @@ def draw_machine(
         ax.text(x, y - 0.13, outs, ha="center", va="center", fontsize=6, zorder=4)
     for (q, q2), by_y in sorted(edges.items()):
         text = "\n".join(f"{_label(y)}: {_inputs_text(xs)}" for y, xs in sorted(by_y.items()))
+        if counts_only:
+            text = f"n={counts.get((q, q2), 0)}"
         (x1, y1), (x2, y2) = pos[q], pos[q2]
         if q == q2:
             norm = math.hypot(x1, y1)
@@ -471,7 +486,8 @@ def write_report(
     if _render_svg(out / "machine.dot") is not None:
         files.append("machine.svg")
     n_states = int(machine.n_states)
-    if n_states <= rep.max_drawn_states:
+    n_edges = len(edge_counts(machine))
+    if n_states <= rep.max_drawn_states and n_edges <= 4 * rep.max_drawn_states:
         draw_machine(machine, out / "machine.png", initial=initial, dpi=rep.dpi)
         files.append("machine.png")
     else:
@@ -480,7 +496,7 @@ def write_report(
         visits = np.bincount(
             np.asarray(t.q, np.int64), weights=np.asarray(t.count, np.float64), minlength=n_states
         )
-        top = sorted(np.argsort(-visits, kind="stable")[: min(12, rep.max_drawn_states)].tolist())
+        top = sorted(np.argsort(-visits, kind="stable")[: min(8, rep.max_drawn_states)].tolist())
         if initial not in top:
             top = sorted([initial, *top[:-1]])
         draw_machine(
@@ -489,7 +505,8 @@ def write_report(
             initial=initial,
             states=top,
             dpi=rep.dpi,
-            title=f"the {len(top)} most visited of {n_states} states",
+            counts_only=True,
+            title=f"the {len(top)} most visited of {n_states} states (arrows: number of events)",
         )
         files += ["machine.png", "machine_top.png"]
 
@@ -553,7 +570,7 @@ def write_report(
         "![automaton](machine.png)",
         "",
     ]
-    if n_states > rep.max_drawn_states:
+    if (out / "machine_top.png").is_file() and "machine_top.png" in files:
         lines += ["![most visited states](machine_top.png)", ""]
     lines += [
         "## Held-out evaluation",

@@ -1,0 +1,254 @@
+"""experiments.config: shipped configs load; each kind of bad config gets its specific error."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from experiments.config import (
+    ActiveConfig,
+    CompareConfig,
+    ConfigError,
+    EvaluationConfig,
+    EventsConfig,
+    ExperimentConfig,
+    apply_overrides,
+    canonical_json,
+    config_diff,
+    config_from_dict,
+    config_to_dict,
+    from_table,
+    load_config,
+    load_table,
+    parse_override,
+)
+from experiments.sweep import load_sweep
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = sorted((ROOT / "configs").glob("*.toml"))
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_every_shipped_config_loads_and_validates(path):
+    table = load_table(path)
+    assert isinstance(table.get("description"), str) and table["description"], "needs a description"
+    if "sweep" in table:
+        sweep = load_sweep(path)
+        assert len(sweep.configs) >= 2
+        for c in sweep.configs:
+            assert isinstance(c, ExperimentConfig)
+            c.sim_config()
+    else:
+        c = load_config(path)
+        assert isinstance(c, ExperimentConfig)
+        assert c.sim_config().actions == c.actions
+        # canonical form round-trips exactly
+        assert config_from_dict(config_to_dict(c)) == c
+
+
+def test_shipped_set_is_complete():
+    names = {p.name for p in SHIPPED}
+    assert {"paper.toml", "five_actions.toml", "full_grid.toml", "smoke.toml"} <= names
+    assert any("sweep" in load_table(p) for p in SHIPPED)
+
+
+def test_paper_config_is_the_papers_experiment():
+    c = load_config(ROOT / "configs" / "paper.toml")
+    assert c.actions.mode == "sample" and c.actions.n == 90
+    assert c.encoding.time_step  # the paper encodes the time step into the symbol
+    assert c.events.state == ("x", "y", "z", "roll", "pitch", "yaw")
+    full = load_config(ROOT / "configs" / "full_grid.toml")
+    assert (
+        full.actions.mode == "grid"
+        and len(full.actions.positions) * len(full.actions.speeds) * len(full.actions.angles)
+        == 18 * 3 * 61
+    )
+
+
+def test_defaults_and_types(tmp_path):
+    c = load_config(
+        _write(tmp_path, 'name = "t"\n[scene]\nmass = 1\n[actions]\npositions = [1, 2]\n')
+    )
+    assert c.scene.mass == 1.0 and isinstance(c.scene.mass, float)  # int accepted for float
+    assert c.actions.positions == (1, 2)  # list -> tuple
+    assert c.active is None and c.compare is None
+    assert c.evaluation == EvaluationConfig()
+
+
+def test_optional_sections(tmp_path):
+    c = load_config(_write(tmp_path, "[active]\nrounds = 2\nseeds = [3]\n[compare]\neps = 0.1\n"))
+    assert c.active == ActiveConfig(rounds=2, seeds=(3,))
+    assert c.compare == CompareConfig(aalpy=True, eps=0.1)
+
+
+def test_unknown_key_names_file_key_and_allowed(tmp_path):
+    p = _write(tmp_path, "[scene]\nmas = 0.03\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    msg = str(e.value)
+    assert str(p) in msg and "'scene.mas'" in msg and "mass" in msg and "friction" in msg
+
+
+def test_unknown_section(tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown key 'scenery'.*allowed keys in the top level"):
+        load_config(_write(tmp_path, "[scenery]\nmass = 1.0\n"))
+
+
+def test_wrong_type(tmp_path):
+    p = _write(tmp_path, '[scene]\nmass = "heavy"\n')
+    with pytest.raises(
+        ConfigError, match=r"c\.toml: scene\.mass: expected float, got string 'heavy'"
+    ):
+        load_config(p)
+    with pytest.raises(ConfigError, match=r"report\.dpi: expected int, got bool"):
+        load_config(_write(tmp_path, "[report]\ndpi = true\n"))
+    with pytest.raises(ConfigError, match=r"actions\.positions\[1\]: expected int, got float"):
+        load_config(_write(tmp_path, "[actions]\npositions = [1, 2.5]\n"))
+    with pytest.raises(ConfigError, match=r"scene\.position: expected a list of 3 items"):
+        load_config(_write(tmp_path, "[scene]\nposition = [0.2, 0.2]\n"))
+    with pytest.raises(ConfigError, match=r"scene: expected table"):
+        load_config(_write(tmp_path, "scene = 3\n"))
+
+
+def test_out_of_range_names_file_section_and_range(tmp_path):
+    p = _write(tmp_path, "[scene]\nmass = -1.0\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    msg = str(e.value)
+    assert str(p) in msg and "[scene]" in msg and "mass" in msg and "allowed" in msg
+    with pytest.raises(ConfigError, match=r"\[actions\].*contains 99.*\[0, 17\]"):
+        load_config(_write(tmp_path, "[actions]\npositions = [99]\n"))
+    with pytest.raises(ConfigError, match=r"\[evaluation\].*held_out_fraction.*\[0, 0\.9\]"):
+        load_config(_write(tmp_path, "[evaluation]\nheld_out_fraction = 1.5\n"))
+    with pytest.raises(ConfigError, match=r"\[extract\].*split"):
+        load_config(_write(tmp_path, '[extract]\nsplit = "most"\n'))
+    with pytest.raises(ConfigError, match=r"\[events\].*unknown component 'tilt'"):
+        load_config(_write(tmp_path, '[events]\nstate = ["x", "tilt"]\n'))
+    with pytest.raises(ConfigError, match=r"sample_period.*multiple.*timestep"):  # cross-section
+        load_config(_write(tmp_path, "[push]\nsample_period = 0.003\n"))
+
+
+def test_bad_toml_syntax(tmp_path):
+    with pytest.raises(ConfigError, match=r"c\.toml: not valid TOML"):
+        load_config(_write(tmp_path, "[scene\nmass = 1\n"))
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_overrides(tmp_path):
+    p = _write(tmp_path, 'name = "t"\n')
+    c = load_config(p, ["actions.mode=sample", "actions.n=7", "encoding.angle='bin'", "seed=3"])
+    assert (c.actions.mode, c.actions.n, c.encoding.angle, c.seed) == ("sample", 7, "bin", 3)
+    assert parse_override("scene.position=[0.1, 0.2, 0]") == (("scene", "position"), [0.1, 0.2, 0])
+    assert parse_override('encoding.angle="none"') == (("encoding", "angle"), "none")
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("scene.mass", "missing '='"),
+        ("=1", "bad key"),
+        ("scene..mass=1", "bad key"),
+        ("scene.mass=[1,", "not a TOML value"),
+        ("scene.mass=1.2.3", "not a TOML value"),
+    ],
+)
+def test_bad_set_syntax(text, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_override(text)
+
+
+def test_bad_set_values_are_validated(tmp_path):
+    p = _write(tmp_path, "")
+    with pytest.raises(ConfigError, match=r"with --set scene\.friction=-2.*\[scene\].*friction"):
+        load_config(p, ["scene.friction=-2"])
+    with pytest.raises(ConfigError, match=r"unknown key 'scene\.nope'"):
+        load_config(p, ["scene.nope=1"])
+    with pytest.raises(ConfigError, match=r"seed is a value, not a table"):
+        apply_overrides({"seed": 1}, ["seed.x=2"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Inner:
+    k: tuple[int, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class Outer:
+    a: float = 0.0
+    inner: Inner = dataclasses.field(default_factory=Inner)
+    opt: Inner | None = None
+
+
+def test_from_table_is_generic_and_reusable():
+    o = from_table(Outer, {"a": 2, "inner": {"k": [1, 2]}, "opt": {"k": [3]}}, "x.toml", key="top")
+    assert o == Outer(2.0, Inner((1, 2)), Inner((3,)))
+    with pytest.raises(
+        ConfigError,
+        match=r"x\.toml: unknown key 'top\.inner\.j'; allowed keys in \[top\.inner\]: k",
+    ):
+        from_table(Outer, {"inner": {"j": 1}}, "x.toml", key="top")
+    with pytest.raises(ConfigError, match=r"top\.inner\.k\[0\]: expected int, got string"):
+        from_table(Outer, {"inner": {"k": ["1"]}}, "x.toml", key="top")
+
+
+def test_events_config_checks():
+    assert EventsConfig(state=("z", "roll")).indices == (2, 3)
+    with pytest.raises(ValueError, match="one entry per state component"):
+        EventsConfig(state=("x",), scale=(1.0, 2.0))
+
+
+def test_canonical_json_and_diff(tmp_path):
+    p = _write(tmp_path, "")
+    a = load_config(p)
+    b = load_config(p, ["scene.mass=0.05", "actions.mode=sample", "actions.n=3"])
+    assert canonical_json(a) == canonical_json(load_config(p))
+    assert config_diff(config_to_dict(a), config_to_dict(b)) == [
+        "actions.mode",
+        "actions.n",
+        "scene.mass",
+    ]
+    c = load_config(p, ["compare.eps=0.1"])
+    assert config_diff(config_to_dict(a), config_to_dict(c)) == ["compare"]
+
+
+def test_sweep_errors_name_the_combination(tmp_path):
+    p = _write(tmp_path, '[sweep]\n"encoding.angle" = ["exact", "sideways"]\n')
+    with pytest.raises(ConfigError, match=r"sweep combination 1: encoding\.angle=\"sideways\""):
+        load_sweep(p)
+    with pytest.raises(ConfigError, match=r"non-empty list"):
+        load_sweep(_write(tmp_path, '[sweep]\n"encoding.angle" = "exact"\n'))
+
+
+def test_cli_help_and_list():
+    env_py = sys.executable
+    r = subprocess.run(
+        [env_py, "-m", "experiments", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+        check=True,
+    )
+    assert "--set" in r.stdout and "--force" in r.stdout and "--list" in r.stdout
+    r = subprocess.run(
+        [env_py, "-m", "experiments", "--list"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+        check=True,
+    )
+    for p in SHIPPED:
+        line = next(ln for ln in r.stdout.splitlines() if ln.startswith(f"configs/{p.name} "))
+        assert load_table(p)["description"] in line

@@ -1,0 +1,150 @@
+"""experiments.evaluate: held-out metrics and baselines on hand-made cases with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from experiments.config import EvaluationConfig, EventsConfig
+from experiments.evaluate import (
+    Sequences,
+    evaluate_distributions,
+    evaluate_machine,
+    evaluate_majority,
+    evaluate_per_input,
+    machine_output_probs,
+    sequences_from_dataset,
+    split_actions,
+)
+
+EPS = 1e-6
+N_OUT = 5
+
+
+def _seqs(inputs, outputs, d=2):
+    states = tuple(np.zeros((len(x) + 1, d)) for x in inputs)
+    return Sequences(
+        states,
+        tuple(np.asarray(x, np.int64) for x in inputs),
+        tuple(np.asarray(y, np.int64) for y in outputs),
+        np.arange(len(inputs)),
+    )
+
+
+def test_distribution_metrics_known_answer():
+    probs = [np.array([[0.5, 0.5, 0, 0, 0], [0, 0, 0, 0, 0]]), np.array([[0, 0, 0.2, 0, 0.8]])]
+    outputs = [np.array([1, 2]), np.array([4])]
+    r = evaluate_distributions(probs, outputs, EPS)
+    # step 1: tie -> lowest index 0 != 1 (wrong), p = 0.5; step 2: no mass (wrong, eps);
+    # step 3: argmax 4 == 4 (right), p = 0.8.
+    assert r["accuracy"] == pytest.approx(1 / 3)
+    assert r["log_likelihood_per_step"] == pytest.approx(
+        (math.log(0.5) + math.log(EPS) + math.log(0.8)) / 3
+    )
+    assert r["no_mass_fraction"] == pytest.approx(1 / 3)
+    assert r["n_steps"] == 3
+
+
+def test_zero_probability_with_mass_is_floored():
+    r = evaluate_distributions([np.array([[1.0, 0, 0, 0, 0]])], [np.array([3])], EPS)
+    assert r["accuracy"] == 0.0 and r["no_mass_fraction"] == 0.0
+    assert r["log_likelihood_per_step"] == pytest.approx(math.log(EPS))
+
+
+TRAIN = _seqs([[0, 0, 1], [0, 1]], [[2, 2, 4], [2, 4]])
+HELD = _seqs([[0, 1, 5]], [[2, 4, 4]])
+
+
+def test_majority_baseline_known_answer():
+    r = evaluate_majority(TRAIN, HELD, N_OUT, EPS)
+    # training outputs: 2 x3, 4 x2 -> always predict 2 with p(2)=0.6, p(4)=0.4
+    assert r["accuracy"] == pytest.approx(1 / 3)
+    assert r["log_likelihood_per_step"] == pytest.approx((math.log(0.6) + 2 * math.log(0.4)) / 3)
+    assert r["no_mass_fraction"] == 0.0
+    assert r["unseen_input_fraction"] == pytest.approx(1 / 3)  # symbol 5 never in training
+    assert r["n_states"] == 1
+
+
+def test_per_input_baseline_known_answer():
+    r = evaluate_per_input(TRAIN, HELD, N_OUT, EPS)
+    # x=0 -> always 2, x=1 -> always 4, x=5 unseen -> majority distribution (predict 2, p(4)=0.4)
+    assert r["accuracy"] == pytest.approx(2 / 3)
+    assert r["log_likelihood_per_step"] == pytest.approx(math.log(0.4) / 3)
+    assert r["no_mass_fraction"] == 0.0
+
+
+class _TableMachine:
+    """A hand-made one-state machine: output distribution per input symbol (rows of 0 = no mass)."""
+
+    n_states, n_outputs = 1, N_OUT
+
+    def __init__(self, table):
+        self.table = np.asarray(table, np.float64)
+        self.n_inputs = len(self.table)
+        self.calls = []
+
+    def predict_outputs(self, start, inputs):
+        self.calls.append(np.asarray(inputs))
+        return self.table[np.asarray(inputs)] * 2.0  # unnormalised on purpose
+
+
+def test_machine_probs_normalise_and_cut_at_unseen_symbol():
+    m = _TableMachine([[0, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0.5, 0.5]])
+    p = machine_output_probs(m, np.zeros(2), np.array([0, 2, 7, 0]))
+    np.testing.assert_allclose(p[0], [0, 0, 1, 0, 0])
+    np.testing.assert_allclose(p[1], [0, 0, 0, 0.5, 0.5])
+    # symbol 7 >= n_inputs: that step and every later one have no mass; the machine is never
+    # asked about an input it cannot know.
+    np.testing.assert_array_equal(p[2:], 0.0)
+    assert [c.tolist() for c in m.calls] == [[0, 2]]
+
+
+def test_machine_evaluation_known_answer():
+    m = _TableMachine([[0, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0.5, 0.5]])
+    held = _seqs([[0, 1, 2], [2, 9]], [[2, 2, 4], [3, 1]])
+    r = evaluate_machine(m, TRAIN, held, EPS)
+    # steps: (x0,y2) right p=1; (x1) no mass; (x2,y4) tie 3/4 -> predicts 3, wrong, p=.5;
+    # (x2,y3) right p=.5; (x9) unseen -> no mass.
+    assert r["accuracy"] == pytest.approx(2 / 5)
+    assert r["no_mass_fraction"] == pytest.approx(2 / 5)
+    assert r["log_likelihood_per_step"] == pytest.approx(
+        (0 + 2 * math.log(EPS) + 2 * math.log(0.5)) / 5
+    )
+    assert r["method"] == "CrySSMEx" and r["n_states"] == 1 and r["n_steps"] == 5
+
+
+def test_split_is_seeded_disjoint_and_sized():
+    cfg = EvaluationConfig(held_out_fraction=0.2, seed=3)
+    tr, ho = split_actions(90, cfg)
+    assert len(ho) == 18 and len(tr) == 72
+    assert not set(tr) & set(ho) and sorted([*tr, *ho]) == list(range(90))
+    _, ho2 = split_actions(90, cfg)
+    np.testing.assert_array_equal(ho, ho2)
+    _, ho3 = split_actions(90, EvaluationConfig(held_out_fraction=0.2, seed=4))
+    assert set(ho) != set(ho3)
+    assert len(split_actions(5, EvaluationConfig(held_out_fraction=0.0))[1]) == 0
+    assert len(split_actions(2, EvaluationConfig(held_out_fraction=0.05))[1]) == 1  # at least one
+    assert (
+        len(split_actions(1, EvaluationConfig(held_out_fraction=0.5))[0]) == 1
+    )  # keep a train push
+
+
+class _FakeDataset:
+    def __init__(self):
+        self.length = np.array([2, 3])
+        self.poses = np.arange(2 * 4 * 6, dtype=np.float64).reshape(2, 4, 6)
+        self.inputs = np.array([[5, 6, -1], [7, 8, 9]])
+        self.output_symbols = np.array([[0, 1, -1], [2, 3, 4]])
+
+
+def test_sequences_truncate_at_length_and_pick_scaled_components():
+    ds = _FakeDataset()
+    s = sequences_from_dataset(ds, EventsConfig(state=("z", "yaw"), scale=(10.0, 1.0)), [1, 0])
+    assert s.index.tolist() == [1, 0]
+    assert s.states[0].shape == (4, 2) and s.states[1].shape == (3, 2)
+    np.testing.assert_allclose(s.states[1][:, 0], ds.poses[0, :3, 2] * 10.0)
+    np.testing.assert_allclose(s.states[1][:, 1], ds.poses[0, :3, 5])
+    assert s.inputs[1].tolist() == [5, 6] and s.outputs[0].tolist() == [2, 3, 4]
+    assert s.n_steps == 5 and s.pairs()[1][0].tolist() == [5, 6]

@@ -1,0 +1,233 @@
+"""configs/smoke.toml end to end with the real packages: files, resume, refusal, --force, SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _exp_util import SMOKE, cli_env, run_and_kill, run_cli
+from PIL import Image
+
+import cryssmex_jax as cx
+import mjx_polyflap as mp
+from experiments import RunDirError, load_config, run
+from experiments.config import canonical_json
+from experiments.pipeline import STAGES
+
+SUMMARY_FIELDS = (
+    "n_actions",
+    "n_events",
+    "n_inputs",
+    "n_outputs",
+    "iterations",
+    "n_states",
+    "converged",
+    "stop_reason",
+    "timings",
+    "package_versions",
+    "evaluation",
+)
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """One uninterrupted smoke run (in process); the reference for every other test here."""
+    out = tmp_path_factory.mktemp("smoke") / "run"
+    config = load_config(SMOKE)
+    summary = run(config, out)
+    return config, out, summary
+
+
+def test_smoke_run_writes_every_file_loadably(smoke):
+    config, out, summary = smoke
+    assert json.loads((out / "config.json").read_text()) == json.loads(canonical_json(config))
+    ds = mp.load_dataset(out / "dataset.npz")
+    assert ds.config == config.sim_config() and len(ds.actions) == summary.n_actions == 6
+    m = cx.Machine.from_json((out / "machine.json").read_text())
+    assert m.n_states == summary.n_states >= 1
+    assert m.to_json() == (out / "machine.json").read_text()
+    assert (out / "machine.dot").read_text().lstrip().startswith("digraph")
+    assert any((out / "checkpoints").iterdir())
+    s = json.loads((out / "summary.json").read_text())
+    for k in SUMMARY_FIELDS:
+        assert k in s, k
+    assert set(s["timings"]) >= {"simulate", "events", "extract", "evaluate"}
+    assert s["package_versions"]["jax"] and s["n_states"] == m.n_states
+    assert s["iterations"] == len(json.loads((out / "extraction.json").read_text())["history"])
+    for f in s["files"]:
+        assert (out / f).exists(), f
+    for png in out.glob("*.png"):
+        with Image.open(png) as im:
+            im.verify()
+    assert {"iterations.png", "outcomes.png", "machine.png"} <= {p.name for p in out.glob("*.png")}
+    report = (out / "report.md").read_text()
+    for heading in ("Result beside the paper", "Held-out evaluation", "Input encoding"):
+        assert heading in report
+    assert "| 90 |" in report and "| 74 |" in report and "| 45 |" in report  # the paper's column
+
+
+def test_smoke_evaluation_rows(smoke):
+    _, out, summary = smoke
+    rows = {r["method"]: r for r in summary.evaluation}
+    assert {
+        "CrySSMEx",
+        "baseline: majority output",
+        "baseline: most frequent output per input symbol",
+        "CrySSMEx (training pushes)",
+    } <= set(rows)
+    for r in rows.values():
+        assert 0.0 <= r["accuracy"] <= 1.0 and 0.0 <= r["no_mass_fraction"] <= 1.0
+        assert r["log_likelihood_per_step"] <= 0.0
+    assert rows["baseline: majority output"]["no_mass_fraction"] == 0.0
+    assert json.loads((out / "evaluation.json").read_text())["rows"] == json.loads(
+        json.dumps(list(summary.evaluation))
+    )
+
+
+def test_rerun_reuses_every_stage(smoke):
+    config, out, _ = smoke
+    before = (out / "machine.json").read_bytes()
+    s2 = run(config, out)
+    assert s2.resumed == STAGES
+    assert (out / "machine.json").read_bytes() == before
+
+
+def test_differing_config_is_refused_naming_keys(smoke, tmp_path):
+    config, out, _ = smoke
+    other = load_config(SMOKE, ["scene.mass=0.05", "extract.patience=3"])
+    with pytest.raises(
+        RunDirError, match=r"differs .* in extract\.patience, scene\.mass .*--force"
+    ):
+        run(other, out)
+    not_a_run = tmp_path / "mine"
+    not_a_run.mkdir()
+    (not_a_run / "notes.txt").write_text("keep me")
+    with pytest.raises(RunDirError, match="not a run directory"):
+        run(config, not_a_run, force=True)
+    assert (not_a_run / "notes.txt").read_text() == "keep me"
+
+
+def test_report_only_change_redoes_the_report_only(smoke, tmp_path):
+    _, out, _ = smoke
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    s = run(load_config(SMOKE, ["report.dpi=60", "report.render_frame=false"]), copy)
+    assert s.resumed == ("simulate", "events", "extract", "evaluate")
+    assert (copy / "machine.json").read_bytes() == (out / "machine.json").read_bytes()
+    with Image.open(copy / "iterations.png") as a, Image.open(out / "iterations.png") as b:
+        assert a.size[0] < b.size[0]
+
+
+def test_force_starts_over(smoke, tmp_path):
+    _, out, _ = smoke
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    (copy / "stray.txt").write_text("from the old run")
+    other = load_config(SMOKE, ["evaluation.seed=1"])
+    s = run(other, copy, force=True)
+    assert s.resumed == ()
+    assert not (copy / "stray.txt").exists()
+    assert json.loads((copy / "config.json").read_text())["evaluation"]["seed"] == 1
+    # same pushes, same physics -> the same dataset bytes; another split
+    assert (copy / "dataset.npz").read_bytes() == (out / "dataset.npz").read_bytes()
+    ev_a = json.loads((copy / "events.json").read_text())
+    ev_b = json.loads((out / "events.json").read_text())
+    assert ev_a["held_out"] != ev_b["held_out"]
+
+
+def _first_seen(marker: str, delay: float):
+    seen: dict[str, float] = {}
+
+    def when(text: str) -> bool:
+        if marker in text and "t" not in seen:
+            seen["t"] = time.monotonic()
+        return "t" in seen and time.monotonic() - seen["t"] >= delay
+
+    return when
+
+
+def _checkpoint_written(ckpt: Path):
+    def when(_text: str) -> bool:
+        return ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir())
+
+    return when
+
+
+@pytest.mark.slow
+def test_sigkill_during_simulation_and_extraction_resumes_to_the_same_machine(smoke, tmp_path):
+    """Real subprocesses: SIGKILL inside the simulate stage, rerun and SIGKILL inside extraction
+    (after an orbax checkpoint), rerun to the end -> machine.json byte-identical to the
+    uninterrupted run."""
+    _, ref_out, _ = smoke
+    out = tmp_path / "run"
+    env = cli_env(tmp_path / "jax_cache")
+    args = [str(SMOKE), "--out", str(out)]
+
+    run_and_kill(args, env, _first_seen("simulate: ", 1.5))
+    assert (out / "config.json").is_file()
+    assert not (out / "dataset.npz").exists(), "the kill should land inside the simulate stage"
+
+    slow = dict(env, EXPERIMENTS_TEST_ITERATION_DELAY="2")
+    run_and_kill(args, slow, _checkpoint_written(out / "checkpoints"))
+    assert (out / "dataset.npz").is_file()
+    assert not (out / "extraction.json").exists(), "the kill should land inside extraction"
+
+    r = run_cli(args, env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "simulate: already done" in r.stderr
+    assert (out / "machine.json").read_bytes() == (ref_out / "machine.json").read_bytes()
+    assert (out / "dataset.npz").read_bytes() == (ref_out / "dataset.npz").read_bytes()
+    assert "files:" in r.stdout and "report.md" in r.stdout
+
+
+def test_cli_refuses_with_exit_code_2(smoke):
+    _, out, _ = smoke
+    r = run_cli([str(SMOKE), "--out", str(out), "--set", "scene.friction=0.7"], cli_env())
+    assert r.returncode == 2 and "scene.friction" in r.stderr and "--force" in r.stderr
+
+
+def test_sequences_match_dataset(smoke):
+    _, out, summary = smoke
+    ds = mp.load_dataset(out / "dataset.npz")
+    ev = json.loads((out / "events.json").read_text())
+    n_train = sum(int(ds.length[i]) for i in ev["train"])
+    assert ev["n_events"] == n_train == summary.n_events
+    assert sorted(ev["train"] + ev["held_out"]) == list(range(len(ds.actions)))
+    assert np.all(ds.inputs[ev["train"][0], : ds.length[ev["train"][0]]] >= 0)
+
+
+def test_sweep_runs_every_combination_in_one_process_simulating_once(smoke, tmp_path, monkeypatch):
+    from experiments.sweep import load_sweep, run_sweep
+
+    _, ref_out, _ = smoke
+    text = SMOKE.read_text() + '\n[sweep]\n"encoding.position" = [false, true]\n'
+    path = tmp_path / "sweep.toml"
+    path.write_text(text)
+    sweep = load_sweep(path)
+    assert [c.encoding.position for c in sweep.configs] == [False, True]
+    calls = []
+    real_simulate = mp.simulate
+
+    def counting(*a, **k):
+        calls.append(1)
+        return real_simulate(*a, **k)
+
+    monkeypatch.setattr(mp, "simulate", counting)
+    out = tmp_path / "sweep"
+    result = run_sweep(sweep, out)
+    assert len(calls) == 1, "the second encoding must reuse the simulated pushes"
+    assert len(result.runs) == 2 and (out / "sweep.md").is_file() and (out / "sweep.json").is_file()
+    a, b = (mp.load_dataset(out / f"{i:02d}" / "dataset.npz") for i in (0, 1))
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert a.n_input_symbols < b.n_input_symbols  # position enlarges the alphabet
+    # the first combination is the smoke config itself: the same machine as the plain run
+    assert (out / "00" / "machine.json").read_bytes() == (ref_out / "machine.json").read_bytes()
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    assert [r["encoding.position"] for r in rows] == [False, True]
+    assert rows[0]["n_inputs"] < rows[1]["n_inputs"]
+    table = (out / "sweep.md").read_text()
+    assert "held-out acc." in table and "|X| observed" in table

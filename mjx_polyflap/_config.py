@@ -262,7 +262,7 @@ class SimConfig:
     """Which backend runs the pushes and how the batch is split."""
 
     backend: str = "mjx"  # "mjx" | "mujoco" (native mujoco.rollout, the test oracle)
-    chunk_size: int = 64  # pushes per compiled batch (padded; a multiple of the device count)
+    chunk_size: int = 32  # pushes per device per compiled batch (a chunk = chunk_size x devices)
     n_threads: int | None = None  # native backend threads; None = os.cpu_count()
 
     def __post_init__(self):

@@ -45,7 +45,7 @@ def rollout(
     d = data0.replace(mocap_pos=start[None, :].astype(data0.mocap_pos.dtype))
 
     def substep(i, d):
-        t = (i + 1).astype(dt.dtype) * dt
+        t = jnp.asarray(i + 1).astype(dt.dtype) * dt  # asarray: i is a Python int under disable_jit
         target = finger_position(start, direction, duration, distance, t)
         d = d.replace(mocap_pos=target[None, :].astype(d.mocap_pos.dtype))
         return mjx.step(model, d)

@@ -40,8 +40,8 @@ def flap_geometry(scene: SceneConfig) -> dict[str, np.ndarray]:
     """Box centres/half-sizes/rotation of the two flaps in the polyflap body frame.
 
     The standing flap is the unrotated box (thin along y, extending along +z) rotated about x by
-    ``beta = 90° - fold``, so its direction from the fold is ``(0, -cos(fold), sin(fold))``. Both
-    boxes are then lifted so that the lowest corner touches z = 0 (the table).
+    ``beta = 90° - fold``, so its direction from the fold is ``(0, -cos(fold), sin(fold))``. Each
+    box is lifted so that its lowest corner touches z = 0 (the table).
     """
     s, t = scene.flap_size, scene.flap_thickness
     fold = math.radians(scene.fold_angle_deg)
@@ -53,15 +53,16 @@ def flap_geometry(scene: SceneConfig) -> dict[str, np.ndarray]:
     stand_h = np.array([s / 2, t / 2, s / 2])
     rot = _rot_x(beta)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    zmin = min(
-        (lying_c + corners * lying_h)[:, 2].min(),
-        (stand_c + (corners * stand_h) @ rot.T)[:, 2].min(),
-    )
-    lift = np.array([0.0, 0.0, -zmin])
+    # Each box is lifted so that its own lowest corner touches z = 0: the lying flap lies flat on
+    # the table and the standing flap's bottom edge just touches it (the boxes overlap slightly at
+    # the fold for fold != 90°, harmless inside one body). Lifting both by the common minimum
+    # instead would leave the lying flap hovering and rocking down at start.
+    stand_c = stand_c + np.array([0.0, 0.0, -(stand_c + (corners * stand_h) @ rot.T)[:, 2].min()])
+    lying_c = lying_c + np.array([0.0, 0.0, -(lying_c + corners * lying_h)[:, 2].min()])
     return {
-        "lying_pos": lying_c + lift,
+        "lying_pos": lying_c,
         "lying_half": lying_h,
-        "stand_pos": stand_c + lift,
+        "stand_pos": stand_c,
         "stand_half": stand_h,
         "stand_beta": np.array(beta),
         "direction": direction,

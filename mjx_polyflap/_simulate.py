@@ -1,11 +1,13 @@
 """``simulate``: every selected push as one batched MJX simulation (or native ``mujoco.rollout``).
 
-The MJX path is ``jit(vmap(rollout))`` (``_rollout.py``), jitted once per (frames, substeps) at this
-driver. The batch is split into fixed-size chunks (``SimConfig.chunk_size``, rounded up to a
-multiple of the device count; the last chunk is padded with copies of its first push) so every
-chunk reuses one compiled executable, and each chunk's batch axis is sharded over all
-``jax.devices()`` with ``NamedSharding``; results are identical for 1 and 2 devices because every
-push is simulated independently by the same program. A tqdm bar counts pushes per chunk.
+The MJX path is ``jit(vmap(rollout))`` (``_rollout.py``), jitted once per (frames, substeps) at
+this driver and run on every shard of the batch (see ``_sharded_call``). The batch is split into fixed-size chunks of
+``SimConfig.chunk_size`` pushes per device (the last chunk padded with copies of its first push)
+so every chunk reuses one compiled executable; each chunk's batch axis is sharded over all
+``jax.devices()`` with ``NamedSharding`` and each device runs the vmapped program on its shard.
+Results are bit-identical for 1 and 2 devices because every device runs the same single-device
+program on the same local batch size. A tqdm bar counts pushes
+per chunk.
 
 Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``) were chosen by outcome
 agreement of MJX (float32) with native MuJoCo (float64) on the same model, 120 seeded-sampled full
@@ -32,7 +34,6 @@ import math
 import warnings
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -55,24 +56,24 @@ def _mjx_numerics():
 
 @functools.cache
 def _compiled_batch(distance: float, n_frames: int, substeps: int):
-    """The one jitted unit: ``jit(vmap(rollout))`` for fixed (distance, frames, substeps)."""
+    """The one jitted unit: ``jit(vmap(rollout))`` for fixed (distance, frames, substeps); XLA
+    compiles it once per device it is called on (inputs committed to that device)."""
     return jax.jit(
         functools.partial(batched_rollout, distance=distance, n_frames=n_frames, substeps=substeps)
     )
 
 
 @functools.cache
-def _device_model(scene, device_ids: tuple[int, ...]):
-    """mjx Model and initial Data of the scene, replicated on the mesh devices (cached)."""
+def _device_model(scene, device_id: int):
+    """mjx Model and initial Data of the scene on one device (cached)."""
     from mujoco import mjx
 
     model = build_model(scene)
-    mesh = _mesh(device_ids)
+    device = {d.id: d for d in jax.devices()}[device_id]
     with _mjx_numerics():
         mx = mjx.put_model(model)
         d0 = mjx.make_data(mx)
-        rep = NamedSharding(mesh, PartitionSpec())
-        mx, d0 = jax.device_put((mx, d0), rep)
+        mx, d0 = jax.device_put((mx, d0), device)
     return mx, d0
 
 
@@ -83,10 +84,33 @@ def _mesh(device_ids: tuple[int, ...]) -> Mesh:
 
 
 def chunk_layout(n: int, chunk_size: int, n_devices: int) -> tuple[int, int]:
-    """(padded chunk size, number of chunks) for n pushes: the chunk is a multiple of the device
-    count; the last chunk is padded."""
-    size = max(n_devices, math.ceil(chunk_size / n_devices) * n_devices)
+    """(padded chunk size, number of chunks) for n pushes: ``chunk_size`` pushes per device, so a
+    chunk holds ``chunk_size * n_devices``; the last chunk is padded."""
+    size = chunk_size * n_devices
     return size, max(1, math.ceil(n / size))
+
+
+def _sharded_call(fn, models, args: list[jax.Array], sharding: NamedSharding):
+    """Run ``fn`` on every addressable shard of the batch-sharded ``args`` on that shard's device
+    (asynchronously, so the devices run in parallel) and reassemble batch-sharded outputs.
+
+    Each device executes the SAME single-device program on a local batch of the same size, so
+    the results are bit-identical for any device count. (``jit`` of the sharded global batch, or
+    ``shard_map``, compiles a different SPMD program for 2 partitions than for 1, and XLA's
+    different fusion order gave 1e-8 differences that contact dynamics grew to 1e-3 m, measured.)
+    """
+    shards = [sorted(a.addressable_shards, key=lambda s: s.index[0].start or 0) for a in args]
+    outs = []
+    for j, shard in enumerate(shards[0]):
+        mx, d0 = models[shard.device.id]
+        outs.append(fn(mx, d0, *(sh[j].data for sh in shards)))
+    n = args[0].shape[0]
+    return tuple(
+        jax.make_array_from_single_device_arrays(
+            (n, *outs[0][k].shape[1:]), sharding, [o[k] for o in outs]
+        )
+        for k in range(len(outs[0]))
+    )
 
 
 def run_mjx(
@@ -102,7 +126,7 @@ def run_mjx(
     devices = list(jax.devices() if devices is None else devices)
     device_ids = tuple(d.id for d in devices)
     mesh = _mesh(device_ids)
-    mx, d0 = _device_model(config.scene, device_ids)
+    models = {i: _device_model(config.scene, i) for i in device_ids}
     fn = _compiled_batch(config.push.distance, n_frames, substeps)
     n = lines["start"].shape[0]
     size, n_chunks = chunk_layout(n, config.simulation.chunk_size, len(devices))
@@ -114,11 +138,11 @@ def run_mjx(
         idx = np.arange(lo, lo + size)
         idx = np.where(idx < hi, idx, lo)  # pad with copies of the chunk's first push
         args = [
-            jax.device_put(jnp.asarray(lines[k][idx], jnp.float32), batch_sharding)
+            jax.device_put(np.asarray(lines[k][idx], np.float32), batch_sharding)
             for k in ("start", "direction", "duration")
-        ]
+        ]  # [size, 3], [size, 3], [size], batch axis sharded over the mesh
         with _mjx_numerics():
-            q, ok = fn(mx, d0, *args)
+            q, ok = _sharded_call(fn, models, args, batch_sharding)
         qpos[lo:hi] = np.asarray(q, dtype=np.float64)[: hi - lo]
         finite[lo:hi] = np.asarray(ok)[: hi - lo]
         if progress is not None:

@@ -1,0 +1,35 @@
+"""MJX (float32) vs native MuJoCo (float64) on the same MjModel, full push protocol, 128 seeded
+pushes of the grid: trajectories agree within a stated tolerance over the first second, and
+outcome classes agree on >= 98 % (scenario.md: cheap solver settings give wrong physics)."""
+
+import numpy as np
+import pytest
+
+from tests._sim_util import agreement_pair
+
+# Stated tolerances over the first second (frames 0..10, contact starts after 0.5-0.8 s): float32
+# MJX vs float64 C MuJoCo, measured max 4.0 mm / 0.016 rad, 95th percentile 1.2 mm.
+POSITION_TOL = 5e-3  # m, polyflap position, every push
+POSITION_TOL_P95 = 1.5e-3  # m, 95th percentile over pushes
+TILT_TOL = 0.02  # rad, tilt θ, every push
+
+
+@pytest.mark.slow
+def test_mjx_matches_native_over_first_second():
+    mjx, native = agreement_pair()
+    assert mjx.actions == native.actions and len(mjx) >= 100
+    first = slice(0, 11)  # frames at t = 0, 0.1, ..., 1.0 s
+    per_push = np.abs(mjx.poses[:, first, :3] - native.poses[:, first, :3]).max(axis=(1, 2))
+    pos_err = per_push.max()
+    tilt_err = np.abs(mjx.tilt[:, first] - native.tilt[:, first]).max()
+    assert pos_err < POSITION_TOL, pos_err
+    assert np.quantile(per_push, 0.95) < POSITION_TOL_P95, np.quantile(per_push, 0.95)
+    assert tilt_err < TILT_TOL, tilt_err
+
+
+@pytest.mark.slow
+def test_mjx_outcomes_agree_with_native():
+    mjx, native = agreement_pair()
+    agree = (mjx.outcome == native.outcome).mean()
+    assert agree >= 0.98, (agree, np.bincount(native.outcome), np.bincount(mjx.outcome))
+    assert len(np.unique(native.outcome)) == 4  # the sample exercises every class

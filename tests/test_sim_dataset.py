@@ -1,0 +1,93 @@
+"""Dataset file: round trip, byte-identical re-save and re-simulation, validating loader (truncated,
+foreign, tampered files fail clearly)."""
+
+import zipfile
+
+import numpy as np
+import pytest
+
+import mjx_polyflap as mp
+from tests._sim_util import short_config, short_native
+
+
+def test_contract_fields_and_shapes():
+    ds = short_native()
+    n, f = len(ds), ds.poses.shape[1]
+    assert n == 4 and ds.length.tolist() == [8] * 4 and f == 9
+    assert ds.poses.shape == (n, f, 6) and ds.finger.shape == (n, f, 6)
+    assert ds.tilt.shape == (n, f) and ds.joints.shape == (n, f, 5) and ds.ik_error.shape == (n, f)
+    assert ds.inputs.shape == (n, f - 1) and ds.outputs.shape == (n, f - 1)
+    assert ds.motor_features.shape == (n, 5) and ds.outcome.shape == (n,)
+    assert ds.ik_error.max() < 2e-3  # ARM's IK reaches every frame
+    assert set(np.unique(ds.outputs).tolist()) <= set(mp.LABELS)
+    np.testing.assert_allclose(
+        ds.finger[:, 0, :3], mp.push_lines(ds.config.scene, ds.config.push, ds.actions)["start"]
+    )
+
+
+def test_round_trip_and_byte_identical(tmp_path):
+    ds = short_native()
+    a = ds.save(tmp_path / "a.npz")
+    back = mp.load_dataset(a)
+    for name, arr in ds.arrays().items():
+        np.testing.assert_array_equal(back.arrays()[name], arr, err_msg=name)
+        assert back.arrays()[name].dtype == arr.dtype
+    assert back.config == ds.config and back.n_input_symbols == ds.n_input_symbols
+    assert back.content_hash == ds.content_hash == back.metadata["content_hash"]
+    assert "mujoco" in back.metadata["versions"]
+    b = back.save(tmp_path / "b.npz")
+    assert a.read_bytes() == b.read_bytes()
+    # Re-simulating the same config gives the same bytes (fresh process state not needed: the
+    # native backend is deterministic).
+    again = mp.simulate(short_config("mujoco"), progress=False).save(tmp_path / "c.npz")
+    assert again.read_bytes() == a.read_bytes()
+    assert np.load(a)["poses"].shape == ds.poses.shape  # plain numpy can read it too
+
+
+def test_truncated_file_fails_clearly(tmp_path):
+    path = short_native().save(tmp_path / "d.npz")
+    data = path.read_bytes()
+    (tmp_path / "t.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="truncated or foreign"):
+        mp.load_dataset(tmp_path / "t.npz")
+
+
+def test_foreign_files_fail_clearly(tmp_path):
+    (tmp_path / "x.txt").write_text("hello")
+    with pytest.raises(ValueError, match="truncated or foreign"):
+        mp.load_dataset(tmp_path / "x.txt")
+    np.savez(tmp_path / "other.npz", a=np.zeros(3))
+    with pytest.raises(ValueError, match="not an mjx_polyflap dataset"):
+        mp.load_dataset(tmp_path / "other.npz")
+
+
+def _rewrite(src, dst, name, arr):
+    import io
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == name + ".npy":
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, arr)
+                data = buf.getvalue()
+            zout.writestr(item, data)
+
+
+def test_bad_contents_rejected(tmp_path):
+    ds = short_native()
+    path = ds.save(tmp_path / "e.npz")
+    bad = ds.outputs.copy()
+    bad[0, 0] = 0.25  # not a label
+    _rewrite(path, tmp_path / "f.npz", "outputs", bad)
+    with pytest.raises(ValueError, match="outside LABELS"):
+        mp.load_dataset(tmp_path / "f.npz")
+    _rewrite(path, tmp_path / "g.npz", "tilt", ds.tilt[:, :-1])
+    with pytest.raises(ValueError, match="'tilt' has shape"):
+        mp.load_dataset(tmp_path / "g.npz")
+    _rewrite(path, tmp_path / "h.npz", "poses", ds.poses + 1e-9)  # valid values, altered
+    with pytest.raises(ValueError, match="content hash mismatch"):
+        mp.load_dataset(tmp_path / "h.npz")
+    _rewrite(path, tmp_path / "i.npz", "inputs", ds.inputs.astype(np.float64))
+    with pytest.raises(ValueError, match="'inputs' has dtype"):
+        mp.load_dataset(tmp_path / "i.npz")

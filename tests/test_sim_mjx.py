@@ -1,0 +1,117 @@
+"""The JAX contract of the MJX rollout: jit == no-jit on one push, vmap == loop, 1 device == 2
+devices, no recompilation on a second call; non-finite pushes are flagged."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_polyflap as mp
+from mjx_polyflap import _rollout, _simulate
+from tests._sim_util import SHORT_ACTIONS, SHORT_PUSH, short_config, short_mjx, short_native
+
+# One small jitted single-push rollout shared by the tests below (one compile).
+_KW = dict(distance=0.2, n_frames=2, substeps=3)
+_ONE_JIT = jax.jit(functools.partial(mp.rollout, **_KW))
+
+
+def _model_and_line(i: int = 0):
+    cfg = short_config()
+    mx, d0 = _simulate._device_model(cfg.scene, jax.devices()[0].id)
+    lines = mp.push_lines(cfg.scene, SHORT_PUSH, SHORT_ACTIONS)
+    args = [jnp.asarray(lines[k][i], jnp.float32) for k in ("start", "direction", "duration")]
+    return mx, d0, args
+
+
+@pytest.mark.slow
+def test_jit_equals_no_jit_on_one_push():
+    # no-jit: the rollout called as plain Python (its lax.scan/fori_loop still lower as loops,
+    # as in optax's jit-vs-no-jit tests); fully op-by-op eager MJX takes minutes per step batch.
+    mx, d0, args = _model_and_line(0)
+    with _simulate._mjx_numerics():
+        q_jit, ok_jit = _ONE_JIT(mx, d0, *args)
+        q_eager, ok_eager = mp.rollout(mx, d0, *args, **_KW)
+    assert bool(ok_jit) and bool(ok_eager)
+    np.testing.assert_allclose(np.asarray(q_jit), np.asarray(q_eager), atol=1e-5)
+
+
+@pytest.mark.slow
+def test_vmap_equals_loop_and_shapes():
+    ds = short_mjx(2)  # batched: vmap over the 4 pushes (one chunk)
+    mx, d0, _ = _model_and_line(0)
+    cfg = short_config()
+    lines = mp.push_lines(cfg.scene, SHORT_PUSH, SHORT_ACTIONS)
+    n_frames = ds.poses.shape[1] - 1
+    one = jax.jit(lambda *a: mp.rollout(*a, distance=0.2, n_frames=n_frames, substeps=50))
+    for i in range(len(SHORT_ACTIONS)):
+        args = [jnp.asarray(lines[k][i], jnp.float32) for k in ("start", "direction", "duration")]
+        with _simulate._mjx_numerics():
+            q, ok = one(mx, d0, *args)
+        assert bool(ok)
+        q = np.asarray(q, np.float64)
+        # The unbatched and the vmapped program differ in the last float32 bits (XLA vectorises
+        # them differently); contact dynamics then amplify that, so the bound is tight before
+        # contact (first 0.2 s) and a few mm over the whole push, with the same outcome.
+        np.testing.assert_allclose(q[:3, :3], ds.poses[i, :3, :3], atol=1e-5)
+        np.testing.assert_allclose(q[:, :3], ds.poses[i, :, :3], atol=5e-3)
+        tilt = mp.tilt_from_qpos(q)
+        np.testing.assert_allclose(tilt, ds.tilt[i], atol=2e-2)
+    assert ds.poses.shape == (4, n_frames + 1, 6) and ds.inputs.shape == (4, n_frames)
+
+
+def test_one_device_equals_two_devices():
+    assert len(jax.devices()) == 2
+    one, two = short_mjx(1), short_mjx(2)
+    for name, a in one.arrays().items():
+        np.testing.assert_array_equal(a, two.arrays()[name], err_msg=name)
+    assert one.content_hash == two.content_hash
+
+
+def test_second_call_does_not_recompile():
+    short_mjx(2)
+    before = _rollout.TRACE_COUNT[0]
+    again = mp.simulate(short_config(), progress=False)  # same shapes, fresh Config object
+    assert _rollout.TRACE_COUNT[0] == before
+    assert again.content_hash == short_mjx(2).content_hash  # deterministic
+
+
+def test_chunks_pad_to_fixed_size():
+    assert _simulate.chunk_layout(5, 2, 2) == (4, 2)
+    assert _simulate.chunk_layout(3, 2, 2) == (4, 1)
+    assert _simulate.chunk_layout(1, 64, 1) == (64, 1)
+    assert _simulate.chunk_layout(4, 2, 1) == (2, 2)
+
+
+def test_short_pushes_match_native():
+    mjx, native = short_mjx(2), short_native()
+    # 3x the protocol speed here: contact divergence grows faster than in the real protocol (see
+    # test_sim_agreement for the stated tolerance over the first second).
+    np.testing.assert_allclose(mjx.poses[..., :3], native.poses[..., :3], atol=5e-3)
+    np.testing.assert_array_equal(mjx.outcome, native.outcome)
+
+
+def test_rollout_flags_non_finite():
+    mx, d0, args = _model_and_line(0)
+    args[1] = jnp.full((3,), jnp.nan, jnp.float32)  # a NaN push direction
+    with _simulate._mjx_numerics():
+        _, ok = _ONE_JIT(mx, d0, *args)
+    assert not bool(ok)
+
+
+def test_simulate_excludes_failed_pushes(monkeypatch):
+    real = _simulate.run_native
+
+    def poisoned(*a, **k):
+        out = real(*a, **k)
+        out["qpos"][1, 3:, 0] = np.nan
+        out["finite"][1] = False
+        return out
+
+    monkeypatch.setattr(_simulate, "run_native", poisoned)
+    with pytest.warns(UserWarning, match=r"1 pushes went non-finite .*\(13, 2, 80\)"):
+        ds = mp.simulate(short_config("mujoco"), progress=False)
+    assert len(ds) == 3 and ds.failed == [(13, 2, 80)]
+    assert ds.excluded == [((13, 2, 80), "non-finite")]
+    assert np.isfinite(ds.poses).all()

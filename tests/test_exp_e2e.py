@@ -231,3 +231,21 @@ def test_sweep_runs_every_combination_in_one_process_simulating_once(smoke, tmp_
     assert rows[0]["n_inputs"] < rows[1]["n_inputs"]
     table = (out / "sweep.md").read_text()
     assert "held-out acc." in table and "|X| observed" in table
+
+
+def test_compare_row_has_the_evaluation_keys(smoke):
+    """[compare] aalpy = true adds experiments.compare's IOAlergia row with the same keys."""
+    from experiments.evaluate import sequences_from_dataset
+    from experiments.pipeline import _compare_row
+
+    config, out, summary = smoke
+    ds = mp.load_dataset(out / "dataset.npz")
+    ev = json.loads((out / "events.json").read_text())
+    train = sequences_from_dataset(ds, config.events, ev["train"])
+    held = sequences_from_dataset(ds, config.events, ev["held_out"])
+    cfg = load_config(SMOKE, ["compare.aalpy=true"])
+    row = _compare_row(cfg, train, held)
+    ours = next(r for r in summary.evaluation if r["method"] == "CrySSMEx")
+    assert "error" not in row, row
+    assert set(ours) <= set(row) | {"n_steps"}
+    assert 0.0 <= row["accuracy"] <= 1.0 and row["log_likelihood_per_step"] <= 0.0

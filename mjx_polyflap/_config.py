@@ -56,7 +56,8 @@ class SceneConfig:
 
     ``solver_iterations`` / ``ls_iterations`` are the Newton solver limits used by BOTH backends (the
     native oracle uses the same MjModel). Their defaults were chosen by measured MJX-vs-native
-    outcome agreement (see ``_simulate.py`` module docstring), not by speed alone.
+    outcome agreement (4/8: 97.5 %, 6/12: 99.2 %, 8/16: 100 % of 120 pushes; see the
+    ``_simulate.py`` module docstring), not by speed alone.
     """
 
     fold_angle_deg: float = 90.0  # deg, angle between the two flaps, (45, 150]

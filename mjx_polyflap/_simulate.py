@@ -10,10 +10,15 @@ program on the same local batch size. A tqdm bar counts pushes
 per chunk.
 
 Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``) were chosen by outcome
-agreement of MJX (float32) with native MuJoCo (float64) on the same model, 120 seeded-sampled full
-pushes at a 90° fold (``benchmarks/bench_sim.py --agreement``): see the report in
-``benchmarks/bench_sim.py``'s docstring. The defaults 8/16 are the cheapest setting measured at
->= 98 % agreement.
+agreement of MJX (float32) with native MuJoCo (float64) on the same model: 120 seeded-sampled full
+pushes (seed 1) at a 90° fold, ``benchmarks/bench_sim.py --agreement --sample 120``:
+
+    iterations/ls_iterations   4/8     6/12    8/16
+    outcome agreement          97.5 %  99.2 %  100 %
+
+4/8 misses the 98 % bar. 6/12 passes it by one push; 8/16 (the default) is the cheapest setting
+with a margin, and the test (``tests/test_sim_agreement.py``, another 128-push sample) keeps the
+check. Cost under vmap grows with iterations x ls_iterations (scenario.md).
 
 MJX internals rely on implicit rank and dtype promotion, which the strict test settings
 (``jax_numpy_rank_promotion="raise"``, ``jax_numpy_dtype_promotion="strict"``) reject, so the MJX

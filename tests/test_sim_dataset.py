@@ -91,3 +91,21 @@ def test_bad_contents_rejected(tmp_path):
     _rewrite(path, tmp_path / "i.npz", "inputs", ds.inputs.astype(np.float64))
     with pytest.raises(ValueError, match="'inputs' has dtype"):
         mp.load_dataset(tmp_path / "i.npz")
+
+
+def test_unreachable_actions_excluded_with_warning(tmp_path):
+    cfg = short_config("mujoco")
+    far = mp.Config(
+        scene=mp.SceneConfig(position=(1.5, 0.0, 0.0)),
+        push=cfg.push,
+        actions=cfg.actions,
+        simulation=cfg.simulation,
+    )
+    with pytest.warns(
+        UserWarning, match=r"4 of 4 actions are out of the arm's reach .*\(4, 2, 90\)"
+    ):
+        ds = mp.simulate(far, progress=False)
+    assert len(ds) == 0 and [r for _, r in ds.excluded] == ["unreachable"] * 4
+    assert ds.excluded[0][0] == (4, 2, 90) and ds.failed == []
+    back = mp.load_dataset(ds.save(tmp_path / "empty.npz"))
+    assert back.excluded == ds.excluded and len(back) == 0

@@ -129,7 +129,9 @@ def equivalence_blocks(
         fix_cond, fix_body, (jnp.ones((qcap, qcap), bool), jnp.asarray(True))
     )
 
-    nq = jnp.where(ar < n_states, n_q[:qcap], -1)
+    k = min(qcap, n_q.shape[0])
+    nq = jnp.zeros(qcap, jnp.int32).at[:k].set(n_q[:k])
+    nq = jnp.where(ar < n_states, nq, -1)
     _, order = jax.lax.sort((-nq, ar), num_keys=2)
     blk, nb = _greedy(compat, order, n_states)
 

@@ -12,6 +12,8 @@ One iteration:
 1. Output phase if some observed ``(q, x)`` has more than one output, else the
    next-state phase; candidates are the nondeterministic pairs of that phase,
    weakest first (largest ``n·H``, ties by larger ``n``, lower ``q``, lower ``x``).
+   When every output-phase candidate fails, the next-state candidates are tried
+   (a stochastic output on identical vectors must not block the rest).
 2. Try candidate splits in order (``"all"``: first every candidate state split
    on its own weakest pair, then single pairs; ``"weakest"``: single pairs). A
    split that does not change the event partition is ineffective; one whose
@@ -76,6 +78,11 @@ class ExtractResult:
     iterations: int
 
 
+# Capacity floors: small problems share one compiled program per unit.
+QCAP_MIN = 32  # states
+MCAP_MIN = 512  # distinct transitions
+
+
 def _next_pow2(n: int, floor: int = 2) -> int:
     c = floor
     while c < n:
@@ -106,58 +113,72 @@ def compiled_functions() -> dict:
 
 
 @dataclasses.dataclass(frozen=True)
+class _Phase:
+    """Candidate pairs of one phase, weakest first."""
+
+    output: bool  # labels are outputs (True) or next states (False)
+    q: np.ndarray  # int [n]
+    x: np.ndarray  # int [n]
+    groups: np.ndarray  # groups a split on the pair makes (#outputs or #next states)
+
+
+@dataclasses.dataclass(frozen=True)
 class _Host:
     """Host copies of the Analysis numbers the loop needs."""
 
     n_states: int
     n_pairs: int
     n_trans: int
-    n_cand: int
     n_nondet: int
-    output_phase: bool
     sum_nHY: float
     sum_nHQ: float
-    cand_q: np.ndarray  # [n_cand] candidate pairs, weakest first
-    cand_x: np.ndarray
-    cand_groups: np.ndarray  # groups a split on the pair makes (#outputs or #next states)
+    phases: tuple[_Phase, ...]  # output phase (if any pair has several outputs), then next state
     fingerprint: str  # hash of the canonical event partition
 
 
 def _host(an: Analysis) -> _Host:
-    nc = int(an.n_cand)
-    order = np.asarray(an.order[:nc])
-    out = bool(an.output_phase)
-    groups = np.asarray(an.pair_ny if out else an.pair_nq)[order]
+    pq, px = np.asarray(an.pair_q), np.asarray(an.pair_x)
+    phases = []
+    for output, order, n, groups in (
+        (True, an.order_out, an.n_cand_out, an.pair_ny),
+        (False, an.order_next, an.n_cand_next, an.pair_nq),
+    ):
+        o = np.asarray(order[: int(n)])
+        if len(o):
+            phases.append(_Phase(output, pq[o], px[o], np.asarray(groups)[o]))
     return _Host(
         n_states=int(an.n_states),
         n_pairs=int(an.n_pairs),
         n_trans=int(an.n_trans),
-        n_cand=nc,
         n_nondet=int(an.n_nondet),
-        output_phase=out,
         sum_nHY=float(an.sum_nHY),
         sum_nHQ=float(an.sum_nHQ),
-        cand_q=np.asarray(an.pair_q)[order],
-        cand_x=np.asarray(an.pair_x)[order],
-        cand_groups=groups,
+        phases=tuple(phases),
         fingerprint=hashlib.sha256(np.asarray(an.partition).tobytes()).hexdigest(),
     )
 
 
-def _candidates(h: _Host, mode: str, limit: int) -> list[list[int]]:
-    """Candidate splits as lists of indices into the candidate pairs (distinct states each)."""
-    singles = [[i] for i in range(h.n_cand)]
-    if mode == "weakest":
-        return singles[:limit]
-    seen_states: set[int] = set()
-    first: list[int] = []
-    for i in range(h.n_cand):
-        q = int(h.cand_q[i])
-        if q not in seen_states:
-            seen_states.add(q)
-            first.append(i)
-    out = [first] + [s for s in singles if s != first]
-    return out[:limit]
+def _candidates(h: _Host, mode: str, limit: int) -> list[tuple[_Phase, list[int]]]:
+    """Candidate splits: (phase, indices into its pairs), at most ``limit`` per phase.
+
+    The output phase comes first (spec §4); its candidates exhausted (e.g. identical vectors
+    with different outputs), the next-state phase is tried.
+    """
+    out = []
+    for ph in h.phases:
+        singles = [[i] for i in range(len(ph.q))]
+        if mode == "weakest":
+            out += [(ph, c) for c in singles[:limit]]
+            continue
+        seen_states: set[int] = set()
+        first: list[int] = []
+        for i in range(len(ph.q)):
+            if int(ph.q[i]) not in seen_states:
+                seen_states.add(int(ph.q[i]))
+                first.append(i)
+        cands = [first] + [c for c in singles if c != first]
+        out += [(ph, c) for c in cands[:limit]]
+    return out
 
 
 class _Run:
@@ -175,24 +196,24 @@ class _Run:
         an = _analyze(quant, self.s, self.x, self.y, self.sn, chunk=self.cfg.chunk_size)
         return an, _host(an)
 
-    def try_split(self, quant, an, h, cand):
-        """Split on candidate pairs ``cand``; returns (quant, an, host) after the split."""
-        n_groups = int(sum(int(h.cand_groups[i]) for i in cand))
+    def try_split(self, quant, an, h, phase, cand):
+        """Split on the candidate pairs ``cand`` of ``phase``; returns the split quantizer."""
+        n_groups = int(sum(int(phase.groups[i]) for i in cand))
         need = int(quant.n_nodes) + n_groups
         if need > quant.capacity:
             quant = grow(quant, _next_pow2(need, quant.capacity))
-        qcap = _next_pow2(h.n_states)
+        qcap = _next_pow2(h.n_states, QCAP_MIN)
         sel = np.full(qcap, -1, np.int32)
         for i in cand:
-            sel[int(h.cand_q[i])] = int(h.cand_x[i])
-        label = self.y if h.output_phase else an.next_q
+            sel[int(phase.q[i])] = int(phase.x[i])
+        label = self.y if phase.output else an.next_q
         # Events must be in original order for the split: an.q is per event.
         quant = _split(quant, self.s, an.q, self.x, label, jnp.asarray(sel), gcap=quant.capacity)
         return quant
 
     def merge(self, quant, an, h):
-        qcap = _next_pow2(h.n_states)
-        mcap = _next_pow2(h.n_trans)
+        qcap = _next_pow2(h.n_states, QCAP_MIN)
+        mcap = _next_pow2(h.n_trans, MCAP_MIN)
         if qcap * max(mcap, 2) >= 2**31:
             raise ValueError(
                 f"extract: {h.n_states} states x {h.n_trans} distinct transitions exceed the "
@@ -298,8 +319,8 @@ def _loop(run: _Run, cfg: ExtractConfig, ckpt: Checkpointer | None, progress) ->
         t0 = time.perf_counter()
         accepted = None
         any_effective = False
-        for cand in _candidates(h, cfg.split, cfg.max_split_tries):
-            q1 = run.try_split(quant, an, h, cand)
+        for phase, cand in _candidates(h, cfg.split, cfg.max_split_tries):
+            q1 = run.try_split(quant, an, h, phase, cand)
             an1, h1 = run.analyze(q1)
             if h1.fingerprint == h.fingerprint:
                 continue  # ineffective: the split moved no event

@@ -30,9 +30,10 @@ class Analysis:
     t_count         int32 [N]          n(q, x, y, q') at first positions
     pair_*          [N]                per observed (q, x) pair (index < n_pairs):
                                        q, x, n, n·H_Y, n·H_Q, #outputs, #next states
-    order           int32 [N]          candidate pairs, weakest first (n_cand valid)
+    order_out       int32 [N]          pairs with several outputs, weakest (n·H_Y) first
+    order_next      int32 [N]          pairs with several next states, weakest (n·H_Q) first
     n_q             int32 [cap]        n(q) = events leaving state q
-    scalars         int32 / float32    n_states, n_pairs, n_trans, n_cand, n_nondet,
+    scalars         int32 / float32    n_states, n_pairs, n_trans, n_cand_*, n_nondet,
                                        output_phase, sum_nHY, sum_nHQ
     ==============  =================  =================================================
     """
@@ -53,12 +54,14 @@ class Analysis:
     pair_nHQ: jax.Array
     pair_ny: jax.Array
     pair_nq: jax.Array
-    order: jax.Array
+    order_out: jax.Array
+    order_next: jax.Array
     n_q: jax.Array
     n_states: jax.Array
     n_pairs: jax.Array
     n_trans: jax.Array
-    n_cand: jax.Array
+    n_cand_out: jax.Array
+    n_cand_next: jax.Array
     n_nondet: jax.Array
     output_phase: jax.Array
     sum_nHY: jax.Array
@@ -139,13 +142,17 @@ def analyze(
 
     pair_valid = idx < n_pairs
     output_phase = jnp.any(pair_valid & (pair_ny > 1))
-    cand = pair_valid & jnp.where(output_phase, pair_ny > 1, pair_nq > 1)
-    score = jnp.where(output_phase, pair_nHY, pair_nHQ)
-    # Weakest first: largest n·H, ties by larger n, then lower q, then lower x.
-    key0 = jnp.where(cand, 0, 1).astype(jnp.int32)
-    *_, order = jax.lax.sort(
-        (key0, -jnp.where(cand, score, 0.0), -pair_n, pair_q, pair_x, idx), num_keys=5
-    )
+
+    def weakest_first(cand, score):
+        # Largest n·H first, ties by larger n, then lower q, then lower x.
+        key0 = jnp.where(cand, 0, 1).astype(jnp.int32)
+        *_, order = jax.lax.sort(
+            (key0, -jnp.where(cand, score, 0.0), -pair_n, pair_q, pair_x, idx), num_keys=5
+        )
+        return order, jnp.sum(cand.astype(jnp.int32))
+
+    order_out, n_cand_out = weakest_first(pair_valid & (pair_ny > 1), pair_nHY)
+    order_next, n_cand_next = weakest_first(pair_valid & (pair_nq > 1), pair_nHQ)
     n_q = jax.ops.segment_sum(ones, q, num_segments=cap)
     n_states = jnp.sum((quant.kind == 2).astype(jnp.int32))
     return Analysis(
@@ -165,12 +172,14 @@ def analyze(
         pair_nHQ=pair_nHQ,
         pair_ny=pair_ny,
         pair_nq=pair_nq,
-        order=order,
+        order_out=order_out,
+        order_next=order_next,
         n_q=n_q,
         n_states=n_states,
         n_pairs=n_pairs,
         n_trans=t_id[-1] + 1,
-        n_cand=jnp.sum(cand.astype(jnp.int32)),
+        n_cand_out=n_cand_out,
+        n_cand_next=n_cand_next,
         n_nondet=jnp.sum((pair_valid & (pair_nt > 1)).astype(jnp.int32)),
         output_phase=output_phase,
         sum_nHY=jnp.sum(jnp.where(pair_valid, pair_nHY, 0.0)),

@@ -76,10 +76,12 @@ def analyze(quant: RefQuantizer, s, x, y, sn) -> dict:
             "nq": len(qs),
             "nt": len(cnt),
         }
-    output_phase = any(v["ny"] > 1 for v in stats.values())
-    cands = [p for p, v in stats.items() if (v["ny"] > 1 if output_phase else v["nq"] > 1)]
-    score = "nHY" if output_phase else "nHQ"
-    cands.sort(key=lambda p: (-stats[p][score], -stats[p]["n"], p[0], p[1]))
+    phases = []
+    for output, count, score in ((True, "ny", "nHY"), (False, "nq", "nHQ")):
+        cands = [p for p, v in stats.items() if v[count] > 1]
+        cands.sort(key=lambda p, sc=score: (-stats[p][sc], -stats[p]["n"], p[0], p[1]))
+        if cands:
+            phases.append((output, cands))
     n_q = Counter(q.tolist())
     return {
         "q": q,
@@ -87,8 +89,7 @@ def analyze(quant: RefQuantizer, s, x, y, sn) -> dict:
         "fingerprint": hashlib.sha256(partition.tobytes()).hexdigest(),
         "trans": dict(sorted(trans.items())),
         "stats": stats,
-        "output_phase": output_phase,
-        "cands": cands,
+        "phases": phases,
         "n_q": n_q,
         "n_states": len(quant.live_leaves()),
         "n_nondet": sum(v["nt"] > 1 for v in stats.values()),
@@ -97,12 +98,12 @@ def analyze(quant: RefQuantizer, s, x, y, sn) -> dict:
     }
 
 
-def split(quant: RefQuantizer, a: dict, s, x, y, pairs: list[tuple[int, int]]) -> RefQuantizer:
+def split(quant: RefQuantizer, a: dict, s, x, y, output: bool, pairs) -> RefQuantizer:
     quant = quant.copy()
     leaves = quant.live_leaves()
     groups: dict[tuple[int, int], list[int]] = defaultdict(list)
     chosen = dict(pairs)
-    label = y if a["output_phase"] else a["next_q"]
+    label = y if output else a["next_q"]
     for i, (qi, xi) in enumerate(zip(a["q"].tolist(), x.tolist(), strict=True)):
         if chosen.get(qi) == xi:
             groups[(qi, int(label[i]))].append(i)
@@ -176,7 +177,7 @@ def equivalence(a: dict, mode: str):
 
     compat = {(p, r) for p in states for r in states}
     while True:
-        bad = _conflicts(states, rows, lambda p, r: (p, r) in compat, nd)
+        bad = _conflicts(states, rows, lambda p, r, c=compat: (p, r) in c, nd)
         new = compat - bad
         if new == compat:
             break
@@ -211,16 +212,20 @@ def merge(quant: RefQuantizer, blocks: list[list[int]]) -> RefQuantizer:
 
 
 def candidates(a: dict, mode: str, limit: int):
-    singles = [[p] for p in a["cands"]]
-    if mode == "weakest":
-        return singles[:limit]
-    seen, first = set(), []
-    for p in a["cands"]:
-        if p[0] not in seen:
-            seen.add(p[0])
-            first.append(p)
-    out = [first] + [s for s in singles if s != first]
-    return out[:limit]
+    out = []
+    for output, cands in a["phases"]:
+        singles = [[p] for p in cands]
+        if mode == "weakest":
+            out += [(output, c) for c in singles[:limit]]
+            continue
+        seen, first = set(), []
+        for p in cands:
+            if p[0] not in seen:
+                seen.add(p[0])
+                first.append(p)
+        both = [first] + [c for c in singles if c != first]
+        out += [(output, c) for c in both[:limit]]
+    return out
 
 
 def extract(
@@ -258,8 +263,8 @@ def extract(
             reason = "max_iterations"
             break
         accepted, any_eff = None, False
-        for cand in candidates(a, split_mode, max_split_tries):
-            q1 = split(quant, a, s, x, y, cand)
+        for output, cand in candidates(a, split_mode, max_split_tries):
+            q1 = split(quant, a, s, x, y, output, cand)
             a1 = analyze(q1, s, x, y, sn)
             if a1["fingerprint"] == a["fingerprint"]:
                 continue

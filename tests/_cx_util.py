@@ -98,9 +98,12 @@ def sample(gt: GroundTruth, rng, n_sequences: int, length: int):
     return states, inputs, outputs, hidden
 
 
-def stochastic_sequences(rng, n_sequences: int, length: int, p: float = 0.5, dim: int = 2):
+def stochastic_sequences(
+    rng, n_sequences: int, length: int, p: float = 0.5, dim: int = 2, noise: float = 0.0
+):
     """A 4-state automaton, 1 input; from state 0 the output is 1 w.p. ``p`` (then state 1) else 0
-    (then state 2); states 1, 2 -> 3 (output 0), 3 -> 0 (output 1). Same vectors per state."""
+    (then state 2); 1 -> 3 (output 0), 2 -> 3 (output 1), 3 -> 0 (output 0). With ``noise=0`` every
+    visit of a state has the same vector, so the branch cannot be split away."""
     centers = np.array([[0, 0], [1, 0], [0, 1], [1, 1]], np.float32)[:, :dim]
     states, inputs, outputs = [], [], []
     for _ in range(n_sequences):
@@ -112,14 +115,85 @@ def stochastic_sequences(rng, n_sequences: int, length: int, p: float = 0.5, dim
                     y, q = 1, 1
                 else:
                     y, q = 0, 2
-            elif q in (1, 2):
+            elif q == 1:
                 y, q = 0, 3
+            elif q == 2:
+                y, q = 1, 3
             else:
-                y, q = 1, 0
+                y, q = 0, 0
             ys.append(y)
             qs.append(q)
-        vec = centers[np.asarray(qs)] + rng.normal(0.0, 0.01, size=(length + 1, centers.shape[1]))
+        vec = centers[np.asarray(qs)] + rng.normal(0.0, noise, size=(length + 1, centers.shape[1]))
         states.append(vec.astype(np.float32))
         inputs.append(np.zeros(length, np.int64))
         outputs.append(np.asarray(ys, np.int64))
     return states, inputs, outputs
+
+
+def make_case(seed: int, dim: int, n_sequences: int = 80, length: int = 25):
+    """Ground-truth case ``seed``: (truth, events, rng for fresh data). Sizes drawn like the issue:
+    3-30 states, 2-6 inputs, 2-5 outputs."""
+    import cryssmex_jax as cx
+
+    rng = np.random.default_rng(seed)
+    n_q = int(rng.integers(3, 31))
+    n_x = int(rng.integers(2, 7))
+    n_y = int(rng.integers(2, 6))
+    gt = ground_truth(seed, n_q, n_x, n_y, dim)
+    states, inputs, outputs, _ = sample(gt, rng, n_sequences, length)
+    return gt, cx.Events.from_sequences(states, inputs, outputs), rng
+
+
+def assert_matches_reference(events, cfg, result):
+    """The compiled result equals the plain reference: states, counts, history, stop reason."""
+    import _cx_reference as ref
+
+    quant, a, reason, history = ref.extract(
+        events.state,
+        events.input,
+        events.output,
+        events.next_state,
+        split_mode=cfg.split,
+        merge_mode=cfg.merge,
+        patience=cfg.patience,
+        max_iterations=cfg.max_iterations,
+        max_states=cfg.max_states,
+        max_split_tries=cfg.max_split_tries,
+    )
+    assert result.stop_reason == reason
+    got = [(h.iteration, h.n_states, h.n_nondeterministic) for h in result.history]
+    assert got == [(h[0], h[1], h[4]) for h in history]
+    np.testing.assert_allclose(
+        [(h.sum_n_HY, h.sum_n_HQ) for h in result.history],
+        [(h[2], h[3]) for h in history],
+        rtol=1e-4,
+        atol=1e-3,
+    )
+    m = result.machine
+    t = m.transitions
+    got_t = [
+        tuple(int(v) for v in row) for row in zip(t.q, t.x, t.y, t.next_q, t.count, strict=True)
+    ]
+    assert got_t == [(*k, v) for k, v in a["trans"].items()]
+    assert m.n_states == a["n_states"]
+    np.testing.assert_array_equal(m.quantize(events.state), a["q"])
+    np.testing.assert_array_equal(m.quantize(events.next_state), a["next_q"])
+    # Same model vectors (float32 sums vs float64 reference).
+    ref_mv = np.asarray(quant.vectors, np.float64).reshape(-1, events.dim)
+    for q in range(m.n_states):
+        leaf = quant.live_leaves()[q]
+        want = ref_mv[[j for j, c in enumerate(quant.child) if c == leaf]]
+        np.testing.assert_allclose(m.model_vectors(q), want, rtol=1e-4, atol=1e-5)
+
+
+def assert_recovers(gt: GroundTruth, result, rng, n_fresh: int = 20, length: int = 15):
+    """Deterministic, minimal, and the true outputs on fresh sequences."""
+    m = result.machine
+    assert result.converged and result.stop_reason == "deterministic" and m.is_deterministic
+    assert m.n_states == n_minimal_states(gt.delta, gt.lam) == gt.n_states
+    states, inputs, outputs, _ = sample(gt, rng, n_fresh, length)
+    for s, xs, ys in zip(states, inputs, outputs, strict=True):
+        pred = m.predict_outputs(s[0], xs)  # [T, n_outputs]
+        np.testing.assert_allclose(pred.sum(axis=1), 1.0)
+        np.testing.assert_array_equal(pred.argmax(axis=1), ys)
+        np.testing.assert_array_equal(pred.max(axis=1), 1.0)

@@ -1,0 +1,124 @@
+"""The extracted Machine: transition/predict/quantize semantics, JSON round trip, dot output,
+stochastic data, and the JAX contract (compile counting)."""
+
+import json
+
+import numpy as np
+import pytest
+from _cx_util import assert_matches_reference, make_case, stochastic_sequences
+
+import cryssmex_jax as cx
+
+
+@pytest.fixture(scope="module")
+def case():
+    gt, events, _rng = make_case(6, 2)
+    return gt, events, cx.extract(events)
+
+
+def test_json_round_trip_is_lossless(case):
+    _, events, result = case
+    m = result.machine
+    text = m.to_json()
+    m2 = cx.Machine.from_json(text)
+    assert m2.to_json() == text
+    assert (m2.n_states, m2.n_inputs, m2.n_outputs) == (m.n_states, m.n_inputs, m.n_outputs)
+    np.testing.assert_array_equal(m2.quantize(events.state), m.quantize(events.state))
+    for q in range(m.n_states):
+        np.testing.assert_array_equal(m2.model_vectors(q), m.model_vectors(q))
+    for f in ("q", "x", "y", "next_q", "count"):
+        np.testing.assert_array_equal(getattr(m2.transitions, f), getattr(m.transitions, f))
+    with pytest.raises(ValueError, match="format"):
+        cx.Machine.from_json(json.dumps({"format": "other"}))
+    with pytest.raises(ValueError, match="not JSON"):
+        cx.Machine.from_json("{")
+
+
+def test_transition_probabilities_are_counts_over_n(case):
+    _, events, result = case
+    m = result.machine
+    q = m.quantize(events.state)
+    qn = m.quantize(events.next_state)
+    for qq, x in {(int(a), int(b)) for a, b in zip(q[:50], events.input[:50], strict=True)}:
+        sel = (q == qq) & (events.input == x)
+        want = np.zeros((m.n_outputs, m.n_states))
+        np.add.at(want, (events.output[sel], qn[sel]), 1.0 / sel.sum())
+        np.testing.assert_allclose(m.transition(qq, x), want)
+    # An unobserved pair carries no mass (substochastic, spec §2).
+    assert m.transition(0, m.n_inputs + 7).sum() == 0.0
+    with pytest.raises(ValueError, match="out of range"):
+        m.transition(m.n_states, 0)
+
+
+def test_predict_outputs_reports_missing_mass(case):
+    _gt, events, result = case
+    m = result.machine
+    s0 = events.state[0]
+    pred = m.predict_outputs(s0, np.array([0, m.n_inputs + 3, 0]))
+    assert pred.shape == (3, m.n_outputs)
+    assert pred[0].sum() == pytest.approx(1.0)
+    assert np.all(pred[1:] == 0.0)  # unobserved input: no invented prediction
+
+
+def test_model_vectors_lie_in_their_state(case):
+    _, _, result = case
+    m = result.machine
+    for q in range(m.n_states):
+        mv = m.model_vectors(q)
+        assert mv.shape[0] >= 1 and mv.shape[1] == 2
+        np.testing.assert_array_equal(m.quantize(mv), np.full(len(mv), q))
+
+
+def test_dot_output(case):
+    _, _, result = case
+    m = result.machine
+    mealy = m.to_dot("mealy")
+    assert mealy.startswith("digraph mealy {") and mealy.rstrip().endswith("}")
+    for q in range(m.n_states):
+        assert f'q{q} [label="q{q}"]' in mealy
+    t = m.transitions
+    assert f'q{t.q[0]} -> q{t.next_q[0]} [label="x{t.x[0]} / y{t.y[0]} (1)"]' in mealy
+    assert mealy.count("->") == len(t)
+    moore = m.to_dot("moore")
+    assert moore.startswith("digraph moore {") and "\\ny" in moore
+    with pytest.raises(ValueError, match="kind='graph'"):
+        m.to_dot("graph")
+
+
+def test_stochastic_data_stops_with_reason_and_probabilities():
+    """4-state automaton, state 0 branches with p = 0.3 (identical vectors: cannot be split)."""
+    p = 0.3
+    rng = np.random.default_rng(7)
+    states, inputs, outputs = stochastic_sequences(rng, 60, 20, p=p)
+    events = cx.Events.from_sequences(states, inputs, outputs)
+    cfg = cx.ExtractConfig()
+    result = cx.extract(events, cfg)
+    assert not result.converged
+    assert result.stop_reason == "no split possible"
+    assert_matches_reference(events, cfg, result)
+    m = result.machine
+    assert m.n_states == 4 and not m.is_deterministic
+    q0 = int(m.quantize(np.zeros((1, 2), np.float32))[0])
+    q1, q2 = (int(v) for v in m.quantize(np.array([[1, 0], [0, 1]], np.float32)))
+    probs = m.transition(q0, 0)
+    n0 = int(np.sum(m.quantize(events.state) == q0))
+    sd = np.sqrt(p * (1 - p) / n0)
+    assert abs(probs[1, q1] - p) < 4 * sd
+    assert abs(probs[0, q2] - (1 - p)) < 4 * sd
+    assert probs.sum() == pytest.approx(1.0)
+
+
+def test_compiles_are_shared_and_logarithmic():
+    """A second extraction with the same shapes compiles nothing; the first compiles each unit at
+    most once per capacity doubling."""
+    fns = cx.compiled_functions()
+    _, events, _ = make_case(9, 6, n_sequences=31)  # shapes no other test uses
+    before = {k: f._cache_size() for k, f in fns.items()}
+    result = cx.extract(events)
+    mid = {k: f._cache_size() for k, f in fns.items()}
+    doublings = int(np.log2(result.machine.capacity // cx.ExtractConfig().initial_capacity)) + 1
+    for k in fns:
+        assert 1 <= mid[k] - before[k] <= 2 * doublings, (k, mid[k] - before[k], doublings)
+    _, events2, _ = make_case(9, 6, n_sequences=31)
+    cx.extract(events2)
+    assert {k: f._cache_size() for k, f in fns.items()} == mid

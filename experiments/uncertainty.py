@@ -206,9 +206,12 @@ def rank_run(run_dir: str | Path, out_png: str | Path | None = None) -> dict[str
     t0 = time.perf_counter()
     res = grid_uncertainty(machine, config, start, dataset)
     seconds = time.perf_counter() - t0
-    train_idx, _ = split_actions(
-        len(dataset.actions), config.evaluation
-    )  # the run's training pushes
+    ev_path = run / "events.json"  # the run's stored split; else recompute it the same way
+    events = json.loads(ev_path.read_text(encoding="utf-8")) if ev_path.is_file() else {}
+    if "train" in events:
+        train_idx = events["train"]
+    else:
+        train_idx, _ = split_actions(len(dataset.actions), config.evaluation)
     trained_set = {tuple(int(v) for v in dataset.actions[int(i)]) for i in train_idx}
     trained = np.array(
         [

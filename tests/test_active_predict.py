@@ -123,3 +123,50 @@ def test_bad_shapes_are_value_errors():
         cx.predict(m, np.zeros(2), np.zeros((1, 2), dtype=int))
     with pytest.raises(ValueError, match="start_vectors"):
         cx.predict_batch(m, np.zeros((3, 2)), np.zeros((2, 4), dtype=int))
+
+
+@pytest.fixture(scope="module")
+def extracted():
+    """A real cx.extract on a known 3-state deterministic Mealy machine embedded in R^2."""
+    rng = np.random.default_rng(0)
+    centers = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]])
+    states, inputs, outputs = [], [], []
+    for _ in range(30):
+        q, s, xs, ys = 0, [centers[0] + 0.05 * rng.normal(size=2)], [], []
+        for _ in range(8):
+            x = int(rng.integers(2))
+            ys.append((q * x) % 2 if q else x)
+            q = (q + x + 1) % 3
+            xs.append(x)
+            s.append(centers[q] + 0.05 * rng.normal(size=2))
+        states.append(np.array(s))
+        inputs.append(np.array(xs))
+        outputs.append(np.array(ys))
+    result = cx.extract(cx.Events.from_sequences(states, inputs, outputs), cx.ExtractConfig())
+    return result, states, inputs, centers
+
+
+def test_real_machine_agrees_with_predict_outputs_and_covers_training(extracted):
+    result, states, inputs, _ = extracted
+    m = result.machine
+    assert result.converged and m.is_deterministic
+    rng = np.random.default_rng(1)
+    for i in range(10):
+        xs = rng.integers(0, 3, size=9)  # symbol 2 never occurs in training
+        p = cx.predict(m, states[i][0], xs)
+        np.testing.assert_allclose(p.output_probs, m.predict_outputs(states[i][0], xs), atol=1e-12)
+    for s, xs in zip(states, inputs, strict=True):
+        # every training push is covered exactly by a deterministic machine: uncertainty 0
+        assert cx.action_uncertainty(m, s[0], xs) == 0.0
+        p = cx.predict(m, s[0], xs)
+        # the predicted pose is the reached state's model vectors: within the cluster noise
+        assert np.max(np.abs(p.predicted_pose - s[1:])) < 0.5
+    # one unseen transition at step 4 of 8 costs log|Y| for each of the 5 remaining steps
+    xs = inputs[0].copy()
+    xs[3] = 2
+    u = cx.action_uncertainty(m, states[0][0], xs)
+    assert u == pytest.approx(5 * math.log(m.n_outputs))
+    batch = cx.action_uncertainty_batch(
+        m, np.stack([s[0] for s in states[:2]]), np.stack([inputs[0], xs])
+    )
+    np.testing.assert_array_equal(batch, [0.0, u])

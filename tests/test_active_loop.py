@@ -1,0 +1,207 @@
+"""The active-learning loop end to end on smoke-sized data: 2 rounds, resume after SIGKILL, same picks."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mjx_polyflap as mp
+from experiments.active import run_active
+from experiments.config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "configs" / "smoke.toml"
+# A 12-push pool on the smoke push settings: 4 start positions x 3 angles at the fast speed.
+POOL = [[p, 2, a] for p in (1, 4, 7, 13) for a in (75, 90, 105)]
+OVERRIDES = [
+    "name=active_smoke",
+    f"actions.actions={POOL}",
+    "encoding.position=true",  # symbols (position, t): uncertainty tells the start positions apart
+    "evaluation.held_out_fraction=0.25",
+    "active.initial_pushes=2",
+    "active.batch_size=2",
+    "active.rounds=2",
+    'active.strategies=["uncertainty", "random"]',
+    "active.seeds=[3]",
+]
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """One uninterrupted in-process run (also the reference picks for the kill test)."""
+    out = tmp_path_factory.mktemp("active_ref")
+    config = load_config(SMOKE, OVERRIDES)
+    t0 = time.perf_counter()
+    summary = run_active(config, out, progress=False)
+    return config, out, summary, time.perf_counter() - t0
+
+
+def _rounds(out: Path) -> dict:
+    recs = {}
+    for p in sorted((out / "active").glob("*/seed-*/round-*.json")):
+        rec = json.loads(p.read_text())
+        metrics = {k: v for k, v in rec["metrics"].items() if k != "extract_seconds"}  # timing
+        recs[str(p.relative_to(out))] = (
+            rec["train"],
+            rec["picks"],
+            rec["pick_uncertainty"],
+            metrics,
+        )
+    return recs
+
+
+def test_two_rounds_run_and_write_everything(reference):
+    _config, out, summary, _ = reference
+    for name in ("summary.json", "report.md", "learning_curves.png", "config.json"):
+        assert (out / name).is_file(), name
+    recs = _rounds(out)
+    assert len(recs) == 2 * 1 * 3  # strategies x seeds x (rounds + 1)
+    for strategy in ("uncertainty", "random"):
+        c = summary["curves"]["accuracy"][strategy]
+        assert c["n_pushes"] == [2, 4, 6]
+        assert all(np.isfinite(c["mean"]))
+    for seed in (3,):
+        # round 0 is shared: same initial pushes and held-out set for both strategies
+        u0 = json.loads((out / f"active/uncertainty/seed-{seed}/round-0.json").read_text())
+        r0 = json.loads((out / f"active/random/seed-{seed}/round-0.json").read_text())
+        assert u0["train"] == r0["train"] and u0["held_out"] == r0["held_out"]
+        assert u0["metrics"] == r0["metrics"]
+        for strategy in ("uncertainty", "random"):
+            train = set()
+            for r in range(3):
+                rec = json.loads(
+                    (out / f"active/{strategy}/seed-{seed}/round-{r}.json").read_text()
+                )
+                assert not set(rec["train"]) & set(rec["held_out"])
+                assert not set(rec["picks"]) & set(rec["train"])
+                assert set(rec["train"]) >= train
+                train = set(rec["train"]) | set(rec["picks"])
+                assert len(rec["picks"]) == (2 if r < 2 else 0)
+                if strategy == "uncertainty" and rec["picks"]:
+                    u = rec["pick_uncertainty"]
+                    assert u == sorted(u, reverse=True)
+    report = (out / "report.md").read_text()
+    assert "## Verdict" in report and "| pushes |" in report
+    summary_file = json.loads((out / "summary.json").read_text())
+    assert summary_file["picks"] == json.loads(json.dumps(summary["picks"]))
+
+
+def test_pool_lookup_equals_simulating_the_picks(reference):
+    """A pick's pool record is bit-identical to simulating just the picks in one batched call."""
+    config, out, _, _ = reference
+    pool = mp.load_dataset(out / "active" / "pool.npz")
+    rec = json.loads((out / "active/uncertainty/seed-3/round-0.json").read_text())
+    picks = rec["picks"]
+    sub = mp.simulate(
+        config.sim_config(),
+        mp.Actions.from_list([tuple(pool.actions[i]) for i in picks]),
+        progress=False,
+    )
+    for j, i in enumerate(picks):
+        assert tuple(sub.actions[j]) == tuple(pool.actions[i])
+        np.testing.assert_array_equal(sub.poses[j], pool.poses[i])
+        np.testing.assert_array_equal(sub.output_symbols[j], pool.output_symbols[i])
+        np.testing.assert_array_equal(sub.inputs[j], pool.inputs[i])
+
+
+def test_resume_after_sigkill_gives_the_same_picks(reference, tmp_path):
+    _config, ref_out, ref_summary, _ = reference
+    out = tmp_path / "killed"
+    (out / "active").mkdir(parents=True)
+    for name in ("pool.npz", "pool.json"):  # reuse the simulated pool: the kill targets the rounds
+        shutil.copy(ref_out / "active" / name, out / "active" / name)
+    cmd = [
+        sys.executable,
+        "-m",
+        "experiments.active",
+        str(SMOKE),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    for o in OVERRIDES:
+        cmd += ["--set", o]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    log = tmp_path / "killed.log"
+    with open(log, "wb") as f:
+        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT)
+        first = out / "active" / "uncertainty" / "seed-3" / "round-0.json"
+        deadline = time.monotonic() + 300
+        while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        alive = proc.poll() is None
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert alive, log.read_text()[-3000:]
+    assert proc.returncode == -signal.SIGKILL
+    done = _rounds(out)
+    assert 1 <= len(done) < 6  # killed part-way
+    rerun = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    assert _rounds(out) == _rounds(ref_out)
+    assert json.loads((out / "summary.json").read_text())["picks"] == json.loads(
+        json.dumps(ref_summary["picks"])
+    )
+
+
+def test_a_differing_config_is_refused(reference):
+    _config, out, _, _ = reference
+    other = load_config(SMOKE, [*OVERRIDES, "active.batch_size=1"])
+    with pytest.raises(ValueError, match=r"active\.batch_size"):
+        run_active(other, out, progress=False)
+
+
+def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
+    """python -m experiments.uncertainty on a run directory built from one of the loop's machines."""
+    import csv
+    import math
+
+    from experiments.uncertainty import main as rank_main
+
+    _, ref_out, _, _ = reference
+    rec = json.loads((ref_out / "active/uncertainty/seed-3/round-1.json").read_text())
+    cache = next(
+        json.loads(p.read_text())
+        for p in (ref_out / "active/cache").glob("*.json")
+        if json.loads(p.read_text())["train"] == sorted(rec["train"])
+    )
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(ref_out / "config.json", run / "config.json")
+    shutil.copy(ref_out / "active/pool.npz", run / "dataset.npz")
+    (run / "machine.json").write_text(cache["machine"])
+    (run / "events.json").write_text(json.dumps({"train": rec["train"]}))
+    assert rank_main([str(run)]) == 0
+    assert "ranked 3294 actions" in capsys.readouterr().out
+    with open(run / "uncertainty_ranking.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 18 * 3 * 61
+    u = [float(r["uncertainty"]) for r in rows]
+    assert u == sorted(u, reverse=True)
+    assert (run / "uncertainty.png").stat().st_size > 10_000
+    pool = mp.load_dataset(run / "dataset.npz")
+    trained_pos = {int(pool.actions[i][0]) for i in rec["train"]}
+    log_y = math.log(len(mp.LABELS))
+    for r in rows:
+        steps = int(r["steps"])
+        if int(r["position"]) not in trained_pos:
+            # symbols (position, t) never seen: no mass from the first step on, maximal uncertainty
+            assert float(r["uncertainty"]) == pytest.approx(steps * log_y)
+            assert float(r["observed_steps"]) == 0.0
+        else:
+            assert float(r["uncertainty"]) <= steps * log_y + 1e-9
+        assert (r["trained_on"] == "True") == (
+            (int(r["position"]), int(r["speed"]), int(r["angle"]))
+            in {tuple(int(v) for v in pool.actions[i]) for i in rec["train"]}
+        )
+    ranking = json.loads((run / "uncertainty_ranking.json").read_text())
+    assert ranking["n_actions"] == 3294 and ranking["ranking"][0]["rank"] == 1

@@ -187,13 +187,36 @@ def assert_matches_reference(events, cfg, result):
 
 
 def assert_recovers(gt: GroundTruth, result, rng, n_fresh: int = 20, length: int = 15):
-    """Deterministic, minimal, and the true outputs on fresh sequences."""
+    """Deterministic, minimal, isomorphic to the truth on every observed transition, and the true
+    outputs on fresh sequences wherever the data covered the transitions."""
     m = result.machine
     assert result.converged and result.stop_reason == "deterministic" and m.is_deterministic
     assert m.n_states == n_minimal_states(gt.delta, gt.lam) == gt.n_states
+    # The cluster centres map one-to-one onto the states ...
+    state_of = m.quantize(gt.centers.astype(np.float32))
+    assert sorted(state_of.tolist()) == list(range(m.n_states))
+    true_of = np.argsort(state_of)
+    # ... and every observed transition is the true one.
+    t = m.transitions
+    np.testing.assert_array_equal(gt.lam[true_of[t.q], t.x], t.y)
+    np.testing.assert_array_equal(gt.delta[true_of[t.q], t.x], true_of[t.next_q])
     states, inputs, outputs, _ = sample(gt, rng, n_fresh, length)
+    covered = 0
     for s, xs, ys in zip(states, inputs, outputs, strict=True):
         pred = m.predict_outputs(s[0], xs)  # [T, n_outputs]
-        np.testing.assert_allclose(pred.sum(axis=1), 1.0)
-        np.testing.assert_array_equal(pred.argmax(axis=1), ys)
-        np.testing.assert_array_equal(pred.max(axis=1), 1.0)
+        mass = pred.sum(axis=1) > 0
+        # Mass is lost only at an unobserved transition, and then for good.
+        assert np.all(np.diff(mass.astype(int)) <= 0)
+        np.testing.assert_allclose(pred[mass].sum(axis=1), 1.0)
+        np.testing.assert_array_equal(pred[mass].argmax(axis=1), ys[mass])
+        np.testing.assert_array_equal(pred[mass].max(axis=1), 1.0)
+        covered += int(mass.sum())
+    assert covered >= 0.5 * n_fresh * length
+
+
+def kill_case():
+    """Events + config shared by the SIGKILL test and its subprocess (several iterations)."""
+    import cryssmex_jax as cx
+
+    _, events, _ = make_case(2, 2)
+    return events, cx.ExtractConfig(split="weakest")

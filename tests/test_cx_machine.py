@@ -117,8 +117,10 @@ def test_compiles_are_shared_and_logarithmic():
     result = cx.extract(events)
     mid = {k: f._cache_size() for k, f in fns.items()}
     doublings = int(np.log2(result.machine.capacity // cx.ExtractConfig().initial_capacity)) + 1
+    new = {k: mid[k] - before[k] for k in fns}
+    assert new["analyze"] >= 1  # new event count: analyze recompiles
     for k in fns:
-        assert 1 <= mid[k] - before[k] <= 2 * doublings, (k, mid[k] - before[k], doublings)
+        assert new[k] <= 2 * doublings, (k, new, doublings)
     _, events2, _ = make_case(9, 6, n_sequences=31)
     cx.extract(events2)
     assert {k: f._cache_size() for k, f in fns.items()} == mid

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -225,3 +226,67 @@ def compare_aalpy(
     }
     assert math.isfinite(result["log_likelihood_per_step"])
     return result
+
+
+def compare_run(run_dir: str | Path, eps: float = 0.05) -> dict[str, Any]:
+    """The AALpy row for an existing run directory: its dataset, its stored split, its floor.
+
+    Reads ``config.json``, ``dataset.npz`` and ``events.json`` (train / held_out push indices);
+    returns the ``compare_aalpy`` dict.
+    """
+    import json
+
+    import mjx_polyflap as mp
+    from experiments.config import CompareConfig, config_from_dict
+    from experiments.evaluate import sequences_from_dataset
+
+    run = Path(run_dir)
+    for name in ("config.json", "dataset.npz", "events.json"):
+        if not (run / name).is_file():
+            raise ValueError(f"RUN_DIR {run}: no {name} (run `python -m experiments CONFIG` first)")
+    config = config_from_dict(
+        json.loads((run / "config.json").read_text()), str(run / "config.json")
+    )
+    dataset = mp.load_dataset(run / "dataset.npz")
+    split = json.loads((run / "events.json").read_text())
+    train = sequences_from_dataset(dataset, config.events, split["train"])
+    held = sequences_from_dataset(dataset, config.events, split["held_out"])
+    cfg = CompareConfig(aalpy=True, eps=eps)
+    return compare_aalpy(
+        train.pairs(), held.pairs(), cfg, n_outputs=len(mp.LABELS), prob_floor=config.evaluation.eps
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m experiments.compare RUN_DIR [--eps E]``: the AALpy row beside the run's table."""
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(
+        prog="python -m experiments.compare",
+        description="Learn AALpy IOAlergia on a run's training pushes and score it on its held-out pushes.",
+    )
+    ap.add_argument("run_dir", help="a run directory of python -m experiments")
+    ap.add_argument("--eps", type=float, default=0.05, help="IOAlergia's Hoeffding eps, in (0, 2]")
+    args = ap.parse_args(argv)
+    try:
+        row = compare_run(args.run_dir, args.eps)
+    except ValueError as e:
+        ap.exit(2, f"error: {e}\n")
+    rows = [row]
+    ev = Path(args.run_dir) / "evaluation.json"
+    if ev.is_file():
+        rows = [r for r in json.loads(ev.read_text())["rows"] if r.get("method") != row["method"]]
+        rows.append(row)
+    print("| method | accuracy | log-lik/step | no-mass | states | seconds |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['method']} | {r['accuracy']:.3f} | {r['log_likelihood_per_step']:.3f} | "
+            f"{r['no_mass_fraction']:.3f} | {r.get('n_states', '')} | {r.get('seconds', 0.0):.2f} |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

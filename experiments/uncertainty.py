@@ -195,6 +195,18 @@ def _load_run(run: Path) -> tuple[Any, Any, Any]:
     return config, machine, dataset
 
 
+def _symbol_note(config: Any) -> str:
+    """Which action parts the input symbol lacks: the machine cannot tell those apart."""
+    enc = config.encoding
+    # (speed off still changes the sequence length, so only position and angle are listed)
+    missing = [] if enc.position else ["start position"]
+    if enc.angle == "none":
+        missing.append("angle")
+    if not missing:
+        return ""
+    return f"\n{', '.join(missing)} not in the input symbol: uncertainty is constant along them"
+
+
 def rank_run(run_dir: str | Path, out_png: str | Path | None = None) -> dict[str, Any]:
     """Rank the grid by uncertainty for a run directory; returns {"csv", "json", "png", "top"}."""
     from experiments._io import write_json, write_text
@@ -262,7 +274,7 @@ def rank_run(run_dir: str | Path, out_png: str | Path | None = None) -> dict[str
         trained,
         png,
         title=f"Action uncertainty, machine of {run.name} "
-        f"({int(machine.n_states)} states; dots: pushes in its dataset)",
+        f"({int(machine.n_states)} states; dots: its training pushes)" + _symbol_note(config),
     )
     return {"csv": csv_path, "json": json_path, "png": png, "top": rows[:10], "seconds": seconds}
 

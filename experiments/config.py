@@ -146,6 +146,8 @@ class ReportConfig:
     max_drawn_states: automata with more states than this (or more than 4x as many arrows q -> q')
                    get a summary picture instead of the full graph, in [1, 200].
     dpi:           resolution of the PNG figures, in [50, 400] dots per inch.
+    note:          Markdown added to the report's "Input encoding" section (e.g. the reasoning
+                   behind the config's encoding, with the sweep's measured figures).
     """
 
     render_frame: bool = True
@@ -153,6 +155,7 @@ class ReportConfig:
     frame_index: int = -1
     max_drawn_states: int = 12
     dpi: int = 110
+    note: str = ""
 
     def __post_init__(self) -> None:
         if self.frame_push < 0:

@@ -595,6 +595,8 @@ def write_report(
             f"| {_fmt(r.get('n_states'))} | {_fmt(r.get('n_steps'))} |"
         )
     lines += ["", "## Input encoding", "", _encoding_text(config, events, rows), ""]
+    if rep.note:
+        lines += [rep.note.strip(), ""]
     lines += ["## Timings", "", "| stage | seconds |", "|---|---|"]
     order = ("simulate", "events", "extract", "evaluate", "report")
     for k in sorted(timings, key=lambda k: order.index(k) if k in order else len(order)):

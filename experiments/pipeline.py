@@ -400,7 +400,7 @@ def run(
         n_states=int(extraction["n_states"]),
         converged=bool(extraction["converged"]),
         stop_reason=str(extraction["stop_reason"]),
-        timings=dict(timings),
+        timings={k: timings[k] for k in STAGES if k in timings},
         evaluation=tuple(rows),
         files=tuple(files),
         resumed=tuple(resumed),

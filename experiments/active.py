@@ -53,7 +53,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -63,6 +62,7 @@ import numpy as np
 
 __all__ = [
     "ActivePool",
+    "ActiveSummary",
     "build_pool",
     "main",
     "run_active",
@@ -419,10 +419,8 @@ def _report(config: Any, pool: ActivePool, summary: dict, out: Path) -> str:
         "",
         "## Verdict",
         "",
-        _verdict("accuracy", summary["comparison"]["accuracy"], ""),
-        _verdict(
-            "log-likelihood per step", summary["comparison"]["log_likelihood_per_step"], "nats"
-        ),
+        summary["verdict"]["accuracy"],
+        summary["verdict"]["log_likelihood_per_step"],
         "",
         "## Learning curves (mean ± sd over seeds)",
         "",
@@ -444,12 +442,58 @@ def _report(config: Any, pool: ActivePool, summary: dict, out: Path) -> str:
             row.append(f"{states[s]['mean'][k]:.1f}")
         row.append(f"{base[strategies[0]]['mean'][k]:.3f}")
         lines.append("| " + " | ".join(row) + " |")
+    enc = config.encoding
+    blind = ([] if enc.position else ["start position"]) + (
+        ["angle"] if enc.angle == "none" else []
+    )
+    lines += [
+        "",
+        "## How the strategy sees the actions",
+        "",
+        "The machine predicts from the start pose and the input symbols only. "
+        + (
+            f"This encoding leaves the {' and '.join(blind)} out of the symbol, so actions that "
+            "differ only there get the same uncertainty, and the seeded tie-break chooses among "
+            "them. "
+            if blind
+            else ""
+        )
+        + "An input symbol never seen in training loses all mass at once and costs log|Y| per "
+        "remaining step, so the first rounds favour long pushes (the slow speed) with unseen "
+        "symbols. A batch is ranked with the machine of its round, so it can hold several "
+        "near-identical actions (greedy batch selection, as the issue specifies).",
+    ]
     lines += [
         "",
         f"Wall time: {summary['seconds']:.1f} s. Round records: `active/<strategy>/seed-<k>/round-<r>.json`.",
         "",
     ]
     return "\n".join(lines)
+
+
+class ActiveSummary(dict):
+    """The summary dict of ``run_active`` (as in ``summary.json``); ``str()`` is one screen."""
+
+    def __str__(self) -> str:
+        lines = [f"== {self['name']}: {self['out_dir']}"]
+        lines.append(
+            f"pool {self['n_pool']} pushes, {self['n_held_out']} held out per seed; "
+            f"{self['initial_pushes']} + {self['rounds']} x {self['batch_size']} pushes; "
+            f"seeds {self['seeds']}"
+        )
+        for key, name in (("accuracy", "accuracy"), ("log_likelihood_per_step", "log-lik/step")):
+            for strategy, c in self["curves"][key].items():
+                lines.append(
+                    f"{strategy:>12} {name}: "
+                    + "  ".join(
+                        f"{n}: {m:.3f}±{sd:.3f}"
+                        for n, m, sd in zip(c["n_pushes"], c["mean"], c["sd"], strict=True)
+                    )
+                )
+        lines.append(self["verdict"]["accuracy"])
+        lines.append(self["verdict"]["log_likelihood_per_step"])
+        lines.append(f"time {self['seconds']:.1f} s; files: " + " ".join(self["files"]))
+        return "\n".join(lines)
 
 
 def _check_stored_config(config: Any, out: Path) -> None:
@@ -522,6 +566,7 @@ def run_active(config: Any, out_dir: str | Path, *, progress: bool = True) -> di
     curves = {k: _curves(records, k) for k in keys}
     summary = {
         "name": config.name,
+        "out_dir": str(out),
         "kind": "active",
         "n_pool": len(pool),
         "n_held_out": len(records[a.strategies[0]][0][0]["held_out"]),
@@ -545,6 +590,13 @@ def run_active(config: Any, out_dir: str | Path, *, progress: bool = True) -> di
         "seconds": time.perf_counter() - t0,
         "files": ["summary.json", "report.md", "learning_curves.png", "active/"],
     }
+    summary["verdict"] = {
+        "accuracy": _verdict("accuracy", summary["comparison"]["accuracy"], ""),
+        "log_likelihood_per_step": _verdict(
+            "log-likelihood per step", summary["comparison"]["log_likelihood_per_step"], "nats"
+        ),
+    }
+    summary = ActiveSummary(summary)
     dpi = getattr(getattr(config, "report", None), "dpi", 110)
     _plot(curves["accuracy"], curves["log_likelihood_per_step"], out / "learning_curves.png", dpi)
     write_text(out / "report.md", _report(config, pool, summary, out))
@@ -569,8 +621,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = load_config(args.config, args.set)
     out = args.out or f"runs/{config.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     summary = run_active(config, out, progress=not args.no_progress)
-    print(json.dumps({k: summary[k] for k in ("name", "n_pool", "seconds")}), file=sys.stderr)
-    print(f"wrote {out}/summary.json, {out}/report.md, {out}/learning_curves.png, {out}/active/")
+    print(summary)
     return 0
 
 

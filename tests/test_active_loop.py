@@ -205,3 +205,28 @@ def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
         )
     ranking = json.loads((run / "uncertainty_ranking.json").read_text())
     assert ranking["n_actions"] == 3294 and ranking["ranking"][0]["rank"] == 1
+
+
+def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
+    """python -m experiments.compare RUN_DIR: IOAlergia on the run's own split and floor."""
+    from experiments.compare import main as compare_main
+
+    _, ref_out, _, _ = reference
+    rec = json.loads((ref_out / "active/uncertainty/seed-3/round-2.json").read_text())
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(ref_out / "config.json", run / "config.json")
+    shutil.copy(ref_out / "active/pool.npz", run / "dataset.npz")
+    (run / "events.json").write_text(
+        json.dumps({"train": sorted(rec["train"]), "held_out": rec["held_out"]})
+    )
+    assert compare_main([str(run)]) == 0
+    table = capsys.readouterr().out
+    assert "| AALpy IOAlergia |" in table
+    from experiments.compare import compare_run
+
+    row = compare_run(run)
+    assert row["n_states"] >= 1 and 0.0 <= row["accuracy"] <= 1.0
+    assert row["n_steps"] == sum(
+        int(mp.load_dataset(run / "dataset.npz").length[i]) for i in rec["held_out"]
+    )

@@ -1,13 +1,30 @@
 """ExtractConfig: the frozen, validated settings of one CrySSMEx extraction.
 
-Choice of the default split mode (``"all"``), decided by the ground-truth tests
-(``tests/test_cx_ground_truth.py``): both modes recover the minimal machine on
-the same cases when the split/merge roll-back of §4 of the project spec is in
-place, but ``"weakest"`` refines one (state, input) pair per iteration, so it
-needs roughly |Q| times more iterations (and compiled steps) to get there;
-``"all"`` splits every nondeterministic state once per iteration, from its own
-weakest pair, and falls back to single-pair splits in ``"weakest"`` order only
-when the all-state split is undone by the following merge.
+Where the spec (``docs/cryssmex.md`` §4) leaves the rule open, the variants are
+fields here and the defaults were chosen by the ground-truth tests
+(``tests/test_cx_ground_truth.py``; random minimal Mealy machines, 2,000 events):
+
+* ``split="all"`` (default) splits every nondeterministic state once per
+  iteration, each on its own weakest (state, input) pair, and falls back to
+  single pairs in weakest order when that split is undone by the merge.
+  ``"weakest"`` splits one pair per iteration. Both recover the minimal machine
+  on the seeds run with both (0, 3, 5); ``"weakest"`` needs about 3x the
+  iterations (seed 5: 21 vs 7), so ``"all"`` is the default.
+* ``merge="output"`` (default): support-based greatest-fixpoint compatibility
+  (spec §4), plus: a shared input at which either state still has several
+  outputs is a conflict. The spec's plain support rule (``"support"``) merges
+  the two halves of the first output split back whenever the split cuts
+  through clusters (both halves keep outputs {0, 1}): 3 of the first 8 seeds
+  stopped at one state with "split undone by merge". ``"deterministic"`` (any
+  nondeterministic shared input conflicts) keeps true twins apart after one
+  stray event and the noise splits cascade (seed 4: 187 states for a 23-state
+  truth). ``"output"`` recovers seeds 0-11 exactly and 26 of seeds 12-39
+  (d = 2); the two failures are the spec's known limit (a stray vector of one
+  cluster inside another state's cell).
+* Output-phase candidates are tried before next-state candidates; if none of
+  them changes the partition (identical vectors with different outputs:
+  genuinely stochastic data), next-state candidates are tried before stopping
+  with "no split possible".
 """
 
 from __future__ import annotations

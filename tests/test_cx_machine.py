@@ -124,3 +124,21 @@ def test_compiles_are_shared_and_logarithmic():
     _, events2, _ = make_case(9, 6, n_sequences=31)
     cx.extract(events2)
     assert {k: f._cache_size() for k, f in fns.items()} == mid
+
+
+def test_sparse_input_codes_give_the_same_machine(case):
+    """Input codes up to 10^5 (few used): same states and counts as dense codes."""
+    _, events, result = case
+    codes = np.array([17, 99_991, 5, 40_000, 123, 77_777], np.int32)
+    sparse = cx.Events(events.state, codes[events.input], events.output, events.next_state)
+    r2 = cx.extract(sparse)
+    m, m2 = result.machine, r2.machine
+    assert m2.n_inputs == 99_992 and m2.n_states == m.n_states
+    assert [h.n_states for h in r2.history] == [h.n_states for h in result.history]
+    np.testing.assert_array_equal(m2.quantize(events.state), m.quantize(events.state))
+    t, t2 = m.transitions, m2.transitions
+    rows = sorted(zip(t.q, codes[t.x], t.y, t.next_q, t.count, strict=True))
+    rows2 = list(zip(t2.q, t2.x, t2.y, t2.next_q, t2.count, strict=True))
+    assert rows == rows2
+    q, x = int(t.q[0]), int(t.x[0])
+    np.testing.assert_array_equal(m2.transition(q, int(codes[x])), m.transition(q, x))

@@ -69,11 +69,21 @@ def test_one_device_equals_two_devices():
     assert one.content_hash == two.content_hash
 
 
+_COMPILES: list[str] = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, _secs, **_kw: (
+        _COMPILES.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
+    )
+)
+
+
 def test_second_call_does_not_recompile():
     short_mjx(2)
     before = _rollout.TRACE_COUNT[0]
+    _COMPILES.clear()
     again = mp.simulate(short_config(), progress=False)  # same shapes, fresh Config object
     assert _rollout.TRACE_COUNT[0] == before
+    assert _COMPILES == []  # no XLA backend compile either
     assert again.content_hash == short_mjx(2).content_hash  # deterministic
 
 

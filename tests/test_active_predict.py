@@ -170,3 +170,20 @@ def test_real_machine_agrees_with_predict_outputs_and_covers_training(extracted)
         m, np.stack([s[0] for s in states[:2]]), np.stack([inputs[0], xs])
     )
     np.testing.assert_array_equal(batch, [0.0, u])
+
+
+def test_forward_conditioned_on_true_outputs():
+    """forward(..., outputs=y): one-step predictions p(y_t | x_1..t, y_1..t-1) and sequence probability."""
+    m = HandMachine(STO_ROWS, STO_VECS, n_outputs=3)
+    table = cx.transition_table(m)
+    b0 = np.array([[1.0, 0.0], [1.0, 0.0]])
+    xs = np.array([[0, 0], [0, 0]])
+    ys = np.array([[1, 2], [0, 2]])
+    out_p, st_p, mass = cx.forward(table, b0, xs, ys)
+    # push 0: y1 = 1 (p 3/4) moves to q1, which surely gives y2 = 2
+    np.testing.assert_allclose(out_p[0], [[0.25, 0.75, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(mass[0], [0.75, 0.75])
+    np.testing.assert_allclose(st_p[0], [[0.0, 1.0], [0.0, 1.0]])
+    # push 1: y1 = 0 (p 1/4) stays in q0, where y = 2 is impossible: the sequence has probability 0
+    np.testing.assert_allclose(out_p[1], [[0.25, 0.75, 0.0], [0.25, 0.75, 0.0]])
+    np.testing.assert_allclose(mass[1], [0.25, 0.0])

@@ -137,15 +137,20 @@ class _Host:
 
 
 def _host(an: Analysis) -> _Host:
-    pq, px = np.asarray(an.pair_q), np.asarray(an.pair_x)
+    k = int(an.n_pairs)
+    pq, px, pn = (np.asarray(a)[:k] for a in (an.pair_q, an.pair_x, an.pair_n))
     phases = []
-    for output, order, n, groups in (
-        (True, an.order_out, an.n_cand_out, an.pair_ny),
-        (False, an.order_next, an.n_cand_next, an.pair_nq),
+    for output, groups, score in (
+        (True, an.pair_ny, an.pair_nHY),
+        (False, an.pair_nq, an.pair_nHQ),
     ):
-        o = np.asarray(order[: int(n)])
+        groups, score = np.asarray(groups)[:k], np.asarray(score)[:k]
+        cand = np.flatnonzero(groups > 1)
+        # Weakest first: largest n·H, ties by larger n, then lower q, then lower x (host side:
+        # only the observed pairs, a few thousand, are sorted).
+        o = cand[np.lexsort((px[cand], pq[cand], -pn[cand], -score[cand]))]
         if len(o):
-            phases.append(_Phase(output, pq[o], px[o], np.asarray(groups)[o]))
+            phases.append(_Phase(output, pq[o], px[o], groups[o]))
     return _Host(
         n_states=int(an.n_states),
         n_pairs=int(an.n_pairs),

@@ -30,10 +30,8 @@ class Analysis:
     t_count         int32 [N]          n(q, x, y, q') at first positions
     pair_*          [N]                per observed (q, x) pair (index < n_pairs):
                                        q, x, n, n·H_Y, n·H_Q, #outputs, #next states
-    order_out       int32 [N]          pairs with several outputs, weakest (n·H_Y) first
-    order_next      int32 [N]          pairs with several next states, weakest (n·H_Q) first
     n_q             int32 [cap]        n(q) = events leaving state q
-    scalars         int32 / float32    n_states, n_pairs, n_trans, n_cand_*, n_nondet,
+    scalars         int32 / float32    n_states, n_pairs, n_trans, n_nondet,
                                        output_phase, sum_nHY, sum_nHQ
     ==============  =================  =================================================
     """
@@ -54,14 +52,10 @@ class Analysis:
     pair_nHQ: jax.Array
     pair_ny: jax.Array
     pair_nq: jax.Array
-    order_out: jax.Array
-    order_next: jax.Array
     n_q: jax.Array
     n_states: jax.Array
     n_pairs: jax.Array
     n_trans: jax.Array
-    n_cand_out: jax.Array
-    n_cand_next: jax.Array
     n_nondet: jax.Array
     output_phase: jax.Array
     sum_nHY: jax.Array
@@ -119,7 +113,7 @@ def analyze(
     partition = rank[allq]
 
     # Sort 1: (q, x, y, q') -> transitions, pairs, output entropy.
-    a_q, a_x, a_y, a_n = jax.lax.sort((q, x, y, qn), num_keys=4)
+    a_q, a_x, a_y, a_n, perm1 = jax.lax.sort((q, x, y, qn, idx), num_keys=4)
     new_pair = _changed(a_q, a_x)
     new_t = _changed(a_q, a_x, a_y, a_n)
     pair_id = jnp.cumsum(new_pair.astype(jnp.int32)) - 1
@@ -135,24 +129,18 @@ def analyze(
     new_qxy = _changed(a_q, a_x, a_y)
     pair_nHY, pair_ny = _pair_entropy(new_qxy, pair_id, pair_n, n)
 
-    # Sort 2: (q, x, q') -> next-state entropy (same pair order as sort 1).
-    b_q, b_x, b_n = jax.lax.sort((q, x, qn), num_keys=3)
-    pair_id_b = jnp.cumsum(_changed(b_q, b_x).astype(jnp.int32)) - 1
-    pair_nHQ, pair_nq = _pair_entropy(_changed(b_q, b_x, b_n), pair_id_b, pair_n, n)
+    # Sort 2: (pair, q') -> next-state entropy. pair ids follow the (q, x) order of sort 1.
+    ev_pair = jnp.zeros(n, jnp.int32).at[perm1].set(pair_id)  # pair id of every event
+    if n * cap < 2**31:  # static: one packed int32 key sorts fastest
+        packed = jnp.sort(ev_pair * cap + qn)
+        b_pair, b_n = packed // cap, packed % cap
+    else:
+        b_pair, b_n = jax.lax.sort((ev_pair, qn), num_keys=2)
+    pair_nHQ, pair_nq = _pair_entropy(_changed(b_pair, b_n), b_pair, pair_n, n)
 
     pair_valid = idx < n_pairs
     output_phase = jnp.any(pair_valid & (pair_ny > 1))
 
-    def weakest_first(cand, score):
-        # Largest n·H first, ties by larger n, then lower q, then lower x.
-        key0 = jnp.where(cand, 0, 1).astype(jnp.int32)
-        *_, order = jax.lax.sort(
-            (key0, -jnp.where(cand, score, 0.0), -pair_n, pair_q, pair_x, idx), num_keys=5
-        )
-        return order, jnp.sum(cand.astype(jnp.int32))
-
-    order_out, n_cand_out = weakest_first(pair_valid & (pair_ny > 1), pair_nHY)
-    order_next, n_cand_next = weakest_first(pair_valid & (pair_nq > 1), pair_nHQ)
     n_q = jax.ops.segment_sum(ones, q, num_segments=cap)
     n_states = jnp.sum((quant.kind == 2).astype(jnp.int32))
     return Analysis(
@@ -172,14 +160,10 @@ def analyze(
         pair_nHQ=pair_nHQ,
         pair_ny=pair_ny,
         pair_nq=pair_nq,
-        order_out=order_out,
-        order_next=order_next,
         n_q=n_q,
         n_states=n_states,
         n_pairs=n_pairs,
         n_trans=t_id[-1] + 1,
-        n_cand_out=n_cand_out,
-        n_cand_next=n_cand_next,
         n_nondet=jnp.sum((pair_valid & (pair_nt > 1)).astype(jnp.int32)),
         output_phase=output_phase,
         sum_nHY=jnp.sum(jnp.where(pair_valid, pair_nHY, 0.0)),

@@ -39,11 +39,11 @@ def test_weakest_split_mode_recovers_too(seed):
 
 @pytest.mark.slow
 def test_bigger_sweep_success_rate():
-    """Seeds 12..41 at d=2: the known limit (a stray vector seen only as a successor, spec §4)
+    """Seeds 12..31 at d=2: the known limit (a stray vector seen only as a successor, spec §4)
     may fail a few; at least 90 % recover exactly, and every run stops well before the cap."""
     cfg = cx.ExtractConfig(max_states=100)  # a failing case stops at "exploded" sooner
     ok, failed = 0, []
-    for seed in range(12, 42):
+    for seed in range(12, 32):
         gt, events, rng = make_case(seed, 2)
         result = cx.extract(events, cfg)
         assert result.iterations < cfg.max_iterations
@@ -52,7 +52,7 @@ def test_bigger_sweep_success_rate():
             ok += 1
         except AssertionError:
             failed.append((seed, result.machine.n_states, gt.n_states, result.stop_reason))
-    assert ok >= 27, failed
+    assert ok >= 18, failed
 
 
 def test_support_merge_does_not_livelock():

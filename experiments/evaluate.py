@@ -19,6 +19,12 @@ predicts a distribution over the next output at every step. Per step:
   step's output distribution normalised over its mass (a true output of probability 0 under a
   distribution that has mass is floored the same way).
 
+All pushes start from the same resting pose, so that open-loop prediction knows no more about a
+push than its input symbols (it is compared with the per-input baseline below). The row
+"one step from the observed pose" shows what the states carry: at every step it quantizes the
+*observed* pose s_{t-1} and predicts y_t from p(y | Λ(s_{t-1}), x_t) (marginalised over q'); an
+unobserved (state, input) pair is a no-mass step under the same rule.
+
 Baselines in the same table, both one-state machines fitted on the training events:
 ``majority`` always predicts the training output distribution; ``per-input`` predicts the output
 distribution of the input symbol in training (falling back to the majority distribution for a
@@ -41,9 +47,11 @@ __all__ = [
     "Sequences",
     "evaluate_distributions",
     "evaluate_machine",
+    "evaluate_machine_one_step",
     "evaluate_majority",
     "evaluate_per_input",
     "machine_output_probs",
+    "one_step_probs",
     "sequences_from_dataset",
     "split_actions",
 ]
@@ -230,6 +238,51 @@ def evaluate_machine(
         machine_output_probs(machine, s[0], x)
         for s, x in zip(held.states, held.inputs, strict=True)
     ]
+    row = evaluate_distributions(probs, held.outputs, eps)
+    return {
+        "method": method,
+        **row,
+        "unseen_input_fraction": _unseen_fraction(train, held),
+        "n_states": int(machine.n_states),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def one_step_probs(machine: Any, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+    """p(y_t | Λ(s_{t-1}), x_t) for one push: states float [T+1, D], inputs int [T] -> [T, n_out].
+
+    From the machine's transition counts, marginalised over the next state; rows of 0 where the
+    machine never observed the pair (Λ(s_{t-1}), x_t).
+    """
+    n_out = int(machine.n_outputs)
+    inputs = np.asarray(inputs, dtype=np.int64)
+    out = np.zeros((len(inputs), n_out), dtype=np.float64)
+    if len(inputs) == 0:
+        return out
+    q = np.asarray(machine.quantize(np.asarray(states[:-1])), dtype=np.int64)  # [T]
+    t = machine.transitions
+    tq, tx = np.asarray(t.q, np.int64), np.asarray(t.x, np.int64)
+    ty, tn = np.asarray(t.y, np.int64), np.asarray(t.count, np.float64)
+    for i, (qi, xi) in enumerate(zip(q, inputs, strict=True)):
+        hit = (tq == qi) & (tx == xi)
+        if hit.any():
+            out[i] = np.bincount(ty[hit], weights=tn[hit], minlength=n_out)[:n_out]
+    mass = out.sum(axis=1, keepdims=True)
+    np.divide(out, mass, out=out, where=mass > 0)
+    return out
+
+
+def evaluate_machine_one_step(
+    machine: Any,
+    train: Sequences,
+    held: Sequences,
+    eps: float,
+    *,
+    method: str = "CrySSMEx (one step from the observed pose)",
+) -> dict[str, Any]:
+    """Held-out metrics of p(y_t | Λ(s_{t-1}), x_t): the machine read with the observed poses."""
+    t0 = time.perf_counter()
+    probs = [one_step_probs(machine, s, x) for s, x in zip(held.states, held.inputs, strict=True)]
     row = evaluate_distributions(probs, held.outputs, eps)
     return {
         "method": method,

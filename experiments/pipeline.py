@@ -46,6 +46,7 @@ from experiments.config import (
 from experiments.evaluate import (
     Sequences,
     evaluate_machine,
+    evaluate_machine_one_step,
     evaluate_majority,
     evaluate_per_input,
     sequences_from_dataset,
@@ -305,6 +306,7 @@ def _stage_evaluate(
     rows = []
     if len(held):
         rows.append(evaluate_machine(machine, train, held, eps, method="CrySSMEx"))
+        rows.append(evaluate_machine_one_step(machine, train, held, eps))
         rows.append(evaluate_majority(train, held, n_out, eps))
         rows.append(evaluate_per_input(train, held, n_out, eps))
         if config.compare is not None and config.compare.aalpy:

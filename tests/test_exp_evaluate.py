@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,9 +13,11 @@ from experiments.evaluate import (
     Sequences,
     evaluate_distributions,
     evaluate_machine,
+    evaluate_machine_one_step,
     evaluate_majority,
     evaluate_per_input,
     machine_output_probs,
+    one_step_probs,
     sequences_from_dataset,
     split_actions,
 )
@@ -148,3 +151,41 @@ def test_sequences_truncate_at_length_and_pick_scaled_components():
     np.testing.assert_allclose(s.states[1][:, 1], ds.poses[0, :3, 5])
     assert s.inputs[1].tolist() == [5, 6] and s.outputs[0].tolist() == [2, 3, 4]
     assert s.n_steps == 5 and s.pairs()[1][0].tolist() == [5, 6]
+
+
+@dataclasses.dataclass(frozen=True)
+class _T:
+    q: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    next_q: np.ndarray
+    count: np.ndarray
+
+
+class _TwoStateMachine:
+    """States by the sign of the first state component; transition counts given by hand."""
+
+    n_states, n_outputs, n_inputs = 2, N_OUT, 2
+    transitions = _T(
+        q=np.array([0, 0, 1]),
+        x=np.array([0, 0, 0]),
+        y=np.array([2, 4, 1]),
+        next_q=np.array([0, 1, 1]),
+        count=np.array([3, 1, 2]),
+    )
+
+    def quantize(self, v):
+        return (np.asarray(v)[:, 0] > 0).astype(np.int64)
+
+
+def test_one_step_from_observed_pose_known_answer():
+    m = _TwoStateMachine()
+    states = (np.array([[-1.0, 0], [1.0, 0], [1.0, 0], [-1.0, 0]]),)
+    held = Sequences(states, (np.array([0, 0, 1]),), (np.array([2, 1, 4]),), np.arange(1))
+    p = one_step_probs(m, states[0], held.inputs[0])
+    np.testing.assert_allclose(p[0], [0, 0, 0.75, 0, 0.25])  # q0, x0: 3 x y2, 1 x y4
+    np.testing.assert_allclose(p[1], [0, 1, 0, 0, 0])  # q1, x0: always y1
+    np.testing.assert_array_equal(p[2], 0.0)  # (q1, x1) never observed: no mass
+    r = evaluate_machine_one_step(m, TRAIN, held, EPS)
+    assert r["accuracy"] == pytest.approx(2 / 3) and r["no_mass_fraction"] == pytest.approx(1 / 3)
+    assert r["log_likelihood_per_step"] == pytest.approx((math.log(0.75) + math.log(EPS)) / 3)

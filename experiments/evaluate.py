@@ -14,7 +14,8 @@ predicts a distribution over the next output at every step. Per step:
   has never seen (x >= machine.n_inputs). Such a step counts as a wrong prediction and its
   probability of the true output is the floor ``eps`` (EvaluationConfig.eps, default 1e-6).
 * **accuracy**: the prediction is the most probable output (ties -> the lowest label index);
-  correct when it equals the true output.
+  correct when it equals the true output. ``accuracy_with_mass`` is the same over the steps
+  with mass only.
 * **log-likelihood per step**: mean over all held-out steps of ln max(p(true y), eps), with p the
   step's output distribution normalised over its mass (a true output of probability 0 under a
   distribution that has mass is floored the same way).
@@ -147,6 +148,7 @@ def evaluate_distributions(
     if not probs:
         return {
             "accuracy": math.nan,
+            "accuracy_with_mass": math.nan,
             "log_likelihood_per_step": math.nan,
             "no_mass_fraction": math.nan,
             "n_steps": 0,
@@ -156,6 +158,7 @@ def evaluate_distributions(
     if len(y) == 0:
         return {
             "accuracy": math.nan,
+            "accuracy_with_mass": math.nan,
             "log_likelihood_per_step": math.nan,
             "no_mass_fraction": math.nan,
             "n_steps": 0,
@@ -167,6 +170,7 @@ def evaluate_distributions(
     ll = np.log(np.maximum(p_true, eps))
     return {
         "accuracy": float(correct.mean()),
+        "accuracy_with_mass": float(correct[has_mass].mean()) if has_mass.any() else math.nan,
         "log_likelihood_per_step": float(ll.mean()),
         "no_mass_fraction": float(1.0 - has_mass.mean()),
         "n_steps": len(y),

@@ -582,15 +582,17 @@ def write_report(
         f"eps = {config.evaluation.eps:g}; a step without mass (no observed transition, or "
         "an input symbol never seen) counts as wrong and scores ln eps.",
         "",
-        "| method | accuracy | log-lik./step | no-mass steps | unseen-symbol steps | states | steps |",
-        "|---|---|---|---|---|---|---|",
+        "| method | accuracy | acc. (steps with mass) | log-lik./step | no-mass steps "
+        "| unseen-symbol steps | states | steps |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['method']} | {r['error']} | | | | | |")
+            lines.append(f"| {r['method']} | {r['error']} | | | | | | |")
             continue
         lines.append(
-            f"| {r['method']} | {_fmt(r.get('accuracy'))} | {_fmt(r.get('log_likelihood_per_step'))} "
+            f"| {r['method']} | {_fmt(r.get('accuracy'))} | {_fmt(r.get('accuracy_with_mass'))} "
+            f"| {_fmt(r.get('log_likelihood_per_step'))} "
             f"| {_fmt(r.get('no_mass_fraction'))} | {_fmt(r.get('unseen_input_fraction'))} "
             f"| {_fmt(r.get('n_states'))} | {_fmt(r.get('n_steps'))} |"
         )

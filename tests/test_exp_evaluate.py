@@ -47,6 +47,7 @@ def test_distribution_metrics_known_answer():
         (math.log(0.5) + math.log(EPS) + math.log(0.8)) / 3
     )
     assert r["no_mass_fraction"] == pytest.approx(1 / 3)
+    assert r["accuracy_with_mass"] == pytest.approx(1 / 2)  # 1 right of the 2 steps with mass
     assert r["n_steps"] == 3
 
 

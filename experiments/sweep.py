@@ -106,6 +106,8 @@ class SweepResult:
             "majority acc.",
             "unseen-symbol steps",
             "held-out log-lik.",
+            "one-step acc.",
+            "one-step no-mass",
         ]
         lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
         for r in self.rows:
@@ -123,6 +125,8 @@ class SweepResult:
                 _f(r["majority_accuracy"]),
                 _f(r["unseen_input_fraction"]),
                 _f(r["log_likelihood_per_step"]),
+                _f(r.get("one_step_accuracy")),
+                _f(r.get("one_step_no_mass_fraction")),
             ]
             lines.append("| " + " | ".join(str(v) for v in vals) + " |")
         return "\n".join(lines)
@@ -173,6 +177,7 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> Swee
             _row("baseline: most frequent output per input symbol", summary),
             _row("baseline: majority output", summary),
         )
+        one = _row("CrySSMEx (one step from the observed pose)", summary)
         ev = _io.read_json(run_dir / "events.json")
         rows.append(
             {
@@ -193,6 +198,8 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> Swee
                 "unseen_input_fraction": m.get("unseen_input_fraction"),
                 "per_input_accuracy": per.get("accuracy"),
                 "majority_accuracy": maj.get("accuracy"),
+                "one_step_accuracy": one.get("accuracy"),
+                "one_step_no_mass_fraction": one.get("no_mass_fraction"),
             }
         )
     result = SweepResult(sweep, tuple(summaries), tuple(rows))

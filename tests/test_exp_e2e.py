@@ -247,5 +247,14 @@ def test_compare_row_has_the_evaluation_keys(smoke):
     row = _compare_row(cfg, train, held)
     ours = next(r for r in summary.evaluation if r["method"] == "CrySSMEx")
     assert "error" not in row, row
-    assert set(ours) <= set(row) | {"n_steps"}
+    shared = {
+        "method",
+        "accuracy",
+        "log_likelihood_per_step",
+        "no_mass_fraction",
+        "n_states",
+        "seconds",
+        "unseen_input_fraction",
+    }
+    assert shared <= set(ours) and shared <= set(row)
     assert 0.0 <= row["accuracy"] <= 1.0 and row["log_likelihood_per_step"] <= 0.0

@@ -92,7 +92,7 @@ def _next_pow2(n: int, floor: int = 2) -> int:
 
 # The compiled units (jit at the driver, none inside the kernels).
 _analyze = jax.jit(analyze, static_argnames="chunk")
-_split = jax.jit(split, static_argnames="gcap")
+_split = jax.jit(split, static_argnames=("gcap", "n_labels"))
 _merge = jax.jit(merge)
 
 
@@ -196,9 +196,15 @@ class _Run:
         self.sn = jnp.asarray(events.next_state)
         self.x = jnp.asarray(events.input)
         self.y = jnp.asarray(events.output)
+        # Dense symbol ranks, once per event set (packed sort keys, see _histogram.analyze).
+        xv, xr = np.unique(events.input, return_inverse=True)
+        yv, yr = np.unique(events.output, return_inverse=True)
+        self.ranks = tuple(jnp.asarray(a.astype(np.int32)) for a in (xr, yr, xv, yv))
 
     def analyze(self, quant: Quantizer) -> tuple[Analysis, _Host]:
-        an = _analyze(quant, self.s, self.x, self.y, self.sn, chunk=self.cfg.chunk_size)
+        an = _analyze(
+            quant, self.s, self.x, self.y, self.sn, chunk=self.cfg.chunk_size, ranks=self.ranks
+        )
         return an, _host(an)
 
     def try_split(self, quant, an, h, phase, cand):
@@ -211,9 +217,20 @@ class _Run:
         sel = np.full(qcap, -1, np.int32)
         for i in cand:
             sel[int(phase.q[i])] = int(phase.x[i])
-        label = self.y if phase.output else an.next_q
+        # Labels as dense ranks (same order as the symbols), so the split sorts one packed key.
+        label = self.ranks[1] if phase.output else an.next_q
+        n_labels = int(self.ranks[3].shape[0]) if phase.output else quant.capacity
         # Events must be in original order for the split: an.q is per event.
-        quant = _split(quant, self.s, an.q, self.x, label, jnp.asarray(sel), gcap=quant.capacity)
+        quant = _split(
+            quant,
+            self.s,
+            an.q,
+            self.x,
+            label,
+            jnp.asarray(sel),
+            gcap=quant.capacity,
+            n_labels=n_labels,
+        )
         return quant
 
     def merge(self, quant, an, h):

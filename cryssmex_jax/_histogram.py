@@ -94,10 +94,13 @@ def analyze(
     y: jax.Array,
     next_state: jax.Array,
     chunk: int,
+    ranks: tuple | None = None,
 ) -> Analysis:
     """Quantize both ends of every event and count the SSM ``n(q, x, y, q')`` (spec §2, eq. for P).
 
-    ``state``/``next_state`` float32 [N, D]; ``x``/``y`` int32 [N].
+    ``state``/``next_state`` float32 [N, D]; ``x``/``y`` int32 [N]. ``ranks`` (optional):
+    ``(x_rank [N], y_rank [N], x_values [n_x], y_values [n_y])`` dense ranks of the symbols;
+    with them, and when ``cap·n_x·n_y·cap < 2^31``, sort 1 uses one packed int32 key.
     """
     n = x.shape[0]
     cap = quant.capacity
@@ -113,7 +116,20 @@ def analyze(
     partition = rank[allq]
 
     # Sort 1: (q, x, y, q') -> transitions, pairs, output entropy.
-    a_q, a_x, a_y, a_n, perm1 = jax.lax.sort((q, x, y, qn, idx), num_keys=4)
+    if ranks is not None and cap * ranks[2].shape[0] * ranks[3].shape[0] * cap < 2**31:
+        xr, yr, xv, yv = ranks
+        n_x, n_y = xv.shape[0], yv.shape[0]
+        key = ((q * n_x + xr) * n_y + yr) * cap + qn  # same order as (q, x, y, q')
+        skey = jnp.sort(key)  # one operand: several times faster than a sort with payload
+        a_n = skey % cap
+        rest = skey // cap
+        a_y = yv[rest % n_y]
+        rest = rest // n_y
+        a_x = xv[rest % n_x]
+        a_q = rest // n_x
+    else:
+        a_q, a_x, a_y, a_n, perm1 = jax.lax.sort((q, x, y, qn, idx), num_keys=4)
+        skey = None
     new_pair = _changed(a_q, a_x)
     new_t = _changed(a_q, a_x, a_y, a_n)
     pair_id = jnp.cumsum(new_pair.astype(jnp.int32)) - 1
@@ -130,7 +146,13 @@ def analyze(
     pair_nHY, pair_ny = _pair_entropy(new_qxy, pair_id, pair_n, n)
 
     # Sort 2: (pair, q') -> next-state entropy. pair ids follow the (q, x) order of sort 1.
-    ev_pair = jnp.zeros(n, jnp.int32).at[perm1].set(pair_id)  # pair id of every event
+    if skey is not None:
+        # Pair id of every event: its (q, x) key's first position in the sorted keys.
+        n_x, n_y = ranks[2].shape[0], ranks[3].shape[0]
+        pos = jnp.searchsorted(skey // (n_y * cap), q * n_x + ranks[0])
+        ev_pair = pair_id[pos]
+    else:
+        ev_pair = jnp.zeros(n, jnp.int32).at[perm1].set(pair_id)  # pair id of every event
     if n * cap < 2**31:  # static: one packed int32 key sorts fastest
         packed = jnp.sort(ev_pair * cap + qn)
         b_pair, b_n = packed // cap, packed % cap

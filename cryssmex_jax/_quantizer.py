@@ -163,6 +163,7 @@ def split(
     label: jax.Array,
     selected_input: jax.Array,
     gcap: int,
+    n_labels: int = 0,
 ) -> Quantizer:
     """Split leaves by group means (spec §3 "Split"; Jacobsson 2006 §3.3).
 
@@ -172,6 +173,7 @@ def split(
     are grouped by ``label[i]`` (output or next state); state ``p``'s leaf becomes
     an internal node whose model vectors are the group means (groups in label
     order), each pointing to a fresh leaf. ``gcap`` >= total number of groups.
+    ``n_labels`` (static, optional): labels are < n_labels; then one packed key is sorted.
     """
     cap = quant.capacity
     n = q.shape[0]
@@ -182,13 +184,23 @@ def split(
     kq = jnp.where(sel, q, big)
     kl = jnp.where(sel, label, big)
     idx = jnp.arange(n, dtype=jnp.int32)
-    sq, sl, perm = jax.lax.sort((kq, kl, idx), num_keys=3)
+    if n_labels > 0 and qcap * n_labels < 2**31 - 1:
+        packed = jnp.where(sel, q * n_labels + label, big)
+        sp = jnp.sort(packed)
+        sq = jnp.where(sp != big, sp // n_labels, big)
+        sl = jnp.where(sp != big, sp % n_labels, big)
+        perm = None
+    else:
+        sq, sl, perm = jax.lax.sort((kq, kl, idx), num_keys=3)
     ssel = sq != big
     prev_q = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sq[:-1]])
     prev_l = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sl[:-1]])
     new_group = ssel & ((sq != prev_q) | (sl != prev_l))
     gid_sorted = jnp.where(ssel, jnp.cumsum(new_group.astype(jnp.int32)) - 1, gcap)
-    gid = jnp.zeros(n, jnp.int32).at[perm].set(gid_sorted)
+    if perm is None:  # group of each event: its key's first position in the sorted keys
+        gid = jnp.where(sel, gid_sorted[jnp.searchsorted(sp, packed)], gcap)
+    else:
+        gid = jnp.zeros(n, jnp.int32).at[perm].set(gid_sorted)
     sums = jax.ops.segment_sum(state, gid, num_segments=gcap)  # [gcap, D]
     counts = jax.ops.segment_sum(jnp.ones(n, jnp.float32), gid, num_segments=gcap)  # [gcap]
     means = sums / jnp.maximum(counts, 1.0)[:, None]

@@ -306,6 +306,18 @@ def _run_one(
     return records
 
 
+def _extract_seconds(root: Path) -> float:
+    """Extraction seconds summed over the distinct training sets (the cache), all processes."""
+    from experiments._io import read_json
+
+    return float(
+        sum(
+            read_json(p)["metrics"]["extract_seconds"]
+            for p in sorted((root / "cache").glob("*.json"))
+        )
+    )
+
+
 def _curves(records: dict[str, list[list[dict]]], key: str) -> dict[str, dict[str, list[float]]]:
     out = {}
     for strategy, per_seed in records.items():
@@ -364,10 +376,10 @@ def _verdict(name: str, p: dict | None, unit: str) -> str:
     else:
         head = "no clear difference between uncertainty and random"
     return (
-        f"- {name}: **{head}** at the last round: {f['mean']:+.4f} {unit} "
+        f"- {name}: **{head}** at the last round: {f['mean']:+.4f}{unit} "
         f"(uncertainty − random, paired by seed; sd {f['sd']:.4f}; {strength}; uncertainty better "
         f"on {f['seeds_better']} / {f['n_seeds']} seeds, worse on {f['seeds_worse']}). "
-        f"Averaged over the acquisition rounds: {m['mean']:+.4f} {unit} "
+        f"Averaged over the acquisition rounds: {m['mean']:+.4f}{unit} "
         f"(better on {m['seeds_better']} / {m['n_seeds']} seeds)."
     )
 
@@ -426,22 +438,42 @@ def _report(config: Any, pool: ActivePool, summary: dict, out: Path) -> str:
         "",
     ]
     strategies = list(acc)
+    states = summary["curves"]["n_states"]
+    nomass = summary["curves"]["no_mass_fraction"]
+    base = summary["curves"]["per_input_accuracy"]
     head = (
         "| pushes | "
-        + " | ".join(f"{s} accuracy | {s} log-lik/step | {s} states" for s in strategies)
-        + " | per-input baseline accuracy |"
+        + " | ".join(
+            f"{s} accuracy | {s} log-lik/step | {s} no-mass | {s} states" for s in strategies
+        )
+        + " | "
+        + " | ".join(f"per-input baseline accuracy ({s}'s pushes)" for s in strategies)
+        + " |"
     )
-    lines += [head, "|" + "---|" * (2 + 3 * len(strategies))]
-    states = summary["curves"]["n_states"]
-    base = summary["curves"]["per_input_accuracy"]
+    lines += [head, "|" + "---|" * (1 + 5 * len(strategies))]
     for k, n in enumerate(acc[strategies[0]]["n_pushes"]):
         row = [str(n)]
         for s in strategies:
             row.append(f"{acc[s]['mean'][k]:.3f} ± {acc[s]['sd'][k]:.3f}")
             row.append(f"{ll[s]['mean'][k]:.3f} ± {ll[s]['sd'][k]:.3f}")
+            row.append(f"{nomass[s]['mean'][k]:.3f}")
             row.append(f"{states[s]['mean'][k]:.1f}")
-        row.append(f"{base[strategies[0]]['mean'][k]:.3f}")
+        row += [f"{base[s]['mean'][k]:.3f}" for s in strategies]
         lines.append("| " + " | ".join(row) + " |")
+    # Against the per-input baseline (experiments issue): said in numbers, whichever way it goes.
+    lines += [
+        "",
+        "CrySSMEx against the per-input baseline on the same training pushes, last round:",
+    ]
+    for s in strategies:
+        a_m, b_m = acc[s]["mean"][-1], base[s]["mean"][-1]
+        word = "above" if a_m > b_m else ("equal to" if a_m == b_m else "below")
+        lines.append(
+            f"- {s}: accuracy {a_m:.3f} vs {b_m:.3f} ({word} the baseline, {a_m - b_m:+.3f}); the "
+            f"log-likelihood scores the {nomass[s]['mean'][-1]:.1%} held-out steps without mass, "
+            f"and every true output the machine gave probability 0, at the floor "
+            f"ln {config.evaluation.eps:g}."
+        )
     enc = config.encoding
     blind = ([] if enc.position else ["start position"]) + (
         ["angle"] if enc.angle == "none" else []
@@ -465,7 +497,9 @@ def _report(config: Any, pool: ActivePool, summary: dict, out: Path) -> str:
     ]
     lines += [
         "",
-        f"Wall time: {summary['seconds']:.1f} s. Round records: `active/<strategy>/seed-<k>/round-<r>.json`.",
+        f"Wall time of this process: {summary['seconds']:.1f} s (a resumed run counts only its own "
+        f"part); extraction time summed over all rounds: {summary['extract_seconds_total']:.1f} s. "
+        "Round records: `active/<strategy>/seed-<k>/round-<r>.json`.",
         "",
     ]
     return "\n".join(lines)
@@ -588,12 +622,13 @@ def run_active(config: Any, out_dir: str | Path, *, progress: bool = True) -> di
             for s, per in records.items()
         },
         "seconds": time.perf_counter() - t0,
+        "extract_seconds_total": _extract_seconds(root),
         "files": ["summary.json", "report.md", "learning_curves.png", "active/"],
     }
     summary["verdict"] = {
         "accuracy": _verdict("accuracy", summary["comparison"]["accuracy"], ""),
         "log_likelihood_per_step": _verdict(
-            "log-likelihood per step", summary["comparison"]["log_likelihood_per_step"], "nats"
+            "log-likelihood per step", summary["comparison"]["log_likelihood_per_step"], " nats"
         ),
     }
     summary = ActiveSummary(summary)

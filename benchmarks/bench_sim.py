@@ -10,22 +10,23 @@ JAX starts). Compile time is reported separately (first chunk minus one steady c
 Results are printed and written as JSON to ``benchmarks/out/``. Steps count every push simulated
 to the longest recorded length of the batch (6 s = 3,000 steps of 2 ms), as ``simulate`` runs it.
 
-Measured 2026-12-15 on the 2-core CI box while ~5 other jobs ran (load average 7-8, so absolute
-figures are 3-4x below an idle machine; scenario.md measured native 122k/249k steps/s idle),
-solver 8/16, sub-grid 18 x 3 x 7 angles (60..120 step 10) = 378 full pushes:
+Measured 2026-12-15 on the idle 2-core machine, solver 8/16, sub-grid 18 x 3 x 7 angles
+(60..120 step 10) = 378 full pushes (3m52s for the whole script):
 
     backend              pushes/s  steps/s  compile  outcome agreement with native
-    native, 1 thread       12.9     38.7k      -          1.000
-    native, 2 threads      17.4     52.1k      -          1.000
-    MJX, 1 CPU device       2.36     7.1k    25 s         1.000
-    MJX, 2 CPU devices      2.70     8.1k    42 s         1.000
+    native, 1 thread       33.9    101.8k      -          1.000
+    native, 2 threads      57.6    172.9k      -          1.000
+    MJX, 1 CPU device       3.92    11.8k     4 s         1.000
+    MJX, 2 CPU devices      6.86    20.6k    25 s         1.000
 
-MJX on CPU is ~6x slower than native here, not within the 2x target: under vmap the Newton
+(Under load, with ~5 other jobs on the 2 cores, the same run gave 38.7k / 52.1k / 7.1k / 8.1k.)
+
+MJX on CPU is ~8x slower than native here, not within the 2x target: under vmap the Newton
 solver's while loop runs until every push in the chunk converges and the line search evaluates
 both branches, so cost ~ iterations x ls_iterations, and 8/16 is the cheapest setting measured
 at >= 98 % agreement (4/8: 97.5 %, 6/12: 99.2 %, 8/16: 100 % of 120 sampled pushes,
-``--agreement --sample 120``). The second device gained little under this load (the cores were
-shared); scenario.md measured ~1.9x idle.
+``--agreement --sample 120``). The second CPU device gives MJX 1.75x idle (little under load, when
+the cores are shared); scenario.md measured ~1.9x.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """mjx_polyflap: the Katana/polyflap push scenario as one batched MuJoCo MJX simulation.
 
 Scenario: ``shared/docs/scenario.md`` (robot, polyflap, 18 start positions, push protocol, labels of
-the seed paper). Public API (see the contract in the project README):
+the seed paper). Public API (usage in the project README):
 
 * configs: ``SceneConfig``, ``ActionConfig``, ``PushConfig``, ``LabelConfig``, ``EncodingConfig``,
   ``SimConfig``, ``Config``
@@ -9,7 +9,8 @@ the seed paper). Public API (see the contract in the project README):
 * simulation: ``simulate`` (MJX ``jit(vmap(scan))`` or native ``mujoco.rollout``), ``rollout``
   (one MJX push), ``build_mjcf`` / ``build_model`` (the scene)
 * data: ``Dataset``, ``load_dataset``, ``LABELS``, ``OUTCOMES``, ``encode_inputs``
-* arm (ARM helper): ``solve_ik``, ``REACH_TOLERANCE``, ``render_frame``, ``render_animation``
+* arm: ``solve_ik``, ``REACH_TOLERANCE``, ``IKConfig``; pictures: ``render_frame``, ``render_frames``,
+  ``render_images``, ``render_pose``, ``render_animation``
 """
 
 from mjx_polyflap._actions import Actions, push_lines, select_actions
@@ -51,15 +52,19 @@ __all__ = [
     "tilt_from_qpos",
 ]
 
-# ARM helper's IK and rendering; re-exported lazily so this package imports (and simulates) while
-# those modules are still being written, and so importing it does not pull in OpenGL.
+# IK and rendering, re-exported lazily: importing the package (to simulate or load a dataset) does
+# not pull in OpenGL or compile the IK solver.
 _LAZY = {
     "solve_ik": "mjx_polyflap._ik",
     "REACH_TOLERANCE": "mjx_polyflap._ik",
     "IKConfig": "mjx_polyflap._ik",
     "render_frame": "mjx_polyflap._render",
+    "render_frames": "mjx_polyflap._render",
+    "render_images": "mjx_polyflap._render",
+    "render_pose": "mjx_polyflap._render",
     "render_animation": "mjx_polyflap._render",
 }
+__all__ += sorted(_LAZY)
 
 
 def __getattr__(name):

@@ -10,12 +10,18 @@ with ``NamedSharding``.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 
 import jax
 import jax.numpy as jnp
 from jax import lax
-from mujoco import mjx
+
+# mujoco-mjx 3.17 announces its absent optional Warp backend with a bare print() on import
+# ("Failed to import warp: ..."), on every run of every command; swallow only that import's stdout.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx
 
 from mjx_polyflap._actions import finger_position
 

@@ -71,7 +71,7 @@ def _compiled_batch(distance: float, n_frames: int, substeps: int):
 @functools.cache
 def _device_model(scene, device_id: int):
     """mjx Model and initial Data of the scene on one device (cached)."""
-    from mujoco import mjx
+    from mjx_polyflap._rollout import mjx
 
     model = build_model(scene)
     device = {d.id: d for d in jax.devices()}[device_id]

@@ -140,6 +140,8 @@ class ReportConfig:
     """What the report stage draws.
 
     render_frame:  render a scene frame with mjx_polyflap.render_frame (needs an OpenGL context).
+    animation:     also render that push as a GIF (push.gif, one frame per record, real time);
+                   only with render_frame.
     frame_push:    index (into the dataset) of the push whose frame is rendered, >= 0
                    (clipped to the dataset size).
     frame_index:   frame of that push to render, -1 = the last recorded frame.
@@ -151,6 +153,7 @@ class ReportConfig:
     """
 
     render_frame: bool = True
+    animation: bool = True
     frame_push: int = 0
     frame_index: int = -1
     max_drawn_states: int = 12

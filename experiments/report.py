@@ -475,6 +475,15 @@ def write_report(
             Exception
         ) as e:  # rendering needs an OpenGL context; the report says why it is absent
             notes.append(f"scene frame not rendered: {type(e).__name__}: {e}")
+    gif_ok = False
+    if frame_ok and rep.animation:
+        fps = 1.0 / config.push.sample_period  # one frame per record, played in real time
+        _io.write_with(
+            out / "push.gif",
+            lambda p: mp.render_animation(config.sim_config(), dataset, i, p, fps=fps),
+        )
+        gif_ok = True
+        files.append("push.gif")
 
     # Initial state = the quantized resting pose (first frame of the first push).
     cols = np.asarray(config.events.indices)
@@ -561,6 +570,14 @@ def write_report(
     lines += ["", "![outcome of every push on the action grid](outcomes.png)", ""]
     if frame_ok:
         lines += ["## Scene", "", "![rendered scene frame](frame.png)", ""]
+    if gif_ok:
+        a = dataset.actions[i]
+        lines += [
+            f"Push {i} (start position {a[0]}, speed {a[1]}, angle {a[2]}°), animated:",
+            "",
+            "![animation of one push](push.gif)",
+            "",
+        ]
     lines += [
         "## Automaton",
         "",

@@ -64,7 +64,11 @@ def test_smoke_run_writes_every_file_loadably(smoke):
         with Image.open(png) as im:
             im.verify()
     assert {"iterations.png", "outcomes.png", "machine.png"} <= {p.name for p in out.glob("*.png")}
+    assert {"frame.png", "push.gif"} <= set(s["files"])  # the scene and one push, animated
+    with Image.open(out / "push.gif") as gif:
+        assert gif.format == "GIF" and gif.n_frames == int(ds.length[0]) + 1
     report = (out / "report.md").read_text()
+    assert "](push.gif)" in report
     for heading in ("Result beside the paper", "Held-out evaluation", "Input encoding"):
         assert heading in report
     assert "| 90 |" in report and "| 74 |" in report and "| 45 |" in report  # the paper's column

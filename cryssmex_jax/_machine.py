@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cryssmex_jax._quantizer import LEAF, Quantizer
+from cryssmex_jax._quantizer import LEAF, Quantizer, pad_rows
 from cryssmex_jax._quantizer import quantize as _quantize_kernel
 
 _FORMAT = "cryssmex_jax.Machine"
@@ -126,16 +126,12 @@ class Machine:
     def quantizer(self) -> Quantizer:
         """The CVQ as a :class:`Quantizer` pytree at :attr:`capacity` (arrays padded)."""
         cap, n = self.capacity, self.n_nodes
-
-        def pad(a):
-            return jnp.asarray(np.pad(a, [(0, cap - a.shape[0])] + [(0, 0)] * (a.ndim - 1)))
-
         return Quantizer(
-            kind=pad(self._kind),
-            mv_start=pad(self._mv_start),
-            mv_count=pad(self._mv_count),
-            vectors=pad(self._vectors),
-            child=pad(self._child),
+            kind=pad_rows(self._kind, cap),
+            mv_start=pad_rows(self._mv_start, cap),
+            mv_count=pad_rows(self._mv_count, cap),
+            vectors=pad_rows(self._vectors, cap),
+            child=pad_rows(self._child, cap),
             n_nodes=jnp.asarray(n, jnp.int32),
             n_mv=jnp.asarray(n - 1, jnp.int32),
         )

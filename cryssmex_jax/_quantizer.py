@@ -70,23 +70,23 @@ def init_quantizer(cap: int, dim: int) -> Quantizer:
     )
 
 
+def pad_rows(a, cap: int) -> jax.Array:
+    """``a`` with zero rows appended up to leading size ``cap`` (host side; values unchanged)."""
+    a = np.asarray(a)
+    return jnp.asarray(np.pad(a, [(0, cap - a.shape[0])] + [(0, 0)] * (a.ndim - 1)))
+
+
 def grow(quant: Quantizer, cap: int) -> Quantizer:
     """Pad every array to capacity ``cap`` (host side; values unchanged)."""
     old = quant.capacity
     if cap < old:
         raise ValueError(f"grow: new capacity {cap} < current {old}")
-
-    def pad(a):
-        a = np.asarray(a)
-        widths = [(0, cap - old)] + [(0, 0)] * (a.ndim - 1)
-        return jnp.asarray(np.pad(a, widths))
-
     return Quantizer(
-        kind=pad(quant.kind),
-        mv_start=pad(quant.mv_start),
-        mv_count=pad(quant.mv_count),
-        vectors=pad(quant.vectors),
-        child=pad(quant.child),
+        kind=pad_rows(quant.kind, cap),
+        mv_start=pad_rows(quant.mv_start, cap),
+        mv_count=pad_rows(quant.mv_count, cap),
+        vectors=pad_rows(quant.vectors, cap),
+        child=pad_rows(quant.child, cap),
         n_nodes=quant.n_nodes,
         n_mv=quant.n_mv,
     )

@@ -190,6 +190,19 @@ def _output_distribution(outputs: np.ndarray, n_outputs: int) -> np.ndarray:
     return counts / max(counts.sum(), 1.0)
 
 
+def _baseline_row(
+    method: str, probs: list[np.ndarray], train: Sequences, held: Sequences, eps: float, t0: float
+) -> dict[str, Any]:
+    """A one-state baseline's table row from its per-step output distributions."""
+    return {
+        "method": method,
+        **evaluate_distributions(probs, held.outputs, eps),
+        "unseen_input_fraction": _unseen_fraction(train, held),
+        "n_states": 1,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
 def evaluate_majority(
     train: Sequences, held: Sequences, n_outputs: int, eps: float
 ) -> dict[str, Any]:
@@ -198,14 +211,7 @@ def evaluate_majority(
     y_train = np.concatenate(train.outputs) if train.n_steps else np.zeros(0, np.int64)
     dist = _output_distribution(y_train, n_outputs)
     probs = [np.broadcast_to(dist, (len(y), n_outputs)) for y in held.outputs]
-    row = evaluate_distributions(probs, held.outputs, eps)
-    return {
-        "method": "baseline: majority output",
-        **row,
-        "unseen_input_fraction": _unseen_fraction(train, held),
-        "n_states": 1,
-        "seconds": time.perf_counter() - t0,
-    }
+    return _baseline_row("baseline: majority output", probs, train, held, eps, t0)
 
 
 def evaluate_per_input(
@@ -223,14 +229,9 @@ def evaluate_per_input(
         np.stack([table.get(int(x), majority) for x in xs]) if len(xs) else np.zeros((0, n_outputs))
         for xs in held.inputs
     ]
-    row = evaluate_distributions(probs, held.outputs, eps)
-    return {
-        "method": "baseline: most frequent output per input symbol",
-        **row,
-        "unseen_input_fraction": _unseen_fraction(train, held),
-        "n_states": 1,
-        "seconds": time.perf_counter() - t0,
-    }
+    return _baseline_row(
+        "baseline: most frequent output per input symbol", probs, train, held, eps, t0
+    )
 
 
 def evaluate_machine(

@@ -91,8 +91,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.config:
         _parser().error("a config file is required (or --list)")
+    from experiments._jax_cache import enable_compilation_cache
     from experiments.config import ConfigError, load_config, load_table
     from experiments.pipeline import RunDirError, run
+
+    enable_compilation_cache()
 
     try:
         table = load_table(args.config)

@@ -1,10 +1,11 @@
 """cryssmex_jax: CrySSMEx (Jacobsson 2006) compiled with JAX.
 
-``Events`` (the event set), ``ExtractConfig``, ``extract`` (the loop), and the
-extracted ``Machine`` (quantizer + sparse transition counts).
+``Events`` (the event set), ``ExtractConfig``, ``extract`` (the loop), the extracted
+``Machine`` (quantizer + sparse ``Transitions``), the one forward pass ``forward`` over
+``Transitions`` (open loop, filtered on outputs / observed states, one step, forecast), and
+prediction / action uncertainty built on it.
 """
 
-from cryssmex_jax import _predict
 from cryssmex_jax._config import SPLIT_MODES, ExtractConfig
 from cryssmex_jax._events import Events
 from cryssmex_jax._extract import (
@@ -14,19 +15,33 @@ from cryssmex_jax._extract import (
     compiled_functions,
     extract,
 )
-from cryssmex_jax._machine import Machine, Transitions
-from cryssmex_jax._predict import *  # noqa: F403  (prediction / uncertainty API)
+from cryssmex_jax._forward import Transitions, forward
+from cryssmex_jax._machine import Machine
+from cryssmex_jax._predict import (
+    Prediction,
+    action_uncertainty,
+    action_uncertainty_batch,
+    predict,
+    predict_batch,
+    state_centroids,
+)
 
 __all__ = [
+    "SPLIT_MODES",
+    "STOP_REASONS",
     "Events",
     "ExtractConfig",
     "ExtractResult",
     "IterationRecord",
     "Machine",
-    "SPLIT_MODES",
-    "STOP_REASONS",
+    "Prediction",
     "Transitions",
+    "action_uncertainty",
+    "action_uncertainty_batch",
     "compiled_functions",
     "extract",
-    *_predict.__all__,
+    "forward",
+    "predict",
+    "predict_batch",
+    "state_centroids",
 ]

@@ -6,7 +6,6 @@ Host-side (NumPy) object. ``quantize`` runs the compiled DAG descent of
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 
@@ -14,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cryssmex_jax._forward import Transitions, forward
 from cryssmex_jax._quantizer import LEAF, Quantizer, pad_rows
 from cryssmex_jax._quantizer import quantize as _quantize_kernel
 
@@ -24,32 +24,6 @@ _VERSION = 1
 @functools.partial(jax.jit, static_argnames="chunk")
 def _quantize_jit(quant: Quantizer, vectors: jax.Array, chunk: int) -> jax.Array:
     return _quantize_kernel(quant, vectors, chunk)
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Transitions:
-    """Observed transition counts ``n(q, x, y, q')``, sorted lexicographically by (q, x, y, next_q).
-
-    All fields int64 [R] (R = number of distinct observed transitions).
-    """
-
-    q: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    next_q: np.ndarray
-    count: np.ndarray
-
-    def __post_init__(self):
-        for f in dataclasses.fields(self):
-            a = np.asarray(getattr(self, f.name), np.int64).reshape(-1)
-            a.setflags(write=False)
-            object.__setattr__(self, f.name, a)
-        n = self.q.shape[0]
-        if any(getattr(self, f.name).shape[0] != n for f in dataclasses.fields(self)):
-            raise ValueError("Transitions: fields q, x, y, next_q, count must have the same length")
-
-    def __len__(self) -> int:
-        return int(self.q.shape[0])
 
 
 class Machine:
@@ -95,17 +69,8 @@ class Machine:
         t = transitions
         if len(t) and (t.q.max() >= self.n_states or t.next_q.max() >= self.n_states):
             raise ValueError("Machine: transitions refer to a state >= n_states")
-        # n(q, x): run lengths over the (q, x) prefix of the sorted rows.
-        key = np.stack([t.q, t.x], axis=1)
-        if len(t):
-            starts = np.concatenate([[True], np.any(key[1:] != key[:-1], axis=1)])
-        else:
-            starts = np.zeros(0, bool)
-        self._pair_start = np.flatnonzero(starts)
-        self._pair_end = np.append(self._pair_start[1:], len(t))
-        self._pair_n = (
-            np.add.reduceat(t.count, self._pair_start) if len(t) else np.zeros(0, np.int64)
-        )
+        self._pair_start, self._pair_end = t.pair_start, t.pair_end
+        self._pair_n = t.pair_total
         self._pair_q = t.q[self._pair_start]
         self._pair_x = t.x[self._pair_start]
 
@@ -181,7 +146,8 @@ class Machine:
 
         ``P(y) ∝ Σ_q P(q) Σ_q' p(q', y | q, x)``; ``P'(q') ∝ Σ_q P(q) Σ_y p(q', y | q, x)``.
         A row is all 0 where the machine has no mass (unobserved transition); the
-        state distribution is renormalised over the mass that remains.
+        state distribution is renormalised over the mass that remains. One sequence of
+        :func:`cryssmex_jax.forward` in open loop.
         """
         s = np.asarray(start_vector, np.float32).reshape(1, -1)
         xs = np.asarray(inputs)
@@ -189,24 +155,10 @@ class Machine:
             raise ValueError("predict_outputs: inputs must be a 1-D integer array")
         if xs.size and xs.min() < 0:
             raise ValueError(f"predict_outputs: input symbol {xs.min()} is negative")
-        p = np.zeros(self.n_states)
-        p[self.quantize(s)[0]] = 1.0
-        out = np.zeros((xs.shape[0], self.n_outputs))
-        t = self.transitions
-        for step, x in enumerate(xs):
-            joint = np.zeros((self.n_outputs, self.n_states))
-            for q in np.flatnonzero(p):
-                i = self._pair_index(int(q), int(x))
-                if i < 0:
-                    continue
-                sl = slice(self._pair_start[i], self._pair_end[i])
-                np.add.at(joint, (t.y[sl], t.next_q[sl]), p[q] * t.count[sl] / self._pair_n[i])
-            mass = joint.sum()
-            if mass <= 0:
-                break
-            out[step] = joint.sum(axis=1) / mass
-            p = joint.sum(axis=0) / mass
-        return out
+        b0 = np.zeros((1, self.n_states))
+        b0[0, self.quantize(s)[0]] = 1.0
+        out, _, _ = forward(self.transitions, b0, xs[None, :], n_outputs=self.n_outputs)
+        return out[0]
 
     def model_vectors(self, q: int) -> np.ndarray:
         """float32 [k, D]: the model vectors whose pointer leads to state ``q``'s leaf (spec §5)."""
@@ -289,8 +241,7 @@ class Machine:
         if kind not in ("mealy", "moore"):
             raise ValueError(f"to_dot: kind={kind!r}; allowed values are 'mealy', 'moore'")
         t = self.transitions
-        pair_of_row = np.repeat(np.arange(len(self._pair_n)), self._pair_end - self._pair_start)
-        prob = t.count / self._pair_n[pair_of_row] if len(t) else np.zeros(0)
+        prob = t.prob
         lines = [f"digraph {kind} {{", "  rankdir=LR;", "  node [shape=circle];"]
         for q in range(self.n_states):
             label = f"q{q}"

@@ -9,26 +9,20 @@ The *uncertainty* of an action (seed paper: "the extracted automata give a measu
 of how uncertain the consequences of an action are") is the summed entropy of its
 predicted outputs, with unobserved transitions counted as maximally uncertain.
 
-Implementation: the forward pass is a plain NumPy kernel over the machine's sparse
-transition list (``q, x, y, next_q, probability`` rows sorted by ``x``), batched
-over actions. It is not a JAX kernel on purpose: input alphabets are sparse (codes
-up to 10^5, a few thousand used), so a step gathers, per action, only the few rows
-with that action's input (``searchsorted`` + ``bincount``); a dense JAX version
-would touch every row for every action and step (``N·T·R``, ~10^9 for the full
-grid) or need an ``[n_states, n_inputs, ...]`` table. Float64 throughout, and
-``bincount`` sums in a fixed order, so results are bit-identical run to run.
+Implementation: every prediction here is one call of :func:`cryssmex_jax.forward`
+(``cryssmex_jax._forward``) over the machine's :class:`Transitions`, in open loop.
 
 The rules, stated once (they are what the tests check):
 
 * **Substochastic propagation.** ``b_0`` is a point mass on ``quantize(start)``.
-  Step ``t`` (input ``x_t``) forms ``J_t(y, q') = Σ_q b_{t-1}(q) p(q', y | q, x_t)``
-  and ``b_t(q') = Σ_y J_t(y, q')``, *not renormalised*. ``mass[t] = Σ b_t`` is the
-  probability that every transition up to ``t`` was observed in training; mass
-  lost at an unobserved ``(q, x)`` never comes back.
-* **Output distribution** ``output_probs[t] = Σ_q' J_t(·, q') / mass[t]``: the
+  Step ``t`` (input ``x_t``) forms ``J_t(y, q') = Σ_q b_{t-1}(q) p(q', y | q, x_t)``;
+  ``mass[t]`` is the probability that every transition up to ``t`` was observed in
+  training (the product of the step masses ``Σ J_t``); mass lost at an unobserved
+  ``(q, x)`` never comes back.
+* **Output distribution** ``output_probs[t] = Σ_q' J_t(·, q') / Σ J_t``: the
   output distribution given that the machine knows where it is. All-zero row
   when ``mass[t] == 0`` ("report it, don't invent a prediction", §5).
-* **State distribution** ``state_probs[t] = b_t / mass[t]`` (all-zero at no mass).
+* **State distribution** ``state_probs[t] = Σ_y J_t(y, ·) / Σ J_t`` (all-zero at no mass).
 * **Predicted pose** ``predicted_pose[t] = Σ_q state_probs[t, q] · c_q`` where
   ``c_q`` is the centroid (mean) of the model vectors of state ``q``
   (``machine.model_vectors(q)``). States without a model vector (the root leaf of
@@ -46,211 +40,30 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
+from cryssmex_jax._forward import forward
+from cryssmex_jax._machine import Machine
+
 __all__ = [
     "Prediction",
-    "TransitionTable",
     "action_uncertainty",
     "action_uncertainty_batch",
-    "forward",
     "predict",
     "predict_batch",
     "state_centroids",
-    "transition_table",
 ]
 
 
-@dataclasses.dataclass(frozen=True)
-class TransitionTable:
-    """A machine's transitions as sorted sparse rows ``p(next_q, y | q, x)``.
-
-    Fields (``R`` rows, sorted by ``(x, q, y, next_q)``):
-        q: int64[R]; x: int64[R]; y: int64[R]; next_q: int64[R]
-        prob: float64[R] -- ``n(q, x, y, q') / n(q, x)`` (rows of one ``(q, x)`` sum to 1)
-        n_states, n_outputs: static sizes.
-    """
-
-    q: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    next_q: np.ndarray
-    prob: np.ndarray
-    n_states: int
-    n_outputs: int
-
-    def __post_init__(self) -> None:
-        r = self.q.shape[0]
-        for name in ("q", "x", "y", "next_q", "prob"):
-            a = getattr(self, name)
-            if a.ndim != 1 or a.shape[0] != r:
-                raise ValueError(f"TransitionTable.{name}: expected shape [{r}], got {a.shape}")
-        if self.n_states < 1 or self.n_outputs < 1:
-            raise ValueError(
-                f"TransitionTable: n_states={self.n_states}, n_outputs={self.n_outputs}; both must be >= 1"
-            )
-        if r and (self.q.min() < 0 or self.q.max() >= self.n_states):
-            raise ValueError(f"TransitionTable.q: states must lie in 0..{self.n_states - 1}")
-        if r and (self.next_q.min() < 0 or self.next_q.max() >= self.n_states):
-            raise ValueError(f"TransitionTable.next_q: states must lie in 0..{self.n_states - 1}")
-        if r and (self.y.min() < 0 or self.y.max() >= self.n_outputs):
-            raise ValueError(f"TransitionTable.y: outputs must lie in 0..{self.n_outputs - 1}")
-        if r and np.any(np.diff(self.x) < 0):
-            raise ValueError("TransitionTable.x: rows must be sorted by input symbol")
-
-    @classmethod
-    def from_rows(
-        cls,
-        q: Sequence[int] | np.ndarray,
-        x: Sequence[int] | np.ndarray,
-        y: Sequence[int] | np.ndarray,
-        next_q: Sequence[int] | np.ndarray,
-        weight: Sequence[float] | np.ndarray,
-        *,
-        n_states: int,
-        n_outputs: int,
-    ) -> TransitionTable:
-        """Build from unsorted rows; ``weight`` are counts or probabilities, normalised per ``(q, x)``.
-
-        Rows with weight 0 are dropped. Duplicate ``(q, x, y, next_q)`` rows are summed.
-        """
-        q, x, y, nq = (np.asarray(a, dtype=np.int64).reshape(-1) for a in (q, x, y, next_q))
-        w = np.asarray(weight, dtype=np.float64).reshape(-1)
-        if not (q.shape == x.shape == y.shape == nq.shape == w.shape):
-            raise ValueError(
-                "TransitionTable.from_rows: q, x, y, next_q, weight must have equal length"
-            )
-        if np.any(~np.isfinite(w)) or np.any(w < 0):
-            raise ValueError("TransitionTable.from_rows: weights must be finite and >= 0")
-        keep = w > 0
-        q, x, y, nq, w = q[keep], x[keep], y[keep], nq[keep], w[keep]
-        if q.size:
-            # Merge duplicates, then sort by (x, q, y, next_q) so a step's rows are contiguous.
-            keys = np.stack([x, q, y, nq], axis=1)
-            uniq, inv = np.unique(keys, axis=0, return_inverse=True)
-            w = np.bincount(inv.reshape(-1), weights=w, minlength=uniq.shape[0])
-            x, q, y, nq = uniq[:, 0], uniq[:, 1], uniq[:, 2], uniq[:, 3]
-            pair = np.unique(np.stack([x, q], axis=1), axis=0, return_inverse=True)[1].reshape(-1)
-            total = np.bincount(pair, weights=w)
-            p = w / total[pair]
-        else:
-            p = w
-        return cls(
-            q=q, x=x, y=y, next_q=nq, prob=p, n_states=int(n_states), n_outputs=int(n_outputs)
-        )
-
-
-def _get(obj: Any, name: str) -> Any:
-    """Attribute or mapping access (the machine's sparse transitions may be either)."""
-    return obj[name] if isinstance(obj, dict) else getattr(obj, name)
-
-
-def transition_table(machine: Any) -> TransitionTable:
-    """The sparse table of a ``cryssmex_jax.Machine`` (from ``machine.transitions``: q, x, y, next_q, count).
-
-    Probabilities are ``n(q, x, y, q') / n(q, x)`` (``docs/cryssmex.md`` §2).
-    """
-    t = machine.transitions
-    return TransitionTable.from_rows(
-        np.asarray(_get(t, "q")),
-        np.asarray(_get(t, "x")),
-        np.asarray(_get(t, "y")),
-        np.asarray(_get(t, "next_q")),
-        np.asarray(_get(t, "count")),
-        n_states=int(machine.n_states),
-        n_outputs=int(machine.n_outputs),
-    )
-
-
-def state_centroids(machine: Any) -> np.ndarray:
+def state_centroids(machine: Machine) -> np.ndarray:
     """Centroid ``c_q`` of each state's model vectors: float64[n_states, D], NaN rows for none."""
-    rows = []
-    dim = None
-    for q in range(int(machine.n_states)):
+    out = np.full((machine.n_states, machine.dim), np.nan)
+    for q in range(machine.n_states):
         v = np.asarray(machine.model_vectors(q), dtype=np.float64)
-        if v.ndim == 2 and v.shape[0] > 0:
-            dim = v.shape[1]
-            rows.append(v.mean(axis=0))
-        else:
-            rows.append(None)
-    if dim is None:
-        dim = int(getattr(machine, "dim", 0) or 0)
-    out = np.full((len(rows), dim), np.nan)
-    for q, r in enumerate(rows):
-        if r is not None:
-            out[q] = r
+        if v.shape[0] > 0:
+            out[q] = v.mean(axis=0)
     return out
-
-
-def forward(
-    table: TransitionTable,
-    belief0: np.ndarray,
-    inputs: np.ndarray,
-    outputs: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Batched substochastic forward pass (module docstring rules).
-
-    Args:
-        table: sparse transitions.
-        belief0: float[N, n_states] initial state distributions (rows sum to <= 1).
-        inputs: int[N, T] input symbols, -1 = padding (the step is skipped: no output,
-            belief and mass carried). Symbols the table never saw have no mass.
-        outputs: optional int[N, T] true outputs. If given, the belief is *conditioned*
-            on them (filtering): after step ``t`` only ``J_t(y_t, ·)`` is kept and the
-            returned ``output_probs[t]`` is the one-step prediction
-            ``p(y_t | x_1..t, y_1..t-1)`` given the machine still knows the state;
-            ``mass[t]`` is then the (unnormalised) probability of ``y_1..y_t``.
-            ``outputs=None`` is the open-loop prediction of ``predict``.
-
-    Returns:
-        output_probs float64[N, T, n_outputs], state_probs float64[N, T, n_states],
-        mass float64[N, T] (the ``mass[t]`` of the rules; open loop: mass that
-        stayed on observed transitions).
-    """
-    b = np.asarray(belief0, dtype=np.float64)
-    xs = np.asarray(inputs, dtype=np.int64)
-    if b.ndim != 2 or b.shape[1] != table.n_states:
-        raise ValueError(f"belief0: expected shape [N, {table.n_states}], got {b.shape}")
-    if xs.ndim != 2 or xs.shape[0] != b.shape[0]:
-        raise ValueError(f"inputs: expected shape [{b.shape[0]}, T], got {xs.shape}")
-    ys = None
-    if outputs is not None:
-        ys = np.asarray(outputs, dtype=np.int64)
-        if ys.shape != xs.shape:
-            raise ValueError(f"outputs: expected shape {xs.shape}, got {ys.shape}")
-    n, t_max = xs.shape
-    s, n_y = table.n_states, table.n_outputs
-    out_p = np.zeros((n, t_max, n_y))
-    st_p = np.zeros((n, t_max, s))
-    mass = np.zeros((n, t_max))
-    arange_n = np.arange(n)
-    for t in range(t_max):  # T is ~60: a Python loop over steps, vectorised over actions and rows
-        x = xs[:, t]
-        valid = x >= 0
-        lo = np.searchsorted(table.x, x, side="left")
-        hi = np.searchsorted(table.x, x, side="right")
-        cnt = np.where(valid, hi - lo, 0)
-        start = np.cumsum(cnt) - cnt
-        act = np.repeat(arange_n, cnt)  # [P] action of each (action, row) pair
-        row = lo[act] + (np.arange(act.shape[0]) - start[act])  # [P] table row
-        w = b[act, table.q[row]] * table.prob[row]  # [P] mass carried by the pair
-        y_dist = np.bincount(act * n_y + table.y[row], weights=w, minlength=n * n_y).reshape(n, n_y)
-        if ys is not None:
-            w = np.where(table.y[row] == ys[act, t], w, 0.0)
-        nb = np.bincount(act * s + table.next_q[row], weights=w, minlength=n * s).reshape(n, s)
-        b = np.where(valid[:, None], nb, b)
-        m = b.sum(axis=1)
-        prev = y_dist.sum(axis=1)  # mass before conditioning (== m in open loop)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out_p[:, t] = np.where((prev > 0)[:, None], y_dist / prev[:, None], 0.0)
-            st_p[:, t] = np.where((m > 0)[:, None], b / m[:, None], 0.0)
-        out_p[~valid, t] = 0.0
-        mass[:, t] = m if ys is not None else prev
-        mass[~valid, t] = m[~valid]
-    return out_p, st_p, mass
 
 
 @dataclasses.dataclass(frozen=True)
@@ -291,21 +104,20 @@ def _pose(state_probs: np.ndarray, centroids: np.ndarray) -> np.ndarray:
 
 
 def predict_batch(
-    machine: Any,
+    machine: Machine,
     start_vectors: np.ndarray,
     inputs: np.ndarray,
     *,
-    table: TransitionTable | None = None,
     centroids: np.ndarray | None = None,
 ) -> Prediction:
     """Open-loop prediction for N actions at once (Jacobsson 2006 §5; rules in the module docstring).
 
     Args:
-        machine: a ``cryssmex_jax.Machine`` (uses ``quantize``, ``transitions``, ``model_vectors``).
+        machine: the extracted machine.
         start_vectors: float[N, D] (or [D], shared by all actions) start state vectors.
         inputs: int[N, T] input symbols, -1 padding after each action's length.
-        table, centroids: precomputed ``transition_table(machine)`` / ``state_centroids(machine)``
-            (pass them when calling repeatedly with one machine).
+        centroids: precomputed ``state_centroids(machine)`` (pass it when calling repeatedly
+            with one machine; an array [n_states, 0] skips the pose).
 
     Returns:
         ``Prediction`` whose fields carry a leading ``[N]`` axis (``start_state`` int64[N]).
@@ -318,12 +130,11 @@ def predict_batch(
         sv = np.broadcast_to(sv, (xs.shape[0], sv.shape[0]))
     if sv.ndim != 2 or sv.shape[0] != xs.shape[0]:
         raise ValueError(f"start_vectors: expected [{xs.shape[0]}, D] or [D], got {sv.shape}")
-    table = transition_table(machine) if table is None else table
     centroids = state_centroids(machine) if centroids is None else centroids
     q0 = np.asarray(machine.quantize(np.ascontiguousarray(sv)), dtype=np.int64).reshape(-1)
-    b0 = np.zeros((xs.shape[0], table.n_states))
+    b0 = np.zeros((xs.shape[0], machine.n_states))
     b0[np.arange(xs.shape[0]), q0] = 1.0
-    out_p, st_p, mass = forward(table, b0, xs)
+    out_p, st_p, mass = forward(machine.transitions, b0, xs, n_outputs=machine.n_outputs)
     pose = _pose(st_p, centroids)
     likely = np.where(mass > 0, np.argmax(st_p, axis=-1), -1)
     return Prediction(
@@ -336,7 +147,7 @@ def predict_batch(
     )
 
 
-def predict(machine: Any, start_vector: np.ndarray, inputs: np.ndarray) -> Prediction:
+def predict(machine: Machine, start_vector: np.ndarray, inputs: np.ndarray) -> Prediction:
     """Open-loop prediction along one action: start_vector float[D], inputs int[T] -> ``Prediction``.
 
     Jacobsson 2006 §5 (parsing): the initial distribution is a point mass on the
@@ -375,11 +186,7 @@ def _uncertainty(
 
 
 def action_uncertainty_batch(
-    machine: Any,
-    start_vectors: np.ndarray,
-    inputs: np.ndarray,
-    *,
-    table: TransitionTable | None = None,
+    machine: Machine, start_vectors: np.ndarray, inputs: np.ndarray
 ) -> np.ndarray:
     """Uncertainty of N actions: float[N, D] or [D], int[N, T] (-1 padding) -> float64[N] nats.
 
@@ -387,13 +194,12 @@ def action_uncertainty_batch(
     own steps (the seed paper's action uncertainty; module docstring for the rule).
     """
     xs = np.asarray(inputs, dtype=np.int64)
-    table = transition_table(machine) if table is None else table
-    centroids = np.zeros((table.n_states, 0))  # the pose is not needed here
-    p = predict_batch(machine, start_vectors, xs, table=table, centroids=centroids)
-    return _uncertainty(p.output_probs, p.mass, xs >= 0, table.n_outputs)
+    centroids = np.zeros((machine.n_states, 0))  # the pose is not needed here
+    p = predict_batch(machine, start_vectors, xs, centroids=centroids)
+    return _uncertainty(p.output_probs, p.mass, xs >= 0, machine.n_outputs)
 
 
-def action_uncertainty(machine: Any, start_vector: np.ndarray, inputs: np.ndarray) -> float:
+def action_uncertainty(machine: Machine, start_vector: np.ndarray, inputs: np.ndarray) -> float:
     """Uncertainty of one action (nats): summed entropy of its predicted outputs, missing mass
     counted as ``log|Y|`` per unit per step (module docstring). start_vector float[D], inputs int[T].
     """

@@ -1,32 +1,29 @@
-"""Helpers shared by the active-learning tests (prefix: active)."""
+"""Hand-made machines and a plain reference forward pass (tests of cryssmex_jax prediction)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+import cryssmex_jax as cx
+
 
 class HandMachine:
     """A hand-made machine with the parts of the ``cryssmex_jax.Machine`` contract that
-    ``cryssmex_jax._predict`` uses: ``n_states``, ``n_inputs``, ``n_outputs``, ``transitions``
-    (q, x, y, next_q, count), ``quantize`` (nearest model vector), ``model_vectors(q)`` and the
-    dense ``transition(q, x) -> [n_outputs, n_states]`` used by the slow reference.
+    prediction uses: ``n_states``, ``n_inputs``, ``n_outputs``, ``dim``, ``transitions``
+    (a real ``cx.Transitions``), ``quantize`` (nearest model vector), ``model_vectors(q)`` and
+    the dense ``transition(q, x) -> [n_outputs, n_states]`` used by the slow reference.
     """
 
     def __init__(self, rows, vectors, n_outputs, n_inputs=None):
         # rows: (q, x, y, next_q, count); vectors: {state: [[...], ...]}
         r = np.asarray(rows, dtype=np.int64).reshape(-1, 5)
-        self.transitions = {
-            "q": r[:, 0],
-            "x": r[:, 1],
-            "y": r[:, 2],
-            "next_q": r[:, 3],
-            "count": r[:, 4],
-        }
+        self.transitions = cx.Transitions.from_rows(r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4])
         self._vectors = {int(k): np.asarray(v, dtype=np.float64) for k, v in vectors.items()}
         self.n_states = len(self._vectors)
         self.n_outputs = int(n_outputs)
         self.n_inputs = int(n_inputs if n_inputs is not None else r[:, 1].max() + 1)
         dim = next(iter(self._vectors.values())).shape[1]
+        self.dim = dim
         self._all = np.concatenate([self._vectors[q] for q in range(self.n_states)]).reshape(
             -1, dim
         )
@@ -45,8 +42,8 @@ class HandMachine:
     def transition(self, q, x):
         t = self.transitions
         out = np.zeros((self.n_outputs, self.n_states))
-        sel = (t["q"] == q) & (t["x"] == x)
-        np.add.at(out, (t["y"][sel], t["next_q"][sel]), t["count"][sel].astype(np.float64))
+        sel = (t.q == q) & (t.x == x)
+        np.add.at(out, (t.y[sel], t.next_q[sel]), t.count[sel].astype(np.float64))
         total = out.sum()
         return out / total if total > 0 else out
 

@@ -1,10 +1,10 @@
-"""Prediction and action uncertainty (cryssmex_jax._predict) on hand-made machines."""
+"""Prediction and action uncertainty (cx.predict, cx.action_uncertainty) on hand-made machines."""
 
 import math
 
 import numpy as np
 import pytest
-from _active_util import HandMachine, slow_predict
+from support.machines import HandMachine, slow_predict
 
 import cryssmex_jax as cx
 
@@ -175,11 +175,10 @@ def test_real_machine_agrees_with_predict_outputs_and_covers_training(extracted)
 def test_forward_conditioned_on_true_outputs():
     """forward(..., outputs=y): one-step predictions p(y_t | x_1..t, y_1..t-1) and sequence probability."""
     m = HandMachine(STO_ROWS, STO_VECS, n_outputs=3)
-    table = cx.transition_table(m)
     b0 = np.array([[1.0, 0.0], [1.0, 0.0]])
     xs = np.array([[0, 0], [0, 0]])
     ys = np.array([[1, 2], [0, 2]])
-    out_p, st_p, mass = cx.forward(table, b0, xs, ys)
+    out_p, st_p, mass = cx.forward(m.transitions, b0, xs, n_outputs=3, outputs=ys)
     # push 0: y1 = 1 (p 3/4) moves to q1, which surely gives y2 = 2
     np.testing.assert_allclose(out_p[0], [[0.25, 0.75, 0.0], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(mass[0], [0.75, 0.75])

@@ -1,0 +1,263 @@
+"""The one sparse transition type and the one forward pass over it (spec §2, §5; Jacobsson 2006 §5).
+
+:class:`Transitions` holds the observed rows ``(q, x, y, q', n)`` of a substochastic
+sequential machine, sorted by ``(q, x, y, q')``; it keeps the counts (what CrySSMEx
+extracted, serialised losslessly) and gives the probabilities
+``p(q', y | q, x) = n(q, x, y, q') / n(q, x)``. A model given by probabilities (AALpy's
+IOAlergia) is the same type with float weights in ``count``.
+
+:func:`forward` pushes a batch of state distributions through it along input sequences.
+Every prediction mode is this one function:
+
+=========================  ==========================================================
+open loop                  ``forward(t, b0, xs, n_outputs=Y)``
+filtered on outputs        ``outputs=ys`` (``-1`` = not observed at that step)
+filtered on states         ``observed_states=qs`` (``-1`` = not observed)
+one step                   ``observed_states`` given at every step
+forecast from step ``k``   ``observed_states`` (and/or ``outputs``) up to ``k``, ``-1`` after
+=========================  ==========================================================
+
+Why NumPy and not a jitted JAX kernel: input alphabets are sparse (codes up to 10^5, a few
+thousand used), so a step gathers, per sequence, only the rows with that sequence's input
+(``searchsorted`` + ``bincount``, vectorised over the batch; the Python loop is over the
+~60 steps only). A dense JAX version would touch every row for every sequence and step
+(``B·T·R``, ~10^9 for the full grid) or need an ``[n_states, n_inputs, ...]`` table.
+``bincount`` sums in a fixed order, so results are bit-identical run to run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+
+__all__ = ["Transitions", "forward"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Transitions:
+    """Observed transitions ``n(q, x, y, q')``, sorted lexicographically by (q, x, y, next_q).
+
+    Fields (R = number of distinct observed transitions):
+        q, x, y, next_q: int64[R]
+        count: int64[R] event counts (an extracted machine), or float64[R] weights (a model
+            given by probabilities); rows of one ``(q, x)`` are normalised by their sum.
+    """
+
+    q: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    next_q: np.ndarray
+    count: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("q", "x", "y", "next_q"):
+            a = np.asarray(getattr(self, name), np.int64).reshape(-1)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        c = np.asarray(self.count).reshape(-1)
+        c = c.astype(np.int64) if c.dtype.kind in "iub" or c.size == 0 else c.astype(np.float64)
+        c.setflags(write=False)
+        object.__setattr__(self, "count", c)
+        n = self.q.shape[0]
+        if any(getattr(self, f.name).shape[0] != n for f in dataclasses.fields(self)):
+            raise ValueError("Transitions: fields q, x, y, next_q, count must have the same length")
+        if n == 0:
+            return
+        for name in ("q", "x", "y", "next_q"):
+            if getattr(self, name).min() < 0:
+                raise ValueError(f"Transitions.{name}: must be >= 0")
+        if not (np.all(np.isfinite(self.count)) and np.all(self.count > 0)):
+            raise ValueError("Transitions.count: must be finite and > 0")
+        key = np.stack([self.q, self.x, self.y, self.next_q], axis=1)  # [R, 4]
+        diff = key[1:] - key[:-1]
+        first = np.argmax(diff != 0, axis=1)  # first differing column of consecutive rows
+        if np.any(diff[np.arange(n - 1), first] <= 0):
+            raise ValueError(
+                "Transitions: rows must be distinct and sorted by (q, x, y, next_q); "
+                "use Transitions.from_rows for unsorted rows"
+            )
+
+    @classmethod
+    def from_rows(cls, q, x, y, next_q, weight) -> Transitions:
+        """Build from unsorted rows; duplicate ``(q, x, y, next_q)`` rows are summed and rows of
+        weight 0 dropped. Integer weights stay counts; float weights (probabilities) stay floats."""
+        q, x, y, nq = (np.asarray(a, dtype=np.int64).reshape(-1) for a in (q, x, y, next_q))
+        w = np.asarray(weight).reshape(-1)
+        if not (q.shape == x.shape == y.shape == nq.shape == w.shape):
+            raise ValueError(
+                "Transitions.from_rows: q, x, y, next_q, weight must have equal length"
+            )
+        if w.size and (np.any(~np.isfinite(w)) or np.any(w < 0)):
+            raise ValueError("Transitions.from_rows: weights must be finite and >= 0")
+        keep = w > 0
+        q, x, y, nq, w = q[keep], x[keep], y[keep], nq[keep], w[keep]
+        if q.size:
+            keys = np.stack([q, x, y, nq], axis=1)
+            uniq, inv = np.unique(keys, axis=0, return_inverse=True)  # sorted by (q, x, y, nq)
+            summed = np.bincount(inv.reshape(-1), weights=w, minlength=uniq.shape[0])
+            w = summed.astype(np.int64) if w.dtype.kind in "iu" else summed
+            q, x, y, nq = uniq[:, 0], uniq[:, 1], uniq[:, 2], uniq[:, 3]
+        return cls(q=q, x=x, y=y, next_q=nq, count=w)
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+    # ----------------------------------------------------------------- derived (cached)
+    @functools.cached_property
+    def pair_start(self) -> np.ndarray:
+        """int64[P]: first row of each observed pair ``(q, x)`` (rows of a pair are contiguous)."""
+        if not len(self):
+            return np.zeros(0, np.int64)
+        key = np.stack([self.q, self.x], axis=1)
+        starts = np.concatenate([[True], np.any(key[1:] != key[:-1], axis=1)])
+        return np.flatnonzero(starts)
+
+    @functools.cached_property
+    def pair_end(self) -> np.ndarray:
+        """int64[P]: one past the last row of each observed pair."""
+        return np.append(self.pair_start[1:], len(self)).astype(np.int64)
+
+    @functools.cached_property
+    def pair_total(self) -> np.ndarray:
+        """int64[P] (or float64[P]): ``n(q, x) = Σ_{y, q'} n(q, x, y, q')`` of each observed pair."""
+        if not len(self):
+            return np.zeros(0, self.count.dtype)
+        return np.add.reduceat(self.count, self.pair_start)
+
+    @functools.cached_property
+    def row_total(self) -> np.ndarray:
+        """[R]: ``n(q, x)`` of each row's pair."""
+        return np.repeat(self.pair_total, self.pair_end - self.pair_start)
+
+    @functools.cached_property
+    def prob(self) -> np.ndarray:
+        """float64[R]: ``p(q', y | q, x) = n(q, x, y, q') / n(q, x)`` (rows of a pair sum to 1)."""
+        return self.count / self.row_total if len(self) else np.zeros(0)
+
+    @functools.cached_property
+    def _by_input(self) -> np.ndarray:
+        """int64[R]: row order by (x, q, y, q') -- a step's rows contiguous, states ascending."""
+        return np.argsort(self.x, kind="stable")
+
+
+def forward(
+    table: Transitions,
+    init_belief: np.ndarray,
+    inputs: np.ndarray,
+    *,
+    n_outputs: int,
+    outputs: np.ndarray | None = None,
+    observed_states: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batched substochastic forward pass (spec §5 parsing; the one kernel of every mode).
+
+    Args:
+        table: the machine's transitions; states ``0..Q-1`` with ``Q = init_belief.shape[1]``.
+        init_belief: float[B, Q] state distributions before step 1 (rows sum to <= 1).
+        inputs: int[B, T] input symbols; ``-1`` = padding (the step is skipped: zero output
+            row, belief and mass carried). A symbol the table never saw has no mass.
+        n_outputs: ``Y``, the output alphabet size.
+        outputs: optional int[B, T] observed outputs, ``-1`` = not observed. Where observed,
+            the belief after step ``t`` is conditioned on ``y_t`` (filtering); the returned
+            ``output_probs[t]`` is still the prediction before seeing ``y_t``.
+        observed_states: optional int[B, T] state ids (the quantized observed state vector
+            the step's input acts on), ``-1`` = not observed. Where observed, the belief
+            is reset to a point mass on it before step ``t`` and the mass restarts at 1.
+
+    Rules, per step ``t`` with input ``x``: ``J(y, q') = Σ_q b(q) n(q, x, y, q') / n(q, x)``
+    (``b`` the normalised belief); the step's mass is ``m = Σ J``;
+    ``output_probs[t] = Σ_q' J(·, q') / m``; the new belief is ``Σ_y J(y, ·) / m``, or, with
+    ``y_t`` observed, ``J(y_t, ·) / Σ_q' J(y_t, ·)`` (then ``m = Σ_q' J(y_t, ·)``).
+    ``mass[t]`` is the product of the step masses since the start (or the last observed
+    state): open loop, the probability that every transition so far was observed in
+    training; filtered on outputs, the probability of the observed outputs. A step without
+    mass gives all-zero rows, and the belief stays empty until the next observed state.
+    The products are taken as ``(b(q) · n) / n(q, x)``, summed over ``q`` in ascending order,
+    the arithmetic of ``Machine.predict_outputs`` before it became this function.
+
+    Returns:
+        output_probs float64[B, T, Y], state_probs float64[B, T, Q] (normalised belief after
+        the step), mass float64[B, T]; all-zero output/state rows where there is no mass.
+    """
+    b = np.array(init_belief, dtype=np.float64)
+    xs = np.asarray(inputs)
+    if b.ndim != 2:
+        raise ValueError(f"forward: init_belief must be float[B, Q], got shape {b.shape}")
+    n_b, n_q = b.shape
+    n_y = int(n_outputs)
+    if n_y < 1:
+        raise ValueError(f"forward: n_outputs={n_outputs} must be >= 1")
+    if xs.ndim != 2 or xs.shape[0] != n_b or (xs.size and xs.dtype.kind not in "iu"):
+        raise ValueError(f"forward: inputs must be int[{n_b}, T], got {xs.dtype} {xs.shape}")
+    xs = xs.astype(np.int64)
+    ys = _optional(outputs, xs.shape, "outputs", n_y)
+    qs = _optional(observed_states, xs.shape, "observed_states", n_q)
+    if len(table) and (table.q.max() >= n_q or table.next_q.max() >= n_q):
+        raise ValueError(f"forward: the table refers to a state >= Q = {n_q}")
+    if len(table) and table.y.max() >= n_y:
+        raise ValueError(f"forward: the table refers to an output >= n_outputs = {n_y}")
+    if np.any(b < 0) or not np.all(np.isfinite(b)):
+        raise ValueError("forward: init_belief must be finite and >= 0")
+
+    order = table._by_input
+    tx, tq, ty, tn = table.x[order], table.q[order], table.y[order], table.next_q[order]
+    tc, tt = table.count[order], table.row_total[order]
+    run = b.sum(axis=1)  # [B] mass carried so far
+    with np.errstate(invalid="ignore", divide="ignore"):
+        b = np.where((run > 0)[:, None], b / run[:, None], 0.0)
+    n_t = xs.shape[1]
+    out_p = np.zeros((n_b, n_t, n_y))
+    st_p = np.zeros((n_b, n_t, n_q))
+    mass = np.zeros((n_b, n_t))
+    rows_b = np.arange(n_b)
+    for t in range(n_t):  # T is ~60: a loop over steps, vectorised over the batch and the rows
+        x = xs[:, t]
+        valid = x >= 0
+        if qs is not None:
+            seen = valid & (qs[:, t] >= 0)
+            point = np.zeros((n_b, n_q))
+            point[rows_b, np.maximum(qs[:, t], 0)] = 1.0
+            b = np.where(seen[:, None], point, b)
+            run = np.where(seen, 1.0, run)
+        lo = np.searchsorted(tx, x, side="left")
+        hi = np.searchsorted(tx, x, side="right")
+        cnt = np.where(valid, hi - lo, 0)
+        start = np.cumsum(cnt) - cnt
+        act = np.repeat(rows_b, cnt)  # [P] sequence of each (sequence, row) pair
+        row = lo[act] + (np.arange(act.shape[0]) - start[act])  # [P] table row
+        w = b[act, tq[row]] * tc[row] / tt[row]
+        cell = (act * n_y + ty[row]) * n_q + tn[row]
+        joint = np.bincount(cell, weights=w, minlength=n_b * n_y * n_q).reshape(n_b, n_y, n_q)
+        step = joint.reshape(n_b, n_y * n_q).sum(axis=1)  # [B]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out_p[:, t] = np.where(
+                (valid & (step > 0))[:, None], joint.sum(axis=2) / step[:, None], 0.0
+            )
+            nb, factor = joint.sum(axis=1), step
+            if ys is not None:
+                cond = valid & (ys[:, t] >= 0)
+                picked = joint[rows_b, np.maximum(ys[:, t], 0)]  # [B, Q]
+                nb = np.where(cond[:, None], picked, nb)
+                factor = np.where(cond, picked.sum(axis=1), step)
+            nb = np.where((factor > 0)[:, None], nb / factor[:, None], 0.0)
+        b = np.where(valid[:, None], nb, b)
+        run = np.where(valid, run * factor, run)
+        st_p[:, t] = b
+        mass[:, t] = run
+    return out_p, st_p, mass
+
+
+def _optional(
+    a: np.ndarray | None, shape: tuple[int, ...], name: str, size: int
+) -> np.ndarray | None:
+    if a is None:
+        return None
+    v = np.asarray(a)
+    if v.shape != shape or (v.size and v.dtype.kind not in "iu"):
+        raise ValueError(f"forward: {name} must be int{list(shape)}, got {v.dtype} {v.shape}")
+    v = v.astype(np.int64)
+    if v.size and (v.min() < -1 or v.max() >= size):
+        raise ValueError(f"forward: {name} must lie in -1..{size - 1}")
+    return v

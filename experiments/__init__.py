@@ -1,32 +1,32 @@
 """experiments: run the paper's experiment end to end (simulate -> extract -> evaluate -> report).
 
-    python -m experiments configs/paper.toml [--out DIR] [--set section.key=value ...] [--force]
+    python -m experiments run CONFIG [--out DIR] [--set section.key=value ...] [--force]
+    python -m experiments rank RUN_DIR        python -m experiments compare RUN_DIR
 
-Library entry points: ``experiments.run(config, out_dir) -> Summary`` and
-``experiments.load_config(path, overrides=())``. They are imported lazily, so
-``import experiments.compare`` (or any submodule) does not pull in the simulator.
+Library entry points: ``experiments.load(path, overrides=()) -> ExperimentConfig | Sweep`` and
+``experiments.run(config, workdir) -> Summary`` (``ExperimentSummary``, ``SweepSummary`` or
+``ActiveSummary``, by the kind of config).
 """
 
-from __future__ import annotations
+from experiments.config import ConfigError, ExperimentConfig, load_config
+from experiments.rundir import RunDir, RunDirError, RunDirLocked
+from experiments.runner import Config, load, run
+from experiments.summary import ActiveSummary, ExperimentSummary, Summary, SweepSummary
+from experiments.sweep import Sweep
 
-from typing import Any
-
-__all__ = ["ConfigError", "ExperimentConfig", "RunDirError", "Summary", "load_config", "run"]
-
-_LAZY = {
-    "ConfigError": "experiments.config",
-    "ExperimentConfig": "experiments.config",
-    "load_config": "experiments.config",
-    "RunDirError": "experiments.pipeline",
-    "Summary": "experiments.pipeline",
-    "run": "experiments.pipeline",
-}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
-
-        # The driver lives in experiments.pipeline (a submodule named "run" would shadow the function).
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'experiments' has no attribute {name!r}")
+__all__ = [
+    "ActiveSummary",
+    "Config",
+    "ConfigError",
+    "ExperimentConfig",
+    "ExperimentSummary",
+    "RunDir",
+    "RunDirError",
+    "RunDirLocked",
+    "Summary",
+    "Sweep",
+    "SweepSummary",
+    "load",
+    "load_config",
+    "run",
+]

@@ -1,33 +1,63 @@
-"""python -m experiments configs/<name>.toml [--out DIR] [--set section.key=value ...] [--force] [--list]
+"""python -m experiments run CONFIG | rank RUN_DIR | compare RUN_DIR   (the one CLI)
 
-Thin CLI (house style): parse arguments, pick the run directory, call experiments.run (or
-experiments.sweep.run_sweep for a file with a [sweep] table), print a one-screen summary.
+    python -m experiments run CONFIG [--out DIR] [--set section.key=value ...] [--force]
+    python -m experiments CONFIG ...            (short form of run)
+    python -m experiments --list                (the shipped configs)
+    python -m experiments rank RUN_DIR [--out PNG]
+    python -m experiments compare RUN_DIR [--eps E]
+
+Thin CLI (house style): parse arguments, pick the run directory, call one library function
+(``experiments.run``, ``experiments.rank.rank_run``, ``experiments.aalpy.compare_aalpy``), print
+one screen. Exit status 2 for a bad config or an unusable (differing, locked) run directory.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
+import mjx_polyflap as mp
+from experiments._jax_cache import enable_compilation_cache
+from experiments.aalpy import compare_aalpy
+from experiments.config import CompareConfig, ConfigError, load_table
+from experiments.evaluate import METHOD_AALPY
+from experiments.events import sequences_from_dataset
+from experiments.pipeline import load_run
+from experiments.rank import rank_run
+from experiments.rundir import RunDirError
+from experiments.runner import default_run_dir, load, run
+
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+COMMANDS = ("run", "rank", "compare")
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m experiments",
         description="Simulate polyflap pushes, extract a CrySSMEx automaton, evaluate it on "
-        "held-out pushes and write a report. Rerunning on the same --out resumes.",
+        "held-out pushes and write a report (run); rank the grid by a run's action uncertainty "
+        "(rank); add the AALpy IOAlergia row to a run's table (compare). "
+        "`python -m experiments CONFIG` is short for `run CONFIG`.",
+        epilog="usage of the commands:\n"
+        "  python -m experiments run CONFIG [--out DIR] [--set SECTION.KEY=VALUE ...] [--force]\n"
+        "  python -m experiments --list\n"
+        "  python -m experiments rank RUN_DIR [--out PNG]\n"
+        "  python -m experiments compare RUN_DIR [--eps E]\n"
+        "(python -m experiments COMMAND --help for each command's options)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("config", nargs="?", help="TOML config file, e.g. configs/paper.toml")
-    p.add_argument(
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run (or resume) a config: experiment, sweep, active, compare")
+    r.add_argument("config", nargs="?", help="TOML config file, e.g. configs/paper.toml")
+    r.add_argument(
         "--out",
         type=Path,
         default=None,
-        help="run directory (default: runs/<name>-<UTC timestamp>/)",
+        help="run directory (default: runs/<name>-<UTC timestamp>/); rerunning on it resumes",
     )
-    p.add_argument(
+    r.add_argument(
         "--set",
         dest="overrides",
         action="append",
@@ -35,94 +65,87 @@ def _parser() -> argparse.ArgumentParser:
         metavar="SECTION.KEY=VALUE",
         help="override a config value; VALUE is parsed as TOML (repeatable)",
     )
-    p.add_argument(
+    r.add_argument(
         "--force",
         action="store_true",
         help="start over in --out even if it holds a run (of any config)",
     )
-    p.add_argument("--list", action="store_true", help="list the shipped configs and exit")
+    r.add_argument("--list", action="store_true", help="list the shipped configs and exit")
+    k = sub.add_parser("rank", help="rank every grid action by a run's action uncertainty")
+    k.add_argument("run_dir", type=Path, help="a finished run directory")
+    k.add_argument("--out", type=Path, default=None, help="PNG of the grid (CSV/JSON beside it)")
+    c = sub.add_parser("compare", help="AALpy IOAlergia row beside a run's held-out table")
+    c.add_argument("run_dir", type=Path, help="a finished run directory")
+    c.add_argument("--eps", type=float, default=0.05, help="IOAlergia's Hoeffding eps, in (0, 2]")
     return p
 
 
 def list_configs(directory: Path = CONFIG_DIR) -> list[tuple[str, str]]:
-    """(file name, description line) of every shipped config."""
-    import tomllib
-
+    """(file name, description line) of every shipped config (``extends`` resolved)."""
     out = []
     for path in sorted(directory.glob("*.toml")):
         try:
-            desc = str(tomllib.loads(path.read_text(encoding="utf-8")).get("description", ""))
-        except (OSError, tomllib.TOMLDecodeError) as e:
+            desc = str(load_table(path).get("description", ""))
+        except ConfigError as e:
             desc = f"(unreadable: {e})"
         out.append((path.name, desc))
     return out
 
 
-def _print_summary(summary) -> None:
-    rows = {r.get("method"): r for r in summary.evaluation}
-    m = rows.get("CrySSMEx", {})
-    print(f"\n== {summary.name}: {summary.out_dir}")
-    print(
-        f"actions {summary.n_actions}, events {summary.n_events}, inputs {summary.n_inputs}, "
-        f"outputs {summary.n_outputs}"
-    )
-    print(
-        f"extraction: {summary.iterations} iterations, {summary.n_states} states, "
-        f"converged={summary.converged} ({summary.stop_reason})"
-    )
-    if m:
-        print(
-            f"held-out: accuracy {m.get('accuracy', float('nan')):.3f}, "
-            f"log-lik/step {m.get('log_likelihood_per_step', float('nan')):.3f}, "
-            f"no-mass {m.get('no_mass_fraction', float('nan')):.3f}"
-        )
-    print("timings: " + ", ".join(f"{k} {v:.1f}s" for k, v in summary.timings.items()))
-    if summary.resumed:
-        print("reused: " + ", ".join(summary.resumed))
-    print("files: " + " ".join(summary.files))
-    print(f"report: {summary.out_dir / 'report.md'}")
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+def _run(args: argparse.Namespace) -> int:
     if args.list:
         for name, desc in list_configs():
             print(f"configs/{name:<24} {desc}")
         return 0
     if not args.config:
         _parser().error("a config file is required (or --list)")
-    from experiments._jax_cache import enable_compilation_cache
-    from experiments.config import ConfigError, load_config, load_table
-    from experiments.pipeline import RunDirError, run
-
-    enable_compilation_cache()
-
-    try:
-        table = load_table(args.config)
-        if "sweep" in table:
-            from experiments.sweep import load_sweep, run_sweep
-
-            sweep = load_sweep(args.config, args.overrides)
-            out = args.out or Path("runs") / f"{sweep.base.name}-{_stamp()}"
-            result = run_sweep(sweep, out, force=args.force)
-            print(result.table_markdown())
-            print(f"\nsweep: {len(result.runs)} runs in {out}; table in {out / 'sweep.md'}")
-            return 0
-        config = load_config(args.config, args.overrides)
-        out = args.out or Path("runs") / f"{config.name}-{_stamp()}"
-        summary = run(config, out, force=args.force)
-    except (ConfigError, RunDirError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if hasattr(summary, "evaluation"):
-        _print_summary(summary)
-    else:
-        print(summary)
+    config = load(args.config, args.overrides)
+    summary = run(config, args.out or default_run_dir(config), force=args.force)
+    print(summary.text())
     return 0
 
 
-def _stamp() -> str:
-    return datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+def _rank(args: argparse.Namespace) -> int:
+    r = rank_run(args.run_dir, args.out)
+    print(f"ranked {r.n_actions} actions in {r.seconds:.2f} s; most uncertain:")
+    for row in r.top[:5]:
+        print(
+            f"  #{row['rank']}: position {row['position']} ({row['position_name']}), speed "
+            f"{row['speed']}, angle {row['angle']}: {row['uncertainty']:.3f} nats"
+        )
+    print(f"wrote {r.csv}, {r.json}, {r.png}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    run = load_run(args.run_dir)
+    ev = run.events
+    train = sequences_from_dataset(run.dataset, run.config.events, ev.train)
+    held = sequences_from_dataset(run.dataset, run.config.events, ev.held_out)
+    row = compare_aalpy(train, held, CompareConfig(aalpy=True, eps=args.eps), n_outputs=len(mp.LABELS))
+    rows = [r for r in run.rows if r.method != METHOD_AALPY] + [row]
+    print("| method | accuracy | log-lik/step | no-mass | states | seconds |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r.method} | {r.accuracy:.3f} | {r.log_likelihood_per_step:.3f} | "
+            f"{r.no_mass_fraction:.3f} | {r.n_states} | {r.seconds:.2f} |"
+        )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in (*COMMANDS, "-h", "--help"):
+        argv = ["run", *argv]  # the short form: python -m experiments CONFIG ...
+    args = _parser().parse_args(argv)
+    enable_compilation_cache()
+    command = {"run": _run, "rank": _rank, "compare": _compare}[args.command]
+    try:
+        return command(args)
+    except (ConfigError, RunDirError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

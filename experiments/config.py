@@ -10,6 +10,7 @@ naming the field); the loader re-raises them with the file and section.
 
 A config file maps its tables to the dataclasses::
 
+    extends = "paper.toml"         # optional: start from another file (see load_table)
     name = "paper"                 # top level: ExperimentConfig's own scalars
     description = "one line, shown by --list"
     seed = 0
@@ -35,7 +36,7 @@ import types
 import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
@@ -61,6 +62,7 @@ __all__ = [
 ]
 
 POSE_COMPONENTS = ("x", "y", "z", "roll", "pitch", "yaw")
+Strategy = Literal["uncertainty", "random"]
 
 
 class ConfigError(ValueError):
@@ -117,12 +119,12 @@ class EvaluationConfig:
     held_out_fraction: fraction of the pushes (actions) held out from extraction, in [0, 0.9];
                        at least one push stays in training; 0 = no held-out set.
     seed:              seed of the train/held-out split (numpy default_rng).
-    eps:               probability floor for log-likelihood of steps without mass, in (0, 0.5).
+
+    The log-likelihood's probability floor is one constant, ``experiments.evaluate.PROB_FLOOR``.
     """
 
     held_out_fraction: float = 0.2
     seed: int = 0
-    eps: float = 1e-6
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.held_out_fraction <= 0.9):
@@ -131,8 +133,6 @@ class EvaluationConfig:
             )
         if self.seed < 0:
             raise ValueError(f"seed: must be >= 0, got {self.seed}")
-        if not (0.0 < self.eps < 0.5):
-            raise ValueError(f"eps: must be in (0, 0.5), got {self.eps}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,6 +150,8 @@ class ReportConfig:
     dpi:           resolution of the PNG figures, in [50, 400] dots per inch.
     note:          Markdown added to the report's "Input encoding" section (e.g. the reasoning
                    behind the config's encoding, with the sweep's measured figures).
+    automaton:     how machine.dot reads the machine: "mealy" (edges x / y) or "moore" (outputs
+                   on the states entered; the seed paper's Fig. 2).
     """
 
     render_frame: bool = True
@@ -159,6 +161,7 @@ class ReportConfig:
     max_drawn_states: int = 12
     dpi: int = 110
     note: str = ""
+    automaton: Literal["mealy", "moore"] = "mealy"
 
     def __post_init__(self) -> None:
         if self.frame_push < 0:
@@ -185,19 +188,21 @@ class ActiveConfig:
     initial_pushes: int = 6
     batch_size: int = 6
     rounds: int = 5
-    strategies: tuple[str, ...] = ("uncertainty", "random")
+    strategies: tuple[Strategy, ...] = ("uncertainty", "random")
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
 
     def __post_init__(self) -> None:
         for name in ("initial_pushes", "batch_size", "rounds"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
-        allowed = ("uncertainty", "random")
+        allowed = typing.get_args(Strategy)
         if not self.strategies:
             raise ValueError(f"strategies: must name at least one of {allowed}")
         for s in self.strategies:
             if s not in allowed:
                 raise ValueError(f"strategies: unknown strategy {s!r}; allowed: {allowed}")
+        if len(set(self.strategies)) != len(self.strategies):
+            raise ValueError(f"strategies: must be distinct, got {self.strategies}")
         if not self.seeds:
             raise ValueError("seeds: must hold at least one seed")
         for s in self.seeds:
@@ -423,16 +428,46 @@ def from_table(cls: type, table: Mapping[str, Any], where: str, *, key: str = ""
 
 
 def load_table(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; a syntax error becomes a ConfigError naming the file."""
-    path = Path(path)
+    """Read a TOML file with its ``extends`` chain resolved; errors are ConfigErrors naming the file.
+
+    ``extends = "paper.toml"`` (a path relative to the file) starts from that file's table and
+    merges this file's keys over it: a table merges key by key (recursively), any other value
+    replaces the inherited one. The result holds no ``extends`` key.
+    """
+    return _load_table(Path(path), ())
+
+
+def _load_table(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(f"{path}: cannot read config file: {e.strerror or e}") from e
     try:
-        return tomllib.loads(text)
+        table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    parent = table.pop("extends", None)
+    if parent is None:
+        return table
+    if not isinstance(parent, str):
+        raise ConfigError(
+            f"{path}: extends: expected a file name (string), got {_describe(parent)}"
+        )
+    base_path = (path.parent / parent).resolve()
+    if base_path in chain or base_path == path.resolve():
+        raise ConfigError(f"{path}: extends {parent!r} makes a cycle")
+    base = _load_table(base_path, (*chain, path.resolve()))
+    return _merge(base, table)
+
+
+def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
 
 
 _BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*")
@@ -476,14 +511,6 @@ def apply_overrides(table: dict[str, Any], overrides: Sequence[str]) -> dict[str
             node = child
         node[parts[-1]] = value
     return out
-
-
-def _check_sections(table: Mapping[str, Any], where: str, allowed: Sequence[str]) -> None:
-    for k in table:
-        if k not in allowed:
-            raise ConfigError(
-                f"{where}: unknown key {k!r}; allowed at the top level: " + ", ".join(allowed)
-            )
 
 
 def config_from_dict(table: Mapping[str, Any], where: str = "<config>") -> ExperimentConfig:

@@ -17,22 +17,25 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from experiments import _io
+import mjx_polyflap as mp
 from experiments.config import (
     ConfigError,
     ExperimentConfig,
     apply_overrides,
-    canonical_json,
     config_from_dict,
     load_table,
 )
+from experiments.evaluate import METHOD_MACHINE, METHOD_MAJORITY, METHOD_ONE_STEP, METHOD_PER_INPUT
+from experiments.pipeline import load_dataset_for, physics_key, run_experiment, with_encoding
+from experiments.report import REPORT_FILES
+from experiments.rundir import RunDir, log
+from experiments.summary import ExperimentSummary, SweepSummary
 
-__all__ = ["Sweep", "SweepResult", "load_sweep", "run_sweep"]
+__all__ = ["Sweep", "load_sweep", "run_sweep"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +47,13 @@ class Sweep:
     keys: tuple[str, ...]
     combinations: tuple[tuple[Any, ...], ...]
     configs: tuple[ExperimentConfig, ...]
+
+    def spec(self) -> dict[str, Any]:
+        """What the sweep's run directory stores as its config: the base and the swept values."""
+        values = [
+            sorted({json.dumps(c[k]) for c in self.combinations}) for k in range(len(self.keys))
+        ]
+        return {"base": self.base, "sweep": dict(zip(self.keys, values, strict=True))}
 
     def label(self, i: int) -> str:
         return ",".join(
@@ -85,129 +95,124 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> Sweep:
     return Sweep(where, base, tuple(keys), combos, tuple(configs))
 
 
-@dataclasses.dataclass(frozen=True)
-class SweepResult:
-    sweep: Sweep
-    runs: tuple[Any, ...]  # experiments.run.Summary per combination
-    rows: tuple[dict[str, Any], ...]
-
-    def table_markdown(self) -> str:
-        cols = [
-            "run",
-            *self.sweep.keys,
-            "|X| alphabet",
-            "|X| observed",
-            "symbols in 1 push",
-            "iterations",
-            "states",
-            "converged",
-            "held-out acc.",
-            "per-input acc.",
-            "majority acc.",
-            "unseen-symbol steps",
-            "held-out log-lik.",
-            "one-step acc.",
-            "one-step no-mass",
+def table_markdown(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
+    """sweep.md's table: one line per combination."""
+    cols = [
+        "run",
+        *sweep.keys,
+        "|X| alphabet",
+        "|X| observed",
+        "symbols in 1 push",
+        "iterations",
+        "states",
+        "converged",
+        "held-out acc.",
+        "per-input acc.",
+        "majority acc.",
+        "unseen-symbol steps",
+        "held-out log-lik.",
+        "one-step acc.",
+        "one-step no-mass",
+    ]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        vals = [
+            r["run"],
+            *[_short(r[k]) for k in sweep.keys],
+            r["n_input_symbols"],
+            r["n_inputs"],
+            f"{100 * r['one_push_fraction']:.0f} %",
+            r["iterations"],
+            r["n_states"],
+            "yes" if r["converged"] else f"no ({r['stop_reason']})",
+            _f(r["accuracy"]),
+            _f(r["per_input_accuracy"]),
+            _f(r["majority_accuracy"]),
+            _f(r["unseen_input_fraction"]),
+            _f(r["log_likelihood_per_step"]),
+            _f(r.get("one_step_accuracy")),
+            _f(r.get("one_step_no_mass_fraction")),
         ]
-        lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-        for r in self.rows:
-            vals = [
-                r["run"],
-                *[_short(r[k]) for k in self.sweep.keys],
-                r["n_input_symbols"],
-                r["n_inputs"],
-                f"{100 * r['one_push_fraction']:.0f} %",
-                r["iterations"],
-                r["n_states"],
-                "yes" if r["converged"] else f"no ({r['stop_reason']})",
-                _f(r["accuracy"]),
-                _f(r["per_input_accuracy"]),
-                _f(r["majority_accuracy"]),
-                _f(r["unseen_input_fraction"]),
-                _f(r["log_likelihood_per_step"]),
-                _f(r.get("one_step_accuracy")),
-                _f(r.get("one_step_no_mass_fraction")),
-            ]
-            lines.append("| " + " | ".join(str(v) for v in vals) + " |")
-        return "\n".join(lines)
+        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
+    return "\n".join(lines)
 
 
 def _f(v: Any) -> str:
     return "–" if v is None else f"{v:.3f}"
 
 
-def _row(method: str, summary: Any) -> dict[str, Any]:
-    for r in summary.evaluation:
-        if r.get("method") == method:
-            return r
-    return {}
+def _metric(summary: ExperimentSummary, method: str, name: str) -> float | None:
+    r = summary.row(method)
+    return None if r is None else getattr(r, name)
 
 
-def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> SweepResult:
-    """Run every combination of `sweep` under `out_dir` (resumable run by run)."""
-    from experiments.pipeline import load_dataset_for, physics_key, run, with_encoding
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    _io.write_text(out / "sweep_base.json", canonical_json(sweep.base))
-    datasets: dict[str, Any] = {}
-    summaries, rows = [], []
-    for i, config in enumerate(sweep.configs):
-        run_dir = out / f"{i:02d}"
-        print(
-            f"\n== sweep run {i + 1}/{len(sweep.configs)}: {sweep.label(i)} -> {run_dir}",
-            file=sys.stderr,
-            flush=True,
+def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> SweepSummary:
+    """Run every combination of `sweep` under `out_dir` (resumable run by run; `out_dir` is a
+    run directory of its own, locked while the sweep runs, holding the sweep's spec)."""
+    root = RunDir(out_dir)
+    with root.locked():
+        root.prepare(sweep.spec(), force=force)
+        datasets: dict[str, mp.Dataset] = {}
+        summaries, rows = [], []
+        for i, config in enumerate(sweep.configs):
+            run_dir = root / f"{i:02d}"
+            log(f"\n== sweep run {i + 1}/{len(sweep.configs)}: {sweep.label(i)} -> {run_dir}")
+            key = physics_key(config)
+            ds = datasets.get(key)
+            if ds is not None:
+                ds = with_encoding(
+                    ds, config
+                )  # same pushes, other input symbols: no new simulation
+            elif not force:
+                ds = load_dataset_for(config, run_dir / "dataset.npz")
+            rd = RunDir(run_dir, report_files=REPORT_FILES)
+            with rd.locked():
+                rd.prepare(config, force=force)
+                summary = run_experiment(config, rd, dataset=ds)
+            if ds is None:
+                ds = mp.load_dataset(run_dir / "dataset.npz")
+            datasets[key] = ds
+            summaries.append(summary)
+            ev = rd.read_json("events.json")
+            rows.append(
+                {
+                    "run": f"{i:02d}",
+                    **dict(zip(sweep.keys, sweep.combinations[i], strict=True)),
+                    "n_actions": summary.n_actions,
+                    "n_input_symbols": ev["n_input_symbols"],
+                    "n_inputs": summary.n_inputs,
+                    "one_push_fraction": ev["n_symbols_in_one_push_only"]
+                    / max(ev["n_inputs_observed"], 1),
+                    "iterations": summary.iterations,
+                    "n_states": summary.n_states,
+                    "converged": summary.converged,
+                    "stop_reason": summary.stop_reason,
+                    "accuracy": _metric(summary, METHOD_MACHINE, "accuracy"),
+                    "log_likelihood_per_step": _metric(
+                        summary, METHOD_MACHINE, "log_likelihood_per_step"
+                    ),
+                    "no_mass_fraction": _metric(summary, METHOD_MACHINE, "no_mass_fraction"),
+                    "unseen_input_fraction": _metric(
+                        summary, METHOD_MACHINE, "unseen_input_fraction"
+                    ),
+                    "per_input_accuracy": _metric(summary, METHOD_PER_INPUT, "accuracy"),
+                    "majority_accuracy": _metric(summary, METHOD_MAJORITY, "accuracy"),
+                    "one_step_accuracy": _metric(summary, METHOD_ONE_STEP, "accuracy"),
+                    "one_step_no_mass_fraction": _metric(
+                        summary, METHOD_ONE_STEP, "no_mass_fraction"
+                    ),
+                }
+            )
+        table = table_markdown(sweep, rows)
+        root.write_json("sweep.json", {"keys": list(sweep.keys), "rows": rows})
+        root.write_text(
+            "sweep.md", f"# sweep {sweep.base.name}\n\n{sweep.base.description}\n\n{table}\n"
         )
-        key = physics_key(config)
-        ds = datasets.get(key)
-        if ds is not None:
-            ds = with_encoding(ds, config)  # same pushes, other input symbols: no new simulation
-        elif not force:
-            ds = load_dataset_for(config, run_dir / "dataset.npz")
-        summary = run(config, run_dir, force=force, dataset=ds)
-        if ds is None:
-            import mjx_polyflap as mp
-
-            ds = mp.load_dataset(run_dir / "dataset.npz")
-        datasets[key] = ds
-        summaries.append(summary)
-        m, per, maj = (
-            _row("CrySSMEx", summary),
-            _row("baseline: most frequent output per input symbol", summary),
-            _row("baseline: majority output", summary),
-        )
-        one = _row("CrySSMEx (one step from the observed pose)", summary)
-        ev = _io.read_json(run_dir / "events.json")
-        rows.append(
-            {
-                "run": f"{i:02d}",
-                **dict(zip(sweep.keys, sweep.combinations[i], strict=True)),
-                "n_actions": summary.n_actions,
-                "n_input_symbols": ev["n_input_symbols"],
-                "n_inputs": summary.n_inputs,
-                "one_push_fraction": ev["n_symbols_in_one_push_only"]
-                / max(ev["n_inputs_observed"], 1),
-                "iterations": summary.iterations,
-                "n_states": summary.n_states,
-                "converged": summary.converged,
-                "stop_reason": summary.stop_reason,
-                "accuracy": m.get("accuracy"),
-                "log_likelihood_per_step": m.get("log_likelihood_per_step"),
-                "no_mass_fraction": m.get("no_mass_fraction"),
-                "unseen_input_fraction": m.get("unseen_input_fraction"),
-                "per_input_accuracy": per.get("accuracy"),
-                "majority_accuracy": maj.get("accuracy"),
-                "one_step_accuracy": one.get("accuracy"),
-                "one_step_no_mass_fraction": one.get("no_mass_fraction"),
-            }
-        )
-    result = SweepResult(sweep, tuple(summaries), tuple(rows))
-    _io.write_json(out / "sweep.json", {"keys": list(sweep.keys), "rows": rows})
-    _io.write_text(
-        out / "sweep.md",
-        f"# sweep {sweep.base.name}\n\n{sweep.base.description}\n\n"
-        + result.table_markdown()
-        + "\n",
+    return SweepSummary(
+        out_dir=root.path,
+        name=sweep.base.name,
+        runs=tuple(summaries),
+        rows=tuple(rows),
+        table=table,
+        files=("config.json", "sweep.md", "sweep.json"),
     )
-    return result

@@ -28,7 +28,7 @@ from experiments.config import (
 )
 from experiments.sweep import load_sweep
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = sorted((ROOT / "configs").glob("*.toml"))
 
 
@@ -252,3 +252,31 @@ def test_cli_help_and_list():
     for p in SHIPPED:
         line = next(ln for ln in r.stdout.splitlines() if ln.startswith(f"configs/{p.name} "))
         assert load_table(p)["description"] in line
+
+
+def test_extends_merges_tables_key_by_key(tmp_path):
+    (tmp_path / "base.toml").write_text(
+        'name = "base"\ndescription = "b"\n[actions]\nmode = "sample"\nn = 12\nseed = 3\n'
+        "[extract]\npatience = 4\n"
+    )
+    (tmp_path / "child.toml").write_text(
+        'extends = "base.toml"\nname = "child"\n[actions]\nn = 20\n[compare]\neps = 0.2\n'
+    )
+    c = load_config(tmp_path / "child.toml")
+    assert c.name == "child" and c.description == "b"
+    assert (c.actions.mode, c.actions.n, c.actions.seed) == ("sample", 20, 3)
+    assert c.extract.patience == 4 and c.compare is not None and c.compare.eps == 0.2
+    (tmp_path / "a.toml").write_text('extends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(tmp_path / "a.toml")
+    (tmp_path / "c.toml").write_text('extends = "missing.toml"\n')
+    with pytest.raises(ConfigError, match=r"missing\.toml"):
+        load_config(tmp_path / "c.toml")
+
+
+def test_literal_modes_name_the_allowed_values(tmp_path):
+    with pytest.raises(ConfigError, match=r"report\.automaton.*'mealy', 'moore'"):
+        load_config(_write(tmp_path, '[report]\nautomaton = "petri"\n'))
+    with pytest.raises(ConfigError, match=r"active\.strategies\[0\].*'uncertainty', 'random'"):
+        load_config(_write(tmp_path, '[active]\nstrategies = ["greedy"]\n'))

@@ -1,5 +1,6 @@
 """The active-learning loop end to end on smoke-sized data: 2 rounds, resume after SIGKILL, same picks."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -13,10 +14,12 @@ import numpy as np
 import pytest
 
 import mjx_polyflap as mp
-from experiments.active import run_active
+from experiments import ActiveSummary, RunDirError, run
+from experiments.__main__ import main as cli_main
 from experiments.config import load_config
+from experiments.pipeline import events_record, load_run
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "configs" / "smoke.toml"
 # A 12-push pool on the smoke push settings: 4 start positions x 3 angles at the fast speed.
 POOL = [[p, 2, a] for p in (1, 4, 7, 13) for a in (75, 90, 105)]
@@ -41,7 +44,8 @@ def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("active_ref")
     config = load_config(SMOKE, OVERRIDES)
     t0 = time.perf_counter()
-    summary = run_active(config, out, progress=False)
+    summary = run(config, out, progress=False)
+    assert isinstance(summary, ActiveSummary)
     return config, out, summary, time.perf_counter() - t0
 
 
@@ -66,7 +70,7 @@ def test_two_rounds_run_and_write_everything(reference):
     recs = _rounds(out)
     assert len(recs) == 2 * 1 * 3  # strategies x seeds x (rounds + 1)
     for strategy in ("uncertainty", "random"):
-        c = summary["curves"]["accuracy"][strategy]
+        c = summary.curves["accuracy"][strategy]
         assert c["n_pushes"] == [2, 4, 6]
         assert all(np.isfinite(c["mean"]))
     for seed in (3,):
@@ -92,7 +96,7 @@ def test_two_rounds_run_and_write_everything(reference):
     report = (out / "report.md").read_text()
     assert "## Verdict" in report and "| pushes |" in report
     summary_file = json.loads((out / "summary.json").read_text())
-    assert summary_file["picks"] == json.loads(json.dumps(summary["picks"]))
+    assert summary_file["picks"] == json.loads(json.dumps(summary.picks))
 
 
 def test_pool_lookup_equals_simulating_the_picks(reference):
@@ -119,15 +123,8 @@ def test_resume_after_sigkill_gives_the_same_picks(reference, tmp_path):
     (out / "active").mkdir(parents=True)
     for name in ("pool.npz", "pool.json"):  # reuse the simulated pool: the kill targets the rounds
         shutil.copy(ref_out / "active" / name, out / "active" / name)
-    cmd = [
-        sys.executable,
-        "-m",
-        "experiments.active",
-        str(SMOKE),
-        "--out",
-        str(out),
-        "--no-progress",
-    ]
+    shutil.copy(ref_out / "config.json", out / "config.json")  # a run dir killed after the pool
+    cmd = [sys.executable, "-m", "experiments", "run", str(SMOKE), "--out", str(out)]
     for o in OVERRIDES:
         cmd += ["--set", o]
     env = dict(os.environ, JAX_PLATFORMS="cpu")
@@ -149,46 +146,39 @@ def test_resume_after_sigkill_gives_the_same_picks(reference, tmp_path):
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert _rounds(out) == _rounds(ref_out)
     assert json.loads((out / "summary.json").read_text())["picks"] == json.loads(
-        json.dumps(ref_summary["picks"])
+        json.dumps(ref_summary.picks)
     )
 
 
 def test_a_differing_config_is_refused(reference):
     _config, out, _, _ = reference
     other = load_config(SMOKE, [*OVERRIDES, "active.batch_size=1"])
-    with pytest.raises(ValueError, match=r"active\.batch_size"):
-        run_active(other, out, progress=False)
+    with pytest.raises(RunDirError, match=r"active\.batch_size"):
+        run(other, out, progress=False)
 
 
 def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
-    """python -m experiments.uncertainty on a run directory built from one of the loop's machines."""
+    """python -m experiments rank on a run directory built from one of the loop's machines."""
     import csv
     import math
 
-    from experiments.uncertainty import main as rank_main
-
-    _, ref_out, _, _ = reference
+    config, ref_out, _, _ = reference
     rec = json.loads((ref_out / "active/uncertainty/seed-3/round-1.json").read_text())
     cache = next(
         json.loads(p.read_text())
         for p in (ref_out / "active/cache").glob("*.json")
         if json.loads(p.read_text())["train"] == sorted(rec["train"])
     )
-    run = tmp_path / "run"
-    run.mkdir()
-    shutil.copy(ref_out / "config.json", run / "config.json")
-    shutil.copy(ref_out / "active/pool.npz", run / "dataset.npz")
-    (run / "machine.json").write_text(cache["machine"])
-    (run / "events.json").write_text(json.dumps({"train": rec["train"]}))
-    assert rank_main([str(run)]) == 0
+    run_dir = _run_dir_of(config, ref_out, tmp_path, rec, cache["machine"])
+    assert cli_main(["rank", str(run_dir)]) == 0
     assert "ranked 3294 actions" in capsys.readouterr().out
-    with open(run / "uncertainty_ranking.csv") as f:
+    with open(run_dir / "uncertainty_ranking.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 18 * 3 * 61
     u = [float(r["uncertainty"]) for r in rows]
     assert u == sorted(u, reverse=True)
-    assert (run / "uncertainty.png").stat().st_size > 10_000
-    pool = mp.load_dataset(run / "dataset.npz")
+    assert (run_dir / "uncertainty.png").stat().st_size > 10_000
+    pool = mp.load_dataset(run_dir / "dataset.npz")
     trained_pos = {int(pool.actions[i][0]) for i in rec["train"]}
     log_y = math.log(len(mp.LABELS))
     for r in rows:
@@ -203,30 +193,43 @@ def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
             (int(r["position"]), int(r["speed"]), int(r["angle"]))
             in {tuple(int(v) for v in pool.actions[i]) for i in rec["train"]}
         )
-    ranking = json.loads((run / "uncertainty_ranking.json").read_text())
+    ranking = json.loads((run_dir / "uncertainty_ranking.json").read_text())
     assert ranking["n_actions"] == 3294 and ranking["ranking"][0]["rank"] == 1
 
 
 def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
-    """python -m experiments.compare RUN_DIR: IOAlergia on the run's own split and floor."""
-    from experiments.compare import main as compare_main
+    """python -m experiments compare RUN_DIR: IOAlergia on the run's own split."""
+    from experiments.aalpy import compare_aalpy
+    from experiments.config import CompareConfig
+    from experiments.events import sequences_from_dataset
 
-    _, ref_out, _, _ = reference
+    config, ref_out, _, _ = reference
     rec = json.loads((ref_out / "active/uncertainty/seed-3/round-2.json").read_text())
-    run = tmp_path / "run"
-    run.mkdir()
-    shutil.copy(ref_out / "config.json", run / "config.json")
-    shutil.copy(ref_out / "active/pool.npz", run / "dataset.npz")
-    (run / "events.json").write_text(
-        json.dumps({"train": sorted(rec["train"]), "held_out": rec["held_out"]})
-    )
-    assert compare_main([str(run)]) == 0
+    cache = next(iter(sorted((ref_out / "active/cache").glob("*.json"))))
+    run_dir = _run_dir_of(config, ref_out, tmp_path, rec, json.loads(cache.read_text())["machine"])
+    assert cli_main(["compare", str(run_dir)]) == 0
     table = capsys.readouterr().out
     assert "| AALpy IOAlergia |" in table
-    from experiments.compare import compare_run
-
-    row = compare_run(run)
-    assert row["n_states"] >= 1 and 0.0 <= row["accuracy"] <= 1.0
-    assert row["n_steps"] == sum(
-        int(mp.load_dataset(run / "dataset.npz").length[i]) for i in rec["held_out"]
+    loaded = load_run(run_dir)
+    seqs = [
+        sequences_from_dataset(loaded.dataset, config.events, idx)
+        for idx in (loaded.events.train, loaded.events.held_out)
+    ]
+    row = compare_aalpy(*seqs, CompareConfig(), n_outputs=len(mp.LABELS))
+    assert row.n_states >= 1 and 0.0 <= row.accuracy <= 1.0
+    assert row.n_steps == sum(
+        int(mp.load_dataset(run_dir / "dataset.npz").length[i]) for i in rec["held_out"]
     )
+
+
+def _run_dir_of(config, ref_out: Path, tmp_path: Path, rec: dict, machine_json: str) -> Path:
+    """A finished-looking run directory from the loop's pool, one round's split and a machine."""
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    shutil.copy(ref_out / "config.json", run_dir / "config.json")
+    shutil.copy(ref_out / "active/pool.npz", run_dir / "dataset.npz")
+    (run_dir / "machine.json").write_text(machine_json)
+    ev = events_record(config, mp.load_dataset(run_dir / "dataset.npz"))
+    ev = dataclasses.replace(ev, train=tuple(sorted(rec["train"])), held_out=tuple(rec["held_out"]))
+    (run_dir / "events.json").write_text(json.dumps(ev.to_dict()))
+    return run_dir

@@ -9,13 +9,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _exp_util import SMOKE, cli_env, run_and_kill, run_cli
 from PIL import Image
+from support.cli import SMOKE, cli_env, run_and_kill, run_cli
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import RunDirError, load_config, run
+from experiments._io import roundtrip
 from experiments.config import canonical_json
+from experiments.evaluate import METHOD_MACHINE, METHOD_MAJORITY, METHOD_PER_INPUT, METHOD_TRAINING
 from experiments.pipeline import STAGES
 
 SUMMARY_FIELDS = (
@@ -31,15 +33,6 @@ SUMMARY_FIELDS = (
     "package_versions",
     "evaluation",
 )
-
-
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory):
-    """One uninterrupted smoke run (in process); the reference for every other test here."""
-    out = tmp_path_factory.mktemp("smoke") / "run"
-    config = load_config(SMOKE)
-    summary = run(config, out)
-    return config, out, summary
 
 
 def test_smoke_run_writes_every_file_loadably(smoke):
@@ -76,19 +69,14 @@ def test_smoke_run_writes_every_file_loadably(smoke):
 
 def test_smoke_evaluation_rows(smoke):
     _, out, summary = smoke
-    rows = {r["method"]: r for r in summary.evaluation}
-    assert {
-        "CrySSMEx",
-        "baseline: majority output",
-        "baseline: most frequent output per input symbol",
-        "CrySSMEx (training pushes)",
-    } <= set(rows)
+    rows = {r.method: r for r in summary.evaluation}
+    assert {METHOD_MACHINE, METHOD_MAJORITY, METHOD_PER_INPUT, METHOD_TRAINING} <= set(rows)
     for r in rows.values():
-        assert 0.0 <= r["accuracy"] <= 1.0 and 0.0 <= r["no_mass_fraction"] <= 1.0
-        assert r["log_likelihood_per_step"] <= 0.0
-    assert rows["baseline: majority output"]["no_mass_fraction"] == 0.0
-    assert json.loads((out / "evaluation.json").read_text())["rows"] == json.loads(
-        json.dumps(list(summary.evaluation))
+        assert 0.0 <= r.accuracy <= 1.0 and 0.0 <= r.no_mass_fraction <= 1.0
+        assert r.log_likelihood_per_step <= 0.0
+    assert rows[METHOD_MAJORITY].no_mass_fraction == 0.0
+    assert json.loads((out / "evaluation.json").read_text())["rows"] == roundtrip(
+        [r.to_dict() for r in summary.evaluation]
     )
 
 
@@ -175,8 +163,16 @@ def test_sigkill_during_simulation_and_extraction_resumes_to_the_same_machine(sm
     assert (out / "config.json").is_file()
     assert not (out / "dataset.npz").exists(), "the kill should land inside the simulate stage"
 
-    slow = dict(env, EXPERIMENTS_TEST_ITERATION_DELAY="2")
-    run_and_kill(args, slow, _checkpoint_written(out / "checkpoints"))
+    # Widen the window in which the kill lands inside extraction: a delay injected through
+    # run()'s per-iteration hook (cx.extract's progress callback), not through the library.
+    slow = [
+        "-c",
+        "import sys, time, experiments as E; "
+        "E.run(E.load(sys.argv[1]), sys.argv[2], on_iteration=lambda r: time.sleep(2))",
+        str(SMOKE),
+        str(out),
+    ]
+    run_and_kill([], env, _checkpoint_written(out / "checkpoints"), python_args=slow)
     assert (out / "dataset.npz").is_file()
     assert not (out / "extraction.json").exists(), "the kill should land inside extraction"
 
@@ -238,9 +234,9 @@ def test_sweep_runs_every_combination_in_one_process_simulating_once(smoke, tmp_
 
 
 def test_compare_row_has_the_evaluation_keys(smoke):
-    """[compare] aalpy = true adds experiments.compare's IOAlergia row with the same keys."""
-    from experiments.evaluate import sequences_from_dataset
-    from experiments.pipeline import _compare_row
+    """[compare] aalpy = true adds experiments.aalpy's IOAlergia row with the same keys."""
+    from experiments.events import sequences_from_dataset
+    from experiments.pipeline import compare_row
 
     config, out, summary = smoke
     ds = mp.load_dataset(out / "dataset.npz")
@@ -248,9 +244,9 @@ def test_compare_row_has_the_evaluation_keys(smoke):
     train = sequences_from_dataset(ds, config.events, ev["train"])
     held = sequences_from_dataset(ds, config.events, ev["held_out"])
     cfg = load_config(SMOKE, ["compare.aalpy=true"])
-    row = _compare_row(cfg, train, held)
-    ours = next(r for r in summary.evaluation if r["method"] == "CrySSMEx")
-    assert "error" not in row, row
+    row = compare_row(cfg, train, held)
+    ours = summary.row(METHOD_MACHINE)
+    assert not row.error, row
     shared = {
         "method",
         "accuracy",
@@ -260,5 +256,5 @@ def test_compare_row_has_the_evaluation_keys(smoke):
         "seconds",
         "unseen_input_fraction",
     }
-    assert shared <= set(ours) and shared <= set(row)
-    assert 0.0 <= row["accuracy"] <= 1.0 and row["log_likelihood_per_step"] <= 0.0
+    assert shared <= set(ours.to_dict()) and shared <= set(row.to_dict())
+    assert 0.0 <= row.accuracy <= 1.0 and row.log_likelihood_per_step <= 0.0

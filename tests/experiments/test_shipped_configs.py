@@ -4,7 +4,7 @@ from pathlib import Path
 
 from experiments.config import config_diff, config_to_dict, load_config
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def test_active_config_loads_with_a_pool_large_enough():

@@ -1,29 +1,39 @@
-"""experiments.evaluate: held-out metrics and baselines on hand-made cases with known answers."""
+"""experiments.evaluate: the scorer, held-out metrics and baselines on hand-made cases with known answers."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+import cryssmex_jax as cx
 from experiments.config import EvaluationConfig, EventsConfig
 from experiments.evaluate import (
-    Sequences,
-    evaluate_distributions,
+    PROB_FLOOR,
     evaluate_machine,
     evaluate_machine_one_step,
     evaluate_majority,
     evaluate_per_input,
-    machine_output_probs,
     one_step_probs,
-    sequences_from_dataset,
-    split_actions,
+    open_loop_probs,
+    score,
 )
+from experiments.events import Sequences, sequences_from_dataset, split_actions
 
-EPS = 1e-6
+EPS = PROB_FLOOR
 N_OUT = 5
+
+
+def _padded(probs, outputs):
+    """Per-push [T_i, Y] / [T_i] lists -> the scorer's [B, T, Y] / [B, T] (-1 padding)."""
+    t = max(len(y) for y in outputs)
+    p = np.zeros((len(probs), t, probs[0].shape[1]))
+    y = np.full((len(outputs), t), -1)
+    for i, (a, b) in enumerate(zip(probs, outputs, strict=True)):
+        p[i, : len(a)] = a
+        y[i, : len(b)] = b
+    return p, y
 
 
 def _seqs(inputs, outputs, d=2):
@@ -39,22 +49,22 @@ def _seqs(inputs, outputs, d=2):
 def test_distribution_metrics_known_answer():
     probs = [np.array([[0.5, 0.5, 0, 0, 0], [0, 0, 0, 0, 0]]), np.array([[0, 0, 0.2, 0, 0.8]])]
     outputs = [np.array([1, 2]), np.array([4])]
-    r = evaluate_distributions(probs, outputs, EPS)
+    r = score(*_padded(probs, outputs))
     # step 1: tie -> lowest index 0 != 1 (wrong), p = 0.5; step 2: no mass (wrong, eps);
     # step 3: argmax 4 == 4 (right), p = 0.8.
-    assert r["accuracy"] == pytest.approx(1 / 3)
-    assert r["log_likelihood_per_step"] == pytest.approx(
+    assert r.accuracy == pytest.approx(1 / 3)
+    assert r.log_likelihood_per_step == pytest.approx(
         (math.log(0.5) + math.log(EPS) + math.log(0.8)) / 3
     )
-    assert r["no_mass_fraction"] == pytest.approx(1 / 3)
-    assert r["accuracy_with_mass"] == pytest.approx(1 / 2)  # 1 right of the 2 steps with mass
-    assert r["n_steps"] == 3
+    assert r.no_mass_fraction == pytest.approx(1 / 3)
+    assert r.accuracy_with_mass == pytest.approx(1 / 2)  # 1 right of the 2 steps with mass
+    assert r.n_steps == 3
 
 
 def test_zero_probability_with_mass_is_floored():
-    r = evaluate_distributions([np.array([[1.0, 0, 0, 0, 0]])], [np.array([3])], EPS)
-    assert r["accuracy"] == 0.0 and r["no_mass_fraction"] == 0.0
-    assert r["log_likelihood_per_step"] == pytest.approx(math.log(EPS))
+    r = score(*_padded([np.array([[1.0, 0, 0, 0, 0]])], [np.array([3])]))
+    assert r.accuracy == 0.0 and r.no_mass_fraction == 0.0
+    assert r.log_likelihood_per_step == pytest.approx(math.log(EPS))
 
 
 TRAIN = _seqs([[0, 0, 1], [0, 1]], [[2, 2, 4], [2, 4]])
@@ -62,61 +72,62 @@ HELD = _seqs([[0, 1, 5]], [[2, 4, 4]])
 
 
 def test_majority_baseline_known_answer():
-    r = evaluate_majority(TRAIN, HELD, N_OUT, EPS)
+    r = evaluate_majority(TRAIN, HELD, N_OUT)
     # training outputs: 2 x3, 4 x2 -> always predict 2 with p(2)=0.6, p(4)=0.4
-    assert r["accuracy"] == pytest.approx(1 / 3)
-    assert r["log_likelihood_per_step"] == pytest.approx((math.log(0.6) + 2 * math.log(0.4)) / 3)
-    assert r["no_mass_fraction"] == 0.0
-    assert r["unseen_input_fraction"] == pytest.approx(1 / 3)  # symbol 5 never in training
-    assert r["n_states"] == 1
+    assert r.accuracy == pytest.approx(1 / 3)
+    assert r.log_likelihood_per_step == pytest.approx((math.log(0.6) + 2 * math.log(0.4)) / 3)
+    assert r.no_mass_fraction == 0.0
+    assert r.unseen_input_fraction == pytest.approx(1 / 3)  # symbol 5 never in training
+    assert r.n_states == 1
 
 
 def test_per_input_baseline_known_answer():
-    r = evaluate_per_input(TRAIN, HELD, N_OUT, EPS)
+    r = evaluate_per_input(TRAIN, HELD, N_OUT)
     # x=0 -> always 2, x=1 -> always 4, x=5 unseen -> majority distribution (predict 2, p(4)=0.4)
-    assert r["accuracy"] == pytest.approx(2 / 3)
-    assert r["log_likelihood_per_step"] == pytest.approx(math.log(0.4) / 3)
-    assert r["no_mass_fraction"] == 0.0
+    assert r.accuracy == pytest.approx(2 / 3)
+    assert r.log_likelihood_per_step == pytest.approx(math.log(0.4) / 3)
+    assert r.no_mass_fraction == 0.0
 
 
 class _TableMachine:
-    """A hand-made one-state machine: output distribution per input symbol (rows of 0 = no mass)."""
+    """A hand-made one-state machine: the output counts per input symbol (no row = no mass)."""
 
-    n_states, n_outputs = 1, N_OUT
+    n_states, n_outputs, n_inputs, dim = 1, N_OUT, 3, 2
 
-    def __init__(self, table):
-        self.table = np.asarray(table, np.float64)
-        self.n_inputs = len(self.table)
-        self.calls = []
+    def __init__(self, counts):
+        rows = [(0, x, y, 0, c) for x, row in enumerate(counts) for y, c in enumerate(row) if c]
+        r = np.asarray(rows, np.int64)
+        self.transitions = cx.Transitions.from_rows(r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4])
 
-    def predict_outputs(self, start, inputs):
-        self.calls.append(np.asarray(inputs))
-        return self.table[np.asarray(inputs)] * 2.0  # unnormalised on purpose
+    def quantize(self, v):
+        return np.zeros(len(v), np.int64)
+
+
+TABLE = [[0, 0, 2, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 1, 1]]
 
 
 def test_machine_probs_normalise_and_cut_at_unseen_symbol():
-    m = _TableMachine([[0, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0.5, 0.5]])
-    p = machine_output_probs(m, np.zeros(2), np.array([0, 2, 7, 0]))
+    m = _TableMachine(TABLE)
+    p = open_loop_probs(m.transitions, 1, N_OUT, np.array([0]), np.array([[0, 2, 7, 0]]))[0]
     np.testing.assert_allclose(p[0], [0, 0, 1, 0, 0])
     np.testing.assert_allclose(p[1], [0, 0, 0, 0.5, 0.5])
-    # symbol 7 >= n_inputs: that step and every later one have no mass; the machine is never
-    # asked about an input it cannot know.
+    # symbol 7 >= n_inputs: that step and every later one have no mass (the mass never returns).
     np.testing.assert_array_equal(p[2:], 0.0)
-    assert [c.tolist() for c in m.calls] == [[0, 2]]
 
 
 def test_machine_evaluation_known_answer():
-    m = _TableMachine([[0, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0.5, 0.5]])
-    held = _seqs([[0, 1, 2], [2, 9]], [[2, 2, 4], [3, 1]])
-    r = evaluate_machine(m, TRAIN, held, EPS)
-    # steps: (x0,y2) right p=1; (x1) no mass; (x2,y4) tie 3/4 -> predicts 3, wrong, p=.5;
+    m = _TableMachine(TABLE)
+    # (the no-mass step x1 comes last in its push: a real machine never regains lost mass)
+    held = _seqs([[0, 2, 1], [2, 9]], [[2, 4, 2], [3, 1]])
+    r = evaluate_machine(m, TRAIN, held)
+    # steps: (x0,y2) right p=1; (x2,y4) tie 3/4 -> predicts 3, wrong, p=.5; (x1) no mass;
     # (x2,y3) right p=.5; (x9) unseen -> no mass.
-    assert r["accuracy"] == pytest.approx(2 / 5)
-    assert r["no_mass_fraction"] == pytest.approx(2 / 5)
-    assert r["log_likelihood_per_step"] == pytest.approx(
+    assert r.accuracy == pytest.approx(2 / 5)
+    assert r.no_mass_fraction == pytest.approx(2 / 5)
+    assert r.log_likelihood_per_step == pytest.approx(
         (0 + 2 * math.log(EPS) + 2 * math.log(0.5)) / 5
     )
-    assert r["method"] == "CrySSMEx" and r["n_states"] == 1 and r["n_steps"] == 5
+    assert r.method == "CrySSMEx" and r.n_states == 1 and r.n_steps == 5
 
 
 def test_split_is_seeded_disjoint_and_sized():
@@ -154,20 +165,11 @@ def test_sequences_truncate_at_length_and_pick_scaled_components():
     assert s.n_steps == 5 and s.pairs()[1][0].tolist() == [5, 6]
 
 
-@dataclasses.dataclass(frozen=True)
-class _T:
-    q: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    next_q: np.ndarray
-    count: np.ndarray
-
-
 class _TwoStateMachine:
     """States by the sign of the first state component; transition counts given by hand."""
 
-    n_states, n_outputs, n_inputs = 2, N_OUT, 2
-    transitions = _T(
+    n_states, n_outputs, n_inputs, dim = 2, N_OUT, 2, 2
+    transitions = cx.Transitions(
         q=np.array([0, 0, 1]),
         x=np.array([0, 0, 0]),
         y=np.array([2, 4, 1]),
@@ -183,10 +185,10 @@ def test_one_step_from_observed_pose_known_answer():
     m = _TwoStateMachine()
     states = (np.array([[-1.0, 0], [1.0, 0], [1.0, 0], [-1.0, 0]]),)
     held = Sequences(states, (np.array([0, 0, 1]),), (np.array([2, 1, 4]),), np.arange(1))
-    p = one_step_probs(m, states[0], held.inputs[0])
+    p = one_step_probs(m, held)[0]
     np.testing.assert_allclose(p[0], [0, 0, 0.75, 0, 0.25])  # q0, x0: 3 x y2, 1 x y4
     np.testing.assert_allclose(p[1], [0, 1, 0, 0, 0])  # q1, x0: always y1
     np.testing.assert_array_equal(p[2], 0.0)  # (q1, x1) never observed: no mass
-    r = evaluate_machine_one_step(m, TRAIN, held, EPS)
-    assert r["accuracy"] == pytest.approx(2 / 3) and r["no_mass_fraction"] == pytest.approx(1 / 3)
-    assert r["log_likelihood_per_step"] == pytest.approx((math.log(0.75) + math.log(EPS)) / 3)
+    r = evaluate_machine_one_step(m, TRAIN, held)
+    assert r.accuracy == pytest.approx(2 / 3) and r.no_mass_fraction == pytest.approx(1 / 3)
+    assert r.log_likelihood_per_step == pytest.approx((math.log(0.75) + math.log(EPS)) / 3)

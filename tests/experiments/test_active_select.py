@@ -5,7 +5,8 @@ import types
 import numpy as np
 import pytest
 
-from experiments.active import _paired, _verdict, select_batch, split_pool
+from experiments.active import select_batch, split_pool
+from experiments.active.stats import paired, verdict
 
 
 def test_uncertainty_selection_highest_first_ties_by_seed():
@@ -64,13 +65,13 @@ def test_verdict_is_worded_by_the_numbers():
     def curves(u_rows, r_rows):
         return {"uncertainty": {"per_seed": u_rows}, "random": {"per_seed": r_rows}}
 
-    better = _paired(curves([[0.5, 0.8, 0.9]] * 3 + [[0.5, 0.82, 0.92]], [[0.5, 0.6, 0.7]] * 4))
+    better = paired(curves([[0.5, 0.8, 0.9]] * 3 + [[0.5, 0.82, 0.92]], [[0.5, 0.6, 0.7]] * 4))
     assert better["final"]["mean"] == pytest.approx(0.205)
     assert better["final"]["seeds_better"] == 4
-    assert "uncertainty beats random" in _verdict("accuracy", better, "")
-    noisy = _paired(curves([[0.5, 0.6, 0.7], [0.5, 0.6, 0.5]], [[0.5, 0.6, 0.6], [0.5, 0.6, 0.6]]))
-    assert "no clear difference" in _verdict("accuracy", noisy, "")
-    worse = _paired(curves([[0.5, 0.5, 0.5]] * 2 + [[0.5, 0.5, 0.52]], [[0.5, 0.7, 0.8]] * 3))
-    assert "random beats uncertainty" in _verdict("accuracy", worse, "")
-    one = _paired(curves([[0.5, 0.9]], [[0.5, 0.6]]))
-    assert "no claim" in _verdict("accuracy", one, "")
+    assert "uncertainty beats random" in verdict("accuracy", better, "")
+    noisy = paired(curves([[0.5, 0.6, 0.7], [0.5, 0.6, 0.5]], [[0.5, 0.6, 0.6], [0.5, 0.6, 0.6]]))
+    assert "no clear difference" in verdict("accuracy", noisy, "")
+    worse = paired(curves([[0.5, 0.5, 0.5]] * 2 + [[0.5, 0.5, 0.52]], [[0.5, 0.7, 0.8]] * 3))
+    assert "random beats uncertainty" in verdict("accuracy", worse, "")
+    one = paired(curves([[0.5, 0.9]], [[0.5, 0.6]]))
+    assert "no claim" in verdict("accuracy", one, "")

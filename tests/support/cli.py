@@ -1,4 +1,4 @@
-"""Helpers shared by the experiments tests: run the CLI in a real subprocess, kill it on a signal."""
+"""The experiments CLI (or any Python command) in a real subprocess; kill it at a chosen moment."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "configs" / "smoke.toml"
 
 
@@ -43,14 +43,21 @@ def run_cli(
 
 
 def run_and_kill(
-    args: list[str], env: dict[str, str], when: Callable[[str], bool], timeout: float = 300
+    args: list[str],
+    env: dict[str, str],
+    when: Callable[[str], bool],
+    timeout: float = 300,
+    *,
+    python_args: list[str] | None = None,
 ) -> str:
-    """Start the CLI, SIGKILL it as soon as `when(stderr so far)` is true; return that stderr.
+    """Start the CLI (or ``python *python_args``), SIGKILL it as soon as `when(stderr so far)`
+    is true; return that stderr.
 
     Raises AssertionError if the process ends (or the timeout passes) before the condition.
     """
+    cmd = [sys.executable, *python_args] if python_args else [sys.executable, "-m", "experiments", *args]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "experiments", *args],
+        cmd,
         cwd=ROOT,
         env=env,
         stdout=subprocess.DEVNULL,

@@ -1,22 +1,28 @@
-"""AALpy comparison: the forward pass over an IOAlergia model vs hand-computed probabilities."""
+"""AALpy comparison: an IOAlergia model as cx.Transitions, scored by the one forward pass and scorer."""
 
 import math
 
 import numpy as np
 import pytest
 
+import cryssmex_jax as cx
+
 pytest.importorskip("aalpy")
 
 from aalpy.automata import StochasticMealyMachine
 
-from experiments.compare import (
-    PROB_FLOOR,
-    compare_aalpy,
-    learn_ioalergia,
-    score_sequences,
-    smm_forward,
-    to_aalpy_traces,
-)
+from experiments.aalpy import compare_aalpy, learn_ioalergia, smm_table, to_aalpy_traces
+from experiments.config import CompareConfig
+from experiments.evaluate import METHOD_AALPY, PROB_FLOOR, open_loop_probs, score
+from experiments.events import Sequences
+
+
+def _seqs(traces):
+    xs, ys = zip(*traces, strict=True)
+    states = tuple(np.zeros((len(x) + 1, 1)) for x in xs)
+    return Sequences(
+        states, tuple(map(np.asarray, xs)), tuple(map(np.asarray, ys)), np.arange(len(xs))
+    )
 
 
 def _known_smm():
@@ -31,7 +37,12 @@ def _known_smm():
 
 def test_forward_matches_hand_computed():
     model = _known_smm()
-    out_p, mass = smm_forward(model, [np.array([0, 0, 1]), np.array([1, 5])], n_outputs=3)
+    table, n_states, q0 = smm_table(model)
+    xs = np.array([[0, 0, 1], [1, 5, -1]])
+    out_p = open_loop_probs(table, n_states, 3, np.full(2, q0), xs)
+    b0 = np.zeros((2, n_states))
+    b0[:, q0] = 1.0
+    _, _, mass = cx.forward(table, b0, xs, n_outputs=3)
     # trace 1: b1 = (.5, .5); b2 = (.25, .75); x=1 is unseen at B: .75 of the mass is lost.
     np.testing.assert_allclose(out_p[0], [[0.5, 0.5, 0.0], [0.25, 0.75, 0.0], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(mass[0], [1.0, 1.0, 0.25])
@@ -39,13 +50,13 @@ def test_forward_matches_hand_computed():
     np.testing.assert_allclose(out_p[1], [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     np.testing.assert_allclose(mass[1, :2], [1.0, 0.0])
 
-    s = score_sequences(out_p, mass, [np.array([1, 1, 2]), np.array([2, 0])])
+    s = score(out_p, np.array([[1, 1, 2], [2, 0, -1]]))
     # argmax ties go to the lowest index: step 1 of trace 1 predicts y=0 (wrong).
-    assert s["n_steps"] == 5
-    assert s["accuracy"] == pytest.approx(3 / 5)
+    assert s.n_steps == 5
+    assert s.accuracy == pytest.approx(3 / 5)
     expected_ll = (math.log(0.5) + math.log(0.75) + 0.0 + 0.0 + math.log(PROB_FLOOR)) / 5
-    assert s["log_likelihood_per_step"] == pytest.approx(expected_ll)
-    assert s["no_mass_fraction"] == pytest.approx(1 / 5)
+    assert s.log_likelihood_per_step == pytest.approx(expected_ll)
+    assert s.no_mass_fraction == pytest.approx(1 / 5)
 
 
 def _sample(rng, n, t):
@@ -88,23 +99,20 @@ def test_ioalergia_recovers_known_model_and_compare_dict():
     assert probs[0] == pytest.approx(counts[0] / (counts[0] + counts[1]))
     assert probs[1] == pytest.approx(counts[1] / (counts[0] + counts[1]))
 
-    class Cfg:
-        eps = 0.05
-
-    r = compare_aalpy(train, held, Cfg(), n_outputs=3)
-    assert r["method"] == "AALpy IOAlergia"
-    assert set(r) >= {
+    r = compare_aalpy(_seqs(train), _seqs(held), CompareConfig(eps=0.05), n_outputs=3)
+    assert r.method == METHOD_AALPY
+    assert set(r.to_dict()) >= {
         "accuracy",
         "log_likelihood_per_step",
         "no_mass_fraction",
         "n_states",
         "seconds",
     }
-    assert r["n_states"] == 2 and r["no_mass_fraction"] == 0.0
-    assert r["unseen_input_fraction"] == 0.0
+    assert r.n_states == 2 and r.no_mass_fraction == 0.0
+    assert r.unseen_input_fraction == 0.0
     # Under the true model the per-step log-likelihood is bounded by the entropy of the coin flips.
-    assert -math.log(2) - 0.1 < r["log_likelihood_per_step"] <= 0.0
-    assert 0.5 < r["accuracy"] <= 1.0
+    assert -math.log(2) - 0.1 < r.log_likelihood_per_step <= 0.0
+    assert 0.5 < r.accuracy <= 1.0
 
 
 def test_bad_input_is_a_value_error():
@@ -114,30 +122,3 @@ def test_bad_input_is_a_value_error():
         to_aalpy_traces([(np.array([0, 1]), np.array([1]))])
     with pytest.raises(ValueError, match="padding"):
         to_aalpy_traces([(np.array([0, -1]), np.array([1, -1]))])
-
-
-def test_scores_equal_the_experiments_evaluation_rule():
-    """The AALpy row is scored exactly like the CrySSMEx rows of experiments.evaluate."""
-    from experiments.evaluate import evaluate_distributions
-
-    rng = np.random.default_rng(1)
-    lengths = [5, 3, 7]
-    probs, outs = [], []
-    for t in lengths:
-        p = rng.dirichlet(np.ones(4), size=t)
-        p[rng.random(t) < 0.3] = 0.0  # no-mass rows
-        p[:, 2] = np.where(rng.random(t) < 0.2, 0.0, p[:, 2])  # true outputs with probability 0
-        p = np.where(
-            p.sum(1, keepdims=True) > 0, p / np.maximum(p.sum(1, keepdims=True), 1e-300), 0
-        )
-        probs.append(p)
-        outs.append(rng.integers(0, 4, size=t))
-    padded = np.zeros((3, 7, 4))
-    mass = np.zeros((3, 7))
-    for i, p in enumerate(probs):
-        padded[i, : len(p)] = p
-        mass[i, : len(p)] = p.sum(1)
-    mine = score_sequences(padded, mass, outs, prob_floor=1e-4)
-    theirs = evaluate_distributions(probs, outs, 1e-4)
-    for k in ("accuracy", "log_likelihood_per_step", "no_mass_fraction", "n_steps"):
-        assert mine[k] == pytest.approx(theirs[k], abs=1e-12), k

@@ -1,0 +1,117 @@
+"""The active-learning pool: simulated once, up front; a pick is a lookup of its recorded push."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+
+import numpy as np
+
+import mjx_polyflap as mp
+from experiments.config import ExperimentConfig, canonical_json
+from experiments.events import Sequences, sequences_from_dataset
+from experiments.rundir import RunDir
+
+__all__ = [
+    "TAG_HELD",
+    "TAG_INIT",
+    "TAG_RANDOM",
+    "TAG_TIES",
+    "ActivePool",
+    "build_pool",
+    "rng",
+    "split_pool",
+]
+
+# Streams of numpy.random.default_rng([config.seed, seed_k, tag, round]).
+TAG_HELD, TAG_INIT, TAG_TIES, TAG_RANDOM = 1, 2, 3, 4
+
+
+def rng(config_seed: int, seed: int, tag: int, r: int = 0) -> np.random.Generator:
+    """The seeded generator of one (seed, purpose, round)."""
+    return np.random.default_rng([int(config_seed), int(seed), int(tag), int(r)])
+
+
+@dataclasses.dataclass(frozen=True)
+class ActivePool:
+    """The simulated candidate pool (``N`` pushes) as event sequences.
+
+    Fields:
+        dataset: the pool's dataset
+        seqs: event sequences of all N pushes (states [T_i+1, D] etc.)
+        inputs: int64[N, T_max] input symbols, -1 padding
+        starts: float64[N, D] start state vectors (first recorded frame)
+    """
+
+    dataset: mp.Dataset
+    seqs: Sequences
+    inputs: np.ndarray
+    starts: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.seqs)
+
+    def subset(self, index) -> Sequences:
+        """Sequences of the pool pushes ``index`` (in that order)."""
+        return self.seqs.subset(index)
+
+
+def _pool_from_dataset(dataset: mp.Dataset, events_cfg) -> ActivePool:
+    n = len(np.asarray(dataset.length))
+    seqs = sequences_from_dataset(dataset, events_cfg, range(n))
+    return ActivePool(
+        dataset=dataset, seqs=seqs, inputs=seqs.padded_inputs(), starts=seqs.first_states()
+    )
+
+
+def _sim_hash(config: ExperimentConfig) -> str:
+    return hashlib.sha256(canonical_json(config.sim_config()).encode()).hexdigest()[:16]
+
+
+def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -> ActivePool:
+    """Simulate the ``[actions]`` pool once (one batched ``mp.simulate``), or reload it.
+
+    The dataset is kept in ``active/pool.npz`` with the hash of the simulation config;
+    a stored pool of another config is refused (``ValueError`` naming both hashes).
+    """
+    (rd / "active").mkdir(parents=True, exist_ok=True)
+    meta_path, data_path = "active/pool.json", "active/pool.npz"
+    want = _sim_hash(config)
+    if rd.exists(meta_path, data_path):
+        meta = rd.read_json(meta_path)
+        if meta.get("sim_hash") != want:
+            raise ValueError(
+                f"{rd / meta_path}: pool simulated with config hash {meta.get('sim_hash')}, "
+                f"requested {want}; use a fresh --out directory"
+            )
+        dataset = mp.load_dataset(rd / data_path)
+    else:
+        dataset = mp.simulate(config.sim_config(), None, progress=progress)
+        rd.write_with(data_path, dataset.save)
+        rd.write_json(meta_path, {"sim_hash": want, "n_pushes": len(dataset.actions)})
+    return _pool_from_dataset(dataset, config.events)
+
+
+def split_pool(n: int, config: ExperimentConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-seed (held_out int[n_held], initial int[initial_pushes]) pool indices, seeded.
+
+    Raises ``ValueError`` naming the keys when the pool is too small for
+    ``initial_pushes + rounds * batch_size`` candidates.
+    """
+    a = config.active
+    if a is None:
+        raise ValueError("split_pool: the config has no [active] table")
+    n_held = round(config.evaluation.held_out_fraction * n)
+    n_held = max(n_held, 1) if n >= 2 else 0
+    need = a.initial_pushes + a.rounds * a.batch_size
+    if n - n_held < need:
+        raise ValueError(
+            f"active: the pool has {n} pushes, {n_held} held out "
+            f"(evaluation.held_out_fraction={config.evaluation.held_out_fraction}), leaving "
+            f"{n - n_held} candidates < active.initial_pushes + active.rounds * active.batch_size "
+            f"= {need}; enlarge [actions] or shrink [active]"
+        )
+    held = np.sort(rng(config.seed, seed, TAG_HELD).permutation(n)[:n_held])
+    cand = np.setdiff1d(np.arange(n), held)
+    init = np.sort(rng(config.seed, seed, TAG_INIT).choice(cand, a.initial_pushes, replace=False))
+    return held, init

@@ -1,0 +1,118 @@
+"""Typed records handed from stage to stage (and written as the run directory's JSON files).
+
+Each record is a frozen dataclass with ``to_dict`` (what the JSON file holds) and
+``from_dict`` (read back on resume); stages pass these, never loose dicts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+import cryssmex_jax as cx
+
+__all__ = ["EventsRecord", "ExtractionRecord", "history_dict", "iterations_of"]
+
+
+def _fields(cls: type, d: dict[str, Any]) -> dict[str, Any]:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown keys {sorted(unknown)} in the stored record")
+    return d
+
+
+@dataclasses.dataclass(frozen=True)
+class EventsRecord:
+    """``events.json``: the train/held-out split and what the training events look like.
+
+    dataset_hash / events_hash: what the split was built from (a change discards the extraction).
+    train / held_out: push indices into the dataset.
+    n_symbols_in_one_push_only, mean_pushes_per_symbol: how often an input symbol recurs across
+    training pushes (the encoding point of the report).
+    """
+
+    dataset_hash: str
+    events_hash: str
+    train: tuple[int, ...]
+    held_out: tuple[int, ...]
+    n_train_pushes: int
+    n_held_out_pushes: int
+    n_events: int
+    state_components: tuple[str, ...]
+    n_input_symbols: int
+    n_inputs_observed: int
+    n_symbols_in_one_push_only: int
+    mean_pushes_per_symbol: float
+    n_outputs_observed: int
+    n_train_events_input_max: int
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EventsRecord:
+        d = dict(_fields(cls, d))
+        for k in ("train", "held_out", "state_components"):
+            d[k] = tuple(d[k])
+        return cls(**d)
+
+
+def history_dict(rec: cx.IterationRecord) -> dict[str, Any]:
+    """One iteration record as plain JSON values (NumPy scalars -> Python numbers)."""
+    return {
+        f.name: (v.item() if isinstance(v, np.generic) else v)
+        for f in dataclasses.fields(rec)
+        for v in (getattr(rec, f.name),)
+    }
+
+
+def iterations_of(result: cx.ExtractResult) -> int:
+    """The iteration count reported for an extraction (summary, report, sweep, active rounds).
+
+    One place on purpose: ``len(history)`` today; cryssmex_jax's ``ExtractResult.iterations``
+    (accepted iterations) replaces it here once the extractor reports it.
+    """
+    return len(result.history)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExtractionRecord:
+    """``extraction.json``: how the extraction ended, and its per-iteration history."""
+
+    converged: bool
+    stop_reason: str
+    iterations: int
+    n_states: int
+    n_inputs: int
+    n_outputs: int
+    is_deterministic: bool
+    history: tuple[cx.IterationRecord, ...]
+
+    @classmethod
+    def of(cls, result: cx.ExtractResult) -> ExtractionRecord:
+        m = result.machine
+        return cls(
+            converged=bool(result.converged),
+            stop_reason=str(result.stop_reason),
+            iterations=iterations_of(result),
+            n_states=int(m.n_states),
+            n_inputs=int(m.n_inputs),
+            n_outputs=int(m.n_outputs),
+            is_deterministic=bool(m.is_deterministic),
+            history=tuple(result.history),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["history"] = [history_dict(r) for r in self.history]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ExtractionRecord:
+        d = dict(_fields(cls, d))
+        d["history"] = tuple(cx.IterationRecord(**r) for r in d["history"])
+        return cls(**d)

@@ -1,0 +1,206 @@
+"""The run directory: one type for every kind of run (experiment, sweep, active learning).
+
+A run directory holds one run of one config. :class:`RunDir` is the only code that decides
+whether a directory may be used and that writes into it:
+
+* **exclusive lock** -- :meth:`RunDir.locked` holds ``fcntl.flock`` on ``.lock`` (which names
+  the holder's pid) for the whole run; a second process on the same directory gets
+  :class:`RunDirLocked` naming that pid, and exits without touching anything. The kernel drops
+  the lock when the holder ends, even on SIGKILL, so a killed run never blocks its rerun.
+* **prepare** -- :meth:`RunDir.prepare` refuses a non-empty directory that is not a run
+  directory, refuses a stored ``config.json`` that differs from the requested config (naming
+  the differing keys; only ``description`` and ``report.*`` may change, and then the report
+  outputs are dropped so the report is redone), and with ``force`` starts over.
+* **atomic writes** -- every file goes through ``experiments._io`` (temp file, fsync, rename).
+* **stages and timings** -- :meth:`RunDir.stage` runs one stage, logs it, records its seconds in
+  ``timings.json`` (a stage reused on resume keeps its first timing) and which stages were reused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+from experiments import _io
+from experiments.config import canonical_json, config_diff, config_to_dict
+
+__all__ = ["RunDir", "RunDirError", "RunDirLocked", "log"]
+
+T = TypeVar("T")
+LOCK_NAME = ".lock"
+CONFIG_NAME = "config.json"
+TIMINGS_NAME = "timings.json"
+
+
+class RunDirError(ValueError):
+    """The run directory cannot be used for this config (differs, or is not a run directory)."""
+
+
+class RunDirLocked(RunDirError):
+    """Another process holds the run directory's lock."""
+
+    def __init__(self, path: Path, pid: int | None):
+        self.pid = pid
+        who = f"process {pid}" if pid is not None else "another process (pid not yet written)"
+        super().__init__(
+            f"{path}: in use by {who}, which holds {path / LOCK_NAME}; wait for it to end "
+            "or choose another --out"
+        )
+
+
+def log(msg: str) -> None:
+    """Progress line on stderr (stdout carries the summary)."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _is_bookkeeping(p: Path) -> bool:
+    return p.name == LOCK_NAME or p.name.startswith(".tmp-")
+
+
+class RunDir:
+    """One run directory (see the module docstring). Not thread-safe; one per process and run."""
+
+    def __init__(self, path: str | Path, *, report_files: tuple[str, ...] = ()):
+        """report_files: what the report stage writes -- dropped when only report keys change."""
+        self.path = Path(path)
+        self.report_files = report_files
+        self.timings: dict[str, float] = {}
+        self.resumed: list[str] = []
+        self._lock_fd: int | None = None
+
+    # ----------------------------------------------------------------- lock
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[RunDir]:
+        """Hold the exclusive lock for the block; raises RunDirLocked naming the holder's pid."""
+        self._check_usable()
+        self.path.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip()
+            os.close(fd)
+            raise RunDirLocked(self.path, int(holder) if holder.isdigit() else None) from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            os.fsync(fd)
+            self._lock_fd = fd
+            yield self
+        finally:
+            self._lock_fd = None
+            os.close(fd)  # releases the flock; the file stays (harmless, reused next time)
+
+    def _require_lock(self) -> None:
+        if self._lock_fd is None:
+            raise RuntimeError(f"{self.path}: RunDir used for writing without holding its lock")
+
+    # ----------------------------------------------------------------- prepare
+    def _check_usable(self) -> None:
+        p = self.path
+        if p.exists() and not p.is_dir():
+            raise RunDirError(f"{p}: exists and is not a directory")
+        if (
+            p.is_dir()
+            and not (p / CONFIG_NAME).is_file()
+            and any(not _is_bookkeeping(c) for c in p.iterdir())
+        ):
+            raise RunDirError(
+                f"{p}: not empty and has no {CONFIG_NAME}, so it is not a run directory; "
+                "refusing to write into it (choose another --out)"
+            )
+
+    def prepare(self, config: Any, *, force: bool = False) -> None:
+        """Check the stored config against ``config`` (a config dataclass) and store it.
+
+        force: remove the previous run's files first (only in a run directory).
+        Raises RunDirError naming the differing keys (``description`` and ``report.*`` may
+        differ: then ``report_files`` are removed so the report is redone).
+        """
+        self._require_lock()
+        self._check_usable()
+        stored = self.path / CONFIG_NAME
+        if force and stored.is_file():
+            log(f"--force: removing the previous run in {self.path}")
+            for child in self.path.iterdir():
+                if _is_bookkeeping(child):
+                    continue
+                if child.is_dir() and not child.is_symlink():
+                    shutil.rmtree(child)
+                else:
+                    child.unlink()
+        if stored.is_file():
+            diff = config_diff(_io.read_json(stored), _io.roundtrip(config_to_dict(config)))
+            hard = [k for k in diff if not (k == "description" or k.startswith("report."))]
+            if hard:
+                raise RunDirError(
+                    f"{self.path}: the stored config differs from the requested one in "
+                    + ", ".join(hard)
+                    + " (use --force to start over, or another --out)"
+                )
+            if diff:  # only report settings changed: keep the results, redo the report
+                self.remove(*self.report_files)
+        _io.write_text(stored, canonical_json(config))
+        timings = self.path / TIMINGS_NAME
+        self.timings = dict(_io.read_json(timings)) if timings.is_file() else {}
+        self.resumed = []
+
+    # ----------------------------------------------------------------- files
+    def __truediv__(self, name: str) -> Path:
+        return self.path / name
+
+    def exists(self, *names: str) -> bool:
+        return all((self.path / n).exists() for n in names)
+
+    def read_json(self, name: str) -> Any:
+        return _io.read_json(self.path / name)
+
+    def read_text(self, name: str) -> str:
+        return (self.path / name).read_text(encoding="utf-8")
+
+    def write_json(self, name: str, obj: Any) -> None:
+        self._require_lock()
+        _io.write_json(self.path / name, obj)
+
+    def write_text(self, name: str, text: str) -> None:
+        self._require_lock()
+        _io.write_text(self.path / name, text)
+
+    def write_with(self, name: str, writer: Callable[[Path], Any]) -> None:
+        self._require_lock()
+        _io.write_with(self.path / name, writer)
+
+    def remove(self, *names: str) -> None:
+        """Delete files or folders (missing ones are fine)."""
+        self._require_lock()
+        for n in names:
+            p = self.path / n
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink(missing_ok=True)
+
+    # ----------------------------------------------------------------- stages
+    def stage(self, name: str, fn: Callable[[], tuple[T, bool]]) -> T:
+        """Run one stage: ``fn() -> (value, reused)``; log it, time it, record a reuse."""
+        t0 = time.perf_counter()
+        value, reused = fn()
+        if reused:
+            self.resumed.append(name)
+            log(f"{name}: already done, reused")
+        else:
+            self.timings[name] = time.perf_counter() - t0
+            self.write_json(TIMINGS_NAME, self.timings)
+            log(f"{name}: done in {self.timings[name]:.1f} s")
+        return value
+
+    def stage_timings(self, order: tuple[str, ...]) -> Mapping[str, float]:
+        """Seconds per stage in ``order`` (stages never run are absent)."""
+        return {k: self.timings[k] for k in order if k in self.timings}

@@ -1,0 +1,95 @@
+"""experiments.rundir.RunDir: the exclusive lock (real second processes), the one CLI on a run dir."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from support.cli import ROOT, SMOKE, cli_env, run_cli
+
+from experiments import RunDir, RunDirError, RunDirLocked
+
+
+def test_second_process_on_a_locked_run_dir_exits_naming_the_holder(smoke):
+    """While this process holds the lock, the CLI on the same directory refuses (exit 2),
+    names this pid, and writes nothing."""
+    _, out, _ = smoke
+    def files():
+        return {p.name: p.stat().st_mtime_ns for p in out.iterdir() if p.name != ".lock"}
+
+    before = files()
+    with RunDir(out).locked():
+        r = run_cli(["run", str(SMOKE), "--out", str(out)], cli_env())
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert f"in use by process {os.getpid()}" in r.stderr and str(out) in r.stderr
+    assert files() == before
+    # released with the block: the same process (and any other) can take it again
+    with RunDir(out).locked():
+        pass
+
+
+def test_lock_in_the_same_process_is_refused_too(tmp_path):
+    with RunDir(tmp_path / "r").locked(), pytest.raises(RunDirLocked) as e:  # noqa: SIM117
+        with RunDir(tmp_path / "r").locked():
+            pass
+    assert e.value.pid == os.getpid()
+
+
+def test_a_killed_holder_leaves_the_lock_free(tmp_path):
+    """flock dies with its process: SIGKILL the holder, the directory is usable at once."""
+    d = tmp_path / "r"
+    code = (
+        "import sys, time; from experiments.rundir import RunDir\n"
+        "with RunDir(sys.argv[1]).locked():\n"
+        "    print('locked', flush=True); time.sleep(600)\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(d)],
+        cwd=ROOT,
+        env=cli_env(),
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout.readline().strip() == "locked"
+        with pytest.raises(RunDirLocked, match=f"process {proc.pid}"), RunDir(d).locked():
+            pass
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+        proc.stdout.close()
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            with RunDir(d).locked():
+                break
+        except RunDirLocked:
+            assert time.monotonic() < deadline, "the kernel did not release the lock"
+            time.sleep(0.05)
+
+
+def test_writes_need_the_lock_and_bookkeeping_does_not_make_a_run_dir(tmp_path):
+    rd = RunDir(tmp_path / "r")
+    with pytest.raises(RuntimeError, match="without holding its lock"):
+        rd.write_text("x.txt", "no")
+    with rd.locked():
+        rd.write_text("x.txt", "yes")
+    # x.txt without config.json: not a run directory any more (the .lock file alone is fine)
+    with pytest.raises(RunDirError, match="not a run directory"), rd.locked():
+        pass
+    (tmp_path / "r" / "x.txt").unlink()
+    with rd.locked():
+        pass
+
+
+def test_run_subcommand_equals_the_short_form(smoke):
+    _, out, _ = smoke
+    r = run_cli(["run", str(SMOKE), "--out", str(out)], cli_env())
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "reused: simulate, events, extract, evaluate, report" in r.stdout
+    r = run_cli(["--help"], cli_env())
+    assert r.returncode == 0 and "rank RUN_DIR" in r.stdout and "compare RUN_DIR" in r.stdout

@@ -122,7 +122,9 @@ def _compare(args: argparse.Namespace) -> int:
     ev = run.events
     train = sequences_from_dataset(run.dataset, run.config.events, ev.train)
     held = sequences_from_dataset(run.dataset, run.config.events, ev.held_out)
-    row = compare_aalpy(train, held, CompareConfig(aalpy=True, eps=args.eps), n_outputs=len(mp.LABELS))
+    row = compare_aalpy(
+        train, held, CompareConfig(aalpy=True, eps=args.eps), n_outputs=len(mp.LABELS)
+    )
     rows = [r for r in run.rows if r.method != METHOD_AALPY] + [row]
     print("| method | accuracy | log-lik/step | no-mass | states | seconds |")
     print("|---|---|---|---|---|---|")

@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,13 @@ from experiments.config import (
     config_from_dict,
     load_table,
 )
-from experiments.evaluate import METHOD_MACHINE, METHOD_MAJORITY, METHOD_ONE_STEP, METHOD_PER_INPUT
+from experiments.evaluate import (
+    METHOD_MACHINE,
+    METHOD_MAJORITY,
+    METHOD_ONE_STEP,
+    METHOD_PER_INPUT,
+    EvalRow,
+)
 from experiments.pipeline import load_dataset_for, physics_key, run_experiment, with_encoding
 from experiments.report import REPORT_FILES
 from experiments.rundir import RunDir, log
@@ -141,9 +147,11 @@ def _f(v: Any) -> str:
     return "–" if v is None else f"{v:.3f}"
 
 
-def _metric(summary: ExperimentSummary, method: str, name: str) -> float | None:
+def _metric(
+    summary: ExperimentSummary, method: str, field: Callable[[EvalRow], float]
+) -> float | None:
     r = summary.row(method)
-    return None if r is None else getattr(r, name)
+    return None if r is None else field(r)
 
 
 def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> SweepSummary:
@@ -187,19 +195,21 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> Swee
                     "n_states": summary.n_states,
                     "converged": summary.converged,
                     "stop_reason": summary.stop_reason,
-                    "accuracy": _metric(summary, METHOD_MACHINE, "accuracy"),
+                    "accuracy": _metric(summary, METHOD_MACHINE, lambda r: r.accuracy),
                     "log_likelihood_per_step": _metric(
-                        summary, METHOD_MACHINE, "log_likelihood_per_step"
+                        summary, METHOD_MACHINE, lambda r: r.log_likelihood_per_step
                     ),
-                    "no_mass_fraction": _metric(summary, METHOD_MACHINE, "no_mass_fraction"),
+                    "no_mass_fraction": _metric(
+                        summary, METHOD_MACHINE, lambda r: r.no_mass_fraction
+                    ),
                     "unseen_input_fraction": _metric(
-                        summary, METHOD_MACHINE, "unseen_input_fraction"
+                        summary, METHOD_MACHINE, lambda r: r.unseen_input_fraction
                     ),
-                    "per_input_accuracy": _metric(summary, METHOD_PER_INPUT, "accuracy"),
-                    "majority_accuracy": _metric(summary, METHOD_MAJORITY, "accuracy"),
-                    "one_step_accuracy": _metric(summary, METHOD_ONE_STEP, "accuracy"),
+                    "per_input_accuracy": _metric(summary, METHOD_PER_INPUT, lambda r: r.accuracy),
+                    "majority_accuracy": _metric(summary, METHOD_MAJORITY, lambda r: r.accuracy),
+                    "one_step_accuracy": _metric(summary, METHOD_ONE_STEP, lambda r: r.accuracy),
                     "one_step_no_mass_fraction": _metric(
-                        summary, METHOD_ONE_STEP, "no_mass_fraction"
+                        summary, METHOD_ONE_STEP, lambda r: r.no_mass_fraction
                     ),
                 }
             )

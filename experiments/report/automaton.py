@@ -112,7 +112,7 @@ def draw_machine(
     counts_only: label arrows with their number of events instead (for summary pictures).
     """
     plt = pyplot()
-    from matplotlib.patches import Circle, FancyArrowPatch
+    from matplotlib.patches import Circle, FancyArrowPatch  # lazy: matplotlib is heavy
 
     all_edges = machine_edges(machine)
     counts = edge_counts(machine)

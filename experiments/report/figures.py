@@ -53,7 +53,7 @@ def plot_iterations(history: Sequence[cx.IterationRecord], path: Path, dpi: int 
 def plot_outcomes(dataset: mp.Dataset, path: Path, dpi: int = 110) -> None:
     """Outcome class of every simulated push on the grid: start position x angle, a panel per speed."""
     plt = pyplot()
-    from matplotlib.colors import ListedColormap
+    from matplotlib.colors import ListedColormap  # lazy: matplotlib is heavy
     from matplotlib.patches import Patch
 
     acts = dataset.actions

@@ -212,7 +212,7 @@ class ActiveConfig:
 
 @dataclasses.dataclass(frozen=True)
 class CompareConfig:
-    """Comparison with AALpy (experiments.compare.compare_aalpy).
+    """Comparison with AALpy (experiments.aalpy.compare_aalpy).
 
     aalpy: run passive IOAlergia on the same train pushes and add its row to the held-out table.
     eps:   IOAlergia's compatibility parameter (Hoeffding bound), in (0, 2].

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import time
 from typing import Any
 
@@ -27,7 +28,7 @@ from experiments.records import iterations_of
 from experiments.rundir import RunDir
 from experiments.summary import ActiveSummary
 
-__all__ = ["TIE_DECIMALS", "RoundRecord", "run_active", "select_batch"]
+__all__ = ["TIE_DECIMALS", "RoundMetrics", "RoundRecord", "run_active", "select_batch"]
 
 TIE_DECIMALS = 9  # uncertainties equal to 1e-9 nats count as ties (broken by the seed)
 CURVE_KEYS = (
@@ -70,12 +71,30 @@ def select_batch(
 
 
 @dataclasses.dataclass(frozen=True)
+class RoundMetrics:
+    """A round's machine on the seed's held-out pushes, with the per-input baseline beside it."""
+
+    accuracy: float
+    log_likelihood_per_step: float
+    no_mass_fraction: float
+    per_input_accuracy: float
+    per_input_log_likelihood_per_step: float
+    n_states: int
+    iterations: int
+    converged: bool
+    stop_reason: str
+    extract_seconds: float  # wall time of the extraction (the cache keeps the first one)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RoundMetrics:
+        return cls(**{k: (math.nan if v is None else v) for k, v in d.items()})
+
+
+@dataclasses.dataclass(frozen=True)
 class RoundRecord:
     """``active/<strategy>/seed-<k>/round-<r>.json``: one round of one (strategy, seed).
 
-    metrics: accuracy, log_likelihood_per_step, no_mass_fraction, per_input_accuracy,
-    per_input_log_likelihood_per_step, n_states, iterations, converged, stop_reason,
-    extract_seconds (the machine of this round's training set).
+    metrics: the machine of this round's training set (RoundMetrics).
     """
 
     strategy: str
@@ -84,7 +103,7 @@ class RoundRecord:
     n_pushes: int
     train: list[int]
     held_out: list[int]
-    metrics: dict[str, Any]
+    metrics: RoundMetrics
     picks: list[int]
     pick_actions: list[list[int]]
     pick_uncertainty: list[float]
@@ -94,7 +113,7 @@ class RoundRecord:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RoundRecord:
-        return cls(**d)
+        return cls(**{**d, "metrics": RoundMetrics.from_dict(d["metrics"])})
 
 
 def _train_key(train) -> str:
@@ -103,12 +122,12 @@ def _train_key(train) -> str:
 
 def _fit_and_score(
     config: ExperimentConfig, pool: ActivePool, train: np.ndarray, held: np.ndarray, rd: RunDir
-) -> tuple[cx.Machine, dict[str, Any]]:
+) -> tuple[cx.Machine, RoundMetrics]:
     """Extract a machine from the pool pushes ``train``, score it on ``held`` (cached by train set)."""
     name = f"active/cache/{_train_key(train)}.json"
     if rd.exists(name):
         rec = rd.read_json(name)
-        return cx.Machine.from_json(rec["machine"]), rec["metrics"]
+        return cx.Machine.from_json(rec["machine"]), RoundMetrics.from_dict(rec["metrics"])
     tr, ho = pool.subset(np.sort(train)), pool.subset(held)
     events = cx.Events.from_sequences(list(tr.states), list(tr.inputs), list(tr.outputs))
     t0 = time.perf_counter()
@@ -117,20 +136,25 @@ def _fit_and_score(
     m = result.machine
     ev = evaluate_machine(m, tr, ho)
     base = evaluate_per_input(tr, ho, m.n_outputs)
-    metrics = {
-        "accuracy": ev.accuracy,
-        "log_likelihood_per_step": ev.log_likelihood_per_step,
-        "no_mass_fraction": ev.no_mass_fraction,
-        "per_input_accuracy": base.accuracy,
-        "per_input_log_likelihood_per_step": base.log_likelihood_per_step,
-        "n_states": int(m.n_states),
-        "iterations": iterations_of(result),
-        "converged": bool(result.converged),
-        "stop_reason": str(result.stop_reason),
-        "extract_seconds": seconds,
-    }
+    metrics = RoundMetrics(
+        accuracy=ev.accuracy,
+        log_likelihood_per_step=ev.log_likelihood_per_step,
+        no_mass_fraction=ev.no_mass_fraction,
+        per_input_accuracy=base.accuracy,
+        per_input_log_likelihood_per_step=base.log_likelihood_per_step,
+        n_states=int(m.n_states),
+        iterations=iterations_of(result),
+        converged=bool(result.converged),
+        stop_reason=str(result.stop_reason),
+        extract_seconds=seconds,
+    )
     rd.write_json(
-        name, {"train": sorted(int(i) for i in train), "metrics": metrics, "machine": m.to_json()}
+        name,
+        {
+            "train": sorted(int(i) for i in train),
+            "metrics": dataclasses.asdict(metrics),
+            "machine": m.to_json(),
+        },
     )
     return m, metrics
 

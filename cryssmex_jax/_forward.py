@@ -223,27 +223,35 @@ def forward(
             run = np.where(seen, 1.0, run)
         lo = np.searchsorted(tx, x, side="left")
         hi = np.searchsorted(tx, x, side="right")
-        cnt = np.where(valid, hi - lo, 0)
+        # Only sequences that still carry mass and whose input has rows do work this step (the
+        # rest lose all mass or are padding); their dense joint is [L, Y, Q], L <= B.
+        live = valid & (hi > lo) & (run > 0)
+        idx = np.flatnonzero(live)
+        n_l = idx.shape[0]
+        cnt = np.where(live, hi - lo, 0)
         start = np.cumsum(cnt) - cnt
         act = np.repeat(rows_b, cnt)  # [P] sequence of each (sequence, row) pair
         row = lo[act] + (np.arange(act.shape[0]) - start[act])  # [P] table row
         w = b[act, tq[row]] * tc[row] / tt[row]
-        cell = (act * n_y + ty[row]) * n_q + tn[row]
-        joint = np.bincount(cell, weights=w, minlength=n_b * n_y * n_q).reshape(n_b, n_y, n_q)
-        step = joint.reshape(n_b, n_y * n_q).sum(axis=1)  # [B]
+        cell = ((np.cumsum(live) - 1)[act] * n_y + ty[row]) * n_q + tn[row]
+        joint = np.bincount(cell, weights=w, minlength=n_l * n_y * n_q).reshape(n_l, n_y, n_q)
+        step = joint.reshape(n_l, n_y * n_q).sum(axis=1)  # [L]
+        nb, factor = joint.sum(axis=1), step  # [L, Q], [L]
+        if ys is not None:
+            y_l = ys[idx, t]
+            cond = y_l >= 0
+            picked = joint[np.arange(n_l), np.maximum(y_l, 0)]  # [L, Q]
+            nb = np.where(cond[:, None], picked, nb)
+            factor = np.where(cond, picked.sum(axis=1), step)
         with np.errstate(invalid="ignore", divide="ignore"):
-            out_p[:, t] = np.where(
-                (valid & (step > 0))[:, None], joint.sum(axis=2) / step[:, None], 0.0
-            )
-            nb, factor = joint.sum(axis=1), step
-            if ys is not None:
-                cond = valid & (ys[:, t] >= 0)
-                picked = joint[rows_b, np.maximum(ys[:, t], 0)]  # [B, Q]
-                nb = np.where(cond[:, None], picked, nb)
-                factor = np.where(cond, picked.sum(axis=1), step)
+            out_p[idx, t] = np.where((step > 0)[:, None], joint.sum(axis=2) / step[:, None], 0.0)
             nb = np.where((factor > 0)[:, None], nb / factor[:, None], 0.0)
-        b = np.where(valid[:, None], nb, b)
-        run = np.where(valid, run * factor, run)
+        new_b = np.zeros((n_b, n_q))
+        new_b[idx] = nb
+        new_factor = np.zeros(n_b)
+        new_factor[idx] = factor
+        b = np.where(valid[:, None], new_b, b)
+        run = np.where(valid, run * new_factor, run)
         st_p[:, t] = b
         mass[:, t] = run
     return out_p, st_p, mass

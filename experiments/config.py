@@ -297,7 +297,7 @@ def _type_name(tp: Any) -> str:
         return "list [" + ", ".join(_type_name(a) for a in args) + "]"
     if dataclasses.is_dataclass(tp):
         return f"table [{tp.__name__}]"
-    return getattr(tp, "__name__", str(tp))
+    return tp.__name__ if isinstance(tp, type) else str(tp)
 
 
 def _describe(value: Any) -> str:

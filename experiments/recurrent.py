@@ -21,7 +21,8 @@ t0 feeding its own predictions, and ``observed_until = 0`` the open-loop outcome
 initial state s_0.
 
 Training ("observation dropout"): each time a push enters a batch it gets a fresh cut
-t0 ~ Uniform{0..T_i}; before the cut the inputs are the true states and labels (teacher forcing),
+t0 ~ Uniform{0..T_i} (or, with probability ``RecurrentConfig.teacher_forcing``, t0 = T_i: the whole
+push observed; default 0, see the config); before the cut the inputs are the true states and labels (teacher forcing),
 from the cut on exactly the inference computation above (hidden states, own predictions fed back),
 and the loss is the cross-entropy of the true label at every recorded step. This is the simplest
 scheme that makes forecasting work: the network is trained on the very computation it runs in every
@@ -181,18 +182,25 @@ def _check_float(name: str, v: Any, lo: float, hi: float, *, open_lo: bool = Tru
 class RecurrentConfig:
     """Network size and training of the recurrent peer (validated on construction).
 
-    Defaults measured on the synthetic push-like task of ``benchmarks/bench_recurrent.py`` (not
-    the tests' data): see the comment beside each.
+    Defaults measured with ``benchmarks/bench_recurrent.py`` (its synthetic push-like task and
+    a native 90-push paper split; not the tests' data): see the comment beside each. Loaded
+    2-core CPU, so the times are rough.
     """
 
     cell: Literal["lstm", "gru"] = "lstm"  # recurrent cell (flax nnx.LSTMCell / nnx.GRUCell)
     hidden: int = 64  # cell width (units); the issue's 64-unit GRU reached 0.985 one-step
-    learning_rate: float = 3e-3  # adam step size; 1e-3 needed ~2x the epochs, 1e-2 was unstable
+    # adam step size. Synthetic task: 1e-3 / 3e-3 / 1e-2 stopped after 193 / 72 / 113 epochs with
+    # the same accuracy (one-step 0.992, forecast h=10 0.980-0.983).
+    learning_rate: float = 3e-3
     max_grad_norm: float = 1.0  # global-norm gradient clipping (the usual guard for BPTT)
     batch_size: int = 32  # pushes per optimiser step (the last batch is padded, padding weighs 0)
     max_epochs: int = 300  # upper bound on passes over the training pushes
-    patience: int = 20  # epochs without a lower validation loss before stopping
+    patience: int = 20  # epochs without a lower validation loss before stopping (not tuned)
     validation_fraction: float = 0.2  # share of the training pushes held out for early stopping
+    # Probability that a push in a batch is fully observed (cut t0 = T_i) instead of cut at a
+    # uniform t0. 0 vs 0.5: synthetic forecast h=10 0.980 vs 0.971, outcome 0.966 vs 0.936, one-step
+    # equal; paper split (90 pushes) within noise. 0 is the simplest scheme and no worse.
+    teacher_forcing: float = 0.0
     seed: int = 0  # validation split, initial parameters, batch order, observation cuts
 
     def __post_init__(self):
@@ -205,6 +213,7 @@ class RecurrentConfig:
         _check_int("max_epochs", self.max_epochs, 1, 1_000_000)
         _check_int("patience", self.patience, 1, 1_000_000)
         _check_float("validation_fraction", self.validation_fraction, 0.0, 0.9)
+        _check_float("teacher_forcing", self.teacher_forcing, 0.0, 1.0, open_lo=False)
         _check_int("seed", self.seed, 0, 2**31 - 1)
 
 
@@ -288,7 +297,7 @@ def _take(data: dict[str, jax.Array], index: jax.Array) -> dict[str, jax.Array]:
     return {k: v[index] for k, v in data.items()}
 
 
-def _epoch(graphdef, batch_size, params, opt_state, key, data, t_max, learning_rate, clip):
+def _epoch(graphdef, batch_size, params, opt_state, key, data, t_max, learning_rate, clip, tf):
     """One pass over the training pushes in shuffled batches (module docstring, "Training").
 
     Returns (params, opt_state, mean training loss per recorded step over the epoch).
@@ -313,7 +322,10 @@ def _epoch(graphdef, batch_size, params, opt_state, key, data, t_max, learning_r
         p, s, tot, cnt = carry
         idx, w, k = xs
         batch = _take(data, idx)
-        cut = jax.random.randint(k, (batch_size,), 0, batch["lengths"] + 1)  # t0 in 0..T_i
+        k_full, k_t0 = jax.random.split(k)
+        full = jax.random.bernoulli(k_full, tf, (batch_size,))
+        t0 = jax.random.randint(k_t0, (batch_size,), 0, batch["lengths"] + 1)  # 0..T_i
+        cut = jnp.where(full, batch["lengths"], t0)
         (loss, n_obs), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, batch, cut, w)
         # optax's adam computes its bias correction as ``b ** count`` (Python float ** int32),
         # which jax_numpy_dtype_promotion="strict" (our tests) refuses; optax's own code, so the
@@ -470,7 +482,10 @@ def fit_recurrent(
     fit_data = _device_data(train.take(fit_idx))
     val_data = _device_data(train.take(val_idx))
     val_lengths = train.lengths[val_idx]
-    val_cut = np.random.default_rng([cfg.seed, 1]).integers(0, val_lengths + 1)  # [n_val]
+    rng = np.random.default_rng([cfg.seed, 1])
+    val_t0 = rng.integers(0, val_lengths + 1)  # [n_val]
+    val_full = rng.random(len(val_idx)) < cfg.teacher_forcing
+    val_cut = np.where(val_full, val_lengths, val_t0)  # the training cuts' law, drawn once
     val_cut_j = jnp.asarray(val_cut, jnp.int32)
 
     d, m, y = train.states.shape[2], train.motor.shape[1], train.n_outputs
@@ -482,6 +497,7 @@ def fit_recurrent(
         raise AssertionError(f"unexpected non-parameter state in the network: {rest}")
     lr = jnp.asarray(cfg.learning_rate, jnp.float32)
     clip = jnp.asarray(cfg.max_grad_norm, jnp.float32)
+    tf = jnp.asarray(cfg.teacher_forcing, jnp.float32)
     opt_state = _optimizer(lr, clip).init(params)
     t_max = jnp.asarray(train.n_steps, jnp.float32)
     batch_size = min(cfg.batch_size, len(fit_idx))
@@ -492,7 +508,7 @@ def fit_recurrent(
     for epoch in range(cfg.max_epochs):
         key_train, key_epoch = jax.random.split(key_train)
         params, opt_state, loss = _epoch_jit(
-            graphdef, batch_size, params, opt_state, key_epoch, fit_data, t_max, lr, clip
+            graphdef, batch_size, params, opt_state, key_epoch, fit_data, t_max, lr, clip, tf
         )
         val = float(_mean_nll_jit(graphdef, params, val_data, val_cut_j, t_max))
         train_hist.append(float(loss))

@@ -13,6 +13,7 @@ import jax
 import numpy as np
 import pytest
 
+from experiments import recurrent
 from experiments.recurrent import PushSequences, RecurrentConfig, fit_recurrent
 
 T, Y, D = 12, 3, 2
@@ -102,12 +103,14 @@ def test_forecast_never_reads_hidden_states_or_labels(fitted):
     assert not np.array_equal(model.output_probs(seen, cuts), p)
 
 
-def test_same_seed_bit_identical_other_seed_different():
+def test_same_seed_bit_identical_other_seed_different_no_recompile():
     train = _counter(40, seed=0)
     short = dataclasses.replace(CFG, max_epochs=3)
     a, _ = fit_recurrent(train, short)
+    compiled = recurrent._epoch_jit._cache_size()
     b, _ = fit_recurrent(train, short)
     c, _ = fit_recurrent(train, dataclasses.replace(short, seed=1))
+    assert recurrent._epoch_jit._cache_size() == compiled  # same shapes: no second compile
     for x, y in zip(_leaves(a), _leaves(b), strict=True):
         assert x.dtype == y.dtype and x.tobytes() == y.tobytes()
     assert a.output_probs(train, 5).tobytes() == b.output_probs(train, 5).tobytes()
@@ -160,6 +163,7 @@ def test_gru_cell_fits_and_counts_its_parameters():
         ("patience", 0),
         ("validation_fraction", 0.0),
         ("validation_fraction", 0.95),
+        ("teacher_forcing", 1.5),
         ("seed", -1),
     ],
 )

@@ -4,7 +4,8 @@
     python benchmarks/bench_recurrent.py real DATASET.npz [--no-states]      # an mjx_polyflap dataset
 
 Modes (rows of ``RecurrentModel.output_probs``): one-step = observed_until T (teacher forced);
-forecast h = the label h steps after the last observed one, from every cut t0 = 1..T_i - h;
+forecast h = the label h steps after the last observed one, from every cut t0 = 1..T_i - h
+(reported at h = --horizon and as the mean of the per-h accuracies over h = 1..--horizon);
 outcome = observed_until 0 (open loop from s_0). Persistence predicts the last observed label (row
 0 of one-step: the training pushes' most frequent first label). Real data: states = the flap pose
 (6) and the finger position (3), z-scored on the training pushes' recorded frames; motor = the
@@ -58,22 +59,24 @@ def scores(model, train: PushSequences, held: PushSequences, horizon: int) -> di
     persist = np.concatenate([np.full((len(held), 1), first.argmax()), y[:, :-1]], 1)
     p1 = model.output_probs(held, t_steps).argmax(-1)
     p0 = model.output_probs(held, 0).argmax(-1)
-    hit_m = hit_p = n = 0
-    for t0 in range(1, t_steps - horizon + 1):
-        row = t0 + horizon - 1
-        ok = row < held.lengths
-        if not ok.any():
-            continue
-        pf = model.output_probs(held, t0)[:, row].argmax(-1)
-        hit_m += int((pf == y[:, row])[ok].sum())
-        hit_p += int((y[:, t0 - 1] == y[:, row])[ok].sum())
-        n += int(ok.sum())
+    hit_m, hit_p, n = np.zeros(horizon), np.zeros(horizon), np.zeros(horizon)
+    for t0 in range(1, t_steps):
+        pf = model.output_probs(held, t0).argmax(-1)  # [B, T]
+        for h in range(1, min(horizon, t_steps - t0) + 1):
+            row = t0 + h - 1  # predicts y_{t0+h}; the last observed label is y_{t0}
+            ok = row < held.lengths
+            hit_m[h - 1] += (pf[:, row] == y[:, row])[ok].sum()
+            hit_p[h - 1] += (y[:, t0 - 1] == y[:, row])[ok].sum()
+            n[h - 1] += ok.sum()
+    acc_m, acc_p = hit_m / np.maximum(n, 1), hit_p / np.maximum(n, 1)
     majority = np.bincount(train.outputs[train.outputs >= 0]).argmax()
     return {
         "one_step": float((p1 == y)[rec].mean()),
         "one_step_persistence": float((persist == y)[rec].mean()),
-        f"forecast_h{horizon}": hit_m / max(n, 1),
-        f"forecast_h{horizon}_persistence": hit_p / max(n, 1),
+        f"forecast_h{horizon}": float(acc_m[-1]),
+        f"forecast_h{horizon}_persistence": float(acc_p[-1]),
+        f"forecast_mean_h1-{horizon}": float(acc_m.mean()),
+        f"forecast_mean_h1-{horizon}_persistence": float(acc_p.mean()),
         "outcome": float((p0 == y)[rec].mean()),
         "outcome_majority": float((y == majority)[rec].mean()),
     }

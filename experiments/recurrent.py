@@ -31,9 +31,9 @@ and its schedule are two hyperparameters we do not need). The fed-back distribut
 ``stop_gradient``: it is the model's prediction, an input of the next step, not a free code the loss
 could shape (and the gradient stays a sum of per-step terms, which trains stably with clipping).
 
-Why flax (``nnx``): a kept, maintained JAX network library from Google with tested LSTM and GRU
-cells (``nnx.LSTMCell``, ``nnx.GRUCell``) and the functional ``split`` / ``merge`` API, so the
-parameters are a plain pytree that ``jax.jit``, ``jax.vmap``, ``lax.scan`` and optax handle directly;
+Why flax (``nnx``): a kept, maintained JAX network library from Google with tested LSTM and
+GRU cells (``nnx.OptimizedLSTMCell``, ``nnx.GRUCell``) and the functional ``split`` / ``merge`` API,
+so the parameters are a plain pytree that ``jax.jit``, ``jax.vmap``, ``lax.scan`` and optax handle;
 flax 0.12 installs beside jax 0.10.2 without changing jax, jaxlib or orbax. Optax trains it (adam
 with global-norm clipping), the optimiser the project already uses.
 
@@ -187,7 +187,7 @@ class RecurrentConfig:
     2-core CPU, so the times are rough.
     """
 
-    cell: Literal["lstm", "gru"] = "lstm"  # recurrent cell (flax nnx.LSTMCell / nnx.GRUCell)
+    cell: Literal["lstm", "gru"] = "lstm"  # flax nnx.OptimizedLSTMCell / nnx.GRUCell
     hidden: int = 64  # cell width (units); the issue's 64-unit GRU reached 0.985 one-step
     # adam step size. Synthetic task: 1e-3 / 3e-3 / 1e-2 stopped after 193 / 72 / 113 epochs with
     # the same accuracy (one-step 0.992, forecast h=10 0.980-0.983).

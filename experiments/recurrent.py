@@ -54,7 +54,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from flax import nnx
+
+try:
+    from flax import nnx
+except ImportError as e:  # an optional extra: say which
+    raise ImportError(
+        "experiments.recurrent needs flax (the 'peers' extra): pip install -e '.[peers]'"
+    ) from e
 
 __all__ = [
     "FitReport",

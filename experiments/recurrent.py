@@ -205,7 +205,8 @@ class RecurrentConfig:
     validation_fraction: float = 0.2  # share of the training pushes held out for early stopping
     # Probability that a push in a batch is fully observed (cut t0 = T_i) instead of cut at a
     # uniform t0. 0 vs 0.5: synthetic forecast h=10 0.980 vs 0.971, outcome 0.966 vs 0.936, one-step
-    # equal; paper split (90 pushes) within noise. 0 is the simplest scheme and no worse.
+    # equal; paper split (90 pushes) within noise. 0 is the simplest scheme and no worse. (Seen
+    # after choosing, full grid 80/20: h=10 0.985 vs 0.982, outcome 0.984 vs 0.974, one-step 0.990.)
     teacher_forcing: float = 0.0
     seed: int = 0  # validation split, initial parameters, batch order, observation cuts
 

@@ -6,9 +6,12 @@ the seed paper). Public API (usage in the project README):
 * configs: ``SceneConfig``, ``ActionConfig``, ``PushConfig``, ``LabelConfig``, ``EncodingConfig``,
   ``SimConfig``, ``Config``
 * actions: ``Actions``, ``select_actions``
-* simulation: ``simulate`` (MJX ``jit(vmap(scan))`` or native ``mujoco.rollout``), ``rollout``
-  (one MJX push), ``build_mjcf`` / ``build_model`` (the scene)
-* data: ``Dataset``, ``load_dataset``, ``LABELS``, ``OUTCOMES``, ``encode_inputs``
+* simulation: ``simulate`` (native ``mujoco.rollout`` or MJX ``jit(vmap(scan))``; ``"auto"``
+  picks by ``resolve_backend``), ``rollout`` (one MJX push), ``build_mjcf`` / ``build_model``
+  (the scene), ``frames_per_speed`` (recorded steps per speed)
+* data: ``Dataset``, ``load_dataset``, ``LABELS``, ``LABEL_NAMES``, ``OUTCOMES``, ``COLUMNS`` /
+  ``COMPONENTS`` (array columns, "flap.roll" -> (array, column)), ``encode_inputs``,
+  ``contact_rates`` (per start position)
 * arm: ``solve_ik``, ``REACH_TOLERANCE``, ``IKConfig``; pictures: ``render_frame``, ``render_frames``,
   ``render_images``, ``render_pose``, ``render_animation``
 """
@@ -23,14 +26,24 @@ from mjx_polyflap._config import (
     SceneConfig,
     SimConfig,
 )
-from mjx_polyflap._dataset import Dataset, load_dataset
-from mjx_polyflap._records import LABELS, OUTCOMES, encode_inputs, tilt_from_qpos
+from mjx_polyflap._dataset import COLUMNS, COMPONENTS, LABEL_NAMES, Dataset, load_dataset
+from mjx_polyflap._records import (
+    LABELS,
+    OUTCOMES,
+    contact_rates,
+    encode_inputs,
+    frames_per_speed,
+    tilt_from_qpos,
+)
 from mjx_polyflap._rollout import rollout
 from mjx_polyflap._scene import build_mjcf, build_model
-from mjx_polyflap._simulate import simulate
+from mjx_polyflap._simulate import resolve_backend, simulate
 
 __all__ = [
+    "COLUMNS",
+    "COMPONENTS",
     "LABELS",
+    "LABEL_NAMES",
     "OUTCOMES",
     "ActionConfig",
     "Actions",
@@ -43,9 +56,12 @@ __all__ = [
     "SimConfig",
     "build_mjcf",
     "build_model",
+    "contact_rates",
     "encode_inputs",
+    "frames_per_speed",
     "load_dataset",
     "push_lines",
+    "resolve_backend",
     "rollout",
     "select_actions",
     "simulate",

@@ -6,9 +6,14 @@ low/centre/top (``PushConfig.heights``), and front = the lying-flap side of the 
 
 The finger starts ``start_offset`` away from the standing flap's mid-plane at its own height, along
 the flap's horizontal normal (front: towards -y of the body frame, over the lying flap; back:
-towards +y). The push direction is the normal pointing at the flap rotated about the vertical by
-``Θ - 90°`` (counter-clockwise positive), so Θ = 90° pushes straight at the flap. The ball moves
-``distance`` along that line at constant speed in ``durations[speed]`` s, then stays at rest.
+towards +y). The push direction Θ is measured in the horizontal plane from the line joining the
+start point to the centre of the standing flap (the paper: "in the direction to the center of the
+standing polyflap side"): Θ = 90° points straight at that centre, also from the side starts, and
+other angles rotate it about the vertical by ``Θ - 90°`` (counter-clockwise positive). (Rotating
+the flap normal instead, as before, made 90° run parallel to the centre line from the side starts
+and 46 % of side pushes missed the 0.05 m half-wide flap from their 0.06 m offset.) The ball's
+target moves ``distance`` along that line at constant speed in ``durations[speed]`` s (speed
+``distance / duration`` m/s), then stays at rest.
 
 Front pushes at centre/top height tilt the polyflap about its fold line (it falls over onto the
 standing flap's face); pushes from behind drive the standing flap towards the lying flap, which
@@ -31,20 +36,8 @@ from mjx_polyflap._config import (
     ActionConfig,
     PushConfig,
     SceneConfig,
+    check_action_values,
 )
-
-
-def check_action_values(pos, speed, angle) -> None:
-    """Raise ``ValueError`` naming the bad value and its allowed range."""
-    for name, v, lo, hi in (
-        ("start_position", pos, 0, N_POSITIONS - 1),
-        ("speed", speed, 0, N_SPEEDS - 1),
-        ("angle", angle, ANGLE_MIN, ANGLE_MAX),
-    ):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-            raise ValueError(f"action {name}={v!r} must be an integer in [{lo}, {hi}]")
-        if not lo <= int(v) <= hi:
-            raise ValueError(f"action {name}={v!r} is out of range; allowed [{lo}, {hi}]")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -131,6 +124,11 @@ def decode_position(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return pos % 3, (pos // 3) % 3, pos // 9
 
 
+def flap_centre_offset(scene: SceneConfig) -> float:
+    """Body-frame y of the standing flap's centre (m): ``-cos(fold) * flap_size / 2``."""
+    return -math.cos(math.radians(scene.fold_angle_deg)) * scene.flap_size / 2
+
+
 def push_lines(scene: SceneConfig, push: PushConfig, actions: Actions) -> dict[str, np.ndarray]:
     """World-frame finger lines of each push (see module docstring).
 
@@ -152,7 +150,10 @@ def push_lines(scene: SceneConfig, push: PushConfig, actions: Actions) -> dict[s
         + (lean + sign * push.start_offset)[:, None] * ey[None, :]
         + h[:, None] * ez[None, :]
     )  # [N, 3]
-    to_flap = -sign[:, None] * ey[None, :]  # [N, 3]
+    centre = np.asarray(scene.position) + flap_centre_offset(scene) * ey  # [3], body frame -> world
+    to_flap = centre[None, :] - base  # [N, 3], horizontal part: start -> standing-flap centre
+    to_flap[:, 2] = 0.0
+    to_flap /= np.linalg.norm(to_flap, axis=1, keepdims=True)
     rot = np.radians(actions.angle.astype(np.float64) - 90.0)  # [N]
     c, s = np.cos(rot), np.sin(rot)
     direction = np.stack(

@@ -13,10 +13,25 @@ import json
 import math
 from typing import Any
 
+import numpy as np
+
 N_POSITIONS = 18  # {front, back} x {low, centre, top} x {left, middle, right}
 N_SPEEDS = 3  # 0 = low (slowest) .. 2 = high
 ANGLE_MIN = 60  # deg
 ANGLE_MAX = 120  # deg
+
+
+def check_action_values(pos, speed, angle) -> None:
+    """Raise ``ValueError`` naming the bad action value and its allowed range."""
+    for name, v, lo, hi in (
+        ("start_position", pos, 0, N_POSITIONS - 1),
+        ("speed", speed, 0, N_SPEEDS - 1),
+        ("angle", angle, ANGLE_MIN, ANGLE_MAX),
+    ):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise ValueError(f"action {name}={v!r} must be an integer in [{lo}, {hi}]")
+        if not lo <= int(v) <= hi:
+            raise ValueError(f"action {name}={v!r} is out of range; allowed [{lo}, {hi}]")
 
 
 def _check_range(cls: str, name: str, value: float, lo: float, hi: float, *, lo_open=False):
@@ -69,6 +84,10 @@ class SceneConfig:
     yaw_deg: float = 0.0  # deg, rotation of the polyflap about the vertical
     finger_radius: float = 0.015  # m, ball at the end of the finger rod
     timestep: float = 0.002  # s, physics step
+    contact_timeconst: float = 0.02  # s, contact stiffness time constant (MuJoCo solref[0])
+    finger_mass: float = 0.1  # kg, the dynamic ball (its weld makes tracking mass-independent)
+    finger_timeconst: float = 0.004  # s, weld time constant of the ball to its target (>= 2 dt)
+    arm_base: bool = True  # the Katana base (plate + column) as a static collider
     solver_iterations: int = 8  # 1, Newton iterations (MuJoCo `iterations`)
     ls_iterations: int = 16  # 1, line-search iterations (MuJoCo `ls_iterations`)
 
@@ -76,7 +95,13 @@ class SceneConfig:
         c = "SceneConfig"
         for f in ("fold_angle_deg", "flap_size", "flap_thickness", "mass", "friction", "yaw_deg"):
             object.__setattr__(self, f, _float(getattr(self, f)))
-        for f in ("finger_radius", "timestep"):
+        for f in (
+            "finger_radius",
+            "timestep",
+            "finger_mass",
+            "finger_timeconst",
+            "contact_timeconst",
+        ):
             object.__setattr__(self, f, _float(getattr(self, f)))
         _as_tuple(self, "position", _float)
         for f in (
@@ -88,6 +113,9 @@ class SceneConfig:
             "yaw_deg",
             "finger_radius",
             "timestep",
+            "finger_mass",
+            "finger_timeconst",
+            "contact_timeconst",
         ):
             _check_type(c, f, getattr(self, f), (float,))
         _check_range(c, "fold_angle_deg", self.fold_angle_deg, 45.0, 150.0, lo_open=True)
@@ -98,6 +126,11 @@ class SceneConfig:
         _check_range(c, "yaw_deg", self.yaw_deg, -360.0, 360.0)
         _check_range(c, "finger_radius", self.finger_radius, 0.0, 0.1, lo_open=True)
         _check_range(c, "timestep", self.timestep, 0.0, 0.02, lo_open=True)
+        _check_range(c, "finger_mass", self.finger_mass, 0.0, 10.0, lo_open=True)
+        _check_range(c, "finger_timeconst", self.finger_timeconst, 0.0, 1.0, lo_open=True)
+        _check_range(c, "contact_timeconst", self.contact_timeconst, 0.0, 1.0, lo_open=True)
+        if not isinstance(self.arm_base, bool):
+            raise ValueError(f"{c}.arm_base={self.arm_base!r} must be true or false")
         if not (
             isinstance(self.position, tuple)
             and len(self.position) == 3
@@ -138,8 +171,6 @@ class ActionConfig:
             "actions",
             tuple(tuple(a) if isinstance(a, (list, tuple)) else a for a in self.actions),
         )
-        from mjx_polyflap._actions import check_action_values  # local: avoids an import cycle
-
         for f, lo, hi in (
             ("positions", 0, N_POSITIONS - 1),
             ("speeds", 0, N_SPEEDS - 1),
@@ -216,23 +247,30 @@ class PushConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LabelConfig:
-    """Output labels ``y_t`` and outcome classes (thresholds of the original smlearning code)."""
+    """Output labels ``y_t`` and outcome classes.
 
-    tilt_threshold: float = 0.005  # rad, |dθ| per sample beyond which y_t = ±1
-    move_threshold: float = 1e-6  # m, |dp| along the push axis beyond which y_t = ±0.5
-    tilted: float = 0.1  # rad, max θ beyond which the outcome is "tilted"
-    flipped: float = 1.5  # rad, max θ beyond which the outcome is "flipped"
+    The label thresholds are RATES (per second), applied to the change over one sampling period
+    divided by that period, so they mean the same at any ``PushConfig.sample_period``. The
+    original smlearning code used 0.005 rad and 1e-6 m per 0.1 s sample; 1e-6 m (1e-5 m/s) lies
+    inside MJX's float32 resting noise. ``move_speed`` is chosen above both engines' measured
+    noise floor and below real motion (``_records.py`` module docstring has the numbers).
+    """
+
+    tilt_rate: float = 0.05  # rad/s, |dθ/dt| beyond which y_t = ±1 (smlearning: 0.005 rad / 0.1 s)
+    move_speed: float = 1e-3  # m/s, |dp/dt| along the push axis beyond which y_t = ±0.5
+    tilted: float = 0.1  # rad, max |θ| beyond which the outcome is at least "tilted"
+    flipped_fraction: float = 0.75  # 1, final θ >= this x (π - fold) = "flipped" (fallen over)
     contact_move: float = 0.002  # m, max displacement below which (and no tilt) = "no contact"
 
     def __post_init__(self):
         c = "LabelConfig"
-        for f in ("tilt_threshold", "move_threshold", "tilted", "flipped", "contact_move"):
+        for f in ("tilt_rate", "move_speed", "tilted", "flipped_fraction", "contact_move"):
             object.__setattr__(self, f, _float(getattr(self, f)))
             _check_type(c, f, getattr(self, f), (float,))
-        _check_range(c, "tilt_threshold", self.tilt_threshold, 0.0, 1.0)
-        _check_range(c, "move_threshold", self.move_threshold, 0.0, 1.0)
+        _check_range(c, "tilt_rate", self.tilt_rate, 0.0, 100.0)
+        _check_range(c, "move_speed", self.move_speed, 0.0, 10.0)
         _check_range(c, "tilted", self.tilted, 0.0, math.pi, lo_open=True)
-        _check_range(c, "flipped", self.flipped, self.tilted, math.pi, lo_open=True)
+        _check_range(c, "flipped_fraction", self.flipped_fraction, 0.0, 1.0, lo_open=True)
         _check_range(c, "contact_move", self.contact_move, 0.0, 1.0)
 
 
@@ -260,16 +298,21 @@ class EncodingConfig:
 
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
-    """Which backend runs the pushes and how the batch is split."""
+    """Which backend runs the pushes and how the batch is split.
 
-    backend: str = "mjx"  # "mjx" | "mujoco" (native mujoco.rollout, the test oracle)
+    ``backend="auto"`` (default) picks native ``mujoco.rollout`` when JAX sees only CPU devices
+    (there it is several times faster than MJX, measured in ``benchmarks/bench_sim.py``) and MJX
+    when an accelerator is present; ``simulate`` logs which it used and why.
+    """
+
+    backend: str = "auto"  # "auto" | "mjx" | "mujoco" (native mujoco.rollout, the test oracle)
     chunk_size: int = 32  # pushes per device per compiled batch (a chunk = chunk_size x devices)
     n_threads: int | None = None  # native backend threads; None = os.cpu_count()
 
     def __post_init__(self):
         c = "SimConfig"
-        if self.backend not in ("mjx", "mujoco"):
-            raise ValueError(f"{c}.backend={self.backend!r}; allowed 'mjx', 'mujoco'")
+        if self.backend not in ("auto", "mjx", "mujoco"):
+            raise ValueError(f"{c}.backend={self.backend!r}; allowed 'auto', 'mjx', 'mujoco'")
         _check_type(c, "chunk_size", self.chunk_size, (int,))
         _check_range(c, "chunk_size", self.chunk_size, 1, 1_000_000)
         if self.n_threads is not None:
@@ -313,6 +356,12 @@ class Config:
                 f"PushConfig.sample_period={sp} must be a positive multiple of "
                 f"SceneConfig.timestep={dt}"
             )
+        for f in ("finger_timeconst", "contact_timeconst"):
+            if getattr(self.scene, f) < 2 * dt - 1e-12:
+                raise ValueError(
+                    f"SceneConfig.{f}={getattr(self.scene, f)} must be >= 2 x timestep {dt} "
+                    "(MuJoCo clamps stiffer-than-stable constraints to 2 dt)"
+                )
         for i, d in enumerate(self.push.durations):
             if d < dt:
                 raise ValueError(f"PushConfig.durations[{i}]={d} must be >= timestep {dt}")

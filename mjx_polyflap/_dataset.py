@@ -1,21 +1,31 @@
 """The push dataset: a frozen record of numpy arrays, saved as one self-describing ``.npz``.
 
 Arrays (N pushes, T = longest recorded step count among the simulated speeds, F = T + 1 frames;
-frames after a push's own ``length`` repeat its last frame, "edge padding"):
+frame k is time k x ``sample_period``; frames after a push's own ``length`` repeat its last frame,
+"edge padding"). World frame = the arm's base frame (z up, the table at z = 0). Poses are
+(x, y, z, roll, pitch, yaw) with ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (ZYX), m and rad.
 
 =================  ==================  ====================================================
-name               dtype / shape       meaning
+name               dtype / shape       meaning (columns)
 =================  ==================  ====================================================
 start_position     int64 [N]           action start position 0..17
-speed              int64 [N]           action speed 0..2
+speed              int64 [N]           action speed 0..2 (0 = slowest)
 angle              int64 [N]           action push angle Θ, deg, 60..120
-length             int64 [N]           recorded steps T_i of push i (frames = T_i + 1)
-poses              float64 [N, F, 6]   polyflap pose (x, y, z m; roll, pitch, yaw rad, ZYX)
-finger             float64 [N, F, 6]   finger ball pose (x, y, z m; roll, pitch, yaw = 0)
+length             int64 [N]           recorded steps T_i = frames_per_speed[speed]
+poses              float64 [N, F, 6]   polyflap pose of its fold-line centre (x, y, z, roll,
+                                       pitch, yaw)
+flap_velocity      float64 [N, F, 6]   polyflap velocity from the simulation (free-joint qvel):
+                                       vx, vy, vz (m/s, world) of the fold-line centre; wx, wy,
+                                       wz (rad/s, world frame)
+finger             float64 [N, F, 6]   finger pose: ball centre x, y, z (m) from the simulated
+                                       ball; roll, pitch, yaw (rad) of the finger rod from the IK
+                                       joints (``_records.finger_rpy``)
+finger_velocity    float64 [N, F, 3]   ball centre velocity vx, vy, vz (m/s, world)
 tilt               float64 [N, F]      tilt θ about the fold line, rad (+ = falling over)
-joints             float64 [N, F, 5]   Katana joint angles from IK, rad
+joints             float64 [N, F, 5]   Katana joint angles J1..J5 from IK, rad
 ik_error           float64 [N, F]      IK position error of the ball centre, m
-motor_features     float64 [N, 5]      start x, y, z, speed, Θ; mean 0 sd 1 over the dataset
+motor_features     float64 [N, 5]      start x, y, z (m), speed (m/s), Θ (rad); mean 0 sd 1
+                                       over the dataset (mean/sd in the metadata)
 inputs             int64 [N, T]        input symbol x_t (t = 1..T_i), -1 padding
 outputs            float64 [N, T]      y_t in LABELS, NaN padding
 output_symbols     int64 [N, T]        index of y_t in LABELS, -1 padding
@@ -25,9 +35,13 @@ excluded_reasons   str [K]             why
 =================  ==================  ====================================================
 
 plus ``__meta__`` (a uint8 array holding UTF-8 JSON): the config, ``n_input_symbols``, package
-versions, format version and ``content_hash`` (SHA-256 over every array's name, dtype, shape and
-bytes and the config JSON; package versions are not hashed). The zip is written with fixed
-timestamps and order, so the same config and seed give a byte-identical file.
+versions, format version, ``content_hash`` (SHA-256 over every array's name, dtype, shape and
+bytes and the config JSON; package versions are not hashed), the backend that simulated it and,
+under ``"columns"``, each array's column names and units (``COLUMNS``), the names behind the
+``outcome`` and ``output_symbols`` codes, the pose conventions and the mean/sd used for
+``motor_features``; a loader maps a component name such as ``"flap.roll"`` to an array and column
+with ``COMPONENTS``. The zip is written with fixed timestamps and order, so the same config and
+seed give a byte-identical file.
 """
 
 from __future__ import annotations
@@ -45,9 +59,15 @@ from mjx_polyflap._actions import Actions
 from mjx_polyflap._config import Config
 from mjx_polyflap._records import (
     LABELS,
+    MOTOR_FEATURES,
+    MOTOR_UNITS,
     OUTCOMES,
     encode_inputs,
+    finger_rpy,
+    flap_velocity_from_qvel,
+    frames_per_speed,
     label_symbols,
+    motor_feature_stats,
     motor_features,
     outcome_classes,
     output_labels,
@@ -55,7 +75,39 @@ from mjx_polyflap._records import (
     tilt_from_qpos,
 )
 
-FORMAT = "mjx_polyflap.dataset/1"
+LABEL_NAMES = ("tilts back", "tilts over", "no movement", "moves backwards", "moves forwards")
+_POSE = ("x", "y", "z", "roll", "pitch", "yaw")
+_POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
+# array -> (column names, units): what each trailing column of a per-frame array holds.
+COLUMNS = {
+    "poses": (_POSE, _POSE_UNITS),
+    "flap_velocity": (("vx", "vy", "vz", "wx", "wy", "wz"), ("m/s",) * 3 + ("rad/s",) * 3),
+    "finger": (_POSE, _POSE_UNITS),
+    "finger_velocity": (("vx", "vy", "vz"), ("m/s",) * 3),
+    "joints": (("J1", "J2", "J3", "J4", "J5"), ("rad",) * 5),
+    "motor_features": (MOTOR_FEATURES, ("1",) * 5),
+}
+_COMPONENT_PREFIX = {
+    "flap": "poses",
+    "flap_velocity": "flap_velocity",
+    "finger": "finger",
+    "finger_velocity": "finger_velocity",
+    "joint": "joints",
+    "motor": "motor_features",
+}
+# "flap.roll" -> ("poses", 3), "flap.vx" -> ("flap_velocity", 0), "finger.z" -> ("finger", 2),
+# "motor.angle" -> ("motor_features", 4), "flap.tilt" -> ("tilt", None): component name ->
+# (array, column; None for a per-frame scalar array).
+COMPONENTS: dict[str, tuple[str, int | None]] = {"flap.tilt": ("tilt", None)}
+for _prefix, _array in _COMPONENT_PREFIX.items():
+    for _j, _col in enumerate(COLUMNS[_array][0]):
+        COMPONENTS[f"{_prefix}.{_col}"] = (_array, _j)
+for _j, _col in enumerate(COLUMNS["flap_velocity"][0]):
+    COMPONENTS[f"flap.{_col}"] = ("flap_velocity", _j)
+for _j, _col in enumerate(COLUMNS["finger_velocity"][0]):
+    COMPONENTS[f"finger.{_col}"] = ("finger_velocity", _j)
+
+FORMAT = "mjx_polyflap.dataset/2"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 # name -> (dtype kind, ndim)
@@ -65,7 +117,9 @@ _ARRAYS = {
     "angle": ("i", 1),
     "length": ("i", 1),
     "poses": ("f", 3),
+    "flap_velocity": ("f", 3),
     "finger": ("f", 3),
+    "finger_velocity": ("f", 3),
     "tilt": ("f", 2),
     "joints": ("f", 3),
     "ik_error": ("f", 2),
@@ -98,7 +152,9 @@ class Dataset:
     actions: Actions
     length: np.ndarray
     poses: np.ndarray
+    flap_velocity: np.ndarray
     finger: np.ndarray
+    finger_velocity: np.ndarray
     tilt: np.ndarray
     joints: np.ndarray
     ik_error: np.ndarray
@@ -112,6 +168,16 @@ class Dataset:
     excluded_reasons: tuple[str, ...]
     config: Config
     metadata: dict
+
+    def component(self, name: str) -> np.ndarray:
+        """The per-frame values [N, F] of a named state component (``COMPONENTS``: e.g.
+        ``"flap.roll"``, ``"flap.vx"``, ``"finger.z"``, ``"joint.J2"``, ``"flap.tilt"``) or the
+        per-push motor feature [N] (``"motor.speed"``)."""
+        if name not in COMPONENTS:
+            raise ValueError(f"unknown dataset component {name!r}; known: {sorted(COMPONENTS)}")
+        array, col = COMPONENTS[name]
+        a = getattr(self, array)
+        return a if col is None else a[..., col]
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -195,49 +261,86 @@ def build_dataset(
     actions: Actions,
     lines: dict[str, np.ndarray],
     qpos: np.ndarray,
-    finger_pos: np.ndarray,
+    qvel: np.ndarray,
     joints: np.ndarray,
     ik_error: np.ndarray,
     excluded: list,
+    backend: str,
 ) -> Dataset:
-    """Records of simulated pushes (``qpos`` [N, F, 7], ``finger_pos`` [N, F, 3])."""
-    from mjx_polyflap._records import frames_per_speed
-
+    """Records of simulated pushes (``qpos`` [N, F, 10], ``qvel`` [N, F, 9]: polyflap free joint
+    then ball slides, see ``_scene``)."""
     fps = np.asarray(frames_per_speed(config.push), dtype=np.int64)
     length = fps[actions.speed] if len(actions) else np.zeros(0, np.int64)
     n, f = qpos.shape[:2]
-    qpos = _edge_pad(qpos, length)
+    qpos, qvel = _edge_pad(qpos, length), _edge_pad(qvel, length)
     tilt = tilt_from_qpos(qpos)  # [N, F]
     position = qpos[..., :3]
-    outputs = output_labels(tilt, position, lines["direction"], length, config.labels)
+    outputs = output_labels(
+        tilt, position, lines["direction"], length, config.labels, config.push.sample_period
+    )
     inputs, n_symbols = encode_inputs(actions, length, config.encoding, config.push)
     inputs = inputs[:, : f - 1] if inputs.shape[1] >= f - 1 else inputs
-    finger = np.concatenate([_edge_pad(finger_pos, length), np.zeros((n, f, 3))], axis=-1)
+    joints = _edge_pad(np.asarray(joints, np.float64), length)
+    finger = np.concatenate([qpos[..., 7:10], finger_rpy(joints)], axis=-1)
+    _, mean, sd = motor_feature_stats(actions, lines, config.push.distance)
     exc_a = np.array([a for a, _ in excluded], dtype=np.int64).reshape(-1, 3)
     data = Dataset(
         actions=actions,
         length=length.astype(np.int64),
         poses=poses_from_qpos(qpos),
+        flap_velocity=flap_velocity_from_qvel(qpos, qvel),
         finger=finger,
+        finger_velocity=np.ascontiguousarray(qvel[..., 6:9]),
         tilt=tilt,
-        joints=_edge_pad(np.asarray(joints, np.float64), length),
+        joints=joints,
         ik_error=_edge_pad(np.asarray(ik_error, np.float64), length),
-        motor_features=motor_features(actions, lines) if n else np.zeros((0, 5)),
+        motor_features=(
+            motor_features(actions, lines, config.push.distance) if n else np.zeros((0, 5))
+        ),
         inputs=inputs.astype(np.int64),
         n_input_symbols=n_symbols,
         outputs=outputs,
         output_symbols=label_symbols(outputs),
-        outcome=outcome_classes(tilt, position, length, config.labels),
+        outcome=outcome_classes(tilt, position, length, config.labels, config.scene.fold_angle_deg),
         excluded_actions=exc_a,
         excluded_reasons=tuple(r for _, r in excluded),
         config=config,
-        metadata={"versions": _versions()},
+        metadata={
+            "versions": _versions(),
+            "backend": backend,
+            **describe(mean, sd),
+        },
     )
-    _validate(data.arrays(), data.n_input_symbols, where="build_dataset")
+    _validate(data.arrays(), data.n_input_symbols, config, where="build_dataset")
     return data
 
 
-def _validate(a: dict[str, np.ndarray], n_symbols: int, *, where: str) -> None:
+def describe(mean: np.ndarray, sd: np.ndarray) -> dict:
+    """The self-description stored in the metadata (see module docstring)."""
+    return {
+        "columns": {k: {"names": list(c), "units": list(u)} for k, (c, u) in COLUMNS.items()},
+        "labels": {"values": list(LABELS), "names": list(LABEL_NAMES)},
+        "outcomes": list(OUTCOMES),
+        "motor_features_raw": {
+            "names": list(MOTOR_FEATURES),
+            "units": list(MOTOR_UNITS),
+            "mean": [float(v) for v in mean],
+            "sd": [float(v) for v in sd],
+        },
+        "conventions": {
+            "frame": "world = arm base frame, z up, table at z = 0",
+            "pose": "x, y, z, roll, pitch, yaw; R = Rz(yaw) Ry(pitch) Rx(roll)",
+            "tilt": "rotation about the fold line, rad, (-pi, pi]; + = falling over onto the "
+            "standing flap; fallen rests at pi - fold",
+            "finger_orientation": "z along the rod from ball to flange; from IK joints",
+            "time": "frame k at k * push.sample_period s; labels y_t for t = 1..length",
+            "padding": "frames after length repeat the last frame; inputs/output_symbols -1, "
+            "outputs NaN",
+        },
+    }
+
+
+def _validate(a: dict[str, np.ndarray], n_symbols: int, config: Config, *, where: str) -> None:
     def fail(msg):
         raise ValueError(f"{where}: {msg}")
 
@@ -257,7 +360,9 @@ def _validate(a: dict[str, np.ndarray], n_symbols: int, *, where: str) -> None:
         "speed": (n,),
         "angle": (n,),
         "poses": (n, f, 6),
+        "flap_velocity": (n, f, 6),
         "finger": (n, f, 6),
+        "finger_velocity": (n, f, 3),
         "tilt": (n, f),
         "joints": (n, f, 5),
         "ik_error": (n, f),
@@ -277,9 +382,25 @@ def _validate(a: dict[str, np.ndarray], n_symbols: int, *, where: str) -> None:
         fail("excluded_actions must be [K, 3] with K excluded_reasons")
     Actions(a["start_position"], a["speed"], a["angle"])  # range check
     length = a["length"]
-    if n and (length.min() < 1 or length.max() > t):
-        fail(f"length values must be in [1, {t}]")
-    for name in ("poses", "finger", "tilt", "joints", "ik_error", "motor_features"):
+    fps = np.asarray(frames_per_speed(config.push), dtype=np.int64)
+    if n and not np.array_equal(length, fps[a["speed"]]):
+        i = int(np.flatnonzero(length != fps[a["speed"]])[0])
+        fail(
+            f"length[{i}]={int(length[i])} does not match speed {int(a['speed'][i])}'s "
+            f"{int(fps[a['speed'][i]])} recorded steps ((duration + settle) / sample_period)"
+        )
+    if n and length.max() > t:
+        fail(f"length values must be <= {t} (frames - 1)")
+    for name in (
+        "poses",
+        "flap_velocity",
+        "finger",
+        "finger_velocity",
+        "tilt",
+        "joints",
+        "ik_error",
+        "motor_features",
+    ):
         if not np.isfinite(a[name]).all():
             fail(f"array {name!r} holds non-finite values")
     valid = np.arange(t)[None, :] < length[:, None]
@@ -329,9 +450,12 @@ def load_dataset(path) -> Dataset:
         raise ValueError(f"{where}: metadata is not JSON: {e}") from e
     if meta.get("format") != FORMAT:
         raise ValueError(f"{where}: format {meta.get('format')!r}; expected {FORMAT!r}")
-    config = Config.from_dict(meta["config"])
-    n_symbols = int(meta["n_input_symbols"])
-    _validate(raw, n_symbols, where=where)
+    try:
+        config = Config.from_dict(meta["config"])
+        n_symbols = int(meta["n_input_symbols"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{where}: metadata lacks a valid config / n_input_symbols: {e}") from e
+    _validate(raw, n_symbols, config, where=where)
     digest = _hash(raw, config, n_symbols)
     if digest != meta.get("content_hash"):
         raise ValueError(f"{where}: content hash mismatch (file altered or corrupt)")
@@ -340,7 +464,9 @@ def load_dataset(path) -> Dataset:
         actions=Actions(raw["start_position"], raw["speed"], raw["angle"]),
         length=raw["length"],
         poses=raw["poses"],
+        flap_velocity=raw["flap_velocity"],
         finger=raw["finger"],
+        finger_velocity=raw["finger_velocity"],
         tilt=raw["tilt"],
         joints=raw["joints"],
         ik_error=raw["ik_error"],

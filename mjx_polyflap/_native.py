@@ -1,7 +1,8 @@
 """Native MuJoCo backend: the same ``MjModel`` rolled out with ``mujoco.rollout`` (multi-threaded).
 
 The finger is driven exactly as in the MJX backend: before physics step ``i`` (time ``i*dt``) the
-mocap position is set to the line's point at ``(i+1)*dt``. ``mujoco.rollout`` takes it as an
+weld's mocap target is set to the line's point at ``(i+1)*dt``; the ball starts at rest on the
+line's start. ``mujoco.rollout`` takes it as an
 open-loop "control" whose spec is ``mjSTATE_MOCAP_POS``. Full-physics states come back for every
 step; only the frames at the sampling period are kept. This is the oracle the MJX backend is
 tested against (float64, C MuJoCo).
@@ -14,13 +15,15 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from mjx_polyflap._actions import finger_position
-from mjx_polyflap._scene import FINGER_BODY, POLYFLAP_BODY
+from mjx_polyflap._scene import FINGER_JOINTS, N_QPOS, N_QVEL, POLYFLAP_BODY, TARGET_BODY
 
 
 def initial_state(model: mujoco.MjModel, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Full-physics initial state ([nstate]) and qpos [7] with the finger at ``start`` [3]."""
+    """Full-physics initial state ([nstate]) and qpos [nq] with the ball and its target at
+    ``start`` [3]."""
     data = mujoco.MjData(model)
     data.mocap_pos[0] = start
+    data.qpos[7:10] = start
     mujoco.mj_forward(model, data)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
     state = np.empty(mujoco.mj_stateSize(model, spec))
@@ -44,39 +47,54 @@ def run_native(
     model: mujoco.MjModel,
     lines: dict[str, np.ndarray],
     distance: float,
-    n_frames: int,
+    n_frames: np.ndarray | int,
     substeps: int,
     *,
     n_threads: int | None = None,
     chunk: int = 64,
     progress=None,
 ) -> dict[str, np.ndarray]:
-    """Roll out every push; returns ``qpos`` float [N, n_frames+1, 7], ``finger`` float
-    [N, n_frames+1, 3], ``finite`` bool [N]."""
-    assert model.body(POLYFLAP_BODY).id == 1 and model.body(FINGER_BODY).mocapid[0] == 0
+    """Roll out every push for its own ``n_frames[i]`` frames (later frames repeat its last
+    state); returns ``qpos`` float [N, F, 10], ``qvel`` float [N, F, 9] (F = max n_frames + 1)
+    and ``finite`` bool [N]. Pushes are grouped by frame count so none runs longer than it
+    records."""
+    assert model.body(POLYFLAP_BODY).id == 1 and model.body(TARGET_BODY).mocapid[0] == 0
+    assert model.nq == N_QPOS and model.nv == N_QVEL
+    assert model.jnt_qposadr[model.joint(FINGER_JOINTS[0]).id] == 7
     n = lines["start"].shape[0]
-    n_steps = n_frames * substeps
+    frames = np.broadcast_to(np.asarray(n_frames, dtype=np.int64), (n,))
+    f_max = int(frames.max(initial=1))
     dt = float(model.opt.timestep)
-    qpos = np.empty((n, n_frames + 1, model.nq))
-    finger = np.empty((n, n_frames + 1, 3))
+    qpos = np.empty((n, f_max + 1, model.nq))
+    qvel = np.empty((n, f_max + 1, model.nv))
     finite = np.ones(n, dtype=bool)
-    frame_idx = np.arange(1, n_frames + 1) * substeps - 1
     n_threads = n_threads or 1
     datas = [mujoco.MjData(model) for _ in range(n_threads)]
     spec = mujoco.mjtState.mjSTATE_MOCAP_POS.value
+    nq, nv = model.nq, model.nv
     with mj_rollout.Rollout(nthread=n_threads if n_threads > 1 else 0) as roll:
-        for lo in range(0, n, chunk):
-            hi = min(n, lo + chunk)
-            sub = {k: v[lo:hi] for k, v in lines.items()}
-            init = np.stack([initial_state(model, s)[0] for s in sub["start"]])
-            ctrl = mocap_controls(sub, distance, dt, n_steps)
-            state, _ = roll.rollout(model, datas, init, ctrl, control_spec=spec)
-            # state columns: time, qpos (nq), qvel (nv), ...
-            qpos[lo:hi, 0] = init[:, 1 : 1 + model.nq]
-            qpos[lo:hi, 1:] = state[:, frame_idx, 1 : 1 + model.nq]
-            finger[lo:hi, 0] = sub["start"]
-            finger[lo:hi, 1:] = ctrl[:, frame_idx]
-            finite[lo:hi] = np.isfinite(state).all(axis=(1, 2))
-            if progress is not None:
-                progress(hi - lo)
-    return {"qpos": qpos, "finger": finger, "finite": finite}
+        for nf in sorted(set(frames.tolist())):
+            group = np.flatnonzero(frames == nf)
+            n_steps = nf * substeps
+            frame_idx = np.arange(1, nf + 1) * substeps - 1
+            for lo in range(0, len(group), chunk):
+                ids = group[lo : lo + chunk]
+                sub = {k: v[ids] for k, v in lines.items()}
+                init = np.stack([initial_state(model, s)[0] for s in sub["start"]])
+                ctrl = mocap_controls(sub, distance, dt, n_steps)
+                state, _ = roll.rollout(model, datas, init, ctrl, control_spec=spec)
+                # state columns: time, qpos (nq), qvel (nv), ...
+                q = np.concatenate([init[:, None, 1 : 1 + nq], state[:, frame_idx, 1 : 1 + nq]], 1)
+                v = np.concatenate(
+                    [
+                        init[:, None, 1 + nq : 1 + nq + nv],
+                        state[:, frame_idx, 1 + nq : 1 + nq + nv],
+                    ],
+                    1,
+                )
+                qpos[ids] = np.concatenate([q, np.repeat(q[:, -1:], f_max - nf, axis=1)], 1)
+                qvel[ids] = np.concatenate([v, np.repeat(v[:, -1:], f_max - nf, axis=1)], 1)
+                finite[ids] = np.isfinite(state).all(axis=(1, 2))
+                if progress is not None:
+                    progress(len(ids))
+    return {"qpos": qpos, "qvel": qvel, "finite": finite}

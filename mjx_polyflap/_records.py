@@ -5,12 +5,20 @@ Pose convention: position of the body frame (polyflap: fold-line centre; finger:
 roll/pitch/yaw with ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (ZYX, i.e. intrinsic yaw-pitch-roll),
 yaw in (-π, π], pitch in [-π/2, π/2].
 
-Tilt θ = rotation of the polyflap about its fold line, computed as the elevation of the lying
-flap's direction (from the fold to its free edge, body -y) above the horizontal:
-``θ = atan2(d_z, |d_xy|)`` with ``d = R @ (0, -1, 0)``. θ = 0 at rest; θ > 0 when the lying flap
-lifts, i.e. the polyflap falls over onto its standing flap ("θ increases", y = +1); θ < 0 when the
-fold lifts and it tilts back over the lying flap's free edge. θ is in [-π/2, π/2]; a polyflap
-flipped onto its standing flap has θ = π - fold (π/2 at a 90° fold).
+Tilt θ = rotation of the polyflap about its fold line: the angle of the lying flap's direction
+``d = R @ (0, -1, 0)`` (from the fold to its free edge) in the vertical plane across the fold
+line ``a = R @ (1, 0, 0)``, measured from the horizontal ``h = unit(a x z)``:
+``θ = atan2(d·z, d·h)`` in (-π, π]. θ = 0 at rest; θ > 0 when the lying flap lifts, i.e. the
+polyflap falls over onto its standing flap ("θ increases", y = +1); θ < 0 when the fold lifts and
+it tilts back over the lying flap's free edge. A polyflap fallen onto its standing flap rests at
+θ = π - fold (1.57 rad at 90°, 1.05 at 120°, 2.09 at 60°, beyond the π/2 that an elevation angle
+could express), so "flipped" is judged relative to the fold: final θ >= ``flipped_fraction`` x
+(π - fold).
+
+Labels y_t (smlearning rule, thresholds as RATES): the change of θ and of the fold-centre position
+along the push axis over one sampling period, divided by the period. Measured resting noise floor
+(the polyflap at rest, finger away, 1 s at 10 Hz, 90° fold, ``benchmarks/bench_sim.py --noise``):
+see NOISE_FLOOR below; ``LabelConfig.move_speed`` sits above it and far below real motion.
 """
 
 from __future__ import annotations
@@ -76,9 +84,20 @@ def poses_from_qpos(qpos: np.ndarray) -> np.ndarray:
 
 
 def tilt_from_qpos(qpos: np.ndarray) -> np.ndarray:
-    """Tilt θ [...] (rad) from free-joint qpos [..., 7]; see module docstring."""
-    d = -quat_to_matrix(qpos[..., 3:7])[..., :, 1]  # [..., 3], body -y in world
-    return np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1]))
+    """Tilt θ [...] (rad, (-π, π]) from free-joint qpos [..., 7+]; see module docstring."""
+    r = quat_to_matrix(qpos[..., 3:7])
+    a, d = r[..., :, 0], -r[..., :, 1]  # fold line, lying-flap direction (world)
+    h = np.stack([a[..., 1], -a[..., 0], np.zeros_like(a[..., 0])], -1)  # a x z
+    h /= np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-12)
+    return np.arctan2(d[..., 2], np.einsum("...k,...k->...", d, h))
+
+
+def flap_velocity_from_qvel(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """Polyflap velocity [..., 6] from the free joint's qpos [..., 7+] / qvel [..., 6+]: linear
+    velocity of the body origin (fold-line centre), world frame, m/s; angular velocity, rad/s,
+    rotated from MuJoCo's body frame into the world frame."""
+    w_world = np.einsum("...ij,...j->...i", quat_to_matrix(qpos[..., 3:7]), qvel[..., 3:6])
+    return np.concatenate([qvel[..., :3], w_world], -1)
 
 
 def output_labels(
@@ -87,40 +106,56 @@ def output_labels(
     push_axis: np.ndarray,
     length: np.ndarray,
     labels: LabelConfig,
+    sample_period: float,
 ) -> np.ndarray:
-    """y_t for t = 1..T_i (smlearning rule): |Δθ| > tilt_threshold -> sign(Δθ) (±1); else
-    |Δp·axis| > move_threshold -> ±0.5; else 0. NaN after ``length``.
+    """y_t for t = 1..T_i (smlearning rule with rate thresholds): |Δθ|/Δt > tilt_rate ->
+    sign(Δθ) (±1); else |Δp·axis|/Δt > move_speed -> ±0.5; else 0. NaN after ``length``.
 
     ``tilt`` [N, F], ``position`` [N, F, 3], ``push_axis`` [N, 3] unit -> float [N, F-1].
     """
-    dth = np.diff(tilt, axis=1)  # [N, F-1]
+    dth = np.angle(np.exp(1j * np.diff(tilt, axis=1)))  # [N, F-1], wrapped into (-π, π]
     dp = np.einsum("nfk,nk->nf", np.diff(position, axis=1), push_axis)  # [N, F-1]
     y = np.where(
-        np.abs(dth) > labels.tilt_threshold,
+        np.abs(dth) > labels.tilt_rate * sample_period,
         np.sign(dth),
-        np.where(np.abs(dp) > labels.move_threshold, 0.5 * np.sign(dp), 0.0),
+        np.where(np.abs(dp) > labels.move_speed * sample_period, 0.5 * np.sign(dp), 0.0),
     )
     t = np.arange(y.shape[1])[None, :]
     return np.where(t < length[:, None], y, np.nan)
 
 
 def outcome_classes(
-    tilt: np.ndarray, position: np.ndarray, length: np.ndarray, labels: LabelConfig
+    tilt: np.ndarray,
+    position: np.ndarray,
+    length: np.ndarray,
+    labels: LabelConfig,
+    fold_angle_deg: float,
 ) -> np.ndarray:
-    """Outcome index [N] into OUTCOMES: flipped (max θ > flipped), tilted (max |θ| > tilted), slid
-    (max displacement of the fold-line centre from its start > contact_move), else no contact.
+    """Outcome index [N] into OUTCOMES: flipped (θ at the push's last frame >= flipped_fraction x
+    (π - fold), i.e. it fell over and stays fallen), tilted (max |θ| > tilted), slid (max
+    displacement of the fold-line centre from its start > contact_move), else no contact.
     ``tilt`` [N, F], ``position`` [N, F, 3]."""
     f = np.arange(tilt.shape[1])[None, :]
     valid = f <= length[:, None]
-    max_t = np.where(valid, tilt, -np.inf).max(axis=1)
+    final = np.take_along_axis(tilt, np.asarray(length)[:, None], axis=1)[:, 0]
     max_abs = np.where(valid, np.abs(tilt), 0.0).max(axis=1)
     disp = np.linalg.norm(position - position[:, :1], axis=-1)
     max_d = np.where(valid, disp, 0.0).max(axis=1)
+    fallen = labels.flipped_fraction * (math.pi - math.radians(fold_angle_deg))
     return np.where(
-        max_t > labels.flipped,
+        final >= fallen,
         3,
         np.where(max_abs > labels.tilted, 2, np.where(max_d > labels.contact_move, 1, 0)),
     ).astype(np.int64)
+
+
+def contact_rates(dataset) -> np.ndarray:
+    """Fraction of each start position's pushes that touched the polyflap (outcome != "no
+    contact"), float [18], NaN for a position without pushes."""
+    pos = dataset.actions.start_position
+    hits = np.bincount(pos, weights=(dataset.outcome != 0), minlength=N_POSITIONS)
+    n = np.bincount(pos, minlength=N_POSITIONS).astype(np.float64)
+    return np.where(n > 0, hits / np.maximum(n, 1), np.nan)
 
 
 def label_symbols(outputs: np.ndarray) -> np.ndarray:
@@ -185,13 +220,43 @@ def encode_inputs(
     return code, int(n_symbols)
 
 
-def motor_features(actions: Actions, lines: dict[str, np.ndarray]) -> np.ndarray:
-    """m: start pose f (x, y, z of the ball), speed s (m/s) and angle Θ (rad), each normalised to
-    mean 0, sd 1 over the dataset (a constant column becomes 0). float [N, 5]."""
-    speed = 1.0 / lines["duration"]  # proportional to m/s for a fixed distance
+MOTOR_FEATURES = ("start_x", "start_y", "start_z", "speed", "angle")
+MOTOR_UNITS = ("m", "m", "m", "m/s", "rad")
+
+
+def motor_feature_stats(
+    actions: Actions, lines: dict[str, np.ndarray], distance: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Raw motor command [N, 5] (start x, y, z of the ball, m; speed = distance / duration, m/s;
+    angle Θ, rad) and its mean [5] / sd [5] over the dataset."""
+    speed = distance / lines["duration"]
     raw = np.concatenate(
         [lines["start"], speed[:, None], np.radians(actions.angle.astype(np.float64))[:, None]], 1
     )
-    mean = raw.mean(axis=0, keepdims=True)
-    sd = raw.std(axis=0, keepdims=True)
+    if raw.shape[0] == 0:
+        return raw, np.zeros(5), np.zeros(5)
+    return raw, raw.mean(axis=0), raw.std(axis=0)
+
+
+def motor_features(actions: Actions, lines: dict[str, np.ndarray], distance: float) -> np.ndarray:
+    """m: the raw motor command of :func:`motor_feature_stats` normalised to mean 0, sd 1 over
+    the dataset (a constant column becomes 0). float [N, 5]."""
+    raw, mean, sd = motor_feature_stats(actions, lines, distance)
     return np.where(sd > 1e-12, (raw - mean) / np.where(sd > 1e-12, sd, 1.0), 0.0)
+
+
+def finger_rpy(joints: np.ndarray) -> np.ndarray:
+    """Finger orientation (roll, pitch, yaw) [..., 3], ZYX as the polyflap pose, from Katana joint
+    angles [..., 5] (rad). Finger frame: z along the rod from the ball to the flange (up for a
+    finger pointing down), x in the arm's vertical plane pointing away from the base, rolled by J5:
+    ``R = Rz(J1) @ Ry(-a3 - π/2) @ Rz(J5)`` with a3 = J2 + J3 - J4 the last link's pitch (see
+    ``_katana``). A finger straight down with the arm along +x is (0, 0, 0); the pitch -(a3 + π/2) is
+    the finger's tilt from vertical (negative when the ball reaches out beyond the flange), the
+    yaw the arm's pan J1 (J5 = 0 from the IK)."""
+    q = np.asarray(joints, np.float64)
+    a3 = q[..., 1] + q[..., 2] - q[..., 3]
+    zero = np.zeros_like(a3)
+    rz1 = rpy_to_matrix(np.stack([zero, zero, q[..., 0]], -1))
+    ry = rpy_to_matrix(np.stack([zero, -a3 - math.pi / 2, zero], -1))
+    rz5 = rpy_to_matrix(np.stack([zero, zero, q[..., 4]], -1))
+    return matrix_to_rpy(rz1 @ ry @ rz5)

@@ -7,10 +7,11 @@ of ``_katana.arm_xml()`` inserted; every frame sets
 
 * the polyflap's free joint from ``dataset.poses[i, k]`` (x, y, z, roll, pitch,
   yaw with R = Rz(yaw) Ry(pitch) Rx(roll), the convention of ``_records``),
-* the mocap finger ball at ``dataset.finger[i, k, :3]``,
+* the simulated finger ball (its slide joints, and its weld target) at
+  ``dataset.finger[i, k, :3]``,
 * the arm joints from ``dataset.joints[i, k]`` (the IK solution; the arm's own
-  ball is hidden so the simulated mocap ball is what is seen; a wrong IK shows
-  as the finger rod missing the ball).
+  ball is hidden so the simulated ball is what is seen; a wrong IK shows as the
+  finger rod missing the ball).
 
 Nothing is simulated here: pictures show recorded states only.
 """
@@ -69,7 +70,7 @@ def _render_model(scene) -> mujoco.MjModel:
 
     model = _scene.build_model(scene, arm_xml=_katana.arm_xml())
     ball = model.geom("katana_finger_ball_geom").id
-    model.geom_rgba[ball, 3] = 0.0  # show the simulated mocap ball, not the arm's copy
+    model.geom_rgba[ball, 3] = 0.0  # show the simulated ball, not the arm's copy
     model.vis.headlight.ambient[:] = 0.25  # the scene's two lights leave the arm's far side black
     model.vis.headlight.diffuse[:] = 0.35
     return model
@@ -112,7 +113,7 @@ def _set_state(
 ) -> None:
     """Write one recorded state into ``data`` and run kinematics."""
     from mjx_polyflap._records import rpy_to_matrix
-    from mjx_polyflap._scene import FINGER_BODY, POLYFLAP_BODY
+    from mjx_polyflap._scene import FINGER_JOINTS, POLYFLAP_BODY, TARGET_BODY
 
     pose = np.asarray(polyflap_pose, np.float64)
     q = np.asarray(joints, np.float64)
@@ -132,7 +133,9 @@ def _set_state(
     data.qpos[adr : adr + 3] = pose[:3]
     data.qpos[adr + 3 : adr + 7] = quat
     data.qpos[_katana.arm_qpos_adr(model)] = q
-    data.mocap_pos[model.body(FINGER_BODY).mocapid[0]] = f
+    ball = model.jnt_qposadr[model.joint(FINGER_JOINTS[0]).id]
+    data.qpos[ball : ball + 3] = f  # the slides' qpos is the ball centre (world)
+    data.mocap_pos[model.body(TARGET_BODY).mocapid[0]] = f
     mujoco.mj_kinematics(model, data)
 
 

@@ -1,4 +1,5 @@
-"""The push scene as MJCF built from code: table plane, L-shaped polyflap, mocap ball finger.
+"""The push scene as MJCF built from code: table plane, L-shaped polyflap, dynamic ball finger,
+and the Katana's base as a static collider.
 
 Body frame of ``"polyflap"`` (a free body with two box geoms): origin at the centre of the fold
 line at table height, x along the fold line, the lying flap extending along -y, the standing flap
@@ -6,13 +7,22 @@ rising from the fold at ``fold_angle_deg`` from the lying flap (90° = vertical;
 it away from the lying flap, towards +y). The body is placed at ``SceneConfig.position`` and
 rotated by ``yaw_deg`` about the vertical.
 
-The finger ``"finger"`` is a mocap body: a ball of ``finger_radius`` that follows the exact push
-line (scenario.md, "Driving the finger"). It is the only colliding part of the robot, and it
-collides only with the polyflap (not with the table).
+The finger ``"finger"`` is a DYNAMIC ball of ``finger_radius`` / ``finger_mass`` on three world
+slide joints (x, y, z; its qpos is the ball centre in world coordinates), held on the commanded
+push line by a ``connect`` equality (time constant ``finger_timeconst``) to the mocap body
+``"finger_target"``, which follows the exact line. Contacts therefore see the ball's real
+velocity: a mocap ball has zero ``cvel`` while it moves, so contact damping saw a still finger
+and it dug 1.5-2.5 mm into the 2 mm flap (scenario.md, "Driving the finger"). The soft weld's
+steady lag for a constant force F is about (1-d)/d * F/m * timeconst^2 (d ~ 0.95 the impedance),
+micrometres here; measured tracking error and penetration are in ``tests/test_sim_physics.py``.
+The ball collides only with the polyflap (not with the table; its line stays >= 5 mm above it).
 
-The SIMULATION model has no arm. The Katana arm is visual only (``contype=conaffinity=0``), so it
-cannot change the physics; leaving it out keeps MJX cheap (fewer bodies in kinematics). The ARM
-helper's visual arm is passed as ``arm_xml`` for rendering only.
+The robot: the simulation has no arm links; the arm's base (plate + column, the capsule the
+render model draws as ``katana_base_plate``; radius 0.07 m up to z = 0.13 m covers the 0.045 m
+column wherever the 0.1 m polyflap can reach) is a static collider of the polyflap when
+``SceneConfig.arm_base`` (default), so a polyflap slid towards the robot stops at its base
+instead of entering it. The rest of the Katana is visual only (passed as ``arm_xml`` for
+rendering).
 """
 
 from __future__ import annotations
@@ -26,6 +36,14 @@ from mjx_polyflap._config import SceneConfig
 
 POLYFLAP_BODY = "polyflap"
 FINGER_BODY = "finger"
+TARGET_BODY = "finger_target"
+FINGER_JOINTS = ("finger_x", "finger_y", "finger_z")
+BASE_GEOM = "arm_base"
+# The Katana base plate capsule (``_katana.arm_xml``'s ``katana_base_plate``): axis z 0.01..0.06 m.
+BASE_FROM_TO = (0.0, 0.0, 0.01, 0.0, 0.0, 0.06)
+BASE_RADIUS = 0.07  # m
+N_QPOS = 10  # polyflap free joint (7) + ball slides (3)
+N_QVEL = 9  # polyflap free joint (6) + ball slides (3)
 TABLE_GEOM = "table"
 FLAP_GEOMS = ("lying_flap", "standing_flap")
 FINGER_GEOM = "finger_ball"
@@ -81,11 +99,19 @@ def build_mjcf(scene: SceneConfig, *, arm_xml: str = "") -> str:
     half_mass = scene.mass / 2
     yaw = math.radians(scene.yaw_deg)
     px, py, pz = scene.position
+    # contype 0 / conaffinity 1: collides with the polyflap (contype 1) only, not the ball.
+    base = (
+        f'    <geom name="{BASE_GEOM}" type="capsule" fromto="{_v(BASE_FROM_TO)}" '
+        f'size="{BASE_RADIUS:.10g}" contype="0" conaffinity="1" rgba="0.25 0.26 0.3 0.35"/>\n'
+        if scene.arm_base
+        else ""
+    )
     return f"""<mujoco model="polyflap_push">
   <compiler angle="radian"/>
   <option timestep="{scene.timestep:.10g}" iterations="{scene.solver_iterations}"
           ls_iterations="{scene.ls_iterations}" gravity="0 0 -9.81"/>
   <visual><global offwidth="1280" offheight="960"/></visual>
+  <default><geom solref="{scene.contact_timeconst:.10g} 1"/></default>
   <asset>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.82 0.8" rgb2="0.7 0.7 0.68"
              width="256" height="256"/>
@@ -106,12 +132,21 @@ def build_mjcf(scene: SceneConfig, *, arm_xml: str = "") -> str:
             euler="{float(g["stand_beta"]):.10g} 0 0" mass="{half_mass:.10g}"
             friction="{f:.10g} 0.005 0.0001" contype="1" conaffinity="3" rgba="0.9 0.55 0.2 1"/>
     </body>
-    <body name="{FINGER_BODY}" mocap="true" pos="0 0 0.3">
+    <body name="{TARGET_BODY}" mocap="true" pos="0 0 0"/>
+    <body name="{FINGER_BODY}" pos="0 0 0">
+      <joint name="{FINGER_JOINTS[0]}" type="slide" axis="1 0 0"/>
+      <joint name="{FINGER_JOINTS[1]}" type="slide" axis="0 1 0"/>
+      <joint name="{FINGER_JOINTS[2]}" type="slide" axis="0 0 1"/>
       <geom name="{FINGER_GEOM}" type="sphere" size="{scene.finger_radius:.10g}"
-            friction="{f:.10g} 0.005 0.0001" contype="2" conaffinity="0" rgba="0.2 0.3 0.8 1"/>
+            mass="{scene.finger_mass:.10g}" friction="{f:.10g} 0.005 0.0001" contype="2"
+            conaffinity="0" rgba="0.2 0.3 0.8 1"/>
     </body>
-{arm_xml}
+{base}{arm_xml}
   </worldbody>
+  <equality>
+    <connect name="finger_weld" body1="{FINGER_BODY}" body2="{TARGET_BODY}" anchor="0 0 0"
+             solref="{scene.finger_timeconst:.10g} 1"/>
+  </equality>
 </mujoco>
 """
 

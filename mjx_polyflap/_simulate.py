@@ -1,13 +1,19 @@
-"""``simulate``: every selected push as one batched MJX simulation (or native ``mujoco.rollout``).
+"""``simulate``: every selected push as one batched simulation, MJX or native ``mujoco.rollout``.
 
-The MJX path is ``jit(vmap(rollout))`` (``_rollout.py``), jitted once per (frames, substeps) at
-this driver and run on every shard of the batch (see ``_sharded_call``). The batch is split into fixed-size chunks of
-``SimConfig.chunk_size`` pushes per device (the last chunk padded with copies of its first push)
-so every chunk reuses one compiled executable; each chunk's batch axis is sharded over all
-``jax.devices()`` with ``NamedSharding`` and each device runs the vmapped program on its shard.
-Results are bit-identical for 1 and 2 devices because every device runs the same single-device
-program on the same local batch size. A tqdm bar counts pushes
-per chunk.
+Backend: ``SimConfig.backend="auto"`` (default) runs native ``mujoco.rollout`` (C MuJoCo, float64,
+multi-threaded) when JAX has only CPU devices, because on a CPU it is several times faster than
+MJX (``benchmarks/bench_sim.py``), and MJX when an accelerator (GPU/TPU) is present; the choice
+and its reason are logged (logger ``mjx_polyflap``, level INFO) and stored in the dataset's
+metadata (``"backend"``).
+
+The batched MJX simulation is fixed-shape chunks of ONE compiled program, run on every device:
+pushes are grouped by speed, each group split into chunks of ``SimConfig.chunk_size`` pushes per
+device (the last chunk of a group padded with copies of its first push); a chunk's batch axis is
+split over ``jax.devices()``, each device running the vmapped ``rollout`` on its local shard
+(see ``_sharded_call``). Every chunk simulates exactly its speed's frames (``n_active``, a
+runtime argument: no push runs longer than its duration + settle, and one compile serves all
+speeds). Results are bit-identical for 1 and 2 devices because every device runs the same
+single-device program on the same local batch size.
 
 Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``) were chosen by outcome
 agreement of MJX (float32) with native MuJoCo (float64) on the same model: 120 seeded-sampled full
@@ -35,20 +41,40 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 import math
+import os
 import warnings
 
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from mjx_polyflap._actions import Actions, push_lines, select_actions
+from mjx_polyflap import _ik
+from mjx_polyflap._actions import Actions, finger_position, push_lines, select_actions
 from mjx_polyflap._config import Config
 from mjx_polyflap._dataset import Dataset, build_dataset
 from mjx_polyflap._native import run_native
 from mjx_polyflap._records import frames_per_speed
 from mjx_polyflap._rollout import batched_rollout
-from mjx_polyflap._scene import build_model
+from mjx_polyflap._scene import N_QPOS, N_QVEL, build_model
+
+log = logging.getLogger("mjx_polyflap")
+
+
+def resolve_backend(requested: str, devices=None) -> tuple[str, str]:
+    """(backend, reason): ``"auto"`` -> ``"mujoco"`` if every JAX device is a CPU, else
+    ``"mjx"``; an explicit backend is kept."""
+    if requested != "auto":
+        return requested, f"SimConfig.backend={requested!r}"
+    devices = list(jax.devices() if devices is None else devices)
+    platforms = sorted({d.platform for d in devices})
+    if platforms == ["cpu"]:
+        return "mujoco", (
+            "backend 'auto': JAX has only CPU devices, where native mujoco.rollout is faster "
+            "than MJX"
+        )
+    return "mjx", f"backend 'auto': JAX has accelerator devices ({', '.join(platforms)})"
 
 
 def _mjx_numerics():
@@ -95,7 +121,7 @@ def chunk_layout(n: int, chunk_size: int, n_devices: int) -> tuple[int, int]:
     return size, max(1, math.ceil(n / size))
 
 
-def _sharded_call(fn, models, args: list[jax.Array], sharding: NamedSharding):
+def _sharded_call(fn, models, args: list[jax.Array], sharding: NamedSharding, n_active):
     """Run ``fn`` on every addressable shard of the batch-sharded ``args`` on that shard's device
     (asynchronously, so the devices run in parallel) and reassemble batch-sharded outputs.
 
@@ -108,7 +134,8 @@ def _sharded_call(fn, models, args: list[jax.Array], sharding: NamedSharding):
     outs = []
     for j, shard in enumerate(shards[0]):
         mx, d0 = models[shard.device.id]
-        outs.append(fn(mx, d0, *(sh[j].data for sh in shards)))
+        active = jax.device_put(n_active, shard.device)
+        outs.append(fn(mx, d0, *(sh[j].data for sh in shards), active))
     n = args[0].shape[0]
     return tuple(
         jax.make_array_from_single_device_arrays(
@@ -118,52 +145,58 @@ def _sharded_call(fn, models, args: list[jax.Array], sharding: NamedSharding):
     )
 
 
+def chunk_plan(speeds: np.ndarray, chunk: int) -> list[tuple[int, np.ndarray]]:
+    """Chunks of at most ``chunk`` push indices, each of ONE speed: [(speed, indices), ...] in
+    speed order, indices ascending (so the plan, hence the result, is deterministic)."""
+    plan = []
+    for sp in sorted(set(np.asarray(speeds).tolist())):
+        ids = np.flatnonzero(speeds == sp)
+        plan += [(sp, ids[lo : lo + chunk]) for lo in range(0, len(ids), chunk)]
+    return plan
+
+
 def run_mjx(
     config: Config,
     lines: dict[str, np.ndarray],
+    speeds: np.ndarray,
     n_frames: int,
     substeps: int,
     *,
     devices=None,
     progress=None,
 ) -> dict[str, np.ndarray]:
-    """MJX backend: qpos float64 [N, n_frames+1, 7] (from float32), finite bool [N]."""
+    """MJX backend: qpos float64 [N, n_frames+1, 10], qvel [N, n_frames+1, 9] (from float32),
+    finite bool [N]; push i simulates its speed's frames, later frames repeat its last state."""
     devices = list(jax.devices() if devices is None else devices)
     device_ids = tuple(d.id for d in devices)
     mesh = _mesh(device_ids)
     models = {i: _device_model(config.scene, i) for i in device_ids}
     fn = _compiled_batch(config.push.distance, n_frames, substeps)
+    fps = frames_per_speed(config.push)
     n = lines["start"].shape[0]
-    size, n_chunks = chunk_layout(n, config.simulation.chunk_size, len(devices))
+    size, _ = chunk_layout(n, config.simulation.chunk_size, len(devices))
     batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    qpos = np.empty((n, n_frames + 1, 7))
+    qpos = np.empty((n, n_frames + 1, N_QPOS))
+    qvel = np.empty((n, n_frames + 1, N_QVEL))
     finite = np.empty(n, dtype=bool)
-    for c in range(n_chunks):
-        lo, hi = c * size, min(n, (c + 1) * size)
-        idx = np.arange(lo, lo + size)
-        idx = np.where(idx < hi, idx, lo)  # pad with copies of the chunk's first push
+    for sp, ids in chunk_plan(speeds, size):
+        idx = np.concatenate([ids, np.full(size - len(ids), ids[0])])  # pad with the first push
         args = [
             jax.device_put(np.asarray(lines[k][idx], np.float32), batch_sharding)
             for k in ("start", "direction", "duration")
         ]  # [size, 3], [size, 3], [size], batch axis sharded over the mesh
         with _mjx_numerics():
-            q, ok = _sharded_call(fn, models, args, batch_sharding)
-        qpos[lo:hi] = np.asarray(q, dtype=np.float64)[: hi - lo]
-        finite[lo:hi] = np.asarray(ok)[: hi - lo]
+            q, v, ok = _sharded_call(fn, models, args, batch_sharding, np.int32(fps[sp]))
+        qpos[ids] = np.asarray(q, dtype=np.float64)[: len(ids)]
+        qvel[ids] = np.asarray(v, dtype=np.float64)[: len(ids)]
+        finite[ids] = np.asarray(ok)[: len(ids)]
         if progress is not None:
-            progress(hi - lo)
-    return {"qpos": qpos, "finite": finite}
+            progress(len(ids))
+    return {"qpos": qpos, "qvel": qvel, "finite": finite}
 
 
 def _solve_ik(targets: np.ndarray):
-    """ARM's batched IK on unique targets; (joints [..., 5], error [...], tolerance) or None."""
-    try:
-        from mjx_polyflap import _ik
-    except ImportError as e:  # ARM's module not present yet: keep going, say so
-        warnings.warn(
-            f"mjx_polyflap._ik unavailable ({e}); joints/ik_error are zeros", stacklevel=3
-        )
-        return None
+    """Katana IK (``_ik.solve_ik``) on the unique targets: (joints [..., 5], error [...])."""
     flat = targets.reshape(-1, 3)
     uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
     joints, err = _ik.solve_ik(uniq)
@@ -171,7 +204,6 @@ def _solve_ik(targets: np.ndarray):
     return (
         joints[inverse].reshape((*targets.shape[:-1], joints.shape[-1])),
         err[inverse].reshape(targets.shape[:-1]),
-        float(_ik.REACH_TOLERANCE),
     )
 
 
@@ -197,23 +229,25 @@ def simulate(
 
     n_frames = max((fps[s] for s in set(actions.speed.tolist())), default=1)
     lines = push_lines(scene, push, actions)
-    # Finger frames are the line at the sample times (frame 0 = start).
+    # The commanded finger (the line) at the sample times (frame 0 = start): the IK targets.
     t = np.arange(n_frames + 1) * push.sample_period  # [F+1]
-    frac = np.minimum(t[None, :] / lines["duration"][:, None], 1.0)  # [N, F+1]
-    finger_pos = lines["start"][:, None, :] + lines["direction"][:, None, :] * (
-        push.distance * frac[..., None]
+    finger_pos = finger_position(
+        lines["start"][:, None, :],
+        lines["direction"][:, None, :],
+        lines["duration"][:, None, None],
+        push.distance,
+        t[None, :, None],
     )  # [N, F+1, 3]
 
     keep = np.ones(len(actions), dtype=bool)
-    ik = _solve_ik(finger_pos) if len(actions) else None
-    if ik is not None:
-        joints, ik_error, tol = ik
-        bad = ik_error.max(axis=1) > tol
+    if len(actions):
+        joints, ik_error = _solve_ik(finger_pos)
+        bad = ik_error.max(axis=1) > _ik.REACH_TOLERANCE
         if bad.any():
             which = [actions[i] for i in np.flatnonzero(bad)]
             warnings.warn(
                 f"{len(which)} of {len(actions)} actions are out of the arm's reach (IK error > "
-                f"{tol} m) and are excluded: {which}",
+                f"{_ik.REACH_TOLERANCE} m) and are excluded: {which}",
                 stacklevel=2,
             )
             excluded += [(a, "unreachable") for a in which]
@@ -222,27 +256,39 @@ def simulate(
         joints = np.zeros((*finger_pos.shape[:2], 5))
         ik_error = np.zeros(finger_pos.shape[:2])
 
+    backend, why = resolve_backend(config.simulation.backend, devices)
+    log.info("simulate: %d pushes on %s (%s)", int(keep.sum()), backend, why)
     idx = np.flatnonzero(keep)
     sim_lines = {k: v[idx] for k, v in lines.items()}
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(idx), desc=f"simulate ({config.simulation.backend})", unit="push")
+        bar = tqdm(total=len(idx), desc=f"simulate ({backend})", unit="push")
     try:
         cb = bar.update if bar is not None else None
         if len(idx) == 0:
-            raw = {"qpos": np.zeros((0, n_frames + 1, 7)), "finite": np.zeros(0, dtype=bool)}
-        elif config.simulation.backend == "mjx":
-            raw = run_mjx(config, sim_lines, n_frames, substeps, devices=devices, progress=cb)
+            raw = {
+                "qpos": np.zeros((0, n_frames + 1, N_QPOS)),
+                "qvel": np.zeros((0, n_frames + 1, N_QVEL)),
+                "finite": np.zeros(0, dtype=bool),
+            }
+        elif backend == "mjx":
+            raw = run_mjx(
+                config,
+                sim_lines,
+                actions.speed[idx],
+                n_frames,
+                substeps,
+                devices=devices,
+                progress=cb,
+            )
         else:
-            import os
-
             raw = run_native(
                 build_model(scene),
                 sim_lines,
                 push.distance,
-                n_frames,
+                np.asarray(fps)[actions.speed[idx]],
                 substeps,
                 n_threads=config.simulation.n_threads or os.cpu_count(),
                 chunk=config.simulation.chunk_size,
@@ -253,6 +299,7 @@ def simulate(
             bar.close()
 
     ok = raw["finite"] & np.isfinite(raw["qpos"]).all(axis=(1, 2))
+    ok &= np.isfinite(raw["qvel"]).all(axis=(1, 2))
     if not ok.all():
         which = [actions[i] for i in idx[~ok]]
         warnings.warn(
@@ -265,8 +312,9 @@ def simulate(
         actions=actions[good],
         lines={k: v[good] for k, v in lines.items()},
         qpos=raw["qpos"][ok],
-        finger_pos=finger_pos[good],
+        qvel=raw["qvel"][ok],
         joints=joints[good],
         ik_error=ik_error[good],
         excluded=excluded,
+        backend=backend,
     )

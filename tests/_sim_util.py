@@ -74,3 +74,79 @@ def position_code(front: bool, height: int, side: int) -> int:
 
 def outcome_counts(ds: mp.Dataset, mask: np.ndarray) -> np.ndarray:
     return np.bincount(ds.outcome[mask], minlength=len(mp.OUTCOMES))
+
+
+def _box_points(ds: mp.Dataset) -> np.ndarray:
+    """World points on both flap boxes (corners and a 5 x 5 grid of each mid-plane) for every
+    frame: float [N, F, P, 3]."""
+    from mjx_polyflap import _records, _scene
+
+    g = _scene.flap_geometry(ds.config.scene)
+    pts = []
+    for c, h, rot in (
+        (g["lying_pos"], g["lying_half"], np.eye(3)),
+        (g["stand_pos"], g["stand_half"], _scene._rot_x(float(g["stand_beta"]))),
+    ):
+        u = np.linspace(-1, 1, 5)
+        corners = [[a, b, e] for a in (-1, 1) for b in (-1, 1) for e in (-1, 1)]
+        thin = int(np.argmin(h))
+        grid = [[a, b, 0.0] for a in u for b in u]
+        grid = [np.insert(np.delete(p, 2), thin, 0.0) for p in grid]
+        local = c + (np.array(corners + [list(p) for p in grid]) * h) @ rot.T  # [P, 3]
+        pts.append(local)
+    local = np.concatenate(pts)  # [P, 3], polyflap body frame
+    r = _records.rpy_to_matrix(ds.poses[..., 3:6])  # [N, F, 3, 3]
+    return ds.poses[..., None, :3] + np.einsum("nfij,pj->nfpi", r, local)
+
+
+def flap_table_penetration(ds: mp.Dataset) -> np.ndarray:
+    """Depth (m, >= 0) of the polyflap's lowest box corner below the table, [N, F]."""
+    return np.maximum(-_box_points(ds)[..., 2].min(axis=-1), 0.0)
+
+
+def ball_flap_penetration(ds: mp.Dataset) -> np.ndarray:
+    """Depth (m, >= 0) of the finger ball inside either flap box, [N, F] (exact sphere-box
+    signed distance in each box's frame)."""
+    from mjx_polyflap import _records, _scene
+
+    g = _scene.flap_geometry(ds.config.scene)
+    r_body = _records.rpy_to_matrix(ds.poses[..., 3:6])  # [N, F, 3, 3]
+    ball = ds.finger[..., :3]
+    depth = np.zeros(ball.shape[:2])
+    for c, h, rot in (
+        (g["lying_pos"], g["lying_half"], np.eye(3)),
+        (g["stand_pos"], g["stand_half"], _scene._rot_x(float(g["stand_beta"]))),
+    ):
+        rel = np.einsum("nfji,nfj->nfi", r_body, ball - ds.poses[..., :3]) - c  # body frame
+        p = np.abs(rel @ rot) - h  # box frame, |p| - half
+        outside = np.linalg.norm(np.maximum(p, 0.0), axis=-1)
+        inside = np.minimum(p.max(axis=-1), 0.0)
+        depth = np.maximum(depth, ds.config.scene.finger_radius - (outside + inside))
+    return np.maximum(depth, 0.0)
+
+
+def tracking_error(ds: mp.Dataset) -> np.ndarray:
+    """|simulated ball centre - commanded line point| at every recorded frame (m), [N, F]."""
+    from mjx_polyflap._actions import finger_position
+
+    lines = mp.push_lines(ds.config.scene, ds.config.push, ds.actions)
+    t = np.arange(ds.finger.shape[1]) * ds.config.push.sample_period
+    target = finger_position(
+        lines["start"][:, None],
+        lines["direction"][:, None],
+        lines["duration"][:, None, None],
+        ds.config.push.distance,
+        t[None, :, None],
+    )
+    return np.linalg.norm(ds.finger[..., :3] - target, axis=-1)
+
+
+def depth_inside_base(ds: mp.Dataset) -> np.ndarray:
+    """How deep (m, >= 0) any point of the polyflap is inside the arm's base capsule, [N, F]."""
+    from mjx_polyflap import _scene
+
+    pts = _box_points(ds)
+    a, b = np.array(_scene.BASE_FROM_TO[:3]), np.array(_scene.BASE_FROM_TO[3:])
+    s = np.clip(((pts - a) @ (b - a)) / ((b - a) @ (b - a)), 0.0, 1.0)
+    dist = np.linalg.norm(pts - (a + s[..., None] * (b - a)), axis=-1)
+    return np.maximum(_scene.BASE_RADIUS - dist, 0.0).max(axis=-1)

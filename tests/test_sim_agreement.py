@@ -1,10 +1,13 @@
 """MJX (float32) vs native MuJoCo (float64) on the same MjModel, full push protocol, 128 seeded
-pushes of the grid: trajectories agree within a stated tolerance over the first second, and
-outcome classes agree on >= 98 % (scenario.md: cheap solver settings give wrong physics)."""
+pushes of the grid: trajectories agree within a stated tolerance over the first second, outcome
+classes agree on >= 98 % (scenario.md: cheap solver settings give wrong physics), and the
+per-step labels y_t - what CrySSMEx learns - agree on >= 99 % of steps with identical label
+sequences on >= 90 % of pushes."""
 
 import numpy as np
 import pytest
 
+import mjx_polyflap as mp
 from tests._sim_util import agreement_pair
 
 # Stated tolerances over the first second (frames 0..10, contact starts after 0.5-0.8 s): float32
@@ -33,3 +36,19 @@ def test_mjx_outcomes_agree_with_native():
     agree = (mjx.outcome == native.outcome).mean()
     assert agree >= 0.98, (agree, np.bincount(native.outcome), np.bincount(mjx.outcome))
     assert len(np.unique(native.outcome)) == 4  # the sample exercises every class
+
+
+@pytest.mark.slow
+def test_mjx_labels_agree_with_native_per_step():
+    mjx, native = agreement_pair()
+    valid = ~np.isnan(native.outputs)
+    assert np.array_equal(valid, ~np.isnan(mjx.outputs))
+    same = mjx.output_symbols == native.output_symbols  # -1 == -1 on padding
+    per_step = same[valid].mean()
+    identical = same.all(axis=1).mean()
+    assert per_step >= 0.99, per_step
+    assert identical >= 0.90, (identical, [mjx.actions[i] for i in np.flatnonzero(~same.all(1))])
+    # Both engines see the same share of "no movement" (the noise floor no longer decides it).
+    zero = mp.LABELS.index(0.0)
+    share = [(ds.output_symbols[valid] == zero).mean() for ds in (mjx, native)]
+    assert abs(share[0] - share[1]) < 0.01, share

@@ -13,12 +13,10 @@ def test_defaults_match_scenario():
     assert (s.fold_angle_deg, s.flap_size, s.flap_thickness, s.mass) == (90.0, 0.1, 0.002, 0.03)
     assert s.position == (0.2, 0.2, 0.0) and s.finger_radius == 0.015 and s.timestep == 0.002
     assert p.distance == 0.2 and p.durations == (5.0, 4.0, 3.0) and p.settle == 1.0
-    assert (lab.tilt_threshold, lab.move_threshold, lab.tilted, lab.flipped) == (
-        0.005,
-        1e-6,
-        0.1,
-        1.5,
-    )
+    # Rates: the original 0.005 rad per 0.1 s sample; move_speed chosen above the noise floor.
+    assert (lab.tilt_rate, lab.tilted, lab.flipped_fraction) == (0.05, 0.1, 0.75)
+    assert 1e-4 <= lab.move_speed <= 1e-2
+    assert mp.SimConfig().backend == "auto"
     assert len(mp.select_actions(mp.ActionConfig())) == 3294
 
 
@@ -44,7 +42,10 @@ def test_defaults_match_scenario():
         (lambda: mp.SceneConfig(mass=-1.0), "mass=-1.0"),
         (lambda: mp.SceneConfig(solver_iterations=0), "solver_iterations=0"),
         (lambda: mp.SceneConfig(position=(0.2, 0.2)), "position"),
-        (lambda: mp.LabelConfig(flipped=0.05), "flipped=0.05"),
+        (lambda: mp.LabelConfig(flipped_fraction=1.5), "flipped_fraction=1.5"),
+        (lambda: mp.LabelConfig(move_speed=-1.0), "move_speed=-1.0"),
+        (lambda: mp.SceneConfig(finger_mass=0.0), "finger_mass=0.0"),
+        (lambda: mp.Config(scene=mp.SceneConfig(finger_timeconst=0.001)), "finger_timeconst"),
         (lambda: mp.EncodingConfig(angle="coarse"), "angle='coarse'"),
         (lambda: mp.SimConfig(backend="bullet"), "backend='bullet'"),
         (lambda: mp.SimConfig(chunk_size=0), "chunk_size=0"),

@@ -15,14 +15,72 @@ def test_contract_fields_and_shapes():
     n, f = len(ds), ds.poses.shape[1]
     assert n == 4 and ds.length.tolist() == [8] * 4 and f == 9
     assert ds.poses.shape == (n, f, 6) and ds.finger.shape == (n, f, 6)
+    assert ds.flap_velocity.shape == (n, f, 6) and ds.finger_velocity.shape == (n, f, 3)
     assert ds.tilt.shape == (n, f) and ds.joints.shape == (n, f, 5) and ds.ik_error.shape == (n, f)
     assert ds.inputs.shape == (n, f - 1) and ds.outputs.shape == (n, f - 1)
     assert ds.motor_features.shape == (n, 5) and ds.outcome.shape == (n,)
     assert ds.ik_error.max() < 2e-3  # ARM's IK reaches every frame
     assert set(np.unique(ds.outputs).tolist()) <= set(mp.LABELS)
-    np.testing.assert_allclose(
-        ds.finger[:, 0, :3], mp.push_lines(ds.config.scene, ds.config.push, ds.actions)["start"]
-    )
+    lines = mp.push_lines(ds.config.scene, ds.config.push, ds.actions)
+    np.testing.assert_allclose(ds.finger[:, 0, :3], lines["start"])
+    # The finger's orientation comes from the IK joints (not zeros): the rod's z axis is the
+    # flange direction; the yaw is the arm's pan angle J1.
+    assert np.abs(ds.finger[..., 3:6]).max() > 0.1
+    np.testing.assert_allclose(ds.finger[..., 5], ds.joints[..., 0], atol=1e-9)
+    # The velocities come from the simulation: the finger moves at the commanded speed mid-push,
+    # and the polyflap velocity is the free joint's qvel (angular part rotated to world), checked
+    # against a plain mj_step loop of push 0.
+    mid = ds.finger_velocity[:, 3]
+    speed = ds.config.push.distance / lines["duration"]
+    np.testing.assert_allclose(np.einsum("nk,nk->n", mid, lines["direction"]), speed, rtol=0.05)
+    import mujoco
+
+    from mjx_polyflap._actions import finger_position
+    from mjx_polyflap._records import quat_to_matrix
+
+    m = mp.build_model(ds.config.scene)
+    d = mujoco.MjData(m)
+    d.mocap_pos[0] = d.qpos[7:10] = lines["start"][0]
+    substeps = round(ds.config.push.sample_period / m.opt.timestep)
+    for i in range(6 * substeps):
+        d.mocap_pos[0] = finger_position(
+            lines["start"][0], lines["direction"][0], lines["duration"][0], 0.2, (i + 1) * 0.002
+        )
+        mujoco.mj_step(m, d)
+        if (i + 1) % substeps == 0:
+            k = (i + 1) // substeps
+            w = quat_to_matrix(d.qpos[3:7]) @ d.qvel[3:6]
+            np.testing.assert_allclose(ds.flap_velocity[0, k], [*d.qvel[:3], *w], atol=1e-9)
+            np.testing.assert_allclose(ds.finger_velocity[0, k], d.qvel[6:9], atol=1e-9)
+            np.testing.assert_allclose(ds.finger[0, k, :3], d.qpos[7:10], atol=1e-12)
+    assert np.abs(ds.flap_velocity[0, 1:7]).max() > 1e-3  # it was pushed (not a resting check)
+
+
+def test_metadata_names_every_column_and_code():
+    ds = short_native()
+    meta = ds.metadata
+    assert meta["backend"] == "mujoco"
+    assert meta["outcomes"] == list(mp.OUTCOMES)
+    assert meta["labels"]["values"] == list(mp.LABELS) and len(meta["labels"]["names"]) == 5
+    assert meta["columns"]["flap_velocity"]["units"] == ["m/s"] * 3 + ["rad/s"] * 3
+    mf = meta["motor_features_raw"]
+    assert mf["names"] == ["start_x", "start_y", "start_z", "speed", "angle"]
+    assert mf["units"][3] == "m/s" and len(mf["mean"]) == len(mf["sd"]) == 5
+    # The stored mean/sd reproduce the normalised features from the raw command.
+    from mjx_polyflap import _records
+
+    lines = mp.push_lines(ds.config.scene, ds.config.push, ds.actions)
+    raw, _, _ = _records.motor_feature_stats(ds.actions, lines, ds.config.push.distance)
+    sd = np.where(np.asarray(mf["sd"]) > 1e-12, mf["sd"], 1.0)
+    expect = np.where(np.asarray(mf["sd"]) > 1e-12, (raw - mf["mean"]) / sd, 0.0)
+    np.testing.assert_allclose(ds.motor_features, expect, atol=1e-12)
+    # Named components map to the arrays (issue 9 builds the CrySSMEx state from them).
+    np.testing.assert_array_equal(ds.component("flap.roll"), ds.poses[..., 3])
+    np.testing.assert_array_equal(ds.component("flap.vx"), ds.flap_velocity[..., 0])
+    np.testing.assert_array_equal(ds.component("finger.z"), ds.finger[..., 2])
+    np.testing.assert_array_equal(ds.component("motor.angle"), ds.motor_features[:, 4])
+    with pytest.raises(ValueError, match=r"unknown dataset component 'flap\.spin'"):
+        ds.component("flap.spin")
 
 
 def test_round_trip_and_byte_identical(tmp_path):
@@ -91,6 +149,10 @@ def test_bad_contents_rejected(tmp_path):
     _rewrite(path, tmp_path / "i.npz", "inputs", ds.inputs.astype(np.float64))
     with pytest.raises(ValueError, match="'inputs' has dtype"):
         mp.load_dataset(tmp_path / "i.npz")
+    # length must be the speed's recorded steps; the error names the file and the push
+    _rewrite(path, tmp_path / "j.npz", "length", ds.length - 1)
+    with pytest.raises(ValueError, match=r"j\.npz.*length\[0\]=7 does not match speed 2's 8"):
+        mp.load_dataset(tmp_path / "j.npz")
 
 
 def test_unreachable_actions_excluded_with_warning(tmp_path):

@@ -1,6 +1,8 @@
 """Physics facts of the push grid (scenario.md), on the native backend (fast oracle): every outcome
 class and label at a 90° fold, front centre/top pushes tilt or flip more than low ones, pushes from
-behind never flip, nothing flips at a 120° fold, a resting polyflap drifts < 1 mm in 1 s."""
+behind never flip, fallen polyflaps at a 120° fold are "flipped" (θ = π - fold), every start
+position touches the flap at Θ = 90°, the dynamic finger tracks its line and barely penetrates,
+the polyflap never enters the robot's base, a resting polyflap drifts < 1 mm in 1 s."""
 
 import mujoco
 import numpy as np
@@ -8,7 +10,15 @@ import pytest
 
 import mjx_polyflap as mp
 from mjx_polyflap._actions import decode_position
-from tests._sim_util import native_grid, outcome_counts
+from tests._sim_util import (
+    agreement_pair,
+    ball_flap_penetration,
+    depth_inside_base,
+    flap_table_penetration,
+    native_grid,
+    outcome_counts,
+    tracking_error,
+)
 
 
 @pytest.mark.slow
@@ -37,10 +47,48 @@ def test_grid_90_front_high_tilts_more_than_low_and_behind_never_flips():
 
 
 @pytest.mark.slow
-def test_grid_120_nothing_flips():
+def test_grid_120_fallen_polyflaps_are_flipped():
+    """At a 120° fold a fallen polyflap rests at θ = π - 120° = 1.05 rad, below the old absolute
+    1.5 rad: the fold-relative rule calls those pushes "flipped" (the old test that nothing flips
+    at 120° could not fail)."""
     ds = native_grid(120.0)
-    assert (ds.outcome != 3).all()
-    assert (ds.tilt.max() < 1.5) and (ds.outcome == 2).any()
+    flipped = ds.outcome == 3
+    assert flipped.any() and (ds.outcome == 2).any()
+    final = ds.tilt[np.arange(len(ds)), ds.length]
+    np.testing.assert_allclose(final[flipped], np.pi - np.radians(120.0), atol=0.15)
+    assert ds.tilt.max() < 1.5  # the absolute threshold would have missed every one
+
+
+def test_every_start_position_touches_the_flap_at_90_degrees():
+    ds = native_grid(90.0)
+    at_90 = ds.actions.angle == 90
+    missed = [ds.actions[i] for i in np.flatnonzero(at_90 & (ds.outcome == 0))]
+    assert not missed, missed
+    rates = mp.contact_rates(ds)  # over all angles 60..120: the report's per-position table
+    assert rates.shape == (18,) and (rates > 0).all()
+
+
+@pytest.mark.slow
+def test_dynamic_finger_tracks_its_line_and_barely_penetrates():
+    """Over the 128-push agreement sample, both engines: ball-in-flap and flap-in-table depth
+    <= 0.5 mm and the ball within 1 mm of its commanded line at every recorded frame (the mocap
+    ball dug 1.5-2.5 mm into the flap and up to 4.3 mm into the table)."""
+    for ds in agreement_pair():
+        assert ball_flap_penetration(ds).max() <= 5e-4, ball_flap_penetration(ds).max()
+        assert flap_table_penetration(ds).max() <= 5e-4, flap_table_penetration(ds).max()
+        assert (ds.finger[..., 2] - ds.config.scene.finger_radius).min() > -5e-4
+        assert tracking_error(ds).max() <= 1e-3, tracking_error(ds).max()
+
+
+def test_polyflap_never_inside_the_robot_base():
+    ds = native_grid(90.0)
+    depth = depth_inside_base(ds)
+    assert depth.max() < 1e-3, (depth.max(), ds.actions[int(depth.max(axis=1).argmax())])
+    # The base matters: some pushes slide the polyflap against it.
+    from mjx_polyflap import _scene
+
+    r = np.hypot(ds.poses[..., 0], ds.poses[..., 1])
+    assert r.min() < _scene.BASE_RADIUS + 0.06
 
 
 def test_resting_polyflap_drifts_less_than_1mm_per_second():
@@ -48,6 +96,7 @@ def test_resting_polyflap_drifts_less_than_1mm_per_second():
         m = mp.build_model(mp.SceneConfig(fold_angle_deg=fold))
         d = mujoco.MjData(m)
         d.mocap_pos[0] = (0.0, 0.0, 0.5)  # finger far away
+        d.qpos[7:10] = d.mocap_pos[0]
         mujoco.mj_forward(m, d)
         p0 = d.qpos.copy()
         for _ in range(round(1.0 / m.opt.timestep)):

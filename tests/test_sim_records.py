@@ -16,7 +16,9 @@ from tests._sim_util import position_code
 
 def test_scene_bodies_and_contacts():
     m = mp.build_model(mp.SceneConfig())
-    assert m.body("polyflap").jntnum[0] == 1 and m.body("finger").mocapid[0] == 0
+    assert m.body("polyflap").jntnum[0] == 1 and m.body("finger_target").mocapid[0] == 0
+    assert m.body("finger").jntnum[0] == 3 and m.nq == 10 and m.nv == 9  # dynamic ball, 3 slides
+    assert m.neq == 1 and m.eq_type[0] == mujoco.mjtEq.mjEQ_CONNECT
     assert math.isclose(m.body("polyflap").mass[0], 0.03, rel_tol=1e-9)
     assert m.opt.iterations == 8 and m.opt.ls_iterations == 16
     # The finger collides with the flaps but not with the table.
@@ -27,6 +29,9 @@ def test_scene_bodies_and_contacts():
         return bool((a.contype & b.conaffinity) or (b.contype & a.conaffinity))
 
     assert collides(finger, flap) and collides(flap, table) and not collides(finger, table)
+    base = m.geom("arm_base")  # the robot's base stops the polyflap, not the ball
+    assert collides(base, flap) and not collides(base, finger)
+    assert "arm_base" not in mp.build_mjcf(mp.SceneConfig(arm_base=False))
     assert '<body name="arm"' in mp.build_mjcf(mp.SceneConfig(), arm_xml='<body name="arm"/>')
 
 
@@ -47,8 +52,10 @@ def test_polyflap_rests_on_table_and_finger_starts_clear(fold):
         lows.append(pts[:, 2].min())
     assert abs(min(lows)) < 1e-9
     for s in lines["start"]:
-        _, _ = initial_state(m, s)
+        _, q0 = initial_state(m, s)
+        np.testing.assert_array_equal(q0[7:10], s)  # the ball's slides hold its centre
         d.mocap_pos[0] = s
+        d.qpos[7:10] = s
         mujoco.mj_forward(m, d)
         fid = m.geom("finger_ball").id
         dists = [
@@ -67,9 +74,15 @@ def test_start_positions_and_push_directions():
     np.testing.assert_allclose(lines["start"][:18, 0], 0.2 + (side[:18] - 1) * 0.06)
     np.testing.assert_allclose(lines["start"][:18, 1], 0.2 + np.where(back[:18], 0.05, -0.05))
     np.testing.assert_allclose(lines["start"][:18, 2], np.array([0.02, 0.05, 0.09])[height[:18]])
-    # Θ = 90° pushes along the flap normal, towards the flap; ±30° rotate it about z.
+    # Θ = 90° points at the standing flap's centre (0.2, 0.2) at a 90° fold, from every start
+    # (the paper's convention), so side starts push diagonally; ±30° rotate it about z.
+    to_centre = np.array([0.2, 0.2, 0.0]) - lines["start"][:18] * [1, 1, 0]
+    to_centre /= np.linalg.norm(to_centre, axis=1, keepdims=True)
+    np.testing.assert_allclose(lines["direction"][:18], to_centre, atol=1e-12)
     np.testing.assert_allclose(lines["direction"][4], [0, 1, 0], atol=1e-12)
     np.testing.assert_allclose(lines["direction"][13], [0, -1, 0], atol=1e-12)
+    side_dir = np.array([-0.06, 0.05, 0.0]) / math.hypot(0.06, 0.05)  # front right -> centre
+    np.testing.assert_allclose(lines["direction"][5], side_dir, atol=1e-12)
     np.testing.assert_allclose(
         lines["direction"][18], [math.sin(math.pi / 6), math.cos(math.pi / 6), 0], atol=1e-12
     )
@@ -81,6 +94,20 @@ def test_start_positions_and_push_directions():
     np.testing.assert_allclose(end, lines["start"][4] + [0, 0.2, 0])
     mid = finger_position(lines["start"][4], lines["direction"][4], 5.0, 0.2, np.array(2.5))
     np.testing.assert_allclose(mid, lines["start"][4] + [0, 0.1, 0])
+
+
+@pytest.mark.parametrize("fold", [60.0, 120.0])
+def test_direction_90_points_at_the_standing_flap_centre_at_any_fold(fold):
+    scene = mp.SceneConfig(fold_angle_deg=fold, yaw_deg=30.0)
+    acts = mp.Actions.from_list([(p, 1, 90) for p in range(18)])
+    lines = mp.push_lines(scene, mp.PushConfig(), acts)
+    m = mp.build_model(scene)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    centre = d.geom_xpos[m.geom("standing_flap").id]  # the box centre = the flap's centre
+    to_centre = (centre - lines["start"]) * [1, 1, 0]
+    to_centre /= np.linalg.norm(to_centre, axis=1, keepdims=True)
+    np.testing.assert_allclose(lines["direction"], to_centre, atol=1e-9)
 
 
 def test_rpy_convention_roundtrip():
@@ -109,19 +136,19 @@ def test_tilt_sign_falling_over_is_positive():
     assert rec.tilt_from_qpos(yaw) == pytest.approx(0.0, abs=1e-12)
 
 
-def _labels_reference(tilt, pos, axis, length, cfg):
+def _labels_reference(tilt, pos, axis, length, cfg, period):
     out = np.full((tilt.shape[0], tilt.shape[1] - 1), np.nan)
     for i in range(tilt.shape[0]):
         for t in range(length[i]):
             dth = tilt[i, t + 1] - tilt[i, t]
             dp = float(np.dot(pos[i, t + 1] - pos[i, t], axis[i]))
-            if dth > cfg.tilt_threshold:
+            if dth / period > cfg.tilt_rate:
                 out[i, t] = 1.0
-            elif dth < -cfg.tilt_threshold:
+            elif dth / period < -cfg.tilt_rate:
                 out[i, t] = -1.0
-            elif dp > cfg.move_threshold:
+            elif dp / period > cfg.move_speed:
                 out[i, t] = 0.5
-            elif dp < -cfg.move_threshold:
+            elif dp / period < -cfg.move_speed:
                 out[i, t] = -0.5
             else:
                 out[i, t] = 0.0
@@ -132,23 +159,59 @@ def test_labels_and_outcomes_against_reference():
     rng = np.random.default_rng(1)
     n, f = 6, 12
     tilt = np.cumsum(rng.choice([0.0, 0.004, 0.01, -0.01], size=(n, f)), axis=1)
-    pos = np.cumsum(rng.choice([0.0, 2e-6, -2e-6, 5e-7], size=(n, f, 3)), axis=1)
+    pos = np.cumsum(rng.choice([0.0, 2e-4, -2e-4, 5e-5], size=(n, f, 3)), axis=1)
     axis = np.tile([0.0, 1.0, 0.0], (n, 1))
     length = np.array([11, 11, 5, 8, 11, 3])
     cfg = mp.LabelConfig()
-    y = rec.output_labels(tilt, pos, axis, length, cfg)
-    np.testing.assert_array_equal(y, _labels_reference(tilt, pos, axis, length, cfg))
+    y = rec.output_labels(tilt, pos, axis, length, cfg, 0.1)
+    np.testing.assert_array_equal(y, _labels_reference(tilt, pos, axis, length, cfg, 0.1))
+    assert set(np.unique(y[~np.isnan(y)]).tolist()) == set(mp.LABELS)
+    # The thresholds are rates: the same motion sampled twice as often gets the same labels.
+    y_fine = rec.output_labels(tilt[:, ::2] / 2, pos[:, ::2] / 2, axis, length // 2, cfg, 0.05)
+    y_coarse = rec.output_labels(tilt[:, ::2], pos[:, ::2], axis, length // 2, cfg, 0.1)
+    np.testing.assert_array_equal(y_fine, y_coarse)
     sym = rec.label_symbols(y)
     assert ((sym == -1) == np.isnan(y)).all()
     ok = ~np.isnan(y)
     np.testing.assert_array_equal(np.asarray(mp.LABELS)[sym[ok]], y[ok])
-    # outcomes
+    # outcomes (90° fold: fallen rests at θ = π/2)
     t = np.zeros((4, 5))
     p = np.zeros((4, 5, 3))
-    t[1, 2] = 1.6  # flipped
+    t[1, 2:] = math.pi / 2  # flipped: fell over and stays fallen
     t[2, 3] = -0.2  # tilted back
     p[3, 2:, 1] = 0.01  # slid
-    assert rec.outcome_classes(t, p, np.full(4, 4), cfg).tolist() == [0, 3, 2, 1]
+    assert rec.outcome_classes(t, p, np.full(4, 4), cfg, 90.0).tolist() == [0, 3, 2, 1]
+
+
+def _fallen_qpos(fold_deg: float, tilt: float) -> np.ndarray:
+    """qpos of a polyflap turned about its fold line by ``tilt`` (falling-over direction)."""
+    a = -tilt  # falling over = negative rotation about body x (see the tilt-sign test)
+    return np.array([0.2, 0.2, 0.0, math.cos(a / 2), math.sin(a / 2), 0.0, 0.0])
+
+
+@pytest.mark.parametrize("fold", [60.0, 90.0, 120.0])
+def test_outcome_flipped_is_relative_to_the_fold(fold):
+    """A fallen polyflap rests at θ = π - fold: 2.09 rad at 60°, 1.57 at 90°, 1.05 at 120°. The
+    old absolute rule (max θ > 1.5 rad, θ as an elevation in [-π/2, π/2]) called the fallen 60° and
+    120° polyflaps "tilted", and a 90° one that tipped up to 1.52 rad and fell back "flipped"."""
+    cfg = mp.LabelConfig()
+    rest = math.pi - math.radians(fold)
+    n = 12
+    # push 0: falls over and stays fallen; push 1: tips up to 0.7 of the fallen angle (and to
+    # 1.52 rad at 90°), then falls back onto its lying flap.
+    fall = np.concatenate([np.linspace(0, rest, 6), np.full(n - 6, rest)])
+    peak = 1.52 if fold == 90.0 else 0.7 * rest
+    back = np.concatenate([np.linspace(0, peak, 6), np.linspace(peak, 0, n - 6)])
+    qpos = np.stack([[_fallen_qpos(fold, th) for th in traj] for traj in (fall, back)])
+    tilt = rec.tilt_from_qpos(qpos)
+    np.testing.assert_allclose(tilt, np.stack([fall, back]), atol=1e-9)  # θ in (-π, π]
+    out = rec.outcome_classes(tilt, qpos[..., :3], np.full(2, n - 1), cfg, fold)
+    assert out.tolist() == [3, 2], out
+    # what the old absolute rule said (elevation angle, max θ > 1.5 rad)
+    d = -rec.quat_to_matrix(qpos[..., 3:7])[..., :, 1]
+    elevation = np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1]))
+    old = np.where(elevation.max(axis=1) > 1.5, 3, 2)
+    assert old.tolist() != [3, 2], (fold, old)
 
 
 def test_input_encoding_stable_and_unique():
@@ -184,7 +247,29 @@ def test_input_encoding_stable_and_unique():
 def test_motor_features_normalised():
     scene, push = mp.SceneConfig(), mp.PushConfig()
     acts = mp.select_actions(mp.ActionConfig(mode="sample", n=50, seed=0))
-    m = rec.motor_features(acts, mp.push_lines(scene, push, acts))
+    lines = mp.push_lines(scene, push, acts)
+    m = rec.motor_features(acts, lines, push.distance)
     assert m.shape == (50, 5)
     np.testing.assert_allclose(m.mean(0), 0, atol=1e-12)
     np.testing.assert_allclose(m.std(0), 1, atol=1e-12)
+    raw, mean, sd = rec.motor_feature_stats(acts, lines, push.distance)
+    np.testing.assert_allclose(raw[:, 3], 0.2 / np.asarray(push.durations)[acts.speed])  # m/s
+    np.testing.assert_allclose(m, (raw - mean) / sd, atol=1e-12)
+
+
+def test_finger_orientation_from_joints():
+    """finger[..., 3:6]: the rod's z axis (ball -> flange) is minus the kinematic finger axis."""
+    import jax.numpy as jnp
+
+    from mjx_polyflap import _katana
+
+    rng = np.random.default_rng(3)
+    lim = _katana.JOINT_LIMITS
+    q = rng.uniform(lim[:, 0], lim[:, 1], size=(20, 5))
+    q[:, 4] = 0.0
+    rpy = rec.finger_rpy(q)
+    z_axis = rec.rpy_to_matrix(rpy)[..., :, 2]
+    axis = np.stack([np.asarray(_katana.finger_axis(jnp.asarray(qi))) for qi in q])
+    np.testing.assert_allclose(z_axis, -axis, atol=1e-6)
+    down = np.array([0.3, 0.4, 1.2, 0.4 + 1.2 + math.pi / 2, 0.0])  # a3 = -π/2: straight down
+    np.testing.assert_allclose(rec.finger_rpy(down), [0.0, 0.0, 0.3], atol=1e-12)

@@ -1,32 +1,20 @@
 """Benchmark of the batched push simulation: MJX (1 and 2 CPU devices) vs native mujoco.rollout
-(1 and 2 threads), with outcome-class agreement against the native float64 oracle beside each
-figure. Each MJX run is a subprocess with its own ``XLA_FLAGS`` (the device count is fixed when
-JAX starts). Compile time is reported separately (first chunk minus one steady chunk).
+(1 and 2 threads) in one run, with outcome-class AND per-step label agreement against the native
+float64 oracle beside each figure, compile time separately (first process, and a second process
+reading JAX's persistent compilation cache), and the full 3,294-push grid end to end (IK
+included) with the default backend. Each run is a subprocess with its own ``XLA_FLAGS`` (the
+device count is fixed when JAX starts).
 
     .venv/bin/python benchmarks/bench_sim.py                 # sub-grid 18 x 3 x 7 angles = 378 pushes
-    .venv/bin/python benchmarks/bench_sim.py --angles-step 1 # full 3,294-push grid (long on 2 cores)
+    .venv/bin/python benchmarks/bench_sim.py --full-grid     # ... and the 3,294-push grid (default backend)
     .venv/bin/python benchmarks/bench_sim.py --agreement     # MJX solver settings vs native
+    .venv/bin/python benchmarks/bench_sim.py --noise         # resting noise floor of both engines
 
-Results are printed and written as JSON to ``benchmarks/out/``. Steps count every push simulated
-to the longest recorded length of the batch (6 s = 3,000 steps of 2 ms), as ``simulate`` runs it.
+Results are printed and written as JSON to ``benchmarks/out/``. Steps count the physics steps
+actually simulated: every push runs its own speed's duration + settle (chunks are grouped by
+speed).
 
-Measured 2026-12-15 on the idle 2-core machine, solver 8/16, sub-grid 18 x 3 x 7 angles
-(60..120 step 10) = 378 full pushes (3m52s for the whole script):
-
-    backend              pushes/s  steps/s  compile  outcome agreement with native
-    native, 1 thread       33.9    101.8k      -          1.000
-    native, 2 threads      57.6    172.9k      -          1.000
-    MJX, 1 CPU device       3.92    11.8k     4 s         1.000
-    MJX, 2 CPU devices      6.86    20.6k    25 s         1.000
-
-(Under load, with ~5 other jobs on the 2 cores, the same run gave 38.7k / 52.1k / 7.1k / 8.1k.)
-
-MJX on CPU is ~8x slower than native here, not within the 2x target: under vmap the Newton
-solver's while loop runs until every push in the chunk converges and the line search evaluates
-both branches, so cost ~ iterations x ls_iterations, and 8/16 is the cheapest setting measured
-at >= 98 % agreement (4/8: 97.5 %, 6/12: 99.2 %, 8/16: 100 % of 120 sampled pushes,
-``--agreement --sample 120``). The second CPU device gives MJX 1.75x idle (little under load, when
-the cores are shared); scenario.md measured ~1.9x.
+Results: see the README table (section "Simulation"), regenerated from this script's output.
 """
 
 from __future__ import annotations
@@ -36,16 +24,20 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 OUT = Path(__file__).resolve().parent / "out"
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def _config(args, iterations=None, ls=None, backend="mjx", n_threads=None):
+def _config(args, iterations=None, ls=None, backend="mjx", n_threads=None, full=False):
     import mjx_polyflap as mp
 
-    if args.sample:
+    if full:
+        actions = mp.ActionConfig()
+    elif args.sample:
         actions = mp.ActionConfig(mode="sample", n=args.sample, seed=args.seed)
     else:
         actions = mp.ActionConfig(angles=tuple(range(60, 121, args.angles_step)))
@@ -61,9 +53,8 @@ def _config(args, iterations=None, ls=None, backend="mjx", n_threads=None):
 
 
 def _steps(cfg, ds) -> int:
-    """Physics steps simulated: every push runs to the longest recorded length of the batch."""
-    n_frames = ds.poses.shape[1] - 1
-    return len(ds) * n_frames * round(cfg.push.sample_period / cfg.scene.timestep)
+    """Physics steps simulated: each push runs its own recorded length."""
+    return int(ds.length.sum()) * round(cfg.push.sample_period / cfg.scene.timestep)
 
 
 def worker(args) -> dict:
@@ -73,19 +64,33 @@ def worker(args) -> dict:
 
     import mjx_polyflap as mp
 
-    cfg = _config(args, args.iterations, args.ls, args.backend, args.threads)
-    actions = mp.select_actions(cfg.actions)
-    rec = {"backend": args.backend, "n_pushes": len(actions)}
-    if args.backend == "mjx":
-        rec["devices"] = len(jax.devices())
-        rec["iterations"], rec["ls_iterations"] = (
-            cfg.scene.solver_iterations,
-            cfg.scene.ls_iterations,
+    if args.cache_dir:
+        sys.path.insert(0, str(ROOT))
+        from experiments._jax_cache import enable_compilation_cache
+
+        enable_compilation_cache(args.cache_dir)
+    compile_s = [0.0]
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, secs, **_kw: (
+            compile_s.__setitem__(0, compile_s[0] + secs)
+            if name == "/jax/core/compile/backend_compile_duration"
+            else None
         )
-        size = max(cfg.simulation.chunk_size, len(jax.devices()))
+    )
+    backend = "auto" if args.full_grid else args.backend
+    cfg = _config(args, args.iterations, args.ls, backend, args.threads, full=args.full_grid)
+    actions = mp.select_actions(cfg.actions)
+    rec = {"backend": backend, "n_pushes": len(actions)}
+    if backend == "mjx":
+        rec["devices"] = len(jax.devices())
+        rec["iterations"] = cfg.scene.solver_iterations
+        rec["ls_iterations"] = cfg.scene.ls_iterations
+        # Warm-up: one push per speed compiles the (single) chunk program and IK.
+        warm = [next(i for i in range(len(actions)) if actions.speed[i] == s) for s in (0, 1, 2)]
         t0 = time.perf_counter()
-        mp.simulate(cfg, actions[:1], progress=False)  # compiles + runs one chunk
-        first = time.perf_counter() - t0
+        mp.simulate(cfg, actions[np.array(warm)], progress=False)
+        rec["warmup_s"] = time.perf_counter() - t0
+        rec["compile_s"] = compile_s[0]
     else:
         rec["threads"] = args.threads
     t0 = time.perf_counter()
@@ -97,17 +102,18 @@ def worker(args) -> dict:
         pushes_per_s=len(ds) / wall,
         steps_per_s=steps / wall,
         steps=steps,
+        resolved_backend=ds.metadata["backend"],
         outcome_counts=np.bincount(ds.outcome, minlength=4).tolist(),
         outcome=ds.outcome.tolist(),
+        labels=ds.output_symbols.tolist(),
         actions=ds.actions.to_list(),
     )
-    if args.backend == "mjx":
-        n_chunks = -(-len(ds) // size)
-        rec["compile_s"] = max(0.0, first - wall / n_chunks)
+    if args.full_grid:
+        rec["excluded"] = len(ds.excluded)
     return rec
 
 
-def _spawn(args, extra: list[str], devices: int | None = None) -> dict:
+def _spawn(args, extra: list[str], devices: int | None = None, cache_dir: str = "") -> dict:
     env = dict(os.environ)
     flags = env.get("XLA_FLAGS", "")
     flags = " ".join(f for f in flags.split() if "force_host_platform_device_count" not in f)
@@ -118,18 +124,76 @@ def _spawn(args, extra: list[str], devices: int | None = None) -> dict:
     base = [sys.executable, __file__, "--worker", "--chunk", str(args.chunk)]
     base += ["--angles-step", str(args.angles_step), "--sample", str(args.sample or 0)]
     base += ["--seed", str(args.seed)]
+    if cache_dir:
+        base += ["--cache-dir", cache_dir]
     out = subprocess.run(base + extra, env=env, capture_output=True, text=True, check=False)
     if out.returncode:
         raise RuntimeError(f"worker {extra} failed:\n{out.stderr[-4000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _agree(rec, oracle) -> float:
-    """Fraction of the oracle's pushes whose outcome class MJX reproduces (a push MJX flagged as
-    failed counts as a disagreement)."""
-    mine = {tuple(a): o for a, o in zip(rec["actions"], rec["outcome"], strict=True)}
-    pairs = list(zip(oracle["actions"], oracle["outcome"], strict=True))
-    return sum(mine.get(tuple(a)) == o for a, o in pairs) / len(pairs)
+def _agree(rec, oracle) -> tuple[float, float, float]:
+    """(outcome agreement, per-step label agreement, identical label sequences) of ``rec``
+    against the oracle's pushes (a push ``rec`` lacks counts as disagreeing)."""
+    import numpy as np
+
+    mine = {
+        tuple(a): (o, y)
+        for a, o, y in zip(rec["actions"], rec["outcome"], rec["labels"], strict=True)
+    }
+    n_out = n_seq = n_step = n_steps = 0
+    for a, o, y in zip(oracle["actions"], oracle["outcome"], oracle["labels"], strict=True):
+        y = np.asarray(y)
+        valid = y >= 0
+        n_steps += int(valid.sum())
+        if tuple(a) not in mine:
+            continue
+        o2, y2 = mine[tuple(a)]
+        y2 = np.asarray(y2)
+        n_out += o2 == o
+        same = y2[valid] == y[valid]
+        n_step += int(same.sum())
+        n_seq += bool(same.all())
+    n = len(oracle["actions"])
+    return n_out / n, n_step / n_steps, n_seq / n
+
+
+def _strip(rec):
+    for k in ("outcome", "labels", "actions"):
+        rec.pop(k, None)
+    return rec
+
+
+def _noise(args) -> dict:
+    """Resting noise floor: |Δp·axis| / Δt and |Δθ| / Δt over the first 0.4 s of every push
+    (the ball has not reached the flap yet: it starts >= 34 mm away at <= 67 mm/s), for native
+    and MJX on the same sample, plus the speeds of real motion (native steps > 1 mm/s)."""
+    import numpy as np
+
+    import mjx_polyflap as mp
+
+    cfg_n = _config(args, backend="mujoco", n_threads=2)
+    cfg_m = _config(args, backend="mjx")
+    out = {}
+    for name, cfg in (("native", cfg_n), ("mjx", cfg_m)):
+        ds = mp.simulate(cfg, progress=False)
+        lines = mp.push_lines(cfg.scene, cfg.push, ds.actions)
+        sp = cfg.push.sample_period
+        v = np.abs(np.einsum("nfk,nk->nf", np.diff(ds.poses[..., :3], axis=1), lines["direction"]))
+        w = np.abs(np.diff(ds.tilt, axis=1))
+        rest = slice(0, 4)
+        out[name] = {
+            "rest_speed_p50_m_s": float(np.median(v[:, rest]) / sp),
+            "rest_speed_p99_m_s": float(np.quantile(v[:, rest], 0.99) / sp),
+            "rest_speed_max_m_s": float(v[:, rest].max() / sp),
+            "rest_tilt_rate_max_rad_s": float(w[:, rest].max() / sp),
+        }
+        if name == "native":
+            valid = np.arange(v.shape[1])[None] < ds.length[:, None]
+            moving = v[valid] / sp
+            moving = moving[moving > 1e-3]
+            out[name]["motion_speed_p1_p50_m_s"] = np.quantile(moving, [0.01, 0.5]).tolist()
+    return out
 
 
 def main(argv=None) -> int:
@@ -139,32 +203,42 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--iterations", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--ls", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--cache-dir", default="", help=argparse.SUPPRESS)
     p.add_argument(
         "--angles-step", type=int, default=10, help="angle grid step, deg (1 = full grid)"
     )
     p.add_argument("--sample", type=int, default=0, help="seeded sample of N grid actions instead")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument(
-        "--chunk", type=int, default=64, help="MJX chunk size (pushes per compiled batch)"
-    )
+    p.add_argument("--chunk", type=int, default=64, help="chunk size (pushes per device)")
+    p.add_argument("--full-grid", action="store_true", help="also time the 3,294-push grid")
     p.add_argument("--agreement", action="store_true", help="compare MJX solver settings")
-    p.add_argument("--settings", default="4/8,6/12,8/16", help="iterations/ls list for --agreement")
+    p.add_argument("--noise", action="store_true", help="resting noise floor of both engines")
+    p.add_argument("--settings", default="8/4,8/8,8/16", help="iterations/ls list for --agreement")
     args = p.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(args)))
         return 0
     OUT.mkdir(parents=True, exist_ok=True)
+    if args.noise:
+        res = _noise(args)
+        (OUT / "noise.json").write_text(json.dumps(res, indent=2))
+        print(json.dumps(res, indent=2))
+        return 0
     results = []
     if args.agreement:
         oracle = _spawn(args, ["--backend", "mujoco", "--threads", "2"])
         for s in args.settings.split(","):
             it, ls = (int(v) for v in s.split("/"))
             rec = _spawn(args, ["--iterations", str(it), "--ls", str(ls)], devices=2)
-            rec["agreement"] = _agree(rec, oracle)
+            rec["outcome_agreement"], rec["label_agreement"], rec["identical_sequences"] = _agree(
+                rec, oracle
+            )
             results.append(rec)
             print(
-                f"MJX iterations={it:3d} ls={ls:3d}: agreement {rec['agreement']:.3f} on "
-                f"{rec['n_pushes']} pushes, {rec['steps_per_s']:.0f} steps/s (2 devices)",
+                f"MJX iterations={it:3d} ls={ls:3d}: outcome agreement "
+                f"{rec['outcome_agreement']:.3f}, per-step labels {rec['label_agreement']:.4f}, "
+                f"identical sequences {rec['identical_sequences']:.3f} on {rec['n_pushes']} "
+                f"pushes, {rec['steps_per_s']:.0f} steps/s (2 devices)",
                 flush=True,
             )
         name = "agreement.json"
@@ -174,26 +248,43 @@ def main(argv=None) -> int:
             rec = _spawn(args, ["--backend", "mujoco", "--threads", str(threads)])
             oracle = oracle or rec
             results.append(rec)
-        for devices in (1, 2):
-            results.append(_spawn(args, [], devices=devices))
+        with tempfile.TemporaryDirectory() as cache:
+            for devices in (1, 2):
+                results.append(_spawn(args, [], devices=devices, cache_dir=cache))
+            # A second process on 2 devices: the compile comes from the persistent cache.
+            second = _spawn(args, [], devices=2, cache_dir=cache)
+            second["second_process"] = True
+            results.append(second)
         for rec in results:
-            rec["agreement"] = _agree(rec, oracle)
+            rec["outcome_agreement"], rec["label_agreement"], rec["identical_sequences"] = _agree(
+                rec, oracle
+            )
             who = (
-                f"MJX {rec['devices']} device(s)"
+                f"MJX {rec['devices']} device(s)" + (" 2nd proc" if "second_process" in rec else "")
                 if rec["backend"] == "mjx"
                 else f"native {rec['threads']} thread(s)"
             )
             comp = f", compile {rec['compile_s']:.1f} s" if "compile_s" in rec else ""
             print(
-                f"{who:22s}: {rec['n_pushes']} pushes in {rec['seconds']:.1f} s = "
+                f"{who:26s}: {rec['n_pushes']} pushes in {rec['seconds']:.1f} s = "
                 f"{rec['pushes_per_s']:.2f} pushes/s, {rec['steps_per_s']:.0f} steps/s{comp}; "
-                f"outcome agreement with native {rec['agreement']:.3f}",
+                f"agreement with native: outcomes {rec['outcome_agreement']:.3f}, labels "
+                f"{rec['label_agreement']:.4f}/step, {rec['identical_sequences']:.3f} identical",
+                flush=True,
+            )
+        if args.full_grid:
+            rec = _spawn(args, ["--full-grid", "--threads", "2"], devices=2)
+            rec["full_grid"] = True
+            results.append(rec)
+            print(
+                f"full grid, default backend ({rec['resolved_backend']}): {rec['n_pushes']} "
+                f"pushes, simulation + IK end to end {rec['seconds']:.1f} s "
+                f"({rec['steps_per_s']:.0f} steps/s)",
                 flush=True,
             )
         name = "bench_sim.json"
     for rec in results:
-        rec.pop("outcome", None)
-        rec.pop("actions", None)
+        _strip(rec)
     (OUT / name).write_text(json.dumps(results, indent=2))
     print(json.dumps(results))
     return 0

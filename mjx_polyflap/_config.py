@@ -84,7 +84,10 @@ class SceneConfig:
     yaw_deg: float = 0.0  # deg, rotation of the polyflap about the vertical
     finger_radius: float = 0.015  # m, ball at the end of the finger rod
     timestep: float = 0.002  # s, physics step
-    contact_timeconst: float = 0.02  # s, contact stiffness time constant (MuJoCo solref[0])
+    # s, contact time constant (MuJoCo solref[0]; MuJoCo's default 0.02). 0.004 = 2 dt, the
+    # stiffest stable: measured on a 128-push sample (seed 3), native 8/16 vs 50/50 solver labels
+    # agree on 94 % of sequences (0.02: 83-91 %), and flap creep / penetration shrink with it.
+    contact_timeconst: float = 0.004
     finger_mass: float = 0.1  # kg, the dynamic ball (its weld makes tracking mass-independent)
     finger_timeconst: float = 0.004  # s, weld time constant of the ball to its target (>= 2 dt)
     arm_base: bool = True  # the Katana base (plate + column) as a static collider
@@ -256,8 +259,8 @@ class LabelConfig:
     noise floor and below real motion (``_records.py`` module docstring has the numbers).
     """
 
-    tilt_rate: float = 0.05  # rad/s, |dθ/dt| beyond which y_t = ±1 (smlearning: 0.005 rad / 0.1 s)
-    move_speed: float = 1e-3  # m/s, |dp/dt| along the push axis beyond which y_t = ±0.5
+    tilt_rate: float = 0.1  # rad/s, |dθ/dt| beyond which y_t = ±1 (smlearning: 0.05)
+    move_speed: float = 3e-3  # m/s, |dp/dt| along the push axis beyond which y_t = ±0.5
     tilted: float = 0.1  # rad, max |θ| beyond which the outcome is at least "tilted"
     flipped_fraction: float = 0.75  # 1, final θ >= this x (π - fold) = "flipped" (fallen over)
     contact_move: float = 0.002  # m, max displacement below which (and no tilt) = "no contact"

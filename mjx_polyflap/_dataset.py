@@ -30,13 +30,15 @@ inputs             int64 [N, T]        input symbol x_t (t = 1..T_i), -1 padding
 outputs            float64 [N, T]      y_t in LABELS, NaN padding
 output_symbols     int64 [N, T]        index of y_t in LABELS, -1 padding
 outcome            int64 [N]           index into OUTCOMES
-excluded_actions   int64 [K, 3]        actions not in the data (unreachable / non-finite)
+excluded_actions   int64 [K, 3]        actions not in the data (unreachable / non-finite / arm base)
 excluded_reasons   str [K]             why
 =================  ==================  ====================================================
 
 plus ``__meta__`` (a uint8 array holding UTF-8 JSON): the config, ``n_input_symbols``, package
 versions, format version, ``content_hash`` (SHA-256 over every array's name, dtype, shape and
-bytes and the config JSON; package versions are not hashed), the backend that simulated it and,
+bytes and the config JSON; package versions are not hashed), the backend that simulated it,
+``contact_rate_by_position`` (share of each start position's pushes that touched the flap, null
+for a position without pushes; ``mjx_polyflap.contact_rates``) and,
 under ``"columns"``, each array's column names and units (``COLUMNS``), the names behind the
 ``outcome`` and ``output_symbols`` codes, the pose conventions and the mean/sd used for
 ``motor_features``; a loader maps a component name such as ``"flap.roll"`` to an array and column
@@ -62,6 +64,7 @@ from mjx_polyflap._records import (
     MOTOR_FEATURES,
     MOTOR_UNITS,
     OUTCOMES,
+    contact_rates,
     encode_inputs,
     finger_rpy,
     flap_velocity_from_qvel,
@@ -184,7 +187,7 @@ class Dataset:
 
     @property
     def excluded(self) -> list[tuple[tuple[int, int, int], str]]:
-        """Actions not in the data, with the reason ("unreachable" / "non-finite")."""
+        """Actions not in the data, with the reason ("unreachable" / "non-finite" / "arm base")."""
         return [
             (tuple(int(v) for v in a), r)
             for a, r in zip(self.excluded_actions, self.excluded_reasons, strict=True)
@@ -311,6 +314,8 @@ def build_dataset(
             **describe(mean, sd),
         },
     )
+    rates = contact_rates(data)
+    data.metadata["contact_rate_by_position"] = [None if r != r else float(r) for r in rates]
     _validate(data.arrays(), data.n_input_symbols, config, where="build_dataset")
     return data
 

@@ -15,10 +15,28 @@ it tilts back over the lying flap's free edge. A polyflap fallen onto its standi
 could express), so "flipped" is judged relative to the fold: final θ >= ``flipped_fraction`` x
 (π - fold).
 
-Labels y_t (smlearning rule, thresholds as RATES): the change of θ and of the fold-centre position
-along the push axis over one sampling period, divided by the period. Measured resting noise floor
-(the polyflap at rest, finger away, 1 s at 10 Hz, 90° fold, ``benchmarks/bench_sim.py --noise``):
-see NOISE_FLOOR below; ``LabelConfig.move_speed`` sits above it and far below real motion.
+Labels y_t (smlearning rule, thresholds as RATES): the change of θ and of the fold-line centre
+along the push axis over one sampling period, divided by the period, so the thresholds do not
+depend on ``sample_period``. Measured (128 seeded pushes, seed 3 - not the test sample -, 90°
+fold, default scene; "resting" = the first 0.4 s, before the ball reaches the flap):
+
+    resting noise floor        speed along the push axis        tilt rate
+    native (float64)           max 2.4e-7 m/s (median 0)        max 2.7e-7 rad/s
+    MJX float32                median 1.0e-5, max 1.3e-4 m/s    max 1.6e-3 rad/s
+    MJX float64 (jax x64)      max 4.3e-10 m/s                  max 8.4e-10 rad/s
+
+so MJX's creep (1-13 µm per 0.1 s sample; the smlearning 1e-6 m per sample = 1e-5 m/s lies
+inside it) is float32 rounding in the contact solve, not physics: float64 MJX removes it. Real
+motion: the pushes move at 40/50/67 mm/s; the native per-step speeds have their density minimum
+between 2 and 5 mm/s (37-48 of 6,530 steps per bin against 330-1,330 in each bin from 10 to
+50 mm/s), the tilt rates theirs between 0.05 and 0.15 rad/s. Hence ``move_speed`` = 3 mm/s (23x
+the largest float32 creep, at the density minimum) and ``tilt_rate`` = 0.1 rad/s (60x MJX's tilt
+noise, at its minimum; smlearning's 0.005 rad per 0.1 s = 0.05 rad/s sits on the slow-rocking
+shoulder). On that sample MJX float32 vs native then agree on 99.1 % of per-step labels (the
+smlearning thresholds: 76.7 %) and 79 % of pushes have identical sequences (float64 MJX: 83 %;
+native vs native with solver 8/16 vs 50/50: 94 %): the remaining differences are real divergence
+of contact dynamics around transitions (the step in which a sliding flap stops, stick-slip
+rocking), where any threshold between rest and motion cuts some trajectories.
 """
 
 from __future__ import annotations
@@ -147,6 +165,49 @@ def outcome_classes(
         3,
         np.where(max_abs > labels.tilted, 2, np.where(max_d > labels.contact_move, 1, 0)),
     ).astype(np.int64)
+
+
+def flap_points(scene, n: int = 11) -> np.ndarray:
+    """Points covering both flap boxes in the polyflap body frame, float [P, 3]: every box's 8
+    corners and an n x n grid on each of its two large faces (5 mm apart for n = 11)."""
+    from mjx_polyflap import _scene
+
+    g = _scene.flap_geometry(scene)
+    u = np.linspace(-1.0, 1.0, n)
+    pts = []
+    for c, h, rot in (
+        (g["lying_pos"], g["lying_half"], np.eye(3)),
+        (g["stand_pos"], g["stand_half"], _scene._rot_x(float(g["stand_beta"]))),
+    ):
+        thin = int(np.argmin(h))
+        wide = [k for k in range(3) if k != thin]
+        unit = [np.array([a, b, e]) for a in (-1, 1) for b in (-1, 1) for e in (-1, 1)]
+        for side in (-1.0, 1.0):
+            for a in u:
+                for b in u:
+                    q = np.zeros(3)
+                    q[wide[0]], q[wide[1]], q[thin] = a, b, side
+                    unit.append(q)
+        pts.append(c + (np.array(unit) * h) @ rot.T)
+    return np.concatenate(pts)
+
+
+def base_penetration(poses: np.ndarray, scene, *, chunk: int = 128) -> np.ndarray:
+    """How deep (m, >= 0) the polyflap is inside the arm's base capsule (``_scene.BASE_*``) at
+    each frame, from its poses [N, F, 6] (sampled surface points, ~0.2 mm resolution): [N, F]."""
+    from mjx_polyflap import _scene
+
+    local = flap_points(scene)  # [P, 3]
+    a, b = np.array(_scene.BASE_FROM_TO[:3]), np.array(_scene.BASE_FROM_TO[3:])
+    ab = b - a
+    out = np.zeros(poses.shape[:2])
+    for lo in range(0, poses.shape[0], chunk):
+        p = poses[lo : lo + chunk]
+        pts = p[..., None, :3] + np.einsum("nfij,pj->nfpi", rpy_to_matrix(p[..., 3:6]), local)
+        s = np.clip(((pts - a) @ ab) / (ab @ ab), 0.0, 1.0)
+        dist = np.linalg.norm(pts - (a + s[..., None] * ab), axis=-1)
+        out[lo : lo + chunk] = np.maximum(_scene.BASE_RADIUS - dist, 0.0).max(axis=-1)
+    return out
 
 
 def contact_rates(dataset) -> np.ndarray:

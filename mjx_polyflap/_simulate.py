@@ -55,11 +55,12 @@ from mjx_polyflap._actions import Actions, finger_position, push_lines, select_a
 from mjx_polyflap._config import Config
 from mjx_polyflap._dataset import Dataset, build_dataset
 from mjx_polyflap._native import run_native
-from mjx_polyflap._records import frames_per_speed
+from mjx_polyflap._records import base_penetration, frames_per_speed, poses_from_qpos
 from mjx_polyflap._rollout import batched_rollout
 from mjx_polyflap._scene import N_QPOS, N_QVEL, build_model
 
 log = logging.getLogger("mjx_polyflap")
+BASE_TOLERANCE = 5e-4  # m, deepest allowed polyflap-in-base contact (the flap/table bound)
 
 
 def resolve_backend(requested: str, devices=None) -> tuple[str, str]:
@@ -306,6 +307,21 @@ def simulate(
             f"{len(which)} pushes went non-finite and are flagged as failed: {which}", stacklevel=2
         )
         excluded += [(a, "non-finite") for a in which]
+    if config.scene.arm_base and ok.any():
+        # The base collider stops a polyflap slid against it, but the welded finger can jam one
+        # between itself and the base and squeeze it in (measured: up to 3 mm with MuJoCo's
+        # default contact impedance). Such pushes are excluded, named, never recorded.
+        poses = poses_from_qpos(raw["qpos"][..., :7])
+        pressed = ok & (base_penetration(poses, scene).max(axis=1) > BASE_TOLERANCE)
+        if pressed.any():
+            which = [actions[i] for i in idx[pressed]]
+            warnings.warn(
+                f"{len(which)} pushes pressed the polyflap more than {BASE_TOLERANCE * 1e3:g} mm "
+                f"into the arm's base (jammed by the finger) and are excluded: {which}",
+                stacklevel=2,
+            )
+            excluded += [(a, "arm base") for a in which]
+            ok &= ~pressed
     good = idx[ok]
     return build_dataset(
         config=config,

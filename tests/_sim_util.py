@@ -4,6 +4,7 @@ function and each native grid is computed once per test session)."""
 from __future__ import annotations
 
 import functools
+import warnings
 
 import numpy as np
 
@@ -17,6 +18,7 @@ CHUNK = 2  # pushes per device: one compiled executable per mesh for the short-p
 
 
 def short_config(backend: str = "mjx") -> mp.Config:
+    """The short protocol; ``backend`` explicit (the default config's "auto" is native on CPU)."""
     return mp.Config(
         push=SHORT_PUSH,
         actions=mp.ActionConfig(mode="list", actions=tuple(SHORT_ACTIONS.to_list())),
@@ -47,7 +49,15 @@ def grid_config(fold: float = 90.0, step: int = 10, backend: str = "mujoco") -> 
 
 @functools.cache
 def native_grid(fold: float = 90.0, step: int = 10) -> mp.Dataset:
-    return mp.simulate(grid_config(fold, step), progress=False)
+    """The native grid; the one expected warning (pushes jammed against the arm's base, excluded
+    and named) is let through, any other is raised."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ds = mp.simulate(grid_config(fold, step), progress=False)
+    for w in caught:
+        if "into the arm's base" not in str(w.message):
+            raise w.message
+    return ds
 
 
 def agreement_actions() -> mp.Actions:
@@ -61,7 +71,9 @@ def agreement_pair() -> tuple[mp.Dataset, mp.Dataset]:
     base = dict(
         actions=mp.ActionConfig(mode="list", actions=tuple(acts.to_list())),
     )
-    mjx = mp.simulate(mp.Config(**base, simulation=mp.SimConfig(chunk_size=32)), progress=False)
+    mjx = mp.simulate(
+        mp.Config(**base, simulation=mp.SimConfig(backend="mjx", chunk_size=32)), progress=False
+    )
     native = mp.simulate(
         mp.Config(**base, simulation=mp.SimConfig(backend="mujoco", n_threads=2)), progress=False
     )

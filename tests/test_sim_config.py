@@ -13,9 +13,15 @@ def test_defaults_match_scenario():
     assert (s.fold_angle_deg, s.flap_size, s.flap_thickness, s.mass) == (90.0, 0.1, 0.002, 0.03)
     assert s.position == (0.2, 0.2, 0.0) and s.finger_radius == 0.015 and s.timestep == 0.002
     assert p.distance == 0.2 and p.durations == (5.0, 4.0, 3.0) and p.settle == 1.0
-    # Rates: the original 0.005 rad per 0.1 s sample; move_speed chosen above the noise floor.
-    assert (lab.tilt_rate, lab.tilted, lab.flipped_fraction) == (0.05, 0.1, 0.75)
-    assert 1e-4 <= lab.move_speed <= 1e-2
+    # Rates, chosen above both engines' resting noise floor and at the minimum of the measured
+    # rate density (_records.py docstring); the original used 0.005 rad / 1e-6 m per 0.1 s sample.
+    assert (lab.tilt_rate, lab.move_speed, lab.tilted, lab.flipped_fraction) == (
+        0.1,
+        3e-3,
+        0.1,
+        0.75,
+    )
+    assert s.contact_timeconst == 0.004 and s.finger_timeconst == 0.004
     assert mp.SimConfig().backend == "auto"
     assert len(mp.select_actions(mp.ActionConfig())) == 3294
 

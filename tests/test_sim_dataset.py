@@ -60,6 +60,9 @@ def test_metadata_names_every_column_and_code():
     ds = short_native()
     meta = ds.metadata
     assert meta["backend"] == "mujoco"
+    rates = meta["contact_rate_by_position"]
+    assert len(rates) == 18 and rates[0] is None  # position 0 has no push here
+    assert [rates[p] for p in (4, 13, 7, 1)] == mp.contact_rates(ds)[[4, 13, 7, 1]].tolist()
     assert meta["outcomes"] == list(mp.OUTCOMES)
     assert meta["labels"]["values"] == list(mp.LABELS) and len(meta["labels"]["names"]) == 5
     assert meta["columns"]["flap_velocity"]["units"] == ["m/s"] * 3 + ["rad/s"] * 3

@@ -1,7 +1,10 @@
 """The JAX contract of the MJX rollout: jit == no-jit on one push, vmap == loop, 1 device == 2
-devices, no recompilation on a second call; non-finite pushes are flagged."""
+devices, no retrace/recompilation on a second call, frames beyond ``n_active`` are not simulated;
+non-finite pushes are flagged; backend "auto" picks native on CPU-only JAX and says so."""
 
 import functools
+import logging
+import types
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +12,7 @@ import numpy as np
 import pytest
 
 import mjx_polyflap as mp
-from mjx_polyflap import _rollout, _simulate
+from mjx_polyflap import _simulate
 from tests._sim_util import SHORT_ACTIONS, SHORT_PUSH, short_config, short_mjx, short_native
 
 # One small jitted single-push rollout shared by the tests below (one compile).
@@ -22,7 +25,7 @@ def _model_and_line(i: int = 0):
     mx, d0 = _simulate._device_model(cfg.scene, jax.devices()[0].id)
     lines = mp.push_lines(cfg.scene, SHORT_PUSH, SHORT_ACTIONS)
     args = [jnp.asarray(lines[k][i], jnp.float32) for k in ("start", "direction", "duration")]
-    return mx, d0, args
+    return mx, d0, [*args, jnp.int32(_KW["n_frames"])]
 
 
 @pytest.mark.slow
@@ -31,8 +34,8 @@ def test_jit_equals_no_jit_on_one_push():
     # as in optax's jit-vs-no-jit tests); fully op-by-op eager MJX takes minutes per step batch.
     mx, d0, args = _model_and_line(0)
     with _simulate._mjx_numerics():
-        q_jit, ok_jit = _ONE_JIT(mx, d0, *args)
-        q_eager, ok_eager = mp.rollout(mx, d0, *args, **_KW)
+        q_jit, _, ok_jit = _ONE_JIT(mx, d0, *args)
+        q_eager, _, ok_eager = mp.rollout(mx, d0, *args, **_KW)
     assert bool(ok_jit) and bool(ok_eager)
     np.testing.assert_allclose(np.asarray(q_jit), np.asarray(q_eager), atol=1e-5)
 
@@ -48,7 +51,7 @@ def test_vmap_equals_loop_and_shapes():
     for i in range(len(SHORT_ACTIONS)):
         args = [jnp.asarray(lines[k][i], jnp.float32) for k in ("start", "direction", "duration")]
         with _simulate._mjx_numerics():
-            q, ok = one(mx, d0, *args)
+            q, _, ok = one(mx, d0, *args)
         assert bool(ok)
         q = np.asarray(q, np.float64)
         # The unbatched and the vmapped program differ in the last float32 bits (XLA vectorises
@@ -69,21 +72,18 @@ def test_one_device_equals_two_devices():
     assert one.content_hash == two.content_hash
 
 
-_COMPILES: list[str] = []
+_EVENTS: list[str] = []
+_WATCHED = ("/jax/core/compile/backend_compile_duration", "/jax/core/compile/jaxpr_trace_duration")
 jax.monitoring.register_event_duration_secs_listener(
-    lambda name, _secs, **_kw: (
-        _COMPILES.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
-    )
+    lambda name, _secs, **_kw: _EVENTS.append(name) if name in _WATCHED else None
 )
 
 
 def test_second_call_does_not_recompile():
     short_mjx(2)
-    before = _rollout.TRACE_COUNT[0]
-    _COMPILES.clear()
+    _EVENTS.clear()
     again = mp.simulate(short_config(), progress=False)  # same shapes, fresh Config object
-    assert _rollout.TRACE_COUNT[0] == before
-    assert _COMPILES == []  # no XLA backend compile either
+    assert _EVENTS == []  # neither a trace nor an XLA backend compile
     assert again.content_hash == short_mjx(2).content_hash  # deterministic
 
 
@@ -106,8 +106,47 @@ def test_rollout_flags_non_finite():
     mx, d0, args = _model_and_line(0)
     args[1] = jnp.full((3,), jnp.nan, jnp.float32)  # a NaN push direction
     with _simulate._mjx_numerics():
-        _, ok = _ONE_JIT(mx, d0, *args)
+        _, _, ok = _ONE_JIT(mx, d0, *args)
     assert not bool(ok)
+
+
+def test_frames_beyond_n_active_repeat_the_last_state():
+    mx, d0, args = _model_and_line(0)
+    with _simulate._mjx_numerics():
+        q_all, _, _ = _ONE_JIT(mx, d0, *args)
+        q_one, v_one, ok = _ONE_JIT(mx, d0, *args[:3], jnp.int32(1))  # same program, 1 frame
+    assert bool(ok)
+    np.testing.assert_array_equal(np.asarray(q_one[:2]), np.asarray(q_all[:2]))
+    np.testing.assert_array_equal(np.asarray(q_one[2]), np.asarray(q_one[1]))
+    np.testing.assert_array_equal(np.asarray(v_one[2]), np.asarray(v_one[1]))
+    assert not np.array_equal(np.asarray(q_all[2]), np.asarray(q_all[1]))  # the finger moved
+
+
+def test_chunks_hold_one_speed_each():
+    speeds = np.array([2, 0, 2, 1, 0, 2, 2])
+    plan = _simulate.chunk_plan(speeds, 2)
+    assert [(s, ids.tolist()) for s, ids in plan] == [
+        (0, [1, 4]),
+        (1, [3]),
+        (2, [0, 2]),
+        (2, [5, 6]),
+    ]
+
+
+def test_auto_backend_is_native_on_cpu_and_logged(caplog):
+    assert mp.resolve_backend("auto")[0] == "mujoco"
+    gpu = types.SimpleNamespace(platform="gpu")
+    backend, why = mp.resolve_backend("auto", [gpu])
+    assert backend == "mjx" and "gpu" in why
+    assert mp.resolve_backend("mjx")[0] == "mjx"
+    cfg = short_config("auto")
+    with caplog.at_level(logging.INFO, logger="mjx_polyflap"):
+        ds = mp.simulate(cfg, progress=False)
+    assert ds.metadata["backend"] == "mujoco"
+    assert any(
+        "on mujoco" in r.getMessage() and "only CPU" in r.getMessage() for r in caplog.records
+    )
+    np.testing.assert_array_equal(ds.poses, short_native().poses)
 
 
 def test_simulate_excludes_failed_pushes(monkeypatch):

@@ -24,7 +24,9 @@ from tests._sim_util import (
 @pytest.mark.slow
 def test_grid_90_every_outcome_and_label():
     ds = native_grid(90.0)
-    assert len(ds) == 18 * 3 * 7 and not ds.excluded
+    # A few back pushes jam the polyflap against the arm's base and are excluded (named).
+    assert len(ds) + len(ds.excluded) == 18 * 3 * 7 and len(ds.excluded) <= 6
+    assert {r for _, r in ds.excluded} <= {"arm base"}
     counts = np.bincount(ds.outcome, minlength=4)
     assert (counts > 0).all(), dict(zip(mp.OUTCOMES, counts, strict=True))
     labels = set(np.unique(ds.outputs[~np.isnan(ds.outputs)]).tolist())
@@ -81,14 +83,18 @@ def test_dynamic_finger_tracks_its_line_and_barely_penetrates():
 
 
 def test_polyflap_never_inside_the_robot_base():
+    """Over the 378-push grid: no recorded state has the polyflap more than 0.5 mm inside the
+    arm's base (the collider stops it; pushes that jam it against the base are excluded)."""
     ds = native_grid(90.0)
-    depth = depth_inside_base(ds)
-    assert depth.max() < 1e-3, (depth.max(), ds.actions[int(depth.max(axis=1).argmax())])
-    # The base matters: some pushes slide the polyflap against it.
-    from mjx_polyflap import _scene
+    depth = depth_inside_base(ds)  # independent, coarser reference of _records.base_penetration
+    assert depth.max() <= 5e-4 + 2e-4, (depth.max(), ds.actions[int(depth.max(axis=1).argmax())])
+    assert all(r in ("arm base",) for _, r in ds.excluded)
+    # The base matters: some pushes slide the polyflap against it (touching: within 1 mm).
+    from mjx_polyflap import _records
 
-    r = np.hypot(ds.poses[..., 0], ds.poses[..., 1])
-    assert r.min() < _scene.BASE_RADIUS + 0.06
+    shifted = ds.poses.copy()
+    shifted[..., :2] *= 1 - 0.002 / np.hypot(shifted[..., :1], shifted[..., 1:2])  # 2 mm closer
+    assert (_records.base_penetration(shifted, ds.config.scene).max(axis=1) > 0).any()
 
 
 def test_resting_polyflap_drifts_less_than_1mm_per_second():

@@ -158,8 +158,8 @@ def _labels_reference(tilt, pos, axis, length, cfg, period):
 def test_labels_and_outcomes_against_reference():
     rng = np.random.default_rng(1)
     n, f = 6, 12
-    tilt = np.cumsum(rng.choice([0.0, 0.004, 0.01, -0.01], size=(n, f)), axis=1)
-    pos = np.cumsum(rng.choice([0.0, 2e-4, -2e-4, 5e-5], size=(n, f, 3)), axis=1)
+    tilt = np.cumsum(rng.choice([0.0, 0.004, 0.02, -0.02], size=(n, f)), axis=1)
+    pos = np.cumsum(rng.choice([0.0, 5e-4, -5e-4, 1e-4], size=(n, f, 3)), axis=1)
     axis = np.tile([0.0, 1.0, 0.0], (n, 1))
     length = np.array([11, 11, 5, 8, 11, 3])
     cfg = mp.LabelConfig()

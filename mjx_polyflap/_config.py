@@ -311,9 +311,16 @@ class SimConfig:
     backend: str = "auto"  # "auto" | "mjx" | "mujoco" (native mujoco.rollout, the test oracle)
     chunk_size: int = 32  # pushes per device per compiled batch (a chunk = chunk_size x devices)
     n_threads: int | None = None  # native backend threads; None = os.cpu_count()
+    # MJX arithmetic. float64 (jax x64 inside the simulation only): MJX float32 lets a resting
+    # polyflap creep up to 1.3e-4 m/s and its per-step labels agreed with native float64 MuJoCo on
+    # only 96.0-99.1 % of steps (two 120/128-push samples); float64 removes the creep (4e-10 m/s)
+    # and agrees on 99.4-99.7 % (_records.py docstring), at ~1.7x the float32 cost.
+    mjx_dtype: str = "float64"  # "float64" | "float32"
 
     def __post_init__(self):
         c = "SimConfig"
+        if self.mjx_dtype not in ("float32", "float64"):
+            raise ValueError(f"{c}.mjx_dtype={self.mjx_dtype!r}; allowed 'float32', 'float64'")
         if self.backend not in ("auto", "mjx", "mujoco"):
             raise ValueError(f"{c}.backend={self.backend!r}; allowed 'auto', 'mjx', 'mujoco'")
         _check_type(c, "chunk_size", self.chunk_size, (int,))

@@ -26,14 +26,16 @@ fold, default scene; "resting" = the first 0.4 s, before the ball reaches the fl
     MJX float64 (jax x64)      max 4.3e-10 m/s                  max 8.4e-10 rad/s
 
 so MJX's creep (1-13 µm per 0.1 s sample; the smlearning 1e-6 m per sample = 1e-5 m/s lies
-inside it) is float32 rounding in the contact solve, not physics: float64 MJX removes it. Real
+inside it) is float32 rounding in the contact solve, not physics: float64 MJX removes it (the
+source fix, hence ``SimConfig.mjx_dtype = "float64"`` by default). Real
 motion: the pushes move at 40/50/67 mm/s; the native per-step speeds have their density minimum
 between 2 and 5 mm/s (37-48 of 6,530 steps per bin against 330-1,330 in each bin from 10 to
 50 mm/s), the tilt rates theirs between 0.05 and 0.15 rad/s. Hence ``move_speed`` = 3 mm/s (23x
 the largest float32 creep, at the density minimum) and ``tilt_rate`` = 0.1 rad/s (60x MJX's tilt
 noise, at its minimum; smlearning's 0.005 rad per 0.1 s = 0.05 rad/s sits on the slow-rocking
 shoulder). On that sample MJX float32 vs native then agree on 99.1 % of per-step labels (the
-smlearning thresholds: 76.7 %) and 79 % of pushes have identical sequences (float64 MJX: 83 %;
+smlearning thresholds: 76.7 %) and 79 % of pushes have identical sequences (float64 MJX: 99.4 %
+and 83 %;
 native vs native with solver 8/16 vs 50/50: 94 %): the remaining differences are real divergence
 of contact dynamics around transitions (the step in which a sliding flap stops, stick-slip
 rocking), where any threshold between rest and motion cuts some trajectories.

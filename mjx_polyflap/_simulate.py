@@ -15,16 +15,24 @@ runtime argument: no push runs longer than its duration + settle, and one compil
 speeds). Results are bit-identical for 1 and 2 devices because every device runs the same
 single-device program on the same local batch size.
 
-Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``) were chosen by outcome
-agreement of MJX (float32) with native MuJoCo (float64) on the same model: 120 seeded-sampled full
-pushes (seed 1) at a 90° fold, ``benchmarks/bench_sim.py --agreement --sample 120``:
+Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``, used by BOTH backends)
+and MJX precision (``SimConfig.mjx_dtype``) were chosen by outcome AND per-step label agreement of
+MJX with native MuJoCo (float64) on the same model, on samples the tests do not use
+(``benchmarks/bench_sim.py --agreement``; 2 CPU devices, loaded machine):
 
-    iterations/ls_iterations   4/8     6/12    8/16
-    outcome agreement          97.5 %  99.2 %  100 %
+    sample      MJX          iterations/ls   outcomes   labels/step   identical seqs   steps/s
+    seed 1/120  float32      8/4             97.5 %     97.0 %        75.8 %           2.4k
+    seed 1/120  float32      8/16            96.7 %     96.0 %        75.0 %           1.8k
+    seed 3/128  float32      8/16            97.7 %     99.1 %        78.9 %           -
+    seed 3/128  float64      8/16            98.4 %     99.4 %        82.8 %           -
 
-4/8 misses the 98 % bar. 6/12 passes it by one push; 8/16 (the default) is the cheapest setting
-with a margin, and the test (``tests/test_sim_agreement.py``, another 128-push sample) keeps the
-check. Cost under vmap grows with iterations x ls_iterations (scenario.md).
+In float32 the line-search length does not change agreement systematically (8/4 vs 8/16 differ
+by one push and run 1.3x faster): what separates the engines is float32 rounding in the contact
+solve (the resting creep, ``_records.py``) and the chaotic growth of any difference at contact
+transitions. Float64 MJX (the default) removes the creep and gives the best label agreement;
+8/16 stays the default because float64 was only measured there (earlier outcome-only sweep,
+float32: 4/8 97.5 %, 6/12 99.2 %, 8/16 100 % of 120 pushes). Cost under vmap grows with
+iterations x ls_iterations (scenario.md).
 
 MJX internals rely on implicit rank and dtype promotion, which the strict test settings
 (``jax_numpy_rank_promotion="raise"``, ``jax_numpy_dtype_promotion="strict"``) reject, so the MJX
@@ -78,11 +86,15 @@ def resolve_backend(requested: str, devices=None) -> tuple[str, str]:
     return "mjx", f"backend 'auto': JAX has accelerator devices ({', '.join(platforms)})"
 
 
-def _mjx_numerics():
-    """MJX needs implicit rank/dtype promotion (see module docstring)."""
+def _mjx_numerics(dtype: str = "float32"):
+    """MJX needs implicit rank/dtype promotion (see module docstring); ``dtype="float64"`` also
+    enables 64-bit JAX types inside the context only (``jax.enable_x64``, thread-local: JAX's
+    global configuration is not changed)."""
     stack = contextlib.ExitStack()
     stack.enter_context(jax.numpy_rank_promotion("allow"))
     stack.enter_context(jax.numpy_dtype_promotion("standard"))
+    if dtype == "float64":
+        stack.enter_context(jax.enable_x64(True))
     return stack
 
 
@@ -96,13 +108,13 @@ def _compiled_batch(distance: float, n_frames: int, substeps: int):
 
 
 @functools.cache
-def _device_model(scene, device_id: int):
-    """mjx Model and initial Data of the scene on one device (cached)."""
+def _device_model(scene, device_id: int, dtype: str = "float32"):
+    """mjx Model and initial Data of the scene on one device, in ``dtype`` (cached)."""
     from mjx_polyflap._rollout import mjx
 
     model = build_model(scene)
     device = {d.id: d for d in jax.devices()}[device_id]
-    with _mjx_numerics():
+    with _mjx_numerics(dtype):
         mx = mjx.put_model(model)
         d0 = mjx.make_data(mx)
         mx, d0 = jax.device_put((mx, d0), device)
@@ -166,12 +178,14 @@ def run_mjx(
     devices=None,
     progress=None,
 ) -> dict[str, np.ndarray]:
-    """MJX backend: qpos float64 [N, n_frames+1, 10], qvel [N, n_frames+1, 9] (from float32),
+    """MJX backend: qpos float64 [N, n_frames+1, 10], qvel [N, n_frames+1, 9] (computed in
+    ``SimConfig.mjx_dtype``),
     finite bool [N]; push i simulates its speed's frames, later frames repeat its last state."""
     devices = list(jax.devices() if devices is None else devices)
     device_ids = tuple(d.id for d in devices)
     mesh = _mesh(device_ids)
-    models = {i: _device_model(config.scene, i) for i in device_ids}
+    dtype = config.simulation.mjx_dtype
+    models = {i: _device_model(config.scene, i, dtype) for i in device_ids}
     fn = _compiled_batch(config.push.distance, n_frames, substeps)
     fps = frames_per_speed(config.push)
     n = lines["start"].shape[0]
@@ -182,11 +196,11 @@ def run_mjx(
     finite = np.empty(n, dtype=bool)
     for sp, ids in chunk_plan(speeds, size):
         idx = np.concatenate([ids, np.full(size - len(ids), ids[0])])  # pad with the first push
-        args = [
-            jax.device_put(np.asarray(lines[k][idx], np.float32), batch_sharding)
-            for k in ("start", "direction", "duration")
-        ]  # [size, 3], [size, 3], [size], batch axis sharded over the mesh
-        with _mjx_numerics():
+        with _mjx_numerics(dtype):  # x64 (if asked) must cover device_put, trace and run
+            args = [
+                jax.device_put(np.asarray(lines[k][idx], np.dtype(dtype)), batch_sharding)
+                for k in ("start", "direction", "duration")
+            ]  # [size, 3], [size, 3], [size], batch axis sharded over the mesh
             q, v, ok = _sharded_call(fn, models, args, batch_sharding, np.int32(fps[sp]))
         qpos[ids] = np.asarray(q, dtype=np.float64)[: len(ids)]
         qvel[ids] = np.asarray(v, dtype=np.float64)[: len(ids)]

@@ -18,11 +18,13 @@ CHUNK = 2  # pushes per device: one compiled executable per mesh for the short-p
 
 
 def short_config(backend: str = "mjx") -> mp.Config:
-    """The short protocol; ``backend`` explicit (the default config's "auto" is native on CPU)."""
+    """The short protocol; ``backend`` explicit (the default config's "auto" is native on CPU).
+    MJX in float32 here: these are the JAX-contract tests of the rollout (its float64 default
+    is exercised by the agreement tests), and float32 compiles and runs faster."""
     return mp.Config(
         push=SHORT_PUSH,
         actions=mp.ActionConfig(mode="list", actions=tuple(SHORT_ACTIONS.to_list())),
-        simulation=mp.SimConfig(backend=backend, chunk_size=CHUNK),
+        simulation=mp.SimConfig(backend=backend, chunk_size=CHUNK, mjx_dtype="float32"),
     )
 
 

@@ -22,7 +22,7 @@ def test_defaults_match_scenario():
         0.75,
     )
     assert s.contact_timeconst == 0.004 and s.finger_timeconst == 0.004
-    assert mp.SimConfig().backend == "auto"
+    assert mp.SimConfig().backend == "auto" and mp.SimConfig().mjx_dtype == "float64"
     assert len(mp.select_actions(mp.ActionConfig())) == 3294
 
 
@@ -55,6 +55,7 @@ def test_defaults_match_scenario():
         (lambda: mp.EncodingConfig(angle="coarse"), "angle='coarse'"),
         (lambda: mp.SimConfig(backend="bullet"), "backend='bullet'"),
         (lambda: mp.SimConfig(chunk_size=0), "chunk_size=0"),
+        (lambda: mp.SimConfig(mjx_dtype="float16"), "mjx_dtype='float16'"),
         (lambda: mp.Config(push=mp.PushConfig(sample_period=0.003)), "sample_period=0.003"),
     ],
 )

@@ -53,13 +53,7 @@ def grid_config(fold: float = 90.0, step: int = 10, backend: str = "mujoco") -> 
 def native_grid(fold: float = 90.0, step: int = 10) -> mp.Dataset:
     """The native grid; the one expected warning (pushes jammed against the arm's base, excluded
     and named) is let through, any other is raised."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        ds = mp.simulate(grid_config(fold, step), progress=False)
-    for w in caught:
-        if "into the arm's base" not in str(w.message):
-            raise w.message
-    return ds
+    return _quiet_simulate(grid_config(fold, step))
 
 
 def agreement_actions() -> mp.Actions:
@@ -67,19 +61,46 @@ def agreement_actions() -> mp.Actions:
     return mp.select_actions(mp.ActionConfig(mode="sample", n=128, seed=7))
 
 
+def _quiet_simulate(config: mp.Config) -> mp.Dataset:
+    """simulate, letting through only the expected warning (pushes jammed against the arm's
+    base: excluded and named); any other warning is raised."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ds = mp.simulate(config, progress=False)
+    for w in caught:
+        if "into the arm's base" not in str(w.message):
+            raise w.message
+    return ds
+
+
+def subset(ds: mp.Dataset, idx: np.ndarray) -> mp.Dataset:
+    """The pushes ``idx`` of ``ds`` (every per-push array indexed)."""
+    import dataclasses
+
+    per_push = {
+        f.name: getattr(ds, f.name)[idx]
+        for f in dataclasses.fields(ds)
+        if isinstance(getattr(ds, f.name), np.ndarray) and not f.name.startswith("excluded")
+    }
+    return dataclasses.replace(ds, actions=ds.actions[idx], **per_push)
+
+
 @functools.cache
 def agreement_pair() -> tuple[mp.Dataset, mp.Dataset]:
+    """MJX (default float64) and native on the 128-push sample, restricted to the pushes both
+    recorded (a push one engine jams against the arm's base is excluded there)."""
     acts = agreement_actions()
     base = dict(
         actions=mp.ActionConfig(mode="list", actions=tuple(acts.to_list())),
     )
-    mjx = mp.simulate(
-        mp.Config(**base, simulation=mp.SimConfig(backend="mjx", chunk_size=32)), progress=False
+    mjx = _quiet_simulate(mp.Config(**base, simulation=mp.SimConfig(backend="mjx", chunk_size=32)))
+    native = _quiet_simulate(
+        mp.Config(**base, simulation=mp.SimConfig(backend="mujoco", n_threads=2))
     )
-    native = mp.simulate(
-        mp.Config(**base, simulation=mp.SimConfig(backend="mujoco", n_threads=2)), progress=False
-    )
-    return mjx, native
+    both = set(mjx.actions.to_list()) & set(native.actions.to_list())
+    assert len(both) >= len(acts) - 8, (mjx.excluded, native.excluded)
+    keep = [np.array([a in both for a in ds.actions.to_list()]) for ds in (mjx, native)]
+    return subset(mjx, np.flatnonzero(keep[0])), subset(native, np.flatnonzero(keep[1]))
 
 
 def position_code(front: bool, height: int, side: int) -> int:

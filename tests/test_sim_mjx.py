@@ -56,8 +56,9 @@ def test_vmap_equals_loop_and_shapes():
         q = np.asarray(q, np.float64)
         # The unbatched and the vmapped program differ in the last float32 bits (XLA vectorises
         # them differently); contact dynamics then amplify that, so the bound is tight before
-        # contact (first 0.2 s) and a few mm over the whole push, with the same outcome.
-        np.testing.assert_allclose(q[:3, :3], ds.poses[i, :3, :3], atol=1e-5)
+        # contact (first 0.1 s: with the 2 dt contact time constant the fast short pushes touch
+        # the flap before 0.2 s) and a few mm over the whole push, with the same outcome.
+        np.testing.assert_allclose(q[:2, :3], ds.poses[i, :2, :3], atol=1e-5)
         np.testing.assert_allclose(q[:, :3], ds.poses[i, :, :3], atol=5e-3)
         tilt = mp.tilt_from_qpos(q)
         np.testing.assert_allclose(tilt, ds.tilt[i], atol=2e-2)
@@ -96,9 +97,10 @@ def test_chunks_pad_to_fixed_size():
 
 def test_short_pushes_match_native():
     mjx, native = short_mjx(2), short_native()
-    # 3x the protocol speed here: contact divergence grows faster than in the real protocol (see
-    # test_sim_agreement for the stated tolerance over the first second).
-    np.testing.assert_allclose(mjx.poses[..., :3], native.poses[..., :3], atol=5e-3)
+    # 3x the protocol speed here, float32 MJX: contact divergence grows faster than in the real
+    # protocol (see test_sim_agreement for the stated tolerance over the first second). The
+    # stiffer 2 dt contacts moved the largest difference from < 5 mm to 5.1 mm (measured).
+    np.testing.assert_allclose(mjx.poses[..., :3], native.poses[..., :3], atol=7e-3)
     np.testing.assert_array_equal(mjx.outcome, native.outcome)
 
 

@@ -1,22 +1,25 @@
-"""Orbax checkpoints of the extraction state (one step per iteration).
+"""Orbax checkpoints of the extraction: one step per accepted iteration.
 
-Each step holds two items, written atomically together by
-``orbax.checkpoint.CheckpointManager``: ``state`` — the :class:`Quantizer`
-pytree at its capacity — and ``meta`` — JSON with the iteration counter,
-history, the partitions seen so far (for the split-undone-by-merge check),
-the patience counters, the capacity, and the config and event-set
-fingerprints. Restore reads ``meta`` first and restores ``state`` against
-``jax.eval_shape`` of a quantizer at the stored capacity.
+A step is exactly an :class:`~cryssmex_jax._extract.ExtractState` plus the config, as two
+items written atomically together by ``orbax.checkpoint.CheckpointManager``: ``state`` — the
+state's arrays (the :class:`Quantizer` pytree at its capacity and the leaf of every event
+vector) — and ``meta`` — JSON with the state's counters (iteration, best, since), the
+partitions seen so far (for the split-undone-by-merge check), the history, the capacity, the
+config and the event-set fingerprint. Restore reads ``meta`` first and restores ``state``
+against ``jax.eval_shape`` of arrays of the stored capacity; the state's analysis (a cache) is
+recomputed from the restored arrays.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import jax
+import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
-from cryssmex_jax._quantizer import Quantizer, init_quantizer
+from cryssmex_jax._quantizer import init_quantizer
 
 MAX_TO_KEEP = 3
 
@@ -31,24 +34,43 @@ class Checkpointer:
             options=ocp.CheckpointManagerOptions(max_to_keep=MAX_TO_KEEP, create=True),
         )
 
-    def latest(self) -> tuple[Quantizer, dict] | None:
-        """The latest (quantizer, meta), or None for an empty directory."""
+    def latest(self) -> tuple[dict, dict] | None:
+        """The latest ({"quantizer", "node"}, meta), or None for an empty directory."""
         step = self._mgr.latest_step()
         if step is None:
             return None
         meta = self._mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
-        cap, dim = int(meta["capacity"]), int(meta["dim"])
-        abstract = jax.eval_shape(lambda: init_quantizer(cap, dim))
+        cap, dim, n = int(meta["capacity"]), int(meta["dim"]), int(meta["n_events"])
+        abstract = jax.eval_shape(
+            lambda: {
+                "quantizer": init_quantizer(cap, dim),
+                "node": jnp.zeros(2 * n, jnp.int32),
+            }
+        )
         state = self._mgr.restore(
             step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
         )["state"]
         return state, meta
 
-    def save(self, step: int, quant: Quantizer, meta: dict) -> None:
+    def save(self, st, config_fields: dict, events_fp: str, n_events: int) -> None:
+        """Save ExtractState ``st`` (its arrays + counters) with the config and event identity."""
+        meta = {
+            "iteration": st.iteration,
+            "best": st.best,
+            "since": st.since,
+            "seen": list(st.seen),
+            "history": [dataclasses.asdict(r) for r in st.history],
+            "capacity": st.quantizer.capacity,
+            "dim": int(st.quantizer.vectors.shape[1]),
+            "n_events": n_events,
+            "events": events_fp,
+            "config": config_fields,
+        }
+        arrays = {"quantizer": st.quantizer, "node": st.node}
         self._mgr.save(
-            step,
+            st.iteration,
             args=ocp.args.Composite(
-                state=ocp.args.StandardSave(quant), meta=ocp.args.JsonSave(meta)
+                state=ocp.args.StandardSave(arrays), meta=ocp.args.JsonSave(meta)
             ),
         )
 

@@ -30,9 +30,13 @@ fields here and the defaults were chosen by the ground-truth tests
 from __future__ import annotations
 
 import dataclasses
+import typing
+from typing import Literal
 
-SPLIT_MODES = ("all", "weakest")
-MERGE_MODES = ("output", "deterministic", "support")
+SplitMode = Literal["all", "weakest"]
+MergeMode = Literal["output", "deterministic", "support"]
+SPLIT_MODES = typing.get_args(SplitMode)
+MERGE_MODES = typing.get_args(MergeMode)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,16 +47,20 @@ class ExtractConfig:
     field, the bad value and the allowed range.
     """
 
-    split: str = (
+    split: SplitMode = (
         "all"  # "all": split every nondeterministic state per iteration; "weakest": one pair
     )
-    merge: str = "output"  # compatibility rule (see module docstring): "support" compares output
+    merge: MergeMode = (
+        "output"  # compatibility rule (see module docstring): "support" compares output
+    )
     # and successor supports only (spec §4); "output" also makes a shared input with several
     # outputs at either state a conflict; "deterministic" any nondeterministic shared input
     patience: int = 20  # iterations without a new maximum of |Q| before stopping ("patience"), >= 1
     max_iterations: int = 200  # iterations (split + merge) before stopping ("max_iterations"), >= 0
     max_states: int = 500  # |Q| above this stops the run ("exploded"), >= 1
     max_split_tries: int = 64  # candidate splits tried per iteration before "split undone by merge"
+    min_split_events: int = 1  # noise rule: a split group needs >= this many events (1 = spec)
+    next_state_fallback: bool = True  # try next-state splits when every output split fails
     initial_capacity: int = 16  # quantizer nodes allocated at start (power of 2, grows by doubling)
     chunk_size: int = 16384  # vectors per quantization chunk (memory ~ chunk_size * nodes floats)
 
@@ -65,7 +73,12 @@ class ExtractConfig:
             raise ValueError(
                 f"ExtractConfig.merge={self.merge!r}: allowed values are {MERGE_MODES}"
             )
+        if not isinstance(self.next_state_fallback, bool):
+            raise ValueError(
+                f"ExtractConfig.next_state_fallback={self.next_state_fallback!r}: must be a bool"
+            )
         limits = {
+            "min_split_events": 1,
             "patience": 1,
             "max_iterations": 0,
             "max_states": 1,

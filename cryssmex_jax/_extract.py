@@ -1,25 +1,37 @@
-"""The CrySSMEx loop (Jacobsson 2006, §3.5; project spec §4), host side.
+"""The CrySSMEx loop (Jacobsson 2006, §3.5; project spec §4).
 
-``extract`` is the one impure wrapper: it times iterations, checkpoints, calls
-the progress callback and drives the compiled units — ``_analyze`` (quantize +
-count + entropies + candidate order), ``_split``, ``_equivalence`` and
-``_merge`` — each jitted once per capacity. Capacities (quantizer nodes,
-states, distinct transitions, split groups) are powers of two and grow by
-doubling, so the number of compiles is logarithmic in the final size.
+Pure core, optax/diffrax style: :func:`init` builds the :class:`ExtractState`
+of an event set, :func:`step` maps a state to the next accepted iteration or to
+a stop reason; ``extract`` is the one impure loop (timing, progress callback,
+checkpoints). A checkpoint is exactly an ``ExtractState`` plus the config.
+
+Compiled units (jitted here, at the driver; none inside the kernels), each once
+per capacity: ``analyze`` (quantize from the root + count; only at init and
+resume), ``split`` (split + the one-level descent of the split cells' vectors +
+"did it move an event?"), ``count`` (the SSM of given leaves), ``equivalence``
+and ``merge`` (merge + where every vector's leaf went). The state carries the
+leaf every event vector reached, so an iteration never re-quantizes: a split
+moves only the vectors of the split cells one level down, a merge redirects
+leaves. Capacities (quantizer nodes, states, distinct transitions, split
+groups) are powers of two and grow by doubling, so the number of compiles is
+logarithmic in the final size.
 
 One iteration:
 
-1. Output phase if some observed ``(q, x)`` has more than one output, else the
-   next-state phase; candidates are the nondeterministic pairs of that phase,
-   weakest first (largest ``n·H``, ties by larger ``n``, lower ``q``, lower ``x``).
-   When every output-phase candidate fails, the next-state candidates are tried
-   (a stochastic output on identical vectors must not block the rest).
+1. Output phase if some observed ``(q, x)`` has two outputs of at least
+   ``min_split_events`` events each (the noise rule; 1 = the spec), else the
+   next-state phase (two next states of that many events); candidates are the
+   pairs of that phase, weakest first (largest ``n·H``, ties by larger ``n``,
+   lower ``q``, lower ``x``). With ``next_state_fallback``, when every
+   output-phase candidate fails the next-state candidates are tried too.
 2. Try candidate splits in order (``"all"``: first every candidate state split
    on its own weakest pair, then single pairs; ``"weakest"``: single pairs). A
    split that does not change the event partition is ineffective; one whose
    following merge gives back a partition seen before is "undone by merge" and
    rolled back. The first candidate that survives is the iteration.
-3. Stop: ``"deterministic"`` (converged), ``"no split possible"`` (every
+3. Stop: ``"deterministic"`` (converged: no candidate left; with the noise
+   rule the remaining nondeterminism is noise, counted in ``n_noise``),
+   ``"no split possible"`` (every
    candidate ineffective), ``"split undone by merge"``, ``"exploded"`` (|Q| >
    ``max_states``), ``"patience"`` (no new maximum of |Q| in ``patience``
    iterations), ``"max_iterations"``.
@@ -28,10 +40,10 @@ One iteration:
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import time
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -41,9 +53,18 @@ from cryssmex_jax._checkpoint import Checkpointer, check_compatible
 from cryssmex_jax._config import ExtractConfig
 from cryssmex_jax._equivalence import equivalence_blocks
 from cryssmex_jax._events import Events
-from cryssmex_jax._histogram import Analysis, analyze
+from cryssmex_jax._histogram import Analysis, analyze, count
 from cryssmex_jax._machine import Machine, Transitions
-from cryssmex_jax._quantizer import Quantizer, grow, init_quantizer, merge, split
+from cryssmex_jax._quantizer import (
+    INTERNAL,
+    Quantizer,
+    grow,
+    init_quantizer,
+    merge,
+    merge_redirect,
+    quantize_nodes,
+    split,
+)
 
 STOP_REASONS = (
     "deterministic",
@@ -64,6 +85,8 @@ class IterationRecord:
     sum_n_HY: float  # Σ_(q,x) n(q,x)·H_Y(q,x)
     sum_n_HQ: float  # Σ_(q,x) n(q,x)·H_Q(q,x)
     n_nondeterministic: int  # observed (q, x) pairs with more than one (y, q')
+    n_noise: int = 0  # events on transitions the noise rule treats as noise (min_split_events)
+    tries: int = 0  # candidate splits tried for this iteration (0 for iteration 0)
     seconds: float = dataclasses.field(default=0.0, compare=False)  # wall time of the iteration
 
 
@@ -72,10 +95,10 @@ class ExtractResult:
     """What :func:`extract` returns."""
 
     machine: Machine
-    converged: bool  # True iff the machine is deterministic
+    converged: bool  # True iff no split candidate is left (deterministic up to noise)
     stop_reason: str  # one of STOP_REASONS
     history: tuple[IterationRecord, ...]
-    iterations: int
+    iterations: int  # accepted iterations (len(history) - 1: history includes iteration 0)
 
 
 # Capacity floors: small problems share one compiled program per unit.
@@ -90,15 +113,34 @@ def _next_pow2(n: int, floor: int = 2) -> int:
     return c
 
 
-# The compiled units (jit at the driver, none inside the kernels).
-_analyze = jax.jit(analyze, static_argnames="chunk")
-_split = jax.jit(split, static_argnames=("gcap", "n_labels"))
-_merge = jax.jit(merge)
+def _split_descend(
+    quant, vectors, nodes, q, x, label, sel, offset, min_events, gcap, n_labels, chunk
+):
+    """Split (``_quantizer.split``), then move the vectors of the split cells one level down.
+
+    ``vectors`` float32 [2N, D] (states then next states), ``nodes`` int32 [2N] their leaves.
+    Returns the split quantizer, the new leaves and whether some cell's vectors now reach two
+    different leaves (else the split moved no event: the partition is unchanged).
+    """
+    n = q.shape[0]
+    q1 = split(quant, vectors[:n], q, x, label, sel, gcap, n_labels, min_events, offset)
+    moved = q1.kind[nodes] == INTERNAL
+    new = quantize_nodes(q1, vectors, chunk, start=nodes)
+    cap = q1.capacity
+    lo = jax.ops.segment_min(jnp.where(moved, new, cap), nodes, num_segments=cap)
+    hi = jax.ops.segment_max(jnp.where(moved, new, -1), nodes, num_segments=cap)
+    return q1, new, jnp.any((hi >= 0) & (lo != hi))
 
 
-@functools.partial(jax.jit, static_argnames=("qcap", "mcap", "mode"))
-def _equivalence(an: Analysis, qcap: int, mcap: int, mode: str):
-    (rows,) = jnp.nonzero(an.t_first, size=mcap, fill_value=an.t_first.shape[0])
+def _merge_nodes(quant, nodes, block, survivor):
+    """Merge (``_quantizer.merge``) and the leaf every vector reaches afterwards."""
+    return merge(quant, block, survivor), merge_redirect(quant, block, survivor)[nodes]
+
+
+def _equivalence_rows(an: Analysis, qcap: int, mcap: int, mode: str):
+    # Noise transitions are left out: a stray event must not keep two true twins apart.
+    valid_rows = an.t_first & ~an.t_noise
+    (rows,) = jnp.nonzero(valid_rows, size=mcap, fill_value=an.t_first.shape[0])
     n = an.t_first.shape[0]
     valid = rows < n
     r = jnp.clip(rows, 0, n - 1)
@@ -107,9 +149,23 @@ def _equivalence(an: Analysis, qcap: int, mcap: int, mode: str):
     )
 
 
+# The compiled units (jit at the driver, none inside the kernels).
+_analyze = jax.jit(analyze, static_argnames="chunk")
+_count = jax.jit(count)
+_split = jax.jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
+_merge = jax.jit(_merge_nodes)
+_equivalence = jax.jit(_equivalence_rows, static_argnames=("qcap", "mcap", "mode"))
+
+
 def compiled_functions() -> dict:
     """The jitted units (for compile counting: ``f._cache_size()``)."""
-    return {"analyze": _analyze, "split": _split, "merge": _merge, "equivalence": _equivalence}
+    return {
+        "analyze": _analyze,
+        "count": _count,
+        "split": _split,
+        "merge": _merge,
+        "equivalence": _equivalence,
+    }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,30 +175,30 @@ class _Phase:
     output: bool  # labels are outputs (True) or next states (False)
     q: np.ndarray  # int [n]
     x: np.ndarray  # int [n]
-    groups: np.ndarray  # groups a split on the pair makes (#outputs or #next states)
+    groups: np.ndarray  # groups a split on the pair makes (kept outputs or next states)
 
 
 @dataclasses.dataclass(frozen=True)
-class _Host:
-    """Host copies of the Analysis numbers the loop needs."""
+class Summary:
+    """Host copies of the Analysis numbers the loop needs (derived from the state's arrays)."""
 
     n_states: int
-    n_pairs: int
     n_trans: int
     n_nondet: int
+    n_noise: int
     sum_nHY: float
     sum_nHQ: float
-    phases: tuple[_Phase, ...]  # output phase (if any pair has several outputs), then next state
+    phases: tuple[_Phase, ...]  # output phase (if any pair has 2 kept outputs), then next state
     fingerprint: str  # hash of the canonical event partition
 
 
-def _host(an: Analysis) -> _Host:
+def _summary(an: Analysis) -> Summary:
     k = int(an.n_pairs)
     pq, px, pn = (np.asarray(a)[:k] for a in (an.pair_q, an.pair_x, an.pair_n))
     phases = []
     for output, groups, score in (
-        (True, an.pair_ny, an.pair_nHY),
-        (False, an.pair_nq, an.pair_nHQ),
+        (True, an.pair_ny_sig, an.pair_nHY),
+        (False, an.pair_nq_sig, an.pair_nHQ),
     ):
         groups, score = np.asarray(groups)[:k], np.asarray(score)[:k]
         cand = np.flatnonzero(groups > 1)
@@ -151,11 +207,11 @@ def _host(an: Analysis) -> _Host:
         o = cand[np.lexsort((px[cand], pq[cand], -pn[cand], -score[cand]))]
         if len(o):
             phases.append(_Phase(output, pq[o], px[o], groups[o]))
-    return _Host(
+    return Summary(
         n_states=int(an.n_states),
-        n_pairs=int(an.n_pairs),
         n_trans=int(an.n_trans),
         n_nondet=int(an.n_nondet),
+        n_noise=int(an.n_noise),
         sum_nHY=float(an.sum_nHY),
         sum_nHQ=float(an.sum_nHQ),
         phases=tuple(phases),
@@ -163,89 +219,222 @@ def _host(an: Analysis) -> _Host:
     )
 
 
-def _candidates(h: _Host, mode: str, limit: int) -> list[tuple[_Phase, list[int]]]:
-    """Candidate splits: (phase, indices into its pairs), at most ``limit`` per phase.
+def _candidates(h: Summary, cfg: ExtractConfig) -> list[tuple[_Phase, list[int]]]:
+    """Candidate splits: (phase, indices into its pairs), at most ``max_split_tries`` per phase.
 
-    The output phase comes first (spec §4); its candidates exhausted (e.g. identical vectors
-    with different outputs), the next-state phase is tried.
+    The output phase comes first (spec §4); with ``next_state_fallback`` its candidates
+    exhausted (e.g. identical vectors with different outputs), the next-state phase is tried.
     """
     out = []
-    for ph in h.phases:
+    phases = h.phases if cfg.next_state_fallback else h.phases[:1]
+    limit = cfg.max_split_tries
+    for ph in phases:
         singles = [[i] for i in range(len(ph.q))]
-        if mode == "weakest":
+        if cfg.split == "weakest":
             out += [(ph, c) for c in singles[:limit]]
             continue
-        seen_states: set[int] = set()
-        first: list[int] = []
-        for i in range(len(ph.q)):
-            if int(ph.q[i]) not in seen_states:
-                seen_states.add(int(ph.q[i]))
-                first.append(i)
+        # First index of every state (the weakest pair of each state), in weakest order.
+        _, first_idx = np.unique(ph.q, return_index=True)
+        first = sorted(int(i) for i in first_idx)
         cands = [first] + [c for c in singles if c != first]
         out += [(ph, c) for c in cands[:limit]]
     return out
 
 
-class _Run:
-    """Mutable loop state of one extraction (host side)."""
+@dataclasses.dataclass(frozen=True)
+class ExtractState:
+    """Everything one extraction needs to resume (a checkpoint is this plus the config).
 
-    def __init__(self, events: Events, cfg: ExtractConfig):
-        self.cfg = cfg
-        self.events = events
-        self.s = jnp.asarray(events.state)
-        self.sn = jnp.asarray(events.next_state)
-        self.x = jnp.asarray(events.input)
-        self.y = jnp.asarray(events.output)
-        # Dense symbol ranks, once per event set (packed sort keys, see _histogram.analyze).
+    =============  =======================  ============================================
+    quantizer      Quantizer                the CVQ (spec §3) at its capacity
+    node           int32 [2N]               leaf reached by every state vector, then every
+                                            next-state vector (derived from the quantizer;
+                                            kept so an iteration never re-quantizes)
+    iteration      int                      accepted iterations so far
+    best, since    int                      max |Q| so far; iterations since it rose (patience)
+    seen           tuple[str, ...]          fingerprints of every accepted partition
+    history        tuple[IterationRecord]   iteration 0 .. iteration
+    analysis       Analysis                 the SSM of (quantizer, node): a cache, recomputed
+                                            on restore, not saved
+    summary        Summary                  host copy of ``analysis`` (cache, not saved)
+    =============  =======================  ============================================
+    """
+
+    quantizer: Quantizer
+    node: jax.Array
+    iteration: int
+    best: int
+    since: int
+    seen: tuple[str, ...]
+    history: tuple[IterationRecord, ...]
+    analysis: Analysis = dataclasses.field(compare=False, repr=False)
+    summary: Summary = dataclasses.field(compare=False, repr=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """Static context of one extraction: the events on the device, symbol ranks, the config."""
+
+    cfg: ExtractConfig
+    events: Events
+    vectors: jax.Array  # float32 [2N, D]: states, then next states
+    x: jax.Array  # int32 [N]
+    y: jax.Array  # int32 [N]
+    ranks: tuple  # dense symbol ranks (x_rank, y_rank, x_values, y_values), packed sort keys
+    offset: jax.Array  # float32 [D]: mean state vector; split means are offset + mean(s - offset)
+
+    @classmethod
+    def build(cls, events: Events, cfg: ExtractConfig) -> Context:
         xv, xr = np.unique(events.input, return_inverse=True)
         yv, yr = np.unique(events.output, return_inverse=True)
-        self.ranks = tuple(jnp.asarray(a.astype(np.int32)) for a in (xr, yr, xv, yv))
-
-    def analyze(self, quant: Quantizer) -> tuple[Analysis, _Host]:
-        an = _analyze(
-            quant, self.s, self.x, self.y, self.sn, chunk=self.cfg.chunk_size, ranks=self.ranks
+        ranks = tuple(jnp.asarray(a.astype(np.int32)) for a in (xr, yr, xv, yv))
+        vec = np.concatenate([events.state, events.next_state])
+        offset = events.state.astype(np.float64).mean(axis=0).astype(np.float32)
+        return cls(
+            cfg=cfg,
+            events=events,
+            vectors=jnp.asarray(vec),
+            x=jnp.asarray(events.input),
+            y=jnp.asarray(events.output),
+            ranks=ranks,
+            offset=jnp.asarray(offset),
         )
-        return an, _host(an)
 
-    def try_split(self, quant, an, h, phase, cand):
-        """Split on the candidate pairs ``cand`` of ``phase``; returns the split quantizer."""
-        n_groups = int(sum(int(phase.groups[i]) for i in cand))
-        need = int(quant.n_nodes) + n_groups
-        if need > quant.capacity:
-            quant = grow(quant, _next_pow2(need, quant.capacity))
-        qcap = _next_pow2(h.n_states, QCAP_MIN)
-        sel = np.full(qcap, -1, np.int32)
-        for i in cand:
-            sel[int(phase.q[i])] = int(phase.x[i])
-        # Labels as dense ranks (same order as the symbols), so the split sorts one packed key.
-        label = self.ranks[1] if phase.output else an.next_q
-        n_labels = int(self.ranks[3].shape[0]) if phase.output else quant.capacity
-        # Events must be in original order for the split: an.q is per event.
-        quant = _split(
-            quant,
-            self.s,
-            an.q,
-            self.x,
-            label,
-            jnp.asarray(sel),
-            gcap=quant.capacity,
-            n_labels=n_labels,
+    @property
+    def n(self) -> int:
+        return self.events.n_events
+
+    def count(self, quant: Quantizer, node: jax.Array) -> tuple[Analysis, Summary]:
+        n = self.n
+        an = _count(
+            quant, node[:n], node[n:], self.x, self.y, self.ranks, self.cfg.min_split_events
         )
-        return quant
-
-    def merge(self, quant, an, h):
-        qcap = _next_pow2(h.n_states, QCAP_MIN)
-        mcap = _next_pow2(h.n_trans, MCAP_MIN)
-        if qcap * max(mcap, 2) >= 2**31:
-            raise ValueError(
-                f"extract: {h.n_states} states x {h.n_trans} distinct transitions exceed the "
-                "int32 key range of the equivalence kernel"
-            )
-        block, survivor, _ = _equivalence(an, qcap=qcap, mcap=mcap, mode=self.cfg.merge)
-        return _merge(quant, block, survivor)
+        return an, _summary(an)
 
 
-def _machine(run: _Run, quant: Quantizer, an: Analysis) -> Machine:
+def _record(iteration: int, h: Summary, tries: int, seconds: float) -> IterationRecord:
+    return IterationRecord(
+        iteration, h.n_states, h.sum_nHY, h.sum_nHQ, h.n_nondet, h.n_noise, tries, seconds
+    )
+
+
+def restore(
+    ctx: Context, quant: Quantizer, node, iteration, best, since, seen, history
+) -> ExtractState:
+    """An ExtractState from its saved parts (the analysis is recomputed)."""
+    node = jnp.asarray(node, jnp.int32)
+    an, h = ctx.count(quant, node)
+    return ExtractState(quant, node, iteration, best, since, tuple(seen), tuple(history), an, h)
+
+
+def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> ExtractState:
+    """The state of iteration 0: one leaf, |Q| = 1 (spec §4, first line)."""
+    ctx = Context.build(events, cfg) if ctx is None else ctx
+    t0 = time.perf_counter()
+    quant = init_quantizer(cfg.initial_capacity, events.dim)
+    n = ctx.n
+    an = _analyze(
+        quant,
+        ctx.vectors[:n],
+        ctx.x,
+        ctx.y,
+        ctx.vectors[n:],
+        chunk=cfg.chunk_size,
+        ranks=ctx.ranks,
+        min_events=cfg.min_split_events,
+    )
+    h = _summary(an)
+    node = jnp.concatenate([an.node, an.next_node])
+    rec = _record(0, h, 0, time.perf_counter() - t0)
+    return ExtractState(quant, node, 0, h.n_states, 0, (h.fingerprint,), (rec,), an, h)
+
+
+def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
+    """Split on the candidate pairs ``cand`` of ``phase``; (quantizer, leaves, moved?)."""
+    quant, an, h = st.quantizer, st.analysis, st.summary
+    n_groups = int(sum(int(phase.groups[i]) for i in cand))
+    need = int(quant.n_nodes) + n_groups
+    if need > quant.capacity:
+        quant = grow(quant, _next_pow2(need, quant.capacity))
+    qcap = _next_pow2(h.n_states, QCAP_MIN)
+    sel = np.full(qcap, -1, np.int32)
+    for i in cand:
+        sel[int(phase.q[i])] = int(phase.x[i])
+    # Labels as dense ranks (same order as the symbols), so the split sorts one packed key.
+    label = ctx.ranks[1] if phase.output else an.next_q
+    n_labels = int(ctx.ranks[3].shape[0]) if phase.output else quant.capacity
+    return _split(
+        quant,
+        ctx.vectors,
+        st.node,
+        an.q,
+        ctx.x,
+        label,
+        jnp.asarray(sel),
+        ctx.offset,
+        ctx.cfg.min_split_events,
+        gcap=quant.capacity,
+        n_labels=n_labels,
+        chunk=ctx.cfg.chunk_size,
+    )
+
+
+def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
+    qcap = _next_pow2(h.n_states, QCAP_MIN)
+    mcap = _next_pow2(h.n_trans, MCAP_MIN)
+    if qcap * max(mcap, 2) >= 2**31:
+        raise ValueError(
+            f"extract: {h.n_states} states x {h.n_trans} distinct transitions exceed the "
+            "int32 key range of the equivalence kernel"
+        )
+    block, survivor, _ = _equivalence(an, qcap=qcap, mcap=mcap, mode=ctx.cfg.merge)
+    return _merge(quant, node, block, survivor)
+
+
+def step(ctx: Context, st: ExtractState) -> ExtractState | str:
+    """One CrySSMEx iteration (spec §4): the next accepted state, or the stop reason."""
+    cfg, h = ctx.cfg, st.summary
+    if not h.phases:
+        return "deterministic"
+    if h.n_states > cfg.max_states:
+        return "exploded"
+    if st.since >= cfg.patience:
+        return "patience"
+    if st.iteration >= cfg.max_iterations:
+        return "max_iterations"
+    t0 = time.perf_counter()
+    any_effective = False
+    tries = 0
+    for phase, cand in _candidates(h, cfg):
+        tries += 1
+        q1, node1, moved = _try_split(ctx, st, phase, cand)
+        if not bool(moved):
+            continue  # ineffective: the split moved no event
+        any_effective = True
+        an1, h1 = ctx.count(q1, node1)
+        q2, node2 = _merge_step(ctx, q1, node1, an1, h1)
+        an2, h2 = ctx.count(q2, node2)
+        if h2.fingerprint in st.seen:
+            continue  # split undone by merge: roll back, try the next candidate
+        iteration = st.iteration + 1
+        best, since = (h2.n_states, 0) if h2.n_states > st.best else (st.best, st.since + 1)
+        rec = _record(iteration, h2, tries, time.perf_counter() - t0)
+        return ExtractState(
+            q2,
+            node2,
+            iteration,
+            best,
+            since,
+            (*st.seen, h2.fingerprint),
+            (*st.history, rec),
+            an2,
+            h2,
+        )
+    return "split undone by merge" if any_effective else "no split possible"
+
+
+def _machine(ctx: Context, st: ExtractState) -> Machine:
+    quant, an = st.quantizer, st.analysis
     n = int(quant.n_nodes)
     first = np.asarray(an.t_first)
     t = Transitions(
@@ -262,30 +451,26 @@ def _machine(run: _Run, quant: Quantizer, an: Analysis) -> Machine:
         vectors=np.asarray(quant.vectors)[: n - 1],
         child=np.asarray(quant.child)[: n - 1],
         transitions=t,
-        n_inputs=run.events.n_inputs,
-        n_outputs=run.events.n_outputs,
+        n_inputs=ctx.events.n_inputs,
+        n_outputs=ctx.events.n_outputs,
         capacity=quant.capacity,
-        chunk_size=run.cfg.chunk_size,
+        chunk_size=ctx.cfg.chunk_size,
     )
-
-
-def _record(iteration: int, h: _Host, seconds: float) -> IterationRecord:
-    return IterationRecord(iteration, h.n_states, h.sum_nHY, h.sum_nHQ, h.n_nondet, seconds)
 
 
 def extract(
     events: Events,
     cfg: ExtractConfig | None = None,
     checkpoint_dir=None,
-    progress: Callable[[IterationRecord], None] | None = None,
+    progress: Callable[[IterationRecord], Any] | None = None,
 ) -> ExtractResult:
     """Extract an SSM from ``events`` with CrySSMEx (Jacobsson 2006, §3.5; spec §4).
 
-    With ``checkpoint_dir``, every iteration's state is saved (orbax, last
-    few kept) and a later call on the same directory resumes from the latest
-    step, giving exactly the machine of an uninterrupted run. A checkpoint from
-    other events or another config raises ``ValueError`` saying what differs.
-    ``progress(record)`` is called once per iteration.
+    The one impure loop over :func:`step`: times iterations, calls ``progress(record)`` once
+    per iteration, and with ``checkpoint_dir`` saves every accepted state (orbax, last few
+    kept); a later call on the same directory resumes from the latest step, giving exactly the
+    machine of an uninterrupted run. A checkpoint from other events or another config raises
+    ``ValueError`` saying what differs.
     """
     if not isinstance(events, Events):
         raise ValueError(
@@ -294,99 +479,46 @@ def extract(
     cfg = ExtractConfig() if cfg is None else cfg
     if not isinstance(cfg, ExtractConfig):
         raise ValueError(f"extract: cfg must be an ExtractConfig, got {type(cfg).__name__}")
-    run = _Run(events, cfg)
+    ctx = Context.build(events, cfg)
     ckpt = Checkpointer(checkpoint_dir) if checkpoint_dir is not None else None
     try:
-        return _loop(run, cfg, ckpt, progress)
+        restored = ckpt.latest() if ckpt is not None else None
+        if restored is not None:
+            arrays, meta = restored
+            check_compatible(
+                meta, cfg.result_fields(), events.fingerprint, events.n_events, events.dim
+            )
+            st = restore(
+                ctx,
+                arrays["quantizer"],
+                arrays["node"],
+                int(meta["iteration"]),
+                int(meta["best"]),
+                int(meta["since"]),
+                meta["seen"],
+                [IterationRecord(**r) for r in meta["history"]],
+            )
+        else:
+            st = init(events, cfg, ctx)
+            if progress is not None:
+                progress(st.history[0])
+        while True:
+            nxt = step(ctx, st)
+            if isinstance(nxt, str):
+                reason = nxt
+                break
+            st = nxt
+            if ckpt is not None:
+                ckpt.save(st, cfg.result_fields(), events.fingerprint, events.n_events)
+            if progress is not None:
+                progress(st.history[-1])
     finally:
         if ckpt is not None:
             ckpt.close()
-
-
-def _loop(run: _Run, cfg: ExtractConfig, ckpt: Checkpointer | None, progress) -> ExtractResult:
-    events = run.events
-    fp = events.fingerprint if ckpt is not None else ""
-    restored = ckpt.latest() if ckpt is not None else None
-    t0 = time.perf_counter()
-    if restored is not None:
-        quant, meta = restored
-        check_compatible(meta, cfg.result_fields(), fp, events.n_events, events.dim)
-        iteration = int(meta["iteration"])
-        history = [IterationRecord(**r) for r in meta["history"]]
-        seen = list(meta["seen"])
-        best, since = int(meta["best"]), int(meta["since"])
-        an, h = run.analyze(quant)
-    else:
-        quant = init_quantizer(cfg.initial_capacity, events.dim)
-        an, h = run.analyze(quant)
-        iteration, best, since = 0, h.n_states, 0
-        history = [_record(0, h, time.perf_counter() - t0)]
-        seen = [h.fingerprint]
-        if progress is not None:
-            progress(history[0])
-
-    while True:
-        if h.n_nondet == 0:
-            reason = "deterministic"
-            break
-        if h.n_states > cfg.max_states:
-            reason = "exploded"
-            break
-        if since >= cfg.patience:
-            reason = "patience"
-            break
-        if iteration >= cfg.max_iterations:
-            reason = "max_iterations"
-            break
-        t0 = time.perf_counter()
-        accepted = None
-        any_effective = False
-        for phase, cand in _candidates(h, cfg.split, cfg.max_split_tries):
-            q1 = run.try_split(quant, an, h, phase, cand)
-            an1, h1 = run.analyze(q1)
-            if h1.fingerprint == h.fingerprint:
-                continue  # ineffective: the split moved no event
-            any_effective = True
-            q2 = run.merge(q1, an1, h1)
-            an2, h2 = run.analyze(q2)
-            if h2.fingerprint in seen:
-                continue  # split undone by merge: roll back, try the next candidate
-            accepted = (q2, an2, h2)
-            break
-        if accepted is None:
-            reason = "split undone by merge" if any_effective else "no split possible"
-            break
-        quant, an, h = accepted
-        iteration += 1
-        seen.append(h.fingerprint)
-        if h.n_states > best:
-            best, since = h.n_states, 0
-        else:
-            since += 1
-        rec = _record(iteration, h, time.perf_counter() - t0)
-        history.append(rec)
-        if ckpt is not None:
-            meta = {
-                "iteration": iteration,
-                "history": [dataclasses.asdict(r) for r in history],
-                "seen": seen,
-                "best": best,
-                "since": since,
-                "capacity": quant.capacity,
-                "dim": events.dim,
-                "n_events": events.n_events,
-                "events": fp,
-                "config": cfg.result_fields(),
-            }
-            ckpt.save(iteration, quant, meta)
-        if progress is not None:
-            progress(rec)
-
-    machine = _machine(run, quant, an)
     return ExtractResult(
-        machine=machine,
+        machine=_machine(ctx, st),
         converged=reason == "deterministic",
         stop_reason=reason,
-        history=tuple(history),
-        iterations=iteration,
+        history=st.history,
+        iterations=st.iteration,
     )

@@ -1,8 +1,9 @@
 """Counting the SSM of a quantization: sort flat event keys, segment-sum, entropies (spec §2).
 
-``n(q, x, y, q')`` and ``n(q, x)`` come from ``jax.lax.sort`` over several
-int32 key operands (lexicographic, no packed key that would overflow at
-``|Q|·|X|·|Y|·|Q|``), then run-length segment sums. Memory is O(n_events);
+``n(q, x, y, q')`` and ``n(q, x)`` come from one sort of the events (a packed
+int32 key where ``|Q|·|X|·|Y|·|Q|`` fits, else ``jax.lax.sort`` over several
+key operands), then run-length segment sums; next-state counts from a second
+sort of the distinct transitions by (pair, q'), weighted by their counts. Memory is O(n_events);
 there is no dense ``|Q|×|X|×|Y|×|Q|`` tensor. Entropies are in nats:
 ``n·H = Σ_c c·log(n/c)`` over the counts ``c`` of one ``(q, x)`` pair.
 """
@@ -14,7 +15,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from cryssmex_jax._quantizer import Quantizer, quantize
+from cryssmex_jax._quantizer import Quantizer, leaf_states, quantize_nodes
 
 
 @jax.tree_util.register_dataclass
@@ -23,19 +24,29 @@ class Analysis:
     """The SSM of one quantization, as flat arrays (``N`` = n_events, ``cap`` = quantizer capacity).
 
     ==============  =================  =================================================
+    node, next_node int32 [N]          leaf node reached by s, s' (the extractor keeps them)
     q, next_q       int32 [N]          Λ(s), Λ(s') per event
     partition       int32 [2N]         (q, next_q) renumbered by first occurrence
     t_q .. t_next   int32 [N]          events sorted by (q, x, y, q')
     t_first         bool [N]           first event of each distinct (q, x, y, q')
     t_count         int32 [N]          n(q, x, y, q') at first positions
+    t_noise         bool [N]           first positions whose transition is noise (see below)
     pair_*          [N]                per observed (q, x) pair (index < n_pairs):
-                                       q, x, n, n·H_Y, n·H_Q, #outputs, #next states
+                                       q, x, n, n·H_Y, n·H_Q, #outputs, #next states,
+                                       #outputs / #next states with >= min_events events
     n_q             int32 [cap]        n(q) = events leaving state q
-    scalars         int32 / float32    n_states, n_pairs, n_trans, n_nondet,
+    scalars         int32 / float32    n_states, n_pairs, n_trans, n_nondet, n_noise,
                                        output_phase, sum_nHY, sum_nHQ
     ==============  =================  =================================================
+
+    Noise rule (``ExtractConfig.min_split_events`` = m): in a pair with several transitions,
+    a transition (y, q') is noise when ``n(q, x, y) < m`` or ``n(q, x, ·, q') < m``; a pair is a
+    split candidate only with >= 2 outputs (output phase) or >= 2 next states (next-state phase)
+    of >= m events each. m = 1: nothing is noise (the spec's rule).
     """
 
+    node: jax.Array
+    next_node: jax.Array
     q: jax.Array
     next_q: jax.Array
     partition: jax.Array
@@ -45,6 +56,7 @@ class Analysis:
     t_next: jax.Array
     t_first: jax.Array
     t_count: jax.Array
+    t_noise: jax.Array
     pair_q: jax.Array
     pair_x: jax.Array
     pair_n: jax.Array
@@ -52,11 +64,14 @@ class Analysis:
     pair_nHQ: jax.Array
     pair_ny: jax.Array
     pair_nq: jax.Array
+    pair_ny_sig: jax.Array
+    pair_nq_sig: jax.Array
     n_q: jax.Array
     n_states: jax.Array
     n_pairs: jax.Array
     n_trans: jax.Array
     n_nondet: jax.Array
+    n_noise: jax.Array
     output_phase: jax.Array
     sum_nHY: jax.Array
     sum_nHQ: jax.Array
@@ -70,42 +85,45 @@ def _changed(*keys: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.ones(1, bool), diff])
 
 
-def _pair_entropy(first_sub, sub_pair, pair_n, n):
-    """Σ_c c·log(n_pair/c) and #sub-keys per pair, from the run starts of a (pair, sub-key) sort."""
+def _runs(first_sub, sub_pair, weight, pair_n, min_events):
+    """Per pair, from the run starts of a (pair, sub-key) sorted list with weights ``weight``:
+    Σ_c c·log(n_pair/c), #sub-keys, #sub-keys with c >= min_events; and c of each element's run."""
+    n = first_sub.shape[0]
     sub_id = jnp.cumsum(first_sub.astype(jnp.int32)) - 1
-    ones = jnp.ones(n, jnp.int32)
-    sub_n = jax.ops.segment_sum(ones, sub_id, num_segments=n)  # [N]
+    sub_n = jax.ops.segment_sum(weight, sub_id, num_segments=n)  # [N]
     seg_pair = jnp.zeros(n, jnp.int32).at[sub_id].set(sub_pair)  # pair of each sub-run
-    valid = jnp.arange(n) < sub_id[-1] + 1
+    valid = (jnp.arange(n) < sub_id[-1] + 1) & (sub_n > 0)
     c = sub_n.astype(jnp.float32)
     tot = pair_n[seg_pair].astype(jnp.float32)
     term = jnp.where(valid, c * jnp.log(tot / jnp.maximum(c, 1.0)), 0.0)
-    nh = jax.ops.segment_sum(term, jnp.where(valid, seg_pair, n), num_segments=n)
-    count = jax.ops.segment_sum(
-        valid.astype(jnp.int32), jnp.where(valid, seg_pair, n), num_segments=n
+    seg = jnp.where(valid, seg_pair, n)
+    nh = jax.ops.segment_sum(term, seg, num_segments=n)
+    count = jax.ops.segment_sum(valid.astype(jnp.int32), seg, num_segments=n)
+    sig = jax.ops.segment_sum(
+        (valid & (sub_n >= min_events)).astype(jnp.int32), seg, num_segments=n
     )
-    return nh, count
+    return nh, count, sig, sub_n[sub_id]
 
 
-def analyze(
+def count(
     quant: Quantizer,
-    state: jax.Array,
+    node: jax.Array,
+    next_node: jax.Array,
     x: jax.Array,
     y: jax.Array,
-    next_state: jax.Array,
-    chunk: int,
     ranks: tuple | None = None,
+    min_events: jax.Array | int = 1,
 ) -> Analysis:
-    """Quantize both ends of every event and count the SSM ``n(q, x, y, q')`` (spec §2, eq. for P).
-
-    ``state``/``next_state`` float32 [N, D]; ``x``/``y`` int32 [N]. ``ranks`` (optional):
-    ``(x_rank [N], y_rank [N], x_values [n_x], y_values [n_y])`` dense ranks of the symbols;
-    with them, and when ``cap·n_x·n_y·cap < 2^31``, sort 1 uses one packed int32 key.
+    """Count the SSM ``n(q, x, y, q')`` of events whose ends reached leaves ``node``/``next_node``
+    (spec §2, eq. for P). ``x``/``y`` int32 [N]. ``ranks`` (optional): ``(x_rank [N], y_rank [N],
+    x_values [n_x], y_values [n_y])`` dense ranks of the symbols; with them, and when
+    ``cap·n_x·n_y·cap < 2^31``, sort 1 uses one packed int32 key.
     """
     n = x.shape[0]
     cap = quant.capacity
-    q = quantize(quant, state, chunk)
-    qn = quantize(quant, next_state, chunk)
+    states = leaf_states(quant)
+    q = states[node]
+    qn = states[next_node]
     idx = jnp.arange(n, dtype=jnp.int32)
 
     # Canonical partition of the 2N vectors: state ids renumbered by first occurrence.
@@ -128,8 +146,7 @@ def analyze(
         a_x = xv[rest % n_x]
         a_q = rest // n_x
     else:
-        a_q, a_x, a_y, a_n, perm1 = jax.lax.sort((q, x, y, qn, idx), num_keys=4)
-        skey = None
+        a_q, a_x, a_y, a_n = jax.lax.sort((q, x, y, qn), num_keys=4)
     new_pair = _changed(a_q, a_x)
     new_t = _changed(a_q, a_x, a_y, a_n)
     pair_id = jnp.cumsum(new_pair.astype(jnp.int32)) - 1
@@ -143,29 +160,38 @@ def analyze(
     pair_x = jnp.zeros(n, jnp.int32).at[pair_id].set(a_x)
     pair_nt = jax.ops.segment_sum(new_t.astype(jnp.int32), pair_id, num_segments=n)
     new_qxy = _changed(a_q, a_x, a_y)
-    pair_nHY, pair_ny = _pair_entropy(new_qxy, pair_id, pair_n, n)
+    pair_nHY, pair_ny, pair_ny_sig, n_y_elem = _runs(new_qxy, pair_id, ones, pair_n, min_events)
 
-    # Sort 2: (pair, q') -> next-state entropy. pair ids follow the (q, x) order of sort 1.
-    if skey is not None:
-        # Pair id of every event: its (q, x) key's first position in the sorted keys.
-        n_x, n_y = ranks[2].shape[0], ranks[3].shape[0]
-        pos = jnp.searchsorted(skey // (n_y * cap), q * n_x + ranks[0])
-        ev_pair = pair_id[pos]
+    # Sort 2: the distinct transitions by (pair, q'), weighted by their counts -> next-state
+    # entropy and n(q, x, ·, q') of every transition.
+    big = jnp.iinfo(jnp.int32).max
+    r_pair = jnp.where(new_t, pair_id, big)
+    r_next = jnp.where(new_t, a_n, big)
+    if n * cap < 2**31:  # static: a packed int32 key + one payload
+        key2 = jnp.where(new_t, pair_id * cap + a_n, big)
+        s2, w2 = jax.lax.sort((key2, t_count), num_keys=1)
+        b_pair = jnp.where(s2 != big, s2 // cap, big)
+        nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(_changed(s2), b_pair, w2, pair_n, min_events)
+        n_q_row = n_q_run[jnp.clip(jnp.searchsorted(s2, key2), 0, n - 1)]
     else:
-        ev_pair = jnp.zeros(n, jnp.int32).at[perm1].set(pair_id)  # pair id of every event
-    if n * cap < 2**31:  # static: one packed int32 key sorts fastest
-        packed = jnp.sort(ev_pair * cap + qn)
-        b_pair, b_n = packed // cap, packed % cap
-    else:
-        b_pair, b_n = jax.lax.sort((ev_pair, qn), num_keys=2)
-    pair_nHQ, pair_nq = _pair_entropy(_changed(b_pair, b_n), b_pair, pair_n, n)
+        b_pair, b_n, w2, perm2 = jax.lax.sort((r_pair, r_next, t_count, idx), num_keys=2)
+        nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
+            _changed(b_pair, b_n), b_pair, w2, pair_n, min_events
+        )
+        n_q_row = jnp.zeros(n, jnp.int32).at[perm2].set(n_q_run)
+    pair_nHQ = nHQ
+
+    several = pair_nt[pair_id] > 1
+    t_noise = new_t & several & ((n_y_elem < min_events) | (n_q_row < min_events))
 
     pair_valid = idx < n_pairs
-    output_phase = jnp.any(pair_valid & (pair_ny > 1))
+    output_phase = jnp.any(pair_valid & (pair_ny_sig > 1))
 
     n_q = jax.ops.segment_sum(ones, q, num_segments=cap)
     n_states = jnp.sum((quant.kind == 2).astype(jnp.int32))
     return Analysis(
+        node=node,
+        next_node=next_node,
         q=q,
         next_q=qn,
         partition=partition,
@@ -175,6 +201,7 @@ def analyze(
         t_next=a_n,
         t_first=new_t,
         t_count=t_count,
+        t_noise=t_noise,
         pair_q=pair_q,
         pair_x=pair_x,
         pair_n=pair_n,
@@ -182,12 +209,34 @@ def analyze(
         pair_nHQ=pair_nHQ,
         pair_ny=pair_ny,
         pair_nq=pair_nq,
+        pair_ny_sig=pair_ny_sig,
+        pair_nq_sig=pair_nq_sig,
         n_q=n_q,
         n_states=n_states,
         n_pairs=n_pairs,
         n_trans=t_id[-1] + 1,
         n_nondet=jnp.sum((pair_valid & (pair_nt > 1)).astype(jnp.int32)),
+        n_noise=jnp.sum(jnp.where(t_noise, t_count, 0)),
         output_phase=output_phase,
         sum_nHY=jnp.sum(jnp.where(pair_valid, pair_nHY, 0.0)),
         sum_nHQ=jnp.sum(jnp.where(pair_valid, pair_nHQ, 0.0)),
     )
+
+
+def analyze(
+    quant: Quantizer,
+    state: jax.Array,
+    x: jax.Array,
+    y: jax.Array,
+    next_state: jax.Array,
+    chunk: int,
+    ranks: tuple | None = None,
+    min_events: jax.Array | int = 1,
+) -> Analysis:
+    """Quantize both ends of every event from the root (spec §3) and :func:`count` the SSM.
+
+    ``state``/``next_state`` float32 [N, D].
+    """
+    node = quantize_nodes(quant, state, chunk)
+    next_node = quantize_nodes(quant, next_state, chunk)
+    return count(quant, node, next_node, x, y, ranks, min_events)

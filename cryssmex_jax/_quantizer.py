@@ -109,44 +109,63 @@ def state_nodes(quant: Quantizer, qcap: int) -> jax.Array:
     return nodes.astype(jnp.int32)
 
 
-def _descend_chunk(quant: Quantizer, v: jax.Array) -> jax.Array:
-    """[C, D] -> int32 [C] leaf nodes: nearest model vector at each node, ties to the lowest index."""
-    cap = quant.capacity
-    mv = quant.vectors  # [cap, D]
-    # ||v - m||^2 = ||v||^2 - 2 v.m + ||m||^2; ||v||^2 is constant per row and dropped.
-    sqm = jnp.sum(mv * mv, axis=1)  # [cap]
-    dist = sqm[None, :] - 2.0 * (v @ mv.T)  # [C, cap]
-    j = jnp.arange(cap, dtype=jnp.int32)[None, :]  # [1, cap]
+def _descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Array:
+    """[C, D], start nodes int32 [C] -> int32 [C] leaf nodes: nearest model vector at each node,
+    ties to the lowest index.
+
+    One ``while_loop`` step compares every vector with ONE model vector of its current node (the
+    ``j``-th); after the node's last one it moves to the nearest's child. Work is
+    O(C · D · Σ k along the path), not O(C · cap) per level, and the distance is the exact
+    Σ(v − m)² in float32: v − m is exact for nearby v, m (Sterbenz), so poses 1e-5 apart around
+    (0.2, 0.2, 0, …) keep their digits, where ‖m‖² − 2v·m loses them (spec §1 "Precision").
+    """
+    c = v.shape[0]
+    kind, start, count = quant.kind, quant.mv_start, quant.mv_count
 
     def cond(carry):
-        node, it = carry
-        return (it < cap) & jnp.any(quant.kind[node] == INTERNAL)
+        node = carry[0]
+        return jnp.any(kind[node] == INTERNAL)
 
     def body(carry):
-        node, it = carry
-        start = quant.mv_start[node][:, None]  # [C, 1]
-        stop = start + quant.mv_count[node][:, None]
-        masked = jnp.where((j >= start) & (j < stop), dist, jnp.inf)
-        nearest = jnp.argmin(masked, axis=1)  # first minimum = lowest index
-        inner = quant.kind[node] == INTERNAL
-        return jnp.where(inner, quant.child[nearest], node), it + 1
+        node, j, best_d, best_c = carry
+        inner = kind[node] == INTERNAL
+        m = start[node] + j  # [C] model vector compared at this step
+        diff = v - quant.vectors[m]  # [C, D]
+        d = jnp.sum(diff * diff, axis=1)
+        better = inner & (d < best_d)  # strict: ties keep the lower index
+        best_d = jnp.where(better, d, best_d)
+        best_c = jnp.where(better, quant.child[m], best_c)
+        last = inner & (j + 1 >= count[node])
+        node = jnp.where(last, best_c, node)
+        j = jnp.where(last | ~inner, 0, j + 1)
+        best_d = jnp.where(last, jnp.inf, best_d)
+        return node, j, best_d, best_c
 
-    node0 = jnp.zeros(v.shape[0], jnp.int32)
-    node, _ = jax.lax.while_loop(cond, body, (node0, jnp.asarray(0, jnp.int32)))
+    zeros = jnp.zeros(c, jnp.int32)
+    init = (node0, zeros, jnp.full(c, jnp.inf, v.dtype), zeros)
+    node, *_ = jax.lax.while_loop(cond, body, init)
     return node
 
 
-def quantize_nodes(quant: Quantizer, vectors: jax.Array, chunk: int) -> jax.Array:
+def quantize_nodes(
+    quant: Quantizer, vectors: jax.Array, chunk: int, start: jax.Array | None = None
+) -> jax.Array:
     """[N, D] -> int32 [N] leaf nodes, descending the DAG in chunks of ``chunk`` vectors.
 
-    Memory is O(chunk * cap) for the distances, never N x nodes x D.
+    ``start`` int32 [N] (optional): the node each vector descends from (default the root). The
+    extractor passes the leaves the vectors reached before a split, so only the split cells move
+    (one level), the rest stay where they are. Memory is O(chunk * D); never N x nodes x D.
     """
     n, d = vectors.shape
     chunk = max(1, min(chunk, n))
     n_chunks = -(-n // chunk)
     pad = n_chunks * chunk - n
     v = jnp.pad(vectors, ((0, pad), (0, 0))).reshape(n_chunks, chunk, d)
-    nodes = jax.lax.map(lambda c: _descend_chunk(quant, c), v)  # [n_chunks, chunk]
+    node0 = jnp.zeros(n, jnp.int32) if start is None else start.astype(jnp.int32)
+    node0 = jnp.pad(node0, (0, pad)).reshape(n_chunks, chunk)
+    nodes = jax.lax.map(
+        lambda c: _descend_chunk(quant, c[0], c[1]), (v, node0)
+    )  # [n_chunks, chunk]
     return nodes.reshape(-1)[:n]
 
 
@@ -164,16 +183,22 @@ def split(
     selected_input: jax.Array,
     gcap: int,
     n_labels: int = 0,
+    min_events: jax.Array | int = 1,
+    offset: jax.Array | None = None,
 ) -> Quantizer:
     """Split leaves by group means (spec §3 "Split"; Jacobsson 2006 §3.3).
 
     ``selected_input`` int32 [qcap]: for each state the input whose events give
     the split data (-1: do not split this state) — split data are taken per
     (state, input) pair. Events ``i`` with ``q[i] = p`` and ``x[i] = selected_input[p]``
-    are grouped by ``label[i]`` (output or next state); state ``p``'s leaf becomes
-    an internal node whose model vectors are the group means (groups in label
-    order), each pointing to a fresh leaf. ``gcap`` >= total number of groups.
-    ``n_labels`` (static, optional): labels are < n_labels; then one packed key is sorted.
+    are grouped by ``label[i]`` (output or next state); groups of fewer than
+    ``min_events`` events are noise and dropped (the project's noise rule, see
+    ``ExtractConfig.min_split_events``; 1 keeps every group, the spec's rule). State
+    ``p``'s leaf becomes an internal node whose model vectors are the kept group means
+    (groups in label order), each pointing to a fresh leaf. ``gcap`` >= total number of
+    groups. ``n_labels`` (static, optional): labels are < n_labels; then one packed key is
+    sorted. ``offset`` float32 [D] (optional): means are ``offset + mean(state - offset)``, so
+    float32 sums keep the digits of poses far from the origin.
     """
     cap = quant.capacity
     n = q.shape[0]
@@ -196,28 +221,44 @@ def split(
     prev_q = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sq[:-1]])
     prev_l = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sl[:-1]])
     new_group = ssel & ((sq != prev_q) | (sl != prev_l))
-    gid_sorted = jnp.where(ssel, jnp.cumsum(new_group.astype(jnp.int32)) - 1, gcap)
+    raw_sorted = jnp.where(ssel, jnp.cumsum(new_group.astype(jnp.int32)) - 1, n)  # [N]
+    raw_count = jax.ops.segment_sum(ssel.astype(jnp.int32), raw_sorted, num_segments=n)  # [N]
+    # Noise rule: only groups of >= min_events events become model vectors, renumbered densely.
+    keep = raw_count >= min_events
+    new_id = jnp.where(keep, jnp.cumsum(keep.astype(jnp.int32)) - 1, gcap)  # [N] per raw group
+    gid_sorted = jnp.where(ssel, new_id[jnp.clip(raw_sorted, 0, n - 1)], gcap)
     if perm is None:  # group of each event: its key's first position in the sorted keys
         gid = jnp.where(sel, gid_sorted[jnp.searchsorted(sp, packed)], gcap)
     else:
         gid = jnp.zeros(n, jnp.int32).at[perm].set(gid_sorted)
-    sums = jax.ops.segment_sum(state, gid, num_segments=gcap)  # [gcap, D]
+    centred = state if offset is None else state - offset[None, :]
+    sums = jax.ops.segment_sum(centred, gid, num_segments=gcap)  # [gcap, D]
     counts = jax.ops.segment_sum(jnp.ones(n, jnp.float32), gid, num_segments=gcap)  # [gcap]
     means = sums / jnp.maximum(counts, 1.0)[:, None]
+    if offset is not None:
+        means = means + offset[None, :]
     g_state = jnp.full(gcap, -1, jnp.int32).at[gid_sorted].set(sq, mode="drop")  # [gcap]
-    n_groups = jnp.sum(new_group.astype(jnp.int32))
+    # A state keeps its leaf unless at least two of its groups survive the noise rule.
+    g_valid0 = g_state >= 0
+    per_state = jax.ops.segment_sum(
+        g_valid0.astype(jnp.int32), jnp.where(g_valid0, g_state, qcap), num_segments=qcap + 1
+    )[:qcap]
+    splits = per_state >= 2  # [qcap]
+    g_valid = g_valid0 & splits[jnp.clip(g_state, 0, qcap - 1)]
+    slot = jnp.where(g_valid, jnp.cumsum(g_valid.astype(jnp.int32)) - 1, cap)  # compact
+    n_groups = jnp.sum(g_valid.astype(jnp.int32))
     g = jnp.arange(gcap, dtype=jnp.int32)
-    g_valid = g < n_groups
 
-    mv_idx = jnp.where(g_valid, quant.n_mv + g, cap)  # new model-vector slots
-    leaf_idx = jnp.where(g_valid, quant.n_nodes + g, cap)  # new leaf nodes
+    mv_idx = jnp.where(g_valid, quant.n_mv + slot, cap)  # new model-vector slots
+    leaf_idx = jnp.where(g_valid, quant.n_nodes + slot, cap)  # new leaf nodes
     vectors = quant.vectors.at[mv_idx].set(means, mode="drop")
     child = quant.child.at[mv_idx].set(leaf_idx, mode="drop")
     kind = quant.kind.at[leaf_idx].set(LEAF, mode="drop")
     # The split leaves: first group and group count per state.
     g_state_c = jnp.where(g_valid, g_state, qcap)
-    first = jax.ops.segment_min(g, g_state_c, num_segments=qcap)  # [qcap]
+    first = jax.ops.segment_min(jnp.where(g_valid, slot, cap), g_state_c, num_segments=qcap)
     count = jax.ops.segment_sum(g_valid.astype(jnp.int32), g_state_c, num_segments=qcap)
+    del g
     nodes = state_nodes(quant, qcap)  # leaf node of each state (before the split)
     do = count > 0
     target = jnp.where(do, nodes, cap)
@@ -235,6 +276,20 @@ def split(
     )
 
 
+def merge_redirect(quant: Quantizer, block: jax.Array, survivor: jax.Array) -> jax.Array:
+    """int32 [cap]: the node every node stands for after :func:`merge` (a live leaf goes to its
+    block survivor's leaf, every other node to itself)."""
+    cap = quant.capacity
+    qcap = block.shape[0]
+    nodes = state_nodes(quant, qcap)  # [qcap]
+    states = leaf_states(quant)  # [cap]
+    keep_state = jnp.where(block >= 0, survivor[jnp.clip(block, 0, qcap - 1)], -1)  # [qcap]
+    keep_node = jnp.where(keep_state >= 0, nodes[jnp.clip(keep_state, 0, qcap - 1)], cap)
+    node_ids = jnp.arange(cap, dtype=jnp.int32)
+    st = jnp.clip(states, 0, qcap - 1)
+    return jnp.where(states >= 0, keep_node[st], node_ids)
+
+
 def merge(quant: Quantizer, block: jax.Array, survivor: jax.Array) -> Quantizer:
     """Merge blocks of equivalent states (spec §3 "Merge").
 
@@ -242,18 +297,10 @@ def merge(quant: Quantizer, block: jax.Array, survivor: jax.Array) -> Quantizer:
     [qcap]: the state whose leaf a block keeps. Every pointer to a leaf of a block
     is redirected to the survivor's leaf; the other leaves die.
     """
-    cap = quant.capacity
-    qcap = block.shape[0]
-    nodes = state_nodes(quant, qcap)  # [qcap]
-    states = leaf_states(quant)  # [cap]
-    keep_state = jnp.where(block >= 0, survivor[jnp.clip(block, 0, qcap - 1)], -1)  # [qcap]
-    keep_node = jnp.where(keep_state >= 0, nodes[jnp.clip(keep_state, 0, qcap - 1)], cap)
-    # New target of every node: a live leaf goes to its block survivor's leaf.
-    node_ids = jnp.arange(cap, dtype=jnp.int32)
-    st = jnp.clip(states, 0, qcap - 1)
-    redirect = jnp.where(states >= 0, keep_node[st], node_ids)
-    used = jnp.arange(cap, dtype=jnp.int32) < quant.n_mv
+    redirect = merge_redirect(quant, block, survivor)
+    node_ids = jnp.arange(quant.capacity, dtype=jnp.int32)
+    used = node_ids < quant.n_mv
     child = jnp.where(used, redirect[quant.child], quant.child)
-    dead = (states >= 0) & (redirect != node_ids)
+    dead = (quant.kind == LEAF) & (redirect != node_ids)
     kind = jnp.where(dead, DEAD, quant.kind)
     return dataclasses.replace(quant, kind=kind, child=child)

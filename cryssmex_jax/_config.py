@@ -59,7 +59,7 @@ class ExtractConfig:
     max_iterations: int = 200  # iterations (split + merge) before stopping ("max_iterations"), >= 0
     max_states: int = 500  # |Q| above this stops the run ("exploded"), >= 1
     max_split_tries: int = 64  # candidate splits tried per iteration before "split undone by merge"
-    min_split_events: int = 1  # noise rule: a split group needs >= this many events (1 = spec)
+    min_split_events: int = 2  # noise rule: a split group needs >= this many events (1 = spec)
     next_state_fallback: bool = True  # try next-state splits when every output split fails
     initial_capacity: int = 16  # quantizer nodes allocated at start (power of 2, grows by doubling)
     chunk_size: int = 16384  # vectors per quantization chunk (memory ~ chunk_size * nodes floats)

@@ -145,8 +145,9 @@ def make_case(seed: int, dim: int, n_sequences: int = 80, length: int = 25):
 
 
 def assert_matches_reference(events, cfg, result):
-    """The compiled result equals the plain reference: states, counts, history, stop reason."""
-    import _cx_reference as ref
+    """The compiled result equals the vectorised NumPy reference (tests/reference/cryssmex_np.py):
+    states, counts, history (noise counts included), stop reason, model vectors."""
+    from reference import cryssmex_np as ref
 
     quant, a, reason, history = ref.extract(
         events.state,
@@ -159,10 +160,13 @@ def assert_matches_reference(events, cfg, result):
         max_iterations=cfg.max_iterations,
         max_states=cfg.max_states,
         max_split_tries=cfg.max_split_tries,
+        min_split_events=cfg.min_split_events,
+        next_state_fallback=cfg.next_state_fallback,
     )
     assert result.stop_reason == reason
-    got = [(h.iteration, h.n_states, h.n_nondeterministic) for h in result.history]
-    assert got == [(h[0], h[1], h[4]) for h in history]
+    got = [(h.iteration, h.n_states, h.n_nondeterministic, h.n_noise) for h in result.history]
+    assert got == [(h[0], h[1], h[4], h[5]) for h in history]
+    assert result.iterations == len(history) - 1
     np.testing.assert_allclose(
         [(h.sum_n_HY, h.sum_n_HQ) for h in result.history],
         [(h[2], h[3]) for h in history],
@@ -171,18 +175,15 @@ def assert_matches_reference(events, cfg, result):
     )
     m = result.machine
     t = m.transitions
-    got_t = [
-        tuple(int(v) for v in row) for row in zip(t.q, t.x, t.y, t.next_q, t.count, strict=True)
-    ]
-    assert got_t == [(*k, v) for k, v in a["trans"].items()]
+    got_t = np.stack([t.q, t.x, t.y, t.next_q, t.count], 1).astype(np.int64)
+    np.testing.assert_array_equal(got_t, np.concatenate([a["rows"], a["count"][:, None]], 1))
     assert m.n_states == a["n_states"]
     np.testing.assert_array_equal(m.quantize(events.state), a["q"])
     np.testing.assert_array_equal(m.quantize(events.next_state), a["next_q"])
     # Same model vectors (float32 sums vs float64 reference).
-    ref_mv = np.asarray(quant.vectors, np.float64).reshape(-1, events.dim)
+    leaves = quant.live()
     for q in range(m.n_states):
-        leaf = quant.live_leaves()[q]
-        want = ref_mv[[j for j, c in enumerate(quant.child) if c == leaf]]
+        want = quant.vectors[quant.child == leaves[q]]
         np.testing.assert_allclose(m.model_vectors(q), want, rtol=1e-4, atol=1e-5)
 
 
@@ -220,3 +221,55 @@ def kill_case():
 
     _, events, _ = make_case(2, 2)
     return events, cx.ExtractConfig(split="weakest")
+
+
+def make_noisy_case(seed: int, dim: int, kind: str, n_sequences: int = 120, length: int = 25):
+    """Ground-truth case ``seed`` with stray vectors (issue 10 item 4), as :func:`make_case`.
+
+    ``kind="stray"``: three vectors of the sampled sequences are moved into another state's
+    cell (drawn around that state's centre), so each sits among the wrong cluster both as the
+    state of one event and the next state of the previous one. ``kind="label"``: 0.1 % of the
+    outputs (at least two) are replaced by another output symbol.
+    """
+    import cryssmex_jax as cx
+
+    rng = np.random.default_rng(seed)
+    n_q = int(rng.integers(3, 31))
+    n_x = int(rng.integers(2, 7))
+    n_y = int(rng.integers(2, 6))
+    gt = ground_truth(seed, n_q, n_x, n_y, dim)
+    states, inputs, outputs, hidden = sample(gt, rng, n_sequences, length)
+    if kind == "stray":
+        for _ in range(3):
+            i = int(rng.integers(n_sequences))
+            t = int(rng.integers(1, length))  # inside the sequence: state and next state
+            other = (int(hidden[i][t]) + 1 + int(rng.integers(n_q - 1))) % n_q
+            states[i][t] = gt.centers[other] + rng.normal(0.0, gt.noise, size=dim)
+    elif kind == "label":
+        n_flip = max(2, round(1e-3 * n_sequences * length))
+        for _ in range(n_flip):
+            i, t = int(rng.integers(n_sequences)), int(rng.integers(length))
+            outputs[i][t] = (outputs[i][t] + 1 + int(rng.integers(n_y - 1))) % n_y
+    else:
+        raise ValueError(f"make_noisy_case: kind={kind!r}; allowed 'stray', 'label'")
+    return gt, cx.Events.from_sequences(states, inputs, outputs), rng
+
+
+def assert_recovers_noisy(gt: GroundTruth, result, rng, n_fresh: int = 100, length: int = 20):
+    """Stray events left as noise: the run ends on "deterministic" (no candidate left), the true
+    state count, centres one-to-one onto states, and >= 99.9 % of the fresh steps with mass
+    predicted right (the machine's most likely output), mass on at least half of them."""
+    m = result.machine
+    assert result.converged and result.stop_reason == "deterministic", result.stop_reason
+    assert m.n_states == gt.n_states, (m.n_states, gt.n_states)
+    state_of = m.quantize(gt.centers.astype(np.float32))
+    assert sorted(state_of.tolist()) == list(range(m.n_states))
+    states, inputs, outputs, _ = sample(gt, rng, n_fresh, length)
+    right = covered = 0
+    for s, xs, ys in zip(states, inputs, outputs, strict=True):
+        pred = m.predict_outputs(s[0], xs)  # [T, n_outputs]
+        mass = pred.sum(axis=1) > 0
+        right += int((pred[mass].argmax(axis=1) == ys[mass]).sum())
+        covered += int(mass.sum())
+    assert covered >= 0.5 * n_fresh * length
+    assert right >= 0.999 * covered, (right, covered)

@@ -3,7 +3,13 @@ compiled extractor agrees with the plain reference on every case (issue 3, "Test
 
 import numpy as np
 import pytest
-from _cx_util import assert_matches_reference, assert_recovers, make_case
+from _cx_util import (
+    assert_matches_reference,
+    assert_recovers,
+    assert_recovers_noisy,
+    make_case,
+    make_noisy_case,
+)
 
 import cryssmex_jax as cx
 
@@ -75,3 +81,44 @@ def test_no_partition_repeats_in_history():
     assert seen == list(result.history)
     n = np.array([r.n_states for r in result.history])
     assert n[-1] == gt.n_states
+
+
+def test_pose_scale_clusters_1e5_apart_quantize_exactly():
+    """Issue 9 item 2: two states 1e-5 apart around the rest pose (0.2, 0.2, 0, 0, 0, 0), noise
+    1e-7: the compiled nearest-vector test (Σ(v − m)² in float32) agrees with the float64
+    reference and the true 2-state machine comes out (‖m‖² − 2v·m in float32 gave 3 states)."""
+    from _cx_util import GroundTruth, sample
+
+    rest = np.array([0.2, 0.2, 0.0, 0.0, 0.0, 0.0])
+    step = np.array([1.0, -1.0, 1.0, 0.5, -0.5, 1.0])
+    centers = np.stack([rest, rest + 1e-5 * step / np.linalg.norm(step)])
+    gt = GroundTruth(np.array([[1, 0], [0, 1]]), np.array([[0, 1], [1, 0]]), centers, 1e-7)
+    rng = np.random.default_rng(11)
+    states, inputs, outputs, _ = sample(gt, rng, 40, 20)
+    events = cx.Events.from_sequences(states, inputs, outputs)
+    result = cx.extract(events, CFG)
+    assert_matches_reference(events, CFG, result)
+    assert_recovers(gt, result, rng)
+
+
+@pytest.mark.parametrize(("kind", "seed"), [("stray", 2), ("stray", 7), ("label", 1), ("label", 9)])
+def test_stray_vectors_are_noise_not_states(kind, seed):
+    """Issue 10 item 4: three vectors inside another state's cell, or 0.1 % of the outputs
+    flipped, come out as noise under the default rule: the true state count, a run that ends
+    on "deterministic", >= 99.9 % of the fresh steps right; the same as the reference."""
+    gt, events, rng = make_noisy_case(seed, 2, kind)
+    result = cx.extract(events, CFG)
+    assert_matches_reference(events, CFG, result)
+    assert_recovers_noisy(gt, result, rng)
+    assert result.history[-1].n_noise > 0
+
+
+def test_min_split_events_1_is_the_spec_rule():
+    """The original behaviour is one setting away: with ``min_split_events=1`` nothing is noise
+    and a stray vector forces splits (the issue's 889-state explosion), as in the reference."""
+    cfg = cx.ExtractConfig(min_split_events=1, max_states=60)
+    gt, events, _ = make_noisy_case(2, 2, "stray")
+    result = cx.extract(events, cfg)
+    assert_matches_reference(events, cfg, result)
+    assert all(h.n_noise == 0 for h in result.history)
+    assert result.machine.n_states != gt.n_states or not result.converged

@@ -1,40 +1,78 @@
-"""Benchmark: compiled cryssmex_jax.extract vs the plain NumPy reference (tests/_cx_reference.py).
+"""Benchmark: compiled cryssmex_jax.extract on the robot's events and on synthetic ones, against
+the vectorised NumPy reference (tests/reference/cryssmex_np.py).
 
-For every (events, D, |X|) it runs, each in its own subprocess (so peak RSS is per config):
+Cases, each in its own subprocess (so peak RSS is per case):
 
-* compiled: ``extract`` twice in one process; the second (warm) run is timed, the difference
-  first - second is reported as compile time;
-* reference: once, unless ``n_events > --ref-max`` (too slow); then its seconds per iteration
-  are extrapolated linearly in the event count from the largest measured size with the same
-  D and |X| (the reference is O(n_events) Python per analysis) and marked "extrapolated".
+* ``paper``: the paper's 90-push sample (configs/paper.toml, 80 % training split: 3,580 events),
+  simulated with the native MuJoCo backend and cached in ``benchmarks/out/events_paper.npz``;
+* ``full_grid``: all 3,294 grid pushes (configs/full_grid.toml, same split: 131,900 events),
+  natively, cached in ``benchmarks/out/events_full_grid.npz``;
+* synthetic: a random 20-state, 4-output Mealy machine with |X| inputs, states as noisy clusters
+  in R^D, sequences of 50 steps (``--events``, ``--dims``, ``--inputs``).
 
-Data: a random 20-state, 4-output minimal Mealy machine with |X| inputs, states as noisy
-clusters in R^D, sequences of 50 steps from random start states.
+Per case: ``extract`` twice in one process (cold, then warm; compile s = cold - warm), the warm run
+profiled per compiled unit (time inside each jitted call, blocked until ready); the reference once
+(up to ``--ref-max`` events; beyond, its s/iteration is extrapolated linearly in the event count).
+The persistent compilation cache (``experiments._jax_cache``) is measured on the paper case:
+two fresh processes on one empty cache directory; each one's first extraction minus the warm one
+is its compile time.
 
-    .venv/bin/python benchmarks/bench_cryssmex.py                       # full grid
-    .venv/bin/python benchmarks/bench_cryssmex.py --events 1000 100000 --dims 6 --inputs 10
+    .venv/bin/python benchmarks/bench_cryssmex.py                # everything (tens of minutes)
+    .venv/bin/python benchmarks/bench_cryssmex.py --cases paper  # the robot's events only
 
-Writes ``benchmarks/out/bench_cryssmex.json`` and prints a markdown table.
+Writes ``benchmarks/out/bench_cryssmex.json`` and prints markdown tables.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import dataclasses
 import json
 import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
+OUT = os.path.join(HERE, "out")
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 
-def _events(n_events: int, dim: int, n_inputs: int, seed: int = 0):
+def _robot_events(name: str):
+    """(s, x, y, sn) of the training pushes of configs/NAME.toml, simulated natively, cached."""
     import numpy as np
 
-    sys.path.insert(0, os.path.join(ROOT, "tests"))
+    path = os.path.join(OUT, f"events_{name}.npz")
+    if not os.path.exists(path):
+        import mjx_polyflap as mp
+        from experiments.config import load_config
+        from experiments.evaluate import sequences_from_dataset, split_actions
+
+        cfg = load_config(os.path.join(ROOT, "configs", f"{name}.toml"))
+        sim = cfg.sim_config()
+        native = dataclasses.replace(sim.simulation, backend="mujoco")
+        ds = mp.simulate(dataclasses.replace(sim, simulation=native))
+        train, _ = split_actions(len(ds.actions), cfg.evaluation)
+        seq = sequences_from_dataset(ds, cfg.events, train)
+        os.makedirs(OUT, exist_ok=True)
+        np.savez(
+            path,
+            state=np.concatenate([a[:-1] for a in seq.states]),
+            next_state=np.concatenate([a[1:] for a in seq.states]),
+            input=np.concatenate(seq.inputs),
+            output=np.concatenate(seq.outputs),
+        )
+    d = np.load(path)
+    return d["state"], d["input"], d["output"], d["next_state"]
+
+
+def _synthetic_events(n_events: int, dim: int, n_inputs: int, seed: int = 0):
+    import numpy as np
     from _cx_util import GroundTruth, random_centers, sample
 
     rng = np.random.default_rng(seed)
@@ -52,31 +90,70 @@ def _events(n_events: int, dim: int, n_inputs: int, seed: int = 0):
     return s, x, y, sn
 
 
-def _worker(impl: str, n_events: int, dim: int, n_inputs: int) -> dict:
-    s, x, y, sn = _events(n_events, dim, n_inputs)
-    out = {"impl": impl, "n_events": n_events, "dim": dim, "n_inputs": n_inputs}
-    if impl == "compiled":
+def _events(case: str):
+    if case in ("paper", "full_grid"):
+        return _robot_events(case)
+    n, d, nx = (int(v) for v in case.split("x"))
+    return _synthetic_events(n, d, nx)
+
+
+def _profiled():
+    """Wrap the compiled units of cryssmex_jax._extract to time each call (blocked until ready)."""
+    import jax
+
+    from cryssmex_jax import _extract as E
+
+    seconds, calls = collections.defaultdict(float), collections.Counter()
+
+    def wrap(name, f):
+        def g(*a, **k):
+            t = time.perf_counter()
+            r = jax.block_until_ready(f(*a, **k))
+            seconds[name] += time.perf_counter() - t
+            calls[name] += 1
+            return r
+
+        return g
+
+    for name in ("_analyze", "_split", "_count", "_equivalence", "_merge", "_summary"):
+        setattr(E, name, wrap(name, getattr(E, name)))
+    return seconds, calls
+
+
+def _worker(impl: str, case: str, cache_dir: str) -> dict:
+    s, x, y, sn = _events(case)
+    out = {"impl": impl, "case": case, "n_events": len(x), "dim": int(s.shape[1])}
+    out["n_inputs"] = len(set(x.tolist()))
+    if impl in ("compiled", "cache"):
+        if impl == "cache":
+            from experiments._jax_cache import enable_compilation_cache
+
+            enable_compilation_cache(cache_dir)
         import cryssmex_jax as cx
 
         events = cx.Events(s, x, y, sn)
         t0 = time.perf_counter()
         cx.extract(events)
         cold = time.perf_counter() - t0
+        seconds, calls = _profiled() if impl == "compiled" else ({}, {})
         t0 = time.perf_counter()
         r = cx.extract(events)
         warm = time.perf_counter() - t0
         out.update(
             seconds=warm,
+            cold_seconds=cold,
             compile_seconds=max(cold - warm, 0.0),
             iterations=r.iterations,
             n_states=r.machine.n_states,
             stop_reason=r.stop_reason,
+            n_noise=r.history[-1].n_noise,
+            profile={k: [calls[k], round(seconds[k], 4)] for k in seconds},
         )
     else:
-        import _cx_reference as ref
+        from reference import cryssmex_np as ref
 
         t0 = time.perf_counter()
-        _, a, reason, hist = ref.extract(s, x, y, sn)
+        _, a, reason, hist = ref.extract(s, x, y, sn, min_split_events=2)
         out.update(
             seconds=time.perf_counter() - t0,
             iterations=len(hist) - 1,
@@ -88,77 +165,83 @@ def _worker(impl: str, n_events: int, dim: int, n_inputs: int) -> dict:
     return out
 
 
-def _run(impl, n, d, nx, timeout):
-    cmd = [sys.executable, __file__, "--worker", impl, str(n), str(d), str(nx)]
+def _run(impl, case, timeout, cache_dir=""):
+    cmd = [sys.executable, __file__, "--worker", impl, case, cache_dir or "-"]
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
     except subprocess.TimeoutExpired:
-        return {
-            "impl": impl,
-            "n_events": n,
-            "dim": d,
-            "n_inputs": nx,
-            "error": f"timeout {timeout}s",
-        }
+        return {"impl": impl, "case": case, "error": f"timeout {timeout}s"}
     if p.returncode != 0:
-        return {"impl": impl, "n_events": n, "dim": d, "n_inputs": nx, "error": p.stderr[-500:]}
+        return {"impl": impl, "case": case, "error": p.stderr[-800:]}
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--events", type=int, nargs="+", default=[1000, 10_000, 100_000, 1_000_000])
-    ap.add_argument("--dims", type=int, nargs="+", default=[6, 100])
-    ap.add_argument("--inputs", type=int, nargs="+", default=[10, 1000])
-    ap.add_argument(
-        "--ref-max", type=int, default=10_000, help="largest event count run by the reference"
-    )
+    ap.add_argument("--cases", nargs="+", default=["paper", "full_grid", "synthetic"])
+    ap.add_argument("--events", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
+    ap.add_argument("--grid", nargs="+", default=["6x10", "100x1000"], help="DxX pairs")
+    ap.add_argument("--ref-max", type=int, default=200_000, help="largest event count for the ref")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per worker")
-    ap.add_argument("--out", default=os.path.join(HERE, "out", "bench_cryssmex.json"))
-    ap.add_argument("--worker", nargs=4, metavar=("IMPL", "N", "D", "X"), help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=os.path.join(OUT, "bench_cryssmex.json"))
+    ap.add_argument("--worker", nargs=3, metavar=("IMPL", "CASE", "CACHE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        impl, n, d, nx = args.worker
-        print(json.dumps(_worker(impl, int(n), int(d), int(nx))))
+        impl, case, cache = args.worker
+        print(json.dumps(_worker(impl, case, cache)))
         return
 
-    rows = []
-    for d in args.dims:
-        for nx in args.inputs:
-            ref_rate = None  # reference seconds per iteration per event (largest measured size)
-            for n in sorted(args.events):
-                comp = _run("compiled", n, d, nx, args.timeout)
-                if n <= args.ref_max:
-                    ref = _run("reference", n, d, nx, args.timeout)
-                    if "error" not in ref:
-                        ref_rate = ref["seconds_per_iteration"] / n
-                        ref["extrapolated"] = False
-                elif ref_rate is not None:
-                    ref = {"seconds_per_iteration": ref_rate * n, "extrapolated": True}
-                else:
-                    ref = {"error": "not run"}
-                row = {"compiled": comp, "reference": ref}
-                if "error" not in comp and "seconds_per_iteration" in ref:
-                    row["speedup_per_iteration"] = ref["seconds_per_iteration"] / max(
-                        comp["seconds_per_iteration"], 1e-9
-                    )
-                    row["compiled_seconds_for_50_iterations"] = 50 * comp["seconds_per_iteration"]
-                rows.append(row)
-                print(json.dumps(row), file=sys.stderr, flush=True)
+    cases = [c for c in args.cases if c != "synthetic"]
+    if "synthetic" in args.cases:
+        for g in args.grid:
+            d, nx = g.split("x")
+            cases += [f"{n}x{d}x{nx}" for n in sorted(args.events)]
+    rows, cache_rows = [], []
+    ref_rate: dict[str, float] = {}
+    for case in cases:
+        comp = _run("compiled", case, args.timeout)
+        n = comp.get("n_events", 0)
+        family = case.split("x", 1)[1] if "x" in case else case
+        if n <= args.ref_max:
+            ref = _run("reference", case, args.timeout)
+            if "error" not in ref:
+                ref_rate[family] = ref["seconds_per_iteration"] / n
+                ref["extrapolated"] = False
+        elif family in ref_rate:
+            ref = {"seconds_per_iteration": ref_rate[family] * n, "extrapolated": True}
+        else:
+            ref = {"error": "not run"}
+        row = {"compiled": comp, "reference": ref}
+        if "error" not in comp and "seconds_per_iteration" in ref:
+            row["speedup_per_iteration"] = ref["seconds_per_iteration"] / max(
+                comp["seconds_per_iteration"], 1e-9
+            )
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        if case == "paper":
+            with tempfile.TemporaryDirectory() as cache_dir:
+                for process in ("first", "second"):
+                    r = _run("cache", case, args.timeout, cache_dir)
+                    r["process"] = process
+                    cache_rows.append(r)
+                    print(json.dumps(r), file=sys.stderr, flush=True)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
     with open(args.out, "w") as f:
-        json.dump({"meta": meta, "rows": rows}, f, indent=1)
+        json.dump({"meta": meta, "rows": rows, "cache": cache_rows}, f, indent=1)
+    _print_tables(rows, cache_rows)
 
+
+def _print_tables(rows, cache_rows) -> None:
     print(
-        "| events | D | |X| | iters | compiled s/iter | compile s | compiled peak RSS MB | "
-        "reference s/iter | reference peak RSS MB | speedup | 50 iters (compiled) s |"
+        "| case | events | D | |X| | iters | states | stop | warm s | s/iter | compile s | "
+        "peak RSS MB | reference s/iter | speedup |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         c, r = row["compiled"], row["reference"]
         if "error" in c:
-            print(f"| {c['n_events']} | {c['dim']} | {c['n_inputs']} | error: {c['error'][:60]} |")
+            print(f"| {c['case']} | error: {c['error'][-80:]!r} |")
             continue
         rs = r.get("seconds_per_iteration")
         rs_txt = (
@@ -166,14 +249,36 @@ def main() -> None:
             if rs is None
             else (f"~{rs:.3g} (extrap.)" if r.get("extrapolated") else f"{rs:.3g}")
         )
-        rm = r.get("peak_rss_mb")
+        sp = row.get("speedup_per_iteration")
         print(
-            f"| {c['n_events']} | {c['dim']} | {c['n_inputs']} | {c['iterations']} | "
-            f"{c['seconds_per_iteration']:.3g} | {c['compile_seconds']:.3g} | {c['peak_rss_mb']:.0f} | "
-            f"{rs_txt} | {'-' if rm is None else f'{rm:.0f}'} | "
-            f"{row.get('speedup_per_iteration', float('nan')):.3g}x | "
-            f"{row.get('compiled_seconds_for_50_iterations', float('nan')):.3g} |"
+            f"| {c['case']} | {c['n_events']} | {c['dim']} | {c['n_inputs']} | {c['iterations']} | "
+            f"{c['n_states']} | {c['stop_reason']} | {c['seconds']:.3g} | "
+            f"{c['seconds_per_iteration']:.3g} | {c['compile_seconds']:.3g} | "
+            f"{c['peak_rss_mb']:.0f} | {rs_txt} | {'-' if sp is None else f'{sp:.3g}x'} |"
         )
+    print("\nProfile of the warm runs (calls, seconds inside each compiled unit):\n")
+    units = ["_analyze", "_split", "_count", "_equivalence", "_merge", "_summary"]
+    print("| case | warm s | " + " | ".join(u.strip("_") for u in units) + " |")
+    print("|---|---|" + "---|" * len(units))
+    for row in rows:
+        c = row["compiled"]
+        if "error" in c:
+            continue
+        prof = c.get("profile", {})
+        cells = [f"{prof[u][0]} / {prof[u][1]:.3g} s" if u in prof else "-" for u in units]
+        print(f"| {c['case']} | {c['seconds']:.3g} | " + " | ".join(cells) + " |")
+    if cache_rows:
+        print("\nPersistent compilation cache (paper events, one empty cache directory):\n")
+        print("| process | first extraction s | warm s | compile s |")
+        print("|---|---|---|---|")
+        for r in cache_rows:
+            if "error" in r:
+                print(f"| {r['process']} | error |")
+                continue
+            print(
+                f"| {r['process']} | {r['cold_seconds']:.3g} | {r['seconds']:.3g} | "
+                f"{r['compile_seconds']:.3g} |"
+            )
 
 
 if __name__ == "__main__":

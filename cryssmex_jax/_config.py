@@ -21,10 +21,42 @@ fields here and the defaults were chosen by the ground-truth tests
   truth). ``"output"`` recovers seeds 0-11 exactly and 26 of seeds 12-39
   (d = 2); the two failures are the spec's known limit (a stray vector of one
   cluster inside another state's cell).
-* Output-phase candidates are tried before next-state candidates; if none of
-  them changes the partition (identical vectors with different outputs:
-  genuinely stochastic data), next-state candidates are tried before stopping
-  with "no split possible".
+* Output-phase candidates are tried before next-state candidates; with
+  ``next_state_fallback=True`` (default), if none of them changes the partition
+  (identical vectors with different outputs: genuinely stochastic data),
+  next-state candidates are tried before stopping with "no split possible".
+  ``False`` is the spec's reading (next-state phase only once no pair has two
+  outputs). The default is kept from the earlier measurement (the stochastic
+  test case needs it to reach its 4 states); it was NOT re-measured on seeds
+  disjoint from the tests under the noise rule (issue 9 item 3 open).
+* ``min_split_events=2`` (default), the noise rule (issue 10 item 4). With m =
+  ``min_split_events``: in a (state, input) pair with several transitions, a
+  transition (y, q') is *noise* when n(q, x, y) < m or n(q, x, ·, q') < m; noise
+  rows are counted (``IterationRecord.n_noise``, events) and left out of the
+  equivalence. A pair is a *strong* candidate with two outputs (output phase)
+  or two next states (next-state phase) of >= m events each, a *weak* one with
+  two groups otherwise. The run is deterministic (``converged``, stop reason
+  "deterministic") when no strong candidate is left: what remains is noise.
+  Each iteration tries the weak candidates first and accepts one only if,
+  after the merge, it adds no state (noise-level evidence may move vectors
+  between states — a cut cluster's last vector goes home — but never creates
+  one), then the strong ones. Every split makes a model vector of every group
+  of its pair. m = 1: nothing is noise, no pair is weak: exactly the spec's
+  rule (and this package's behaviour before the rule).
+  Measured with the vectorised reference (``tests/reference/cryssmex_np.py``,
+  equal to the compiled extractor) on ground-truth seeds 44–51 at d = 2, none
+  of which the tests use, each clean, with 3 stray vectors and with 0.1 % label
+  noise (``tests/_cx_util.make_noisy_case``), ``max_states=50``; exact = stop
+  "deterministic", true state count, centres one-to-one, every pair's majority
+  transition the true one (log: ``benchmarks/out/tune_noise_44.log``):
+  m = 1: clean 8/8, stray 0/8, label 0/8 (the stray events force splits that
+  cascade); m = 2: 8/8, 8/8, 8/8; m = 3: 8/8, 8/8, 8/8. m = 2 is the smallest
+  threshold that works, and the least likely to hold back a genuine split of a
+  sparsely observed pair. Drafts that failed: dropping groups < m from the
+  split (and not trying weak pairs) recovered 9 of the 12 clean test seeds
+  (seeds 0 and 1 exploded: a genuine one-event group was never split and the
+  cascade started there); without the weak-first order 10 of 12; keeping noise
+  rows in the equivalence made 4 of 5 noisy cases explode.
 """
 
 from __future__ import annotations
@@ -59,7 +91,7 @@ class ExtractConfig:
     max_iterations: int = 200  # iterations (split + merge) before stopping ("max_iterations"), >= 0
     max_states: int = 500  # |Q| above this stops the run ("exploded"), >= 1
     max_split_tries: int = 64  # candidate splits tried per iteration before "split undone by merge"
-    min_split_events: int = 2  # noise rule: a split group needs >= this many events (1 = spec)
+    min_split_events: int = 2  # noise rule (module docstring): >= 1; 1 = the spec, no noise
     next_state_fallback: bool = True  # try next-state splits when every output split fails
     initial_capacity: int = 16  # quantizer nodes allocated at start (power of 2, grows by doubling)
     chunk_size: int = 16384  # vectors per quantization chunk (memory ~ chunk_size * nodes floats)

@@ -175,7 +175,8 @@ class _Phase:
     output: bool  # labels are outputs (True) or next states (False)
     q: np.ndarray  # int [n]
     x: np.ndarray  # int [n]
-    groups: np.ndarray  # groups a split on the pair makes (kept outputs or next states)
+    groups: np.ndarray  # groups a split on the pair makes (its outputs or next states)
+    weak: bool = False  # noise-level pairs (fewer than 2 groups of >= min_split_events events)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,24 +190,31 @@ class Summary:
     sum_nHY: float
     sum_nHQ: float
     phases: tuple[_Phase, ...]  # output phase (if any pair has 2 kept outputs), then next state
+    weak: tuple[_Phase, ...]  # the same for the noise-level pairs
     fingerprint: str  # hash of the canonical event partition
 
 
 def _summary(an: Analysis) -> Summary:
     k = int(an.n_pairs)
     pq, px, pn = (np.asarray(a)[:k] for a in (an.pair_q, an.pair_x, an.pair_n))
-    phases = []
-    for output, groups, score in (
-        (True, an.pair_ny_sig, an.pair_nHY),
-        (False, an.pair_nq_sig, an.pair_nHQ),
+    phases, weak = [], []
+    for output, sig, groups, score in (
+        (True, an.pair_ny_sig, an.pair_ny, an.pair_nHY),
+        (False, an.pair_nq_sig, an.pair_nq, an.pair_nHQ),
     ):
-        groups, score = np.asarray(groups)[:k], np.asarray(score)[:k]
-        cand = np.flatnonzero(groups > 1)
-        # Weakest first: largest n·H, ties by larger n, then lower q, then lower x (host side:
-        # only the observed pairs, a few thousand, are sorted).
-        o = cand[np.lexsort((px[cand], pq[cand], -pn[cand], -score[cand]))]
-        if len(o):
-            phases.append(_Phase(output, pq[o], px[o], groups[o]))
+        sig, groups = np.asarray(sig)[:k], np.asarray(groups)[:k]
+        score = np.asarray(score)[:k]
+        for is_weak, cand in (
+            (False, np.flatnonzero(sig > 1)),
+            (True, np.flatnonzero((groups > 1) & (sig < 2))),
+        ):
+            # Weakest first: largest n·H, ties by larger n, then lower q, then lower x (host
+            # side: only the observed pairs, a few thousand, are sorted).
+            o = cand[np.lexsort((px[cand], pq[cand], -pn[cand], -score[cand]))]
+            if len(o):
+                (weak if is_weak else phases).append(
+                    _Phase(output, pq[o], px[o], groups[o], is_weak)
+                )
     return Summary(
         n_states=int(an.n_states),
         n_trans=int(an.n_trans),
@@ -215,6 +223,7 @@ def _summary(an: Analysis) -> Summary:
         sum_nHY=float(an.sum_nHY),
         sum_nHQ=float(an.sum_nHQ),
         phases=tuple(phases),
+        weak=tuple(weak),
         fingerprint=hashlib.sha256(np.asarray(an.partition).tobytes()).hexdigest(),
     )
 
@@ -222,11 +231,14 @@ def _summary(an: Analysis) -> Summary:
 def _candidates(h: Summary, cfg: ExtractConfig) -> list[tuple[_Phase, list[int]]]:
     """Candidate splits: (phase, indices into its pairs), at most ``max_split_tries`` per phase.
 
-    The output phase comes first (spec §4); with ``next_state_fallback`` its candidates
-    exhausted (e.g. identical vectors with different outputs), the next-state phase is tried.
+    Noise-level candidates first (accepted only if they add no state, see ``step``), then the
+    others. The output phase comes first (spec §4); with ``next_state_fallback`` its
+    candidates exhausted (e.g. identical vectors with different outputs), the next-state
+    phase is tried.
     """
     out = []
-    phases = h.phases if cfg.next_state_fallback else h.phases[:1]
+    take = slice(None) if cfg.next_state_fallback else slice(0, 1)
+    phases = h.weak[take] + h.phases[take]
     limit = cfg.max_split_tries
     for ph in phases:
         singles = [[i] for i in range(len(ph.q))]
@@ -372,7 +384,7 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
         label,
         jnp.asarray(sel),
         ctx.offset,
-        ctx.cfg.min_split_events,
+        1,  # every group becomes a model vector: the noise rule picks pairs, not groups
         gcap=quant.capacity,
         n_labels=n_labels,
         chunk=ctx.cfg.chunk_size,
@@ -410,12 +422,14 @@ def step(ctx: Context, st: ExtractState) -> ExtractState | str:
         q1, node1, moved = _try_split(ctx, st, phase, cand)
         if not bool(moved):
             continue  # ineffective: the split moved no event
-        any_effective = True
+        any_effective |= not phase.weak
         an1, h1 = ctx.count(q1, node1)
         q2, node2 = _merge_step(ctx, q1, node1, an1, h1)
         an2, h2 = ctx.count(q2, node2)
         if h2.fingerprint in st.seen:
             continue  # split undone by merge: roll back, try the next candidate
+        if phase.weak and h2.n_states > h.n_states:
+            continue  # noise-level evidence may move vectors between states, never add one
         iteration = st.iteration + 1
         best, since = (h2.n_states, 0) if h2.n_states > st.best else (st.best, st.since + 1)
         rec = _record(iteration, h2, tries, time.perf_counter() - t0)

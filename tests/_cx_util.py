@@ -191,16 +191,25 @@ def assert_recovers(gt: GroundTruth, result, rng, n_fresh: int = 20, length: int
     """Deterministic, minimal, isomorphic to the truth on every observed transition, and the true
     outputs on fresh sequences wherever the data covered the transitions."""
     m = result.machine
-    assert result.converged and result.stop_reason == "deterministic" and m.is_deterministic
+    noise = result.history[-1].n_noise
+    # With the default noise rule (issue 10) a clean case may end with a few events left as
+    # noise (a vector of a cut cluster in a neighbour's cell): then the machine is
+    # deterministic up to them and every (state, input)'s majority transition is the true one.
+    assert result.converged and result.stop_reason == "deterministic"
+    assert m.is_deterministic or 0 < noise <= 0.005 * int(m.transitions.count.sum())
     assert m.n_states == n_minimal_states(gt.delta, gt.lam) == gt.n_states
     # The cluster centres map one-to-one onto the states ...
     state_of = m.quantize(gt.centers.astype(np.float32))
     assert sorted(state_of.tolist()) == list(range(m.n_states))
     true_of = np.argsort(state_of)
-    # ... and every observed transition is the true one.
+    # ... and every observed transition (every majority one, with noise) is the true one.
     t = m.transitions
-    np.testing.assert_array_equal(gt.lam[true_of[t.q], t.x], t.y)
-    np.testing.assert_array_equal(gt.delta[true_of[t.q], t.x], true_of[t.next_q])
+    o = np.lexsort((-t.count, t.x, t.q))
+    keep = np.ones(len(o), bool)
+    keep[1:] = (t.q[o][1:] != t.q[o][:-1]) | (t.x[o][1:] != t.x[o][:-1])
+    sel = o if noise == 0 else o[keep]
+    np.testing.assert_array_equal(gt.lam[true_of[t.q[sel]], t.x[sel]], t.y[sel])
+    np.testing.assert_array_equal(gt.delta[true_of[t.q[sel]], t.x[sel]], true_of[t.next_q[sel]])
     states, inputs, outputs, _ = sample(gt, rng, n_fresh, length)
     covered = 0
     for s, xs, ys in zip(states, inputs, outputs, strict=True):
@@ -210,7 +219,8 @@ def assert_recovers(gt: GroundTruth, result, rng, n_fresh: int = 20, length: int
         assert np.all(np.diff(mass.astype(int)) <= 0)
         np.testing.assert_allclose(pred[mass].sum(axis=1), 1.0)
         np.testing.assert_array_equal(pred[mass].argmax(axis=1), ys[mass])
-        np.testing.assert_array_equal(pred[mass].max(axis=1), 1.0)
+        if noise == 0:
+            np.testing.assert_array_equal(pred[mass].max(axis=1), 1.0)
         covered += int(mass.sum())
     assert covered >= 0.5 * n_fresh * length
 

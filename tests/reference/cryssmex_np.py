@@ -10,9 +10,13 @@ current nodes, vectorised over all vectors). Every analysis quantizes from the r
 incremental leaf bookkeeping as in the compiled version), so the two share no shortcut.
 
 Noise rule (``min_split_events`` = m): in a (state, input) pair with several transitions,
-a transition (y, q') is noise when n(q, x, y) < m or n(q, x, ·, q') < m; a pair is a split
-candidate only with two outputs (output phase) or two next states (next-state phase) of at
-least m events each; a split keeps only the groups of at least m events.
+a transition (y, q') is noise when n(q, x, y) < m or n(q, x, ·, q') < m, and the equivalence
+ignores it. A pair is a strong candidate with two outputs (output phase) or two next states
+(next-state phase) of at least m events each, a weak one with two groups otherwise. The run
+is deterministic (converged) when no strong candidate is left. Each iteration tries the weak
+candidates first, accepting one only if it adds no state after the merge (noise-level
+evidence may move vectors between states, never create one), then the strong ones. A split
+makes a model vector of every group of its pair. m = 1: no noise, no weak pair (the spec).
 """
 
 from __future__ import annotations
@@ -101,12 +105,13 @@ def analyze(quant: Quant, s, x, y, sn, m: int = 1) -> dict:
     nHY, ny, ny_sig, n_y_row = groups(2)
     nHQ, nq, nq_sig, n_q_row = groups(3)
     noise = (pair_nt[pair_of_row] > 1) & ((n_y_row < m) | (n_q_row < m))
-    phases = []
-    for output, sig, score in ((True, ny_sig, nHY), (False, nq_sig, nHQ)):
-        c = np.flatnonzero(sig > 1)
-        o = c[np.lexsort((pairs[c, 1], pairs[c, 0], -pair_n[c], -score[c]))]
-        if len(o):
-            phases.append((output, pairs[o], sig[o]))
+    phases, weak = [], []
+    for output, sig, groups_, score in ((True, ny_sig, ny, nHY), (False, nq_sig, nq, nHQ)):
+        for lst, g in ((phases, sig), (weak, groups_)):
+            c = np.flatnonzero(g > 1) if lst is phases else np.flatnonzero((g > 1) & (sig < 2))
+            o = c[np.lexsort((pairs[c, 1], pairs[c, 0], -pair_n[c], -score[c]))]
+            if len(o):
+                lst.append((output, pairs[o], g[o]))
     return {
         "q": q,
         "next_q": qn,
@@ -116,6 +121,7 @@ def analyze(quant: Quant, s, x, y, sn, m: int = 1) -> dict:
         "noise": noise,
         "n_q": np.bincount(q, minlength=len(quant.live())),
         "phases": phases,
+        "weak": weak,
         "n_states": len(quant.live()),
         "n_nondet": int((pair_nt > 1).sum()),
         "n_noise": int(t_count[noise].sum()),
@@ -124,14 +130,15 @@ def analyze(quant: Quant, s, x, y, sn, m: int = 1) -> dict:
     }
 
 
-def split(quant: Quant, a: dict, s, x, y, output: bool, chosen: np.ndarray, m: int = 1) -> Quant:
-    """Split the leaves of the states ``chosen[:, 0]`` on their pairs' events grouped by label."""
+def split(quant: Quant, a: dict, s, x, y, output: bool, chosen: np.ndarray) -> Quant:
+    """Split the leaves of the states ``chosen[:, 0]`` on their pairs' events grouped by label
+    (every group, however small: the noise rule decides which pairs are split, not how)."""
     label = y if output else a["next_q"]
     sel_x = np.full(a["n_states"], -1)
     sel_x[chosen[:, 0]] = chosen[:, 1]
     ev = np.flatnonzero(sel_x[a["q"]] == x)
     keys, inv, n = _runs_count(np.stack([a["q"][ev], label[ev]], 1).astype(np.int64))
-    keep = n >= m
+    keep = np.ones(len(n), bool)
     per_state = np.bincount(keys[keep, 0], minlength=a["n_states"])
     keep &= per_state[keys[:, 0]] >= 2
     sums = np.zeros((len(keys), s.shape[1]))
@@ -244,9 +251,9 @@ def merge(quant: Quant, block: np.ndarray, order: np.ndarray) -> Quant:
     return dataclasses.replace(quant, kind=kind, child=target[quant.child])
 
 
-def candidates(a: dict, mode: str, limit: int, fallback: bool):
+def candidates(phases: list, mode: str, limit: int, fallback: bool):
     out = []
-    for output, pairs, sig in a["phases"] if fallback else a["phases"][:1]:
+    for output, pairs, _sig in phases if fallback else phases[:1]:
         singles = [pairs[i : i + 1] for i in range(len(pairs))]
         if mode == "weakest":
             out += [(output, c) for c in singles[:limit]]
@@ -299,17 +306,21 @@ def extract(
             reason = "max_iterations"
             break
         accepted, any_eff = None, False
-        for output, cand in candidates(a, split_mode, max_split_tries, next_state_fallback):
-            q1 = split(quant, a, s, x, y, output, cand, m)
+        strong = candidates(a["phases"], split_mode, max_split_tries, next_state_fallback)
+        weak = candidates(a["weak"], split_mode, max_split_tries, next_state_fallback)
+        for kind, (output, cand) in [("weak", c) for c in weak] + [("strong", c) for c in strong]:
+            q1 = split(quant, a, s, x, y, output, cand)
             a1 = analyze(q1, s, x, y, sn, m)
             if a1["fingerprint"] == a["fingerprint"]:
                 continue
-            any_eff = True
+            any_eff |= kind == "strong"
             block, order = equivalence(a1, merge_mode)
             q2 = merge(q1, block, order)
             a2 = analyze(q2, s, x, y, sn, m)
             if a2["fingerprint"] in seen:
                 continue
+            if kind == "weak" and a2["n_states"] > a["n_states"]:
+                continue  # a split on noise-level evidence may move vectors, never add a state
             accepted = (q2, a2)
             break
         if accepted is None:

@@ -52,6 +52,20 @@ def test_resume_equals_uninterrupted(case, tmp_path):
     )
 
 
+def test_init_and_step_are_the_loop(case):
+    """extract is init + step until a stop reason (issue 13 item 2); the state is frozen."""
+    events, cfg, full = case
+    ctx = cx.ExtractContext.build(events, cfg)
+    st = cx.extract_init(events, cfg, ctx)
+    while not isinstance(nxt := cx.extract_step(ctx, st), str):
+        assert nxt.iteration == st.iteration + 1
+        st = nxt
+    assert nxt == full.stop_reason
+    assert st.history == full.history and st.iteration == full.iterations == len(st.history) - 1
+    with pytest.raises(AttributeError):
+        st.iteration = 0
+
+
 def test_foreign_checkpoint_is_refused(case, tmp_path):
     events, cfg, _ = case
     with pytest.raises(_Stop):

@@ -96,6 +96,12 @@ def test_extract_and_config_validation():
         cx.ExtractConfig(merge="exact")
     with pytest.raises(ValueError, match=r"ExtractConfig.patience=0: must be an integer >= 1"):
         cx.ExtractConfig(patience=0)
+    with pytest.raises(ValueError, match=r"ExtractConfig.min_split_events=0: must be an integer"):
+        cx.ExtractConfig(min_split_events=0)
+    with pytest.raises(ValueError, match=r"ExtractConfig.next_state_fallback='yes'"):
+        cx.ExtractConfig(next_state_fallback="yes")
+    cfg = cx.ExtractConfig(merge="support", min_split_events=1, next_state_fallback=False)
+    assert cx.ExtractConfig(**cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="initial_capacity=12"):
         cx.ExtractConfig(initial_capacity=12)
     with pytest.raises(ValueError, match=r"must be a cryssmex_jax.Events"):

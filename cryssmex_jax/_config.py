@@ -26,9 +26,16 @@ fields here and the defaults were chosen by the ground-truth tests
   (identical vectors with different outputs: genuinely stochastic data),
   next-state candidates are tried before stopping with "no split possible".
   ``False`` is the spec's reading (next-state phase only once no pair has two
-  outputs). The default is kept from the earlier measurement (the stochastic
-  test case needs it to reach its 4 states); it was NOT re-measured on seeds
-  disjoint from the tests under the noise rule (issue 9 item 3 open).
+  outputs).
+* Re-measured under the noise rule (m = 2) with the reference on 13 seeds in
+  44–58 (52 and 55 have no valid centre placement), none used by the tests,
+  each clean / 3 stray vectors / 0.1 % label noise, exact as defined below
+  (log: ``benchmarks/out/tune_merge_44.log``): ``merge="output"`` 39/39 with
+  and without the fallback; ``merge="support"`` (the spec's rule) 37/39 with
+  and without it. So ``"output"`` stays the default; the fallback made no
+  difference on ground truth and stays on, because genuinely stochastic
+  outputs on identical vectors (``tests/test_cx_machine.py``) otherwise stop
+  the run before the next-state phase can separate the rest.
 * ``min_split_events=2`` (default), the noise rule (issue 10 item 4). With m =
   ``min_split_events``: in a (state, input) pair with several transitions, a
   transition (y, q') is *noise* when n(q, x, y) < m or n(q, x, ·, q') < m; noise

@@ -231,16 +231,19 @@ def _summary(an: Analysis) -> Summary:
 def _candidates(h: Summary, cfg: ExtractConfig) -> list[tuple[_Phase, list[int]]]:
     """Candidate splits: (phase, indices into its pairs), at most ``max_split_tries`` per phase.
 
-    Noise-level candidates first (accepted only if they add no state, see ``step``), then the
-    others. The output phase comes first (spec §4); with ``next_state_fallback`` its
+    Noise-level candidates first (one per phase: every weak state at once in ``"all"`` mode,
+    the weakest pair in ``"weakest"`` mode; accepted only if they add no state, see ``step``),
+    then the others. The output phase comes first (spec §4); with ``next_state_fallback`` its
     candidates exhausted (e.g. identical vectors with different outputs), the next-state
     phase is tried.
     """
     out = []
     take = slice(None) if cfg.next_state_fallback else slice(0, 1)
     phases = h.weak[take] + h.phases[take]
-    limit = cfg.max_split_tries
     for ph in phases:
+        # One noise-level try per phase: on the robot's sparse pairs nearly every pair is weak,
+        # and trying each on its own made an iteration cost up to 2 x max_split_tries merges.
+        limit = 1 if ph.weak else cfg.max_split_tries
         singles = [[i] for i in range(len(ph.q))]
         if cfg.split == "weakest":
             out += [(ph, c) for c in singles[:limit]]

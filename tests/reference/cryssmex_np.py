@@ -14,7 +14,7 @@ a transition (y, q') is noise when n(q, x, y) < m or n(q, x, ·, q') < m, and th
 ignores it. A pair is a strong candidate with two outputs (output phase) or two next states
 (next-state phase) of at least m events each, a weak one with two groups otherwise. The run
 is deterministic (converged) when no strong candidate is left. Each iteration tries the weak
-candidates first, accepting one only if it adds no state after the merge (noise-level
+candidates first (one per phase), accepting one only if it adds no state after the merge (noise-level
 evidence may move vectors between states, never create one), then the strong ones. A split
 makes a model vector of every group of its pair. m = 1: no noise, no weak pair (the spec).
 """
@@ -307,7 +307,7 @@ def extract(
             break
         accepted, any_eff = None, False
         strong = candidates(a["phases"], split_mode, max_split_tries, next_state_fallback)
-        weak = candidates(a["weak"], split_mode, max_split_tries, next_state_fallback)
+        weak = candidates(a["weak"], split_mode, 1, next_state_fallback)  # one try per phase
         for kind, (output, cand) in [("weak", c) for c in weak] + [("strong", c) for c in strong]:
             q1 = split(quant, a, s, x, y, output, cand)
             a1 = analyze(q1, s, x, y, sn, m)

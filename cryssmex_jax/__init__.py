@@ -6,15 +6,19 @@
 prediction / action uncertainty built on it.
 """
 
-from cryssmex_jax._config import SPLIT_MODES, ExtractConfig
+from cryssmex_jax._config import MERGE_MODES, SPLIT_MODES, ExtractConfig
 from cryssmex_jax._events import Events
 from cryssmex_jax._extract import (
     STOP_REASONS,
     ExtractResult,
+    ExtractState,
     IterationRecord,
     compiled_functions,
     extract,
 )
+from cryssmex_jax._extract import Context as ExtractContext
+from cryssmex_jax._extract import init as extract_init
+from cryssmex_jax._extract import step as extract_step
 from cryssmex_jax._forward import Transitions, forward
 from cryssmex_jax._machine import Machine
 from cryssmex_jax._predict import (
@@ -27,11 +31,14 @@ from cryssmex_jax._predict import (
 )
 
 __all__ = [
+    "MERGE_MODES",
     "SPLIT_MODES",
     "STOP_REASONS",
     "Events",
     "ExtractConfig",
+    "ExtractContext",
     "ExtractResult",
+    "ExtractState",
     "IterationRecord",
     "Machine",
     "Prediction",
@@ -40,6 +47,8 @@ __all__ = [
     "action_uncertainty_batch",
     "compiled_functions",
     "extract",
+    "extract_init",
+    "extract_step",
     "forward",
     "predict",
     "predict_batch",

@@ -1,0 +1,241 @@
+"""Rank every action of the grid by the uncertainty of a trained run's machine.
+
+``python -m experiments rank RUN_DIR [--png PNG]`` loads the run (``pipeline.load_run``: its
+``machine.json``, resolved config, dataset and split), then for every action
+of the full 18 × 3 × 61 grid builds
+
+* the input sequence: ``mp.encode_inputs`` with the run's ``[encoding]`` and ``[push]``, for
+  the push's length (its speed's recorded step count, as in the dataset);
+* the start vector: the polyflap's resting pose -- the first recorded frame of the
+  dataset, which is the same for every push (the scene always starts at rest) -- cut to
+  the run's ``[events]`` state components and scales,
+
+and computes ``cx.action_uncertainty_batch`` (summed entropy of the predicted outputs,
+unobserved transitions counted as ``log|Y|`` per step; ``cryssmex_jax``).
+
+Writes beside the run (or where ``--out`` says):
+
+* ``uncertainty_ranking.csv`` / ``.json`` -- every action, most uncertain first (ties by
+  action order), with its start position, speed, angle, uncertainty in nats, number of
+  steps, the expected steps on observed transitions, and whether the run trained on it
+  (its stored training split, ``events.json``);
+* ``uncertainty.png`` -- the uncertainty over the grid: one panel per speed, start
+  position (rows) × push angle (columns); trained actions are marked with dots.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+
+import cryssmex_jax as cx
+import mjx_polyflap as mp
+from experiments import _io
+from experiments.config import ExperimentConfig
+from experiments.events import sequences_from_dataset
+from experiments.pipeline import load_run
+from experiments.report.figures import pyplot
+from experiments.rundir import RunDir
+
+__all__ = ["GridUncertainty", "RankResult", "grid_uncertainty", "plot_grid", "rank_run"]
+
+POSITION_NAMES = tuple(
+    f"{side} {height} {lat}"
+    for side in ("front", "back")
+    for height in ("low", "centre", "top")
+    for lat in ("left", "middle", "right")
+)  # pos = lateral + 3 * height + 9 * side (contracts.md)
+SPEED_NAMES = ("low", "medium", "high")
+
+
+@dataclasses.dataclass(frozen=True)
+class GridUncertainty:
+    """Uncertainty of every grid action (3,294, grid order).
+
+    position, speed, angle, length: int64[N]; uncertainty: float64[N] nats;
+    observed_steps: float64[N] = Σ_t mass[t], the expected number of steps on observed transitions.
+    """
+
+    position: np.ndarray
+    speed: np.ndarray
+    angle: np.ndarray
+    length: np.ndarray
+    uncertainty: np.ndarray
+    observed_steps: np.ndarray
+
+
+def _lengths(dataset: mp.Dataset, speeds: np.ndarray, push_cfg: mp.PushConfig) -> np.ndarray:
+    """Recorded steps per action: the dataset's length of its speed (fallback: config)."""
+    per_speed = list(mp.frames_per_speed(push_cfg))
+    ds_speed = np.asarray(dataset.actions.speed)
+    ds_len = np.asarray(dataset.length)
+    for s in range(len(per_speed)):
+        if np.any(ds_speed == s):
+            per_speed[s] = int(ds_len[ds_speed == s][0])
+    return np.asarray(per_speed, dtype=np.int64)[np.asarray(speeds)]
+
+
+def grid_uncertainty(
+    machine: cx.Machine, config: ExperimentConfig, start_vector: np.ndarray, dataset: mp.Dataset
+) -> GridUncertainty:
+    """Uncertainty of every grid action from ``start_vector`` [D] (one batched forward pass)."""
+    actions = mp.select_actions(mp.ActionConfig(mode="grid"))
+    length = _lengths(dataset, actions.speed, config.push)
+    inputs, _ = mp.encode_inputs(actions, length, config.encoding, config.push)  # [N, T_max]
+    sv = np.asarray(start_vector, dtype=np.float64)
+    pred = cx.predict_batch(machine, sv, inputs, centroids=np.zeros((machine.n_states, 0)))
+    u = cx.action_uncertainty_batch(machine, sv, inputs)
+    return GridUncertainty(
+        position=np.asarray(actions.start_position, dtype=np.int64),
+        speed=np.asarray(actions.speed, dtype=np.int64),
+        angle=np.asarray(actions.angle, dtype=np.int64),
+        length=length,
+        uncertainty=u,
+        observed_steps=np.where(inputs >= 0, pred.mass, 0.0).sum(axis=1),
+    )
+
+
+def plot_grid(
+    result: GridUncertainty,
+    trained: np.ndarray,
+    path: str | Path,
+    *,
+    title: str = "",
+    dpi: int = 110,
+) -> None:
+    """One panel per speed: start position (rows) × angle (columns), colour = uncertainty (nats)."""
+    plt = pyplot()
+    angles = np.arange(60, 121)
+    vmax = float(np.max(result.uncertainty)) if result.uncertainty.size else 1.0
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5.5), sharey=True)
+    im = None
+    for s, ax in enumerate(axes):
+        img = np.full((18, len(angles)), np.nan)
+        sel = result.speed == s
+        img[result.position[sel], result.angle[sel] - 60] = result.uncertainty[sel]
+        im = ax.imshow(
+            img,
+            aspect="auto",
+            origin="upper",
+            cmap="viridis",
+            vmin=0.0,
+            vmax=max(vmax, 1e-9),
+            extent=(59.5, 120.5, 17.5, -0.5),
+        )
+        tsel = sel & trained
+        ax.scatter(
+            result.angle[tsel],
+            result.position[tsel],
+            s=6,
+            c="red",
+            marker="o",
+            label="trained on",
+        )
+        ax.set_title(f"speed {s} ({SPEED_NAMES[s]})")
+        ax.set_xlabel("push angle Θ (deg)")
+        if s == 0:
+            ax.set_yticks(range(18))
+            ax.set_yticklabels([f"{i}: {n}" for i, n in enumerate(POSITION_NAMES)], fontsize=7)
+            ax.set_ylabel("start position")
+        if np.any(tsel):
+            ax.legend(loc="lower right", fontsize=7)
+    fig.colorbar(im, ax=list(axes), label="action uncertainty (nats)")
+    fig.suptitle(title or "Action uncertainty over the grid")
+    _io.write_with(Path(path), lambda p: fig.savefig(p, dpi=dpi, format="png"))
+    plt.close(fig)
+
+
+def _symbol_note(config: ExperimentConfig) -> str:
+    """Which action parts the input symbol lacks: the machine cannot tell those apart."""
+    enc = config.encoding
+    # (speed off still changes the sequence length, so only position and angle are listed)
+    missing = [] if enc.position else ["start position"]
+    if enc.angle == "none":
+        missing.append("angle")
+    if not missing:
+        return ""
+    return f"\n{', '.join(missing)} not in the input symbol: uncertainty is constant along them"
+
+
+@dataclasses.dataclass(frozen=True)
+class RankResult:
+    """Where ``rank_run`` wrote, the ten most uncertain actions, and the ranking's seconds."""
+
+    csv: Path
+    json: Path
+    png: Path
+    n_actions: int
+    top: tuple[dict, ...]
+    seconds: float
+
+
+def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
+    """Rank the grid by uncertainty for a finished run (holding its lock while writing).
+
+    png: path of the grid picture (default RUN_DIR/uncertainty.png); the CSV / JSON go beside it.
+    """
+    run = load_run(run_dir)
+    config, machine, dataset = run.config, run.machine, run.dataset
+    start = sequences_from_dataset(dataset, config.events, [0]).states[0][0]  # [D] resting pose
+    t0 = time.perf_counter()
+    res = grid_uncertainty(machine, config, start, dataset)
+    seconds = time.perf_counter() - t0
+    trained_set = {tuple(int(v) for v in dataset.actions[int(i)]) for i in run.events.train}
+    trained = np.array(
+        [
+            (p, s, a) in trained_set
+            for p, s, a in zip(res.position, res.speed, res.angle, strict=True)
+        ]
+    )
+    order = np.lexsort((np.arange(len(res.uncertainty)), -np.round(res.uncertainty, 9)))
+    rows = [
+        {
+            "rank": k + 1,
+            "position": int(res.position[i]),
+            "position_name": POSITION_NAMES[int(res.position[i])],
+            "speed": int(res.speed[i]),
+            "angle": int(res.angle[i]),
+            "uncertainty": float(res.uncertainty[i]),
+            "steps": int(res.length[i]),
+            "observed_steps": float(res.observed_steps[i]),
+            "trained_on": bool(trained[i]),
+        }
+        for k, i in enumerate(order)
+    ]
+    rd = RunDir(run_dir)
+    out_png = Path(png) if png is not None else rd / "uncertainty.png"
+    csv_path = out_png.with_name("uncertainty_ranking.csv")
+    json_path = out_png.with_name("uncertainty_ranking.json")
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    with rd.locked():
+        out_png.parent.mkdir(parents=True, exist_ok=True)
+        _io.write_text(csv_path, buf.getvalue())
+        _io.write_json(
+            json_path,
+            {
+                "run_dir": str(rd.path),
+                "n_actions": len(rows),
+                "n_states": int(machine.n_states),
+                "start_vector": [float(v) for v in start],
+                "rule": "U = sum_t [mass_t * H(p_t) + (1 - mass_t) * log|Y|] nats "
+                "(cryssmex_jax.action_uncertainty)",
+                "seconds": seconds,
+                "ranking": rows,
+            },
+        )
+        plot_grid(
+            res,
+            trained,
+            out_png,
+            title=f"Action uncertainty, machine of {rd.path.name} "
+            f"({int(machine.n_states)} states; dots: its training pushes)" + _symbol_note(config),
+        )
+    return RankResult(csv_path, json_path, out_png, len(rows), tuple(rows[:10]), seconds)

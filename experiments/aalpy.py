@@ -41,7 +41,7 @@ from experiments.events import Sequences
 if TYPE_CHECKING:
     from aalpy.automata import StochasticMealyMachine
 
-__all__ = ["compare_aalpy", "learn_ioalergia", "smm_table", "to_aalpy_traces"]
+__all__ = ["compare_aalpy", "learn_aalpy_table", "learn_ioalergia", "smm_table", "to_aalpy_traces"]
 
 Trace = tuple[np.ndarray, np.ndarray]  # (inputs int[T], outputs int[T])
 
@@ -127,3 +127,15 @@ def compare_aalpy(
         seconds=seconds,
         eps=float(cfg.eps),
     )
+
+
+def learn_aalpy_table(
+    train: Sequences, cfg: CompareConfig, *, n_outputs: int
+) -> tuple[cx.Transitions, int, int]:
+    """IOAlergia learned on one fold's training pushes as ``(cx.Transitions, n_states, q0)``:
+    what ``experiments.evaluate.transitions_predictions`` scores on the fold's test pushes (the
+    k-fold table's AALpy rows). Raises ImportError when AALpy is missing."""
+    table, n_states, q0 = smm_table(learn_ioalergia(train.pairs(), cfg.eps))
+    if len(table) and int(table.y.max()) >= n_outputs:
+        raise ValueError(f"learn_aalpy_table: an output >= n_outputs = {n_outputs}")
+    return table, n_states, q0

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import math
 import re
@@ -114,25 +115,43 @@ class EventsConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvaluationConfig:
-    """Held-out evaluation of the extracted machine.
+    """How the machine is evaluated (``experiments.evaluate``; cryssmex.md §5).
 
-    held_out_fraction: fraction of the pushes (actions) held out from extraction, in [0, 0.9];
-                       at least one push stays in training; 0 = no held-out set.
-    seed:              seed of the train/held-out split (numpy default_rng).
+    folds:          k of the k-fold cross-validation over pushes (every push held out once; each
+                    fold extracts its own machine), in [2, 20], or 0 = no held-out evaluation
+                    (only the fit on the training pushes). Default 5: measured on configs/paper.toml
+                    (90 pushes, 2 loaded cores), the whole run with 5 folds takes the time the
+                    README promises for its first command (figures in the README).
+    seed:           seed of the fold partition (and of the active loop's split; numpy default_rng).
+    horizons:       forecast horizons h in steps (each >= 1, increasing); "to the end of the push"
+                    is always added.
+    filter_outputs: the filtered mode conditions the belief on every observed output as well as
+                    on the observed pose.
+    held_out_fraction: the active-learning loop's held-out share of its pool, in [0, 0.9]
+                    (``[active]`` configs only; experiments use ``folds``).
 
     The log-likelihood's probability floor is one constant, ``experiments.evaluate.PROB_FLOOR``.
     """
 
-    held_out_fraction: float = 0.2
+    folds: int = 5
     seed: int = 0
+    horizons: tuple[int, ...] = (1, 5, 10)
+    filter_outputs: bool = True
+    held_out_fraction: float = 0.2
 
     def __post_init__(self) -> None:
+        if not (self.folds == 0 or 2 <= self.folds <= 20):
+            raise ValueError(f"folds: must be 0 or in [2, 20], got {self.folds}")
         if not (0.0 <= self.held_out_fraction <= 0.9):
             raise ValueError(
                 f"held_out_fraction: must be in [0, 0.9], got {self.held_out_fraction}"
             )
         if self.seed < 0:
             raise ValueError(f"seed: must be >= 0, got {self.seed}")
+        h = tuple(self.horizons)
+        if not h or any(v < 1 for v in h) or any(b <= a for a, b in itertools.pairwise(h)):
+            raise ValueError(f"horizons: must be increasing integers >= 1, got {list(h)}")
+        object.__setattr__(self, "horizons", h)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -314,3 +315,714 @@ def evaluate_per_input(train: Sequences, held: Sequences, n_outputs: int) -> Eva
     )
     probs = dists[np.where(known, pos, len(seen))]  # [B, T, Y]
     return _baseline_row(METHOD_PER_INPUT, probs, train, held, t0)
+
+
+# =========================================================================== k-fold evaluation
+#
+# The evaluation of issue 9 (cryssmex.md §5): every method of every mode is a distribution over
+# the next target per step ([B, T, L], all zero = no mass), produced by one cx.forward pass
+# (the nearest-neighbour outcome baseline excepted: it is not a machine), filled by the ONE
+# fallback and scored by the ONE scorer (:func:`score`). Modes:
+#
+# * ``one_step``: at step t+1 the belief is reset to the observed state Λ(s_t)
+#   (``observed_states``); target y_{t+1}. Baselines whose state is an output (persistence,
+#   Markov) are reset to the observed y_t; y_0 = the "at rest" label 0.0 (the polyflap rests
+#   before every push), so persistence predicts "no motion" for the first step.
+# * ``next_state``: the same pass's belief over q' against Λ(s_{t+1}); baselines over the
+#   quantized states (majority, per-symbol p(q' | x), persistence q' = Λ(s_t)).
+# * ``filtered``: a belief carried through the push. Before step t+1 the machine's predicted
+#   belief π (forward from the last belief, conditioned on y_t when ``filter_outputs``) is
+#   updated with the observed pose: b ∝ π · 1[q = Λ(s_t)]. With the hard quantizer this is the
+#   point mass on Λ(s_t) whenever π(Λ(s_t)) > 0; where π gives Λ(s_t) no mass the observation
+#   is kept out and b = π (the ε -> 0 limit of an ε-noisy quantizer, b ∝ π · ((1-ε)1[q = Λ(s_t)]
+#   + ε/|Q|)); an empty π (no mass at all) restarts at the point mass on Λ(s_t). So filtered
+#   differs from one_step exactly where the machine's own dynamics exclude the observed state
+#   (``prior_kept_fraction`` in the fold details). Output-state baselines see the observed
+#   outputs as in one_step; AALpy's belief is conditioned on the observed outputs.
+# * ``forecast`` (horizon h): from the observed state at every step k of a push (Λ(s_k) for
+#   the machine, y_k for the output-state baselines), open loop over the inputs x_{k+1..};
+#   target y_{k+h}, over every k with k + h <= T_i. Horizon ``None`` = to the end of the push:
+#   every (k, k + j) pair, j = 1..T_i - k, pooled.
+# * ``open_loop``: the forecast from k = 0 to the end (the pre-issue-9 "CrySSMEx" row).
+# * ``outcome``: one target per push, its outcome class (mp.OUTCOMES). The machine runs open
+#   loop from Λ(s_0) with the push's symbols; its belief over the final state is mapped through
+#   a per-final-state outcome table p(o | Λ(s_T)) counted on the training pushes. Chosen over
+#   mapping the forecast labels by the dataset's rule because that rule reads θ and the
+#   displacement (mp's outcome_classes), which the thresholded rate labels do not determine.
+#   Baselines: majority, per-symbol = p(o | the push's whole input sequence), and the nearest
+#   training push in the action parameters (the dataset's z-scored motor features: start x, y,
+#   z, speed, angle; ties averaged).
+# * ``training``: the machine open loop on its own training pushes (a lookup table scores 1).
+#
+# Fallback (every method, every mode): a step without mass gets the per-symbol distribution of
+# its target step's input symbol counted on the training pushes, else (symbol never seen) the
+# training majority; for outcomes the per-sequence then the majority outcome distribution. The
+# no-mass fraction is measured before the fallback. Each method is also scored on the steps
+# where every method of its mode has mass (``*_common``).
+
+MODE_ONE_STEP = "one_step"
+MODE_NEXT_STATE = "next_state"
+MODE_FILTERED = "filtered"
+MODE_FORECAST = "forecast"
+MODE_OPEN_LOOP = "open_loop"
+MODE_OUTCOME = "outcome"
+MODE_TRAINING = "training"
+MODES = (
+    MODE_ONE_STEP,
+    MODE_NEXT_STATE,
+    MODE_FILTERED,
+    MODE_FORECAST,
+    MODE_OPEN_LOOP,
+    MODE_OUTCOME,
+    MODE_TRAINING,
+)
+
+BASE_MAJORITY = "majority"
+BASE_PER_SYMBOL = "per-symbol"
+BASE_PERSISTENCE = "persistence"
+BASE_MARKOV = "Markov"
+BASE_NEAREST = "nearest neighbour"
+BASELINES = (BASE_MAJORITY, BASE_PER_SYMBOL, BASE_PERSISTENCE, BASE_MARKOV, BASE_NEAREST)
+PAIRED_TEST = "scipy.stats.ttest_rel (paired over folds, two-sided)"
+
+# Elements of one forward pass's state-probability block: forecasts run B·T rows of T steps;
+# chunking the rows keeps forward's [rows, T, Q] float64 block near 80 MB.
+_FORWARD_BLOCK = 10_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class Prediction:
+    """One method's per-step distributions in one mode of one fold (before the fallback).
+
+    probs: float [B, T, L] (rows sum to 1, or all 0 = no mass); fallback: float [B, T, L] the
+    per-symbol/majority distribution of each step; targets: int [B, T], -1 = not scored.
+    """
+
+    method: str
+    mode: str
+    horizon: int | None
+    probs: np.ndarray
+    fallback: np.ndarray
+    targets: np.ndarray
+    n_states: int
+    details: tuple[tuple[str, float], ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class FoldScore:
+    """One (method, mode, horizon) row of one fold (``folds/<k>/scores.json``)."""
+
+    method: str
+    mode: str
+    horizon: int | None
+    accuracy: float
+    log_likelihood: float
+    accuracy_common: float
+    log_likelihood_common: float
+    no_mass_fraction: float
+    n_steps: int
+    n_common_steps: int
+    n_states: int
+    details: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FoldScore:
+        return cls(**{k: (math.nan if v is None else v) for k, v in d.items()})
+
+    @property
+    def key(self) -> tuple[str, str, int | None]:
+        return (self.method, self.mode, self.horizon)
+
+
+@dataclasses.dataclass(frozen=True)
+class Stat:
+    """A metric over folds: mean, sample sd (ddof 1; NaN for one fold), per-fold values."""
+
+    mean: float
+    sd: float
+    folds: tuple[float, ...]
+
+    @classmethod
+    def of(cls, values) -> Stat:
+        v = np.asarray([math.nan if x is None else x for x in values], dtype=np.float64)
+        ok = v[np.isfinite(v)]
+        mean = float(ok.mean()) if len(ok) else math.nan
+        sd = float(ok.std(ddof=1)) if len(ok) > 1 else math.nan
+        return cls(mean, sd, tuple(float(x) for x in v))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean, "sd": self.sd, "folds": list(self.folds)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Stat:
+        nan = math.nan
+        return cls(
+            nan if d["mean"] is None else d["mean"],
+            nan if d["sd"] is None else d["sd"],
+            tuple(nan if x is None else x for x in d["folds"]),
+        )
+
+
+_STATS = (
+    "accuracy",
+    "log_likelihood",
+    "accuracy_common",
+    "log_likelihood_common",
+    "no_mass_fraction",
+    "n_states",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalRecord:
+    """One (method, mode, horizon) record of ``evaluation.json`` (the report's table row).
+
+    Each metric is a :class:`Stat` over the folds. For a non-baseline method, ``versus_*`` names
+    the baseline with the best mean of that metric in the same mode and horizon, and ``p_*`` is
+    the two-sided p of :data:`PAIRED_TEST` over the folds (NaN with < 2 folds; 1 / 0 when the
+    per-fold differences are all equal and zero / non-zero, where the t statistic is 0 / ±∞).
+    """
+
+    method: str
+    mode: str
+    horizon: int | None
+    accuracy: Stat
+    log_likelihood: Stat
+    accuracy_common: Stat
+    log_likelihood_common: Stat
+    no_mass_fraction: Stat
+    n_states: Stat
+    n_steps: int
+    n_common_steps: int
+    baseline: bool
+    versus_accuracy: str = ""
+    p_accuracy: float = math.nan
+    versus_log_likelihood: str = ""
+    p_log_likelihood: float = math.nan
+    details: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        """The mode as the table writes it: ``one step``, ``forecast h=5``, ``forecast to end``."""
+        if self.mode == MODE_FORECAST:
+            return "forecast to end" if self.horizon is None else f"forecast h={self.horizon}"
+        return self.mode.replace("_", " ")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for k in _STATS:
+            d[k] = d[k].to_dict()
+        d["details"] = dict(self.details)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EvalRecord:
+        f = dict(d)
+        for k in _STATS:
+            f[k] = Stat.from_dict(f[k])
+        for k in ("p_accuracy", "p_log_likelihood"):
+            f[k] = math.nan if f.get(k) is None else f[k]
+        return cls(**f)
+
+
+def kfold_split(n: int, folds: int, seed: int) -> tuple[np.ndarray, ...]:
+    """Seeded k-fold partition of pushes 0..n-1: the held-out pushes of each fold, sorted.
+
+    A permutation by ``numpy.random.default_rng(seed)`` cut into ``folds`` parts of sizes
+    differing by at most one (``numpy.array_split``); every push is held out exactly once.
+    """
+    if folds < 2 or folds > n:
+        raise ValueError(f"kfold_split: need 2 <= folds <= n pushes, got folds={folds}, n={n}")
+    perm = np.random.default_rng(seed).permutation(n)
+    return tuple(np.sort(p).astype(np.int64) for p in np.array_split(perm, folds))
+
+
+def paired_p(a, b) -> float:
+    """Two-sided p of :data:`PAIRED_TEST` of per-fold values ``a`` vs ``b`` (EvalRecord rules)."""
+    x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    ok = np.isfinite(x) & np.isfinite(y)
+    d = (x - y)[ok]
+    if len(d) < 2:
+        return math.nan
+    if np.all(d == d[0]):  # zero variance: scipy would warn and return NaN
+        return 1.0 if d[0] == 0 else 0.0
+    from scipy.stats import ttest_rel  # lazy: only the k-fold table needs scipy
+
+    return float(ttest_rel(x[ok], y[ok]).pvalue)
+
+
+# --------------------------------------------------------------------------- fold predictions
+
+
+def _point(q: np.ndarray, n: int) -> np.ndarray:
+    """float [R, n] point masses on q int[R] (rows with q < 0 stay empty)."""
+    b = np.zeros((len(q), n))
+    ok = q >= 0
+    b[np.flatnonzero(ok), q[ok]] = 1.0
+    return b
+
+
+def _forward_out(table, b0, inputs, n_out, **kw) -> tuple[np.ndarray, np.ndarray]:
+    """(output_probs normalised [R, T, Y], state_probs [R, T, Q]) of cx.forward."""
+    out_p, st_p, _ = cx.forward(table, b0, inputs, n_outputs=n_out, **kw)
+    return _normalised(out_p), st_p
+
+
+def _forward_chunked(table, b0, inputs, n_out) -> np.ndarray:
+    """Normalised open-loop output distributions [R, T, Y], forward run over row chunks."""
+    n_r, n_t = inputs.shape
+    step = max(1, _FORWARD_BLOCK // max(1, n_t * max(b0.shape[1], n_out)))
+    out = np.zeros((n_r, n_t, n_out))
+    for lo in range(0, n_r, step):
+        out[lo : lo + step] = _forward_out(
+            table, b0[lo : lo + step], inputs[lo : lo + step], n_out
+        )[0]
+    return out
+
+
+def _quantized(quantize, seqs: Sequences) -> np.ndarray:
+    """int64 [B, T_max + 1]: Λ(s_0..s_T) of every push (one quantize call), -1 after its end."""
+    n_t = max((len(x) for x in seqs.inputs), default=0)
+    out = np.full((len(seqs), n_t + 1), -1, np.int64)
+    if not len(seqs):
+        return out
+    q = np.asarray(quantize(np.concatenate(seqs.states)), dtype=np.int64)
+    k = 0
+    for i, s in enumerate(seqs.states):  # one slice per push, not per step
+        out[i, : len(s)] = q[k : k + len(s)]
+        k += len(s)
+    return out
+
+
+class _Lookup:
+    """The per-symbol distribution of a label, the training majority as its fallback."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, n_labels: int):
+        self.n = n_labels
+        self.majority = _output_distribution(y, n_labels)
+        self.seen = np.unique(x)
+        counts = np.zeros((len(self.seen) + 1, n_labels))
+        np.add.at(counts, (np.searchsorted(self.seen, x), y), 1.0)
+        counts[-1] = self.majority
+        self.table = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1e-300)
+
+    def known(self, x: np.ndarray) -> np.ndarray:
+        pos = np.minimum(np.searchsorted(self.seen, x), max(len(self.seen) - 1, 0))
+        return (self.seen[pos] == x) if len(self.seen) else np.zeros(x.shape, bool)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """[..., L] distribution of each symbol in x (majority for unseen or padding)."""
+        pos = np.where(self.known(x), np.searchsorted(self.seen, x), len(self.seen))
+        return self.table[pos]
+
+
+def _label_tables(
+    x: np.ndarray, y: np.ndarray, prev: np.ndarray, n_labels: int, alphabet: np.ndarray
+) -> dict[str, tuple[cx.Transitions, int]]:
+    """The output baselines as machines over labels: {name: (transitions, n_states)}.
+
+    x, y, prev: the training steps' input, label and previous label (the output baselines use
+    the resting y_0 before a push's first step). Input-independent baselines get rows for every symbol
+    of ``alphabet`` (training and test symbols: no label is read from the test pushes).
+    """
+    counts = np.bincount(y, minlength=n_labels)[:n_labels]
+    ax = np.repeat(alphabet, n_labels)
+    ay = np.tile(np.arange(n_labels), len(alphabet))
+    zeros_a = np.zeros(len(ax), np.int64)
+    majority = cx.Transitions.from_rows(zeros_a, ax, ay, zeros_a, counts[ay].astype(np.int64))
+    zeros = np.zeros(len(x), np.int64)
+    per_symbol = cx.Transitions.from_rows(zeros, x, y, zeros, np.ones(len(x), np.int64))
+    pq = np.repeat(np.arange(n_labels), len(alphabet))
+    px = np.tile(alphabet, n_labels)
+    persistence = cx.Transitions.from_rows(pq, px, pq, pq, np.ones(len(pq), np.int64))
+    markov = cx.Transitions.from_rows(prev, x, y, y, np.ones(len(x), np.int64))
+    return {
+        BASE_MAJORITY: (majority, 1),
+        BASE_PER_SYMBOL: (per_symbol, 1),
+        BASE_PERSISTENCE: (persistence, n_labels + 1),
+        BASE_MARKOV: (markov, n_labels + 1),
+    }
+
+
+_OUTPUT_STATE = (BASE_PERSISTENCE, BASE_MARKOV)  # baselines whose state is the previous label
+
+
+def _shift_rows(a: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Forecast rows of a [B, T] step array: row (i, k) = a[i, k:] padded with -1, k < T_i.
+
+    Returns (rows [R, T], push index [R], start step k [R]).
+    """
+    n_t = a.shape[1]
+    ii, kk = np.nonzero(np.arange(n_t)[None, :] < length[:, None])
+    cols = kk[:, None] + np.arange(n_t)[None, :]
+    rows = np.where(cols < n_t, a[ii[:, None], np.minimum(cols, n_t - 1)], -1)
+    rows = np.where(cols < length[ii][:, None], rows, -1)
+    return rows, ii, kk
+
+
+@dataclasses.dataclass(frozen=True)
+class FoldData:
+    """What a fold's predictions are made from (all arrays of the test pushes unless named)."""
+
+    train: Sequences
+    test: Sequences
+    outcome_train: np.ndarray  # int [B_train] outcome class (mp.OUTCOMES)
+    outcome_test: np.ndarray  # int [B]
+    actions_train: np.ndarray  # float [B_train, F] action parameters (z-scored motor features)
+    actions_test: np.ndarray  # float [B, F]
+    n_outputs: int
+    n_outcomes: int
+    rest_output: int  # the output y_0 "before" a push: the polyflap is at rest (label 0.0)
+
+
+def _flat(seqs: tuple[np.ndarray, ...]) -> np.ndarray:
+    return np.concatenate(seqs) if len(seqs) else np.zeros(0, np.int64)
+
+
+def machine_predictions(
+    machine: cx.Machine, fd: FoldData, *, horizons: Sequence[int], filter_outputs: bool
+) -> list[Prediction]:
+    """Every mode's predictions of an extracted machine on a fold's test pushes (module rules)."""
+    tr, te = fd.train, fd.test
+    n_y, n_q = fd.n_outputs, machine.n_states
+    table = machine.transitions
+    x, y = te.padded_inputs(), te.padded_outputs()
+    length = np.asarray([len(v) for v in te.inputs], np.int64)
+    q_all = _quantized(machine.quantize, te)  # [B, T+1]
+    out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
+    preds: list[Prediction] = []
+    empty = np.zeros((len(te), n_q))
+
+    def pred(mode, probs, fb, targets, horizon=None, details=()):
+        preds.append(
+            Prediction(METHOD_MACHINE, mode, horizon, probs, fb, targets, n_q, tuple(details))
+        )
+
+    # one step and next state: one pass with the belief reset to Λ(s_t) at every step
+    out_p, st_p = _forward_out(table, empty, x, n_y, observed_states=q_all[:, :-1])
+    pred(MODE_ONE_STEP, out_p, out_fb(x), y)
+    q_next = np.where(y >= 0, q_all[:, 1:], -1)
+    q_tr = _quantized(machine.quantize, tr)
+    st_fb = _Lookup(
+        _flat(tr.inputs),
+        _flat(tuple(r[1 : len(s)] for r, s in zip(q_tr, tr.states, strict=True))),
+        n_q,
+    )
+    st_mass = st_p.sum(axis=2, keepdims=True)
+    pred(
+        MODE_NEXT_STATE,
+        np.divide(st_p, st_mass, out=np.zeros_like(st_p), where=st_mass > 0),
+        st_fb(x),
+        q_next,
+    )
+
+    # filtered: a belief carried step by step, updated with the observed pose (module rules)
+    n_t = x.shape[1]
+    filt = np.zeros((len(te), n_t, n_y))
+    b = _point(q_all[:, 0], n_q)
+    kept = 0
+    for t in range(n_t):
+        if t > 0:
+            qh = q_all[:, t]
+            live = x[:, t] >= 0
+            has_prior = b.sum(axis=1) > 0
+            at_obs = b[np.arange(len(te)), np.maximum(qh, 0)] > 0
+            keep = live & has_prior & ~at_obs
+            kept += int(keep.sum())
+            b = np.where((live & ~keep)[:, None], _point(np.where(live, qh, -1), n_q), b)
+        ys = y[:, t : t + 1] if filter_outputs else None
+        o, s = _forward_out(table, b, x[:, t : t + 1], n_y, outputs=ys)
+        filt[:, t] = o[:, 0]
+        b = np.where((x[:, t] >= 0)[:, None], s[:, 0], b)
+    n_steps = max(int((y >= 0).sum()), 1)
+    pred(MODE_FILTERED, filt, out_fb(x), y, details=(("prior_kept_fraction", kept / n_steps),))
+
+    # forecasts from every observed state; open loop = the rows starting at k = 0
+    xs, ii, kk = _shift_rows(x, length)
+    ys_rows, _, _ = _shift_rows(y, length)
+    fc = _forward_chunked(table, _point(q_all[ii, kk], n_q), xs, n_y)
+    fb_rows = out_fb(xs)
+    for h in (*horizons, None):
+        if h is None:
+            pred(MODE_FORECAST, fc, fb_rows, ys_rows)
+        elif h <= n_t:
+            pred(MODE_FORECAST, fc[:, h - 1 : h], fb_rows[:, h - 1 : h], ys_rows[:, h - 1 : h], h)
+    first = kk == 0
+    unseen = (("unseen_input_fraction", unseen_input_fraction(tr, te)),)
+    pred(MODE_OPEN_LOOP, fc[first], fb_rows[first], ys_rows[first], details=unseen)
+
+    # outcome: the open-loop belief over the final state through p(o | Λ(s_T)) of training
+    final_q_tr = np.asarray([r[len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)], np.int64)
+    table_o = np.zeros((n_q, fd.n_outcomes))
+    np.add.at(table_o, (final_q_tr, fd.outcome_train), 1.0)
+    row_n = table_o.sum(axis=1, keepdims=True)
+    p_o = np.divide(table_o, row_n, out=np.zeros_like(table_o), where=row_n > 0)
+    _, st_open = _forward_out(table, _point(q_all[:, 0], n_q), x, n_y)
+    last = np.maximum(length - 1, 0)
+    b_final = st_open[np.arange(len(te)), last] * (length > 0)[:, None]
+    b_final = b_final * (row_n[:, 0] > 0)[None, :]  # mass only where the table knows the state
+    po = b_final @ p_o
+    s_o = po.sum(axis=1, keepdims=True)
+    po = np.divide(po, s_o, out=np.zeros_like(po), where=s_o > 0)
+    pred(MODE_OUTCOME, po[:, None, :], _outcome_fallback(fd)[:, None, :], fd.outcome_test[:, None])
+
+    # the fit on the training pushes themselves (open loop from Λ(s_0))
+    tx = tr.padded_inputs()
+    to, _ = _forward_out(table, _point(q_tr[:, 0], n_q), tx, n_y)
+    pred(MODE_TRAINING, to, out_fb(tx), tr.padded_outputs())
+    return preds
+
+
+def _sequence_keys(seqs: Sequences) -> list[bytes]:
+    return [np.asarray(x, np.int64).tobytes() for x in seqs.inputs]
+
+
+def _outcome_fallback(fd: FoldData) -> np.ndarray:
+    """[B, C]: p(o | the push's input sequence) on the training pushes, else the majority."""
+    majority = _output_distribution(fd.outcome_train, fd.n_outcomes)
+    by_seq: dict[bytes, np.ndarray] = {}
+    for k, o in zip(_sequence_keys(fd.train), fd.outcome_train, strict=True):
+        by_seq.setdefault(k, np.zeros(fd.n_outcomes))[o] += 1.0
+    rows = [
+        by_seq[k] / by_seq[k].sum() if k in by_seq else majority for k in _sequence_keys(fd.test)
+    ]
+    return np.stack(rows) if rows else np.zeros((0, fd.n_outcomes))
+
+
+def baseline_predictions(fd: FoldData, *, horizons: Sequence[int]) -> list[Prediction]:
+    """Every baseline's predictions on a fold's test pushes, each a cx.forward pass over its
+    label machine (the nearest neighbour excepted); the same modes as the machine's."""
+    tr, te = fd.train, fd.test
+    n_y = fd.n_outputs
+    x, y = te.padded_inputs(), te.padded_outputs()
+    length = np.asarray([len(v) for v in te.inputs], np.int64)
+    x_tr, y_tr = _flat(tr.inputs), _flat(tr.outputs)
+    y0 = fd.rest_output  # y_0: the polyflap rests before every push, so persistence has a y_0
+    prev_tr = _flat(tuple(np.concatenate([[y0], o[:-1]]).astype(np.int64) for o in tr.outputs))
+    alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
+    tables = _label_tables(x_tr, y_tr, prev_tr, n_y, alphabet)
+    out_fb = _Lookup(x_tr, y_tr, n_y)
+    # the previous output before each step (the resting y_0 before the first)
+    prev = np.where(y >= 0, np.concatenate([np.full((len(te), 1), y0), y[:, :-1]], axis=1), -1)
+    xs, ii, kk = _shift_rows(x, length)
+    ys_rows, _, _ = _shift_rows(y, length)
+    fb_rows = out_fb(xs)
+    preds: list[Prediction] = []
+    for name, (table, n_s) in tables.items():
+        state = name in _OUTPUT_STATE
+        obs = prev if state else np.where(x >= 0, 0, -1)
+        one, _ = _forward_out(table, np.zeros((len(te), n_s)), x, n_y, observed_states=obs)
+        for mode in (MODE_ONE_STEP, MODE_FILTERED):
+            preds.append(Prediction(name, mode, None, one, out_fb(x), y, n_s))
+        start = prev[ii, kk] if state else np.zeros(len(ii), np.int64)
+        fc = _forward_chunked(table, _point(start, n_s), xs, n_y)
+        for h in (*horizons, None):
+            if h is None:
+                preds.append(Prediction(name, MODE_FORECAST, None, fc, fb_rows, ys_rows, n_s))
+            elif h <= x.shape[1]:
+                cut = slice(h - 1, h)
+                preds.append(
+                    Prediction(
+                        name, MODE_FORECAST, h, fc[:, cut], fb_rows[:, cut], ys_rows[:, cut], n_s
+                    )
+                )
+        first = kk == 0
+        preds.append(
+            Prediction(name, MODE_OPEN_LOOP, None, fc[first], fb_rows[first], ys_rows[first], n_s)
+        )
+    preds += _outcome_baselines(fd)
+    return preds
+
+
+def next_state_baselines(machine: cx.Machine, fd: FoldData) -> list[Prediction]:
+    """Next-state baselines over the machine's quantized states: majority, per-symbol
+    p(q' | x) and persistence q' = Λ(s_t), each a cx.forward pass over its label machine."""
+    tr, te = fd.train, fd.test
+    n_q = machine.n_states
+    x, y = te.padded_inputs(), te.padded_outputs()
+    q_tr, q_te = _quantized(machine.quantize, tr), _quantized(machine.quantize, te)
+    x_tr = _flat(tr.inputs)
+    nxt = _flat(tuple(r[1 : len(s)] for r, s in zip(q_tr, tr.states, strict=True)))
+    cur = _flat(tuple(r[: len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)))
+    alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
+    tables = _label_tables(x_tr, nxt, cur, n_q, alphabet)
+    fb = _Lookup(x_tr, nxt, n_q)(x)
+    target = np.where(y >= 0, q_te[:, 1:], -1)
+    preds = []
+    for name in (BASE_MAJORITY, BASE_PER_SYMBOL, BASE_PERSISTENCE):
+        table, n_s = tables[name]
+        obs = (
+            np.where(x >= 0, q_te[:, :-1], -1)
+            if name == BASE_PERSISTENCE
+            else np.where(x >= 0, 0, -1)
+        )
+        out, _ = _forward_out(table, np.zeros((len(te), n_s)), x, n_q, observed_states=obs)
+        preds.append(Prediction(name, MODE_NEXT_STATE, None, out, fb, target, n_s))
+    return preds
+
+
+def _outcome_baselines(fd: FoldData) -> list[Prediction]:
+    n_c = fd.n_outcomes
+    target = fd.outcome_test[:, None]
+    fb = _outcome_fallback(fd)[:, None, :]
+    majority = np.broadcast_to(_output_distribution(fd.outcome_train, n_c), fb.shape)
+    d = ((fd.actions_test[:, None, :] - fd.actions_train[None, :, :]) ** 2).sum(axis=2)  # [B, Bt]
+    nearest = (d == d.min(axis=1, keepdims=True)) if d.size else np.zeros(d.shape, bool)
+    nn = nearest.astype(np.float64) @ np.eye(n_c)[fd.outcome_train]
+    nn /= np.maximum(nn.sum(axis=1, keepdims=True), 1e-300)
+    return [
+        Prediction(BASE_MAJORITY, MODE_OUTCOME, None, np.array(majority), fb, target, 1),
+        Prediction(BASE_PER_SYMBOL, MODE_OUTCOME, None, fb.copy(), fb, target, 1),
+        Prediction(BASE_NEAREST, MODE_OUTCOME, None, nn[:, None, :], fb, target, 1),
+    ]
+
+
+def transitions_predictions(
+    method: str,
+    table: cx.Transitions,
+    n_states: int,
+    q0: int,
+    fd: FoldData,
+    *,
+    filter_outputs: bool,
+) -> list[Prediction]:
+    """A symbols-only machine (AALpy) from its initial state ``q0``: open loop, and filtered =
+    its belief conditioned on the observed outputs (``filter_outputs``; else = open loop)."""
+    te, n_y = fd.test, fd.n_outputs
+    x, y = te.padded_inputs(), te.padded_outputs()
+    fb = _Lookup(_flat(fd.train.inputs), _flat(fd.train.outputs), n_y)(x)
+    b0 = _point(np.full(len(te), q0, np.int64), n_states)
+    ol, _ = _forward_out(table, b0, x, n_y)
+    fi, _ = _forward_out(table, b0, x, n_y, outputs=y if filter_outputs else None)
+    return [
+        Prediction(method, MODE_OPEN_LOOP, None, ol, fb, y, n_states),
+        Prediction(method, MODE_FILTERED, None, fi, fb, y, n_states),
+    ]
+
+
+def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
+    """Score one fold's predictions: fallback, the one scorer, the common-mass steps (per mode)."""
+    groups: dict[tuple[str, int | None], list[Prediction]] = {}
+    for p in preds:
+        groups.setdefault((p.mode, p.horizon), []).append(p)
+    out = []
+    for group in groups.values():
+        valid = group[0].targets >= 0
+        masses = [p.probs.sum(axis=2) > 0 for p in group]
+        common = np.logical_and.reduce(masses) & valid
+        for p, has in zip(group, masses, strict=True):
+            filled = np.where(has[..., None], p.probs, p.fallback)
+            s = score(filled, p.targets)
+            sc = score(filled, np.where(common, p.targets, -1))
+            n_valid = int(valid.sum())
+            out.append(
+                FoldScore(
+                    method=p.method,
+                    mode=p.mode,
+                    horizon=p.horizon,
+                    accuracy=s.accuracy,
+                    log_likelihood=s.log_likelihood_per_step,
+                    accuracy_common=sc.accuracy,
+                    log_likelihood_common=sc.log_likelihood_per_step,
+                    no_mass_fraction=float(1.0 - has[valid].mean()) if n_valid else math.nan,
+                    n_steps=n_valid,
+                    n_common_steps=int(common.sum()),
+                    n_states=p.n_states,
+                    details=dict(p.details),
+                )
+            )
+    return out
+
+
+def aggregate(folds: Sequence[Sequence[FoldScore]]) -> tuple[EvalRecord, ...]:
+    """Per-fold scores -> one EvalRecord per (method, mode, horizon), in first-fold order, with
+    the paired test of each non-baseline against the best baseline of its mode (EvalRecord)."""
+    keys: list[tuple[str, str, int | None]] = []
+    by_key: dict[tuple[str, str, int | None], list[FoldScore | None]] = {}
+    for k, fold in enumerate(folds):
+        for s in fold:
+            if s.key not in by_key:
+                keys.append(s.key)
+                by_key[s.key] = [None] * len(folds)
+            by_key[s.key][k] = s
+
+    def values(key, name):
+        return [math.nan if s is None else float(getattr(s, name)) for s in by_key[key]]
+
+    records = []
+    for key in keys:
+        method, mode, horizon = key
+        ss = [s for s in by_key[key] if s is not None]
+        details: dict[str, float] = {}
+        for name in sorted({n for s in ss for n in s.details}):
+            details[name] = Stat.of([s.details.get(name, math.nan) for s in ss]).mean
+        rec = {n: Stat.of(values(key, n)) for n in _STATS}
+        extra: dict[str, Any] = {}
+        if method not in BASELINES:
+            for metric in ("accuracy", "log_likelihood"):
+                rivals = [k for k in keys if k[0] in BASELINES and k[1:] == key[1:]]
+                if not rivals:
+                    continue
+                best = max(
+                    rivals,
+                    key=lambda k: np.nan_to_num(Stat.of(values(k, metric)).mean, nan=-np.inf),
+                )
+                extra[f"versus_{metric}"] = best[0]
+                extra[f"p_{metric}"] = paired_p(values(key, metric), values(best, metric))
+        records.append(
+            EvalRecord(
+                method=method,
+                mode=mode,
+                horizon=horizon,
+                n_steps=sum(s.n_steps for s in ss),
+                n_common_steps=sum(s.n_common_steps for s in ss),
+                baseline=method in BASELINES,
+                details=details,
+                **rec,
+                **extra,
+            )
+        )
+    return tuple(records)
+
+
+# Pre-issue-9 row names (sweep tables, the active loop) -> (method, mode) of the k-fold table.
+LEGACY_ROWS = {
+    METHOD_MACHINE: (METHOD_MACHINE, MODE_OPEN_LOOP),
+    METHOD_ONE_STEP: (METHOD_MACHINE, MODE_ONE_STEP),
+    METHOD_TRAINING: (METHOD_MACHINE, MODE_TRAINING),
+    METHOD_MAJORITY: (BASE_MAJORITY, MODE_OPEN_LOOP),
+    METHOD_PER_INPUT: (BASE_PER_SYMBOL, MODE_OPEN_LOOP),
+    METHOD_AALPY: (METHOD_AALPY, MODE_OPEN_LOOP),
+}
+
+
+def find_record(
+    records: Sequence[EvalRecord], method: str, mode: str, horizon: int | None = None
+) -> EvalRecord | None:
+    """The record of (method, mode, horizon), or None."""
+    return next(
+        (r for r in records if (r.method, r.mode, r.horizon) == (method, mode, horizon)), None
+    )
+
+
+def legacy_row(records: Sequence[EvalRecord], name: str) -> EvalRow | None:
+    """A pre-issue-9 row (``LEGACY_ROWS`` name) as the fold means of its k-fold record."""
+    if name not in LEGACY_ROWS:
+        return None
+    r = find_record(records, *LEGACY_ROWS[name])
+    if r is None:
+        return None
+    return EvalRow(
+        method=name,
+        accuracy=r.accuracy.mean,
+        accuracy_with_mass=r.accuracy_common.mean,
+        log_likelihood_per_step=r.log_likelihood.mean,
+        no_mass_fraction=r.no_mass_fraction.mean,
+        n_steps=r.n_steps,
+        unseen_input_fraction=r.details.get("unseen_input_fraction", math.nan),
+        n_states=round(r.n_states.mean) if math.isfinite(r.n_states.mean) else 0,
+        seconds=0.0,
+    )

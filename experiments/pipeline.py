@@ -7,11 +7,15 @@ output is present and consistent. Run directory layout::
     config.json        the resolved config (canonical JSON); a rerun with another config is refused
     .lock              held (fcntl.flock) by the process running in the directory; names its pid
     dataset.npz        mjx_polyflap Dataset (reused when its stored sim config matches)
-    events.json        train/held-out split + event-set summary (dataset hash it was built from)
+    events.json        the k-fold partition + event-set summary (dataset hash it was built from)
     checkpoints/       orbax checkpoints of the extraction (cx.extract resumes from them)
-    machine.json       the extracted machine (cx.Machine.from_json), written once extraction ends
+    machine.json       the machine extracted from ALL pushes (cx.Machine.from_json; the one the
+                       report draws), written once extraction ends
     extraction.json    converged, stop_reason, per-iteration history (its presence ends the stage)
-    evaluation.json    held-out table (CrySSMEx, baselines, AALpy if [compare])
+    folds/<k>/         fold k of the evaluation: checkpoints/, machine.json, extraction.json of
+                       the machine extracted from the other folds' pushes, scores.json (its
+                       presence ends the fold; a killed run resumes at the first unfinished fold)
+    evaluation.json    the k-fold table (experiments.evaluate.EvalRecord per method and mode)
     timings.json       seconds per stage (a stage skipped on resume keeps its first timing)
     summary.json, report.md, *.png, machine.dot   (report stage)
 
@@ -24,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +37,7 @@ from tqdm.auto import tqdm
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import report
-from experiments.aalpy import compare_aalpy
+from experiments.aalpy import learn_aalpy_table
 from experiments.config import (
     ConfigError,
     ExperimentConfig,
@@ -43,15 +47,22 @@ from experiments.config import (
 )
 from experiments.evaluate import (
     METHOD_AALPY,
-    METHOD_TRAINING,
+    MODE_TRAINING,
+    PAIRED_TEST,
     PROB_FLOOR,
-    EvalRow,
-    evaluate_machine,
-    evaluate_machine_one_step,
-    evaluate_majority,
-    evaluate_per_input,
+    EvalRecord,
+    FoldData,
+    FoldScore,
+    Prediction,
+    aggregate,
+    baseline_predictions,
+    fold_scores,
+    kfold_split,
+    machine_predictions,
+    next_state_baselines,
+    transitions_predictions,
 )
-from experiments.events import Sequences, sequences_from_dataset, split_actions
+from experiments.events import Sequences, sequences_from_dataset
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.rundir import RunDir, RunDirError, log
 from experiments.summary import ExperimentSummary
@@ -131,9 +142,11 @@ def _stage_simulate(
 
 
 def events_record(config: ExperimentConfig, dataset: mp.Dataset) -> EventsRecord:
-    """The split and the training events' summary for `config` on `dataset`."""
+    """The k-fold partition and the (all-pushes) training events' summary for `config`."""
     n = len(dataset.actions)
-    train_idx, held_idx = split_actions(n, config.evaluation)
+    train_idx = np.arange(n, dtype=np.int64)
+    k = config.evaluation.folds
+    folds = kfold_split(n, k, config.evaluation.seed) if k else ()
     train = sequences_from_dataset(dataset, config.events, train_idx)
     x_train = np.concatenate(train.inputs) if train.n_steps else np.zeros(0, np.int64)
     # How often an input symbol recurs across pushes: the issue's encoding point.
@@ -146,9 +159,9 @@ def events_record(config: ExperimentConfig, dataset: mp.Dataset) -> EventsRecord
         dataset_hash=dataset.content_hash,
         events_hash=config_hash(config.events) + config_hash(config.evaluation),
         train=tuple(int(i) for i in train_idx),
-        held_out=tuple(int(i) for i in held_idx),
-        n_train_pushes=len(train_idx),
-        n_held_out_pushes=len(held_idx),
+        held_out=(),
+        n_train_pushes=n,
+        n_held_out_pushes=sum(len(f) for f in folds),
         n_events=int(train.n_steps),
         state_components=tuple(config.events.state),
         n_input_symbols=int(dataset.n_input_symbols),
@@ -157,7 +170,36 @@ def events_record(config: ExperimentConfig, dataset: mp.Dataset) -> EventsRecord
         mean_pushes_per_symbol=float(counts.mean()) if pushes_per_symbol else 0.0,
         n_outputs_observed=len(np.unique(np.concatenate(train.outputs))) if train.n_steps else 0,
         n_train_events_input_max=int(x_train.max()) if len(x_train) else -1,
+        folds=tuple(tuple(int(i) for i in f) for f in folds),
     )
+
+
+def fold_data(
+    dataset: mp.Dataset, config: ExperimentConfig, train_idx, test_idx
+) -> tuple[FoldData, cx.Normalizer | None]:
+    """The event sequences (and outcomes, action parameters) of one fold's train / test pushes.
+
+    The ONE place the events are built for extraction and evaluation, so the normalised state
+    of issue 9 is one line: ``train, test, normalizer = events.fold_sequences(...)``.
+    """
+    train = sequences_from_dataset(dataset, config.events, train_idx)
+    test = sequences_from_dataset(dataset, config.events, test_idx)
+    normalizer = None
+    outcome = np.asarray(dataset.outcome, np.int64)
+    actions = np.asarray(dataset.motor_features, np.float64)
+    tr, te = np.asarray(train_idx, np.int64), np.asarray(test_idx, np.int64)
+    fd = FoldData(
+        train=train,
+        test=test,
+        outcome_train=outcome[tr],
+        outcome_test=outcome[te],
+        actions_train=actions[tr],
+        actions_test=actions[te],
+        n_outputs=len(mp.LABELS),
+        n_outcomes=len(mp.OUTCOMES),
+        rest_output=mp.LABELS.index(0.0),
+    )
+    return fd, normalizer
 
 
 def _stage_events(
@@ -169,7 +211,7 @@ def _stage_events(
             return fresh, True
         log("events: dataset or split changed; discarding the extraction")
         rd.remove("machine.json", "extraction.json", "evaluation.json", "summary.json")
-        rd.remove("checkpoints")
+        rd.remove("checkpoints", "folds")
     rd.write_json("events.json", fresh.to_dict())
     return fresh, False
 
@@ -192,67 +234,144 @@ def _progress_bar(config: ExperimentConfig, hook: IterationHook | None):
     return progress, bar.close
 
 
-def _stage_extract(
-    config: ExperimentConfig, rd: RunDir, train: Sequences, hook: IterationHook | None
-) -> tuple[tuple[cx.Machine, ExtractionRecord], bool]:
-    if rd.exists("machine.json", "extraction.json"):
-        machine = cx.Machine.from_json(rd.read_text("machine.json"))
-        return (machine, ExtractionRecord.from_dict(rd.read_json("extraction.json"))), True
+def _extract(
+    config: ExperimentConfig, train: Sequences, checkpoint_dir: Path, hook: IterationHook | None
+) -> cx.ExtractResult:
+    """cx.extract on the training sequences, resuming from (and writing) ``checkpoint_dir``."""
     if train.n_steps == 0:
         raise ValueError("extract: the training pushes have no recorded steps (no events)")
     events = cx.Events.from_sequences(list(train.states), list(train.inputs), list(train.outputs))
     progress, close = _progress_bar(config, hook)
     try:
-        result = cx.extract(
-            events, config.extract, checkpoint_dir=rd / "checkpoints", progress=progress
-        )
+        return cx.extract(events, config.extract, checkpoint_dir=checkpoint_dir, progress=progress)
     finally:
         close()
+
+
+def _user_machine(machine: cx.Machine, normalizer: cx.Normalizer | None) -> cx.Machine:
+    """The machine as saved: raw-unit methods once the events are normalised (issue 9)."""
+    return machine if normalizer is None else machine.with_normalizer(normalizer)
+
+
+def _stage_extract(
+    config: ExperimentConfig, rd: RunDir, ds: mp.Dataset, hook: IterationHook | None
+) -> tuple[tuple[cx.Machine, ExtractionRecord], bool]:
+    if rd.exists("machine.json", "extraction.json"):
+        machine = cx.Machine.from_json(rd.read_text("machine.json"))
+        return (machine, ExtractionRecord.from_dict(rd.read_json("extraction.json"))), True
+    fd, normalizer = fold_data(ds, config, np.arange(len(ds.actions)), [])
+    result = _extract(config, fd.train, rd / "checkpoints", hook)
     record = ExtractionRecord.of(result)
+    machine = _user_machine(result.machine, normalizer)
     # extraction.json last: its presence marks the stage done (machine.json alone is not enough).
-    rd.write_text("machine.json", result.machine.to_json())
+    rd.write_text("machine.json", machine.to_json())
     rd.write_json("extraction.json", record.to_dict())
-    return (result.machine, record), False
+    return (machine, record), False
 
 
-def evaluation_rows(
-    config: ExperimentConfig, machine: cx.Machine, train: Sequences, held: Sequences
-) -> list[EvalRow]:
-    """The held-out table: the machine (open loop, one step), the baselines, AALpy if asked."""
-    n_out = len(mp.LABELS)
-    rows = []
-    if len(held):
-        rows.append(evaluate_machine(machine, train, held))
-        rows.append(evaluate_machine_one_step(machine, train, held))
-        rows.append(evaluate_majority(train, held, n_out))
-        rows.append(evaluate_per_input(train, held, n_out))
-        if config.compare is not None and config.compare.aalpy:
-            rows.append(compare_row(config, train, held))
-    # The fit on the training pushes themselves: a lookup table scores 1.0 here.
-    rows.append(evaluate_machine(machine, train, train, method=METHOD_TRAINING))
-    return rows
+def fold_predictions(
+    config: ExperimentConfig, machine: cx.Machine, fd: FoldData
+) -> list[Prediction]:
+    """Every row of one fold: the machine in every mode, the baselines, AALpy if asked."""
+    ev = config.evaluation
+    preds = machine_predictions(machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs)
+    preds += baseline_predictions(fd, horizons=ev.horizons)
+    preds += next_state_baselines(machine, fd)
+    if config.compare is not None and config.compare.aalpy:
+        preds += compare_predictions(config, fd)
+    return preds
 
 
-def compare_row(config: ExperimentConfig, train: Sequences, held: Sequences) -> EvalRow:
-    """The AALpy IOAlergia row ([compare]); a row with ``error`` when AALpy is not installed."""
+def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Prediction]:
+    """The AALpy IOAlergia rows of a fold ([compare]); none (logged) when AALpy is missing."""
     if config.compare is None:
-        raise ConfigError("compare_row: the config has no [compare] table")
+        raise ConfigError("compare_predictions: the config has no [compare] table")
     try:
-        return compare_aalpy(train, held, config.compare, n_outputs=len(mp.LABELS))
+        table, n_states, q0 = learn_aalpy_table(fd.train, config.compare, n_outputs=fd.n_outputs)
     except ImportError as e:
         log(f"evaluate: [compare] needs AALpy ({e}); row left out")
-        return EvalRow.failed(METHOD_AALPY, f"AALpy unavailable: {e}")
+        return []
+    return transitions_predictions(
+        METHOD_AALPY, table, n_states, q0, fd, filter_outputs=config.evaluation.filter_outputs
+    )
+
+
+def _fold(
+    config: ExperimentConfig,
+    rd: RunDir,
+    ds: mp.Dataset,
+    k: int,
+    test_idx: Sequence[int],
+    hook: IterationHook | None,
+) -> list[FoldScore]:
+    """Fold k: extract from the other folds' pushes (resumable), score, write folds/<k>/."""
+    name = f"folds/{k}"
+    if rd.exists(f"{name}/scores.json"):
+        return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
+    (rd / name).mkdir(parents=True, exist_ok=True)
+    held = np.asarray(test_idx, np.int64)
+    train_idx = np.setdiff1d(np.arange(len(ds.actions)), held)
+    fd, normalizer = fold_data(ds, config, train_idx, held)
+    # Always through cx.extract: after a kill it resumes from the fold's checkpoints (at once when
+    # the extraction had finished), and the machine it returns is in the fold's (normalised)
+    # units, which is what its sequences are in; machine.json gets the normaliser for users.
+    log(f"evaluate: fold {k + 1}/{config.evaluation.folds}, {len(train_idx)} training pushes")
+    result = _extract(config, fd.train, rd / name / "checkpoints", hook)
+    rd.write_text(f"{name}/machine.json", _user_machine(result.machine, normalizer).to_json())
+    rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result).to_dict())
+    # Scored with the machine as its JSON holds it, so a fresh fold and a resumed one agree.
+    scoring = cx.Machine.from_json(result.machine.to_json())
+    scores = fold_scores(fold_predictions(config, scoring, fd))
+    rd.write_json(f"{name}/scores.json", [s.to_dict() for s in scores])
+    return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
+
+
+def evaluation_json(config: ExperimentConfig, records: Sequence[EvalRecord]) -> dict:
+    """evaluation.json's content (one record per method and mode: experiments.evaluate)."""
+    ev = config.evaluation
+    return {
+        "prob_floor": PROB_FLOOR,
+        "folds": ev.folds,
+        "seed": ev.seed,
+        "horizons": list(ev.horizons),
+        "filter_outputs": ev.filter_outputs,
+        "test": PAIRED_TEST,
+        "records": [r.to_dict() for r in records],
+    }
 
 
 def _stage_evaluate(
-    config: ExperimentConfig, rd: RunDir, machine: cx.Machine, train: Sequences, held: Sequences
-) -> tuple[tuple[EvalRow, ...], bool]:
+    config: ExperimentConfig,
+    rd: RunDir,
+    ds: mp.Dataset,
+    record: EventsRecord,
+    machine: cx.Machine,
+    hook: IterationHook | None,
+) -> tuple[tuple[EvalRecord, ...], bool]:
     if rd.exists("evaluation.json"):
-        return tuple(EvalRow.from_dict(r) for r in rd.read_json("evaluation.json")["rows"]), True
-    rows = evaluation_rows(config, machine, train, held)
-    rd.write_json("evaluation.json", {"eps": PROB_FLOOR, "rows": [r.to_dict() for r in rows]})
+        return records_of(rd.read_json("evaluation.json")), True
+    if record.folds:
+        per_fold = [_fold(config, rd, ds, k, f, hook) for k, f in enumerate(record.folds)]
+    else:  # folds = 0: only the fit of the all-pushes machine on its own pushes
+        fd, _ = fold_data(ds, config, np.asarray(record.train), [])
+        per_fold = [fold_scores(training_predictions(machine, fd))]
+    rd.write_json("evaluation.json", evaluation_json(config, aggregate(per_fold)))
     # What the file holds (NaN -> null -> NaN), so a fresh run and a resumed one agree.
-    return tuple(EvalRow.from_dict(r) for r in rd.read_json("evaluation.json")["rows"]), False
+    return records_of(rd.read_json("evaluation.json")), False
+
+
+def training_predictions(machine: cx.Machine, fd: FoldData) -> list[Prediction]:
+    """The machine open loop on the pushes it was extracted from (``training`` mode only)."""
+    own = dataclasses.replace(
+        fd, test=fd.train, outcome_test=fd.outcome_train, actions_test=fd.actions_train
+    )
+    preds = machine_predictions(machine, own, horizons=(1,), filter_outputs=False)
+    return [p for p in preds if p.mode == MODE_TRAINING]
+
+
+def records_of(evaluation: dict) -> tuple[EvalRecord, ...]:
+    """The EvalRecords of a parsed evaluation.json."""
+    return tuple(EvalRecord.from_dict(r) for r in evaluation["records"])
 
 
 # --------------------------------------------------------------------------- one experiment
@@ -276,12 +395,10 @@ def run_experiment(
         raise ConfigError("run: the dataset passed in was simulated with another config")
     ds = rd.stage("simulate", lambda: _stage_simulate(config, rd, dataset))
     record = rd.stage("events", lambda: _stage_events(config, rd, ds))
-    train = sequences_from_dataset(ds, config.events, record.train)
-    held = sequences_from_dataset(ds, config.events, record.held_out)
-    machine, extraction = rd.stage(
-        "extract", lambda: _stage_extract(config, rd, train, on_iteration)
+    machine, extraction = rd.stage("extract", lambda: _stage_extract(config, rd, ds, on_iteration))
+    rows = rd.stage(
+        "evaluate", lambda: _stage_evaluate(config, rd, ds, record, machine, on_iteration)
     )
-    rows = rd.stage("evaluate", lambda: _stage_evaluate(config, rd, machine, train, held))
     files = rd.stage(
         "report",
         lambda: report.write_report(
@@ -319,7 +436,7 @@ class LoadedRun:
     dataset: mp.Dataset
     machine: cx.Machine
     events: EventsRecord
-    rows: tuple[EvalRow, ...]  # evaluation.json's rows; () if the evaluate stage has not run
+    rows: tuple[EvalRecord, ...]  # evaluation.json's records; () if evaluate has not run
 
 
 def load_run(run_dir: str | Path) -> LoadedRun:
@@ -339,7 +456,7 @@ def load_run(run_dir: str | Path) -> LoadedRun:
     config = config_from_dict(rd.read_json("config.json"), str(rd / "config.json"))
     rows = ()
     if rd.exists("evaluation.json"):
-        rows = tuple(EvalRow.from_dict(r) for r in rd.read_json("evaluation.json")["rows"])
+        rows = records_of(rd.read_json("evaluation.json"))
     return LoadedRun(
         config=config,
         dataset=mp.load_dataset(rd / "dataset.npz"),

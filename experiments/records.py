@@ -29,7 +29,10 @@ class EventsRecord:
     """``events.json``: the train/held-out split and what the training events look like.
 
     dataset_hash / events_hash: what the split was built from (a change discards the extraction).
-    train / held_out: push indices into the dataset.
+    train: the pushes the reported machine is extracted from (all pushes);
+    held_out: pushes never used for that machine (none: the k-fold evaluation holds out every
+    push once, in ``folds``, each fold extracting its own machine);
+    folds: the held-out push indices of each fold of ``[evaluation] folds`` (() when 0).
     n_symbols_in_one_push_only, mean_pushes_per_symbol: how often an input symbol recurs across
     training pushes (the encoding point of the report).
     """
@@ -48,16 +51,20 @@ class EventsRecord:
     mean_pushes_per_symbol: float
     n_outputs_observed: int
     n_train_events_input_max: int
+    folds: tuple[tuple[int, ...], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        d = {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        d["folds"] = [list(f) for f in self.folds]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EventsRecord:
         d = dict(_fields(cls, d))
         for k in ("train", "held_out", "state_components"):
             d[k] = tuple(d[k])
+        d["folds"] = tuple(tuple(f) for f in d.get("folds", ()))
         return cls(**d)
 
 

@@ -10,7 +10,14 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Literal
 
-from experiments.evaluate import METHOD_MACHINE, EvalRow
+from experiments.evaluate import (
+    METHOD_MACHINE,
+    MODE_FORECAST,
+    MODE_TRAINING,
+    EvalRecord,
+    EvalRow,
+    legacy_row,
+)
 
 __all__ = ["ActiveSummary", "ExperimentSummary", "Summary", "SweepSummary"]
 
@@ -30,17 +37,17 @@ class ExperimentSummary:
     converged: bool
     stop_reason: str
     timings: dict[str, float]
-    evaluation: tuple[EvalRow, ...]
+    evaluation: tuple[EvalRecord, ...]  # evaluation.json's k-fold records
     files: tuple[str, ...]
     resumed: tuple[str, ...]
     kind: Literal["experiment"] = "experiment"
 
     def row(self, method: str) -> EvalRow | None:
-        """The evaluation row of `method` (one of experiments.evaluate's METHOD_* names)."""
-        return next((r for r in self.evaluation if r.method == method), None)
+        """A pre-issue-9 row by its METHOD_* name (experiments.evaluate.LEGACY_ROWS): the fold
+        means of its k-fold record (the sweep tables read these)."""
+        return legacy_row(self.evaluation, method)
 
     def text(self) -> str:
-        m = self.row(METHOD_MACHINE)
         lines = [
             f"\n== {self.name}: {self.out_dir}",
             f"actions {self.n_actions}, events {self.n_events}, inputs {self.n_inputs}, "
@@ -48,17 +55,40 @@ class ExperimentSummary:
             f"extraction: {self.iterations} iterations, {self.n_states} states, "
             f"converged={self.converged} ({self.stop_reason})",
         ]
-        if m is not None:
-            lines.append(
-                f"held-out: accuracy {m.accuracy:.3f}, log-lik/step "
-                f"{m.log_likelihood_per_step:.3f}, no-mass {m.no_mass_fraction:.3f}"
-            )
+        lines += evaluation_lines(self.evaluation)
         lines.append("timings: " + ", ".join(f"{k} {v:.1f}s" for k, v in self.timings.items()))
         if self.resumed:
             lines.append("reused: " + ", ".join(self.resumed))
         lines.append("files: " + " ".join(self.files))
         lines.append(f"report: {self.out_dir / 'report.md'}")
         return "\n".join(lines)
+
+
+def evaluation_lines(records: tuple[EvalRecord, ...]) -> list[str]:
+    """The CLI's key rows: CrySSMEx per mode, mean ± sd over folds, vs the best baseline (p)."""
+    ours = [r for r in records if r.method == METHOD_MACHINE and r.mode != MODE_TRAINING]
+    if not ours:
+        return []
+    n = len(ours[0].accuracy.folds)
+    out = [f"k-fold evaluation ({n} folds; accuracy mean ± sd; paired t-test vs best baseline):"]
+    for r in ours:
+        if r.mode == MODE_FORECAST and r.horizon is None:
+            continue
+        vs = f"  vs {r.versus_accuracy} p={r.p_accuracy:.3g}" if r.versus_accuracy else ""
+        best = next(
+            (
+                b
+                for b in records
+                if b.method == r.versus_accuracy and b.mode == r.mode and b.horizon == r.horizon
+            ),
+            None,
+        )
+        base = f" ({best.accuracy.mean:.3f})" if best is not None else ""
+        out.append(
+            f"  {r.label:<15} {r.accuracy.mean:.3f} ± {r.accuracy.sd:.3f}{vs}{base}, "
+            f"no-mass {r.no_mass_fraction.mean:.3f}"
+        )
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

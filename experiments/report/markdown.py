@@ -20,7 +20,14 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig, config_to_dict
-from experiments.evaluate import METHOD_MACHINE, PROB_FLOOR, EvalRow
+from experiments.evaluate import (
+    METHOD_MACHINE,
+    PAIRED_TEST,
+    PROB_FLOOR,
+    EvalRecord,
+    Stat,
+    legacy_row,
+)
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.report.automaton import draw_machine, draw_machine_summary, edge_counts, render_svg
 from experiments.report.figures import plot_iterations, plot_outcomes
@@ -54,7 +61,7 @@ class ReportInputs:
     machine: cx.Machine
     events: EventsRecord
     extraction: ExtractionRecord
-    rows: tuple[EvalRow, ...]
+    rows: tuple[EvalRecord, ...]  # evaluation.json's k-fold records
     resumed: tuple[str, ...]
 
 
@@ -81,7 +88,7 @@ def _fmt(v: Any, digits: int = 3) -> str:
     return str(v)
 
 
-def _encoding_text(config: ExperimentConfig, ev: EventsRecord, rows: Sequence[EvalRow]) -> str:
+def _encoding_text(config: ExperimentConfig, ev: EventsRecord, rows: Sequence[EvalRecord]) -> str:
     enc = config.encoding
     parts = [
         n
@@ -102,8 +109,10 @@ def _encoding_text(config: ExperimentConfig, ev: EventsRecord, rows: Sequence[Ev
         f"{ev.mean_pushes_per_symbol:.2f} pushes per symbol on average.",
         "",
     ]
-    held = [r for r in rows if r.method == METHOD_MACHINE]
-    unseen = held[0].unseen_input_fraction if held else None
+    held = legacy_row(rows, METHOD_MACHINE)
+    unseen = held.unseen_input_fraction if held is not None else None
+    if unseen is not None and math.isnan(unseen):
+        unseen = None
     if n_obs and one == n_obs:
         lines.append(
             "Every input symbol occurs in one push only: the machine is a lookup table (one state "
@@ -257,6 +266,71 @@ def _summary(
     }
 
 
+def _pm(s: Stat) -> str:
+    if math.isnan(s.mean):
+        return "–"
+    return f"{s.mean:.3f}" if math.isnan(s.sd) else f"{s.mean:.3f} ± {s.sd:.3f}"
+
+
+def _p(name: str, p: float) -> str:
+    return "" if not name else f"{name}: {_fmt(p, 3) if p >= 1e-3 else f'{p:.1e}'}"
+
+
+def evaluation_markdown(
+    config: ExperimentConfig, ev: EventsRecord, records: Sequence[EvalRecord]
+) -> list[str]:
+    """The report's one evaluation table (evaluation.json's records, one row each)."""
+    k = config.evaluation.folds
+    lines = ["## Evaluation", ""]
+    if k:
+        lines += [
+            f"{k}-fold cross-validation over the {ev.n_train_pushes} pushes (seeded partition, "
+            f"seed {config.evaluation.seed}): each fold extracts its own machine from the other "
+            "folds' pushes and is scored on its own; mean ± sd over the folds. The machine drawn "
+            "above is the one extracted from all pushes. Modes (experiments.evaluate): *one "
+            "step* predicts y_{t+1} from the observed state s_t (the baselines persistence and "
+            "Markov from the observed y_t) and x_{t+1}; *next state* the quantized s_{t+1}; "
+            "*filtered* carries a belief updated with every observed pose"
+            + (" and output" if config.evaluation.filter_outputs else "")
+            + "; *forecast h* predicts y_{t+h} open loop from the observed state at every t "
+            "(*to end*: every later step of the push); *open loop* from the first pose only; "
+            "*outcome* the push's outcome class before the push. Accuracy: the most probable "
+            "target is the true one. Log-likelihood: mean ln max(p(true), eps) per step, "
+            f"eps = {PROB_FLOOR:g}. A step where a method has no mass (unseen (state, symbol) or "
+            "symbol) gets the per-symbol distribution of training, else the majority, for every "
+            "method alike; *no-mass* is the fraction of such steps before that fallback, *common* "
+            "scores only the steps where every method of the mode has mass. p: "
+            f"{PAIRED_TEST} against the best baseline of the mode in that metric.",
+            "",
+        ]
+    else:
+        lines += ["`[evaluation] folds = 0`: no held-out evaluation, only the training fit.", ""]
+    lines += [
+        "| mode | method | accuracy | acc. (common steps) | log-lik./step "
+        "| no-mass | p accuracy | p log-lik. | states |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        name = f"**{r.method}**" if not r.baseline else r.method
+        lines.append(
+            f"| {r.label} | {name} | {_pm(r.accuracy)} | {_pm(r.accuracy_common)} "
+            f"| {_pm(r.log_likelihood)} | {_fmt(r.no_mass_fraction.mean)} "
+            f"| {_p(r.versus_accuracy, r.p_accuracy)} "
+            f"| {_p(r.versus_log_likelihood, r.p_log_likelihood)} "
+            f"| {_fmt(r.n_states.mean, 1)} |"
+        )
+    kept = [r for r in records if "prior_kept_fraction" in r.details]
+    for r in kept:
+        lines += [
+            "",
+            f"Filtered: on {100 * r.details['prior_kept_fraction']:.1f} % of the steps the "
+            "machine's own prediction gave the observed state no mass and the belief kept its "
+            "prior (elsewhere the hard quantizer collapses it onto the observed state, as in one "
+            "step).",
+        ]
+    return lines
+
+
 def _markdown(
     config: ExperimentConfig,
     rd: RunDir,
@@ -309,30 +383,7 @@ def _markdown(
     ]
     if "machine_top.png" in files:
         lines += ["![most visited states](machine_top.png)", ""]
-    lines += [
-        "## Held-out evaluation",
-        "",
-        f"{ev.n_held_out_pushes} held-out pushes (seeded split, fraction "
-        f"{config.evaluation.held_out_fraction}), starting from the quantized first pose and "
-        "feeding the input symbols. Accuracy: the most probable next output is the true one. "
-        "Log-likelihood: mean ln max(p(true output), eps) per step with "
-        f"eps = {PROB_FLOOR:g}; a step without mass (no observed transition, or "
-        "an input symbol never seen) counts as wrong and scores ln eps.",
-        "",
-        "| method | accuracy | acc. (steps with mass) | log-lik./step | no-mass steps "
-        "| unseen-symbol steps | states | steps |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in inp.rows:
-        if r.error:
-            lines.append(f"| {r.method} | {r.error} | | | | | | |")
-            continue
-        lines.append(
-            f"| {r.method} | {_fmt(r.accuracy)} | {_fmt(r.accuracy_with_mass)} "
-            f"| {_fmt(r.log_likelihood_per_step)} "
-            f"| {_fmt(r.no_mass_fraction)} | {_fmt(r.unseen_input_fraction)} "
-            f"| {_fmt(r.n_states)} | {_fmt(r.n_steps)} |"
-        )
+    lines += evaluation_markdown(config, ev, inp.rows)
     lines += ["", "## Input encoding", "", _encoding_text(config, ev, inp.rows), ""]
     if config.report.note:
         lines += [config.report.note.strip(), ""]

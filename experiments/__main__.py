@@ -7,24 +7,31 @@
     python -m experiments compare RUN_DIR [--eps E]
 
 Thin CLI (house style): parse arguments, pick the run directory, call one library function
-(``experiments.run``, ``experiments.rank.rank_run``, ``experiments.aalpy.compare_aalpy``), print
+(``experiments.run``, ``experiments.rank.rank_run``, ``experiments.pipeline.compare_predictions``), print
 one screen. Exit status 2 for a bad config or an unusable (differing, locked) run directory.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import mjx_polyflap as mp
+import numpy as np
+
 from experiments._jax_cache import enable_compilation_cache
-from experiments.aalpy import compare_aalpy
 from experiments.config import CompareConfig, ConfigError, load_table
-from experiments.evaluate import METHOD_AALPY
-from experiments.events import sequences_from_dataset
-from experiments.pipeline import load_run
+from experiments.evaluate import (
+    METHOD_AALPY,
+    MODE_FILTERED,
+    MODE_OPEN_LOOP,
+    aggregate,
+    baseline_predictions,
+    fold_scores,
+)
+from experiments.pipeline import compare_predictions, fold_data, load_run
 from experiments.rank import rank_run
 from experiments.rundir import RunDirError
 from experiments.runner import default_run_dir, load, run
@@ -118,20 +125,28 @@ def _rank(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
+    """IOAlergia on the run's folds (eps from --eps) beside the baselines, open loop and
+    filtered; common-mass columns here are over these methods (the run's table has CrySSMEx)."""
     run = load_run(args.run_dir)
-    ev = run.events
-    train = sequences_from_dataset(run.dataset, run.config.events, ev.train)
-    held = sequences_from_dataset(run.dataset, run.config.events, ev.held_out)
-    row = compare_aalpy(
-        train, held, CompareConfig(aalpy=True, eps=args.eps), n_outputs=len(mp.LABELS)
-    )
-    rows = [r for r in run.rows if r.method != METHOD_AALPY] + [row]
-    print("| method | accuracy | log-lik/step | no-mass | states | seconds |")
+    if not run.events.folds:
+        print("error: the run has no folds ([evaluation] folds = 0)", file=sys.stderr)
+        return 2
+    config = dataclasses.replace(run.config, compare=CompareConfig(aalpy=True, eps=args.eps))
+    n = len(run.dataset.actions)
+    per_fold = []
+    for test in run.events.folds:
+        held = np.asarray(test, np.int64)
+        fd, _ = fold_data(run.dataset, config, np.setdiff1d(np.arange(n), held), held)
+        preds = baseline_predictions(fd, horizons=config.evaluation.horizons)
+        preds = [p for p in preds if p.mode in (MODE_OPEN_LOOP, MODE_FILTERED)]
+        per_fold.append(fold_scores(preds + compare_predictions(config, fd)))
+    print("| mode | method | accuracy | log-lik/step | no-mass | p accuracy |")
     print("|---|---|---|---|---|---|")
-    for r in rows:
+    for r in aggregate(per_fold):
+        p = f"{r.versus_accuracy}: {r.p_accuracy:.3g}" if r.method == METHOD_AALPY else ""
         print(
-            f"| {r.method} | {r.accuracy:.3f} | {r.log_likelihood_per_step:.3f} | "
-            f"{r.no_mass_fraction:.3f} | {r.n_states} | {r.seconds:.2f} |"
+            f"| {r.label} | {r.method} | {r.accuracy.mean:.3f} ± {r.accuracy.sd:.3f} | "
+            f"{r.log_likelihood.mean:.3f} | {r.no_mass_fraction.mean:.3f} | {p} |"
         )
     return 0
 

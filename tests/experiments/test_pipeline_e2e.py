@@ -17,7 +17,18 @@ import mjx_polyflap as mp
 from experiments import RunDirError, load_config, run
 from experiments._io import roundtrip
 from experiments.config import canonical_json
-from experiments.evaluate import METHOD_MACHINE, METHOD_MAJORITY, METHOD_PER_INPUT, METHOD_TRAINING
+from experiments.evaluate import (
+    BASE_MAJORITY,
+    BASELINES,
+    METHOD_AALPY,
+    METHOD_MACHINE,
+    MODE_FILTERED,
+    MODE_ONE_STEP,
+    MODE_OPEN_LOOP,
+    MODE_TRAINING,
+    MODES,
+    find_record,
+)
 from experiments.pipeline import STAGES
 
 SUMMARY_FIELDS = (
@@ -62,22 +73,54 @@ def test_smoke_run_writes_every_file_loadably(smoke):
         assert gif.format == "GIF" and gif.n_frames == int(ds.length[0]) + 1
     report = (out / "report.md").read_text()
     assert "](push.gif)" in report
-    for heading in ("Result beside the paper", "Held-out evaluation", "Input encoding"):
+    for heading in ("Result beside the paper", "## Evaluation", "Input encoding"):
         assert heading in report
     assert "| 90 |" in report and "| 74 |" in report and "| 45 |" in report  # the paper's column
 
 
-def test_smoke_evaluation_rows(smoke):
-    _, out, summary = smoke
-    rows = {r.method: r for r in summary.evaluation}
-    assert {METHOD_MACHINE, METHOD_MAJORITY, METHOD_PER_INPUT, METHOD_TRAINING} <= set(rows)
-    for r in rows.values():
-        assert 0.0 <= r.accuracy <= 1.0 and 0.0 <= r.no_mass_fraction <= 1.0
-        assert r.log_likelihood_per_step <= 0.0
-    assert rows[METHOD_MAJORITY].no_mass_fraction == 0.0
-    assert json.loads((out / "evaluation.json").read_text())["rows"] == roundtrip(
-        [r.to_dict() for r in summary.evaluation]
-    )
+def test_smoke_evaluation_records(smoke):
+    config, out, summary = smoke
+    recs = summary.evaluation
+    k = config.evaluation.folds
+    assert {r.mode for r in recs} == set(MODES)
+    for method in (METHOD_MACHINE, *BASELINES[:4]):
+        assert find_record(recs, method, MODE_ONE_STEP) is not None, method
+    assert find_record(recs, METHOD_MACHINE, MODE_TRAINING) is not None
+    for r in recs:
+        assert len(r.accuracy.folds) == k and len(r.log_likelihood.folds) == k
+        assert 0.0 <= r.accuracy.mean <= 1.0 and 0.0 <= r.no_mass_fraction.mean <= 1.0
+        assert r.log_likelihood.mean <= 0.0 and r.n_common_steps <= r.n_steps
+        assert r.baseline == (r.method in BASELINES)
+    assert find_record(recs, BASE_MAJORITY, MODE_OPEN_LOOP).no_mass_fraction.mean == 0.0
+    ours = find_record(recs, METHOD_MACHINE, MODE_ONE_STEP)
+    assert ours.versus_accuracy in BASELINES and 0.0 <= ours.p_accuracy <= 1.0
+    stored = json.loads((out / "evaluation.json").read_text())
+    assert stored["folds"] == k and stored["test"].startswith("scipy.stats.ttest_rel")
+    assert stored["records"] == roundtrip([r.to_dict() for r in recs])
+    ev = json.loads((out / "events.json").read_text())
+    assert sorted(i for f in ev["folds"] for i in f) == list(range(summary.n_actions))
+    assert len(ev["folds"]) == k
+    for f in range(k):
+        assert (out / "folds" / str(f) / "scores.json").is_file()
+        cx.Machine.from_json((out / "folds" / str(f) / "machine.json").read_text())
+    assert "k-fold evaluation" in summary.text()
+
+
+def test_kfold_resumes_to_the_same_evaluation(smoke, tmp_path):
+    """A run stopped inside the evaluation (fold 1 extracted but not scored, fold 2 not
+    started) resumes to the same evaluation.json, byte for byte."""
+    config, out, _ = smoke
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    for name in ("evaluation.json", "summary.json", "report.md", "folds/1/scores.json"):
+        (copy / name).unlink()
+    shutil.rmtree(copy / "folds" / "2")
+    s = run(config, copy)
+    assert s.resumed == ("simulate", "events", "extract")
+    assert (copy / "evaluation.json").read_bytes() == (out / "evaluation.json").read_bytes()
+    assert (copy / "folds/2/machine.json").read_bytes() == (
+        out / "folds/2/machine.json"
+    ).read_bytes()
 
 
 def test_rerun_reuses_every_stage(smoke):
@@ -128,7 +171,7 @@ def test_force_starts_over(smoke, tmp_path):
     assert (copy / "dataset.npz").read_bytes() == (out / "dataset.npz").read_bytes()
     ev_a = json.loads((copy / "events.json").read_text())
     ev_b = json.loads((out / "events.json").read_text())
-    assert ev_a["held_out"] != ev_b["held_out"]
+    assert ev_a["folds"] != ev_b["folds"]
 
 
 def _first_seen(marker: str, delay: float):
@@ -233,28 +276,20 @@ def test_sweep_runs_every_combination_in_one_process_simulating_once(smoke, tmp_
     assert "held-out acc." in table and "|X| observed" in table
 
 
-def test_compare_row_has_the_evaluation_keys(smoke):
-    """[compare] aalpy = true adds experiments.aalpy's IOAlergia row with the same keys."""
-    from experiments.events import sequences_from_dataset
-    from experiments.pipeline import compare_row
+def test_compare_rows_are_scored_by_the_same_evaluation(smoke):
+    """[compare] aalpy = true adds IOAlergia's open-loop and filtered records on the same folds,
+    scored like every other row."""
+    from experiments.evaluate import fold_scores
+    from experiments.pipeline import compare_predictions, fold_data
 
-    config, out, summary = smoke
+    _, out, _ = smoke
     ds = mp.load_dataset(out / "dataset.npz")
     ev = json.loads((out / "events.json").read_text())
-    train = sequences_from_dataset(ds, config.events, ev["train"])
-    held = sequences_from_dataset(ds, config.events, ev["held_out"])
     cfg = load_config(SMOKE, ["compare.aalpy=true"])
-    row = compare_row(cfg, train, held)
-    ours = summary.row(METHOD_MACHINE)
-    assert not row.error, row
-    shared = {
-        "method",
-        "accuracy",
-        "log_likelihood_per_step",
-        "no_mass_fraction",
-        "n_states",
-        "seconds",
-        "unseen_input_fraction",
-    }
-    assert shared <= set(ours.to_dict()) and shared <= set(row.to_dict())
-    assert 0.0 <= row.accuracy <= 1.0 and row.log_likelihood_per_step <= 0.0
+    held = np.asarray(ev["folds"][0])
+    fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(len(ds.actions)), held), held)
+    scores = {(s.method, s.mode): s for s in fold_scores(compare_predictions(cfg, fd))}
+    assert set(scores) == {(METHOD_AALPY, MODE_OPEN_LOOP), (METHOD_AALPY, MODE_FILTERED)}
+    for s in scores.values():
+        assert 0.0 <= s.accuracy <= 1.0 and s.log_likelihood <= 0.0
+        assert s.n_steps == sum(len(ds.inputs[i][ds.inputs[i] >= 0]) for i in held)

@@ -1,0 +1,237 @@
+"""experiments.evaluate's k-fold table: every mode and baseline on a hand-made machine with known
+answers, the fallback, the common-mass steps, the fold partition and the paired test."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import ttest_rel
+
+import cryssmex_jax as cx
+from experiments.evaluate import (
+    BASE_MAJORITY,
+    BASE_MARKOV,
+    BASE_NEAREST,
+    BASE_PER_SYMBOL,
+    BASE_PERSISTENCE,
+    METHOD_MACHINE,
+    MODE_FILTERED,
+    MODE_FORECAST,
+    MODE_NEXT_STATE,
+    MODE_ONE_STEP,
+    MODE_OPEN_LOOP,
+    MODE_OUTCOME,
+    PROB_FLOOR,
+    EvalRecord,
+    FoldData,
+    FoldScore,
+    aggregate,
+    baseline_predictions,
+    fold_scores,
+    kfold_split,
+    machine_predictions,
+    next_state_baselines,
+    paired_p,
+)
+from experiments.events import Sequences
+
+N_OUT = 5
+REST = 2  # the resting label's index, y_0
+
+
+class _TwoStateMachine:
+    """q = 1 where the first state component is > 0. (q0, x0): 3 x (y2, q0), 1 x (y4, q1);
+    (q1, x0): 2 x (y1, q1); no row for x1 (every step on x1 has no mass)."""
+
+    n_states, n_outputs = 2, N_OUT
+    transitions = cx.Transitions(
+        q=np.array([0, 0, 1]),
+        x=np.array([0, 0, 0]),
+        y=np.array([2, 4, 1]),
+        next_q=np.array([0, 1, 1]),
+        count=np.array([3, 1, 2]),
+    )
+
+    def quantize(self, v):
+        return (np.asarray(v)[:, 0] > 0).astype(np.int64)
+
+
+def _seqs(states, inputs, outputs):
+    return Sequences(
+        tuple(np.asarray(s, np.float64) for s in states),
+        tuple(np.asarray(x, np.int64) for x in inputs),
+        tuple(np.asarray(y, np.int64) for y in outputs),
+        np.arange(len(inputs)),
+    )
+
+
+# Training pushes: every state quantizes to q0; x0 -> y2 always, x1 -> y4 always.
+TRAIN = _seqs([np.zeros((4, 2)), np.zeros((3, 2))], [[0, 0, 1], [0, 1]], [[2, 2, 4], [2, 4]])
+# Test push 0: Λ(s) = q0, q1, q1, q0; push 1 (for the outcome): inputs x0, x0.
+TEST = _seqs(
+    [[[-1.0, 0], [1.0, 0], [1.0, 0], [-1.0, 0]], [[-1.0, 0], [-1.0, 0], [-1.0, 0]]],
+    [[0, 0, 1], [0, 0]],
+    [[2, 1, 4], [2, 2]],
+)
+
+
+def _fold(test=TEST):
+    return FoldData(
+        train=TRAIN,
+        test=test,
+        outcome_train=np.array([1, 3]),
+        outcome_test=np.array([3, 3])[: len(test)],
+        actions_train=np.array([[0.0, 0.0], [1.0, 1.0]]),
+        actions_test=np.array([[0.9, 1.0], [0.1, 0.0]])[: len(test)],
+        n_outputs=N_OUT,
+        n_outcomes=4,
+        rest_output=REST,
+    )
+
+
+def _only_push0():
+    return _fold(_seqs(TEST.states[:1], TEST.inputs[:1], TEST.outputs[:1]))
+
+
+def _scores(preds):
+    return {(s.method, s.mode, s.horizon): s for s in fold_scores(preds)}
+
+
+def _all(filter_outputs=True, fd=None):
+    fd = _only_push0() if fd is None else fd
+    m = _TwoStateMachine()
+    preds = machine_predictions(m, fd, horizons=(1, 2), filter_outputs=filter_outputs)
+    preds += baseline_predictions(fd, horizons=(1, 2))
+    preds += next_state_baselines(m, fd)
+    return _scores(preds)
+
+
+def test_one_step_and_next_state_known_answer():
+    s = _all()
+    one = s[METHOD_MACHINE, MODE_ONE_STEP, None]
+    # step 1 (q0, x0): p(y2) = .75, right; step 2 (q1, x0): y1 surely, right; step 3 (q1, x1):
+    # no mass -> per-symbol fallback of x1 (y4 in training), right.
+    assert one.accuracy == 1.0 and one.no_mass_fraction == pytest.approx(1 / 3)
+    assert one.log_likelihood == pytest.approx(math.log(0.75) / 3)
+    nxt = s[METHOD_MACHINE, MODE_NEXT_STATE, None]
+    # step 1: q' = q0 (.75) vs observed q1: wrong; step 2: q1 right; step 3: fallback
+    # p(q' | x1) of the quantized training states = q0, observed q0: right.
+    assert nxt.accuracy == pytest.approx(2 / 3)
+    assert nxt.log_likelihood == pytest.approx(math.log(0.25) / 3)
+    # persistence q' = Λ(s_t): q0, q1, q1 against q1, q1, q0
+    assert s[BASE_PERSISTENCE, MODE_NEXT_STATE, None].accuracy == pytest.approx(1 / 3)
+
+
+def test_output_baselines_known_answer_and_common_steps():
+    s = _all()
+    # persistence from y_0 = rest (y2): predicts 2, 2, 1 for 2, 1, 4
+    per = s[BASE_PERSISTENCE, MODE_ONE_STEP, None]
+    assert per.accuracy == pytest.approx(1 / 3) and per.no_mass_fraction == 0.0
+    assert per.log_likelihood == pytest.approx(2 * math.log(PROB_FLOOR) / 3)
+    # Markov p(y | x, y_prev) of training: (2, x0) -> 2 twice; (1, x1) unseen -> fallback y4
+    mk = s[BASE_MARKOV, MODE_ONE_STEP, None]
+    assert mk.accuracy == pytest.approx(2 / 3) and mk.no_mass_fraction == pytest.approx(1 / 3)
+    assert s[BASE_PER_SYMBOL, MODE_ONE_STEP, None].accuracy == pytest.approx(2 / 3)
+    maj = s[BASE_MAJORITY, MODE_ONE_STEP, None]  # training: y2 x3, y4 x2
+    assert maj.log_likelihood == pytest.approx(
+        (math.log(0.6) + math.log(PROB_FLOOR) + math.log(0.4)) / 3
+    )
+    # every method has mass on steps 1 and 2 only (the machine and Markov lack step 3)
+    assert {v.n_common_steps for k, v in s.items() if k[1] == MODE_ONE_STEP} == {2}
+    assert s[METHOD_MACHINE, MODE_ONE_STEP, None].accuracy_common == 1.0
+    assert s[BASE_MARKOV, MODE_ONE_STEP, None].accuracy_common == pytest.approx(1 / 2)
+
+
+def test_filtered_keeps_the_prior_where_it_excludes_the_observed_state():
+    s = _all(filter_outputs=True)
+    f = s[METHOD_MACHINE, MODE_FILTERED, None]
+    # step 1 from q0, conditioned on y2 -> belief q0 only; before step 2 Λ(s_1) = q1 has no
+    # prior mass -> the prior (q0) is kept: predicts y2 for y1 (p = 0, floor); conditioning on
+    # y1 empties the belief; before step 3 it restarts at Λ(s_2) = q1: no mass -> fallback y4.
+    assert f.accuracy == pytest.approx(2 / 3)
+    assert f.log_likelihood == pytest.approx((math.log(0.75) + math.log(PROB_FLOOR)) / 3)
+    assert f.details["prior_kept_fraction"] == pytest.approx(1 / 3)
+    # without the outputs the prior after step 1 is (.75 q0, .25 q1): Λ(s_1) = q1 has mass ->
+    # the belief collapses onto it, exactly the one-step prediction
+    g = _all(filter_outputs=False)
+    one = g[METHOD_MACHINE, MODE_ONE_STEP, None]
+    gf = g[METHOD_MACHINE, MODE_FILTERED, None]
+    assert (gf.accuracy, gf.log_likelihood) == (one.accuracy, one.log_likelihood)
+    assert gf.details["prior_kept_fraction"] == 0.0
+
+
+def test_forecast_and_open_loop_known_answer():
+    s = _all()
+    h1 = s[METHOD_MACHINE, MODE_FORECAST, 1]
+    one = s[METHOD_MACHINE, MODE_ONE_STEP, None]
+    assert (h1.accuracy, h1.log_likelihood, h1.n_steps) == (
+        one.accuracy,
+        one.log_likelihood,
+        one.n_steps,
+    )
+    h2 = s[METHOD_MACHINE, MODE_FORECAST, 2]
+    # from k = 0 (q0): y_2 ~ .5625 y2 + .25 y1 + .1875 y4 -> predicts y2 for y1, p(y1) = .25;
+    # from k = 1 (q1): x0 then x1 -> no mass -> fallback y4 = y_3, right.
+    assert h2.n_steps == 2 and h2.accuracy == pytest.approx(1 / 2)
+    assert h2.log_likelihood == pytest.approx(math.log(0.25) / 2)
+    assert h2.no_mass_fraction == pytest.approx(1 / 2)
+    ol = s[METHOD_MACHINE, MODE_OPEN_LOOP, None]
+    assert ol.accuracy == pytest.approx(2 / 3)
+    assert ol.log_likelihood == pytest.approx((math.log(0.75) + math.log(0.25)) / 3)
+    end = s[METHOD_MACHINE, MODE_FORECAST, None]
+    assert end.n_steps == 3 + 2 + 1  # every (k, k + j) pair of the 3-step push
+    # Markov rolled out: from k = 0 (rest y2) y_2 predicted y2 (is y1); from k = 1 (y2) y_3 = y4
+    assert s[BASE_MARKOV, MODE_FORECAST, 2].accuracy == pytest.approx(1 / 2)
+
+
+def test_outcome_known_answer():
+    s = _all(fd=_fold())
+    o = s[METHOD_MACHINE, MODE_OUTCOME, None]
+    # push 0: the open loop loses its mass at step 3 -> fallback p(o | same input sequence as
+    # training push 0) = outcome 1, wrong; push 1: final belief (.5625 q0, .4375 q1), only q0
+    # ends a training push: p(o) = (0, .5, 0, .5) -> predicts 1 (tie), wrong, p(3) = .5.
+    assert o.accuracy == 0.0 and o.no_mass_fraction == pytest.approx(1 / 2)
+    assert o.log_likelihood == pytest.approx((math.log(PROB_FLOOR) + math.log(0.5)) / 2)
+    nn = s[BASE_NEAREST, MODE_OUTCOME, None]  # push 0 nearest training push 1 (outcome 3) right
+    assert nn.accuracy == pytest.approx(1 / 2)
+    assert s[BASE_PER_SYMBOL, MODE_OUTCOME, None].accuracy == 0.0
+
+
+def test_kfold_split_partitions_seeded():
+    folds = kfold_split(11, 3, seed=4)
+    assert sorted(np.concatenate(folds).tolist()) == list(range(11))
+    assert sorted(len(f) for f in folds) == [3, 4, 4]
+    assert all(np.all(np.diff(f) > 0) for f in folds)
+    again = kfold_split(11, 3, seed=4)
+    assert all(np.array_equal(a, b) for a, b in zip(folds, again, strict=True))
+    assert not all(
+        np.array_equal(a, b) for a, b in zip(folds, kfold_split(11, 3, seed=5), strict=True)
+    )
+    with pytest.raises(ValueError, match="folds"):
+        kfold_split(3, 4, seed=0)
+
+
+def _fs(method, acc, ll=-1.0):
+    nan = math.nan
+    return FoldScore(method, MODE_ONE_STEP, None, acc, ll, nan, nan, 0.0, 10, 0, 1)
+
+
+def test_aggregate_tests_against_the_best_baseline():
+    ours, maj, mk = [0.70, 0.80, 0.75, 0.90], [0.5, 0.6, 0.55, 0.5], [0.72, 0.70, 0.80, 0.81]
+    folds = [
+        [_fs(METHOD_MACHINE, a), _fs(BASE_MAJORITY, b), _fs(BASE_MARKOV, c)]
+        for a, b, c in zip(ours, maj, mk, strict=True)
+    ]
+    rec = {r.method: r for r in aggregate(folds)}
+    r = rec[METHOD_MACHINE]
+    assert r.versus_accuracy == BASE_MARKOV  # the best baseline by mean accuracy
+    assert r.p_accuracy == pytest.approx(ttest_rel(ours, mk).pvalue)
+    assert r.accuracy.mean == pytest.approx(np.mean(ours))
+    assert r.accuracy.sd == pytest.approx(np.std(ours, ddof=1))
+    assert r.accuracy.folds == tuple(ours) and r.n_steps == 40
+    assert rec[BASE_MARKOV].baseline and math.isnan(rec[BASE_MARKOV].p_accuracy)
+    assert EvalRecord.from_dict(r.to_dict()) == r
+    assert paired_p([1.0, 2.0], [0.5, 1.5]) == 0.0 and paired_p([1.0, 2.0], [1.0, 2.0]) == 1.0
+    assert math.isnan(paired_p([1.0], [0.0]))

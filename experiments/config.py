@@ -119,9 +119,12 @@ class EvaluationConfig:
 
     folds:          k of the k-fold cross-validation over pushes (every push held out once; each
                     fold extracts its own machine), in [2, 20], or 0 = no held-out evaluation
-                    (only the fit on the training pushes). Default 5: measured on configs/paper.toml
-                    (90 pushes, 2 loaded cores), the whole run with 5 folds takes the time the
-                    README promises for its first command (figures in the README).
+                    (only the fit on the training pushes). Default 5, as the issue asks: measured
+                    on configs/paper.toml (88 pushes, 6 extractions: all pushes + 5 folds), the
+                    whole run took 173 s of CPU (user) -- 470 s wall on the 2 shared cores at load
+                    average 14 (other jobs), where the fold extractions took 7-99 s each; scoring
+                    one fold takes ~1 s of CPU. An idle 2-core run therefore fits the README's
+                    5 minutes; not re-timed idle (see README).
     seed:           seed of the fold partition (and of the active loop's split; numpy default_rng).
     horizons:       forecast horizons h in steps (each >= 1, increasing); "to the end of the push"
                     is always added.

@@ -353,7 +353,9 @@ def _stage_evaluate(
     if record.folds:
         per_fold = [_fold(config, rd, ds, k, f, hook) for k, f in enumerate(record.folds)]
     else:  # folds = 0: only the fit of the all-pushes machine on its own pushes
-        fd, _ = fold_data(ds, config, np.asarray(record.train), [])
+        fd, normalizer = fold_data(ds, config, np.asarray(record.train), [])
+        if normalizer is not None:  # the events are normalised: the machine in their units
+            machine = _extract(config, fd.train, rd / "checkpoints", hook).machine  # resumes
         per_fold = [fold_scores(training_predictions(machine, fd))]
     rd.write_json("evaluation.json", evaluation_json(config, aggregate(per_fold)))
     # What the file holds (NaN -> null -> NaN), so a fresh run and a resumed one agree.

@@ -235,3 +235,17 @@ def test_aggregate_tests_against_the_best_baseline():
     assert EvalRecord.from_dict(r.to_dict()) == r
     assert paired_p([1.0, 2.0], [0.5, 1.5]) == 0.0 and paired_p([1.0, 2.0], [1.0, 2.0]) == 1.0
     assert math.isnan(paired_p([1.0], [0.0]))
+
+
+def test_evaluation_config_errors_name_the_key(tmp_path):
+    from experiments.config import ConfigError, load_config
+
+    p = tmp_path / "c.toml"
+    for body, key in (
+        ("folds = 1", "folds"),
+        ("horizons = [5, 1]", "horizons"),
+        ("horizons = [0]", "horizons"),
+    ):
+        p.write_text(f"[evaluation]\n{body}\n")
+        with pytest.raises(ConfigError, match=rf"\[evaluation\].*{key}"):
+            load_config(p)

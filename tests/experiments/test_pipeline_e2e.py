@@ -195,8 +195,8 @@ def _checkpoint_written(ckpt: Path):
 @pytest.mark.slow
 def test_sigkill_during_simulation_and_extraction_resumes_to_the_same_machine(smoke, tmp_path):
     """Real subprocesses: SIGKILL inside the simulate stage, rerun and SIGKILL inside extraction
-    (after an orbax checkpoint), rerun to the end -> machine.json byte-identical to the
-    uninterrupted run."""
+    (after an orbax checkpoint), rerun and SIGKILL inside fold 0's extraction, rerun to the end
+    -> machine.json and evaluation.json byte-identical to the uninterrupted run."""
     _, ref_out, _ = smoke
     out = tmp_path / "run"
     env = cli_env(tmp_path / "jax_cache")
@@ -218,12 +218,18 @@ def test_sigkill_during_simulation_and_extraction_resumes_to_the_same_machine(sm
     run_and_kill([], env, _checkpoint_written(out / "checkpoints"), python_args=slow)
     assert (out / "dataset.npz").is_file()
     assert not (out / "extraction.json").exists(), "the kill should land inside extraction"
+    # and once more inside the first fold's extraction of the k-fold evaluation
+    run_and_kill(
+        [], env, _checkpoint_written(out / "folds" / "0" / "checkpoints"), python_args=slow
+    )
+    assert (out / "extraction.json").is_file() and not (out / "folds/0/scores.json").exists()
 
     r = run_cli(args, env)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "simulate: already done" in r.stderr
     assert (out / "machine.json").read_bytes() == (ref_out / "machine.json").read_bytes()
     assert (out / "dataset.npz").read_bytes() == (ref_out / "dataset.npz").read_bytes()
+    assert (out / "evaluation.json").read_bytes() == (ref_out / "evaluation.json").read_bytes()
     assert "files:" in r.stdout and "report.md" in r.stdout
 
 

@@ -1,4 +1,11 @@
-"""Held-out evaluation: one scorer, one probability floor, every method's table row.
+"""Evaluation: one scorer, one probability floor, every method's table row.
+
+Two layers share the scorer. The **k-fold table** of every experiment (issue 9; the second half
+of this module, from ``kfold_split``): modes one step / next state / filtered / forecast / open
+loop / outcome, the baselines majority, per-symbol, persistence, Markov and nearest neighbour,
+one fallback, common-mass scores and a paired test over folds -> ``EvalRecord`` per (method,
+mode, horizon) in ``evaluation.json``. The **single-split rows** below (``EvalRow``,
+``evaluate_machine``, ...) remain for the active-learning loop's learning curves.
 
 Every machine row is a :func:`cryssmex_jax.forward` pass (the one forward kernel) over the
 machine's transitions, scored by :func:`score`:
@@ -48,23 +55,54 @@ import cryssmex_jax as cx
 from experiments.events import Sequences
 
 __all__ = [
+    "BASELINES",
+    "BASE_MAJORITY",
+    "BASE_MARKOV",
+    "BASE_NEAREST",
+    "BASE_PERSISTENCE",
+    "BASE_PER_SYMBOL",
+    "LEGACY_ROWS",
     "METHOD_AALPY",
     "METHOD_MACHINE",
     "METHOD_MAJORITY",
     "METHOD_ONE_STEP",
     "METHOD_PER_INPUT",
     "METHOD_TRAINING",
+    "MODES",
+    "MODE_FILTERED",
+    "MODE_FORECAST",
+    "MODE_NEXT_STATE",
+    "MODE_ONE_STEP",
+    "MODE_OPEN_LOOP",
+    "MODE_OUTCOME",
+    "MODE_TRAINING",
+    "PAIRED_TEST",
     "PROB_FLOOR",
+    "EvalRecord",
     "EvalRow",
+    "FoldData",
+    "FoldScore",
+    "Prediction",
     "Scores",
+    "Stat",
+    "aggregate",
+    "baseline_predictions",
     "evaluate_machine",
     "evaluate_machine_one_step",
     "evaluate_majority",
     "evaluate_per_input",
     "evaluate_transitions",
+    "find_record",
+    "fold_scores",
+    "kfold_split",
+    "legacy_row",
+    "machine_predictions",
+    "next_state_baselines",
     "one_step_probs",
     "open_loop_probs",
+    "paired_p",
     "score",
+    "transitions_predictions",
 ]
 
 # Probability floor of the log-likelihood: a step without mass scores ln 1e-6 = -13.8 nats, about
@@ -483,7 +521,7 @@ class EvalRecord:
     Each metric is a :class:`Stat` over the folds. For a non-baseline method, ``versus_*`` names
     the baseline with the best mean of that metric in the same mode and horizon, and ``p_*`` is
     the two-sided p of :data:`PAIRED_TEST` over the folds (NaN with < 2 folds; 1 / 0 when the
-    per-fold differences are all equal and zero / non-zero, where the t statistic is 0 / ±∞).
+    per-fold differences are all equal (to 1e-12) and zero / non-zero: t is 0 / ±∞).
     """
 
     method: str
@@ -547,8 +585,11 @@ def paired_p(a, b) -> float:
     d = (x - y)[ok]
     if len(d) < 2:
         return math.nan
-    if np.all(d == d[0]):  # zero variance: scipy would warn and return NaN
-        return 1.0 if d[0] == 0 else 0.0
+    # Zero variance (up to rounding: fold means of equal counts differ in the last bits), where
+    # scipy warns of catastrophic cancellation and returns NaN: t is 0 or ±inf.
+    scale = max(1.0, float(np.abs(d).max()))
+    if float(np.ptp(d)) <= 1e-12 * scale:
+        return 1.0 if abs(float(d.mean())) <= 1e-12 * scale else 0.0
     from scipy.stats import ttest_rel  # lazy: only the k-fold table needs scipy
 
     return float(ttest_rel(x[ok], y[ok]).pvalue)

@@ -235,6 +235,8 @@ def test_aggregate_tests_against_the_best_baseline():
     assert EvalRecord.from_dict(r.to_dict()) == r
     assert paired_p([1.0, 2.0], [0.5, 1.5]) == 0.0 and paired_p([1.0, 2.0], [1.0, 2.0]) == 1.0
     assert math.isnan(paired_p([1.0], [0.0]))
+    # equal up to rounding (fold means of equal counts): no scipy precision warning, p = 1
+    assert paired_p([0.1 + 0.2, 0.3, 0.7], [0.3, 0.1 + 0.2, 0.7]) == 1.0
 
 
 def test_evaluation_config_errors_name_the_key(tmp_path):

@@ -107,20 +107,19 @@ def test_smoke_evaluation_records(smoke):
 
 
 def test_kfold_resumes_to_the_same_evaluation(smoke, tmp_path):
-    """A run stopped inside the evaluation (fold 1 extracted but not scored, fold 2 not
+    """A run stopped inside the evaluation (fold 0 extracted but not scored, fold 1 not
     started) resumes to the same evaluation.json, byte for byte."""
     config, out, _ = smoke
     copy = tmp_path / "run"
     shutil.copytree(out, copy)
-    for name in ("evaluation.json", "summary.json", "report.md", "folds/1/scores.json"):
+    for name in ("evaluation.json", "summary.json", "report.md", "folds/0/scores.json"):
         (copy / name).unlink()
-    shutil.rmtree(copy / "folds" / "2")
+    shutil.rmtree(copy / "folds" / "1")
     s = run(config, copy)
     assert s.resumed == ("simulate", "events", "extract")
     assert (copy / "evaluation.json").read_bytes() == (out / "evaluation.json").read_bytes()
-    assert (copy / "folds/2/machine.json").read_bytes() == (
-        out / "folds/2/machine.json"
-    ).read_bytes()
+    for f in ("folds/0/scores.json", "folds/1/machine.json", "folds/1/scores.json"):
+        assert (copy / f).read_bytes() == (out / f).read_bytes(), f
 
 
 def test_rerun_reuses_every_stage(smoke):

@@ -217,11 +217,11 @@ def test_sigkill_during_simulation_and_extraction_resumes_to_the_same_machine(sm
     run_and_kill([], env, _checkpoint_written(out / "checkpoints"), python_args=slow)
     assert (out / "dataset.npz").is_file()
     assert not (out / "extraction.json").exists(), "the kill should land inside extraction"
-    # and once more inside the first fold's extraction of the k-fold evaluation
-    run_and_kill(
-        [], env, _checkpoint_written(out / "folds" / "0" / "checkpoints"), python_args=slow
-    )
-    assert (out / "extraction.json").is_file() and not (out / "folds/0/scores.json").exists()
+    # and once more inside the k-fold evaluation: fold 0 scored, fold 1 extracting (the hook's
+    # 2 s per iteration keeps the kill inside it)
+    run_and_kill([], env, _first_seen("evaluate: fold 2/", 0.5), python_args=slow)
+    assert (out / "extraction.json").is_file() and (out / "folds/0/scores.json").is_file()
+    assert not (out / "folds/1/scores.json").exists(), "the kill should land inside fold 1"
 
     r = run_cli(args, env)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -120,11 +120,11 @@ class EvaluationConfig:
     folds:          k of the k-fold cross-validation over pushes (every push held out once; each
                     fold extracts its own machine), in [2, 20], or 0 = no held-out evaluation
                     (only the fit on the training pushes). Default 5, as the issue asks: measured
-                    on configs/paper.toml (88 pushes, 6 extractions: all pushes + 5 folds), the
-                    whole run took 173 s of CPU (user) -- 470 s wall on the 2 shared cores at load
-                    average 14 (other jobs), where the fold extractions took 7-99 s each; scoring
-                    one fold takes ~1 s of CPU. An idle 2-core run therefore fits the README's
-                    5 minutes; not re-timed idle (see README).
+                    on configs/paper.toml (88 pushes, 6 extractions: all pushes + 5 folds) on the
+                    2 shared cores under other jobs' load: with a warm JAX compilation cache 107 s
+                    wall (47 s CPU; extraction 10 s, the 5 folds 42 s), cold (first run, every
+                    kernel compiled) 470 s wall at load average 14 but 173 s CPU, so an idle
+                    2-core first run fits the README's 5 minutes; scoring a fold is ~1 s CPU.
     seed:           seed of the fold partition (and of the active loop's split; numpy default_rng).
     horizons:       forecast horizons h in steps (each >= 1, increasing); "to the end of the push"
                     is always added.

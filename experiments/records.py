@@ -13,7 +13,7 @@ import numpy as np
 
 import cryssmex_jax as cx
 
-__all__ = ["EventsRecord", "ExtractionRecord", "history_dict", "iterations_of"]
+__all__ = ["EventsRecord", "ExtractionRecord", "history_dict"]
 
 
 def _fields(cls: type, d: dict[str, Any]) -> dict[str, Any]:
@@ -77,15 +77,6 @@ def history_dict(rec: cx.IterationRecord) -> dict[str, Any]:
     }
 
 
-def iterations_of(result: cx.ExtractResult) -> int:
-    """The iteration count reported for an extraction (summary, report, sweep, active rounds).
-
-    One place on purpose: ``len(history)`` today; cryssmex_jax's ``ExtractResult.iterations``
-    (accepted iterations) replaces it here once the extractor reports it.
-    """
-    return len(result.history)
-
-
 @dataclasses.dataclass(frozen=True)
 class ExtractionRecord:
     """``extraction.json``: how the extraction ended, and its per-iteration history."""
@@ -105,7 +96,7 @@ class ExtractionRecord:
         return cls(
             converged=bool(result.converged),
             stop_reason=str(result.stop_reason),
-            iterations=iterations_of(result),
+            iterations=result.iterations,
             n_states=int(m.n_states),
             n_inputs=int(m.n_inputs),
             n_outputs=int(m.n_outputs),

@@ -24,7 +24,6 @@ from experiments.active.report import plot_curves, report_markdown
 from experiments.active.stats import curves_of, paired, verdict
 from experiments.config import ExperimentConfig
 from experiments.evaluate import evaluate_machine, evaluate_per_input
-from experiments.records import iterations_of
 from experiments.rundir import RunDir
 from experiments.summary import ActiveSummary
 
@@ -143,7 +142,7 @@ def _fit_and_score(
         per_input_accuracy=base.accuracy,
         per_input_log_likelihood_per_step=base.log_likelihood_per_step,
         n_states=int(m.n_states),
-        iterations=iterations_of(result),
+        iterations=result.iterations,
         converged=bool(result.converged),
         stop_reason=str(result.stop_reason),
         extract_seconds=seconds,

@@ -130,7 +130,7 @@ def test_out_of_range_names_file_section_and_range(tmp_path):
         load_config(_write(tmp_path, "[actions]\npositions = [99]\n"))
     with pytest.raises(ConfigError, match=r"\[evaluation\].*held_out_fraction.*\[0, 0\.9\]"):
         load_config(_write(tmp_path, "[evaluation]\nheld_out_fraction = 1.5\n"))
-    with pytest.raises(ConfigError, match=r"\[extract\].*split"):
+    with pytest.raises(ConfigError, match=r"extract\.split: expected one of .all., .weakest."):
         load_config(_write(tmp_path, '[extract]\nsplit = "most"\n'))
     with pytest.raises(ConfigError, match=r"\[events\].*unknown component 'tilt'"):
         load_config(_write(tmp_path, '[events]\nstate = ["x", "tilt"]\n'))

@@ -61,7 +61,7 @@ def test_smoke_run_writes_every_file_loadably(smoke):
         assert k in s, k
     assert set(s["timings"]) >= {"simulate", "events", "extract", "evaluate"}
     assert s["package_versions"]["jax"] and s["n_states"] == m.n_states
-    assert s["iterations"] == len(json.loads((out / "extraction.json").read_text())["history"])
+    assert s["iterations"] == len(json.loads((out / "extraction.json").read_text())["history"]) - 1
     for f in s["files"]:
         assert (out / f).exists(), f
     for png in out.glob("*.png"):

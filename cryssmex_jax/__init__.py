@@ -17,6 +17,7 @@ from cryssmex_jax._extract import (
 )
 from cryssmex_jax._forward import Transitions, forward
 from cryssmex_jax._machine import Machine
+from cryssmex_jax._normalize import NORMALIZE_MODES, Normalizer
 from cryssmex_jax._predict import (
     Prediction,
     action_uncertainty,
@@ -27,6 +28,7 @@ from cryssmex_jax._predict import (
 )
 
 __all__ = [
+    "NORMALIZE_MODES",
     "SPLIT_MODES",
     "STOP_REASONS",
     "Events",
@@ -34,6 +36,7 @@ __all__ = [
     "ExtractResult",
     "IterationRecord",
     "Machine",
+    "Normalizer",
     "Prediction",
     "Transitions",
     "action_uncertainty",

@@ -6,6 +6,7 @@ Host-side (NumPy) object. ``quantize`` runs the compiled DAG descent of
 
 from __future__ import annotations
 
+import copy
 import functools
 import json
 
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cryssmex_jax._forward import Transitions, forward
+from cryssmex_jax._normalize import Normalizer
 from cryssmex_jax._quantizer import LEAF, Quantizer, pad_rows
 from cryssmex_jax._quantizer import quantize as _quantize_kernel
 
@@ -31,6 +33,10 @@ class Machine:
 
     ``P(q', y | q, x) = n(q, x, y, q') / n(q, x)`` from :attr:`transitions`;
     unobserved ``(q, x)`` rows carry no mass.
+
+    :attr:`normalizer` (identity unless set with :meth:`with_normalizer`) maps raw state vectors
+    to the space the quantizer was extracted in; every public method that takes or returns
+    state vectors (``quantize``, ``predict_outputs``, ``model_vectors``) works in RAW units.
     """
 
     def __init__(
@@ -73,6 +79,27 @@ class Machine:
         self._pair_n = t.pair_total
         self._pair_q = t.q[self._pair_start]
         self._pair_x = t.x[self._pair_start]
+        self._normalizer = Normalizer.identity(self.dim)
+
+    # ----------------------------------------------------------------- normaliser
+    @property
+    def normalizer(self) -> Normalizer:
+        """Raw state vector -> quantizer space (``v_norm = (v - offset) / scale``)."""
+        return self._normalizer
+
+    def with_normalizer(self, normalizer: Normalizer | None) -> Machine:
+        """This machine with ``normalizer`` (None = identity): the quantizer's model vectors are
+        taken to live in its normalised space, so raw vectors go through it before quantizing."""
+        n = Normalizer.identity(self.dim) if normalizer is None else normalizer
+        if not isinstance(n, Normalizer):
+            raise ValueError(f"with_normalizer: expected a cx.Normalizer, got {type(n).__name__}")
+        if n.dim != self.dim:
+            raise ValueError(
+                f"with_normalizer: the normaliser has {n.dim} components, the machine {self.dim}"
+            )
+        m = copy.copy(self)
+        m._normalizer = n
+        return m
 
     # ----------------------------------------------------------------- properties
     @property
@@ -103,8 +130,12 @@ class Machine:
 
     # ----------------------------------------------------------------- using it
     def quantize(self, vectors) -> np.ndarray:
-        """Λ(v): [N, D] -> int [N], nearest model vector at each node down to a leaf (spec §3)."""
-        v = np.asarray(vectors, np.float32)
+        """Λ(v): raw [N, D] -> int [N], nearest model vector at each node down to a leaf (spec §3),
+        after :attr:`normalizer`."""
+        v = np.asarray(vectors)
+        if v.ndim == 2 and v.shape[1] == self.dim and not self._normalizer.is_identity:
+            v = self._normalizer.apply(v)
+        v = np.asarray(v, np.float32)
         if v.ndim != 2 or v.shape[1] != self.dim:
             raise ValueError(f"quantize: expected vectors [N, {self.dim}], got shape {v.shape}")
         if not np.all(np.isfinite(v)):
@@ -149,7 +180,7 @@ class Machine:
         state distribution is renormalised over the mass that remains. One sequence of
         :func:`cryssmex_jax.forward` in open loop.
         """
-        s = np.asarray(start_vector, np.float32).reshape(1, -1)
+        s = np.asarray(start_vector, np.float64).reshape(1, -1)
         xs = np.asarray(inputs)
         if xs.ndim != 1 or (xs.size and xs.dtype.kind not in "iu"):
             raise ValueError("predict_outputs: inputs must be a 1-D integer array")
@@ -161,18 +192,21 @@ class Machine:
         return out[0]
 
     def model_vectors(self, q: int) -> np.ndarray:
-        """float32 [k, D]: the model vectors whose pointer leads to state ``q``'s leaf (spec §5)."""
+        """[k, D]: the model vectors whose pointer leads to state ``q``'s leaf (spec §5), in raw
+        units (float32 as stored with the identity normaliser, else float64 through its inverse)."""
         q = int(q)
         if not 0 <= q < self.n_states:
             raise ValueError(f"model_vectors: state q={q} out of range 0..{self.n_states - 1}")
         n_mv = self.n_nodes - 1
         hits = np.flatnonzero(self._child[:n_mv] == self._state_node[q])
-        return self._vectors[hits].copy()
+        if self._normalizer.is_identity:
+            return self._vectors[hits].copy()
+        return self._normalizer.invert(self._vectors[hits].astype(np.float64))
 
     # ----------------------------------------------------------------- serialisation
     def to_dict(self) -> dict:
         t = self.transitions
-        return {
+        d = {
             "format": _FORMAT,
             "version": _VERSION,
             "n_states": self.n_states,
@@ -195,6 +229,11 @@ class Machine:
                 "count": t.count.tolist(),
             },
         }
+        # Only a non-identity normaliser is written: machines without one keep their bytes,
+        # and files without the key load as identity.
+        if not self._normalizer.is_identity:
+            d["normalizer"] = self._normalizer.to_dict()
+        return d
 
     def to_json(self) -> str:
         """Lossless JSON text (sorted keys; same machine -> same bytes)."""
@@ -227,6 +266,8 @@ class Machine:
                 capacity=d["capacity"],
                 chunk_size=d["chunk_size"],
             )
+            if "normalizer" in d:
+                m = m.with_normalizer(Normalizer.from_dict(d["normalizer"]))
         except KeyError as err:
             raise ValueError(f"Machine.from_json: missing key {err}") from None
         if m.n_states != d["n_states"]:

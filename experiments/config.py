@@ -72,28 +72,55 @@ class ConfigError(ValueError):
 # --------------------------------------------------------------------------- experiments' own configs
 
 
+# The polyflap's 6-D pose: the seed paper's state (Sec. 3).
+FLAP_POSE = ("flap.x", "flap.y", "flap.z", "flap.roll", "flap.pitch", "flap.yaw")
+# Bare pose names of configs written before the named components ("x" = "flap.x").
+_LEGACY_POSE = dict(zip(POSE_COMPONENTS, FLAP_POSE, strict=True))
+Normalize = Literal["zscore", "none"]
+
+
+def state_component_names() -> tuple[str, ...]:
+    """Every name ``[events] state`` accepts: the dataset's components (``mp.COMPONENTS``:
+    flap pose / tilt / velocity, finger pose / velocity, joints, motor features), sorted."""
+    return tuple(sorted(mp.COMPONENTS))
+
+
 @dataclasses.dataclass(frozen=True)
 class EventsConfig:
-    """How a recorded push becomes a CrySSMEx event sequence (seed paper, Sec. 3: state = polyflap pose).
+    """How a recorded push becomes a CrySSMEx event sequence (seed paper, Sec. 3; cryssmex.md §1).
 
-    state:  polyflap pose components that form the state vector s_t, a subset of
-            ("x", "y", "z", "roll", "pitch", "yaw") in that order; x/y/z in m, angles in rad.
-    scale:  per-component multiplier applied before quantization (1 / unit), one per entry of
-            `state`; CrySSMEx quantizes by Euclidean distance, so this sets how many metres of
-            position count as much as one radian of tilt. Empty = all 1.0.
+    state:     named components of the state vector s_t, in this order (``mp.COMPONENTS``):
+               "flap.x|y|z|roll|pitch|yaw" (polyflap pose, m / rad), "flap.tilt" (rad about the
+               fold line), "flap.vx|vy|vz|wx|wy|wz" (polyflap velocity from the simulation's
+               free-joint qvel, m/s / rad/s), "finger.x|y|z|roll|pitch|yaw" (finger pose),
+               "finger.vx|vy|vz", "joint.J1".."J5", and "motor.start_x|start_y|start_z|speed|
+               angle" (the push's motor command, one value per push, repeated on every frame).
+               The bare pose names "x" .. "yaw" of older configs mean "flap.x" .. "flap.yaw".
+    normalize: "zscore" (default; the paper normalises every feature to mean 0, sd 1): the mean
+               and sd of each component over the TRAINING pushes' frames, stored with the machine
+               (cx.Normalizer) so held-out pushes, predictions and the uncertainty ranking go
+               through the same transform; a component with sd 0 keeps scale 1. "none": raw units.
+    scale:     per-component multiplier applied after normalising (one per entry of `state`);
+               CrySSMEx quantizes by Euclidean distance, so this weighs a component. Empty = 1.0.
     """
 
-    state: tuple[str, ...] = POSE_COMPONENTS
+    state: tuple[str, ...] = FLAP_POSE
+    normalize: Normalize = "zscore"
     scale: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        allowed = state_component_names()
         if not self.state:
-            raise ValueError(f"state: must name at least one of {POSE_COMPONENTS}, got ()")
+            raise ValueError(f"state: must name at least one component; allowed: {allowed}")
         for c in self.state:
-            if c not in POSE_COMPONENTS:
-                raise ValueError(f"state: unknown component {c!r}; allowed: {POSE_COMPONENTS}")
-        if len(set(self.state)) != len(self.state):
+            if c not in allowed and c not in _LEGACY_POSE:
+                raise ValueError(f"state: unknown component {c!r}; allowed: {allowed}")
+        if len(set(self.components)) != len(self.components):
             raise ValueError(f"state: components must be distinct, got {self.state}")
+        if self.normalize not in typing.get_args(Normalize):
+            raise ValueError(
+                f"normalize: {self.normalize!r}; allowed: {typing.get_args(Normalize)}"
+            )
         if self.scale and len(self.scale) != len(self.state):
             raise ValueError(
                 f"scale: needs one entry per state component ({len(self.state)}), got {len(self.scale)}"
@@ -103,9 +130,9 @@ class EventsConfig:
                 raise ValueError(f"scale: entries must be finite and > 0, got {s}")
 
     @property
-    def indices(self) -> tuple[int, ...]:
-        """Column indices of the chosen components in a 6-D pose."""
-        return tuple(POSE_COMPONENTS.index(c) for c in self.state)
+    def components(self) -> tuple[str, ...]:
+        """The state's component names in canonical form ("x" -> "flap.x")."""
+        return tuple(_LEGACY_POSE.get(c, c) for c in self.state)
 
     @property
     def scales(self) -> tuple[float, ...]:

@@ -1,9 +1,14 @@
 """How recorded pushes become CrySSMEx event sequences, and the seeded train/held-out split.
 
 Events (seed paper, Sec. 3; cryssmex.md §1): one sequence per push, truncated at the push's
-recorded length T_i: states s_0..s_T = the polyflap pose components chosen in [events] (scaled),
-inputs x_1..x_T = the dataset's input symbols, outputs y_1..y_T = the dataset's output symbols
-(indices into mjx_polyflap.LABELS).
+recorded length T_i: states s_0..s_T = the named components of [events] state (polyflap pose /
+velocity, finger pose, motor features; ``mp.Dataset.component``), inputs x_1..x_T = the dataset's
+input symbols, outputs y_1..y_T = the dataset's output symbols (indices into mjx_polyflap.LABELS).
+
+:func:`sequences_from_dataset` gives the states in raw units (or through a given normaliser);
+:func:`fold_sequences` fits the ``cx.Normalizer`` of ``[events] normalize`` / ``scale`` on the
+training pushes' frames and returns both sides normalised with it (the paper z-scores every
+feature; the held-out pushes must not take part in the fit).
 """
 
 from __future__ import annotations
@@ -13,17 +18,26 @@ from collections.abc import Sequence
 
 import numpy as np
 
+import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import EvaluationConfig, EventsConfig
 
-__all__ = ["Sequences", "sequences_from_dataset", "split_actions"]
+__all__ = [
+    "Sequences",
+    "fit_normalizer",
+    "fold_sequences",
+    "resting_state",
+    "sequences_from_dataset",
+    "split_actions",
+    "state_frames",
+]
 
 
 @dataclasses.dataclass(frozen=True)
 class Sequences:
     """Event sequences of some pushes (one entry per push i).
 
-    states:  float [T_i + 1, D]  (scaled pose components)
+    states:  float [T_i + 1, D]  (the [events] state components; raw or normalised, as built)
     inputs:  int [T_i]
     outputs: int [T_i]
     index:   int [n] the pushes' indices in the dataset
@@ -54,6 +68,10 @@ class Sequences:
             tuple(self.outputs[i] for i in idx),
             self.index[idx] if len(self.index) else idx,
         )
+
+    def normalized(self, normalizer: cx.Normalizer) -> Sequences:
+        """These sequences with every state vector through ``normalizer.apply`` (raw -> normalised)."""
+        return dataclasses.replace(self, states=tuple(normalizer.apply(s) for s in self.states))
 
     def padded_inputs(self) -> np.ndarray:
         """int64 [n, T_max] input symbols, -1 after each push's length."""
@@ -106,20 +124,73 @@ def split_actions(n: int, cfg: EvaluationConfig) -> tuple[np.ndarray, np.ndarray
     return np.sort(perm[n_held:]), np.sort(perm[:n_held])
 
 
+def state_frames(dataset: mp.Dataset, cfg: EventsConfig, i: int) -> np.ndarray:
+    """float64 [T_i + 1, D]: push ``i``'s frames 0..T_i of the [events] state components, raw units.
+
+    A per-push motor feature (``"motor.angle"``) is repeated on every frame.
+    """
+    t = int(np.asarray(dataset.length)[i])
+    cols = []
+    for name in cfg.components:
+        a = np.asarray(dataset.component(name))
+        v = a[i] if a.ndim == 1 else a[i, : t + 1]
+        cols.append(np.broadcast_to(np.asarray(v, dtype=np.float64), (t + 1,)))
+    return np.stack(cols, axis=1)
+
+
+def resting_state(dataset: mp.Dataset, cfg: EventsConfig) -> np.ndarray:
+    """float64 [D]: the raw state of the first recorded frame of push 0 (the resting pose every
+    push starts from; its motor features are push 0's)."""
+    return state_frames(dataset, cfg, 0)[0]
+
+
 def sequences_from_dataset(
-    dataset: mp.Dataset, cfg: EventsConfig, index: Sequence[int]
+    dataset: mp.Dataset,
+    cfg: EventsConfig,
+    index: Sequence[int],
+    normalizer: cx.Normalizer | None = None,
 ) -> Sequences:
-    """Event sequences of the pushes `index` of a dataset (see module docstring)."""
-    cols = np.asarray(cfg.indices)
-    scale = np.asarray(cfg.scales, dtype=np.float64)
+    """Event sequences of the pushes ``index`` (see module docstring): states in raw units, or
+    ``normalizer.apply``-ed when one is given."""
     length = np.asarray(dataset.length)
     states, inputs, outputs = [], [], []
     for i in index:
         t = int(length[i])
-        pose = np.asarray(dataset.poses[i, : t + 1], dtype=np.float64)  # [T+1, 6]
-        states.append(pose[:, cols] * scale[None, :])  # [T+1, D]
+        s = state_frames(dataset, cfg, int(i))  # [T+1, D]
+        states.append(s if normalizer is None else normalizer.apply(s))
         inputs.append(np.asarray(dataset.inputs[i, :t], dtype=np.int64))
         outputs.append(np.asarray(dataset.output_symbols[i, :t], dtype=np.int64))
     return Sequences(
         tuple(states), tuple(inputs), tuple(outputs), np.asarray(index, dtype=np.int64)
     )
+
+
+def fit_normalizer(
+    dataset: mp.Dataset, cfg: EventsConfig, train_index: Sequence[int]
+) -> cx.Normalizer:
+    """The ``cx.Normalizer`` of ``cfg.normalize`` / ``cfg.scale`` fitted on every recorded frame
+    s_0..s_T of the pushes ``train_index`` (mean / sd per component for "zscore")."""
+    names = cfg.components
+    frames = [state_frames(dataset, cfg, int(i)) for i in train_index]
+    v = np.concatenate(frames) if frames else np.zeros((0, len(names)))
+    if cfg.normalize == "zscore" and len(v) == 0:
+        raise ValueError("fit_normalizer: normalize='zscore' needs at least one training push")
+    return cx.Normalizer.fit(v, names, cfg.normalize, cfg.scales)
+
+
+def fold_sequences(
+    dataset: mp.Dataset,
+    cfg: EventsConfig,
+    train_index: Sequence[int],
+    test_index: Sequence[int],
+) -> tuple[Sequences, Sequences, cx.Normalizer]:
+    """(train, test, normalizer): both sides' states normalised with the normaliser fitted on the
+    TRAINING pushes' frames (:func:`fit_normalizer`); the test pushes take no part in the fit.
+
+    Extract from ``train`` and score on these Sequences as they are; before saving the machine,
+    ``machine.with_normalizer(normalizer)`` makes its methods take raw-unit vectors.
+    """
+    normalizer = fit_normalizer(dataset, cfg, train_index)
+    train = sequences_from_dataset(dataset, cfg, train_index, normalizer)
+    test = sequences_from_dataset(dataset, cfg, test_index, normalizer)
+    return train, test, normalizer

@@ -66,7 +66,14 @@ def test_paper_config_is_the_papers_experiment():
     c = load_config(ROOT / "configs" / "paper.toml")
     assert c.actions.mode == "sample" and c.actions.n == 90
     assert c.encoding.time_step  # the paper encodes the time step into the symbol
-    assert c.events.state == ("x", "y", "z", "roll", "pitch", "yaw")
+    assert c.events.components[:6] == (
+        "flap.x",
+        "flap.y",
+        "flap.z",
+        "flap.roll",
+        "flap.pitch",
+        "flap.yaw",
+    )
     full = load_config(ROOT / "configs" / "full_grid.toml")
     assert (
         full.actions.mode == "grid"
@@ -203,7 +210,8 @@ def test_from_table_is_generic_and_reusable():
 
 
 def test_events_config_checks():
-    assert EventsConfig(state=("z", "roll")).indices == (2, 3)
+    # Named components (issue 9): the bare pose names of older configs mean the flap's pose.
+    assert EventsConfig(state=("z", "roll")).components == ("flap.z", "flap.roll")
     with pytest.raises(ValueError, match="one entry per state component"):
         EventsConfig(state=("x",), scale=(1.0, 2.0))
 

@@ -19,7 +19,7 @@ from experiments.evaluate import (
     open_loop_probs,
     score,
 )
-from experiments.events import Sequences, sequences_from_dataset, split_actions
+from experiments.events import Sequences, fit_normalizer, sequences_from_dataset, split_actions
 
 EPS = PROB_FLOOR
 N_OUT = 5
@@ -153,10 +153,15 @@ class _FakeDataset:
         self.inputs = np.array([[5, 6, -1], [7, 8, 9]])
         self.output_symbols = np.array([[0, 1, -1], [2, 3, 4]])
 
+    def component(self, name):
+        return self.poses[..., ("x", "y", "z", "roll", "pitch", "yaw").index(name.split(".")[-1])]
+
 
 def test_sequences_truncate_at_length_and_pick_scaled_components():
     ds = _FakeDataset()
-    s = sequences_from_dataset(ds, EventsConfig(state=("z", "yaw"), scale=(10.0, 1.0)), [1, 0])
+    # The [events] scale now lives in the normaliser (issue 9); "none" = the scaling alone.
+    cfg = EventsConfig(state=("z", "yaw"), normalize="none", scale=(10.0, 1.0))
+    s = sequences_from_dataset(ds, cfg, [1, 0], fit_normalizer(ds, cfg, [1, 0]))
     assert s.index.tolist() == [1, 0]
     assert s.states[0].shape == (4, 2) and s.states[1].shape == (3, 2)
     np.testing.assert_allclose(s.states[1][:, 0], ds.poses[0, :3, 2] * 10.0)

@@ -51,7 +51,7 @@ from experiments.evaluate import (
     evaluate_majority,
     evaluate_per_input,
 )
-from experiments.events import Sequences, sequences_from_dataset, split_actions
+from experiments.events import Sequences, fold_sequences, sequences_from_dataset, split_actions
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.rundir import RunDir, RunDirError, log
 from experiments.summary import ExperimentSummary
@@ -193,10 +193,16 @@ def _progress_bar(config: ExperimentConfig, hook: IterationHook | None):
 
 
 def _stage_extract(
-    config: ExperimentConfig, rd: RunDir, train: Sequences, hook: IterationHook | None
+    config: ExperimentConfig,
+    rd: RunDir,
+    train: Sequences,
+    normalizer: cx.Normalizer,
+    hook: IterationHook | None,
 ) -> tuple[tuple[cx.Machine, ExtractionRecord], bool]:
+    """The machine in the normalised space of ``train`` (identity normaliser, for scoring the
+    normalised Sequences); machine.json stores it with ``normalizer`` (raw-unit methods)."""
     if rd.exists("machine.json", "extraction.json"):
-        machine = cx.Machine.from_json(rd.read_text("machine.json"))
+        machine = cx.Machine.from_json(rd.read_text("machine.json")).with_normalizer(None)
         return (machine, ExtractionRecord.from_dict(rd.read_json("extraction.json"))), True
     if train.n_steps == 0:
         raise ValueError("extract: the training pushes have no recorded steps (no events)")
@@ -210,7 +216,7 @@ def _stage_extract(
         close()
     record = ExtractionRecord.of(result)
     # extraction.json last: its presence marks the stage done (machine.json alone is not enough).
-    rd.write_text("machine.json", result.machine.to_json())
+    rd.write_text("machine.json", result.machine.with_normalizer(normalizer).to_json())
     rd.write_json("extraction.json", record.to_dict())
     return (result.machine, record), False
 
@@ -276,10 +282,9 @@ def run_experiment(
         raise ConfigError("run: the dataset passed in was simulated with another config")
     ds = rd.stage("simulate", lambda: _stage_simulate(config, rd, dataset))
     record = rd.stage("events", lambda: _stage_events(config, rd, ds))
-    train = sequences_from_dataset(ds, config.events, record.train)
-    held = sequences_from_dataset(ds, config.events, record.held_out)
+    train, held, normalizer = fold_sequences(ds, config.events, record.train, record.held_out)
     machine, extraction = rd.stage(
-        "extract", lambda: _stage_extract(config, rd, train, on_iteration)
+        "extract", lambda: _stage_extract(config, rd, train, normalizer, on_iteration)
     )
     rows = rd.stage("evaluate", lambda: _stage_evaluate(config, rd, machine, train, held))
     files = rd.stage(
@@ -287,7 +292,10 @@ def run_experiment(
         lambda: report.write_report(
             config,
             rd,
-            report.ReportInputs(ds, machine, record, extraction, rows, tuple(rd.resumed)),
+            report.ReportInputs(
+                ds, machine.with_normalizer(normalizer), record, extraction, rows,
+                tuple(rd.resumed),
+            ),
         ),
     )
     return ExperimentSummary(

@@ -8,7 +8,8 @@ of the full 18 × 3 × 61 grid builds
   the push's length (its speed's recorded step count, as in the dataset);
 * the start vector: the polyflap's resting pose -- the first recorded frame of the
   dataset, which is the same for every push (the scene always starts at rest) -- cut to
-  the run's ``[events]`` state components and scales,
+  the run's ``[events]`` state components in raw units (the machine's stored normaliser maps
+  it as it mapped the training events),
 
 and computes ``cx.action_uncertainty_batch`` (summed entropy of the predicted outputs,
 unobserved transitions counted as ``log|Y|`` per step; ``cryssmex_jax``).
@@ -37,7 +38,7 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import _io
 from experiments.config import ExperimentConfig
-from experiments.events import sequences_from_dataset
+from experiments.events import resting_state
 from experiments.pipeline import load_run
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
@@ -181,7 +182,9 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
     """
     run = load_run(run_dir)
     config, machine, dataset = run.config, run.machine, run.dataset
-    start = sequences_from_dataset(dataset, config.events, [0]).states[0][0]  # [D] resting pose
+    # [D] resting pose in raw units: machine.json holds the run's normaliser, so the ranking goes
+    # through the same transform as the training events.
+    start = resting_state(dataset, config.events)
     t0 = time.perf_counter()
     res = grid_uncertainty(machine, config, start, dataset)
     seconds = time.perf_counter() - t0

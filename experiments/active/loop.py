@@ -129,6 +129,13 @@ def _fit_and_score(
         rec = rd.read_json(name)
         return cx.Machine.from_json(rec["machine"]), RoundMetrics.from_dict(rec["metrics"])
     tr, ho = pool.subset(np.sort(train)), pool.subset(held)
+    # The pool's states are raw; the [events] normaliser is fitted on this round's training
+    # pushes only and stored with the machine (its methods then take the raw pool.starts).
+    ev_cfg = config.events
+    norm = cx.Normalizer.fit(
+        np.concatenate(tr.states), ev_cfg.components, ev_cfg.normalize, ev_cfg.scales
+    )
+    tr, ho = tr.normalized(norm), ho.normalized(norm)
     events = cx.Events.from_sequences(list(tr.states), list(tr.inputs), list(tr.outputs))
     t0 = time.perf_counter()
     result = cx.extract(events, config.extract)
@@ -153,10 +160,10 @@ def _fit_and_score(
         {
             "train": sorted(int(i) for i in train),
             "metrics": dataclasses.asdict(metrics),
-            "machine": m.to_json(),
+            "machine": m.with_normalizer(norm).to_json(),
         },
     )
-    return m, metrics
+    return m.with_normalizer(norm), metrics
 
 
 def _run_one(

@@ -183,18 +183,25 @@ def draw_machine(
     plt.close(fig)
 
 
+def _unit(component: str) -> str:
+    """The unit of a named state component, from the dataset's column table."""
+    array, col = mp.COMPONENTS.get(component, ("", None))
+    if array in mp.COLUMNS and col is not None:
+        return mp.COLUMNS[array][1][col]
+    return "rad" if component == "flap.tilt" else "?"
+
+
 def draw_machine_summary(
     machine: cx.Machine, events: EventsConfig, path: Path, *, initial: int = 0, dpi: int = 110
 ) -> None:
     """Legible picture of a big machine: its states' model vectors as polyflap poses.
 
-    Left: each state's model vectors (unscaled back to metres / radians) in the first two chosen
-    pose components; right: the next two (e.g. tilt angles), marker size ~ events leaving the
-    state. The graph of the most visited states is drawn separately (machine_top.png).
+    Left: each state's model vectors (raw units through the machine's normaliser: m, rad, ...) in
+    the first two chosen state components; right: the next two (e.g. tilt angles), marker size ~
+    events leaving the state. The graph of the most visited states is drawn separately (machine_top.png).
     """
     plt = pyplot()
-    comps = list(events.state)
-    scale = np.asarray(events.scales)
+    comps = list(events.components)
     t = machine.transitions
     visits = np.bincount(
         np.asarray(t.q, dtype=np.int64),
@@ -211,11 +218,10 @@ def draw_machine_summary(
             v = np.asarray(machine.model_vectors(q), dtype=np.float64).reshape(-1, len(comps))
             if v.size == 0:
                 continue
-            v = v / scale[None, :]
             size = 8 + 60 * math.sqrt(visits[q] / max(visits.max(), 1.0))
             ax.scatter(v[:, i], v[:, j], s=size, color=cmap(q % 20), alpha=0.7, lw=0)
-        ax.set_xlabel(f"{comps[i]} ({'m' if comps[i] in 'xyz' else 'rad'})")
-        ax.set_ylabel(f"{comps[j]} ({'m' if comps[j] in 'xyz' else 'rad'})")
+        ax.set_xlabel(f"{comps[i]} ({_unit(comps[i])})")
+        ax.set_ylabel(f"{comps[j]} ({_unit(comps[j])})")
         ax.grid(alpha=0.3)
     fig.suptitle(
         f"{int(machine.n_states)} states: model vectors as polyflap poses "

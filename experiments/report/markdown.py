@@ -21,6 +21,7 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig, config_to_dict
 from experiments.evaluate import METHOD_MACHINE, PROB_FLOOR, EvalRow
+from experiments.events import resting_state
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.report.automaton import draw_machine, draw_machine_summary, edge_counts, render_svg
 from experiments.report.figures import plot_iterations, plot_outcomes
@@ -190,8 +191,7 @@ def _draw_automaton(
     """machine.dot (+ .svg), machine.png (+ machine_top.png); returns (initial state, |Q|)."""
     rep = config.report
     # Initial state = the quantized resting pose (first frame of the first push).
-    cols = np.asarray(config.events.indices)
-    start = np.asarray(dataset.poses[0, 0], np.float64)[cols] * np.asarray(config.events.scales)
+    start = resting_state(dataset, config.events)  # raw units: the machine holds its normaliser
     initial = int(np.asarray(machine.quantize(start[None, :]))[0])
     rd.write_text("machine.dot", machine.to_dot(kind=rep.automaton))
     files.append("machine.dot")

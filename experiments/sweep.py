@@ -10,17 +10,32 @@ Every combination of the listed values (in file order, last key fastest) becomes
 per distinct simulation config (the runs that differ only in extraction / events / evaluation
 settings reuse it). ``sweep.md`` / ``sweep.json`` hold the table across the runs: |X|, iterations,
 states and held-out accuracy per combination.
+
+Keys without a dot in [sweep] are options of the sweep itself, not swept:
+
+    stages = "extract"        # "all" (default): every stage of every run (evaluation, report);
+                              # "extract": simulate + extract only, from ALL pushes of the sample
+                              # (the paper's setting: no held-out split), each run's normaliser
+                              # fitted on them; the table gives converged, accepted iterations,
+                              # states and extraction seconds
+    aggregate = "actions.seed"  # with stages = "extract": also one row per combination of the
+                              # other keys over this key's values (converged k/n, mean and range)
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import itertools
 import json
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import (
     ConfigError,
@@ -36,12 +51,16 @@ from experiments.evaluate import (
     METHOD_PER_INPUT,
     EvalRow,
 )
+from experiments.events import fit_normalizer, sequences_from_dataset
 from experiments.pipeline import load_dataset_for, physics_key, run_experiment, with_encoding
 from experiments.report import REPORT_FILES
 from experiments.rundir import RunDir, log
 from experiments.summary import ExperimentSummary, SweepSummary
 
-__all__ = ["Sweep", "load_sweep", "run_sweep"]
+__all__ = ["SWEEP_STAGES", "Sweep", "load_sweep", "run_sweep"]
+
+SWEEP_STAGES = ("all", "extract")
+_OPTIONS = ("stages", "aggregate")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,13 +72,21 @@ class Sweep:
     keys: tuple[str, ...]
     combinations: tuple[tuple[Any, ...], ...]
     configs: tuple[ExperimentConfig, ...]
+    stages: str = "all"
+    aggregate: str | None = None
 
     def spec(self) -> dict[str, Any]:
         """What the sweep's run directory stores as its config: the base and the swept values."""
         values = [
             sorted({json.dumps(c[k]) for c in self.combinations}) for k in range(len(self.keys))
         ]
-        return {"base": self.base, "sweep": dict(zip(self.keys, values, strict=True))}
+        spec: dict[str, Any] = {
+            "base": self.base,
+            "sweep": dict(zip(self.keys, values, strict=True)),
+        }
+        if self.stages != "all" or self.aggregate is not None:
+            spec["options"] = {"stages": self.stages, "aggregate": self.aggregate}
+        return spec
 
     def label(self, i: int) -> str:
         return ",".join(
@@ -78,6 +105,26 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> Sweep:
     sweep = table.pop("sweep", None)
     if not isinstance(sweep, dict) or not sweep:
         raise ConfigError(f'{where}: [sweep] must be a table of "section.key" = [values, ...]')
+    options = {k: sweep.pop(k) for k in list(sweep) if "." not in k}
+    for k in options:
+        if k not in _OPTIONS:
+            raise ConfigError(
+                f"{where}: sweep.{k}: unknown sweep option; allowed: {_OPTIONS} "
+                '(swept keys are "section.key")'
+            )
+    stages = options.get("stages", "all")
+    if stages not in SWEEP_STAGES:
+        raise ConfigError(f"{where}: sweep.stages: expected one of {SWEEP_STAGES}, got {stages!r}")
+    aggregate = options.get("aggregate")
+    if aggregate is not None:
+        if stages != "extract":
+            raise ConfigError(f'{where}: sweep.aggregate: needs stages = "extract"')
+        if aggregate not in sweep:
+            raise ConfigError(
+                f"{where}: sweep.aggregate: {aggregate!r} is not a swept key; swept: {list(sweep)}"
+            )
+    if not sweep:
+        raise ConfigError(f'{where}: [sweep] must list at least one "section.key" = [values, ...]')
     keys, values = [], []
     for k, v in sweep.items():
         if not isinstance(v, list) or not v:
@@ -98,7 +145,7 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> Sweep:
             raise ConfigError(f"{where}: sweep key: {e}") from e
         t["name"] = f"{base.name}-{i:02d}"
         configs.append(config_from_dict(t, f"{where} (sweep combination {i}: {label})"))
-    return Sweep(where, base, tuple(keys), combos, tuple(configs))
+    return Sweep(where, base, tuple(keys), combos, tuple(configs), stages, aggregate)
 
 
 def table_markdown(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
@@ -157,6 +204,8 @@ def _metric(
 def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> SweepSummary:
     """Run every combination of `sweep` under `out_dir` (resumable run by run; `out_dir` is a
     run directory of its own, locked while the sweep runs, holding the sweep's spec)."""
+    if sweep.stages == "extract":
+        return _run_extract_sweep(sweep, out_dir, force=force)
     root = RunDir(out_dir)
     with root.locked():
         root.prepare(sweep.spec(), force=force)
@@ -226,3 +275,187 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> Swee
         table=table,
         files=("config.json", "sweep.md", "sweep.json"),
     )
+
+
+# --------------------------------------------------------------------------- stages = "extract"
+
+
+def _dataset_for(
+    config: ExperimentConfig, root: RunDir, datasets: dict[str, mp.Dataset], force: bool
+) -> mp.Dataset:
+    """The run's dataset: one simulation per distinct physics (``root/dataset-<hash>.npz``),
+    re-encoded for the run's [encoding]; reloaded from disk when a sweep resumes."""
+    key = physics_key(config)
+    ds = datasets.get(key)
+    if ds is None:
+        name = f"dataset-{hashlib.sha256(key.encode()).hexdigest()[:12]}.npz"
+        if root.exists(name) and not force:
+            try:
+                ds = with_encoding(mp.load_dataset(root / name), config)
+            except (ValueError, OSError) as e:
+                log(f"simulate: ignoring {name} ({e}); simulating again")
+                ds = None
+        if ds is None:
+            log(f"simulate: {config.actions.mode} actions, backend {config.simulation.backend}")
+            ds = mp.simulate(config.sim_config(), progress=True)
+            root.write_with(name, ds.save)
+        datasets[key] = ds
+    return with_encoding(ds, config)
+
+
+def extraction_row(config: ExperimentConfig, dataset: mp.Dataset) -> dict[str, Any]:
+    """Extract from ALL pushes of ``dataset`` (normaliser fitted on them): the row of the
+    stages = "extract" table (converged, accepted iterations, states, extraction seconds).
+
+    ``extract_seconds`` is the first call (it includes XLA compilation whenever the event count
+    or the state dimension is new to the process: most of it on the paper's 90 pushes);
+    ``warm_seconds`` repeats the same extraction compiled (same result, deterministic)."""
+    index = range(len(dataset.actions))
+    normalizer = fit_normalizer(dataset, config.events, index)
+    seqs = sequences_from_dataset(dataset, config.events, index, normalizer)
+    events = cx.Events.from_sequences(list(seqs.states), list(seqs.inputs), list(seqs.outputs))
+    t0 = time.perf_counter()
+    result = cx.extract(events, config.extract)
+    seconds = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    again = cx.extract(events, config.extract)
+    warm = time.perf_counter() - t0
+    m = result.machine
+    if again.machine.to_json() != m.to_json():
+        raise RuntimeError("extraction_row: the same extraction gave another machine")
+    return {
+        "n_pushes": len(seqs),
+        "n_events": int(events.n_events),
+        "dim": int(m.dim),
+        "n_input_symbols": int(dataset.n_input_symbols),
+        "n_inputs": len(np.unique(events.input)),
+        "iterations": int(result.iterations),
+        "n_states": int(m.n_states),
+        "converged": bool(result.converged),
+        "deterministic": bool(m.is_deterministic),
+        "stop_reason": str(result.stop_reason),
+        "extract_seconds": seconds,
+        "warm_seconds": warm,
+    }
+
+
+def _run_extract_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool) -> SweepSummary:
+    root = RunDir(out_dir)
+    t_sweep = time.perf_counter()
+    with root.locked():
+        root.prepare(sweep.spec(), force=force)
+        datasets: dict[str, mp.Dataset] = {}
+        rows = []
+        for i, config in enumerate(sweep.configs):
+            rd = RunDir(root / f"{i:03d}")
+            with rd.locked():
+                rd.prepare(config, force=force)
+                if rd.exists("row.json") and not force:
+                    row = rd.read_json("row.json")  # resumed: this combination is done
+                else:
+                    log(f"== sweep run {i + 1}/{len(sweep.configs)}: {sweep.label(i)}")
+                    ds = _dataset_for(config, root, datasets, force)
+                    row = {
+                        "run": f"{i:03d}",
+                        **dict(zip(sweep.keys, sweep.combinations[i], strict=True)),
+                        **extraction_row(config, ds),
+                    }
+                    rd.write_json("row.json", row)
+            rows.append(row)
+        seconds = time.perf_counter() - t_sweep
+        table = extraction_table(sweep, rows)
+        if sweep.aggregate is not None:
+            table = aggregate_table(sweep, rows) + "\n\nEvery run:\n\n" + table
+        root.write_json(
+            "sweep.json",
+            {"keys": list(sweep.keys), "rows": rows, "seconds_this_invocation": seconds},
+        )
+        root.write_text(
+            "sweep.md",
+            f"# sweep {sweep.base.name}\n\n{sweep.base.description}\n\n"
+            f"Extraction from all pushes of each sample (stages = extract). "
+            f"{len(rows)} runs; this invocation took {seconds:.0f} s "
+            "(runs resumed from disk take no time).\n\n"
+            f"{table}\n",
+        )
+    return SweepSummary(
+        out_dir=root.path,
+        name=sweep.base.name,
+        runs=(),
+        rows=tuple(rows),
+        table=table,
+        files=("config.json", "sweep.md", "sweep.json"),
+    )
+
+
+def _f1(v: float | None) -> str:
+    return "–" if v is None else f"{v:.1f}"
+
+
+def _state_label(v: Any) -> str:
+    if isinstance(v, list) and all(isinstance(c, str) for c in v):
+        return "+".join(v)
+    return _short(v)
+
+
+def extraction_table(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
+    """One line per run of a stages = "extract" sweep."""
+    cols = [
+        "run",
+        *sweep.keys,
+        "events",
+        "|X| seen",
+        "converged",
+        "iterations",
+        "states",
+        "s (first)",
+        "s (warm)",
+    ]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        vals = [
+            r["run"],
+            *[_state_label(r[k]) for k in sweep.keys],
+            r["n_events"],
+            r["n_inputs"],
+            "yes" if r["converged"] else f"no ({r['stop_reason']})",
+            r["iterations"],
+            r["n_states"],
+            f"{r['extract_seconds']:.1f}",
+            _f1(r.get("warm_seconds")),
+        ]
+        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
+    return "\n".join(lines)
+
+
+def aggregate_table(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
+    """One line per combination of the keys other than ``sweep.aggregate``, over its values:
+    converged k/n, accepted iterations and states as mean (min-max), mean extraction seconds,
+    and the stop reasons of the runs that did not converge."""
+    agg = sweep.aggregate
+    keys = [k for k in sweep.keys if k != agg]
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(json.dumps([r[k] for k in keys]), []).append(r)
+    cols = [*keys, "converged", "iterations", "states", "s (first)", "s (warm)", "other stops"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for rs in groups.values():
+        it = np.asarray([r["iterations"] for r in rs])
+        st = np.asarray([r["n_states"] for r in rs])
+        sec = np.asarray([r["extract_seconds"] for r in rs])
+        warm = [r["warm_seconds"] for r in rs if "warm_seconds" in r]
+        stops: dict[str, int] = {}
+        for r in rs:
+            if not r["converged"]:
+                stops[r["stop_reason"]] = stops.get(r["stop_reason"], 0) + 1
+        vals = [
+            *[_state_label(rs[0][k]) for k in keys],
+            f"{sum(r['converged'] for r in rs)}/{len(rs)}",
+            f"{it.mean():.1f} ({it.min()}–{it.max()})",
+            f"{st.mean():.1f} ({st.min()}–{st.max()})",
+            f"{sec.mean():.1f}",
+            _f1(float(np.mean(warm)) if warm else None),
+            ", ".join(f"{k} {v}" for k, v in stops.items()) or "–",
+        ]
+        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
+    return "\n".join(lines)

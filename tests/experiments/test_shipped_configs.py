@@ -22,3 +22,26 @@ def test_compare_config_is_the_paper_config_plus_aalpy():
     assert compare.compare is not None and compare.compare.aalpy
     diff = config_diff(config_to_dict(compare), config_to_dict(paper))
     assert set(diff) <= {"name", "description", "compare"}, diff
+
+
+def test_reproduce_config_is_the_issue_grid_on_the_paper_pushes():
+    from experiments.sweep import load_sweep
+
+    s = load_sweep(CONFIGS / "reproduce.toml")
+    assert s.stages == "extract" and s.aggregate == "actions.seed"
+    assert len(s.configs) == 4 * 4 * 2 * 5
+    assert {c.actions.seed for c in s.configs} == {0, 1, 2, 3, 4}
+    assert {(c.encoding.speed, c.encoding.time_step) for c in s.configs} == {
+        (True, True),
+        (True, False),
+        (False, True),
+        (False, False),
+    }
+    assert {c.extract.merge for c in s.configs} == {"support", "output"}
+    dims = sorted({len(c.events.components) for c in s.configs})
+    assert dims == [6, 12, 15, 17]
+    paper = load_config(CONFIGS / "paper.toml")
+    for c in s.configs:
+        assert (c.actions.mode, c.actions.n) == (paper.actions.mode, paper.actions.n)
+        assert c.push == paper.push and c.scene == paper.scene and c.labels == paper.labels
+        assert c.events.components[:6] == paper.events.components[:6]

@@ -404,7 +404,7 @@ def extraction_table(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
         "run",
         *sweep.keys,
         "events",
-        "|X| seen",
+        "symbols seen",
         "converged",
         "iterations",
         "states",

@@ -75,7 +75,7 @@ class SweepSummary:
 
     def text(self) -> str:
         return (
-            f"{self.table}\n\nsweep: {len(self.runs)} runs in {self.out_dir}; "
+            f"{self.table}\n\nsweep: {len(self.rows)} runs in {self.out_dir}; "
             f"table in {self.out_dir / 'sweep.md'}"
         )
 

@@ -21,6 +21,7 @@ from cryssmex_jax._extract import init as extract_init
 from cryssmex_jax._extract import step as extract_step
 from cryssmex_jax._forward import Transitions, forward
 from cryssmex_jax._machine import Machine
+from cryssmex_jax._normalize import NORMALIZE_MODES, Normalizer
 from cryssmex_jax._predict import (
     Prediction,
     action_uncertainty,
@@ -32,6 +33,7 @@ from cryssmex_jax._predict import (
 
 __all__ = [
     "MERGE_MODES",
+    "NORMALIZE_MODES",
     "SPLIT_MODES",
     "STOP_REASONS",
     "Events",
@@ -41,6 +43,7 @@ __all__ = [
     "ExtractState",
     "IterationRecord",
     "Machine",
+    "Normalizer",
     "Prediction",
     "Transitions",
     "action_uncertainty",

@@ -62,7 +62,7 @@ from experiments.evaluate import (
     next_state_baselines,
     transitions_predictions,
 )
-from experiments.events import Sequences, sequences_from_dataset
+from experiments.events import Sequences, fold_sequences, sequences_from_dataset
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.rundir import RunDir, RunDirError, log
 from experiments.summary import ExperimentSummary
@@ -179,12 +179,10 @@ def fold_data(
 ) -> tuple[FoldData, cx.Normalizer | None]:
     """The event sequences (and outcomes, action parameters) of one fold's train / test pushes.
 
-    The ONE place the events are built for extraction and evaluation, so the normalised state
-    of issue 9 is one line: ``train, test, normalizer = events.fold_sequences(...)``.
+    The ONE place the events are built for extraction and evaluation: both sets are normalised
+    with the normaliser fitted on the training pushes (``events.fold_sequences``).
     """
-    train = sequences_from_dataset(dataset, config.events, train_idx)
-    test = sequences_from_dataset(dataset, config.events, test_idx)
-    normalizer = None
+    train, test, normalizer = fold_sequences(dataset, config.events, train_idx, test_idx)
     outcome = np.asarray(dataset.outcome, np.int64)
     actions = np.asarray(dataset.motor_features, np.float64)
     tr, te = np.asarray(train_idx, np.int64), np.asarray(test_idx, np.int64)
@@ -406,7 +404,10 @@ def run_experiment(
         lambda: report.write_report(
             config,
             rd,
-            report.ReportInputs(ds, machine, record, extraction, rows, tuple(rd.resumed)),
+            report.ReportInputs(
+                ds, machine, record, extraction, rows,
+                tuple(rd.resumed),
+            ),
         ),
     )
     return ExperimentSummary(

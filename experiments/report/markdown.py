@@ -28,6 +28,7 @@ from experiments.evaluate import (
     Stat,
     legacy_row,
 )
+from experiments.events import resting_state
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.report.automaton import draw_machine, draw_machine_summary, edge_counts, render_svg
 from experiments.report.figures import plot_iterations, plot_outcomes
@@ -199,8 +200,7 @@ def _draw_automaton(
     """machine.dot (+ .svg), machine.png (+ machine_top.png); returns (initial state, |Q|)."""
     rep = config.report
     # Initial state = the quantized resting pose (first frame of the first push).
-    cols = np.asarray(config.events.indices)
-    start = np.asarray(dataset.poses[0, 0], np.float64)[cols] * np.asarray(config.events.scales)
+    start = resting_state(dataset, config.events)  # raw units: the machine holds its normaliser
     initial = int(np.asarray(machine.quantize(start[None, :]))[0])
     rd.write_text("machine.dot", machine.to_dot(kind=rep.automaton))
     files.append("machine.dot")

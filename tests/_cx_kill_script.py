@@ -14,7 +14,10 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_platforms", "cpu")
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+_TESTS = os.path.dirname(os.path.abspath(__file__))
+# The repository root before tests/: tests/ holds folders named like the packages
+# (tests/cryssmex_jax/), which Python would otherwise import as empty namespace packages.
+sys.path[:0] = [os.path.dirname(_TESTS), _TESTS]
 from _cx_util import kill_case  # noqa: E402
 
 import cryssmex_jax as cx  # noqa: E402

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from support.machines import TwoStateMachine
 
 import cryssmex_jax as cx
 from experiments.config import EvaluationConfig, EventsConfig
@@ -170,24 +171,9 @@ def test_sequences_truncate_at_length_and_pick_scaled_components():
     assert s.n_steps == 5 and s.pairs()[1][0].tolist() == [5, 6]
 
 
-class _TwoStateMachine:
-    """States by the sign of the first state component; transition counts given by hand."""
-
-    n_states, n_outputs, n_inputs, dim = 2, N_OUT, 2, 2
-    transitions = cx.Transitions(
-        q=np.array([0, 0, 1]),
-        x=np.array([0, 0, 0]),
-        y=np.array([2, 4, 1]),
-        next_q=np.array([0, 1, 1]),
-        count=np.array([3, 1, 2]),
-    )
-
-    def quantize(self, v):
-        return (np.asarray(v)[:, 0] > 0).astype(np.int64)
-
 
 def test_one_step_from_observed_pose_known_answer():
-    m = _TwoStateMachine()
+    m = TwoStateMachine()
     states = (np.array([[-1.0, 0], [1.0, 0], [1.0, 0], [-1.0, 0]]),)
     held = Sequences(states, (np.array([0, 0, 1]),), (np.array([2, 1, 4]),), np.arange(1))
     p = one_step_probs(m, held)[0]

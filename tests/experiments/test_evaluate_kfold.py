@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import ttest_rel
+from support.machines import TwoStateMachine
 
-import cryssmex_jax as cx
 from experiments.evaluate import (
     BASE_MAJORITY,
     BASE_MARKOV,
@@ -40,22 +40,6 @@ from experiments.events import Sequences
 N_OUT = 5
 REST = 2  # the resting label's index, y_0
 
-
-class _TwoStateMachine:
-    """q = 1 where the first state component is > 0. (q0, x0): 3 x (y2, q0), 1 x (y4, q1);
-    (q1, x0): 2 x (y1, q1); no row for x1 (every step on x1 has no mass)."""
-
-    n_states, n_outputs = 2, N_OUT
-    transitions = cx.Transitions(
-        q=np.array([0, 0, 1]),
-        x=np.array([0, 0, 0]),
-        y=np.array([2, 4, 1]),
-        next_q=np.array([0, 1, 1]),
-        count=np.array([3, 1, 2]),
-    )
-
-    def quantize(self, v):
-        return (np.asarray(v)[:, 0] > 0).astype(np.int64)
 
 
 def _seqs(states, inputs, outputs):
@@ -101,7 +85,7 @@ def _scores(preds):
 
 def _all(filter_outputs=True, fd=None):
     fd = _only_push0() if fd is None else fd
-    m = _TwoStateMachine()
+    m = TwoStateMachine()
     preds = machine_predictions(m, fd, horizons=(1, 2), filter_outputs=filter_outputs)
     preds += baseline_predictions(fd, horizons=(1, 2))
     preds += next_state_baselines(m, fd)

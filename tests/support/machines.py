@@ -64,3 +64,21 @@ def slow_predict(machine, start_vector, inputs):
         states.append(b / m if m > 0 else np.zeros(machine.n_states))
         masses.append(m)
     return np.array(outs), np.array(states), np.array(masses)
+
+
+class TwoStateMachine:
+    """States by the sign of the first state component: q = 1 where it is > 0. Hand-made counts:
+    (q0, x0): 3 x (y2, q0), 1 x (y4, q1); (q1, x0): 2 x (y1, q1); no row for x1 (every step on x1
+    has no mass). Five outputs."""
+
+    n_states, n_outputs, n_inputs, dim = 2, 5, 2, 2
+    transitions = cx.Transitions(
+        q=np.array([0, 0, 1]),
+        x=np.array([0, 0, 0]),
+        y=np.array([2, 4, 1]),
+        next_q=np.array([0, 1, 1]),
+        count=np.array([3, 1, 2]),
+    )
+
+    def quantize(self, v):
+        return (np.asarray(v)[:, 0] > 0).astype(np.int64)

@@ -176,7 +176,7 @@ def events_record(config: ExperimentConfig, dataset: mp.Dataset) -> EventsRecord
 
 def fold_data(
     dataset: mp.Dataset, config: ExperimentConfig, train_idx, test_idx
-) -> tuple[FoldData, cx.Normalizer | None]:
+) -> tuple[FoldData, cx.Normalizer]:
     """The event sequences (and outcomes, action parameters) of one fold's train / test pushes.
 
     The ONE place the events are built for extraction and evaluation: both sets are normalised
@@ -246,11 +246,6 @@ def _extract(
         close()
 
 
-def _user_machine(machine: cx.Machine, normalizer: cx.Normalizer | None) -> cx.Machine:
-    """The machine as saved: raw-unit methods once the events are normalised (issue 9)."""
-    return machine if normalizer is None else machine.with_normalizer(normalizer)
-
-
 def _stage_extract(
     config: ExperimentConfig, rd: RunDir, ds: mp.Dataset, hook: IterationHook | None
 ) -> tuple[tuple[cx.Machine, ExtractionRecord], bool]:
@@ -260,7 +255,7 @@ def _stage_extract(
     fd, normalizer = fold_data(ds, config, np.arange(len(ds.actions)), [])
     result = _extract(config, fd.train, rd / "checkpoints", hook)
     record = ExtractionRecord.of(result)
-    machine = _user_machine(result.machine, normalizer)
+    machine = result.machine.with_normalizer(normalizer)  # as saved: raw-unit methods
     # extraction.json last: its presence marks the stage done (machine.json alone is not enough).
     rd.write_text("machine.json", machine.to_json())
     rd.write_json("extraction.json", record.to_dict())
@@ -315,7 +310,7 @@ def _fold(
     # units, which is what its sequences are in; machine.json gets the normaliser for users.
     log(f"evaluate: fold {k + 1}/{config.evaluation.folds}, {len(train_idx)} training pushes")
     result = _extract(config, fd.train, rd / name / "checkpoints", hook)
-    rd.write_text(f"{name}/machine.json", _user_machine(result.machine, normalizer).to_json())
+    rd.write_text(f"{name}/machine.json", result.machine.with_normalizer(normalizer).to_json())
     rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result).to_dict())
     # Scored with the machine as its JSON holds it, so a fresh fold and a resumed one agree.
     scoring = cx.Machine.from_json(result.machine.to_json())
@@ -351,9 +346,8 @@ def _stage_evaluate(
     if record.folds:
         per_fold = [_fold(config, rd, ds, k, f, hook) for k, f in enumerate(record.folds)]
     else:  # folds = 0: only the fit of the all-pushes machine on its own pushes
-        fd, normalizer = fold_data(ds, config, np.asarray(record.train), [])
-        if normalizer is not None:  # the events are normalised: the machine in their units
-            machine = _extract(config, fd.train, rd / "checkpoints", hook).machine  # resumes
+        fd, _ = fold_data(ds, config, np.asarray(record.train), [])
+        machine = machine.with_normalizer(None)  # the events are normalised: score in their units
         per_fold = [fold_scores(training_predictions(machine, fd))]
     rd.write_json("evaluation.json", evaluation_json(config, aggregate(per_fold)))
     # What the file holds (NaN -> null -> NaN), so a fresh run and a resumed one agree.

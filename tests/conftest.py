@@ -3,11 +3,18 @@
 Two XLA host devices make the sharded code paths (batch axis split with
 ``NamedSharding``) run in every test session, on a laptop as in CI. The flag
 must be set before JAX initialises its backends, hence at import time here.
+
+The tests never touch the persistent compilation cache in the user's home: the CLI tests call
+``experiments.__main__.main``, which turns the cache on for the whole process, and CI once aborted
+(SIGABRT inside XLA while deserialising a cached MJX rollout) on an entry another process had
+written. ``POLYFLAP_JAX_CACHE=off`` keeps the suite hermetic; the cache's own test points it at a
+temporary directory explicitly.
 """
 
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ["POLYFLAP_JAX_CACHE"] = "off"
 _flags = os.environ.get("XLA_FLAGS", "")
 if "xla_force_host_platform_device_count" not in _flags:
     os.environ["XLA_FLAGS"] = f"{_flags} --xla_force_host_platform_device_count=2".strip()

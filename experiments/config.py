@@ -194,8 +194,18 @@ class ReportConfig:
     frame_push:    index (into the dataset) of the push whose frame is rendered, >= 0
                    (clipped to the dataset size).
     frame_index:   frame of that push to render, -1 = the last recorded frame.
-    max_drawn_states: automata with more states than this (or more than 4x as many arrows q -> q')
-                   get a summary picture instead of the full graph, in [1, 200].
+    max_drawn_states: the automaton picture (machine.png / .svg / .dot) shows at most this many
+                   states, the most visited (the resting state always), and says how many are
+                   left out, in [1, 200]. 40: the 32-38 states of the paper config's machines
+                   (README) stay legible at 20 x 13 in; more overlap.
+    gallery_states: thumbnails of the most visited states rendered at their model vectors
+                   (gallery.png, gallery/q<k>.png; needs an OpenGL context), in [0, 200];
+                   0 = no gallery. 16: four rows of four, the paper machine's states that hold
+                   ~85 % of its frames.
+    forecasts:     draw the best / median / worst held-out push (forecast_<rank>.png; needs
+                   ``[evaluation] folds`` >= 2).
+    layout:        "auto": Graphviz ``dot`` lays the automaton out when it is on PATH, else the
+                   project's layout; "dynamics": always the project's (time of visit x tilt).
     dpi:           resolution of the PNG figures, in [50, 400] dots per inch.
     note:          Markdown added to the report's "Input encoding" section (e.g. the reasoning
                    behind the config's encoding, with the sweep's measured figures).
@@ -207,10 +217,13 @@ class ReportConfig:
     animation: bool = True
     frame_push: int = 0
     frame_index: int = -1
-    max_drawn_states: int = 12
+    max_drawn_states: int = 40
     dpi: int = 110
     note: str = ""
     automaton: Literal["mealy", "moore"] = "mealy"
+    gallery_states: int = 16
+    forecasts: bool = True
+    layout: Literal["auto", "dynamics"] = "auto"
 
     def __post_init__(self) -> None:
         if self.frame_push < 0:
@@ -221,6 +234,11 @@ class ReportConfig:
             raise ValueError(f"max_drawn_states: must be in [1, 200], got {self.max_drawn_states}")
         if not (50 <= self.dpi <= 400):
             raise ValueError(f"dpi: must be in [50, 400], got {self.dpi}")
+        if not (0 <= self.gallery_states <= 200):
+            raise ValueError(f"gallery_states: must be in [0, 200], got {self.gallery_states}")
+        for name, allowed in (("automaton", ("mealy", "moore")), ("layout", ("auto", "dynamics"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}: {getattr(self, name)!r}; allowed: {allowed}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -377,3 +377,27 @@ def render_animation(
         loop=0,
     )
     return path
+
+
+def render_poses(
+    scene_config,
+    states: Sequence[tuple],
+    *,
+    width: int = 160,
+    height: int = 120,
+    camera=None,
+    captions: Sequence[str] | None = None,
+) -> np.ndarray:
+    """Pictures of several given scene states with one renderer: uint8 [K, height, width, 3].
+
+    ``states``: K tuples (polyflap_pose [6] m / rad, joints [5] rad, finger_pos [3] m), as for
+    :func:`render_pose` (which writes one of them as a PNG); ``captions``: optional K strings
+    written in each picture's top-left corner. For pictures of states that were never recorded
+    as such (e.g. an extracted automaton's model vectors), many at a time.
+    """
+    scene = getattr(scene_config, "scene", scene_config)
+    if captions is not None and len(captions) != len(states):
+        raise ValueError(f"captions: {len(captions)} given for {len(states)} states")
+    return _render_states(
+        scene, list(states), width=width, height=height, camera=camera, captions=captions
+    )

@@ -1,8 +1,9 @@
-"""The report stage: figures (``figures``), the automaton drawn (``automaton``), report.md and
-summary.json (``markdown``)."""
+"""The report stage: what the states mean (``states``), figures (``figures``), the automaton drawn
+(``automaton``), the state gallery (``gallery``), held-out forecasts (``forecasts``), report.md and
+summary.json (``markdown``), report.html (``html``)."""
 
-from experiments.report.automaton import draw_machine, draw_machine_summary, machine_edges
-from experiments.report.figures import plot_iterations, plot_outcomes
+from experiments.report.automaton import automaton_dot, draw_automaton, machine_edges
+from experiments.report.figures import Figure, plot_iterations, plot_outcomes
 from experiments.report.markdown import (
     PAPER,
     REPORT_FILES,
@@ -10,13 +11,17 @@ from experiments.report.markdown import (
     package_versions,
     write_report,
 )
+from experiments.report.states import StateInfo, describe_states
 
 __all__ = [
     "PAPER",
     "REPORT_FILES",
+    "Figure",
     "ReportInputs",
-    "draw_machine",
-    "draw_machine_summary",
+    "StateInfo",
+    "automaton_dot",
+    "describe_states",
+    "draw_automaton",
     "machine_edges",
     "package_versions",
     "plot_iterations",

@@ -1,29 +1,97 @@
-"""Drawing the automaton without Graphviz (there is no ``dot`` binary on the target machines).
+"""The automaton drawn so that a push reads left to right (issue 14, item 3).
 
-:func:`draw_machine`: states as circles on a ring in breadth-first order from the resting pose's
-state, arrows labelled with the inputs / outputs they carry. A machine with more than
-``report.max_drawn_states`` states (or more than 4x as many arrows) gets a summary picture
-instead (:func:`draw_machine_summary`): its states' model vectors as polyflap poses, and the
-graph of its most visited states. If ``dot`` is on PATH, machine.svg is rendered from machine.dot.
+Edges are aggregated per state pair, ``p(q' | q) = Σ_{x,y} n(q, x, y, q') / Σ n(q, ·)``
+(cryssmex.md §2), drawn with width and opacity growing with p; rare ones (p < ``RARE``) thin,
+dashed and faded. States carry their description (``experiments.report.states``) and are
+coloured by their tilt θ. Two readings, ``[report] automaton``:
+
+* ``"moore"`` (the seed paper's Fig. 2): each state shows the outputs with which it is entered,
+  each edge a box of the input symbols that take it;
+* ``"mealy"``: each edge shows "output: input symbols".
+
+Layout: Graphviz ``dot`` when it is on PATH (``[report] layout = "auto"`` or ``"graphviz"``),
+ranked left to right by the states' typical time of visit; otherwise (or ``"dynamics"``) the
+project's own: x = typical time of visit (s), y = mean tilt θ (rad), overlaps pushed apart.
+``machine.dot`` (the same graph, with the descriptions as tooltips) is always written.
 """
 
 from __future__ import annotations
 
 import collections
-import math
+import dataclasses
 import shutil
 import subprocess
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
-from experiments import _io
-from experiments.config import EventsConfig
-from experiments.report.figures import pyplot
+from experiments.report.figures import Figure, pyplot, save_figure
+from experiments.report.states import StateInfo, visit_order
 
-__all__ = ["draw_machine", "draw_machine_summary", "edge_counts", "machine_edges", "render_svg"]
+__all__ = [
+    "RARE",
+    "Edge",
+    "automaton_dot",
+    "draw_automaton",
+    "drawn_states",
+    "dynamics_positions",
+    "graphviz_positions",
+    "machine_edges",
+]
+
+# An edge with p(q'|q) below this is "rare": on the paper machine (seed 0, 32 states) 40 % of
+# the state pairs carry less than 5 % of their source's events (mostly transitions seen once or
+# twice), and drawn at full weight they hid the few paths every push follows.
+RARE = 0.05
+# Edges labelled with their symbols: p >= this (the others keep only their weight; with every
+# edge labelled the paper machine's picture was a wall of text).
+LABELLED = 0.2
+_TIME_RANKS = 8  # Graphviz ranks: the typical time of visit cut into this many columns
+
+
+@dataclasses.dataclass(frozen=True)
+class Edge:
+    """q -> q2 with its events, p(q2 | q), and {y: sorted input symbols x} it carries."""
+
+    q: int
+    q2: int
+    count: int
+    prob: float
+    by_output: dict[int, tuple[int, ...]]
+
+    @property
+    def inputs(self) -> tuple[int, ...]:
+        return tuple(sorted({x for xs in self.by_output.values() for x in xs}))
+
+
+def machine_edges(machine: cx.Machine) -> list[Edge]:
+    """Every state pair with observed transitions, sorted by (q, q2)."""
+    t = machine.transitions
+    counts: dict[tuple[int, int], int] = collections.Counter()
+    by: dict[tuple[int, int], dict[int, set[int]]] = collections.defaultdict(
+        lambda: collections.defaultdict(set)
+    )
+    out: dict[int, int] = collections.Counter()
+    for q, x, y, q2, n in zip(t.q, t.x, t.y, t.next_q, t.count, strict=True):
+        if n > 0:
+            counts[(int(q), int(q2))] += int(n)
+            by[(int(q), int(q2))][int(y)].add(int(x))
+            out[int(q)] += int(n)
+    return [
+        Edge(q, q2, n, n / out[q], {y: tuple(sorted(xs)) for y, xs in sorted(by[(q, q2)].items())})
+        for (q, q2), n in sorted(counts.items())
+    ]
+
+
+def drawn_states(infos: Sequence[StateInfo], limit: int, initial: int) -> list[int]:
+    """The ``limit`` most visited states (the resting state always among them), sorted by id."""
+    top = visit_order(infos)[:limit]
+    if initial not in top and top:
+        top = [initial, *top[:-1]]
+    return sorted(top)
 
 
 def _label(y: int) -> str:
@@ -31,223 +99,328 @@ def _label(y: int) -> str:
     return f"{v:+g}" if v else "0"
 
 
-def machine_edges(machine: cx.Machine) -> dict[tuple[int, int], dict[int, list[int]]]:
-    """{(q, q'): {y: sorted inputs x}} over the machine's observed transitions."""
-    t = machine.transitions
-    edges: dict[tuple[int, int], dict[int, set[int]]] = collections.defaultdict(
-        lambda: collections.defaultdict(set)
-    )
-    for q, x, y, q2, n in zip(t.q, t.x, t.y, t.next_q, t.count, strict=True):
-        if n > 0:
-            edges[(int(q), int(q2))][int(y)].add(int(x))
-    return {k: {y: sorted(xs) for y, xs in v.items()} for k, v in edges.items()}
-
-
-def edge_counts(machine: cx.Machine) -> dict[tuple[int, int], int]:
-    """{(q, q'): number of events} over the machine's observed transitions."""
-    t = machine.transitions
-    out: dict[tuple[int, int], int] = collections.Counter()
-    for q, q2, n in zip(t.q, t.next_q, t.count, strict=True):
-        out[(int(q), int(q2))] += int(n)
-    return dict(out)
-
-
-def _inputs_text(xs: list[int]) -> str:
-    if len(xs) <= 3:
-        return ",".join(map(str, xs))
-    return f"{xs[0]}..{xs[-1]} ({len(xs)})"
-
-
-def _layout(states: list[int], edges: dict, initial: int) -> dict[int, tuple[float, float]]:
-    """States on a circle in breadth-first order from `initial` (at the top), clockwise.
-
-    Unreachable states follow in index order. Radius grows with the number of states so that
-    neighbouring circles and their labels do not overlap.
-    """
-    succ = collections.defaultdict(set)
-    for q, q2 in edges:
-        if q != q2:
-            succ[q].add(q2)
-    order: list[int] = []
-    seen = set()
-    frontier = [initial] if initial in states else []
-    seen.update(frontier)
-    while frontier:
-        order.extend(frontier)
-        nxt = []
-        for q in frontier:
-            for q2 in sorted(succ[q]):
-                if q2 not in seen and q2 in states:
-                    seen.add(q2)
-                    nxt.append(q2)
-        frontier = nxt
-    order += [q for q in states if q not in seen]
-    n = len(order)
-    if n == 1:
-        return {order[0]: (0.0, 0.0)}
-    radius = max(1.6, 0.62 * n / math.pi * 1.9)
-    return {
-        q: (radius * math.sin(2 * math.pi * i / n), radius * math.cos(2 * math.pi * i / n))
-        for i, q in enumerate(order)
-    }
-
-
-def draw_machine(
-    machine: cx.Machine,
-    path: Path,
-    *,
-    initial: int = 0,
-    states: list[int] | None = None,
-    title: str = "",
-    dpi: int = 110,
-    counts_only: bool = False,
-) -> None:
-    """Draw the automaton (or the sub-graph of `states`) as a picture (PNG).
-
-    States are circles on a ring, in breadth-first order from `initial` (the state of the resting
-    polyflap, shaded, at the top). Moore reading (seed paper, Fig. 2): each circle lists the
-    outputs with which the state is entered. Each arrow q -> q' is labelled with one line per
-    output y: "y: inputs" (the input symbols whose transition from q emits y and reaches q'; long
-    lists shown as first..last (count)); self-loops point away from the ring's centre.
-    counts_only: label arrows with their number of events instead (for summary pictures).
-    """
-    plt = pyplot()
-    from matplotlib.patches import Circle, FancyArrowPatch  # lazy: matplotlib is heavy
-
-    all_edges = machine_edges(machine)
-    counts = edge_counts(machine)
-    states = sorted(states if states is not None else range(int(machine.n_states)))
-    sset = set(states)
-    edges = {k: v for k, v in all_edges.items() if k[0] in sset and k[1] in sset}
-    pos = _layout(states, edges, initial)
-    entered: dict[int, set[int]] = collections.defaultdict(set)
-    for (_, q2), by_y in edges.items():
-        entered[q2].update(by_y)
-    extent = max((math.hypot(*p) for p in pos.values()), default=0.0) + 1.6
-    size = min(4.0 + 1.5 * extent, 20.0)
-    fig, ax = plt.subplots(figsize=(size, size), dpi=dpi)
-    r = 0.34
-    arrow = {"arrowstyle": "-|>", "mutation_scale": 11, "lw": 0.9, "color": "#555555"}
-    label = {
-        "fontsize": 6.5,
-        "color": "#222222",
-        "ha": "center",
-        "va": "center",
-        "bbox": {"fc": "white", "ec": "none", "alpha": 0.75, "pad": 0.4},
-    }
-    for q in states:
-        x, y = pos[q]
-        ax.add_patch(
-            Circle((x, y), r, fc="#c9dcf5" if q == initial else "#eef2f8", ec="k", lw=1.2, zorder=3)
-        )
-        outs = ",".join(_label(v) for v in sorted(entered.get(q, ())))
-        ax.text(x, y + 0.07, f"q{q}", ha="center", va="center", fontsize=9, weight="bold", zorder=4)
-        ax.text(x, y - 0.13, outs, ha="center", va="center", fontsize=6, zorder=4)
-    for (q, q2), by_y in sorted(edges.items()):
-        text = "\n".join(f"{_label(y)}: {_inputs_text(xs)}" for y, xs in sorted(by_y.items()))
-        if counts_only:
-            text = f"n={counts.get((q, q2), 0)}"
-        (x1, y1), (x2, y2) = pos[q], pos[q2]
-        if q == q2:
-            norm = math.hypot(x1, y1)
-            ux, uy = (x1 / norm, y1 / norm) if norm > 1e-9 else (0.0, 1.0)
-            px, py = -uy, ux
-            a = (x1 + ux * r * 0.8 + px * 0.14, y1 + uy * r * 0.8 + py * 0.14)
-            b = (x1 + ux * r * 0.8 - px * 0.14, y1 + uy * r * 0.8 - py * 0.14)
-            ax.add_patch(FancyArrowPatch(a, b, connectionstyle="arc3,rad=-2.0", **arrow))
-            ax.text(x1 + ux * (r + 0.55), y1 + uy * (r + 0.55), text, **label)
+def _inputs_text(xs: Sequence[int]) -> str:
+    """Input symbols as runs: 3,4,5,9 -> "3-5,9"; long lists keep their first runs and a count."""
+    runs: list[str] = []
+    start = prev = None
+    for x in [*list(xs), None]:
+        if x is not None and prev is not None and x == prev + 1:
+            prev = x
             continue
-        dx, dy = x2 - x1, y2 - y1
-        d = math.hypot(dx, dy)
-        ux, uy = dx / d, dy / d
-        rad = 0.18
-        a = (x1 + ux * r, y1 + uy * r)
-        b = (x2 - ux * r, y2 - uy * r)
-        ax.add_patch(FancyArrowPatch(a, b, connectionstyle=f"arc3,rad={rad}", **arrow))
-        # midpoint of matplotlib's arc3 Bezier: halfway to its control point
-        mx = (a[0] + b[0]) / 2 + 0.5 * rad * (b[1] - a[1])
-        my = (a[1] + b[1]) / 2 - 0.5 * rad * (b[0] - a[0])
-        ax.text(mx, my, text, **label)
-    ax.set_xlim(-extent, extent)
-    ax.set_ylim(-extent, extent)
-    ax.set_aspect("equal")
-    ax.axis("off")
-    ax.set_title(
-        title
-        or f"extracted machine: {len(states)} states (in circles: outputs on entry; "
-        "arrows: output: input symbols)",
-        fontsize=10,
-    )
-    fig.tight_layout()
-    _io.write_with(path, lambda p: fig.savefig(p, format="png"))
-    plt.close(fig)
+        if start is not None:
+            runs.append(str(start) if start == prev else f"{start}-{prev}")
+        start = prev = x
+    text = ",".join(runs)
+    if len(runs) > 4:
+        text = ",".join(runs[:3]) + f",… ({len(xs)})"
+    return text
 
 
-def _unit(component: str) -> str:
-    """The unit of a named state component, from the dataset's column table."""
-    array, col = mp.COMPONENTS.get(component, ("", None))
-    if array in mp.COLUMNS and col is not None:
-        return mp.COLUMNS[array][1][col]
-    return "rad" if component == "flap.tilt" else "?"
+def _entry_text(info: StateInfo) -> str:
+    outs = sorted(info.entry_outputs.items(), key=lambda kv: -kv[1])
+    return "y " + " ".join(k for k, _ in outs) if outs else "y –"
 
 
-def draw_machine_summary(
-    machine: cx.Machine, events: EventsConfig, path: Path, *, initial: int = 0, dpi: int = 110
-) -> None:
-    """Legible picture of a big machine: its states' model vectors as polyflap poses.
-
-    Left: each state's model vectors (raw units through the machine's normaliser: m, rad, ...) in
-    the first two chosen state components; right: the next two (e.g. tilt angles), marker size ~
-    events leaving the state. The graph of the most visited states is drawn separately (machine_top.png).
-    """
-    plt = pyplot()
-    comps = list(events.components)
-    t = machine.transitions
-    visits = np.bincount(
-        np.asarray(t.q, dtype=np.int64),
-        weights=np.asarray(t.count, np.float64),
-        minlength=int(machine.n_states),
-    )
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), dpi=dpi)
-    pairs = [(0, 1), (2, 3) if len(comps) >= 4 else (0, min(1, len(comps) - 1))]
-    if len(comps) >= 6:
-        pairs[1] = (3, 4)
-    cmap = plt.get_cmap("tab20")
-    for ax, (i, j) in zip(axes, pairs, strict=True):
-        for q in range(int(machine.n_states)):
-            v = np.asarray(machine.model_vectors(q), dtype=np.float64).reshape(-1, len(comps))
-            if v.size == 0:
-                continue
-            size = 8 + 60 * math.sqrt(visits[q] / max(visits.max(), 1.0))
-            ax.scatter(v[:, i], v[:, j], s=size, color=cmap(q % 20), alpha=0.7, lw=0)
-        ax.set_xlabel(f"{comps[i]} ({_unit(comps[i])})")
-        ax.set_ylabel(f"{comps[j]} ({_unit(comps[j])})")
-        ax.grid(alpha=0.3)
-    fig.suptitle(
-        f"{int(machine.n_states)} states: model vectors as polyflap poses "
-        "(colour = state, size ~ events leaving it)",
-        fontsize=10,
-    )
-    fig.tight_layout()
-    _io.write_with(path, lambda p: fig.savefig(p, format="png"))
-    plt.close(fig)
+def _edge_text(e: Edge, kind: str) -> str:
+    if kind == "moore":
+        return f"[{_inputs_text(e.inputs)}] {e.prob:.2f}"
+    lines = [f"{_label(y)}: {_inputs_text(xs)}" for y, xs in e.by_output.items()]
+    return "\n".join(lines) + f"\np {e.prob:.2f}"
 
 
-def render_svg(dot_path: Path) -> Path | None:
+def _tilt_colour(theta: float, fallen: float) -> str:
+    """Hex colour of a tilt θ (rad): blue tipped back, white upright, red fallen over."""
+    from matplotlib import colormaps
+    from matplotlib.colors import TwoSlopeNorm, to_hex
+
+    norm = TwoSlopeNorm(vcenter=0.0, vmin=-0.6, vmax=max(fallen, 0.1))
+    return to_hex(colormaps["coolwarm"](norm(float(np.clip(theta, -0.6, fallen)))))
+
+
+def _time_ranks(infos: Sequence[StateInfo], states: Sequence[int]) -> dict[int, int]:
+    """Column 0.._TIME_RANKS-1 of each state by its mean time fraction of the push."""
+    return {
+        q: min(int(max(infos[q].mean_time_fraction, 0.0) * _TIME_RANKS), _TIME_RANKS - 1)
+        if infos[q].frames
+        else _TIME_RANKS - 1
+        for q in states
+    }
+
+
+def _dot_quote(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+
+
+def automaton_dot(
+    infos: Sequence[StateInfo],
+    edges: Sequence[Edge],
+    states: Sequence[int],
+    *,
+    kind: str,
+    initial: int,
+    fallen: float,
+) -> str:
+    """Graphviz text of the drawn states: ranks by time of visit (left to right), nodes with
+    description and (Moore) outputs on entry, edges weighted by p(q'|q) with rare ones faded and
+    left out of the ranking (``constraint=false``)."""
+    from experiments.report.states import short_text
+
+    sset = set(states)
+    lines = [
+        f"digraph {kind} {{",
+        "  rankdir=LR; nodesep=0.25; ranksep=0.6; newrank=true;",
+        '  node [shape=circle, style=filled, fontname="Helvetica", fontsize=10, fixedsize=true,'
+        " width=0.9];",
+        '  edge [fontname="Helvetica", fontsize=8, arrowsize=0.6];',
+    ]
+    ranks = _time_ranks(infos, states)
+    for r in range(_TIME_RANKS):
+        members = [f"q{q}" for q in states if ranks[q] == r]
+        if members:
+            lines.append(f"  {{ rank=same; {'; '.join(members)}; }}")
+    for q in states:
+        info = infos[q]
+        label = f"q{q}\n{info.description}"
+        if kind == "moore":
+            label += "\n" + _entry_text(info)
+        attrs = {
+            "label": label,
+            "tooltip": f"q{q}: {short_text(info)}",
+            "fillcolor": _tilt_colour(info.tilt_rad, fallen),
+            "penwidth": "2.5" if q == initial else "1",
+        }
+        lines.append(f"  q{q} [{', '.join(f'{k}={_dot_quote(v)}' for k, v in attrs.items())}];")
+    for e in edges:
+        if e.q not in sset or e.q2 not in sset:
+            continue
+        rare = e.prob < RARE
+        alpha = round(255 * (0.25 + 0.75 * e.prob))
+        attrs = {
+            "penwidth": f"{0.5 + 3.5 * e.prob:.2f}",
+            "color": f"#333333{alpha:02x}",
+            "tooltip": f"q{e.q} -> q{e.q2}: p {e.prob:.3f}, {e.count} events",
+        }
+        if rare:
+            attrs["style"] = "dashed"
+            attrs["constraint"] = "false"
+        if e.prob >= LABELLED:
+            attrs["label"] = _edge_text(e, kind)
+        lines.append(
+            f"  q{e.q} -> q{e.q2} [{', '.join(f'{k}={_dot_quote(v)}' for k, v in attrs.items())}];"
+        )
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def graphviz_positions(dot_text: str) -> dict[int, tuple[float, float]] | None:
+    """Node centres (inches) of Graphviz ``dot``'s layout of ``dot_text``, or None without ``dot``
+    (or when it fails)."""
     exe = shutil.which("dot")
     if exe is None:
         return None
-    svg = dot_path.with_suffix(".svg")
     try:
-        _io.write_with(
-            svg,
-            lambda p: subprocess.run(
-                [exe, "-Tsvg", str(dot_path), "-o", str(p)],
-                check=True,
-                timeout=120,
-                capture_output=True,
-            ),
+        r = subprocess.run(
+            [exe, "-Tplain"],
+            input=dot_text,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
         )
     except (subprocess.SubprocessError, OSError):
         return None
-    return svg
+    pos = {}
+    for line in r.stdout.splitlines():
+        parts = line.split()
+        if len(parts) >= 4 and parts[0] == "node" and parts[1].startswith("q"):
+            pos[int(parts[1][1:])] = (float(parts[2]), float(parts[3]))
+    return pos
+
+
+def dynamics_positions(
+    infos: Sequence[StateInfo], states: Sequence[int]
+) -> dict[int, tuple[float, float]]:
+    """(typical time of visit in s, mean tilt θ in rad) of each state, overlaps pushed apart.
+
+    Two states closer than one node (1/14 of the time span by 1/10 of the tilt span) are moved
+    apart vertically, most visited staying put, until none overlap (at most 200 sweeps).
+    """
+    xy = {
+        q: (
+            infos[q].mean_time_s if infos[q].frames else 0.0,
+            infos[q].mean_tilt_rad if infos[q].frames else 0.0,
+        )
+        for q in states
+    }
+    xs = [p[0] for p in xy.values()]
+    ys = [p[1] for p in xy.values()]
+    dx = max(max(xs, default=1) - min(xs, default=0), 1e-6) / 14
+    dy = max(max(ys, default=1) - min(ys, default=0), 0.3) / 10
+    order = sorted(states, key=lambda q: (-infos[q].frames, q))
+    pos = {q: list(xy[q]) for q in states}
+    for _ in range(200):
+        moved = False
+        for i, a in enumerate(order):
+            for b in order[i + 1 :]:
+                pa, pb = pos[a], pos[b]
+                if abs(pa[0] - pb[0]) < dx and abs(pa[1] - pb[1]) < dy:
+                    pb[1] = pa[1] + (dy if pb[1] >= pa[1] else -dy)  # b is the less visited
+                    moved = True
+        if not moved:
+            break
+    return {q: (p[0], p[1]) for q, p in pos.items()}
+
+
+def draw_automaton(
+    infos: Sequence[StateInfo],
+    edges: Sequence[Edge],
+    states: Sequence[int],
+    *,
+    kind: str,
+    initial: int,
+    fallen: float,
+    positions: dict[int, tuple[float, float]],
+    engine: str,
+    n_states: int,
+    png: Path,
+    svg: Path,
+    dpi: int,
+) -> Figure:
+    """machine.png and machine.svg (the same drawing; each state a ``<g id="state-q<k>">`` in
+    the SVG, for the HTML report's hover); returns the PNG's Figure record."""
+    plt = pyplot()
+    n = len(states)
+    sset = set(states)
+    width = min(7.0 + 0.32 * n, 20.0)
+    height = min(4.8 + 0.2 * n, 13.0)
+    fig, ax = plt.subplots(figsize=(width, height), dpi=dpi)
+    node_pt = 26.0 if n <= 20 else 20.0  # marker radius in points
+    shown = [e for e in edges if e.q in sset and e.q2 in sset]
+    loops = {e.q: e.prob for e in shown if e.q == e.q2}
+    for e in sorted(shown, key=lambda e: e.prob):  # heavy edges on top
+        if e.q == e.q2:
+            continue
+        p1, p2 = positions[e.q], positions[e.q2]
+        rare = e.prob < RARE
+        ax.annotate(
+            "",
+            xy=p2,
+            xytext=p1,
+            arrowprops={
+                "arrowstyle": "-|>",
+                "connectionstyle": "arc3,rad=0.18",
+                "shrinkA": node_pt,
+                "shrinkB": node_pt,
+                "lw": 0.4 + 3.0 * e.prob,
+                "ls": "--" if rare else "-",
+                "color": "#333333",
+                "alpha": 0.2 + 0.8 * e.prob,
+                "mutation_scale": 8 + 6 * e.prob,
+            },
+            zorder=1,
+        )
+        if e.prob >= LABELLED:
+            mx = (p1[0] + p2[0]) / 2
+            my = (p1[1] + p2[1]) / 2
+            ax.annotate(
+                _edge_text(e, kind),
+                (mx, my),
+                fontsize=5.5,
+                ha="center",
+                va="center",
+                color="#222222",
+                bbox={
+                    "fc": "white",
+                    "ec": "#999999" if kind == "moore" else "none",
+                    "lw": 0.5,
+                    "alpha": 0.85,
+                    "pad": 0.15,
+                    "boxstyle": "square",
+                },
+                zorder=2,
+            )
+    for q in states:
+        info = infos[q]
+        x, y = positions[q]
+        coll = ax.scatter(
+            [x],
+            [y],
+            s=(2 * node_pt) ** 2 / 1.6,
+            c=_tilt_colour(info.tilt_rad, fallen),
+            edgecolors="k",
+            linewidths=2.4 if q == initial else 0.9,
+            zorder=3,
+        )
+        coll.set_gid(f"state-q{q}")
+        ax.annotate(f"q{q}", (x, y), ha="center", va="center", fontsize=8, weight="bold", zorder=4)
+        below = info.description
+        if q in loops:
+            below += f"  ↺{loops[q]:.2f}"
+        if kind == "moore":
+            below = _entry_text(info) + "\n" + below
+        ax.annotate(
+            below,
+            (x, y),
+            xytext=(0, -node_pt - 3),
+            textcoords="offset points",
+            ha="center",
+            va="top",
+            fontsize=6,
+            zorder=4,
+        )
+    xs = [p[0] for p in positions.values()]
+    ys = [p[1] for p in positions.values()]
+    if xs:
+        padx = max((max(xs) - min(xs)) * 0.08, 0.5)
+        pady = max((max(ys) - min(ys)) * 0.12, 0.3)
+        ax.set_xlim(min(xs) - padx, max(xs) + padx)
+        ax.set_ylim(min(ys) - pady, max(ys) + pady)
+    if engine == "graphviz":
+        ranks = _time_ranks(infos, states)
+        cols: dict[int, list[float]] = collections.defaultdict(list)
+        for q in states:
+            cols[ranks[q]].append(positions[q][0])
+        ticks = sorted((float(np.mean(v)), r) for r, v in cols.items())
+        span = max(
+            (
+                i.mean_time_s / max(i.mean_time_fraction, 1e-9)
+                for i in infos
+                if i.frames and i.mean_time_fraction > 0
+            ),
+            default=1.0,
+        )
+        ax.set_xticks([t for t, _ in ticks])
+        ax.set_xticklabels(
+            [f"{r * span / _TIME_RANKS:.1f}-{(r + 1) * span / _TIME_RANKS:.1f}" for _, r in ticks],
+            fontsize=7,
+        )
+        ax.set_yticks([])
+        ax.set_xlabel("typical time of visit (s), one Graphviz rank per interval")
+        ax.set_ylabel("Graphviz dot layout within a rank (no unit)")
+    else:
+        ax.set_xlabel("typical time of visit (s)")
+        ax.set_ylabel("mean tilt θ of the state's frames (rad; moved apart where nodes overlap)")
+        ax.grid(alpha=0.2)
+    reading = (
+        "Moore: outputs on entry above each state, [input symbols] p on the edges"
+        if kind == "moore"
+        else "Mealy: output: input symbols on the edges"
+    )
+    left_out = n_states - n
+    ax.set_title(
+        f"{n} of {n_states} states"
+        + (f" (the most visited; {left_out} left out)" if left_out else "")
+        + f" — {reading}; edge width ~ p(q'|q), dashed p < {RARE:g}; thick ring = resting state",
+        fontsize=8.5,
+    )
+    from matplotlib.colors import TwoSlopeNorm  # lazy: matplotlib is heavy
+
+    sm = plt.cm.ScalarMappable(
+        cmap="coolwarm", norm=TwoSlopeNorm(vcenter=0.0, vmin=-0.6, vmax=max(fallen, 0.1))
+    )
+    fig.colorbar(sm, ax=ax, fraction=0.03, pad=0.01, label="state tilt θ (rad)")
+    fig.tight_layout()
+    record = save_figure(fig, png)
+    save_figure(fig, svg, fmt="svg")
+    plt.close(fig)
+    return record

@@ -1,7 +1,9 @@
-"""Report figures: the per-iteration plot and the outcome of every push on the action grid."""
+"""Report figures: the per-iteration plot and the outcome of every push on the action grid, and
+:func:`save_figure`, the one way a report figure is written (fixed pixel size, no dates)."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -11,7 +13,15 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import _io
 
-__all__ = ["OUTCOME_COLOURS", "plot_iterations", "plot_outcomes", "pyplot"]
+__all__ = [
+    "OUTCOME_COLOURS",
+    "Figure",
+    "caption",
+    "plot_iterations",
+    "plot_outcomes",
+    "pyplot",
+    "save_figure",
+]
 
 OUTCOME_COLOURS = ("#bbbbbb", "#4c72b0", "#dd8452", "#c44e52")  # no contact, slid, tilted, flipped
 
@@ -27,7 +37,7 @@ def pyplot():
     return plt
 
 
-def plot_iterations(history: Sequence[cx.IterationRecord], path: Path, dpi: int = 110) -> None:
+def plot_iterations(history: Sequence[cx.IterationRecord], path: Path, dpi: int = 110) -> Figure:
     """|Q| and remaining entropy (Σ n·H_Y + Σ n·H_Q) per extraction iteration (cryssmex.md §4)."""
     plt = pyplot()
     it = [int(r.iteration) for r in history]
@@ -36,21 +46,22 @@ def plot_iterations(history: Sequence[cx.IterationRecord], path: Path, dpi: int 
     hq = [float(r.sum_n_HQ) for r in history]
     fig, ax = plt.subplots(figsize=(7, 3.6), dpi=dpi)
     ax.plot(it, q, "o-", color="#4c72b0", ms=3, label="|Q|")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("states |Q|", color="#4c72b0")
+    ax.set_xlabel("extraction iteration (count)")
+    ax.set_ylabel("states |Q| (count)", color="#4c72b0")
     ax2 = ax.twinx()
     ax2.plot(it, hy, "s--", color="#dd8452", ms=3, label="Σ n·H_Y")
     ax2.plot(it, hq, "^:", color="#55a868", ms=3, label="Σ n·H_Q")
-    ax2.set_ylabel("remaining entropy")
+    ax2.set_ylabel("remaining entropy (event-weighted, nats)")
     lines = ax.get_lines() + ax2.get_lines()
     ax.legend(lines, [str(ln.get_label()) for ln in lines], loc="upper left", fontsize=8)
     ax.set_title("CrySSMEx extraction")
     fig.tight_layout()
-    _io.write_with(path, lambda p: fig.savefig(p, format="png"))
+    record = save_figure(fig, path)
     plt.close(fig)
+    return record
 
 
-def plot_outcomes(dataset: mp.Dataset, path: Path, dpi: int = 110) -> None:
+def plot_outcomes(dataset: mp.Dataset, path: Path, dpi: int = 110) -> Figure:
     """Outcome class of every simulated push on the grid: start position x angle, a panel per speed."""
     plt = pyplot()
     from matplotlib.colors import ListedColormap  # lazy: matplotlib is heavy
@@ -90,5 +101,38 @@ def plot_outcomes(dataset: mp.Dataset, path: Path, dpi: int = 110) -> None:
     handles.append(Patch(facecolor="white", edgecolor="k", label="not simulated"))
     fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
-    _io.write_with(path, lambda p: fig.savefig(p, format="png"))
+    record = save_figure(fig, path)
     plt.close(fig)
+    return record
+
+
+@dataclasses.dataclass(frozen=True)
+class Figure:
+    """A figure file of the report: name in the run directory, size in pixels, one-line caption
+    (what to read from it)."""
+
+    file: str
+    width: int
+    height: int
+    caption: str = ""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def save_figure(fig, path: Path, *, fmt: str = "png") -> Figure:
+    """Write a matplotlib figure atomically at its own size (no tight bounding box, so the pixel
+    size is figsize x dpi) and without dates (same figure -> same bytes); -> its Figure record."""
+    import matplotlib
+
+    path = Path(path)
+    meta = {"Date": None} if fmt == "svg" else {}
+    with matplotlib.rc_context({"svg.hashsalt": "polyflap-report", "svg.fonttype": "none"}):
+        _io.write_with(path, lambda p: fig.savefig(p, format=fmt, metadata=meta))
+    w, h = fig.canvas.get_width_height()
+    return Figure(path.name, int(w), int(h))
+
+
+def caption(fig: Figure, text: str) -> Figure:
+    """``fig`` with its one-line caption."""
+    return dataclasses.replace(fig, caption=text)

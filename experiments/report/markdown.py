@@ -1,8 +1,11 @@
-"""The report stage: summary.json, report.md, the figures, the scene, machine.dot.
+"""The report stage: summary.json, report.md, report.html, states.json, the figures, the scene,
+machine.dot.
 
-``write_report`` draws (``experiments.report.figures``, ``experiments.report.automaton``,
-``mjx_polyflap.render_frame`` / ``render_animation``) and writes the Markdown report beside the
-paper's numbers and the run's ``summary.json``.
+``write_report`` describes the states (``experiments.report.states``), draws
+(``figures``, ``automaton``, ``gallery``, ``forecasts``, ``mjx_polyflap.render_frame`` /
+``render_animation``), writes the Markdown report beside the paper's numbers and converts it into
+the self-contained ``report.html`` (``html``). Every figure is a ``Figure`` record (file, pixel
+size, one-line caption), listed in ``summary.json`` under ``figures``.
 """
 
 from __future__ import annotations
@@ -30,8 +33,25 @@ from experiments.evaluate import (
 )
 from experiments.events import resting_state
 from experiments.records import EventsRecord, ExtractionRecord
-from experiments.report.automaton import draw_machine, draw_machine_summary, edge_counts, render_svg
-from experiments.report.figures import plot_iterations, plot_outcomes
+from experiments.report.automaton import (
+    automaton_dot,
+    draw_automaton,
+    drawn_states,
+    dynamics_positions,
+    graphviz_positions,
+    machine_edges,
+)
+from experiments.report.figures import Figure, caption, plot_iterations, plot_outcomes
+from experiments.report.forecasts import PushForecast, held_out_forecasts, plot_forecasts
+from experiments.report.gallery import render_gallery
+from experiments.report.html import report_html
+from experiments.report.states import (
+    StateInfo,
+    describe_states,
+    short_text,
+    states_json,
+    visit_order,
+)
 from experiments.rundir import RunDir
 
 __all__ = ["PAPER", "REPORT_FILES", "ReportInputs", "package_versions", "write_report"]
@@ -50,7 +70,7 @@ _PACKAGES = (
     "aalpy",
 )
 # What a report-only config change removes so that the report is redone.
-REPORT_FILES = ("summary.json", "report.md")
+REPORT_FILES = ("summary.json", "report.md", "report.html")
 STAGE_ORDER = ("simulate", "events", "extract", "evaluate", "report")
 
 
@@ -136,7 +156,8 @@ def _encoding_text(config: ExperimentConfig, ev: EventsRecord, rows: Sequence[Ev
 
 
 def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tuple[list[str], bool]:
-    """Write summary.json, report.md, the figures and machine.dot; returns (files, reused)."""
+    """Write summary.json, report.md, report.html, states.json, the figures and machine.dot;
+    returns (files, reused)."""
     if rd.exists(*REPORT_FILES):
         return list(rd.read_json("summary.json")["files"]), True
     rep = config.report
@@ -151,22 +172,64 @@ def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tup
         "timings.json",
     ]
     notes: list[str] = []
-    plot_iterations(inp.extraction.history, rd / "iterations.png", rep.dpi)
-    plot_outcomes(inp.dataset, rd / "outcomes.png", rep.dpi)
-    files += ["iterations.png", "outcomes.png"]
-    scene = _render_scene(config, rd, inp.dataset, files, notes)
-    initial, n_states = _draw_automaton(config, rd, inp.machine, inp.dataset, files)
+    figs: dict[str, Figure] = {}
+
+    def add(fig: Figure, text: str) -> None:
+        figs[fig.file] = caption(fig, text)
+        files.append(fig.file)
+
+    add(
+        plot_iterations(inp.extraction.history, rd / "iterations.png", rep.dpi),
+        "States and remaining entropy per extraction iteration: the machine grows while a split "
+        "lowers the entropy of outputs and next states, and stops when none does.",
+    )
+    add(
+        plot_outcomes(inp.dataset, rd / "outcomes.png", rep.dpi),
+        "Outcome class of every simulated push by start position and push angle, one panel per "
+        "speed: where on the action grid the polyflap slides, tilts or flips.",
+    )
+    scene = _render_scene(config, rd, inp.dataset, files, notes, figs)
+    infos = describe_states(inp.machine, inp.dataset, config, inp.events.train)
+    rd.write_json("states.json", states_json(infos))
+    files.append("states.json")
+    initial, n_states, hover = _draw_automaton(
+        config, rd, inp.machine, inp.dataset, infos, files, notes, add
+    )
+    _draw_gallery(config, rd, infos, files, notes, add, hover)
+    forecasts = _draw_forecasts(config, rd, inp, notes, add)
     summary = _summary(config, rd, inp, notes)
-    files += ["summary.json", "report.md"]
+    files += ["summary.json", "report.md", "report.html"]
     summary["files"] = files
-    text = _markdown(config, rd, inp, summary, files, scene, initial, n_states)
+    summary["figures"] = [f.to_dict() for f in figs.values()]
+    summary["states"] = [
+        {"q": i.q, "description": i.description, "frames": i.frames} for i in infos
+    ]
+    summary["forecasts"] = [fc.summary() for fc in forecasts]
+    text = _markdown(config, rd, inp, summary, files, scene, initial, n_states, infos, figs)
     rd.write_text("report.md", text)
+    rd.write_text(
+        "report.html",
+        report_html(
+            config.name,
+            text,
+            rd.path,
+            captions={k: f.caption for k, f in figs.items()},
+            svg_file="machine.svg",
+            svg_replaces="machine.png",
+            states=hover,
+        ),
+    )
     rd.write_json("summary.json", summary)
     return files, False
 
 
 def _render_scene(
-    config: ExperimentConfig, rd: RunDir, dataset: mp.Dataset, files: list[str], notes: list[str]
+    config: ExperimentConfig,
+    rd: RunDir,
+    dataset: mp.Dataset,
+    files: list[str],
+    notes: list[str],
+    figs: dict[str, Figure],
 ) -> tuple[int | None, bool]:
     """frame.png (and push.gif) of push ``report.frame_push``; returns (that push or None, gif)."""
     rep = config.report
@@ -184,6 +247,14 @@ def _render_scene(
         notes.append(f"scene frame not rendered: {type(e).__name__}: {e}")
         return None, False
     files.append("frame.png")
+    t = f * config.push.sample_period
+    figs["frame.png"] = Figure(
+        "frame.png",
+        640,
+        480,
+        f"Push {i} at t = {t:.1f} s, rendered offscreen (MuJoCo): the Katana arm's finger ball "
+        "and the polyflap as simulated (a picture, no axes).",
+    )
     if not rep.animation:
         return i, False
     fps = 1.0 / config.push.sample_period  # one frame per record, played in real time
@@ -191,46 +262,134 @@ def _render_scene(
         "push.gif", lambda p: mp.render_animation(config.sim_config(), dataset, i, p, fps=fps)
     )
     files.append("push.gif")
+    figs["push.gif"] = Figure(
+        "push.gif",
+        480,
+        360,
+        f"Push {i} animated in real time, one frame per record (the bar at the bottom is the "
+        "elapsed share of the push).",
+    )
     return i, True
 
 
 def _draw_automaton(
-    config: ExperimentConfig, rd: RunDir, machine: cx.Machine, dataset: mp.Dataset, files: list[str]
-) -> tuple[int, int]:
-    """machine.dot (+ .svg), machine.png (+ machine_top.png); returns (initial state, |Q|)."""
+    config: ExperimentConfig,
+    rd: RunDir,
+    machine: cx.Machine,
+    dataset: mp.Dataset,
+    infos: Sequence[StateInfo],
+    files: list[str],
+    notes: list[str],
+    add,
+) -> tuple[int, int, dict[int, tuple[str, str | None]]]:
+    """machine.dot, machine.png, machine.svg; returns (initial state, |Q|, the drawn states'
+    hover texts)."""
     rep = config.report
+    n_states = int(machine.n_states)
+    edges = machine_edges(machine)
     # Initial state = the quantized resting pose (first frame of the first push).
     start = resting_state(dataset, config.events)  # raw units: the machine holds its normaliser
     initial = int(np.asarray(machine.quantize(start[None, :]))[0])
-    rd.write_text("machine.dot", machine.to_dot(kind=rep.automaton))
+    states = drawn_states(infos, rep.max_drawn_states, initial)
+    fallen = config.labels.flipped_fraction * (math.pi - math.radians(config.scene.fold_angle_deg))
+    dot = automaton_dot(infos, edges, states, kind=rep.automaton, initial=initial, fallen=fallen)
+    rd.write_text("machine.dot", dot)
     files.append("machine.dot")
-    if render_svg(rd / "machine.dot") is not None:
-        files.append("machine.svg")
-    n_states = int(machine.n_states)
-    n_edges = len(edge_counts(machine))
-    if n_states <= rep.max_drawn_states and n_edges <= 4 * rep.max_drawn_states:
-        draw_machine(machine, rd / "machine.png", initial=initial, dpi=rep.dpi)
-        files.append("machine.png")
-        return initial, n_states
-    draw_machine_summary(machine, config.events, rd / "machine.png", initial=initial, dpi=rep.dpi)
-    t = machine.transitions
-    visits = np.bincount(
-        np.asarray(t.q, np.int64), weights=np.asarray(t.count, np.float64), minlength=n_states
-    )
-    top = sorted(np.argsort(-visits, kind="stable")[: min(8, rep.max_drawn_states)].tolist())
-    if initial not in top:
-        top = sorted([initial, *top[:-1]])
-    draw_machine(
-        machine,
-        rd / "machine_top.png",
+    pos = graphviz_positions(dot) if rep.layout == "auto" else None
+    engine = "graphviz" if pos is not None and set(pos) >= set(states) else "dynamics"
+    if engine == "dynamics":
+        pos = dynamics_positions(infos, states)
+        if rep.layout == "auto":
+            notes.append(
+                "Graphviz `dot` is not on PATH: the automaton is laid out by the project "
+                "(time of visit x tilt); install the system package graphviz for dot's layout."
+            )
+    fig = draw_automaton(
+        infos,
+        edges,
+        states,
+        kind=rep.automaton,
         initial=initial,
-        states=top,
+        fallen=fallen,
+        positions=pos,
+        engine=engine,
+        n_states=n_states,
+        png=rd / "machine.png",
+        svg=rd / "machine.svg",
         dpi=rep.dpi,
-        counts_only=True,
-        title=f"the {len(top)} most visited of {n_states} states (arrows: number of events)",
     )
-    files += ["machine.png", "machine_top.png"]
-    return initial, n_states
+    left = n_states - len(states)
+    add(
+        fig,
+        (
+            "The automaton laid out by Graphviz dot, ranked left to right by the typical time of "
+            "visit"
+            if engine == "graphviz"
+            else "The automaton with each state at its typical time of visit (x) and mean tilt (y)"
+        )
+        + ": follow the thick arrows from the ringed resting state to read a typical push"
+        + (f"; {left} rarely visited states left out." if left else "."),
+    )
+    files.append("machine.svg")
+    hover = {q: (short_text(infos[q]), None) for q in states}
+    return initial, n_states, hover
+
+
+def _draw_gallery(
+    config: ExperimentConfig,
+    rd: RunDir,
+    infos: Sequence[StateInfo],
+    files: list[str],
+    notes: list[str],
+    add,
+    hover: dict[int, tuple[str, str | None]],
+) -> None:
+    """gallery.png + gallery/q<k>.png of the most visited states (thumbnails into ``hover``)."""
+    rep = config.report
+    if rep.gallery_states == 0:
+        return
+    top = visit_order(infos)[: rep.gallery_states]
+    try:
+        fig, thumbs = render_gallery(
+            config,
+            infos,
+            top,
+            rd / "gallery",
+            rd / "gallery.png",
+            n_states=len(infos),
+            dpi=rep.dpi,
+        )
+    except Exception as e:  # rendering needs an OpenGL context; the report says why it is absent
+        notes.append(f"state gallery not rendered: {type(e).__name__}: {e}")
+        return
+    left = len(infos) - len(top)
+    add(
+        fig,
+        "Each state as the polyflap pose it stands for (its model vector, rendered), most "
+        "visited first: what the machine means by 'resting', 'tilting', 'fallen'"
+        + (f"; {left} less visited states left out." if left else "."),
+    )
+    files += [thumbs[q] for q in top]
+    for q, f in thumbs.items():
+        text = short_text(infos[q])
+        hover[q] = (hover[q][0] if q in hover else text, f)
+
+
+def _draw_forecasts(
+    config: ExperimentConfig, rd: RunDir, inp: ReportInputs, notes: list[str], add
+) -> list[PushForecast]:
+    """forecast_best / _median / _worst.png of the held-out pushes (k-fold runs only)."""
+    if not config.report.forecasts:
+        return []
+    if not inp.events.folds:
+        notes.append("no forecasts drawn: `[evaluation] folds = 0` holds no push out.")
+        return []
+    forecasts = held_out_forecasts(config, rd.path, inp.dataset, inp.events)
+    for fig in plot_forecasts(
+        forecasts, inp.dataset, config.push.sample_period, rd.path, config.report.dpi
+    ):
+        add(fig, fig.caption)
+    return forecasts
 
 
 def _summary(
@@ -264,6 +423,29 @@ def _summary(
         "config": config_to_dict(config),
         "notes": notes,
     }
+
+
+def _states_table(infos: Sequence[StateInfo], limit: int) -> list[str]:
+    """The states, most visited first: description, tilt, time of visit, outcomes."""
+    order = visit_order(infos)
+    lines = [
+        "| state | description | frames | pushes | entered with y | mean θ (rad) | "
+        "mean time (s) | outcomes of its pushes |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for q in order[:limit]:
+        i = infos[q]
+        ys = ", ".join(
+            f"{k} ({n})" for k, n in sorted(i.entry_outputs.items(), key=lambda kv: -kv[1])
+        )
+        outs = ", ".join(f"{k} {n}" for k, n in sorted(i.outcomes.items(), key=lambda kv: -kv[1]))
+        lines.append(
+            f"| q{q} | {i.description} | {i.frames} | {i.pushes} | {ys or '–'} | "
+            f"{_fmt(i.mean_tilt_rad, 2)} | {_fmt(i.mean_time_s, 1)} | {outs or '–'} |"
+        )
+    if len(order) > limit:
+        lines.append(f"| … | {len(order) - limit} less visited states: `states.json` | | | | | | |")
+    return [*lines, ""]
 
 
 def _pm(s: Stat) -> str:
@@ -340,8 +522,17 @@ def _markdown(
     scene: tuple[int | None, bool],
     initial: int,
     n_states: int,
+    infos: Sequence[StateInfo],
+    figs: dict[str, Figure],
 ) -> str:
     ev, ex, dataset = inp.events, inp.extraction, inp.dataset
+
+    def image(name: str, alt: str) -> list[str]:
+        """The image and its one-line caption (in italics), or nothing if it was not drawn."""
+        if name not in figs:
+            return []
+        return [f"![{alt}]({name})", "", f"*{figs[name].caption}*", ""]
+
     timings, notes = rd.timings, summary["notes"]
     lines = [f"# {config.name}", "", config.description, ""]
     lines += [
@@ -357,32 +548,52 @@ def _markdown(
         f"| converged (deterministic) | yes | {_fmt(ex.converged)} ({ex.stop_reason}) |",
         "",
     ]
-    lines += ["## Extraction", "", "![|Q| and remaining entropy per iteration](iterations.png)", ""]
+    lines += ["## Extraction", "", *image("iterations.png", "|Q| and remaining entropy")]
     lines += ["## Pushes", "", "| outcome | pushes |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in summary["outcomes"].items()]
-    lines += ["", "![outcome of every push on the action grid](outcomes.png)", ""]
+    lines += ["", *image("outcomes.png", "outcome of every push on the action grid")]
     push, gif = scene
     if push is not None:
-        lines += ["## Scene", "", "![rendered scene frame](frame.png)", ""]
+        lines += ["## Scene", "", *image("frame.png", "rendered scene frame")]
     if push is not None and gif:
         a = dataset.actions[push]
         lines += [
             f"Push {push} (start position {a[0]}, speed {a[1]}, angle {a[2]}°), animated:",
             "",
-            "![animation of one push](push.gif)",
-            "",
+            *image("push.gif", "animation of one push"),
         ]
+    reading = (
+        "Moore reading (the seed paper's Fig. 2): each state shows the outputs with which it is "
+        "entered, each edge the box of input symbols that take it"
+        if config.report.automaton == "moore"
+        else "Mealy reading: each edge shows output: input symbols"
+    )
     lines += [
         "## Automaton",
         "",
-        f"{n_states} states; the resting pose quantizes to q{initial}. "
-        "Graphviz source: `machine.dot`; reload with `cx.Machine.from_json`.",
+        f"{n_states} states; the resting pose quantizes to q{initial}. {reading} "
+        f"(`[report] automaton`). Edge width and opacity grow with p(q'|q). Graphviz source: "
+        "`machine.dot`; the states' descriptions, poses and statistics: `states.json`; reload "
+        "the machine with `cx.Machine.from_json`.",
         "",
-        "![automaton](machine.png)",
-        "",
+        *image("machine.png", "automaton"),
     ]
-    if "machine_top.png" in files:
-        lines += ["![most visited states](machine_top.png)", ""]
+    lines += _states_table(infos, config.report.max_drawn_states)
+    if "gallery.png" in figs:
+        lines += ["## State gallery", "", *image("gallery.png", "state gallery")]
+    forecast_figs = [f for f in figs if f.startswith("forecast_")]
+    if forecast_figs:
+        lines += [
+            "## Forecasts of held-out pushes",
+            "",
+            "The best, median and worst held-out push by the machine's open-loop log-likelihood "
+            "per step, each predicted by the machine of the fold that held it out: label rows "
+            "(one step = from the observed state, open loop = from the first pose only) and the "
+            "tilt θ, predicted as the expected tilt of the states the machine believes in.",
+            "",
+        ]
+        for f in forecast_figs:
+            lines += image(f, f"forecast, {f[9:-4]} held-out push")
     lines += evaluation_markdown(config, ev, inp.rows)
     lines += ["", "## Input encoding", "", _encoding_text(config, ev, inp.rows), ""]
     if config.report.note:

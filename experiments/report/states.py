@@ -1,0 +1,259 @@
+"""What each state of an extracted machine stands for, computed from the events it holds.
+
+:func:`describe_states` quantizes every frame of the machine's training pushes (``Λ(s_t)``,
+cryssmex.md §3) and summarises, per state q, the frames that fall into it: the outputs with which
+q is entered (the Moore reading of the seed paper's Fig. 2), the mean tilt θ and its rate, the
+speed of the fold-line centre, the typical time of visit, and the outcome classes of the pushes
+that pass through q. A short description ("resting", "sliding forward", "tilting over",
+"falling", "fallen", ...) is derived from those numbers with the label thresholds of the run's
+``[labels]`` (the same rates that define the outputs, scenario.md), so it means what the labels
+mean. The states' poses (for the gallery and the predicted tilt) are their model vectors in raw
+units, completed from the nearest training frame for the components the state does not hold.
+
+Written as ``states.json`` beside ``machine.json`` (cryssmex_jax's machine format is not
+changed by the report).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+import cryssmex_jax as cx
+import mjx_polyflap as mp
+from experiments.config import ExperimentConfig
+from experiments.events import state_frames
+
+__all__ = ["StateInfo", "describe_states", "states_json"]
+
+_POSE = ("flap.x", "flap.y", "flap.z", "flap.roll", "flap.pitch", "flap.yaw")
+_FINGER = ("finger.x", "finger.y", "finger.z")
+
+
+@dataclasses.dataclass(frozen=True)
+class StateInfo:
+    """One state's summary (units in the names: _s seconds, _rad radians, _mps metres/second).
+
+    entry_outputs: {label value as text: events entering q with it}; outcomes: {outcome class:
+    pushes passing through q}; pose [6] / finger [3] / joints [5]: what the state is drawn as
+    (model vector in raw units, completed from its nearest training frame); tilt_rad: θ of that
+    pose (the state's predicted tilt); mean_*: over the frames quantized into q.
+    """
+
+    q: int
+    description: str
+    frames: int
+    pushes: int
+    entry_outputs: dict[str, int]
+    outcomes: dict[str, int]
+    mean_tilt_rad: float
+    mean_tilt_rate_rad_s: float
+    mean_speed_mps: float
+    mean_time_s: float
+    mean_time_fraction: float
+    tilt_rad: float
+    pose: tuple[float, ...]
+    finger: tuple[float, ...]
+    joints: tuple[float, ...]
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        for k in ("pose", "finger", "joints"):
+            d[k] = list(d[k])
+        return d
+
+
+def _label_text(y: int) -> str:
+    v = mp.LABELS[int(y)]
+    return f"{v:+g}" if v else "0"
+
+
+def _tilt_of_pose(pose: np.ndarray) -> float:
+    """θ (rad) of a polyflap pose [6] (x, y, z, roll, pitch, yaw), through mp.tilt_from_qpos."""
+    from mjx_polyflap._records import rpy_to_matrix
+
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.asarray(rpy_to_matrix(pose[3:6]), np.float64).reshape(9))
+    return float(mp.tilt_from_qpos(np.concatenate([pose[:3], quat])[None, :])[0])
+
+
+def _describe(
+    entry: np.ndarray,
+    tilt: float,
+    tilt_rate: float,
+    speed: float,
+    config: ExperimentConfig,
+) -> str:
+    """A few words for a state from its dominant entry output and mean θ / dθ/dt / speed.
+
+    Thresholds are the run's label rates (``[labels] tilt_rate``, ``move_speed``, ``tilted``,
+    ``flipped_fraction``): the words say what the outputs say, with the pose added.
+    """
+    lab = config.labels
+    fallen_at = lab.flipped_fraction * (math.pi - math.radians(config.scene.fold_angle_deg))
+    dominant = mp.LABELS[int(np.argmax(entry))] if entry.sum() else None
+    moving_tilt = abs(tilt_rate) > lab.tilt_rate
+    if tilt >= fallen_at:
+        return "falling over" if moving_tilt else "fallen over"
+    if tilt <= -lab.tilted:
+        return "tilting back" if moving_tilt else "tipped back"
+    if dominant == 1.0 or (moving_tilt and tilt_rate > 0):
+        return "tilting over"
+    if dominant == -1.0 or (moving_tilt and tilt_rate < 0):
+        return "tilting back"
+    if tilt >= lab.tilted:
+        return "leaning over"
+    if dominant == 0.5:
+        return "sliding forward"
+    if dominant == -0.5:
+        return "sliding back"
+    if dominant is None and speed > lab.move_speed:
+        return "moving"
+    return "resting"
+
+
+def describe_states(
+    machine: cx.Machine,
+    dataset: mp.Dataset,
+    config: ExperimentConfig,
+    pushes: Sequence[int],
+) -> tuple[StateInfo, ...]:
+    """One :class:`StateInfo` per state of ``machine`` (raw-unit methods: it holds its normaliser)
+    from the frames of ``pushes`` (the pushes it was extracted from)."""
+    n_q, n_y = int(machine.n_states), len(mp.LABELS)
+    comps = list(config.events.components)
+    period = float(config.push.sample_period)
+    raw = [state_frames(dataset, config.events, int(i)) for i in pushes]  # [T_i + 1, D] each
+    qs = [np.asarray(machine.quantize(s)) for s in raw]
+    entry = np.zeros((n_q, n_y))
+    frames = np.zeros(n_q)
+    sums = np.zeros((n_q, 5))  # tilt, tilt rate, speed, time, time fraction
+    through: list[set[int]] = [set() for _ in range(n_q)]
+    tilt_all = np.asarray(dataset.tilt, np.float64)
+    pos_all = np.asarray(dataset.poses, np.float64)[..., :3]
+    y_all = np.asarray(dataset.output_symbols, np.int64)
+    for i, q in zip(pushes, qs, strict=True):
+        i = int(i)
+        t_len = len(q) - 1
+        th = tilt_all[i, : t_len + 1]
+        rate = np.concatenate([[0.0], np.diff(th) / period])  # entry rate: into frame k from k-1
+        step = np.linalg.norm(np.diff(pos_all[i, : t_len + 1], axis=0), axis=1) / period
+        speed = np.concatenate([[0.0], step])
+        k = np.arange(t_len + 1)
+        np.add.at(frames, q, 1.0)
+        np.add.at(sums, q, np.stack([th, rate, speed, k * period, k / max(t_len, 1)], axis=1))
+        y = y_all[i, :t_len]  # y_k enters frame k (k = 1..T)
+        ok = y >= 0
+        np.add.at(entry, (q[1:][ok], y[ok]), 1.0)
+        for s in np.unique(q):
+            through[int(s)].add(i)
+    outcome = np.asarray(dataset.outcome, np.int64)
+    all_frames = np.concatenate(raw, axis=0) if raw else np.zeros((0, len(comps)))
+    all_q = np.concatenate(qs) if qs else np.zeros(0, np.int64)
+    frame_ref = (
+        np.concatenate(
+            [
+                np.stack([np.full(len(q), int(i)), np.arange(len(q))], 1)
+                for i, q in zip(pushes, qs, strict=True)
+            ]
+        )
+        if qs
+        else np.zeros((0, 2), np.int64)
+    )
+    norm = machine.normalizer
+    out = []
+    for q in range(n_q):
+        n = frames[q]
+        mean = sums[q] / n if n else np.full(5, math.nan)
+        mv = np.asarray(machine.model_vectors(q), np.float64)  # [k, D] raw units
+        mine = np.flatnonzero(all_q == q)
+        if len(mine) and len(mv):
+            centre = norm.apply(all_frames[mine]).mean(axis=0)
+            v = mv[int(np.argmin(((norm.apply(mv) - centre) ** 2).sum(axis=1)))]
+            near = mine[
+                int(np.argmin(((norm.apply(all_frames[mine]) - norm.apply(v[None])) ** 2).sum(1)))
+            ]
+        elif len(mv):
+            v = mv[0]
+            d = ((norm.apply(all_frames) - norm.apply(v[None])) ** 2).sum(1)
+            near = int(np.argmin(d))
+        else:  # a state without a model vector: the root's only leaf (one-state machine)
+            v = all_frames[mine].mean(axis=0) if len(mine) else all_frames[0]
+            near = mine[0] if len(mine) else 0
+        pi, fk = (int(a) for a in frame_ref[near])
+        pose = np.asarray(dataset.poses[pi, fk], np.float64).copy()
+        finger = np.asarray(dataset.finger[pi, fk, :3], np.float64).copy()
+        for j, c in enumerate(comps):
+            if c in _POSE:
+                pose[_POSE.index(c)] = v[j]
+            elif c in _FINGER:
+                finger[_FINGER.index(c)] = v[j]
+        joints = np.asarray(dataset.joints[pi, fk], np.float64)
+        tilt_q = float(v[comps.index("flap.tilt")]) if "flap.tilt" in comps else _tilt_of_pose(pose)
+        desc = (
+            _describe(entry[q], float(mean[0]), float(mean[1]), float(mean[2]), config)
+            if n
+            else "not visited by the training pushes"
+        )
+        out.append(
+            StateInfo(
+                q=q,
+                description=desc,
+                frames=int(n),
+                pushes=len(through[q]),
+                entry_outputs={
+                    _label_text(y): int(entry[q, y]) for y in range(n_y) if entry[q, y] > 0
+                },
+                outcomes={
+                    mp.OUTCOMES[c]: int(sum(outcome[i] == c for i in through[q]))
+                    for c in range(len(mp.OUTCOMES))
+                    if any(outcome[i] == c for i in through[q])
+                },
+                mean_tilt_rad=float(mean[0]),
+                mean_tilt_rate_rad_s=float(mean[1]),
+                mean_speed_mps=float(mean[2]),
+                mean_time_s=float(mean[3]),
+                mean_time_fraction=float(mean[4]),
+                tilt_rad=tilt_q,
+                pose=tuple(float(a) for a in pose),
+                finger=tuple(float(a) for a in finger),
+                joints=tuple(float(a) for a in joints),
+            )
+        )
+    return tuple(out)
+
+
+def visit_order(infos: Sequence[StateInfo]) -> list[int]:
+    """State ids, most visited (frames) first; ties by id."""
+    return sorted(range(len(infos)), key=lambda q: (-infos[q].frames, q))
+
+
+def short_text(info: StateInfo) -> str:
+    """One line: description, θ and time of visit, and the pushes' outcomes."""
+    if not info.frames:
+        return info.description
+    outs = ", ".join(f"{n} {k}" for k, n in sorted(info.outcomes.items(), key=lambda kv: -kv[1]))
+    return (
+        f"{info.description}; θ {info.mean_tilt_rad:+.2f} rad, t ≈ {info.mean_time_s:.1f} s; "
+        f"{info.frames} frames of {info.pushes} pushes ({outs})"
+    )
+
+
+def states_json(infos: Sequence[StateInfo]) -> dict:
+    """states.json's content: one record per state, in state order."""
+    return {
+        "format": "polyflap-states",
+        "version": 1,
+        "fields": {
+            "description": "from the dominant output on entry, mean tilt θ and its rate, and the "
+            "fold-line speed, with the run's [labels] thresholds (experiments.report.states)",
+            "pose": "x, y, z (m), roll, pitch, yaw (rad): the model vector in raw units, completed "
+            "from the nearest training frame",
+            "tilt_rad": "θ of that pose, the state's predicted tilt",
+        },
+        "states": [i.to_dict() for i in infos],
+    }

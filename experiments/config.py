@@ -199,8 +199,8 @@ class ReportConfig:
                    left out, in [1, 200]. 40: the 32-38 states of the paper config's machines
                    (README) stay legible at 20 x 13 in; more overlap.
     gallery_states: thumbnails of the most visited states rendered at their model vectors
-                   (gallery.png, gallery/q<k>.png; needs an OpenGL context), in [0, 200];
-                   0 = no gallery. 16: four rows of four, the paper machine's states that hold
+                   (gallery.png, gallery/q<k>.png; needs an OpenGL context, so only with
+                   render_frame), in [0, 200]; 0 = no gallery. 16: four rows of four, the paper machine's states that hold
                    ~85 % of its frames.
     forecasts:     draw the best / median / worst held-out push (forecast_<rank>.png; needs
                    ``[evaluation] folds`` >= 2).

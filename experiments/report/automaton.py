@@ -1,8 +1,10 @@
 """The automaton drawn so that a push reads left to right (issue 14, item 3).
 
 Edges are aggregated per state pair, ``p(q' | q) = Σ_{x,y} n(q, x, y, q') / Σ n(q, ·)``
-(cryssmex.md §2), drawn with width and opacity growing with p; rare ones (p < ``RARE``) thin,
-dashed and faded. States carry their description (``experiments.report.states``) and are
+(cryssmex.md §2). The polyflap is sampled every 0.1 s, so most events stay in their state and
+p(q'|q) of every other edge is small; an edge is therefore drawn by where the push goes when it
+leaves q, ``p(q' | q, q' != q)`` (width and opacity grow with it; rare ones, below ``RARE``, thin,
+dashed and faded), and the self-loop's p(q|q) is written beside the state (↺). States carry their description (``experiments.report.states``) and are
 coloured by their tilt θ. Two readings, ``[report] automaton``:
 
 * ``"moore"`` (the seed paper's Fig. 2): each state shows the outputs with which it is entered,
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import shutil
 import subprocess
 from collections.abc import Sequence
@@ -42,24 +45,26 @@ __all__ = [
     "machine_edges",
 ]
 
-# An edge with p(q'|q) below this is "rare": on the paper machine (seed 0, 32 states) 40 % of
-# the state pairs carry less than 5 % of their source's events (mostly transitions seen once or
-# twice), and drawn at full weight they hid the few paths every push follows.
+# An edge that takes less than this share of the events leaving its state is "rare" (in the
+# smoke and paper machines mostly transitions seen once or twice): thin, dashed, faded, and left
+# out of Graphviz's ranking so that it does not bend the left-to-right reading.
 RARE = 0.05
-# Edges labelled with their symbols: p >= this (the others keep only their weight; with every
-# edge labelled the paper machine's picture was a wall of text).
+# Edges taking at least this share are labelled with their symbols (the others keep only their
+# width: labelled all, the paper machine's picture was a wall of text).
 LABELLED = 0.2
 _TIME_RANKS = 8  # Graphviz ranks: the typical time of visit cut into this many columns
 
 
 @dataclasses.dataclass(frozen=True)
 class Edge:
-    """q -> q2 with its events, p(q2 | q), and {y: sorted input symbols x} it carries."""
+    """q -> q2 with its events, p(q2 | q), p(q2 | q, q left) (``leave``; NaN for the self-loop)
+    and {y: sorted input symbols x} it carries."""
 
     q: int
     q2: int
     count: int
     prob: float
+    leave: float
     by_output: dict[int, tuple[int, ...]]
 
     @property
@@ -80,8 +85,16 @@ def machine_edges(machine: cx.Machine) -> list[Edge]:
             counts[(int(q), int(q2))] += int(n)
             by[(int(q), int(q2))][int(y)].add(int(x))
             out[int(q)] += int(n)
+    stay = {q: n for (q, q2), n in counts.items() if q == q2}
     return [
-        Edge(q, q2, n, n / out[q], {y: tuple(sorted(xs)) for y, xs in sorted(by[(q, q2)].items())})
+        Edge(
+            q,
+            q2,
+            n,
+            n / out[q],
+            math.nan if q == q2 else n / (out[q] - stay.get(q, 0)),
+            {y: tuple(sorted(xs)) for y, xs in sorted(by[(q, q2)].items())},
+        )
         for (q, q2), n in sorted(counts.items())
     ]
 
@@ -122,10 +135,11 @@ def _entry_text(info: StateInfo) -> str:
 
 
 def _edge_text(e: Edge, kind: str) -> str:
+    w = e.prob if e.q == e.q2 else e.leave
     if kind == "moore":
-        return f"[{_inputs_text(e.inputs)}] {e.prob:.2f}"
+        return f"[{_inputs_text(e.inputs)}] {w:.2f}"
     lines = [f"{_label(y)}: {_inputs_text(xs)}" for y, xs in e.by_output.items()]
-    return "\n".join(lines) + f"\np {e.prob:.2f}"
+    return "\n".join(lines) + f"\np {w:.2f}"
 
 
 def _tilt_colour(theta: float, fallen: float) -> str:
@@ -193,17 +207,18 @@ def automaton_dot(
     for e in edges:
         if e.q not in sset or e.q2 not in sset:
             continue
-        rare = e.prob < RARE
-        alpha = round(255 * (0.25 + 0.75 * e.prob))
+        w = e.prob if e.q == e.q2 else e.leave
+        alpha = round(255 * (0.25 + 0.75 * w))
         attrs = {
-            "penwidth": f"{0.5 + 3.5 * e.prob:.2f}",
+            "penwidth": f"{0.5 + 3.5 * w:.2f}",
             "color": f"#333333{alpha:02x}",
-            "tooltip": f"q{e.q} -> q{e.q2}: p {e.prob:.3f}, {e.count} events",
+            "tooltip": f"q{e.q} -> q{e.q2}: p {e.prob:.3f} ({w:.3f} of the events leaving "
+            f"q{e.q}), {e.count} events",
         }
-        if rare:
+        if w < RARE:
             attrs["style"] = "dashed"
             attrs["constraint"] = "false"
-        if e.prob >= LABELLED:
+        if w >= LABELLED:
             attrs["label"] = _edge_text(e, kind)
         lines.append(
             f"  q{e.q} -> q{e.q2} [{', '.join(f'{k}={_dot_quote(v)}' for k, v in attrs.items())}];"
@@ -297,11 +312,9 @@ def draw_automaton(
     node_pt = 26.0 if n <= 20 else 20.0  # marker radius in points
     shown = [e for e in edges if e.q in sset and e.q2 in sset]
     loops = {e.q: e.prob for e in shown if e.q == e.q2}
-    for e in sorted(shown, key=lambda e: e.prob):  # heavy edges on top
-        if e.q == e.q2:
-            continue
+    for e in sorted((e for e in shown if e.q != e.q2), key=lambda e: e.leave):  # heavy on top
         p1, p2 = positions[e.q], positions[e.q2]
-        rare = e.prob < RARE
+        rare = e.leave < RARE
         ax.annotate(
             "",
             xy=p2,
@@ -311,15 +324,15 @@ def draw_automaton(
                 "connectionstyle": "arc3,rad=0.18",
                 "shrinkA": node_pt,
                 "shrinkB": node_pt,
-                "lw": 0.4 + 3.0 * e.prob,
+                "lw": 0.4 + 3.0 * e.leave,
                 "ls": "--" if rare else "-",
                 "color": "#333333",
-                "alpha": 0.2 + 0.8 * e.prob,
-                "mutation_scale": 8 + 6 * e.prob,
+                "alpha": 0.2 + 0.8 * e.leave,
+                "mutation_scale": 8 + 6 * e.leave,
             },
             zorder=1,
         )
-        if e.prob >= LABELLED:
+        if e.leave >= LABELLED:
             mx = (p1[0] + p2[0]) / 2
             my = (p1[1] + p2[1]) / 2
             ax.annotate(
@@ -410,7 +423,8 @@ def draw_automaton(
     ax.set_title(
         f"{n} of {n_states} states"
         + (f" (the most visited; {left_out} left out)" if left_out else "")
-        + f" — {reading}; edge width ~ p(q'|q), dashed p < {RARE:g}; thick ring = resting state",
+        + f" — {reading}; edge width ~ p(q' | leaving q), dashed < {RARE:g}; ↺ p(q|q); "
+        "thick ring = resting state",
         fontsize=8.5,
     )
     from matplotlib.colors import TwoSlopeNorm  # lazy: matplotlib is heavy

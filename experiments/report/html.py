@@ -81,6 +81,9 @@ def _table(rows: list[str]) -> str:
 def _svg_with_titles(svg: str, titles: Mapping[int, str]) -> str:
     """The SVG without its XML prologue, each state group given a ``<title>`` (its text)."""
     svg = svg[svg.index("<svg") :]
+    # matplotlib's RDF metadata names vocabularies by URL; nothing to show, and a page that holds
+    # no http(s) reference is easier to check for being offline.
+    svg = re.sub(r"<metadata>.*?</metadata>", "", svg, flags=re.S)
 
     def add(m: re.Match) -> str:
         q = int(m.group(1))

@@ -346,7 +346,7 @@ def _draw_gallery(
 ) -> None:
     """gallery.png + gallery/q<k>.png of the most visited states (thumbnails into ``hover``)."""
     rep = config.report
-    if rep.gallery_states == 0:
+    if rep.gallery_states == 0 or not rep.render_frame:
         return
     top = visit_order(infos)[: rep.gallery_states]
     try:

@@ -1,0 +1,232 @@
+"""The report of the session's smoke run (issue 14): states described, figures of their stated
+size, forecasts of held-out pushes, report.html self-contained; the automaton's DOT and layouts."""
+
+from __future__ import annotations
+
+import base64
+import html.parser
+import io
+import json
+import math
+import re
+import shutil
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import cryssmex_jax as cx
+import mjx_polyflap as mp
+from experiments.config import ReportConfig
+from experiments.events import resting_state
+from experiments.report import automaton
+from experiments.report.forecasts import ROWS, held_out_forecasts
+from experiments.report.states import describe_states
+
+WORDS = (
+    "resting",
+    "moving",
+    "sliding forward",
+    "sliding back",
+    "tilting over",
+    "tilting back",
+    "leaning over",
+    "tipped back",
+    "falling over",
+    "fallen over",
+    "not visited by the training pushes",
+)
+
+
+def _load(out):
+    summary = json.loads((out / "summary.json").read_text())
+    states = json.loads((out / "states.json").read_text())["states"]
+    machine = cx.Machine.from_json((out / "machine.json").read_text())
+    return summary, states, machine
+
+
+def test_every_figure_exists_is_a_valid_image_of_its_stated_size_with_a_caption(smoke):
+    _, out, _ = smoke
+    summary, _, _ = _load(out)
+    figs = {f["file"]: f for f in summary["figures"]}
+    expected = {"iterations.png", "outcomes.png", "frame.png", "push.gif", "machine.png"}
+    expected |= {"gallery.png", "forecast_best.png", "forecast_median.png", "forecast_worst.png"}
+    assert expected <= set(figs)
+    report = (out / "report.md").read_text()
+    for name, f in figs.items():
+        with Image.open(out / name) as im:
+            im.verify()
+        with Image.open(out / name) as im:
+            assert im.size == (f["width"], f["height"]), name
+        text = f["caption"]
+        assert text and "\n" not in text and text.endswith("."), name
+        assert f"]({name})" in report and f"*{text}*" in report, name
+    assert set(figs) <= set(summary["files"])
+
+
+def test_states_are_described_from_their_events(smoke):
+    config, out, _ = smoke
+    summary, states, machine = _load(out)
+    ds = mp.load_dataset(out / "dataset.npz")
+    train = json.loads((out / "events.json").read_text())["train"]
+    assert [s["q"] for s in states] == list(range(machine.n_states))
+    assert {s["description"] for s in states} <= set(WORDS)
+    # every training frame is in one state, every event enters one state with its output
+    assert sum(s["frames"] for s in states) == sum(int(ds.length[i]) + 1 for i in train)
+    assert sum(sum(s["entry_outputs"].values()) for s in states) == summary["n_events"]
+    for s in states:
+        assert sum(s["outcomes"].values()) == s["pushes"] <= len(train)
+        assert set(s["outcomes"]) <= set(mp.OUTCOMES)
+        assert len(s["pose"]) == 6 and len(s["finger"]) == 3 and len(s["joints"]) == 5
+    # the resting pose's state is entered mostly with "no movement" and described so
+    rest = int(machine.quantize(resting_state(ds, config.events)[None, :])[0])
+    assert states[rest]["description"] == "resting"
+    assert max(states[rest]["entry_outputs"], key=states[rest]["entry_outputs"].get) == "0"
+    # "tilting over" only for states whose frames are tilted forward on average
+    tilting = [s for s in states if s["description"] == "tilting over"]
+    assert tilting and all(s["mean_tilt_rad"] > 0.1 for s in tilting)
+    # the same numbers from the function (states.json is what it returns)
+    again = describe_states(machine, ds, config, train)
+    assert [a.to_dict() for a in again] == json.loads(json.dumps(states))
+
+
+def test_forecasts_show_the_held_out_truth_ranked_best_to_worst(smoke):
+    config, out, _ = smoke
+    summary, _, _ = _load(out)
+    ranks = summary["forecasts"]
+    assert [r["rank"] for r in ranks] == ["best", "median", "worst"]
+    ll = [r["open_loop_log_likelihood_per_step"] for r in ranks]
+    assert ll[0] >= ll[1] >= ll[2]
+    folds = json.loads((out / "events.json").read_text())["folds"]
+    for r in ranks:
+        assert r["push"] in folds[r["fold"]]  # scored by the machine that held it out
+    ds = mp.load_dataset(out / "dataset.npz")
+    from experiments.pipeline import load_run
+
+    fcs = held_out_forecasts(config, out, ds, load_run(out).events)
+    assert [f.summary() for f in fcs] == ranks
+    for f in fcs:
+        t = int(ds.length[f.push])
+        assert f.rows.shape == (len(ROWS), t)
+        np.testing.assert_array_equal(f.rows[0], ds.output_symbols[f.push, :t])
+        np.testing.assert_array_equal(f.tilt, ds.tilt[f.push, : t + 1])
+        assert ((f.rows >= 0) & (f.rows < len(mp.LABELS))).all()
+        ok = ~np.isnan(f.tilt_open_loop)
+        assert ok.any() and (np.abs(f.tilt_open_loop[ok]) <= math.pi).all()
+
+
+class _Page(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.images: dict[str, str] = {}  # figure file -> its <img> src
+        self.figure: str | None = None
+        self.refs: list[str] = []
+        self.state_groups: set[int] = set()
+        self.titles = 0
+        self.data = ""
+        self._in_data = False
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        for k in ("src", "href", "xlink:href"):
+            if k in a:
+                self.refs.append(a[k])
+        if tag == "figure":
+            self.figure = a.get("data-file")
+        if tag == "img" and self.figure:
+            self.images[self.figure] = a["src"]
+        if tag == "g" and (a.get("id") or "").startswith("state-q"):
+            self.state_groups.add(int(a["id"][7:]))
+        if tag == "title":
+            self.titles += 1
+        self._in_data = tag == "script" and a.get("id") == "state-data"
+
+    def handle_data(self, data):
+        if self._in_data:
+            self.data += data
+
+    def handle_endtag(self, tag):
+        if tag == "figure":
+            self.figure = None
+        if tag == "script":
+            self._in_data = False
+
+
+def test_report_html_embeds_every_figure_and_every_state(smoke):
+    _, out, _ = smoke
+    summary, states, machine = _load(out)
+    page = _Page()
+    page.feed((out / "report.html").read_text())
+    figs = {f["file"] for f in summary["figures"]}
+    assert set(page.images) == figs - {"machine.png"}  # the automaton is the inline SVG
+    for name, src in page.images.items():
+        head, b64 = src.split(",", 1)
+        assert head.startswith("data:image/"), name
+        assert base64.b64decode(b64) == (out / name).read_bytes(), name
+    assert all(r.startswith(("data:", "#")) for r in page.refs), "nothing fetched from outside"
+    text = re.sub(r'xmlns(:\w+)?="[^"]*"', "", (out / "report.html").read_text())
+    assert "http" not in text  # no URL left once the SVG's namespace names are taken out
+    drawn = set(range(machine.n_states))  # the smoke machine is small: every state drawn
+    assert page.state_groups == drawn and page.titles >= len(drawn)
+    hover = json.loads(page.data)
+    assert {int(q) for q in hover} == drawn
+    for q, d in hover.items():
+        assert d["text"].startswith(states[int(q)]["description"])
+        with Image.open(io.BytesIO(base64.b64decode(d["img"].split(",", 1)[1]))) as im:
+            assert im.size == (240, 180)
+
+
+@pytest.fixture(scope="module")
+def smoke_states(smoke):
+    config, out, _ = smoke
+    machine = cx.Machine.from_json((out / "machine.json").read_text())
+    ds = mp.load_dataset(out / "dataset.npz")
+    train = json.loads((out / "events.json").read_text())["train"]
+    return config, machine, describe_states(machine, ds, config, train)
+
+
+@pytest.mark.parametrize("kind", ["moore", "mealy"])
+def test_dot_reads_the_machine_as_asked(smoke_states, kind):
+    _, machine, infos = smoke_states
+    edges = automaton.machine_edges(machine)
+    states = list(range(machine.n_states))
+    dot = automaton.automaton_dot(infos, edges, states, kind=kind, initial=0, fallen=1.2)
+    assert dot.startswith(f"digraph {kind} {{")
+    for q in states:
+        assert f"  q{q} [label=" in dot
+    entry = [ln for ln in dot.splitlines() if "[label=" in ln and "->" not in ln]
+    assert all(("\\ny " in ln) == (kind == "moore") for ln in entry)  # outputs on entry: Moore
+    total = {q: sum(e.count for e in edges if e.q == q) for q in states}
+    for e in edges:
+        assert e.prob == pytest.approx(e.count / total[e.q])
+        if e.q != e.q2:
+            line = next(ln for ln in dot.splitlines() if f"q{e.q} -> q{e.q2} " in ln)
+            assert ('style="dashed"' in line) == (e.leave < automaton.RARE)
+            assert ("label=" in line) == (e.leave >= automaton.LABELLED)
+    for q in states:  # the shares of the events leaving q add up to 1
+        out_edges = [e.leave for e in edges if e.q == q and e.q2 != q]
+        if out_edges:
+            assert sum(out_edges) == pytest.approx(1.0)
+
+
+def test_layouts(smoke_states, monkeypatch):
+    _, machine, infos = smoke_states
+    states = list(range(machine.n_states))
+    pos = automaton.dynamics_positions(infos, states)
+    top = max(states, key=lambda q: infos[q].frames)
+    assert pos[top] == (infos[top].mean_time_s, infos[top].mean_tilt_rad)  # stays put
+    assert all(pos[q][0] == infos[q].mean_time_s for q in states)  # time of visit along x
+    edges = automaton.machine_edges(machine)
+    dot = automaton.automaton_dot(infos, edges, states, kind="mealy", initial=0, fallen=1.2)
+    if shutil.which("dot"):
+        assert set(automaton.graphviz_positions(dot)) == set(states)
+    monkeypatch.setattr(automaton.shutil, "which", lambda _: None)
+    assert automaton.graphviz_positions(dot) is None  # the fallback is the project's layout
+
+
+def test_report_config_new_keys_are_checked():
+    assert ReportConfig().layout == "auto" and ReportConfig().gallery_states == 16
+    with pytest.raises(ValueError, match="gallery_states"):
+        ReportConfig(gallery_states=-1)
+    with pytest.raises(ValueError, match="layout"):
+        ReportConfig(layout="ring")  # type: ignore[arg-type]

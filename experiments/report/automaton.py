@@ -11,9 +11,9 @@ coloured by their tilt θ. Two readings, ``[report] automaton``:
   each edge a box of the input symbols that take it;
 * ``"mealy"``: each edge shows "output: input symbols".
 
-Layout: Graphviz ``dot`` when it is on PATH (``[report] layout = "auto"`` or ``"graphviz"``),
-ranked left to right by the states' typical time of visit; otherwise (or ``"dynamics"``) the
-project's own: x = typical time of visit (s), y = mean tilt θ (rad), overlaps pushed apart.
+Layout: columns by the time a push typically first enters a state (left to right, so a push
+reads left to right); within a column the order Graphviz ``dot`` gives when it is on PATH
+(``[report] layout = "auto"``), else (or ``"dynamics"``) the project's own order, by mean tilt θ.
 ``machine.dot`` (the same graph, with the descriptions as tooltips) is always written.
 """
 
@@ -41,6 +41,7 @@ __all__ = [
     "draw_automaton",
     "drawn_states",
     "dynamics_positions",
+    "graphviz_grid",
     "graphviz_positions",
     "machine_edges",
 ]
@@ -52,7 +53,9 @@ RARE = 0.05
 # Edges taking at least this share are labelled with their symbols (the others keep only their
 # width: labelled all, the paper machine's picture was a wall of text).
 LABELLED = 0.2
-_TIME_RANKS = 8  # Graphviz ranks: the typical time of visit cut into this many columns
+LABELLED_BIG = 0.5  # the same for pictures of more than _FADED_UP_TO states
+_TIME_RANKS = 8  # Graphviz ranks: the typical time of first entry cut into this many columns
+_FADED_UP_TO = 12  # drawn states up to which rare edges are drawn faded (beyond: left out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,13 +155,12 @@ def _tilt_colour(theta: float, fallen: float) -> str:
 
 
 def _time_ranks(infos: Sequence[StateInfo], states: Sequence[int]) -> dict[int, int]:
-    """Column 0.._TIME_RANKS-1 of each state by its mean time fraction of the push."""
-    return {
-        q: min(int(max(infos[q].mean_time_fraction, 0.0) * _TIME_RANKS), _TIME_RANKS - 1)
-        if infos[q].frames
-        else _TIME_RANKS - 1
-        for q in states
-    }
+    """Graphviz rank (column) of each state: the states sorted by typical time of first entry and cut
+    into ``_TIME_RANKS`` columns of (nearly) equal size, so every column is used (the means
+    crowd into the middle of a push: equal time bins left most columns empty)."""
+    order = sorted(states, key=lambda q: (infos[q].first_time_s if infos[q].frames else 1e9, q))
+    n_ranks = max(min(_TIME_RANKS, math.ceil(len(order) / 3)), 1)
+    return {q: k * n_ranks // max(len(order), 1) for k, q in enumerate(order)}
 
 
 def _dot_quote(s: str) -> str:
@@ -174,7 +176,7 @@ def automaton_dot(
     initial: int,
     fallen: float,
 ) -> str:
-    """Graphviz text of the drawn states: ranks by time of visit (left to right), nodes with
+    """Graphviz text of the drawn states: ranks by time of first entry (left to right), nodes with
     description and (Moore) outputs on entry, edges weighted by p(q'|q) with rare ones faded and
     left out of the ranking (``constraint=false``)."""
     from experiments.report.states import short_text
@@ -188,13 +190,13 @@ def automaton_dot(
         '  edge [fontname="Helvetica", fontsize=8, arrowsize=0.6];',
     ]
     ranks = _time_ranks(infos, states)
-    for r in range(_TIME_RANKS):
+    for r in sorted(set(ranks.values())):
         members = [f"q{q}" for q in states if ranks[q] == r]
         if members:
             lines.append(f"  {{ rank=same; {'; '.join(members)}; }}")
     for q in states:
         info = infos[q]
-        label = f"q{q}\n{info.description}"
+        label = f"q{q}\n{info.description}\n→ {info.leads_to}"
         if kind == "moore":
             label += "\n" + _entry_text(info)
         attrs = {
@@ -228,8 +230,8 @@ def automaton_dot(
 
 
 def graphviz_positions(dot_text: str) -> dict[int, tuple[float, float]] | None:
-    """Node centres (inches) of Graphviz ``dot``'s layout of ``dot_text``, or None without ``dot``
-    (or when it fails)."""
+    """Node centres (inches, origin bottom left) of Graphviz ``dot``'s layout of ``dot_text``,
+    or None without ``dot`` on PATH (or when it fails)."""
     exe = shutil.which("dot")
     if exe is None:
         return None
@@ -252,38 +254,38 @@ def graphviz_positions(dot_text: str) -> dict[int, tuple[float, float]] | None:
     return pos
 
 
+def _grid(infos: Sequence[StateInfo], states: Sequence[int], key) -> dict[int, tuple[float, float]]:
+    """Columns = :func:`_time_ranks` (time of first entry, left to right); within a column the
+    states in ``key`` order, top to bottom, evenly spaced and centred (x = column, y = slot)."""
+    ranks = _time_ranks(infos, states)
+    cols: dict[int, list[int]] = collections.defaultdict(list)
+    for q in states:
+        cols[ranks[q]].append(q)
+    pos = {}
+    for r, qs in cols.items():
+        qs.sort(key=key)
+        for k, q in enumerate(qs):
+            pos[q] = (float(r), (len(qs) - 1) / 2.0 - k)
+    return pos
+
+
+def graphviz_grid(
+    infos: Sequence[StateInfo], states: Sequence[int], dot_pos: dict[int, tuple[float, float]]
+) -> dict[int, tuple[float, float]]:
+    """The Graphviz layout on the time grid: each column's states in the order dot gave them
+    (its crossing minimisation). dot's own coordinates of the 32-state paper machine made a
+    picture three times as tall as wide (it routes ~100 edges between 8 ranks through virtual
+    nodes); its order within the ranks is what it adds."""
+    return _grid(infos, states, lambda q: (-dot_pos[q][1], q))
+
+
 def dynamics_positions(
     infos: Sequence[StateInfo], states: Sequence[int]
 ) -> dict[int, tuple[float, float]]:
-    """(typical time of visit in s, mean tilt θ in rad) of each state, overlaps pushed apart.
-
-    Two states closer than one node (1/14 of the time span by 1/10 of the tilt span) are moved
-    apart vertically, most visited staying put, until none overlap (at most 200 sweeps).
-    """
-    xy = {
-        q: (
-            infos[q].mean_time_s if infos[q].frames else 0.0,
-            infos[q].mean_tilt_rad if infos[q].frames else 0.0,
-        )
-        for q in states
-    }
-    xs = [p[0] for p in xy.values()]
-    ys = [p[1] for p in xy.values()]
-    dx = max(max(xs, default=1) - min(xs, default=0), 1e-6) / 14
-    dy = max(max(ys, default=1) - min(ys, default=0), 0.3) / 10
-    order = sorted(states, key=lambda q: (-infos[q].frames, q))
-    pos = {q: list(xy[q]) for q in states}
-    for _ in range(200):
-        moved = False
-        for i, a in enumerate(order):
-            for b in order[i + 1 :]:
-                pa, pb = pos[a], pos[b]
-                if abs(pa[0] - pb[0]) < dx and abs(pa[1] - pb[1]) < dy:
-                    pb[1] = pa[1] + (dy if pb[1] >= pa[1] else -dy)  # b is the less visited
-                    moved = True
-        if not moved:
-            break
-    return {q: (p[0], p[1]) for q, p in pos.items()}
+    """The project's layout on the time grid: each column's states by mean tilt θ, the most
+    tilted over at the top (placed at their (time, θ) the nodes of the paper machine, nearly
+    all upright, piled onto each other)."""
+    return _grid(infos, states, lambda q: (-infos[q].mean_tilt_rad, q))
 
 
 def draw_automaton(
@@ -309,10 +311,23 @@ def draw_automaton(
     width = min(7.0 + 0.32 * n, 20.0)
     height = min(4.8 + 0.2 * n, 13.0)
     fig, ax = plt.subplots(figsize=(width, height), dpi=dpi)
-    node_pt = 26.0 if n <= 20 else 20.0  # marker radius in points
+    node_pt = 24.0 if n <= 12 else 17.0  # marker radius in points
     shown = [e for e in edges if e.q in sset and e.q2 in sset]
     loops = {e.q: e.prob for e in shown if e.q == e.q2}
-    for e in sorted((e for e in shown if e.q != e.q2), key=lambda e: e.leave):  # heavy on top
+    # Big machines: rare edges are left out of the picture (they are in machine.dot); drawn
+    # faded, the ~300 edges of a 32-state machine hid the paths the pushes take.
+    hidden = [e for e in shown if e.q != e.q2 and e.leave < RARE] if n > _FADED_UP_TO else []
+    drawn_edges = [e for e in shown if e.q != e.q2 and not (n > _FADED_UP_TO and e.leave < RARE)]
+    xs = [p[0] for p in positions.values()]
+    ys = [p[1] for p in positions.values()]
+    if xs:
+        padx = max((max(xs) - min(xs)) * 0.08, 0.5)
+        pady = max((max(ys) - min(ys)) * 0.12, 0.3)
+        ax.set_xlim(min(xs) - padx, max(xs) + padx)
+        ax.set_ylim(min(ys) - pady, max(ys) + pady)
+    to_px, to_data = ax.transData.transform, ax.transData.inverted().transform
+    label_from = LABELLED if n <= _FADED_UP_TO else LABELLED_BIG
+    for e in sorted(drawn_edges, key=lambda e: e.leave):  # heavy on top
         p1, p2 = positions[e.q], positions[e.q2]
         rare = e.leave < RARE
         ax.annotate(
@@ -332,9 +347,12 @@ def draw_automaton(
             },
             zorder=1,
         )
-        if e.leave >= LABELLED:
-            mx = (p1[0] + p2[0]) / 2
-            my = (p1[1] + p2[1]) / 2
+        if e.leave >= label_from:
+            # the middle of matplotlib's arc3 curve: halfway to its control point (pixels)
+            (ax_, ay_), (bx_, by_) = to_px(p1), to_px(p2)
+            mx, my = to_data(
+                ((ax_ + bx_) / 2 + 0.09 * (by_ - ay_), (ay_ + by_) / 2 - 0.09 * (bx_ - ax_))
+            )
             ax.annotate(
                 _edge_text(e, kind),
                 (mx, my),
@@ -366,7 +384,7 @@ def draw_automaton(
         )
         coll.set_gid(f"state-q{q}")
         ax.annotate(f"q{q}", (x, y), ha="center", va="center", fontsize=8, weight="bold", zorder=4)
-        below = info.description
+        below = f"{info.description}\n→ {info.leads_to}"
         if q in loops:
             below += f"  ↺{loops[q]:.2f}"
         if kind == "moore":
@@ -381,39 +399,27 @@ def draw_automaton(
             fontsize=6,
             zorder=4,
         )
-    xs = [p[0] for p in positions.values()]
-    ys = [p[1] for p in positions.values()]
-    if xs:
-        padx = max((max(xs) - min(xs)) * 0.08, 0.5)
-        pady = max((max(ys) - min(ys)) * 0.12, 0.3)
-        ax.set_xlim(min(xs) - padx, max(xs) + padx)
-        ax.set_ylim(min(ys) - pady, max(ys) + pady)
-    if engine == "graphviz":
-        ranks = _time_ranks(infos, states)
-        cols: dict[int, list[float]] = collections.defaultdict(list)
-        for q in states:
-            cols[ranks[q]].append(positions[q][0])
-        ticks = sorted((float(np.mean(v)), r) for r, v in cols.items())
-        span = max(
-            (
-                i.mean_time_s / max(i.mean_time_fraction, 1e-9)
-                for i in infos
-                if i.frames and i.mean_time_fraction > 0
-            ),
-            default=1.0,
+    ranks = _time_ranks(infos, states)
+    cols: dict[int, list[int]] = collections.defaultdict(list)
+    for q in states:
+        cols[ranks[q]].append(q)
+    ticks = sorted(
+        (
+            positions[qs[0]][0],
+            min(infos[q].first_time_s for q in qs),
+            max(infos[q].first_time_s for q in qs),
         )
-        ax.set_xticks([t for t, _ in ticks])
-        ax.set_xticklabels(
-            [f"{r * span / _TIME_RANKS:.1f}-{(r + 1) * span / _TIME_RANKS:.1f}" for _, r in ticks],
-            fontsize=7,
-        )
-        ax.set_yticks([])
-        ax.set_xlabel("typical time of visit (s), one Graphviz rank per interval")
-        ax.set_ylabel("Graphviz dot layout within a rank (no unit)")
-    else:
-        ax.set_xlabel("typical time of visit (s)")
-        ax.set_ylabel("mean tilt θ of the state's frames (rad; moved apart where nodes overlap)")
-        ax.grid(alpha=0.2)
+        for qs in cols.values()
+    )
+    ax.set_xticks([t for t, _, _ in ticks])
+    ax.set_xticklabels([f"{a:.1f}-{b:.1f}" for _, a, b in ticks], fontsize=7)
+    ax.set_yticks([])
+    ax.set_xlabel("time a push typically enters the state (s), one column per interval")
+    ax.set_ylabel(
+        "order within a column: Graphviz dot's (no unit)"
+        if engine == "graphviz"
+        else "order within a column: by mean tilt θ, most tilted over on top (no unit)"
+    )
     reading = (
         "Moore: outputs on entry above each state, [input symbols] p on the edges"
         if kind == "moore"
@@ -423,6 +429,7 @@ def draw_automaton(
     ax.set_title(
         f"{n} of {n_states} states"
         + (f" (the most visited; {left_out} left out)" if left_out else "")
+        + (f", {len(hidden)} rare edges left out" if hidden else "")
         + f" — {reading}; edge width ~ p(q' | leaving q), dashed < {RARE:g}; ↺ p(q|q); "
         "thick ring = resting state",
         fontsize=8.5,

@@ -84,7 +84,7 @@ def render_gallery(
             continue
         info = chosen[k]
         ax.imshow(images[k])
-        ax.set_title(f"q{info.q}: {info.description}", fontsize=8)
+        ax.set_title(f"q{info.q}: {info.description} → {info.leads_to}", fontsize=8)
         ax.set_xlabel(
             f"θ {info.tilt_rad:+.2f} rad, t ≈ {info.mean_time_s:.1f} s, {info.frames} frames",
             fontsize=6.5,

@@ -38,6 +38,7 @@ from experiments.report.automaton import (
     draw_automaton,
     drawn_states,
     dynamics_positions,
+    graphviz_grid,
     graphviz_positions,
     machine_edges,
 )
@@ -297,12 +298,14 @@ def _draw_automaton(
     files.append("machine.dot")
     pos = graphviz_positions(dot) if rep.layout == "auto" else None
     engine = "graphviz" if pos is not None and set(pos) >= set(states) else "dynamics"
-    if engine == "dynamics":
+    if engine == "graphviz":
+        pos = graphviz_grid(infos, states, pos)
+    else:
         pos = dynamics_positions(infos, states)
         if rep.layout == "auto":
             notes.append(
                 "Graphviz `dot` is not on PATH: the automaton is laid out by the project "
-                "(time of visit x tilt); install the system package graphviz for dot's layout."
+                "(time of first entry x tilt); install the system package graphviz for dot's layout."
             )
     fig = draw_automaton(
         infos,
@@ -325,7 +328,7 @@ def _draw_automaton(
             "The automaton laid out by Graphviz dot, ranked left to right by the typical time of "
             "visit"
             if engine == "graphviz"
-            else "The automaton with each state at its typical time of visit (x) and mean tilt (y)"
+            else "The automaton with each state at its typical time of first entry (x) and mean tilt (y)"
         )
         + ": follow the thick arrows from the ringed resting state to read a typical push"
         + (f"; {left} rarely visited states left out." if left else "."),
@@ -429,9 +432,9 @@ def _states_table(infos: Sequence[StateInfo], limit: int) -> list[str]:
     """The states, most visited first: description, tilt, time of visit, outcomes."""
     order = visit_order(infos)
     lines = [
-        "| state | description | frames | pushes | entered with y | mean θ (rad) | "
-        "mean time (s) | outcomes of its pushes |",
-        "|---|---|---|---|---|---|---|---|",
+        "| state | description | its pushes end | frames | pushes | entered with y | "
+        "mean θ (rad) | mean time (s) | outcomes of its pushes |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for q in order[:limit]:
         i = infos[q]
@@ -440,11 +443,13 @@ def _states_table(infos: Sequence[StateInfo], limit: int) -> list[str]:
         )
         outs = ", ".join(f"{k} {n}" for k, n in sorted(i.outcomes.items(), key=lambda kv: -kv[1]))
         lines.append(
-            f"| q{q} | {i.description} | {i.frames} | {i.pushes} | {ys or '–'} | "
+            f"| q{q} | {i.description} | {i.leads_to} | {i.frames} | {i.pushes} | {ys or '–'} | "
             f"{_fmt(i.mean_tilt_rad, 2)} | {_fmt(i.mean_time_s, 1)} | {outs or '–'} |"
         )
     if len(order) > limit:
-        lines.append(f"| … | {len(order) - limit} less visited states: `states.json` | | | | | | |")
+        lines.append(
+            f"| … | {len(order) - limit} less visited states: `states.json` | | | | | | | |"
+        )
     return [*lines, ""]
 
 

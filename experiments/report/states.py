@@ -5,9 +5,10 @@ cryssmex.md §3) and summarises, per state q, the frames that fall into it: the 
 q is entered (the Moore reading of the seed paper's Fig. 2), the mean tilt θ and its rate, the
 speed of the fold-line centre, the typical time of visit, and the outcome classes of the pushes
 that pass through q. A short description ("resting", "sliding forward", "tilting over",
-"falling", "fallen", ...) is derived from those numbers with the label thresholds of the run's
-``[labels]`` (the same rates that define the outputs, scenario.md), so it means what the labels
-mean. The states' poses (for the gallery and the predicted tilt) are their model vectors in raw
+"falling over", "fallen over", ...) is derived from the dominant output on entry and the mean
+tilt, with the thresholds of the run's ``[labels]`` (those that define the outputs and outcomes,
+scenario.md), so it means what the labels mean; ``leads_to`` names the outcome most of its
+pushes end in. The states' poses (for the gallery and the predicted tilt) are their model vectors in raw
 units, completed from the nearest training frame for the components the state does not hold.
 
 Written as ``states.json`` beside ``machine.json`` (cryssmex_jax's machine format is not
@@ -39,7 +40,7 @@ class StateInfo:
     """One state's summary (units in the names: _s seconds, _rad radians, _mps metres/second).
 
     entry_outputs: {label value as text: events entering q with it}; outcomes: {outcome class:
-    pushes passing through q}; pose [6] / finger [3] / joints [5]: what the state is drawn as
+    pushes passing through q}; leads_to: the outcome of at least 2/3 of them, else "mixed"; pose [6] / finger [3] / joints [5]: what the state is drawn as
     (model vector in raw units, completed from its nearest training frame); tilt_rad: θ of that
     pose (the state's predicted tilt); mean_*: over the frames quantized into q.
     """
@@ -50,10 +51,12 @@ class StateInfo:
     pushes: int
     entry_outputs: dict[str, int]
     outcomes: dict[str, int]
+    leads_to: str
     mean_tilt_rad: float
     mean_tilt_rate_rad_s: float
     mean_speed_mps: float
     mean_time_s: float
+    first_time_s: float
     mean_time_fraction: float
     tilt_rad: float
     pose: tuple[float, ...]
@@ -81,39 +84,37 @@ def _tilt_of_pose(pose: np.ndarray) -> float:
     return float(mp.tilt_from_qpos(np.concatenate([pose[:3], quat])[None, :])[0])
 
 
-def _describe(
-    entry: np.ndarray,
-    tilt: float,
-    tilt_rate: float,
-    speed: float,
-    config: ExperimentConfig,
-) -> str:
-    """A few words for a state from its dominant entry output and mean θ / dθ/dt / speed.
-
-    Thresholds are the run's label rates (``[labels] tilt_rate``, ``move_speed``, ``tilted``,
-    ``flipped_fraction``): the words say what the outputs say, with the pose added.
-    """
+def _describe(entry: np.ndarray, tilt: float, config: ExperimentConfig) -> str:
+    """A few words for a state: its dominant output on entry (what the labels say it does) and
+    its mean tilt θ (the pose it holds), with the run's ``[labels] tilted`` and
+    ``flipped_fraction`` thresholds (the ones that define the outcomes)."""
     lab = config.labels
     fallen_at = lab.flipped_fraction * (math.pi - math.radians(config.scene.fold_angle_deg))
-    dominant = mp.LABELS[int(np.argmax(entry))] if entry.sum() else None
-    moving_tilt = abs(tilt_rate) > lab.tilt_rate
+    d = mp.LABELS[int(np.argmax(entry))] if entry.sum() else 0.0
     if tilt >= fallen_at:
-        return "falling over" if moving_tilt else "fallen over"
-    if tilt <= -lab.tilted:
-        return "tilting back" if moving_tilt else "tipped back"
-    if dominant == 1.0 or (moving_tilt and tilt_rate > 0):
+        return "fallen over" if d == 0.0 else "falling over"
+    if d == 1.0:
         return "tilting over"
-    if dominant == -1.0 or (moving_tilt and tilt_rate < 0):
+    if d == -1.0:
         return "tilting back"
+    if d == 0.5:
+        return "sliding forward"
+    if d == -0.5:
+        return "sliding back"
     if tilt >= lab.tilted:
         return "leaning over"
-    if dominant == 0.5:
-        return "sliding forward"
-    if dominant == -0.5:
-        return "sliding back"
-    if dominant is None and speed > lab.move_speed:
-        return "moving"
+    if tilt <= -lab.tilted:
+        return "tipped back"
     return "resting"
+
+
+def _leads_to(outcomes: dict[str, int]) -> str:
+    """The outcome class of at least 2/3 of the state's pushes, else "mixed"."""
+    total = sum(outcomes.values())
+    if not total:
+        return "–"
+    name, n = max(outcomes.items(), key=lambda kv: (kv[1], kv[0]))
+    return name if 3 * n >= 2 * total else "mixed"
 
 
 def describe_states(
@@ -133,6 +134,7 @@ def describe_states(
     frames = np.zeros(n_q)
     sums = np.zeros((n_q, 5))  # tilt, tilt rate, speed, time, time fraction
     through: list[set[int]] = [set() for _ in range(n_q)]
+    first: list[list[float]] = [[] for _ in range(n_q)]  # per push: time it first enters q (s)
     tilt_all = np.asarray(dataset.tilt, np.float64)
     pos_all = np.asarray(dataset.poses, np.float64)[..., :3]
     y_all = np.asarray(dataset.output_symbols, np.int64)
@@ -149,8 +151,10 @@ def describe_states(
         y = y_all[i, :t_len]  # y_k enters frame k (k = 1..T)
         ok = y >= 0
         np.add.at(entry, (q[1:][ok], y[ok]), 1.0)
-        for s in np.unique(q):
+        states_in, first_k = np.unique(q, return_index=True)
+        for s, k0 in zip(states_in, first_k, strict=True):
             through[int(s)].add(i)
+            first[int(s)].append(float(k0) * period)
     outcome = np.asarray(dataset.outcome, np.int64)
     all_frames = np.concatenate(raw, axis=0) if raw else np.zeros((0, len(comps)))
     all_q = np.concatenate(qs) if qs else np.zeros(0, np.int64)
@@ -193,12 +197,13 @@ def describe_states(
             elif c in _FINGER:
                 finger[_FINGER.index(c)] = v[j]
         joints = np.asarray(dataset.joints[pi, fk], np.float64)
+        outcomes = {
+            mp.OUTCOMES[c]: int(sum(outcome[i] == c for i in through[q]))
+            for c in range(len(mp.OUTCOMES))
+            if any(outcome[i] == c for i in through[q])
+        }
         tilt_q = float(v[comps.index("flap.tilt")]) if "flap.tilt" in comps else _tilt_of_pose(pose)
-        desc = (
-            _describe(entry[q], float(mean[0]), float(mean[1]), float(mean[2]), config)
-            if n
-            else "not visited by the training pushes"
-        )
+        desc = _describe(entry[q], float(mean[0]), config) if n else "not visited"
         out.append(
             StateInfo(
                 q=q,
@@ -208,15 +213,13 @@ def describe_states(
                 entry_outputs={
                     _label_text(y): int(entry[q, y]) for y in range(n_y) if entry[q, y] > 0
                 },
-                outcomes={
-                    mp.OUTCOMES[c]: int(sum(outcome[i] == c for i in through[q]))
-                    for c in range(len(mp.OUTCOMES))
-                    if any(outcome[i] == c for i in through[q])
-                },
+                outcomes=outcomes,
+                leads_to=_leads_to(outcomes),
                 mean_tilt_rad=float(mean[0]),
                 mean_tilt_rate_rad_s=float(mean[1]),
                 mean_speed_mps=float(mean[2]),
                 mean_time_s=float(mean[3]),
+                first_time_s=float(np.median(first[q])) if first[q] else math.nan,
                 mean_time_fraction=float(mean[4]),
                 tilt_rad=tilt_q,
                 pose=tuple(float(a) for a in pose),
@@ -238,8 +241,8 @@ def short_text(info: StateInfo) -> str:
         return info.description
     outs = ", ".join(f"{n} {k}" for k, n in sorted(info.outcomes.items(), key=lambda kv: -kv[1]))
     return (
-        f"{info.description}; θ {info.mean_tilt_rad:+.2f} rad, t ≈ {info.mean_time_s:.1f} s; "
-        f"{info.frames} frames of {info.pushes} pushes ({outs})"
+        f"{info.description} (pushes → {info.leads_to}); θ {info.mean_tilt_rad:+.2f} rad, "
+        f"t ≈ {info.mean_time_s:.1f} s; {info.frames} frames of {info.pushes} pushes ({outs})"
     )
 
 

@@ -25,7 +25,6 @@ from experiments.report.states import describe_states
 
 WORDS = (
     "resting",
-    "moving",
     "sliding forward",
     "sliding back",
     "tilting over",
@@ -34,7 +33,7 @@ WORDS = (
     "tipped back",
     "falling over",
     "fallen over",
-    "not visited by the training pushes",
+    "not visited",
 )
 
 
@@ -78,10 +77,15 @@ def test_states_are_described_from_their_events(smoke):
         assert sum(s["outcomes"].values()) == s["pushes"] <= len(train)
         assert set(s["outcomes"]) <= set(mp.OUTCOMES)
         assert len(s["pose"]) == 6 and len(s["finger"]) == 3 and len(s["joints"]) == 5
-    # the resting pose's state is entered mostly with "no movement" and described so
+        if s["leads_to"] != "mixed":  # the outcome of at least 2/3 of its pushes
+            assert 3 * s["outcomes"][s["leads_to"]] >= 2 * s["pushes"]
+        else:
+            assert all(3 * n < 2 * s["pushes"] for n in s["outcomes"].values())
+    # the resting pose's state: entered mostly with "no movement", described so, entered at t = 0
     rest = int(machine.quantize(resting_state(ds, config.events)[None, :])[0])
     assert states[rest]["description"] == "resting"
     assert max(states[rest]["entry_outputs"], key=states[rest]["entry_outputs"].get) == "0"
+    assert states[rest]["first_time_s"] == 0.0  # every push starts there
     # "tilting over" only for states whose frames are tilted forward on average
     tilting = [s for s in states if s["description"] == "tilting over"]
     assert tilting and all(s["mean_tilt_rad"] > 0.1 for s in tilting)
@@ -213,9 +217,13 @@ def test_layouts(smoke_states, monkeypatch):
     _, machine, infos = smoke_states
     states = list(range(machine.n_states))
     pos = automaton.dynamics_positions(infos, states)
-    top = max(states, key=lambda q: infos[q].frames)
-    assert pos[top] == (infos[top].mean_time_s, infos[top].mean_tilt_rad)  # stays put
-    assert all(pos[q][0] == infos[q].mean_time_s for q in states)  # time of visit along x
+    assert len(set(pos.values())) == len(states)  # no two nodes on one spot
+    for a in states:
+        for b in states:
+            if pos[a][0] < pos[b][0]:  # columns follow the time of first entry
+                assert infos[a].first_time_s <= infos[b].first_time_s
+            elif pos[a][0] == pos[b][0] and pos[a][1] > pos[b][1]:  # most tilted on top
+                assert infos[a].mean_tilt_rad >= infos[b].mean_tilt_rad
     edges = automaton.machine_edges(machine)
     dot = automaton.automaton_dot(infos, edges, states, kind="mealy", initial=0, fallen=1.2)
     if shutil.which("dot"):

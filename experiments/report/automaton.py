@@ -46,9 +46,10 @@ __all__ = [
     "machine_edges",
 ]
 
-# An edge that takes less than this share of the events leaving its state is "rare" (in the
-# smoke and paper machines mostly transitions seen once or twice): thin, dashed, faded, and left
-# out of Graphviz's ranking so that it does not bend the left-to-right reading.
+# An edge that takes less than this share of the events leaving its state is "rare": thin,
+# dashed, faded, and left out of Graphviz's ranking so that it does not bend the left-to-right
+# reading. Measured on the paper run's machine (seed 0, 32 states): 89 of its 272 edges between
+# distinct states are rare, 80 of them seen once or twice, none more than 3 times.
 RARE = 0.05
 # Edges taking at least this share are labelled with their symbols (the others keep only their
 # width: labelled all, the paper machine's picture was a wall of text).
@@ -274,7 +275,7 @@ def graphviz_grid(
 ) -> dict[int, tuple[float, float]]:
     """The Graphviz layout on the time grid: each column's states in the order dot gave them
     (its crossing minimisation). dot's own coordinates of the 32-state paper machine made a
-    picture three times as tall as wide (it routes ~100 edges between 8 ranks through virtual
+    picture twice as tall as wide (it routes 272 edges between 8 ranks through virtual
     nodes); its order within the ranks is what it adds."""
     return _grid(infos, states, lambda q: (-dot_pos[q][1], q))
 

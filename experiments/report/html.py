@@ -41,8 +41,9 @@ _SCRIPT = """
 (function () {
   var data = JSON.parse(document.getElementById('state-data').textContent);
   var tip = document.getElementById('state-tip');
+  var n = 0;
   document.querySelectorAll('g[id^="state-q"]').forEach(function (g) {
-    var d = data[g.id.slice(6)];
+    var d = data[g.id.slice(7)];  // "state-q12" -> "12"
     if (!d) { return; }
     g.addEventListener('mousemove', function (ev) {
       tip.innerHTML = (d.img ? '<img alt="" src="' + d.img + '">' : '') +
@@ -52,7 +53,9 @@ _SCRIPT = """
       tip.style.display = 'block';
     });
     g.addEventListener('mouseleave', function () { tip.style.display = 'none'; });
+    n += 1;
   });
+  document.body.setAttribute('data-hover-states', String(n));
 })();
 """
 

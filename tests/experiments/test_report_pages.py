@@ -4,6 +4,7 @@ size, forecasts of held-out pushes, report.html self-contained; the automaton's 
 from __future__ import annotations
 
 import base64
+import html
 import html.parser
 import io
 import json
@@ -238,3 +239,51 @@ def test_report_config_new_keys_are_checked():
         ReportConfig(gallery_states=-1)
     with pytest.raises(ValueError, match="layout"):
         ReportConfig(layout="ring")  # type: ignore[arg-type]
+
+
+_HOVER_PROBE = """<script>
+var out = [];
+document.querySelectorAll('g[id^="state-q"]').forEach(function (g) {
+  g.dispatchEvent(new MouseEvent('mousemove', {clientX: 5, clientY: 5}));
+  var tip = document.getElementById('state-tip');
+  out.push(g.id + '|' + tip.style.display + '|' + tip.innerHTML);
+});
+document.getElementById('hover-probe').textContent = JSON.stringify(out);
+</script>"""
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="no headless chromium on PATH")
+def test_report_html_hover_in_a_headless_browser(smoke, tmp_path):
+    """Chromium (Debian's package) loads the page from disk, runs its script, and hovering each
+    state shows that state's thumbnail and description."""
+    import subprocess
+
+    _, out, _ = smoke
+    _, states, machine = _load(out)
+    page = (out / "report.html").read_text()
+    probe = page.replace("</body>", '<pre id="hover-probe"></pre>' + _HOVER_PROBE + "</body>")
+    (tmp_path / "probe.html").write_text(probe)
+    r = subprocess.run(
+        [
+            "chromium",
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--dump-dom",
+            (tmp_path / "probe.html").as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    dom = r.stdout
+    assert f'data-hover-states="{machine.n_states}"' in dom
+    probe_text = re.search(r'<pre id="hover-probe">(.*?)</pre>', dom, re.S).group(1)
+    shown = json.loads(html.unescape(probe_text))
+    assert len(shown) == machine.n_states
+    for entry in shown:
+        gid, display, inner = entry.split("|", 2)
+        q = int(gid[7:])
+        assert display == "block" and f"<b>q{q}</b>" in inner, entry
+        assert states[q]["description"] in inner and 'src="data:image/png;base64,' in inner

@@ -147,8 +147,11 @@ def markdown_to_html(
             fig = f'<figure data-file="{html.escape(name)}">{body}'
             if cap:
                 fig += f"<figcaption>{_inline(cap)}</figcaption>"
-                if i + 1 < len(lines) and lines[i + 1].strip() == f"*{cap}*":
-                    i += 1  # the Markdown's own caption line: shown once, as the figcaption
+                j = i + 1
+                while j < len(lines) and not lines[j].strip():
+                    j += 1
+                if j < len(lines) and lines[j].strip() == f"*{cap}*":
+                    i = j  # the Markdown's own caption line: shown once, as the figcaption
             out.append(fig + "</figure>")
         else:
             para.append(line.strip())

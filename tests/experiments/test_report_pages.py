@@ -171,6 +171,9 @@ def test_report_html_embeds_every_figure_and_every_state(smoke):
     assert all(r.startswith(("data:", "#")) for r in page.refs), "nothing fetched from outside"
     text = re.sub(r'xmlns(:\w+)?="[^"]*"', "", (out / "report.html").read_text())
     assert "http" not in text  # no URL left once the SVG's namespace names are taken out
+    body = (out / "report.html").read_text()
+    for f in summary["figures"]:  # each caption once, under its figure (not again as a line)
+        assert body.count(html.escape(f["caption"], quote=False)) == 1, f["file"]
     drawn = set(range(machine.n_states))  # the smoke machine is small: every state drawn
     assert page.state_groups == drawn and page.titles >= len(drawn)
     hover = json.loads(page.data)

@@ -4,8 +4,9 @@ Edges are aggregated per state pair, ``p(q' | q) = Σ_{x,y} n(q, x, y, q') / Σ 
 (cryssmex.md §2). The polyflap is sampled every 0.1 s, so most events stay in their state and
 p(q'|q) of every other edge is small; an edge is therefore drawn by where the push goes when it
 leaves q, ``p(q' | q, q' != q)`` (width and opacity grow with it; rare ones, below ``RARE``, thin,
-dashed and faded), and the self-loop's p(q|q) is written beside the state (↺). States carry their description (``experiments.report.states``) and are
-coloured by their tilt θ. Two readings, ``[report] automaton``:
+dashed and faded), and the self-loop's p(q|q) is written beside the state (↺). States carry
+their description (``experiments.report.states``) and are coloured by their tilt θ. Two
+readings, ``[report] automaton``:
 
 * ``"moore"`` (the seed paper's Fig. 2): each state shows the outputs with which it is entered,
   each edge a box of the input symbols that take it;
@@ -316,7 +317,7 @@ def draw_automaton(
     shown = [e for e in edges if e.q in sset and e.q2 in sset]
     loops = {e.q: e.prob for e in shown if e.q == e.q2}
     # Big machines: rare edges are left out of the picture (they are in machine.dot); drawn
-    # faded, the ~300 edges of a 32-state machine hid the paths the pushes take.
+    # faded, the 272 edges of the 32-state paper machine hid the paths the pushes take.
     hidden = [e for e in shown if e.q != e.q2 and e.leave < RARE] if n > _FADED_UP_TO else []
     drawn_edges = [e for e in shown if e.q != e.q2 and not (n > _FADED_UP_TO and e.leave < RARE)]
     xs = [p[0] for p in positions.values()]

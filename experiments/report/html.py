@@ -36,6 +36,7 @@ code { background: #f4f4f4; padding: 0 0.2em; }
              box-shadow: 2px 2px 6px rgba(0,0,0,0.3); z-index: 10; }
 #state-tip img { width: 240px; display: block; }
 g[id^="state-q"] { cursor: pointer; }
+figure svg text { pointer-events: none; }  /* a state's label must not hide it from the hover */
 """
 _SCRIPT = """
 (function () {

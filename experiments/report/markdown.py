@@ -324,11 +324,11 @@ def _draw_automaton(
     left = n_states - len(states)
     add(
         fig,
-        (
-            "The automaton laid out by Graphviz dot, ranked left to right by the typical time of "
-            "visit"
+        "The automaton in columns by when a push typically enters each state (left to right), "
+        + (
+            "in each column in Graphviz dot's order"
             if engine == "graphviz"
-            else "The automaton with each state at its typical time of first entry (x) and mean tilt (y)"
+            else "in each column the most tilted over on top"
         )
         + ": follow the thick arrows from the ringed resting state to read a typical push"
         + (f"; {left} rarely visited states left out." if left else "."),

@@ -290,3 +290,39 @@ def test_report_html_hover_in_a_headless_browser(smoke, tmp_path):
         q = int(gid[7:])
         assert display == "block" and f"<b>q{q}</b>" in inner, entry
         assert states[q]["description"] in inner and 'src="data:image/png;base64,' in inner
+
+
+def test_without_graphviz_the_report_draws_its_own_layout(
+    smoke, smoke_states, tmp_path, monkeypatch
+):
+    """No ``dot`` on PATH: machine.dot is still written, the picture uses the project's layout
+    (the SVG still has every state for the hover) and the report says how to get Graphviz."""
+    from experiments.report import markdown
+    from experiments.rundir import RunDir
+
+    config, out, _ = smoke
+    _, machine, infos = smoke_states
+    monkeypatch.setattr(automaton.shutil, "which", lambda _: None)
+    rd = RunDir(tmp_path)
+    files, notes, added = [], [], []
+    with rd.locked():
+        _initial, n, hover = markdown._draw_automaton(
+            config,
+            rd,
+            machine,
+            mp.load_dataset(out / "dataset.npz"),
+            infos,
+            files,
+            notes,
+            lambda fig, text: added.append((fig, text)),
+        )
+    assert files == ["machine.dot", "machine.svg"] and n == machine.n_states
+    assert (tmp_path / "machine.dot").read_text() == (out / "machine.dot").read_text()
+    assert any("graphviz" in t for t in notes)
+    ((fig, text),) = added
+    assert fig.file == "machine.png" and "most tilted over on top" in text and "dot" not in text
+    with Image.open(tmp_path / "machine.png") as im:
+        assert im.size == (fig.width, fig.height)
+    svg = (tmp_path / "machine.svg").read_text()
+    assert all(f'<g id="state-q{q}">' in svg for q in hover)
+    assert "by mean tilt" in svg  # the fallback's axis label

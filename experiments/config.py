@@ -196,21 +196,24 @@ class ReportConfig:
     frame_index:   frame of that push to render, -1 = the last recorded frame.
     max_drawn_states: the automaton picture (machine.png / .svg / .dot) shows at most this many
                    states, the most visited (the resting state always), and says how many are
-                   left out, in [1, 200]. 40: the 32-38 states of the paper config's machines
-                   (README) stay legible at 20 x 13 in; more overlap.
+                   left out, in [1, 200]. 40: every state of the paper config's machines
+                   (32-38 states, README) is drawn, the rarely visited tilted ones included.
     gallery_states: thumbnails of the most visited states rendered at their model vectors
                    (gallery.png, gallery/q<k>.png; needs an OpenGL context, so only with
-                   render_frame), in [0, 200]; 0 = no gallery. 16: four rows of four, the paper machine's states that hold
-                   ~85 % of its frames.
+                   render_frame), in [0, 200]; 0 = no gallery. 16: four rows of four, which
+                   on the paper run's 32-state machine show the states of 69 % of its frames
+                   (and its one "leaning over" state).
     forecasts:     draw the best / median / worst held-out push (forecast_<rank>.png; needs
                    ``[evaluation] folds`` >= 2).
-    layout:        "auto": Graphviz ``dot`` lays the automaton out when it is on PATH, else the
-                   project's layout; "dynamics": always the project's (time of visit x tilt).
+    layout:        "auto": in the automaton's columns (time of first entry) Graphviz ``dot``
+                   orders the states when it is on PATH, else the project's layout does (by
+                   tilt); "dynamics": always the project's.
     dpi:           resolution of the PNG figures, in [50, 400] dots per inch.
     note:          Markdown added to the report's "Input encoding" section (e.g. the reasoning
                    behind the config's encoding, with the sweep's measured figures).
-    automaton:     how machine.dot reads the machine: "mealy" (edges x / y) or "moore" (outputs
-                   on the states entered; the seed paper's Fig. 2).
+    automaton:     how machine.dot / .png / .svg read the machine: "mealy" (edges "y: inputs")
+                   or "moore" (the outputs on entry on the states, boxes of input symbols on the
+                   edges; the seed paper's Fig. 2), for any run.
     """
 
     render_frame: bool = True

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from typed_config import from_table, to_plain
+
 N_POSITIONS = 18  # {front, back} x {low, centre, top} x {left, middle, right}
 N_SPEEDS = 3  # 0 = low (slowest) .. 2 = high
 ANGLE_MIN = 60  # deg
@@ -355,7 +357,7 @@ class Config:
         for name, cls in _SECTIONS.items():
             v = getattr(self, name)
             if isinstance(v, dict):
-                v = from_dict(cls, v, section=name)
+                v = from_table(cls, v, "Config", key=name)
                 object.__setattr__(self, name, v)
             if not isinstance(v, cls):
                 raise ValueError(f"Config.{name} must be a {cls.__name__}, got {type(v).__name__}")
@@ -378,40 +380,18 @@ class Config:
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain dict (JSON/TOML values) of every section."""
-        return {
-            name: json.loads(json.dumps(dataclasses.asdict(getattr(self, name))))
-            for name in _SECTIONS
-        }
+        return {name: to_plain(getattr(self, name)) for name in _SECTIONS}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Config:
-        unknown = set(d) - set(_SECTIONS)
-        if unknown:
-            raise ValueError(
-                f"Config: unknown section(s) {sorted(unknown)}; allowed {list(_SECTIONS)}"
-            )
-        return cls(**{k: from_dict(_SECTIONS[k], v, section=k) for k, v in d.items()})
+        """The inverse of :meth:`to_dict`, through the project's one loader
+        (:func:`typed_config.from_table`): unknown keys and wrong types raise ``ConfigError``
+        (a ``ValueError``) naming the dotted key."""
+        return from_table(cls, d, "Config")
 
     @classmethod
     def from_json(cls, text: str) -> Config:
         return cls.from_dict(json.loads(text))
-
-
-def _tuplify(v: Any) -> Any:
-    if isinstance(v, list):
-        return tuple(_tuplify(x) for x in v)
-    return v
-
-
-def from_dict(cls: type, d: dict[str, Any], *, section: str = "") -> Any:
-    """Build a config dataclass from plain values (lists -> tuples), rejecting unknown keys."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(d) - names
-    if unknown:
-        raise ValueError(
-            f"{cls.__name__}: unknown key(s) {sorted(unknown)} in [{section}]; allowed {sorted(names)}"
-        )
-    return cls(**{k: _tuplify(v) for k, v in d.items()})

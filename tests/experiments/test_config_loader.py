@@ -288,3 +288,18 @@ def test_literal_modes_name_the_allowed_values(tmp_path):
         load_config(_write(tmp_path, '[report]\nautomaton = "petri"\n'))
     with pytest.raises(ConfigError, match=r"active\.strategies\[0\].*'uncertainty', 'random'"):
         load_config(_write(tmp_path, '[active]\nstrategies = ["greedy"]\n'))
+
+
+def test_one_loader_for_every_package():
+    """mjx_polyflap's Config.from_dict goes through the same loader (typed_config.from_table) as
+    the experiment files: the same checks, the same errors naming the dotted key."""
+    import mjx_polyflap as mp
+    import typed_config
+
+    assert ConfigError is typed_config.ConfigError and from_table is typed_config.from_table
+    cfg = mp.Config(scene=mp.SceneConfig(fold_angle_deg=110.0))
+    assert mp.Config.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match=r"scene\.fold_angle_deg: expected float, got string"):
+        mp.Config.from_dict({"scene": {"fold_angle_deg": "90"}})
+    with pytest.raises(ConfigError, match=r"unknown key 'sceen'"):
+        mp.Config.from_dict({"sceen": {}})

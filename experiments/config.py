@@ -63,7 +63,7 @@ __all__ = [
 ]
 
 POSE_COMPONENTS = ("x", "y", "z", "roll", "pitch", "yaw")
-Strategy = Literal["uncertainty", "random"]
+Strategy = Literal["uncertainty", "random", "stratified"]
 
 
 class ConfigError(ValueError):
@@ -225,23 +225,30 @@ class ReportConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ActiveConfig:
-    """Active learning (issue 5; run by experiments.active.run_active).
+    """Active learning (issues 5 and 12; run by experiments.active.run_active).
 
-    initial_pushes: pushes drawn (seeded) before the first extraction, >= 1.
+    initial_pushes: pushes drawn (seeded) before the first extraction, >= 1; the same for every
+                    strategy of a seed.
     batch_size:     pushes added per round, >= 1.
     rounds:         number of acquisition rounds, >= 1.
-    strategies:     selection strategies compared, from ("uncertainty", "random").
+    strategies:     selection strategies compared, from ("uncertainty", "random", "stratified"):
+                    the machine's action uncertainty (experiments.active.acquire), a uniform draw,
+                    and a uniform draw among the candidates whose (start position, speed) cell,
+                    then start position, then speed is least represented in the training set
+                    (each cell once before any repeats).
     seeds:          one run per seed and strategy, each >= 0.
+    horizon:        forecast horizon h (steps, >= 1) of the learning curves' forecast metrics.
     """
 
     initial_pushes: int = 6
     batch_size: int = 6
     rounds: int = 5
-    strategies: tuple[Strategy, ...] = ("uncertainty", "random")
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    strategies: tuple[Strategy, ...] = ("uncertainty", "random", "stratified")
+    seeds: tuple[int, ...] = tuple(range(10))
+    horizon: int = 10
 
     def __post_init__(self) -> None:
-        for name in ("initial_pushes", "batch_size", "rounds"):
+        for name in ("initial_pushes", "batch_size", "rounds", "horizon"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
         allowed = typing.get_args(Strategy)
@@ -257,6 +264,8 @@ class ActiveConfig:
         for s in self.seeds:
             if s < 0:
                 raise ValueError(f"seeds: must be >= 0, got {s}")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds: must be distinct, got {self.seeds}")
 
 
 @dataclasses.dataclass(frozen=True)

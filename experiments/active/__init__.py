@@ -48,7 +48,15 @@ Run with ``python -m experiments run configs/active.toml [--out DIR] [--set k=v 
 ``stats`` (curves, paired comparison, verdict prose), ``report`` (plot and Markdown).
 """
 
-from experiments.active.loop import run_active, select_batch
+from experiments.active.acquire import action_uncertainty, select_batch
+from experiments.active.loop import run_active
 from experiments.active.pool import ActivePool, build_pool, split_pool
 
-__all__ = ["ActivePool", "build_pool", "run_active", "select_batch", "split_pool"]
+__all__ = [
+    "ActivePool",
+    "action_uncertainty",
+    "build_pool",
+    "run_active",
+    "select_batch",
+    "split_pool",
+]

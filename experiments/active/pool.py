@@ -16,6 +16,7 @@ __all__ = [
     "TAG_HELD",
     "TAG_INIT",
     "TAG_RANDOM",
+    "TAG_STRATA",
     "TAG_TIES",
     "ActivePool",
     "build_pool",
@@ -24,7 +25,7 @@ __all__ = [
 ]
 
 # Streams of numpy.random.default_rng([config.seed, seed_k, tag, round]).
-TAG_HELD, TAG_INIT, TAG_TIES, TAG_RANDOM = 1, 2, 3, 4
+TAG_HELD, TAG_INIT, TAG_TIES, TAG_RANDOM, TAG_STRATA = 1, 2, 3, 4, 5
 
 
 def rng(config_seed: int, seed: int, tag: int, r: int = 0) -> np.random.Generator:

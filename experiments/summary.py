@@ -114,9 +114,13 @@ class SweepSummary:
 class ActiveSummary:
     """A finished active-learning run (summary.json holds ``to_dict()``).
 
-    curves: {metric: {strategy: {"n_pushes", "mean", "sd", "per_seed"}}}
-    comparison: {metric: paired uncertainty-minus-random statistics, or None}
-    picks: {strategy: {seed: [picks per round]}}; verdict: {metric: one worded line}.
+    curves: {metric: {strategy: {"n_pushes", "mean", "sd", "per_seed"}}} (round-record metrics:
+            one_step_accuracy, one_step_log_likelihood, forecast_*, outcome_accuracy, ...)
+    comparison: {"uncertainty vs random" | "uncertainty vs stratified": {metric: [one paired
+            test per budget]}} (``experiments.active.stats.paired_tests``)
+    verdict: {"target": the issue's target worded, "<pair>: <metric>": one worded line}
+    reach: {metric: pushes each strategy needs to reach random's final mean} (``stats.reach``)
+    picks: {strategy: {seed: [picks per round]}}.
     """
 
     out_dir: Path
@@ -134,6 +138,7 @@ class ActiveSummary:
     picks: dict[str, dict[str, list[list[int]]]]
     seconds: float
     extract_seconds_total: float
+    reach: dict[str, dict | None] = dataclasses.field(default_factory=dict)
     files: tuple[str, ...] = ("summary.json", "report.md", "learning_curves.png", "active/")
     kind: Literal["active"] = "active"
 
@@ -149,8 +154,12 @@ class ActiveSummary:
             f"{self.initial_pushes} + {self.rounds} x {self.batch_size} pushes; "
             f"seeds {list(self.seeds)}"
         )
-        for key, name in (("accuracy", "accuracy"), ("log_likelihood_per_step", "log-lik/step")):
-            for strategy, c in self.curves[key].items():
+        for key, name in (
+            ("one_step_log_likelihood", "one-step log-lik"),
+            ("forecast_accuracy", "forecast acc"),
+            ("outcome_accuracy", "outcome acc"),
+        ):
+            for strategy, c in self.curves.get(key, {}).items():
                 lines.append(
                     f"{strategy:>12} {name}: "
                     + "  ".join(
@@ -158,8 +167,7 @@ class ActiveSummary:
                         for n, m, sd in zip(c["n_pushes"], c["mean"], c["sd"], strict=True)
                     )
                 )
-        lines.append(self.verdict["accuracy"])
-        lines.append(self.verdict["log_likelihood_per_step"])
+        lines.append(self.verdict.get("target", ""))
         lines.append(f"time {self.seconds:.1f} s; files: " + " ".join(self.files))
         return "\n".join(lines)
 

@@ -12,8 +12,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import cryssmex_jax as cx
+import mjx_polyflap as mp
+from experiments.active.acquire import action_uncertainty, outcome_table, select_batch
 from experiments.active.pool import (
     TAG_RANDOM,
+    TAG_STRATA,
     TAG_TIES,
     ActivePool,
     build_pool,
@@ -21,63 +24,66 @@ from experiments.active.pool import (
     split_pool,
 )
 from experiments.active.report import plot_curves, report_markdown
-from experiments.active.stats import curves_of, paired, verdict
+from experiments.active.stats import CURVE_METRICS, curves_of, paired_tests, reach, target
 from experiments.config import ExperimentConfig
-from experiments.evaluate import evaluate_machine, evaluate_per_input
+from experiments.evaluate import (
+    BASE_MARKOV,
+    BASE_NEAREST,
+    BASE_PERSISTENCE,
+    METHOD_MACHINE,
+    MODE_FORECAST,
+    MODE_ONE_STEP,
+    MODE_OUTCOME,
+    baseline_predictions,
+    fold_scores,
+    machine_predictions,
+)
+from experiments.pipeline import fold_data
 from experiments.rundir import RunDir
 from experiments.summary import ActiveSummary
 
-__all__ = ["TIE_DECIMALS", "RoundMetrics", "RoundRecord", "run_active", "select_batch"]
+__all__ = ["RoundMetrics", "RoundRecord", "run_active", "select_batch"]
 
-TIE_DECIMALS = 9  # uncertainties equal to 1e-9 nats count as ties (broken by the seed)
+# Every number of a round record (the curves' keys; extract_seconds is timing, not a result).
 CURVE_KEYS = (
-    "accuracy",
-    "log_likelihood_per_step",
-    "no_mass_fraction",
+    *CURVE_METRICS,
+    "one_step_no_mass",
+    "forecast_no_mass",
+    "outcome_no_mass",
+    "markov_one_step_log_likelihood",
+    "markov_forecast_log_likelihood",
+    "nearest_outcome_accuracy",
     "n_states",
-    "per_input_accuracy",
 )
-
-
-def select_batch(
-    strategy: str,
-    uncertainty: np.ndarray | None,
-    candidates: np.ndarray,
-    batch_size: int,
-    gen: np.random.Generator,
-) -> np.ndarray:
-    """Pick ``batch_size`` of ``candidates`` (int[C] pool indices).
-
-    ``"uncertainty"``: highest ``uncertainty`` (float[C]) first, ties (to ``TIE_DECIMALS``)
-    by a random priority drawn from ``gen``; ``"random"``: uniform without replacement.
-    Returns int64[batch_size] in pick order.
-    """
-    candidates = np.asarray(candidates, dtype=np.int64)
-    if batch_size > len(candidates):
-        raise ValueError(f"active.batch_size={batch_size}: only {len(candidates)} candidates left")
-    if strategy == "random":
-        return gen.choice(candidates, batch_size, replace=False).astype(np.int64)
-    if strategy != "uncertainty":
-        raise ValueError(
-            f"active.strategies: unknown {strategy!r}; allowed: ('uncertainty', 'random')"
-        )
-    u = np.round(np.asarray(uncertainty, dtype=np.float64), TIE_DECIMALS)
-    if u.shape != candidates.shape:
-        raise ValueError(f"uncertainty: expected shape {candidates.shape}, got {u.shape}")
-    priority = gen.permutation(len(candidates))
-    order = np.lexsort((priority, -u))  # by -u, then the seeded priority
-    return candidates[order[:batch_size]]
+_TAGS = {"uncertainty": TAG_TIES, "random": TAG_RANDOM, "stratified": TAG_STRATA}
 
 
 @dataclasses.dataclass(frozen=True)
 class RoundMetrics:
-    """A round's machine on the seed's held-out pushes, with the per-input baseline beside it."""
+    """A round's machine on the seed's held-out pushes (``experiments.evaluate``'s k-fold modes and
+    scorer on one split), with the Markov / persistence / nearest-neighbour baselines beside it.
 
-    accuracy: float
-    log_likelihood_per_step: float
-    no_mass_fraction: float
-    per_input_accuracy: float
-    per_input_log_likelihood_per_step: float
+    ``*_log_likelihood`` is per scored step (floor ``PROB_FLOOR``); ``*_no_mass`` the fraction of
+    held-out queries the machine has no observed transition for (before the fallback).
+    ``forecast_*`` is open loop ``[active] horizon`` steps ahead from every observed state.
+    """
+
+    one_step_accuracy: float
+    one_step_log_likelihood: float
+    one_step_no_mass: float
+    forecast_accuracy: float
+    forecast_log_likelihood: float
+    forecast_no_mass: float
+    outcome_accuracy: float
+    outcome_log_likelihood: float
+    outcome_no_mass: float
+    markov_one_step_accuracy: float
+    markov_one_step_log_likelihood: float
+    persistence_one_step_accuracy: float
+    persistence_one_step_log_likelihood: float
+    markov_forecast_accuracy: float
+    markov_forecast_log_likelihood: float
+    nearest_outcome_accuracy: float
     n_states: int
     iterations: int
     converged: bool
@@ -122,47 +128,87 @@ def _train_key(train) -> str:
 def _fit_and_score(
     config: ExperimentConfig, pool: ActivePool, train: np.ndarray, held: np.ndarray, rd: RunDir
 ) -> tuple[cx.Machine, RoundMetrics]:
-    """Extract a machine from the pool pushes ``train``, score it on ``held`` (cached by train set)."""
+    """Extract a machine from the pool pushes ``train``, score it on ``held`` (cached by train set).
+
+    The events come from ``pipeline.fold_data`` (the one place they are built): the ``[events]``
+    normaliser is fitted on the training pushes only. The returned machine carries it, so its
+    methods take the raw ``pool.starts``; fresh and cached rounds both return it from JSON.
+    """
     name = f"active/cache/{_train_key(train)}.json"
     if rd.exists(name):
         rec = rd.read_json(name)
         return cx.Machine.from_json(rec["machine"]), RoundMetrics.from_dict(rec["metrics"])
-    tr, ho = pool.subset(np.sort(train)), pool.subset(held)
-    # The pool's states are raw; the [events] normaliser is fitted on this round's training
-    # pushes only and stored with the machine (its methods then take the raw pool.starts).
-    ev_cfg = config.events
-    norm = cx.Normalizer.fit(
-        np.concatenate(tr.states), ev_cfg.components, ev_cfg.normalize, ev_cfg.scales
+    fd, norm = fold_data(pool.dataset, config, np.sort(train), np.asarray(held, np.int64))
+    events = cx.Events.from_sequences(
+        list(fd.train.states), list(fd.train.inputs), list(fd.train.outputs)
     )
-    tr, ho = tr.normalized(norm), ho.normalized(norm)
-    events = cx.Events.from_sequences(list(tr.states), list(tr.inputs), list(tr.outputs))
     t0 = time.perf_counter()
     result = cx.extract(events, config.extract)
     seconds = time.perf_counter() - t0
-    m = result.machine
-    ev = evaluate_machine(m, tr, ho)
-    base = evaluate_per_input(tr, ho, m.n_outputs)
+    scoring = cx.Machine.from_json(result.machine.to_json())  # as its JSON holds it
+    h = config.active.horizon
+    preds = machine_predictions(
+        scoring, fd, horizons=(h,), filter_outputs=config.evaluation.filter_outputs
+    )
+    preds += baseline_predictions(fd, horizons=(h,))
+    by = {(s.method, s.mode, s.horizon): s for s in fold_scores(preds)}
+
+    def get(method, mode, horizon=None):
+        return by[(method, mode, horizon)]
+
+    one, fc, out = (
+        get(METHOD_MACHINE, MODE_ONE_STEP),
+        get(METHOD_MACHINE, MODE_FORECAST, h),
+        get(METHOD_MACHINE, MODE_OUTCOME),
+    )
+    mk1, ps1, mkf = (
+        get(BASE_MARKOV, MODE_ONE_STEP),
+        get(BASE_PERSISTENCE, MODE_ONE_STEP),
+        get(BASE_MARKOV, MODE_FORECAST, h),
+    )
     metrics = RoundMetrics(
-        accuracy=ev.accuracy,
-        log_likelihood_per_step=ev.log_likelihood_per_step,
-        no_mass_fraction=ev.no_mass_fraction,
-        per_input_accuracy=base.accuracy,
-        per_input_log_likelihood_per_step=base.log_likelihood_per_step,
-        n_states=int(m.n_states),
+        one_step_accuracy=one.accuracy,
+        one_step_log_likelihood=one.log_likelihood,
+        one_step_no_mass=one.no_mass_fraction,
+        forecast_accuracy=fc.accuracy,
+        forecast_log_likelihood=fc.log_likelihood,
+        forecast_no_mass=fc.no_mass_fraction,
+        outcome_accuracy=out.accuracy,
+        outcome_log_likelihood=out.log_likelihood,
+        outcome_no_mass=out.no_mass_fraction,
+        markov_one_step_accuracy=mk1.accuracy,
+        markov_one_step_log_likelihood=mk1.log_likelihood,
+        persistence_one_step_accuracy=ps1.accuracy,
+        persistence_one_step_log_likelihood=ps1.log_likelihood,
+        markov_forecast_accuracy=mkf.accuracy,
+        markov_forecast_log_likelihood=mkf.log_likelihood,
+        nearest_outcome_accuracy=get(BASE_NEAREST, MODE_OUTCOME).accuracy,
+        n_states=int(result.machine.n_states),
         iterations=result.iterations,
         converged=bool(result.converged),
         stop_reason=str(result.stop_reason),
         extract_seconds=seconds,
     )
+    machine_json = result.machine.with_normalizer(norm).to_json()
     rd.write_json(
         name,
         {
             "train": sorted(int(i) for i in train),
             "metrics": dataclasses.asdict(metrics),
-            "machine": m.with_normalizer(norm).to_json(),
+            "machine": machine_json,
         },
     )
-    return m.with_normalizer(norm), metrics
+    return cx.Machine.from_json(machine_json), metrics
+
+
+def _uncertainty(machine: cx.Machine, pool: ActivePool, train, cand) -> np.ndarray:
+    """``acquire.action_uncertainty`` of the candidates ``cand`` under the round's machine, the
+    outcome table counted on the training pushes' final frames (raw units, as the machine takes)."""
+    train = np.asarray(train, np.int64)
+    finals = np.stack([pool.seqs.states[int(i)][-1] for i in train])
+    outcomes = np.asarray(pool.dataset.outcome, np.int64)[train]
+    table = outcome_table(machine, finals, outcomes, len(mp.OUTCOMES))
+    return action_uncertainty(machine, pool.starts[cand], pool.inputs[cand], table)
 
 
 def _run_one(
@@ -178,6 +224,7 @@ def _run_one(
     held, init = split_pool(len(pool), config, seed)
     d = f"active/{strategy}/seed-{seed}"
     (rd / d).mkdir(parents=True, exist_ok=True)
+    strata = np.asarray(pool.dataset.actions, np.int64)[:, :2]  # (start position, speed)
     records: list[RoundRecord] = []
     train = [int(i) for i in init]
     for r in range(a.rounds + 1):
@@ -192,11 +239,16 @@ def _run_one(
             pick_u: list[float] = []
             if r < a.rounds:
                 cand = np.setdiff1d(np.setdiff1d(np.arange(len(pool)), held), train)
-                u = None
-                if strategy == "uncertainty":
-                    u = cx.action_uncertainty_batch(machine, pool.starts[cand], pool.inputs[cand])
-                tag = TAG_TIES if strategy == "uncertainty" else TAG_RANDOM
-                sel = select_batch(strategy, u, cand, a.batch_size, rng(config.seed, seed, tag, r))
+                u = _uncertainty(machine, pool, train, cand) if strategy == "uncertainty" else None
+                sel = select_batch(
+                    strategy,
+                    u,
+                    cand,
+                    a.batch_size,
+                    rng(config.seed, seed, _TAGS[strategy], r),
+                    strata=strata[cand],
+                    taken=strata[np.asarray(train, np.int64)],
+                )
                 picks = [int(i) for i in sel]
                 if u is not None:
                     pos = {int(c): k for k, c in enumerate(cand)}
@@ -254,10 +306,12 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
         if bar is not None:
             bar.close()
     curves = {k: curves_of(records, k) for k in CURVE_KEYS}
-    comparison = {
-        "accuracy": paired(curves["accuracy"]),
-        "log_likelihood_per_step": paired(curves["log_likelihood_per_step"]),
+    tests = {
+        f"{s} vs {b}": {k: paired_tests(curves[k], s, b) for k in CURVE_METRICS}
+        for s, b in (("uncertainty", "random"), ("uncertainty", "stratified"))
+        if s in a.strategies and b in a.strategies
     }
+    reached = {k: reach(curves[k]) for k in CURVE_METRICS}
     summary = ActiveSummary(
         out_dir=rd.path,
         name=config.name,
@@ -269,13 +323,8 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
         strategies=tuple(a.strategies),
         seeds=tuple(a.seeds),
         curves=curves,
-        comparison=comparison,
-        verdict={
-            "accuracy": verdict("accuracy", comparison["accuracy"], ""),
-            "log_likelihood_per_step": verdict(
-                "log-likelihood per step", comparison["log_likelihood_per_step"], " nats"
-            ),
-        },
+        comparison=tests,
+        verdict=target(curves, tests, reached),
         picks={
             s: {
                 str(seed): [rec["picks"] for rec in recs]
@@ -285,14 +334,9 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
         },
         seconds=time.perf_counter() - t0,
         extract_seconds_total=_extract_seconds(rd),
+        reach=reached,
     )
-    plot_curves(
-        curves["accuracy"],
-        curves["log_likelihood_per_step"],
-        rd,
-        "learning_curves.png",
-        config.report.dpi,
-    )
+    plot_curves(curves, a.horizon, rd, "learning_curves.png", config.report.dpi)
     rd.write_text("report.md", report_markdown(config, pool, summary))
     rd.write_json("summary.json", summary.to_dict())
     return summary

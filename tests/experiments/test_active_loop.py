@@ -31,7 +31,7 @@ OVERRIDES = [
     "active.initial_pushes=2",
     "active.batch_size=2",
     "active.rounds=2",
-    'active.strategies=["uncertainty", "random"]',
+    'active.strategies=["uncertainty", "random", "stratified"]',
     "active.seeds=[3]",
 ]
 
@@ -68,18 +68,21 @@ def test_two_rounds_run_and_write_everything(reference):
     for name in ("summary.json", "report.md", "learning_curves.png", "config.json"):
         assert (out / name).is_file(), name
     recs = _rounds(out)
-    assert len(recs) == 2 * 1 * 3  # strategies x seeds x (rounds + 1)
-    for strategy in ("uncertainty", "random"):
-        c = summary.curves["accuracy"][strategy]
-        assert c["n_pushes"] == [2, 4, 6]
-        assert all(np.isfinite(c["mean"]))
+    assert len(recs) == 3 * 1 * 3  # strategies x seeds x (rounds + 1)
+    for strategy in ("uncertainty", "random", "stratified"):
+        for metric in ("one_step_log_likelihood", "forecast_accuracy", "outcome_accuracy"):
+            c = summary.curves[metric][strategy]
+            assert c["n_pushes"] == [2, 4, 6]
+            assert all(np.isfinite(c["mean"]))
     for seed in (3,):
         # round 0 is shared: same initial pushes and held-out set for both strategies
         u0 = json.loads((out / f"active/uncertainty/seed-{seed}/round-0.json").read_text())
         r0 = json.loads((out / f"active/random/seed-{seed}/round-0.json").read_text())
-        assert u0["train"] == r0["train"] and u0["held_out"] == r0["held_out"]
-        assert u0["metrics"] == r0["metrics"]
-        for strategy in ("uncertainty", "random"):
+        s0 = json.loads((out / f"active/stratified/seed-{seed}/round-0.json").read_text())
+        assert u0["train"] == r0["train"] == s0["train"]
+        assert u0["held_out"] == r0["held_out"] == s0["held_out"]
+        assert u0["metrics"] == r0["metrics"] == s0["metrics"]
+        for strategy in ("uncertainty", "random", "stratified"):
             train = set()
             for r in range(3):
                 rec = json.loads(
@@ -93,8 +96,21 @@ def test_two_rounds_run_and_write_everything(reference):
                 if strategy == "uncertainty" and rec["picks"]:
                     u = rec["pick_uncertainty"]
                     assert u == sorted(u, reverse=True)
+    # stratified: an untaken (position, speed) cell first, while one is left among the candidates
+    pool = mp.load_dataset(out / "active" / "pool.npz")
+    srec = [
+        json.loads((out / f"active/stratified/seed-3/round-{r}.json").read_text()) for r in (0, 1)
+    ]
+    taken = list(srec[0]["train"])
+    for pick in srec[0]["picks"] + srec[1]["picks"]:
+        seen = {tuple(pool.actions[i][:2]) for i in taken}
+        free = set(range(len(pool.actions))) - set(taken) - set(srec[0]["held_out"])
+        if {tuple(pool.actions[i][:2]) for i in free} - seen:
+            assert tuple(pool.actions[pick][:2]) not in seen
+        taken.append(pick)
     report = (out / "report.md").read_text()
-    assert "## Verdict" in report and "| pushes |" in report
+    assert "## Result" in report and "| pushes | strategy |" in report
+    assert "uncertainty vs stratified" in report and "Target" in report
     summary_file = json.loads((out / "summary.json").read_text())
     assert summary_file["picks"] == json.loads(json.dumps(summary.picks))
 
@@ -141,7 +157,7 @@ def test_resume_after_sigkill_gives_the_same_picks(reference, tmp_path):
     assert alive, log.read_text()[-3000:]
     assert proc.returncode == -signal.SIGKILL
     done = _rounds(out)
-    assert 1 <= len(done) < 6  # killed part-way
+    assert 1 <= len(done) < 9  # killed part-way
     rerun = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert _rounds(out) == _rounds(ref_out)

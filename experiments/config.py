@@ -238,6 +238,15 @@ class ActiveConfig:
                     (each cell once before any repeats).
     seeds:          one run per seed and strategy, each >= 0.
     horizon:        forecast horizon h (steps, >= 1) of the learning curves' forecast metrics.
+    balance_speeds: every strategy draws the initial pushes and each batch as equal shares of
+                    every speed of the pool (initial_pushes and batch_size multiples of the number
+                    of speeds), the strategy choosing within each speed. A push's length is set
+                    by its speed (60 / 50 / 40 steps), so then every strategy and seed has the
+                    same number of events at a budget: the same recorded steps per round (a fair
+                    cost), and one XLA compilation of the extractor per budget instead of one
+                    per distinct event count (measured on configs/active.toml's pool, loaded
+                    2-core machine: a first extraction at a new event count took 25-106 s, the
+                    same one compiled 0.01-0.08 s). False: free choice of speed.
     """
 
     initial_pushes: int = 6
@@ -246,6 +255,7 @@ class ActiveConfig:
     strategies: tuple[Strategy, ...] = ("uncertainty", "random", "stratified")
     seeds: tuple[int, ...] = tuple(range(10))
     horizon: int = 10
+    balance_speeds: bool = True
 
     def __post_init__(self) -> None:
         for name in ("initial_pushes", "batch_size", "rounds", "horizon"):

@@ -21,7 +21,8 @@ motor command (speed, angle), so it differs between actions) and its input symbo
 Both terms lie in ``[0, log|Y|]`` and ``[0, log|O|]``: one step's output and the push's outcome
 weigh alike. Not done: an information-gain variant (expected reduction of the machine's n·H).
 
-**Selection** (``select_batch``): ``uncertainty`` takes the highest ``U`` first (ties to 1e-9 nats
+**Selection** (``select_batch``; with ``[active] balance_speeds`` every rule picks an equal share of
+each speed, choosing within the speed): ``uncertainty`` takes the highest ``U`` first (ties to 1e-9 nats
 by a seeded priority); ``random`` a seeded uniform draw; ``stratified`` picks one at a time among
 the candidates whose (start position, speed) cell, then start position, then speed has the fewest
 training pushes so far (the batch's earlier picks counted), ties by a seeded priority: every cell
@@ -102,13 +103,18 @@ def select_batch(
     *,
     strata: np.ndarray | None = None,
     taken: np.ndarray | None = None,
+    balance: bool = False,
 ) -> np.ndarray:
     """Pick ``batch_size`` of ``candidates`` (int[C] pool indices) by ``strategy`` (module
     docstring). ``uncertainty`` float[C] for "uncertainty"; ``strata`` int[C, 2] the candidates'
     (start position, speed) and ``taken`` int[K, 2] those of the training pushes for "stratified".
-    Returns int64[batch_size] in pick order.
+    ``balance``: equal shares of every speed in ``strata``, each chosen by the strategy among the
+    candidates of that speed (speeds in increasing order, one generator). Returns
+    int64[batch_size] in pick order.
     """
     candidates = np.asarray(candidates, dtype=np.int64)
+    if balance:
+        return _balanced(strategy, uncertainty, candidates, batch_size, gen, strata, taken)
     if batch_size > len(candidates):
         raise ValueError(f"active.batch_size={batch_size}: only {len(candidates)} candidates left")
     if strategy not in STRATEGIES:
@@ -123,6 +129,36 @@ def select_batch(
     priority = gen.permutation(len(candidates))
     order = np.lexsort((priority, -u))  # by -u, then the seeded priority
     return candidates[order[:batch_size]]
+
+
+def _balanced(strategy, uncertainty, candidates, batch_size, gen, strata, taken) -> np.ndarray:
+    if strata is None:
+        raise ValueError("select_batch: balance=True needs strata (the candidates' speeds)")
+    strata = np.asarray(strata, np.int64).reshape(len(candidates), 2)
+    groups = np.unique(strata[:, 1])
+    if batch_size % len(groups):
+        raise ValueError(
+            f"active.batch_size={batch_size}: with active.balance_speeds = true it must be a "
+            f"multiple of the {len(groups)} speeds"
+        )
+    taken = np.zeros((0, 2), np.int64) if taken is None else np.asarray(taken, np.int64)
+    picks = []
+    for g in groups:
+        of_g = strata[:, 1] == g
+        u = None if uncertainty is None else np.asarray(uncertainty)[of_g]
+        sel = select_batch(
+            strategy,
+            u,
+            candidates[of_g],
+            batch_size // len(groups),
+            gen,
+            strata=strata[of_g],
+            taken=taken,
+        )
+        pos = {int(c): k for k, c in enumerate(candidates)}
+        taken = np.concatenate([taken, strata[[pos[int(c)] for c in sel]]])
+        picks.append(sel)
+    return np.concatenate(picks).astype(np.int64)
 
 
 def _stratified(candidates, batch_size, gen, strata, taken) -> np.ndarray:

@@ -34,6 +34,7 @@ from experiments.evaluate import (
     MODE_FORECAST,
     MODE_ONE_STEP,
     MODE_OUTCOME,
+    FoldScore,
     baseline_predictions,
     fold_scores,
     machine_predictions,
@@ -126,15 +127,23 @@ def _train_key(train) -> str:
 
 
 def _fit_and_score(
-    config: ExperimentConfig, pool: ActivePool, train: np.ndarray, held: np.ndarray, rd: RunDir
+    config: ExperimentConfig,
+    pool: ActivePool,
+    train: np.ndarray,
+    held: np.ndarray,
+    rd: RunDir,
+    baselines: bool,
 ) -> tuple[cx.Machine, RoundMetrics]:
     """Extract a machine from the pool pushes ``train``, score it on ``held`` (cached by train set).
 
     The events come from ``pipeline.fold_data`` (the one place they are built): the ``[events]``
     normaliser is fitted on the training pushes only. The returned machine carries it, so its
     methods take the raw ``pool.starts``; fresh and cached rounds both return it from JSON.
+    ``baselines``: also score the Markov / persistence / nearest-neighbour baselines (NaN
+    otherwise): ~3 s a round on the loaded 2-core machine, so the loop asks for them in the last
+    round only, where the report quotes them.
     """
-    name = f"active/cache/{_train_key(train)}.json"
+    name = f"active/cache/{_train_key(train)}{'-b' if baselines else ''}.json"
     if rd.exists(name):
         rec = rd.read_json(name)
         return cx.Machine.from_json(rec["machine"]), RoundMetrics.from_dict(rec["metrics"])
@@ -150,11 +159,14 @@ def _fit_and_score(
     preds = machine_predictions(
         scoring, fd, horizons=(h,), filter_outputs=config.evaluation.filter_outputs
     )
-    preds += baseline_predictions(fd, horizons=(h,))
+    if baselines:
+        preds += baseline_predictions(fd, horizons=(h,))
     by = {(s.method, s.mode, s.horizon): s for s in fold_scores(preds)}
+    missing = FoldScore("", "", None, math.nan, math.nan, math.nan, math.nan, math.nan, 0, 0, 0)
 
     def get(method, mode, horizon=None):
-        return by[(method, mode, horizon)]
+        key = (method, mode, horizon)
+        return by[key] if method == METHOD_MACHINE else by.get(key, missing)
 
     one, fc, out = (
         get(METHOD_MACHINE, MODE_ONE_STEP),
@@ -221,10 +233,10 @@ def _run_one(
 ) -> list[RoundRecord]:
     """All rounds of one (strategy, seed), resuming from the round records on disk."""
     a = config.active
-    held, init = split_pool(len(pool), config, seed)
+    strata = np.asarray(pool.dataset.actions, np.int64)[:, :2]  # (start position, speed)
+    held, init = split_pool(len(pool), config, seed, strata[:, 1] if a.balance_speeds else None)
     d = f"active/{strategy}/seed-{seed}"
     (rd / d).mkdir(parents=True, exist_ok=True)
-    strata = np.asarray(pool.dataset.actions, np.int64)[:, :2]  # (start position, speed)
     records: list[RoundRecord] = []
     train = [int(i) for i in init]
     for r in range(a.rounds + 1):
@@ -234,7 +246,9 @@ def _run_one(
             if rec.train != train:
                 raise ValueError(f"{rd / name}: stored training set differs from the replayed one")
         else:
-            machine, metrics = _fit_and_score(config, pool, np.asarray(train), held, rd)
+            machine, metrics = _fit_and_score(
+                config, pool, np.asarray(train), held, rd, baselines=r == a.rounds
+            )
             picks: list[int] = []
             pick_u: list[float] = []
             if r < a.rounds:
@@ -248,6 +262,7 @@ def _run_one(
                     rng(config.seed, seed, _TAGS[strategy], r),
                     strata=strata[cand],
                     taken=strata[np.asarray(train, np.int64)],
+                    balance=a.balance_speeds,
                 )
                 picks = [int(i) for i in sel]
                 if u is not None:
@@ -289,7 +304,8 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
         raise ValueError("run_active: the config has no [active] table")
     t0 = time.perf_counter()
     pool = build_pool(config, rd, progress=progress)
-    split_pool(len(pool), config, a.seeds[0])  # validate sizes before any extraction
+    speeds = np.asarray(pool.dataset.actions, np.int64)[:, 1] if a.balance_speeds else None
+    split_pool(len(pool), config, a.seeds[0], speeds)  # validate sizes before any extraction
     (rd / "active" / "cache").mkdir(parents=True, exist_ok=True)
     bar = (
         tqdm(total=len(a.seeds) * len(a.strategies) * (a.rounds + 1), desc="active rounds")

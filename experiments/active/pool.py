@@ -93,11 +93,14 @@ def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     return _pool_from_dataset(dataset, config.events)
 
 
-def split_pool(n: int, config: ExperimentConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def split_pool(
+    n: int, config: ExperimentConfig, seed: int, speeds: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-seed (held_out int[n_held], initial int[initial_pushes]) pool indices, seeded.
 
-    Raises ``ValueError`` naming the keys when the pool is too small for
-    ``initial_pushes + rounds * batch_size`` candidates.
+    ``speeds`` int[n] (the pool's speed of every push; ``[active] balance_speeds``): the initial
+    pushes are equal shares of every speed. Raises ``ValueError`` naming the keys when the pool is
+    too small for ``initial_pushes + rounds * batch_size`` candidates or the shares do not divide.
     """
     a = config.active
     if a is None:
@@ -114,5 +117,26 @@ def split_pool(n: int, config: ExperimentConfig, seed: int) -> tuple[np.ndarray,
         )
     held = np.sort(rng(config.seed, seed, TAG_HELD).permutation(n)[:n_held])
     cand = np.setdiff1d(np.arange(n), held)
-    init = np.sort(rng(config.seed, seed, TAG_INIT).choice(cand, a.initial_pushes, replace=False))
-    return held, init
+    gen = rng(config.seed, seed, TAG_INIT)
+    if speeds is None:
+        return held, np.sort(gen.choice(cand, a.initial_pushes, replace=False))
+    speeds = np.asarray(speeds, np.int64)
+    groups = np.unique(speeds)
+    for key in ("initial_pushes", "batch_size"):
+        if getattr(a, key) % len(groups):
+            raise ValueError(
+                f"active.{key}={getattr(a, key)}: with active.balance_speeds = true it must be a "
+                f"multiple of the pool's {len(groups)} speeds"
+            )
+    share = a.initial_pushes // len(groups)
+    init = []
+    for g in groups:
+        of_g = cand[speeds[cand] == g]
+        if len(of_g) < share + a.rounds * (a.batch_size // len(groups)):
+            raise ValueError(
+                f"active: speed {int(g)} has {len(of_g)} candidates, fewer than its share of "
+                "active.initial_pushes + active.rounds * active.batch_size "
+                "(active.balance_speeds = true)"
+            )
+        init.append(gen.choice(of_g, share, replace=False))
+    return held, np.sort(np.concatenate(init))

@@ -171,3 +171,33 @@ def test_reach_and_the_target_are_worded_by_the_numbers():
         flat, "uncertainty", "stratified"
     )
     assert "**not met**" in target(flat, tests, {"one_step_log_likelihood": r})["target"]
+
+
+def test_balanced_speeds_give_every_strategy_the_same_speed_shares():
+    """balance_speeds: equal shares of each speed in the initial pushes and in every batch."""
+    strata = np.array([(p, v) for p in range(6) for v in range(3)])  # 18 candidates
+    cand = np.arange(len(strata))
+    u = np.linspace(0.0, 1.0, len(cand))  # the slow speed never has the highest alone
+    for strategy in ("uncertainty", "random", "stratified"):
+        picks = select_batch(
+            strategy,
+            u if strategy == "uncertainty" else None,
+            cand,
+            6,
+            np.random.default_rng(2),
+            strata=strata,
+            taken=np.zeros((0, 2), np.int64),
+            balance=True,
+        )
+        assert sorted(strata[picks, 1].tolist()) == [0, 0, 1, 1, 2, 2], strategy
+        if strategy == "uncertainty":  # the top two of each speed
+            for v in range(3):
+                of_v = cand[strata[:, 1] == v]
+                assert set(picks[strata[picks, 1] == v]) == set(of_v[-2:])
+    with pytest.raises(ValueError, match="multiple of the 3 speeds"):
+        select_batch("random", None, cand, 4, np.random.default_rng(0), strata=strata, balance=True)
+    speeds = np.arange(30) % 3
+    held, init = split_pool(30, _cfg(initial=3, batch=3, rounds=2, frac=0.2), 1, speeds)
+    assert sorted(speeds[init].tolist()) == [0, 1, 2] and not set(held) & set(init)
+    with pytest.raises(ValueError, match=r"active.initial_pushes=2: .* multiple of the pool's 3"):
+        split_pool(30, _cfg(initial=2, batch=3, rounds=2), 1, speeds)

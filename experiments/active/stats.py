@@ -84,6 +84,7 @@ def reach(curves: dict, reference: str = "random") -> dict[str, Any] | None:
     """Pushes each strategy needs for its mean curve to reach ``reference``'s final mean.
 
     {"target": the reference's mean at its last budget, "final_pushes": that budget,
+    "first_pushes": the first (shared) budget,
     "strategies": {s: {"n_pushes" (first budget whose mean >= target, None if none),
     "fewer" (1 - n_pushes / final_pushes), "p_vs_final" (PAIRED_TEST of s at that budget against
     the reference's final values; None where not reached)}}}; None without the reference.
@@ -105,7 +106,12 @@ def reach(curves: dict, reference: str = "random") -> dict[str, Any] | None:
             "fewer": 1.0 - n / n_final,
             "p_vs_final": paired_p(np.asarray(c["per_seed"])[:, hit], ref_final),
         }
-    return {"target": goal, "final_pushes": n_final, "strategies": out}
+    return {
+        "target": goal,
+        "final_pushes": n_final,
+        "first_pushes": int(ref["n_pushes"][0]),
+        "strategies": out,
+    }
 
 
 def _budgets(rows: list[dict], key: str) -> str:
@@ -130,7 +136,11 @@ def target(curves: dict, tests: dict, reached: dict) -> dict[str, str]:
         out["target"] = "Target not evaluated: needs the uncertainty and random strategies."
         return out
     u = r["strategies"]["uncertainty"]
-    fewer_ok = u["fewer"] is not None and u["fewer"] >= FEWER_TARGET - 1e-12
+    first = r["first_pushes"]
+    # Reached at the shared initial pushes: random's final score is no better than where every
+    # strategy started, so "fewer pushes" measures nothing; not counted as meeting the target.
+    degenerate = u["n_pushes"] == first
+    fewer_ok = not degenerate and u["fewer"] is not None and u["fewer"] >= FEWER_TARGET - 1e-12
     strat = tests.get("uncertainty vs stratified", {}).get("one_step_log_likelihood")
     beats_strat = bool(strat and strat[-1]["beats"])
     reach_txt = (
@@ -148,6 +158,11 @@ def target(curves: dict, tests: dict, reached: dict) -> dict[str, str]:
             f"{strat[-1]['mean']:+.4f} nats, p = {strat[-1]['p']:.3g}"
         )
     )
+    if degenerate:
+        reach_txt += (
+            f" -- the shared {first} initial pushes: random's final score is no better than the "
+            "start, so this is no saving"
+        )
     met = fewer_ok and beats_strat
     out["target"] = (
         f"Target (uncertainty reaches random's final one-step log-likelihood with >= "

@@ -171,6 +171,16 @@ def test_reach_and_the_target_are_worded_by_the_numbers():
         flat, "uncertainty", "stratified"
     )
     assert "**not met**" in target(flat, tests, {"one_step_log_likelihood": r})["target"]
+    # random's final no better than the shared start: reached "at once" is no saving
+    down = {
+        s: {**c, "mean": c["mean"][::-1], "per_seed": [v[::-1] for v in c["per_seed"]]}
+        for s, c in curves.items()
+    }
+    tests["uncertainty vs stratified"]["one_step_log_likelihood"] = paired_tests(
+        down, "uncertainty", "stratified"
+    )
+    words = target(down, tests, {"one_step_log_likelihood": reach(down)})["target"]
+    assert "**not met**" in words and "no saving" in words
 
 
 def test_balanced_speeds_give_every_strategy_the_same_speed_shares():

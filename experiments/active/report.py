@@ -129,6 +129,18 @@ def report_markdown(config: ExperimentConfig, pool: ActivePool, summary: ActiveS
                     mark = " **beats**" if t["beats"] else (" **loses**" if t["loses"] else "")
                     row.append(f"{t['mean']:+.4f} ({_p(t['p'])}){mark}")
                 lines.append("| " + " | ".join(row) + " |")
+        rows = [
+            t
+            for p in pairs
+            for m in CURVE_METRICS
+            for t in summary.comparison[p][m][1:]  # round 0 shared
+        ]
+        n_sig = sum(t["beats"] or t["loses"] for t in rows)
+        lines += [
+            "",
+            f"{n_sig} of these {len(rows)} tests reach p < {ALPHA}; with no difference at all, "
+            f"about {len(rows) * ALPHA:.1f} would by chance (no correction for multiple tests).",
+        ]
     else:
         lines.append("Only one strategy: no comparison.")
     lines += ["", "## Pushes needed to reach random's final score (mean curves)", ""]

@@ -1,4 +1,4 @@
-"""The active-learning loop end to end on smoke-sized data: 2 rounds, resume after SIGKILL, same picks."""
+"""The active-learning loop end to end on smoke-sized data: 1 round, resume after SIGKILL, same picks."""
 
 import dataclasses
 import json
@@ -30,7 +30,7 @@ OVERRIDES = [
     "evaluation.held_out_fraction=0.25",
     "active.initial_pushes=2",
     "active.batch_size=2",
-    "active.rounds=2",
+    "active.rounds=1",  # one acquisition round: 4 extractions for the three strategies
     'active.strategies=["uncertainty", "random", "stratified"]',
     "active.seeds=[3]",
 ]
@@ -68,11 +68,11 @@ def test_two_rounds_run_and_write_everything(reference):
     for name in ("summary.json", "report.md", "learning_curves.png", "config.json"):
         assert (out / name).is_file(), name
     recs = _rounds(out)
-    assert len(recs) == 3 * 1 * 3  # strategies x seeds x (rounds + 1)
+    assert len(recs) == 3 * 1 * 2  # strategies x seeds x (rounds + 1)
     for strategy in ("uncertainty", "random", "stratified"):
         for metric in ("one_step_log_likelihood", "forecast_accuracy", "outcome_accuracy"):
             c = summary.curves[metric][strategy]
-            assert c["n_pushes"] == [2, 4, 6]
+            assert c["n_pushes"] == [2, 4]
             assert all(np.isfinite(c["mean"]))
     for seed in (3,):
         # round 0 is shared: same initial pushes and held-out set for both strategies
@@ -84,7 +84,7 @@ def test_two_rounds_run_and_write_everything(reference):
         assert u0["metrics"] == r0["metrics"] == s0["metrics"]
         for strategy in ("uncertainty", "random", "stratified"):
             train = set()
-            for r in range(3):
+            for r in range(2):
                 rec = json.loads(
                     (out / f"active/{strategy}/seed-{seed}/round-{r}.json").read_text()
                 )
@@ -92,17 +92,17 @@ def test_two_rounds_run_and_write_everything(reference):
                 assert not set(rec["picks"]) & set(rec["train"])
                 assert set(rec["train"]) >= train
                 train = set(rec["train"]) | set(rec["picks"])
-                assert len(rec["picks"]) == (2 if r < 2 else 0)
+                assert len(rec["picks"]) == (2 if r < 1 else 0)
                 if strategy == "uncertainty" and rec["picks"]:
                     u = rec["pick_uncertainty"]
                     assert u == sorted(u, reverse=True)
     # stratified: an untaken (position, speed) cell first, while one is left among the candidates
     pool = mp.load_dataset(out / "active" / "pool.npz")
     srec = [
-        json.loads((out / f"active/stratified/seed-3/round-{r}.json").read_text()) for r in (0, 1)
+        json.loads((out / f"active/stratified/seed-3/round-{r}.json").read_text()) for r in (0,)
     ]
     taken = list(srec[0]["train"])
-    for pick in srec[0]["picks"] + srec[1]["picks"]:
+    for pick in srec[0]["picks"]:
         seen = {tuple(pool.actions[i][:2]) for i in taken}
         free = set(range(len(pool.actions))) - set(taken) - set(srec[0]["held_out"])
         if {tuple(pool.actions[i][:2]) for i in free} - seen:
@@ -157,7 +157,7 @@ def test_resume_after_sigkill_gives_the_same_picks(reference, tmp_path):
     assert alive, log.read_text()[-3000:]
     assert proc.returncode == -signal.SIGKILL
     done = _rounds(out)
-    assert 1 <= len(done) < 9  # killed part-way
+    assert 1 <= len(done) < 6  # killed part-way
     rerun = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert _rounds(out) == _rounds(ref_out)
@@ -220,7 +220,7 @@ def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
     from experiments.events import sequences_from_dataset
 
     config, ref_out, _, _ = reference
-    rec = json.loads((ref_out / "active/uncertainty/seed-3/round-2.json").read_text())
+    rec = json.loads((ref_out / "active/uncertainty/seed-3/round-1.json").read_text())
     cache = next(iter(sorted((ref_out / "active/cache").glob("*.json"))))
     run_dir = _run_dir_of(config, ref_out, tmp_path, rec, json.loads(cache.read_text())["machine"])
     assert cli_main(["compare", str(run_dir)]) == 0

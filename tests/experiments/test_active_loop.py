@@ -1,4 +1,4 @@
-"""The active-learning loop end to end on smoke-sized data: 2 rounds, resume after SIGKILL, same picks."""
+"""The active-learning loop end to end on smoke-sized data: 1 round, resume after SIGKILL, same picks."""
 
 import dataclasses
 import json
@@ -30,8 +30,8 @@ OVERRIDES = [
     "evaluation.held_out_fraction=0.25",
     "active.initial_pushes=2",
     "active.batch_size=2",
-    "active.rounds=2",
-    'active.strategies=["uncertainty", "random"]',
+    "active.rounds=1",  # one acquisition round: 4 extractions for the three strategies
+    'active.strategies=["uncertainty", "random", "stratified"]',
     "active.seeds=[3]",
 ]
 
@@ -68,20 +68,23 @@ def test_two_rounds_run_and_write_everything(reference):
     for name in ("summary.json", "report.md", "learning_curves.png", "config.json"):
         assert (out / name).is_file(), name
     recs = _rounds(out)
-    assert len(recs) == 2 * 1 * 3  # strategies x seeds x (rounds + 1)
-    for strategy in ("uncertainty", "random"):
-        c = summary.curves["accuracy"][strategy]
-        assert c["n_pushes"] == [2, 4, 6]
-        assert all(np.isfinite(c["mean"]))
+    assert len(recs) == 3 * 1 * 2  # strategies x seeds x (rounds + 1)
+    for strategy in ("uncertainty", "random", "stratified"):
+        for metric in ("one_step_log_likelihood", "forecast_accuracy", "outcome_accuracy"):
+            c = summary.curves[metric][strategy]
+            assert c["n_pushes"] == [2, 4]
+            assert all(np.isfinite(c["mean"]))
     for seed in (3,):
         # round 0 is shared: same initial pushes and held-out set for both strategies
         u0 = json.loads((out / f"active/uncertainty/seed-{seed}/round-0.json").read_text())
         r0 = json.loads((out / f"active/random/seed-{seed}/round-0.json").read_text())
-        assert u0["train"] == r0["train"] and u0["held_out"] == r0["held_out"]
-        assert u0["metrics"] == r0["metrics"]
-        for strategy in ("uncertainty", "random"):
+        s0 = json.loads((out / f"active/stratified/seed-{seed}/round-0.json").read_text())
+        assert u0["train"] == r0["train"] == s0["train"]
+        assert u0["held_out"] == r0["held_out"] == s0["held_out"]
+        assert u0["metrics"] == r0["metrics"] == s0["metrics"]
+        for strategy in ("uncertainty", "random", "stratified"):
             train = set()
-            for r in range(3):
+            for r in range(2):
                 rec = json.loads(
                     (out / f"active/{strategy}/seed-{seed}/round-{r}.json").read_text()
                 )
@@ -89,12 +92,25 @@ def test_two_rounds_run_and_write_everything(reference):
                 assert not set(rec["picks"]) & set(rec["train"])
                 assert set(rec["train"]) >= train
                 train = set(rec["train"]) | set(rec["picks"])
-                assert len(rec["picks"]) == (2 if r < 2 else 0)
+                assert len(rec["picks"]) == (2 if r < 1 else 0)
                 if strategy == "uncertainty" and rec["picks"]:
                     u = rec["pick_uncertainty"]
                     assert u == sorted(u, reverse=True)
+    # stratified: an untaken (position, speed) cell first, while one is left among the candidates
+    pool = mp.load_dataset(out / "active" / "pool.npz")
+    srec = [
+        json.loads((out / f"active/stratified/seed-3/round-{r}.json").read_text()) for r in (0,)
+    ]
+    taken = list(srec[0]["train"])
+    for pick in srec[0]["picks"]:
+        seen = {tuple(pool.actions[i][:2]) for i in taken}
+        free = set(range(len(pool.actions))) - set(taken) - set(srec[0]["held_out"])
+        if {tuple(pool.actions[i][:2]) for i in free} - seen:
+            assert tuple(pool.actions[pick][:2]) not in seen
+        taken.append(pick)
     report = (out / "report.md").read_text()
-    assert "## Verdict" in report and "| pushes |" in report
+    assert "## Result" in report and "| pushes | strategy |" in report
+    assert "uncertainty vs stratified" in report and "Target" in report
     summary_file = json.loads((out / "summary.json").read_text())
     assert summary_file["picks"] == json.loads(json.dumps(summary.picks))
 
@@ -204,7 +220,7 @@ def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
     from experiments.events import sequences_from_dataset
 
     config, ref_out, _, _ = reference
-    rec = json.loads((ref_out / "active/uncertainty/seed-3/round-2.json").read_text())
+    rec = json.loads((ref_out / "active/uncertainty/seed-3/round-1.json").read_text())
     cache = next(iter(sorted((ref_out / "active/cache").glob("*.json"))))
     run_dir = _run_dir_of(config, ref_out, tmp_path, rec, json.loads(cache.read_text())["machine"])
     assert cli_main(["compare", str(run_dir)]) == 0

@@ -49,6 +49,7 @@ __all__ = [
     "EvaluationConfig",
     "EventsConfig",
     "ExperimentConfig",
+    "RecurrentConfig",
     "ReportConfig",
     "apply_overrides",
     "canonical_json",
@@ -259,20 +260,122 @@ class ActiveConfig:
                 raise ValueError(f"seeds: must be >= 0, got {s}")
 
 
+def _check_net_int(name: str, v: Any, lo: int, hi: int) -> None:
+    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+        raise ValueError(f"RecurrentConfig.{name}={v!r}; must be an int in [{lo}, {hi}]")
+
+
+def _check_net_float(name: str, v: Any, lo: float, hi: float, *, open_lo: bool = True) -> None:
+    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    ok = ok and (lo < v if open_lo else lo <= v) and v <= hi
+    if not ok:
+        bracket = "(" if open_lo else "["
+        raise ValueError(f"RecurrentConfig.{name}={v!r}; must be a number in {bracket}{lo}, {hi}]")
+
+
+@dataclasses.dataclass(frozen=True)
+class RecurrentConfig:
+    """Network size and training of the recurrent peer (validated on construction).
+
+    Defaults measured with ``benchmarks/bench_recurrent.py`` (its synthetic push-like task and
+    a native 90-push paper split; not the tests' data): see the comment beside each. Loaded
+    2-core CPU, so the times are rough.
+    """
+
+    cell: Literal["lstm", "gru"] = "lstm"  # flax nnx.OptimizedLSTMCell / nnx.GRUCell
+    hidden: int = 64  # cell width (units); the issue's 64-unit GRU reached 0.985 one-step
+    # adam step size. Synthetic task: 1e-3 / 3e-3 / 1e-2 stopped after 193 / 72 / 113 epochs with
+    # the same accuracy (one-step 0.992, forecast h=10 0.980-0.983).
+    learning_rate: float = 3e-3
+    max_grad_norm: float = 1.0  # global-norm gradient clipping (the usual guard for BPTT)
+    batch_size: int = 32  # pushes per optimiser step (the last batch is padded, padding weighs 0)
+    max_epochs: int = 300  # upper bound on passes over the training pushes
+    patience: int = 20  # epochs without a lower validation loss before stopping (not tuned)
+    validation_fraction: float = 0.2  # share of the training pushes held out for early stopping
+    # Probability that a push in a batch is fully observed (cut t0 = T_i) instead of cut at a
+    # uniform t0. 0 vs 0.5: synthetic forecast h=10 0.980 vs 0.971, outcome 0.966 vs 0.936, one-step
+    # equal; paper split (90 pushes) within noise. 0 is the simplest scheme and no worse. (Seen
+    # after choosing, full grid 80/20: h=10 0.985 vs 0.982, outcome 0.984 vs 0.974, one-step 0.990.)
+    teacher_forcing: float = 0.0
+    seed: int = 0  # validation split, initial parameters, batch order, observation cuts
+
+    def __post_init__(self):
+        if self.cell not in ("lstm", "gru"):
+            raise ValueError(f"RecurrentConfig.cell={self.cell!r}; allowed 'lstm', 'gru'")
+        _check_net_int("hidden", self.hidden, 1, 4096)
+        _check_net_float("learning_rate", self.learning_rate, 0.0, 1.0)
+        _check_net_float("max_grad_norm", self.max_grad_norm, 0.0, 1e6)
+        _check_net_int("batch_size", self.batch_size, 1, 1_000_000)
+        _check_net_int("max_epochs", self.max_epochs, 1, 1_000_000)
+        _check_net_int("patience", self.patience, 1, 1_000_000)
+        _check_net_float("validation_fraction", self.validation_fraction, 0.0, 0.9)
+        _check_net_float("teacher_forcing", self.teacher_forcing, 0.0, 1.0, open_lo=False)
+        _check_net_int("seed", self.seed, 0, 2**31 - 1)
+
+
+# IOAlergia's encodings (experiments.peers.ENCODINGS): the input symbol it learns from.
+PeerEncoding = Literal["run", "speed", "constant"]
+
+
 @dataclasses.dataclass(frozen=True)
 class CompareConfig:
-    """Comparison with AALpy (experiments.aalpy.compare_aalpy).
+    """The peers on the same folds (issue 11; experiments.peers): AALpy's IOAlergia and a
+    recurrent network, scored in the evaluation's modes beside CrySSMEx.
 
-    aalpy: run passive IOAlergia on the same train pushes and add its row to the held-out table.
-    eps:   IOAlergia's compatibility parameter (Hoeffding bound), in (0, 2].
+    aalpy:      learn passive IOAlergia on each fold's training pushes (symbols only, no poses).
+    eps:        IOAlergia's Hoeffding significances to sweep, each in (0, 2] (one number is a
+                sweep of one, kept as given; ``eps_values`` is always the tuple). Default 0.005..0.5 (the issue's range; AALpy's default 0.05 in it).
+    encodings:  input symbols IOAlergia learns from, from "run" (the run's own [encoding]
+                symbol), "speed" (the push's speed only: 3 symbols) and "constant" (one symbol).
+                With the time step in the run's symbol, inputs at different depths of the prefix
+                tree never meet, so IOAlergia merges everything into one state (the per-symbol
+                table, issue 11); the others let it learn from recurring symbols.
+    selection_fraction: share of each fold's training pushes held out (seeded by
+                [evaluation] seed) to pick the best (encoding, eps) per mode; the chosen setting
+                is then learned on all the fold's training pushes. The test pushes never choose.
+    recurrent:  train the recurrent peer (experiments.recurrent) per fold; off by default (it
+                costs a network fit per fold; configs/compare.toml turns it on).
+    network:    the recurrent peer's size and training ([compare.network], RecurrentConfig).
     """
 
     aalpy: bool = True
-    eps: float = 0.05
+    eps: tuple[float, ...] | float = (0.005, 0.01, 0.05, 0.1, 0.5)
+    encodings: tuple[PeerEncoding, ...] = ("run", "speed", "constant")
+    selection_fraction: float = 0.25
+    recurrent: bool = False
+    network: RecurrentConfig = dataclasses.field(default_factory=RecurrentConfig)
 
     def __post_init__(self) -> None:
-        if not (0.0 < self.eps <= 2.0):
-            raise ValueError(f"eps: must be in (0, 2], got {self.eps}")
+        eps = self.eps_values
+        if not eps:
+            raise ValueError("eps: must hold at least one value in (0, 2]")
+        for e in eps:
+            if isinstance(e, bool) or not isinstance(e, int | float) or not (0.0 < e <= 2.0):
+                raise ValueError(f"eps: must be in (0, 2], got {e}")
+        if len(set(eps)) != len(eps):
+            raise ValueError(f"eps: values must be distinct, got {list(eps)}")
+        if not isinstance(self.eps, int | float):
+            object.__setattr__(self, "eps", tuple(self.eps))
+        allowed = typing.get_args(PeerEncoding)
+        if not self.encodings:
+            raise ValueError(f"encodings: must name at least one of {allowed}")
+        for e in self.encodings:
+            if e not in allowed:
+                raise ValueError(f"encodings: unknown encoding {e!r}; allowed: {allowed}")
+        if len(set(self.encodings)) != len(self.encodings):
+            raise ValueError(f"encodings: must be distinct, got {list(self.encodings)}")
+        object.__setattr__(self, "encodings", tuple(self.encodings))
+        if not (0.0 < self.selection_fraction <= 0.5):
+            raise ValueError(
+                f"selection_fraction: must be in (0, 0.5], got {self.selection_fraction}"
+            )
+        if not isinstance(self.network, RecurrentConfig):
+            raise ValueError(f"network: expected a [compare.network] table, got {self.network!r}")
+
+    @property
+    def eps_values(self) -> tuple[float, ...]:
+        """The eps sweep as a tuple (a single number is a sweep of one)."""
+        return (self.eps,) if isinstance(self.eps, int | float) else tuple(self.eps)
 
 
 @dataclasses.dataclass(frozen=True)

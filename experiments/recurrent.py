@@ -48,7 +48,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Any, Literal
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -61,6 +61,9 @@ except ImportError as e:  # an optional extra: say which
     raise ImportError(
         "experiments.recurrent needs flax (the 'peers' extra): pip install -e '.[peers]'"
     ) from e
+
+# The config lives with the other configs (flax-free, so [compare] loads without the extra).
+from experiments.config import RecurrentConfig
 
 __all__ = [
     "FitReport",
@@ -169,59 +172,6 @@ def _device_data(seqs: PushSequences) -> dict[str, jax.Array]:
 
 
 # --------------------------------------------------------------------------------------- config
-
-
-def _check_int(name: str, v: Any, lo: int, hi: int) -> None:
-    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
-        raise ValueError(f"RecurrentConfig.{name}={v!r}; must be an int in [{lo}, {hi}]")
-
-
-def _check_float(name: str, v: Any, lo: float, hi: float, *, open_lo: bool = True) -> None:
-    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-    ok = ok and (lo < v if open_lo else lo <= v) and v <= hi
-    if not ok:
-        bracket = "(" if open_lo else "["
-        raise ValueError(f"RecurrentConfig.{name}={v!r}; must be a number in {bracket}{lo}, {hi}]")
-
-
-@dataclasses.dataclass(frozen=True)
-class RecurrentConfig:
-    """Network size and training of the recurrent peer (validated on construction).
-
-    Defaults measured with ``benchmarks/bench_recurrent.py`` (its synthetic push-like task and
-    a native 90-push paper split; not the tests' data): see the comment beside each. Loaded
-    2-core CPU, so the times are rough.
-    """
-
-    cell: Literal["lstm", "gru"] = "lstm"  # flax nnx.OptimizedLSTMCell / nnx.GRUCell
-    hidden: int = 64  # cell width (units); the issue's 64-unit GRU reached 0.985 one-step
-    # adam step size. Synthetic task: 1e-3 / 3e-3 / 1e-2 stopped after 193 / 72 / 113 epochs with
-    # the same accuracy (one-step 0.992, forecast h=10 0.980-0.983).
-    learning_rate: float = 3e-3
-    max_grad_norm: float = 1.0  # global-norm gradient clipping (the usual guard for BPTT)
-    batch_size: int = 32  # pushes per optimiser step (the last batch is padded, padding weighs 0)
-    max_epochs: int = 300  # upper bound on passes over the training pushes
-    patience: int = 20  # epochs without a lower validation loss before stopping (not tuned)
-    validation_fraction: float = 0.2  # share of the training pushes held out for early stopping
-    # Probability that a push in a batch is fully observed (cut t0 = T_i) instead of cut at a
-    # uniform t0. 0 vs 0.5: synthetic forecast h=10 0.980 vs 0.971, outcome 0.966 vs 0.936, one-step
-    # equal; paper split (90 pushes) within noise. 0 is the simplest scheme and no worse. (Seen
-    # after choosing, full grid 80/20: h=10 0.985 vs 0.982, outcome 0.984 vs 0.974, one-step 0.990.)
-    teacher_forcing: float = 0.0
-    seed: int = 0  # validation split, initial parameters, batch order, observation cuts
-
-    def __post_init__(self):
-        if self.cell not in ("lstm", "gru"):
-            raise ValueError(f"RecurrentConfig.cell={self.cell!r}; allowed 'lstm', 'gru'")
-        _check_int("hidden", self.hidden, 1, 4096)
-        _check_float("learning_rate", self.learning_rate, 0.0, 1.0)
-        _check_float("max_grad_norm", self.max_grad_norm, 0.0, 1e6)
-        _check_int("batch_size", self.batch_size, 1, 1_000_000)
-        _check_int("max_epochs", self.max_epochs, 1, 1_000_000)
-        _check_int("patience", self.patience, 1, 1_000_000)
-        _check_float("validation_fraction", self.validation_fraction, 0.0, 0.9)
-        _check_float("teacher_forcing", self.teacher_forcing, 0.0, 1.0, open_lo=False)
-        _check_int("seed", self.seed, 0, 2**31 - 1)
 
 
 # -------------------------------------------------------------------------------------- network
@@ -467,8 +417,11 @@ def _split(n: int, cfg: RecurrentConfig) -> tuple[np.ndarray, np.ndarray]:
     return np.sort(perm[n_val:]), np.sort(perm[:n_val])
 
 
+_DEFAULT_CONFIG = RecurrentConfig()  # frozen: one shared default is safe
+
+
 def fit_recurrent(
-    train: PushSequences, cfg: RecurrentConfig = RecurrentConfig()
+    train: PushSequences, cfg: RecurrentConfig = _DEFAULT_CONFIG
 ) -> tuple[RecurrentModel, FitReport]:
     """Fit the recurrent predictor on ``train`` with early stopping (module docstring).
 

@@ -41,7 +41,7 @@ from experiments.events import Sequences
 if TYPE_CHECKING:
     from aalpy.automata import StochasticMealyMachine
 
-__all__ = ["compare_aalpy", "learn_aalpy_table", "learn_ioalergia", "smm_table", "to_aalpy_traces"]
+__all__ = ["compare_aalpy", "learn_ioalergia", "smm_table", "to_aalpy_traces"]
 
 Trace = tuple[np.ndarray, np.ndarray]  # (inputs int[T], outputs int[T])
 
@@ -106,13 +106,42 @@ def smm_table(model: StochasticMealyMachine) -> tuple[cx.Transitions, int, int]:
 def compare_aalpy(
     train: Sequences, held: Sequences, cfg: CompareConfig, *, n_outputs: int
 ) -> EvalRow:
-    """Learn IOAlergia on ``train`` and score it on ``held`` (the issue's AALpy comparison).
+    """Learn IOAlergia on ``train`` and score it open loop on ``held`` (the single-split row of
+    the active loop and its tests; the k-fold table's rows are ``experiments.peers``).
 
     Same input symbols / output-symbol indices CrySSMEx gets (no poses); the row is scored
-    exactly like the CrySSMEx rows. ``seconds`` is the learning time.
+    exactly like the CrySSMEx rows. With several ``cfg.eps`` the one with the best open-loop
+    log-likelihood per step on a seeded inner split of ``train``
+    (``experiments.peers.selection_split``) is learned on all of ``train``: ``held`` never
+    chooses. ``seconds`` is the learning time of the chosen model.
     """
+    eps_values = cfg.eps_values
+    eps = eps_values[0]
+    if len(eps_values) > 1 and len(train) >= 2:
+        from experiments.peers import selection_split
+
+        fit, sel = selection_split(len(train), cfg.selection_fraction, 0)
+        inner_train, inner_sel = train.subset(fit), train.subset(sel)
+
+        def inner_ll(e: float) -> float:
+            table, n_states, q0 = smm_table(learn_ioalergia(inner_train.pairs(), e))
+            top = int(table.y.max()) + 1 if len(table) else 0
+            row = evaluate_transitions(
+                METHOD_AALPY,
+                table,
+                n_states,
+                q0,
+                inner_train,
+                inner_sel,
+                n_outputs=max(n_outputs, top),
+                seconds=0.0,
+            )
+            return row.log_likelihood_per_step
+
+        lls = [inner_ll(e) for e in eps_values]
+        eps = eps_values[int(np.argmax(lls))]  # ties -> the first in the sweep
     t0 = time.perf_counter()
-    model = learn_ioalergia(train.pairs(), cfg.eps)
+    model = learn_ioalergia(train.pairs(), eps)
     seconds = time.perf_counter() - t0
     table, n_states, q0 = smm_table(model)
     top = int(table.y.max()) + 1 if len(table) else 0
@@ -125,17 +154,5 @@ def compare_aalpy(
         held,
         n_outputs=max(n_outputs, top),
         seconds=seconds,
-        eps=float(cfg.eps),
+        eps=float(eps),
     )
-
-
-def learn_aalpy_table(
-    train: Sequences, cfg: CompareConfig, *, n_outputs: int
-) -> tuple[cx.Transitions, int, int]:
-    """IOAlergia learned on one fold's training pushes as ``(cx.Transitions, n_states, q0)``:
-    what ``experiments.evaluate.transitions_predictions`` scores on the fold's test pushes (the
-    k-fold table's AALpy rows). Raises ImportError when AALpy is missing."""
-    table, n_states, q0 = smm_table(learn_ioalergia(train.pairs(), cfg.eps))
-    if len(table) and int(table.y.max()) >= n_outputs:
-        raise ValueError(f"learn_aalpy_table: an output >= n_outputs = {n_outputs}")
-    return table, n_states, q0

@@ -37,7 +37,6 @@ from tqdm.auto import tqdm
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import report
-from experiments.aalpy import learn_aalpy_table
 from experiments.config import (
     ConfigError,
     ExperimentConfig,
@@ -46,7 +45,6 @@ from experiments.config import (
     config_hash,
 )
 from experiments.evaluate import (
-    METHOD_AALPY,
     MODE_TRAINING,
     PAIRED_TEST,
     PROB_FLOOR,
@@ -60,9 +58,9 @@ from experiments.evaluate import (
     kfold_split,
     machine_predictions,
     next_state_baselines,
-    transitions_predictions,
 )
 from experiments.events import Sequences, fold_sequences, sequences_from_dataset
+from experiments.peers import ioalergia_predictions, recurrent_predictions
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.rundir import RunDir, RunDirError, log
 from experiments.summary import ExperimentSummary
@@ -265,28 +263,37 @@ def _stage_extract(
 def fold_predictions(
     config: ExperimentConfig, machine: cx.Machine, fd: FoldData
 ) -> list[Prediction]:
-    """Every row of one fold: the machine in every mode, the baselines, AALpy if asked."""
+    """Every row of one fold: the machine in every mode, the baselines, the peers if asked."""
     ev = config.evaluation
     preds = machine_predictions(machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs)
     preds += baseline_predictions(fd, horizons=ev.horizons)
     preds += next_state_baselines(machine, fd)
-    if config.compare is not None and config.compare.aalpy:
+    if config.compare is not None:
         preds += compare_predictions(config, fd)
     return preds
 
 
 def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Prediction]:
-    """The AALpy IOAlergia rows of a fold ([compare]); none (logged) when AALpy is missing."""
+    """The peers' rows of a fold ([compare]; experiments.peers): IOAlergia (the (encoding, eps)
+    sweep, best per mode on the training pushes) and the recurrent network, in every mode. A peer
+    whose optional extra is missing is left out (logged)."""
     if config.compare is None:
         raise ConfigError("compare_predictions: the config has no [compare] table")
-    try:
-        table, n_states, q0 = learn_aalpy_table(fd.train, config.compare, n_outputs=fd.n_outputs)
-    except ImportError as e:
-        log(f"evaluate: [compare] needs AALpy ({e}); row left out")
-        return []
-    return transitions_predictions(
-        METHOD_AALPY, table, n_states, q0, fd, filter_outputs=config.evaluation.filter_outputs
-    )
+    cfg, ev = config.compare, config.evaluation
+    preds: list[Prediction] = []
+    if cfg.aalpy:
+        try:
+            preds += ioalergia_predictions(
+                fd, cfg, horizons=ev.horizons, filter_outputs=ev.filter_outputs, seed=ev.seed
+            )
+        except ImportError as e:
+            log(f"evaluate: [compare] aalpy needs AALpy ({e}); rows left out")
+    if cfg.recurrent:
+        try:
+            preds += recurrent_predictions(fd, cfg, horizons=ev.horizons)
+        except ImportError as e:
+            log(f"evaluate: [compare] recurrent needs flax ({e}); rows left out")
+    return preds
 
 
 def _fold(

@@ -4,7 +4,7 @@
     python -m experiments CONFIG ...            (short form of run)
     python -m experiments --list                (the shipped configs)
     python -m experiments rank RUN_DIR [--out PNG]
-    python -m experiments compare RUN_DIR [--eps E]
+    python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]
 
 Thin CLI (house style): parse arguments, pick the run directory, call one library function
 (``experiments.run``, ``experiments.rank.rank_run``, ``experiments.pipeline.compare_predictions``), print
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,16 +24,10 @@ import numpy as np
 
 from experiments._jax_cache import enable_compilation_cache
 from experiments.config import CompareConfig, ConfigError, load_table
-from experiments.evaluate import (
-    METHOD_AALPY,
-    MODE_FILTERED,
-    MODE_OPEN_LOOP,
-    aggregate,
-    baseline_predictions,
-    fold_scores,
-)
+from experiments.evaluate import FoldScore, aggregate, baseline_predictions, fold_scores
 from experiments.pipeline import compare_predictions, fold_data, load_run
 from experiments.rank import rank_run
+from experiments.report.compare import PEER_METHODS, compare_markdown, has_peers
 from experiments.rundir import RunDirError
 from experiments.runner import default_run_dir, load, run
 
@@ -45,13 +40,13 @@ def _parser() -> argparse.ArgumentParser:
         prog="python -m experiments",
         description="Simulate polyflap pushes, extract a CrySSMEx automaton, evaluate it on "
         "held-out pushes and write a report (run); rank the grid by a run's action uncertainty "
-        "(rank); add the AALpy IOAlergia row to a run's table (compare). "
+        "(rank); the table of CrySSMEx against its peers on a run's folds (compare). "
         "`python -m experiments CONFIG` is short for `run CONFIG`.",
         epilog="usage of the commands:\n"
         "  python -m experiments run CONFIG [--out DIR] [--set SECTION.KEY=VALUE ...] [--force]\n"
         "  python -m experiments --list\n"
         "  python -m experiments rank RUN_DIR [--out PNG]\n"
-        "  python -m experiments compare RUN_DIR [--eps E]\n"
+        "  python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]\n"
         "(python -m experiments COMMAND --help for each command's options)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -81,9 +76,20 @@ def _parser() -> argparse.ArgumentParser:
     k = sub.add_parser("rank", help="rank every grid action by a run's action uncertainty")
     k.add_argument("run_dir", type=Path, help="a finished run directory")
     k.add_argument("--out", type=Path, default=None, help="PNG of the grid (CSV/JSON beside it)")
-    c = sub.add_parser("compare", help="AALpy IOAlergia row beside a run's held-out table")
+    c = sub.add_parser("compare", help="the peers' table (IOAlergia, LSTM) of a run's folds")
     c.add_argument("run_dir", type=Path, help="a finished run directory")
-    c.add_argument("--eps", type=float, default=0.05, help="IOAlergia's Hoeffding eps, in (0, 2]")
+    c.add_argument(
+        "--eps",
+        type=float,
+        nargs="+",
+        default=None,
+        help="IOAlergia's Hoeffding eps values to sweep, each in (0, 2] (recomputes the peers)",
+    )
+    c.add_argument(
+        "--recurrent",
+        action="store_true",
+        help="also train the recurrent peer per fold (recomputes the peers)",
+    )
     return p
 
 
@@ -125,30 +131,50 @@ def _rank(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    """IOAlergia on the run's folds (eps from --eps) beside the baselines, open loop and
-    filtered; common-mass columns here are over these methods (the run's table has CrySSMEx)."""
+    """The peers' table of a run (experiments.report.compare): from its evaluation.json when the
+    run had [compare] (and no --eps / --recurrent asks for other peers), else the peers computed
+    now on the run's folds beside the fold scores the run stored (folds/<k>/scores.json; a fold
+    without them gets the baselines only). Common-mass columns of peers computed here are over
+    the peers and the baselines."""
     run = load_run(args.run_dir)
+    timings = _read_timings(args.run_dir)
+    if has_peers(run.rows) and args.eps is None and not args.recurrent:
+        print(compare_markdown(run.rows, timings=timings))
+        return 0
     if not run.events.folds:
         print("error: the run has no folds ([evaluation] folds = 0)", file=sys.stderr)
         return 2
-    config = dataclasses.replace(run.config, compare=CompareConfig(aalpy=True, eps=args.eps))
+    base = run.config.compare or CompareConfig()
+    cfg = dataclasses.replace(
+        base,
+        aalpy=True,
+        eps=base.eps if args.eps is None else tuple(args.eps),
+        recurrent=base.recurrent or args.recurrent,
+    )
+    config = dataclasses.replace(run.config, compare=cfg)
     n = len(run.dataset.actions)
     per_fold = []
-    for test in run.events.folds:
+    for k, test in enumerate(run.events.folds):
         held = np.asarray(test, np.int64)
         fd, _ = fold_data(run.dataset, config, np.setdiff1d(np.arange(n), held), held)
-        preds = baseline_predictions(fd, horizons=config.evaluation.horizons)
-        preds = [p for p in preds if p.mode in (MODE_OPEN_LOOP, MODE_FILTERED)]
-        per_fold.append(fold_scores(preds + compare_predictions(config, fd)))
-    print("| mode | method | accuracy | log-lik/step | no-mass | p accuracy |")
-    print("|---|---|---|---|---|---|")
-    for r in aggregate(per_fold):
-        p = f"{r.versus_accuracy}: {r.p_accuracy:.3g}" if r.method == METHOD_AALPY else ""
-        print(
-            f"| {r.label} | {r.method} | {r.accuracy.mean:.3f} ± {r.accuracy.sd:.3f} | "
-            f"{r.log_likelihood.mean:.3f} | {r.no_mass_fraction.mean:.3f} | {p} |"
-        )
+        stored = Path(args.run_dir) / "folds" / str(k) / "scores.json"
+        peers = compare_predictions(config, fd)
+        if stored.is_file():
+            kept = [FoldScore.from_dict(d) for d in json.loads(stored.read_text())]
+            kept = [s for s in kept if s.method not in PEER_METHODS]
+            new = [s for s in fold_scores(peers) if s.method in PEER_METHODS]
+            per_fold.append(kept + new)
+        else:
+            per_fold.append(
+                fold_scores(baseline_predictions(fd, horizons=config.evaluation.horizons) + peers)
+            )
+    print(compare_markdown(aggregate(per_fold), timings=timings))
     return 0
+
+
+def _read_timings(run_dir: Path) -> dict[str, float]:
+    path = Path(run_dir) / "timings.json"
+    return dict(json.loads(path.read_text())) if path.is_file() else {}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

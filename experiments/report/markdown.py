@@ -31,6 +31,7 @@ from experiments.evaluate import (
 from experiments.events import resting_state
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.report.automaton import draw_machine, draw_machine_summary, edge_counts, render_svg
+from experiments.report.compare import compare_markdown, has_peers
 from experiments.report.figures import plot_iterations, plot_outcomes
 from experiments.rundir import RunDir
 
@@ -384,6 +385,8 @@ def _markdown(
     if "machine_top.png" in files:
         lines += ["![most visited states](machine_top.png)", ""]
     lines += evaluation_markdown(config, ev, inp.rows)
+    if has_peers(inp.rows):  # [compare]: the peers' table (issue 11; experiments.report.compare)
+        lines += ["", "## Peers", "", compare_markdown(inp.rows, timings=timings)]
     lines += ["", "## Input encoding", "", _encoding_text(config, ev, inp.rows), ""]
     if config.report.note:
         lines += [config.report.note.strip(), ""]

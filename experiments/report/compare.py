@@ -1,0 +1,139 @@
+"""The comparison table of issue 11: CrySSMEx beside its peers (IOAlergia, the recurrent network)
+and the baselines, per mode, on the same folds (``evaluation.json``'s records).
+
+One function, :func:`compare_markdown`, used by the report (``report.md``'s "Peers" section) and
+by ``python -m experiments compare RUN_DIR``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+from experiments.evaluate import (
+    METHOD_AALPY,
+    METHOD_MACHINE,
+    MODE_NEXT_STATE,
+    MODE_TRAINING,
+    PAIRED_TEST,
+    EvalRecord,
+    paired_p,
+)
+from experiments.peers import ENCODINGS, METHOD_GRU, METHOD_LSTM
+
+__all__ = ["PEER_METHODS", "compare_markdown", "has_peers"]
+
+PEER_METHODS = (METHOD_AALPY, METHOD_LSTM, METHOD_GRU)
+_ALPHA = 0.05  # the verdict's significance level (two-sided paired test over the folds)
+
+
+def has_peers(records: Sequence[EvalRecord]) -> bool:
+    """Whether the records hold a peer's rows (a run with [compare])."""
+    return any(r.method in PEER_METHODS for r in records)
+
+
+def _pm(mean: float, sd: float, digits: int = 3) -> str:
+    if not math.isfinite(mean):
+        return "–"
+    return f"{mean:.{digits}f}" if not math.isfinite(sd) else f"{mean:.{digits}f} ± {sd:.{digits}f}"
+
+
+def _size(r: EvalRecord) -> str:
+    if "n_parameters" in r.details:
+        return f"{r.details['n_parameters']:,.0f} params ({r.n_states.mean:.0f} units)"
+    return "–" if not math.isfinite(r.n_states.mean) else f"{r.n_states.mean:.1f} states"
+
+
+def _seconds(r: EvalRecord, timings: Mapping[str, float]) -> str:
+    if r.method == METHOD_MACHINE and "extract" in timings:
+        return f"{timings['extract']:.1f} (all pushes)"
+    if "train_seconds" in r.details:
+        return f"{r.details['train_seconds']:.1f}"
+    if "learn_seconds" in r.details:
+        return f"{r.details['learn_seconds']:.2f} (+ {r.details['selection_seconds']:.1f} sweep)"
+    return "–"
+
+
+def _setting(r: EvalRecord) -> str:
+    """IOAlergia's chosen setting (fold means of the details: one value when every fold agrees)."""
+    if r.method != METHOD_AALPY or "encoding" not in r.details:
+        return ""
+    e = r.details["encoding"]
+    enc = ENCODINGS[round(e)] if abs(e - round(e)) < 1e-9 else "mixed"
+    return f"{enc}, eps {r.details['eps']:.3g}"
+
+
+def _versus(r: EvalRecord, ref: EvalRecord | None, metric: str) -> tuple[str, float]:
+    """(verdict, p) of CrySSMEx against row r in ``metric``, paired over the folds."""
+    if ref is None or r.method == METHOD_MACHINE:
+        return "", math.nan
+    a, b = getattr(ref, metric), getattr(r, metric)
+    p = paired_p(a.folds, b.folds)
+    if not math.isfinite(p):
+        return "–", p
+    diff = a.mean - b.mean
+    if p >= _ALPHA or diff == 0:
+        return "tie", p
+    return ("**wins**" if diff > 0 else "loses"), p
+
+
+def _p(p: float) -> str:
+    return "" if not math.isfinite(p) else (f"{p:.3f}" if p >= 1e-3 else f"{p:.1e}")
+
+
+def compare_markdown(
+    records: Sequence[EvalRecord], *, timings: Mapping[str, float] | None = None
+) -> str:
+    """Markdown: one table, per mode every method with accuracy, log-likelihood per step,
+    no-mass fraction (mean ± sd over folds), size (states or parameters), learning time, and
+    CrySSMEx's paired test against it (:data:`experiments.evaluate.PAIRED_TEST`): "wins" /
+    "loses" at p < 0.05, else "tie". Then one line per mode saying where CrySSMEx wins and loses.
+    Next state and training are left out (no peer has them)."""
+    timings = dict(timings or {})
+    by_mode: dict[tuple[str, int | None], list[EvalRecord]] = {}
+    for r in records:
+        if r.mode in (MODE_NEXT_STATE, MODE_TRAINING):
+            continue
+        by_mode.setdefault((r.mode, r.horizon), []).append(r)
+    lines = [
+        "CrySSMEx against the peers a user would pick instead and the baselines, on the same "
+        f"folds, same fallback, same scorer; mean ± sd over the folds. *vs CrySSMEx*: "
+        f"{PAIRED_TEST} of CrySSMEx against the row (accuracy / log-likelihood per step): "
+        f"**wins** / loses at p < {_ALPHA}, else tie. IOAlergia never sees the poses (symbols "
+        "only: *setting* is its encoding and eps, chosen per mode on an inner split of each fold's "
+        'training pushes; fold means, "mixed" when the folds chose differently); its one step is its filtered belief (it has no '
+        "observed state to reset to). The recurrent network reads the same normalised state "
+        "vector, the motor features and its previous label; forecast, open loop and outcome feed "
+        "its own predictions back. Learning time: seconds per fold (CrySSMEx: the extraction "
+        "from all pushes, timings.json).",
+        "",
+        "| mode | method | setting | accuracy | log-lik./step | no-mass | size | learning s "
+        "| vs CrySSMEx acc. (p) | vs CrySSMEx log-lik. (p) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    verdicts: list[str] = []
+    for group in by_mode.values():
+        ref = next((r for r in group if r.method == METHOD_MACHINE), None)
+        label = group[0].label
+        wins, losses = [], []
+        for r in group:
+            va, pa = _versus(r, ref, "accuracy")
+            vl, pl = _versus(r, ref, "log_likelihood")
+            name = f"**{r.method}**" if r.method == METHOD_MACHINE else r.method
+            lines.append(
+                f"| {label} | {name} | {_setting(r)} | {_pm(r.accuracy.mean, r.accuracy.sd)} "
+                f"| {_pm(r.log_likelihood.mean, r.log_likelihood.sd, 2)} "
+                f"| {_pm(r.no_mass_fraction.mean, math.nan)} | {_size(r)} | {_seconds(r, timings)} "
+                f"| {va} {f'({_p(pa)})' if _p(pa) else ''} | {vl} {f'({_p(pl)})' if _p(pl) else ''} |"
+            )
+            if va == "**wins**":
+                wins.append(r.method)
+            elif va == "loses":
+                losses.append(r.method)
+        if ref is None:  # no CrySSMEx row in this mode (a run directory without fold scores)
+            continue
+        verdicts.append(
+            f"- {label}: accuracy better than {', '.join(wins) or 'none'}; "
+            f"worse than {', '.join(losses) or 'none'} (p < {_ALPHA}; the rest ties)."
+        )
+    return "\n".join([*lines, "", "Where CrySSMEx wins and loses (accuracy):", "", *verdicts])

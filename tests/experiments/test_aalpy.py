@@ -122,3 +122,66 @@ def test_bad_input_is_a_value_error():
         to_aalpy_traces([(np.array([0, 1]), np.array([1]))])
     with pytest.raises(ValueError, match="padding"):
         to_aalpy_traces([(np.array([0, -1]), np.array([1, -1]))])
+
+
+def _fold_of(train_traces, test_traces, outcome_train, outcome_test):
+    """A FoldData of symbol traces (one-dimensional zero states; actions unused here)."""
+    from experiments.evaluate import FoldData
+
+    tr, te = _seqs(train_traces), _seqs(test_traces)
+    return FoldData(
+        train=tr,
+        test=te,
+        outcome_train=np.asarray(outcome_train, np.int64),
+        outcome_test=np.asarray(outcome_test, np.int64),
+        actions_train=np.zeros((len(tr), 5)),
+        actions_test=np.zeros((len(te), 5)),
+        n_outputs=3,
+        n_outcomes=2,
+        rest_output=0,
+    )
+
+
+def test_filtered_forward_matches_hand_computed():
+    """IOAlergia's filtered mode (experiments.peers): the belief is conditioned on every observed
+    output (cx.forward(..., outputs=)); forecasts start from that belief; hand-computed below."""
+    from experiments.evaluate import MODE_FILTERED, MODE_FORECAST, MODE_ONE_STEP, MODE_OUTCOME
+    from experiments.peers import _smm_predictions
+
+    table, n_states, q0 = smm_table(_known_smm())
+    test = [(np.array([0, 0, 1]), np.array([0, 1, 2])), (np.array([0, 0]), np.array([1, 1]))]
+    train = [(np.array([0, 0]), np.array([1, 1])), (np.array([1, 0]), np.array([2, 0]))]
+    fd = _fold_of(train, test, outcome_train=[1, 0], outcome_test=[0, 1])
+    preds = _smm_predictions(
+        "io",
+        table,
+        n_states,
+        q0,
+        fd,
+        (fd.train.inputs, fd.test.inputs),
+        horizons=(1, 2),
+        filter_outputs=True,
+    )
+    by = {(p.mode, p.horizon): p for p in preds}
+    half = [0.5, 0.5, 0.0]
+    # push 1: from A, x=0 -> (.5, .5, 0); y=0 observed -> A; again (.5, .5, 0); y=1 -> B;
+    # x=1 at B was never seen: no mass (open loop would keep A's .25 and predict y=2).
+    # push 2: (.5, .5, 0); y=1 -> B; at B, x=0 -> y=1 surely; padding row zero.
+    want = np.array([[half, half, [0, 0, 0]], [half, [0, 1, 0], [0, 0, 0]]], float)
+    for mode in (MODE_FILTERED, MODE_ONE_STEP):
+        np.testing.assert_allclose(by[(mode, None)].probs, want, atol=1e-15)
+    # forecast h=2 from the filtered belief after step k: rows (push 1, k=0), (push 1, k=1),
+    # (push 2, k=0) (k + 2 <= T_i): from A, x=0,0 -> p(y_2) = (.25, .75, 0); after y_1=0 (A),
+    # x=0 then x=1 -> y_3: from A .5 stays in A (y=2 surely) and .5 goes to B (x=1 unseen):
+    # mass .5 normalised to (0, 0, 1); push 2 from A: (.25, .75, 0).
+    h2 = by[(MODE_FORECAST, 2)]
+    rows = h2.targets[:, 0] >= 0
+    np.testing.assert_allclose(
+        h2.probs[rows, 0], [[0.25, 0.75, 0.0], [0.0, 0.0, 1.0], [0.25, 0.75, 0.0]], atol=1e-15
+    )
+    # outcome: training final beliefs (filtered): push 1 ends in B (outcome 1), push 2 in A
+    # (outcome 0) -> p(o | A) = (1, 0), p(o | B) = (0, 1). Test open-loop final beliefs: push 1
+    # (A .25 after x=0,0; x=1 keeps A's .25, B's .75 is lost) -> A -> (1, 0); push 2: (.25, .75)
+    # -> (.25, .75).
+    out = by[(MODE_OUTCOME, None)]
+    np.testing.assert_allclose(out.probs[:, 0], [[1.0, 0.0], [0.25, 0.75]], atol=1e-15)

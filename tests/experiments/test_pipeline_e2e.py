@@ -294,7 +294,9 @@ def test_compare_rows_are_scored_by_the_same_evaluation(smoke):
     held = np.asarray(ev["folds"][0])
     fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(len(ds.actions)), held), held)
     scores = {(s.method, s.mode): s for s in fold_scores(compare_predictions(cfg, fd))}
-    assert set(scores) == {(METHOD_AALPY, MODE_OPEN_LOOP), (METHOD_AALPY, MODE_FILTERED)}
-    for s in scores.values():
+    # issue 11: every mode now (tests/experiments/test_compare_peers.py checks them all)
+    stepwise = {(METHOD_AALPY, MODE_OPEN_LOOP), (METHOD_AALPY, MODE_FILTERED)}
+    assert stepwise <= set(scores)
+    for s in (scores[k] for k in stepwise):
         assert 0.0 <= s.accuracy <= 1.0 and s.log_likelihood <= 0.0
         assert s.n_steps == sum(len(ds.inputs[i][ds.inputs[i] >= 0]) for i in held)

@@ -324,7 +324,13 @@ class CompareConfig:
 
     aalpy:      learn passive IOAlergia on each fold's training pushes (symbols only, no poses).
     eps:        IOAlergia's Hoeffding significances to sweep, each in (0, 2] (one number is a
-                sweep of one, kept as given; ``eps_values`` is always the tuple). Default 0.005..0.5 (the issue's range; AALpy's default 0.05 in it).
+                sweep of one, kept as given; ``eps_values`` is always the tuple). Default: the
+                whole range, 0.005 to 2. Larger eps = a stricter compatibility test = fewer
+                merges. Measured on the inner selection splits (53 training pushes) of folds 0
+                and 1 of configs/compare.toml: at eps <= 0.5 IOAlergia merges everything into
+                1-2 states with every encoding (filtered accuracy 0.58-0.73); with the constant
+                symbol it needs eps 1.5-2 (160-370 states, filtered accuracy 0.86-0.91 there).
+                The issue's 0.005-0.5 alone would not give it a fair chance.
     encodings:  input symbols IOAlergia learns from, from "run" (the run's own [encoding]
                 symbol), "speed" (the push's speed only: 3 symbols) and "constant" (one symbol).
                 With the time step in the run's symbol, inputs at different depths of the prefix
@@ -339,7 +345,7 @@ class CompareConfig:
     """
 
     aalpy: bool = True
-    eps: tuple[float, ...] | float = (0.005, 0.01, 0.05, 0.1, 0.5)
+    eps: tuple[float, ...] | float = (0.005, 0.05, 0.5, 1.0, 1.5, 2.0)
     encodings: tuple[PeerEncoding, ...] = ("run", "speed", "constant")
     selection_fraction: float = 0.25
     recurrent: bool = False

@@ -362,7 +362,20 @@ def to_push_sequences(seqs: Sequences, actions: np.ndarray, n_outputs: int, n_st
     return PushSequences(states, np.asarray(actions, np.float64), outputs, lengths, n_outputs)
 
 
-# Forecast rows predicted per call: a fixed batch, so one compiled program serves every chunk
+def _concat(a, b):
+    """Two PushSequences of the same padding as one (a's pushes first)."""
+    from experiments.recurrent import PushSequences
+
+    return PushSequences(
+        np.concatenate([a.states, b.states]),
+        np.concatenate([a.motor, b.motor]),
+        np.concatenate([a.outputs, b.outputs]),
+        np.concatenate([a.lengths, b.lengths]),
+        a.n_outputs,
+    )
+
+
+# Rows predicted per call: a fixed batch, so one compiled program serves every chunk
 # and fold of the same padded length (the last chunk is padded by repeating rows).
 _ROWS = 512
 
@@ -370,6 +383,8 @@ _ROWS = 512
 def _probs_rows(model, seqs, ii: np.ndarray, observed_until: np.ndarray) -> np.ndarray:
     """[R, T, Y]: model.output_probs of pushes ``ii`` each cut at its ``observed_until``."""
     out = np.zeros((len(ii), seqs.n_steps, seqs.n_outputs))
+    if seqs.n_steps == 0:
+        return out
     for lo in range(0, len(ii), _ROWS):
         idx = np.arange(lo, min(lo + _ROWS, len(ii)))
         pad = np.concatenate([idx, np.full(_ROWS - len(idx), idx[0])])
@@ -400,27 +415,38 @@ def recurrent_predictions(
     )
     size = cfg.network.hidden  # its state: the cell's width (the parameters are in the details)
     y = te.padded_outputs()
-    n_te = y.shape[1]
+    n_te, b_te, b_tr = y.shape[1], len(te), len(tr)
     fb_lookup = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
     x_run = te.padded_inputs()
-    one = model.output_probs(test, n_t)[:, :n_te]
+    xs_run, ii, kk = _shift_rows(x_run, test.lengths)
+    ys_rows, _, _ = _shift_rows(y, test.lengths)
+    # Every prediction in one batched pass (one compiled program): the test pushes fully
+    # observed (one step), cut at every step k (forecast rows; k = 0 is the open loop), and the
+    # training pushes open loop (the outcome's reference forecasts).
+    both = _concat(test, train)
+    p_all = _probs_rows(
+        model,
+        both,
+        np.concatenate([np.arange(b_te), ii, b_te + np.arange(b_tr)]),
+        np.concatenate([np.full(b_te, n_t), kk, np.zeros(b_tr, np.int64)]),
+    )
+    one = p_all[:b_te, :n_te]
+    p_rows = p_all[b_te : b_te + len(ii)]  # [R, T_all, Y], row (i, k) cut at k
+    open_tr = p_all[b_te + len(ii) :].reshape(b_tr, -1)
     preds = [
         Prediction(method, MODE_ONE_STEP, None, one, fb_lookup(x_run), y, size, details),
         Prediction(method, MODE_FILTERED, None, one, fb_lookup(x_run), y, size, details),
     ]
-    length = test.lengths
-    xs_run, ii, kk = _shift_rows(x_run, length)
-    ys_rows, _, _ = _shift_rows(y, length)
-    p_rows = _probs_rows(model, test, ii, kk)  # [R, T_all, Y], row (i, k) cut at k
     cols = kk[:, None] + np.arange(n_te)[None, :]  # step t = k + j predicts y_{k+j+1}
     fc = p_rows[np.arange(len(ii))[:, None], np.minimum(cols, n_t - 1)]
-    fc = np.where((cols < length[ii][:, None])[..., None], fc, 0.0)
+    fc = np.where((cols < test.lengths[ii][:, None])[..., None], fc, 0.0)
     preds += _forecast_predictions(
         method, fc, fb_lookup(xs_run), ys_rows, kk, horizons, size, details
     )
     # outcome: the outcome of the training push with the nearest own open-loop forecast
-    open_te = model.output_probs(test, 0).reshape(len(te), -1)
-    open_tr = model.output_probs(train, 0).reshape(len(tr), -1)
+    open_te = np.zeros((b_te, n_t, n_y))
+    open_te[ii[kk == 0]] = p_rows[kk == 0]
+    open_te = open_te.reshape(b_te, -1)
     d = ((open_te[:, None, :] - open_tr[None, :, :]) ** 2).sum(axis=2)  # [B, B_train]
     nearest = (d <= d.min(axis=1, keepdims=True) * (1 + 1e-9)) if d.size else d.astype(bool)
     po = nearest.astype(np.float64) @ np.eye(fd.n_outcomes)[fd.outcome_train]

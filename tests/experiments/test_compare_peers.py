@@ -34,8 +34,10 @@ from experiments.report.compare import compare_markdown
 pytest.importorskip("aalpy")
 pytest.importorskip("flax")
 
-# A tiny network, a few epochs: the test checks the wiring, not the network's skill.
-TINY = RecurrentConfig(hidden=4, max_epochs=3, patience=2, batch_size=4)
+# A tiny network, a few epochs: the test checks the wiring, not the network's skill. The GRU
+# cell here (the LSTM is test_recurrent's): its one compiled fit serves both the peer's wiring
+# and the GRU's parameter count below (it used to be a slow test of its own there).
+TINY = RecurrentConfig(cell="gru", hidden=4, max_epochs=2, patience=2, batch_size=4)
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +58,7 @@ def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
     horizons = [h for h in cfg.evaluation.horizons if h <= fd.test.padded_outputs().shape[1]]
     want = {(MODE_ONE_STEP, None), (MODE_FILTERED, None), (MODE_OPEN_LOOP, None)}
     want |= {(MODE_OUTCOME, None), (MODE_FORECAST, None)} | {(MODE_FORECAST, h) for h in horizons}
-    for method in (METHOD_AALPY, "LSTM"):
+    for method in (METHOD_AALPY, "GRU"):
         got = {(p.mode, p.horizon) for p in preds if p.method == method}
         assert got == want, method
     scores = fold_scores(preds)
@@ -68,9 +70,19 @@ def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
             assert s.n_steps == n_test_steps
         if s.mode == MODE_OUTCOME:
             assert s.n_steps == len(fd.test)
-    lstm = [s for s in scores if s.method == "LSTM"]
-    assert all(s.no_mass_fraction == 0.0 for s in lstm)  # a network always has mass
-    assert all(s.details["n_parameters"] > 0 and s.details["train_seconds"] > 0 for s in lstm)
+    gru = [s for s in scores if s.method == "GRU"]
+    assert all(s.no_mass_fraction == 0.0 for s in gru)  # a network always has mass
+    # GRU parameters: 3 gates x (input, recurrent, bias) + the head (test_recurrent's LSTM twin);
+    # inputs = motor features, t/T, label one-hot, state vector, observed bit.
+    h, y = TINY.hidden, fd.n_outputs
+    n_in = fd.actions_train.shape[1] + 1 + y + fd.train.states[0].shape[1] + 1
+    for s in gru:
+        assert s.details["n_parameters"] == 3 * (n_in * h + h + h * h) + h * y + y
+        assert s.details["epochs"] == TINY.max_epochs and s.details["train_seconds"] > 0
+    for p in preds:
+        if p.method == "GRU" and p.mode != MODE_OUTCOME:
+            live = p.targets >= 0
+            np.testing.assert_allclose(p.probs.sum(-1)[live], 1.0, atol=1e-12)
     io = [s for s in scores if s.method == METHOD_AALPY]
     assert all(s.details["eps"] in cfg.compare.eps_values for s in io)
 
@@ -114,7 +126,7 @@ def test_table_has_every_method_per_mode_and_the_paired_test(fold0, smoke):
     for row in (
         "| one step | **CrySSMEx** |",
         "| one step | AALpy IOAlergia |",
-        "| one step | LSTM |",
+        "| one step | GRU |",
     ):
         assert row in md
     assert "| outcome | nearest neighbour |" in md and "12.5 (all pushes)" in md

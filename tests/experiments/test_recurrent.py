@@ -2,7 +2,8 @@
 observations in forecast mode, refuses bad input by name, and keeps its best validation params.
 
 Every fit here has the same shapes, cell, width and batch size, so the training epoch compiles once
-for the module (the GRU test, which compiles its own, is marked slow).
+for the module. The GRU cell is fitted (and its parameters counted) by the peers' end-to-end test,
+tests/experiments/test_compare_peers.py, whose one compiled fit serves both.
 """
 
 from __future__ import annotations
@@ -135,18 +136,6 @@ def test_early_stopping_keeps_the_best_validation_params():
     nll = -np.log(p_true[rec]).mean()
     np.testing.assert_allclose(nll, hist[report.best_epoch], rtol=1e-5)
     assert nll < hist[-1]
-
-
-@pytest.mark.slow
-def test_gru_cell_fits_and_counts_its_parameters():
-    train = _counter(40, seed=0)
-    model, report = fit_recurrent(train, dataclasses.replace(CFG, cell="gru", max_epochs=2))
-    h, n_in = CFG.hidden, 1 + 1 + Y + D + 1
-    assert model.n_parameters == 3 * (n_in * h + h + h * h) + h * Y + Y
-    assert report.epochs == 2
-    p = model.output_probs(train, 0)
-    rec = train.outputs >= 0
-    np.testing.assert_allclose(p.sum(-1)[rec], 1.0, atol=1e-12)
 
 
 @pytest.mark.parametrize(

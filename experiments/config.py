@@ -1,12 +1,13 @@
 """Experiment configuration: TOML files -> frozen, typed, validated dataclasses.
 
-One generic loader (:func:`from_table`) walks the fields of any dataclass
-(``dataclasses.fields`` + ``typing.get_type_hints``), converts TOML lists to
-tuples, checks every value against the field's annotated type, recurses into
-nested dataclasses, and turns every problem into a :class:`ConfigError` that
-names the file, the dotted key and what is allowed. Range checks live in the
-dataclasses' own ``__post_init__`` (the libraries' configs raise ``ValueError``
-naming the field); the loader re-raises them with the file and section.
+The one loader of the project (:func:`typed_config.from_table`, stdlib only, also what
+``mjx_polyflap.Config.from_dict`` uses) walks the fields of any dataclass, converts TOML lists
+to tuples, checks every value against the field's annotated type, recurses into nested
+dataclasses, and turns every problem into a :class:`ConfigError` that names the file, the dotted
+key and what is allowed. Range checks live in the dataclasses' own ``__post_init__`` (the
+libraries' configs raise ``ValueError`` naming the field); the loader re-raises them with the
+file and section. This module adds the experiments' own configs, files, ``extends`` and
+``--set`` overrides.
 
 A config file maps its tables to the dataclasses::
 
@@ -33,7 +34,6 @@ import json
 import math
 import re
 import tomllib
-import types
 import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -41,6 +41,7 @@ from typing import Any, Literal
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
+from typed_config import ConfigError, describe, from_table, to_plain
 
 __all__ = [
     "ActiveConfig",
@@ -49,6 +50,7 @@ __all__ = [
     "EvaluationConfig",
     "EventsConfig",
     "ExperimentConfig",
+    "RecurrentConfig",
     "ReportConfig",
     "apply_overrides",
     "canonical_json",
@@ -63,11 +65,7 @@ __all__ = [
 ]
 
 POSE_COMPONENTS = ("x", "y", "z", "roll", "pitch", "yaw")
-Strategy = Literal["uncertainty", "random"]
-
-
-class ConfigError(ValueError):
-    """A config file or override is wrong; the message names file, dotted key and what is allowed."""
+Strategy = Literal["uncertainty", "random", "stratified"]
 
 
 # --------------------------------------------------------------------------- experiments' own configs
@@ -246,23 +244,40 @@ class ReportConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ActiveConfig:
-    """Active learning (issue 5; run by experiments.active.run_active).
+    """Active learning (issues 5 and 12; run by experiments.active.run_active).
 
-    initial_pushes: pushes drawn (seeded) before the first extraction, >= 1.
+    initial_pushes: pushes drawn (seeded) before the first extraction, >= 1; the same for every
+                    strategy of a seed.
     batch_size:     pushes added per round, >= 1.
     rounds:         number of acquisition rounds, >= 1.
-    strategies:     selection strategies compared, from ("uncertainty", "random").
+    strategies:     selection strategies compared, from ("uncertainty", "random", "stratified"):
+                    the machine's action uncertainty (experiments.active.acquire), a uniform draw,
+                    and a uniform draw among the candidates whose (start position, speed) cell,
+                    then start position, then speed is least represented in the training set
+                    (each cell once before any repeats).
     seeds:          one run per seed and strategy, each >= 0.
+    horizon:        forecast horizon h (steps, >= 1) of the learning curves' forecast metrics.
+    balance_speeds: every strategy draws the initial pushes and each batch as equal shares of
+                    every speed of the pool (initial_pushes and batch_size multiples of the number
+                    of speeds), the strategy choosing within each speed. A push's length is set
+                    by its speed (60 / 50 / 40 steps), so then every strategy and seed has the
+                    same number of events at a budget: the same recorded steps per round (a fair
+                    cost), and one XLA compilation of the extractor per budget instead of one
+                    per distinct event count (measured on configs/active.toml's pool, loaded
+                    2-core machine: a first extraction at a new event count took 25-106 s, the
+                    same one compiled 0.01-0.08 s). False: free choice of speed.
     """
 
     initial_pushes: int = 6
     batch_size: int = 6
     rounds: int = 5
-    strategies: tuple[Strategy, ...] = ("uncertainty", "random")
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    strategies: tuple[Strategy, ...] = ("uncertainty", "random", "stratified")
+    seeds: tuple[int, ...] = tuple(range(10))
+    horizon: int = 10
+    balance_speeds: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("initial_pushes", "batch_size", "rounds"):
+        for name in ("initial_pushes", "batch_size", "rounds", "horizon"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
         allowed = typing.get_args(Strategy)
@@ -278,22 +293,132 @@ class ActiveConfig:
         for s in self.seeds:
             if s < 0:
                 raise ValueError(f"seeds: must be >= 0, got {s}")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds: must be distinct, got {self.seeds}")
+
+
+def _check_net_int(name: str, v: Any, lo: int, hi: int) -> None:
+    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+        raise ValueError(f"RecurrentConfig.{name}={v!r}; must be an int in [{lo}, {hi}]")
+
+
+def _check_net_float(name: str, v: Any, lo: float, hi: float, *, open_lo: bool = True) -> None:
+    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    ok = ok and (lo < v if open_lo else lo <= v) and v <= hi
+    if not ok:
+        bracket = "(" if open_lo else "["
+        raise ValueError(f"RecurrentConfig.{name}={v!r}; must be a number in {bracket}{lo}, {hi}]")
+
+
+@dataclasses.dataclass(frozen=True)
+class RecurrentConfig:
+    """Network size and training of the recurrent peer (validated on construction).
+
+    Defaults measured with ``benchmarks/bench_recurrent.py`` (its synthetic push-like task and
+    a native 90-push paper split; not the tests' data): see the comment beside each. Loaded
+    2-core CPU, so the times are rough.
+    """
+
+    cell: Literal["lstm", "gru"] = "lstm"  # flax nnx.OptimizedLSTMCell / nnx.GRUCell
+    hidden: int = 64  # cell width (units); the issue's 64-unit GRU reached 0.985 one-step
+    # adam step size. Synthetic task: 1e-3 / 3e-3 / 1e-2 stopped after 193 / 72 / 113 epochs with
+    # the same accuracy (one-step 0.992, forecast h=10 0.980-0.983).
+    learning_rate: float = 3e-3
+    max_grad_norm: float = 1.0  # global-norm gradient clipping (the usual guard for BPTT)
+    batch_size: int = 32  # pushes per optimiser step (the last batch is padded, padding weighs 0)
+    max_epochs: int = 300  # upper bound on passes over the training pushes
+    patience: int = 20  # epochs without a lower validation loss before stopping (not tuned)
+    validation_fraction: float = 0.2  # share of the training pushes held out for early stopping
+    # Probability that a push in a batch is fully observed (cut t0 = T_i) instead of cut at a
+    # uniform t0. 0 vs 0.5: synthetic forecast h=10 0.980 vs 0.971, outcome 0.966 vs 0.936, one-step
+    # equal; paper split (90 pushes) within noise. 0 is the simplest scheme and no worse. (Seen
+    # after choosing, full grid 80/20: h=10 0.985 vs 0.982, outcome 0.984 vs 0.974, one-step 0.990.)
+    teacher_forcing: float = 0.0
+    seed: int = 0  # validation split, initial parameters, batch order, observation cuts
+
+    def __post_init__(self):
+        if self.cell not in ("lstm", "gru"):
+            raise ValueError(f"RecurrentConfig.cell={self.cell!r}; allowed 'lstm', 'gru'")
+        _check_net_int("hidden", self.hidden, 1, 4096)
+        _check_net_float("learning_rate", self.learning_rate, 0.0, 1.0)
+        _check_net_float("max_grad_norm", self.max_grad_norm, 0.0, 1e6)
+        _check_net_int("batch_size", self.batch_size, 1, 1_000_000)
+        _check_net_int("max_epochs", self.max_epochs, 1, 1_000_000)
+        _check_net_int("patience", self.patience, 1, 1_000_000)
+        _check_net_float("validation_fraction", self.validation_fraction, 0.0, 0.9)
+        _check_net_float("teacher_forcing", self.teacher_forcing, 0.0, 1.0, open_lo=False)
+        _check_net_int("seed", self.seed, 0, 2**31 - 1)
+
+
+# IOAlergia's encodings (experiments.peers.ENCODINGS): the input symbol it learns from.
+PeerEncoding = Literal["run", "speed", "constant"]
 
 
 @dataclasses.dataclass(frozen=True)
 class CompareConfig:
-    """Comparison with AALpy (experiments.aalpy.compare_aalpy).
+    """The peers on the same folds (issue 11; experiments.peers): AALpy's IOAlergia and a
+    recurrent network, scored in the evaluation's modes beside CrySSMEx.
 
-    aalpy: run passive IOAlergia on the same train pushes and add its row to the held-out table.
-    eps:   IOAlergia's compatibility parameter (Hoeffding bound), in (0, 2].
+    aalpy:      learn passive IOAlergia on each fold's training pushes (symbols only, no poses).
+    eps:        IOAlergia's Hoeffding significances to sweep, each in (0, 2] (one number is a
+                sweep of one, kept as given; ``eps_values`` is always the tuple). Default: the
+                whole range, 0.005 to 2. Larger eps = a stricter compatibility test = fewer
+                merges. Measured on the inner selection splits (53 training pushes) of folds 0
+                and 1 of configs/compare.toml: at eps <= 0.5 IOAlergia merges everything into
+                1-2 states with every encoding (filtered accuracy 0.58-0.73); with the constant
+                symbol it needs eps 1.5-2 (160-370 states, filtered accuracy 0.86-0.91 there).
+                The issue's 0.005-0.5 alone would not give it a fair chance.
+    encodings:  input symbols IOAlergia learns from, from "run" (the run's own [encoding]
+                symbol), "speed" (the push's speed only: 3 symbols) and "constant" (one symbol).
+                With the time step in the run's symbol, inputs at different depths of the prefix
+                tree never meet, so IOAlergia merges everything into one state (the per-symbol
+                table, issue 11); the others let it learn from recurring symbols.
+    selection_fraction: share of each fold's training pushes held out (seeded by
+                [evaluation] seed) to pick the best (encoding, eps) per mode; the chosen setting
+                is then learned on all the fold's training pushes. The test pushes never choose.
+    recurrent:  train the recurrent peer (experiments.recurrent) per fold; off by default (it
+                costs a network fit per fold; configs/compare.toml turns it on).
+    network:    the recurrent peer's size and training ([compare.network], RecurrentConfig).
     """
 
     aalpy: bool = True
-    eps: float = 0.05
+    eps: tuple[float, ...] | float = (0.005, 0.05, 0.5, 1.0, 1.5, 2.0)
+    encodings: tuple[PeerEncoding, ...] = ("run", "speed", "constant")
+    selection_fraction: float = 0.25
+    recurrent: bool = False
+    network: RecurrentConfig = dataclasses.field(default_factory=RecurrentConfig)
 
     def __post_init__(self) -> None:
-        if not (0.0 < self.eps <= 2.0):
-            raise ValueError(f"eps: must be in (0, 2], got {self.eps}")
+        eps = self.eps_values
+        if not eps:
+            raise ValueError("eps: must hold at least one value in (0, 2]")
+        for e in eps:
+            if isinstance(e, bool) or not isinstance(e, int | float) or not (0.0 < e <= 2.0):
+                raise ValueError(f"eps: must be in (0, 2], got {e}")
+        if len(set(eps)) != len(eps):
+            raise ValueError(f"eps: values must be distinct, got {list(eps)}")
+        if not isinstance(self.eps, int | float):
+            object.__setattr__(self, "eps", tuple(self.eps))
+        allowed = typing.get_args(PeerEncoding)
+        if not self.encodings:
+            raise ValueError(f"encodings: must name at least one of {allowed}")
+        for e in self.encodings:
+            if e not in allowed:
+                raise ValueError(f"encodings: unknown encoding {e!r}; allowed: {allowed}")
+        if len(set(self.encodings)) != len(self.encodings):
+            raise ValueError(f"encodings: must be distinct, got {list(self.encodings)}")
+        object.__setattr__(self, "encodings", tuple(self.encodings))
+        if not (0.0 < self.selection_fraction <= 0.5):
+            raise ValueError(
+                f"selection_fraction: must be in (0, 0.5], got {self.selection_fraction}"
+            )
+        if not isinstance(self.network, RecurrentConfig):
+            raise ValueError(f"network: expected a [compare.network] table, got {self.network!r}")
+
+    @property
+    def eps_values(self) -> tuple[float, ...]:
+        """The eps sweep as a tuple (a single number is a sweep of one)."""
+        return (self.eps,) if isinstance(self.eps, int | float) else tuple(self.eps)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -349,151 +474,6 @@ class ExperimentConfig:
         )
 
 
-# --------------------------------------------------------------------------- the generic loader
-
-
-def _type_name(tp: Any) -> str:
-    origin = typing.get_origin(tp)
-    if tp is type(None):
-        return "none"
-    if origin is typing.Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
-    if origin in (typing.Union, types.UnionType):
-        return " or ".join(_type_name(a) for a in typing.get_args(tp) if a is not type(None))
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return f"list of {_type_name(args[0])}"
-        return "list [" + ", ".join(_type_name(a) for a in args) + "]"
-    if dataclasses.is_dataclass(tp):
-        return f"table [{tp.__name__}]"
-    return tp.__name__ if isinstance(tp, type) else str(tp)
-
-
-def _describe(value: Any) -> str:
-    kind = {bool: "bool", int: "int", float: "float", str: "string", list: "list", dict: "table"}
-    name = kind.get(type(value), type(value).__name__)
-    text = repr(value)
-    if len(text) > 60:
-        text = text[:57] + "..."
-    return f"{name} {text}"
-
-
-def _convert(value: Any, tp: Any, where: str, key: str) -> Any:
-    """Check `value` (a TOML value) against the annotation `tp`; return it converted."""
-
-    def bad() -> ConfigError:
-        return ConfigError(f"{where}: {key}: expected {_type_name(tp)}, got {_describe(value)}")
-
-    origin = typing.get_origin(tp)
-    if tp is Any or tp is object:
-        return value
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, Mapping):
-            raise bad()
-        return from_table(tp, value, where, key=key)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if value is None and len(args) < len(typing.get_args(tp)):
-            return None
-        errors = []
-        for a in args:
-            try:
-                return _convert(value, a, where, key)
-            except ConfigError as e:
-                errors.append(e)
-        if len(args) == 1:
-            raise errors[0]
-        raise bad()
-    if origin is typing.Literal:
-        if value not in typing.get_args(tp) or type(value) is bool:
-            raise ConfigError(
-                f"{where}: {key}: expected one of "
-                + ", ".join(repr(a) for a in typing.get_args(tp))
-                + f", got {_describe(value)}"
-            )
-        return value
-    if tp is bool:
-        if type(value) is not bool:
-            raise bad()
-        return value
-    if tp is int:
-        if type(value) is not int:
-            raise bad()
-        return value
-    if tp is float:
-        if type(value) not in (int, float):
-            raise bad()
-        return float(value)
-    if tp is str:
-        if type(value) is not str:
-            raise bad()
-        return value
-    if origin in (tuple, list, Sequence) or tp in (tuple, list):
-        if not isinstance(value, list | tuple):
-            raise bad()
-        args = typing.get_args(tp)
-        if not args:
-            items = list(value)
-        elif (len(args) == 2 and args[1] is Ellipsis) or origin in (list, Sequence):
-            items = [_convert(v, args[0], where, f"{key}[{i}]") for i, v in enumerate(value)]
-        else:
-            if len(value) != len(args):
-                raise ConfigError(
-                    f"{where}: {key}: expected a list of {len(args)} items "
-                    f"({_type_name(tp)}), got {len(value)}"
-                )
-            items = [
-                _convert(v, a, where, f"{key}[{i}]")
-                for i, (v, a) in enumerate(zip(value, args, strict=True))
-            ]
-        return tuple(items) if origin is not list else items
-    if origin is dict or tp is dict:
-        if not isinstance(value, Mapping):
-            raise bad()
-        return dict(value)
-    if isinstance(tp, type):
-        if not isinstance(value, tp):
-            raise bad()
-        return value
-    return value  # an annotation we cannot check (e.g. a TypeVar): take the value as given
-
-
-def from_table(cls: type, table: Mapping[str, Any], where: str, *, key: str = "") -> Any:
-    """Build the frozen dataclass `cls` from a TOML table, checking keys and types.
-
-    where: the file (or other source) named in error messages, e.g. "configs/paper.toml".
-    key:   dotted prefix of this table in the file, e.g. "scene" (errors say "scene.mass").
-    Missing keys take the dataclass defaults. Raises ConfigError for an unknown key (listing the
-    allowed ones), a wrong type (naming the expected type) and for the ValueError of the
-    dataclass' own __post_init__ (range checks), re-raised with file and section.
-    """
-    if not dataclasses.is_dataclass(cls):
-        raise TypeError(f"from_table needs a dataclass type, got {cls!r}")
-    if not isinstance(table, Mapping):
-        raise ConfigError(
-            f"{where}: {key or '<top level>'}: expected a table, got {_describe(table)}"
-        )
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    prefix = f"{key}." if key else ""
-    unknown = [k for k in table if k not in fields]
-    if unknown:
-        section = f"[{key}]" if key else "the top level"
-        raise ConfigError(
-            f"{where}: unknown key {prefix + unknown[0]!r}; allowed keys in {section}: "
-            + ", ".join(fields)
-        )
-    kwargs = {k: _convert(v, hints[k], where, prefix + k) for k, v in table.items()}
-    try:
-        return cls(**kwargs)
-    except ConfigError:
-        raise
-    except (ValueError, TypeError) as e:
-        section = f"[{key}]" if key else "top level"
-        raise ConfigError(f"{where}: {section} {cls.__name__}: {e}") from e
-
-
 # --------------------------------------------------------------------------- files and overrides
 
 
@@ -520,9 +500,7 @@ def _load_table(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     if parent is None:
         return table
     if not isinstance(parent, str):
-        raise ConfigError(
-            f"{path}: extends: expected a file name (string), got {_describe(parent)}"
-        )
+        raise ConfigError(f"{path}: extends: expected a file name (string), got {describe(parent)}")
     base_path = (path.parent / parent).resolve()
     if base_path in chain or base_path == path.resolve():
         raise ConfigError(f"{path}: extends {parent!r} makes a cycle")
@@ -606,21 +584,9 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentCo
 # --------------------------------------------------------------------------- canonical form
 
 
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if hasattr(value, "item") and callable(value.item):  # numpy scalar
-        return value.item()
-    return value
-
-
 def config_to_dict(config: Any) -> dict[str, Any]:
     """A config (any dataclass tree) as a plain JSON-able dict; tuples become lists, None stays."""
-    return _plain(config)
+    return to_plain(config)
 
 
 def canonical_json(config: Any) -> str:

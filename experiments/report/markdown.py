@@ -42,6 +42,7 @@ from experiments.report.automaton import (
     graphviz_positions,
     machine_edges,
 )
+from experiments.report.compare import compare_markdown, has_peers
 from experiments.report.figures import Figure, caption, plot_iterations, plot_outcomes
 from experiments.report.forecasts import PushForecast, held_out_forecasts, plot_forecasts
 from experiments.report.gallery import render_gallery
@@ -600,6 +601,8 @@ def _markdown(
         for f in forecast_figs:
             lines += image(f, f"forecast, {f[9:-4]} held-out push")
     lines += evaluation_markdown(config, ev, inp.rows)
+    if has_peers(inp.rows):  # [compare]: the peers' table (issue 11; experiments.report.compare)
+        lines += ["", "## Peers", "", compare_markdown(inp.rows, timings=timings)]
     lines += ["", "## Input encoding", "", _encoding_text(config, ev, inp.rows), ""]
     if config.report.note:
         lines += [config.report.note.strip(), ""]

@@ -2,7 +2,7 @@
 
 Where the spec (``docs/cryssmex.md`` §4) leaves the rule open, the variants are
 fields here and the defaults were chosen by the ground-truth tests
-(``tests/test_cx_ground_truth.py``; random minimal Mealy machines, 2,000 events):
+(``tests/cryssmex_jax/test_ground_truth.py``; random minimal Mealy machines, 2,000 events):
 
 * ``split="all"`` (default) splits every nondeterministic state once per
   iteration, each on its own weakest (state, input) pair, and falls back to
@@ -34,7 +34,7 @@ fields here and the defaults were chosen by the ground-truth tests
   and without the fallback; ``merge="support"`` (the spec's rule) 37/39 with
   and without it. So ``"output"`` stays the default; the fallback made no
   difference on ground truth and stays on, because genuinely stochastic
-  outputs on identical vectors (``tests/test_cx_machine.py``) otherwise stop
+  outputs on identical vectors (``tests/cryssmex_jax/test_machine.py``) otherwise stop
   the run before the next-state phase can separate the rest.
 * ``min_split_events=2`` (default), the noise rule (issue 10 item 4). With m =
   ``min_split_events``: in a (state, input) pair with several transitions, a
@@ -53,7 +53,7 @@ fields here and the defaults were chosen by the ground-truth tests
   Measured with the vectorised reference (``tests/reference/cryssmex_np.py``,
   equal to the compiled extractor) on ground-truth seeds 44–51 at d = 2, none
   of which the tests use, each clean, with 3 stray vectors and with 0.1 % label
-  noise (``tests/_cx_util.make_noisy_case``), ``max_states=50``; exact = stop
+  noise (``tests/cryssmex_jax/_cx_util.make_noisy_case``), ``max_states=50``; exact = stop
   "deterministic", true state count, centres one-to-one, every pair's majority
   transition the true one (log: ``benchmarks/out/tune_noise_44.log``):
   m = 1: clean 8/8, stray 0/8, label 0/8 (the stray events force splits that

@@ -16,6 +16,16 @@ leaves. Capacities (quantizer nodes, states, distinct transitions, split
 groups) are powers of two and grow by doubling, so the number of compiles is
 logarithmic in the final size.
 
+The data sizes are bucketed too (issue 10, "no recompile per fold"): the event
+count N is padded to the next size in {2^k, 3·2^(k-1)} (at least ``N_MIN``)
+with padding rows that every kernel masks out by the dynamic ``n_valid``, and
+the tables of distinct input and output symbols to the next power of two. So
+the folds, seeds and active-learning rounds of one experiment (event counts a
+few percent apart) share every compiled unit, and a padded run is bit-identical
+to an unpadded one (``Context.build(..., pad=False)``, tested). ``D`` is not
+padded: an extra zero column would change the order of the float32 sum of the
+squared distances.
+
 One iteration:
 
 1. Output phase if some observed ``(q, x)`` has two outputs of at least
@@ -104,6 +114,8 @@ class ExtractResult:
 # Capacity floors: small problems share one compiled program per unit.
 QCAP_MIN = 32  # states
 MCAP_MIN = 512  # distinct transitions
+N_MIN = 1024  # events (padded event count)
+SYMBOLS_MIN = 8  # distinct input / output symbols (padded value tables)
 
 
 def _next_pow2(n: int, floor: int = 2) -> int:
@@ -113,18 +125,32 @@ def _next_pow2(n: int, floor: int = 2) -> int:
     return c
 
 
+def bucket(n: int, floor: int = N_MIN) -> int:
+    """The padded size of ``n`` events: the least of ``floor·2^k`` and ``floor·3·2^(k-1)``
+    that is >= n (at most 1.5x the data, so a 5 % change of N rarely changes the bucket)."""
+    c = floor
+    while True:
+        if c >= n:
+            return c
+        if c * 3 // 2 >= n:
+            return c * 3 // 2
+        c *= 2
+
+
 def _split_descend(
-    quant, vectors, nodes, q, x, label, sel, offset, min_events, gcap, n_labels, chunk
+    quant, vectors, nodes, q, x, label, sel, min_events, n_valid, gcap, n_labels, chunk
 ):
     """Split (``_quantizer.split``), then move the vectors of the split cells one level down.
 
-    ``vectors`` float32 [2N, D] (states then next states), ``nodes`` int32 [2N] their leaves.
-    Returns the split quantizer, the new leaves and whether some cell's vectors now reach two
-    different leaves (else the split moved no event: the partition is unchanged).
+    ``vectors`` float32 [2N, D] (states then next states, each half padded after ``n_valid``),
+    ``nodes`` int32 [2N] their leaves. Returns the split quantizer, the new leaves and whether
+    some cell's vectors (padding excluded) now reach two different leaves (else the split moved
+    no event: the partition is unchanged).
     """
     n = q.shape[0]
-    q1 = split(quant, vectors[:n], q, x, label, sel, gcap, n_labels, min_events, offset)
-    moved = q1.kind[nodes] == INTERNAL
+    q1 = split(quant, vectors[:n], q, x, label, sel, gcap, n_labels, min_events, n_valid)
+    valid = jnp.arange(n, dtype=jnp.int32) < n_valid
+    moved = (q1.kind[nodes] == INTERNAL) & jnp.concatenate([valid, valid])
     new = quantize_nodes(q1, vectors, chunk, start=nodes)
     cap = q1.capacity
     lo = jax.ops.segment_min(jnp.where(moved, new, cap), nodes, num_segments=cap)
@@ -194,9 +220,13 @@ class Summary:
     fingerprint: str  # hash of the canonical event partition
 
 
-def _summary(an: Analysis) -> Summary:
+def _summary(an: Analysis, n: int) -> Summary:
+    """Host copy of ``an``; ``n`` = real events (the arrays may be padded, see Context)."""
     k = int(an.n_pairs)
     pq, px, pn = (np.asarray(a)[:k] for a in (an.pair_q, an.pair_x, an.pair_n))
+    nb = an.q.shape[0]
+    part = np.asarray(an.partition)
+    part = np.concatenate([part[:n], part[nb : nb + n]])  # the valid rows of both halves
     phases, weak = [], []
     for output, sig, groups, score in (
         (True, an.pair_ny_sig, an.pair_ny, an.pair_nHY),
@@ -220,11 +250,12 @@ def _summary(an: Analysis) -> Summary:
         n_trans=int(an.n_trans),
         n_nondet=int(an.n_nondet),
         n_noise=int(an.n_noise),
-        sum_nHY=float(an.sum_nHY),
-        sum_nHQ=float(an.sum_nHQ),
+        # Host sums in float64 over the observed pairs only: the same bits whatever the padding.
+        sum_nHY=float(np.sum(np.asarray(an.pair_nHY)[:k], dtype=np.float64)),
+        sum_nHQ=float(np.sum(np.asarray(an.pair_nHQ)[:k], dtype=np.float64)),
         phases=tuple(phases),
         weak=tuple(weak),
-        fingerprint=hashlib.sha256(np.asarray(an.partition).tobytes()).hexdigest(),
+        fingerprint=hashlib.sha256(part.tobytes()).hexdigest(),
     )
 
 
@@ -262,9 +293,11 @@ class ExtractState:
 
     =============  =======================  ============================================
     quantizer      Quantizer                the CVQ (spec §3) at its capacity
-    node           int32 [2N]               leaf reached by every state vector, then every
-                                            next-state vector (derived from the quantizer;
-                                            kept so an iteration never re-quantizes)
+    node           int32 [2 N_b]            leaf reached by every state vector, then every
+                                            next-state vector, each half padded from N to
+                                            the bucket N_b (``Context``; derived from the
+                                            quantizer, kept so an iteration never
+                                            re-quantizes; checkpoints store the [2N] rows)
     iteration      int                      accepted iterations so far
     best, since    int                      max |Q| so far; iterations since it rose (patience)
     seen           tuple[str, ...]          fingerprints of every accepted partition
@@ -288,43 +321,85 @@ class ExtractState:
 
 @dataclasses.dataclass(frozen=True)
 class Context:
-    """Static context of one extraction: the events on the device, symbol ranks, the config."""
+    """Static context of one extraction: the events on the device, symbol ranks, the config.
+
+    The event rows are padded from N to ``nb`` = :func:`bucket` (N) (zero vectors, symbol 0;
+    masked by ``n_valid`` in every kernel) and the symbol value tables to a power of two, so
+    event sets of similar size share the compiled units (module docstring).
+    """
 
     cfg: ExtractConfig
     events: Events
-    vectors: jax.Array  # float32 [2N, D]: states, then next states
-    x: jax.Array  # int32 [N]
-    y: jax.Array  # int32 [N]
-    ranks: tuple  # dense symbol ranks (x_rank, y_rank, x_values, y_values), packed sort keys
-    offset: jax.Array  # float32 [D]: mean state vector; split means are offset + mean(s - offset)
+    vectors: jax.Array  # float32 [2 nb, D]: states (N rows + padding), then next states (same)
+    x: jax.Array  # int32 [nb]
+    y: jax.Array  # int32 [nb]
+    ranks: tuple  # dense symbol ranks (x_rank [nb], y_rank [nb], x_values, y_values (padded))
+    nb: int  # padded event count
+    n_valid: jax.Array  # int32 []: N, the real events
 
     @classmethod
-    def build(cls, events: Events, cfg: ExtractConfig) -> Context:
+    def build(cls, events: Events, cfg: ExtractConfig, pad: bool = True) -> Context:
+        """``pad=False``: no padding (nb = N; the tests compare it with the padded run)."""
+        n, d = events.n_events, events.dim
+        nb = bucket(n) if pad else n
+
+        def rows(a, fill=0):
+            out = np.full((nb, *a.shape[1:]), fill, a.dtype)
+            out[:n] = a
+            return out
+
+        def table(v):
+            size = _next_pow2(len(v), SYMBOLS_MIN) if pad else len(v)
+            return np.concatenate([v, np.full(size - len(v), v[-1], v.dtype)])
+
         xv, xr = np.unique(events.input, return_inverse=True)
         yv, yr = np.unique(events.output, return_inverse=True)
-        ranks = tuple(jnp.asarray(a.astype(np.int32)) for a in (xr, yr, xv, yv))
-        vec = np.concatenate([events.state, events.next_state])
-        offset = events.state.astype(np.float64).mean(axis=0).astype(np.float32)
+        ranks = tuple(
+            jnp.asarray(a.astype(np.int32)) for a in (rows(xr), rows(yr), table(xv), table(yv))
+        )
+        vec = np.zeros((2 * nb, d), np.float32)
+        vec[:n], vec[nb : nb + n] = events.state, events.next_state
         return cls(
             cfg=cfg,
             events=events,
             vectors=jnp.asarray(vec),
-            x=jnp.asarray(events.input),
-            y=jnp.asarray(events.output),
+            x=jnp.asarray(rows(events.input)),
+            y=jnp.asarray(rows(events.output)),
             ranks=ranks,
-            offset=jnp.asarray(offset),
+            nb=nb,
+            n_valid=jnp.asarray(n, jnp.int32),
         )
 
     @property
     def n(self) -> int:
         return self.events.n_events
 
+    def padded_nodes(self, node) -> jax.Array:
+        """int32 [2N] leaves (a checkpoint's) -> the padded [2 nb] layout (padding at the root;
+        it is masked, so where it sits does not matter)."""
+        node = np.asarray(node, np.int32)
+        out = np.zeros(2 * self.nb, np.int32)
+        out[: self.n], out[self.nb : self.nb + self.n] = node[: self.n], node[self.n :]
+        return jnp.asarray(out)
+
+    def unpadded_nodes(self, node: jax.Array) -> np.ndarray:
+        """int32 [2 nb] -> the [2N] leaves of the real state vectors, then next-state vectors."""
+        node = np.asarray(node)
+        return np.concatenate([node[: self.n], node[self.nb : self.nb + self.n]])
+
     def count(self, quant: Quantizer, node: jax.Array) -> tuple[Analysis, Summary]:
-        n = self.n
+        nb = self.nb
         an = _count(
-            quant, node[:n], node[n:], self.x, self.y, self.ranks, self.cfg.min_split_events
+            quant,
+            node[:nb],
+            node[nb:],
+            self.x,
+            self.y,
+            self.ranks,
+            self.cfg.min_split_events,
+            self.n_valid,
         )
-        return an, _summary(an)
+        return an, _summary(an, self.n)
 
 
 def _record(iteration: int, h: Summary, tries: int, seconds: float) -> IterationRecord:
@@ -336,8 +411,8 @@ def _record(iteration: int, h: Summary, tries: int, seconds: float) -> Iteration
 def restore(
     ctx: Context, quant: Quantizer, node, iteration, best, since, seen, history
 ) -> ExtractState:
-    """An ExtractState from its saved parts (the analysis is recomputed)."""
-    node = jnp.asarray(node, jnp.int32)
+    """An ExtractState from its saved parts (``node`` int32 [2N]; the analysis is recomputed)."""
+    node = ctx.padded_nodes(node)
     an, h = ctx.count(quant, node)
     return ExtractState(quant, node, iteration, best, since, tuple(seen), tuple(history), an, h)
 
@@ -347,18 +422,19 @@ def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> Extr
     ctx = Context.build(events, cfg) if ctx is None else ctx
     t0 = time.perf_counter()
     quant = init_quantizer(cfg.initial_capacity, events.dim)
-    n = ctx.n
+    nb = ctx.nb
     an = _analyze(
         quant,
-        ctx.vectors[:n],
+        ctx.vectors[:nb],
         ctx.x,
         ctx.y,
-        ctx.vectors[n:],
+        ctx.vectors[nb:],
         chunk=cfg.chunk_size,
         ranks=ctx.ranks,
         min_events=cfg.min_split_events,
+        n_valid=ctx.n_valid,
     )
-    h = _summary(an)
+    h = _summary(an, ctx.n)
     node = jnp.concatenate([an.node, an.next_node])
     rec = _record(0, h, 0, time.perf_counter() - t0)
     return ExtractState(quant, node, 0, h.n_states, 0, (h.fingerprint,), (rec,), an, h)
@@ -386,8 +462,8 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
         ctx.x,
         label,
         jnp.asarray(sel),
-        ctx.offset,
         1,  # every group becomes a model vector: the noise rule picks pairs, not groups
+        ctx.n_valid,
         gcap=quant.capacity,
         n_labels=n_labels,
         chunk=ctx.cfg.chunk_size,
@@ -526,7 +602,8 @@ def extract(
                 break
             st = nxt
             if ckpt is not None:
-                ckpt.save(st, cfg.result_fields(), events.fingerprint, events.n_events)
+                saved = dataclasses.replace(st, node=ctx.unpadded_nodes(st.node))
+                ckpt.save(saved, cfg.result_fields(), events.fingerprint, events.n_events)
             if progress is not None:
                 progress(st.history[-1])
     finally:

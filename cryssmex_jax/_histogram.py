@@ -35,9 +35,15 @@ class Analysis:
                                        q, x, n, n·H_Y, n·H_Q, #outputs, #next states,
                                        #outputs / #next states with >= min_events events
     n_q             int32 [cap]        n(q) = events leaving state q
-    scalars         int32 / float32    n_states, n_pairs, n_trans, n_nondet, n_noise,
-                                       output_phase, sum_nHY, sum_nHQ
+    scalars         int32              n_states, n_pairs, n_trans, n_nondet, n_noise,
+                                       output_phase
     ==============  =================  =================================================
+
+    Padding (``n_valid`` < N): rows ``n_valid ..`` of ``node``/``next_node``/``x``/``y`` are
+    padding (the extractor pads the event count to a bucket so a new N does not recompile).
+    They count nowhere: every count, entropy, pair and transition is that of the first
+    ``n_valid`` events, the padded rows sort after them (``t_first`` False), and ``partition``
+    is meaningful only on the valid rows of each half.
 
     Noise rule (``ExtractConfig.min_split_events`` = m): in a pair with several transitions,
     a transition (y, q') is noise when ``n(q, x, y) < m`` or ``n(q, x, ·, q') < m``; a pair is a
@@ -73,8 +79,6 @@ class Analysis:
     n_nondet: jax.Array
     n_noise: jax.Array
     output_phase: jax.Array
-    sum_nHY: jax.Array
-    sum_nHQ: jax.Array
 
 
 def _changed(*keys: jax.Array) -> jax.Array:
@@ -86,12 +90,16 @@ def _changed(*keys: jax.Array) -> jax.Array:
 
 
 def _runs(first_sub, sub_pair, weight, pair_n, min_events):
-    """Per pair, from the run starts of a (pair, sub-key) sorted list with weights ``weight``:
-    Σ_c c·log(n_pair/c), #sub-keys, #sub-keys with c >= min_events; and c of each element's run."""
+    """Per pair, from the run starts of a (pair, sub-key) sorted list with weights ``weight``
+    (0 on padding rows, which come last): Σ_c c·log(n_pair/c), #sub-keys, #sub-keys with
+    c >= min_events; and c of each element's run."""
     n = first_sub.shape[0]
     sub_id = jnp.cumsum(first_sub.astype(jnp.int32)) - 1
     sub_n = jax.ops.segment_sum(weight, sub_id, num_segments=n)  # [N]
-    seg_pair = jnp.zeros(n, jnp.int32).at[sub_id].set(sub_pair)  # pair of each sub-run
+    # Pair of each sub-run, written from its first row only (padding rows write nothing).
+    seg_pair = (
+        jnp.zeros(n, jnp.int32).at[jnp.where(first_sub, sub_id, n)].set(sub_pair, mode="drop")
+    )
     valid = (jnp.arange(n) < sub_id[-1] + 1) & (sub_n > 0)
     c = sub_n.astype(jnp.float32)
     tot = pair_n[seg_pair].astype(jnp.float32)
@@ -113,11 +121,13 @@ def count(
     y: jax.Array,
     ranks: tuple | None = None,
     min_events: jax.Array | int = 1,
+    n_valid: jax.Array | int | None = None,
 ) -> Analysis:
     """Count the SSM ``n(q, x, y, q')`` of events whose ends reached leaves ``node``/``next_node``
     (spec §2, eq. for P). ``x``/``y`` int32 [N]. ``ranks`` (optional): ``(x_rank [N], y_rank [N],
-    x_values [n_x], y_values [n_y])`` dense ranks of the symbols; with them, and when
-    ``cap·n_x·n_y·cap < 2^31``, sort 1 uses one packed int32 key.
+    x_values [>= n_x], y_values [>= n_y])`` dense ranks of the symbols (the value tables may be
+    padded); with them, and when ``cap·n_x·n_y·cap < 2^31``, sort 1 uses one packed int32 key.
+    ``n_valid`` (dynamic, default N): only the first ``n_valid`` events count (class docstring).
     """
     n = x.shape[0]
     cap = quant.capacity
@@ -125,10 +135,14 @@ def count(
     q = states[node]
     qn = states[next_node]
     idx = jnp.arange(n, dtype=jnp.int32)
+    valid = idx < (n if n_valid is None else n_valid)  # [N] events (not padding), input order
+    valid_i = valid.astype(jnp.int32)
+    big = jnp.iinfo(jnp.int32).max
 
     # Canonical partition of the 2N vectors: state ids renumbered by first occurrence.
     allq = jnp.concatenate([q, qn])
-    first = jax.ops.segment_min(jnp.arange(2 * n, dtype=jnp.int32), allq, num_segments=cap)
+    allq_v = jnp.where(jnp.concatenate([valid, valid]), allq, cap)  # padding: dropped
+    first = jax.ops.segment_min(jnp.arange(2 * n, dtype=jnp.int32), allq_v, num_segments=cap)
     _, order_states = jax.lax.sort((first, jnp.arange(cap, dtype=jnp.int32)), num_keys=2)
     rank = jnp.zeros(cap, jnp.int32).at[order_states].set(jnp.arange(cap, dtype=jnp.int32))
     partition = rank[allq]
@@ -138,6 +152,7 @@ def count(
         xr, yr, xv, yv = ranks
         n_x, n_y = xv.shape[0], yv.shape[0]
         key = ((q * n_x + xr) * n_y + yr) * cap + qn  # same order as (q, x, y, q')
+        key = jnp.where(valid, key, big)  # < big for every event: padding sorts last
         skey = jnp.sort(key)  # one operand: several times faster than a sort with payload
         a_n = skey % cap
         rest = skey // cap
@@ -146,25 +161,28 @@ def count(
         a_x = xv[rest % n_x]
         a_q = rest // n_x
     else:
-        a_q, a_x, a_y, a_n = jax.lax.sort((q, x, y, qn), num_keys=4)
-    new_pair = _changed(a_q, a_x)
-    new_t = _changed(a_q, a_x, a_y, a_n)
+        a_q, a_x, a_y, a_n = jax.lax.sort((jnp.where(valid, q, big), x, y, qn), num_keys=4)
+    s_valid = valid  # padding sorts last, so the first n_valid sorted rows are the events
+    s_valid_i = valid_i
+    new_pair = _changed(a_q, a_x) & s_valid
+    new_t = _changed(a_q, a_x, a_y, a_n) & s_valid
     pair_id = jnp.cumsum(new_pair.astype(jnp.int32)) - 1
     n_pairs = pair_id[-1] + 1
     t_id = jnp.cumsum(new_t.astype(jnp.int32)) - 1
-    ones = jnp.ones(n, jnp.int32)
-    pair_n = jax.ops.segment_sum(ones, pair_id, num_segments=n)
-    t_n = jax.ops.segment_sum(ones, t_id, num_segments=n)
+    pair_n = jax.ops.segment_sum(s_valid_i, pair_id, num_segments=n)
+    t_n = jax.ops.segment_sum(s_valid_i, t_id, num_segments=n)
     t_count = jnp.where(new_t, t_n[t_id], 0)
-    pair_q = jnp.zeros(n, jnp.int32).at[pair_id].set(a_q)
-    pair_x = jnp.zeros(n, jnp.int32).at[pair_id].set(a_x)
+    pair_at = jnp.where(new_pair, pair_id, n)  # each pair written from its first row
+    pair_q = jnp.zeros(n, jnp.int32).at[pair_at].set(a_q, mode="drop")
+    pair_x = jnp.zeros(n, jnp.int32).at[pair_at].set(a_x, mode="drop")
     pair_nt = jax.ops.segment_sum(new_t.astype(jnp.int32), pair_id, num_segments=n)
-    new_qxy = _changed(a_q, a_x, a_y)
-    pair_nHY, pair_ny, pair_ny_sig, n_y_elem = _runs(new_qxy, pair_id, ones, pair_n, min_events)
+    new_qxy = _changed(a_q, a_x, a_y) & s_valid
+    pair_nHY, pair_ny, pair_ny_sig, n_y_elem = _runs(
+        new_qxy, pair_id, s_valid_i, pair_n, min_events
+    )
 
     # Sort 2: the distinct transitions by (pair, q'), weighted by their counts -> next-state
     # entropy and n(q, x, ·, q') of every transition.
-    big = jnp.iinfo(jnp.int32).max
     r_pair = jnp.where(new_t, pair_id, big)
     r_next = jnp.where(new_t, a_n, big)
     if n * cap < 2**31:  # static: a packed int32 key + one payload
@@ -187,7 +205,7 @@ def count(
     pair_valid = idx < n_pairs
     output_phase = jnp.any(pair_valid & (pair_ny_sig > 1))
 
-    n_q = jax.ops.segment_sum(ones, q, num_segments=cap)
+    n_q = jax.ops.segment_sum(valid_i, q, num_segments=cap)
     n_states = jnp.sum((quant.kind == 2).astype(jnp.int32))
     return Analysis(
         node=node,
@@ -218,8 +236,6 @@ def count(
         n_nondet=jnp.sum((pair_valid & (pair_nt > 1)).astype(jnp.int32)),
         n_noise=jnp.sum(jnp.where(t_noise, t_count, 0)),
         output_phase=output_phase,
-        sum_nHY=jnp.sum(jnp.where(pair_valid, pair_nHY, 0.0)),
-        sum_nHQ=jnp.sum(jnp.where(pair_valid, pair_nHQ, 0.0)),
     )
 
 
@@ -232,11 +248,12 @@ def analyze(
     chunk: int,
     ranks: tuple | None = None,
     min_events: jax.Array | int = 1,
+    n_valid: jax.Array | int | None = None,
 ) -> Analysis:
     """Quantize both ends of every event from the root (spec §3) and :func:`count` the SSM.
 
-    ``state``/``next_state`` float32 [N, D].
+    ``state``/``next_state`` float32 [N, D]; ``n_valid`` as in :func:`count`.
     """
     node = quantize_nodes(quant, state, chunk)
     next_node = quantize_nodes(quant, next_state, chunk)
-    return count(quant, node, next_node, x, y, ranks, min_events)
+    return count(quant, node, next_node, x, y, ranks, min_events, n_valid)

@@ -184,7 +184,7 @@ def split(
     gcap: int,
     n_labels: int = 0,
     min_events: jax.Array | int = 1,
-    offset: jax.Array | None = None,
+    n_valid: jax.Array | int | None = None,
 ) -> Quantizer:
     """Split leaves by group means (spec §3 "Split"; Jacobsson 2006 §3.3).
 
@@ -197,18 +197,30 @@ def split(
     ``p``'s leaf becomes an internal node whose model vectors are the kept group means
     (groups in label order), each pointing to a fresh leaf. ``gcap`` >= total number of
     groups. ``n_labels`` (static, optional): labels are < n_labels; then one packed key is
-    sorted. ``offset`` float32 [D] (optional): means are ``offset + mean(state - offset)``, so
-    float32 sums keep the digits of poses far from the origin.
+    sorted. ``n_valid`` (dynamic, default N): events ``n_valid ..`` are padding and take part
+    in no group.
+
+    A group's mean is computed as ``a + mean(state - a)`` with ``a`` the group's first event
+    vector: float32 sums keep the digits of poses far from the origin, and a group of
+    identical vectors gets exactly that vector. The exactness matters: the robot's pushes all
+    start from one resting pose, so a pair observed only there has groups of identical vectors
+    with different labels; their means must tie exactly (the split is then ineffective, ties
+    go to the lowest index), as in the float64 reference. With one global offset instead, the
+    means differed in the last bit and that rounding cut the cell at random (the compiled run
+    and the reference parted at iteration 2 on the paper's events: 17 iterations / 18 states
+    vs 16 / 21).
     """
     cap = quant.capacity
     n = q.shape[0]
     qcap = selected_input.shape[0]
     qc = jnp.clip(q, 0, qcap - 1)
+    idx = jnp.arange(n, dtype=jnp.int32)
     sel = (q >= 0) & (q < qcap) & (selected_input[qc] == x) & (selected_input[qc] >= 0)
+    if n_valid is not None:
+        sel = sel & (idx < n_valid)
     big = jnp.iinfo(jnp.int32).max
     kq = jnp.where(sel, q, big)
     kl = jnp.where(sel, label, big)
-    idx = jnp.arange(n, dtype=jnp.int32)
     if n_labels > 0 and qcap * n_labels < 2**31 - 1:
         packed = jnp.where(sel, q * n_labels + label, big)
         sp = jnp.sort(packed)
@@ -231,12 +243,12 @@ def split(
         gid = jnp.where(sel, gid_sorted[jnp.searchsorted(sp, packed)], gcap)
     else:
         gid = jnp.zeros(n, jnp.int32).at[perm].set(gid_sorted)
-    centred = state if offset is None else state - offset[None, :]
+    first_ev = jax.ops.segment_min(idx, gid, num_segments=gcap)  # [gcap] (padding: dropped)
+    anchor = state[jnp.clip(first_ev, 0, n - 1)]  # [gcap, D] a member of each group
+    centred = state - anchor[jnp.clip(gid, 0, gcap - 1)]
     sums = jax.ops.segment_sum(centred, gid, num_segments=gcap)  # [gcap, D]
     counts = jax.ops.segment_sum(jnp.ones(n, jnp.float32), gid, num_segments=gcap)  # [gcap]
-    means = sums / jnp.maximum(counts, 1.0)[:, None]
-    if offset is not None:
-        means = means + offset[None, :]
+    means = anchor + sums / jnp.maximum(counts, 1.0)[:, None]
     g_state = jnp.full(gcap, -1, jnp.int32).at[gid_sorted].set(sq, mode="drop")  # [gcap]
     # A state keeps its leaf unless at least two of its groups survive the noise rule.
     g_valid0 = g_state >= 0

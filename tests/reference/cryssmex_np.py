@@ -281,7 +281,12 @@ def extract(
     next_state_fallback=True,
 ):
     """(quantizer, analysis, stop reason, history [(iteration, |Q|, ΣnH_Y, ΣnH_Q, #nondet, noise)])."""
-    s, sn = np.asarray(s, np.float64), np.asarray(sn, np.float64)
+    # The event set's vectors are float32 (as ``cx.Events`` stores them), computed on in float64.
+    # Rounding float64 input here keeps a caller from racing the two on different data: the
+    # benchmark once gave the reference the simulator's float64 poses, whose group means (k
+    # copies of one resting pose) are inexact, and the two parted on the paper's events.
+    s = np.asarray(s, np.float32).astype(np.float64)
+    sn = np.asarray(sn, np.float32).astype(np.float64)
     x, y = np.asarray(x, np.int64), np.asarray(y, np.int64)
     m = min_split_events
     quant = Quant.leaf(s.shape[1])

@@ -109,21 +109,27 @@ def test_stochastic_data_stops_with_reason_and_probabilities():
 
 
 def test_compiles_are_shared_and_logarithmic():
-    """A second extraction with the same shapes compiles nothing; the first compiles each unit at
-    most once per capacity doubling."""
+    """Issue 10 item 1: a second extraction with another event count in the same bucket (a fold,
+    seed or active-learning round of the same experiment) compiles nothing; the first compiles
+    each unit at most once per capacity doubling."""
+    from cryssmex_jax._extract import bucket
+
     fns = cx.compiled_functions()
-    _, events, _ = make_case(9, 6, n_sequences=31)  # shapes no other test uses
+    _, events, _ = make_case(9, 7, n_sequences=31)  # D = 7: shapes no other test uses
     before = {k: f._cache_size() for k, f in fns.items()}
     result = cx.extract(events)
     mid = {k: f._cache_size() for k, f in fns.items()}
     doublings = int(np.log2(result.machine.capacity // cx.ExtractConfig().initial_capacity)) + 1
     new = {k: mid[k] - before[k] for k in fns}
-    assert new["analyze"] >= 1  # new event count: analyze recompiles
+    assert new["analyze"] >= 1  # new bucket: analyze compiles
     for k in fns:
         assert new[k] <= 2 * doublings, (k, new, doublings)
-    _, events2, _ = make_case(9, 6, n_sequences=31)
-    cx.extract(events2)
-    assert {k: f._cache_size() for k, f in fns.items()} == mid
+    n = 740  # 775 events -> 740: both padded to 1024
+    assert bucket(n) == bucket(events.n_events) and n != events.n_events
+    fewer = cx.Events(events.state[:n], events.input[:n], events.output[:n], events.next_state[:n])
+    r2 = cx.extract(fewer)
+    assert r2.machine.capacity == result.machine.capacity  # same capacities reached ...
+    assert {k: f._cache_size() for k, f in fns.items()} == mid  # ... and no new compile
 
 
 def test_sparse_input_codes_give_the_same_machine(case):

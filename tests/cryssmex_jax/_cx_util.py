@@ -283,3 +283,34 @@ def assert_recovers_noisy(gt: GroundTruth, result, rng, n_fresh: int = 100, leng
         covered += int(mass.sum())
     assert covered >= 0.5 * n_fresh * length
     assert right >= 0.999 * covered, (right, covered)
+
+
+def rest_pose_case(seed: int, n_sequences: int = 60, length: int = 12):
+    """Ground truth (4 states, 3 inputs, 3 outputs, d = 2) whose sequences all start from ONE
+    resting vector (0.2, 0.2) + 1e-6 (π, e), as every push starts from the same pose: the first
+    step, input 3, has a random output 0/1 there. The pair observed only at the rest vector has
+    groups of identical vectors with different outputs: their means must tie exactly (issue 10
+    item 2, where compiled and reference parted on the paper's events). Returns the events."""
+    import cryssmex_jax as cx
+
+    rng = np.random.default_rng(seed)
+    gt = ground_truth(seed, 4, 3, 3, 2)
+    states, inputs, outputs, _ = sample(gt, rng, n_sequences, length)
+    rest = np.float32([0.2, 0.2]) + np.float32(1e-6) * np.float32([np.pi, np.e])
+    for i in range(n_sequences):
+        states[i] = np.concatenate([rest[None], states[i]]).astype(np.float32)
+        inputs[i] = np.concatenate([[3], inputs[i]])
+        outputs[i] = np.concatenate([[rng.integers(2)], outputs[i]])
+    return cx.Events.from_sequences(states, inputs, outputs)
+
+
+def run_steps(events, cfg, pad: bool = True):
+    """(stop reason, final ExtractState, Machine) of init + step with a context padded or not."""
+    import cryssmex_jax as cx
+    from cryssmex_jax._extract import _machine
+
+    ctx = cx.ExtractContext.build(events, cfg, pad=pad)
+    st = cx.extract_init(events, cfg, ctx)
+    while not isinstance(nxt := cx.extract_step(ctx, st), str):
+        st = nxt
+    return nxt, st, _machine(ctx, st)

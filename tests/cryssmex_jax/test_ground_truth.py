@@ -122,3 +122,35 @@ def test_min_split_events_1_is_the_spec_rule():
     assert_matches_reference(events, cfg, result)
     assert all(h.n_noise == 0 for h in result.history)
     assert result.machine.n_states != gt.n_states or not result.converged
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_identical_rest_vectors_tie_like_the_reference(seed):
+    """Issue 10 item 2: every sequence starts from one resting vector, where the first output is
+    random. The split groups of that pair are identical vectors; their means must be exactly
+    equal so the tie goes to the lowest index, as in the float64 reference. Before the fix
+    (means as offset + mean(v - offset) in float32) these seeds parted from the reference
+    ("split undone by merge" vs "no split possible"), as the paper's events did."""
+    from _cx_util import rest_pose_case
+
+    events = rest_pose_case(seed)
+    result = cx.extract(events, CFG)
+    assert_matches_reference(events, CFG, result)
+    assert result.stop_reason == "no split possible"  # the random first output stays stochastic
+
+
+def test_padding_to_the_bucket_is_bit_identical():
+    """Issue 10 item 1: the event rows are padded to a bucket (780 -> 1024 events, symbol tables
+    to 8) so a new N does not recompile; the padded run equals the unpadded one bit for bit
+    (history with its entropies, stop reason, machine JSON: model vectors and counts)."""
+    from _cx_util import rest_pose_case, run_steps
+
+    from cryssmex_jax._extract import bucket
+
+    events = rest_pose_case(1)
+    assert bucket(events.n_events) == 1024 != events.n_events
+    padded, unpadded = run_steps(events, CFG, pad=True), run_steps(events, CFG, pad=False)
+    assert padded[1].node.shape[0] == 2 * 1024 and unpadded[1].node.shape[0] == 2 * 780
+    assert padded[0] == unpadded[0]
+    assert padded[1].history == unpadded[1].history and padded[1].seen == unpadded[1].seen
+    assert padded[2].to_json() == unpadded[2].to_json()

@@ -1,6 +1,6 @@
 """Subprocess for the SIGKILL test: extract with checkpoints, slowly, until killed.
 
-Usage: python tests/_cx_kill_script.py CHECKPOINT_DIR
+Usage: python tests/cryssmex_jax/_cx_kill_script.py CHECKPOINT_DIR
 """
 
 import os
@@ -14,10 +14,10 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_platforms", "cpu")
 
-_TESTS = os.path.dirname(os.path.abspath(__file__))
-# The repository root before tests/: tests/ holds folders named like the packages
-# (tests/cryssmex_jax/), which Python would otherwise import as empty namespace packages.
-sys.path[:0] = [os.path.dirname(_TESTS), _TESTS]
+_HERE = os.path.dirname(os.path.abspath(__file__))  # tests/cryssmex_jax
+# The repository root first: this folder is named like the package (tests/cryssmex_jax/), and
+# the root must win so that ``import cryssmex_jax`` is the package, not this test folder.
+sys.path[:0] = [os.path.dirname(os.path.dirname(_HERE)), _HERE]
 from _cx_util import kill_case  # noqa: E402
 
 import cryssmex_jax as cx  # noqa: E402

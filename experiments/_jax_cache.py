@@ -1,19 +1,41 @@
 """JAX's persistent compilation cache for every compiled function of the project.
 
 The first process on a machine compiles the simulation rollout, IK and the CrySSMEx units (tens of
-seconds on 2 cores); later processes load the executables from disk. Applications (the
+seconds to minutes on 2 cores); later processes load the executables from disk. Applications (the
 ``python -m experiments`` CLI, the benchmarks) call :func:`enable_compilation_cache` once at start;
 the libraries themselves never change JAX's global configuration.
 
 Directory: ``$POLYFLAP_JAX_CACHE`` if set (``off`` disables the cache), else JAX's own
 ``JAX_COMPILATION_CACHE_DIR`` if the user set it, else ``$XDG_CACHE_HOME/polyflap-automata/jax``
-(default ``~/.cache/polyflap-automata/jax``). Sharing it between processes is safe: entries are
-keyed by a hash of the program, the backend and the JAX version, and JAX writes each entry whole,
-so a reader sees either no entry or a complete one (a lost race only means one extra compile).
+(default ``~/.cache/polyflap-automata/jax``). Entries go into a subdirectory per *process
+configuration* (:func:`config_tag`: the JAX and jaxlib versions, the platform setting, the
+``XLA_FLAGS`` and the number of local devices), e.g. ``jax-0.10.2-cpu-2dev-3f9a1c0d/``.
+
+Why the subdirectory (what sharing a directory can and cannot do, investigated for the CI abort,
+SIGABRT in XLA while deserialising a cached MJX rollout written by another process):
+
+* JAX's cache key deliberately leaves ``--xla_force_host_platform_device_count`` out
+  (``jax._src.cache_key.xla_flags_to_exclude_from_cache_key``), so a process with 2 host devices
+  (the tests) and one with 1 (the CLI) can look up each other's entries; the executable is then
+  deserialised against the reader's devices and compile options. We could not make that abort
+  with small sharded and unsharded programs (2 -> 1 -> 4 devices on one directory: each count
+  wrote its own keys, nothing crashed), but nothing guarantees it for every program, and the
+  subdirectory takes the question away: differently configured processes never share entries.
+* JAX writes an entry with ``Path.write_bytes`` (no temporary file, no rename; the file lock is
+  only used when an eviction size is set, which needs the ``filelock`` package), so a reader
+  racing a writer can read a partial entry. Measured: a truncated entry, and a validly
+  compressed half executable, give ``UserWarning: Error reading persistent compilation cache
+  entry`` and a normal compile, not an abort; three processes filling one empty directory at
+  once, three times, all finished cleanly. So concurrent use costs at worst a warning and one
+  extra compile. The test suite runs with the cache off (``tests/conftest.py``) because warnings
+  are errors there.
+
+The cause of the CI abort itself was not reproduced.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
@@ -23,7 +45,7 @@ ENV = "POLYFLAP_JAX_CACHE"
 
 
 def default_cache_dir() -> Path | None:
-    """The directory the cache would use, or ``None`` when ``$POLYFLAP_JAX_CACHE=off``."""
+    """The base directory the cache would use, or ``None`` when ``$POLYFLAP_JAX_CACHE=off``."""
     value = os.environ.get(ENV, "").strip()
     if value.lower() == "off":
         return None
@@ -35,16 +57,34 @@ def default_cache_dir() -> Path | None:
     return base / "polyflap-automata" / "jax"
 
 
+def config_tag() -> str:
+    """Name of this process configuration's subdirectory: versions, platform, device count and a
+    digest of ``XLA_FLAGS`` + ``jax_platforms`` (initialises JAX's backends: call it after the
+    process has set its XLA flags)."""
+    import jaxlib
+
+    flags = " ".join(sorted(os.environ.get("XLA_FLAGS", "").split()))
+    platforms = str(jax.config.jax_platforms or "")
+    devices = jax.local_devices()
+    digest = hashlib.sha256(f"{flags}|{platforms}".encode()).hexdigest()[:8]
+    return (
+        f"jax-{jax.__version__}-jaxlib-{jaxlib.__version__}-{devices[0].platform}-"
+        f"{len(devices)}dev-{digest}"
+    )
+
+
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
-    """Turn on JAX's persistent compilation cache in ``path`` (default :func:`default_cache_dir`).
+    """Turn on JAX's persistent compilation cache under ``path`` (default :func:`default_cache_dir`),
+    in its :func:`config_tag` subdirectory.
 
     Every compiled program is cached, however quick its compile (JAX's default skips programs that
-    compile in under 1 s, which would leave most of the project's units out). Returns the directory,
-    or ``None`` if the cache is disabled.
+    compile in under 1 s, which would leave most of the project's units out). Returns the
+    directory the entries go to, or ``None`` if the cache is disabled.
     """
-    directory = Path(path).expanduser() if path is not None else default_cache_dir()
-    if directory is None:
+    base = Path(path).expanduser() if path is not None else default_cache_dir()
+    if base is None:
         return None
+    directory = base / config_tag()
     directory.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)

@@ -1,0 +1,61 @@
+"""The persistent compilation cache (experiments._jax_cache): a second process loads what the
+first compiled (issue 10 item 2), from a subdirectory per process configuration."""
+
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# A tiny jitted function in a fresh process; prints the cache directory and JAX's own counts of
+# persistent-cache hits and misses for it.
+_CHILD = r"""
+import importlib.util, json, os, sys
+import jax
+import jax.numpy as jnp
+jax.config.update("jax_platforms", "cpu")
+from jax import monitoring
+# The module alone (the experiments package would import MuJoCo and the rest: seconds per child).
+spec = importlib.util.spec_from_file_location("_jax_cache", sys.argv[1])
+module = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(module)
+enable_compilation_cache = module.enable_compilation_cache
+events = {"hits": 0, "misses": 0}
+def listen(name, **kw):
+    if name == "/jax/compilation_cache/cache_hits":
+        events["hits"] += 1
+    if name == "/jax/compilation_cache/cache_misses":
+        events["misses"] += 1
+monitoring.register_event_listener(listen)
+directory = enable_compilation_cache(sys.argv[2])
+f = jax.jit(lambda x: jnp.cumsum(jnp.sin(x) * 3.0) + 1.0)
+value = float(f(jnp.arange(16, dtype=jnp.float32)).sum())
+print(json.dumps({"dir": str(directory), "value": value, **events}))
+"""
+
+
+def _child(cache, flags):
+    env = {**os.environ, "XLA_FLAGS": flags}
+    env.pop("POLYFLAP_JAX_CACHE", None)
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, os.path.join(ROOT, "experiments", "_jax_cache.py"), str(cache)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_second_process_hits_the_cache(tmp_path):
+    first = _child(tmp_path, "--xla_force_host_platform_device_count=2")
+    assert first["misses"] >= 1 and first["hits"] == 0
+    assert os.path.dirname(first["dir"]) == str(tmp_path)
+    assert "-2dev-" in os.path.basename(first["dir"])  # one subdirectory per device count
+    assert os.listdir(first["dir"])  # entries written
+    second = _child(tmp_path, "--xla_force_host_platform_device_count=2")
+    assert second["dir"] == first["dir"]
+    assert second["hits"] >= 1 and second["misses"] == 0  # nothing compiled again
+    assert second["value"] == first["value"]

@@ -3,12 +3,13 @@ the vectorised NumPy reference (tests/reference/cryssmex_np.py).
 
 Cases, each in its own subprocess (so peak RSS is per case):
 
-* ``paper``: the paper's 90-push sample (configs/paper.toml, 80 % training split: 3,580 events),
-  simulated with the native MuJoCo backend and cached in ``benchmarks/out/events_paper.npz``;
-* ``full_grid``: all 3,294 grid pushes (configs/full_grid.toml, same split: 131,900 events),
-  natively, cached in ``benchmarks/out/events_full_grid.npz``;
+* ``paper``: the training pushes of fold 0 of configs/paper.toml (5-fold split of the 88 kept
+  pushes: 3,450 events, D = 11, z-scored on them), simulated with the native MuJoCo backend and
+  cached in ``benchmarks/out/events_paper.npz``;
+* ``full_grid``: the same for configs/full_grid.toml (fold 0 of all 3,294 grid pushes: the
+  issue's ~165k events a fold), cached in ``benchmarks/out/events_full_grid.npz``;
 * synthetic: a random 20-state, 4-output Mealy machine with |X| inputs, states as noisy clusters
-  in R^D, sequences of 50 steps (``--events``, ``--dims``, ``--inputs``).
+  in R^D, sequences of 50 steps (``--events``, ``--grid DxX``).
 
 Per case: ``extract`` twice in one process (cold, then warm; compile s = cold - warm), the warm run
 profiled per compiled unit (time inside each jitted call, blocked until ready); the reference once
@@ -18,6 +19,7 @@ two fresh processes on one empty cache directory; each one's first extraction mi
 is its compile time.
 
     .venv/bin/python benchmarks/bench_cryssmex.py                # everything (tens of minutes)
+    .venv/bin/python benchmarks/bench_cryssmex.py --quick        # paper + 10^4 synthetic
     .venv/bin/python benchmarks/bench_cryssmex.py --cases paper  # the robot's events only
 
 Writes ``benchmarks/out/bench_cryssmex.json`` and prints markdown tables.
@@ -40,25 +42,30 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 OUT = os.path.join(HERE, "out")
 sys.path.insert(0, ROOT)
-sys.path.insert(0, os.path.join(ROOT, "tests"))
+sys.path.insert(0, os.path.join(ROOT, "tests"))  # the reference package
+sys.path.insert(0, os.path.join(ROOT, "tests", "cryssmex_jax"))  # _cx_util (ground truth)
 
 
-def _robot_events(name: str):
-    """(s, x, y, sn) of the training pushes of configs/NAME.toml, simulated natively, cached."""
+def _robot_events(name: str, fold: int = 0):
+    """(s, x, y, sn) of fold ``fold``'s training pushes of configs/NAME.toml (the events one fold
+    extraction of ``python -m experiments`` sees, z-scored on them), simulated natively, cached."""
     import numpy as np
 
     path = os.path.join(OUT, f"events_{name}.npz")
     if not os.path.exists(path):
         import mjx_polyflap as mp
         from experiments.config import load_config
-        from experiments.evaluate import sequences_from_dataset, split_actions
+        from experiments.evaluate import kfold_split
+        from experiments.pipeline import fold_data
 
         cfg = load_config(os.path.join(ROOT, "configs", f"{name}.toml"))
         sim = cfg.sim_config()
         native = dataclasses.replace(sim.simulation, backend="mujoco")
         ds = mp.simulate(dataclasses.replace(sim, simulation=native))
-        train, _ = split_actions(len(ds.actions), cfg.evaluation)
-        seq = sequences_from_dataset(ds, cfg.events, train)
+        n = len(ds.actions)
+        held = kfold_split(n, cfg.evaluation.folds, cfg.evaluation.seed)[fold]
+        fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(n), held), held)
+        seq = fd.train
         os.makedirs(OUT, exist_ok=True)
         np.savez(
             path,
@@ -121,13 +128,23 @@ def _profiled():
 
 
 def _worker(impl: str, case: str, cache_dir: str) -> dict:
+    import numpy as np
+
     s, x, y, sn = _events(case)
     out = {"impl": impl, "case": case, "n_events": len(x), "dim": int(s.shape[1])}
     out["n_inputs"] = len(set(x.tolist()))
     if impl in ("compiled", "cache"):
+        events_seen = collections.Counter()
         if impl == "cache":
+            from jax import monitoring
+
             from experiments._jax_cache import enable_compilation_cache
 
+            def listen(name, **kw):
+                if name.startswith("/jax/compilation_cache/cache_"):
+                    events_seen[name.rsplit("/", 1)[1]] += 1
+
+            monitoring.register_event_listener(listen)
             enable_compilation_cache(cache_dir)
         import cryssmex_jax as cx
 
@@ -135,6 +152,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         t0 = time.perf_counter()
         cx.extract(events)
         cold = time.perf_counter() - t0
+        out["cache_events"] = dict(events_seen)  # persistent-cache hits / misses of the cold run
         seconds, calls = _profiled() if impl == "compiled" else ({}, {})
         t0 = time.perf_counter()
         r = cx.extract(events)
@@ -153,6 +171,8 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         from reference import cryssmex_np as ref
 
         t0 = time.perf_counter()
+        # float32 vectors, as cx.Events stores them (the reference rounds float64 input too).
+        s, sn = s.astype(np.float32), sn.astype(np.float32)
         _, a, reason, hist = ref.extract(s, x, y, sn, min_split_events=2)
         out.update(
             seconds=time.perf_counter() - t0,
@@ -184,8 +204,15 @@ def main() -> None:
     ap.add_argument("--ref-max", type=int, default=200_000, help="largest event count for the ref")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per worker")
     ap.add_argument("--out", default=os.path.join(OUT, "bench_cryssmex.json"))
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="paper events + 10^4 synthetic events at both grid points (a few minutes)",
+    )
     ap.add_argument("--worker", nargs=3, metavar=("IMPL", "CASE", "CACHE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.quick:
+        args.cases, args.events = ["paper", "synthetic"], [10_000]
     if args.worker:
         impl, case, cache = args.worker
         print(json.dumps(_worker(impl, case, cache)))
@@ -269,15 +296,17 @@ def _print_tables(rows, cache_rows) -> None:
         print(f"| {c['case']} | {c['seconds']:.3g} | " + " | ".join(cells) + " |")
     if cache_rows:
         print("\nPersistent compilation cache (paper events, one empty cache directory):\n")
-        print("| process | first extraction s | warm s | compile s |")
-        print("|---|---|---|---|")
+        print("| process | first extraction s | warm s | compile s | cache hits / misses |")
+        print("|---|---|---|---|---|")
         for r in cache_rows:
             if "error" in r:
                 print(f"| {r['process']} | error |")
                 continue
+            ev = r.get("cache_events", {})
             print(
                 f"| {r['process']} | {r['cold_seconds']:.3g} | {r['seconds']:.3g} | "
-                f"{r['compile_seconds']:.3g} |"
+                f"{r['compile_seconds']:.3g} | {ev.get('cache_hits', 0)} / "
+                f"{ev.get('cache_misses', 0)} |"
             )
 
 

@@ -6,14 +6,16 @@ MJX (``benchmarks/bench_sim.py``), and MJX when an accelerator (GPU/TPU) is pres
 and its reason are logged (logger ``mjx_polyflap``, level INFO) and stored in the dataset's
 metadata (``"backend"``).
 
-The batched MJX simulation is fixed-shape chunks of ONE compiled program, run on every device:
-pushes are grouped by speed, each group split into chunks of ``SimConfig.chunk_size`` pushes per
-device (the last chunk of a group padded with copies of its first push); a chunk's batch axis is
-split over ``jax.devices()``, each device running the vmapped ``rollout`` on its local shard
-(see ``_sharded_call``). Every chunk simulates exactly its speed's frames (``n_active``, a
-runtime argument: no push runs longer than its duration + settle, and one compile serves all
-speeds). Results are bit-identical for 1 and 2 devices because every device runs the same
-single-device program on the same local batch size.
+The batched MJX simulation is fixed-shape local batches of ONE compiled program, dealt to every
+device: pushes are grouped by speed, each group cut into local batches of ``batch_size`` pushes
+(at most ``SimConfig.chunk_size``, as small as the same number of batches allows; the last batch
+of a group padded with copies of its first push), and the batches are dealt to
+``jax.devices()`` in turn, each device running the vmapped ``rollout`` on its batch (see
+``_sharded_call``). XLA compiles that program once, for the first device; every other device
+loads the same binary (``_executable``). Every batch simulates exactly its speed's frames
+(``n_active``, a runtime argument: no push runs longer than its duration + settle, and one
+compile serves all speeds). Results are bit-identical for 1 and 2 devices because the batches
+are cut before they are dealt and every device runs the same binary on the same batch.
 
 Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``, used by BOTH backends)
 and MJX precision (``SimConfig.mjx_dtype``) were chosen by outcome AND per-step label agreement of
@@ -56,7 +58,6 @@ import warnings
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mjx_polyflap import _ik
 from mjx_polyflap._actions import Actions, finger_position, push_lines, select_actions
@@ -68,6 +69,7 @@ from mjx_polyflap._rollout import batched_rollout
 from mjx_polyflap._scene import N_QPOS, N_QVEL, build_model
 
 log = logging.getLogger("mjx_polyflap")
+LINE_KEYS = ("start", "direction", "duration")
 BASE_TOLERANCE = 5e-4  # m, deepest allowed polyflap-in-base contact (the flap/table bound)
 
 
@@ -100,8 +102,8 @@ def _mjx_numerics(dtype: str = "float32"):
 
 @functools.cache
 def _compiled_batch(distance: float, n_frames: int, substeps: int):
-    """The one jitted unit: ``jit(vmap(rollout))`` for fixed (distance, frames, substeps); XLA
-    compiles it once per device it is called on (inputs committed to that device)."""
+    """The one jitted unit: ``jit(vmap(rollout))`` for fixed (distance, frames, substeps); it is
+    lowered and compiled once per local batch shape (``_executable``), not called directly."""
     return jax.jit(
         functools.partial(batched_rollout, distance=distance, n_frames=n_frames, substeps=substeps)
     )
@@ -121,40 +123,86 @@ def _device_model(scene, device_id: int, dtype: str = "float32"):
     return mx, d0
 
 
-@functools.cache
-def _mesh(device_ids: tuple[int, ...]) -> Mesh:
-    by_id = {d.id: d for d in jax.devices()}
-    return Mesh(np.array([by_id[i] for i in device_ids]), ("batch",))
+# (scene, dtype, distance, n_frames, substeps, batch) -> {device id: jax.stages.Compiled}; the
+# first entry of each key is the one XLA compile, the others are that binary loaded elsewhere.
+_EXECUTABLES: dict[tuple, dict[int, jax.stages.Compiled]] = {}
 
 
-def chunk_layout(n: int, chunk_size: int, n_devices: int) -> tuple[int, int]:
-    """(padded chunk size, number of chunks) for n pushes: ``chunk_size`` pushes per device, so a
-    chunk holds ``chunk_size * n_devices``; the last chunk is padded."""
-    size = chunk_size * n_devices
-    return size, max(1, math.ceil(n / size))
+def _load_on_device(compiled: jax.stages.Compiled, device) -> jax.stages.Compiled:
+    """The executable ``compiled`` (one device) loaded onto ``device`` without recompiling.
+
+    JAX's public ``serialize_executable`` round trip keeps the original device assignment, so
+    the payload is unpickled here with every device reference mapped to ``device`` and the XLA
+    binary deserialised with a one-device assignment for it (what JAX's persistent cache does on
+    GPUs). Uses JAX internals (``jax._src``, the pickle ids of ``serialize_executable``); pinned
+    jax < 0.11, and ``_executable`` falls back to compiling should they change."""
+    import io
+    import pickle
+
+    from jax._src import compiler
+    from jax._src.lib import xla_client
+    from jax.experimental import serialize_executable
+
+    payload, in_tree, out_tree = serialize_executable.serialize(compiled)
+    client = device.client
+
+    class _OnDevice(pickle.Unpickler):
+        def persistent_load(self, pid):
+            if pid[0] == "exec":
+                options = compiler.get_compile_options(1, 1, [device], backend=client)
+                return client.deserialize_executable(
+                    pid[1], xla_client.DeviceList((device,)), options
+                )
+            if pid[0] == "device":
+                return device
+            if pid[0] == "client":
+                return client
+            raise pickle.UnpicklingError(f"unknown persistent id {pid[0]!r}")
+
+    unloaded, args_info, no_kwargs = _OnDevice(io.BytesIO(payload)).load()
+    return jax.stages.Compiled(
+        unloaded.load(), [], in_tree.unflatten(args_info), out_tree, no_kwargs=no_kwargs
+    )
 
 
-def _sharded_call(fn, models, args: list[jax.Array], sharding: NamedSharding, n_active):
-    """Run ``fn`` on every addressable shard of the batch-sharded ``args`` on that shard's device
-    (asynchronously, so the devices run in parallel) and reassemble batch-sharded outputs.
+def _executable(scene, dtype: str, distance, n_frames, substeps, batch: int, device):
+    """The compiled batched rollout for a local batch of ``batch`` pushes on ``device``: compiled
+    by XLA for the first device that needs it, then loaded onto every other device (one compile
+    for any number of devices: 2 CPU devices compiled 26 s vs 8.5 s for 1, issue 8). Call inside
+    ``_mjx_numerics(dtype)``."""
+    key = (scene, dtype, distance, n_frames, substeps, batch)
+    exes = _EXECUTABLES.setdefault(key, {})
+    if device.id in exes:
+        return exes[device.id]
+    exe = None
+    if exes:
+        try:
+            exe = _load_on_device(next(iter(exes.values())), device)
+        except Exception as err:  # JAX internals changed: compile for this device instead
+            log.info("simulate: could not load the compiled rollout onto %s (%r)", device, err)
+    if exe is None:
+        mx, d0 = _device_model(scene, device.id, dtype)
+        where = jax.sharding.SingleDeviceSharding(device)
+        spec = [
+            jax.ShapeDtypeStruct((batch, 3), np.dtype(dtype), sharding=where),  # start
+            jax.ShapeDtypeStruct((batch, 3), np.dtype(dtype), sharding=where),  # direction
+            jax.ShapeDtypeStruct((batch,), np.dtype(dtype), sharding=where),  # duration
+            jax.ShapeDtypeStruct((), np.int32, sharding=where),  # n_active
+        ]
+        exe = _compiled_batch(distance, n_frames, substeps).lower(mx, d0, *spec).compile()
+    exes[device.id] = exe
+    return exe
 
-    Each device executes the SAME single-device program on a local batch of the same size, so
-    the results are bit-identical for any device count. (``jit`` of the sharded global batch, or
-    ``shard_map``, compiles a different SPMD program for 2 partitions than for 1, and XLA's
-    different fusion order gave 1e-8 differences that contact dynamics grew to 1e-3 m, measured.)
-    """
-    shards = [sorted(a.addressable_shards, key=lambda s: s.index[0].start or 0) for a in args]
-    outs = []
-    for j, shard in enumerate(shards[0]):
-        mx, d0 = models[shard.device.id]
-        active = jax.device_put(n_active, shard.device)
-        outs.append(fn(mx, d0, *(sh[j].data for sh in shards), active))
-    n = args[0].shape[0]
-    return tuple(
-        jax.make_array_from_single_device_arrays(
-            (n, *outs[0][k].shape[1:]), sharding, [o[k] for o in outs]
-        )
-        for k in range(len(outs[0]))
+
+def batch_size(counts, chunk_size: int) -> int:
+    """Pushes per local batch: the smallest size that needs no more batches than ``chunk_size``
+    does for groups of ``counts`` pushes (one group per speed), so padding is minimal at the
+    fewest batches (128 pushes in groups 42/33/53, chunk_size 32: 27, 162 simulated pushes
+    instead of 192). Depends on the pushes only, never on the device count."""
+    counts = [int(c) for c in counts if c > 0]
+    n_batches = sum(math.ceil(c / chunk_size) for c in counts)
+    return next(
+        b for b in range(1, chunk_size + 1) if sum(math.ceil(c / b) for c in counts) <= n_batches
     )
 
 
@@ -168,6 +216,25 @@ def chunk_plan(speeds: np.ndarray, chunk: int) -> list[tuple[int, np.ndarray]]:
     return plan
 
 
+def _sharded_call(exes, models, batches, devices):
+    """Run one local batch per device: ``batches`` [(n_active, start, direction, duration)] numpy
+    arrays, batch j on ``devices[j]`` with that device's executable (dispatch is asynchronous,
+    so the devices run in parallel); returns the outputs as numpy, in order.
+
+    Every device executes the SAME single-device binary on a local batch of the same size, and
+    the batches are cut before they are dealt to devices, so the results are bit-identical for
+    any device count. (``jit`` of a sharded global batch, or ``shard_map``, compiles an SPMD
+    program for 2 partitions that differs from the 1-device one: XLA's different fusion order
+    gave 1e-8 differences that contact dynamics grew to 1e-3 m, measured; re-measured with
+    ``shard_map`` on 1 vs 2 devices at equal local batch: 1.6e-2 m after 0.8 s.)
+    """
+    outs = []
+    for (n_active, *arrays), device in zip(batches, devices, strict=False):
+        args = [jax.device_put(a, device) for a in (*arrays, np.int32(n_active))]
+        outs.append(exes[device.id](*models[device.id], *args))
+    return [tuple(np.asarray(x) for x in out) for out in outs]
+
+
 def run_mjx(
     config: Config,
     lines: dict[str, np.ndarray],
@@ -179,34 +246,44 @@ def run_mjx(
     progress=None,
 ) -> dict[str, np.ndarray]:
     """MJX backend: qpos float64 [N, n_frames+1, 10], qvel [N, n_frames+1, 9] (computed in
-    ``SimConfig.mjx_dtype``),
-    finite bool [N]; push i simulates its speed's frames, later frames repeat its last state."""
+    ``SimConfig.mjx_dtype``), finite bool [N]; push i simulates its speed's frames, later frames
+    repeat its last state. Local batches (one speed each, ``batch_size`` pushes, the last of a
+    speed padded with copies of its first push) are dealt to the devices in turn."""
     devices = list(jax.devices() if devices is None else devices)
-    device_ids = tuple(d.id for d in devices)
-    mesh = _mesh(device_ids)
     dtype = config.simulation.mjx_dtype
-    models = {i: _device_model(config.scene, i, dtype) for i in device_ids}
-    fn = _compiled_batch(config.push.distance, n_frames, substeps)
     fps = frames_per_speed(config.push)
     n = lines["start"].shape[0]
-    size, _ = chunk_layout(n, config.simulation.chunk_size, len(devices))
-    batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    speeds = np.asarray(speeds)
+    size = batch_size(np.bincount(speeds, minlength=3), config.simulation.chunk_size)
+    plan = chunk_plan(speeds, size)
     qpos = np.empty((n, n_frames + 1, N_QPOS))
     qvel = np.empty((n, n_frames + 1, N_QVEL))
     finite = np.empty(n, dtype=bool)
-    for sp, ids in chunk_plan(speeds, size):
-        idx = np.concatenate([ids, np.full(size - len(ids), ids[0])])  # pad with the first push
-        with _mjx_numerics(dtype):  # x64 (if asked) must cover device_put, trace and run
-            args = [
-                jax.device_put(np.asarray(lines[k][idx], np.dtype(dtype)), batch_sharding)
-                for k in ("start", "direction", "duration")
-            ]  # [size, 3], [size, 3], [size], batch axis sharded over the mesh
-            q, v, ok = _sharded_call(fn, models, args, batch_sharding, np.int32(fps[sp]))
-        qpos[ids] = np.asarray(q, dtype=np.float64)[: len(ids)]
-        qvel[ids] = np.asarray(v, dtype=np.float64)[: len(ids)]
-        finite[ids] = np.asarray(ok)[: len(ids)]
-        if progress is not None:
-            progress(len(ids))
+    used = devices[: len(plan)]
+    with _mjx_numerics(dtype):  # x64 (if asked) must cover device_put, lowering and run
+        models = {d.id: _device_model(config.scene, d.id, dtype) for d in used}
+        exes = {
+            d.id: _executable(
+                config.scene, dtype, config.push.distance, n_frames, substeps, size, d
+            )
+            for d in used
+        }
+        for lo in range(0, len(plan), len(devices)):
+            round_ = plan[lo : lo + len(devices)]
+            batches = []
+            for sp, ids in round_:
+                idx = np.concatenate([ids, np.full(size - len(ids), ids[0])])  # pad: first push
+                batches.append(
+                    (fps[sp], *(np.asarray(lines[k][idx], np.dtype(dtype)) for k in LINE_KEYS))
+                )  # n_active, start [size, 3], direction [size, 3], duration [size]
+            for (_, ids), (q, v, ok) in zip(
+                round_, _sharded_call(exes, models, batches, devices), strict=True
+            ):
+                qpos[ids] = q.astype(np.float64)[: len(ids)]
+                qvel[ids] = v.astype(np.float64)[: len(ids)]
+                finite[ids] = ok[: len(ids)]
+                if progress is not None:
+                    progress(len(ids))
     return {"qpos": qpos, "qvel": qvel, "finite": finite}
 
 

@@ -28,10 +28,42 @@ def short_config(backend: str = "mjx") -> mp.Config:
     )
 
 
+_COMPILED: list[str] = []  # names of the functions XLA compiled while _RECORDING[0]
+_RECORDING = [False]
+
+
+def _on_event(name: str, _secs: float, **kw) -> None:
+    if _RECORDING[0] and name == "/jax/core/compile/backend_compile_duration":
+        _COMPILED.append(str(kw.get("fun_name", "")))
+
+
 @functools.cache
-def short_mjx(n_devices: int) -> mp.Dataset:
+def _short_mjx_two_devices() -> mp.Dataset:
     import jax
 
+    jax.monitoring.register_event_duration_secs_listener(_on_event)
+    _RECORDING[0] = True
+    try:
+        return mp.simulate(short_config(), progress=False, devices=jax.devices()[:2])
+    finally:
+        _RECORDING[0] = False
+
+
+def short_mjx_compiles() -> list[str]:
+    """Names of the functions XLA compiled while ``short_mjx(2)`` ran, first of the MJX short
+    runs (``short_mjx(1)`` runs after it)."""
+    _short_mjx_two_devices()
+    return list(_COMPILED)
+
+
+@functools.cache
+def short_mjx(n_devices: int) -> mp.Dataset:
+    """The short protocol on MJX over the first ``n_devices`` devices (2 simulated first)."""
+    import jax
+
+    two = _short_mjx_two_devices()
+    if n_devices == 2:
+        return two
     return mp.simulate(short_config(), progress=False, devices=jax.devices()[:n_devices])
 
 

@@ -13,19 +13,27 @@ import pytest
 
 import mjx_polyflap as mp
 from mjx_polyflap import _simulate
-from tests._sim_util import SHORT_ACTIONS, SHORT_PUSH, short_config, short_mjx, short_native
+from tests._sim_util import (
+    SHORT_ACTIONS,
+    SHORT_PUSH,
+    short_config,
+    short_mjx,
+    short_mjx_compiles,
+    short_native,
+)
 
-# One small jitted single-push rollout shared by the tests below (one compile).
-_KW = dict(distance=0.2, n_frames=2, substeps=3)
+# One jitted single-push rollout of the short protocol (8 frames of 50 substeps) shared by every
+# test below (one compile); tests that need fewer frames pass ``n_active``.
+_KW = dict(distance=0.2, n_frames=8, substeps=50)
 _ONE_JIT = jax.jit(functools.partial(mp.rollout, **_KW))
 
 
-def _model_and_line(i: int = 0):
+def _model_and_line(i: int = 0, n_active: int = 2):
     cfg = short_config()
     mx, d0 = _simulate._device_model(cfg.scene, jax.devices()[0].id)
     lines = mp.push_lines(cfg.scene, SHORT_PUSH, SHORT_ACTIONS)
     args = [jnp.asarray(lines[k][i], jnp.float32) for k in ("start", "direction", "duration")]
-    return mx, d0, [*args, jnp.int32(_KW["n_frames"])]
+    return mx, d0, [*args, jnp.int32(n_active)]
 
 
 @pytest.mark.slow
@@ -43,15 +51,12 @@ def test_jit_equals_no_jit_on_one_push():
 @pytest.mark.slow
 def test_vmap_equals_loop_and_shapes():
     ds = short_mjx(2)  # batched: vmap over the 4 pushes (one chunk)
-    mx, d0, _ = _model_and_line(0)
-    cfg = short_config()
-    lines = mp.push_lines(cfg.scene, SHORT_PUSH, SHORT_ACTIONS)
     n_frames = ds.poses.shape[1] - 1
-    one = jax.jit(lambda *a: mp.rollout(*a, distance=0.2, n_frames=n_frames, substeps=50))
+    assert n_frames == _KW["n_frames"]  # the shared single-push program runs the whole push
     for i in range(len(SHORT_ACTIONS)):
-        args = [jnp.asarray(lines[k][i], jnp.float32) for k in ("start", "direction", "duration")]
+        mx, d0, args = _model_and_line(i, n_frames)
         with _simulate._mjx_numerics():
-            q, _, ok = one(mx, d0, *args)
+            q, _, ok = _ONE_JIT(mx, d0, *args)
         assert bool(ok)
         q = np.asarray(q, np.float64)
         # The unbatched and the vmapped program differ in the last float32 bits (XLA vectorises
@@ -89,11 +94,30 @@ def test_second_call_does_not_recompile():
     assert again.content_hash == short_mjx(2).content_hash  # deterministic
 
 
-def test_chunks_pad_to_fixed_size():
-    assert _simulate.chunk_layout(5, 2, 2) == (4, 2)
-    assert _simulate.chunk_layout(3, 2, 2) == (4, 1)
-    assert _simulate.chunk_layout(1, 64, 1) == (64, 1)
-    assert _simulate.chunk_layout(4, 2, 1) == (2, 2)
+def test_batches_are_as_small_as_the_fewest_batches_allow():
+    """Local batch size: fewest batches of <= chunk_size, then the least padding (it replaced
+    chunk_layout, whose chunks of chunk_size x devices padded every speed group to a multiple of
+    the device count)."""
+    assert _simulate.batch_size([5], 2) == 2
+    assert _simulate.batch_size([3], 2) == 2
+    assert _simulate.batch_size([1], 64) == 1
+    assert _simulate.batch_size([4, 0, 0], 2) == 2
+    assert _simulate.batch_size([42, 33, 53], 32) == 27  # the agreement sample: 162, not 192
+    assert _simulate.batch_size([1098] * 3, 64) == 61  # the full grid: 18 batches per speed
+    for counts, chunk in (([42, 33, 53], 32), ([7, 30, 1], 8), ([1098] * 3, 64)):
+        b = _simulate.batch_size(counts, chunk)
+        fewest = sum(-(-c // chunk) for c in counts)
+        assert b <= chunk and sum(-(-c // b) for c in counts) == fewest
+        assert sum(-(-c // (b - 1)) for c in counts) > fewest  # one smaller needs more batches
+
+
+def test_two_devices_compile_once():
+    """One XLA compile of the batched rollout serves both devices (the second loads the binary);
+    counted while short_mjx(2) ran first in this session (IK compiles are not counted)."""
+    compiled = [name for name in short_mjx_compiles() if "rollout" in name]
+    assert len(compiled) == 1, compiled
+    key = (short_config().scene, "float32", 0.2, 8, 50, 2)  # scene, dtype, line, frames, batch
+    assert sorted(_simulate._EXECUTABLES[key]) == [d.id for d in jax.devices()]
 
 
 def test_short_pushes_match_native():
@@ -116,7 +140,7 @@ def test_rollout_flags_non_finite():
 def test_frames_beyond_n_active_repeat_the_last_state():
     mx, d0, args = _model_and_line(0)
     with _simulate._mjx_numerics():
-        q_all, _, _ = _ONE_JIT(mx, d0, *args)
+        q_all, _, _ = _ONE_JIT(mx, d0, *args)  # 2 frames
         q_one, v_one, ok = _ONE_JIT(mx, d0, *args[:3], jnp.int32(1))  # same program, 1 frame
     assert bool(ok)
     np.testing.assert_array_equal(np.asarray(q_one[:2]), np.asarray(q_all[:2]))

@@ -106,16 +106,28 @@ class Actions:
 
 def select_actions(config: ActionConfig) -> Actions:
     """The grid / sub-grid (product of ``positions x speeds x angles`` in that nesting order), the
-    explicit ``actions`` list, or ``n`` distinct grid actions drawn with ``seed`` (sorted by grid
-    order, so the same seed gives the same dataset)."""
+    explicit ``actions`` list, or ``n`` distinct grid actions drawn with ``seed`` (the first ``n``
+    of ``sample_order``, sorted by grid order, so the same seed gives the same dataset)."""
     if config.mode == "list":
         return Actions.from_list(config.actions)
-    grid = list(itertools.product(config.positions, config.speeds, config.angles))
     if config.mode == "sample":
-        rng = np.random.default_rng(config.seed)
-        idx = np.sort(rng.choice(len(grid), size=config.n, replace=False))
-        grid = [grid[i] for i in idx]
-    return Actions.from_list(grid)
+        grid, order = sample_order(config)
+        return grid[np.sort(order[: config.n])]
+    return Actions.from_list(itertools.product(config.positions, config.speeds, config.angles))
+
+
+def sample_order(config: ActionConfig) -> tuple[Actions, np.ndarray]:
+    """(grid, order): the (sub-)grid of ``config`` and a seeded order of all its indices, int
+    [len(grid)], for mode "sample": first the ``n`` indices that ``choice(len(grid), n,
+    replace=False)`` draws with ``seed`` (the sample as before), then the rest in a seeded random
+    order (the same generator, continued). A uniformly random ordering of the grid, so the first
+    ``n`` admissible actions of it, which ``simulate`` records, are a uniform sample of the
+    admissible actions."""
+    grid = Actions.from_list(itertools.product(config.positions, config.speeds, config.angles))
+    rng = np.random.default_rng(config.seed)
+    first = rng.choice(len(grid), size=config.n, replace=False)
+    rest = np.setdiff1d(np.arange(len(grid)), first)
+    return grid, np.concatenate([first, rest[rng.permutation(len(rest))]])
 
 
 def decode_position(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -60,7 +60,13 @@ import jax
 import numpy as np
 
 from mjx_polyflap import _ik
-from mjx_polyflap._actions import Actions, finger_position, push_lines, select_actions
+from mjx_polyflap._actions import (
+    Actions,
+    finger_position,
+    push_lines,
+    sample_order,
+    select_actions,
+)
 from mjx_polyflap._config import Config
 from mjx_polyflap._dataset import Dataset, build_dataset
 from mjx_polyflap._native import run_native
@@ -244,17 +250,19 @@ def run_mjx(
     *,
     devices=None,
     progress=None,
+    batch: int | None = None,
 ) -> dict[str, np.ndarray]:
     """MJX backend: qpos float64 [N, n_frames+1, 10], qvel [N, n_frames+1, 9] (computed in
     ``SimConfig.mjx_dtype``), finite bool [N]; push i simulates its speed's frames, later frames
     repeat its last state. Local batches (one speed each, ``batch_size`` pushes, the last of a
-    speed padded with copies of its first push) are dealt to the devices in turn."""
+    speed padded with copies of its first push) are dealt to the devices in turn; ``batch``
+    overrides the size (a sample's top-up rounds reuse the first round's compile)."""
     devices = list(jax.devices() if devices is None else devices)
     dtype = config.simulation.mjx_dtype
     fps = frames_per_speed(config.push)
     n = lines["start"].shape[0]
     speeds = np.asarray(speeds)
-    size = batch_size(np.bincount(speeds, minlength=3), config.simulation.chunk_size)
+    size = batch or batch_size(np.bincount(speeds, minlength=3), config.simulation.chunk_size)
     plan = chunk_plan(speeds, size)
     qpos = np.empty((n, n_frames + 1, N_QPOS))
     qvel = np.empty((n, n_frames + 1, N_QVEL))
@@ -299,27 +307,14 @@ def _solve_ik(targets: np.ndarray):
     )
 
 
-def simulate(
-    config: Config, actions: Actions | None = None, *, progress: bool = True, devices=None
-) -> Dataset:
-    """Simulate every push of ``actions`` (default ``select_actions(config.actions)``) and record
-    the dataset of the seed paper's push experiment (poses f_t, p_t, tilt θ, motor features,
-    input symbols x_t, output labels y_t, outcome class).
-
-    ``devices``: MJX devices to shard over (default all ``jax.devices()``). ``progress``: tqdm bar
-    over pushes, updated per chunk.
-    """
-    if not isinstance(config, Config):
-        raise ValueError(f"config must be an mjx_polyflap.Config, got {type(config).__name__}")
-    actions = select_actions(config.actions) if actions is None else actions
-    if not isinstance(actions, Actions):
-        raise ValueError(f"actions must be mjx_polyflap.Actions, got {type(actions).__name__}")
+def _simulate_round(config, actions, n_frames, batch, devices, progress):
+    """IK, physics and exclusions of ``actions`` (every array over F = ``n_frames`` + 1 frames):
+    a dict of the kept pushes' ``keep`` (bool [N] over ``actions``), ``lines``, ``qpos``,
+    ``qvel``, ``joints``, ``ik_error``, and ``excluded`` [(action, reason)] in exclusion order."""
     scene, push = config.scene, config.push
     substeps = round(push.sample_period / scene.timestep)
     fps = frames_per_speed(push)
     excluded: list[tuple[tuple[int, int, int], str]] = []
-
-    n_frames = max((fps[s] for s in set(actions.speed.tolist())), default=1)
     lines = push_lines(scene, push, actions)
     # The commanded finger (the line) at the sample times (frame 0 = start): the IK targets.
     t = np.arange(n_frames + 1) * push.sample_period  # [F+1]
@@ -335,14 +330,7 @@ def simulate(
     if len(actions):
         joints, ik_error = _solve_ik(finger_pos)
         bad = ik_error.max(axis=1) > _ik.REACH_TOLERANCE
-        if bad.any():
-            which = [actions[i] for i in np.flatnonzero(bad)]
-            warnings.warn(
-                f"{len(which)} of {len(actions)} actions are out of the arm's reach (IK error > "
-                f"{_ik.REACH_TOLERANCE} m) and are excluded: {which}",
-                stacklevel=2,
-            )
-            excluded += [(a, "unreachable") for a in which]
+        excluded += [(actions[i], "unreachable") for i in np.flatnonzero(bad)]
         keep &= ~bad
     else:
         joints = np.zeros((*finger_pos.shape[:2], 5))
@@ -352,76 +340,178 @@ def simulate(
     log.info("simulate: %d pushes on %s (%s)", int(keep.sum()), backend, why)
     idx = np.flatnonzero(keep)
     sim_lines = {k: v[idx] for k, v in lines.items()}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(idx), desc=f"simulate ({backend})", unit="push")
-    try:
-        cb = bar.update if bar is not None else None
-        if len(idx) == 0:
-            raw = {
-                "qpos": np.zeros((0, n_frames + 1, N_QPOS)),
-                "qvel": np.zeros((0, n_frames + 1, N_QVEL)),
-                "finite": np.zeros(0, dtype=bool),
-            }
-        elif backend == "mjx":
-            raw = run_mjx(
-                config,
-                sim_lines,
-                actions.speed[idx],
-                n_frames,
-                substeps,
-                devices=devices,
-                progress=cb,
-            )
-        else:
-            raw = run_native(
-                build_model(scene),
-                sim_lines,
-                push.distance,
-                np.asarray(fps)[actions.speed[idx]],
-                substeps,
-                n_threads=config.simulation.n_threads or os.cpu_count(),
-                chunk=config.simulation.chunk_size,
-                progress=cb,
-            )
-    finally:
-        if bar is not None:
-            bar.close()
+    if len(idx) == 0:
+        raw = {
+            "qpos": np.zeros((0, n_frames + 1, N_QPOS)),
+            "qvel": np.zeros((0, n_frames + 1, N_QVEL)),
+            "finite": np.zeros(0, dtype=bool),
+        }
+    elif backend == "mjx":
+        raw = run_mjx(
+            config,
+            sim_lines,
+            actions.speed[idx],
+            n_frames,
+            substeps,
+            devices=devices,
+            progress=progress,
+            batch=batch,
+        )
+    else:
+        raw = run_native(
+            build_model(scene),
+            sim_lines,
+            push.distance,
+            np.asarray(fps)[actions.speed[idx]],
+            substeps,
+            n_threads=config.simulation.n_threads or os.cpu_count(),
+            chunk=config.simulation.chunk_size,
+            progress=progress,
+        )
 
     ok = raw["finite"] & np.isfinite(raw["qpos"]).all(axis=(1, 2))
     ok &= np.isfinite(raw["qvel"]).all(axis=(1, 2))
-    if not ok.all():
-        which = [actions[i] for i in idx[~ok]]
-        warnings.warn(
-            f"{len(which)} pushes went non-finite and are flagged as failed: {which}", stacklevel=2
-        )
-        excluded += [(a, "non-finite") for a in which]
+    excluded += [(actions[i], "non-finite") for i in idx[~ok]]
     if config.scene.arm_base and ok.any():
         # The base collider stops a polyflap slid against it, but the welded finger can jam one
         # between itself and the base and squeeze it in (measured: up to 3 mm with MuJoCo's
         # default contact impedance). Such pushes are excluded, named, never recorded.
         poses = poses_from_qpos(raw["qpos"][..., :7])
         pressed = ok & (base_penetration(poses, scene).max(axis=1) > BASE_TOLERANCE)
-        if pressed.any():
-            which = [actions[i] for i in idx[pressed]]
-            warnings.warn(
-                f"{len(which)} pushes pressed the polyflap more than {BASE_TOLERANCE * 1e3:g} mm "
-                f"into the arm's base (jammed by the finger) and are excluded: {which}",
-                stacklevel=2,
-            )
-            excluded += [(a, "arm base") for a in which]
-            ok &= ~pressed
+        excluded += [(actions[i], "arm base") for i in idx[pressed]]
+        ok &= ~pressed
+    keep[idx[~ok]] = False
     good = idx[ok]
-    return build_dataset(
-        config=config,
-        actions=actions[good],
-        lines={k: v[good] for k, v in lines.items()},
-        qpos=raw["qpos"][ok],
-        qvel=raw["qvel"][ok],
-        joints=joints[good],
-        ik_error=ik_error[good],
-        excluded=excluded,
-        backend=backend,
-    )
+    return {
+        "backend": backend,
+        "keep": keep,
+        "lines": {k: v[good] for k, v in lines.items()},
+        "qpos": raw["qpos"][ok],
+        "qvel": raw["qvel"][ok],
+        "joints": joints[good],
+        "ik_error": ik_error[good],
+        "excluded": excluded,
+    }
+
+
+_EXCLUSION_WARNINGS = {
+    "unreachable": "{k} of {n} actions are out of the arm's reach (IK error > {tol} m) and are "
+    "excluded: {which}",
+    "non-finite": "{k} pushes went non-finite and are flagged as failed: {which}",
+    "arm base": "{k} pushes pressed the polyflap more than {base:g} mm into the arm's base "
+    "(jammed by the finger) and are excluded: {which}",
+}
+
+
+def _warn_excluded(excluded, n_drawn: int, replaced: str) -> None:
+    """One warning per exclusion reason, naming every excluded action once (a sample's top-up
+    rounds add to the same lists instead of warning again)."""
+    for reason, template in _EXCLUSION_WARNINGS.items():
+        which = [a for a, r in excluded if r == reason]
+        if which:
+            msg = template.format(
+                k=len(which),
+                n=n_drawn,
+                tol=_ik.REACH_TOLERANCE,
+                base=BASE_TOLERANCE * 1e3,
+                which=which,
+            )
+            warnings.warn(msg + replaced, stacklevel=3)
+
+
+def _pad_frames(a: np.ndarray, frames: int) -> np.ndarray:
+    """``a`` [N, F, ...] cut or edge-padded (last state repeated) to ``frames`` frames."""
+    if a.shape[1] >= frames:
+        return a[:, :frames]
+    return np.concatenate([a, np.repeat(a[:, -1:], frames - a.shape[1], axis=1)], axis=1)
+
+
+def simulate(
+    config: Config, actions: Actions | None = None, *, progress: bool = True, devices=None
+) -> Dataset:
+    """Simulate every push of ``actions`` (default ``select_actions(config.actions)``) and record
+    the dataset of the seed paper's push experiment (poses f_t, p_t, tilt θ, motor features,
+    input symbols x_t, output labels y_t, outcome class).
+
+    ``actions=None`` with ``ActionConfig.mode="sample"`` samples from the ADMISSIBLE actions:
+    the grid is drawn in the seeded order of ``sample_order`` and its first ``n`` actions that
+    are reachable, finite and not jammed against the arm's base are recorded (an excluded draw
+    is replaced by the next one, so the dataset holds exactly ``n`` pushes unless the grid runs
+    out; the first ``n`` draws are ``select_actions``' sample). Excluded actions are named in one
+    warning per reason and listed in ``Dataset.excluded``.
+
+    ``devices``: MJX devices to deal the batches to (default all ``jax.devices()``).
+    ``progress``: tqdm bar over pushes, updated per batch.
+    """
+    if not isinstance(config, Config):
+        raise ValueError(f"config must be an mjx_polyflap.Config, got {type(config).__name__}")
+    sample = actions is None and config.actions.mode == "sample"
+    drawn = []  # grid indices of each round's actions (mode "sample")
+    if sample:
+        grid, order = sample_order(config.actions)
+        want = config.actions.n
+        drawn.append(np.sort(order[:want]))  # grid order, exactly select_actions' sample
+        actions = grid[drawn[0]]
+    actions = select_actions(config.actions) if actions is None else actions
+    if not isinstance(actions, Actions):
+        raise ValueError(f"actions must be mjx_polyflap.Actions, got {type(actions).__name__}")
+    fps = frames_per_speed(config.push)
+    n_frames = max((fps[s] for s in set(actions.speed.tolist())), default=1)
+    # One MJX batch size for every round of a sample, so top-up rounds reuse the first compile.
+    batch = batch_size(np.bincount(actions.speed, minlength=3), config.simulation.chunk_size)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(actions), desc="simulate", unit="push")
+    parts = []
+    try:
+        cb = bar.update if bar is not None else None
+        parts.append(_simulate_round(config, actions, n_frames, batch, devices, cb))
+        if sample:
+            taken = want
+            while (got := sum(int(p["keep"].sum()) for p in parts)) < want and taken < len(order):
+                more = order[taken : taken + want - got]  # the next draws replace the excluded
+                taken += len(more)
+                drawn.append(more)
+                extra = grid[more]
+                nf = max(n_frames, *(fps[s] for s in set(extra.speed.tolist())))
+                parts.append(_simulate_round(config, extra, nf, batch, devices, cb))
+    finally:
+        if bar is not None:
+            bar.close()
+
+    excluded = [e for p in parts for e in p["excluded"]]
+    n_drawn = len(actions) + sum(len(d) for d in drawn[1:])  # every action simulated or tried
+    replaced = ""
+    if sample and excluded:
+        replaced = (
+            f" (mode 'sample': replaced by the next actions of the seeded draw, so the dataset "
+            f"holds {sum(int(p['keep'].sum()) for p in parts)} of the n={want} pushes asked for)"
+        )
+    _warn_excluded(excluded, n_drawn, replaced)
+    kept = _concat_rounds(parts, drawn, actions, grid if sample else None, fps, n_frames)
+    return build_dataset(config=config, excluded=excluded, backend=parts[0]["backend"], **kept)
+
+
+def _concat_rounds(parts, drawn, actions, grid, fps, n_frames):
+    """The kept pushes of every round as one record set (``build_dataset`` keywords): for a
+    sample in grid order (rounds concatenated, then sorted by grid index) over the longest kept
+    speed's frames, else in ``actions`` order over ``n_frames`` (as before samples had rounds)."""
+    if grid is None:
+        acts = actions[np.flatnonzero(parts[0]["keep"])]
+        order = np.arange(len(acts))
+    else:
+        codes = np.concatenate([d[p["keep"]] for d, p in zip(drawn, parts, strict=True)])
+        order = np.argsort(codes, kind="stable")
+        acts = grid[codes[order]]
+    frames = n_frames
+    if grid is not None:
+        frames = max((fps[s] for s in set(acts.speed.tolist())), default=n_frames)
+    cat = {}
+    for k in ("qpos", "qvel", "joints", "ik_error"):
+        cat[k] = np.concatenate([_pad_frames(p[k], frames + 1) for p in parts])[order]
+    cat["lines"] = {
+        k: np.concatenate([p["lines"][k] for p in parts])[order] for k in parts[0]["lines"]
+    }
+    return {"actions": acts, **cat}

@@ -174,3 +174,28 @@ def test_unreachable_actions_excluded_with_warning(tmp_path):
     assert ds.excluded[0][0] == (4, 2, 90) and ds.failed == []
     back = mp.load_dataset(ds.save(tmp_path / "empty.npz"))
     assert back.excluded == ds.excluded and len(back) == 0
+
+
+def test_sample_holds_exactly_n_admissible_pushes_and_warns_once():
+    """mode "sample" draws from the admissible actions: (11, *, 110) jam the polyflap against the
+    arm's base, and seed 0's first 5 draws of this sub-grid hit them three times in a row (two
+    top-up rounds); the dataset still holds 5 pushes, the first 5 admissible of the seeded order,
+    and one warning names all 3 excluded actions."""
+    from mjx_polyflap._actions import sample_order
+
+    actions = mp.ActionConfig(mode="sample", positions=(11,), angles=(100, 110, 120), n=5, seed=0)
+    cfg = mp.Config(actions=actions, simulation=mp.SimConfig(backend="mujoco", n_threads=2))
+    with pytest.warns(UserWarning) as caught:
+        ds = mp.simulate(cfg, progress=False)
+    assert len(caught) == 1, [str(w.message) for w in caught]
+    msg = str(caught[0].message)
+    assert "3 pushes pressed the polyflap" in msg and "holds 5 of the n=5 pushes" in msg
+    jammed = [(11, 1, 110), (11, 2, 110), (11, 0, 110)]
+    assert ds.excluded == [(a, "arm base") for a in jammed] and all(str(a) in msg for a in jammed)
+    grid, order = sample_order(actions)
+    admissible = [grid[i] for i in order if grid[i] not in jammed][:5]
+    assert len(ds) == 5 and ds.actions.to_list() == sorted(admissible, key=grid.to_list().index)
+    assert mp.select_actions(actions).to_list()[:2] == [(11, 0, 120), (11, 1, 100)]  # 1st draw
+    assert (
+        ds.length.tolist() == np.asarray(mp.frames_per_speed(cfg.push))[ds.actions.speed].tolist()
+    )

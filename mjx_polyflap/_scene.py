@@ -14,7 +14,7 @@ push line by a ``connect`` equality (time constant ``finger_timeconst``) to the 
 velocity: a mocap ball has zero ``cvel`` while it moves, so contact damping saw a still finger
 and it dug 1.5-2.5 mm into the 2 mm flap (scenario.md, "Driving the finger"). The soft weld's
 steady lag for a constant force F is about (1-d)/d * F/m * timeconst^2 (d ~ 0.95 the impedance),
-micrometres here; measured tracking error and penetration are in ``tests/test_sim_physics.py``.
+micrometres here; measured tracking error and penetration are in ``tests/mjx_polyflap/test_sim_physics.py``.
 The ball collides only with the polyflap (not with the table; its line stays >= 5 mm above it).
 
 The robot: the simulation has no arm links; the arm's base (plate + column, the capsule the

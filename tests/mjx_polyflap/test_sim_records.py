@@ -11,7 +11,7 @@ import mjx_polyflap as mp
 from mjx_polyflap import _records as rec
 from mjx_polyflap._actions import decode_position, finger_position
 from mjx_polyflap._native import initial_state
-from tests._sim_util import position_code
+from tests.mjx_polyflap._sim_util import position_code
 
 
 def test_scene_bodies_and_contacts():

@@ -13,7 +13,7 @@ import pytest
 
 import mjx_polyflap as mp
 from mjx_polyflap import _simulate
-from tests._sim_util import (
+from tests.mjx_polyflap._sim_util import (
     SHORT_ACTIONS,
     SHORT_PUSH,
     short_config,

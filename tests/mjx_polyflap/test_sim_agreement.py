@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mjx_polyflap as mp
-from tests._sim_util import agreement_pair
+from tests.mjx_polyflap._sim_util import agreement_pair
 
 # Stated tolerances over the first second (frames 0..10, contact starts after 0.5-0.8 s): float32
 # MJX vs float64 C MuJoCo, measured max 4.0 mm / 0.016 rad, 95th percentile 1.2 mm.

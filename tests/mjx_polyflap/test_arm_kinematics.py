@@ -1,12 +1,12 @@
 """Katana MJCF, forward kinematics against MuJoCo, and the batched IK (issue 2, "Arm kinematics")."""
 
-import _arm_util as util
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
 
+import tests.mjx_polyflap._arm_util as util
 from mjx_polyflap import _ik, _katana
 
 LIM = _katana.JOINT_LIMITS

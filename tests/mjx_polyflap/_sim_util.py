@@ -72,20 +72,23 @@ def short_native() -> mp.Dataset:
     return mp.simulate(short_config("mujoco"), progress=False)
 
 
-def grid_config(fold: float = 90.0, step: int = 10, backend: str = "mujoco") -> mp.Config:
-    """18 positions x 3 speeds x angles 60..120 every ``step`` deg, full protocol."""
+def grid_config(
+    fold: float = 90.0, step: int = 10, backend: str = "mujoco", positions=tuple(range(18))
+) -> mp.Config:
+    """``positions`` (default all 18) x 3 speeds x angles 60..120 every ``step`` deg, full
+    protocol."""
     return mp.Config(
         scene=mp.SceneConfig(fold_angle_deg=fold),
-        actions=mp.ActionConfig(angles=tuple(range(60, 121, step))),
+        actions=mp.ActionConfig(positions=positions, angles=tuple(range(60, 121, step))),
         simulation=mp.SimConfig(backend=backend, chunk_size=64, n_threads=2),
     )
 
 
 @functools.cache
-def native_grid(fold: float = 90.0, step: int = 10) -> mp.Dataset:
+def native_grid(fold: float = 90.0, step: int = 10, positions=tuple(range(18))) -> mp.Dataset:
     """The native grid; the one expected warning (pushes jammed against the arm's base, excluded
     and named) is let through, any other is raised."""
-    return _quiet_simulate(grid_config(fold, step))
+    return _quiet_simulate(grid_config(fold, step, positions=positions))
 
 
 def agreement_actions() -> mp.Actions:

@@ -10,7 +10,7 @@ import pytest
 
 import mjx_polyflap as mp
 from mjx_polyflap._actions import decode_position
-from tests._sim_util import (
+from tests.mjx_polyflap._sim_util import (
     agreement_pair,
     ball_flap_penetration,
     depth_inside_base,
@@ -52,8 +52,9 @@ def test_grid_90_front_high_tilts_more_than_low_and_behind_never_flips():
 def test_grid_120_fallen_polyflaps_are_flipped():
     """At a 120° fold a fallen polyflap rests at θ = π - 120° = 1.05 rad, below the old absolute
     1.5 rad: the fold-relative rule calls those pushes "flipped" (the old test that nothing flips
-    at 120° could not fail)."""
-    ds = native_grid(120.0)
+    at 120° could not fail). Front starts only (positions 0..8): pushes from behind slide the
+    polyflap and never flip it (tested at 90°), and half the grid halves the test's time."""
+    ds = native_grid(120.0, positions=tuple(range(9)))
     flipped = ds.outcome == 3
     assert flipped.any() and (ds.outcome == 2).any()
     final = ds.tilt[np.arange(len(ds)), ds.length]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import mjx_polyflap as mp
-from tests._sim_util import short_config, short_native
+from tests.mjx_polyflap._sim_util import short_config, short_native
 
 
 def test_contract_fields_and_shapes():

@@ -1,11 +1,11 @@
 """Offscreen rendering of the push scene with the IK-posed Katana (issue 2, "Pictures")."""
 
-import _arm_util as util
 import mujoco
 import numpy as np
 import pytest
 from PIL import Image
 
+import tests.mjx_polyflap._arm_util as util
 from mjx_polyflap import _config, _ik, _katana, _render
 
 W, H = 160, 120  # small pictures: rendering cost scales with pixels

@@ -20,6 +20,7 @@ Results: see the README table (section "Simulation"), regenerated from this scri
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -85,12 +86,26 @@ def worker(args) -> dict:
         rec["devices"] = len(jax.devices())
         rec["iterations"] = cfg.scene.solver_iterations
         rec["ls_iterations"] = cfg.scene.ls_iterations
-        # Warm-up: one push per speed compiles the (single) chunk program and IK.
-        warm = [next(i for i in range(len(actions)) if actions.speed[i] == s) for s in (0, 1, 2)]
+        # Warm-up: the (single) batch program of this run's batch size, compiled once and
+        # loaded onto every device, and IK (one push on the native backend).
+        from mjx_polyflap import _simulate
+
         t0 = time.perf_counter()
-        mp.simulate(cfg, actions[np.array(warm)], progress=False)
-        rec["warmup_s"] = time.perf_counter() - t0
+        size = _simulate.batch_size(np.bincount(actions.speed), cfg.simulation.chunk_size)
+        fps = mp.frames_per_speed(cfg.push)
+        n_frames = max(fps[s] for s in set(actions.speed.tolist()))
+        substeps = round(cfg.push.sample_period / cfg.scene.timestep)
+        dtype = cfg.simulation.mjx_dtype
+        with _simulate._mjx_numerics(dtype):
+            for d in jax.devices():
+                _simulate._executable(
+                    cfg.scene, dtype, cfg.push.distance, n_frames, substeps, size, d
+                )
         rec["compile_s"] = compile_s[0]
+        rec["batch"] = size
+        native = dataclasses.replace(cfg, simulation=mp.SimConfig(backend="mujoco"))
+        mp.simulate(native, actions[:1], progress=False)
+        rec["warmup_s"] = time.perf_counter() - t0
     else:
         rec["threads"] = args.threads
     t0 = time.perf_counter()

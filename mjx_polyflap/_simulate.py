@@ -34,7 +34,15 @@ solve (the resting creep, ``_records.py``) and the chaotic growth of any differe
 transitions. Float64 MJX (the default) removes the creep and gives the best label agreement;
 8/16 stays the default because float64 was only measured there (earlier outcome-only sweep,
 float32: 4/8 97.5 %, 6/12 99.2 %, 8/16 100 % of 120 pushes). Cost under vmap grows with
-iterations x ls_iterations (scenario.md).
+iterations x ls_iterations (scenario.md). Levers measured on the batched float64 rollout (one
+CPU device, local batch 27, 10 frames of 27 fast pushes of the seed-7 sample; physics steps per
+CPU-second of the process, machine under load ~9, so ratios only): 8/16 9.8k; ``ls_iterations``
+4: 15.1k (1.55x); 4/8: 13.0k (1.33x); no arm-base collider (its two capsule-box pairs, MJX's
+convex path): 11.5k (1.18x); native ``mujoco.rollout``, 1 thread, same pushes: 98.9k. None is
+adopted yet: the solver settings are shared with the native oracle (one MjModel) and must be
+chosen by outcome and label agreement on held-out samples (``bench_sim.py --agreement``), which
+was not re-run for float64 at 8/4; the base collider is what keeps the polyflap out of the
+robot.
 
 MJX internals rely on implicit rank and dtype promotion, which the strict test settings
 (``jax_numpy_rank_promotion="raise"``, ``jax_numpy_dtype_promotion="strict"``) reject, so the MJX

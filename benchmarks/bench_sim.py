@@ -259,18 +259,8 @@ def main(argv=None) -> int:
         name = "agreement.json"
     else:
         oracle = None
-        for threads in (1, 2):
-            rec = _spawn(args, ["--backend", "mujoco", "--threads", str(threads)])
-            oracle = oracle or rec
-            results.append(rec)
-        with tempfile.TemporaryDirectory() as cache:
-            for devices in (1, 2):
-                results.append(_spawn(args, [], devices=devices, cache_dir=cache))
-            # A second process on 2 devices: the compile comes from the persistent cache.
-            second = _spawn(args, [], devices=2, cache_dir=cache)
-            second["second_process"] = True
-            results.append(second)
-        for rec in results:
+
+        def report(rec):  # printed as each run ends, so a later failure keeps the figures
             rec["outcome_agreement"], rec["label_agreement"], rec["identical_sequences"] = _agree(
                 rec, oracle
             )
@@ -287,6 +277,19 @@ def main(argv=None) -> int:
                 f"{rec['label_agreement']:.4f}/step, {rec['identical_sequences']:.3f} identical",
                 flush=True,
             )
+            results.append(rec)
+
+        for threads in (1, 2):
+            rec = _spawn(args, ["--backend", "mujoco", "--threads", str(threads)])
+            oracle = oracle or rec
+            report(rec)
+        with tempfile.TemporaryDirectory() as cache:
+            for devices in (1, 2):
+                report(_spawn(args, [], devices=devices, cache_dir=cache))
+            # A second process on 2 devices: the compile comes from the persistent cache.
+            second = _spawn(args, [], devices=2, cache_dir=cache)
+            second["second_process"] = True
+            report(second)
         if args.full_grid:
             rec = _spawn(args, ["--full-grid", "--threads", "2"], devices=2)
             rec["full_grid"] = True

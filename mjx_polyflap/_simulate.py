@@ -182,14 +182,18 @@ def _load_on_device(compiled: jax.stages.Compiled, device) -> jax.stages.Compile
 def _executable(scene, dtype: str, distance, n_frames, substeps, batch: int, device):
     """The compiled batched rollout for a local batch of ``batch`` pushes on ``device``: compiled
     by XLA for the first device that needs it, then loaded onto every other device (one compile
-    for any number of devices: 2 CPU devices compiled 26 s vs 8.5 s for 1, issue 8). Call inside
-    ``_mjx_numerics(dtype)``."""
+    for any number of devices: 2 CPU devices compiled 26 s vs 8.5 s for 1, issue 8), except when
+    the persistent compilation cache is on (see below). Call inside ``_mjx_numerics(dtype)``."""
     key = (scene, dtype, distance, n_frames, substeps, batch)
     exes = _EXECUTABLES.setdefault(key, {})
     if device.id in exes:
         return exes[device.id]
     exe = None
-    if exes:
+    # With JAX's persistent compilation cache on, an executable may come from the cache, and
+    # XLA CPU cannot serialise a deserialised executable again (measured: the copy loaded onto
+    # device 1 failed at run time, "Function compare_reduce_fusion.7 not found"); then each
+    # device compiles once and the cache serves both in every later process.
+    if exes and not jax.config.jax_compilation_cache_dir:
         try:
             exe = _load_on_device(next(iter(exes.values())), device)
         except Exception as err:  # JAX internals changed: compile for this device instead

@@ -20,7 +20,6 @@ Results: see the README table (section "Simulation"), regenerated from this scri
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import subprocess
@@ -87,10 +86,9 @@ def worker(args) -> dict:
         rec["iterations"] = cfg.scene.solver_iterations
         rec["ls_iterations"] = cfg.scene.ls_iterations
         # Warm-up: the (single) batch program of this run's batch size, compiled once and
-        # loaded onto every device, and IK (one push on the native backend).
+        # loaded onto every device (or, with the persistent cache, per device from it).
         from mjx_polyflap import _simulate
 
-        t0 = time.perf_counter()
         size = _simulate.batch_size(np.bincount(actions.speed), cfg.simulation.chunk_size)
         fps = mp.frames_per_speed(cfg.push)
         n_frames = max(fps[s] for s in set(actions.speed.tolist()))
@@ -103,11 +101,29 @@ def worker(args) -> dict:
                 )
         rec["compile_s"] = compile_s[0]
         rec["batch"] = size
-        native = dataclasses.replace(cfg, simulation=mp.SimConfig(backend="mujoco"))
-        mp.simulate(native, actions[:1], progress=False)
-        rec["warmup_s"] = time.perf_counter() - t0
     else:
         rec["threads"] = args.threads
+    if not args.full_grid:
+        # Warm-up of IK on this run's targets (its compile depends on the number of unique
+        # targets), for both backends alike, so the timed run compares simulation, not compiles;
+        # the full grid is timed end to end, compiles included.
+        from mjx_polyflap import _simulate
+        from mjx_polyflap._actions import finger_position
+
+        t0 = time.perf_counter()
+        lines = mp.push_lines(cfg.scene, cfg.push, actions)
+        n_frames = max(mp.frames_per_speed(cfg.push)[s] for s in set(actions.speed.tolist()))
+        t = np.arange(n_frames + 1) * cfg.push.sample_period
+        _simulate._solve_ik(
+            finger_position(
+                lines["start"][:, None],
+                lines["direction"][:, None],
+                lines["duration"][:, None, None],
+                cfg.push.distance,
+                t[None, :, None],
+            )
+        )
+        rec["ik_warmup_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     ds = mp.simulate(cfg, actions, progress=False)
     wall = time.perf_counter() - t0

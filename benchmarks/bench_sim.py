@@ -14,7 +14,8 @@ Results are printed and written as JSON to ``benchmarks/out/``. Steps count the 
 actually simulated: every push runs its own speed's duration + settle (chunks are grouped by
 speed).
 
-Results: see the README table (section "Simulation"), regenerated from this script's output.
+Results: see the README table (section "Simulation benchmark"), regenerated from this script's
+output.
 """
 
 from __future__ import annotations

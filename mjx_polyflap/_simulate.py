@@ -11,11 +11,10 @@ device: pushes are grouped by speed, each group cut into local batches of ``batc
 (at most ``SimConfig.chunk_size``, as small as the same number of batches allows; the last batch
 of a group padded with copies of its first push), and the batches are dealt to
 ``jax.devices()`` in turn, each device running the vmapped ``rollout`` on its batch (see
-``_sharded_call``). XLA compiles that program once, for the first device; every other device
-loads the same binary (``_executable``). Every batch simulates exactly its speed's frames
+``_sharded_call``). Each device compiles that program once (``_executable``). Every batch simulates exactly its speed's frames
 (``n_active``, a runtime argument: no push runs longer than its duration + settle, and one
 compile serves all speeds). Results are bit-identical for 1 and 2 devices because the batches
-are cut before they are dealt and every device runs the same binary on the same batch.
+are cut before they are dealt and every device runs the same program on the same batch.
 
 Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``, used by BOTH backends)
 and MJX precision (``SimConfig.mjx_dtype``) were chosen by outcome AND per-step label agreement of
@@ -137,77 +136,32 @@ def _device_model(scene, device_id: int, dtype: str = "float32"):
     return mx, d0
 
 
-# (scene, dtype, distance, n_frames, substeps, batch) -> {device id: jax.stages.Compiled}; the
-# first entry of each key is the one XLA compile, the others are that binary loaded elsewhere.
+# (scene, dtype, distance, n_frames, substeps, batch) -> {device id: jax.stages.Compiled}: one
+# XLA compile per (shape, device).
 _EXECUTABLES: dict[tuple, dict[int, jax.stages.Compiled]] = {}
 
 
-def _load_on_device(compiled: jax.stages.Compiled, device) -> jax.stages.Compiled:
-    """The executable ``compiled`` (one device) loaded onto ``device`` without recompiling.
-
-    JAX's public ``serialize_executable`` round trip keeps the original device assignment, so
-    the payload is unpickled here with every device reference mapped to ``device`` and the XLA
-    binary deserialised with a one-device assignment for it (what JAX's persistent cache does on
-    GPUs). Uses JAX internals (``jax._src``, the pickle ids of ``serialize_executable``); pinned
-    jax < 0.11, and ``_executable`` falls back to compiling should they change."""
-    import io
-    import pickle
-
-    from jax._src import compiler
-    from jax._src.lib import xla_client
-    from jax.experimental import serialize_executable
-
-    payload, in_tree, out_tree = serialize_executable.serialize(compiled)
-    client = device.client
-
-    class _OnDevice(pickle.Unpickler):
-        def persistent_load(self, pid):
-            if pid[0] == "exec":
-                options = compiler.get_compile_options(1, 1, [device], backend=client)
-                return client.deserialize_executable(
-                    pid[1], xla_client.DeviceList((device,)), options
-                )
-            if pid[0] == "device":
-                return device
-            if pid[0] == "client":
-                return client
-            raise pickle.UnpicklingError(f"unknown persistent id {pid[0]!r}")
-
-    unloaded, args_info, no_kwargs = _OnDevice(io.BytesIO(payload)).load()
-    return jax.stages.Compiled(
-        unloaded.load(), [], in_tree.unflatten(args_info), out_tree, no_kwargs=no_kwargs
-    )
-
-
 def _executable(scene, dtype: str, distance, n_frames, substeps, batch: int, device):
-    """The compiled batched rollout for a local batch of ``batch`` pushes on ``device``: compiled
-    by XLA for the first device that needs it, then loaded onto every other device (one compile
-    for any number of devices: 2 CPU devices compiled 26 s vs 8.5 s for 1, issue 8), except when
-    the persistent compilation cache is on (see below). Call inside ``_mjx_numerics(dtype)``."""
+    """The compiled batched rollout for a local batch of ``batch`` pushes on ``device``: lowered
+    and compiled once per (shape, device) with JAX's public AOT API and kept, so every chunk of a
+    run reuses it. Each device compiles its own copy: loading one binary onto other devices
+    needs JAX internals (``jax._src``, a custom unpickler around ``serialize_executable``), and a
+    cache-loaded XLA CPU executable re-serialised that way failed at run time (measured), which is
+    too fragile for a library; the persistent compilation cache serves every device in later
+    processes. Call inside ``_mjx_numerics(dtype)``."""
     key = (scene, dtype, distance, n_frames, substeps, batch)
     exes = _EXECUTABLES.setdefault(key, {})
     if device.id in exes:
         return exes[device.id]
-    exe = None
-    # With JAX's persistent compilation cache on, an executable may come from the cache, and
-    # XLA CPU cannot serialise a deserialised executable again (measured: the copy loaded onto
-    # device 1 failed at run time, "Function compare_reduce_fusion.7 not found"); then each
-    # device compiles once and the cache serves both in every later process.
-    if exes and not jax.config.jax_compilation_cache_dir:
-        try:
-            exe = _load_on_device(next(iter(exes.values())), device)
-        except Exception as err:  # JAX internals changed: compile for this device instead
-            log.info("simulate: could not load the compiled rollout onto %s (%r)", device, err)
-    if exe is None:
-        mx, d0 = _device_model(scene, device.id, dtype)
-        where = jax.sharding.SingleDeviceSharding(device)
-        spec = [
-            jax.ShapeDtypeStruct((batch, 3), np.dtype(dtype), sharding=where),  # start
-            jax.ShapeDtypeStruct((batch, 3), np.dtype(dtype), sharding=where),  # direction
-            jax.ShapeDtypeStruct((batch,), np.dtype(dtype), sharding=where),  # duration
-            jax.ShapeDtypeStruct((), np.int32, sharding=where),  # n_active
-        ]
-        exe = _compiled_batch(distance, n_frames, substeps).lower(mx, d0, *spec).compile()
+    mx, d0 = _device_model(scene, device.id, dtype)
+    where = jax.sharding.SingleDeviceSharding(device)
+    spec = [
+        jax.ShapeDtypeStruct((batch, 3), np.dtype(dtype), sharding=where),  # start
+        jax.ShapeDtypeStruct((batch, 3), np.dtype(dtype), sharding=where),  # direction
+        jax.ShapeDtypeStruct((batch,), np.dtype(dtype), sharding=where),  # duration
+        jax.ShapeDtypeStruct((), np.int32, sharding=where),  # n_active
+    ]
+    exe = _compiled_batch(distance, n_frames, substeps).lower(mx, d0, *spec).compile()
     exes[device.id] = exe
     return exe
 

@@ -111,11 +111,11 @@ def test_batches_are_as_small_as_the_fewest_batches_allow():
         assert sum(-(-c // (b - 1)) for c in counts) > fewest  # one smaller needs more batches
 
 
-def test_two_devices_compile_once():
-    """One XLA compile of the batched rollout serves both devices (the second loads the binary);
-    counted while short_mjx(2) ran first in this session (IK compiles are not counted)."""
+def test_one_compile_per_device():
+    """The batched rollout compiles once per device for all chunks of a run (the chunks share one
+    shape); counted while short_mjx(2) ran first in this session (IK compiles are not counted)."""
     compiled = [name for name in short_mjx_compiles() if "rollout" in name]
-    assert len(compiled) == 1, compiled
+    assert len(compiled) == len(jax.devices()), compiled
     key = (short_config().scene, "float32", 0.2, 8, 50, 2)  # scene, dtype, line, frames, batch
     assert sorted(_simulate._EXECUTABLES[key]) == [d.id for d in jax.devices()]
 

@@ -14,7 +14,8 @@ Results are printed and written as JSON to ``benchmarks/out/``. Steps count the 
 actually simulated: every push runs its own speed's duration + settle (chunks are grouped by
 speed).
 
-Results: see the README table (section "Simulation"), regenerated from this script's output.
+Results: see the README table (section "Simulation benchmark"), regenerated from this script's
+output.
 """
 
 from __future__ import annotations
@@ -85,14 +86,45 @@ def worker(args) -> dict:
         rec["devices"] = len(jax.devices())
         rec["iterations"] = cfg.scene.solver_iterations
         rec["ls_iterations"] = cfg.scene.ls_iterations
-        # Warm-up: one push per speed compiles the (single) chunk program and IK.
-        warm = [next(i for i in range(len(actions)) if actions.speed[i] == s) for s in (0, 1, 2)]
-        t0 = time.perf_counter()
-        mp.simulate(cfg, actions[np.array(warm)], progress=False)
-        rec["warmup_s"] = time.perf_counter() - t0
+        # Warm-up: the (single) batch program of this run's batch size, compiled once and
+        # loaded onto every device (or, with the persistent cache, per device from it).
+        from mjx_polyflap import _simulate
+
+        size = _simulate.batch_size(np.bincount(actions.speed), cfg.simulation.chunk_size)
+        fps = mp.frames_per_speed(cfg.push)
+        n_frames = max(fps[s] for s in set(actions.speed.tolist()))
+        substeps = round(cfg.push.sample_period / cfg.scene.timestep)
+        dtype = cfg.simulation.mjx_dtype
+        with _simulate._mjx_numerics(dtype):
+            for d in jax.devices():
+                _simulate._executable(
+                    cfg.scene, dtype, cfg.push.distance, n_frames, substeps, size, d
+                )
         rec["compile_s"] = compile_s[0]
+        rec["batch"] = size
     else:
         rec["threads"] = args.threads
+    if not args.full_grid:
+        # Warm-up of IK on this run's targets (its compile depends on the number of unique
+        # targets), for both backends alike, so the timed run compares simulation, not compiles;
+        # the full grid is timed end to end, compiles included.
+        from mjx_polyflap import _simulate
+        from mjx_polyflap._actions import finger_position
+
+        t0 = time.perf_counter()
+        lines = mp.push_lines(cfg.scene, cfg.push, actions)
+        n_frames = max(mp.frames_per_speed(cfg.push)[s] for s in set(actions.speed.tolist()))
+        t = np.arange(n_frames + 1) * cfg.push.sample_period
+        _simulate._solve_ik(
+            finger_position(
+                lines["start"][:, None],
+                lines["direction"][:, None],
+                lines["duration"][:, None, None],
+                cfg.push.distance,
+                t[None, :, None],
+            )
+        )
+        rec["ik_warmup_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     ds = mp.simulate(cfg, actions, progress=False)
     wall = time.perf_counter() - t0
@@ -244,18 +276,8 @@ def main(argv=None) -> int:
         name = "agreement.json"
     else:
         oracle = None
-        for threads in (1, 2):
-            rec = _spawn(args, ["--backend", "mujoco", "--threads", str(threads)])
-            oracle = oracle or rec
-            results.append(rec)
-        with tempfile.TemporaryDirectory() as cache:
-            for devices in (1, 2):
-                results.append(_spawn(args, [], devices=devices, cache_dir=cache))
-            # A second process on 2 devices: the compile comes from the persistent cache.
-            second = _spawn(args, [], devices=2, cache_dir=cache)
-            second["second_process"] = True
-            results.append(second)
-        for rec in results:
+
+        def report(rec):  # printed as each run ends, so a later failure keeps the figures
             rec["outcome_agreement"], rec["label_agreement"], rec["identical_sequences"] = _agree(
                 rec, oracle
             )
@@ -272,6 +294,19 @@ def main(argv=None) -> int:
                 f"{rec['label_agreement']:.4f}/step, {rec['identical_sequences']:.3f} identical",
                 flush=True,
             )
+            results.append(rec)
+
+        for threads in (1, 2):
+            rec = _spawn(args, ["--backend", "mujoco", "--threads", str(threads)])
+            oracle = oracle or rec
+            report(rec)
+        with tempfile.TemporaryDirectory() as cache:
+            for devices in (1, 2):
+                report(_spawn(args, [], devices=devices, cache_dir=cache))
+            # A second process on 2 devices: the compile comes from the persistent cache.
+            second = _spawn(args, [], devices=2, cache_dir=cache)
+            second["second_process"] = True
+            report(second)
         if args.full_grid:
             rec = _spawn(args, ["--full-grid", "--threads", "2"], devices=2)
             rec["full_grid"] = True

@@ -6,14 +6,15 @@ MJX (``benchmarks/bench_sim.py``), and MJX when an accelerator (GPU/TPU) is pres
 and its reason are logged (logger ``mjx_polyflap``, level INFO) and stored in the dataset's
 metadata (``"backend"``).
 
-The batched MJX simulation is fixed-shape chunks of ONE compiled program, run on every device:
-pushes are grouped by speed, each group split into chunks of ``SimConfig.chunk_size`` pushes per
-device (the last chunk of a group padded with copies of its first push); a chunk's batch axis is
-split over ``jax.devices()``, each device running the vmapped ``rollout`` on its local shard
-(see ``_sharded_call``). Every chunk simulates exactly its speed's frames (``n_active``, a
-runtime argument: no push runs longer than its duration + settle, and one compile serves all
-speeds). Results are bit-identical for 1 and 2 devices because every device runs the same
-single-device program on the same local batch size.
+The batched MJX simulation is fixed-shape local batches of ONE compiled program, dealt to every
+device: pushes are grouped by speed, each group cut into local batches of ``batch_size`` pushes
+(at most ``SimConfig.chunk_size``, as small as the same number of batches allows; the last batch
+of a group padded with copies of its first push), and the batches are dealt to
+``jax.devices()`` in turn, each device running the vmapped ``rollout`` on its batch (see
+``_sharded_call``). Each device compiles that program once (``_executable``). Every batch simulates exactly its speed's frames
+(``n_active``, a runtime argument: no push runs longer than its duration + settle, and one
+compile serves all speeds). Results are bit-identical for 1 and 2 devices because the batches
+are cut before they are dealt and every device runs the same program on the same batch.
 
 Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``, used by BOTH backends)
 and MJX precision (``SimConfig.mjx_dtype``) were chosen by outcome AND per-step label agreement of
@@ -32,7 +33,15 @@ solve (the resting creep, ``_records.py``) and the chaotic growth of any differe
 transitions. Float64 MJX (the default) removes the creep and gives the best label agreement;
 8/16 stays the default because float64 was only measured there (earlier outcome-only sweep,
 float32: 4/8 97.5 %, 6/12 99.2 %, 8/16 100 % of 120 pushes). Cost under vmap grows with
-iterations x ls_iterations (scenario.md).
+iterations x ls_iterations (scenario.md). Levers measured on the batched float64 rollout (one
+CPU device, local batch 27, 10 frames of 27 fast pushes of the seed-7 sample; physics steps per
+CPU-second of the process, machine under load ~9, so ratios only): 8/16 9.8k; ``ls_iterations``
+4: 15.1k (1.55x); 4/8: 13.0k (1.33x); no arm-base collider (its two capsule-box pairs, MJX's
+convex path): 11.5k (1.18x); native ``mujoco.rollout``, 1 thread, same pushes: 98.9k. None is
+adopted yet: the solver settings are shared with the native oracle (one MjModel) and must be
+chosen by outcome and label agreement on held-out samples (``bench_sim.py --agreement``), which
+was not re-run for float64 at 8/4; the base collider is what keeps the polyflap out of the
+robot.
 
 MJX internals rely on implicit rank and dtype promotion, which the strict test settings
 (``jax_numpy_rank_promotion="raise"``, ``jax_numpy_dtype_promotion="strict"``) reject, so the MJX
@@ -56,10 +65,15 @@ import warnings
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mjx_polyflap import _ik
-from mjx_polyflap._actions import Actions, finger_position, push_lines, select_actions
+from mjx_polyflap._actions import (
+    Actions,
+    finger_position,
+    push_lines,
+    sample_order,
+    select_actions,
+)
 from mjx_polyflap._config import Config
 from mjx_polyflap._dataset import Dataset, build_dataset
 from mjx_polyflap._native import run_native
@@ -68,6 +82,7 @@ from mjx_polyflap._rollout import batched_rollout
 from mjx_polyflap._scene import N_QPOS, N_QVEL, build_model
 
 log = logging.getLogger("mjx_polyflap")
+LINE_KEYS = ("start", "direction", "duration")
 BASE_TOLERANCE = 5e-4  # m, deepest allowed polyflap-in-base contact (the flap/table bound)
 
 
@@ -100,8 +115,8 @@ def _mjx_numerics(dtype: str = "float32"):
 
 @functools.cache
 def _compiled_batch(distance: float, n_frames: int, substeps: int):
-    """The one jitted unit: ``jit(vmap(rollout))`` for fixed (distance, frames, substeps); XLA
-    compiles it once per device it is called on (inputs committed to that device)."""
+    """The one jitted unit: ``jit(vmap(rollout))`` for fixed (distance, frames, substeps); it is
+    lowered and compiled once per local batch shape (``_executable``), not called directly."""
     return jax.jit(
         functools.partial(batched_rollout, distance=distance, n_frames=n_frames, substeps=substeps)
     )
@@ -121,40 +136,45 @@ def _device_model(scene, device_id: int, dtype: str = "float32"):
     return mx, d0
 
 
-@functools.cache
-def _mesh(device_ids: tuple[int, ...]) -> Mesh:
-    by_id = {d.id: d for d in jax.devices()}
-    return Mesh(np.array([by_id[i] for i in device_ids]), ("batch",))
+# (scene, dtype, distance, n_frames, substeps, batch) -> {device id: jax.stages.Compiled}: one
+# XLA compile per (shape, device).
+_EXECUTABLES: dict[tuple, dict[int, jax.stages.Compiled]] = {}
 
 
-def chunk_layout(n: int, chunk_size: int, n_devices: int) -> tuple[int, int]:
-    """(padded chunk size, number of chunks) for n pushes: ``chunk_size`` pushes per device, so a
-    chunk holds ``chunk_size * n_devices``; the last chunk is padded."""
-    size = chunk_size * n_devices
-    return size, max(1, math.ceil(n / size))
+def _executable(scene, dtype: str, distance, n_frames, substeps, batch: int, device):
+    """The compiled batched rollout for a local batch of ``batch`` pushes on ``device``: lowered
+    and compiled once per (shape, device) with JAX's public AOT API and kept, so every chunk of a
+    run reuses it. Each device compiles its own copy: loading one binary onto other devices
+    needs JAX internals (``jax._src``, a custom unpickler around ``serialize_executable``), and a
+    cache-loaded XLA CPU executable re-serialised that way failed at run time (measured), which is
+    too fragile for a library; the persistent compilation cache serves every device in later
+    processes. Call inside ``_mjx_numerics(dtype)``."""
+    key = (scene, dtype, distance, n_frames, substeps, batch)
+    exes = _EXECUTABLES.setdefault(key, {})
+    if device.id in exes:
+        return exes[device.id]
+    mx, d0 = _device_model(scene, device.id, dtype)
+    where = jax.sharding.SingleDeviceSharding(device)
+    spec = [
+        jax.ShapeDtypeStruct((batch, 3), np.dtype(dtype), sharding=where),  # start
+        jax.ShapeDtypeStruct((batch, 3), np.dtype(dtype), sharding=where),  # direction
+        jax.ShapeDtypeStruct((batch,), np.dtype(dtype), sharding=where),  # duration
+        jax.ShapeDtypeStruct((), np.int32, sharding=where),  # n_active
+    ]
+    exe = _compiled_batch(distance, n_frames, substeps).lower(mx, d0, *spec).compile()
+    exes[device.id] = exe
+    return exe
 
 
-def _sharded_call(fn, models, args: list[jax.Array], sharding: NamedSharding, n_active):
-    """Run ``fn`` on every addressable shard of the batch-sharded ``args`` on that shard's device
-    (asynchronously, so the devices run in parallel) and reassemble batch-sharded outputs.
-
-    Each device executes the SAME single-device program on a local batch of the same size, so
-    the results are bit-identical for any device count. (``jit`` of the sharded global batch, or
-    ``shard_map``, compiles a different SPMD program for 2 partitions than for 1, and XLA's
-    different fusion order gave 1e-8 differences that contact dynamics grew to 1e-3 m, measured.)
-    """
-    shards = [sorted(a.addressable_shards, key=lambda s: s.index[0].start or 0) for a in args]
-    outs = []
-    for j, shard in enumerate(shards[0]):
-        mx, d0 = models[shard.device.id]
-        active = jax.device_put(n_active, shard.device)
-        outs.append(fn(mx, d0, *(sh[j].data for sh in shards), active))
-    n = args[0].shape[0]
-    return tuple(
-        jax.make_array_from_single_device_arrays(
-            (n, *outs[0][k].shape[1:]), sharding, [o[k] for o in outs]
-        )
-        for k in range(len(outs[0]))
+def batch_size(counts, chunk_size: int) -> int:
+    """Pushes per local batch: the smallest size that needs no more batches than ``chunk_size``
+    does for groups of ``counts`` pushes (one group per speed), so padding is minimal at the
+    fewest batches (128 pushes in groups 42/33/53, chunk_size 32: 27, 162 simulated pushes
+    instead of 192). Depends on the pushes only, never on the device count."""
+    counts = [int(c) for c in counts if c > 0]
+    n_batches = sum(math.ceil(c / chunk_size) for c in counts)
+    return next(
+        b for b in range(1, chunk_size + 1) if sum(math.ceil(c / b) for c in counts) <= n_batches
     )
 
 
@@ -168,6 +188,25 @@ def chunk_plan(speeds: np.ndarray, chunk: int) -> list[tuple[int, np.ndarray]]:
     return plan
 
 
+def _sharded_call(exes, models, batches, devices):
+    """Run one local batch per device: ``batches`` [(n_active, start, direction, duration)] numpy
+    arrays, batch j on ``devices[j]`` with that device's executable (dispatch is asynchronous,
+    so the devices run in parallel); returns the outputs as numpy, in order.
+
+    Every device executes the SAME single-device binary on a local batch of the same size, and
+    the batches are cut before they are dealt to devices, so the results are bit-identical for
+    any device count. (``jit`` of a sharded global batch, or ``shard_map``, compiles an SPMD
+    program for 2 partitions that differs from the 1-device one: XLA's different fusion order
+    gave 1e-8 differences that contact dynamics grew to 1e-3 m, measured; re-measured with
+    ``shard_map`` on 1 vs 2 devices at equal local batch: 1.6e-2 m after 0.8 s.)
+    """
+    outs = []
+    for (n_active, *arrays), device in zip(batches, devices, strict=False):
+        args = [jax.device_put(a, device) for a in (*arrays, np.int32(n_active))]
+        outs.append(exes[device.id](*models[device.id], *args))
+    return [tuple(np.asarray(x) for x in out) for out in outs]
+
+
 def run_mjx(
     config: Config,
     lines: dict[str, np.ndarray],
@@ -177,36 +216,48 @@ def run_mjx(
     *,
     devices=None,
     progress=None,
+    batch: int | None = None,
 ) -> dict[str, np.ndarray]:
     """MJX backend: qpos float64 [N, n_frames+1, 10], qvel [N, n_frames+1, 9] (computed in
-    ``SimConfig.mjx_dtype``),
-    finite bool [N]; push i simulates its speed's frames, later frames repeat its last state."""
+    ``SimConfig.mjx_dtype``), finite bool [N]; push i simulates its speed's frames, later frames
+    repeat its last state. Local batches (one speed each, ``batch_size`` pushes, the last of a
+    speed padded with copies of its first push) are dealt to the devices in turn; ``batch``
+    overrides the size (a sample's top-up rounds reuse the first round's compile)."""
     devices = list(jax.devices() if devices is None else devices)
-    device_ids = tuple(d.id for d in devices)
-    mesh = _mesh(device_ids)
     dtype = config.simulation.mjx_dtype
-    models = {i: _device_model(config.scene, i, dtype) for i in device_ids}
-    fn = _compiled_batch(config.push.distance, n_frames, substeps)
     fps = frames_per_speed(config.push)
     n = lines["start"].shape[0]
-    size, _ = chunk_layout(n, config.simulation.chunk_size, len(devices))
-    batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    speeds = np.asarray(speeds)
+    size = batch or batch_size(np.bincount(speeds, minlength=3), config.simulation.chunk_size)
+    plan = chunk_plan(speeds, size)
     qpos = np.empty((n, n_frames + 1, N_QPOS))
     qvel = np.empty((n, n_frames + 1, N_QVEL))
     finite = np.empty(n, dtype=bool)
-    for sp, ids in chunk_plan(speeds, size):
-        idx = np.concatenate([ids, np.full(size - len(ids), ids[0])])  # pad with the first push
-        with _mjx_numerics(dtype):  # x64 (if asked) must cover device_put, trace and run
-            args = [
-                jax.device_put(np.asarray(lines[k][idx], np.dtype(dtype)), batch_sharding)
-                for k in ("start", "direction", "duration")
-            ]  # [size, 3], [size, 3], [size], batch axis sharded over the mesh
-            q, v, ok = _sharded_call(fn, models, args, batch_sharding, np.int32(fps[sp]))
-        qpos[ids] = np.asarray(q, dtype=np.float64)[: len(ids)]
-        qvel[ids] = np.asarray(v, dtype=np.float64)[: len(ids)]
-        finite[ids] = np.asarray(ok)[: len(ids)]
-        if progress is not None:
-            progress(len(ids))
+    used = devices[: len(plan)]
+    with _mjx_numerics(dtype):  # x64 (if asked) must cover device_put, lowering and run
+        models = {d.id: _device_model(config.scene, d.id, dtype) for d in used}
+        exes = {
+            d.id: _executable(
+                config.scene, dtype, config.push.distance, n_frames, substeps, size, d
+            )
+            for d in used
+        }
+        for lo in range(0, len(plan), len(devices)):
+            round_ = plan[lo : lo + len(devices)]
+            batches = []
+            for sp, ids in round_:
+                idx = np.concatenate([ids, np.full(size - len(ids), ids[0])])  # pad: first push
+                batches.append(
+                    (fps[sp], *(np.asarray(lines[k][idx], np.dtype(dtype)) for k in LINE_KEYS))
+                )  # n_active, start [size, 3], direction [size, 3], duration [size]
+            for (_, ids), (q, v, ok) in zip(
+                round_, _sharded_call(exes, models, batches, devices), strict=True
+            ):
+                qpos[ids] = q.astype(np.float64)[: len(ids)]
+                qvel[ids] = v.astype(np.float64)[: len(ids)]
+                finite[ids] = ok[: len(ids)]
+                if progress is not None:
+                    progress(len(ids))
     return {"qpos": qpos, "qvel": qvel, "finite": finite}
 
 
@@ -222,27 +273,14 @@ def _solve_ik(targets: np.ndarray):
     )
 
 
-def simulate(
-    config: Config, actions: Actions | None = None, *, progress: bool = True, devices=None
-) -> Dataset:
-    """Simulate every push of ``actions`` (default ``select_actions(config.actions)``) and record
-    the dataset of the seed paper's push experiment (poses f_t, p_t, tilt θ, motor features,
-    input symbols x_t, output labels y_t, outcome class).
-
-    ``devices``: MJX devices to shard over (default all ``jax.devices()``). ``progress``: tqdm bar
-    over pushes, updated per chunk.
-    """
-    if not isinstance(config, Config):
-        raise ValueError(f"config must be an mjx_polyflap.Config, got {type(config).__name__}")
-    actions = select_actions(config.actions) if actions is None else actions
-    if not isinstance(actions, Actions):
-        raise ValueError(f"actions must be mjx_polyflap.Actions, got {type(actions).__name__}")
+def _simulate_round(config, actions, n_frames, batch, devices, progress):
+    """IK, physics and exclusions of ``actions`` (every array over F = ``n_frames`` + 1 frames):
+    a dict of the kept pushes' ``keep`` (bool [N] over ``actions``), ``lines``, ``qpos``,
+    ``qvel``, ``joints``, ``ik_error``, and ``excluded`` [(action, reason)] in exclusion order."""
     scene, push = config.scene, config.push
     substeps = round(push.sample_period / scene.timestep)
     fps = frames_per_speed(push)
     excluded: list[tuple[tuple[int, int, int], str]] = []
-
-    n_frames = max((fps[s] for s in set(actions.speed.tolist())), default=1)
     lines = push_lines(scene, push, actions)
     # The commanded finger (the line) at the sample times (frame 0 = start): the IK targets.
     t = np.arange(n_frames + 1) * push.sample_period  # [F+1]
@@ -258,14 +296,7 @@ def simulate(
     if len(actions):
         joints, ik_error = _solve_ik(finger_pos)
         bad = ik_error.max(axis=1) > _ik.REACH_TOLERANCE
-        if bad.any():
-            which = [actions[i] for i in np.flatnonzero(bad)]
-            warnings.warn(
-                f"{len(which)} of {len(actions)} actions are out of the arm's reach (IK error > "
-                f"{_ik.REACH_TOLERANCE} m) and are excluded: {which}",
-                stacklevel=2,
-            )
-            excluded += [(a, "unreachable") for a in which]
+        excluded += [(actions[i], "unreachable") for i in np.flatnonzero(bad)]
         keep &= ~bad
     else:
         joints = np.zeros((*finger_pos.shape[:2], 5))
@@ -275,76 +306,178 @@ def simulate(
     log.info("simulate: %d pushes on %s (%s)", int(keep.sum()), backend, why)
     idx = np.flatnonzero(keep)
     sim_lines = {k: v[idx] for k, v in lines.items()}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(idx), desc=f"simulate ({backend})", unit="push")
-    try:
-        cb = bar.update if bar is not None else None
-        if len(idx) == 0:
-            raw = {
-                "qpos": np.zeros((0, n_frames + 1, N_QPOS)),
-                "qvel": np.zeros((0, n_frames + 1, N_QVEL)),
-                "finite": np.zeros(0, dtype=bool),
-            }
-        elif backend == "mjx":
-            raw = run_mjx(
-                config,
-                sim_lines,
-                actions.speed[idx],
-                n_frames,
-                substeps,
-                devices=devices,
-                progress=cb,
-            )
-        else:
-            raw = run_native(
-                build_model(scene),
-                sim_lines,
-                push.distance,
-                np.asarray(fps)[actions.speed[idx]],
-                substeps,
-                n_threads=config.simulation.n_threads or os.cpu_count(),
-                chunk=config.simulation.chunk_size,
-                progress=cb,
-            )
-    finally:
-        if bar is not None:
-            bar.close()
+    if len(idx) == 0:
+        raw = {
+            "qpos": np.zeros((0, n_frames + 1, N_QPOS)),
+            "qvel": np.zeros((0, n_frames + 1, N_QVEL)),
+            "finite": np.zeros(0, dtype=bool),
+        }
+    elif backend == "mjx":
+        raw = run_mjx(
+            config,
+            sim_lines,
+            actions.speed[idx],
+            n_frames,
+            substeps,
+            devices=devices,
+            progress=progress,
+            batch=batch,
+        )
+    else:
+        raw = run_native(
+            build_model(scene),
+            sim_lines,
+            push.distance,
+            np.asarray(fps)[actions.speed[idx]],
+            substeps,
+            n_threads=config.simulation.n_threads or os.cpu_count(),
+            chunk=config.simulation.chunk_size,
+            progress=progress,
+        )
 
     ok = raw["finite"] & np.isfinite(raw["qpos"]).all(axis=(1, 2))
     ok &= np.isfinite(raw["qvel"]).all(axis=(1, 2))
-    if not ok.all():
-        which = [actions[i] for i in idx[~ok]]
-        warnings.warn(
-            f"{len(which)} pushes went non-finite and are flagged as failed: {which}", stacklevel=2
-        )
-        excluded += [(a, "non-finite") for a in which]
+    excluded += [(actions[i], "non-finite") for i in idx[~ok]]
     if config.scene.arm_base and ok.any():
         # The base collider stops a polyflap slid against it, but the welded finger can jam one
         # between itself and the base and squeeze it in (measured: up to 3 mm with MuJoCo's
         # default contact impedance). Such pushes are excluded, named, never recorded.
         poses = poses_from_qpos(raw["qpos"][..., :7])
         pressed = ok & (base_penetration(poses, scene).max(axis=1) > BASE_TOLERANCE)
-        if pressed.any():
-            which = [actions[i] for i in idx[pressed]]
-            warnings.warn(
-                f"{len(which)} pushes pressed the polyflap more than {BASE_TOLERANCE * 1e3:g} mm "
-                f"into the arm's base (jammed by the finger) and are excluded: {which}",
-                stacklevel=2,
-            )
-            excluded += [(a, "arm base") for a in which]
-            ok &= ~pressed
+        excluded += [(actions[i], "arm base") for i in idx[pressed]]
+        ok &= ~pressed
+    keep[idx[~ok]] = False
     good = idx[ok]
-    return build_dataset(
-        config=config,
-        actions=actions[good],
-        lines={k: v[good] for k, v in lines.items()},
-        qpos=raw["qpos"][ok],
-        qvel=raw["qvel"][ok],
-        joints=joints[good],
-        ik_error=ik_error[good],
-        excluded=excluded,
-        backend=backend,
-    )
+    return {
+        "backend": backend,
+        "keep": keep,
+        "lines": {k: v[good] for k, v in lines.items()},
+        "qpos": raw["qpos"][ok],
+        "qvel": raw["qvel"][ok],
+        "joints": joints[good],
+        "ik_error": ik_error[good],
+        "excluded": excluded,
+    }
+
+
+_EXCLUSION_WARNINGS = {
+    "unreachable": "{k} of {n} actions are out of the arm's reach (IK error > {tol} m) and are "
+    "excluded: {which}",
+    "non-finite": "{k} pushes went non-finite and are flagged as failed: {which}",
+    "arm base": "{k} pushes pressed the polyflap more than {base:g} mm into the arm's base "
+    "(jammed by the finger) and are excluded: {which}",
+}
+
+
+def _warn_excluded(excluded, n_drawn: int, replaced: str) -> None:
+    """One warning per exclusion reason, naming every excluded action once (a sample's top-up
+    rounds add to the same lists instead of warning again)."""
+    for reason, template in _EXCLUSION_WARNINGS.items():
+        which = [a for a, r in excluded if r == reason]
+        if which:
+            msg = template.format(
+                k=len(which),
+                n=n_drawn,
+                tol=_ik.REACH_TOLERANCE,
+                base=BASE_TOLERANCE * 1e3,
+                which=which,
+            )
+            warnings.warn(msg + replaced, stacklevel=3)
+
+
+def _pad_frames(a: np.ndarray, frames: int) -> np.ndarray:
+    """``a`` [N, F, ...] cut or edge-padded (last state repeated) to ``frames`` frames."""
+    if a.shape[1] >= frames:
+        return a[:, :frames]
+    return np.concatenate([a, np.repeat(a[:, -1:], frames - a.shape[1], axis=1)], axis=1)
+
+
+def simulate(
+    config: Config, actions: Actions | None = None, *, progress: bool = True, devices=None
+) -> Dataset:
+    """Simulate every push of ``actions`` (default ``select_actions(config.actions)``) and record
+    the dataset of the seed paper's push experiment (poses f_t, p_t, tilt θ, motor features,
+    input symbols x_t, output labels y_t, outcome class).
+
+    ``actions=None`` with ``ActionConfig.mode="sample"`` samples from the ADMISSIBLE actions:
+    the grid is drawn in the seeded order of ``sample_order`` and its first ``n`` actions that
+    are reachable, finite and not jammed against the arm's base are recorded (an excluded draw
+    is replaced by the next one, so the dataset holds exactly ``n`` pushes unless the grid runs
+    out; the first ``n`` draws are ``select_actions``' sample). Excluded actions are named in one
+    warning per reason and listed in ``Dataset.excluded``.
+
+    ``devices``: MJX devices to deal the batches to (default all ``jax.devices()``).
+    ``progress``: tqdm bar over pushes, updated per batch.
+    """
+    if not isinstance(config, Config):
+        raise ValueError(f"config must be an mjx_polyflap.Config, got {type(config).__name__}")
+    sample = actions is None and config.actions.mode == "sample"
+    drawn = []  # grid indices of each round's actions (mode "sample")
+    if sample:
+        grid, order = sample_order(config.actions)
+        want = config.actions.n
+        drawn.append(np.sort(order[:want]))  # grid order, exactly select_actions' sample
+        actions = grid[drawn[0]]
+    actions = select_actions(config.actions) if actions is None else actions
+    if not isinstance(actions, Actions):
+        raise ValueError(f"actions must be mjx_polyflap.Actions, got {type(actions).__name__}")
+    fps = frames_per_speed(config.push)
+    n_frames = max((fps[s] for s in set(actions.speed.tolist())), default=1)
+    # One MJX batch size for every round of a sample, so top-up rounds reuse the first compile.
+    batch = batch_size(np.bincount(actions.speed, minlength=3), config.simulation.chunk_size)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(actions), desc="simulate", unit="push")
+    parts = []
+    try:
+        cb = bar.update if bar is not None else None
+        parts.append(_simulate_round(config, actions, n_frames, batch, devices, cb))
+        if sample:
+            taken = want
+            while (got := sum(int(p["keep"].sum()) for p in parts)) < want and taken < len(order):
+                more = order[taken : taken + want - got]  # the next draws replace the excluded
+                taken += len(more)
+                drawn.append(more)
+                extra = grid[more]
+                nf = max(n_frames, *(fps[s] for s in set(extra.speed.tolist())))
+                parts.append(_simulate_round(config, extra, nf, batch, devices, cb))
+    finally:
+        if bar is not None:
+            bar.close()
+
+    excluded = [e for p in parts for e in p["excluded"]]
+    n_drawn = len(actions) + sum(len(d) for d in drawn[1:])  # every action simulated or tried
+    replaced = ""
+    if sample and excluded:
+        replaced = (
+            f" (mode 'sample': replaced by the next actions of the seeded draw, so the dataset "
+            f"holds {sum(int(p['keep'].sum()) for p in parts)} of the n={want} pushes asked for)"
+        )
+    _warn_excluded(excluded, n_drawn, replaced)
+    kept = _concat_rounds(parts, drawn, actions, grid if sample else None, fps, n_frames)
+    return build_dataset(config=config, excluded=excluded, backend=parts[0]["backend"], **kept)
+
+
+def _concat_rounds(parts, drawn, actions, grid, fps, n_frames):
+    """The kept pushes of every round as one record set (``build_dataset`` keywords): for a
+    sample in grid order (rounds concatenated, then sorted by grid index) over the longest kept
+    speed's frames, else in ``actions`` order over ``n_frames`` (as before samples had rounds)."""
+    if grid is None:
+        acts = actions[np.flatnonzero(parts[0]["keep"])]
+        order = np.arange(len(acts))
+    else:
+        codes = np.concatenate([d[p["keep"]] for d, p in zip(drawn, parts, strict=True)])
+        order = np.argsort(codes, kind="stable")
+        acts = grid[codes[order]]
+    frames = n_frames
+    if grid is not None:
+        frames = max((fps[s] for s in set(acts.speed.tolist())), default=n_frames)
+    cat = {}
+    for k in ("qpos", "qvel", "joints", "ik_error"):
+        cat[k] = np.concatenate([_pad_frames(p[k], frames + 1) for p in parts])[order]
+    cat["lines"] = {
+        k: np.concatenate([p["lines"][k] for p in parts])[order] for k in parts[0]["lines"]
+    }
+    return {"actions": acts, **cat}

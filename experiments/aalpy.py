@@ -21,27 +21,23 @@ is out of date, the code reads pairs):
   more than ~900 steps hit Python's recursion limit; pushes here have <= ~100 steps.
 
 AALpy has no likelihood function: its learned model becomes a ``cx.Transitions`` table
-(probabilities as weights) and is scored by the experiments' evaluation itself
-(``experiments.evaluate.evaluate_transitions``: the one forward pass, the one scorer).
+(probabilities as weights) and is scored by the experiments' k-fold evaluation itself
+(``experiments.peers.ioalergia_predictions``: the one forward pass, the one scorer).
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 import cryssmex_jax as cx
-from experiments.config import CompareConfig
-from experiments.evaluate import METHOD_AALPY, EvalRow, evaluate_transitions
-from experiments.events import Sequences
 
 if TYPE_CHECKING:
     from aalpy.automata import StochasticMealyMachine
 
-__all__ = ["compare_aalpy", "learn_ioalergia", "smm_table", "to_aalpy_traces"]
+__all__ = ["learn_ioalergia", "smm_table", "to_aalpy_traces"]
 
 Trace = tuple[np.ndarray, np.ndarray]  # (inputs int[T], outputs int[T])
 
@@ -101,58 +97,3 @@ def smm_table(model: StochasticMealyMachine) -> tuple[cx.Transitions, int, int]:
                 p.append(float(prob))
     table = cx.Transitions.from_rows(q, x, y, nq, np.asarray(p, dtype=np.float64))
     return table, len(model.states), index[id(model.initial_state)]
-
-
-def compare_aalpy(
-    train: Sequences, held: Sequences, cfg: CompareConfig, *, n_outputs: int
-) -> EvalRow:
-    """Learn IOAlergia on ``train`` and score it open loop on ``held`` (the single-split row of
-    the active loop and its tests; the k-fold table's rows are ``experiments.peers``).
-
-    Same input symbols / output-symbol indices CrySSMEx gets (no poses); the row is scored
-    exactly like the CrySSMEx rows. With several ``cfg.eps`` the one with the best open-loop
-    log-likelihood per step on a seeded inner split of ``train``
-    (``experiments.peers.selection_split``) is learned on all of ``train``: ``held`` never
-    chooses. ``seconds`` is the learning time of the chosen model.
-    """
-    eps_values = cfg.eps_values
-    eps = eps_values[0]
-    if len(eps_values) > 1 and len(train) >= 2:
-        from experiments.peers import selection_split
-
-        fit, sel = selection_split(len(train), cfg.selection_fraction, 0)
-        inner_train, inner_sel = train.subset(fit), train.subset(sel)
-
-        def inner_ll(e: float) -> float:
-            table, n_states, q0 = smm_table(learn_ioalergia(inner_train.pairs(), e))
-            top = int(table.y.max()) + 1 if len(table) else 0
-            row = evaluate_transitions(
-                METHOD_AALPY,
-                table,
-                n_states,
-                q0,
-                inner_train,
-                inner_sel,
-                n_outputs=max(n_outputs, top),
-                seconds=0.0,
-            )
-            return row.log_likelihood_per_step
-
-        lls = [inner_ll(e) for e in eps_values]
-        eps = eps_values[int(np.argmax(lls))]  # ties -> the first in the sweep
-    t0 = time.perf_counter()
-    model = learn_ioalergia(train.pairs(), eps)
-    seconds = time.perf_counter() - t0
-    table, n_states, q0 = smm_table(model)
-    top = int(table.y.max()) + 1 if len(table) else 0
-    return evaluate_transitions(
-        METHOD_AALPY,
-        table,
-        n_states,
-        q0,
-        train,
-        held,
-        n_outputs=max(n_outputs, top),
-        seconds=seconds,
-        eps=float(eps),
-    )

@@ -1,23 +1,15 @@
-"""Evaluation: one scorer, one probability floor, every method's table row.
+"""Evaluation: one scorer, one probability floor, the k-fold table of every method.
 
-Two layers share the scorer. The **k-fold table** of every experiment (issue 9; the second half
-of this module, from ``kfold_split``): modes one step / next state / filtered / forecast / open
-loop / outcome, the baselines majority, per-symbol, persistence, Markov and nearest neighbour,
-one fallback, common-mass scores and a paired test over folds -> ``EvalRecord`` per (method,
-mode, horizon) in ``evaluation.json``. The **single-split rows** below (``EvalRow``,
-``evaluate_machine``, ...) remain for the active-learning loop's learning curves.
+The **k-fold table** of every experiment (issue 9; from ``kfold_split`` on): modes one step /
+next state / filtered / forecast / open loop / outcome / training, the baselines majority,
+per-symbol, persistence, Markov and nearest neighbour, one fallback, common-mass scores and a
+paired test over folds -> one ``EvalRecord`` per (method, mode, horizon) in ``evaluation.json``.
+Readers (report, sweep, active loop, peers) find a record by its keys with :func:`find_record`,
+never by a display label; the rules of every mode are in the comment above ``MODE_ONE_STEP``.
 
-Every machine row is a :func:`cryssmex_jax.forward` pass (the one forward kernel) over the
-machine's transitions, scored by :func:`score`:
-
-* **open loop** (row "CrySSMEx"): on every held-out push, start from the quantized first pose
-  (a point mass on Λ(s_0), cryssmex.md §5) and feed the push's input symbols; the machine
-  predicts a distribution over the next output at every step.
-* **one step from the observed pose**: at every step the belief is reset to the quantized
-  *observed* pose Λ(s_{t-1}) (``observed_states`` at every step), so ``y_t`` is predicted from
-  ``p(y | Λ(s_{t-1}), x_t)`` marginalised over q'. It shows what the states carry.
-* the **AALpy IOAlergia** model (``experiments.aalpy``) is scored by the same open-loop pass
-  from its initial state.
+Every prediction except the nearest-neighbour outcome baseline is a :func:`cryssmex_jax.forward`
+pass (the one forward kernel) over a sparse transition table -- the machine's, a baseline's
+label machine, or the AALpy IOAlergia model's (``experiments.peers``) -- scored by :func:`score`.
 
 The scoring rule (:func:`score`), per step:
 
@@ -32,20 +24,14 @@ The scoring rule (:func:`score`), per step:
   with p the step's output distribution normalised over its mass (a true output of probability 0
   under a distribution that has mass is floored the same way).
 
-All pushes start from the same resting pose, so open-loop prediction knows no more about a push
-than its input symbols (it is compared with the per-input baseline below).
-
-Baselines in the same table, both one-state machines fitted on the training events:
-``majority`` always predicts the training output distribution; ``per-input`` predicts the output
-distribution of the input symbol in training (falling back to the majority distribution for a
-symbol never seen in training -- the fraction of such steps is ``unseen_input_fraction``).
+``unseen_input_fraction`` (the open-loop record's details): the fraction of test steps whose
+input symbol never occurs in the training pushes -- steps every symbol-keyed method must guess.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -61,13 +47,8 @@ __all__ = [
     "BASE_NEAREST",
     "BASE_PERSISTENCE",
     "BASE_PER_SYMBOL",
-    "LEGACY_ROWS",
     "METHOD_AALPY",
     "METHOD_MACHINE",
-    "METHOD_MAJORITY",
-    "METHOD_ONE_STEP",
-    "METHOD_PER_INPUT",
-    "METHOD_TRAINING",
     "MODES",
     "MODE_FILTERED",
     "MODE_FORECAST",
@@ -79,7 +60,6 @@ __all__ = [
     "PAIRED_TEST",
     "PROB_FLOOR",
     "EvalRecord",
-    "EvalRow",
     "FoldData",
     "FoldScore",
     "Prediction",
@@ -87,22 +67,13 @@ __all__ = [
     "Stat",
     "aggregate",
     "baseline_predictions",
-    "evaluate_machine",
-    "evaluate_machine_one_step",
-    "evaluate_majority",
-    "evaluate_per_input",
-    "evaluate_transitions",
     "find_record",
     "fold_scores",
     "kfold_split",
-    "legacy_row",
     "machine_predictions",
     "next_state_baselines",
-    "one_step_probs",
-    "open_loop_probs",
     "paired_p",
     "score",
-    "transitions_predictions",
 ]
 
 # Probability floor of the log-likelihood: a step without mass scores ln 1e-6 = -13.8 nats, about
@@ -112,10 +83,6 @@ PROB_FLOOR = 1e-6
 
 # Method names of the table rows (the display labels; code keys rows on these constants).
 METHOD_MACHINE = "CrySSMEx"
-METHOD_ONE_STEP = "CrySSMEx (one step from the observed pose)"
-METHOD_TRAINING = "CrySSMEx (training pushes)"
-METHOD_MAJORITY = "baseline: majority output"
-METHOD_PER_INPUT = "baseline: most frequent output per input symbol"
 METHOD_AALPY = "AALpy IOAlergia"
 
 
@@ -163,63 +130,6 @@ def score(output_probs: np.ndarray, outputs: np.ndarray) -> Scores:
     )
 
 
-@dataclasses.dataclass(frozen=True)
-class EvalRow:
-    """One row of the held-out table (``evaluation.json`` rows; report and sweep read these).
-
-    eps: IOAlergia's Hoeffding parameter (the AALpy row only). error: why a row has no scores.
-    """
-
-    method: str
-    accuracy: float
-    accuracy_with_mass: float
-    log_likelihood_per_step: float
-    no_mass_fraction: float
-    n_steps: int
-    unseen_input_fraction: float
-    n_states: int
-    seconds: float
-    eps: float | None = None
-    error: str = ""
-
-    @classmethod
-    def of(
-        cls, method: str, s: Scores, unseen: float, n_states: int, seconds: float, **extra: Any
-    ) -> EvalRow:
-        return cls(
-            method,
-            s.accuracy,
-            s.accuracy_with_mass,
-            s.log_likelihood_per_step,
-            s.no_mass_fraction,
-            s.n_steps,
-            unseen,
-            n_states,
-            seconds,
-            **extra,
-        )
-
-    @classmethod
-    def failed(cls, method: str, error: str) -> EvalRow:
-        nan = math.nan
-        return cls(method, nan, nan, nan, nan, 0, nan, 0, 0.0, error=error)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        if self.eps is None:
-            del d["eps"]
-        if not self.error:
-            del d["error"]
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> EvalRow:
-        nan = math.nan
-        f = {k: (nan if v is None else v) for k, v in d.items()}  # NaN is stored as null
-        f.setdefault("accuracy_with_mass", nan)
-        return cls(**f)
-
-
 def unseen_input_fraction(train: Sequences, held: Sequences) -> float:
     """Fraction of held-out steps whose input symbol never occurs in the training pushes."""
     if held.n_steps == 0:
@@ -235,124 +145,9 @@ def _normalised(out_p: np.ndarray) -> np.ndarray:
     return np.divide(out_p, mass, out=np.zeros_like(out_p), where=mass > 0)
 
 
-def open_loop_probs(
-    table: cx.Transitions, n_states: int, n_outputs: int, q0: np.ndarray, inputs: np.ndarray
-) -> np.ndarray:
-    """[B, T, Y] open-loop output distributions from start states ``q0`` int[B] (forward)."""
-    b0 = np.zeros((len(q0), n_states))
-    b0[np.arange(len(q0)), q0] = 1.0
-    out_p, _, _ = cx.forward(table, b0, inputs, n_outputs=n_outputs)
-    return _normalised(out_p)
-
-
-def one_step_probs(machine: cx.Machine, seqs: Sequences) -> np.ndarray:
-    """[B, T, Y]: p(y_t | Λ(s_{t-1}), x_t), the belief reset to the observed pose at every step."""
-    qs = seqs.observed_states(machine.quantize)
-    b0 = np.zeros((len(seqs), machine.n_states))
-    out_p, _, _ = cx.forward(
-        machine.transitions,
-        b0,
-        seqs.padded_inputs(),
-        n_outputs=machine.n_outputs,
-        observed_states=qs,
-    )
-    return _normalised(out_p)
-
-
-def evaluate_machine(
-    machine: cx.Machine, train: Sequences, held: Sequences, *, method: str = METHOD_MACHINE
-) -> EvalRow:
-    """Held-out open-loop metrics of an extracted machine (rules in the module docstring)."""
-    t0 = time.perf_counter()
-    q0 = machine.quantize(held.first_states()) if len(held) else np.zeros(0, np.int64)
-    probs = open_loop_probs(
-        machine.transitions, machine.n_states, machine.n_outputs, q0, held.padded_inputs()
-    )
-    s = score(probs, held.padded_outputs())
-    return EvalRow.of(
-        method,
-        s,
-        unseen_input_fraction(train, held),
-        machine.n_states,
-        time.perf_counter() - t0,
-    )
-
-
-def evaluate_machine_one_step(
-    machine: cx.Machine, train: Sequences, held: Sequences, *, method: str = METHOD_ONE_STEP
-) -> EvalRow:
-    """Held-out metrics of p(y_t | Λ(s_{t-1}), x_t): the machine read with the observed poses."""
-    t0 = time.perf_counter()
-    s = score(one_step_probs(machine, held), held.padded_outputs())
-    return EvalRow.of(
-        method,
-        s,
-        unseen_input_fraction(train, held),
-        machine.n_states,
-        time.perf_counter() - t0,
-    )
-
-
-def evaluate_transitions(
-    method: str,
-    table: cx.Transitions,
-    n_states: int,
-    q0: int,
-    train: Sequences,
-    held: Sequences,
-    *,
-    n_outputs: int,
-    seconds: float,
-    eps: float | None = None,
-) -> EvalRow:
-    """Open-loop metrics of any sparse model from its initial state ``q0`` (the AALpy row)."""
-    probs = open_loop_probs(
-        table, n_states, n_outputs, np.full(len(held), q0, np.int64), held.padded_inputs()
-    )
-    s = score(probs, held.padded_outputs())
-    return EvalRow.of(method, s, unseen_input_fraction(train, held), n_states, seconds, eps=eps)
-
-
 def _output_distribution(outputs: np.ndarray, n_outputs: int) -> np.ndarray:
     counts = np.bincount(outputs, minlength=n_outputs).astype(np.float64)[:n_outputs]
     return counts / max(counts.sum(), 1.0)
-
-
-def _baseline_row(
-    method: str, probs: np.ndarray, train: Sequences, held: Sequences, t0: float
-) -> EvalRow:
-    """A one-state baseline's table row from its per-step output distributions [B, T, Y]."""
-    s = score(probs, held.padded_outputs())
-    return EvalRow.of(method, s, unseen_input_fraction(train, held), 1, time.perf_counter() - t0)
-
-
-def evaluate_majority(train: Sequences, held: Sequences, n_outputs: int) -> EvalRow:
-    """Baseline: always the training output distribution (prediction = its most frequent output)."""
-    t0 = time.perf_counter()
-    y_train = np.concatenate(train.outputs) if train.n_steps else np.zeros(0, np.int64)
-    dist = _output_distribution(y_train, n_outputs)
-    xs = held.padded_inputs()
-    probs = np.broadcast_to(dist, (*xs.shape, n_outputs))
-    return _baseline_row(METHOD_MAJORITY, probs, train, held, t0)
-
-
-def evaluate_per_input(train: Sequences, held: Sequences, n_outputs: int) -> EvalRow:
-    """Baseline: the training output distribution of each input symbol (majority fallback)."""
-    t0 = time.perf_counter()
-    x_train = np.concatenate(train.inputs) if train.n_steps else np.zeros(0, np.int64)
-    y_train = np.concatenate(train.outputs) if train.n_steps else np.zeros(0, np.int64)
-    majority = _output_distribution(y_train, n_outputs)
-    seen = np.unique(x_train)
-    dists = np.stack(
-        [_output_distribution(y_train[x_train == x], n_outputs) for x in seen] + [majority]
-    )  # [n_seen + 1, Y]: the last row is the fallback
-    xs = held.padded_inputs()
-    pos = np.searchsorted(seen, xs)
-    known = (pos < len(seen)) & (
-        seen[np.minimum(pos, max(len(seen) - 1, 0))] == xs if len(seen) else False
-    )
-    probs = dists[np.where(known, pos, len(seen))]  # [B, T, Y]
-    return _baseline_row(METHOD_PER_INPUT, probs, train, held, t0)
 
 
 # =========================================================================== k-fold evaluation
@@ -921,29 +716,6 @@ def _outcome_baselines(fd: FoldData) -> list[Prediction]:
     ]
 
 
-def transitions_predictions(
-    method: str,
-    table: cx.Transitions,
-    n_states: int,
-    q0: int,
-    fd: FoldData,
-    *,
-    filter_outputs: bool,
-) -> list[Prediction]:
-    """A symbols-only machine (AALpy) from its initial state ``q0``: open loop, and filtered =
-    its belief conditioned on the observed outputs (``filter_outputs``; else = open loop)."""
-    te, n_y = fd.test, fd.n_outputs
-    x, y = te.padded_inputs(), te.padded_outputs()
-    fb = _Lookup(_flat(fd.train.inputs), _flat(fd.train.outputs), n_y)(x)
-    b0 = _point(np.full(len(te), q0, np.int64), n_states)
-    ol, _ = _forward_out(table, b0, x, n_y)
-    fi, _ = _forward_out(table, b0, x, n_y, outputs=y if filter_outputs else None)
-    return [
-        Prediction(method, MODE_OPEN_LOOP, None, ol, fb, y, n_states),
-        Prediction(method, MODE_FILTERED, None, fi, fb, y, n_states),
-    ]
-
-
 def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
     """Score one fold's predictions: fallback, the one scorer, the common-mass steps (per mode)."""
     groups: dict[tuple[str, int | None], list[Prediction]] = {}
@@ -1029,41 +801,10 @@ def aggregate(folds: Sequence[Sequence[FoldScore]]) -> tuple[EvalRecord, ...]:
     return tuple(records)
 
 
-# Pre-issue-9 row names (sweep tables, the active loop) -> (method, mode) of the k-fold table.
-LEGACY_ROWS = {
-    METHOD_MACHINE: (METHOD_MACHINE, MODE_OPEN_LOOP),
-    METHOD_ONE_STEP: (METHOD_MACHINE, MODE_ONE_STEP),
-    METHOD_TRAINING: (METHOD_MACHINE, MODE_TRAINING),
-    METHOD_MAJORITY: (BASE_MAJORITY, MODE_OPEN_LOOP),
-    METHOD_PER_INPUT: (BASE_PER_SYMBOL, MODE_OPEN_LOOP),
-    METHOD_AALPY: (METHOD_AALPY, MODE_OPEN_LOOP),
-}
-
-
 def find_record(
     records: Sequence[EvalRecord], method: str, mode: str, horizon: int | None = None
 ) -> EvalRecord | None:
     """The record of (method, mode, horizon), or None."""
     return next(
         (r for r in records if (r.method, r.mode, r.horizon) == (method, mode, horizon)), None
-    )
-
-
-def legacy_row(records: Sequence[EvalRecord], name: str) -> EvalRow | None:
-    """A pre-issue-9 row (``LEGACY_ROWS`` name) as the fold means of its k-fold record."""
-    if name not in LEGACY_ROWS:
-        return None
-    r = find_record(records, *LEGACY_ROWS[name])
-    if r is None:
-        return None
-    return EvalRow(
-        method=name,
-        accuracy=r.accuracy.mean,
-        accuracy_with_mass=r.accuracy_common.mean,
-        log_likelihood_per_step=r.log_likelihood.mean,
-        no_mass_fraction=r.no_mass_fraction.mean,
-        n_steps=r.n_steps,
-        unseen_input_fraction=r.details.get("unseen_input_fraction", math.nan),
-        n_states=round(r.n_states.mean) if math.isfinite(r.n_states.mean) else 0,
-        seconds=0.0,
     )

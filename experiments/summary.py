@@ -15,8 +15,6 @@ from experiments.evaluate import (
     MODE_FORECAST,
     MODE_TRAINING,
     EvalRecord,
-    EvalRow,
-    legacy_row,
 )
 
 __all__ = ["ActiveSummary", "ExperimentSummary", "Summary", "SweepSummary"]
@@ -41,11 +39,6 @@ class ExperimentSummary:
     files: tuple[str, ...]
     resumed: tuple[str, ...]
     kind: Literal["experiment"] = "experiment"
-
-    def row(self, method: str) -> EvalRow | None:
-        """A pre-issue-9 row by its METHOD_* name (experiments.evaluate.LEGACY_ROWS): the fold
-        means of its k-fold record (the sweep tables read these)."""
-        return legacy_row(self.evaluation, method)
 
     def text(self) -> str:
         lines = [

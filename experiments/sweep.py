@@ -29,7 +29,7 @@ import hashlib
 import itertools
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -45,11 +45,12 @@ from experiments.config import (
     load_table,
 )
 from experiments.evaluate import (
+    BASE_MAJORITY,
+    BASE_PER_SYMBOL,
     METHOD_MACHINE,
-    METHOD_MAJORITY,
-    METHOD_ONE_STEP,
-    METHOD_PER_INPUT,
-    EvalRow,
+    MODE_ONE_STEP,
+    MODE_OPEN_LOOP,
+    find_record,
 )
 from experiments.events import fit_normalizer, sequences_from_dataset
 from experiments.pipeline import load_dataset_for, physics_key, run_experiment, with_encoding
@@ -194,11 +195,15 @@ def _f(v: Any) -> str:
     return "–" if v is None else f"{v:.3f}"
 
 
-def _metric(
-    summary: ExperimentSummary, method: str, field: Callable[[EvalRow], float]
-) -> float | None:
-    r = summary.row(method)
-    return None if r is None else field(r)
+def _metric(summary: ExperimentSummary, method: str, mode: str, stat: str) -> float | None:
+    """The fold mean of ``stat`` of the (method, mode) record of the run's evaluation.json
+    (None when the run has no such record); ``details.<name>`` reads a record's details."""
+    r = find_record(summary.evaluation, method, mode)
+    if r is None:
+        return None
+    if stat.startswith("details."):
+        return r.details.get(stat.removeprefix("details."))
+    return getattr(r, stat).mean
 
 
 def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> SweepSummary:
@@ -244,21 +249,29 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> Swee
                     "n_states": summary.n_states,
                     "converged": summary.converged,
                     "stop_reason": summary.stop_reason,
-                    "accuracy": _metric(summary, METHOD_MACHINE, lambda r: r.accuracy),
+                    # held-out = the machine open loop, one step = the machine reset to the
+                    # observed pose, per-input / majority = the baselines open loop
+                    "accuracy": _metric(summary, METHOD_MACHINE, MODE_OPEN_LOOP, "accuracy"),
                     "log_likelihood_per_step": _metric(
-                        summary, METHOD_MACHINE, lambda r: r.log_likelihood_per_step
+                        summary, METHOD_MACHINE, MODE_OPEN_LOOP, "log_likelihood"
                     ),
                     "no_mass_fraction": _metric(
-                        summary, METHOD_MACHINE, lambda r: r.no_mass_fraction
+                        summary, METHOD_MACHINE, MODE_OPEN_LOOP, "no_mass_fraction"
                     ),
                     "unseen_input_fraction": _metric(
-                        summary, METHOD_MACHINE, lambda r: r.unseen_input_fraction
+                        summary, METHOD_MACHINE, MODE_OPEN_LOOP, "details.unseen_input_fraction"
                     ),
-                    "per_input_accuracy": _metric(summary, METHOD_PER_INPUT, lambda r: r.accuracy),
-                    "majority_accuracy": _metric(summary, METHOD_MAJORITY, lambda r: r.accuracy),
-                    "one_step_accuracy": _metric(summary, METHOD_ONE_STEP, lambda r: r.accuracy),
+                    "per_input_accuracy": _metric(
+                        summary, BASE_PER_SYMBOL, MODE_OPEN_LOOP, "accuracy"
+                    ),
+                    "majority_accuracy": _metric(
+                        summary, BASE_MAJORITY, MODE_OPEN_LOOP, "accuracy"
+                    ),
+                    "one_step_accuracy": _metric(
+                        summary, METHOD_MACHINE, MODE_ONE_STEP, "accuracy"
+                    ),
                     "one_step_no_mass_fraction": _metric(
-                        summary, METHOD_ONE_STEP, lambda r: r.no_mass_fraction
+                        summary, METHOD_MACHINE, MODE_ONE_STEP, "no_mass_fraction"
                     ),
                 }
             )

@@ -25,11 +25,12 @@ import mjx_polyflap as mp
 from experiments.config import ExperimentConfig, config_to_dict
 from experiments.evaluate import (
     METHOD_MACHINE,
+    MODE_OPEN_LOOP,
     PAIRED_TEST,
     PROB_FLOOR,
     EvalRecord,
     Stat,
-    legacy_row,
+    find_record,
 )
 from experiments.events import resting_state
 from experiments.records import EventsRecord, ExtractionRecord
@@ -132,8 +133,8 @@ def _encoding_text(config: ExperimentConfig, ev: EventsRecord, rows: Sequence[Ev
         f"{ev.mean_pushes_per_symbol:.2f} pushes per symbol on average.",
         "",
     ]
-    held = legacy_row(rows, METHOD_MACHINE)
-    unseen = held.unseen_input_fraction if held is not None else None
+    held = find_record(rows, METHOD_MACHINE, MODE_OPEN_LOOP)
+    unseen = held.details.get("unseen_input_fraction") if held is not None else None
     if unseen is not None and math.isnan(unseen):
         unseen = None
     if n_obs and one == n_obs:

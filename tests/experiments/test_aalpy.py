@@ -11,10 +11,18 @@ pytest.importorskip("aalpy")
 
 from aalpy.automata import StochasticMealyMachine
 
-from experiments.aalpy import compare_aalpy, learn_ioalergia, smm_table, to_aalpy_traces
+from experiments.aalpy import learn_ioalergia, smm_table, to_aalpy_traces
 from experiments.config import CompareConfig
-from experiments.evaluate import METHOD_AALPY, PROB_FLOOR, open_loop_probs, score
+from experiments.evaluate import (
+    METHOD_AALPY,
+    MODE_OPEN_LOOP,
+    PROB_FLOOR,
+    fold_scores,
+    score,
+    unseen_input_fraction,
+)
 from experiments.events import Sequences
+from experiments.peers import _smm_predictions, ioalergia_predictions
 
 
 def _seqs(traces):
@@ -39,7 +47,19 @@ def test_forward_matches_hand_computed():
     model = _known_smm()
     table, n_states, q0 = smm_table(model)
     xs = np.array([[0, 0, 1], [1, 5, -1]])
-    out_p = open_loop_probs(table, n_states, 3, np.full(2, q0), xs)
+    test = [(np.array([0, 0, 1]), np.array([1, 1, 2])), (np.array([1, 5]), np.array([2, 0]))]
+    fd = _fold_of(test, test, outcome_train=[0, 0], outcome_test=[0, 0])
+    preds = _smm_predictions(
+        "io",
+        table,
+        n_states,
+        q0,
+        fd,
+        (fd.train.inputs, fd.test.inputs),
+        horizons=(),
+        filter_outputs=False,
+    )
+    out_p = next(p for p in preds if p.mode == MODE_OPEN_LOOP).probs  # the peers' open loop
     b0 = np.zeros((2, n_states))
     b0[:, q0] = 1.0
     _, _, mass = cx.forward(table, b0, xs, n_outputs=3)
@@ -99,19 +119,23 @@ def test_ioalergia_recovers_known_model_and_compare_dict():
     assert probs[0] == pytest.approx(counts[0] / (counts[0] + counts[1]))
     assert probs[1] == pytest.approx(counts[1] / (counts[0] + counts[1]))
 
-    r = compare_aalpy(_seqs(train), _seqs(held), CompareConfig(eps=0.05), n_outputs=3)
+    # The k-fold peers' IOAlergia row (experiments.peers) learned on train, open loop on held.
+    fd = _fold_of(train, held, outcome_train=[0] * len(train), outcome_test=[0] * len(held))
+    preds = ioalergia_predictions(
+        fd,
+        CompareConfig(eps=0.05, encodings=("run",)),
+        horizons=(),
+        filter_outputs=True,
+        seed=0,
+    )
+    r = next(s for s in fold_scores(preds) if s.mode == MODE_OPEN_LOOP)
     assert r.method == METHOD_AALPY
-    assert set(r.to_dict()) >= {
-        "accuracy",
-        "log_likelihood_per_step",
-        "no_mass_fraction",
-        "n_states",
-        "seconds",
-    }
+    assert set(r.to_dict()) >= {"accuracy", "log_likelihood", "no_mass_fraction", "n_states"}
+    assert r.details["eps"] == 0.05 and r.details["learn_seconds"] >= 0.0
     assert r.n_states == 2 and r.no_mass_fraction == 0.0
-    assert r.unseen_input_fraction == 0.0
+    assert unseen_input_fraction(fd.train, fd.test) == 0.0
     # Under the true model the per-step log-likelihood is bounded by the entropy of the coin flips.
-    assert -math.log(2) - 0.1 < r.log_likelihood_per_step <= 0.0
+    assert -math.log(2) - 0.1 < r.log_likelihood <= 0.0
     assert 0.5 < r.accuracy <= 1.0
 
 
@@ -146,7 +170,6 @@ def test_filtered_forward_matches_hand_computed():
     """IOAlergia's filtered mode (experiments.peers): the belief is conditioned on every observed
     output (cx.forward(..., outputs=)); forecasts start from that belief; hand-computed below."""
     from experiments.evaluate import MODE_FILTERED, MODE_FORECAST, MODE_ONE_STEP, MODE_OUTCOME
-    from experiments.peers import _smm_predictions
 
     table, n_states, q0 = smm_table(_known_smm())
     test = [(np.array([0, 0, 1]), np.array([0, 1, 2])), (np.array([0, 0]), np.array([1, 1]))]

@@ -215,9 +215,10 @@ def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
 
 def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
     """python -m experiments compare RUN_DIR: IOAlergia on the run's own split."""
-    from experiments.aalpy import compare_aalpy
     from experiments.config import CompareConfig
-    from experiments.events import sequences_from_dataset
+    from experiments.evaluate import METHOD_AALPY, MODE_OPEN_LOOP, fold_scores
+    from experiments.peers import ioalergia_predictions
+    from experiments.pipeline import fold_data
 
     config, ref_out, _, _ = reference
     rec = json.loads((ref_out / "active/uncertainty/seed-3/round-1.json").read_text())
@@ -227,11 +228,14 @@ def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
     table = capsys.readouterr().out
     assert "| AALpy IOAlergia |" in table
     loaded = load_run(run_dir)
-    seqs = [
-        sequences_from_dataset(loaded.dataset, config.events, idx)
-        for idx in (loaded.events.train, loaded.events.held_out)
-    ]
-    row = compare_aalpy(*seqs, CompareConfig(), n_outputs=len(mp.LABELS))
+    # the k-fold peers' IOAlergia row on the run's own (train, held-out) split, open loop
+    fd, _ = fold_data(loaded.dataset, config, loaded.events.train, loaded.events.held_out)
+    preds = ioalergia_predictions(
+        fd, CompareConfig(encodings=("run",)), horizons=(), filter_outputs=True, seed=0
+    )
+    row = next(
+        s for s in fold_scores(preds) if (s.method, s.mode) == (METHOD_AALPY, MODE_OPEN_LOOP)
+    )
     assert row.n_states >= 1 and 0.0 <= row.accuracy <= 1.0
     assert row.n_steps == sum(
         int(mp.load_dataset(run_dir / "dataset.npz").length[i]) for i in rec["held_out"]

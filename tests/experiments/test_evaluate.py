@@ -1,4 +1,5 @@
-"""experiments.evaluate: the scorer, held-out metrics and baselines on hand-made cases with known answers."""
+"""experiments.evaluate: the scorer, the machine's open-loop / one-step predictions and the
+output baselines (through the k-fold API) on hand-made cases with known answers."""
 
 from __future__ import annotations
 
@@ -11,14 +12,18 @@ from support.machines import TwoStateMachine
 import cryssmex_jax as cx
 from experiments.config import EvaluationConfig, EventsConfig
 from experiments.evaluate import (
+    BASE_MAJORITY,
+    BASE_PER_SYMBOL,
+    METHOD_MACHINE,
+    MODE_ONE_STEP,
+    MODE_OPEN_LOOP,
     PROB_FLOOR,
-    evaluate_machine,
-    evaluate_machine_one_step,
-    evaluate_majority,
-    evaluate_per_input,
-    one_step_probs,
-    open_loop_probs,
+    FoldData,
+    baseline_predictions,
+    fold_scores,
+    machine_predictions,
     score,
+    unseen_input_fraction,
 )
 from experiments.events import Sequences, fit_normalizer, sequences_from_dataset, split_actions
 
@@ -72,22 +77,44 @@ TRAIN = _seqs([[0, 0, 1], [0, 1]], [[2, 2, 4], [2, 4]])
 HELD = _seqs([[0, 1, 5]], [[2, 4, 4]])
 
 
+def _fold(train, test):
+    """A FoldData of symbol sequences (outcomes and actions are not read by these tests)."""
+    return FoldData(
+        train=train,
+        test=test,
+        outcome_train=np.zeros(len(train), np.int64),
+        outcome_test=np.zeros(len(test), np.int64),
+        actions_train=np.zeros((len(train), 5)),
+        actions_test=np.zeros((len(test), 5)),
+        n_outputs=N_OUT,
+        n_outcomes=2,
+        rest_output=0,
+    )
+
+
+def _baseline_open_loop(name):
+    """The open-loop FoldScore of one baseline on (TRAIN, HELD) (fallback applied)."""
+    scores = fold_scores(baseline_predictions(_fold(TRAIN, HELD), horizons=()))
+    return next(s for s in scores if (s.method, s.mode) == (name, MODE_OPEN_LOOP))
+
+
 def test_majority_baseline_known_answer():
-    r = evaluate_majority(TRAIN, HELD, N_OUT)
+    r = _baseline_open_loop(BASE_MAJORITY)
     # training outputs: 2 x3, 4 x2 -> always predict 2 with p(2)=0.6, p(4)=0.4
     assert r.accuracy == pytest.approx(1 / 3)
-    assert r.log_likelihood_per_step == pytest.approx((math.log(0.6) + 2 * math.log(0.4)) / 3)
+    assert r.log_likelihood == pytest.approx((math.log(0.6) + 2 * math.log(0.4)) / 3)
     assert r.no_mass_fraction == 0.0
-    assert r.unseen_input_fraction == pytest.approx(1 / 3)  # symbol 5 never in training
+    assert unseen_input_fraction(TRAIN, HELD) == pytest.approx(1 / 3)  # symbol 5 never in training
     assert r.n_states == 1
 
 
 def test_per_input_baseline_known_answer():
-    r = evaluate_per_input(TRAIN, HELD, N_OUT)
+    r = _baseline_open_loop(BASE_PER_SYMBOL)
     # x=0 -> always 2, x=1 -> always 4, x=5 unseen -> majority distribution (predict 2, p(4)=0.4)
     assert r.accuracy == pytest.approx(2 / 3)
-    assert r.log_likelihood_per_step == pytest.approx(math.log(0.4) / 3)
-    assert r.no_mass_fraction == 0.0
+    assert r.log_likelihood == pytest.approx(math.log(0.4) / 3)
+    # the k-fold table measures no mass before the one fallback: the unseen x=5 step has none
+    assert r.no_mass_fraction == pytest.approx(1 / 3)
 
 
 class _TableMachine:
@@ -107,9 +134,16 @@ class _TableMachine:
 TABLE = [[0, 0, 2, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 1, 1]]
 
 
+def _machine_pred(machine, held, mode):
+    """The machine's prediction of ``mode`` on ``held`` (before the fallback)."""
+    preds = machine_predictions(machine, _fold(TRAIN, held), horizons=(), filter_outputs=True)
+    return next(p for p in preds if p.mode == mode and p.horizon is None)
+
+
 def test_machine_probs_normalise_and_cut_at_unseen_symbol():
     m = _TableMachine(TABLE)
-    p = open_loop_probs(m.transitions, 1, N_OUT, np.array([0]), np.array([[0, 2, 7, 0]]))[0]
+    held = _seqs([[0, 2, 7, 0]], [[2, 3, 0, 2]])
+    p = _machine_pred(m, held, MODE_OPEN_LOOP).probs[0]
     np.testing.assert_allclose(p[0], [0, 0, 1, 0, 0])
     np.testing.assert_allclose(p[1], [0, 0, 0, 0.5, 0.5])
     # symbol 7 >= n_inputs: that step and every later one have no mass (the mass never returns).
@@ -120,7 +154,8 @@ def test_machine_evaluation_known_answer():
     m = _TableMachine(TABLE)
     # (the no-mass step x1 comes last in its push: a real machine never regains lost mass)
     held = _seqs([[0, 2, 1], [2, 9]], [[2, 4, 2], [3, 1]])
-    r = evaluate_machine(m, TRAIN, held)
+    pred = _machine_pred(m, held, MODE_OPEN_LOOP)
+    r = score(pred.probs, pred.targets)  # the scorer before the fallback: no mass = wrong, floor
     # steps: (x0,y2) right p=1; (x2,y4) tie 3/4 -> predicts 3, wrong, p=.5; (x1) no mass;
     # (x2,y3) right p=.5; (x9) unseen -> no mass.
     assert r.accuracy == pytest.approx(2 / 5)
@@ -128,7 +163,7 @@ def test_machine_evaluation_known_answer():
     assert r.log_likelihood_per_step == pytest.approx(
         (0 + 2 * math.log(EPS) + 2 * math.log(0.5)) / 5
     )
-    assert r.method == "CrySSMEx" and r.n_states == 1 and r.n_steps == 5
+    assert pred.method == "CrySSMEx" == METHOD_MACHINE and pred.n_states == 1 and r.n_steps == 5
 
 
 def test_split_is_seeded_disjoint_and_sized():
@@ -171,15 +206,15 @@ def test_sequences_truncate_at_length_and_pick_scaled_components():
     assert s.n_steps == 5 and s.pairs()[1][0].tolist() == [5, 6]
 
 
-
 def test_one_step_from_observed_pose_known_answer():
     m = TwoStateMachine()
     states = (np.array([[-1.0, 0], [1.0, 0], [1.0, 0], [-1.0, 0]]),)
     held = Sequences(states, (np.array([0, 0, 1]),), (np.array([2, 1, 4]),), np.arange(1))
-    p = one_step_probs(m, held)[0]
+    pred = _machine_pred(m, held, MODE_ONE_STEP)
+    p = pred.probs[0]
     np.testing.assert_allclose(p[0], [0, 0, 0.75, 0, 0.25])  # q0, x0: 3 x y2, 1 x y4
     np.testing.assert_allclose(p[1], [0, 1, 0, 0, 0])  # q1, x0: always y1
     np.testing.assert_array_equal(p[2], 0.0)  # (q1, x1) never observed: no mass
-    r = evaluate_machine_one_step(m, TRAIN, held)
+    r = score(pred.probs, pred.targets)
     assert r.accuracy == pytest.approx(2 / 3) and r.no_mass_fraction == pytest.approx(1 / 3)
     assert r.log_likelihood_per_step == pytest.approx((math.log(0.75) + math.log(EPS)) / 3)

@@ -19,6 +19,7 @@ from experiments._io import roundtrip
 from experiments.config import canonical_json
 from experiments.evaluate import (
     BASE_MAJORITY,
+    BASE_PER_SYMBOL,
     BASELINES,
     METHOD_AALPY,
     METHOD_MACHINE,
@@ -279,6 +280,17 @@ def test_sweep_runs_every_combination_in_one_process_simulating_once(smoke, tmp_
     assert rows[0]["n_inputs"] < rows[1]["n_inputs"]
     table = (out / "sweep.md").read_text()
     assert "held-out acc." in table and "|X| observed" in table
+    # the table's columns are the fold means of the run's k-fold records, keyed (method, mode)
+    recs = result.runs[0].evaluation
+    for col, method, mode in (
+        ("accuracy", METHOD_MACHINE, MODE_OPEN_LOOP),
+        ("one_step_accuracy", METHOD_MACHINE, MODE_ONE_STEP),
+        ("per_input_accuracy", BASE_PER_SYMBOL, MODE_OPEN_LOOP),
+        ("majority_accuracy", BASE_MAJORITY, MODE_OPEN_LOOP),
+    ):
+        assert rows[0][col] == find_record(recs, method, mode).accuracy.mean, col
+    open_loop = find_record(recs, METHOD_MACHINE, MODE_OPEN_LOOP)
+    assert rows[0]["unseen_input_fraction"] == open_loop.details["unseen_input_fraction"]
 
 
 def test_compare_rows_are_scored_by_the_same_evaluation(smoke):

@@ -406,7 +406,11 @@ def run_experiment(
             config,
             rd,
             report.ReportInputs(
-                ds, machine, record, extraction, rows,
+                ds,
+                machine,
+                record,
+                extraction,
+                rows,
                 tuple(rd.resumed),
             ),
         ),

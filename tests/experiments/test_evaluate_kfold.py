@@ -41,7 +41,6 @@ N_OUT = 5
 REST = 2  # the resting label's index, y_0
 
 
-
 def _seqs(states, inputs, outputs):
     return Sequences(
         tuple(np.asarray(s, np.float64) for s in states),

@@ -39,7 +39,13 @@ def _child(cache, flags):
     env = {**os.environ, "XLA_FLAGS": flags}
     env.pop("POLYFLAP_JAX_CACHE", None)
     out = subprocess.run(
-        [sys.executable, "-c", _CHILD, os.path.join(ROOT, "experiments", "_jax_cache.py"), str(cache)],
+        [
+            sys.executable,
+            "-c",
+            _CHILD,
+            os.path.join(ROOT, "experiments", "_jax_cache.py"),
+            str(cache),
+        ],
         capture_output=True,
         text=True,
         env=env,

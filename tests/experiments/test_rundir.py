@@ -18,6 +18,7 @@ def test_second_process_on_a_locked_run_dir_exits_naming_the_holder(smoke):
     """While this process holds the lock, the CLI on the same directory refuses (exit 2),
     names this pid, and writes nothing."""
     _, out, _ = smoke
+
     def files():
         return {p.name: p.stat().st_mtime_ns for p in out.iterdir() if p.name != ".lock"}
 

@@ -55,7 +55,11 @@ def run_and_kill(
 
     Raises AssertionError if the process ends (or the timeout passes) before the condition.
     """
-    cmd = [sys.executable, *python_args] if python_args else [sys.executable, "-m", "experiments", *args]
+    cmd = (
+        [sys.executable, *python_args]
+        if python_args
+        else [sys.executable, "-m", "experiments", *args]
+    )
     proc = subprocess.Popen(
         cmd,
         cwd=ROOT,

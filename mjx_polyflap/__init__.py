@@ -33,6 +33,7 @@ from mjx_polyflap._records import (
     contact_rates,
     encode_inputs,
     frames_per_speed,
+    rpy_to_matrix,
     tilt_from_qpos,
 )
 from mjx_polyflap._rollout import rollout
@@ -63,6 +64,7 @@ __all__ = [
     "push_lines",
     "resolve_backend",
     "rollout",
+    "rpy_to_matrix",
     "select_actions",
     "simulate",
     "tilt_from_qpos",
@@ -78,6 +80,7 @@ _LAZY = {
     "render_frames": "mjx_polyflap._render",
     "render_images": "mjx_polyflap._render",
     "render_pose": "mjx_polyflap._render",
+    "render_poses": "mjx_polyflap._render",
     "render_animation": "mjx_polyflap._render",
 }
 __all__ += sorted(_LAZY)

@@ -85,7 +85,8 @@ def matrix_to_rpy(r: np.ndarray) -> np.ndarray:
 
 
 def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`matrix_to_rpy` (slow reference for tests)."""
+    """Rotation matrices [..., 3, 3] of roll-pitch-yaw angles [..., 3] (the inverse of
+    :func:`matrix_to_rpy`; NumPy, for host-side use such as the report's state poses)."""
     r, p, y = np.moveaxis(np.asarray(rpy, dtype=np.float64), -1, 0)
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
     return np.stack(

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+import mjx_polyflap as mp
 from experiments import _io
 from experiments.config import ExperimentConfig
 from experiments.report.figures import Figure, pyplot, save_figure
@@ -56,11 +57,9 @@ def render_gallery(
 
     Returns (the grid's Figure, {state: thumbnail file relative to the run directory}).
     """
-    from mjx_polyflap._render import render_poses
-
     chosen = [infos[q] for q in states]
     w, h = THUMB_SIZE
-    images = render_poses(
+    images = mp.render_poses(
         config.sim_config(),
         [(np.asarray(i.pose), np.asarray(i.joints), np.asarray(i.finger)) for i in chosen],
         width=w,

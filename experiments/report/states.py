@@ -77,10 +77,8 @@ def _label_text(y: int) -> str:
 
 def _tilt_of_pose(pose: np.ndarray) -> float:
     """θ (rad) of a polyflap pose [6] (x, y, z, roll, pitch, yaw), through mp.tilt_from_qpos."""
-    from mjx_polyflap._records import rpy_to_matrix
-
     quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, np.asarray(rpy_to_matrix(pose[3:6]), np.float64).reshape(9))
+    mujoco.mju_mat2Quat(quat, np.asarray(mp.rpy_to_matrix(pose[3:6]), np.float64).reshape(9))
     return float(mp.tilt_from_qpos(np.concatenate([pose[:3], quat])[None, :])[0])
 
 

@@ -116,7 +116,7 @@ def reach(curves: dict, reference: str = "random") -> dict[str, Any] | None:
 
 def _budgets(rows: list[dict], key: str) -> str:
     ns = [str(r["n_pushes"]) for r in rows if r[key]]
-    return ", ".join(ns) if ns else "none"
+    return f"{', '.join(ns)} pushes" if ns else "no budget"
 
 
 def target(curves: dict, tests: dict, reached: dict) -> dict[str, str]:
@@ -126,7 +126,7 @@ def target(curves: dict, tests: dict, reached: dict) -> dict[str, str]:
         for metric, rows in per_metric.items():
             last = rows[-1]
             out[f"{pair}: {metric}"] = (
-                f"{pair}, {metric.replace('_', ' ')}: beats at {_budgets(rows, 'beats')} pushes, "
+                f"{pair}, {metric.replace('_', ' ')}: beats at {_budgets(rows, 'beats')}, "
                 f"loses at {_budgets(rows, 'loses')} (p < {ALPHA}, {PAIRED_TEST}); at "
                 f"{last['n_pushes']} pushes {last['mean']:+.4f} (better on {last['better']} / "
                 f"{last['n_seeds']} seeds, p = {last['p']:.3g})."

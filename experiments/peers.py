@@ -176,6 +176,21 @@ def _forecast_predictions(
     return preds
 
 
+def _outcome_prediction(method: str, po: np.ndarray, fd: FoldData, size, details) -> Prediction:
+    """The outcome-mode row of a peer: ``po`` [B, n_outcomes] per test push, the shared
+    outcome fallback where it has no mass."""
+    return Prediction(
+        method,
+        MODE_OUTCOME,
+        None,
+        po[:, None, :],
+        _outcome_fallback(fd)[:, None, :],
+        fd.outcome_test[:, None],
+        size,
+        details,
+    )
+
+
 def _smm_predictions(
     method: str,
     table: cx.Transitions,
@@ -228,18 +243,7 @@ def _smm_predictions(
     po = b_final @ p_o
     s_o = po.sum(axis=1, keepdims=True)
     po = np.divide(po, s_o, out=np.zeros_like(po), where=s_o > 0)
-    preds.append(
-        Prediction(
-            method,
-            MODE_OUTCOME,
-            None,
-            po[:, None, :],
-            _outcome_fallback(fd)[:, None, :],
-            fd.outcome_test[:, None],
-            n_states,
-            details,
-        )
-    )
+    preds.append(_outcome_prediction(method, po, fd, n_states, details))
     return preds
 
 
@@ -451,18 +455,7 @@ def recurrent_predictions(
     nearest = (d <= d.min(axis=1, keepdims=True) * (1 + 1e-9)) if d.size else d.astype(bool)
     po = nearest.astype(np.float64) @ np.eye(fd.n_outcomes)[fd.outcome_train]
     po /= np.maximum(po.sum(axis=1, keepdims=True), 1e-300)
-    preds.append(
-        Prediction(
-            method,
-            MODE_OUTCOME,
-            None,
-            po[:, None, :],
-            _outcome_fallback(fd)[:, None, :],
-            fd.outcome_test[:, None],
-            size,
-            details,
-        )
-    )
+    preds.append(_outcome_prediction(method, po, fd, size, details))
     return preds
 
 

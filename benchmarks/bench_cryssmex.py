@@ -21,6 +21,12 @@ is its compile time.
     .venv/bin/python benchmarks/bench_cryssmex.py                # everything (tens of minutes)
     .venv/bin/python benchmarks/bench_cryssmex.py --quick        # paper + 10^4 synthetic
     .venv/bin/python benchmarks/bench_cryssmex.py --cases paper  # the robot's events only
+    # the full grid's fold 0 from an already simulated dataset, first 8 iterations only:
+    .venv/bin/python benchmarks/bench_cryssmex.py --cases full_grid \
+        --dataset runs/full_grid/dataset.npz --max-iterations 8
+
+The robot cases extract with their config's ``[extract]`` (full_grid: ``max_states = 2000``),
+the reference with the same settings.
 
 Writes ``benchmarks/out/bench_cryssmex.json`` and prints markdown tables.
 """
@@ -59,9 +65,13 @@ def _robot_events(name: str, fold: int = 0):
         from experiments.pipeline import fold_data
 
         cfg = load_config(os.path.join(ROOT, "configs", f"{name}.toml"))
-        sim = cfg.sim_config()
-        native = dataclasses.replace(sim.simulation, backend="mujoco")
-        ds = mp.simulate(dataclasses.replace(sim, simulation=native))
+        dataset = os.environ.get("BENCH_CX_DATASET", "")
+        if dataset:  # an already simulated dataset.npz of this config (--dataset)
+            ds = mp.load_dataset(dataset)
+        else:
+            sim = cfg.sim_config()
+            native = dataclasses.replace(sim.simulation, backend="mujoco")
+            ds = mp.simulate(dataclasses.replace(sim, simulation=native))
         n = len(ds.actions)
         held = kfold_split(n, cfg.evaluation.folds, cfg.evaluation.seed)[fold]
         fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(n), held), held)
@@ -127,6 +137,20 @@ def _profiled():
     return seconds, calls
 
 
+def _extract_config(case: str):
+    """ExtractConfig of a case: the defaults; the robot cases take their config's [extract]
+    (full_grid: max_states 2000), and ``--max-iterations`` caps any case (long runs)."""
+    import cryssmex_jax as cx
+
+    cfg = cx.ExtractConfig()
+    if case in ("paper", "full_grid"):
+        from experiments.config import load_config
+
+        cfg = load_config(os.path.join(ROOT, "configs", f"{case}.toml")).extract
+    cap = int(os.environ.get("BENCH_CX_MAX_ITERATIONS", "0"))
+    return dataclasses.replace(cfg, max_iterations=cap) if cap else cfg
+
+
 def _worker(impl: str, case: str, cache_dir: str) -> dict:
     import numpy as np
 
@@ -149,13 +173,14 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         import cryssmex_jax as cx
 
         events = cx.Events(s, x, y, sn)
+        cfg = _extract_config(case)
         t0 = time.perf_counter()
-        cx.extract(events)
+        cx.extract(events, cfg)
         cold = time.perf_counter() - t0
         out["cache_events"] = dict(events_seen)  # persistent-cache hits / misses of the cold run
         seconds, calls = _profiled() if impl == "compiled" else ({}, {})
         t0 = time.perf_counter()
-        r = cx.extract(events)
+        r = cx.extract(events, cfg)
         warm = time.perf_counter() - t0
         out.update(
             seconds=warm,
@@ -173,7 +198,21 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         t0 = time.perf_counter()
         # float32 vectors, as cx.Events stores them (the reference rounds float64 input too).
         s, sn = s.astype(np.float32), sn.astype(np.float32)
-        _, a, reason, hist = ref.extract(s, x, y, sn, min_split_events=2)
+        cfg = _extract_config(case)
+        _, a, reason, hist = ref.extract(
+            s,
+            x,
+            y,
+            sn,
+            split_mode=cfg.split,
+            merge_mode=cfg.merge,
+            patience=cfg.patience,
+            max_iterations=cfg.max_iterations,
+            max_states=cfg.max_states,
+            max_split_tries=cfg.max_split_tries,
+            min_split_events=cfg.min_split_events,
+            next_state_fallback=cfg.next_state_fallback,
+        )
         out.update(
             seconds=time.perf_counter() - t0,
             iterations=len(hist) - 1,
@@ -209,10 +248,20 @@ def main() -> None:
         action="store_true",
         help="paper events + 10^4 synthetic events at both grid points (a few minutes)",
     )
+    ap.add_argument(
+        "--max-iterations", type=int, default=0, help="cap every extraction (0: the case's own)"
+    )
+    ap.add_argument(
+        "--dataset", default="", help="full_grid: read this simulated dataset.npz, do not simulate"
+    )
     ap.add_argument("--worker", nargs=3, metavar=("IMPL", "CASE", "CACHE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.quick:
         args.cases, args.events = ["paper", "synthetic"], [10_000]
+    if args.max_iterations:
+        os.environ["BENCH_CX_MAX_ITERATIONS"] = str(args.max_iterations)  # to the workers
+    if args.dataset:
+        os.environ["BENCH_CX_DATASET"] = os.path.abspath(args.dataset)
     if args.worker:
         impl, case, cache = args.worker
         print(json.dumps(_worker(impl, case, cache)))

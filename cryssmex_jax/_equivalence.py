@@ -62,13 +62,44 @@ def _greedy(compat, order, n_states):
     return jax.lax.fori_loop(0, qcap, body, (blk0, jnp.asarray(0, jnp.int32)))
 
 
+def _row_ranges(t_valid, t_q, rank, stride: int, qcap: int):
+    """Row ranges of every (state b, key rank r) as two [qcap * stride] tables (first row, end).
+
+    Rows are sorted by (q, key), so the rows of one (q, r) are contiguous: a scatter-min of the
+    row index and a count give the range; a missing (b, r) gets the empty range [0, 0).
+    """
+    mcap = t_q.shape[0]
+    size = qcap * stride
+    slot = jnp.where(t_valid, t_q * stride + rank, size)  # padding rows: dropped
+    idx = jnp.arange(mcap, dtype=jnp.int32)
+    first = jnp.full(size, mcap, jnp.int32).at[slot].min(idx, mode="drop")
+    n = jnp.zeros(size, jnp.int32).at[slot].add(1, mode="drop")
+    lo = jnp.where(n > 0, first, 0)
+    return lo, lo + n
+
+
 def equivalence_blocks(
-    t_q, t_x, t_y, t_next, t_valid, n_q, n_states, qcap: int, mode: str = "output"
+    t_q,
+    t_x,
+    t_y,
+    t_next,
+    t_valid,
+    n_q,
+    n_states,
+    qcap: int,
+    mode: str = "output",
+    x_cap: int | None = None,
+    xy_cap: int | None = None,
 ):
     """Blocks of equivalent states (module docstring).
 
     ``t_*`` int32 [mcap]: distinct transitions sorted by (q, x, y, q'), valid rows
     first (``t_valid``); ``n_q`` int32 [>= qcap] events leaving each state.
+    ``x_cap`` / ``xy_cap`` (static, optional): bounds on the distinct inputs / (input, output)
+    pairs among the rows; given, the rows of every (state, input) and (state, input, output)
+    are looked up in [qcap * cap] tables (one gather per (row, state)) instead of binary
+    searches (log2(mcap) dependent gathers per (row, state): on the full grid, 256 states x
+    32k rows, 2.6 of the call's 2.5-5 s; same result).
     Returns ``block`` int32 [qcap] (-1 for no state), ``survivor`` int32 [qcap]
     (the best-observed member of each block), ``n_blocks`` int32 [].
     """
@@ -78,20 +109,31 @@ def equivalence_blocks(
     xyr, n_xy = _dense_rank(t_valid, t_x, t_y)
     big = jnp.iinfo(jnp.int32).max
     key_qx = jnp.where(t_valid, t_q * n_x + xr, big)  # nondecreasing in (q, x, y, q') order
-    key_qxy = jnp.where(t_valid, t_q * n_xy + xyr, big)
-    probe_qx = ar[None, :] * n_x + xr[:, None]  # [mcap, qcap]: (b, x of row)
-    pos = jnp.searchsorted(key_qx, probe_qx)
-    obs = key_qx[jnp.clip(pos, 0, mcap - 1)] == probe_qx  # b observes the row's input
-    probe_qxy = ar[None, :] * n_xy + xyr[:, None]
-    lo = jnp.searchsorted(key_qxy, probe_qxy, side="left")  # b's rows with the same (x, y)
-    hi = jnp.searchsorted(key_qxy, probe_qxy, side="right")
+    if x_cap is not None and xy_cap is not None:
+        xc, xyc = min(x_cap, mcap), min(xy_cap, mcap)  # dense ranks are < both bounds
+        lo_qx_t, hi_qx_t = _row_ranges(t_valid, t_q, xr, xc, qcap)
+        lo_t, hi_t = _row_ranges(t_valid, t_q, xyr, xyc, qcap)
+        cell_qx = ar[None, :] * xc + xr[:, None]  # [mcap, qcap]: (b, x of row)
+        cell_qxy = ar[None, :] * xyc + xyr[:, None]  # (b, (x, y) of row)
+        lo_qx, hi_qx = lo_qx_t[cell_qx], hi_qx_t[cell_qx]
+        obs = hi_qx > lo_qx  # b observes the row's input
+        lo, hi = lo_t[cell_qxy], hi_t[cell_qxy]  # b's rows with the same (x, y)
+    else:
+        key_qxy = jnp.where(t_valid, t_q * n_xy + xyr, big)
+        probe_qx = ar[None, :] * n_x + xr[:, None]  # [mcap, qcap]: (b, x of row)
+        pos = jnp.searchsorted(key_qx, probe_qx)
+        obs = key_qx[jnp.clip(pos, 0, mcap - 1)] == probe_qx  # b observes the row's input
+        probe_qxy = ar[None, :] * n_xy + xyr[:, None]
+        lo = jnp.searchsorted(key_qxy, probe_qxy, side="left")  # b's rows with the same (x, y)
+        hi = jnp.searchsorted(key_qxy, probe_qxy, side="right")
+        lo_qx = jnp.searchsorted(key_qx, probe_qx, side="left")
+        hi_qx = jnp.searchsorted(key_qx, probe_qx, side="right")
     active = t_valid[:, None] & obs & (ar < n_states)[None, :]
     if mode != "support":
         # A (q, x) that is nondeterministic at either state (in its output for mode "output",
         # in (y, q') for mode "deterministic") is a conflict: the split that made it is kept
-        # until the pair is resolved (see ExtractConfig.merge).
-        lo_qx = jnp.searchsorted(key_qx, probe_qx, side="left")
-        hi_qx = jnp.searchsorted(key_qx, probe_qx, side="right")
+        # until the pair is resolved (see ExtractConfig.merge). Where b does not observe the
+        # row's input the ranges differ between the two lookups, but ``active`` masks them.
         row_lo = jnp.searchsorted(key_qx, key_qx, side="left")
         row_hi = jnp.searchsorted(key_qx, key_qx, side="right")
         if mode == "deterministic":

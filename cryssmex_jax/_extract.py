@@ -163,7 +163,7 @@ def _merge_nodes(quant, nodes, block, survivor):
     return merge(quant, block, survivor), merge_redirect(quant, block, survivor)[nodes]
 
 
-def _equivalence_rows(an: Analysis, qcap: int, mcap: int, mode: str):
+def _equivalence_rows(an: Analysis, qcap: int, mcap: int, mode: str, x_cap: int, xy_cap: int):
     # Noise transitions are left out: a stray event must not keep two true twins apart.
     valid_rows = an.t_first & ~an.t_noise
     (rows,) = jnp.nonzero(valid_rows, size=mcap, fill_value=an.t_first.shape[0])
@@ -171,7 +171,17 @@ def _equivalence_rows(an: Analysis, qcap: int, mcap: int, mode: str):
     valid = rows < n
     r = jnp.clip(rows, 0, n - 1)
     return equivalence_blocks(
-        an.t_q[r], an.t_x[r], an.t_y[r], an.t_next[r], valid, an.n_q, an.n_states, qcap, mode
+        an.t_q[r],
+        an.t_x[r],
+        an.t_y[r],
+        an.t_next[r],
+        valid,
+        an.n_q,
+        an.n_states,
+        qcap,
+        mode,
+        x_cap,
+        xy_cap,
     )
 
 
@@ -180,7 +190,9 @@ _analyze = jax.jit(analyze, static_argnames="chunk")
 _count = jax.jit(count)
 _split = jax.jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
 _merge = jax.jit(_merge_nodes)
-_equivalence = jax.jit(_equivalence_rows, static_argnames=("qcap", "mcap", "mode"))
+_equivalence = jax.jit(
+    _equivalence_rows, static_argnames=("qcap", "mcap", "mode", "x_cap", "xy_cap")
+)
 
 
 def compiled_functions() -> dict:
@@ -211,6 +223,7 @@ class Summary:
 
     n_states: int
     n_trans: int
+    n_equiv_rows: int  # distinct transitions that are not noise (the equivalence's rows)
     n_nondet: int
     n_noise: int
     sum_nHY: float
@@ -248,6 +261,7 @@ def _summary(an: Analysis, n: int) -> Summary:
     return Summary(
         n_states=int(an.n_states),
         n_trans=int(an.n_trans),
+        n_equiv_rows=int(np.count_nonzero(np.asarray(an.t_first) & ~np.asarray(an.t_noise))),
         n_nondet=int(an.n_nondet),
         n_noise=int(an.n_noise),
         # Host sums in float64 over the observed pairs only: the same bits whatever the padding.
@@ -472,13 +486,18 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
 
 def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
     qcap = _next_pow2(h.n_states, QCAP_MIN)
-    mcap = _next_pow2(h.n_trans, MCAP_MIN)
+    # Sized on the rows the equivalence reads (noise rows are left out): on the full grid
+    # 20k of 37k distinct transitions, so half the [mcap, qcap] tables of the old n_trans sizing.
+    mcap = _next_pow2(h.n_equiv_rows, MCAP_MIN)
     if qcap * max(mcap, 2) >= 2**31:
         raise ValueError(
-            f"extract: {h.n_states} states x {h.n_trans} distinct transitions exceed the "
+            f"extract: {h.n_states} states x {h.n_equiv_rows} distinct transitions exceed the "
             "int32 key range of the equivalence kernel"
         )
-    block, survivor, _ = _equivalence(an, qcap=qcap, mcap=mcap, mode=ctx.cfg.merge)
+    x_cap, y_cap = int(ctx.ranks[2].shape[0]), int(ctx.ranks[3].shape[0])
+    block, survivor, _ = _equivalence(
+        an, qcap=qcap, mcap=mcap, mode=ctx.cfg.merge, x_cap=x_cap, xy_cap=x_cap * y_cap
+    )
     return _merge(quant, node, block, survivor)
 
 

@@ -148,3 +148,39 @@ def test_sparse_input_codes_give_the_same_machine(case):
     assert rows == rows2
     q, x = int(t.q[0]), int(t.x[0])
     np.testing.assert_array_equal(m2.transition(q, int(codes[x])), m.transition(q, x))
+
+
+@pytest.mark.parametrize("mode", ["output", "deterministic", "support"])
+def test_equivalence_row_tables_equal_the_binary_search(mode):
+    """The extractor's table lookup of each (state, input[, output])'s rows (``x_cap`` /
+    ``xy_cap`` given) gives the blocks of the binary-search path, on a machine with twin states
+    (which must merge), sparse input codes, partial observation and a few extra
+    nondeterministic rows (which must keep some states apart)."""
+    import jax.numpy as jnp
+
+    from cryssmex_jax._equivalence import equivalence_blocks
+
+    rng = np.random.default_rng(7)
+    n_true, n_states, qcap, mcap = 6, 12, 16, 128
+    codes = np.array([3, 7, 11, 20, 40])  # sparse input codes (ranks are not the values)
+    delta = rng.integers(0, n_true, (n_true, len(codes)))
+    lam = rng.integers(0, 3, (n_true, len(codes)))
+    rows = set()
+    for q in range(n_states):  # states q and q + 6 are twins of true state q % 6
+        for j in rng.choice(len(codes), 4, replace=False):  # each state observes 4 inputs
+            t = q % n_true
+            rows.add((q, codes[j], lam[t, j], delta[t, j] + n_true * rng.integers(0, 2)))
+    for _ in range(2):  # nondeterministic extras
+        q, j = rng.integers(0, n_states), rng.integers(0, len(codes))
+        rows.add((q, codes[j], rng.integers(0, 3), rng.integers(0, n_states)))
+    t = np.array(sorted(rows), np.int32)
+    pad = mcap - len(t)
+    cols = [jnp.asarray(np.concatenate([t[:, i], np.full(pad, 0, np.int32)])) for i in range(4)]
+    valid = jnp.asarray(np.arange(mcap) < len(t))
+    n_q = jnp.asarray(rng.integers(1, 100, qcap).astype(np.int32))
+    args = (*cols, valid, n_q, jnp.asarray(n_states, jnp.int32), qcap, mode)
+    search = equivalence_blocks(*args)
+    table = equivalence_blocks(*args, x_cap=8, xy_cap=8 * 4)
+    for a, b in zip(search, table, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert 1 < int(table[2]) < n_states  # twins merged, not everything merged

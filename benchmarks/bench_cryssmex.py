@@ -175,7 +175,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         events = cx.Events(s, x, y, sn)
         cfg = _extract_config(case)
         t0 = time.perf_counter()
-        cx.extract(events, cfg)
+        r_cold = cx.extract(events, cfg)
         cold = time.perf_counter() - t0
         out["cache_events"] = dict(events_seen)  # persistent-cache hits / misses of the cold run
         seconds, calls = _profiled() if impl == "compiled" else ({}, {})
@@ -191,6 +191,14 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
             stop_reason=r.stop_reason,
             n_noise=r.history[-1].n_noise,
             profile={k: [calls[k], round(seconds[k], 4)] for k in seconds},
+            # Per iteration: (iteration, |Q|, candidate tries, seconds) of both runs; the cold
+            # run's seconds include that iteration's compiles.
+            history_cold=[
+                (h.iteration, h.n_states, h.tries, round(h.seconds, 3)) for h in r_cold.history
+            ],
+            history_warm=[
+                (h.iteration, h.n_states, h.tries, round(h.seconds, 3)) for h in r.history
+            ],
         )
     else:
         from reference import cryssmex_np as ref

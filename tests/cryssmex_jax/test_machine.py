@@ -150,12 +150,15 @@ def test_sparse_input_codes_give_the_same_machine(case):
     np.testing.assert_array_equal(m2.transition(q, int(codes[x])), m.transition(q, x))
 
 
-@pytest.mark.parametrize("mode", ["output", "deterministic", "support"])
-def test_equivalence_row_tables_equal_the_binary_search(mode):
+def test_equivalence_row_tables_equal_the_binary_search():
     """The extractor's table lookup of each (state, input[, output])'s rows (``x_cap`` /
     ``xy_cap`` given) gives the blocks of the binary-search path, on a machine with twin states
     (which must merge), sparse input codes, partial observation and a few extra
-    nondeterministic rows (which must keep some states apart)."""
+    nondeterministic rows (which must keep some states apart). Mode "output" only: it reads
+    every looked-up range (observed?, (x, y) rows, (x) rows' first and last output); the three
+    modes agreed on the full grid's analysis (|Q| = 185) and here."""
+    mode = "output"
+    import jax
     import jax.numpy as jnp
 
     from cryssmex_jax._equivalence import equivalence_blocks
@@ -179,8 +182,10 @@ def test_equivalence_row_tables_equal_the_binary_search(mode):
     valid = jnp.asarray(np.arange(mcap) < len(t))
     n_q = jnp.asarray(rng.integers(1, 100, qcap).astype(np.int32))
     args = (*cols, valid, n_q, jnp.asarray(n_states, jnp.int32), qcap, mode)
-    search = equivalence_blocks(*args)
-    table = equivalence_blocks(*args, x_cap=8, xy_cap=8 * 4)
+    # Jitted: one compile per path is cheaper than op-by-op dispatch of the loops.
+    static = ("qcap", "mode", "x_cap", "xy_cap")
+    search = jax.jit(equivalence_blocks, static_argnames=static)(*args)
+    table = jax.jit(equivalence_blocks, static_argnames=static)(*args, x_cap=8, xy_cap=8 * 4)
     for a, b in zip(search, table, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert 1 < int(table[2]) < n_states  # twins merged, not everything merged

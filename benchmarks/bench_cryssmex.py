@@ -207,20 +207,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         # float32 vectors, as cx.Events stores them (the reference rounds float64 input too).
         s, sn = s.astype(np.float32), sn.astype(np.float32)
         cfg = _extract_config(case)
-        _, a, reason, hist = ref.extract(
-            s,
-            x,
-            y,
-            sn,
-            split_mode=cfg.split,
-            merge_mode=cfg.merge,
-            patience=cfg.patience,
-            max_iterations=cfg.max_iterations,
-            max_states=cfg.max_states,
-            max_split_tries=cfg.max_split_tries,
-            min_split_events=cfg.min_split_events,
-            next_state_fallback=cfg.next_state_fallback,
-        )
+        _, a, reason, hist = ref.extract_with(cfg, s, x, y, sn)
         out.update(
             seconds=time.perf_counter() - t0,
             iterations=len(hist) - 1,

@@ -149,19 +149,8 @@ def assert_matches_reference(events, cfg, result):
     states, counts, history (noise counts included), stop reason, model vectors."""
     from reference import cryssmex_np as ref
 
-    quant, a, reason, history = ref.extract(
-        events.state,
-        events.input,
-        events.output,
-        events.next_state,
-        split_mode=cfg.split,
-        merge_mode=cfg.merge,
-        patience=cfg.patience,
-        max_iterations=cfg.max_iterations,
-        max_states=cfg.max_states,
-        max_split_tries=cfg.max_split_tries,
-        min_split_events=cfg.min_split_events,
-        next_state_fallback=cfg.next_state_fallback,
+    quant, a, reason, history = ref.extract_with(
+        cfg, events.state, events.input, events.output, events.next_state
     )
     assert result.stop_reason == reason
     got = [(h.iteration, h.n_states, h.n_nondeterministic, h.n_noise) for h in result.history]

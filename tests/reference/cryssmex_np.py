@@ -265,6 +265,25 @@ def candidates(phases: list, mode: str, limit: int, fallback: bool):
     return out
 
 
+# The settings of ``cx.ExtractConfig`` that the reference implements (same names, same meaning).
+CONFIG_FIELDS = {
+    "split": "split_mode",
+    "merge": "merge_mode",
+    "patience": "patience",
+    "max_iterations": "max_iterations",
+    "max_states": "max_states",
+    "max_split_tries": "max_split_tries",
+    "min_split_events": "min_split_events",
+    "next_state_fallback": "next_state_fallback",
+}
+
+
+def extract_with(cfg, s, x, y, sn):
+    """:func:`extract` with the settings of ``cfg`` (any object with ``cx.ExtractConfig``'s
+    attribute names), so a comparison always runs both extractors on the same settings."""
+    return extract(s, x, y, sn, **{arg: getattr(cfg, f) for f, arg in CONFIG_FIELDS.items()})
+
+
 def extract(
     s,
     x,

@@ -157,6 +157,14 @@ class EvaluationConfig:
                     on the observed pose.
     held_out_fraction: the active-learning loop's held-out share of its pool, in [0, 0.9]
                     (``[active]`` configs only; experiments use ``folds``).
+    smoothing:      also score every method's log-likelihood smoothed by the back-off mixture
+                    (1 − λ) p + λ p_fallback, λ chosen per method and mode on an inner split of
+                    each fold's training pushes (``experiments.evaluate``; costs one more
+                    extraction per fold, on the inner split's fit part).
+    selection_fraction: share of each fold's training pushes in that inner split's selection
+                    part, in (0, 0.5]. 0.25: the share IOAlergia's settings were already chosen
+                    on (``[compare] selection_fraction``), so with equal values and the same
+                    ``seed`` every method's λ and IOAlergia's eps come from the same pushes.
 
     The log-likelihood's probability floor is one constant, ``experiments.evaluate.PROB_FLOOR``.
     """
@@ -166,10 +174,16 @@ class EvaluationConfig:
     horizons: tuple[int, ...] = (1, 5, 10)
     filter_outputs: bool = True
     held_out_fraction: float = 0.2
+    smoothing: bool = True
+    selection_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         if not (self.folds == 0 or 2 <= self.folds <= 20):
             raise ValueError(f"folds: must be 0 or in [2, 20], got {self.folds}")
+        if not (0.0 < self.selection_fraction <= 0.5):
+            raise ValueError(
+                f"selection_fraction: must be in (0, 0.5], got {self.selection_fraction}"
+            )
         if not (0.0 <= self.held_out_fraction <= 0.9):
             raise ValueError(
                 f"held_out_fraction: must be in [0, 0.9], got {self.held_out_fraction}"

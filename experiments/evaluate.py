@@ -20,9 +20,24 @@ The scoring rule (:func:`score`), per step:
 * **accuracy**: the prediction is the most probable output (ties -> the lowest label index);
   correct when it equals the true output. ``accuracy_with_mass`` is the same over the steps
   with mass only.
-* **log-likelihood per step**: mean over all held-out steps of ln max(p(true y), PROB_FLOOR),
-  with p the step's output distribution normalised over its mass (a true output of probability 0
-  under a distribution that has mass is floored the same way).
+* **log-likelihood per step** (raw): mean over all held-out steps of ln max(p(true y),
+  PROB_FLOOR), with p the step's output distribution normalised over its mass (a true output of
+  probability 0 under a distribution that has mass is floored the same way).
+* **smoothed log-likelihood** (:func:`fold_scores`, ``log_likelihood_smoothed``): the same mean
+  of the back-off mixture p_λ = (1 − λ) p + λ p_fallback at the steps with mass (p_fallback = the
+  per-symbol / majority distribution the no-mass steps get, module rules below), p_fallback
+  where there is none. One rule for every method (machine, baselines, peers): a method's
+  maximum-likelihood counts give an unseen transition probability 0, and the floor then
+  dominates the mean (ln 1e-6 = −13.8 nats); the mixture is the standard back-off
+  (Jelinek–Mercer interpolation) of that estimate towards the fallback. The mixture form was
+  chosen over the count-aware Dirichlet form (n p + α p_fb) / (n + α) because the recurrent
+  peer and the forecasts (beliefs propagated over several steps) have no per-step count n.
+  λ is chosen per (method, mode, horizon) by :func:`smoothing_weight` on the method's
+  prediction of an inner split of the fold's TRAINING pushes (:func:`selection_split`: the
+  method refitted on the fit part, scored on the selection part; ``Prediction.inner``), never on
+  the test pushes. Accuracy is always that of the unsmoothed distribution: mixing can move the
+  argmax (p = (.6, .4), p_fallback = (0, 1), λ = .3 -> (.42, .58)), and the accuracy column
+  stays what the method itself predicts.
 
 ``unseen_input_fraction`` (the open-loop record's details): the fraction of test steps whose
 input symbol never occurs in the training pushes -- steps every symbol-keyed method must guess.
@@ -66,14 +81,19 @@ __all__ = [
     "Scores",
     "Stat",
     "aggregate",
+    "attach_inner",
     "baseline_predictions",
     "find_record",
     "fold_scores",
+    "inner_fold",
     "kfold_split",
     "machine_predictions",
     "next_state_baselines",
     "paired_p",
     "score",
+    "selection_split",
+    "smoothed",
+    "smoothing_weight",
 ]
 
 # Probability floor of the log-likelihood: a step without mass scores ln 1e-6 = -13.8 nats, about
@@ -192,6 +212,12 @@ def _output_distribution(outputs: np.ndarray, n_outputs: int) -> np.ndarray:
 # training majority; for outcomes the per-sequence then the majority outcome distribution. The
 # no-mass fraction is measured before the fallback. Each method is also scored on the steps
 # where every method of its mode has mass (``*_common``).
+#
+# Smoothing (every method, every mode; module docstring): the same fallback distribution is
+# mixed in with the weight λ at the steps with mass; λ comes from the method's prediction of the
+# inner split (``Prediction.inner``: the machine extracted again from the fit part of the
+# training pushes, the baselines counted on it, IOAlergia's chosen setting, the network fitted
+# on it), so no test label chooses it. The raw and the smoothed log-likelihood are both kept.
 
 MODE_ONE_STEP = "one_step"
 MODE_NEXT_STATE = "next_state"
@@ -239,6 +265,7 @@ class Prediction:
     targets: np.ndarray
     n_states: int
     details: tuple[tuple[str, float], ...] = ()
+    inner: Prediction | None = None  # the same method and mode on the inner split: chooses λ
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,6 +284,8 @@ class FoldScore:
     n_common_steps: int
     n_states: int
     details: dict[str, float] = dataclasses.field(default_factory=dict)
+    log_likelihood_smoothed: float = math.nan  # NaN: no inner split to choose λ on
+    smoothing_weight: float = math.nan  # λ of the back-off mixture (module docstring)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -306,7 +335,10 @@ _STATS = (
     "log_likelihood_common",
     "no_mass_fraction",
     "n_states",
+    "log_likelihood_smoothed",
+    "smoothing_weight",
 )
+_NO_STAT = Stat(math.nan, math.nan, ())  # a metric an older evaluation.json does not hold
 
 
 @dataclasses.dataclass(frozen=True)
@@ -336,6 +368,10 @@ class EvalRecord:
     versus_log_likelihood: str = ""
     p_log_likelihood: float = math.nan
     details: dict[str, float] = dataclasses.field(default_factory=dict)
+    log_likelihood_smoothed: Stat = _NO_STAT
+    smoothing_weight: Stat = _NO_STAT
+    versus_log_likelihood_smoothed: str = ""
+    p_log_likelihood_smoothed: float = math.nan
 
     @property
     def label(self) -> str:
@@ -355,8 +391,9 @@ class EvalRecord:
     def from_dict(cls, d: dict[str, Any]) -> EvalRecord:
         f = dict(d)
         for k in _STATS:
-            f[k] = Stat.from_dict(f[k])
-        for k in ("p_accuracy", "p_log_likelihood"):
+            if k in f:  # an evaluation.json from before smoothing lacks the smoothed metrics
+                f[k] = Stat.from_dict(f[k])
+        for k in ("p_accuracy", "p_log_likelihood", "p_log_likelihood_smoothed"):
             f[k] = math.nan if f.get(k) is None else f[k]
         return cls(**f)
 
@@ -371,6 +408,35 @@ def kfold_split(n: int, folds: int, seed: int) -> tuple[np.ndarray, ...]:
         raise ValueError(f"kfold_split: need 2 <= folds <= n pushes, got folds={folds}, n={n}")
     perm = np.random.default_rng(seed).permutation(n)
     return tuple(np.sort(p).astype(np.int64) for p in np.array_split(perm, folds))
+
+
+def selection_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded (fit, selection) positions of a fold's n training pushes, sorted; >= 1 in each.
+
+    The inner split every method's settings are chosen on (IOAlergia's (encoding, eps) in
+    ``experiments.peers``, the smoothing weight λ of every method): ``round(fraction * n)``
+    pushes, drawn by ``numpy.random.default_rng([seed, 11])``, are scored, the rest fit.
+    """
+    if n < 2:
+        raise ValueError(f"selection_split: need at least 2 training pushes, got {n}")
+    n_sel = min(max(round(fraction * n), 1), n - 1)
+    perm = np.random.default_rng([seed, 11]).permutation(n)
+    return np.sort(perm[n_sel:]), np.sort(perm[:n_sel])
+
+
+def inner_fold(fd: FoldData, fit: np.ndarray, sel: np.ndarray) -> FoldData:
+    """A fold made of ``fd``'s training pushes only: positions ``fit`` train, ``sel`` are
+    scored (no test push enters it). Its sequences keep ``fd``'s normalisation (fitted on all
+    of ``fd``'s training pushes, selection pushes included: their poses, never their labels)."""
+    return dataclasses.replace(
+        fd,
+        train=fd.train.subset(fit),
+        test=fd.train.subset(sel),
+        outcome_train=fd.outcome_train[fit],
+        outcome_test=fd.outcome_train[sel],
+        actions_train=fd.actions_train[fit],
+        actions_test=fd.actions_train[sel],
+    )
 
 
 def paired_p(a, b) -> float:
@@ -716,8 +782,69 @@ def _outcome_baselines(fd: FoldData) -> list[Prediction]:
     ]
 
 
+def _true_output_probs(pred: Prediction) -> tuple[np.ndarray, np.ndarray]:
+    """(p, f) float [S]: the method's and its fallback's probability of the true target at the
+    scored steps where the method has mass (the only steps where λ acts)."""
+    sel = (pred.targets >= 0) & (pred.probs.sum(axis=2) > 0)  # [B, T]
+    y = pred.targets[sel]
+    rows = np.arange(len(y))
+    return pred.probs[sel][rows, y], pred.fallback[sel][rows, y]
+
+
+def smoothing_weight(pred: Prediction) -> float:
+    """The back-off weight λ in [0, 1] that maximises the mean log-likelihood of the mixture
+    (1 − λ) p + λ p_fallback over ``pred``'s steps with mass (module docstring).
+
+    Meant for a prediction on the inner split of the training pushes (``Prediction.inner``).
+    The mean of ln((1 − λ) p + λ f) is concave in λ, so its maximiser is where the slope
+    Σ (f − p) / ((1 − λ) p + λ f) changes sign: λ = 0 when the slope at 0 is <= 0 (every true
+    output already has p > 0 and the fallback does not help), λ = 1 when it is still >= 0 at 1,
+    else bisection (60 halvings, deterministic). Steps where p = f = 0 are constant in λ (the
+    floor) and left out; the floor itself (below 1e-6) is not part of the objective.
+    """
+    p, f = _true_output_probs(pred)
+    keep = (p > 0) | (f > 0)
+    p, f = p[keep], f[keep]
+    d = f - p
+    if not len(p) or not np.any(d):
+        return 0.0
+    if np.all(p > 0) and float(np.sum(d / p)) <= 0.0:
+        return 0.0
+    if np.all(f > 0) and float(np.sum(d / f)) >= 0.0:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(60):  # inside (0, 1) every denominator is > 0: p > 0 or f > 0
+        mid = 0.5 * (lo + hi)
+        if float(np.sum(d / ((1.0 - mid) * p + mid * f))) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def smoothed(pred: Prediction, weight: float) -> np.ndarray:
+    """float [B, T, L]: (1 − λ) p + λ p_fallback where the method has mass, the fallback where
+    it has none (λ = ``weight``)."""
+    has = pred.probs.sum(axis=2, keepdims=True) > 0
+    return np.where(has, (1.0 - weight) * pred.probs + weight * pred.fallback, pred.fallback)
+
+
+def attach_inner(preds: Sequence[Prediction], inner: Sequence[Prediction]) -> list[Prediction]:
+    """``preds`` with each one's ``inner`` set to the prediction of the same (method, mode,
+    horizon) in ``inner`` (those already carrying one, e.g. the peers', are kept as they are)."""
+    by_key = {(p.method, p.mode, p.horizon): p for p in inner}
+    return [
+        p
+        if p.inner is not None
+        else dataclasses.replace(p, inner=by_key.get((p.method, p.mode, p.horizon)))
+        for p in preds
+    ]
+
+
 def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
-    """Score one fold's predictions: fallback, the one scorer, the common-mass steps (per mode)."""
+    """Score one fold's predictions: fallback, the one scorer, the common-mass steps (per mode),
+    and the smoothed log-likelihood with λ chosen on each prediction's ``inner`` split (NaN
+    without one). Accuracy is that of the unsmoothed distribution (module docstring)."""
     groups: dict[tuple[str, int | None], list[Prediction]] = {}
     for p in preds:
         groups.setdefault((p.mode, p.horizon), []).append(p)
@@ -730,6 +857,12 @@ def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
             filled = np.where(has[..., None], p.probs, p.fallback)
             s = score(filled, p.targets)
             sc = score(filled, np.where(common, p.targets, -1))
+            lam = smoothing_weight(p.inner) if p.inner is not None else math.nan
+            ll_s = (
+                score(smoothed(p, lam), p.targets).log_likelihood_per_step
+                if math.isfinite(lam)
+                else math.nan
+            )
             n_valid = int(valid.sum())
             out.append(
                 FoldScore(
@@ -745,6 +878,8 @@ def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
                     n_common_steps=int(common.sum()),
                     n_states=p.n_states,
                     details=dict(p.details),
+                    log_likelihood_smoothed=ll_s,
+                    smoothing_weight=lam,
                 )
             )
     return out
@@ -775,7 +910,7 @@ def aggregate(folds: Sequence[Sequence[FoldScore]]) -> tuple[EvalRecord, ...]:
         rec = {n: Stat.of(values(key, n)) for n in _STATS}
         extra: dict[str, Any] = {}
         if method not in BASELINES:
-            for metric in ("accuracy", "log_likelihood"):
+            for metric in ("accuracy", "log_likelihood", "log_likelihood_smoothed"):
                 rivals = [k for k in keys if k[0] in BASELINES and k[1:] == key[1:]]
                 if not rivals:
                     continue

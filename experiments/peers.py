@@ -67,6 +67,8 @@ from experiments.evaluate import (
     _point,
     _shift_rows,
     fold_scores,
+    inner_fold,
+    selection_split,
 )
 from experiments.events import Sequences
 
@@ -247,28 +249,6 @@ def _smm_predictions(
     return preds
 
 
-def selection_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Seeded (fit, selection) positions of a fold's n training pushes, sorted; >= 1 in each."""
-    if n < 2:
-        raise ValueError(f"selection_split: need at least 2 training pushes, got {n}")
-    n_sel = min(max(round(fraction * n), 1), n - 1)
-    perm = np.random.default_rng([seed, 11]).permutation(n)
-    return np.sort(perm[n_sel:]), np.sort(perm[:n_sel])
-
-
-def _sub_fold(fd: FoldData, fit: np.ndarray, sel: np.ndarray) -> FoldData:
-    """A fold made of the training pushes only: ``fit`` trains, ``sel`` is scored."""
-    return dataclasses.replace(
-        fd,
-        train=fd.train.subset(fit),
-        test=fd.train.subset(sel),
-        outcome_train=fd.outcome_train[fit],
-        outcome_test=fd.outcome_train[sel],
-        actions_train=fd.actions_train[fit],
-        actions_test=fd.actions_train[sel],
-    )
-
-
 def _learn(fd: FoldData, encoding: str, eps: float):
     """IOAlergia on ``fd``'s training pushes in ``encoding``: (table, n_states, q0, symbols, s)."""
     from experiments.aalpy import learn_ioalergia, smm_table
@@ -294,7 +274,7 @@ def ioalergia_predictions(
     settings = [(e, eps) for e in cfg.encodings for eps in cfg.eps_values]
     t_sel = time.perf_counter()
     fit, sel = selection_split(len(fd.train), cfg.selection_fraction, seed)
-    inner = _sub_fold(fd, fit, sel)
+    inner = inner_fold(fd, fit, sel)
     inner_preds = []
     for k, (enc, eps) in enumerate(settings):
         table, n_s, q0, symbols, _ = _learn(inner, enc, eps)
@@ -322,6 +302,7 @@ def ioalergia_predictions(
         if key not in rank or r > rank[key]:
             rank[key], best[key] = r, k
     selection_seconds = time.perf_counter() - t_sel
+    by_setting = {(int(p.method), p.mode, p.horizon): p for p in inner_preds}
     preds: list[Prediction] = []
     for k in sorted(set(best.values())):
         enc, eps = settings[k]
@@ -344,7 +325,8 @@ def ioalergia_predictions(
             details=details,
         ):
             if best.get((p.mode, p.horizon)) == k:
-                preds.append(p)
+                # the chosen setting's inner-split prediction chooses its smoothing weight λ
+                preds.append(dataclasses.replace(p, inner=by_setting.get((k, p.mode, p.horizon))))
     return preds
 
 
@@ -398,12 +380,28 @@ def _probs_rows(model, seqs, ii: np.ndarray, observed_until: np.ndarray) -> np.n
 
 
 def recurrent_predictions(
-    fd: FoldData, cfg: CompareConfig, *, horizons: Sequence[int]
+    fd: FoldData, cfg: CompareConfig, *, horizons: Sequence[int], seed: int = 0
 ) -> list[Prediction]:
     """The recurrent peer's rows of one fold: fit on the training pushes (early stopping on a
     seeded validation part of them, ``recurrent.fit_recurrent``), every mode on the test pushes
-    (module docstring). Details per row: ``train_seconds``, ``epochs``, ``n_parameters``.
-    Raises ImportError when flax is missing."""
+    (module docstring). Each row's ``inner`` (which chooses its smoothing weight, as for every
+    method) is the same network fitted on the fit part of the inner split of the training pushes
+    (``evaluate.selection_split``, ``cfg.selection_fraction``, ``seed``) and scored on its
+    selection part. Details per row: ``train_seconds``, ``epochs``, ``n_parameters`` (of the
+    network fitted on all the training pushes). Raises ImportError when flax is missing."""
+    fit, sel = selection_split(len(fd.train), cfg.selection_fraction, seed)
+    inner = _recurrent_rows(inner_fold(fd, fit, sel), cfg, horizons=horizons)
+    by_key = {(p.mode, p.horizon): p for p in inner}
+    return [
+        dataclasses.replace(p, inner=by_key.get((p.mode, p.horizon)))
+        for p in _recurrent_rows(fd, cfg, horizons=horizons)
+    ]
+
+
+def _recurrent_rows(
+    fd: FoldData, cfg: CompareConfig, *, horizons: Sequence[int]
+) -> list[Prediction]:
+    """The recurrent network fitted on ``fd``'s training pushes, every mode on its test pushes."""
     from experiments.recurrent import fit_recurrent
 
     tr, te, n_y = fd.train, fd.test, fd.n_outputs
@@ -470,5 +468,5 @@ def peer_predictions(
             fd, cfg, horizons=horizons, filter_outputs=filter_outputs, seed=seed
         )
     if cfg.recurrent:
-        preds += recurrent_predictions(fd, cfg, horizons=horizons)
+        preds += recurrent_predictions(fd, cfg, horizons=horizons, seed=seed)
     return preds

@@ -53,11 +53,14 @@ from experiments.evaluate import (
     FoldScore,
     Prediction,
     aggregate,
+    attach_inner,
     baseline_predictions,
     fold_scores,
+    inner_fold,
     kfold_split,
     machine_predictions,
     next_state_baselines,
+    selection_split,
 )
 from experiments.events import Sequences, fold_sequences, sequences_from_dataset
 from experiments.peers import ioalergia_predictions, recurrent_predictions
@@ -290,7 +293,7 @@ def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Predicti
             log(f"evaluate: [compare] aalpy needs AALpy ({e}); rows left out")
     if cfg.recurrent:
         try:
-            preds += recurrent_predictions(fd, cfg, horizons=ev.horizons)
+            preds += recurrent_predictions(fd, cfg, horizons=ev.horizons, seed=ev.seed)
         except ImportError as e:
             log(f"evaluate: [compare] recurrent needs flax ({e}); rows left out")
     return preds
@@ -321,9 +324,40 @@ def _fold(
     rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result).to_dict())
     # Scored with the machine as its JSON holds it, so a fresh fold and a resumed one agree.
     scoring = cx.Machine.from_json(result.machine.to_json())
-    scores = fold_scores(fold_predictions(config, scoring, fd))
+    scores = score_fold(config, rd, name, scoring, fd, hook)
     rd.write_json(f"{name}/scores.json", [s.to_dict() for s in scores])
     return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
+
+
+def score_fold(
+    config: ExperimentConfig,
+    rd: RunDir,
+    name: str,
+    machine: cx.Machine,
+    fd: FoldData,
+    hook: IterationHook | None = None,
+) -> list[FoldScore]:
+    """Every row of fold ``name`` scored (``evaluate.fold_scores``); with ``[evaluation]
+    smoothing`` each row's smoothing weight λ comes from its prediction of the fold's inner split
+    (never from ``fd.test``'s labels)."""
+    preds = fold_predictions(config, machine, fd)
+    if config.evaluation.smoothing:
+        preds = attach_inner(preds, _inner_predictions(config, rd, name, fd, hook))
+    return fold_scores(preds)
+
+
+def _inner_predictions(
+    config: ExperimentConfig, rd: RunDir, name: str, fd: FoldData, hook: IterationHook | None
+) -> list[Prediction]:
+    """The machine and the baselines on the fold's inner split (``evaluate.selection_split``):
+    a machine extracted from its fit part (resumable, ``<fold>/inner/checkpoints``) predicts its
+    selection part; these choose each method's smoothing weight λ (the peers bring their own)."""
+    ev = config.evaluation
+    fit, sel = selection_split(len(fd.train), ev.selection_fraction, ev.seed)
+    inner = inner_fold(fd, fit, sel)
+    result = _extract(config, inner.train, rd / name / "inner" / "checkpoints", hook)
+    machine = cx.Machine.from_json(result.machine.to_json())
+    return fold_predictions(dataclasses.replace(config, compare=None), machine, inner)
 
 
 def evaluation_json(config: ExperimentConfig, records: Sequence[EvalRecord]) -> dict:
@@ -335,6 +369,8 @@ def evaluation_json(config: ExperimentConfig, records: Sequence[EvalRecord]) -> 
         "seed": ev.seed,
         "horizons": list(ev.horizons),
         "filter_outputs": ev.filter_outputs,
+        "smoothing": ev.smoothing,
+        "selection_fraction": ev.selection_fraction,
         "test": PAIRED_TEST,
         "records": [r.to_dict() for r in records],
     }

@@ -3,6 +3,8 @@ answers, the fallback, the common-mass steps, the fold partition and the paired 
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -27,6 +29,7 @@ from experiments.evaluate import (
     EvalRecord,
     FoldData,
     FoldScore,
+    Prediction,
     aggregate,
     baseline_predictions,
     fold_scores,
@@ -34,6 +37,8 @@ from experiments.evaluate import (
     machine_predictions,
     next_state_baselines,
     paired_p,
+    selection_split,
+    smoothing_weight,
 )
 from experiments.events import Sequences
 
@@ -234,3 +239,105 @@ def test_evaluation_config_errors_name_the_key(tmp_path):
         p.write_text(f"[evaluation]\n{body}\n")
         with pytest.raises(ConfigError, match=rf"\[evaluation\].*{key}"):
             load_config(p)
+
+
+def _pred(probs, fallback, targets, inner=None):
+    """A one-push one-step Prediction [1, T, 2] of a method "m"."""
+    return Prediction(
+        "m",
+        MODE_ONE_STEP,
+        None,
+        np.asarray(probs, np.float64)[None],
+        np.asarray(fallback, np.float64)[None],
+        np.asarray(targets, np.int64)[None],
+        1,
+        inner=inner,
+    )
+
+
+def test_smoothing_gives_a_zero_probability_output_a_finite_log_likelihood():
+    # inner split: the method says y0 surely at 3 steps, truth y0, y0, y1; fallback (.5, .5):
+    # mean ln(1 - λ/2) twice + ln(λ/2) -> slope -2/(2 - λ) + 1/λ = 0 at λ = 2/3
+    inner = _pred([[1.0, 0.0]] * 3, [[0.5, 0.5]] * 3, [0, 0, 1])
+    lam = smoothing_weight(inner)
+    assert lam == pytest.approx(2 / 3, abs=1e-12)
+    # test: step 0 has p(true y1) = 0 under the method; step 1 no mass (fallback); step 2
+    # p = (.6, .4), fallback (0, 1): smoothing would move the argmax to the true y1
+    test = _pred(
+        [[1.0, 0.0], [0.0, 0.0], [0.6, 0.4]],
+        [[0.5, 0.5], [0.25, 0.75], [0.0, 1.0]],
+        [1, 1, 1],
+        inner=inner,
+    )
+    (s,) = fold_scores([test])
+    assert s.smoothing_weight == lam
+    assert s.log_likelihood == pytest.approx(
+        (math.log(PROB_FLOOR) + math.log(0.75) + math.log(0.4)) / 3
+    )
+    smoothed = (math.log(lam * 0.5) + math.log(0.75) + math.log((1 - lam) * 0.4 + lam)) / 3
+    assert s.log_likelihood_smoothed == pytest.approx(smoothed)
+    assert s.log_likelihood_smoothed > math.log(PROB_FLOOR) / 3 + 1.0  # the floor is gone
+    assert s.accuracy == pytest.approx(1 / 3)  # of the unsmoothed distribution: step 1 only
+    # without an inner split there is nothing to choose λ on: NaN, the raw score unchanged
+    (raw,) = fold_scores([dataclasses.replace(test, inner=None)])
+    assert math.isnan(raw.smoothing_weight) and math.isnan(raw.log_likelihood_smoothed)
+    assert raw.log_likelihood == s.log_likelihood and raw.accuracy == s.accuracy
+
+
+def test_smoothing_weight_at_the_ends():
+    # every true output has p > 0 and the fallback is worse at each: no smoothing
+    assert smoothing_weight(_pred([[0.9, 0.1]] * 2, [[0.5, 0.5]] * 2, [0, 0])) == 0.0
+    # the method is always wrong and the fallback always right: λ = 1
+    assert smoothing_weight(_pred([[1.0, 0.0]] * 2, [[0.2, 0.8]] * 2, [1, 1])) == 1.0
+    # no step with mass, or method == fallback: λ does not matter -> 0
+    assert smoothing_weight(_pred([[0.0, 0.0]], [[0.5, 0.5]], [0])) == 0.0
+    assert smoothing_weight(_pred([[0.3, 0.7]], [[0.3, 0.7]], [1])) == 0.0
+
+
+def test_selection_split_is_an_inner_partition():
+    fit, sel = selection_split(20, 0.25, seed=3)
+    assert len(sel) == 5 and sorted(np.concatenate([fit, sel]).tolist()) == list(range(20))
+    again = selection_split(20, 0.25, seed=3)
+    assert np.array_equal(fit, again[0]) and np.array_equal(sel, again[1])
+    with pytest.raises(ValueError, match="at least 2"):
+        selection_split(1, 0.25, seed=0)
+
+
+def test_smoothing_weights_come_from_the_training_pushes_only(smoke, tmp_path):
+    """Fold 0 of the smoke run rescored with its test pushes' labels scrambled: the scores move,
+    not one smoothing weight λ does (each comes from the inner split of the training pushes;
+    the inner machine is resumed from the run's checkpoints)."""
+    import shutil
+
+    import cryssmex_jax as cx
+    import mjx_polyflap as mp
+    from experiments.events import Sequences
+    from experiments.pipeline import fold_data, score_fold
+    from experiments.rundir import RunDir
+
+    config, out, _ = smoke
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    ds = mp.load_dataset(run / "dataset.npz")
+    held = np.asarray(json.loads((run / "events.json").read_text())["folds"][0], np.int64)
+    fd, _ = fold_data(ds, config, np.setdiff1d(np.arange(len(ds.actions)), held), held)
+    machine = cx.Machine.from_json((run / "folds" / "0" / "machine.json").read_text())
+    stored = {
+        FoldScore.from_dict(d).key: FoldScore.from_dict(d)
+        for d in json.loads((run / "folds" / "0" / "scores.json").read_text())
+    }
+    rng = np.random.default_rng(0)
+    labels = rng.permutation(np.concatenate(fd.test.outputs))
+    cuts = np.cumsum([len(y) for y in fd.test.outputs])[:-1]
+    scrambled = dataclasses.replace(
+        fd,
+        test=Sequences(
+            fd.test.states, fd.test.inputs, tuple(np.split(labels, cuts)), fd.test.index
+        ),
+    )
+    rescored = {s.key: s for s in score_fold(config, RunDir(run), "folds/0", machine, scrambled)}
+    assert rescored.keys() == stored.keys()
+    lam = {k: s.smoothing_weight for k, s in rescored.items()}
+    assert all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in lam.values())
+    assert lam == {k: s.smoothing_weight for k, s in stored.items()}
+    assert any(rescored[k].accuracy != stored[k].accuracy for k in stored)

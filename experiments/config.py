@@ -157,6 +157,14 @@ class EvaluationConfig:
                     on the observed pose.
     held_out_fraction: the active-learning loop's held-out share of its pool, in [0, 0.9]
                     (``[active]`` configs only; experiments use ``folds``).
+    backoff:        "none" or "state": every state-based method (the machine, the label machines
+                    of the baselines, IOAlergia) predicts an unseen (state, symbol) pair with its
+                    own p(y, q' | q) over all inputs (``evaluate.state_backoff``) instead of
+                    having no mass there. Default "none", measured on configs/paper.toml (5 folds,
+                    the README): every no-mass one-step query of the machine is an unseen pair
+                    (no unseen symbol or state), and the back-off closes the gap (no-mass 0.27 ->
+                    0) but moves one-step accuracy by -0.002 (the states do not carry y_t), helps
+                    filtered and next state, and costs forecasts ~0.01-0.02.
     smoothing:      also score every method's log-likelihood smoothed by the back-off mixture
                     (1 − λ) p + λ p_fallback, λ chosen per method and mode on an inner split of
                     each fold's training pushes (``experiments.evaluate``; costs one more
@@ -174,6 +182,7 @@ class EvaluationConfig:
     horizons: tuple[int, ...] = (1, 5, 10)
     filter_outputs: bool = True
     held_out_fraction: float = 0.2
+    backoff: Literal["none", "state"] = "none"
     smoothing: bool = True
     selection_fraction: float = 0.25
 

@@ -89,11 +89,13 @@ __all__ = [
     "kfold_split",
     "machine_predictions",
     "next_state_baselines",
+    "no_mass_causes",
     "paired_p",
     "score",
     "selection_split",
     "smoothed",
     "smoothing_weight",
+    "state_backoff",
 ]
 
 # Probability floor of the log-likelihood: a step without mass scores ln 1e-6 = -13.8 nats, about
@@ -521,6 +523,41 @@ class _Lookup:
         return self.table[pos]
 
 
+def state_backoff(table: cx.Transitions, alphabet: np.ndarray) -> cx.Transitions:
+    """``table`` completed by the state back-off: every (q, x) with q a source state of the
+    table and x in ``alphabet`` that has no row gets the rows of q summed over its inputs, so
+    p(y, q' | q, x) = n(q, ·, y, q') / n(q, ·) there (the method's own p(y, q' | q), the
+    back-off of an n-gram model to its shorter context). Observed (q, x) rows are unchanged.
+    """
+    if not len(table):
+        return table
+    alphabet = np.unique(np.asarray(alphabet, np.int64))
+    # n(q, ·, y, q'): the rows of each state over its inputs
+    marg = cx.Transitions.from_rows(
+        table.q, np.zeros(len(table), np.int64), table.y, table.next_q, table.count
+    )
+    states = np.unique(table.q)
+    seen = np.zeros((len(states), len(alphabet)), bool)  # [S, A]
+    at = np.searchsorted(alphabet, table.x)
+    known = (at < len(alphabet)) & (alphabet[np.minimum(at, len(alphabet) - 1)] == table.x)
+    seen[np.searchsorted(states, table.q[known]), at[known]] = True
+    si, ai = np.nonzero(~seen)  # the missing (state, symbol) pairs
+    if not len(si):
+        return table
+    start = np.searchsorted(marg.q, states)  # marg rows of each state: [start, stop)
+    stop = np.searchsorted(marg.q, states, side="right")
+    n_rows = (stop - start)[si]
+    pair = np.repeat(np.arange(len(si)), n_rows)
+    row = start[si][pair] + (np.arange(len(pair)) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows))
+    return cx.Transitions.from_rows(
+        np.concatenate([table.q, marg.q[row]]),
+        np.concatenate([table.x, alphabet[ai][pair]]),
+        np.concatenate([table.y, marg.y[row]]),
+        np.concatenate([table.next_q, marg.next_q[row]]),
+        np.concatenate([table.count, marg.count[row]]),
+    )
+
+
 def _label_tables(
     x: np.ndarray, y: np.ndarray, prev: np.ndarray, n_labels: int, alphabet: np.ndarray
 ) -> dict[str, tuple[cx.Transitions, int]]:
@@ -584,16 +621,49 @@ def _flat(seqs: tuple[np.ndarray, ...]) -> np.ndarray:
     return np.concatenate(seqs) if len(seqs) else np.zeros(0, np.int64)
 
 
+def _alphabet(fd: FoldData) -> np.ndarray:
+    """The input symbols of the fold's training and test pushes (no label is read)."""
+    return np.unique(np.concatenate([_flat(fd.train.inputs), _flat(fd.test.inputs)]))
+
+
+def no_mass_causes(
+    table: cx.Transitions, train_inputs: np.ndarray, q: np.ndarray, x: np.ndarray
+) -> dict[str, float]:
+    """Why one-step queries (q, x) (int [B, T], -1 = padding) have no row in ``table``, as
+    fractions of the queries: ``unseen_symbol`` (x never in ``train_inputs``), ``unseen_state``
+    (x seen, q has no row for any input), ``unseen_pair`` (both seen, never together)."""
+    ok = (x >= 0) & (q >= 0)
+    qv, xv = q[ok], x[ok]
+    if not len(qv):
+        return {"unseen_symbol": math.nan, "unseen_state": math.nan, "unseen_pair": math.nan}
+    sym = ~np.isin(xv, train_inputs)
+    state = ~sym & ~np.isin(qv, table.q)
+    width = int(max(table.x.max(initial=0), xv.max()) + 1)
+    pair = ~sym & ~state & ~np.isin(qv * width + xv, table.q * width + table.x)
+    return {
+        "unseen_symbol": float(sym.mean()),
+        "unseen_state": float(state.mean()),
+        "unseen_pair": float(pair.mean()),
+    }
+
+
 def machine_predictions(
-    machine: cx.Machine, fd: FoldData, *, horizons: Sequence[int], filter_outputs: bool
+    machine: cx.Machine,
+    fd: FoldData,
+    *,
+    horizons: Sequence[int],
+    filter_outputs: bool,
+    backoff: bool = False,
 ) -> list[Prediction]:
-    """Every mode's predictions of an extracted machine on a fold's test pushes (module rules)."""
+    """Every mode's predictions of an extracted machine on a fold's test pushes (module rules);
+    ``backoff``: through its :func:`state_backoff` table."""
     tr, te = fd.train, fd.test
     n_y, n_q = fd.n_outputs, machine.n_states
-    table = machine.transitions
+    table = state_backoff(machine.transitions, _alphabet(fd)) if backoff else machine.transitions
     x, y = te.padded_inputs(), te.padded_outputs()
     length = np.asarray([len(v) for v in te.inputs], np.int64)
     q_all = _quantized(machine.quantize, te)  # [B, T+1]
+    causes = no_mass_causes(machine.transitions, _flat(tr.inputs), q_all[:, :-1], x)
     out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
     preds: list[Prediction] = []
     empty = np.zeros((len(te), n_q))
@@ -605,7 +675,7 @@ def machine_predictions(
 
     # one step and next state: one pass with the belief reset to Λ(s_t) at every step
     out_p, st_p = _forward_out(table, empty, x, n_y, observed_states=q_all[:, :-1])
-    pred(MODE_ONE_STEP, out_p, out_fb(x), y)
+    pred(MODE_ONE_STEP, out_p, out_fb(x), y, details=tuple(sorted(causes.items())))
     q_next = np.where(y >= 0, q_all[:, 1:], -1)
     q_tr = _quantized(machine.quantize, tr)
     st_fb = _Lookup(
@@ -694,9 +764,14 @@ def _outcome_fallback(fd: FoldData) -> np.ndarray:
     return np.stack(rows) if rows else np.zeros((0, fd.n_outcomes))
 
 
-def baseline_predictions(fd: FoldData, *, horizons: Sequence[int]) -> list[Prediction]:
+def baseline_predictions(
+    fd: FoldData, *, horizons: Sequence[int], backoff: bool = False
+) -> list[Prediction]:
     """Every baseline's predictions on a fold's test pushes, each a cx.forward pass over its
-    label machine (the nearest neighbour excepted); the same modes as the machine's."""
+    label machine (the nearest neighbour excepted); the same modes as the machine's.
+    ``backoff``: each label machine through :func:`state_backoff` (only Markov changes:
+    p(y | y_t) where (y_t, x) was never seen; per-symbol's unseen symbol gets the majority, which
+    its fallback gave it already)."""
     tr, te = fd.train, fd.test
     n_y = fd.n_outputs
     x, y = te.padded_inputs(), te.padded_outputs()
@@ -706,6 +781,8 @@ def baseline_predictions(fd: FoldData, *, horizons: Sequence[int]) -> list[Predi
     prev_tr = _flat(tuple(np.concatenate([[y0], o[:-1]]).astype(np.int64) for o in tr.outputs))
     alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
     tables = _label_tables(x_tr, y_tr, prev_tr, n_y, alphabet)
+    if backoff:
+        tables = {k: (state_backoff(t, alphabet), n) for k, (t, n) in tables.items()}
     out_fb = _Lookup(x_tr, y_tr, n_y)
     # the previous output before each step (the resting y_0 before the first)
     prev = np.where(y >= 0, np.concatenate([np.full((len(te), 1), y0), y[:, :-1]], axis=1), -1)
@@ -739,9 +816,12 @@ def baseline_predictions(fd: FoldData, *, horizons: Sequence[int]) -> list[Predi
     return preds
 
 
-def next_state_baselines(machine: cx.Machine, fd: FoldData) -> list[Prediction]:
+def next_state_baselines(
+    machine: cx.Machine, fd: FoldData, *, backoff: bool = False
+) -> list[Prediction]:
     """Next-state baselines over the machine's quantized states: majority, per-symbol
-    p(q' | x) and persistence q' = Λ(s_t), each a cx.forward pass over its label machine."""
+    p(q' | x) and persistence q' = Λ(s_t), each a cx.forward pass over its label machine
+    (``backoff``: through :func:`state_backoff`)."""
     tr, te = fd.train, fd.test
     n_q = machine.n_states
     x, y = te.padded_inputs(), te.padded_outputs()
@@ -751,6 +831,8 @@ def next_state_baselines(machine: cx.Machine, fd: FoldData) -> list[Prediction]:
     cur = _flat(tuple(r[: len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)))
     alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
     tables = _label_tables(x_tr, nxt, cur, n_q, alphabet)
+    if backoff:
+        tables = {k: (state_backoff(t, alphabet), n) for k, (t, n) in tables.items()}
     fb = _Lookup(x_tr, nxt, n_q)(x)
     target = np.where(y >= 0, q_te[:, 1:], -1)
     preds = []

@@ -69,6 +69,7 @@ from experiments.evaluate import (
     fold_scores,
     inner_fold,
     selection_split,
+    state_backoff,
 )
 from experiments.events import Sequences
 
@@ -204,10 +205,14 @@ def _smm_predictions(
     horizons: Sequence[int],
     filter_outputs: bool,
     details: tuple[tuple[str, float], ...] = (),
+    backoff: bool = False,
 ) -> list[Prediction]:
     """Every mode's predictions of a symbols-only machine from its initial state ``q0``
-    (module docstring), fed the symbols ``symbols`` = (training, test) of its encoding."""
+    (module docstring), fed the symbols ``symbols`` = (training, test) of its encoding;
+    ``backoff``: its table through ``evaluate.state_backoff`` (as every state-based method's)."""
     tr, te, n_y = fd.train, fd.test, fd.n_outputs
+    if backoff:
+        table = state_backoff(table, np.unique(np.concatenate([*symbols[0], *symbols[1]])))
     y = te.padded_outputs()
     n_t = y.shape[1]
     x_run = te.padded_inputs()
@@ -264,7 +269,13 @@ def _learn(fd: FoldData, encoding: str, eps: float):
 
 
 def ioalergia_predictions(
-    fd: FoldData, cfg: CompareConfig, *, horizons: Sequence[int], filter_outputs: bool, seed: int
+    fd: FoldData,
+    cfg: CompareConfig,
+    *,
+    horizons: Sequence[int],
+    filter_outputs: bool,
+    seed: int,
+    backoff: bool = False,
 ) -> list[Prediction]:
     """IOAlergia's rows of one fold: the (encoding, eps) sweep scored on an inner split of the
     training pushes, the best setting per (mode, horizon) relearned on all of them and scored on
@@ -289,6 +300,7 @@ def ioalergia_predictions(
                 symbols,
                 horizons=horizons,
                 filter_outputs=filter_outputs,
+                backoff=backoff,
             )
         ]
     best: dict[tuple[str, int | None], int] = {}
@@ -323,6 +335,7 @@ def ioalergia_predictions(
             horizons=horizons,
             filter_outputs=filter_outputs,
             details=details,
+            backoff=backoff,
         ):
             if best.get((p.mode, p.horizon)) == k:
                 # the chosen setting's inner-split prediction chooses its smoothing weight λ
@@ -458,14 +471,20 @@ def _recurrent_rows(
 
 
 def peer_predictions(
-    fd: FoldData, cfg: CompareConfig, *, horizons: Sequence[int], filter_outputs: bool, seed: int
+    fd: FoldData,
+    cfg: CompareConfig,
+    *,
+    horizons: Sequence[int],
+    filter_outputs: bool,
+    seed: int,
+    backoff: bool = False,
 ) -> list[Prediction]:
     """Every peer row ``cfg`` asks for on one fold: IOAlergia (``cfg.aalpy``), then the
     recurrent network (``cfg.recurrent``). ImportError of a missing extra propagates."""
     preds: list[Prediction] = []
     if cfg.aalpy:
         preds += ioalergia_predictions(
-            fd, cfg, horizons=horizons, filter_outputs=filter_outputs, seed=seed
+            fd, cfg, horizons=horizons, filter_outputs=filter_outputs, seed=seed, backoff=backoff
         )
     if cfg.recurrent:
         preds += recurrent_predictions(fd, cfg, horizons=horizons, seed=seed)

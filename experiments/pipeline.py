@@ -268,9 +268,12 @@ def fold_predictions(
 ) -> list[Prediction]:
     """Every row of one fold: the machine in every mode, the baselines, the peers if asked."""
     ev = config.evaluation
-    preds = machine_predictions(machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs)
-    preds += baseline_predictions(fd, horizons=ev.horizons)
-    preds += next_state_baselines(machine, fd)
+    bo = ev.backoff == "state"
+    preds = machine_predictions(
+        machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=bo
+    )
+    preds += baseline_predictions(fd, horizons=ev.horizons, backoff=bo)
+    preds += next_state_baselines(machine, fd, backoff=bo)
     if config.compare is not None:
         preds += compare_predictions(config, fd)
     return preds
@@ -287,7 +290,12 @@ def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Predicti
     if cfg.aalpy:
         try:
             preds += ioalergia_predictions(
-                fd, cfg, horizons=ev.horizons, filter_outputs=ev.filter_outputs, seed=ev.seed
+                fd,
+                cfg,
+                horizons=ev.horizons,
+                filter_outputs=ev.filter_outputs,
+                seed=ev.seed,
+                backoff=ev.backoff == "state",
             )
         except ImportError as e:
             log(f"evaluate: [compare] aalpy needs AALpy ({e}); rows left out")

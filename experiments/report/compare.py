@@ -97,7 +97,9 @@ def compare_markdown(
         by_mode.setdefault((r.mode, r.horizon), []).append(r)
     lines = [
         "CrySSMEx against the peers a user would pick instead and the baselines, on the same "
-        f"folds, same fallback, same scorer; mean ± sd over the folds. *vs CrySSMEx*: "
+        f"folds, same fallback, same scorer; mean ± sd over the folds. *Smoothed*: the "
+        "log-likelihood of (1 − λ) p + λ p_fallback, λ chosen per method and mode on an inner "
+        "split of each fold's training pushes (experiments.evaluate). *vs CrySSMEx*: "
         f"{PAIRED_TEST} of CrySSMEx against the row (accuracy / log-likelihood per step): "
         f"**wins** / loses at p < {_ALPHA}, else tie. IOAlergia never sees the poses (symbols "
         "only: *setting* is its encoding and eps, chosen per mode on an inner split of each fold's "
@@ -107,9 +109,10 @@ def compare_markdown(
         "its own predictions back. Learning time: seconds per fold (CrySSMEx: the extraction "
         "from all pushes, timings.json).",
         "",
-        "| mode | method | setting | accuracy | log-lik./step | no-mass | size | learning s "
-        "| vs CrySSMEx acc. (p) | vs CrySSMEx log-lik. (p) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| mode | method | setting | accuracy | log-lik./step | smoothed log-lik. | no-mass "
+        "| size | learning s | vs CrySSMEx acc. (p) | vs CrySSMEx log-lik. (p) "
+        "| vs CrySSMEx smoothed (p) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     verdicts: list[str] = []
     for group in by_mode.values():
@@ -119,12 +122,15 @@ def compare_markdown(
         for r in group:
             va, pa = _versus(r, ref, "accuracy")
             vl, pl = _versus(r, ref, "log_likelihood")
+            vs, ps = _versus(r, ref, "log_likelihood_smoothed")
             name = f"**{r.method}**" if r.method == METHOD_MACHINE else r.method
             lines.append(
                 f"| {label} | {name} | {_setting(r)} | {_pm(r.accuracy.mean, r.accuracy.sd)} "
                 f"| {_pm(r.log_likelihood.mean, r.log_likelihood.sd, 2)} "
+                f"| {_pm(r.log_likelihood_smoothed.mean, r.log_likelihood_smoothed.sd, 2)} "
                 f"| {_pm(r.no_mass_fraction.mean, math.nan)} | {_size(r)} | {_seconds(r, timings)} "
-                f"| {va} {f'({_p(pa)})' if _p(pa) else ''} | {vl} {f'({_p(pl)})' if _p(pl) else ''} |"
+                f"| {va} {f'({_p(pa)})' if _p(pa) else ''} | {vl} {f'({_p(pl)})' if _p(pl) else ''} "
+                f"| {vs} {f'({_p(ps)})' if _p(ps) else ''} |"
             )
             if va == "**wins**":
                 wins.append(r.method)

@@ -488,7 +488,11 @@ def evaluation_markdown(
             f"eps = {PROB_FLOOR:g}. A step where a method has no mass (unseen (state, symbol) or "
             "symbol) gets the per-symbol distribution of training, else the majority, for every "
             "method alike; *no-mass* is the fraction of such steps before that fallback, *common* "
-            "scores only the steps where every method of the mode has mass. p: "
+            "scores only the steps where every method of the mode has mass. *Smoothed*: the "
+            "log-likelihood of (1 − λ) p + λ p_fallback at the steps with mass (the same fallback "
+            "mixed in, so a transition the counts never saw is not scored as probability 0), λ "
+            "chosen per method and mode on an inner split of each fold's training pushes (fold "
+            "mean in brackets); accuracy is always the unsmoothed distribution's. p: "
             f"{PAIRED_TEST} against the best baseline of the mode in that metric.",
             "",
         ]
@@ -496,16 +500,19 @@ def evaluation_markdown(
         lines += ["`[evaluation] folds = 0`: no held-out evaluation, only the training fit.", ""]
     lines += [
         "| mode | method | accuracy | acc. (common steps) | log-lik./step "
-        "| no-mass | p accuracy | p log-lik. | states |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| smoothed log-lik. (λ) | no-mass | p accuracy | p log-lik. | p smoothed | states |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         name = f"**{r.method}**" if not r.baseline else r.method
+        lam = r.smoothing_weight.mean
+        smooth = _pm(r.log_likelihood_smoothed) + (f" ({lam:.2g})" if math.isfinite(lam) else "")
         lines.append(
             f"| {r.label} | {name} | {_pm(r.accuracy)} | {_pm(r.accuracy_common)} "
-            f"| {_pm(r.log_likelihood)} | {_fmt(r.no_mass_fraction.mean)} "
+            f"| {_pm(r.log_likelihood)} | {smooth} | {_fmt(r.no_mass_fraction.mean)} "
             f"| {_p(r.versus_accuracy, r.p_accuracy)} "
             f"| {_p(r.versus_log_likelihood, r.p_log_likelihood)} "
+            f"| {_p(r.versus_log_likelihood_smoothed, r.p_log_likelihood_smoothed)} "
             f"| {_fmt(r.n_states.mean, 1)} |"
         )
     kept = [r for r in records if "prior_kept_fraction" in r.details]

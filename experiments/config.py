@@ -157,14 +157,19 @@ class EvaluationConfig:
                     on the observed pose.
     held_out_fraction: the active-learning loop's held-out share of its pool, in [0, 0.9]
                     (``[active]`` configs only; experiments use ``folds``).
-    backoff:        "none" or "state": every state-based method (the machine, the label machines
-                    of the baselines, IOAlergia) predicts an unseen (state, symbol) pair with its
-                    own p(y, q' | q) over all inputs (``evaluate.state_backoff``) instead of
-                    having no mass there. Default "none", measured on configs/paper.toml (5 folds,
-                    the README): every no-mass one-step query of the machine is an unseen pair
-                    (no unseen symbol or state), and the back-off closes the gap (no-mass 0.27 ->
-                    0) but moves one-step accuracy by -0.002 (the states do not carry y_t), helps
-                    filtered and next state, and costs forecasts ~0.01-0.02.
+    backoff:        what a state-based method (the machine, the label machines of the
+                    baselines, IOAlergia) predicts at a (state, symbol) pair it never saw
+                    (``evaluate.state_backoff``): "none" = no mass (then the shared per-symbol
+                    fallback), "state" = its own p(y, q' | q) over all inputs, "product" = that
+                    times p(y | x) / p(y) of the training pushes (the naive-Bayes combination of
+                    the two shorter contexts). Default "product", measured on
+                    configs/paper.toml's 5 folds (README "Paper config as shipped"): every
+                    no-mass one-step query of the machine is an unseen pair (0 unseen symbols,
+                    0 unseen states); at those steps "product" predicts y_{t+1} right 0.788 of
+                    the time, the per-symbol fallback 0.705, "state" 0.664, the same state at the
+                    neighbouring time steps t ± 1 / 3 0.727 / 0.734; over all steps one step
+                    0.762 -> 0.784, filtered 0.824 -> 0.838, next state 0.512 -> 0.714, forecast
+                    h = 10 0.694 -> 0.692, outcome 0.700 = 0.700; Markov 0.951 -> 0.952.
     smoothing:      also score every method's log-likelihood smoothed by the back-off mixture
                     (1 − λ) p + λ p_fallback, λ chosen per method and mode on an inner split of
                     each fold's training pushes (``experiments.evaluate``; costs one more
@@ -182,7 +187,7 @@ class EvaluationConfig:
     horizons: tuple[int, ...] = (1, 5, 10)
     filter_outputs: bool = True
     held_out_fraction: float = 0.2
-    backoff: Literal["none", "state"] = "none"
+    backoff: Literal["none", "state", "product"] = "product"
     smoothing: bool = True
     selection_fraction: float = 0.25
 

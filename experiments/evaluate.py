@@ -56,6 +56,7 @@ import cryssmex_jax as cx
 from experiments.events import Sequences
 
 __all__ = [
+    "BACKOFFS",
     "BASELINES",
     "BASE_MAJORITY",
     "BASE_MARKOV",
@@ -209,10 +210,19 @@ def _output_distribution(outputs: np.ndarray, n_outputs: int) -> np.ndarray:
 #   z, speed, angle; ties averaged).
 # * ``training``: the machine open loop on its own training pushes (a lookup table scores 1).
 #
+# Back-off (``[evaluation] backoff``, every state-based method alike: the machine, the label
+# machines of the baselines, IOAlergia; :func:`state_backoff`): before any pass, a method's
+# table gets rows for every (state, symbol) pair it never saw, from the state's own rows over
+# all inputs ("state": p(y, q' | q)), optionally weighted by the symbol's p(y | x) / p(y)
+# ("product", the default: the naive-Bayes combination of the two shorter contexts, measured in
+# ``EvaluationConfig``). The one-step record's details keep why the machine's raw table had no
+# row (``unseen_symbol`` / ``unseen_state`` / ``unseen_pair``: fractions of the queries), so the
+# gap stays visible when the back-off fills it.
+#
 # Fallback (every method, every mode): a step without mass gets the per-symbol distribution of
 # its target step's input symbol counted on the training pushes, else (symbol never seen) the
 # training majority; for outcomes the per-sequence then the majority outcome distribution. The
-# no-mass fraction is measured before the fallback. Each method is also scored on the steps
+# no-mass fraction is measured before the fallback (after the back-off). Each method is also scored on the steps
 # where every method of its mode has mass (``*_common``).
 #
 # Smoothing (every method, every mode; module docstring): the same fallback distribution is
@@ -523,11 +533,22 @@ class _Lookup:
         return self.table[pos]
 
 
-def state_backoff(table: cx.Transitions, alphabet: np.ndarray) -> cx.Transitions:
-    """``table`` completed by the state back-off: every (q, x) with q a source state of the
-    table and x in ``alphabet`` that has no row gets the rows of q summed over its inputs, so
-    p(y, q' | q, x) = n(q, ·, y, q') / n(q, ·) there (the method's own p(y, q' | q), the
-    back-off of an n-gram model to its shorter context). Observed (q, x) rows are unchanged.
+BACKOFFS = ("none", "state", "product")
+
+
+def state_backoff(
+    table: cx.Transitions,
+    alphabet: np.ndarray,
+    symbol_ratio: _Lookup | None = None,
+) -> cx.Transitions:
+    """``table`` completed by a back-off at its unseen (state, symbol) pairs: every (q, x) with
+    q a source state of the table and x in ``alphabet`` that has no row gets the rows of q
+    summed over its inputs, n(q, ·, y, q') (the method's own p(y, q' | q): the back-off of an
+    n-gram model to its shorter context), each weighted by p(y | x) / p(y) of ``symbol_ratio``
+    (the per-symbol distribution of the label y on the training pushes over its training
+    marginal; 1 for an unseen symbol) when given: the naive-Bayes product p(y | q) p(y | x) /
+    p(y) of the two shorter contexts, normalised by the forward pass. Observed (q, x) rows are
+    unchanged.
     """
     if not len(table):
         return table
@@ -549,13 +570,44 @@ def state_backoff(table: cx.Transitions, alphabet: np.ndarray) -> cx.Transitions
     n_rows = (stop - start)[si]
     pair = np.repeat(np.arange(len(si)), n_rows)
     row = start[si][pair] + (np.arange(len(pair)) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows))
+    sym, count = alphabet[ai][pair], marg.count[row]
+    if symbol_ratio is not None:
+        prior = symbol_ratio.majority  # [L]
+        ratio = np.divide(
+            symbol_ratio(sym),
+            prior[None, :],
+            out=np.zeros((len(sym), len(prior))),
+            where=prior[None, :] > 0,
+        )  # [R, L]
+        count = count * ratio[np.arange(len(sym)), marg.y[row]]
+        base = table.count.astype(np.float64)
+    else:
+        base = table.count
     return cx.Transitions.from_rows(
         np.concatenate([table.q, marg.q[row]]),
-        np.concatenate([table.x, alphabet[ai][pair]]),
+        np.concatenate([table.x, sym]),
         np.concatenate([table.y, marg.y[row]]),
         np.concatenate([table.next_q, marg.next_q[row]]),
-        np.concatenate([table.count, marg.count[row]]),
+        np.concatenate([base, count]),
     )
+
+
+def _backed_off(
+    table: cx.Transitions,
+    backoff: str,
+    alphabet: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    n_labels: int,
+) -> cx.Transitions:
+    """``table`` through the ``backoff`` rule (:data:`BACKOFFS`); x, y: the training steps'
+    symbols and labels (the per-symbol ratio of ``"product"``)."""
+    if backoff not in BACKOFFS:
+        raise ValueError(f"evaluation.backoff: unknown {backoff!r}; allowed: {BACKOFFS}")
+    if backoff == "none":
+        return table
+    ratio = _Lookup(x, y, n_labels) if backoff == "product" else None
+    return state_backoff(table, alphabet, ratio)
 
 
 def _label_tables(
@@ -653,13 +705,15 @@ def machine_predictions(
     *,
     horizons: Sequence[int],
     filter_outputs: bool,
-    backoff: bool = False,
+    backoff: str = "none",
 ) -> list[Prediction]:
     """Every mode's predictions of an extracted machine on a fold's test pushes (module rules);
-    ``backoff``: through its :func:`state_backoff` table."""
+    ``backoff`` (:data:`BACKOFFS`): its table completed by :func:`state_backoff`."""
     tr, te = fd.train, fd.test
     n_y, n_q = fd.n_outputs, machine.n_states
-    table = state_backoff(machine.transitions, _alphabet(fd)) if backoff else machine.transitions
+    table = _backed_off(
+        machine.transitions, backoff, _alphabet(fd), _flat(tr.inputs), _flat(tr.outputs), n_y
+    )
     x, y = te.padded_inputs(), te.padded_outputs()
     length = np.asarray([len(v) for v in te.inputs], np.int64)
     q_all = _quantized(machine.quantize, te)  # [B, T+1]
@@ -765,13 +819,13 @@ def _outcome_fallback(fd: FoldData) -> np.ndarray:
 
 
 def baseline_predictions(
-    fd: FoldData, *, horizons: Sequence[int], backoff: bool = False
+    fd: FoldData, *, horizons: Sequence[int], backoff: str = "none"
 ) -> list[Prediction]:
     """Every baseline's predictions on a fold's test pushes, each a cx.forward pass over its
     label machine (the nearest neighbour excepted); the same modes as the machine's.
-    ``backoff``: each label machine through :func:`state_backoff` (only Markov changes:
-    p(y | y_t) where (y_t, x) was never seen; per-symbol's unseen symbol gets the majority, which
-    its fallback gave it already)."""
+    ``backoff``: each label machine through :func:`state_backoff` (only Markov changes: its
+    unseen (y_t, x) gets p(y | y_t), times p(y | x) / p(y) with ``"product"``; per-symbol's
+    unseen symbol gets the majority, which its fallback gave it already)."""
     tr, te = fd.train, fd.test
     n_y = fd.n_outputs
     x, y = te.padded_inputs(), te.padded_outputs()
@@ -781,8 +835,9 @@ def baseline_predictions(
     prev_tr = _flat(tuple(np.concatenate([[y0], o[:-1]]).astype(np.int64) for o in tr.outputs))
     alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
     tables = _label_tables(x_tr, y_tr, prev_tr, n_y, alphabet)
-    if backoff:
-        tables = {k: (state_backoff(t, alphabet), n) for k, (t, n) in tables.items()}
+    tables = {
+        k: (_backed_off(t, backoff, alphabet, x_tr, y_tr, n_y), n) for k, (t, n) in tables.items()
+    }
     out_fb = _Lookup(x_tr, y_tr, n_y)
     # the previous output before each step (the resting y_0 before the first)
     prev = np.where(y >= 0, np.concatenate([np.full((len(te), 1), y0), y[:, :-1]], axis=1), -1)
@@ -817,7 +872,7 @@ def baseline_predictions(
 
 
 def next_state_baselines(
-    machine: cx.Machine, fd: FoldData, *, backoff: bool = False
+    machine: cx.Machine, fd: FoldData, *, backoff: str = "none"
 ) -> list[Prediction]:
     """Next-state baselines over the machine's quantized states: majority, per-symbol
     p(q' | x) and persistence q' = Λ(s_t), each a cx.forward pass over its label machine
@@ -831,8 +886,9 @@ def next_state_baselines(
     cur = _flat(tuple(r[: len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)))
     alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
     tables = _label_tables(x_tr, nxt, cur, n_q, alphabet)
-    if backoff:
-        tables = {k: (state_backoff(t, alphabet), n) for k, (t, n) in tables.items()}
+    tables = {
+        k: (_backed_off(t, backoff, alphabet, x_tr, nxt, n_q), n) for k, (t, n) in tables.items()
+    }
     fb = _Lookup(x_tr, nxt, n_q)(x)
     target = np.where(y >= 0, q_te[:, 1:], -1)
     preds = []

@@ -59,6 +59,7 @@ from experiments.evaluate import (
     MODE_OUTCOME,
     FoldData,
     Prediction,
+    _backed_off,
     _flat,
     _forward_chunked,
     _forward_out,
@@ -69,7 +70,6 @@ from experiments.evaluate import (
     fold_scores,
     inner_fold,
     selection_split,
-    state_backoff,
 )
 from experiments.events import Sequences
 
@@ -205,14 +205,21 @@ def _smm_predictions(
     horizons: Sequence[int],
     filter_outputs: bool,
     details: tuple[tuple[str, float], ...] = (),
-    backoff: bool = False,
+    backoff: str = "none",
 ) -> list[Prediction]:
     """Every mode's predictions of a symbols-only machine from its initial state ``q0``
     (module docstring), fed the symbols ``symbols`` = (training, test) of its encoding;
-    ``backoff``: its table through ``evaluate.state_backoff`` (as every state-based method's)."""
+    ``backoff``: its table completed as every state-based method's (``evaluate.state_backoff``,
+    on its own symbols)."""
     tr, te, n_y = fd.train, fd.test, fd.n_outputs
-    if backoff:
-        table = state_backoff(table, np.unique(np.concatenate([*symbols[0], *symbols[1]])))
+    table = _backed_off(
+        table,
+        backoff,
+        np.unique(np.concatenate([*symbols[0], *symbols[1]])),
+        _flat(symbols[0]),
+        _flat(tr.outputs),
+        n_y,
+    )
     y = te.padded_outputs()
     n_t = y.shape[1]
     x_run = te.padded_inputs()
@@ -275,7 +282,7 @@ def ioalergia_predictions(
     horizons: Sequence[int],
     filter_outputs: bool,
     seed: int,
-    backoff: bool = False,
+    backoff: str = "none",
 ) -> list[Prediction]:
     """IOAlergia's rows of one fold: the (encoding, eps) sweep scored on an inner split of the
     training pushes, the best setting per (mode, horizon) relearned on all of them and scored on
@@ -477,7 +484,7 @@ def peer_predictions(
     horizons: Sequence[int],
     filter_outputs: bool,
     seed: int,
-    backoff: bool = False,
+    backoff: str = "none",
 ) -> list[Prediction]:
     """Every peer row ``cfg`` asks for on one fold: IOAlergia (``cfg.aalpy``), then the
     recurrent network (``cfg.recurrent``). ImportError of a missing extra propagates."""

@@ -268,7 +268,7 @@ def fold_predictions(
 ) -> list[Prediction]:
     """Every row of one fold: the machine in every mode, the baselines, the peers if asked."""
     ev = config.evaluation
-    bo = ev.backoff == "state"
+    bo = ev.backoff
     preds = machine_predictions(
         machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=bo
     )
@@ -295,7 +295,7 @@ def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Predicti
                 horizons=ev.horizons,
                 filter_outputs=ev.filter_outputs,
                 seed=ev.seed,
-                backoff=ev.backoff == "state",
+                backoff=ev.backoff,
             )
         except ImportError as e:
             log(f"evaluate: [compare] aalpy needs AALpy ({e}); rows left out")

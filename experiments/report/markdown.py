@@ -515,6 +515,21 @@ def evaluation_markdown(
             f"| {_p(r.versus_log_likelihood_smoothed, r.p_log_likelihood_smoothed)} "
             f"| {_fmt(r.n_states.mean, 1)} |"
         )
+    gap = [r for r in records if "unseen_pair" in r.details]
+    for r in gap:
+        d = r.details
+        lines += [
+            "",
+            f"One step: {100 * d['unseen_pair']:.1f} % of the queries (Λ(s_t), x_{{t+1}}) reach a "
+            f"(state, symbol) pair the machine never saw ({100 * d['unseen_symbol']:.1f} % an "
+            f"unseen symbol, {100 * d['unseen_state']:.1f} % a state without transitions); "
+            f'`[evaluation] backoff = "{config.evaluation.backoff}"` predicts them'
+            + (
+                " not at all (the shared fallback does)."
+                if config.evaluation.backoff == "none"
+                else " from the state's own transitions (experiments.evaluate.state_backoff)."
+            ),
+        ]
     kept = [r for r in records if "prior_kept_fraction" in r.details]
     for r in kept:
         lines += [

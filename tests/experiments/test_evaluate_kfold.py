@@ -12,6 +12,7 @@ import pytest
 from scipy.stats import ttest_rel
 from support.machines import TwoStateMachine
 
+import cryssmex_jax as cx
 from experiments.evaluate import (
     BASE_MAJORITY,
     BASE_MARKOV,
@@ -39,6 +40,7 @@ from experiments.evaluate import (
     paired_p,
     selection_split,
     smoothing_weight,
+    state_backoff,
 )
 from experiments.events import Sequences
 
@@ -87,12 +89,14 @@ def _scores(preds):
     return {(s.method, s.mode, s.horizon): s for s in fold_scores(preds)}
 
 
-def _all(filter_outputs=True, fd=None):
+def _all(filter_outputs=True, fd=None, backoff="none"):
     fd = _only_push0() if fd is None else fd
     m = TwoStateMachine()
-    preds = machine_predictions(m, fd, horizons=(1, 2), filter_outputs=filter_outputs)
-    preds += baseline_predictions(fd, horizons=(1, 2))
-    preds += next_state_baselines(m, fd)
+    preds = machine_predictions(
+        m, fd, horizons=(1, 2), filter_outputs=filter_outputs, backoff=backoff
+    )
+    preds += baseline_predictions(fd, horizons=(1, 2), backoff=backoff)
+    preds += next_state_baselines(m, fd, backoff=backoff)
     return _scores(preds)
 
 
@@ -341,3 +345,33 @@ def test_smoothing_weights_come_from_the_training_pushes_only(smoke, tmp_path):
     assert all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in lam.values())
     assert lam == {k: s.smoothing_weight for k, s in stored.items()}
     assert any(rescored[k].accuracy != stored[k].accuracy for k in stored)
+
+
+def test_state_backoff_completes_unseen_pairs_from_the_state_rows():
+    t = cx.Transitions.from_rows(
+        [0, 0, 0, 1], [5, 5, 7, 5], [1, 2, 1, 0], [0, 1, 1, 1], [3, 1, 2, 4]
+    )
+    c = state_backoff(t, np.array([5, 7, 9]))
+    rows = set(zip(*(a.tolist() for a in (c.q, c.x, c.y, c.next_q, c.count)), strict=True))
+    # q0 on the unseen x9: its rows over x5 and x7 summed; q1 on x7 and x9: its one row
+    new = {(0, 9, 1, 0, 3), (0, 9, 1, 1, 2), (0, 9, 2, 1, 1), (1, 7, 0, 1, 4), (1, 9, 0, 1, 4)}
+    old = set(zip(*(a.tolist() for a in (t.q, t.x, t.y, t.next_q, t.count)), strict=True))
+    assert rows == old | new
+
+
+def test_backoff_known_answer():
+    """The one-step query (q1, x1) of push 0 is an unseen pair (x1 and q1 are both seen)."""
+    raw, st, pr = _all(), _all(backoff="state"), _all(backoff="product")
+    one = (METHOD_MACHINE, MODE_ONE_STEP, None)
+    assert raw[one].details == {"unseen_pair": 1 / 3, "unseen_state": 0.0, "unseen_symbol": 0.0}
+    assert st[one].details == raw[one].details  # the cause is measured on the raw table
+    # "state": q1's own rows say y1 surely; the truth is y4 -> wrong, floored, but with mass
+    assert st[one].accuracy == pytest.approx(2 / 3) and st[one].no_mass_fraction == 0.0
+    assert st[one].log_likelihood == pytest.approx((math.log(0.75) + math.log(PROB_FLOOR)) / 3)
+    # "product": y1 weighted by p(y1 | x1) / p(y1) = 0 (training never has y1) -> no row left,
+    # the shared per-symbol fallback predicts y4 (right)
+    assert pr[one].accuracy == 1.0 and pr[one].no_mass_fraction == pytest.approx(1 / 3)
+    # Markov's unseen (y1, x1) backs off to p(y | y_prev = y1): never a previous label in
+    # training -> no state rows, no mass either way
+    mk = (BASE_MARKOV, MODE_ONE_STEP, None)
+    assert st[mk].no_mass_fraction == pytest.approx(1 / 3) == raw[mk].no_mass_fraction

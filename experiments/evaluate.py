@@ -304,7 +304,9 @@ class FoldScore:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FoldScore:
-        return cls(**{k: (math.nan if v is None else v) for k, v in d.items()})
+        # null is a NaN metric, but a None horizon ("to the end" / no horizon) stays None: a NaN
+        # key only matched other rows' keys because math.nan is one object.
+        return cls(**{k: (math.nan if v is None and k != "horizon" else v) for k, v in d.items()})
 
     @property
     def key(self) -> tuple[str, str, int | None]:
@@ -937,14 +939,18 @@ def smoothing_weight(pred: Prediction) -> float:
     The mean of ln((1 − λ) p + λ f) is concave in λ, so its maximiser is where the slope
     Σ (f − p) / ((1 − λ) p + λ f) changes sign: λ = 0 when the slope at 0 is <= 0 (every true
     output already has p > 0 and the fallback does not help), λ = 1 when it is still >= 0 at 1,
-    else bisection (60 halvings, deterministic). Steps where p = f = 0 are constant in λ (the
-    floor) and left out; the floor itself (below 1e-6) is not part of the objective.
+    else bisection (60 halvings, deterministic). Steps where p = f (to 1e-12; p = f = 0 is the
+    floor) are constant in λ and left out; the floor itself (below 1e-6) is not part of the
+    objective. 0 when no step depends on λ.
     """
     p, f = _true_output_probs(pred)
-    keep = (p > 0) | (f > 0)
+    # Steps where p = f (to rounding: a method whose distribution is its fallback, e.g. the
+    # per-symbol baseline) do not depend on λ either; kept, they make a flat objective's
+    # bisection return a meaningless λ.
+    keep = ((p > 0) | (f > 0)) & (np.abs(f - p) > 1e-12)
     p, f = p[keep], f[keep]
     d = f - p
-    if not len(p) or not np.any(d):
+    if not len(p):
         return 0.0
     if np.all(p > 0) and float(np.sum(d / p)) <= 0.0:
         return 0.0

@@ -343,6 +343,7 @@ def test_smoothing_weights_come_from_the_training_pushes_only(smoke, tmp_path):
     assert rescored.keys() == stored.keys()
     lam = {k: s.smoothing_weight for k, s in rescored.items()}
     assert all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in lam.values())
+    assert any(0.0 < v < 1.0 for v in lam.values())  # interior optima: they depend on the data
     assert lam == {k: s.smoothing_weight for k, s in stored.items()}
     assert any(rescored[k].accuracy != stored[k].accuracy for k in stored)
 

@@ -524,11 +524,13 @@ def evaluation_markdown(
             f"(state, symbol) pair the machine never saw ({100 * d['unseen_symbol']:.1f} % an "
             f"unseen symbol, {100 * d['unseen_state']:.1f} % a state without transitions); "
             f'`[evaluation] backoff = "{config.evaluation.backoff}"` predicts them'
-            + (
-                " not at all (the shared fallback does)."
-                if config.evaluation.backoff == "none"
-                else " from the state's own transitions (experiments.evaluate.state_backoff)."
-            ),
+            + {
+                "none": " not at all (the shared fallback does).",
+                "state": " from the state's own transitions over all inputs "
+                "(experiments.evaluate.state_backoff).",
+                "product": " from the state's own transitions over all inputs weighted by the "
+                "symbol's p(y | x) / p(y) (experiments.evaluate.state_backoff).",
+            }[config.evaluation.backoff],
         ]
     kept = [r for r in records if "prior_kept_fraction" in r.details]
     for r in kept:

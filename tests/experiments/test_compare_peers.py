@@ -72,6 +72,12 @@ def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
             assert s.n_steps == len(fd.test)
     gru = [s for s in scores if s.method == "GRU"]
     assert all(s.no_mass_fraction == 0.0 for s in gru)  # a network always has mass
+    # both peers bring their own inner-split prediction (IOAlergia: its chosen setting's; the
+    # network: refitted on the inner split): every row gets a smoothing weight and a smoothed
+    # log-likelihood
+    for s in scores:
+        assert 0.0 <= s.smoothing_weight <= 1.0, s
+        assert math.isfinite(s.log_likelihood_smoothed) and s.log_likelihood_smoothed <= 0.0
     # GRU parameters: 3 gates x (input, recurrent, bias) + the head (test_recurrent's LSTM twin);
     # inputs = motor features, t/T, label one-hot, state vector, observed bit.
     h, y = TINY.hidden, fd.n_outputs

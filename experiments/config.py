@@ -170,6 +170,9 @@ class EvaluationConfig:
                     neighbouring time steps t ± 1 / 3 0.727 / 0.734; over all steps one step
                     0.762 -> 0.784, filtered 0.824 -> 0.838, next state 0.512 -> 0.714, forecast
                     h = 10 0.694 -> 0.692, outcome 0.700 = 0.700; Markov 0.951 -> 0.952.
+                    Checked on the other 90-push sample (actions.seed = 1, 5 folds): one step
+                    0.764 -> 0.779 ("state" 0.735), filtered 0.827 -> 0.832, next state
+                    0.554 -> 0.735, h = 10 0.715 -> 0.718.
     smoothing:      also score every method's log-likelihood smoothed by the back-off mixture
                     (1 − λ) p + λ p_fallback, λ chosen per method and mode on an inner split of
                     each fold's training pushes (``experiments.evaluate``; costs one more

@@ -105,9 +105,10 @@ def held_out_forecasts(
         raw = cx.Machine.from_json((run_dir / "folds" / str(k) / "machine.json").read_text())
         fd, _ = fold_data(dataset, config, train_idx, held)
         m = raw.with_normalizer(None)  # fd's sequences are normalised: predict in their units
+        # the table's back-off rule, so the rasters show what the evaluation scored
         preds = machine_predictions(
-            m, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs
-        ) + baseline_predictions(fd, horizons=ev.horizons)
+            m, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=ev.backoff
+        ) + baseline_predictions(fd, horizons=ev.horizons, backoff=ev.backoff)
         by = {(p.method, p.mode, p.horizon): p for p in preds}
         tilt_q = np.asarray([i.tilt_rad for i in describe_states(raw, dataset, config, train_idx)])
         x = fd.test.padded_inputs()

@@ -358,6 +358,18 @@ def test_state_backoff_completes_unseen_pairs_from_the_state_rows():
     new = {(0, 9, 1, 0, 3), (0, 9, 1, 1, 2), (0, 9, 2, 1, 1), (1, 7, 0, 1, 4), (1, 9, 0, 1, 4)}
     old = set(zip(*(a.tolist() for a in (t.q, t.x, t.y, t.next_q, t.count)), strict=True))
     assert rows == old | new
+    # "product": the q0 rows on x9 weighted by p(y | x9) / p(y) of the training steps below
+    # (x9 -> y2 once, y1 once; y1 3/4 and y2 1/4 overall: ratios 2/3 and 2)
+    from experiments.evaluate import _Lookup
+
+    ratio = _Lookup(np.array([5, 5, 9, 9]), np.array([1, 1, 1, 2]), 3)
+    p = state_backoff(t, np.array([5, 7, 9]), ratio)
+    at = (p.q == 0) & (p.x == 9)
+    got = dict(
+        zip(zip(p.y[at].tolist(), p.next_q[at].tolist(), strict=True), p.count[at], strict=True)
+    )
+    assert got == pytest.approx({(1, 0): 3 * 2 / 3, (1, 1): 2 * 2 / 3, (2, 1): 1 * 2.0})
+    assert np.array_equal(p.count[(p.q == 0) & (p.x == 5)], [3, 1])  # seen rows unchanged
 
 
 def test_backoff_known_answer():

@@ -157,6 +157,30 @@ class EvaluationConfig:
                     on the observed pose.
     held_out_fraction: the active-learning loop's held-out share of its pool, in [0, 0.9]
                     (``[active]`` configs only; experiments use ``folds``).
+    backoff:        what a state-based method (the machine, the label machines of the
+                    baselines, IOAlergia) predicts at a (state, symbol) pair it never saw
+                    (``evaluate.state_backoff``): "none" = no mass (then the shared per-symbol
+                    fallback), "state" = its own p(y, q' | q) over all inputs, "product" = that
+                    times p(y | x) / p(y) of the training pushes (the naive-Bayes combination of
+                    the two shorter contexts). Default "product", measured on
+                    configs/paper.toml's 5 folds (README "Paper config as shipped"): every
+                    no-mass one-step query of the machine is an unseen pair (0 unseen symbols,
+                    0 unseen states); at those steps "product" predicts y_{t+1} right 0.788 of
+                    the time, the per-symbol fallback 0.705, "state" 0.664, the same state at the
+                    neighbouring time steps t ± 1 / 3 0.727 / 0.734; over all steps one step
+                    0.762 -> 0.784, filtered 0.824 -> 0.838, next state 0.512 -> 0.714, forecast
+                    h = 10 0.694 -> 0.692, outcome 0.700 = 0.700; Markov 0.951 -> 0.952.
+                    Checked on the other 90-push sample (actions.seed = 1, 5 folds): one step
+                    0.764 -> 0.779 ("state" 0.735), filtered 0.827 -> 0.832, next state
+                    0.554 -> 0.735, h = 10 0.715 -> 0.718.
+    smoothing:      also score every method's log-likelihood smoothed by the back-off mixture
+                    (1 − λ) p + λ p_fallback, λ chosen per method and mode on an inner split of
+                    each fold's training pushes (``experiments.evaluate``; costs one more
+                    extraction per fold, on the inner split's fit part).
+    selection_fraction: share of each fold's training pushes in that inner split's selection
+                    part, in (0, 0.5]. 0.25: the share IOAlergia's settings were already chosen
+                    on (``[compare] selection_fraction``), so with equal values and the same
+                    ``seed`` every method's λ and IOAlergia's eps come from the same pushes.
 
     The log-likelihood's probability floor is one constant, ``experiments.evaluate.PROB_FLOOR``.
     """
@@ -166,10 +190,17 @@ class EvaluationConfig:
     horizons: tuple[int, ...] = (1, 5, 10)
     filter_outputs: bool = True
     held_out_fraction: float = 0.2
+    backoff: Literal["none", "state", "product"] = "product"
+    smoothing: bool = True
+    selection_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         if not (self.folds == 0 or 2 <= self.folds <= 20):
             raise ValueError(f"folds: must be 0 or in [2, 20], got {self.folds}")
+        if not (0.0 < self.selection_fraction <= 0.5):
+            raise ValueError(
+                f"selection_fraction: must be in (0, 0.5], got {self.selection_fraction}"
+            )
         if not (0.0 <= self.held_out_fraction <= 0.9):
             raise ValueError(
                 f"held_out_fraction: must be in [0, 0.9], got {self.held_out_fraction}"

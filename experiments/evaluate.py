@@ -20,9 +20,24 @@ The scoring rule (:func:`score`), per step:
 * **accuracy**: the prediction is the most probable output (ties -> the lowest label index);
   correct when it equals the true output. ``accuracy_with_mass`` is the same over the steps
   with mass only.
-* **log-likelihood per step**: mean over all held-out steps of ln max(p(true y), PROB_FLOOR),
-  with p the step's output distribution normalised over its mass (a true output of probability 0
-  under a distribution that has mass is floored the same way).
+* **log-likelihood per step** (raw): mean over all held-out steps of ln max(p(true y),
+  PROB_FLOOR), with p the step's output distribution normalised over its mass (a true output of
+  probability 0 under a distribution that has mass is floored the same way).
+* **smoothed log-likelihood** (:func:`fold_scores`, ``log_likelihood_smoothed``): the same mean
+  of the back-off mixture p_λ = (1 − λ) p + λ p_fallback at the steps with mass (p_fallback = the
+  per-symbol / majority distribution the no-mass steps get, module rules below), p_fallback
+  where there is none. One rule for every method (machine, baselines, peers): a method's
+  maximum-likelihood counts give an unseen transition probability 0, and the floor then
+  dominates the mean (ln 1e-6 = −13.8 nats); the mixture is the standard back-off
+  (Jelinek–Mercer interpolation) of that estimate towards the fallback. The mixture form was
+  chosen over the count-aware Dirichlet form (n p + α p_fb) / (n + α) because the recurrent
+  peer and the forecasts (beliefs propagated over several steps) have no per-step count n.
+  λ is chosen per (method, mode, horizon) by :func:`smoothing_weight` on the method's
+  prediction of an inner split of the fold's TRAINING pushes (:func:`selection_split`: the
+  method refitted on the fit part, scored on the selection part; ``Prediction.inner``), never on
+  the test pushes. Accuracy is always that of the unsmoothed distribution: mixing can move the
+  argmax (p = (.6, .4), p_fallback = (0, 1), λ = .3 -> (.42, .58)), and the accuracy column
+  stays what the method itself predicts.
 
 ``unseen_input_fraction`` (the open-loop record's details): the fraction of test steps whose
 input symbol never occurs in the training pushes -- steps every symbol-keyed method must guess.
@@ -41,6 +56,7 @@ import cryssmex_jax as cx
 from experiments.events import Sequences
 
 __all__ = [
+    "BACKOFFS",
     "BASELINES",
     "BASE_MAJORITY",
     "BASE_MARKOV",
@@ -66,14 +82,21 @@ __all__ = [
     "Scores",
     "Stat",
     "aggregate",
+    "attach_inner",
     "baseline_predictions",
     "find_record",
     "fold_scores",
+    "inner_fold",
     "kfold_split",
     "machine_predictions",
     "next_state_baselines",
+    "no_mass_causes",
     "paired_p",
     "score",
+    "selection_split",
+    "smoothed",
+    "smoothing_weight",
+    "state_backoff",
 ]
 
 # Probability floor of the log-likelihood: a step without mass scores ln 1e-6 = -13.8 nats, about
@@ -187,11 +210,26 @@ def _output_distribution(outputs: np.ndarray, n_outputs: int) -> np.ndarray:
 #   z, speed, angle; ties averaged).
 # * ``training``: the machine open loop on its own training pushes (a lookup table scores 1).
 #
+# Back-off (``[evaluation] backoff``, every state-based method alike: the machine, the label
+# machines of the baselines, IOAlergia; :func:`state_backoff`): before any pass, a method's
+# table gets rows for every (state, symbol) pair it never saw, from the state's own rows over
+# all inputs ("state": p(y, q' | q)), optionally weighted by the symbol's p(y | x) / p(y)
+# ("product", the default: the naive-Bayes combination of the two shorter contexts, measured in
+# ``EvaluationConfig``). The one-step record's details keep why the machine's raw table had no
+# row (``unseen_symbol`` / ``unseen_state`` / ``unseen_pair``: fractions of the queries), so the
+# gap stays visible when the back-off fills it.
+#
 # Fallback (every method, every mode): a step without mass gets the per-symbol distribution of
 # its target step's input symbol counted on the training pushes, else (symbol never seen) the
 # training majority; for outcomes the per-sequence then the majority outcome distribution. The
-# no-mass fraction is measured before the fallback. Each method is also scored on the steps
+# no-mass fraction is measured before the fallback (after the back-off). Each method is also scored on the steps
 # where every method of its mode has mass (``*_common``).
+#
+# Smoothing (every method, every mode; module docstring): the same fallback distribution is
+# mixed in with the weight λ at the steps with mass; λ comes from the method's prediction of the
+# inner split (``Prediction.inner``: the machine extracted again from the fit part of the
+# training pushes, the baselines counted on it, IOAlergia's chosen setting, the network fitted
+# on it), so no test label chooses it. The raw and the smoothed log-likelihood are both kept.
 
 MODE_ONE_STEP = "one_step"
 MODE_NEXT_STATE = "next_state"
@@ -239,6 +277,7 @@ class Prediction:
     targets: np.ndarray
     n_states: int
     details: tuple[tuple[str, float], ...] = ()
+    inner: Prediction | None = None  # the same method and mode on the inner split: chooses λ
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,13 +296,17 @@ class FoldScore:
     n_common_steps: int
     n_states: int
     details: dict[str, float] = dataclasses.field(default_factory=dict)
+    log_likelihood_smoothed: float = math.nan  # NaN: no inner split to choose λ on
+    smoothing_weight: float = math.nan  # λ of the back-off mixture (module docstring)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FoldScore:
-        return cls(**{k: (math.nan if v is None else v) for k, v in d.items()})
+        # null is a NaN metric, but a None horizon ("to the end" / no horizon) stays None: a NaN
+        # key only matched other rows' keys because math.nan is one object.
+        return cls(**{k: (math.nan if v is None and k != "horizon" else v) for k, v in d.items()})
 
     @property
     def key(self) -> tuple[str, str, int | None]:
@@ -306,7 +349,10 @@ _STATS = (
     "log_likelihood_common",
     "no_mass_fraction",
     "n_states",
+    "log_likelihood_smoothed",
+    "smoothing_weight",
 )
+_NO_STAT = Stat(math.nan, math.nan, ())  # a metric an older evaluation.json does not hold
 
 
 @dataclasses.dataclass(frozen=True)
@@ -336,6 +382,10 @@ class EvalRecord:
     versus_log_likelihood: str = ""
     p_log_likelihood: float = math.nan
     details: dict[str, float] = dataclasses.field(default_factory=dict)
+    log_likelihood_smoothed: Stat = _NO_STAT
+    smoothing_weight: Stat = _NO_STAT
+    versus_log_likelihood_smoothed: str = ""
+    p_log_likelihood_smoothed: float = math.nan
 
     @property
     def label(self) -> str:
@@ -355,8 +405,9 @@ class EvalRecord:
     def from_dict(cls, d: dict[str, Any]) -> EvalRecord:
         f = dict(d)
         for k in _STATS:
-            f[k] = Stat.from_dict(f[k])
-        for k in ("p_accuracy", "p_log_likelihood"):
+            if k in f:  # an evaluation.json from before smoothing lacks the smoothed metrics
+                f[k] = Stat.from_dict(f[k])
+        for k in ("p_accuracy", "p_log_likelihood", "p_log_likelihood_smoothed"):
             f[k] = math.nan if f.get(k) is None else f[k]
         return cls(**f)
 
@@ -371,6 +422,35 @@ def kfold_split(n: int, folds: int, seed: int) -> tuple[np.ndarray, ...]:
         raise ValueError(f"kfold_split: need 2 <= folds <= n pushes, got folds={folds}, n={n}")
     perm = np.random.default_rng(seed).permutation(n)
     return tuple(np.sort(p).astype(np.int64) for p in np.array_split(perm, folds))
+
+
+def selection_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded (fit, selection) positions of a fold's n training pushes, sorted; >= 1 in each.
+
+    The inner split every method's settings are chosen on (IOAlergia's (encoding, eps) in
+    ``experiments.peers``, the smoothing weight λ of every method): ``round(fraction * n)``
+    pushes, drawn by ``numpy.random.default_rng([seed, 11])``, are scored, the rest fit.
+    """
+    if n < 2:
+        raise ValueError(f"selection_split: need at least 2 training pushes, got {n}")
+    n_sel = min(max(round(fraction * n), 1), n - 1)
+    perm = np.random.default_rng([seed, 11]).permutation(n)
+    return np.sort(perm[n_sel:]), np.sort(perm[:n_sel])
+
+
+def inner_fold(fd: FoldData, fit: np.ndarray, sel: np.ndarray) -> FoldData:
+    """A fold made of ``fd``'s training pushes only: positions ``fit`` train, ``sel`` are
+    scored (no test push enters it). Its sequences keep ``fd``'s normalisation (fitted on all
+    of ``fd``'s training pushes, selection pushes included: their poses, never their labels)."""
+    return dataclasses.replace(
+        fd,
+        train=fd.train.subset(fit),
+        test=fd.train.subset(sel),
+        outcome_train=fd.outcome_train[fit],
+        outcome_test=fd.outcome_train[sel],
+        actions_train=fd.actions_train[fit],
+        actions_test=fd.actions_train[sel],
+    )
 
 
 def paired_p(a, b) -> float:
@@ -455,6 +535,83 @@ class _Lookup:
         return self.table[pos]
 
 
+BACKOFFS = ("none", "state", "product")
+
+
+def state_backoff(
+    table: cx.Transitions,
+    alphabet: np.ndarray,
+    symbol_ratio: _Lookup | None = None,
+) -> cx.Transitions:
+    """``table`` completed by a back-off at its unseen (state, symbol) pairs: every (q, x) with
+    q a source state of the table and x in ``alphabet`` that has no row gets the rows of q
+    summed over its inputs, n(q, ·, y, q') (the method's own p(y, q' | q): the back-off of an
+    n-gram model to its shorter context), each weighted by p(y | x) / p(y) of ``symbol_ratio``
+    (the per-symbol distribution of the label y on the training pushes over its training
+    marginal; 1 for an unseen symbol) when given: the naive-Bayes product p(y | q) p(y | x) /
+    p(y) of the two shorter contexts, normalised by the forward pass. Observed (q, x) rows are
+    unchanged.
+    """
+    if not len(table):
+        return table
+    alphabet = np.unique(np.asarray(alphabet, np.int64))
+    # n(q, ·, y, q'): the rows of each state over its inputs
+    marg = cx.Transitions.from_rows(
+        table.q, np.zeros(len(table), np.int64), table.y, table.next_q, table.count
+    )
+    states = np.unique(table.q)
+    seen = np.zeros((len(states), len(alphabet)), bool)  # [S, A]
+    at = np.searchsorted(alphabet, table.x)
+    known = (at < len(alphabet)) & (alphabet[np.minimum(at, len(alphabet) - 1)] == table.x)
+    seen[np.searchsorted(states, table.q[known]), at[known]] = True
+    si, ai = np.nonzero(~seen)  # the missing (state, symbol) pairs
+    if not len(si):
+        return table
+    start = np.searchsorted(marg.q, states)  # marg rows of each state: [start, stop)
+    stop = np.searchsorted(marg.q, states, side="right")
+    n_rows = (stop - start)[si]
+    pair = np.repeat(np.arange(len(si)), n_rows)
+    row = start[si][pair] + (np.arange(len(pair)) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows))
+    sym, count = alphabet[ai][pair], marg.count[row]
+    if symbol_ratio is not None:
+        prior = symbol_ratio.majority  # [L]
+        ratio = np.divide(
+            symbol_ratio(sym),
+            prior[None, :],
+            out=np.zeros((len(sym), len(prior))),
+            where=prior[None, :] > 0,
+        )  # [R, L]
+        count = count * ratio[np.arange(len(sym)), marg.y[row]]
+        base = table.count.astype(np.float64)
+    else:
+        base = table.count
+    return cx.Transitions.from_rows(
+        np.concatenate([table.q, marg.q[row]]),
+        np.concatenate([table.x, sym]),
+        np.concatenate([table.y, marg.y[row]]),
+        np.concatenate([table.next_q, marg.next_q[row]]),
+        np.concatenate([base, count]),
+    )
+
+
+def _backed_off(
+    table: cx.Transitions,
+    backoff: str,
+    alphabet: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    n_labels: int,
+) -> cx.Transitions:
+    """``table`` through the ``backoff`` rule (:data:`BACKOFFS`); x, y: the training steps'
+    symbols and labels (the per-symbol ratio of ``"product"``)."""
+    if backoff not in BACKOFFS:
+        raise ValueError(f"evaluation.backoff: unknown {backoff!r}; allowed: {BACKOFFS}")
+    if backoff == "none":
+        return table
+    ratio = _Lookup(x, y, n_labels) if backoff == "product" else None
+    return state_backoff(table, alphabet, ratio)
+
+
 def _label_tables(
     x: np.ndarray, y: np.ndarray, prev: np.ndarray, n_labels: int, alphabet: np.ndarray
 ) -> dict[str, tuple[cx.Transitions, int]]:
@@ -518,16 +675,51 @@ def _flat(seqs: tuple[np.ndarray, ...]) -> np.ndarray:
     return np.concatenate(seqs) if len(seqs) else np.zeros(0, np.int64)
 
 
+def _alphabet(fd: FoldData) -> np.ndarray:
+    """The input symbols of the fold's training and test pushes (no label is read)."""
+    return np.unique(np.concatenate([_flat(fd.train.inputs), _flat(fd.test.inputs)]))
+
+
+def no_mass_causes(
+    table: cx.Transitions, train_inputs: np.ndarray, q: np.ndarray, x: np.ndarray
+) -> dict[str, float]:
+    """Why one-step queries (q, x) (int [B, T], -1 = padding) have no row in ``table``, as
+    fractions of the queries: ``unseen_symbol`` (x never in ``train_inputs``), ``unseen_state``
+    (x seen, q has no row for any input), ``unseen_pair`` (both seen, never together)."""
+    ok = (x >= 0) & (q >= 0)
+    qv, xv = q[ok], x[ok]
+    if not len(qv):
+        return {"unseen_symbol": math.nan, "unseen_state": math.nan, "unseen_pair": math.nan}
+    sym = ~np.isin(xv, train_inputs)
+    state = ~sym & ~np.isin(qv, table.q)
+    width = int(max(table.x.max(initial=0), xv.max()) + 1)
+    pair = ~sym & ~state & ~np.isin(qv * width + xv, table.q * width + table.x)
+    return {
+        "unseen_symbol": float(sym.mean()),
+        "unseen_state": float(state.mean()),
+        "unseen_pair": float(pair.mean()),
+    }
+
+
 def machine_predictions(
-    machine: cx.Machine, fd: FoldData, *, horizons: Sequence[int], filter_outputs: bool
+    machine: cx.Machine,
+    fd: FoldData,
+    *,
+    horizons: Sequence[int],
+    filter_outputs: bool,
+    backoff: str = "none",
 ) -> list[Prediction]:
-    """Every mode's predictions of an extracted machine on a fold's test pushes (module rules)."""
+    """Every mode's predictions of an extracted machine on a fold's test pushes (module rules);
+    ``backoff`` (:data:`BACKOFFS`): its table completed by :func:`state_backoff`."""
     tr, te = fd.train, fd.test
     n_y, n_q = fd.n_outputs, machine.n_states
-    table = machine.transitions
+    table = _backed_off(
+        machine.transitions, backoff, _alphabet(fd), _flat(tr.inputs), _flat(tr.outputs), n_y
+    )
     x, y = te.padded_inputs(), te.padded_outputs()
     length = np.asarray([len(v) for v in te.inputs], np.int64)
     q_all = _quantized(machine.quantize, te)  # [B, T+1]
+    causes = no_mass_causes(machine.transitions, _flat(tr.inputs), q_all[:, :-1], x)
     out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
     preds: list[Prediction] = []
     empty = np.zeros((len(te), n_q))
@@ -539,7 +731,7 @@ def machine_predictions(
 
     # one step and next state: one pass with the belief reset to Λ(s_t) at every step
     out_p, st_p = _forward_out(table, empty, x, n_y, observed_states=q_all[:, :-1])
-    pred(MODE_ONE_STEP, out_p, out_fb(x), y)
+    pred(MODE_ONE_STEP, out_p, out_fb(x), y, details=tuple(sorted(causes.items())))
     q_next = np.where(y >= 0, q_all[:, 1:], -1)
     q_tr = _quantized(machine.quantize, tr)
     st_fb = _Lookup(
@@ -628,9 +820,14 @@ def _outcome_fallback(fd: FoldData) -> np.ndarray:
     return np.stack(rows) if rows else np.zeros((0, fd.n_outcomes))
 
 
-def baseline_predictions(fd: FoldData, *, horizons: Sequence[int]) -> list[Prediction]:
+def baseline_predictions(
+    fd: FoldData, *, horizons: Sequence[int], backoff: str = "none"
+) -> list[Prediction]:
     """Every baseline's predictions on a fold's test pushes, each a cx.forward pass over its
-    label machine (the nearest neighbour excepted); the same modes as the machine's."""
+    label machine (the nearest neighbour excepted); the same modes as the machine's.
+    ``backoff``: each label machine through :func:`state_backoff` (only Markov changes: its
+    unseen (y_t, x) gets p(y | y_t), times p(y | x) / p(y) with ``"product"``; per-symbol's
+    unseen symbol gets the majority, which its fallback gave it already)."""
     tr, te = fd.train, fd.test
     n_y = fd.n_outputs
     x, y = te.padded_inputs(), te.padded_outputs()
@@ -640,6 +837,9 @@ def baseline_predictions(fd: FoldData, *, horizons: Sequence[int]) -> list[Predi
     prev_tr = _flat(tuple(np.concatenate([[y0], o[:-1]]).astype(np.int64) for o in tr.outputs))
     alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
     tables = _label_tables(x_tr, y_tr, prev_tr, n_y, alphabet)
+    tables = {
+        k: (_backed_off(t, backoff, alphabet, x_tr, y_tr, n_y), n) for k, (t, n) in tables.items()
+    }
     out_fb = _Lookup(x_tr, y_tr, n_y)
     # the previous output before each step (the resting y_0 before the first)
     prev = np.where(y >= 0, np.concatenate([np.full((len(te), 1), y0), y[:, :-1]], axis=1), -1)
@@ -673,9 +873,12 @@ def baseline_predictions(fd: FoldData, *, horizons: Sequence[int]) -> list[Predi
     return preds
 
 
-def next_state_baselines(machine: cx.Machine, fd: FoldData) -> list[Prediction]:
+def next_state_baselines(
+    machine: cx.Machine, fd: FoldData, *, backoff: str = "none"
+) -> list[Prediction]:
     """Next-state baselines over the machine's quantized states: majority, per-symbol
-    p(q' | x) and persistence q' = Λ(s_t), each a cx.forward pass over its label machine."""
+    p(q' | x) and persistence q' = Λ(s_t), each a cx.forward pass over its label machine
+    (``backoff``: through :func:`state_backoff`)."""
     tr, te = fd.train, fd.test
     n_q = machine.n_states
     x, y = te.padded_inputs(), te.padded_outputs()
@@ -685,6 +888,9 @@ def next_state_baselines(machine: cx.Machine, fd: FoldData) -> list[Prediction]:
     cur = _flat(tuple(r[: len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)))
     alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
     tables = _label_tables(x_tr, nxt, cur, n_q, alphabet)
+    tables = {
+        k: (_backed_off(t, backoff, alphabet, x_tr, nxt, n_q), n) for k, (t, n) in tables.items()
+    }
     fb = _Lookup(x_tr, nxt, n_q)(x)
     target = np.where(y >= 0, q_te[:, 1:], -1)
     preds = []
@@ -716,8 +922,73 @@ def _outcome_baselines(fd: FoldData) -> list[Prediction]:
     ]
 
 
+def _true_output_probs(pred: Prediction) -> tuple[np.ndarray, np.ndarray]:
+    """(p, f) float [S]: the method's and its fallback's probability of the true target at the
+    scored steps where the method has mass (the only steps where λ acts)."""
+    sel = (pred.targets >= 0) & (pred.probs.sum(axis=2) > 0)  # [B, T]
+    y = pred.targets[sel]
+    rows = np.arange(len(y))
+    return pred.probs[sel][rows, y], pred.fallback[sel][rows, y]
+
+
+def smoothing_weight(pred: Prediction) -> float:
+    """The back-off weight λ in [0, 1] that maximises the mean log-likelihood of the mixture
+    (1 − λ) p + λ p_fallback over ``pred``'s steps with mass (module docstring).
+
+    Meant for a prediction on the inner split of the training pushes (``Prediction.inner``).
+    The mean of ln((1 − λ) p + λ f) is concave in λ, so its maximiser is where the slope
+    Σ (f − p) / ((1 − λ) p + λ f) changes sign: λ = 0 when the slope at 0 is <= 0 (every true
+    output already has p > 0 and the fallback does not help), λ = 1 when it is still >= 0 at 1,
+    else bisection (60 halvings, deterministic). Steps where p = f (to 1e-12; p = f = 0 is the
+    floor) are constant in λ and left out; the floor itself (below 1e-6) is not part of the
+    objective. 0 when no step depends on λ.
+    """
+    p, f = _true_output_probs(pred)
+    # Steps where p = f (to rounding: a method whose distribution is its fallback, e.g. the
+    # per-symbol baseline) do not depend on λ either; kept, they make a flat objective's
+    # bisection return a meaningless λ.
+    keep = ((p > 0) | (f > 0)) & (np.abs(f - p) > 1e-12)
+    p, f = p[keep], f[keep]
+    d = f - p
+    if not len(p):
+        return 0.0
+    if np.all(p > 0) and float(np.sum(d / p)) <= 0.0:
+        return 0.0
+    if np.all(f > 0) and float(np.sum(d / f)) >= 0.0:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(60):  # inside (0, 1) every denominator is > 0: p > 0 or f > 0
+        mid = 0.5 * (lo + hi)
+        if float(np.sum(d / ((1.0 - mid) * p + mid * f))) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def smoothed(pred: Prediction, weight: float) -> np.ndarray:
+    """float [B, T, L]: (1 − λ) p + λ p_fallback where the method has mass, the fallback where
+    it has none (λ = ``weight``)."""
+    has = pred.probs.sum(axis=2, keepdims=True) > 0
+    return np.where(has, (1.0 - weight) * pred.probs + weight * pred.fallback, pred.fallback)
+
+
+def attach_inner(preds: Sequence[Prediction], inner: Sequence[Prediction]) -> list[Prediction]:
+    """``preds`` with each one's ``inner`` set to the prediction of the same (method, mode,
+    horizon) in ``inner`` (those already carrying one, e.g. the peers', are kept as they are)."""
+    by_key = {(p.method, p.mode, p.horizon): p for p in inner}
+    return [
+        p
+        if p.inner is not None
+        else dataclasses.replace(p, inner=by_key.get((p.method, p.mode, p.horizon)))
+        for p in preds
+    ]
+
+
 def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
-    """Score one fold's predictions: fallback, the one scorer, the common-mass steps (per mode)."""
+    """Score one fold's predictions: fallback, the one scorer, the common-mass steps (per mode),
+    and the smoothed log-likelihood with λ chosen on each prediction's ``inner`` split (NaN
+    without one). Accuracy is that of the unsmoothed distribution (module docstring)."""
     groups: dict[tuple[str, int | None], list[Prediction]] = {}
     for p in preds:
         groups.setdefault((p.mode, p.horizon), []).append(p)
@@ -730,6 +1001,12 @@ def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
             filled = np.where(has[..., None], p.probs, p.fallback)
             s = score(filled, p.targets)
             sc = score(filled, np.where(common, p.targets, -1))
+            lam = smoothing_weight(p.inner) if p.inner is not None else math.nan
+            ll_s = (
+                score(smoothed(p, lam), p.targets).log_likelihood_per_step
+                if math.isfinite(lam)
+                else math.nan
+            )
             n_valid = int(valid.sum())
             out.append(
                 FoldScore(
@@ -745,6 +1022,8 @@ def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
                     n_common_steps=int(common.sum()),
                     n_states=p.n_states,
                     details=dict(p.details),
+                    log_likelihood_smoothed=ll_s,
+                    smoothing_weight=lam,
                 )
             )
     return out
@@ -775,7 +1054,7 @@ def aggregate(folds: Sequence[Sequence[FoldScore]]) -> tuple[EvalRecord, ...]:
         rec = {n: Stat.of(values(key, n)) for n in _STATS}
         extra: dict[str, Any] = {}
         if method not in BASELINES:
-            for metric in ("accuracy", "log_likelihood"):
+            for metric in ("accuracy", "log_likelihood", "log_likelihood_smoothed"):
                 rivals = [k for k in keys if k[0] in BASELINES and k[1:] == key[1:]]
                 if not rivals:
                     continue

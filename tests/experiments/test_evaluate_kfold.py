@@ -3,6 +3,8 @@ answers, the fallback, the common-mass steps, the fold partition and the paired 
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 from scipy.stats import ttest_rel
 from support.machines import TwoStateMachine
 
+import cryssmex_jax as cx
 from experiments.evaluate import (
     BASE_MAJORITY,
     BASE_MARKOV,
@@ -27,6 +30,7 @@ from experiments.evaluate import (
     EvalRecord,
     FoldData,
     FoldScore,
+    Prediction,
     aggregate,
     baseline_predictions,
     fold_scores,
@@ -34,6 +38,9 @@ from experiments.evaluate import (
     machine_predictions,
     next_state_baselines,
     paired_p,
+    selection_split,
+    smoothing_weight,
+    state_backoff,
 )
 from experiments.events import Sequences
 
@@ -82,12 +89,14 @@ def _scores(preds):
     return {(s.method, s.mode, s.horizon): s for s in fold_scores(preds)}
 
 
-def _all(filter_outputs=True, fd=None):
+def _all(filter_outputs=True, fd=None, backoff="none"):
     fd = _only_push0() if fd is None else fd
     m = TwoStateMachine()
-    preds = machine_predictions(m, fd, horizons=(1, 2), filter_outputs=filter_outputs)
-    preds += baseline_predictions(fd, horizons=(1, 2))
-    preds += next_state_baselines(m, fd)
+    preds = machine_predictions(
+        m, fd, horizons=(1, 2), filter_outputs=filter_outputs, backoff=backoff
+    )
+    preds += baseline_predictions(fd, horizons=(1, 2), backoff=backoff)
+    preds += next_state_baselines(m, fd, backoff=backoff)
     return _scores(preds)
 
 
@@ -234,3 +243,148 @@ def test_evaluation_config_errors_name_the_key(tmp_path):
         p.write_text(f"[evaluation]\n{body}\n")
         with pytest.raises(ConfigError, match=rf"\[evaluation\].*{key}"):
             load_config(p)
+
+
+def _pred(probs, fallback, targets, inner=None):
+    """A one-push one-step Prediction [1, T, 2] of a method "m"."""
+    return Prediction(
+        "m",
+        MODE_ONE_STEP,
+        None,
+        np.asarray(probs, np.float64)[None],
+        np.asarray(fallback, np.float64)[None],
+        np.asarray(targets, np.int64)[None],
+        1,
+        inner=inner,
+    )
+
+
+def test_smoothing_gives_a_zero_probability_output_a_finite_log_likelihood():
+    # inner split: the method says y0 surely at 3 steps, truth y0, y0, y1; fallback (.5, .5):
+    # mean ln(1 - λ/2) twice + ln(λ/2) -> slope -2/(2 - λ) + 1/λ = 0 at λ = 2/3
+    inner = _pred([[1.0, 0.0]] * 3, [[0.5, 0.5]] * 3, [0, 0, 1])
+    lam = smoothing_weight(inner)
+    assert lam == pytest.approx(2 / 3, abs=1e-12)
+    # test: step 0 has p(true y1) = 0 under the method; step 1 no mass (fallback); step 2
+    # p = (.6, .4), fallback (0, 1): smoothing would move the argmax to the true y1
+    test = _pred(
+        [[1.0, 0.0], [0.0, 0.0], [0.6, 0.4]],
+        [[0.5, 0.5], [0.25, 0.75], [0.0, 1.0]],
+        [1, 1, 1],
+        inner=inner,
+    )
+    (s,) = fold_scores([test])
+    assert s.smoothing_weight == lam
+    assert s.log_likelihood == pytest.approx(
+        (math.log(PROB_FLOOR) + math.log(0.75) + math.log(0.4)) / 3
+    )
+    smoothed = (math.log(lam * 0.5) + math.log(0.75) + math.log((1 - lam) * 0.4 + lam)) / 3
+    assert s.log_likelihood_smoothed == pytest.approx(smoothed)
+    assert s.log_likelihood_smoothed > math.log(PROB_FLOOR) / 3 + 1.0  # the floor is gone
+    assert s.accuracy == pytest.approx(1 / 3)  # of the unsmoothed distribution: step 1 only
+    # without an inner split there is nothing to choose λ on: NaN, the raw score unchanged
+    (raw,) = fold_scores([dataclasses.replace(test, inner=None)])
+    assert math.isnan(raw.smoothing_weight) and math.isnan(raw.log_likelihood_smoothed)
+    assert raw.log_likelihood == s.log_likelihood and raw.accuracy == s.accuracy
+
+
+def test_smoothing_weight_at_the_ends():
+    # every true output has p > 0 and the fallback is worse at each: no smoothing
+    assert smoothing_weight(_pred([[0.9, 0.1]] * 2, [[0.5, 0.5]] * 2, [0, 0])) == 0.0
+    # the method is always wrong and the fallback always right: λ = 1
+    assert smoothing_weight(_pred([[1.0, 0.0]] * 2, [[0.2, 0.8]] * 2, [1, 1])) == 1.0
+    # no step with mass, or method == fallback: λ does not matter -> 0
+    assert smoothing_weight(_pred([[0.0, 0.0]], [[0.5, 0.5]], [0])) == 0.0
+    assert smoothing_weight(_pred([[0.3, 0.7]], [[0.3, 0.7]], [1])) == 0.0
+
+
+def test_selection_split_is_an_inner_partition():
+    fit, sel = selection_split(20, 0.25, seed=3)
+    assert len(sel) == 5 and sorted(np.concatenate([fit, sel]).tolist()) == list(range(20))
+    again = selection_split(20, 0.25, seed=3)
+    assert np.array_equal(fit, again[0]) and np.array_equal(sel, again[1])
+    with pytest.raises(ValueError, match="at least 2"):
+        selection_split(1, 0.25, seed=0)
+
+
+def test_smoothing_weights_come_from_the_training_pushes_only(smoke, tmp_path):
+    """Fold 0 of the smoke run rescored with its test pushes' labels scrambled: the scores move,
+    not one smoothing weight λ does (each comes from the inner split of the training pushes;
+    the inner machine is resumed from the run's checkpoints)."""
+    import shutil
+
+    import cryssmex_jax as cx
+    import mjx_polyflap as mp
+    from experiments.events import Sequences
+    from experiments.pipeline import fold_data, score_fold
+    from experiments.rundir import RunDir
+
+    config, out, _ = smoke
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    ds = mp.load_dataset(run / "dataset.npz")
+    held = np.asarray(json.loads((run / "events.json").read_text())["folds"][0], np.int64)
+    fd, _ = fold_data(ds, config, np.setdiff1d(np.arange(len(ds.actions)), held), held)
+    machine = cx.Machine.from_json((run / "folds" / "0" / "machine.json").read_text())
+    stored = {
+        FoldScore.from_dict(d).key: FoldScore.from_dict(d)
+        for d in json.loads((run / "folds" / "0" / "scores.json").read_text())
+    }
+    rng = np.random.default_rng(0)
+    labels = rng.permutation(np.concatenate(fd.test.outputs))
+    cuts = np.cumsum([len(y) for y in fd.test.outputs])[:-1]
+    scrambled = dataclasses.replace(
+        fd,
+        test=Sequences(
+            fd.test.states, fd.test.inputs, tuple(np.split(labels, cuts)), fd.test.index
+        ),
+    )
+    rescored = {s.key: s for s in score_fold(config, RunDir(run), "folds/0", machine, scrambled)}
+    assert rescored.keys() == stored.keys()
+    lam = {k: s.smoothing_weight for k, s in rescored.items()}
+    assert all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in lam.values())
+    assert any(0.0 < v < 1.0 for v in lam.values())  # interior optima: they depend on the data
+    assert lam == {k: s.smoothing_weight for k, s in stored.items()}
+    assert any(rescored[k].accuracy != stored[k].accuracy for k in stored)
+
+
+def test_state_backoff_completes_unseen_pairs_from_the_state_rows():
+    t = cx.Transitions.from_rows(
+        [0, 0, 0, 1], [5, 5, 7, 5], [1, 2, 1, 0], [0, 1, 1, 1], [3, 1, 2, 4]
+    )
+    c = state_backoff(t, np.array([5, 7, 9]))
+    rows = set(zip(*(a.tolist() for a in (c.q, c.x, c.y, c.next_q, c.count)), strict=True))
+    # q0 on the unseen x9: its rows over x5 and x7 summed; q1 on x7 and x9: its one row
+    new = {(0, 9, 1, 0, 3), (0, 9, 1, 1, 2), (0, 9, 2, 1, 1), (1, 7, 0, 1, 4), (1, 9, 0, 1, 4)}
+    old = set(zip(*(a.tolist() for a in (t.q, t.x, t.y, t.next_q, t.count)), strict=True))
+    assert rows == old | new
+    # "product": the q0 rows on x9 weighted by p(y | x9) / p(y) of the training steps below
+    # (x9 -> y2 once, y1 once; y1 3/4 and y2 1/4 overall: ratios 2/3 and 2)
+    from experiments.evaluate import _Lookup
+
+    ratio = _Lookup(np.array([5, 5, 9, 9]), np.array([1, 1, 1, 2]), 3)
+    p = state_backoff(t, np.array([5, 7, 9]), ratio)
+    at = (p.q == 0) & (p.x == 9)
+    got = dict(
+        zip(zip(p.y[at].tolist(), p.next_q[at].tolist(), strict=True), p.count[at], strict=True)
+    )
+    assert got == pytest.approx({(1, 0): 3 * 2 / 3, (1, 1): 2 * 2 / 3, (2, 1): 1 * 2.0})
+    assert np.array_equal(p.count[(p.q == 0) & (p.x == 5)], [3, 1])  # seen rows unchanged
+
+
+def test_backoff_known_answer():
+    """The one-step query (q1, x1) of push 0 is an unseen pair (x1 and q1 are both seen)."""
+    raw, st, pr = _all(), _all(backoff="state"), _all(backoff="product")
+    one = (METHOD_MACHINE, MODE_ONE_STEP, None)
+    assert raw[one].details == {"unseen_pair": 1 / 3, "unseen_state": 0.0, "unseen_symbol": 0.0}
+    assert st[one].details == raw[one].details  # the cause is measured on the raw table
+    # "state": q1's own rows say y1 surely; the truth is y4 -> wrong, floored, but with mass
+    assert st[one].accuracy == pytest.approx(2 / 3) and st[one].no_mass_fraction == 0.0
+    assert st[one].log_likelihood == pytest.approx((math.log(0.75) + math.log(PROB_FLOOR)) / 3)
+    # "product": y1 weighted by p(y1 | x1) / p(y1) = 0 (training never has y1) -> no row left,
+    # the shared per-symbol fallback predicts y4 (right)
+    assert pr[one].accuracy == 1.0 and pr[one].no_mass_fraction == pytest.approx(1 / 3)
+    # Markov's unseen (y1, x1) backs off to p(y | y_prev = y1): never a previous label in
+    # training -> no state rows, no mass either way
+    mk = (BASE_MARKOV, MODE_ONE_STEP, None)
+    assert st[mk].no_mass_fraction == pytest.approx(1 / 3) == raw[mk].no_mass_fraction

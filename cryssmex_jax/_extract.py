@@ -60,6 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cryssmex_jax._checkpoint import Checkpointer, check_compatible
+from cryssmex_jax._compiled import cached_jit
 from cryssmex_jax._config import ExtractConfig
 from cryssmex_jax._equivalence import equivalence_blocks
 from cryssmex_jax._events import Events
@@ -185,12 +186,13 @@ def _equivalence_rows(an: Analysis, qcap: int, mcap: int, mode: str, x_cap: int,
     )
 
 
-# The compiled units (jit at the driver, none inside the kernels).
-_analyze = jax.jit(analyze, static_argnames="chunk")
-_count = jax.jit(count)
-_split = jax.jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
-_merge = jax.jit(_merge_nodes)
-_equivalence = jax.jit(
+# The compiled units (jit at the driver, none inside the kernels; ``cached_jit`` is ``jax.jit``
+# unless an application set a module cache directory: then a later process loads them, _compiled).
+_analyze = cached_jit(analyze, static_argnames="chunk")
+_count = cached_jit(count)
+_split = cached_jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
+_merge = cached_jit(_merge_nodes)
+_equivalence = cached_jit(
     _equivalence_rows, static_argnames=("qcap", "mcap", "mode", "x_cap", "xy_cap")
 )
 

@@ -7,13 +7,13 @@ Host-side (NumPy) object. ``quantize`` runs the compiled DAG descent of
 from __future__ import annotations
 
 import copy
-import functools
 import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cryssmex_jax._compiled import cached_jit
 from cryssmex_jax._forward import Transitions, forward
 from cryssmex_jax._normalize import Normalizer
 from cryssmex_jax._quantizer import LEAF, Quantizer, pad_rows
@@ -23,7 +23,7 @@ _FORMAT = "cryssmex_jax.Machine"
 _VERSION = 1
 
 
-@functools.partial(jax.jit, static_argnames="chunk")
+@cached_jit(static_argnames="chunk")
 def _quantize_jit(quant: Quantizer, vectors: jax.Array, chunk: int) -> jax.Array:
     return _quantize_kernel(quant, vectors, chunk)
 

@@ -11,6 +11,13 @@ Directory: ``$POLYFLAP_JAX_CACHE`` if set (``off`` disables the cache), else JAX
 configuration* (:func:`config_tag`: the JAX and jaxlib versions, the platform setting, the
 ``XLA_FLAGS`` and the number of local devices), e.g. ``jax-0.10.2-cpu-2dev-3f9a1c0d/``.
 
+JAX's cache keys an executable by the lowered module, so a process that hits it still traces and
+lowers every program (the paper extraction: 8.5 s of 42 programs, nearly all of it that). So the
+same subdirectory also holds ``cryssmex_jax/`` (:data:`MODULE_SUBDIR`): the extractor's units as
+serialized executables keyed by their abstract signature and a digest of the package source
+(``cryssmex_jax._compiled``), which a later process loads without tracing or lowering. Off
+(``POLYFLAP_JAX_CACHE=off``) both caches are off and every unit is the plain ``jax.jit``.
+
 Why the subdirectory (what sharing a directory can and cannot do, investigated for the CI abort,
 SIGABRT in XLA while deserialising a cached MJX rollout written by another process):
 
@@ -42,6 +49,7 @@ from pathlib import Path
 import jax
 
 ENV = "POLYFLAP_JAX_CACHE"
+MODULE_SUBDIR = "cryssmex_jax"  # cryssmex_jax._compiled's serialized executables
 
 
 def default_cache_dir() -> Path | None:
@@ -78,8 +86,9 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
     in its :func:`config_tag` subdirectory.
 
     Every compiled program is cached, however quick its compile (JAX's default skips programs that
-    compile in under 1 s, which would leave most of the project's units out). Returns the
-    directory the entries go to, or ``None`` if the cache is disabled.
+    compile in under 1 s, which would leave most of the project's units out), and cryssmex_jax's
+    module cache is pointed at the subdirectory's :data:`MODULE_SUBDIR`. Returns the directory
+    the entries go to, or ``None`` if the cache is disabled.
     """
     base = Path(path).expanduser() if path is not None else default_cache_dir()
     if base is None:
@@ -89,4 +98,9 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    # cryssmex_jax's units as serialized executables beside JAX's entries: a later process skips
+    # their tracing and lowering too (cryssmex_jax._compiled).
+    from cryssmex_jax._compiled import set_cache_dir
+
+    set_cache_dir(directory / MODULE_SUBDIR)
     return directory

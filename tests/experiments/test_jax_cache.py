@@ -65,3 +65,14 @@ def test_second_process_hits_the_cache(tmp_path):
     assert second["dir"] == first["dir"]
     assert second["hits"] >= 1 and second["misses"] == 0  # nothing compiled again
     assert second["value"] == first["value"]
+
+
+def test_off_leaves_every_cache_off(monkeypatch):
+    # POLYFLAP_JAX_CACHE=off (the suite's setting): neither JAX's cache nor cryssmex_jax's module
+    # cache is turned on, so every compiled unit stays the plain jax.jit.
+    from cryssmex_jax import _compiled
+    from experiments._jax_cache import enable_compilation_cache
+
+    monkeypatch.setenv("POLYFLAP_JAX_CACHE", "off")
+    assert enable_compilation_cache() is None
+    assert _compiled.cache_dir() is None

@@ -1,0 +1,242 @@
+"""Compiled units that a later process loads from disk instead of tracing, lowering and
+compiling them again (issue 10 item 2, "no compile wall").
+
+:func:`cached_jit` is ``jax.jit`` for the package's compiled units (the extractor's five units,
+``Machine.quantize``). While no module cache directory is set (the default, and always with
+``POLYFLAP_JAX_CACHE=off``, as in the tests) a call is exactly the plain ``jax.jit`` call. With
+one set (:func:`set_cache_dir`; ``experiments._jax_cache.enable_compilation_cache`` sets it next
+to JAX's persistent cache), the first call with a new abstract signature looks for a serialized
+executable under the directory and, on a hit, runs it; on a miss it lowers and compiles
+(``jit.lower(...).compile()``: the same executable the jit call would build) and writes it.
+
+Why executables and not ``jax.export`` modules: JAX's persistent compilation cache already stores
+executables, but keyed by the *lowered* module, so every process traces and lowers each program
+before it can look the key up (measured on the paper events, 42 programs: 2.6 s tracing + 3.5 s
+lowering + 2.0 s cache retrieval, 8.5 s in all). A ``jax.export`` module skips the tracing of
+the kernel but not a lowering (``Exported.call`` is traced and lowered into a new module, whose
+key is hashed and then looked up in the persistent cache); a serialized executable
+(``jax.experimental.serialize_executable``) skips tracing, lowering and compiling, and costs one
+deserialisation, the same step the persistent cache ends with. Measured in
+``benchmarks/bench_cryssmex.py --second-process`` (README, "CrySSMEx benchmark").
+
+Entries (one file per unit and signature, ``<unit>-<key>.jaxexe``):
+
+* key: SHA-256 of the unit name, :func:`source_digest` (every ``.py`` file of this package, so an
+  edited kernel never loads a stale executable), the JAX settings that change a trace (x64,
+  default matmul precision), the pytree structure, every leaf's shape / dtype / weak type and
+  the static arguments. The directory itself is per process configuration (JAX / jaxlib
+  versions, platform, device count, ``XLA_FLAGS``: ``experiments._jax_cache.config_tag``).
+* content: a magic line, the SHA-256 of the payload, the payload (the pickled executable and
+  its input / output tree structures). Written to a temporary sibling and renamed into place, so
+  two processes sharing the directory see a complete entry or none.
+* an entry that cannot be read (truncated, corrupt, from another jaxlib) is ignored, compiled
+  again and rewritten; the checksum is verified before anything reaches XLA, so a damaged file
+  never reaches the deserialiser.
+
+Only calls whose arrays all live on the default device take this path (the executable is loaded
+for that device); anything else (sharded arguments, another device) is the plain jit call.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import logging
+import os
+import pickle
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import numpy as np
+from jax.experimental import serialize_executable
+
+_log = logging.getLogger(__name__)
+_MAGIC = b"cryssmex_jax executable 1\n"
+_SUFFIX = ".jaxexe"
+
+_cache_dir: Path | None = None
+# Counts and seconds of this process's module-cache work (benchmark, tests): entries loaded, units
+# compiled because no readable entry existed, entries found unreadable, entries written.
+_stats = {"hits": 0, "misses": 0, "bad": 0, "written": 0, "load_s": 0.0, "compile_s": 0.0}
+
+
+def cache_stats() -> dict:
+    """A copy of this process's module-cache counters (hits, misses, bad, written, load_s,
+    compile_s: seconds spent loading entries / lowering + compiling on a miss)."""
+    return dict(_stats)
+
+
+def set_cache_dir(path: str | os.PathLike | None) -> Path | None:
+    """Store and load compiled units under ``path`` (created); ``None`` turns the module cache
+    off (every unit is then a plain ``jax.jit``). Returns the directory. Applications call it
+    (``experiments._jax_cache``); the package never sets it itself."""
+    global _cache_dir
+    if path is None:
+        _cache_dir = None
+        return None
+    directory = Path(path).expanduser()
+    directory.mkdir(parents=True, exist_ok=True)
+    _cache_dir = directory
+    return directory
+
+
+def cache_dir() -> Path | None:
+    """The module cache directory, or ``None`` when it is off."""
+    return _cache_dir
+
+
+@functools.cache
+def source_digest() -> str:
+    """SHA-256 (hex, 16 digits) of every ``.py`` file of ``cryssmex_jax`` (names and bytes)."""
+    h = hashlib.sha256()
+    for p in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def _leaf_signature(leaf) -> tuple | None:
+    """(shape, dtype, weak type) of one argument leaf; ``None`` if it is an array that is not
+    on the default device alone (the loaded executable runs there)."""
+    if isinstance(leaf, jax.Array):
+        devices = leaf.devices()
+        if len(devices) != 1 or next(iter(devices)) != jax.devices()[0]:
+            return None
+        return (leaf.shape, str(leaf.dtype), bool(leaf.weak_type))
+    if isinstance(leaf, (np.ndarray, np.generic)):
+        return (leaf.shape, str(leaf.dtype), False)
+    if isinstance(leaf, (bool, int, float)):  # Python scalars trace as weakly typed
+        aval = jax.typeof(leaf)
+        return ((), str(aval.dtype), True)
+    return None
+
+
+class CachedJit:
+    """``jax.jit(fun, static_argnames=...)`` whose executables a later process loads from
+    :func:`cache_dir` (module docstring). ``_cache_size()`` is the jit's (compile counting)."""
+
+    def __init__(self, fun: Callable, static_argnames: tuple[str, ...] = ()):
+        self._name = fun.__name__
+        self._static = tuple(static_argnames)
+        self._jit = jax.jit(fun, static_argnames=self._static)
+        self._loaded: dict[tuple, Callable] = {}
+        functools.update_wrapper(self, fun)
+
+    def _cache_size(self) -> int:
+        """Programs this unit holds: the jit's, plus those loaded or compiled for the module
+        cache (0 added while it is off)."""
+        return self._jit._cache_size() + len(self._loaded)
+
+    def lower(self, *args, **kwargs):
+        return self._jit.lower(*args, **kwargs)
+
+    def __call__(self, *args, **kwargs):
+        directory = _cache_dir
+        if directory is None:
+            return self._jit(*args, **kwargs)
+        static = tuple(sorted((k, kwargs[k]) for k in self._static if k in kwargs))
+        dynamic = {k: v for k, v in kwargs.items() if k not in self._static}
+        leaves, tree = jax.tree.flatten((args, dynamic))
+        sig = tuple(_leaf_signature(leaf) for leaf in leaves)
+        if any(s is None for s in sig):
+            return self._jit(*args, **kwargs)
+        key = (directory, tree, sig, static)
+        compiled = self._loaded.get(key)
+        if compiled is None:
+            compiled = self._load_or_compile(directory, tree, sig, static, args, kwargs)
+            self._loaded[key] = compiled
+        return compiled(*args, **dynamic)
+
+    def _path(self, directory: Path, tree, sig, static) -> Path:
+        text = "|".join(
+            (
+                self._name,
+                source_digest(),
+                f"x64={jax.config.jax_enable_x64}",
+                f"precision={jax.config.jax_default_matmul_precision}",
+                str(tree),
+                repr(sig),
+                repr(static),
+            )
+        )
+        return directory / f"{self._name}-{hashlib.sha256(text.encode()).hexdigest()[:32]}{_SUFFIX}"
+
+    def _load_or_compile(self, directory, tree, sig, static, args, kwargs):
+        path = self._path(directory, tree, sig, static)
+        t0 = time.perf_counter()
+        compiled = _read(path)
+        if compiled is not None:
+            _stats["hits"] += 1
+            _stats["load_s"] += time.perf_counter() - t0
+            return compiled
+        _stats["misses"] += 1
+        t0 = time.perf_counter()
+        compiled = self._jit.lower(*args, **kwargs).compile()
+        _stats["compile_s"] += time.perf_counter() - t0
+        _write(path, compiled)
+        return compiled
+
+
+def cached_jit(fun: Callable | None = None, *, static_argnames: str | tuple[str, ...] = ()):
+    """``jax.jit`` with the module cache (usable as ``cached_jit(f, ...)`` or a decorator)."""
+    names = (static_argnames,) if isinstance(static_argnames, str) else tuple(static_argnames)
+    if fun is None:
+        return functools.partial(cached_jit, static_argnames=names)
+    return CachedJit(fun, names)
+
+
+def _read(path: Path):
+    """The executable stored at ``path``, or ``None`` (absent, or unreadable: logged)."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return None
+    except OSError as err:
+        _stats["bad"] += 1
+        _log.info("module cache: cannot read %s (%s); compiling", path, err)
+        return None
+    head = len(_MAGIC) + 32
+    payload = data[head:]
+    if (
+        data[: len(_MAGIC)] != _MAGIC
+        or hashlib.sha256(payload).digest() != data[len(_MAGIC) : head]
+    ):
+        _stats["bad"] += 1
+        _log.info("module cache: %s is damaged (bad header or checksum); compiling", path)
+        return None
+    try:
+        blob, in_tree, out_tree = pickle.loads(payload)
+        # Loaded for the default device alone (the only calls that take this path, see
+        # _leaf_signature); by default it would expect one shard per local device.
+        return serialize_executable.deserialize_and_load(
+            blob, in_tree, out_tree, execution_devices=jax.devices()[:1]
+        )
+    except Exception as err:  # any unreadable entry is recompiled, never fatal
+        _stats["bad"] += 1
+        _log.info("module cache: cannot load %s (%r); compiling", path, err)
+        return None
+
+
+def _write(path: Path, compiled) -> None:
+    """Store ``compiled`` at ``path`` atomically (temporary sibling + rename); a failure to write
+    (full disk, read-only directory, an executable that cannot be serialized) is logged only."""
+    try:
+        payload = pickle.dumps(serialize_executable.serialize(compiled))
+    except Exception as err:  # not serializable: run it, store nothing
+        _log.info("module cache: cannot serialize %s (%r)", path.name, err)
+        return
+    data = _MAGIC + hashlib.sha256(payload).digest() + payload
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".tmp-{path.name}-", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.replace(tmp, path)
+            _stats["written"] += 1
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    except OSError as err:
+        _log.info("module cache: cannot write %s (%s)", path, err)

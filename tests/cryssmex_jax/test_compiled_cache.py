@@ -1,0 +1,175 @@
+"""The module cache of cryssmex_jax._compiled (issue 10 item 2): a compiled unit is stored as a
+serialized executable and a later process (or a fresh unit) loads it instead of tracing, lowering
+and compiling; damaged entries are recompiled and rewritten; off, a unit is the plain jit."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cryssmex_jax import _compiled
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _unit():
+    """A new function object each call (as in a new process: jax.jit shares its trace cache
+    between wrappers of one function object); the module cache keys it by name."""
+
+    def _kernel(a, b, scale, k):
+        # A static argument, a Python scalar (weakly typed) and a tuple output: the shapes of
+        # the extractor's calls.
+        return jnp.cumsum(a * scale)[:k] + b.sum(), a.shape[0]
+
+    return _compiled.cached_jit(_kernel, static_argnames="k")
+
+
+@pytest.fixture
+def module_cache(tmp_path):
+    _compiled.set_cache_dir(tmp_path)
+    try:
+        yield tmp_path
+    finally:
+        _compiled.set_cache_dir(None)
+
+
+def _entries(directory):
+    return sorted(p for p in os.listdir(directory) if p.endswith(".jaxexe"))
+
+
+def _call(unit):
+    a = jnp.arange(8, dtype=jnp.float32)
+    b = jnp.ones(3, jnp.float32)
+    return unit(a, b, 3, k=5)
+
+
+def _delta(before):
+    after = _compiled.cache_stats()
+    return {k: after[k] - before[k] for k in ("hits", "misses", "bad", "written")}
+
+
+def test_off_is_the_plain_jit(tmp_path):
+    assert _compiled.cache_dir() is None  # the suite runs with the module cache off
+    unit = _unit()
+    before = _compiled.cache_stats()
+    out = _call(unit)
+    assert _delta(before) == {"hits": 0, "misses": 0, "bad": 0, "written": 0}
+    assert unit._cache_size() == 1  # the jit's own cache
+    expected = np.cumsum(np.arange(8, dtype=np.float32) * 3)[:5] + 3
+    np.testing.assert_array_equal(np.asarray(out[0]), expected)
+    assert not os.listdir(tmp_path)
+
+
+def test_a_fresh_unit_loads_the_entry(module_cache):
+    before = _compiled.cache_stats()
+    first = _call(_unit())
+    assert _delta(before) == {"hits": 0, "misses": 1, "bad": 0, "written": 1}
+    (entry,) = _entries(module_cache)
+    assert entry.startswith("_kernel-")
+    # A new unit (as in a new process) loads the file: nothing traced or compiled.
+    before = _compiled.cache_stats()
+    unit = _unit()
+    second = _call(unit)
+    assert _delta(before) == {"hits": 1, "misses": 0, "bad": 0, "written": 0}
+    assert unit._jit._cache_size() == 0  # the jit never traced
+    np.testing.assert_array_equal(np.asarray(second[0]), np.asarray(first[0]))
+    assert int(second[1]) == int(first[1]) == 8
+    # Another static value or shape is another entry.
+    unit(jnp.arange(8, dtype=jnp.float32), jnp.ones(3, jnp.float32), 3, k=6)
+    unit(jnp.arange(9, dtype=jnp.float32), jnp.ones(3, jnp.float32), 3, k=5)
+    assert len(_entries(module_cache)) == 3
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "garbage"])
+def test_a_damaged_entry_is_recompiled_and_rewritten(module_cache, damage):
+    expected = np.asarray(_call(_unit())[0])
+    (entry,) = _entries(module_cache)
+    path = module_cache / entry
+    data = path.read_bytes()
+    if damage == "truncate":
+        damaged = data[: len(data) // 2]
+    elif damage == "flip":
+        damaged = data[:-10] + bytes([data[-10] ^ 0xFF]) + data[-9:]
+    else:
+        damaged = b"not an entry"
+    path.write_bytes(damaged)
+    before = _compiled.cache_stats()
+    out = _call(_unit())
+    assert _delta(before) == {"hits": 0, "misses": 1, "bad": 1, "written": 1}
+    np.testing.assert_array_equal(np.asarray(out[0]), expected)
+    assert path.read_bytes() != damaged  # rewritten (the executable's bytes vary per compile)
+    before = _compiled.cache_stats()
+    _call(_unit())
+    assert _delta(before)["hits"] == 1
+
+
+def test_key_includes_the_package_source(module_cache, monkeypatch):
+    _call(_unit())
+    # An edited package (another source digest) must not load the old executable.
+    monkeypatch.setattr(_compiled, "source_digest", lambda: "0123456789abcdef")
+    before = _compiled.cache_stats()
+    _call(_unit())
+    assert _delta(before) == {"hits": 0, "misses": 1, "bad": 0, "written": 1}
+    assert len(_entries(module_cache)) == 2
+
+
+# A small extraction in a fresh process with the project's caches on (experiments._jax_cache,
+# loaded by path: the experiments package would import MuJoCo); prints the machine and counters.
+_CHILD = r"""
+import importlib.util, json, sys
+import jax
+jax.config.update("jax_platforms", "cpu")
+sys.path.insert(0, sys.argv[3])
+spec = importlib.util.spec_from_file_location("_jax_cache", sys.argv[1])
+module = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(module)
+directory = module.enable_compilation_cache(sys.argv[2])
+import numpy as np
+import cryssmex_jax as cx
+from cryssmex_jax import _compiled
+from _cx_util import ground_truth, sample
+gt = ground_truth(3, 3, 2, 2, 2)
+states, inputs, outputs, _ = sample(gt, np.random.default_rng(0), 40, 20)
+r = cx.extract(cx.Events.from_sequences(states, inputs, outputs), cx.ExtractConfig(max_iterations=1))
+print(json.dumps({"dir": str(_compiled.cache_dir()), "machine": r.machine.to_json(),
+                  "stop": r.stop_reason, **_compiled.cache_stats()}))
+"""
+
+
+def _child(cache):
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    env.pop("POLYFLAP_JAX_CACHE", None)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _CHILD,
+            os.path.join(ROOT, "experiments", "_jax_cache.py"),
+            str(cache),
+            os.path.join(ROOT, "tests", "cryssmex_jax"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_second_process_loads_every_unit_and_gives_the_same_machine(tmp_path):
+    first = _child(tmp_path)
+    assert first["misses"] >= 4 and first["hits"] == 0 and first["bad"] == 0
+    assert first["written"] == first["misses"]
+    assert os.path.dirname(os.path.dirname(first["dir"])) == str(tmp_path)  # per-setup subdir
+    assert len(_entries(first["dir"])) == first["misses"]
+    second = _child(tmp_path)
+    assert second["dir"] == first["dir"]
+    assert second["hits"] == first["misses"] and second["misses"] == 0  # nothing compiled
+    assert second["machine"] == first["machine"]
+    assert second["stop"] == first["stop"]

@@ -39,6 +39,7 @@ for that device); anything else (sharded arguments, another device) is the plain
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import logging
@@ -52,6 +53,7 @@ from pathlib import Path
 import jax
 import numpy as np
 from jax.experimental import serialize_executable
+from jax.experimental.compilation_cache import compilation_cache as _jax_compilation_cache
 
 _log = logging.getLogger(__name__)
 _MAGIC = b"cryssmex_jax executable 1\n"
@@ -173,10 +175,34 @@ class CachedJit:
             return compiled
         _stats["misses"] += 1
         t0 = time.perf_counter()
-        compiled = self._jit.lower(*args, **kwargs).compile()
+        with _fresh_compile():
+            compiled = self._jit.lower(*args, **kwargs).compile()
         _stats["compile_s"] += time.perf_counter() - t0
         _write(path, compiled)
         return compiled
+
+
+@contextlib.contextmanager
+def _fresh_compile():
+    """JAX's persistent compilation cache off for the block, restored after it.
+
+    Why: on XLA's CPU backend (jaxlib 0.10.2) an executable that JAX loaded from its persistent
+    cache serializes into an entry that loads but fails when run ("Function iota_multiply_fusion
+    not found"): re-serializing a deserialized executable loses its compiled kernels (reproduced
+    with a 3-line jitted sort). So a unit the module cache stores is always compiled afresh. The
+    switch is process-global (JAX reads the setting once per cache initialisation, hence
+    ``reset_cache``); the extractor compiles from one thread.
+    """
+    if not jax.config.jax_enable_compilation_cache:
+        yield
+        return
+    jax.config.update("jax_enable_compilation_cache", False)
+    _jax_compilation_cache.reset_cache()
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_compilation_cache", True)
+        _jax_compilation_cache.reset_cache()
 
 
 def cached_jit(fun: Callable | None = None, *, static_argnames: str | tuple[str, ...] = ()):

@@ -173,3 +173,50 @@ def test_second_process_loads_every_unit_and_gives_the_same_machine(tmp_path):
     assert second["hits"] == first["misses"] and second["misses"] == 0  # nothing compiled
     assert second["machine"] == first["machine"]
     assert second["stop"] == first["stop"]
+
+
+# A unit in a fresh process with JAX's persistent cache on and the module cache on or off.
+_SMALL_CHILD = r"""
+import importlib.util, json, sys
+import jax
+import jax.numpy as jnp
+jax.config.update("jax_platforms", "cpu")
+spec = importlib.util.spec_from_file_location("_jax_cache", sys.argv[1])
+module = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(module)
+module.enable_compilation_cache(sys.argv[2])
+from cryssmex_jax import _compiled
+if sys.argv[3] == "jax-only":
+    _compiled.set_cache_dir(None)
+def kernel(v):
+    return jnp.sort(v * jnp.arange(v.shape[0], dtype=jnp.float32))[::-1].cumsum()
+out = _compiled.cached_jit(kernel)(jnp.linspace(0, 1, 1000, dtype=jnp.float32))
+print(json.dumps({"value": float(out[-1]), **_compiled.cache_stats()}))
+"""
+
+
+def _small_child(cache, mode):
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    env.pop("POLYFLAP_JAX_CACHE", None)
+    script = [_SMALL_CHILD, os.path.join(ROOT, "experiments", "_jax_cache.py"), str(cache), mode]
+    out = subprocess.run(
+        [sys.executable, "-c", *script],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_entry_written_after_a_jax_cache_hit_runs(tmp_path):
+    # The program is in JAX's persistent cache before the module cache sees it. An executable
+    # JAX loaded from its cache re-serializes into an entry that fails when run (XLA CPU), so
+    # the module cache compiles afresh; the third process loads and runs that entry.
+    first = _small_child(tmp_path, "jax-only")
+    second = _small_child(tmp_path, "module")
+    assert second["misses"] == 1 and second["written"] == 1
+    third = _small_child(tmp_path, "module")
+    assert third["hits"] == 1 and third["misses"] == 0
+    assert first["value"] == second["value"] == third["value"]

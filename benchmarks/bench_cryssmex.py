@@ -14,13 +14,16 @@ Cases, each in its own subprocess (so peak RSS is per case):
 Per case: ``extract`` twice in one process (cold, then warm; compile s = cold - warm), the warm run
 profiled per compiled unit (time inside each jitted call, blocked until ready); the reference once
 (up to ``--ref-max`` events; beyond, its s/iteration is extrapolated linearly in the event count).
-The persistent compilation cache (``experiments._jax_cache``) is measured on the paper case:
-two fresh processes on one empty cache directory; each one's first extraction minus the warm one
-is its compile time.
+The compile caches (``experiments._jax_cache``: JAX's persistent cache and cryssmex_jax's module
+cache of serialized executables) are measured on the paper case: two fresh processes on one
+empty cache directory; each one's first extraction minus the warm one is its compile time, split
+by JAX's own stage timings (trace, lower, XLA compile or cache retrieval) and the module cache's
+load time. ``--second-process`` runs only that (on ``--cases`` if given).
 
     .venv/bin/python benchmarks/bench_cryssmex.py                # everything (tens of minutes)
     .venv/bin/python benchmarks/bench_cryssmex.py --quick        # paper + 10^4 synthetic
     .venv/bin/python benchmarks/bench_cryssmex.py --cases paper  # the robot's events only
+    .venv/bin/python benchmarks/bench_cryssmex.py --second-process  # the compile caches only
     # the full grid's fold 0 from an already simulated dataset, first 8 iterations only:
     .venv/bin/python benchmarks/bench_cryssmex.py --cases full_grid \
         --dataset runs/full_grid/dataset.npz --max-iterations 8
@@ -159,6 +162,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
     out["n_inputs"] = len(set(x.tolist()))
     if impl in ("compiled", "cache"):
         events_seen = collections.Counter()
+        stage_seconds = collections.defaultdict(float)
         if impl == "cache":
             from jax import monitoring
 
@@ -168,9 +172,18 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
                 if name.startswith("/jax/compilation_cache/cache_"):
                     events_seen[name.rsplit("/", 1)[1]] += 1
 
+            def listen_duration(name, seconds, **kw):
+                # JAX's own timings of each program's tracing, lowering and XLA compile (or
+                # persistent-cache retrieval): the compile wall split by stage.
+                stage = _STAGES.get(name)
+                if stage is not None:
+                    stage_seconds[stage] += seconds
+
             monitoring.register_event_listener(listen)
+            monitoring.register_event_duration_secs_listener(listen_duration)
             enable_compilation_cache(cache_dir)
         import cryssmex_jax as cx
+        from cryssmex_jax import _compiled
 
         events = cx.Events(s, x, y, sn)
         cfg = _extract_config(case)
@@ -178,6 +191,13 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         r_cold = cx.extract(events, cfg)
         cold = time.perf_counter() - t0
         out["cache_events"] = dict(events_seen)  # persistent-cache hits / misses of the cold run
+        out["stage_seconds"] = {k: round(v, 3) for k, v in stage_seconds.items()}
+        # cryssmex_jax's module cache (serialized executables) in the cold run.
+        out["module_cache"] = {
+            k: round(v, 3) if isinstance(v, float) else v
+            for k, v in _compiled.cache_stats().items()
+        }
+        out["programs"] = sum(f._cache_size() for f in cx.compiled_functions().values())
         seconds, calls = _profiled() if impl == "compiled" else ({}, {})
         t0 = time.perf_counter()
         r = cx.extract(events, cfg)
@@ -219,6 +239,13 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
     return out
 
 
+_STAGES = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+    "/jax/core/compile/backend_compile_duration": "xla",
+}
+
+
 def _run(impl, case, timeout, cache_dir=""):
     cmd = [sys.executable, __file__, "--worker", impl, case, cache_dir or "-"]
     try:
@@ -228,6 +255,19 @@ def _run(impl, case, timeout, cache_dir=""):
     if p.returncode != 0:
         return {"impl": impl, "case": case, "error": p.stderr[-800:]}
     return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _second_process(case: str, timeout: float) -> list[dict]:
+    """Two fresh processes extracting ``case`` on one empty cache directory (JAX's persistent
+    cache + cryssmex_jax's module cache, ``experiments._jax_cache``)."""
+    out = []
+    with tempfile.TemporaryDirectory() as cache_dir:
+        for process in ("first", "second"):
+            r = _run("cache", case, timeout, cache_dir)
+            r["process"] = process
+            out.append(r)
+            print(json.dumps(r), file=sys.stderr, flush=True)
+    return out
 
 
 def main() -> None:
@@ -249,6 +289,12 @@ def main() -> None:
     ap.add_argument(
         "--dataset", default="", help="full_grid: read this simulated dataset.npz, do not simulate"
     )
+    ap.add_argument(
+        "--second-process",
+        action="store_true",
+        help="only the cache case: two fresh processes on one empty cache directory per case "
+        "(default case: paper); compile s of each process's first extraction, by stage",
+    )
     ap.add_argument("--worker", nargs=3, metavar=("IMPL", "CASE", "CACHE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.quick:
@@ -269,6 +315,10 @@ def main() -> None:
             cases += [f"{n}x{d}x{nx}" for n in sorted(args.events)]
     rows, cache_rows = [], []
     ref_rate: dict[str, float] = {}
+    if args.second_process:
+        cache_cases = cases if "--cases" in sys.argv else ["paper"]
+        cache_rows = [r for case in cache_cases for r in _second_process(case, args.timeout)]
+        cases = []
     for case in cases:
         comp = _run("compiled", case, args.timeout)
         n = comp.get("n_events", 0)
@@ -290,12 +340,7 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
         if case == "paper":
-            with tempfile.TemporaryDirectory() as cache_dir:
-                for process in ("first", "second"):
-                    r = _run("cache", case, args.timeout, cache_dir)
-                    r["process"] = process
-                    cache_rows.append(r)
-                    print(json.dumps(r), file=sys.stderr, flush=True)
+            cache_rows += _second_process(case, args.timeout)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
     with open(args.out, "w") as f:
@@ -339,18 +384,23 @@ def _print_tables(rows, cache_rows) -> None:
         cells = [f"{prof[u][0]} / {prof[u][1]:.3g} s" if u in prof else "-" for u in units]
         print(f"| {c['case']} | {c['seconds']:.3g} | " + " | ".join(cells) + " |")
     if cache_rows:
-        print("\nPersistent compilation cache (paper events, one empty cache directory):\n")
-        print("| process | first extraction s | warm s | compile s | cache hits / misses |")
-        print("|---|---|---|---|---|")
+        print("\nCompile caches (two fresh processes per case, one empty cache directory):\n")
+        print(
+            "| case | process | first extraction s | warm s | compile s | trace s | lower s | "
+            "XLA s | JAX cache hits / misses | module entries loaded / compiled (load s) |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for r in cache_rows:
             if "error" in r:
-                print(f"| {r['process']} | error |")
+                print(f"| {r['case']} | {r['process']} | error |")
                 continue
-            ev = r.get("cache_events", {})
+            ev, st, mc = r.get("cache_events", {}), r["stage_seconds"], r["module_cache"]
             print(
-                f"| {r['process']} | {r['cold_seconds']:.3g} | {r['seconds']:.3g} | "
-                f"{r['compile_seconds']:.3g} | {ev.get('cache_hits', 0)} / "
-                f"{ev.get('cache_misses', 0)} |"
+                f"| {r['case']} | {r['process']} | {r['cold_seconds']:.3g} | {r['seconds']:.3g} | "
+                f"{r['compile_seconds']:.3g} | {st.get('trace', 0):.3g} | "
+                f"{st.get('lower', 0):.3g} | {st.get('xla', 0):.3g} | "
+                f"{ev.get('cache_hits', 0)} / {ev.get('cache_misses', 0)} | "
+                f"{mc['hits']} / {mc['misses']} ({mc['load_s']:.3g}) |"
             )
 
 

@@ -100,7 +100,9 @@ class ExtractConfig:
     max_split_tries: int = 64  # candidate splits tried per iteration before "split undone by merge"
     min_split_events: int = 2  # noise rule (module docstring): >= 1; 1 = the spec, no noise
     next_state_fallback: bool = True  # try next-state splits when every output split fails
-    initial_capacity: int = 16  # quantizer nodes allocated at start (power of 2, grows by doubling)
+    # Quantizer nodes allocated at start (power of 2, grows by doubling); 128: the paper's run
+    # (up to 128 nodes) compiles each unit at one node capacity (_extract's capacity floors).
+    initial_capacity: int = 128
     chunk_size: int = 16384  # vectors per quantization chunk (memory ~ chunk_size * nodes floats)
 
     def __post_init__(self) -> None:

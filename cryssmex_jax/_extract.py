@@ -112,9 +112,20 @@ class ExtractResult:
     iterations: int  # accepted iterations (len(history) - 1: history includes iteration 0)
 
 
-# Capacity floors: small problems share one compiled program per unit.
-QCAP_MIN = 32  # states
-MCAP_MIN = 512  # distinct transitions
+# Capacity floors: small problems share one compiled program per unit. Measured on the paper's
+# events (fold 0 training pushes of configs/paper.toml, 3,530 events, D = 11; not used by the
+# tests), floors (quantizer nodes = ExtractConfig.initial_capacity, QCAP_MIN, MCAP_MIN) x growth:
+#   16, 32, 512, x2 (before):  24 programs, 98-136 s of trace+lower+compile, warm 0.57-1.0 s
+#   128, 64, 4096, x2 (now):    8 programs, 39-43 s,                          warm 1.35-1.44 s
+#   128, 64, 2048, x4:          9 programs, 48-54 s,                          warm 2.3-2.9 s
+#   128, 64, 2048, x2:          9 programs, 50 s,                             warm 0.98 s
+#   64, 32, 2048, x2:          15 programs, 62 s,                             warm 0.70 s
+# (1-2 runs each on the loaded 2-core machine; identical machines apart from the capacity field.)
+# Growth stays x2: x4 reaches no fewer programs here once the floors hold a typical run, and on
+# large runs it would oversize the dense [mcap, qcap] equivalence tables by up to 16x (x2: 4x).
+QCAP_MIN = 64  # states
+MCAP_MIN = 4096  # distinct transitions
+CAP_GROWTH = 2  # factor between successive capacities (quantizer nodes, states, rows)
 N_MIN = 1024  # events (padded event count)
 SYMBOLS_MIN = 8  # distinct input / output symbols (padded value tables)
 
@@ -123,6 +134,14 @@ def _next_pow2(n: int, floor: int = 2) -> int:
     c = floor
     while c < n:
         c *= 2
+    return c
+
+
+def _capacity(n: int, floor: int) -> int:
+    """The least ``floor · CAP_GROWTH^k`` >= ``n`` (node, state and row capacities)."""
+    c = floor
+    while c < n:
+        c *= CAP_GROWTH
     return c
 
 
@@ -462,8 +481,8 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
     n_groups = int(sum(int(phase.groups[i]) for i in cand))
     need = int(quant.n_nodes) + n_groups
     if need > quant.capacity:
-        quant = grow(quant, _next_pow2(need, quant.capacity))
-    qcap = _next_pow2(h.n_states, QCAP_MIN)
+        quant = grow(quant, _capacity(need, quant.capacity))
+    qcap = _capacity(h.n_states, QCAP_MIN)
     sel = np.full(qcap, -1, np.int32)
     for i in cand:
         sel[int(phase.q[i])] = int(phase.x[i])
@@ -487,10 +506,10 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
 
 
 def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
-    qcap = _next_pow2(h.n_states, QCAP_MIN)
+    qcap = _capacity(h.n_states, QCAP_MIN)
     # Sized on the rows the equivalence reads (noise rows are left out): on the full grid
     # 20k of 37k distinct transitions, so half the [mcap, qcap] tables of the old n_trans sizing.
-    mcap = _next_pow2(h.n_equiv_rows, MCAP_MIN)
+    mcap = _capacity(h.n_equiv_rows, MCAP_MIN)
     if qcap * max(mcap, 2) >= 2**31:
         raise ValueError(
             f"extract: {h.n_states} states x {h.n_equiv_rows} distinct transitions exceed the "

@@ -16,8 +16,11 @@ lowering + 2.0 s cache retrieval, 8.5 s in all). A ``jax.export`` module skips t
 the kernel but not a lowering (``Exported.call`` is traced and lowered into a new module, whose
 key is hashed and then looked up in the persistent cache); a serialized executable
 (``jax.experimental.serialize_executable``) skips tracing, lowering and compiling, and costs one
-deserialisation, the same step the persistent cache ends with. Measured in
-``benchmarks/bench_cryssmex.py --second-process`` (README, "CrySSMEx benchmark").
+deserialisation, the same step the persistent cache ends with. Measured (analyze at the paper
+shape, fresh process, loaded machine): exported module 0.26-0.43 s (after a first process compiled
+its wrapper again, 5.3 s), executable 0.19-0.20 s; and ``Exported.serialize`` needs the
+``flatbuffers`` package (not a dependency) and a serializer registered per pytree type. The whole
+paper extraction: ``benchmarks/bench_cryssmex.py --second-process`` (README, "CrySSMEx benchmark").
 
 Entries (one file per unit and signature, ``<unit>-<key>.jaxexe``):
 

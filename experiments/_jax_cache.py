@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 from pathlib import Path
 
 import jax
@@ -65,6 +66,18 @@ def default_cache_dir() -> Path | None:
     return base / "polyflap-automata" / "jax"
 
 
+def _host_cpu() -> str:
+    """The host CPU's model and instruction-set flags: XLA compiles CPU code for the features of
+    the machine it runs on, so a cache directory shared between machines (a network home) must
+    not hand one machine's executables to another (cryssmex_jax loads them without recompiling)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            lines = [ln for ln in f if ln.startswith(("model name", "flags", "Features"))]
+        return "".join(sorted(set(lines)))
+    except OSError:
+        return f"{platform.machine()} {platform.processor()}"
+
+
 def config_tag() -> str:
     """Name of this process configuration's subdirectory: versions, platform, device count and a
     digest of ``XLA_FLAGS`` + ``jax_platforms`` (initialises JAX's backends: call it after the
@@ -74,7 +87,7 @@ def config_tag() -> str:
     flags = " ".join(sorted(os.environ.get("XLA_FLAGS", "").split()))
     platforms = str(jax.config.jax_platforms or "")
     devices = jax.local_devices()
-    digest = hashlib.sha256(f"{flags}|{platforms}".encode()).hexdigest()[:8]
+    digest = hashlib.sha256(f"{flags}|{platforms}|{_host_cpu()}".encode()).hexdigest()[:8]
     return (
         f"jax-{jax.__version__}-jaxlib-{jaxlib.__version__}-{devices[0].platform}-"
         f"{len(devices)}dev-{digest}"

@@ -99,6 +99,7 @@ class ExtractConfig:
     max_states: int = 500  # |Q| above this stops the run ("exploded"), >= 1
     max_split_tries: int = 64  # candidate splits tried per iteration before "split undone by merge"
     min_split_events: int = 2  # noise rule (module docstring): >= 1; 1 = the spec, no noise
+    min_split_fraction: float = 0.05  # relative noise floor ρ (module docstring): in [0, 0.5)
     next_state_fallback: bool = True  # try next-state splits when every output split fails
     initial_capacity: int = 16  # quantizer nodes allocated at start (power of 2, grows by doubling)
     chunk_size: int = 16384  # vectors per quantization chunk (memory ~ chunk_size * nodes floats)
@@ -111,6 +112,11 @@ class ExtractConfig:
         if self.merge not in MERGE_MODES:
             raise ValueError(
                 f"ExtractConfig.merge={self.merge!r}: allowed values are {MERGE_MODES}"
+            )
+        frac = self.min_split_fraction
+        if isinstance(frac, bool) or not isinstance(frac, (int, float)) or not 0.0 <= frac < 0.5:
+            raise ValueError(
+                f"ExtractConfig.min_split_fraction={frac!r}: must be a number in [0, 0.5)"
             )
         if not isinstance(self.next_state_fallback, bool):
             raise ValueError(

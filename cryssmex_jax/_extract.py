@@ -412,6 +412,7 @@ class Context:
             self.ranks,
             self.cfg.min_split_events,
             self.n_valid,
+            np.float32(self.cfg.min_split_fraction),
         )
         return an, _summary(an, self.n)
 
@@ -447,6 +448,7 @@ def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> Extr
         ranks=ctx.ranks,
         min_events=cfg.min_split_events,
         n_valid=ctx.n_valid,
+        min_fraction=np.float32(cfg.min_split_fraction),
     )
     h = _summary(an, ctx.n)
     node = jnp.concatenate([an.node, an.next_node])

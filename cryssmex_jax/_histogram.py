@@ -45,10 +45,11 @@ class Analysis:
     ``n_valid`` events, the padded rows sort after them (``t_first`` False), and ``partition``
     is meaningful only on the valid rows of each half.
 
-    Noise rule (``ExtractConfig.min_split_events`` = m): in a pair with several transitions,
-    a transition (y, q') is noise when ``n(q, x, y) < m`` or ``n(q, x, ·, q') < m``; a pair is a
-    split candidate only with >= 2 outputs (output phase) or >= 2 next states (next-state phase)
-    of >= m events each. m = 1: nothing is noise (the spec's rule).
+    Noise rule (``ExtractConfig.min_split_events`` = m, ``min_split_fraction`` = ρ; floor
+    f(q, x) = max(m, ρ·n(q, x))): in a pair with several transitions, a transition (y, q') is
+    noise when ``n(q, x, y) < f`` or ``n(q, x, ·, q') < f``; a pair is a split candidate only
+    with >= 2 outputs (output phase) or >= 2 next states (next-state phase) of >= f events
+    each. m = 1, ρ = 0: nothing is noise (the spec's rule).
     """
 
     node: jax.Array
@@ -89,10 +90,17 @@ def _changed(*keys: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.ones(1, bool), diff])
 
 
-def _runs(first_sub, sub_pair, weight, pair_n, min_events):
+def _small(c, pair_n, min_events, min_fraction):
+    """bool: a group of ``c`` events in a pair of ``pair_n`` is below the noise floor, i.e.
+    c < max(m, ρ·n(q, x)); ρ·n in float32, as the reference computes it, so the two agree."""
+    frac = jnp.asarray(min_fraction, jnp.float32)
+    return (c < min_events) | (c.astype(jnp.float32) < frac * pair_n.astype(jnp.float32))
+
+
+def _runs(first_sub, sub_pair, weight, pair_n, min_events, min_fraction):
     """Per pair, from the run starts of a (pair, sub-key) sorted list with weights ``weight``
-    (0 on padding rows, which come last): Σ_c c·log(n_pair/c), #sub-keys, #sub-keys with
-    c >= min_events; and c of each element's run."""
+    (0 on padding rows, which come last): Σ_c c·log(n_pair/c), #sub-keys, #sub-keys above
+    the noise floor (:func:`_small`); and c of each element's run."""
     n = first_sub.shape[0]
     sub_id = jnp.cumsum(first_sub.astype(jnp.int32)) - 1
     sub_n = jax.ops.segment_sum(weight, sub_id, num_segments=n)  # [N]
@@ -107,9 +115,8 @@ def _runs(first_sub, sub_pair, weight, pair_n, min_events):
     seg = jnp.where(valid, seg_pair, n)
     nh = jax.ops.segment_sum(term, seg, num_segments=n)
     count = jax.ops.segment_sum(valid.astype(jnp.int32), seg, num_segments=n)
-    sig = jax.ops.segment_sum(
-        (valid & (sub_n >= min_events)).astype(jnp.int32), seg, num_segments=n
-    )
+    big_enough = ~_small(sub_n, pair_n[seg_pair], min_events, min_fraction)
+    sig = jax.ops.segment_sum((valid & big_enough).astype(jnp.int32), seg, num_segments=n)
     return nh, count, sig, sub_n[sub_id]
 
 
@@ -122,12 +129,14 @@ def count(
     ranks: tuple | None = None,
     min_events: jax.Array | int = 1,
     n_valid: jax.Array | int | None = None,
+    min_fraction: jax.Array | float = 0.0,
 ) -> Analysis:
     """Count the SSM ``n(q, x, y, q')`` of events whose ends reached leaves ``node``/``next_node``
     (spec §2, eq. for P). ``x``/``y`` int32 [N]. ``ranks`` (optional): ``(x_rank [N], y_rank [N],
     x_values [>= n_x], y_values [>= n_y])`` dense ranks of the symbols (the value tables may be
     padded); with them, and when ``cap·n_x·n_y·cap < 2^31``, sort 1 uses one packed int32 key.
     ``n_valid`` (dynamic, default N): only the first ``n_valid`` events count (class docstring).
+    ``min_events`` / ``min_fraction`` (dynamic): the noise floor max(m, ρ·n(q, x)).
     """
     n = x.shape[0]
     cap = quant.capacity
@@ -178,7 +187,7 @@ def count(
     pair_nt = jax.ops.segment_sum(new_t.astype(jnp.int32), pair_id, num_segments=n)
     new_qxy = _changed(a_q, a_x, a_y) & s_valid
     pair_nHY, pair_ny, pair_ny_sig, n_y_elem = _runs(
-        new_qxy, pair_id, s_valid_i, pair_n, min_events
+        new_qxy, pair_id, s_valid_i, pair_n, min_events, min_fraction
     )
 
     # Sort 2: the distinct transitions by (pair, q'), weighted by their counts -> next-state
@@ -189,18 +198,24 @@ def count(
         key2 = jnp.where(new_t, pair_id * cap + a_n, big)
         s2, w2 = jax.lax.sort((key2, t_count), num_keys=1)
         b_pair = jnp.where(s2 != big, s2 // cap, big)
-        nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(_changed(s2), b_pair, w2, pair_n, min_events)
+        nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
+            _changed(s2), b_pair, w2, pair_n, min_events, min_fraction
+        )
         n_q_row = n_q_run[jnp.clip(jnp.searchsorted(s2, key2), 0, n - 1)]
     else:
         b_pair, b_n, w2, perm2 = jax.lax.sort((r_pair, r_next, t_count, idx), num_keys=2)
         nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
-            _changed(b_pair, b_n), b_pair, w2, pair_n, min_events
+            _changed(b_pair, b_n), b_pair, w2, pair_n, min_events, min_fraction
         )
         n_q_row = jnp.zeros(n, jnp.int32).at[perm2].set(n_q_run)
     pair_nHQ = nHQ
 
     several = pair_nt[pair_id] > 1
-    t_noise = new_t & several & ((n_y_elem < min_events) | (n_q_row < min_events))
+    n_pair_row = pair_n[pair_id]
+    t_noise = new_t & several & (
+        _small(n_y_elem, n_pair_row, min_events, min_fraction)
+        | _small(n_q_row, n_pair_row, min_events, min_fraction)
+    )
 
     pair_valid = idx < n_pairs
     output_phase = jnp.any(pair_valid & (pair_ny_sig > 1))
@@ -249,6 +264,7 @@ def analyze(
     ranks: tuple | None = None,
     min_events: jax.Array | int = 1,
     n_valid: jax.Array | int | None = None,
+    min_fraction: jax.Array | float = 0.0,
 ) -> Analysis:
     """Quantize both ends of every event from the root (spec §3) and :func:`count` the SSM.
 
@@ -256,4 +272,4 @@ def analyze(
     """
     node = quantize_nodes(quant, state, chunk)
     next_node = quantize_nodes(quant, next_state, chunk)
-    return count(quant, node, next_node, x, y, ranks, min_events, n_valid)
+    return count(quant, node, next_node, x, y, ranks, min_events, n_valid, min_fraction)

@@ -114,9 +114,10 @@ def test_stray_vectors_are_noise_not_states(kind, seed):
 
 
 def test_min_split_events_1_is_the_spec_rule():
-    """The original behaviour is one setting away: with ``min_split_events=1`` nothing is noise
-    and a stray vector forces splits (the issue's 889-state explosion), as in the reference."""
-    cfg = cx.ExtractConfig(min_split_events=1, max_states=60)
+    """The spec's rule is two settings away: with ``min_split_events=1`` and no relative floor
+    (``min_split_fraction=0``) nothing is noise and a stray vector forces splits (the issue's
+    889-state explosion), as in the reference."""
+    cfg = cx.ExtractConfig(min_split_events=1, min_split_fraction=0.0, max_states=60)
     gt, events, _ = make_noisy_case(2, 2, "stray")
     result = cx.extract(events, cfg)
     assert_matches_reference(events, cfg, result)

@@ -9,14 +9,15 @@ states with a vectorised body), and the DAG descent (a loop over the model vecto
 current nodes, vectorised over all vectors). Every analysis quantizes from the root (no
 incremental leaf bookkeeping as in the compiled version), so the two share no shortcut.
 
-Noise rule (``min_split_events`` = m): in a (state, input) pair with several transitions,
-a transition (y, q') is noise when n(q, x, y) < m or n(q, x, ·, q') < m, and the equivalence
-ignores it. A pair is a strong candidate with two outputs (output phase) or two next states
-(next-state phase) of at least m events each, a weak one with two groups otherwise. The run
+Noise rule (``min_split_events`` = m, ``min_split_fraction`` = ρ): the floor of a (state,
+input) pair is f = max(m, ρ·n(q, x)) (ρ·n(q, x) as a float32 product). In a pair with several
+transitions, a transition (y, q') is noise when n(q, x, y) < f or n(q, x, ·, q') < f, and the
+equivalence ignores it. A pair is a strong candidate with two outputs (output phase) or two
+next states (next-state phase) of at least f events each, a weak one with two groups otherwise. The run
 is deterministic (converged) when no strong candidate is left. Each iteration tries the weak
 candidates first (one per phase), accepting one only if it adds no state after the merge (noise-level
 evidence may move vectors between states, never create one), then the strong ones. A split
-makes a model vector of every group of its pair. m = 1: no noise, no weak pair (the spec).
+makes a model vector of every group of its pair. m = 1, ρ = 0: no noise, no weak pair (the spec).
 """
 
 from __future__ import annotations
@@ -79,7 +80,12 @@ def _runs_count(keys: np.ndarray, weights=None):
     return u, inv, np.bincount(inv, weights=weights, minlength=len(u))
 
 
-def analyze(quant: Quant, s, x, y, sn, m: int = 1) -> dict:
+def _small(c: np.ndarray, n: np.ndarray, m: int, rho: float) -> np.ndarray:
+    """Below the floor: c < m or c < ρ·n, the product rounded to float32 (the floor's spec)."""
+    return (c < m) | (c.astype(np.float32) < np.float32(rho) * n.astype(np.float32))
+
+
+def analyze(quant: Quant, s, x, y, sn, m: int = 1, rho: float = 0.0) -> dict:
     """The SSM of the quantization (spec §2) with the noise rule's per-row flags and candidates."""
     q, qn = quant.quantize(s), quant.quantize(sn)
     allq = np.concatenate([q, qn])
@@ -99,12 +105,15 @@ def analyze(quant: Quant, s, x, y, sn, m: int = 1) -> dict:
         g_pair = u[:, 0]
         nh = np.bincount(g_pair, g_n * np.log(pair_n[g_pair] / g_n), minlength=len(pairs))
         n_groups = np.bincount(g_pair, minlength=len(pairs))
-        n_sig = np.bincount(g_pair, g_n >= m, minlength=len(pairs)).astype(np.int64)
+        sig = ~_small(g_n, pair_n[g_pair], m, rho)
+        n_sig = np.bincount(g_pair, sig, minlength=len(pairs)).astype(np.int64)
         return nh, n_groups, n_sig, g_n[g_of_row]
 
     nHY, ny, ny_sig, n_y_row = groups(2)
     nHQ, nq, nq_sig, n_q_row = groups(3)
-    noise = (pair_nt[pair_of_row] > 1) & ((n_y_row < m) | (n_q_row < m))
+    n_row = pair_n[pair_of_row]
+    small = _small(n_y_row, n_row, m, rho) | _small(n_q_row, n_row, m, rho)
+    noise = (pair_nt[pair_of_row] > 1) & small
     phases, weak = [], []
     for output, sig, groups_, score in ((True, ny_sig, ny, nHY), (False, nq_sig, nq, nHQ)):
         for lst, g in ((phases, sig), (weak, groups_)):
@@ -274,6 +283,7 @@ CONFIG_FIELDS = {
     "max_states": "max_states",
     "max_split_tries": "max_split_tries",
     "min_split_events": "min_split_events",
+    "min_split_fraction": "min_split_fraction",
     "next_state_fallback": "next_state_fallback",
 }
 
@@ -297,6 +307,7 @@ def extract(
     max_states=500,
     max_split_tries=64,
     min_split_events=1,
+    min_split_fraction=0.0,
     next_state_fallback=True,
 ):
     """(quantizer, analysis, stop reason, history [(iteration, |Q|, ΣnH_Y, ΣnH_Q, #nondet, noise)])."""
@@ -307,9 +318,9 @@ def extract(
     s = np.asarray(s, np.float32).astype(np.float64)
     sn = np.asarray(sn, np.float32).astype(np.float64)
     x, y = np.asarray(x, np.int64), np.asarray(y, np.int64)
-    m = min_split_events
+    m, rho = min_split_events, min_split_fraction
     quant = Quant.leaf(s.shape[1])
-    a = analyze(quant, s, x, y, sn, m)
+    a = analyze(quant, s, x, y, sn, m, rho)
 
     def rec(i, a):
         return (i, a["n_states"], a["sum_nHY"], a["sum_nHQ"], a["n_nondet"], a["n_noise"])
@@ -334,13 +345,13 @@ def extract(
         weak = candidates(a["weak"], split_mode, 1, next_state_fallback)  # one try per phase
         for kind, (output, cand) in [("weak", c) for c in weak] + [("strong", c) for c in strong]:
             q1 = split(quant, a, s, x, y, output, cand)
-            a1 = analyze(q1, s, x, y, sn, m)
+            a1 = analyze(q1, s, x, y, sn, m, rho)
             if a1["fingerprint"] == a["fingerprint"]:
                 continue
             any_eff |= kind == "strong"
             block, order = equivalence(a1, merge_mode)
             q2 = merge(q1, block, order)
-            a2 = analyze(q2, s, x, y, sn, m)
+            a2 = analyze(q2, s, x, y, sn, m, rho)
             if a2["fingerprint"] in seen:
                 continue
             if kind == "weak" and a2["n_states"] > a["n_states"]:

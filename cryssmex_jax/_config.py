@@ -64,6 +64,29 @@ fields here and the defaults were chosen by the ground-truth tests
   (seeds 0 and 1 exploded: a genuine one-event group was never split and the
   cascade started there); without the weak-first order 10 of 12; keeping noise
   rows in the equivalence made 4 of 5 noisy cases explode.
+* ``min_split_fraction=0.02`` (default), ρ: the floor scales with the data,
+  f(q, x) = max(m, ρ·n(q, x)) (ρ·n as a float32 product, the same in the
+  reference): a group (output or next state) of fewer than f events of its
+  pair is noise and counts as above. Why: a fixed m lets label flicker through
+  once a pair holds hundreds of events (the full grid, ~1000 a pair early on:
+  every pair kept a second output of >= 2 events and split forever). ρ = 0 is
+  the rule before, exactly. Measured with the reference on seeds 44–51 as
+  above (log: ``/work/runs-grid/tune_fraction_gt.log`` of the wt-grid session;
+  script ``tune_fraction_gt.py`` beside it), exact / 8, for clean, 3 stray
+  vectors, 0.1 % label noise and a "heavy" case (3 states, ~300 events a pair,
+  1.5 % label flicker: ``tests/cryssmex_jax/test_noise_rule.py``'s generator):
+  ρ = 0: 8, 8, 8, 0 (the heavy case explodes or stops on "patience"); ρ = 0.02:
+  8, 8, 8, 6; ρ = 0.05: 7, 8, 8, 6; ρ = 0.1: 7, 7, 7, 6. ρ = 0.05 already loses
+  a genuine rare transition (clean seed 44: 20 of 21 states, two true states
+  told apart only by an output in < 5 % of their merged pair's events), so
+  0.02, the smallest floor that fixes the heavy case as well as 0.05 does, is
+  the default. The two heavy misses (seeds 45: 2 states, 49: 4 states for a
+  3-state truth) are flicker that is not uniform across the pairs. On the
+  full grid the floor alone does not stop the growth (fold 0, ρ = 0.05: |Q| =
+  4, 14, 40, 88, 152, 211, 269, 319, 345, 360, 370, 373 after iterations 1–12
+  vs 4 … 317 after 8 with ρ = 0): once |Q| passes ~100 its pairs hold ~10
+  events, where ρ·n < m; what keeps growing is next-state splitting of the
+  continuous dynamics (``configs/full_grid.toml`` caps it).
 """
 
 from __future__ import annotations
@@ -99,7 +122,7 @@ class ExtractConfig:
     max_states: int = 500  # |Q| above this stops the run ("exploded"), >= 1
     max_split_tries: int = 64  # candidate splits tried per iteration before "split undone by merge"
     min_split_events: int = 2  # noise rule (module docstring): >= 1; 1 = the spec, no noise
-    min_split_fraction: float = 0.05  # relative noise floor ρ (module docstring): in [0, 0.5)
+    min_split_fraction: float = 0.02  # relative noise floor ρ (module docstring): in [0, 0.5)
     next_state_fallback: bool = True  # try next-state splits when every output split fails
     initial_capacity: int = 16  # quantizer nodes allocated at start (power of 2, grows by doubling)
     chunk_size: int = 16384  # vectors per quantization chunk (memory ~ chunk_size * nodes floats)

@@ -31,6 +31,22 @@ def initial_state(model: mujoco.MjModel, start: np.ndarray) -> tuple[np.ndarray,
     return state, data.qpos.copy()
 
 
+def initial_states(model: mujoco.MjModel, starts: np.ndarray) -> np.ndarray:
+    """:func:`initial_state`'s full-physics states [N, nstate] for ``starts`` [N, 3], from one
+    MjData: the full-physics state holds only inputs (time, qpos, qvel, mocap, ...), which
+    ``mj_forward`` does not change, so writing the ball and its target into one data and reading
+    the state back gives the same bytes (tested) without 1 ms of MjData + mj_forward per push
+    (3.7 s of the full grid)."""
+    data = mujoco.MjData(model)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
+    out = np.empty((len(starts), mujoco.mj_stateSize(model, spec)))
+    for i, s in enumerate(np.asarray(starts, np.float64)):
+        data.mocap_pos[0] = s
+        data.qpos[7:10] = s
+        mujoco.mj_getState(model, data, out[i], spec)
+    return out
+
+
 def mocap_controls(lines: dict[str, np.ndarray], distance: float, dt: float, n_steps: int):
     """Mocap targets float [N, n_steps, 3]: row i is the line point at time (i+1)*dt."""
     t = (np.arange(1, n_steps + 1, dtype=np.float64) * dt)[None, :, None]  # [1, S, 1]
@@ -80,7 +96,7 @@ def run_native(
             for lo in range(0, len(group), chunk):
                 ids = group[lo : lo + chunk]
                 sub = {k: v[ids] for k, v in lines.items()}
-                init = np.stack([initial_state(model, s)[0] for s in sub["start"]])
+                init = initial_states(model, sub["start"])
                 ctrl = mocap_controls(sub, distance, dt, n_steps)
                 state, _ = roll.rollout(model, datas, init, ctrl, control_spec=spec)
                 # state columns: time, qpos (nq), qvel (nv), ...

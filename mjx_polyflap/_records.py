@@ -195,21 +195,32 @@ def flap_points(scene, n: int = 11) -> np.ndarray:
     return np.concatenate(pts)
 
 
-def base_penetration(poses: np.ndarray, scene, *, chunk: int = 128) -> np.ndarray:
+def base_penetration(poses: np.ndarray, scene, *, chunk: int = 4096) -> np.ndarray:
     """How deep (m, >= 0) the polyflap is inside the arm's base capsule (``_scene.BASE_*``) at
-    each frame, from its poses [N, F, 6] (sampled surface points, ~0.2 mm resolution): [N, F]."""
+    each frame, from its poses [N, F, 6] (sampled surface points, ~0.2 mm resolution): [N, F].
+
+    Only frames whose body origin is within ``BASE_RADIUS`` + the points' largest distance from
+    the origin of the capsule's axis can have a point inside it; the others are exactly 0 and
+    are skipped (on the full grid all but a few hundred of 200k frames: this check took 50 s of
+    the grid's run when every point of every frame was tested)."""
     from mjx_polyflap import _scene
 
     local = flap_points(scene)  # [P, 3]
     a, b = np.array(_scene.BASE_FROM_TO[:3]), np.array(_scene.BASE_FROM_TO[3:])
     ab = b - a
-    out = np.zeros(poses.shape[:2])
-    for lo in range(0, poses.shape[0], chunk):
-        p = poses[lo : lo + chunk]
-        pts = p[..., None, :3] + np.einsum("nfij,pj->nfpi", rpy_to_matrix(p[..., 3:6]), local)
+
+    def dist_to_axis(pts):
         s = np.clip(((pts - a) @ ab) / (ab @ ab), 0.0, 1.0)
-        dist = np.linalg.norm(pts - (a + s[..., None] * ab), axis=-1)
-        out[lo : lo + chunk] = np.maximum(_scene.BASE_RADIUS - dist, 0.0).max(axis=-1)
+        return np.linalg.norm(pts - (a + s[..., None] * ab), axis=-1)
+
+    out = np.zeros(poses.shape[:2])
+    reach = _scene.BASE_RADIUS + np.linalg.norm(local, axis=-1).max()
+    near = np.argwhere(dist_to_axis(poses[..., :3]) < reach)  # [K, 2] (push, frame)
+    for lo in range(0, len(near), chunk):
+        n, f = near[lo : lo + chunk].T
+        p = poses[n, f]  # [k, 6]
+        pts = p[:, None, :3] + np.einsum("kij,pj->kpi", rpy_to_matrix(p[:, 3:6]), local)
+        out[n, f] = np.maximum(_scene.BASE_RADIUS - dist_to_axis(pts), 0.0).max(axis=-1)
     return out
 
 

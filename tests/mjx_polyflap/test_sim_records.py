@@ -10,7 +10,7 @@ import pytest
 import mjx_polyflap as mp
 from mjx_polyflap import _records as rec
 from mjx_polyflap._actions import decode_position, finger_position
-from mjx_polyflap._native import initial_state
+from mjx_polyflap._native import initial_state, initial_states
 from tests.mjx_polyflap._sim_util import position_code
 
 
@@ -63,6 +63,42 @@ def test_polyflap_rests_on_table_and_finger_starts_clear(fold):
             for g in ("lying_flap", "standing_flap")
         ]
         assert min(dists) > 1e-3, (s, dists)
+
+
+def test_initial_states_batch_equals_one_by_one():
+    """The batched initial states (one MjData, no mj_forward) are the bytes of the per-push
+    ones: mj_forward changes nothing in the full-physics state."""
+    m = mp.build_model(mp.SceneConfig(fold_angle_deg=120.0))
+    starts = np.random.default_rng(0).uniform(-0.4, 0.4, (7, 3))
+    one = np.stack([initial_state(m, s)[0] for s in starts])
+    assert one.tobytes() == initial_states(m, starts).tobytes()
+
+
+def test_base_penetration_skips_only_frames_that_cannot_touch():
+    """The near-frame prefilter gives exactly the exhaustive depth over every sampled point,
+    on poses scattered around the base (about 40 % of them inside it)."""
+    from mjx_polyflap import _scene
+
+    scene = mp.SceneConfig()
+    rng = np.random.default_rng(3)
+    r, ang = rng.uniform(0.0, 0.3, (6, 40)), rng.uniform(-np.pi, np.pi, (6, 40))
+    poses = np.concatenate(
+        [
+            np.stack([r * np.cos(ang), r * np.sin(ang), rng.uniform(0, 0.05, r.shape)], -1),
+            rng.uniform(-np.pi, np.pi, (6, 40, 3)),
+        ],
+        -1,
+    )
+    pts = poses[..., None, :3] + np.einsum(
+        "nfij,pj->nfpi", rec.rpy_to_matrix(poses[..., 3:]), rec.flap_points(scene)
+    )
+    a, b = np.array(_scene.BASE_FROM_TO[:3]), np.array(_scene.BASE_FROM_TO[3:])
+    s = np.clip(((pts - a) @ (b - a)) / ((b - a) @ (b - a)), 0.0, 1.0)
+    dist = np.linalg.norm(pts - (a + s[..., None] * (b - a)), axis=-1)
+    brute = np.maximum(_scene.BASE_RADIUS - dist, 0.0).max(axis=-1)
+    got = rec.base_penetration(poses, scene)
+    assert 0.2 < (brute > 0).mean() < 0.8
+    np.testing.assert_array_equal(got, brute)
 
 
 def test_start_positions_and_push_directions():

@@ -17,6 +17,11 @@ from mujoco import rollout as mj_rollout
 from mjx_polyflap._actions import finger_position
 from mjx_polyflap._scene import FINGER_JOINTS, N_QPOS, N_QVEL, POLYFLAP_BODY, TARGET_BODY
 
+# Pushes per rollout call. Native CPU time of 256 pushes on 2 threads (loaded machine, process
+# CPU seconds): 7.8 s at 32, 6.8 s at 64, 6.2 s at 128 (fewer calls, each waits for its slowest
+# thread less often); 128 x 3,000 steps x 20 state values is a 61 MB buffer.
+NATIVE_CHUNK = 128
+
 
 def initial_state(model: mujoco.MjModel, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Full-physics initial state ([nstate]) and qpos [nq] with the ball and its target at
@@ -67,13 +72,13 @@ def run_native(
     substeps: int,
     *,
     n_threads: int | None = None,
-    chunk: int = 64,
+    chunk: int = NATIVE_CHUNK,
     progress=None,
 ) -> dict[str, np.ndarray]:
     """Roll out every push for its own ``n_frames[i]`` frames (later frames repeat its last
     state); returns ``qpos`` float [N, F, 10], ``qvel`` float [N, F, 9] (F = max n_frames + 1)
     and ``finite`` bool [N]. Pushes are grouped by frame count so none runs longer than it
-    records."""
+    records. ``chunk`` pushes per ``rollout`` call, into one reused state buffer."""
     assert model.body(POLYFLAP_BODY).id == 1 and model.body(TARGET_BODY).mocapid[0] == 0
     assert model.nq == N_QPOS and model.nv == N_QVEL
     assert model.jnt_qposadr[model.joint(FINGER_JOINTS[0]).id] == 7
@@ -93,12 +98,16 @@ def run_native(
             group = np.flatnonzero(frames == nf)
             n_steps = nf * substeps
             frame_idx = np.arange(1, nf + 1) * substeps - 1
+            # Every physics step's state comes back; one buffer per frame count, reused by its
+            # chunks (the last one's leading rows), instead of fresh pages every call.
+            buf = np.empty((min(chunk, len(group)), n_steps, _state_size(model)))
             for lo in range(0, len(group), chunk):
                 ids = group[lo : lo + chunk]
                 sub = {k: v[ids] for k, v in lines.items()}
                 init = initial_states(model, sub["start"])
                 ctrl = mocap_controls(sub, distance, dt, n_steps)
-                state, _ = roll.rollout(model, datas, init, ctrl, control_spec=spec)
+                state = buf[: len(ids)]
+                roll.rollout(model, datas, init, ctrl, control_spec=spec, state=state)
                 # state columns: time, qpos (nq), qvel (nv), ...
                 q = np.concatenate([init[:, None, 1 : 1 + nq], state[:, frame_idx, 1 : 1 + nq]], 1)
                 v = np.concatenate(
@@ -114,3 +123,8 @@ def run_native(
                 if progress is not None:
                     progress(len(ids))
     return {"qpos": qpos, "qvel": qvel, "finite": finite}
+
+
+def _state_size(model: mujoco.MjModel) -> int:
+    """Length of the full-physics state vector."""
+    return mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS.value)

@@ -331,7 +331,6 @@ def _simulate_round(config, actions, n_frames, batch, devices, progress):
             np.asarray(fps)[actions.speed[idx]],
             substeps,
             n_threads=config.simulation.n_threads or os.cpu_count(),
-            chunk=config.simulation.chunk_size,
             progress=progress,
         )
 

@@ -72,9 +72,12 @@ class SceneConfig:
     """The world: table, L-shaped polyflap, ball finger, integrator and MJX solver settings.
 
     ``solver_iterations`` / ``ls_iterations`` are the Newton solver limits used by BOTH backends (the
-    native oracle uses the same MjModel). Their defaults were chosen by measured MJX-vs-native
-    outcome agreement (4/8: 97.5 %, 6/12: 99.2 %, 8/16: 100 % of 120 pushes; see the
-    ``_simulate.py`` module docstring), not by speed alone.
+    native oracle uses the same MjModel). 16/4 runs Newton to convergence: native labels at 10/16,
+    16/16, 16/8, 16/4, 30/30 and 50/50 are identical on two held-out 128-push samples (seeds 1,
+    3), while the former 8/16 stopped short of it (90-94 % identical label sequences against
+    50/50, and MJX vs native 84 %; converged, MJX vs native 92 %). The line search needs no more
+    than 4 steps (16/4 == 16/16 in both engines) and MJX runs 1.4x faster at 4 (``_simulate.py``
+    module docstring).
     """
 
     fold_angle_deg: float = 90.0  # deg, angle between the two flaps, (45, 150]
@@ -93,8 +96,8 @@ class SceneConfig:
     finger_mass: float = 0.1  # kg, the dynamic ball (its weld makes tracking mass-independent)
     finger_timeconst: float = 0.004  # s, weld time constant of the ball to its target (>= 2 dt)
     arm_base: bool = True  # the Katana base (plate + column) as a static collider
-    solver_iterations: int = 8  # 1, Newton iterations (MuJoCo `iterations`)
-    ls_iterations: int = 16  # 1, line-search iterations (MuJoCo `ls_iterations`)
+    solver_iterations: int = 16  # 1, Newton iterations (MuJoCo `iterations`), see above
+    ls_iterations: int = 4  # 1, line-search iterations (MuJoCo `ls_iterations`), see above
 
     def __post_init__(self):
         c = "SceneConfig"

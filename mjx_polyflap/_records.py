@@ -36,9 +36,13 @@ noise, at its minimum; smlearning's 0.005 rad per 0.1 s = 0.05 rad/s sits on the
 shoulder). On that sample MJX float32 vs native then agree on 99.1 % of per-step labels (the
 smlearning thresholds: 76.7 %) and 79 % of pushes have identical sequences (float64 MJX: 99.4 %
 and 83 %;
-native vs native with solver 8/16 vs 50/50: 94 %): the remaining differences are real divergence
-of contact dynamics around transitions (the step in which a sliding flap stops, stick-slip
-rocking), where any threshold between rest and motion cuts some trajectories.
+native vs native with solver 8/16 vs 50/50: 94 %). Most of those differences came from the
+solver, not the rule: at 8 Newton iterations neither engine had converged in some steps. With
+the converged 16/4 (``SceneConfig``) MJX float64 vs native agree on 99.8-99.9 % of steps and
+91.8-95.9 % of sequences (seeds 1, 3, 7; ``_simulate.py`` has the table and the per-push causes);
+what remains are tilt events (a rocking flap's apex, a landing) a few ms apart in the two engines,
+on different sides of a sample boundary, which no per-sample threshold removes. The thresholds
+are unchanged.
 """
 
 from __future__ import annotations

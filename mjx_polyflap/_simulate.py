@@ -17,31 +17,45 @@ compile serves all speeds). Results are bit-identical for 1 and 2 devices becaus
 are cut before they are dealt and every device runs the same program on the same batch.
 
 Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``, used by BOTH backends)
-and MJX precision (``SimConfig.mjx_dtype``) were chosen by outcome AND per-step label agreement of
-MJX with native MuJoCo (float64) on the same model, on samples the tests do not use
-(``benchmarks/bench_sim.py --agreement``; 2 CPU devices, loaded machine):
+and MJX precision (``SimConfig.mjx_dtype``) were chosen by outcome AND per-step label AND
+label-sequence agreement of MJX with native MuJoCo (float64) on the same model, on samples the
+tests do not use (seeds 1 and 3, 128 drawn pushes each; 2 CPU devices, loaded machine):
 
-    sample      MJX          iterations/ls   outcomes   labels/step   identical seqs   steps/s
-    seed 1/120  float32      8/4             97.5 %     97.0 %        75.8 %           2.4k
-    seed 1/120  float32      8/16            96.7 %     96.0 %        75.0 %           1.8k
-    seed 3/128  float32      8/16            97.7 %     99.1 %        78.9 %           -
-    seed 3/128  float64      8/16            98.4 %     99.4 %        82.8 %           -
+    sample   MJX      iterations/ls   outcomes   labels/step   identical seqs   MJX CPU-s
+    seed 1   float64  8/16            99.2 %     99.63 %       84.4 %           126
+    seed 1   float64  16/16           100 %      99.79 %       91.8 %           137
+    seed 1   float64  16/4 (default)  100 %      99.79 %       91.8 %            97
+    seed 3   float64  16/4 (default)  100 %      99.90 %       95.9 %           103
+    seed 7   float64  16/4 (the test sample, checked by tests/mjx_polyflap/test_sim_agreement.py):
+                                      100 %      99.83 %       93.5 %
 
-In float32 the line-search length does not change agreement systematically (8/4 vs 8/16 differ
-by one push and run 1.3x faster): what separates the engines is float32 rounding in the contact
-solve (the resting creep, ``_records.py``) and the chaotic growth of any difference at contact
-transitions. Float64 MJX (the default) removes the creep and gives the best label agreement;
-8/16 stays the default because float64 was only measured there (earlier outcome-only sweep,
-float32: 4/8 97.5 %, 6/12 99.2 %, 8/16 100 % of 120 pushes). Cost under vmap grows with
-iterations x ls_iterations (scenario.md). Levers measured on the batched float64 rollout (one
-CPU device, local batch 27, 10 frames of 27 fast pushes of the seed-7 sample; physics steps per
-CPU-second of the process, machine under load ~9, so ratios only): 8/16 9.8k; ``ls_iterations``
-4: 15.1k (1.55x); 4/8: 13.0k (1.33x); no arm-base collider (its two capsule-box pairs, MJX's
-convex path): 11.5k (1.18x); native ``mujoco.rollout``, 1 thread, same pushes: 98.9k. None is
-adopted yet: the solver settings are shared with the native oracle (one MjModel) and must be
-chosen by outcome and label agreement on held-out samples (``bench_sim.py --agreement``), which
-was not re-run for float64 at 8/4; the base collider is what keeps the polyflap out of the
-robot.
+(each engine at the same setting; "MJX CPU-s": process CPU seconds of the seed's MJX run). The
+cause of the former 80-84 %: at 8 Newton iterations NATIVE MuJoCo itself had not converged in
+some steps (native 8/16 vs 50/50: 90.2 % / 94.4 % identical sequences on seeds 1 / 3), while
+native 10/16, 12/16, 16/16, 16/8, 16/4, 20/20, 30/30 and 50/50 give identical labels, as does a
+tolerance of 1e-12 instead of 1e-8 (Newton ends in a few iterations once the active set is
+right; the cap of 8 cut it short where contacts change). Per failing push (seed 1, 8/16), 9 of
+19 were a sliding flap's stop: the 0.1 s sample right after the finger stops holds the flap's
+0.2-0.5 mm coast to rest, a mean 1-6 mm/s around the 3 mm/s threshold, with MJX and native
+coasting differently; at 16/4 none of these remain. What remains (10 / 5 / 8 pushes on seeds 1 / 3
+/ 7) are tilt events: the apex of a rocking flap that falls back (mean tilt rate over the sample
+0.03 vs 0.11 rad/s around the 0.1 rad/s threshold) and a landing a few ms earlier in one engine
+(0.015 rad left to fall in the next sample in one, 0 in the other), i.e. the same event on
+different sides of a sample boundary, which no per-sample threshold removes. The label rule is
+unchanged. ``ls_iterations`` 4 gives the same labels as 16 in both engines (seed 1) and runs MJX
+1.4x faster; native costs the same at 8/16 and 16/4 (Newton rarely needs more than 8). On the
+paper's 90 pushes (``configs/paper.toml``, native) 8/16 -> 16/4 keeps every outcome and the label
+shares (0: 0.5815 -> 0.5819, +0.5: 0.3474 -> 0.3467, -1: 0.0140 -> 0.0142, +1: 0.0571 ->
+0.0571), with 7 of 90 sequences differing in a step.
+
+Float64 MJX (the default) removes float32's resting creep (``_records.py``). Earlier float32
+measurements at 8/16 (seed 3): 97.7 % outcomes, 99.1 % labels per step, 78.9 % identical
+sequences (float64: 98.4 / 99.4 / 82.8 %). Levers measured on the batched float64 rollout
+earlier (one CPU device, local batch 27, 10 frames of 27 fast pushes, physics steps per
+CPU-second, machine under load ~9, so ratios only): 8/16 9.8k; ``ls_iterations`` 4: 15.1k
+(1.55x, now adopted with 16 iterations); 4/8: 13.0k (1.33x, not converged); no arm-base collider
+(its two capsule-box pairs, MJX's convex path): 11.5k (1.18x; the base is what keeps the
+polyflap out of the robot); native ``mujoco.rollout``, 1 thread, same pushes: 98.9k.
 
 MJX internals rely on implicit rank and dtype promotion, which the strict test settings
 (``jax_numpy_rank_promotion="raise"``, ``jax_numpy_dtype_promotion="strict"``) reject, so the MJX

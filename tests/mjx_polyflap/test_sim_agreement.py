@@ -1,5 +1,5 @@
-"""MJX (float32) vs native MuJoCo (float64) on the same MjModel, full push protocol, 128 seeded
-pushes of the grid: trajectories agree within a stated tolerance over the first second, outcome
+"""MJX (float64, the default) vs native MuJoCo (float64) on the same MjModel, full push protocol,
+128 seeded pushes of the grid: trajectories agree within a stated tolerance over the first second, outcome
 classes agree on >= 98 % (scenario.md: cheap solver settings give wrong physics), and the
 per-step labels y_t - what CrySSMEx learns - agree on >= 99 % of steps with identical label
 sequences on >= 90 % of pushes."""
@@ -61,20 +61,19 @@ def test_mjx_labels_agree_with_native_per_step():
 
 @pytest.mark.slow
 def test_mjx_label_sequences_mostly_identical():
-    """Regression guard at the measured level: 80.8 % of this sample's pushes have identical label
-    sequences (held-out samples: 82.8-83.7 % float64, 75-79 % float32; native vs native with
-    solver 8/16 vs 50/50: 94 %), with the remaining differences at contact transitions."""
+    """Regression guard below the target: with the converged solver (16/4) 93.5 % of this sample's
+    pushes have identical label sequences (held-out samples: 91.8 % seed 1, 95.9 % seed 3; with
+    the former 8/16 80.8 %, 83.7 %, 82.8 %)."""
     mjx, _, _, same = _label_agreement()
     identical = same.all(axis=1).mean()
     assert identical >= 0.78, (identical, [mjx.actions[i] for i in np.flatnonzero(~same.all(1))])
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 8's target of >= 90 % identical label sequences is not met (80.8 % measured): "
-    "MJX and native contact dynamics diverge at transitions (a sliding flap's stop, rocking)",
-)
 def test_mjx_label_sequences_identical_target():
-    _, _, _, same = _label_agreement()
-    assert same.all(axis=1).mean() >= 0.90
+    """Issue 8's target, met since both engines run Newton to convergence (16/4): the remaining
+    differences are tilt events a few ms apart (a rocking flap's apex, a landing) that fall on
+    different sides of a sample boundary (``_records.py`` docstring)."""
+    mjx, _, _, same = _label_agreement()
+    identical = same.all(axis=1).mean()
+    assert identical >= 0.90, (identical, [mjx.actions[i] for i in np.flatnonzero(~same.all(1))])

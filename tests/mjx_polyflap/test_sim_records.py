@@ -20,7 +20,7 @@ def test_scene_bodies_and_contacts():
     assert m.body("finger").jntnum[0] == 3 and m.nq == 10 and m.nv == 9  # dynamic ball, 3 slides
     assert m.neq == 1 and m.eq_type[0] == mujoco.mjtEq.mjEQ_CONNECT
     assert math.isclose(m.body("polyflap").mass[0], 0.03, rel_tol=1e-9)
-    assert m.opt.iterations == 8 and m.opt.ls_iterations == 16
+    assert m.opt.iterations == 16 and m.opt.ls_iterations == 4  # converged Newton (SceneConfig)
     # The finger collides with the flaps but not with the table.
     finger, table = m.geom("finger_ball"), m.geom("table")
     flap = m.geom("lying_flap")

@@ -125,12 +125,17 @@ def worker(args) -> dict:
             )
         )
         rec["ik_warmup_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
     ds = mp.simulate(cfg, actions, progress=False)
     wall = time.perf_counter() - t0
     steps = _steps(cfg, ds)
     rec.update(
         seconds=wall,
+        # CPU seconds of the process (all threads): on a machine shared with other jobs the
+        # wall time is stretched by their load, the CPU time much less.
+        cpu_s=time.process_time() - c0,
+        load=[load0, os.getloadavg()[0]],
         pushes_per_s=len(ds) / wall,
         steps_per_s=steps / wall,
         steps=steps,
@@ -245,7 +250,9 @@ def main(argv=None) -> int:
     p.add_argument("--full-grid", action="store_true", help="also time the 3,294-push grid")
     p.add_argument("--agreement", action="store_true", help="compare MJX solver settings")
     p.add_argument("--noise", action="store_true", help="resting noise floor of both engines")
-    p.add_argument("--settings", default="8/4,8/8,8/16", help="iterations/ls list for --agreement")
+    p.add_argument(
+        "--settings", default="16/4,16/16,8/16", help="iterations/ls list for --agreement"
+    )
     args = p.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(args)))
@@ -289,7 +296,8 @@ def main(argv=None) -> int:
             comp = f", compile {rec['compile_s']:.1f} s" if "compile_s" in rec else ""
             print(
                 f"{who:26s}: {rec['n_pushes']} pushes in {rec['seconds']:.1f} s = "
-                f"{rec['pushes_per_s']:.2f} pushes/s, {rec['steps_per_s']:.0f} steps/s{comp}; "
+                f"{rec['pushes_per_s']:.2f} pushes/s, {rec['steps_per_s']:.0f} steps/s, CPU "
+                f"{rec['cpu_s']:.1f} s{comp}; "
                 f"agreement with native: outcomes {rec['outcome_agreement']:.3f}, labels "
                 f"{rec['label_agreement']:.4f}/step, {rec['identical_sequences']:.3f} identical",
                 flush=True,
@@ -307,14 +315,16 @@ def main(argv=None) -> int:
             second = _spawn(args, [], devices=2, cache_dir=cache)
             second["second_process"] = True
             report(second)
-        if args.full_grid:
+        for run in range(2 if args.full_grid else 0):  # twice: the machine's load varies
             rec = _spawn(args, ["--full-grid", "--threads", "2"], devices=2)
-            rec["full_grid"] = True
+            rec["full_grid"] = run + 1
             results.append(rec)
             print(
-                f"full grid, default backend ({rec['resolved_backend']}): {rec['n_pushes']} "
+                f"full grid #{run + 1}, default backend ({rec['resolved_backend']}): "
+                f"{rec['n_pushes']} "
                 f"pushes, simulation + IK end to end {rec['seconds']:.1f} s "
-                f"({rec['steps_per_s']:.0f} steps/s)",
+                f"({rec['steps_per_s']:.0f} steps/s; process CPU {rec['cpu_s']:.1f} s; load "
+                f"{rec['load'][0]:.1f} -> {rec['load'][1]:.1f})",
                 flush=True,
             )
         name = "bench_sim.json"

@@ -29,7 +29,8 @@ tests do not use (seeds 1 and 3, 128 drawn pushes each; 2 CPU devices, loaded ma
     seed 7   float64  16/4 (the test sample, checked by tests/mjx_polyflap/test_sim_agreement.py):
                                       100 %      99.83 %       93.5 %
 
-(each engine at the same setting; "MJX CPU-s": process CPU seconds of the seed's MJX run). The
+(each engine at the same setting; "MJX CPU-s": process CPU seconds of the MJX run, compile
+included, loaded machine). The
 cause of the former 80-84 %: at 8 Newton iterations NATIVE MuJoCo itself had not converged in
 some steps (native 8/16 vs 50/50: 90.2 % / 94.4 % identical sequences on seeds 1 / 3), while
 native 10/16, 12/16, 16/16, 16/8, 16/4, 20/20, 30/30 and 50/50 give identical labels, as does a

@@ -49,7 +49,10 @@ paper's 90 pushes (``configs/paper.toml``, native) 8/16 -> 16/4 keeps every outc
 shares (0: 0.5815 -> 0.5819, +0.5: 0.3474 -> 0.3467, -1: 0.0140 -> 0.0142, +1: 0.0571 ->
 0.0571), with 7 of 90 sequences differing in a step.
 
-Float64 MJX (the default) removes float32's resting creep (``_records.py``). Earlier float32
+Float64 MJX (the default) removes float32's resting creep (``_records.py``). Float32 at 16/4
+(seed 3): 100 % outcomes, 99.36 % labels per step, but 82.0 % identical sequences (float64:
+95.9 %), with stick-slip chatter of alternating +-1 tilt labels, for 73 instead of 103 CPU-s
+(1.4x): not adopted. Earlier float32
 measurements at 8/16 (seed 3): 97.7 % outcomes, 99.1 % labels per step, 78.9 % identical
 sequences (float64: 98.4 / 99.4 / 82.8 %). Levers measured on the batched float64 rollout
 earlier (one CPU device, local batch 27, 10 frames of 27 fast pushes, physics steps per

@@ -15,7 +15,15 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from cryssmex_jax._quantizer import Quantizer, leaf_states, quantize_nodes
+from cryssmex_jax._quantizer import (
+    Quantizer,
+    _compact,
+    _cummax,
+    _cumsum,
+    _dense,
+    leaf_states,
+    quantize_nodes,
+)
 
 
 @jax.tree_util.register_dataclass
@@ -36,7 +44,8 @@ class Analysis:
                                        #outputs / #next states with >= min_events events
     n_q             int32 [cap]        n(q) = events leaving state q
     scalars         int32              n_states, n_pairs, n_trans, n_nondet, n_noise,
-                                       output_phase
+                                       output_phase, n_equiv_cells (cells the equivalence
+                                       reads; -1 without ``ranks``)
     ==============  =================  =================================================
 
     Padding (``n_valid`` < N): rows ``n_valid ..`` of ``node``/``next_node``/``x``/``y`` are
@@ -79,6 +88,22 @@ class Analysis:
     n_nondet: jax.Array
     n_noise: jax.Array
     output_phase: jax.Array
+    n_equiv_cells: jax.Array
+
+
+def _counting_sort(key: jax.Array, valid: jax.Array, n_cells: int) -> jax.Array:
+    """``jnp.sort(where(valid, key, big))`` for keys in [0, n_cells), by counting: a histogram,
+    its prefix sums, each nonempty cell's key written at its first sorted position and carried
+    forward by a running max (keys ascend along the sorted order). Padding rows (big) last."""
+    n = key.shape[0]
+    big = jnp.iinfo(jnp.int32).max
+    hist = jnp.zeros(n_cells, jnp.int32).at[jnp.where(valid, key, n_cells)].add(1, mode="drop")
+    end = _cumsum(hist)
+    at = jnp.where(hist > 0, end - hist, n)  # first sorted position of each nonempty cell
+    cells = jnp.arange(n_cells, dtype=jnp.int32)
+    mark = jnp.zeros(n, jnp.int32).at[at].set(cells, mode="drop")
+    skey = _cummax(mark)
+    return jnp.where(jnp.arange(n, dtype=jnp.int32) < end[-1], skey, big)
 
 
 def _changed(*keys: jax.Array) -> jax.Array:
@@ -94,7 +119,7 @@ def _runs(first_sub, sub_pair, weight, pair_n, min_events):
     (0 on padding rows, which come last): Σ_c c·log(n_pair/c), #sub-keys, #sub-keys with
     c >= min_events; and c of each element's run."""
     n = first_sub.shape[0]
-    sub_id = jnp.cumsum(first_sub.astype(jnp.int32)) - 1
+    sub_id = _cumsum(first_sub.astype(jnp.int32)) - 1
     sub_n = jax.ops.segment_sum(weight, sub_id, num_segments=n)  # [N]
     # Pair of each sub-run, written from its first row only (padding rows write nothing).
     seg_pair = (
@@ -148,27 +173,39 @@ def count(
     partition = rank[allq]
 
     # Sort 1: (q, x, y, q') -> transitions, pairs, output entropy.
-    if ranks is not None and cap * ranks[2].shape[0] * ranks[3].shape[0] * cap < 2**31:
+    n_cells = None if ranks is None else cap * ranks[2].shape[0] * ranks[3].shape[0] * cap
+    if n_cells is not None and n_cells < 2**31:
         xr, yr, xv, yv = ranks
         n_x, n_y = xv.shape[0], yv.shape[0]
         key = ((q * n_x + xr) * n_y + yr) * cap + qn  # same order as (q, x, y, q')
-        key = jnp.where(valid, key, big)  # < big for every event: padding sorts last
-        skey = jnp.sort(key)  # one operand: several times faster than a sort with payload
+        if _dense(n_cells, n):
+            skey = _counting_sort(key, valid, n_cells)
+        else:
+            # One operand: several times faster than a sort with payload.
+            skey = jnp.sort(jnp.where(valid, key, big))  # padding (big) sorts last
         a_n = skey % cap
         rest = skey // cap
         a_y = yv[rest % n_y]
         rest = rest // n_y
-        a_x = xv[rest % n_x]
+        a_xr = rest % n_x
+        a_x = xv[a_xr]
         a_q = rest // n_x
+        a_q_c, a_n_c = jnp.clip(a_q, 0, cap - 1), jnp.clip(a_n, 0, cap - 1)  # padding rows
+    elif ranks is not None:  # sort the ranks (same order as the symbols), then map back
+        xr, yr, xv, yv = ranks
+        n_x = xv.shape[0]
+        a_q, a_xr, a_yr, a_n = jax.lax.sort((jnp.where(valid, q, big), xr, yr, qn), num_keys=4)
+        a_x, a_y = xv[a_xr], yv[a_yr]
     else:
         a_q, a_x, a_y, a_n = jax.lax.sort((jnp.where(valid, q, big), x, y, qn), num_keys=4)
+        a_xr = None
     s_valid = valid  # padding sorts last, so the first n_valid sorted rows are the events
     s_valid_i = valid_i
     new_pair = _changed(a_q, a_x) & s_valid
     new_t = _changed(a_q, a_x, a_y, a_n) & s_valid
-    pair_id = jnp.cumsum(new_pair.astype(jnp.int32)) - 1
+    pair_id = _cumsum(new_pair.astype(jnp.int32)) - 1
     n_pairs = pair_id[-1] + 1
-    t_id = jnp.cumsum(new_t.astype(jnp.int32)) - 1
+    t_id = _cumsum(new_t.astype(jnp.int32)) - 1
     pair_n = jax.ops.segment_sum(s_valid_i, pair_id, num_segments=n)
     t_n = jax.ops.segment_sum(s_valid_i, t_id, num_segments=n)
     t_count = jnp.where(new_t, t_n[t_id], 0)
@@ -185,7 +222,21 @@ def count(
     # entropy and n(q, x, ·, q') of every transition.
     r_pair = jnp.where(new_t, pair_id, big)
     r_next = jnp.where(new_t, a_n, big)
-    if n * cap < 2**31:  # static: a packed int32 key + one payload
+    if n_cells is not None and n_cells < 2**31 and _dense(cap * n_x * cap, n):
+        # n(q, x, ·, q') of every event from a dense (q, x, q') table; its nonzero cells in
+        # order are the (pair, q') runs of the sort below, with the same weights, so _runs
+        # sums the same terms in the same order (same bits).
+        n2 = cap * n_x * cap
+        cell2 = jnp.where(valid, (q * n_x + xr) * cap + qn, n2)  # [N] input order
+        t2 = jnp.zeros(n2, jnp.int32).at[cell2].add(1, mode="drop")  # [n2] n(q, x, ·, q')
+        nz = _compact(t2 > 0, n, n2)  # the runs, in (q, x, q') order
+        w2 = jnp.where(nz < n2, t2[jnp.clip(nz, 0, n2 - 1)], 0)
+        slot = jnp.where(new_pair, a_q * n_x + a_xr, cap * n_x)  # (q, x) slot of each pair
+        slot_pair = jnp.zeros(cap * n_x, jnp.int32).at[slot].set(pair_id, mode="drop")
+        b_pair = jnp.where(w2 > 0, slot_pair[jnp.clip(nz // cap, 0, cap * n_x - 1)], big)
+        nHQ, pair_nq, pair_nq_sig, _ = _runs(w2 > 0, b_pair, w2, pair_n, min_events)
+        n_q_row = t2[(a_q_c * n_x + a_xr) * cap + a_n_c]
+    elif n * cap < 2**31:  # static: a packed int32 key + one payload
         key2 = jnp.where(new_t, pair_id * cap + a_n, big)
         s2, w2 = jax.lax.sort((key2, t_count), num_keys=1)
         b_pair = jnp.where(s2 != big, s2 // cap, big)
@@ -201,6 +252,18 @@ def count(
 
     several = pair_nt[pair_id] > 1
     t_noise = new_t & several & ((n_y_elem < min_events) | (n_q_row < min_events))
+
+    # Cells the equivalence reads (``_equivalence._cells``): for each of its rows (the kept
+    # transitions), the states with a kept row of the same input. Counted here so the
+    # extractor can size that kernel's cell list before calling it.
+    if a_xr is None:
+        n_cells = jnp.asarray(-1, jnp.int32)
+    else:
+        kept = new_t & ~t_noise
+        slot = jnp.where(kept, a_q * n_x + a_xr, cap * n_x)
+        has = jnp.zeros(cap * n_x, jnp.int32).at[slot].max(1, mode="drop")
+        n_obs = jnp.sum(has.reshape(cap, n_x), axis=0)  # [n_x] states observing each input
+        n_cells = jnp.sum(jnp.where(kept, n_obs[jnp.clip(a_xr, 0, n_x - 1)], 0))
 
     pair_valid = idx < n_pairs
     output_phase = jnp.any(pair_valid & (pair_ny_sig > 1))
@@ -236,6 +299,7 @@ def count(
         n_nondet=jnp.sum((pair_valid & (pair_nt > 1)).astype(jnp.int32)),
         n_noise=jnp.sum(jnp.where(t_noise, t_count, 0)),
         output_phase=output_phase,
+        n_equiv_cells=n_cells,
     )
 
 

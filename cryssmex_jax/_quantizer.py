@@ -25,6 +25,39 @@ import numpy as np
 
 FREE, INTERNAL, LEAF, DEAD = 0, 1, 2, 3
 
+# Dense counting instead of comparison sorts while the table has at most this many cells per
+# event (and at most 2^16 cells always). Measured on XLA CPU, 2^20 int32 keys (2 shared cores,
+# loaded): jnp.sort 0.50 s, a sort with one payload 2.4 s, searchsorted of 2^20 queries 0.84 s;
+# a histogram scatter-add 13 ms, a cumsum 40-90 ms per 2^20 cells. So a table costs about a
+# tenth of a sort per cell per event; 4 keeps a margin for the noise of those figures.
+DENSE_CELLS_PER_EVENT = 4
+
+
+# Prefix scans of N-sized int32 vectors: lax.associative_scan instead of jnp.cumsum /
+# lax.cummax, which XLA CPU lowers to a slow reduce-window (2^20 int32, best of 7, loaded
+# 2-core machine: cumsum 29 ms vs 11 ms, cummax 64 ms vs 7 ms). Integer sums and maxima are
+# exact in any association, so the results are the same.
+def _cumsum(a: jax.Array) -> jax.Array:
+    """Inclusive prefix sum of an int vector."""
+    return jax.lax.associative_scan(jnp.add, a)
+
+
+def _cummax(a: jax.Array) -> jax.Array:
+    """Inclusive running maximum of an int vector."""
+    return jax.lax.associative_scan(jnp.maximum, a)
+
+
+def _compact(mask: jax.Array, size: int, fill: int) -> jax.Array:
+    """``jnp.nonzero(mask, size=size, fill_value=fill)[0]`` (int32) with :func:`_cumsum`."""
+    pos = _cumsum(mask.astype(jnp.int32)) - 1
+    idx = jnp.arange(mask.shape[0], dtype=jnp.int32)
+    return jnp.full(size, fill, jnp.int32).at[jnp.where(mask, pos, size)].set(idx, mode="drop")
+
+
+def _dense(n_cells: int, n: int) -> bool:
+    """Static: count in a dense table of ``n_cells`` cells rather than sort ``n`` keys."""
+    return n_cells <= max(DENSE_CELLS_PER_EVENT * n, 2**16)
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -174,6 +207,40 @@ def quantize(quant: Quantizer, vectors: jax.Array, chunk: int) -> jax.Array:
     return leaf_states(quant)[quantize_nodes(quant, vectors, chunk)]
 
 
+def _sorted_groups(q, label, sel, qcap, n_labels, gcap, min_events):
+    """Group ids (int32 [N], gcap: none) and each group's state (int32 [gcap], -1: none) of
+    the selected events by sorting (q, label) keys: the path of tables too large to count."""
+    n = q.shape[0]
+    idx = jnp.arange(n, dtype=jnp.int32)
+    big = jnp.iinfo(jnp.int32).max
+    kq = jnp.where(sel, q, big)
+    kl = jnp.where(sel, label, big)
+    if n_labels > 0 and qcap * n_labels < 2**31 - 1:
+        packed = jnp.where(sel, q * n_labels + label, big)
+        sp = jnp.sort(packed)
+        sq = jnp.where(sp != big, sp // n_labels, big)
+        sl = jnp.where(sp != big, sp % n_labels, big)
+        perm = None
+    else:
+        sq, sl, perm = jax.lax.sort((kq, kl, idx), num_keys=3)
+    ssel = sq != big
+    prev_q = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sq[:-1]])
+    prev_l = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sl[:-1]])
+    new_group = ssel & ((sq != prev_q) | (sl != prev_l))
+    raw_sorted = jnp.where(ssel, _cumsum(new_group.astype(jnp.int32)) - 1, n)  # [N]
+    raw_count = jax.ops.segment_sum(ssel.astype(jnp.int32), raw_sorted, num_segments=n)  # [N]
+    # Noise rule: only groups of >= min_events events become model vectors, renumbered densely.
+    keep = raw_count >= min_events
+    new_id = jnp.where(keep, _cumsum(keep.astype(jnp.int32)) - 1, gcap)  # [N] per raw group
+    gid_sorted = jnp.where(ssel, new_id[jnp.clip(raw_sorted, 0, n - 1)], gcap)
+    if perm is None:  # group of each event: its key's first position in the sorted keys
+        gid = jnp.where(sel, gid_sorted[jnp.searchsorted(sp, packed)], gcap)
+    else:
+        gid = jnp.zeros(n, jnp.int32).at[perm].set(gid_sorted)
+    g_state = jnp.full(gcap, -1, jnp.int32).at[gid_sorted].set(sq, mode="drop")  # [gcap]
+    return gid, g_state
+
+
 def split(
     quant: Quantizer,
     state: jax.Array,
@@ -218,38 +285,25 @@ def split(
     sel = (q >= 0) & (q < qcap) & (selected_input[qc] == x) & (selected_input[qc] >= 0)
     if n_valid is not None:
         sel = sel & (idx < n_valid)
-    big = jnp.iinfo(jnp.int32).max
-    kq = jnp.where(sel, q, big)
-    kl = jnp.where(sel, label, big)
-    if n_labels > 0 and qcap * n_labels < 2**31 - 1:
-        packed = jnp.where(sel, q * n_labels + label, big)
-        sp = jnp.sort(packed)
-        sq = jnp.where(sp != big, sp // n_labels, big)
-        sl = jnp.where(sp != big, sp % n_labels, big)
-        perm = None
+    if n_labels > 0 and _dense(qcap * n_labels, n):
+        # The groups are the nonempty cells of a dense (state, label) table, numbered in cell
+        # order = the (q, label) order of the sorts below: same groups, same ids, no sort.
+        n_cells = qcap * n_labels
+        cell = jnp.where(sel, q * n_labels + label, n_cells)  # [N]
+        raw = jnp.zeros(n_cells, jnp.int32).at[cell].add(1, mode="drop")  # events per group
+        keep_c = (raw > 0) & (raw >= min_events)  # the noise rule, as below
+        id_c = jnp.where(keep_c, _cumsum(keep_c.astype(jnp.int32)) - 1, gcap)
+        gid = jnp.where(sel, id_c[jnp.clip(cell, 0, n_cells - 1)], gcap)
+        cell_q = jnp.arange(n_cells, dtype=jnp.int32) // n_labels
+        g_state = jnp.full(gcap, -1, jnp.int32).at[id_c].set(cell_q, mode="drop")  # [gcap]
     else:
-        sq, sl, perm = jax.lax.sort((kq, kl, idx), num_keys=3)
-    ssel = sq != big
-    prev_q = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sq[:-1]])
-    prev_l = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sl[:-1]])
-    new_group = ssel & ((sq != prev_q) | (sl != prev_l))
-    raw_sorted = jnp.where(ssel, jnp.cumsum(new_group.astype(jnp.int32)) - 1, n)  # [N]
-    raw_count = jax.ops.segment_sum(ssel.astype(jnp.int32), raw_sorted, num_segments=n)  # [N]
-    # Noise rule: only groups of >= min_events events become model vectors, renumbered densely.
-    keep = raw_count >= min_events
-    new_id = jnp.where(keep, jnp.cumsum(keep.astype(jnp.int32)) - 1, gcap)  # [N] per raw group
-    gid_sorted = jnp.where(ssel, new_id[jnp.clip(raw_sorted, 0, n - 1)], gcap)
-    if perm is None:  # group of each event: its key's first position in the sorted keys
-        gid = jnp.where(sel, gid_sorted[jnp.searchsorted(sp, packed)], gcap)
-    else:
-        gid = jnp.zeros(n, jnp.int32).at[perm].set(gid_sorted)
+        gid, g_state = _sorted_groups(q, label, sel, qcap, n_labels, gcap, min_events)
     first_ev = jax.ops.segment_min(idx, gid, num_segments=gcap)  # [gcap] (padding: dropped)
     anchor = state[jnp.clip(first_ev, 0, n - 1)]  # [gcap, D] a member of each group
     centred = state - anchor[jnp.clip(gid, 0, gcap - 1)]
     sums = jax.ops.segment_sum(centred, gid, num_segments=gcap)  # [gcap, D]
     counts = jax.ops.segment_sum(jnp.ones(n, jnp.float32), gid, num_segments=gcap)  # [gcap]
     means = anchor + sums / jnp.maximum(counts, 1.0)[:, None]
-    g_state = jnp.full(gcap, -1, jnp.int32).at[gid_sorted].set(sq, mode="drop")  # [gcap]
     # A state keeps its leaf unless at least two of its groups survive the noise rule.
     g_valid0 = g_state >= 0
     per_state = jax.ops.segment_sum(

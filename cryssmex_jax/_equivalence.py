@@ -17,7 +17,11 @@ Project spec §4 ("Equivalence" and its lessons), after Jacobsson 2006 §3.4:
    changing (blocks only split, so this terminates).
 
 Everything is an array program over the sparse list of distinct transitions
-(capacity ``mcap``) and ``[qcap, qcap]`` / ``[mcap, qcap]`` tables.
+(capacity ``mcap``), the list of (row, state) cells that carry a constraint (state b
+observes the row's input; capacity ``cell_cap``) and ``[qcap, qcap]`` tables. The cell
+list replaced a dense ``[mcap, qcap]`` table: on the full grid (|Q| = 317, qcap 512 x
+32-64k rows) only ~10 % of those cells are observed, and the dense kernel took 40 s of an
+iteration's 53 s.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from cryssmex_jax._histogram import _changed
+from cryssmex_jax._quantizer import _compact, _cummax, _cumsum
 
 
 def _dense_rank(valid, *keys):
@@ -35,7 +40,7 @@ def _dense_rank(valid, *keys):
     ks = tuple(jnp.where(valid, k, big) for k in keys)
     idx = jnp.arange(m, dtype=jnp.int32)
     *sk, perm = jax.lax.sort((*ks, idx), num_keys=len(ks) + 1)
-    r_sorted = jnp.cumsum(_changed(*sk).astype(jnp.int32)) - 1
+    r_sorted = _cumsum(_changed(*sk).astype(jnp.int32)) - 1
     return jnp.zeros(m, jnp.int32).at[perm].set(r_sorted), r_sorted[-1] + 1
 
 
@@ -78,6 +83,34 @@ def _row_ranges(t_valid, t_q, rank, stride: int, qcap: int):
     return lo, lo + n
 
 
+def _cells(t_valid, xr, lo_qx_t, hi_qx_t, qcap: int, xc: int, ccap: int):
+    """The (row, state) cells the compatibility reads: state b and every row whose input b
+    also observes (in mode "support" the only cells with a constraint, and every other mode
+    adds its conflicts on them too). int32 [ccap] row and state of each cell, bool valid, and
+    the number of cells int32 [] (more than ``ccap``: the list is cut, the caller must refuse).
+
+    Observers of each input are listed once (x-major); row t gets the contiguous run of cells
+    start[t] .. start[t] + n_obs[x(t)], written by a scatter at the run starts and a running
+    max (rows ascend along the cells), so no [rows, states] table is built.
+    """
+    mcap = t_valid.shape[0]
+    obs = (hi_qx_t > lo_qx_t).reshape(qcap, xc)  # [qcap, xc]: b has a row with input x
+    n_obs = jnp.sum(obs.astype(jnp.int32), axis=0)  # [xc]
+    obs_start = _cumsum(n_obs) - n_obs
+    flat = _compact(obs.T.reshape(-1), qcap * xc, 0)  # x-major
+    observer = (flat % qcap).astype(jnp.int32)  # [qcap * xc]
+    n_c = jnp.where(t_valid, n_obs[xr], 0)  # [mcap] cells of each row
+    c_end = _cumsum(n_c)
+    c_start = c_end - n_c
+    rows = jnp.arange(mcap, dtype=jnp.int32)
+    mark = jnp.zeros(ccap, jnp.int32).at[jnp.where(n_c > 0, c_start, ccap)].set(rows, mode="drop")
+    row = _cummax(mark)  # [ccap]
+    cell = jnp.arange(ccap, dtype=jnp.int32)
+    valid = cell < c_end[-1]
+    k = jnp.clip(obs_start[xr[row]] + cell - c_start[row], 0, qcap * xc - 1)
+    return row, observer[k], valid, c_end[-1]
+
+
 def equivalence_blocks(
     t_q,
     t_x,
@@ -90,6 +123,7 @@ def equivalence_blocks(
     mode: str = "output",
     x_cap: int | None = None,
     xy_cap: int | None = None,
+    cell_cap: int | None = None,
 ):
     """Blocks of equivalent states (module docstring).
 
@@ -99,9 +133,13 @@ def equivalence_blocks(
     pairs among the rows; given, the rows of every (state, input) and (state, input, output)
     are looked up in [qcap * cap] tables (one gather per (row, state)) instead of binary
     searches (log2(mcap) dependent gathers per (row, state): on the full grid, 256 states x
-    32k rows, 2.6 of the call's 2.5-5 s; same result).
+    32k rows, 2.6 of the call's 2.5-5 s; same result), and only the cells (row, state b)
+    where b observes the row's input are visited (``_cells``), ``cell_cap`` (static, default
+    ``qcap * mcap``) of them at most; with more, ``n_blocks`` is -1 and the blocks are wrong.
+    Without the bounds every (row, state) cell is visited, rows found by binary searches (the
+    test reference of the lookups). Same blocks either way.
     Returns ``block`` int32 [qcap] (-1 for no state), ``survivor`` int32 [qcap]
-    (the best-observed member of each block), ``n_blocks`` int32 [].
+    (the best-observed member of each block), ``n_blocks`` int32 [] (-1: cell list too short).
     """
     mcap = t_q.shape[0]
     ar = jnp.arange(qcap, dtype=jnp.int32)
@@ -113,22 +151,29 @@ def equivalence_blocks(
         xc, xyc = min(x_cap, mcap), min(xy_cap, mcap)  # dense ranks are < both bounds
         lo_qx_t, hi_qx_t = _row_ranges(t_valid, t_q, xr, xc, qcap)
         lo_t, hi_t = _row_ranges(t_valid, t_q, xyr, xyc, qcap)
-        cell_qx = ar[None, :] * xc + xr[:, None]  # [mcap, qcap]: (b, x of row)
-        cell_qxy = ar[None, :] * xyc + xyr[:, None]  # (b, (x, y) of row)
+        ccap = qcap * mcap if cell_cap is None else min(cell_cap, qcap * mcap)
+        c_row, c_b, obs, n_cells = _cells(t_valid, xr, lo_qx_t, hi_qx_t, qcap, xc, ccap)
+        overflow = n_cells > ccap
+        cell_qx = c_b * xc + xr[c_row]  # [ccap]: (b, x of row)
+        cell_qxy = c_b * xyc + xyr[c_row]  # (b, (x, y) of row)
         lo_qx, hi_qx = lo_qx_t[cell_qx], hi_qx_t[cell_qx]
-        obs = hi_qx > lo_qx  # b observes the row's input
         lo, hi = lo_t[cell_qxy], hi_t[cell_qxy]  # b's rows with the same (x, y)
     else:
+        # Every (row, state) cell, row-major; b's rows found by binary searches.
+        c_row = jnp.repeat(jnp.arange(mcap, dtype=jnp.int32), qcap)  # [mcap * qcap]
+        c_b = jnp.tile(ar, mcap)
+        overflow = jnp.asarray(False)
         key_qxy = jnp.where(t_valid, t_q * n_xy + xyr, big)
-        probe_qx = ar[None, :] * n_x + xr[:, None]  # [mcap, qcap]: (b, x of row)
+        probe_qx = c_b * n_x + xr[c_row]  # (b, x of row)
         pos = jnp.searchsorted(key_qx, probe_qx)
         obs = key_qx[jnp.clip(pos, 0, mcap - 1)] == probe_qx  # b observes the row's input
-        probe_qxy = ar[None, :] * n_xy + xyr[:, None]
+        probe_qxy = c_b * n_xy + xyr[c_row]
         lo = jnp.searchsorted(key_qxy, probe_qxy, side="left")  # b's rows with the same (x, y)
         hi = jnp.searchsorted(key_qxy, probe_qxy, side="right")
         lo_qx = jnp.searchsorted(key_qx, probe_qx, side="left")
         hi_qx = jnp.searchsorted(key_qx, probe_qx, side="right")
-    active = t_valid[:, None] & obs & (ar < n_states)[None, :]
+    c_a = t_q[c_row]  # the row's own state
+    active = t_valid[c_row] & obs & (c_b < n_states)
     if mode != "support":
         # A (q, x) that is nondeterministic at either state (in its output for mode "output",
         # in (y, q') for mode "deterministic") is a conflict: the split that made it is kept
@@ -137,26 +182,31 @@ def equivalence_blocks(
         row_lo = jnp.searchsorted(key_qx, key_qx, side="left")
         row_hi = jnp.searchsorted(key_qx, key_qx, side="right")
         if mode == "deterministic":
-            nd_b = (hi_qx - lo_qx) > 1  # [mcap, qcap]: (b, x of row) has several rows
+            nd_b = (hi_qx - lo_qx) > 1  # per cell: (b, x of row) has several rows
             nd_row = (row_hi - row_lo) > 1  # [mcap]
         else:
             last = jnp.clip(hi_qx - 1, 0, mcap - 1)
             nd_b = t_y[jnp.clip(lo_qx, 0, mcap - 1)] != t_y[last]  # rows sorted by y in (q, x)
             nd_row = t_y[jnp.clip(row_lo, 0, mcap - 1)] != t_y[jnp.clip(row_hi - 1, 0, mcap - 1)]
-        hard = active & (nd_b | nd_row[:, None]) & (ar[None, :] != t_q[:, None])
+        hard = active & (nd_b | nd_row[c_row]) & (c_b != c_a)
     else:
         hard = jnp.zeros_like(active)
-    row_state = jnp.where(t_valid, t_q, qcap)
     succ = jnp.where(t_valid, t_next, 0)
+    q1 = succ[c_row]
+    # Most (b, x, y) have one row: the successor test loops over the widest range only.
+    fan = jnp.max(jnp.where(active, hi - lo, 0))
+    pair_cell = jnp.where(active, c_a * qcap + c_b, qcap * qcap)  # violations land on (a, b)
 
     def conflicts(c):
-        # e[t, b]: some row of b with t's (x, y) has a successor q2 with c[q1(t), q2].
-        g = c[:, succ].astype(jnp.int32)  # [qcap, mcap]
-        p = jnp.concatenate([jnp.zeros((qcap, 1), jnp.int32), jnp.cumsum(g, axis=1)], axis=1)
-        r = succ[:, None]
-        e = (p[r, hi] - p[r, lo]) > 0  # [mcap, qcap]
-        viol = ((active & ~e) | hard).astype(jnp.int32)
-        v = jax.ops.segment_max(viol, row_state, num_segments=qcap) > 0  # [qcap, qcap]
+        # e: some row of b with the row's (x, y) has a successor q2 with c[q1, q2].
+        def any_succ(k, e):
+            j = lo + k
+            return e | ((j < hi) & c[q1, succ[jnp.clip(j, 0, mcap - 1)]])
+
+        e = jax.lax.fori_loop(0, fan, any_succ, jnp.zeros_like(active))
+        viol = (active & ~e) | hard
+        at = jnp.where(viol, pair_cell, qcap * qcap)
+        v = jnp.zeros(qcap * qcap, bool).at[at].set(True, mode="drop").reshape(qcap, qcap)
         return v | v.T
 
     def fix_cond(carry):
@@ -191,4 +241,4 @@ def equivalence_blocks(
     pos_in_order = jnp.zeros(qcap, jnp.int32).at[order].set(ar)
     first = jax.ops.segment_min(pos_in_order, jnp.where(blk >= 0, blk, qcap), num_segments=qcap)
     survivor = jnp.where(ar < nb, order[jnp.clip(first, 0, qcap - 1)], -1)
-    return blk, survivor, nb
+    return blk, survivor, jnp.where(overflow, -1, nb)

@@ -68,6 +68,7 @@ from cryssmex_jax._machine import Machine, Transitions
 from cryssmex_jax._quantizer import (
     INTERNAL,
     Quantizer,
+    _compact,
     grow,
     init_quantizer,
     merge,
@@ -116,6 +117,7 @@ QCAP_MIN = 32  # states
 MCAP_MIN = 512  # distinct transitions
 N_MIN = 1024  # events (padded event count)
 SYMBOLS_MIN = 8  # distinct input / output symbols (padded value tables)
+CCAP_MIN = QCAP_MIN * MCAP_MIN  # equivalence cells: the full table at the floors
 
 
 def _next_pow2(n: int, floor: int = 2) -> int:
@@ -163,10 +165,12 @@ def _merge_nodes(quant, nodes, block, survivor):
     return merge(quant, block, survivor), merge_redirect(quant, block, survivor)[nodes]
 
 
-def _equivalence_rows(an: Analysis, qcap: int, mcap: int, mode: str, x_cap: int, xy_cap: int):
+def _equivalence_rows(
+    an: Analysis, qcap: int, mcap: int, mode: str, x_cap: int, xy_cap: int, cell_cap: int
+):
     # Noise transitions are left out: a stray event must not keep two true twins apart.
     valid_rows = an.t_first & ~an.t_noise
-    (rows,) = jnp.nonzero(valid_rows, size=mcap, fill_value=an.t_first.shape[0])
+    rows = _compact(valid_rows, mcap, an.t_first.shape[0])
     n = an.t_first.shape[0]
     valid = rows < n
     r = jnp.clip(rows, 0, n - 1)
@@ -182,6 +186,7 @@ def _equivalence_rows(an: Analysis, qcap: int, mcap: int, mode: str, x_cap: int,
         mode,
         x_cap,
         xy_cap,
+        cell_cap,
     )
 
 
@@ -191,7 +196,7 @@ _count = jax.jit(count)
 _split = jax.jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
 _merge = jax.jit(_merge_nodes)
 _equivalence = jax.jit(
-    _equivalence_rows, static_argnames=("qcap", "mcap", "mode", "x_cap", "xy_cap")
+    _equivalence_rows, static_argnames=("qcap", "mcap", "mode", "x_cap", "xy_cap", "cell_cap")
 )
 
 
@@ -224,6 +229,7 @@ class Summary:
     n_states: int
     n_trans: int
     n_equiv_rows: int  # distinct transitions that are not noise (the equivalence's rows)
+    n_equiv_cells: int  # (row, state) cells the equivalence reads (Analysis.n_equiv_cells)
     n_nondet: int
     n_noise: int
     sum_nHY: float
@@ -262,6 +268,7 @@ def _summary(an: Analysis, n: int) -> Summary:
         n_states=int(an.n_states),
         n_trans=int(an.n_trans),
         n_equiv_rows=int(np.count_nonzero(np.asarray(an.t_first) & ~np.asarray(an.t_noise))),
+        n_equiv_cells=int(an.n_equiv_cells),
         n_nondet=int(an.n_nondet),
         n_noise=int(an.n_noise),
         # Host sums in float64 over the observed pairs only: the same bits whatever the padding.
@@ -495,9 +502,20 @@ def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
             "int32 key range of the equivalence kernel"
         )
     x_cap, y_cap = int(ctx.ranks[2].shape[0]), int(ctx.ranks[3].shape[0])
-    block, survivor, _ = _equivalence(
-        an, qcap=qcap, mcap=mcap, mode=ctx.cfg.merge, x_cap=x_cap, xy_cap=x_cap * y_cap
+    # The kernel reads only the observed (row, state) cells: ~10 % of qcap x mcap on the full
+    # grid. Capped at the full table, so small runs keep one program per (qcap, mcap).
+    ccap = min(_next_pow2(h.n_equiv_cells, CCAP_MIN), qcap * mcap)
+    block, survivor, n_blocks = _equivalence(
+        an,
+        qcap=qcap,
+        mcap=mcap,
+        mode=ctx.cfg.merge,
+        x_cap=x_cap,
+        xy_cap=x_cap * y_cap,
+        cell_cap=ccap,
     )
+    if int(n_blocks) < 0:  # cannot happen: ccap >= the cells counted in the same analysis
+        raise RuntimeError(f"extract: {h.n_equiv_cells} equivalence cells exceed {ccap}")
     return _merge(quant, node, block, survivor)
 
 

@@ -154,7 +154,8 @@ def test_equivalence_row_tables_equal_the_binary_search():
     """The extractor's table lookup of each (state, input[, output])'s rows (``x_cap`` /
     ``xy_cap`` given) gives the blocks of the binary-search path, on a machine with twin states
     (which must merge), sparse input codes, partial observation and a few extra
-    nondeterministic rows (which must keep some states apart). Mode "output" only: it reads
+    nondeterministic rows (which must keep some states apart); and so does the list of only the
+    observed (row, state) cells (``cell_cap`` = their number), which the extractor uses. Mode "output" only: it reads
     every looked-up range (observed?, (x, y) rows, (x) rows' first and last output); the three
     modes agreed on the full grid's analysis (|Q| = 185) and here."""
     mode = "output"
@@ -184,8 +185,21 @@ def test_equivalence_row_tables_equal_the_binary_search():
     args = (*cols, valid, n_q, jnp.asarray(n_states, jnp.int32), qcap, mode)
     # Jitted: one compile per path is cheaper than op-by-op dispatch of the loops.
     static = ("qcap", "mode", "x_cap", "xy_cap")
+    static = (*static, "cell_cap")
     search = jax.jit(equivalence_blocks, static_argnames=static)(*args)
     table = jax.jit(equivalence_blocks, static_argnames=static)(*args, x_cap=8, xy_cap=8 * 4)
-    for a, b in zip(search, table, strict=True):
+    # The cell list cut to the observed (row, state) cells, counted here independently.
+    obs = {(q, x) for q, x, _, _ in rows}
+    n_cells = sum(sum((b, x) in obs for b in range(n_states)) for _, x, _, _ in rows)
+    assert n_cells < len(rows) * n_states  # partial observation: the list is shorter
+    tight = jax.jit(equivalence_blocks, static_argnames=static)(
+        *args, x_cap=8, xy_cap=8 * 4, cell_cap=n_cells
+    )
+    for a, b, c in zip(search, table, tight, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
     assert 1 < int(table[2]) < n_states  # twins merged, not everything merged
+    short = jax.jit(equivalence_blocks, static_argnames=static)(
+        *args, x_cap=8, xy_cap=8 * 4, cell_cap=n_cells - 1
+    )
+    assert int(short[2]) == -1  # a cell list too short is reported, never used silently

@@ -26,10 +26,12 @@ import numpy as np
 FREE, INTERNAL, LEAF, DEAD = 0, 1, 2, 3
 
 # Dense counting instead of comparison sorts while the table has at most this many cells per
-# event (and at most 2^16 cells always). Measured on XLA CPU, 2^20 int32 keys (2 shared cores,
+# event (tables of up to 2^16 cells always count). Measured on XLA CPU, 2^20 int32 keys (2 shared cores,
 # loaded): jnp.sort 0.50 s, a sort with one payload 2.4 s, searchsorted of 2^20 queries 0.84 s;
-# a histogram scatter-add 13 ms, a cumsum 40-90 ms per 2^20 cells. So a table costs about a
-# tenth of a sort per cell per event; 4 keeps a margin for the noise of those figures.
+# a histogram scatter-add 13 ms, a prefix scan (_cumsum) ~11 ms per 2^20 cells. So a table
+# costs well under a tenth of a sort per cell per event; 4 keeps a margin for noisy figures.
+# (Synthetic 6x10 cases, |Q| = 20: 2^19 cells at 10^6 events; the full grid's table, 2^31,
+# keeps the sorts.)
 DENSE_CELLS_PER_EVENT = 4
 
 

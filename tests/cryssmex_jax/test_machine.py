@@ -203,3 +203,47 @@ def test_equivalence_row_tables_equal_the_binary_search():
         *args, x_cap=8, xy_cap=8 * 4, cell_cap=n_cells - 1
     )
     assert int(short[2]) == -1  # a cell list too short is reported, never used silently
+
+
+def test_count_paths_agree():
+    """count's three ways to order the events (a dense counting sort, one packed-key sort, a
+    four-operand sort; chosen by the size of the symbol tables) give the same analysis on the
+    real rows, noise rule on and padding rows present."""
+    import jax
+    import jax.numpy as jnp
+
+    from cryssmex_jax._histogram import count
+    from cryssmex_jax._quantizer import LEAF, Quantizer
+
+    rng = np.random.default_rng(3)
+    n, n_valid, cap, k = 1024, 1000, 16, 8
+    kind = np.zeros(cap, np.int32)
+    kind[:k] = LEAF  # eight states; count reads only the leaves
+    z = jnp.zeros(cap, jnp.int32)
+    quant = Quantizer(jnp.asarray(kind), z, z, jnp.zeros((cap, 2), jnp.float32), z, 8, 0)
+    node, next_node = (jnp.asarray(rng.integers(0, k, n).astype(np.int32)) for _ in range(2))
+    codes = np.array([4, 9, 30])
+    xr, yr = rng.integers(0, 3, n), rng.integers(0, 2, n)
+    x, y = jnp.asarray(codes[xr].astype(np.int32)), jnp.asarray(yr.astype(np.int32))
+
+    def ranks(nx, ny):  # value tables padded to nx / ny entries (as Context.build pads)
+        xv = np.concatenate([codes, np.full(nx - 3, codes[-1])]).astype(np.int32)
+        yv = np.concatenate([[0, 1], np.ones(ny - 2)]).astype(np.int32)
+        return tuple(jnp.asarray(a.astype(np.int32)) for a in (xr, yr, xv, yv))
+
+    f = jax.jit(count)
+    # cells cap^2 * nx * ny: 2^15 (dense), 2^21 (> 4N: one sorted key), 2^34 (four operands)
+    runs = [
+        f(quant, node, next_node, x, y, ranks(*t), 2, n_valid)
+        for t in ((8, 4), (1024, 8), (2**16, 2**10))
+    ]
+    a = runs[0]
+    m, p = n_valid, int(a.n_pairs)
+    assert 1 < p < m and int(a.n_noise) > 0
+    for b in runs[1:]:
+        for name in ("t_q", "t_x", "t_y", "t_next", "t_first", "t_count", "t_noise"):
+            np.testing.assert_array_equal(getattr(a, name)[:m], getattr(b, name)[:m], name)
+        for name in ("pair_q", "pair_x", "pair_n", "pair_nHY", "pair_nHQ", "pair_ny", "pair_nq"):
+            np.testing.assert_array_equal(getattr(a, name)[:p], getattr(b, name)[:p], name)
+        for name in ("partition", "n_q", "n_pairs", "n_trans", "n_noise", "n_equiv_cells"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), name)

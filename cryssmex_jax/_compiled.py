@@ -45,6 +45,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import inspect
 import logging
 import os
 import pickle
@@ -127,7 +128,18 @@ class CachedJit:
         self._static = tuple(static_argnames)
         self._jit = jax.jit(fun, static_argnames=self._static)
         self._loaded: dict[tuple, Callable] = {}
+        self._params = tuple(inspect.signature(fun).parameters)
         functools.update_wrapper(self, fun)
+
+    def _as_keywords(self, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
+        """A static argument passed by position (``f(q, v, 256)``), and every argument after it,
+        moved into the keywords: the static ones are recognised by name below, and a loaded
+        executable is called with the dynamic ones only."""
+        named = self._params[: len(args)]
+        first = next((i for i, p in enumerate(named) if p in self._static), None)
+        if first is None:
+            return args, kwargs
+        return args[:first], {**kwargs, **dict(zip(named[first:], args[first:], strict=True))}
 
     def _cache_size(self) -> int:
         """Programs this unit holds: the jit's, plus those loaded or compiled for the module
@@ -141,6 +153,7 @@ class CachedJit:
         directory = _cache_dir
         if directory is None:
             return self._jit(*args, **kwargs)
+        args, kwargs = self._as_keywords(args, kwargs)
         static = tuple(sorted((k, kwargs[k]) for k in self._static if k in kwargs))
         dynamic = {k: v for k, v in kwargs.items() if k not in self._static}
         leaves, tree = jax.tree.flatten((args, dynamic))

@@ -84,6 +84,20 @@ def test_a_fresh_unit_loads_the_entry(module_cache):
     assert len(_entries(module_cache)) == 3
 
 
+def test_a_static_argument_passed_by_position(module_cache):
+    # Machine.quantize passes its static chunk by position; the loaded executable takes the
+    # dynamic arguments only, so the wrapper must recognise the static one by its place.
+    a = jnp.arange(8, dtype=jnp.float32)
+    b = jnp.ones(3, jnp.float32)
+    by_name = _call(_unit())
+    before = _compiled.cache_stats()
+    by_place = _unit()(a, b, 3, 5)
+    assert _delta(before) == {"hits": 1, "misses": 0, "bad": 0, "written": 0}  # the same entry
+    np.testing.assert_array_equal(np.asarray(by_place[0]), np.asarray(by_name[0]))
+    by_place_kw = _unit()(a, b, scale=3, k=5)
+    np.testing.assert_array_equal(np.asarray(by_place_kw[0]), np.asarray(by_name[0]))
+
+
 @pytest.mark.parametrize("damage", ["truncate", "flip", "garbage"])
 def test_a_damaged_entry_is_recompiled_and_rewritten(module_cache, damage):
     expected = np.asarray(_call(_unit())[0])

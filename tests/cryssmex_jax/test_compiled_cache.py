@@ -149,8 +149,10 @@ from _cx_util import ground_truth, sample
 gt = ground_truth(3, 3, 2, 2, 2)
 states, inputs, outputs, _ = sample(gt, np.random.default_rng(0), 40, 20)
 r = cx.extract(cx.Events.from_sequences(states, inputs, outputs), cx.ExtractConfig(max_iterations=1))
+# Machine.quantize (a unit with a static argument passed by position) through the cache too.
+q = r.machine.quantize(np.concatenate(states)).tolist()
 print(json.dumps({"dir": str(_compiled.cache_dir()), "machine": r.machine.to_json(),
-                  "stop": r.stop_reason, **_compiled.cache_stats()}))
+                  "stop": r.stop_reason, "q": q, **_compiled.cache_stats()}))
 """
 
 
@@ -187,6 +189,7 @@ def test_second_process_loads_every_unit_and_gives_the_same_machine(tmp_path):
     assert second["hits"] == first["misses"] and second["misses"] == 0  # nothing compiled
     assert second["machine"] == first["machine"]
     assert second["stop"] == first["stop"]
+    assert second["q"] == first["q"] and len(set(first["q"])) >= 2
 
 
 # A unit in a fresh process with JAX's persistent cache on and the module cache on or off.

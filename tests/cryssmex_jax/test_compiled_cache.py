@@ -2,18 +2,14 @@
 serialized executable and a later process (or a fresh unit) loads it instead of tracing, lowering
 and compiling; damaged entries are recompiled and rewritten; off, a unit is the plain jit."""
 
-import json
 import os
-import subprocess
-import sys
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from support.cli import ROOT, run_cache_child
 
 from cryssmex_jax import _compiled
-
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _unit():
@@ -131,18 +127,12 @@ def test_key_includes_the_package_source(module_cache, monkeypatch):
     assert len(_entries(module_cache)) == 2
 
 
-# A small extraction in a fresh process with the project's caches on (experiments._jax_cache,
-# loaded by path: the experiments package would import MuJoCo); prints the machine and counters.
+# A small extraction in a fresh process with the project's caches on; prints the machine and
+# counters.
 _CHILD = r"""
-import importlib.util, json, sys
-import jax
-jax.config.update("jax_platforms", "cpu")
-sys.path.insert(0, sys.argv[3])
-spec = importlib.util.spec_from_file_location("_jax_cache", sys.argv[1])
-module = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(module)
-directory = module.enable_compilation_cache(sys.argv[2])
 import numpy as np
+directory = jax_cache.enable_compilation_cache(sys.argv[2])
+sys.path.insert(0, sys.argv[3])
 import cryssmex_jax as cx
 from cryssmex_jax import _compiled
 from _cx_util import ground_truth, sample
@@ -157,24 +147,7 @@ print(json.dumps({"dir": str(_compiled.cache_dir()), "machine": r.machine.to_jso
 
 
 def _child(cache):
-    env = {**os.environ, "PYTHONPATH": ROOT}
-    env.pop("POLYFLAP_JAX_CACHE", None)
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            _CHILD,
-            os.path.join(ROOT, "experiments", "_jax_cache.py"),
-            str(cache),
-            os.path.join(ROOT, "tests", "cryssmex_jax"),
-        ],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-        check=True,
-    )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_cache_child(_CHILD, str(cache), str(ROOT / "tests" / "cryssmex_jax"))
 
 
 @pytest.mark.slow
@@ -194,14 +167,8 @@ def test_second_process_loads_every_unit_and_gives_the_same_machine(tmp_path):
 
 # A unit in a fresh process with JAX's persistent cache on and the module cache on or off.
 _SMALL_CHILD = r"""
-import importlib.util, json, sys
-import jax
 import jax.numpy as jnp
-jax.config.update("jax_platforms", "cpu")
-spec = importlib.util.spec_from_file_location("_jax_cache", sys.argv[1])
-module = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(module)
-module.enable_compilation_cache(sys.argv[2])
+jax_cache.enable_compilation_cache(sys.argv[2])
 from cryssmex_jax import _compiled
 if sys.argv[3] == "jax-only":
     _compiled.set_cache_dir(None)
@@ -213,18 +180,7 @@ print(json.dumps({"value": float(out[-1]), **_compiled.cache_stats()}))
 
 
 def _small_child(cache, mode):
-    env = {**os.environ, "PYTHONPATH": ROOT}
-    env.pop("POLYFLAP_JAX_CACHE", None)
-    script = [_SMALL_CHILD, os.path.join(ROOT, "experiments", "_jax_cache.py"), str(cache), mode]
-    out = subprocess.run(
-        [sys.executable, "-c", *script],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-        check=True,
-    )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_cache_child(_SMALL_CHILD, str(cache), mode, timeout=300)
 
 
 def test_entry_written_after_a_jax_cache_hit_runs(tmp_path):

@@ -1,26 +1,15 @@
 """The persistent compilation cache (experiments._jax_cache): a second process loads what the
 first compiled (issue 10 item 2), from a subdirectory per process configuration."""
 
-import json
 import os
-import subprocess
-import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from support.cli import run_cache_child
 
 # A tiny jitted function in a fresh process; prints the cache directory and JAX's own counts of
 # persistent-cache hits and misses for it.
 _CHILD = r"""
-import importlib.util, json, os, sys
-import jax
 import jax.numpy as jnp
-jax.config.update("jax_platforms", "cpu")
 from jax import monitoring
-# The module alone (the experiments package would import MuJoCo and the rest: seconds per child).
-spec = importlib.util.spec_from_file_location("_jax_cache", sys.argv[1])
-module = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(module)
-enable_compilation_cache = module.enable_compilation_cache
 events = {"hits": 0, "misses": 0}
 def listen(name, **kw):
     if name == "/jax/compilation_cache/cache_hits":
@@ -28,7 +17,7 @@ def listen(name, **kw):
     if name == "/jax/compilation_cache/cache_misses":
         events["misses"] += 1
 monitoring.register_event_listener(listen)
-directory = enable_compilation_cache(sys.argv[2])
+directory = jax_cache.enable_compilation_cache(sys.argv[2])
 f = jax.jit(lambda x: jnp.cumsum(jnp.sin(x) * 3.0) + 1.0)
 value = float(f(jnp.arange(16, dtype=jnp.float32)).sum())
 print(json.dumps({"dir": str(directory), "value": value, **events}))
@@ -36,23 +25,7 @@ print(json.dumps({"dir": str(directory), "value": value, **events}))
 
 
 def _child(cache, flags):
-    env = {**os.environ, "XLA_FLAGS": flags}
-    env.pop("POLYFLAP_JAX_CACHE", None)
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            _CHILD,
-            os.path.join(ROOT, "experiments", "_jax_cache.py"),
-            str(cache),
-        ],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-        check=True,
-    )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_cache_child(_CHILD, str(cache), timeout=120, XLA_FLAGS=flags)
 
 
 def test_second_process_hits_the_cache(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -93,3 +94,35 @@ def run_and_kill(
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=60)
         proc.stderr.close()
+
+
+# Preamble of every cache child: ``experiments._jax_cache`` alone, loaded by path as ``jax_cache``
+# (importing the experiments package would import MuJoCo and the rest: seconds per child), on
+# the CPU platform; the script's own arguments are sys.argv[2:].
+_CACHE_CHILD_PREAMBLE = r"""
+import importlib.util, json, sys
+import jax
+jax.config.update("jax_platforms", "cpu")
+_spec = importlib.util.spec_from_file_location("_jax_cache", sys.argv[1])
+jax_cache = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(jax_cache)
+"""
+
+
+def run_cache_child(script: str, *args: str, timeout: float = 600, **env: str) -> dict:
+    """Run ``script`` in a fresh Python process after the preamble above, with ``args`` as
+    ``sys.argv[2:]``; the child turns the project's caches on itself (``POLYFLAP_JAX_CACHE``
+    unset), imports this checkout (``PYTHONPATH``), and gets ``env`` on top. Returns the JSON
+    object the child prints on its last line of stdout."""
+    child_env = {**os.environ, "PYTHONPATH": str(ROOT), **env}
+    child_env.pop("POLYFLAP_JAX_CACHE", None)
+    module = str(ROOT / "experiments" / "_jax_cache.py")
+    out = subprocess.run(
+        [sys.executable, "-c", _CACHE_CHILD_PREAMBLE + script, module, *args],
+        capture_output=True,
+        text=True,
+        env=child_env,
+        timeout=timeout,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])

@@ -132,18 +132,12 @@ SYMBOLS_MIN = 8  # distinct input / output symbols (padded value tables)
 CCAP_MIN = QCAP_MIN * MCAP_MIN  # equivalence cells: the full table at the floors
 
 
-def _next_pow2(n: int, floor: int = 2) -> int:
+def _capacity(n: int, floor: int, growth: int = CAP_GROWTH) -> int:
+    """The least ``floor · growth^k`` >= ``n``: node, state and row capacities grow by
+    ``CAP_GROWTH``; symbol tables and the equivalence cell list by 2."""
     c = floor
     while c < n:
-        c *= 2
-    return c
-
-
-def _capacity(n: int, floor: int) -> int:
-    """The least ``floor · CAP_GROWTH^k`` >= ``n`` (node, state and row capacities)."""
-    c = floor
-    while c < n:
-        c *= CAP_GROWTH
+        c *= growth
     return c
 
 
@@ -391,7 +385,7 @@ class Context:
             return out
 
         def table(v):
-            size = _next_pow2(len(v), SYMBOLS_MIN) if pad else len(v)
+            size = _capacity(len(v), SYMBOLS_MIN, growth=2) if pad else len(v)
             return np.concatenate([v, np.full(size - len(v), v[-1], v.dtype)])
 
         xv, xr = np.unique(events.input, return_inverse=True)
@@ -527,7 +521,7 @@ def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
     x_cap, y_cap = int(ctx.ranks[2].shape[0]), int(ctx.ranks[3].shape[0])
     # The kernel reads only the observed (row, state) cells: ~10 % of qcap x mcap on the full
     # grid. Capped at the full table, so small runs keep one program per (qcap, mcap).
-    ccap = min(_next_pow2(h.n_equiv_cells, CCAP_MIN), qcap * mcap)
+    ccap = min(_capacity(h.n_equiv_cells, CCAP_MIN, growth=2), qcap * mcap)
     block, survivor, n_blocks = _equivalence(
         an,
         qcap=qcap,

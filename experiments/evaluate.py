@@ -998,7 +998,7 @@ def fold_scores(preds: Sequence[Prediction]) -> list[FoldScore]:
         masses = [p.probs.sum(axis=2) > 0 for p in group]
         common = np.logical_and.reduce(masses) & valid
         for p, has in zip(group, masses, strict=True):
-            filled = np.where(has[..., None], p.probs, p.fallback)
+            filled = smoothed(p, 0.0)  # the fallback where the method has no mass
             s = score(filled, p.targets)
             sc = score(filled, np.where(common, p.targets, -1))
             lam = smoothing_weight(p.inner) if p.inner is not None else math.nan

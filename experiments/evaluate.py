@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Collection, Sequence
 from typing import Any
 
 import numpy as np
@@ -675,6 +675,17 @@ def _flat(seqs: tuple[np.ndarray, ...]) -> np.ndarray:
     return np.concatenate(seqs) if len(seqs) else np.zeros(0, np.int64)
 
 
+def _wanted(modes: Collection[str] | None) -> Callable[[str], bool]:
+    """mode -> whether to predict it: every mode for ``modes = None``; an unknown name is an
+    error (a typo would otherwise predict nothing)."""
+    if modes is None:
+        return lambda mode: True
+    unknown = sorted(set(modes) - set(MODES))
+    if unknown:
+        raise ValueError(f"unknown evaluation mode(s) {unknown}; known: {list(MODES)}")
+    return frozenset(modes).__contains__
+
+
 def _alphabet(fd: FoldData) -> np.ndarray:
     """The input symbols of the fold's training and test pushes (no label is read)."""
     return np.unique(np.concatenate([_flat(fd.train.inputs), _flat(fd.test.inputs)]))
@@ -708,9 +719,13 @@ def machine_predictions(
     horizons: Sequence[int],
     filter_outputs: bool,
     backoff: str = "none",
+    modes: Collection[str] | None = None,
 ) -> list[Prediction]:
     """Every mode's predictions of an extracted machine on a fold's test pushes (module rules);
-    ``backoff`` (:data:`BACKOFFS`): its table completed by :func:`state_backoff`."""
+    ``backoff`` (:data:`BACKOFFS`): its table completed by :func:`state_backoff`; ``modes``: only
+    these (:data:`MODES`, None = all; the report draws three). Open loop without forecast runs
+    only the rows from k = 0: the forecast's B·T rows are most of the cost on the full grid."""
+    want = _wanted(modes)
     tr, te = fd.train, fd.test
     n_y, n_q = fd.n_outputs, machine.n_states
     table = _backed_off(
@@ -719,7 +734,7 @@ def machine_predictions(
     x, y = te.padded_inputs(), te.padded_outputs()
     length = np.asarray([len(v) for v in te.inputs], np.int64)
     q_all = _quantized(machine.quantize, te)  # [B, T+1]
-    causes = no_mass_causes(machine.transitions, _flat(tr.inputs), q_all[:, :-1], x)
+    q_tr = _quantized(machine.quantize, tr)
     out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
     preds: list[Prediction] = []
     empty = np.zeros((len(te), n_q))
@@ -730,77 +745,94 @@ def machine_predictions(
         )
 
     # one step and next state: one pass with the belief reset to Λ(s_t) at every step
-    out_p, st_p = _forward_out(table, empty, x, n_y, observed_states=q_all[:, :-1])
-    pred(MODE_ONE_STEP, out_p, out_fb(x), y, details=tuple(sorted(causes.items())))
-    q_next = np.where(y >= 0, q_all[:, 1:], -1)
-    q_tr = _quantized(machine.quantize, tr)
-    st_fb = _Lookup(
-        _flat(tr.inputs),
-        _flat(tuple(r[1 : len(s)] for r, s in zip(q_tr, tr.states, strict=True))),
-        n_q,
-    )
-    st_mass = st_p.sum(axis=2, keepdims=True)
-    pred(
-        MODE_NEXT_STATE,
-        np.divide(st_p, st_mass, out=np.zeros_like(st_p), where=st_mass > 0),
-        st_fb(x),
-        q_next,
-    )
+    if want(MODE_ONE_STEP) or want(MODE_NEXT_STATE):
+        out_p, st_p = _forward_out(table, empty, x, n_y, observed_states=q_all[:, :-1])
+    if want(MODE_ONE_STEP):
+        causes = no_mass_causes(machine.transitions, _flat(tr.inputs), q_all[:, :-1], x)
+        pred(MODE_ONE_STEP, out_p, out_fb(x), y, details=tuple(sorted(causes.items())))
+    if want(MODE_NEXT_STATE):
+        q_next = np.where(y >= 0, q_all[:, 1:], -1)
+        st_fb = _Lookup(
+            _flat(tr.inputs),
+            _flat(tuple(r[1 : len(s)] for r, s in zip(q_tr, tr.states, strict=True))),
+            n_q,
+        )
+        st_mass = st_p.sum(axis=2, keepdims=True)
+        pred(
+            MODE_NEXT_STATE,
+            np.divide(st_p, st_mass, out=np.zeros_like(st_p), where=st_mass > 0),
+            st_fb(x),
+            q_next,
+        )
 
     # filtered: a belief carried step by step, updated with the observed pose (module rules)
     n_t = x.shape[1]
-    filt = np.zeros((len(te), n_t, n_y))
-    b = _point(q_all[:, 0], n_q)
-    kept = 0
-    for t in range(n_t):
-        if t > 0:
-            qh = q_all[:, t]
-            live = x[:, t] >= 0
-            has_prior = b.sum(axis=1) > 0
-            at_obs = b[np.arange(len(te)), np.maximum(qh, 0)] > 0
-            keep = live & has_prior & ~at_obs
-            kept += int(keep.sum())
-            b = np.where((live & ~keep)[:, None], _point(np.where(live, qh, -1), n_q), b)
-        ys = y[:, t : t + 1] if filter_outputs else None
-        o, s = _forward_out(table, b, x[:, t : t + 1], n_y, outputs=ys)
-        filt[:, t] = o[:, 0]
-        b = np.where((x[:, t] >= 0)[:, None], s[:, 0], b)
-    n_steps = max(int((y >= 0).sum()), 1)
-    pred(MODE_FILTERED, filt, out_fb(x), y, details=(("prior_kept_fraction", kept / n_steps),))
+    if want(MODE_FILTERED):
+        filt = np.zeros((len(te), n_t, n_y))
+        b = _point(q_all[:, 0], n_q)
+        kept = 0
+        for t in range(n_t):
+            if t > 0:
+                qh = q_all[:, t]
+                live = x[:, t] >= 0
+                has_prior = b.sum(axis=1) > 0
+                at_obs = b[np.arange(len(te)), np.maximum(qh, 0)] > 0
+                keep = live & has_prior & ~at_obs
+                kept += int(keep.sum())
+                b = np.where((live & ~keep)[:, None], _point(np.where(live, qh, -1), n_q), b)
+            ys = y[:, t : t + 1] if filter_outputs else None
+            o, s = _forward_out(table, b, x[:, t : t + 1], n_y, outputs=ys)
+            filt[:, t] = o[:, 0]
+            b = np.where((x[:, t] >= 0)[:, None], s[:, 0], b)
+        n_steps = max(int((y >= 0).sum()), 1)
+        details = (("prior_kept_fraction", kept / n_steps),)
+        pred(MODE_FILTERED, filt, out_fb(x), y, details=details)
 
     # forecasts from every observed state; open loop = the rows starting at k = 0
-    xs, ii, kk = _shift_rows(x, length)
-    ys_rows, _, _ = _shift_rows(y, length)
-    fc = _forward_chunked(table, _point(q_all[ii, kk], n_q), xs, n_y)
-    fb_rows = out_fb(xs)
-    for h in (*horizons, None):
-        if h is None:
-            pred(MODE_FORECAST, fc, fb_rows, ys_rows)
-        elif h <= n_t:
-            pred(MODE_FORECAST, fc[:, h - 1 : h], fb_rows[:, h - 1 : h], ys_rows[:, h - 1 : h], h)
-    first = kk == 0
-    unseen = (("unseen_input_fraction", unseen_input_fraction(tr, te)),)
-    pred(MODE_OPEN_LOOP, fc[first], fb_rows[first], ys_rows[first], details=unseen)
+    if want(MODE_FORECAST) or want(MODE_OPEN_LOOP):
+        xs, ii, kk = _shift_rows(x, length)
+        ys_rows, _, _ = _shift_rows(y, length)
+        if not want(MODE_FORECAST):
+            rows = np.flatnonzero(kk == 0)
+            xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
+        fc = _forward_chunked(table, _point(q_all[ii, kk], n_q), xs, n_y)
+        fb_rows = out_fb(xs)
+    if want(MODE_FORECAST):
+        for h in (*horizons, None):
+            if h is None:
+                pred(MODE_FORECAST, fc, fb_rows, ys_rows)
+            elif h <= n_t:
+                cut = slice(h - 1, h)
+                pred(MODE_FORECAST, fc[:, cut], fb_rows[:, cut], ys_rows[:, cut], h)
+    if want(MODE_OPEN_LOOP):
+        first = kk == 0
+        unseen = (("unseen_input_fraction", unseen_input_fraction(tr, te)),)
+        pred(MODE_OPEN_LOOP, fc[first], fb_rows[first], ys_rows[first], details=unseen)
 
     # outcome: the open-loop belief over the final state through p(o | Λ(s_T)) of training
-    final_q_tr = np.asarray([r[len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)], np.int64)
-    table_o = np.zeros((n_q, fd.n_outcomes))
-    np.add.at(table_o, (final_q_tr, fd.outcome_train), 1.0)
-    row_n = table_o.sum(axis=1, keepdims=True)
-    p_o = np.divide(table_o, row_n, out=np.zeros_like(table_o), where=row_n > 0)
-    _, st_open = _forward_out(table, _point(q_all[:, 0], n_q), x, n_y)
-    last = np.maximum(length - 1, 0)
-    b_final = st_open[np.arange(len(te)), last] * (length > 0)[:, None]
-    b_final = b_final * (row_n[:, 0] > 0)[None, :]  # mass only where the table knows the state
-    po = b_final @ p_o
-    s_o = po.sum(axis=1, keepdims=True)
-    po = np.divide(po, s_o, out=np.zeros_like(po), where=s_o > 0)
-    pred(MODE_OUTCOME, po[:, None, :], _outcome_fallback(fd)[:, None, :], fd.outcome_test[:, None])
+    if want(MODE_OUTCOME):
+        final_q_tr = np.asarray(
+            [r[len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)], np.int64
+        )
+        table_o = np.zeros((n_q, fd.n_outcomes))
+        np.add.at(table_o, (final_q_tr, fd.outcome_train), 1.0)
+        row_n = table_o.sum(axis=1, keepdims=True)
+        p_o = np.divide(table_o, row_n, out=np.zeros_like(table_o), where=row_n > 0)
+        _, st_open = _forward_out(table, _point(q_all[:, 0], n_q), x, n_y)
+        last = np.maximum(length - 1, 0)
+        b_final = st_open[np.arange(len(te)), last] * (length > 0)[:, None]
+        b_final = b_final * (row_n[:, 0] > 0)[None, :]  # mass only where the table knows the state
+        po = b_final @ p_o
+        s_o = po.sum(axis=1, keepdims=True)
+        po = np.divide(po, s_o, out=np.zeros_like(po), where=s_o > 0)
+        outcome_fb = _outcome_fallback(fd)[:, None, :]
+        pred(MODE_OUTCOME, po[:, None, :], outcome_fb, fd.outcome_test[:, None])
 
     # the fit on the training pushes themselves (open loop from Λ(s_0))
-    tx = tr.padded_inputs()
-    to, _ = _forward_out(table, _point(q_tr[:, 0], n_q), tx, n_y)
-    pred(MODE_TRAINING, to, out_fb(tx), tr.padded_outputs())
+    if want(MODE_TRAINING):
+        tx = tr.padded_inputs()
+        to, _ = _forward_out(table, _point(q_tr[:, 0], n_q), tx, n_y)
+        pred(MODE_TRAINING, to, out_fb(tx), tr.padded_outputs())
     return preds
 
 
@@ -821,13 +853,19 @@ def _outcome_fallback(fd: FoldData) -> np.ndarray:
 
 
 def baseline_predictions(
-    fd: FoldData, *, horizons: Sequence[int], backoff: str = "none"
+    fd: FoldData,
+    *,
+    horizons: Sequence[int],
+    backoff: str = "none",
+    modes: Collection[str] | None = None,
 ) -> list[Prediction]:
     """Every baseline's predictions on a fold's test pushes, each a cx.forward pass over its
-    label machine (the nearest neighbour excepted); the same modes as the machine's.
+    label machine (the nearest neighbour excepted); the same modes as the machine's
+    (``modes``: only these, as :func:`machine_predictions`).
     ``backoff``: each label machine through :func:`state_backoff` (only Markov changes: its
     unseen (y_t, x) gets p(y | y_t), times p(y | x) / p(y) with ``"product"``; per-symbol's
     unseen symbol gets the majority, which its fallback gave it already)."""
+    want = _wanted(modes)
     tr, te = fd.train, fd.test
     n_y = fd.n_outputs
     x, y = te.padded_inputs(), te.padded_outputs()
@@ -845,17 +883,24 @@ def baseline_predictions(
     prev = np.where(y >= 0, np.concatenate([np.full((len(te), 1), y0), y[:, :-1]], axis=1), -1)
     xs, ii, kk = _shift_rows(x, length)
     ys_rows, _, _ = _shift_rows(y, length)
+    if not want(MODE_FORECAST):  # open loop only: the rows from k = 0
+        rows = np.flatnonzero(kk == 0)
+        xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
     fb_rows = out_fb(xs)
     preds: list[Prediction] = []
     for name, (table, n_s) in tables.items():
         state = name in _OUTPUT_STATE
-        obs = prev if state else np.where(x >= 0, 0, -1)
-        one, _ = _forward_out(table, np.zeros((len(te), n_s)), x, n_y, observed_states=obs)
-        for mode in (MODE_ONE_STEP, MODE_FILTERED):
-            preds.append(Prediction(name, mode, None, one, out_fb(x), y, n_s))
+        if want(MODE_ONE_STEP) or want(MODE_FILTERED):
+            obs = prev if state else np.where(x >= 0, 0, -1)
+            one, _ = _forward_out(table, np.zeros((len(te), n_s)), x, n_y, observed_states=obs)
+            for mode in (MODE_ONE_STEP, MODE_FILTERED):
+                if want(mode):
+                    preds.append(Prediction(name, mode, None, one, out_fb(x), y, n_s))
+        if not (want(MODE_FORECAST) or want(MODE_OPEN_LOOP)):
+            continue
         start = prev[ii, kk] if state else np.zeros(len(ii), np.int64)
         fc = _forward_chunked(table, _point(start, n_s), xs, n_y)
-        for h in (*horizons, None):
+        for h in (*horizons, None) if want(MODE_FORECAST) else ():
             if h is None:
                 preds.append(Prediction(name, MODE_FORECAST, None, fc, fb_rows, ys_rows, n_s))
             elif h <= x.shape[1]:
@@ -865,11 +910,15 @@ def baseline_predictions(
                         name, MODE_FORECAST, h, fc[:, cut], fb_rows[:, cut], ys_rows[:, cut], n_s
                     )
                 )
-        first = kk == 0
-        preds.append(
-            Prediction(name, MODE_OPEN_LOOP, None, fc[first], fb_rows[first], ys_rows[first], n_s)
-        )
-    preds += _outcome_baselines(fd)
+        if want(MODE_OPEN_LOOP):
+            first = kk == 0
+            preds.append(
+                Prediction(
+                    name, MODE_OPEN_LOOP, None, fc[first], fb_rows[first], ys_rows[first], n_s
+                )
+            )
+    if want(MODE_OUTCOME):
+        preds += _outcome_baselines(fd)
     return preds
 
 

@@ -107,14 +107,20 @@ def held_out_forecasts(
         m = raw.with_normalizer(None)  # fd's sequences are normalised: predict in their units
         # the table's back-off rule, so the rasters show what the evaluation scored
         preds = machine_predictions(
-            m, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=ev.backoff
-        ) + baseline_predictions(fd, horizons=ev.horizons, backoff=ev.backoff)
+            m,
+            fd,
+            horizons=ev.horizons,
+            filter_outputs=ev.filter_outputs,
+            backoff=ev.backoff,
+            modes=(MODE_ONE_STEP, MODE_NEXT_STATE, MODE_OPEN_LOOP),
+        ) + baseline_predictions(
+            fd, horizons=ev.horizons, backoff=ev.backoff, modes=(MODE_ONE_STEP, MODE_OPEN_LOOP)
+        )
         by = {(p.method, p.mode, p.horizon): p for p in preds}
         tilt_q = np.asarray([i.tilt_rad for i in describe_states(raw, dataset, config, train_idx)])
         x = fd.test.padded_inputs()
-        q_all = np.asarray(
-            [m.quantize(s[:1])[0] for s in fd.test.states], np.int64
-        )  # Λ(s_0) of each push
+        # Λ(s_0) of each push, one quantize call
+        q_all = np.asarray(m.quantize(np.stack([s[0] for s in fd.test.states])), np.int64)
         b0 = np.zeros((len(held), m.n_states))
         b0[np.arange(len(held)), q_all] = 1.0
         _, open_states, _ = cx.forward(m.transitions, b0, x, n_outputs=fd.n_outputs)

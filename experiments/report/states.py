@@ -127,7 +127,9 @@ def describe_states(
     comps = list(config.events.components)
     period = float(config.push.sample_period)
     raw = [state_frames(dataset, config.events, int(i)) for i in pushes]  # [T_i + 1, D] each
-    qs = [np.asarray(machine.quantize(s)) for s in raw]
+    # one quantize call for all frames (a call per push costs a dispatch each: 36 s on the grid)
+    q_flat = np.asarray(machine.quantize(np.concatenate(raw))) if raw else np.zeros(0, np.int64)
+    qs = np.split(q_flat, np.cumsum([len(s) for s in raw])[:-1]) if raw else []
     entry = np.zeros((n_q, n_y))
     frames = np.zeros(n_q)
     sums = np.zeros((n_q, 5))  # tilt, tilt rate, speed, time, time fraction

@@ -388,3 +388,29 @@ def test_backoff_known_answer():
     # training -> no state rows, no mass either way
     mk = (BASE_MARKOV, MODE_ONE_STEP, None)
     assert st[mk].no_mass_fraction == pytest.approx(1 / 3) == raw[mk].no_mass_fraction
+
+
+def test_modes_filter_predicts_only_those_modes_with_the_same_values():
+    """The report asks for three modes; what it gets must be what the evaluation scores (open loop
+    from the k = 0 rows alone equals the forecast's k = 0 rows), and a typo must not pass."""
+    fd, m = _fold(), TwoStateMachine()
+    kw = {"horizons": (1, 2), "filter_outputs": True, "backoff": "product"}
+    full = {
+        (p.method, p.mode, p.horizon): p
+        for p in machine_predictions(m, fd, **kw) + baseline_predictions(fd, horizons=(1, 2))
+    }
+    modes = (MODE_ONE_STEP, MODE_NEXT_STATE, MODE_OPEN_LOOP)
+    some = machine_predictions(m, fd, modes=modes, **kw) + baseline_predictions(
+        fd, horizons=(1, 2), modes=(MODE_ONE_STEP, MODE_OPEN_LOOP)
+    )
+    assert {p.mode for p in some} == set(modes)
+    assert {(p.method, p.mode) for p in some if p.mode == MODE_NEXT_STATE} == {
+        (METHOD_MACHINE, MODE_NEXT_STATE)
+    }
+    for p in some:
+        ref = full[p.method, p.mode, p.horizon]
+        np.testing.assert_array_equal(p.probs, ref.probs)
+        np.testing.assert_array_equal(p.targets, ref.targets)
+        np.testing.assert_array_equal(p.fallback, ref.fallback)
+    with pytest.raises(ValueError, match="forcast"):
+        machine_predictions(m, fd, modes=("forcast",), **kw)

@@ -135,9 +135,29 @@ def _profiled():
 
         return g
 
-    for name in ("_analyze", "_split", "_count", "_equivalence", "_merge", "_summary"):
+    for name in UNITS:
         setattr(E, name, wrap(name, getattr(E, name)))
     return seconds, calls
+
+
+UNITS = ("_analyze", "_split", "_count", "_equivalence", "_merge", "_summary")
+
+
+def _print_profile(profile: dict, total: float, iterations: int) -> None:
+    """Markdown table of one profiled run: calls, seconds, ms per call, s per iteration and
+    share of the run for each compiled unit (``_summary`` is the host copy of an analysis), the
+    rest of the loop (host: candidate lists, hashing, dispatch) as ``host``."""
+    print("| unit | calls | s | ms/call | s/iteration | share |")
+    print("|---|---|---|---|---|---|")
+    rest = total - sum(s for _, s in profile.values())
+    rows = [(u.strip("_"), *profile[u]) for u in UNITS if u in profile] + [("host", 0, rest)]
+    for name, n, s in rows:
+        per = f"{1000 * s / n:.1f}" if n else "-"
+        print(
+            f"| {name} | {n or '-'} | {s:.2f} | {per} | {s / max(iterations, 1):.3f} | "
+            f"{100 * s / max(total, 1e-9):.0f} % |"
+        )
+    print(f"| total | | {total:.2f} | | {total / max(iterations, 1):.3f} | 100 % |")
 
 
 def _extract_config(case: str):
@@ -198,7 +218,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
             for k, v in _compiled.cache_stats().items()
         }
         out["programs"] = sum(f._cache_size() for f in cx.compiled_functions().values())
-        seconds, calls = _profiled() if impl == "compiled" else ({}, {})
+        seconds, calls = _profiled()  # the warm run's profile (cache runs too: --table)
         t0 = time.perf_counter()
         r = cx.extract(events, cfg)
         warm = time.perf_counter() - t0
@@ -295,6 +315,14 @@ def main() -> None:
         help="only the cache case: two fresh processes on one empty cache directory per case "
         "(default case: paper); compile s of each process's first extraction, by stage",
     )
+    ap.add_argument(
+        "--table",
+        action="store_true",
+        help="every row of the README table in one run: the paper events and the full grid's "
+        "fold 0 (--dataset) each in two fresh processes on one empty cache directory (cold, "
+        "warm, second process), 10^4 / 10^5 / 10^6 synthetic events at both grid points, the "
+        "10^6 x 50 long case (bench_cryssmex_long.py); profiles of every warm run",
+    )
     ap.add_argument("--worker", nargs=3, metavar=("IMPL", "CASE", "CACHE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.quick:
@@ -306,6 +334,10 @@ def main() -> None:
     if args.worker:
         impl, case, cache = args.worker
         print(json.dumps(_worker(impl, case, cache)))
+        return
+
+    if args.table:
+        _table(args)
         return
 
     cases = [c for c in args.cases if c != "synthetic"]
@@ -348,6 +380,79 @@ def main() -> None:
     _print_tables(rows, cache_rows)
 
 
+def _table(args) -> None:
+    """``--table``: the README's rows in one run (see ``--help``)."""
+    t_start = time.perf_counter()
+    rows, cache_rows = [], []
+    for case in ("paper", "full_grid"):
+        if case == "full_grid" and not args.dataset:
+            print("full_grid: skipped (no --dataset)", file=sys.stderr)
+            continue
+        pair = _second_process(case, args.timeout)
+        cache_rows += pair
+        first = pair[0]
+        ref = {"error": "not run"}
+        if "error" not in first and first["n_events"] <= args.ref_max:
+            ref = _run("reference", case, args.timeout)
+        rows.append(_row(first, ref))
+    ref_rate: dict[str, float] = {}
+    for g in args.grid:
+        d, nx = g.split("x")
+        for n in sorted(args.events):
+            comp = _run("compiled", f"{n}x{d}x{nx}", args.timeout)
+            if n <= args.ref_max:
+                ref = _run("reference", f"{n}x{d}x{nx}", args.timeout)
+                if "error" not in ref:
+                    ref_rate[g] = ref["seconds_per_iteration"] / n
+                    ref["extrapolated"] = False
+            elif g in ref_rate:  # linear in the event count, from the largest measured
+                ref = {"seconds_per_iteration": ref_rate[g] * n, "extrapolated": True}
+            else:
+                ref = {"error": "not run"}
+            rows.append(_row(comp, ref))
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    long_case = _long_case(args.timeout)
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
+    meta["seconds"] = round(time.perf_counter() - t_start, 1)
+    with open(args.out, "w") as f:
+        json.dump({"meta": meta, "rows": rows, "cache": cache_rows, "long": long_case}, f, indent=1)
+    _print_tables(rows, cache_rows)
+    if "error" in long_case:
+        print(f"\n10^6 x 50 long case: error {long_case['error'][-200:]!r}")
+    else:
+        w, c = long_case["warm"], long_case["cold"]
+        print(
+            f"\n10^6 x 50 long case (bench_cryssmex_long.py): warm {w['seconds']:.1f} s for "
+            f"{w['iterations']} iterations ({w['seconds'] / max(w['iterations'], 1):.2f} "
+            f"s/iteration), cold {c['seconds']:.1f} s; profile of the warm run:\n"
+        )
+        _print_profile(long_case["profile"], w["seconds"], w["iterations"])
+    print(f"\n(one run, {meta['seconds']:.0f} s, load average at the end {meta['load_average']})")
+
+
+def _row(comp: dict, ref: dict) -> dict:
+    row = {"compiled": comp, "reference": ref}
+    if "error" not in comp and "seconds_per_iteration" in ref:
+        row["speedup_per_iteration"] = ref["seconds_per_iteration"] / max(
+            comp["seconds_per_iteration"], 1e-9
+        )
+    return row
+
+
+def _long_case(timeout: float) -> dict:
+    """bench_cryssmex_long.py in a subprocess (its last line is JSON)."""
+    env = dict(os.environ, POLYFLAP_JAX_CACHE="off")
+    cmd = [sys.executable, os.path.join(HERE, "bench_cryssmex_long.py")]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timeout {timeout}s"}
+    if p.returncode != 0:
+        return {"error": p.stderr[-800:]}
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
 def _print_tables(rows, cache_rows) -> None:
     print(
         "| case | events | D | |X| | iters | states | stop | warm s | s/iter | compile s | "
@@ -383,6 +488,12 @@ def _print_tables(rows, cache_rows) -> None:
         prof = c.get("profile", {})
         cells = [f"{prof[u][0]} / {prof[u][1]:.3g} s" if u in prof else "-" for u in units]
         print(f"| {c['case']} | {c['seconds']:.3g} | " + " | ".join(cells) + " |")
+    for row in rows:
+        c = row["compiled"]
+        if "error" in c or not c.get("profile"):
+            continue
+        print(f"\nWhere the warm time goes, {c['case']} ({c['iterations']} iterations):\n")
+        _print_profile(c["profile"], c["seconds"], c["iterations"])
     if cache_rows:
         print("\nCompile caches (two fresh processes per case, one empty cache directory):\n")
         print(

@@ -61,13 +61,13 @@ def split_count() -> None:
     phase, cand = E._candidates(st.summary, cfg)[0]
     t_split = _best(lambda: E._try_split(ctx, st, phase, cand))
     q1, node1, _ = E._try_split(ctx, st, phase, cand)
-    nb = ctx.nb
-    args = (q1, node1[:nb], node1[nb:], ctx.x, ctx.y, ctx.ranks, cfg.min_split_events)
-    t_count = _best(lambda: E._count(*args, ctx.n_valid))
-    an = E._count(*args, ctx.n_valid)
+    # Context.count: the count as the extractor calls it (state and transition-list
+    # capacities) plus the host summary, which is timed on its own too.
+    t_count = _best(lambda: ctx.count(q1, node1, st.summary.n_trans)[0])
+    an, _ = ctx.count(q1, node1, st.summary.n_trans)
     t_summary = _best(lambda: E._summary(an, ctx.n))
     print(
-        f"split {t_split:.3f} s  count {t_count:.3f} s  summary {t_summary:.3f} s  "
+        f"split {t_split:.3f} s  count + summary {t_count:.3f} s  summary {t_summary:.3f} s  "
         f"states {int(an.n_states)}"
     )
 

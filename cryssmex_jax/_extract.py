@@ -68,6 +68,7 @@ from cryssmex_jax._histogram import Analysis, analyze, count
 from cryssmex_jax._machine import Machine, Transitions
 from cryssmex_jax._quantizer import (
     INTERNAL,
+    LEAF,
     Quantizer,
     _compact,
     grow,
@@ -206,8 +207,8 @@ def _equivalence_rows(
 
 # The compiled units (jit at the driver, none inside the kernels; ``cached_jit`` is ``jax.jit``
 # unless an application set a module cache directory: then a later process loads them, _compiled).
-_analyze = cached_jit(analyze, static_argnames="chunk")
-_count = cached_jit(count)
+_analyze = cached_jit(analyze, static_argnames=("chunk", "scap", "tcap"))
+_count = cached_jit(count, static_argnames=("scap", "tcap"))
 _split = cached_jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
 _merge = cached_jit(_merge_nodes)
 _equivalence = cached_jit(
@@ -423,20 +424,41 @@ class Context:
         node = np.asarray(node)
         return np.concatenate([node[: self.n], node[self.nb : self.nb + self.n]])
 
-    def count(self, quant: Quantizer, node: jax.Array) -> tuple[Analysis, Summary]:
+    def tcap(self, n_trans: int) -> int:
+        """Rows of count's transition list for about ``n_trans`` distinct transitions: room
+        for 2x (a split rarely doubles them, so a recount is rare), at least ``MCAP_MIN``,
+        at most the padded event count (a hard bound)."""
+        return min(self.nb, _capacity(2 * n_trans, MCAP_MIN))
+
+    def count(
+        self, quant: Quantizer, node: jax.Array, n_trans: int = 0
+    ) -> tuple[Analysis, Summary]:
+        """The analysis of (``quant``, ``node``); ``n_trans``: the distinct transitions expected
+        (the previous analysis's), which sizes the transition list; counted again with a longer
+        list when it overflowed (same result whatever the list's length)."""
         nb = self.nb
-        an = _count(
-            quant,
-            node[:nb],
-            node[nb:],
-            self.x,
-            self.y,
-            self.ranks,
-            self.cfg.min_split_events,
-            self.n_valid,
-            np.float32(self.cfg.min_split_fraction),
-        )
-        return an, _summary(an, self.n)
+        # Bound on the states, the packed key's factor: the quantizer's leaves (host copy of a
+        # [cap] array), rounded up to a capacity so that runs share programs.
+        scap = _capacity(int(np.count_nonzero(np.asarray(quant.kind) == LEAF)), QCAP_MIN)
+        tcap = self.tcap(n_trans)
+        while True:
+            an = _count(
+                quant,
+                node[:nb],
+                node[nb:],
+                self.x,
+                self.y,
+                self.ranks,
+                self.cfg.min_split_events,
+                self.n_valid,
+                np.float32(self.cfg.min_split_fraction),
+                scap=scap,
+                tcap=tcap,
+            )
+            n_found = int(an.n_trans)
+            if n_found <= tcap:
+                return an, _summary(an, self.n)
+            tcap = self.tcap(n_found)
 
 
 def _record(iteration: int, h: Summary, tries: int, seconds: float) -> IterationRecord:
@@ -450,7 +472,7 @@ def restore(
 ) -> ExtractState:
     """An ExtractState from its saved parts (``node`` int32 [2N]; the analysis is recomputed)."""
     node = ctx.padded_nodes(node)
-    an, h = ctx.count(quant, node)
+    an, h = ctx.count(quant, node, ctx.nb // 2)
     return ExtractState(quant, node, iteration, best, since, tuple(seen), tuple(history), an, h)
 
 
@@ -471,7 +493,24 @@ def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> Extr
         min_events=cfg.min_split_events,
         n_valid=ctx.n_valid,
         min_fraction=np.float32(cfg.min_split_fraction),
+        scap=QCAP_MIN,  # one state
+        tcap=ctx.tcap(0),  # one state: at most |X|·|Y| transitions (tables padded to 2^k)
     )
+    if int(an.n_trans) > ctx.tcap(0):  # more than MCAP_MIN / 2 (input, output) pairs
+        an = _analyze(
+            quant,
+            ctx.vectors[:nb],
+            ctx.x,
+            ctx.y,
+            ctx.vectors[nb:],
+            chunk=cfg.chunk_size,
+            ranks=ctx.ranks,
+            min_events=cfg.min_split_events,
+            n_valid=ctx.n_valid,
+            min_fraction=np.float32(cfg.min_split_fraction),
+            scap=QCAP_MIN,
+            tcap=nb,
+        )
     h = _summary(an, ctx.n)
     node = jnp.concatenate([an.node, an.next_node])
     rec = _record(0, h, 0, time.perf_counter() - t0)
@@ -556,9 +595,9 @@ def step(ctx: Context, st: ExtractState) -> ExtractState | str:
         if not bool(moved):
             continue  # ineffective: the split moved no event
         any_effective |= not phase.weak
-        an1, h1 = ctx.count(q1, node1)
+        an1, h1 = ctx.count(q1, node1, h.n_trans)
         q2, node2 = _merge_step(ctx, q1, node1, an1, h1)
-        an2, h2 = ctx.count(q2, node2)
+        an2, h2 = ctx.count(q2, node2, h1.n_trans)
         if h2.fingerprint in st.seen:
             continue  # split undone by merge: roll back, try the next candidate
         if phase.weak and h2.n_states > h.n_states:

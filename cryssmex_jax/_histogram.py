@@ -1,10 +1,12 @@
 """Counting the SSM of a quantization: sort flat event keys, segment-sum, entropies (spec §2).
 
-``n(q, x, y, q')`` and ``n(q, x)`` come from one sort of the events (a packed
-int32 key where ``|Q|·|X|·|Y|·|Q|`` fits, else ``jax.lax.sort`` over several
-key operands), then run-length segment sums; next-state counts from a second
-sort of the distinct transitions by (pair, q'), weighted by their counts. Memory is O(n_events);
-there is no dense ``|Q|×|X|×|Y|×|Q|`` tensor. Entropies are in nats:
+The distinct transitions ``(q, x, y, q')`` and their counts ``n(q, x, y, q')`` come from one
+pass over the events (a dense histogram of a packed int32 key where it has at most 4 cells an
+event, else one sort of that key, else ``jax.lax.sort`` over four key operands), compacted into
+a list of ``tcap`` rows (a few thousand where there are 10^6 events). Everything else (pairs,
+``n(q, x)``, run-length segment sums, the second sort by (pair, q') for the next-state counts)
+runs on that list, so an analysis costs a handful of passes over the events instead of
+dozens. Memory is O(n_events); there is no dense ``|Q|×|X|×|Y|×|Q|`` tensor. Entropies are in nats:
 ``n·H = Σ_c c·log(n/c)`` over the counts ``c`` of one ``(q, x)`` pair.
 """
 
@@ -18,7 +20,6 @@ import jax.numpy as jnp
 from cryssmex_jax._quantizer import (
     Quantizer,
     _compact,
-    _cummax,
     _cumsum,
     _dense,
     leaf_states,
@@ -29,17 +30,18 @@ from cryssmex_jax._quantizer import (
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Analysis:
-    """The SSM of one quantization, as flat arrays (``N`` = n_events, ``cap`` = quantizer capacity).
+    """The SSM of one quantization, as flat arrays (``N`` = n_events, ``cap`` = quantizer capacity,
+    ``T`` = ``tcap`` of :func:`count`, the rows of the transition list).
 
     ==============  =================  =================================================
     node, next_node int32 [N]          leaf node reached by s, s' (the extractor keeps them)
     q, next_q       int32 [N]          Λ(s), Λ(s') per event
     partition       int32 [2N]         (q, next_q) renumbered by first occurrence
-    t_q .. t_next   int32 [N]          events sorted by (q, x, y, q')
-    t_first         bool [N]           first event of each distinct (q, x, y, q')
-    t_count         int32 [N]          n(q, x, y, q') at first positions
-    t_noise         bool [N]           first positions whose transition is noise (see below)
-    pair_*          [N]                per observed (q, x) pair (index < n_pairs):
+    t_q .. t_next   int32 [T]          distinct transitions in (q, x, y, q') order
+    t_first         bool [T]           row < n_trans (a transition, not list padding)
+    t_count         int32 [T]          n(q, x, y, q') (0 on padding)
+    t_noise         bool [T]           transitions that are noise (see below)
+    pair_*          [T]                per observed (q, x) pair (index < n_pairs):
                                        q, x, n, n·H_Y, n·H_Q, #outputs, #next states,
                                        #outputs / #next states with >= min_events events
     n_q             int32 [cap]        n(q) = events leaving state q
@@ -51,7 +53,7 @@ class Analysis:
     Padding (``n_valid`` < N): rows ``n_valid ..`` of ``node``/``next_node``/``x``/``y`` are
     padding (the extractor pads the event count to a bucket so a new N does not recompile).
     They count nowhere: every count, entropy, pair and transition is that of the first
-    ``n_valid`` events, the padded rows sort after them (``t_first`` False), and ``partition``
+    ``n_valid`` events, and ``partition``
     is meaningful only on the valid rows of each half.
 
     Noise rule (``ExtractConfig.min_split_events`` = m, ``min_split_fraction`` = ρ; floor
@@ -92,21 +94,6 @@ class Analysis:
     n_equiv_cells: jax.Array
 
 
-def _counting_sort(key: jax.Array, valid: jax.Array, n_cells: int) -> jax.Array:
-    """``jnp.sort(where(valid, key, big))`` for keys in [0, n_cells), by counting: a histogram,
-    its prefix sums, each nonempty cell's key written at its first sorted position and carried
-    forward by a running max (keys ascend along the sorted order). Padding rows (big) last."""
-    n = key.shape[0]
-    big = jnp.iinfo(jnp.int32).max
-    hist = jnp.zeros(n_cells, jnp.int32).at[jnp.where(valid, key, n_cells)].add(1, mode="drop")
-    end = _cumsum(hist)
-    at = jnp.where(hist > 0, end - hist, n)  # first sorted position of each nonempty cell
-    cells = jnp.arange(n_cells, dtype=jnp.int32)
-    mark = jnp.zeros(n, jnp.int32).at[at].set(cells, mode="drop")
-    skey = _cummax(mark)
-    return jnp.where(jnp.arange(n, dtype=jnp.int32) < end[-1], skey, big)
-
-
 def _changed(*keys: jax.Array) -> jax.Array:
     """bool [N]: True where any key differs from the previous element (True at 0)."""
     diff = jnp.zeros(keys[0].shape[0] - 1, bool)
@@ -145,6 +132,63 @@ def _runs(first_sub, sub_pair, weight, pair_n, min_events, min_fraction):
     return nh, count, sig, sub_n[sub_id]
 
 
+def _transitions(q, qn, x, y, valid, n_valid, ranks, scap, tcap):
+    """The distinct transitions (q, x, y, q') of the valid events in (q, x, y, q') order, as a
+    list of ``tcap`` rows (padding after ``n_trans``, count 0): (t_q, t_xr or None, t_x, t_y,
+    t_next, t_count, n_trans). ``n_trans`` is the true number (> tcap: the list overflowed).
+
+    Three ways, chosen statically from the size of the packed key space (same list): a dense
+    histogram whose nonzero cells are the transitions (no sort); one sorted packed int32 key;
+    a sort of four key operands. The sorted ways keep the first row of each run and take the
+    counts from the distances between first rows."""
+    n = x.shape[0]
+    big = jnp.iinfo(jnp.int32).max
+    n_cells = None if ranks is None else scap * ranks[2].shape[0] * ranks[3].shape[0] * scap
+    if n_cells is not None and n_cells < 2**31:
+        xr, yr, xv, yv = ranks
+        n_x, n_y = xv.shape[0], yv.shape[0]
+        key = ((q * n_x + xr) * n_y + yr) * scap + qn  # same order as (q, x, y, q')
+        if _dense(n_cells, n):
+            hist = jnp.zeros(n_cells, jnp.int32).at[jnp.where(valid, key, n_cells)].add(
+                1, mode="drop"
+            )
+            nonzero = hist > 0
+            n_trans = jnp.sum(nonzero.astype(jnp.int32))
+            tkey = _compact(nonzero, tcap, n_cells)
+            t_count = jnp.where(tkey < n_cells, hist[jnp.clip(tkey, 0, n_cells - 1)], 0)
+        else:
+            # One operand: several times faster than a sort with payload.
+            skey = jnp.sort(jnp.where(valid, key, big))  # padding (big) sorts last
+            first = _changed(skey) & valid  # sorted order: the first n_valid rows are events
+            n_trans = jnp.sum(first.astype(jnp.int32))
+            pos = _compact(first, tcap, n)
+            tkey = skey[jnp.clip(pos, 0, n - 1)]
+            nxt = jnp.concatenate([pos[1:], jnp.full(1, n, jnp.int32)])
+            t_count = jnp.where(pos < n, jnp.minimum(nxt, n_valid) - pos, 0)
+        t_n = tkey % scap
+        rest = tkey // scap
+        t_y = yv[jnp.clip(rest % n_y, 0, n_y - 1)]
+        rest = rest // n_y
+        t_xr = jnp.clip(rest % n_x, 0, n_x - 1)
+        t_q = rest // n_x
+        return t_q, t_xr, xv[t_xr], t_y, t_n, t_count, n_trans
+    if ranks is not None:  # sort the ranks (same order as the symbols), then map back
+        xr, yr, xv, yv = ranks
+        a_q, a_xr, a_yr, a_n = jax.lax.sort((jnp.where(valid, q, big), xr, yr, qn), num_keys=4)
+        a_x, a_y = xv[a_xr], yv[a_yr]
+    else:
+        a_q, a_x, a_y, a_n = jax.lax.sort((jnp.where(valid, q, big), x, y, qn), num_keys=4)
+        a_xr = None
+    first = _changed(a_q, a_x, a_y, a_n) & valid
+    n_trans = jnp.sum(first.astype(jnp.int32))
+    pos = _compact(first, tcap, n)
+    r = jnp.clip(pos, 0, n - 1)
+    nxt = jnp.concatenate([pos[1:], jnp.full(1, n, jnp.int32)])
+    t_count = jnp.where(pos < n, jnp.minimum(nxt, n_valid) - pos, 0)
+    t_xr = None if a_xr is None else a_xr[r]
+    return a_q[r], t_xr, a_x[r], a_y[r], a_n[r], t_count, n_trans
+
+
 def count(
     quant: Quantizer,
     node: jax.Array,
@@ -155,21 +199,33 @@ def count(
     min_events: jax.Array | int = 1,
     n_valid: jax.Array | int | None = None,
     min_fraction: jax.Array | float = 0.0,
+    scap: int | None = None,
+    tcap: int | None = None,
 ) -> Analysis:
     """Count the SSM ``n(q, x, y, q')`` of events whose ends reached leaves ``node``/``next_node``
     (spec §2, eq. for P). ``x``/``y`` int32 [N]. ``ranks`` (optional): ``(x_rank [N], y_rank [N],
     x_values [>= n_x], y_values [>= n_y])`` dense ranks of the symbols (the value tables may be
-    padded); with them, and when ``cap·n_x·n_y·cap < 2^31``, sort 1 uses one packed int32 key.
+    padded); with them, and when ``scap²·n_x·n_y < 2^31``, the events are ordered by one packed
+    int32 key (counted in a dense table where it has at most 4 cells an event, else sorted).
     ``n_valid`` (dynamic, default N): only the first ``n_valid`` events count (class docstring).
     ``min_events`` / ``min_fraction`` (dynamic): the noise floor max(m, ρ·n(q, x)).
+    ``scap`` (static, default the quantizer capacity): a bound on the number of states (the
+    packed key's state factor; the caller guarantees n_states <= scap). ``tcap`` (static,
+    default N): rows of the transition and pair lists; everything after the per-event state
+    ids is computed on that list (distinct transitions: a few thousand where N is 10^6). When
+    ``n_trans`` > ``tcap`` the lists are truncated and the caller must count again with a
+    larger ``tcap`` (``_extract.Context.count`` does).
     """
     n = x.shape[0]
     cap = quant.capacity
+    scap = cap if scap is None else scap
+    tcap = n if tcap is None else min(tcap, n)
     states = leaf_states(quant)
     q = states[node]
     qn = states[next_node]
     idx = jnp.arange(n, dtype=jnp.int32)
-    valid = idx < (n if n_valid is None else n_valid)  # [N] events (not padding), input order
+    n_valid = n if n_valid is None else n_valid
+    valid = idx < n_valid  # [N] events (not padding), input order
     valid_i = valid.astype(jnp.int32)
     big = jnp.iinfo(jnp.int32).max
 
@@ -181,85 +237,47 @@ def count(
     rank = jnp.zeros(cap, jnp.int32).at[order_states].set(jnp.arange(cap, dtype=jnp.int32))
     partition = rank[allq]
 
-    # Sort 1: (q, x, y, q') -> transitions, pairs, output entropy.
-    n_cells = None if ranks is None else cap * ranks[2].shape[0] * ranks[3].shape[0] * cap
-    if n_cells is not None and n_cells < 2**31:
-        xr, yr, xv, yv = ranks
-        n_x, n_y = xv.shape[0], yv.shape[0]
-        key = ((q * n_x + xr) * n_y + yr) * cap + qn  # same order as (q, x, y, q')
-        if _dense(n_cells, n):
-            skey = _counting_sort(key, valid, n_cells)
-        else:
-            # One operand: several times faster than a sort with payload.
-            skey = jnp.sort(jnp.where(valid, key, big))  # padding (big) sorts last
-        a_n = skey % cap
-        rest = skey // cap
-        a_y = yv[rest % n_y]
-        rest = rest // n_y
-        a_xr = rest % n_x
-        a_x = xv[a_xr]
-        a_q = rest // n_x
-        a_q_c, a_n_c = jnp.clip(a_q, 0, cap - 1), jnp.clip(a_n, 0, cap - 1)  # padding rows
-    elif ranks is not None:  # sort the ranks (same order as the symbols), then map back
-        xr, yr, xv, yv = ranks
-        n_x = xv.shape[0]
-        a_q, a_xr, a_yr, a_n = jax.lax.sort((jnp.where(valid, q, big), xr, yr, qn), num_keys=4)
-        a_x, a_y = xv[a_xr], yv[a_yr]
-    else:
-        a_q, a_x, a_y, a_n = jax.lax.sort((jnp.where(valid, q, big), x, y, qn), num_keys=4)
-        a_xr = None
-    s_valid = valid  # padding sorts last, so the first n_valid sorted rows are the events
-    s_valid_i = valid_i
-    new_pair = _changed(a_q, a_x) & s_valid
-    new_t = _changed(a_q, a_x, a_y, a_n) & s_valid
+    # The distinct transitions, then everything else on that short list (weights: counts).
+    t_q, t_xr, t_x, t_y, t_n, t_count, n_trans = _transitions(
+        q, qn, x, y, valid, n_valid, ranks, scap, tcap
+    )
+    t = t_count.shape[0]
+    tidx = jnp.arange(t, dtype=jnp.int32)
+    new_t = tidx < n_trans
+    t_q = jnp.where(new_t, t_q, big)
+    t_qc, t_nc = jnp.clip(t_q, 0, scap - 1), jnp.clip(t_n, 0, scap - 1)
+    new_pair = _changed(t_q, t_x) & new_t
     pair_id = _cumsum(new_pair.astype(jnp.int32)) - 1
     n_pairs = pair_id[-1] + 1
-    t_id = _cumsum(new_t.astype(jnp.int32)) - 1
-    pair_n = jax.ops.segment_sum(s_valid_i, pair_id, num_segments=n)
-    t_n = jax.ops.segment_sum(s_valid_i, t_id, num_segments=n)
-    t_count = jnp.where(new_t, t_n[t_id], 0)
-    pair_at = jnp.where(new_pair, pair_id, n)  # each pair written from its first row
-    pair_q = jnp.zeros(n, jnp.int32).at[pair_at].set(a_q, mode="drop")
-    pair_x = jnp.zeros(n, jnp.int32).at[pair_at].set(a_x, mode="drop")
-    pair_nt = jax.ops.segment_sum(new_t.astype(jnp.int32), pair_id, num_segments=n)
-    new_qxy = _changed(a_q, a_x, a_y) & s_valid
+    pair_n = jax.ops.segment_sum(t_count, pair_id, num_segments=t)
+    pair_at = jnp.where(new_pair, pair_id, t)  # each pair written from its first row
+    pair_q = jnp.zeros(t, jnp.int32).at[pair_at].set(t_q, mode="drop")
+    pair_x = jnp.zeros(t, jnp.int32).at[pair_at].set(t_x, mode="drop")
+    pair_nt = jax.ops.segment_sum(new_t.astype(jnp.int32), pair_id, num_segments=t)
+    new_qxy = _changed(t_q, t_x, t_y) & new_t
     pair_nHY, pair_ny, pair_ny_sig, n_y_elem = _runs(
-        new_qxy, pair_id, s_valid_i, pair_n, min_events, min_fraction
+        new_qxy, pair_id, t_count, pair_n, min_events, min_fraction
     )
 
-    # Sort 2: the distinct transitions by (pair, q'), weighted by their counts -> next-state
-    # entropy and n(q, x, ·, q') of every transition.
-    r_pair = jnp.where(new_t, pair_id, big)
-    r_next = jnp.where(new_t, a_n, big)
-    if n_cells is not None and n_cells < 2**31 and _dense(cap * n_x * cap, n):
-        # n(q, x, ·, q') of every event from a dense (q, x, q') table; its nonzero cells in
-        # order are the (pair, q') runs of the sort below, with the same weights, so _runs
-        # sums the same terms in the same order (same bits).
-        n2 = cap * n_x * cap
-        cell2 = jnp.where(valid, (q * n_x + xr) * cap + qn, n2)  # [N] input order
-        t2 = jnp.zeros(n2, jnp.int32).at[cell2].add(1, mode="drop")  # [n2] n(q, x, ·, q')
-        nz = _compact(t2 > 0, n, n2)  # the runs, in (q, x, q') order
-        w2 = jnp.where(nz < n2, t2[jnp.clip(nz, 0, n2 - 1)], 0)
-        slot = jnp.where(new_pair, a_q * n_x + a_xr, cap * n_x)  # (q, x) slot of each pair
-        slot_pair = jnp.zeros(cap * n_x, jnp.int32).at[slot].set(pair_id, mode="drop")
-        b_pair = jnp.where(w2 > 0, slot_pair[jnp.clip(nz // cap, 0, cap * n_x - 1)], big)
-        nHQ, pair_nq, pair_nq_sig, _ = _runs(w2 > 0, b_pair, w2, pair_n, min_events, min_fraction)
-        n_q_row = t2[(a_q_c * n_x + a_xr) * cap + a_n_c]
-    elif n * cap < 2**31:  # static: a packed int32 key + one payload
-        key2 = jnp.where(new_t, pair_id * cap + a_n, big)
+    # The transitions by (pair, q'), weighted by their counts -> next-state entropy and
+    # n(q, x, ·, q') of every transition (runs in (q, x, q') order, as the dense table of the
+    # per-event version visited them: the same terms in the same order, the same bits).
+    if t * scap < 2**31:  # static: a packed int32 key + one payload
+        key2 = jnp.where(new_t, pair_id * scap + t_nc, big)
         s2, w2 = jax.lax.sort((key2, t_count), num_keys=1)
-        b_pair = jnp.where(s2 != big, s2 // cap, big)
-        nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
+        b_pair = jnp.where(s2 != big, s2 // scap, big)
+        pair_nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
             _changed(s2), b_pair, w2, pair_n, min_events, min_fraction
         )
-        n_q_row = n_q_run[jnp.clip(jnp.searchsorted(s2, key2), 0, n - 1)]
+        n_q_row = n_q_run[jnp.clip(jnp.searchsorted(s2, key2), 0, t - 1)]
     else:
-        b_pair, b_n, w2, perm2 = jax.lax.sort((r_pair, r_next, t_count, idx), num_keys=2)
-        nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
+        r_pair = jnp.where(new_t, pair_id, big)
+        r_next = jnp.where(new_t, t_nc, big)
+        b_pair, b_n, w2, perm2 = jax.lax.sort((r_pair, r_next, t_count, tidx), num_keys=2)
+        pair_nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
             _changed(b_pair, b_n), b_pair, w2, pair_n, min_events, min_fraction
         )
-        n_q_row = jnp.zeros(n, jnp.int32).at[perm2].set(n_q_run)
-    pair_nHQ = nHQ
+        n_q_row = jnp.zeros(t, jnp.int32).at[perm2].set(n_q_run)
 
     several = pair_nt[pair_id] > 1
     n_pair_row = pair_n[pair_id]
@@ -271,16 +289,17 @@ def count(
     # Cells the equivalence reads (``_equivalence._cells``): for each of its rows (the kept
     # transitions), the states with a kept row of the same input. Counted here so the
     # extractor can size that kernel's cell list before calling it.
-    if a_xr is None:
+    if t_xr is None:
         n_cells = jnp.asarray(-1, jnp.int32)
     else:
+        n_x = ranks[2].shape[0]
         kept = new_t & ~t_noise
-        slot = jnp.where(kept, a_q * n_x + a_xr, cap * n_x)
-        has = jnp.zeros(cap * n_x, jnp.int32).at[slot].max(1, mode="drop")
-        n_obs = jnp.sum(has.reshape(cap, n_x), axis=0)  # [n_x] states observing each input
-        n_cells = jnp.sum(jnp.where(kept, n_obs[jnp.clip(a_xr, 0, n_x - 1)], 0))
+        slot = jnp.where(kept, t_qc * n_x + t_xr, scap * n_x)
+        has = jnp.zeros(scap * n_x, jnp.int32).at[slot].max(1, mode="drop")
+        n_obs = jnp.sum(has.reshape(scap, n_x), axis=0)  # [n_x] states observing each input
+        n_cells = jnp.sum(jnp.where(kept, n_obs[t_xr], 0))
 
-    pair_valid = idx < n_pairs
+    pair_valid = tidx < n_pairs
     output_phase = jnp.any(pair_valid & (pair_ny_sig > 1))
 
     n_q = jax.ops.segment_sum(valid_i, q, num_segments=cap)
@@ -291,10 +310,10 @@ def count(
         q=q,
         next_q=qn,
         partition=partition,
-        t_q=a_q,
-        t_x=a_x,
-        t_y=a_y,
-        t_next=a_n,
+        t_q=t_q,
+        t_x=t_x,
+        t_y=t_y,
+        t_next=t_n,
         t_first=new_t,
         t_count=t_count,
         t_noise=t_noise,
@@ -310,7 +329,7 @@ def count(
         n_q=n_q,
         n_states=n_states,
         n_pairs=n_pairs,
-        n_trans=t_id[-1] + 1,
+        n_trans=n_trans,
         n_nondet=jnp.sum((pair_valid & (pair_nt > 1)).astype(jnp.int32)),
         n_noise=jnp.sum(jnp.where(t_noise, t_count, 0)),
         output_phase=output_phase,
@@ -329,11 +348,15 @@ def analyze(
     min_events: jax.Array | int = 1,
     n_valid: jax.Array | int | None = None,
     min_fraction: jax.Array | float = 0.0,
+    scap: int | None = None,
+    tcap: int | None = None,
 ) -> Analysis:
     """Quantize both ends of every event from the root (spec §3) and :func:`count` the SSM.
 
-    ``state``/``next_state`` float32 [N, D]; ``n_valid`` as in :func:`count`.
+    ``state``/``next_state`` float32 [N, D]; ``n_valid``, ``scap``, ``tcap`` as in :func:`count`.
     """
     node = quantize_nodes(quant, state, chunk)
     next_node = quantize_nodes(quant, next_state, chunk)
-    return count(quant, node, next_node, x, y, ranks, min_events, n_valid, min_fraction)
+    return count(
+        quant, node, next_node, x, y, ranks, min_events, n_valid, min_fraction, scap, tcap
+    )

@@ -206,9 +206,9 @@ def test_equivalence_row_tables_equal_the_binary_search():
 
 
 def test_count_paths_agree():
-    """count's three ways to order the events (a dense counting sort, one packed-key sort, a
-    four-operand sort; chosen by the size of the symbol tables) give the same analysis on the
-    real rows, noise rule on and padding rows present."""
+    """count's three ways to list the transitions (a dense histogram, one packed-key sort, a
+    four-operand sort; chosen by the size of the symbol tables) and a short transition list
+    give the same analysis on the real rows, noise rule on and padding rows present."""
     import jax
     import jax.numpy as jnp
 
@@ -231,15 +231,18 @@ def test_count_paths_agree():
         yv = np.concatenate([[0, 1], np.ones(ny - 2)]).astype(np.int32)
         return tuple(jnp.asarray(a.astype(np.int32)) for a in (xr, yr, xv, yv))
 
-    f = jax.jit(count)
+    f = jax.jit(count, static_argnames=("scap", "tcap"))
     # cells cap^2 * nx * ny: 2^15 (dense), 2^21 (> 4N: one sorted key), 2^34 (four operands)
     runs = [
         f(quant, node, next_node, x, y, ranks(*t), 2, n_valid)
         for t in ((8, 4), (1024, 8), (2**16, 2**10))
     ]
+    # The transition list of a short capacity (tcap) is the long list's head.
+    runs.append(f(quant, node, next_node, x, y, ranks(8, 4), 2, n_valid, tcap=512))
     a = runs[0]
-    m, p = n_valid, int(a.n_pairs)
-    assert 1 < p < m and int(a.n_noise) > 0
+    m, p = int(a.n_trans), int(a.n_pairs)
+    assert 1 < p < m < 512 and int(a.n_noise) > 0
+    assert int(np.sum(np.asarray(a.t_count))) == n_valid  # every valid event, no padding row
     for b in runs[1:]:
         for name in ("t_q", "t_x", "t_y", "t_next", "t_first", "t_count", "t_noise"):
             np.testing.assert_array_equal(getattr(a, name)[:m], getattr(b, name)[:m], name)

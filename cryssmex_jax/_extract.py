@@ -71,11 +71,11 @@ from cryssmex_jax._quantizer import (
     LEAF,
     Quantizer,
     _compact,
+    _descend_chunk,
     grow,
     init_quantizer,
     merge,
     merge_redirect,
-    quantize_nodes,
     split,
 )
 
@@ -168,11 +168,39 @@ def _split_descend(
     q1 = split(quant, vectors[:n], q, x, label, sel, gcap, n_labels, min_events, n_valid)
     valid = jnp.arange(n, dtype=jnp.int32) < n_valid
     moved = (q1.kind[nodes] == INTERNAL) & jnp.concatenate([valid, valid])
-    new = quantize_nodes(q1, vectors, chunk, start=nodes)
+    new = _descend_moved(q1, vectors, nodes, moved, chunk)
     cap = q1.capacity
     lo = jax.ops.segment_min(jnp.where(moved, new, cap), nodes, num_segments=cap)
     hi = jax.ops.segment_max(jnp.where(moved, new, -1), nodes, num_segments=cap)
     return q1, new, jnp.any((hi >= 0) & (lo != hi))
+
+
+def _descend_moved(quant, vectors, nodes, moved, chunk):
+    """``quantize_nodes(quant, vectors, chunk, start=nodes)`` for the ``moved`` rows only (the
+    vectors of the split cells: ~2N/|Q| of them), the other rows keep ``nodes``. The moved rows
+    are listed (a prefix sum) and descended ``chunk`` at a time in a loop that stops after the
+    last listed chunk; each vector's descent is independent of its chunk, so the leaves are the
+    full descent's. Why: the split cells' vectors are spread over the whole event order, so the
+    full descent stepped through every chunk; at 10^6 events, 15 states, 465k of 2.1M vectors
+    moved: 39 ms instead of 83 ms (best of 3, loaded 2-core machine, /tmp script of the session
+    that made this change; same leaves). Padding rows never move (they count nowhere)."""
+    m = vectors.shape[0]
+    chunk = max(1, min(chunk, m))
+    n_chunks = -(-m // chunk)
+    rows = _compact(moved, n_chunks * chunk, m)  # [n_chunks * chunk], fill m (no row)
+    n_moved = jnp.sum(moved.astype(jnp.int32))
+    a_leaf = jnp.argmax(quant.kind == LEAF).astype(jnp.int32)
+
+    def body(carry):
+        i, out = carry
+        ids = jax.lax.dynamic_slice(rows, (i * chunk,), (chunk,))
+        r = jnp.clip(ids, 0, m - 1)
+        # List padding starts at a leaf, so it takes no step of the descent (and is dropped).
+        leaf = _descend_chunk(quant, vectors[r], jnp.where(ids < m, nodes[r], a_leaf))
+        return i + 1, out.at[ids].set(leaf, mode="drop")
+
+    _, out = jax.lax.while_loop(lambda c: c[0] * chunk < n_moved, body, (0, nodes))
+    return out
 
 
 def _merge_nodes(quant, nodes, block, survivor):

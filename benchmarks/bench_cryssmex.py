@@ -24,6 +24,8 @@ load time. ``--second-process`` runs only that (on ``--cases`` if given).
     .venv/bin/python benchmarks/bench_cryssmex.py --quick        # paper + 10^4 synthetic
     .venv/bin/python benchmarks/bench_cryssmex.py --cases paper  # the robot's events only
     .venv/bin/python benchmarks/bench_cryssmex.py --second-process  # the compile caches only
+    # every row of the README table, one run (~25 min on 2 idle cores, estimated):
+    .venv/bin/python benchmarks/bench_cryssmex.py --table --dataset runs/full_grid_final/dataset.npz
     # the full grid's fold 0 from an already simulated dataset, first 8 iterations only:
     .venv/bin/python benchmarks/bench_cryssmex.py --cases full_grid \
         --dataset runs/full_grid/dataset.npz --max-iterations 8
@@ -392,7 +394,9 @@ def _table(args) -> None:
         cache_rows += pair
         first = pair[0]
         ref = {"error": "not run"}
-        if "error" not in first and first["n_events"] <= args.ref_max:
+        # The paper only: the full grid's reference would take minutes of the 25-minute budget
+        # (~15 s an iteration at 88 states) and the issue races it on the synthetic rows.
+        if case == "paper" and "error" not in first:
             ref = _run("reference", case, args.timeout)
         rows.append(_row(first, ref))
     ref_rate: dict[str, float] = {}

@@ -76,6 +76,7 @@ FLAP_POSE = ("flap.x", "flap.y", "flap.z", "flap.roll", "flap.pitch", "flap.yaw"
 # Bare pose names of configs written before the named components ("x" = "flap.x").
 _LEGACY_POSE = dict(zip(POSE_COMPONENTS, FLAP_POSE, strict=True))
 Normalize = Literal["zscore", "none"]
+Indicators = Literal["unit", "zscore"]
 
 
 def state_component_names() -> tuple[str, ...]:
@@ -93,7 +94,11 @@ class EventsConfig:
                fold line), "flap.vx|vy|vz|wx|wy|wz" (polyflap velocity from the simulation's
                free-joint qvel, m/s / rad/s), "finger.x|y|z|roll|pitch|yaw" (finger pose),
                "finger.vx|vy|vz", "joint.J1".."J5", and "motor.start_x|start_y|start_z|speed|
-               angle" (the push's motor command, one value per push, repeated on every frame).
+               angle" (the push's motor command, one value per push, repeated on every frame),
+               "output.tilts_back|tilts_over|no_movement|moves_backwards|moves_forwards" (0/1
+               indicators of the previous output y_t at frame t, frame 0 = "no movement": what
+               persistence and the Markov baseline read) and "push.time" (s since the push began:
+               the time step as a state feature).
                The bare pose names "x" .. "yaw" of older configs mean "flap.x" .. "flap.yaw".
     normalize: "zscore" (default; the paper normalises every feature to mean 0, sd 1): the mean
                and sd of each component over the TRAINING pushes' frames, stored with the machine
@@ -101,11 +106,19 @@ class EventsConfig:
                through the same transform; a component with sd 0 keeps scale 1. "none": raw units.
     scale:     per-component multiplier applied after normalising (one per entry of `state`);
                CrySSMEx quantizes by Euclidean distance, so this weighs a component. Empty = 1.0.
+    indicators: how the previous-output indicators "output.<label>" (0/1 one-hot of y_t) are
+               scaled under normalize = "zscore": "unit" (default) keeps them 0/1 (times their
+               `scale` entry), so any change of label moves the vector by sqrt(2) sd-units, the
+               size of a typical pose difference; "zscore" z-scores them like every component,
+               which blows a rare label up: "moves backwards" is 2e-4 of the full grid's steps,
+               sd 0.014, so its 1 becomes 71 sd-units and that one column decides the quantizer's
+               nearest vector. Ignored under normalize = "none".
     """
 
     state: tuple[str, ...] = FLAP_POSE
     normalize: Normalize = "zscore"
     scale: tuple[float, ...] = ()
+    indicators: Indicators = "unit"
 
     def __post_init__(self) -> None:
         allowed = state_component_names()
@@ -127,6 +140,10 @@ class EventsConfig:
         for s in self.scale:
             if not (math.isfinite(s) and s > 0):
                 raise ValueError(f"scale: entries must be finite and > 0, got {s}")
+        if self.indicators not in typing.get_args(Indicators):
+            raise ValueError(
+                f"indicators: {self.indicators!r}; allowed: {typing.get_args(Indicators)}"
+            )
 
     @property
     def components(self) -> tuple[str, ...]:

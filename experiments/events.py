@@ -22,7 +22,10 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import EvaluationConfig, EventsConfig
 
+OUTPUT_PREFIX = "output."  # the previous-output indicator components (mp.COMPONENTS)
+
 __all__ = [
+    "OUTPUT_PREFIX",
     "Sequences",
     "fit_normalizer",
     "fold_sequences",
@@ -169,13 +172,22 @@ def fit_normalizer(
     dataset: mp.Dataset, cfg: EventsConfig, train_index: Sequence[int]
 ) -> cx.Normalizer:
     """The ``cx.Normalizer`` of ``cfg.normalize`` / ``cfg.scale`` fitted on every recorded frame
-    s_0..s_T of the pushes ``train_index`` (mean / sd per component for "zscore")."""
+    s_0..s_T of the pushes ``train_index`` (mean / sd per component for "zscore"; the
+    previous-output indicators "output.*" keep offset 0 / scale 1 under ``indicators = "unit"``)."""
     names = cfg.components
     frames = [state_frames(dataset, cfg, int(i)) for i in train_index]
     v = np.concatenate(frames) if frames else np.zeros((0, len(names)))
     if cfg.normalize == "zscore" and len(v) == 0:
         raise ValueError("fit_normalizer: normalize='zscore' needs at least one training push")
-    return cx.Normalizer.fit(v, names, cfg.normalize, cfg.scales)
+    fitted = cx.Normalizer.fit(v, names, cfg.normalize, cfg.scales)
+    unit = [k for k, n in enumerate(names) if n.startswith(OUTPUT_PREFIX)]
+    if cfg.normalize != "zscore" or cfg.indicators != "unit" or not unit:
+        return fitted
+    # The 0/1 indicators of y_t stay 0/1 (times their [events] scale): see EventsConfig.indicators.
+    offset, scale = fitted.offset.copy(), fitted.scale.copy()
+    offset[unit] = 0.0
+    scale[unit] = 1.0 / np.asarray(cfg.scales, np.float64)[unit]
+    return cx.Normalizer(offset, scale, names)
 
 
 def fold_sequences(

@@ -49,6 +49,7 @@ seed give a byte-identical file.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -109,6 +110,16 @@ for _j, _col in enumerate(COLUMNS["flap_velocity"][0]):
     COMPONENTS[f"flap.{_col}"] = ("flap_velocity", _j)
 for _j, _col in enumerate(COLUMNS["finger_velocity"][0]):
     COMPONENTS[f"finger.{_col}"] = ("finger_velocity", _j)
+# The previous output y_t as one-hot indicators at frame t ("output.no_movement" = 1.0 where
+# y_t = 0.0): the label of the step that ended at frame t, frame 0 = "no movement" (every push
+# starts at rest), edge-padded after a push's length like the other per-frame arrays. With
+# them a state s_t carries what persistence and the Markov baseline read (y_t) beside the pose.
+OUTPUT_COMPONENTS = tuple("output." + n.replace(" ", "_") for n in LABEL_NAMES)
+for _j, _name in enumerate(OUTPUT_COMPONENTS):
+    COMPONENTS[_name] = ("previous_output", _j)
+# The time since the push started, s (frame k -> k * push.sample_period): the time step as a
+# state feature, for an input symbol without it ([encoding] time_step = false).
+COMPONENTS["push.time"] = ("time", None)
 
 FORMAT = "mjx_polyflap.dataset/2"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -174,13 +185,35 @@ class Dataset:
 
     def component(self, name: str) -> np.ndarray:
         """The per-frame values [N, F] of a named state component (``COMPONENTS``: e.g.
-        ``"flap.roll"``, ``"flap.vx"``, ``"finger.z"``, ``"joint.J2"``, ``"flap.tilt"``) or the
-        per-push motor feature [N] (``"motor.speed"``)."""
+        ``"flap.roll"``, ``"flap.vx"``, ``"finger.z"``, ``"joint.J2"``, ``"flap.tilt"``, the
+        previous-output indicator ``"output.tilts_over"``: 1.0 where y_t is that label, see
+        :attr:`previous_output`; ``"push.time"``: frame k's time k x sample_period, s) or the per-push motor feature [N] (``"motor.speed"``)."""
         if name not in COMPONENTS:
             raise ValueError(f"unknown dataset component {name!r}; known: {sorted(COMPONENTS)}")
         array, col = COMPONENTS[name]
+        if array == "previous_output":
+            return (self.previous_output == col).astype(np.float64)
+        if array == "time":
+            n, f = self.poses.shape[:2]
+            k = np.arange(f, dtype=np.float64) * self.config.push.sample_period
+            return np.broadcast_to(k, (n, f)).copy()
         a = getattr(self, array)
         return a if col is None else a[..., col]
+
+    @functools.cached_property
+    def previous_output(self) -> np.ndarray:
+        """int64 [N, F]: at frame t the index into LABELS of y_t, the output of the step that
+        ended at frame t; frame 0 holds "no movement" (0.0: the push starts at rest) and the
+        frames after a push's length repeat its last output (edge padding)."""
+        n, f = self.poses.shape[:2]
+        out = np.full((n, f), LABELS.index(0.0), dtype=np.int64)
+        out[:, 1:] = self.output_symbols[:, : f - 1]
+        if n and f > 1:
+            last = np.take_along_axis(out, self.length[:, None], axis=1)  # frame length_i
+            pad = np.arange(f)[None, :] > self.length[:, None]
+            out = np.where(pad, last, out)
+        out.setflags(write=False)  # cached: state_frames reads it once per push and component
+        return out
 
     def __len__(self) -> int:
         return len(self.actions)

@@ -9,6 +9,7 @@ import mjx_polyflap as mp
 from experiments.config import ConfigError, EventsConfig, from_table
 from experiments.events import fit_normalizer, fold_sequences, resting_state, state_frames
 from experiments.pipeline import load_run
+from tests.mjx_polyflap._sim_util import short_native
 
 STATE = ("flap.x", "flap.roll", "flap.vx", "flap.wz", "finger.z", "motor.speed", "motor.angle")
 
@@ -75,25 +76,8 @@ def test_the_run_machine_takes_raw_vectors_like_the_scored_one(smoke):
 OUTPUTS = tuple(f"output.{n.replace(' ', '_')}" for n in mp.LABEL_NAMES)
 
 
-def test_previous_output_indicators_hold_y_t_at_frame_t(smoke):
-    ds = load_run(smoke[1]).dataset
-    cfg = EventsConfig(state=("flap.x", *OUTPUTS))
-    rest = mp.LABELS.index(0.0)
-    for i in range(len(ds.actions)):
-        t = int(ds.length[i])
-        s = state_frames(ds, cfg, i)[:, 1:]  # [T+1, 5] one-hot
-        np.testing.assert_array_equal(s.sum(axis=1), 1.0)
-        assert s[0].argmax() == rest  # frame 0: the push starts at rest
-        np.testing.assert_array_equal(s[1:].argmax(axis=1), ds.output_symbols[i, :t])
-    # After a push's length the indicator repeats its last output, like the other frames.
-    i = int(np.argmin(ds.length))
-    prev = ds.previous_output[i]
-    assert (prev[int(ds.length[i]) :] == ds.output_symbols[i, int(ds.length[i]) - 1]).all()
-    assert sorted(set(OUTPUTS)) == sorted(n for n in mp.COMPONENTS if n.startswith("output."))
-
-
-def test_indicators_stay_unit_or_are_z_scored(smoke):
-    ds = load_run(smoke[1]).dataset
+def test_indicators_stay_unit_or_are_z_scored():
+    ds = short_native()  # 4 real pushes of the short protocol
     state = ("flap.x", *OUTPUTS)
     scale = (1.0, 1.0, 0.5, 1.0, 1.0, 1.0)
     raw = np.concatenate([state_frames(ds, EventsConfig(state=state), i) for i in (0, 2, 3)])
@@ -103,6 +87,7 @@ def test_indicators_stay_unit_or_are_z_scored(smoke):
     assert abs(z[:, 0].mean()) < 1e-9  # the pose column is still z-scored
     zs = fit_normalizer(ds, EventsConfig(state=state, indicators="zscore"), [0, 2, 3])
     varying = raw.std(axis=0) > 0
+    assert varying[1:].sum() >= 2  # the pushes have more than one output: a real z-score
     np.testing.assert_allclose(zs.apply(raw).std(axis=0)[varying], 1.0, rtol=1e-9)
     with pytest.raises(
         ConfigError, match=r"unknown component 'output\.flipped'.*'output\.tilts_over'"

@@ -199,3 +199,20 @@ def test_sample_holds_exactly_n_admissible_pushes_and_warns_once():
     assert (
         ds.length.tolist() == np.asarray(mp.frames_per_speed(cfg.push))[ds.actions.speed].tolist()
     )
+
+
+def test_previous_output_and_time_components():
+    """ "output.<label>" is the one-hot of y_t at frame t (frame 0 at rest), "push.time" k x dt."""
+    ds = short_native()
+    names = [f"output.{n.replace(' ', '_')}" for n in mp.LABEL_NAMES]
+    assert sorted(names) == sorted(n for n in mp.COMPONENTS if n.startswith("output."))
+    hot = np.stack([ds.component(n) for n in names], axis=-1)  # [N, F, 5]
+    np.testing.assert_array_equal(hot.sum(axis=-1), 1.0)
+    assert (hot[:, 0].argmax(axis=-1) == mp.LABELS.index(0.0)).all()  # every push starts at rest
+    for i in range(len(ds)):
+        t = int(ds.length[i])
+        np.testing.assert_array_equal(hot[i, 1 : t + 1].argmax(axis=-1), ds.output_symbols[i, :t])
+        # after the push's length: its last output, like the other edge-padded frames
+        assert (hot[i, t + 1 :].argmax(axis=-1) == ds.output_symbols[i, t - 1]).all()
+    dt = ds.config.push.sample_period
+    np.testing.assert_allclose(ds.component("push.time")[2], np.arange(ds.poses.shape[1]) * dt)

@@ -111,8 +111,10 @@ class EventsConfig:
                `scale` entry), so any change of label moves the vector by sqrt(2) sd-units, the
                size of a typical pose difference; "zscore" z-scores them like every component,
                which blows a rare label up: "moves backwards" is 2e-4 of the full grid's steps,
-               sd 0.014, so its 1 becomes 71 sd-units and that one column decides the quantizer's
-               nearest vector. Ignored under normalize = "none".
+               sd 0.014, so its 1 becomes 71 sd-units. "unit" is the a-priori choice, not a
+               measured win: on full-grid fold 0 (configs/full_grid.toml) "zscore" scored on par
+               (one step 0.972 vs 0.970, smoothed log-lik. -0.106 vs -0.110, h = 10 0.892 vs
+               0.886; one fold, not run on the others). Ignored under normalize = "none".
     """
 
     state: tuple[str, ...] = FLAP_POSE

@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 import cryssmex_jax as cx
+import mjx_polyflap as mp
 from experiments.config import ConfigError, EventsConfig, from_table
 from experiments.events import fit_normalizer, fold_sequences, resting_state, state_frames
 from experiments.pipeline import load_run
+from tests.mjx_polyflap._sim_util import short_native
 
 STATE = ("flap.x", "flap.roll", "flap.vx", "flap.wz", "finger.z", "motor.speed", "motor.angle")
 
@@ -69,3 +71,27 @@ def test_the_run_machine_takes_raw_vectors_like_the_scored_one(smoke):
     np.testing.assert_array_equal(
         m.quantize(raw), m.with_normalizer(None).quantize(np.concatenate(train.states))
     )
+
+
+OUTPUTS = tuple(f"output.{n.replace(' ', '_')}" for n in mp.LABEL_NAMES)
+
+
+def test_indicators_stay_unit_or_are_z_scored():
+    ds = short_native()  # 4 real pushes of the short protocol
+    state = ("flap.x", *OUTPUTS)
+    scale = (1.0, 1.0, 0.5, 1.0, 1.0, 1.0)
+    raw = np.concatenate([state_frames(ds, EventsConfig(state=state), i) for i in (0, 2, 3)])
+    unit = fit_normalizer(ds, EventsConfig(state=state, scale=scale), [0, 2, 3])
+    z = unit.apply(raw)
+    np.testing.assert_allclose(z[:, 1:], raw[:, 1:] * np.asarray(scale[1:]), rtol=1e-15)
+    assert abs(z[:, 0].mean()) < 1e-9  # the pose column is still z-scored
+    zs = fit_normalizer(ds, EventsConfig(state=state, indicators="zscore"), [0, 2, 3])
+    varying = raw.std(axis=0) > 0
+    assert varying[1:].sum() >= 2  # the pushes have more than one output: a real z-score
+    np.testing.assert_allclose(zs.apply(raw).std(axis=0)[varying], 1.0, rtol=1e-9)
+    with pytest.raises(
+        ConfigError, match=r"unknown component 'output\.flipped'.*'output\.tilts_over'"
+    ):
+        from_table(EventsConfig, {"state": ["flap.x", "output.flipped"]}, "x.toml", key="events")
+    with pytest.raises(ConfigError, match="indicators"):
+        from_table(EventsConfig, {"indicators": "minmax"}, "x.toml", key="events")

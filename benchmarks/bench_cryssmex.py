@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import hashlib
 import json
 import os
 import resource
@@ -62,17 +63,24 @@ def _robot_events(name: str, fold: int = 0):
     extraction of ``python -m experiments`` sees, z-scored on them), simulated natively, cached."""
     import numpy as np
 
-    path = os.path.join(OUT, f"events_{name}.npz")
+    import mjx_polyflap as mp
+    from experiments.config import config_hash, load_config
+
+    cfg = load_config(os.path.join(ROOT, "configs", f"{name}.toml"))
+    # The cache is keyed by what the events are made of (a config edit, e.g. a new state, must
+    # not reuse the old events).
+    parts = [config_hash(c) for c in (cfg.sim_config(), cfg.events, cfg.evaluation)]
+    key = hashlib.sha256(f"{parts} fold {fold}".encode()).hexdigest()[:12]
+    path = os.path.join(OUT, f"events_{name}_{key}.npz")
     if not os.path.exists(path):
-        import mjx_polyflap as mp
-        from experiments.config import load_config
         from experiments.evaluate import kfold_split
         from experiments.pipeline import fold_data
 
-        cfg = load_config(os.path.join(ROOT, "configs", f"{name}.toml"))
-        dataset = os.environ.get("BENCH_CX_DATASET", "")
-        if dataset:  # an already simulated dataset.npz of this config (--dataset)
+        dataset = os.environ.get("BENCH_CX_DATASET", "") if name == "full_grid" else ""
+        if dataset:  # the full grid's already simulated dataset.npz (--dataset)
             ds = mp.load_dataset(dataset)
+            if ds.config != cfg.sim_config():
+                raise SystemExit(f"--dataset {dataset}: simulated with another config")
         else:
             sim = cfg.sim_config()
             native = dataclasses.replace(sim.simulation, backend="mujoco")

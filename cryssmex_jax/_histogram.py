@@ -149,8 +149,8 @@ def _transitions(q, qn, x, y, valid, n_valid, ranks, scap, tcap):
         n_x, n_y = xv.shape[0], yv.shape[0]
         key = ((q * n_x + xr) * n_y + yr) * scap + qn  # same order as (q, x, y, q')
         if _dense(n_cells, n):
-            hist = jnp.zeros(n_cells, jnp.int32).at[jnp.where(valid, key, n_cells)].add(
-                1, mode="drop"
+            hist = (
+                jnp.zeros(n_cells, jnp.int32).at[jnp.where(valid, key, n_cells)].add(1, mode="drop")
             )
             nonzero = hist > 0
             n_trans = jnp.sum(nonzero.astype(jnp.int32))
@@ -281,9 +281,13 @@ def count(
 
     several = pair_nt[pair_id] > 1
     n_pair_row = pair_n[pair_id]
-    t_noise = new_t & several & (
-        _small(n_y_elem, n_pair_row, min_events, min_fraction)
-        | _small(n_q_row, n_pair_row, min_events, min_fraction)
+    t_noise = (
+        new_t
+        & several
+        & (
+            _small(n_y_elem, n_pair_row, min_events, min_fraction)
+            | _small(n_q_row, n_pair_row, min_events, min_fraction)
+        )
     )
 
     # Cells the equivalence reads (``_equivalence._cells``): for each of its rows (the kept
@@ -357,6 +361,4 @@ def analyze(
     """
     node = quantize_nodes(quant, state, chunk)
     next_node = quantize_nodes(quant, next_state, chunk)
-    return count(
-        quant, node, next_node, x, y, ranks, min_events, n_valid, min_fraction, scap, tcap
-    )
+    return count(quant, node, next_node, x, y, ranks, min_events, n_valid, min_fraction, scap, tcap)

@@ -187,7 +187,8 @@ class Dataset:
         """The per-frame values [N, F] of a named state component (``COMPONENTS``: e.g.
         ``"flap.roll"``, ``"flap.vx"``, ``"finger.z"``, ``"joint.J2"``, ``"flap.tilt"``, the
         previous-output indicator ``"output.tilts_over"``: 1.0 where y_t is that label, see
-        :attr:`previous_output`; ``"push.time"``: frame k's time k x sample_period, s) or the per-push motor feature [N] (``"motor.speed"``)."""
+        :attr:`previous_output`; ``"push.time"``: frame k's time k x sample_period, s) or the
+        per-push motor feature [N] (``"motor.speed"``)."""
         if name not in COMPONENTS:
             raise ValueError(f"unknown dataset component {name!r}; known: {sorted(COMPONENTS)}")
         array, col = COMPONENTS[name]

@@ -51,6 +51,7 @@ import os
 import pickle
 import tempfile
 import time
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 
@@ -66,12 +67,64 @@ _SUFFIX = ".jaxexe"
 _cache_dir: Path | None = None
 # Counts and seconds of this process's module-cache work (benchmark, tests): entries loaded, units
 # compiled because no readable entry existed, entries found unreadable, entries written.
-_stats = {"hits": 0, "misses": 0, "bad": 0, "written": 0, "load_s": 0.0, "compile_s": 0.0}
+_stats = {
+    "hits": 0,
+    "misses": 0,
+    "bad": 0,
+    "written": 0,
+    "load_s": 0.0,
+    "compile_s": 0.0,
+    "released": 0,
+}
+_units: weakref.WeakSet[CachedJit] = weakref.WeakSet()  # every unit, for release_programs
+
+# Share of the kernel's limit on memory mappings (Linux vm.max_map_count, 65,530 by default) past
+# which release_if_crowded drops the compiled programs. Why: XLA's CPU backend maps the code of
+# every kernel of every executable separately, ~300 mappings a program of the extractor; the full
+# grid's experiment (three event-count buckets x ~46 programs, the evaluation's forward passes)
+# passed the limit after 11 minutes and died in LLVM ("Cannot allocate memory", then a
+# segfault), and so did a long configs/reproduce.toml sweep, with 20 GB of RAM free. Released
+# executables free their mappings (measured: 40 programs 1,582 -> 523 mappings); the next call
+# loads its unit from the module cache (~0.1 s) or compiles it again.
+MAP_SHARE = 0.5
+
+
+def _map_pressure() -> float:
+    """This process's memory mappings / the kernel's limit; 0 where /proc does not tell."""
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            limit = int(f.read())
+        with open("/proc/self/maps", "rb") as f:
+            n = sum(1 for _ in f)
+    except (OSError, ValueError):
+        return 0.0
+    return n / limit if limit > 0 else 0.0
+
+
+def release_programs() -> None:
+    """Drop every compiled program this process holds (``jax.clear_caches`` and the units' loaded
+    executables), so XLA frees their memory and mappings; later calls load or compile again."""
+    for unit in list(_units):
+        unit._loaded.clear()
+    jax.clear_caches()
+    _stats["released"] += 1
+
+
+def release_if_crowded() -> bool:
+    """:func:`release_programs` when the process holds more than :data:`MAP_SHARE` of the
+    kernel's memory-mapping limit (see there); returns whether it did. Called by the extractor
+    before each extraction and before a unit loads or compiles a program."""
+    if _map_pressure() <= MAP_SHARE:
+        return False
+    _log.info("cryssmex_jax: releasing compiled programs (memory-mapping limit)")
+    release_programs()
+    return True
 
 
 def cache_stats() -> dict:
     """A copy of this process's module-cache counters (hits, misses, bad, written, load_s,
-    compile_s: seconds spent loading entries / lowering + compiling on a miss)."""
+    compile_s: seconds spent loading entries / lowering + compiling on a miss; released: how
+    often the compiled programs were dropped, :func:`release_programs`)."""
     return dict(_stats)
 
 
@@ -130,6 +183,7 @@ class CachedJit:
         self._loaded: dict[tuple, Callable] = {}
         self._params = tuple(inspect.signature(fun).parameters)
         functools.update_wrapper(self, fun)
+        _units.add(self)
 
     def _as_keywords(self, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
         """A static argument passed by position (``f(q, v, 256)``), and every argument after it,
@@ -182,6 +236,7 @@ class CachedJit:
         return directory / f"{self._name}-{hashlib.sha256(text.encode()).hexdigest()[:32]}{_SUFFIX}"
 
     def _load_or_compile(self, directory, tree, sig, static, args, kwargs):
+        release_if_crowded()
         path = self._path(directory, tree, sig, static)
         t0 = time.perf_counter()
         compiled = _read(path)

@@ -60,7 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cryssmex_jax._checkpoint import Checkpointer, check_compatible
-from cryssmex_jax._compiled import cached_jit
+from cryssmex_jax._compiled import cached_jit, release_if_crowded
 from cryssmex_jax._config import ExtractConfig
 from cryssmex_jax._equivalence import equivalence_blocks
 from cryssmex_jax._events import Events
@@ -693,6 +693,7 @@ def extract(
     cfg = ExtractConfig() if cfg is None else cfg
     if not isinstance(cfg, ExtractConfig):
         raise ValueError(f"extract: cfg must be an ExtractConfig, got {type(cfg).__name__}")
+    release_if_crowded()  # a long-lived process (folds, sweeps) must not run out of mappings
     ctx = Context.build(events, cfg)
     ckpt = Checkpointer(checkpoint_dir) if checkpoint_dir is not None else None
     try:

@@ -193,3 +193,29 @@ def test_entry_written_after_a_jax_cache_hit_runs(tmp_path):
     third = _small_child(tmp_path, "module")
     assert third["hits"] == 1 and third["misses"] == 0
     assert first["value"] == second["value"] == third["value"]
+
+
+def test_crowded_process_releases_its_programs_and_reloads_them(module_cache, monkeypatch):
+    """Near the kernel's memory-mapping limit the units drop their executables (and JAX its
+    caches: replaced by a recorder here, so the rest of the suite keeps its compiled programs)
+    and the next call loads the unit again from the module cache, same result."""
+    cleared = []
+    monkeypatch.setattr(_compiled.jax, "clear_caches", lambda: cleared.append(1))
+    unit = _unit()
+    want = _call(unit)
+    monkeypatch.setattr(_compiled, "_map_pressure", lambda: 0.1)
+    assert not _compiled.release_if_crowded() and not cleared
+    monkeypatch.setattr(_compiled, "_map_pressure", lambda: 0.9)
+    before = _compiled.cache_stats()
+    assert _compiled.release_if_crowded() and cleared
+    assert len(unit._loaded) == 0  # nothing held: the loaded executable is gone
+    monkeypatch.setattr(_compiled, "_map_pressure", lambda: 0.1)
+    got = _call(unit)
+    np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(want[0]))
+    after = _compiled.cache_stats()
+    assert after["released"] == before["released"] + 1
+    assert after["hits"] >= before["hits"] + 1 and after["misses"] == before["misses"]
+
+
+def test_map_pressure_reads_this_process():
+    assert 0.0 < _compiled._map_pressure() < _compiled.MAP_SHARE  # a test process is far below

@@ -510,22 +510,9 @@ def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> Extr
     t0 = time.perf_counter()
     quant = init_quantizer(cfg.initial_capacity, events.dim)
     nb = ctx.nb
-    an = _analyze(
-        quant,
-        ctx.vectors[:nb],
-        ctx.x,
-        ctx.y,
-        ctx.vectors[nb:],
-        chunk=cfg.chunk_size,
-        ranks=ctx.ranks,
-        min_events=cfg.min_split_events,
-        n_valid=ctx.n_valid,
-        min_fraction=np.float32(cfg.min_split_fraction),
-        scap=QCAP_MIN,  # one state
-        tcap=ctx.tcap(0),  # one state: at most |X|·|Y| transitions (tables padded to 2^k)
-    )
-    if int(an.n_trans) > ctx.tcap(0):  # more than MCAP_MIN / 2 (input, output) pairs
-        an = _analyze(
+
+    def analyze(tcap: int) -> Analysis:
+        return _analyze(
             quant,
             ctx.vectors[:nb],
             ctx.x,
@@ -536,9 +523,16 @@ def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> Extr
             min_events=cfg.min_split_events,
             n_valid=ctx.n_valid,
             min_fraction=np.float32(cfg.min_split_fraction),
-            scap=QCAP_MIN,
-            tcap=nb,
+            scap=QCAP_MIN,  # one state
+            tcap=tcap,
         )
+
+    # One state has at most |X|·|Y| transitions (tables padded to 2^k); more than fit the
+    # shortest list (MCAP_MIN / 2 (input, output) pairs) are counted again in a list as long as
+    # the events.
+    an = analyze(ctx.tcap(0))
+    if int(an.n_trans) > ctx.tcap(0):
+        an = analyze(nb)
     h = _summary(an, ctx.n)
     node = jnp.concatenate([an.node, an.next_node])
     rec = _record(0, h, 0, time.perf_counter() - t0)

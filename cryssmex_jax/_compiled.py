@@ -149,11 +149,17 @@ def cache_dir() -> Path | None:
 
 @functools.cache
 def source_digest() -> str:
-    """SHA-256 (hex, 16 digits) of every ``.py`` file of ``cryssmex_jax`` (names and bytes)."""
+    """SHA-256 (hex, 16 digits) of every ``.py`` file of ``cryssmex_jax`` (names and bytes), read
+    once when the package is imported (below): the code that runs, even if a file is edited
+    while the process runs (a digest read later would file old executables under the new
+    code's key)."""
     h = hashlib.sha256()
     for p in sorted(Path(__file__).parent.glob("*.py")):
         h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
     return h.hexdigest()[:16]
+
+
+source_digest()
 
 
 def _leaf_signature(leaf) -> tuple | None:

@@ -202,7 +202,21 @@ def test_sigkill_during_simulation_and_extraction_resumes_to_the_same_machine(sm
     env = cli_env(tmp_path / "jax_cache")
     args = [str(SMOKE), "--out", str(out)]
 
-    run_and_kill(args, env, _first_seen("simulate: ", 1.5))
+    # The kill must land inside the simulate stage: after the physics, before the stage writes
+    # dataset.npz. A fixed delay after the progress bar raced the 6 short pushes (an idle machine
+    # finished them in under the 1.5 s it waited), so the run pauses there, through a wrapper of
+    # mp.simulate in the test's own process (not through the library).
+    paused = [
+        "-c",
+        "import sys, time, mjx_polyflap as mp, experiments as E; real = mp.simulate\n"
+        "def simulate(*a, **k):\n"
+        "    ds = real(*a, **k); print('simulated, pausing', file=sys.stderr, flush=True)\n"
+        "    time.sleep(120); return ds\n"
+        "mp.simulate = simulate; E.run(E.load(sys.argv[1]), sys.argv[2])",
+        str(SMOKE),
+        str(out),
+    ]
+    run_and_kill([], env, _first_seen("simulated, pausing", 0.0), python_args=paused)
     assert (out / "config.json").is_file()
     assert not (out / "dataset.npz").exists(), "the kill should land inside the simulate stage"
 

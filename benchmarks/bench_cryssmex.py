@@ -363,22 +363,8 @@ def main() -> None:
         cases = []
     for case in cases:
         comp = _run("compiled", case, args.timeout)
-        n = comp.get("n_events", 0)
         family = case.split("x", 1)[1] if "x" in case else case
-        if n <= args.ref_max:
-            ref = _run("reference", case, args.timeout)
-            if "error" not in ref:
-                ref_rate[family] = ref["seconds_per_iteration"] / n
-                ref["extrapolated"] = False
-        elif family in ref_rate:
-            ref = {"seconds_per_iteration": ref_rate[family] * n, "extrapolated": True}
-        else:
-            ref = {"error": "not run"}
-        row = {"compiled": comp, "reference": ref}
-        if "error" not in comp and "seconds_per_iteration" in ref:
-            row["speedup_per_iteration"] = ref["seconds_per_iteration"] / max(
-                comp["seconds_per_iteration"], 1e-9
-            )
+        row = _row(comp, _reference(case, family, comp.get("n_events", 0), args, ref_rate))
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
         if case == "paper":
@@ -411,17 +397,9 @@ def _table(args) -> None:
     for g in args.grid:
         d, nx = g.split("x")
         for n in sorted(args.events):
-            comp = _run("compiled", f"{n}x{d}x{nx}", args.timeout)
-            if n <= args.ref_max:
-                ref = _run("reference", f"{n}x{d}x{nx}", args.timeout)
-                if "error" not in ref:
-                    ref_rate[g] = ref["seconds_per_iteration"] / n
-                    ref["extrapolated"] = False
-            elif g in ref_rate:  # linear in the event count, from the largest measured
-                ref = {"seconds_per_iteration": ref_rate[g] * n, "extrapolated": True}
-            else:
-                ref = {"error": "not run"}
-            rows.append(_row(comp, ref))
+            case = f"{n}x{d}x{nx}"
+            comp = _run("compiled", case, args.timeout)
+            rows.append(_row(comp, _reference(case, g, n, args, ref_rate)))
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     long_case = _long_case(args.timeout)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
@@ -441,6 +419,21 @@ def _table(args) -> None:
         )
         _print_profile(long_case["profile"], w["seconds"], w["iterations"])
     print(f"\n(one run, {meta['seconds']:.0f} s, load average at the end {meta['load_average']})")
+
+
+def _reference(case: str, family: str, n: int, args, ref_rate: dict[str, float]) -> dict:
+    """The reference's run of ``case`` (``n`` events) up to ``--ref-max`` events, recording its
+    seconds per iteration and event in ``ref_rate[family]``; beyond, that rate extrapolated
+    linearly in the event count from the largest measured case of the family."""
+    if n <= args.ref_max:
+        ref = _run("reference", case, args.timeout)
+        if "error" not in ref:
+            ref_rate[family] = ref["seconds_per_iteration"] / n
+            ref["extrapolated"] = False
+        return ref
+    if family in ref_rate:
+        return {"seconds_per_iteration": ref_rate[family] * n, "extrapolated": True}
+    return {"error": "not run"}
 
 
 def _row(comp: dict, ref: dict) -> dict:

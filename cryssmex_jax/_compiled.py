@@ -77,6 +77,12 @@ _stats = {
     "released": 0,
 }
 _units: weakref.WeakSet[CachedJit] = weakref.WeakSet()  # every unit, for release_programs
+# One row per program this process loaded or compiled through the module cache (the benchmark's
+# program table, issue 10: "list every compiled program"): unit, static arguments, the distinct
+# argument shapes, how it was made (loaded / compiled), seconds to lower, compile, load, and with
+# profile_programs(True) the seconds and calls of its runs (each call blocked until ready).
+_programs: list[dict] = []
+_profile_runs = False
 
 # Share of the kernel's limit on memory mappings (Linux vm.max_map_count, 65,530 by default) past
 # which release_if_crowded drops the compiled programs. Why: XLA's CPU backend maps the code of
@@ -87,6 +93,26 @@ _units: weakref.WeakSet[CachedJit] = weakref.WeakSet()  # every unit, for releas
 # executables free their mappings (measured: 40 programs 1,582 -> 523 mappings); the next call
 # loads its unit from the module cache (~0.1 s) or compiles it again.
 MAP_SHARE = 0.5
+
+
+# XLA options of every unit (jax.jit(..., compiler_options=...)), module cache on or off: none.
+# Tried on the full grid's fold (issue 10, "XLA options that trade run time for compile time";
+# loaded 2-core machine, one run each, first 2-3 iterations, 7-10 programs):
+#   xla_backend_optimization_level=0    XLA compile -30 %, warm 2x, and another machine (the
+#                                       model vectors' last bits moved): out
+#   xla_backend_optimization_level=1    no change
+#   xla_llvm_disable_expensive_passes   compile -8 %, same machine: too little to matter
+#   xla_cpu_parallel_codegen_split_count=1   within the noise
+#   xla_cpu_use_fusion_emitters=False   compile -17 to -37 %, same machine, but the equivalence
+#                                       kernel 1.5-2x slower warm (0.17-0.20 s -> 0.30-0.39 s a
+#                                       call at full-grid size), the whole fold's warm run
+#                                       8.4 -> 23 s: out
+# (xla_cpu_disable_loop_unrolling, xla_cpu_disable_slp_vectorizer: not accepted by jaxlib 0.10.)
+XLA_OPTIONS: dict = {}
+
+
+def _xla_options() -> dict | None:
+    return dict(XLA_OPTIONS) or None
 
 
 def _map_pressure() -> float:
@@ -119,6 +145,19 @@ def release_if_crowded() -> bool:
     _log.info("cryssmex_jax: releasing compiled programs (memory-mapping limit)")
     release_programs()
     return True
+
+
+def program_log() -> list[dict]:
+    """Copies of this process's program rows (see ``_programs``): one per loaded or compiled
+    program of the module cache path (empty while the module cache is off)."""
+    return [dict(r) for r in _programs]
+
+
+def profile_programs(on: bool) -> None:
+    """Time every module-cache call per program (blocked until ready; the benchmark only: a
+    blocked call serialises the host and the device)."""
+    global _profile_runs
+    _profile_runs = bool(on)
 
 
 def cache_stats() -> dict:
@@ -185,8 +224,8 @@ class CachedJit:
     def __init__(self, fun: Callable, static_argnames: tuple[str, ...] = ()):
         self._name = fun.__name__
         self._static = tuple(static_argnames)
-        self._jit = jax.jit(fun, static_argnames=self._static)
-        self._loaded: dict[tuple, Callable] = {}
+        self._jit = jax.jit(fun, static_argnames=self._static, compiler_options=_xla_options())
+        self._loaded: dict[tuple, tuple[Callable, dict]] = {}
         self._params = tuple(inspect.signature(fun).parameters)
         functools.update_wrapper(self, fun)
         _units.add(self)
@@ -221,11 +260,18 @@ class CachedJit:
         if any(s is None for s in sig):
             return self._jit(*args, **kwargs)
         key = (directory, tree, sig, static)
-        compiled = self._loaded.get(key)
-        if compiled is None:
-            compiled = self._load_or_compile(directory, tree, sig, static, args, kwargs)
-            self._loaded[key] = compiled
-        return compiled(*args, **dynamic)
+        entry = self._loaded.get(key)
+        if entry is None:
+            entry = self._load_or_compile(directory, tree, sig, static, args, kwargs)
+            self._loaded[key] = entry
+        compiled, row = entry
+        if not _profile_runs:
+            return compiled(*args, **dynamic)
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args, **dynamic))
+        row["run_s"] += time.perf_counter() - t0
+        row["calls"] += 1
+        return out
 
     def _path(self, directory: Path, tree, sig, static) -> Path:
         text = "|".join(
@@ -242,21 +288,42 @@ class CachedJit:
         return directory / f"{self._name}-{hashlib.sha256(text.encode()).hexdigest()[:32]}{_SUFFIX}"
 
     def _load_or_compile(self, directory, tree, sig, static, args, kwargs):
+        """(executable, its program-log row) for one signature: loaded from the module cache,
+        else lowered, compiled and written."""
         release_if_crowded()
         path = self._path(directory, tree, sig, static)
+        shapes = sorted({s[0] for s in sig if s[0]}, key=lambda t: (len(t), t))
+        row = {
+            "unit": self._name,
+            "static": {k: v for k, v in static},
+            "shapes": [list(t) for t in shapes],
+            "made": "loaded",
+            "lower_s": 0.0,
+            "compile_s": 0.0,
+            "load_s": 0.0,
+            "run_s": 0.0,
+            "calls": 0,
+        }
+        _programs.append(row)
         t0 = time.perf_counter()
         compiled = _read(path)
         if compiled is not None:
             _stats["hits"] += 1
-            _stats["load_s"] += time.perf_counter() - t0
-            return compiled
+            row["load_s"] = time.perf_counter() - t0
+            _stats["load_s"] += row["load_s"]
+            return compiled, row
         _stats["misses"] += 1
+        row["made"] = "compiled"
         t0 = time.perf_counter()
         with _fresh_compile():
-            compiled = self._jit.lower(*args, **kwargs).compile()
-        _stats["compile_s"] += time.perf_counter() - t0
+            lowered = self._jit.lower(*args, **kwargs)
+            t1 = time.perf_counter()
+            compiled = lowered.compile()
+        t2 = time.perf_counter()
+        row["lower_s"], row["compile_s"] = t1 - t0, t2 - t1
+        _stats["compile_s"] += t2 - t0
         _write(path, compiled)
-        return compiled
+        return compiled, row
 
 
 @contextlib.contextmanager

@@ -80,6 +80,29 @@ def test_a_fresh_unit_loads_the_entry(module_cache):
     assert len(_entries(module_cache)) == 3
 
 
+def test_program_log_lists_each_program_once_with_how_it_was_made(module_cache):
+    """The benchmark's program table (issue 10): one row per program of the module-cache path,
+    compiled (lower and XLA seconds) or loaded (load seconds), with its static arguments and
+    argument shapes; with profile_programs on, its runs are timed and counted."""
+    start = len(_compiled.program_log())
+    _call(_unit())
+    unit = _unit()  # as in a new process: loads the entry
+    _compiled.profile_programs(True)
+    try:
+        _call(unit)
+        _call(unit)
+    finally:
+        _compiled.profile_programs(False)
+    compiled, loaded = _compiled.program_log()[start:]
+    assert compiled["made"] == "compiled" and loaded["made"] == "loaded"
+    assert compiled["compile_s"] > 0 and compiled["load_s"] == 0
+    assert loaded["load_s"] > 0 and loaded["compile_s"] == loaded["lower_s"] == 0
+    for row in (compiled, loaded):
+        assert row["unit"] == "_kernel" and row["static"] == {"k": 5}
+        assert row["shapes"] == [[3], [8]]
+    assert compiled["calls"] == 0 and loaded["calls"] == 2 and loaded["run_s"] > 0
+
+
 def test_a_static_argument_passed_by_position(module_cache):
     # Machine.quantize passes its static chunk by position; the loaded executable takes the
     # dynamic arguments only, so the wrapper must recognise the static one by its place.

@@ -229,9 +229,22 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         }
         out["programs"] = sum(f._cache_size() for f in cx.compiled_functions().values())
         seconds, calls = _profiled()  # the warm run's profile (cache runs too: --table)
+        _compiled.profile_programs(True)  # run s per program, in the warm run
         t0 = time.perf_counter()
         r = cx.extract(events, cfg)
         warm = time.perf_counter() - t0
+        _compiled.profile_programs(False)
+        # Every program of the module-cache path: made (loaded / compiled) in the cold run, run
+        # s / calls in the warm run (empty for "compiled": the module cache is off there).
+        out["program_log"] = [
+            {k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}
+            for row in _compiled.program_log()
+        ]
+        if os.environ.get("BENCH_CX_MACHINE_OUT"):  # the machine, to compare trees bit for bit
+            with open(os.environ["BENCH_CX_MACHINE_OUT"] + f".{impl}.json", "w") as f:
+                f.write(r.machine.to_json())
+            with open(os.environ["BENCH_CX_MACHINE_OUT"] + f".{impl}.history.json", "w") as f:
+                json.dump([dataclasses.astuple(h)[:-1] for h in r.history], f)
         out.update(
             seconds=warm,
             cold_seconds=cold,
@@ -364,7 +377,11 @@ def main() -> None:
     for case in cases:
         comp = _run("compiled", case, args.timeout)
         family = case.split("x", 1)[1] if "x" in case else case
-        row = _row(comp, _reference(case, family, comp.get("n_events", 0), args, ref_rate))
+        if "error" in comp:  # no event count to race or to extrapolate from: an error row
+            ref = {"error": "not run (the compiled run failed)"}
+        else:
+            ref = _reference(case, family, comp["n_events"], args, ref_rate)
+        row = _row(comp, ref)
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
         if case == "paper":
@@ -425,6 +442,8 @@ def _reference(case: str, family: str, n: int, args, ref_rate: dict[str, float])
     """The reference's run of ``case`` (``n`` events) up to ``--ref-max`` events, recording its
     seconds per iteration and event in ``ref_rate[family]``; beyond, that rate extrapolated
     linearly in the event count from the largest measured case of the family."""
+    if n <= 0:  # a failed compiled run reports no event count (``ref_rate`` divides by it)
+        return {"error": "not run (no event count)"}
     if n <= args.ref_max:
         ref = _run("reference", case, args.timeout)
         if "error" not in ref:
@@ -456,6 +475,41 @@ def _long_case(timeout: float) -> dict:
     if p.returncode != 0:
         return {"error": p.stderr[-800:]}
     return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _print_programs(cache_rows) -> None:
+    """The program table (issue 10: "list every compiled program"): per fresh process of the
+    cache runs, every program of the module-cache path with its unit, static arguments (the key
+    capacities), argument shapes, how it was made and the seconds to lower, compile, load and
+    run (the warm run's calls), then the totals per unit."""
+    for r in cache_rows:
+        log = r.get("program_log")
+        if "error" in r or not log:
+            continue
+        print(f"\nPrograms, {r['case']}, {r['process']} process ({len(log)} programs):\n")
+        print(
+            "| # | unit | static (capacities) | shapes | made | lower s | XLA s | load s | "
+            "run s (calls) |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|")
+        for i, p in enumerate(log):
+            static = ", ".join(f"{k}={v}" for k, v in p["static"].items()) or "-"
+            shapes = " ".join("x".join(map(str, t)) for t in p["shapes"])
+            print(
+                f"| {i} | {p['unit']} | {static} | {shapes} | {p['made']} | "
+                f"{p['lower_s']:.2f} | {p['compile_s']:.2f} | {p['load_s']:.3f} | "
+                f"{p['run_s']:.3f} ({p['calls']}) |"
+            )
+        print("\n| unit | programs | lower s | XLA s | load s | run s (calls) |")
+        print("|---|---|---|---|---|---|")
+        units = sorted({p["unit"] for p in log})
+        for u in [*units, None]:
+            ps = [p for p in log if u is None or p["unit"] == u]
+            tot = {k: sum(p[k] for p in ps) for k in ("lower_s", "compile_s", "load_s", "run_s")}
+            print(
+                f"| {u or 'all'} | {len(ps)} | {tot['lower_s']:.2f} | {tot['compile_s']:.2f} | "
+                f"{tot['load_s']:.2f} | {tot['run_s']:.2f} ({sum(p['calls'] for p in ps)}) |"
+            )
 
 
 def _print_tables(rows, cache_rows) -> None:
@@ -518,6 +572,7 @@ def _print_tables(rows, cache_rows) -> None:
                 f"{ev.get('cache_hits', 0)} / {ev.get('cache_misses', 0)} | "
                 f"{mc['hits']} / {mc['misses']} ({mc['load_s']:.3g}) |"
             )
+        _print_programs(cache_rows)
 
 
 if __name__ == "__main__":

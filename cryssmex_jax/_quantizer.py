@@ -35,18 +35,45 @@ FREE, INTERNAL, LEAF, DEAD = 0, 1, 2, 3
 DENSE_CELLS_PER_EVENT = 4
 
 
-# Prefix scans of N-sized int32 vectors: lax.associative_scan instead of jnp.cumsum /
-# lax.cummax, which XLA CPU lowers to a slow reduce-window (2^20 int32, best of 7, loaded
-# 2-core machine: cumsum 29 ms vs 11 ms, cummax 64 ms vs 7 ms). Integer sums and maxima are
-# exact in any association, so the results are the same.
+# Prefix scans of N-sized int32 vectors, blocked: rows of SCAN_BLOCK elements scanned along the
+# row (jax.lax.cumsum / cummax: one reduce-window), the rows' totals scanned the same way, then
+# added. Integer sums and maxima are exact in any association: the same values as any scan.
+# Why blocked: lax.associative_scan (the previous way; jnp.cumsum on XLA CPU is a slow
+# reduce-window, 2^20 int32: 12 ms) emits ~4 kernels per level of its log2(N)-deep tree, ~70
+# kernels a scan at 131k elements: 1.5-2.0 s of XLA compile per scan, a third of a count
+# program's compile, and code that every later process loads again. Measured (loaded 2-core
+# machine, best of 7, /tmp script of the session that made this change):
+#               compile s   run ms at 131k / 1M / 4M
+#   associative 1.5 - 2.0   0.54 / 4.3 / 31
+#   lax.cumsum  0.3 - 0.5   1.04 / 12  / 84
+#   blocked 256 0.3 - 0.5   0.79 / 6.7 / 51-56
+#   blocked 1024 0.35-0.48  0.57 / 6.2 / 26
+SCAN_BLOCK = 1024
+
+
+def _blocked_scan(a: jax.Array, scan, combine, fill) -> jax.Array:
+    """Inclusive scan of an int vector with ``scan`` (lax.cumsum / lax.cummax) in rows of
+    SCAN_BLOCK elements; ``combine`` adds the exclusive scan of the earlier rows (``fill``: the
+    identity, also the padding)."""
+    n = a.shape[0]
+    if n <= SCAN_BLOCK:
+        return scan(a)
+    m = -(-n // SCAN_BLOCK) * SCAN_BLOCK
+    rows = jnp.pad(a, (0, m - n), constant_values=fill).reshape(-1, SCAN_BLOCK)
+    inner = scan(rows, axis=1)
+    tot = inner[:, -1]
+    before = jnp.concatenate([jnp.full((1,), fill, a.dtype), scan(tot)[:-1]])
+    return combine(inner, before[:, None]).reshape(-1)[:n]
+
+
 def _cumsum(a: jax.Array) -> jax.Array:
     """Inclusive prefix sum of an int vector."""
-    return jax.lax.associative_scan(jnp.add, a)
+    return _blocked_scan(a, jax.lax.cumsum, jnp.add, 0)
 
 
 def _cummax(a: jax.Array) -> jax.Array:
     """Inclusive running maximum of an int vector."""
-    return jax.lax.associative_scan(jnp.maximum, a)
+    return _blocked_scan(a, jax.lax.cummax, jnp.maximum, jnp.iinfo(a.dtype).min)
 
 
 def _compact(mask: jax.Array, size: int, fill: int) -> jax.Array:

@@ -127,7 +127,15 @@ class ExtractResult:
 # large runs it would oversize the dense [mcap, qcap] equivalence tables by up to 16x (x2: 4x).
 QCAP_MIN = 64  # states
 MCAP_MIN = 4096  # distinct transitions
-CAP_GROWTH = 2  # factor between successive capacities (quantizer nodes, states, rows)
+CAP_GROWTH = 2  # factor between successive capacities (states; a machine's node capacity)
+# The extractor's quantizer arrays grow x8 (128, 1024, 8192 nodes): node-sized work is small
+# (the descent costs O(path), not O(nodes); split / count / merge touch [nodes] arrays once), so
+# a larger step costs little and every unit sees fewer node capacities (issue 10, fewer
+# programs; measured on the full grid's fold: see the README's program table).
+NODE_GROWTH = 8
+# Transition-list lengths: nb / 8^k (Context.tcap). Before: 4096 x 2^k, 6 lengths on the full
+# grid's fold (4,096 .. 131,072), each a count and an equivalence program of its own; now 2.
+TCAP_STEP = 8
 N_MIN = 1024  # events (padded event count)
 SYMBOLS_MIN = 8  # distinct input / output symbols (padded value tables)
 CCAP_MIN = QCAP_MIN * MCAP_MIN  # equivalence cells: the full table at the floors
@@ -208,13 +216,17 @@ def _merge_nodes(quant, nodes, block, survivor):
     return merge(quant, block, survivor), merge_redirect(quant, block, survivor)[nodes]
 
 
-def _equivalence_rows(
-    an: Analysis, qcap: int, mcap: int, mode: str, x_cap: int, xy_cap: int, cell_cap: int
-):
-    # Noise transitions are left out: a stray event must not keep two true twins apart.
+def _equivalence_rows(an: Analysis, qcap: int, mode: str, x_cap: int, xy_cap: int, cell_cap: int):
+    """The equivalence (``equivalence_blocks``) on the kept rows of ``an``'s transition list.
+
+    Noise transitions are left out (a stray event must not keep two true twins apart): the kept
+    rows are compacted to the front of a list as long as the analysis's (``tcap`` rows), so the
+    program is keyed by the count's list length and not by a second row capacity (issue 10,
+    fewer programs: on the full grid's fold the pairs (tcap, mcap) made 9 of 12 equivalence
+    programs distinct)."""
     valid_rows = an.t_first & ~an.t_noise
-    rows = _compact(valid_rows, mcap, an.t_first.shape[0])
     n = an.t_first.shape[0]
+    rows = _compact(valid_rows, n, n)
     valid = rows < n
     r = jnp.clip(rows, 0, n - 1)
     return equivalence_blocks(
@@ -240,7 +252,7 @@ _count = cached_jit(count, static_argnames=("scap", "tcap"))
 _split = cached_jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
 _merge = cached_jit(_merge_nodes)
 _equivalence = cached_jit(
-    _equivalence_rows, static_argnames=("qcap", "mcap", "mode", "x_cap", "xy_cap", "cell_cap")
+    _equivalence_rows, static_argnames=("qcap", "mode", "x_cap", "xy_cap", "cell_cap")
 )
 
 
@@ -453,10 +465,15 @@ class Context:
         return np.concatenate([node[: self.n], node[self.nb : self.nb + self.n]])
 
     def tcap(self, n_trans: int) -> int:
-        """Rows of count's transition list for about ``n_trans`` distinct transitions: room
-        for 2x (a split rarely doubles them, so a recount is rare), at least ``MCAP_MIN``,
-        at most the padded event count (a hard bound)."""
-        return min(self.nb, _capacity(2 * n_trans, MCAP_MIN))
+        """Rows of count's transition list for about ``n_trans`` distinct transitions: the
+        least of nb / TCAP_STEP^k (k >= 0) that holds 2 x ``n_trans`` (a split rarely doubles
+        them, so a recount is rare) and is at least ``MCAP_MIN`` (else nb, the hard bound).
+        Anchored at the padded event count and x8 apart, so one event bucket has at most a
+        few list lengths (see TCAP_STEP)."""
+        c = self.nb
+        while c // TCAP_STEP >= max(2 * n_trans, MCAP_MIN):
+            c //= TCAP_STEP
+        return c
 
     def count(
         self, quant: Quantizer, node: jax.Array, n_trans: int = 0
@@ -545,14 +562,15 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
     n_groups = int(sum(int(phase.groups[i]) for i in cand))
     need = int(quant.n_nodes) + n_groups
     if need > quant.capacity:
-        quant = grow(quant, _capacity(need, quant.capacity))
+        quant = grow(quant, _capacity(need, quant.capacity, NODE_GROWTH))
     qcap = _capacity(h.n_states, QCAP_MIN)
     sel = np.full(qcap, -1, np.int32)
     for i in cand:
         sel[int(phase.q[i])] = int(phase.x[i])
     # Labels as dense ranks (same order as the symbols), so the split sorts one packed key.
     label = ctx.ranks[1] if phase.output else an.next_q
-    n_labels = int(ctx.ranks[3].shape[0]) if phase.output else quant.capacity
+    # Next states are < n_states <= qcap (same groups and ids for any bound, _quantizer.split).
+    n_labels = int(ctx.ranks[3].shape[0]) if phase.output else qcap
     return _split(
         quant,
         ctx.vectors,
@@ -571,9 +589,7 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
 
 def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
     qcap = _capacity(h.n_states, QCAP_MIN)
-    # Sized on the rows the equivalence reads (noise rows are left out): on the full grid
-    # 20k of 37k distinct transitions, so half the [mcap, qcap] tables of the old n_trans sizing.
-    mcap = _capacity(h.n_equiv_rows, MCAP_MIN)
+    mcap = int(an.t_first.shape[0])  # the equivalence's rows: the count's list (its tcap)
     if qcap * max(mcap, 2) >= 2**31:
         raise ValueError(
             f"extract: {h.n_states} states x {h.n_equiv_rows} distinct transitions exceed the "
@@ -586,7 +602,6 @@ def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
     block, survivor, n_blocks = _equivalence(
         an,
         qcap=qcap,
-        mcap=mcap,
         mode=ctx.cfg.merge,
         x_cap=x_cap,
         xy_cap=x_cap * y_cap,
@@ -661,7 +676,10 @@ def _machine(ctx: Context, st: ExtractState) -> Machine:
         transitions=t,
         n_inputs=ctx.events.n_inputs,
         n_outputs=ctx.events.n_outputs,
-        capacity=quant.capacity,
+        # The node capacity doubling from initial_capacity would have reached (the extractor's
+        # arrays grow by NODE_GROWTH; the machine's own quantizer is sized by this): the same
+        # number the doubling extractor wrote, so machine files keep their bytes.
+        capacity=_capacity(n, ctx.cfg.initial_capacity, CAP_GROWTH),
         chunk_size=ctx.cfg.chunk_size,
     )
 

@@ -44,7 +44,7 @@ class Analysis:
     pair_*          [T]                per observed (q, x) pair (index < n_pairs):
                                        q, x, n, n·H_Y, n·H_Q, #outputs, #next states,
                                        #outputs / #next states with >= min_events events
-    n_q             int32 [cap]        n(q) = events leaving state q
+    n_q             int32 [scap]       n(q) = events leaving state q
     scalars         int32              n_states, n_pairs, n_trans, n_nondet, n_noise,
                                        output_phase, n_equiv_cells (cells the equivalence
                                        reads; -1 without ``ranks``)
@@ -306,7 +306,7 @@ def count(
     pair_valid = tidx < n_pairs
     output_phase = jnp.any(pair_valid & (pair_ny_sig > 1))
 
-    n_q = jax.ops.segment_sum(valid_i, q, num_segments=cap)
+    n_q = jax.ops.segment_sum(valid_i, q, num_segments=scap)  # states < n_states <= scap
     n_states = jnp.sum((quant.kind == 2).astype(jnp.int32))
     return Analysis(
         node=node,

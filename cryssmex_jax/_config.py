@@ -124,8 +124,9 @@ class ExtractConfig:
     min_split_events: int = 2  # noise rule (module docstring): >= 1; 1 = the spec, no noise
     min_split_fraction: float = 0.02  # relative noise floor ρ (module docstring): in [0, 0.5)
     next_state_fallback: bool = True  # try next-state splits when every output split fails
-    # Quantizer nodes allocated at start (power of 2, grows by doubling); 128: the paper's run
-    # (up to 128 nodes) compiles each unit at one node capacity (_extract's capacity floors).
+    # The machine's node capacity doubles from this (power of 2; Machine.capacity, its own
+    # quantizer's arrays). The extractor's working arrays start at max(this, 1024) and grow x8
+    # (_extract.NODE_MIN / NODE_GROWTH: fewer compiled programs, issue 10).
     initial_capacity: int = 128
     chunk_size: int = 16384  # vectors per quantization chunk (memory ~ chunk_size * nodes floats)
 

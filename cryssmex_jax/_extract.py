@@ -128,14 +128,23 @@ class ExtractResult:
 QCAP_MIN = 64  # states
 MCAP_MIN = 4096  # distinct transitions
 CAP_GROWTH = 2  # factor between successive capacities (states; a machine's node capacity)
-# The extractor's quantizer arrays grow x8 (128, 1024, 8192 nodes): node-sized work is small
-# (the descent costs O(path), not O(nodes); split / count / merge touch [nodes] arrays once), so
-# a larger step costs little and every unit sees fewer node capacities (issue 10, fewer
-# programs; measured on the full grid's fold: see the README's program table).
+# The extractor's quantizer arrays start at max(initial_capacity, NODE_MIN) nodes and grow x8:
+# node-sized work is small (the descent costs O(path), not O(nodes); split / count / merge touch
+# [nodes] arrays once), so large steps cost little and every unit sees fewer node capacities
+# (issue 10, fewer programs). Full grid's fold 0 (169 states, ~600 nodes): from 128 x2, 4 node
+# capacities (46 programs with the other keys); 128 x8, 2 (25); from 1024, 1 (see the README).
+NODE_MIN = 1024
 NODE_GROWTH = 8
-# Transition-list lengths: nb / 8^k (Context.tcap). Before: 4096 x 2^k, 6 lengths on the full
-# grid's fold (4,096 .. 131,072), each a count and an equivalence program of its own; now 2.
-TCAP_STEP = 8
+# State capacities grow x4 (64, 256, 1024): every unit is keyed by one (count, split, merge,
+# equivalence), so each step is a program of each; the state-sized work is small next to the
+# per-event and per-cell passes (equivalence: [qcap, qcap] tables beside its 10^5-10^6 cells).
+STATE_GROWTH = 4
+# Transition-list lengths: nb / 4^k (Context.tcap). Before: 4096 x 2^k, 6 lengths on the full
+# grid's fold (4,096 .. 131,072), each a count and an equivalence program of its own. x8 (2
+# lengths there) made the fold's warm run 2x slower: count's (pair, q') sort with its payload
+# and the equivalence's rank sorts cost by the list's rows (count 40 -> 130-160 ms a call at
+# 131,072 rows instead of 65,536; equivalence 0.25-0.53 -> 0.9-1.15 s a call).
+TCAP_STEP = 4
 N_MIN = 1024  # events (padded event count)
 SYMBOLS_MIN = 8  # distinct input / output symbols (padded value tables)
 CCAP_MIN = QCAP_MIN * MCAP_MIN  # equivalence cells: the full table at the floors
@@ -148,6 +157,12 @@ def _capacity(n: int, floor: int, growth: int = CAP_GROWTH) -> int:
     while c < n:
         c *= growth
     return c
+
+
+def _state_capacity(n_states: int) -> int:
+    """The state capacity (count's ``scap``, the split's, equivalence's and merge's ``qcap``) of
+    ``n_states`` states: QCAP_MIN x STATE_GROWTH^k."""
+    return _capacity(n_states, QCAP_MIN, STATE_GROWTH)
 
 
 def bucket(n: int, floor: int = N_MIN) -> int:
@@ -468,7 +483,7 @@ class Context:
         """Rows of count's transition list for about ``n_trans`` distinct transitions: the
         least of nb / TCAP_STEP^k (k >= 0) that holds 2 x ``n_trans`` (a split rarely doubles
         them, so a recount is rare) and is at least ``MCAP_MIN`` (else nb, the hard bound).
-        Anchored at the padded event count and x8 apart, so one event bucket has at most a
+        Anchored at the padded event count and x4 apart, so one event bucket has at most a
         few list lengths (see TCAP_STEP)."""
         c = self.nb
         while c // TCAP_STEP >= max(2 * n_trans, MCAP_MIN):
@@ -484,7 +499,7 @@ class Context:
         nb = self.nb
         # Bound on the states, the packed key's factor: the quantizer's leaves (host copy of a
         # [cap] array), rounded up to a capacity so that runs share programs.
-        scap = _capacity(int(np.count_nonzero(np.asarray(quant.kind) == LEAF)), QCAP_MIN)
+        scap = _state_capacity(int(np.count_nonzero(np.asarray(quant.kind) == LEAF)))
         tcap = self.tcap(n_trans)
         while True:
             an = _count(
@@ -525,7 +540,7 @@ def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> Extr
     """The state of iteration 0: one leaf, |Q| = 1 (spec §4, first line)."""
     ctx = Context.build(events, cfg) if ctx is None else ctx
     t0 = time.perf_counter()
-    quant = init_quantizer(cfg.initial_capacity, events.dim)
+    quant = init_quantizer(max(cfg.initial_capacity, NODE_MIN), events.dim)
     nb = ctx.nb
 
     def analyze(tcap: int) -> Analysis:
@@ -563,7 +578,7 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
     need = int(quant.n_nodes) + n_groups
     if need > quant.capacity:
         quant = grow(quant, _capacity(need, quant.capacity, NODE_GROWTH))
-    qcap = _capacity(h.n_states, QCAP_MIN)
+    qcap = _state_capacity(h.n_states)
     sel = np.full(qcap, -1, np.int32)
     for i in cand:
         sel[int(phase.q[i])] = int(phase.x[i])
@@ -588,7 +603,7 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
 
 
 def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
-    qcap = _capacity(h.n_states, QCAP_MIN)
+    qcap = _state_capacity(h.n_states)
     mcap = int(an.t_first.shape[0])  # the equivalence's rows: the count's list (its tcap)
     if qcap * max(mcap, 2) >= 2**31:
         raise ValueError(

@@ -135,9 +135,9 @@ CAP_GROWTH = 2  # factor between successive capacities (states; a machine's node
 # capacities (46 programs with the other keys); 128 x8, 2 (25); from 1024, 1 (see the README).
 NODE_MIN = 1024
 NODE_GROWTH = 8
-# State capacities grow x4 (64, 256, 1024): every unit is keyed by one (count, split, merge,
-# equivalence), so each step is a program of each; the state-sized work is small next to the
-# per-event and per-cell passes (equivalence: [qcap, qcap] tables beside its 10^5-10^6 cells).
+# State capacities of split, equivalence and merge grow x4 (64, 256, 1024): each step is a
+# program of each; the state-sized work is small next to the per-event and per-cell passes
+# (equivalence: [qcap, qcap] tables beside its 10^5-10^6 cells). count keeps x2 (its scap).
 STATE_GROWTH = 4
 # Transition-list lengths: nb / 4^k (Context.tcap). Before: 4096 x 2^k, 6 lengths on the full
 # grid's fold (4,096 .. 131,072), each a count and an equivalence program of its own. x8 (2
@@ -160,8 +160,8 @@ def _capacity(n: int, floor: int, growth: int = CAP_GROWTH) -> int:
 
 
 def _state_capacity(n_states: int) -> int:
-    """The state capacity (count's ``scap``, the split's, equivalence's and merge's ``qcap``) of
-    ``n_states`` states: QCAP_MIN x STATE_GROWTH^k."""
+    """The state capacity (the split's, equivalence's and merge's ``qcap``; count's ``scap``
+    grows x2, see Context.count) of ``n_states`` states: QCAP_MIN x STATE_GROWTH^k."""
     return _capacity(n_states, QCAP_MIN, STATE_GROWTH)
 
 
@@ -499,7 +499,10 @@ class Context:
         nb = self.nb
         # Bound on the states, the packed key's factor: the quantizer's leaves (host copy of a
         # [cap] array), rounded up to a capacity so that runs share programs.
-        scap = _state_capacity(int(np.count_nonzero(np.asarray(quant.kind) == LEAF)))
+        # x2 here, not STATE_GROWTH: scap is also the packed key's state factor, and the
+        # count's dense-table / sort choice depends on it (x4 put the 10^6-event long case,
+        # 90 states, at scap 256: 8M cells, the sort path; count 217 -> 404 ms a call, same load).
+        scap = _capacity(int(np.count_nonzero(np.asarray(quant.kind) == LEAF)), QCAP_MIN)
         tcap = self.tcap(n_trans)
         while True:
             an = _count(
@@ -614,8 +617,13 @@ def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
     # The kernel reads only the observed (row, state) cells: ~10 % of qcap x mcap on the full
     # grid. Capped at the full table, so small runs keep one program per (qcap, mcap).
     ccap = min(_capacity(h.n_equiv_cells, CCAP_MIN, growth=2), qcap * mcap)
+    # n(q) padded from the count's [scap] to [qcap] on the host (<= 1,024 ints), so the
+    # equivalence is keyed by qcap alone, not by the count's scap too.
+    n_q = np.zeros(qcap, np.int32)
+    k = min(qcap, int(an.n_q.shape[0]))
+    n_q[:k] = np.asarray(an.n_q)[:k]
     block, survivor, n_blocks = _equivalence(
-        an,
+        dataclasses.replace(an, n_q=jnp.asarray(n_q)),
         qcap=qcap,
         mode=ctx.cfg.merge,
         x_cap=x_cap,

@@ -13,8 +13,9 @@ and ``merge`` (merge + where every vector's leaf went). The state carries the
 leaf every event vector reached, so an iteration never re-quantizes: a split
 moves only the vectors of the split cells one level down, a merge redirects
 leaves. Capacities (quantizer nodes, states, distinct transitions, split
-groups) are powers of two and grow by doubling, so the number of compiles is
-logarithmic in the final size.
+groups, equivalence cells) are powers of two and grow geometrically (x8 nodes,
+x4 states outside count, nb / 4^k transition lists, x2 the rest; see the
+constants below), so the number of compiles is logarithmic in the final size.
 
 The data sizes are bucketed too (issue 10, "no recompile per fold"): the event
 count N is padded to the next size in {2^k, 3·2^(k-1)} (at least ``N_MIN``)
@@ -123,8 +124,10 @@ class ExtractResult:
 #   128, 64, 2048, x2:          9 programs, 50 s,                             warm 0.98 s
 #   64, 32, 2048, x2:          15 programs, 62 s,                             warm 0.70 s
 # (1-2 runs each on the loaded 2-core machine; identical machines apart from the capacity field.)
-# Growth stays x2: x4 reaches no fewer programs here once the floors hold a typical run, and on
-# large runs it would oversize the dense [mcap, qcap] equivalence tables by up to 16x (x2: 4x).
+# That table sized the paper's run; the full grid's fold (issue 10, "no compile wall") passes
+# through many more capacities, hence the steps below (node arrays x8 from 1024, states x4
+# outside count, transition lists nb / 4^k; the equivalence's [mcap, qcap] table is a cell list
+# now, so larger steps no longer oversize a dense table).
 QCAP_MIN = 64  # states
 MCAP_MIN = 4096  # distinct transitions
 CAP_GROWTH = 2  # factor between successive capacities (states; a machine's node capacity)

@@ -13,8 +13,9 @@ and ``merge`` (merge + where every vector's leaf went). The state carries the
 leaf every event vector reached, so an iteration never re-quantizes: a split
 moves only the vectors of the split cells one level down, a merge redirects
 leaves. Capacities (quantizer nodes, states, distinct transitions, split
-groups) are powers of two and grow by doubling, so the number of compiles is
-logarithmic in the final size.
+groups, equivalence cells) are powers of two and grow geometrically (x8 nodes,
+x4 states outside count, nb / 4^k transition lists, x2 the rest; see the
+constants below), so the number of compiles is logarithmic in the final size.
 
 The data sizes are bucketed too (issue 10, "no recompile per fold"): the event
 count N is padded to the next size in {2^k, 3·2^(k-1)} (at least ``N_MIN``)
@@ -123,11 +124,30 @@ class ExtractResult:
 #   128, 64, 2048, x2:          9 programs, 50 s,                             warm 0.98 s
 #   64, 32, 2048, x2:          15 programs, 62 s,                             warm 0.70 s
 # (1-2 runs each on the loaded 2-core machine; identical machines apart from the capacity field.)
-# Growth stays x2: x4 reaches no fewer programs here once the floors hold a typical run, and on
-# large runs it would oversize the dense [mcap, qcap] equivalence tables by up to 16x (x2: 4x).
+# That table sized the paper's run; the full grid's fold (issue 10, "no compile wall") passes
+# through many more capacities, hence the steps below (node arrays x8 from 1024, states x4
+# outside count, transition lists nb / 4^k; the equivalence's [mcap, qcap] table is a cell list
+# now, so larger steps no longer oversize a dense table).
 QCAP_MIN = 64  # states
 MCAP_MIN = 4096  # distinct transitions
-CAP_GROWTH = 2  # factor between successive capacities (quantizer nodes, states, rows)
+CAP_GROWTH = 2  # factor between successive capacities (states; a machine's node capacity)
+# The extractor's quantizer arrays start at max(initial_capacity, NODE_MIN) nodes and grow x8:
+# node-sized work is small (the descent costs O(path), not O(nodes); split / count / merge touch
+# [nodes] arrays once), so large steps cost little and every unit sees fewer node capacities
+# (issue 10, fewer programs). Full grid's fold 0 (169 states, ~600 nodes): from 128 x2, 4 node
+# capacities (46 programs with the other keys); 128 x8, 2 (25); from 1024, 1 (see the README).
+NODE_MIN = 1024
+NODE_GROWTH = 8
+# State capacities of split, equivalence and merge grow x4 (64, 256, 1024): each step is a
+# program of each; the state-sized work is small next to the per-event and per-cell passes
+# (equivalence: [qcap, qcap] tables beside its 10^5-10^6 cells). count keeps x2 (its scap).
+STATE_GROWTH = 4
+# Transition-list lengths: nb / 4^k (Context.tcap). Before: 4096 x 2^k, 6 lengths on the full
+# grid's fold (4,096 .. 131,072), each a count and an equivalence program of its own. x8 (2
+# lengths there) made the fold's warm run 2x slower: count's (pair, q') sort with its payload
+# and the equivalence's rank sorts cost by the list's rows (count 40 -> 130-160 ms a call at
+# 131,072 rows instead of 65,536; equivalence 0.25-0.53 -> 0.9-1.15 s a call).
+TCAP_STEP = 4
 N_MIN = 1024  # events (padded event count)
 SYMBOLS_MIN = 8  # distinct input / output symbols (padded value tables)
 CCAP_MIN = QCAP_MIN * MCAP_MIN  # equivalence cells: the full table at the floors
@@ -140,6 +160,12 @@ def _capacity(n: int, floor: int, growth: int = CAP_GROWTH) -> int:
     while c < n:
         c *= growth
     return c
+
+
+def _state_capacity(n_states: int) -> int:
+    """The state capacity (the split's, equivalence's and merge's ``qcap``; count's ``scap``
+    grows x2, see Context.count) of ``n_states`` states: QCAP_MIN x STATE_GROWTH^k."""
+    return _capacity(n_states, QCAP_MIN, STATE_GROWTH)
 
 
 def bucket(n: int, floor: int = N_MIN) -> int:
@@ -208,13 +234,17 @@ def _merge_nodes(quant, nodes, block, survivor):
     return merge(quant, block, survivor), merge_redirect(quant, block, survivor)[nodes]
 
 
-def _equivalence_rows(
-    an: Analysis, qcap: int, mcap: int, mode: str, x_cap: int, xy_cap: int, cell_cap: int
-):
-    # Noise transitions are left out: a stray event must not keep two true twins apart.
+def _equivalence_rows(an: Analysis, qcap: int, mode: str, x_cap: int, xy_cap: int, cell_cap: int):
+    """The equivalence (``equivalence_blocks``) on the kept rows of ``an``'s transition list.
+
+    Noise transitions are left out (a stray event must not keep two true twins apart): the kept
+    rows are compacted to the front of a list as long as the analysis's (``tcap`` rows), so the
+    program is keyed by the count's list length and not by a second row capacity (issue 10,
+    fewer programs: on the full grid's fold the pairs (tcap, mcap) made 9 of 12 equivalence
+    programs distinct)."""
     valid_rows = an.t_first & ~an.t_noise
-    rows = _compact(valid_rows, mcap, an.t_first.shape[0])
     n = an.t_first.shape[0]
+    rows = _compact(valid_rows, n, n)
     valid = rows < n
     r = jnp.clip(rows, 0, n - 1)
     return equivalence_blocks(
@@ -240,7 +270,7 @@ _count = cached_jit(count, static_argnames=("scap", "tcap"))
 _split = cached_jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
 _merge = cached_jit(_merge_nodes)
 _equivalence = cached_jit(
-    _equivalence_rows, static_argnames=("qcap", "mcap", "mode", "x_cap", "xy_cap", "cell_cap")
+    _equivalence_rows, static_argnames=("qcap", "mode", "x_cap", "xy_cap", "cell_cap")
 )
 
 
@@ -453,10 +483,15 @@ class Context:
         return np.concatenate([node[: self.n], node[self.nb : self.nb + self.n]])
 
     def tcap(self, n_trans: int) -> int:
-        """Rows of count's transition list for about ``n_trans`` distinct transitions: room
-        for 2x (a split rarely doubles them, so a recount is rare), at least ``MCAP_MIN``,
-        at most the padded event count (a hard bound)."""
-        return min(self.nb, _capacity(2 * n_trans, MCAP_MIN))
+        """Rows of count's transition list for about ``n_trans`` distinct transitions: the
+        least of nb / TCAP_STEP^k (k >= 0) that holds 2 x ``n_trans`` (a split rarely doubles
+        them, so a recount is rare) and is at least ``MCAP_MIN`` (else nb, the hard bound).
+        Anchored at the padded event count and x4 apart, so one event bucket has at most a
+        few list lengths (see TCAP_STEP)."""
+        c = self.nb
+        while c // TCAP_STEP >= max(2 * n_trans, MCAP_MIN):
+            c //= TCAP_STEP
+        return c
 
     def count(
         self, quant: Quantizer, node: jax.Array, n_trans: int = 0
@@ -467,6 +502,9 @@ class Context:
         nb = self.nb
         # Bound on the states, the packed key's factor: the quantizer's leaves (host copy of a
         # [cap] array), rounded up to a capacity so that runs share programs.
+        # x2 here, not STATE_GROWTH: scap is also the packed key's state factor, and the
+        # count's dense-table / sort choice depends on it (x4 put the 10^6-event long case,
+        # 90 states, at scap 256: 8M cells, the sort path; count 217 -> 404 ms a call, same load).
         scap = _capacity(int(np.count_nonzero(np.asarray(quant.kind) == LEAF)), QCAP_MIN)
         tcap = self.tcap(n_trans)
         while True:
@@ -508,7 +546,7 @@ def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> Extr
     """The state of iteration 0: one leaf, |Q| = 1 (spec §4, first line)."""
     ctx = Context.build(events, cfg) if ctx is None else ctx
     t0 = time.perf_counter()
-    quant = init_quantizer(cfg.initial_capacity, events.dim)
+    quant = init_quantizer(max(cfg.initial_capacity, NODE_MIN), events.dim)
     nb = ctx.nb
 
     def analyze(tcap: int) -> Analysis:
@@ -545,14 +583,15 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
     n_groups = int(sum(int(phase.groups[i]) for i in cand))
     need = int(quant.n_nodes) + n_groups
     if need > quant.capacity:
-        quant = grow(quant, _capacity(need, quant.capacity))
-    qcap = _capacity(h.n_states, QCAP_MIN)
+        quant = grow(quant, _capacity(need, quant.capacity, NODE_GROWTH))
+    qcap = _state_capacity(h.n_states)
     sel = np.full(qcap, -1, np.int32)
     for i in cand:
         sel[int(phase.q[i])] = int(phase.x[i])
     # Labels as dense ranks (same order as the symbols), so the split sorts one packed key.
     label = ctx.ranks[1] if phase.output else an.next_q
-    n_labels = int(ctx.ranks[3].shape[0]) if phase.output else quant.capacity
+    # Next states are < n_states <= qcap (same groups and ids for any bound, _quantizer.split).
+    n_labels = int(ctx.ranks[3].shape[0]) if phase.output else qcap
     return _split(
         quant,
         ctx.vectors,
@@ -570,10 +609,8 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
 
 
 def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
-    qcap = _capacity(h.n_states, QCAP_MIN)
-    # Sized on the rows the equivalence reads (noise rows are left out): on the full grid
-    # 20k of 37k distinct transitions, so half the [mcap, qcap] tables of the old n_trans sizing.
-    mcap = _capacity(h.n_equiv_rows, MCAP_MIN)
+    qcap = _state_capacity(h.n_states)
+    mcap = int(an.t_first.shape[0])  # the equivalence's rows: the count's list (its tcap)
     if qcap * max(mcap, 2) >= 2**31:
         raise ValueError(
             f"extract: {h.n_states} states x {h.n_equiv_rows} distinct transitions exceed the "
@@ -583,10 +620,14 @@ def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
     # The kernel reads only the observed (row, state) cells: ~10 % of qcap x mcap on the full
     # grid. Capped at the full table, so small runs keep one program per (qcap, mcap).
     ccap = min(_capacity(h.n_equiv_cells, CCAP_MIN, growth=2), qcap * mcap)
+    # n(q) padded from the count's [scap] to [qcap] on the host (<= 1,024 ints), so the
+    # equivalence is keyed by qcap alone, not by the count's scap too.
+    n_q = np.zeros(qcap, np.int32)
+    k = min(qcap, int(an.n_q.shape[0]))
+    n_q[:k] = np.asarray(an.n_q)[:k]
     block, survivor, n_blocks = _equivalence(
-        an,
+        dataclasses.replace(an, n_q=jnp.asarray(n_q)),
         qcap=qcap,
-        mcap=mcap,
         mode=ctx.cfg.merge,
         x_cap=x_cap,
         xy_cap=x_cap * y_cap,
@@ -661,7 +702,10 @@ def _machine(ctx: Context, st: ExtractState) -> Machine:
         transitions=t,
         n_inputs=ctx.events.n_inputs,
         n_outputs=ctx.events.n_outputs,
-        capacity=quant.capacity,
+        # The node capacity doubling from initial_capacity would have reached (the extractor's
+        # arrays grow by NODE_GROWTH; the machine's own quantizer is sized by this): the same
+        # number the doubling extractor wrote, so machine files keep their bytes.
+        capacity=_capacity(n, ctx.cfg.initial_capacity, CAP_GROWTH),
         chunk_size=ctx.cfg.chunk_size,
     )
 

@@ -89,6 +89,7 @@ __all__ = [
     "inner_fold",
     "kfold_split",
     "machine_predictions",
+    "machine_table",
     "next_state_baselines",
     "no_mass_causes",
     "paired_p",
@@ -712,6 +713,20 @@ def no_mass_causes(
     }
 
 
+def machine_table(machine: cx.Machine, fd: FoldData, backoff: str = "none") -> cx.Transitions:
+    """The transition table a machine is scored with on ``fd``: its own, completed by
+    :func:`state_backoff` under ``backoff`` (:data:`BACKOFFS`) from ``fd``'s training steps."""
+    tr = fd.train
+    return _backed_off(
+        machine.transitions,
+        backoff,
+        _alphabet(fd),
+        _flat(tr.inputs),
+        _flat(tr.outputs),
+        fd.n_outputs,
+    )
+
+
 def machine_predictions(
     machine: cx.Machine,
     fd: FoldData,
@@ -728,9 +743,7 @@ def machine_predictions(
     want = _wanted(modes)
     tr, te = fd.train, fd.test
     n_y, n_q = fd.n_outputs, machine.n_states
-    table = _backed_off(
-        machine.transitions, backoff, _alphabet(fd), _flat(tr.inputs), _flat(tr.outputs), n_y
-    )
+    table = machine_table(machine, fd, backoff)
     x, y = te.padded_inputs(), te.padded_outputs()
     length = np.asarray([len(v) for v in te.inputs], np.int64)
     q_all = _quantized(machine.quantize, te)  # [B, T+1]

@@ -35,6 +35,7 @@ from experiments.evaluate import (
     MODE_OPEN_LOOP,
     baseline_predictions,
     machine_predictions,
+    machine_table,
     score,
 )
 from experiments.records import EventsRecord
@@ -123,7 +124,9 @@ def held_out_forecasts(
         q_all = np.asarray(m.quantize(np.stack([s[0] for s in fd.test.states])), np.int64)
         b0 = np.zeros((len(held), m.n_states))
         b0[np.arange(len(held)), q_all] = 1.0
-        _, open_states, _ = cx.forward(m.transitions, b0, x, n_outputs=fd.n_outputs)
+        # the same backed-off table as the open-loop row, so curve and raster agree
+        table = machine_table(m, fd, ev.backoff)
+        _, open_states, _ = cx.forward(table, b0, x, n_outputs=fd.n_outputs)
         nxt = by[(METHOD_MACHINE, MODE_NEXT_STATE, None)].probs
         ol = by[(METHOD_MACHINE, MODE_OPEN_LOOP, None)]
         for b, i in enumerate(held):

@@ -120,6 +120,30 @@ def test_forecasts_show_the_held_out_truth_ranked_best_to_worst(smoke):
         assert ok.any() and (np.abs(f.tilt_open_loop[ok]) <= math.pi).all()
 
 
+def test_forecast_tilt_curve_uses_the_backed_off_table_of_the_open_loop_row(smoke, tmp_path):
+    """With half of every fold machine's (q, x) pairs removed, the open loop meets unseen pairs:
+    the raster's row is scored with the backed-off table, and the tilt curve must follow that
+    same table (with the raw one its belief would lose its mass there: NaN under a filled row)."""
+    config, out, _ = smoke
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    for path in run.glob("folds/*/machine.json"):
+        d = json.loads(path.read_text())
+        t = d["transitions"]
+        keep = [(q + x) % 2 == 0 for q, x in zip(t["q"], t["x"], strict=True)]
+        for k in ("q", "x", "y", "next_q", "count"):
+            t[k] = [v for v, kept in zip(t[k], keep, strict=True) if kept]
+        path.write_text(json.dumps(d))
+    from experiments.pipeline import load_run
+
+    assert config.evaluation.backoff != "none"
+    row = next(r for r, (name, _, _) in enumerate(ROWS) if name == "CrySSMEx open loop")
+    ds = mp.load_dataset(run / "dataset.npz")
+    for f in held_out_forecasts(config, run, ds, load_run(run).events):
+        assert not f.no_mass[row].all()
+        np.testing.assert_array_equal(~np.isnan(f.tilt_open_loop), ~f.no_mass[row])
+
+
 class _Page(html.parser.HTMLParser):
     def __init__(self):
         super().__init__()

@@ -29,7 +29,7 @@ def test_reproduce_config_is_the_issue_grid_on_the_paper_pushes():
 
     s = load_sweep(CONFIGS / "reproduce.toml")
     assert s.stages == "extract" and s.aggregate == "actions.seed"
-    assert len(s.configs) == 4 * 4 * 2 * 5
+    assert len(s.configs) == 5 * 4 * 2 * 5
     assert {c.actions.seed for c in s.configs} == {0, 1, 2, 3, 4}
     assert {(c.encoding.speed, c.encoding.time_step) for c in s.configs} == {
         (True, True),
@@ -39,8 +39,10 @@ def test_reproduce_config_is_the_issue_grid_on_the_paper_pushes():
     }
     assert {c.extract.merge for c in s.configs} == {"support", "output"}
     dims = sorted({len(c.events.components) for c in s.configs})
-    assert dims == [6, 12, 15, 17]
+    assert dims == [6, 12, 15, 16, 17]
     paper = load_config(CONFIGS / "paper.toml")
+    # the cumulative states, and paper.toml's own state beside them
+    assert paper.events.components in {c.events.components for c in s.configs}
     for c in s.configs:
         assert (c.actions.mode, c.actions.n) == (paper.actions.mode, paper.actions.n)
         assert c.push == paper.push and c.scene == paper.scene and c.labels == paper.labels

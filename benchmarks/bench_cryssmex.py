@@ -442,8 +442,6 @@ def _reference(case: str, family: str, n: int, args, ref_rate: dict[str, float])
     """The reference's run of ``case`` (``n`` events) up to ``--ref-max`` events, recording its
     seconds per iteration and event in ``ref_rate[family]``; beyond, that rate extrapolated
     linearly in the event count from the largest measured case of the family."""
-    if n <= 0:  # a failed compiled run reports no event count (``ref_rate`` divides by it)
-        return {"error": "not run (no event count)"}
     if n <= args.ref_max:
         ref = _run("reference", case, args.timeout)
         if "error" not in ref:

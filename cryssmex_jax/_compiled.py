@@ -295,7 +295,7 @@ class CachedJit:
         shapes = sorted({s[0] for s in sig if s[0]}, key=lambda t: (len(t), t))
         row = {
             "unit": self._name,
-            "static": {k: v for k, v in static},
+            "static": dict(static),
             "shapes": [list(t) for t in shapes],
             "made": "loaded",
             "lower_s": 0.0,

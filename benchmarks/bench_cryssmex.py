@@ -30,8 +30,8 @@ load time. ``--second-process`` runs only that (on ``--cases`` if given).
     .venv/bin/python benchmarks/bench_cryssmex.py --cases full_grid \
         --dataset runs/full_grid/dataset.npz --max-iterations 8
 
-The robot cases extract with their config's ``[extract]`` (full_grid: ``max_states = 2000``),
-the reference with the same settings.
+The robot cases extract with their config's ``[extract]``, the reference with the same
+settings.
 
 Writes ``benchmarks/out/bench_cryssmex.json`` and prints markdown tables.
 """
@@ -171,8 +171,8 @@ def _print_profile(profile: dict, total: float, iterations: int) -> None:
 
 
 def _extract_config(case: str):
-    """ExtractConfig of a case: the defaults; the robot cases take their config's [extract]
-    (full_grid: max_states 2000), and ``--max-iterations`` caps any case (long runs)."""
+    """ExtractConfig of a case: the defaults; the robot cases take their config's [extract],
+    and ``--max-iterations`` caps any case (long runs)."""
     import cryssmex_jax as cx
 
     cfg = cx.ExtractConfig()

@@ -1,0 +1,120 @@
+"""One fold of a config's k-fold evaluation, scored as ``python -m experiments`` scores it.
+
+The study behind the full grid's state (README, full-grid bullet; ``configs/full_grid.toml``):
+each variant is a ``--set`` override of the config, extracted on one fold's training pushes of
+an already simulated dataset and scored by the pipeline's own ``fold_data`` /
+``fold_predictions`` / ``fold_scores``, so a row of the study is a row of the run.
+
+``--inner`` chooses a setting without touching a test push: it extracts on the fold's *fit*
+part and scores its *selection* part (``experiments.evaluate.selection_split``, the inner split
+every method's smoothing weight is chosen on). ``--smooth`` adds that inner machine to score the
+smoothed log-likelihood as the run does (a second extraction).
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/study_fold.py configs/full_grid.toml \\
+        --dataset runs/full_grid/dataset.npz --inner --set 'events.scale=[...]' --out w40.json
+
+Writes the scores, the extraction's stop, states, iterations and seconds as JSON (``--out``)
+and prints the machine's, persistence's and Markov's main rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+import cryssmex_jax as cx
+import mjx_polyflap as mp
+from experiments.config import load_config
+from experiments.evaluate import (
+    attach_inner,
+    fold_scores,
+    inner_fold,
+    kfold_split,
+    selection_split,
+)
+from experiments.pipeline import fold_data, fold_predictions, with_encoding
+
+SHOWN = (("one_step", None), ("forecast", 10), ("outcome", None))
+
+
+def _extract(train, cfg, tag: str):
+    events = cx.Events.from_sequences(list(train.states), list(train.inputs), list(train.outputs))
+    t0 = time.perf_counter()
+
+    def progress(r):
+        print(
+            f"  [{tag}] iteration {r.iteration}: |Q| {r.n_states} ({r.seconds:.1f} s)", flush=True
+        )
+
+    result = cx.extract(events, cfg.extract, progress=progress)
+    return result, time.perf_counter() - t0
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("config", help="a configs/*.toml")
+    ap.add_argument("--dataset", required=True, help="dataset.npz of a run of that config")
+    ap.add_argument("--fold", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--inner", action="store_true", help="fit / selection split of the fold")
+    ap.add_argument("--smooth", action="store_true", help="smoothed log-likelihood (2nd machine)")
+    ap.add_argument("--out", default="", help="JSON file of the scores")
+    a = ap.parse_args(argv)
+
+    cfg = load_config(a.config, a.set)
+    ds = with_encoding(mp.load_dataset(a.dataset), cfg)
+    n = len(ds.actions)
+    folds = kfold_split(n, cfg.evaluation.folds, cfg.evaluation.seed)
+    if not 0 <= a.fold < len(folds):
+        raise SystemExit(f"--fold {a.fold}: the config has {len(folds)} folds")
+    held = folds[a.fold]
+    fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(n), held), held)
+    ev = cfg.evaluation
+    if a.inner:
+        fd = inner_fold(fd, *selection_split(len(fd.train), ev.selection_fraction, ev.seed))
+
+    result, seconds = _extract(fd.train, cfg, "fold")
+    machine = cx.Machine.from_json(result.machine.to_json())  # as the run reloads it
+    preds = fold_predictions(cfg, machine, fd)
+    out = {
+        "config": a.config,
+        "set": a.set,
+        "fold": a.fold,
+        "inner": a.inner,
+        "extract_s": seconds,
+        "stop": result.stop_reason,
+        "states": machine.n_states,
+        "iterations": result.history[-1].iteration,
+    }
+    if a.smooth:
+        inner = inner_fold(fd, *selection_split(len(fd.train), ev.selection_fraction, ev.seed))
+        ires, _ = _extract(inner.train, cfg, "inner")
+        im = cx.Machine.from_json(ires.machine.to_json())
+        inner_preds = fold_predictions(dataclasses.replace(cfg, compare=None), im, inner)
+        preds = attach_inner(preds, inner_preds)
+    scores = fold_scores(preds)
+    out["scores"] = [s.to_dict() for s in scores]
+    print(
+        f"{out['stop']}: {out['states']} states, {out['iterations']} iterations, "
+        f"{seconds:.0f} s extraction"
+    )
+    for s in scores:
+        if s.method in ("CrySSMEx", "persistence", "Markov") and (s.mode, s.horizon) in SHOWN:
+            h = "" if s.horizon is None else f" h = {s.horizon}"
+            smoothed = s.to_dict().get("log_likelihood_smoothed", float("nan"))
+            print(
+                f"  {s.mode}{h:<7} {s.method:<12} accuracy {s.accuracy:.3f}  "
+                f"log-lik. {s.log_likelihood:.3f}  smoothed {smoothed:.3f}"
+            )
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(out, f, indent=1)
+    return out
+
+
+if __name__ == "__main__":
+    main()

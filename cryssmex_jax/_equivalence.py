@@ -17,11 +17,16 @@ Project spec §4 ("Equivalence" and its lessons), after Jacobsson 2006 §3.4:
    changing (blocks only split, so this terminates).
 
 Everything is an array program over the sparse list of distinct transitions
-(capacity ``mcap``), the list of (row, state) cells that carry a constraint (state b
-observes the row's input; capacity ``cell_cap``) and ``[qcap, qcap]`` tables. The cell
-list replaced a dense ``[mcap, qcap]`` table: on the full grid (|Q| = 317, qcap 512 x
-32-64k rows) only ~10 % of those cells are observed, and the dense kernel took 40 s of an
-iteration's 53 s.
+(capacity ``mcap``) and ``[qcap, qcap]`` tables. A (row, state b) cell carries a
+constraint where b observes the row's input. With the symbol bounds (the extractor's
+path) most cells conflict whatever ``C`` is (b lacks the row's output, or a hard
+conflict): those pairs come from two matmuls over [qcap, input] and [qcap, (input,
+output)] tables, and only the cells of the remaining pairs are listed in each fixpoint
+round (``_table_conflicts``). Why: on the full grid's fold 0 (246-485 states, 8-19M
+observed cells) the remaining pairs are ~1 % of the pairs; the list of every observed
+cell (which had replaced a dense ``[mcap, qcap]`` table) still cost 1-2 s a call.
+Without the bounds every (row, state) cell is visited (``_cell_conflicts``, the
+reference); the conflicts, hence ``C`` in every round and the blocks, are the same.
 """
 
 from __future__ import annotations
@@ -30,7 +35,10 @@ import jax
 import jax.numpy as jnp
 
 from cryssmex_jax._histogram import _changed
-from cryssmex_jax._quantizer import _compact, _cummax, _cumsum
+from cryssmex_jax._quantizer import _compact, _cumsum
+
+# Cells per step of the capped path's conflict loop (a call costs ceil(cells / chunk) steps).
+LIVE_CHUNK = 2**14
 
 
 def _dense_rank(valid, *keys):
@@ -83,32 +91,146 @@ def _row_ranges(t_valid, t_q, rank, stride: int, qcap: int):
     return lo, lo + n
 
 
-def _cells(t_valid, xr, lo_qx_t, hi_qx_t, qcap: int, xc: int, ccap: int):
-    """The (row, state) cells the compatibility reads: state b and every row whose input b
-    also observes (in mode "support" the only cells with a constraint, and every other mode
-    adds its conflicts on them too). int32 [ccap] row and state of each cell, bool valid, and
-    the number of cells int32 [] (more than ``ccap``: the list is cut, the caller must refuse).
+def _meets(u, w):
+    """bool [qcap, qcap]: rows a of ``u`` and b of ``w`` (bool [qcap, k]) share a true column.
+    A float32 matmul (sums of 0/1 below 2^24: exact)."""
+    prod = jnp.dot(
+        u.astype(jnp.float32), w.astype(jnp.float32).T, precision=jax.lax.Precision.HIGHEST
+    )
+    return prod > 0
 
-    Observers of each input are listed once (x-major); row t gets the contiguous run of cells
-    start[t] .. start[t] + n_obs[x(t)], written by a scatter at the run starts and a running
-    max (rows ascend along the cells), so no [rows, states] table is built.
+
+def _table_conflicts(
+    t_valid, t_q, t_y, xr, xyr, succ, n_states, qcap: int, xc: int, xyc: int, mode
+):
+    """``conflicts(c)`` (bool [qcap, qcap], both ways round) of the capped path, from tables,
+    and the number of observed (row, state) cells int32 [].
+
+    A cell (row of a, state b observing the row's input) is violated either for every ``c``
+    (fixed: b has no row with the row's (x, y), or a hard conflict) or by ``c`` (no successor of
+    b's (x, y) rows compatible with the row's). The fixed pairs are two matmuls over
+    [qcap, inputs] and [qcap, (input, output)] tables; only the cells of the other pairs
+    (``ok``) are listed, afresh in each call (``LIVE_CHUNK`` at a time: a's rows x a's ok
+    partners, row-major). Why: on the full grid's fold 0 (8-19M observed cells, 246-441
+    states) the ok pairs are ~0.1-1 % of the pairs, and the per-cell list of every observed
+    cell cost ~90 % of the equivalence (1-2 s a call); the conflicts are the same.
     """
-    mcap = t_valid.shape[0]
-    obs = (hi_qx_t > lo_qx_t).reshape(qcap, xc)  # [qcap, xc]: b has a row with input x
-    n_obs = jnp.sum(obs.astype(jnp.int32), axis=0)  # [xc]
-    obs_start = _cumsum(n_obs) - n_obs
-    flat = _compact(obs.T.reshape(-1), qcap * xc, 0)  # x-major
-    observer = (flat % qcap).astype(jnp.int32)  # [qcap * xc]
-    n_c = jnp.where(t_valid, n_obs[xr], 0)  # [mcap] cells of each row
+    mcap = t_q.shape[0]
+    ar = jnp.arange(qcap, dtype=jnp.int32)
+    lo_qx_t, hi_qx_t = _row_ranges(t_valid, t_q, xr, xc, qcap)
+    lo_t, hi_t = _row_ranges(t_valid, t_q, xyr, xyc, qcap)
+    obs = (hi_qx_t > lo_qx_t).reshape(qcap, xc)  # state has a row with input x
+    n_cells = jnp.sum(jnp.where(t_valid, jnp.sum(obs.astype(jnp.int32), axis=0)[xr], 0))
+    has = (hi_t > lo_t).reshape(qcap, xyc)  # state has a row with (x, y)
+    obs_b = obs & (ar < n_states)[:, None]  # as the cell's state b (b < n_states)
+    x_of = jnp.zeros(xyc, jnp.int32).at[jnp.where(t_valid, xyr, xyc)].set(xr, mode="drop")
+    fixed = _meets(has, obs_b[:, x_of] & ~has)  # a has (x, y), b observes x but lacks (x, y)
+    if mode != "support":
+        if mode == "deterministic":
+            nd = (hi_qx_t - lo_qx_t) > 1  # (q, x) has several rows
+        else:
+            first = t_y[jnp.clip(lo_qx_t, 0, mcap - 1)]
+            nd = first != t_y[jnp.clip(hi_qx_t - 1, 0, mcap - 1)]  # rows sorted by y in (q, x)
+        nd = nd.reshape(qcap, xc) & obs
+        hard = _meets(nd, obs_b) | _meets(obs, nd & obs_b)  # x observed by both, one nondet.
+        fixed = fixed | (hard & (ar[:, None] != ar[None, :]))
+    v_fixed = (fixed | fixed.T).reshape(-1)
+    ok = ~(fixed | fixed.T) & (ar < n_states)[None, :]  # pairs whose cells depend on c
+    r_lo, r_hi = _row_ranges(t_valid, t_q, jnp.zeros_like(t_q), 1, qcap)  # each state's rows
+    deg = jnp.sum(ok.astype(jnp.int32), axis=1)
+    p_start = _cumsum(deg) - deg
+    partner = _compact(ok.reshape(-1), qcap * qcap, 0) % qcap  # a-major
+    n_c = (r_hi - r_lo) * deg  # a's cells: its rows x its ok partners
     c_end = _cumsum(n_c)
-    c_start = c_end - n_c
-    rows = jnp.arange(mcap, dtype=jnp.int32)
-    mark = jnp.zeros(ccap, jnp.int32).at[jnp.where(n_c > 0, c_start, ccap)].set(rows, mode="drop")
-    row = _cummax(mark)  # [ccap]
-    cell = jnp.arange(ccap, dtype=jnp.int32)
-    valid = cell < c_end[-1]
-    k = jnp.clip(obs_start[xr[row]] + cell - c_start[row], 0, qcap * xc - 1)
-    return row, observer[k], valid, c_end[-1]
+    c_start, total = c_end - n_c, c_end[-1]
+    chunk = LIVE_CHUNK
+
+    def conflicts(c):
+        def body(carry):
+            k0, v = carry
+            k = k0 + jnp.arange(chunk, dtype=jnp.int32)
+            a = jnp.clip(jnp.searchsorted(c_end, k, side="right"), 0, qcap - 1).astype(jnp.int32)
+            local = k - c_start[a]
+            d = jnp.maximum(deg[a], 1)
+            t = jnp.clip(r_lo[a] + local // d, 0, mcap - 1)
+            b = partner[jnp.clip(p_start[a] + local % d, 0, qcap * qcap - 1)]
+            cell = (k < total) & obs[b, xr[t]]  # b observes the row's input
+            at = b * xyc + xyr[t]
+            lo, hi, q1 = lo_t[at], hi_t[at], succ[t]
+
+            # e: some row of b with the row's (x, y) has a successor q2 with c[q1, q2]. Most
+            # (b, x, y) have one row: the test loops over the chunk's widest range only.
+            def any_succ(i, e):
+                j = lo + i
+                return e | ((j < hi) & c[q1, succ[jnp.clip(j, 0, mcap - 1)]])
+
+            fan = jnp.max(jnp.where(cell, hi - lo, 0))
+            e = jax.lax.fori_loop(0, fan, any_succ, jnp.zeros(chunk, bool))
+            at = jnp.where(cell & ~e, a * qcap + b, qcap * qcap)
+            return k0 + chunk, v.at[at].set(True, mode="drop")
+
+        _, v = jax.lax.while_loop(lambda carry: carry[0] < total, body, (0, v_fixed))
+        v = v.reshape(qcap, qcap)
+        return v | v.T
+
+    return conflicts, n_cells
+
+
+def _cell_conflicts(t_q, t_y, t_valid, xr, xyr, n_x, n_xy, succ, n_states, qcap: int, mode):
+    """``conflicts(c)`` of the uncapped path: every (row, state) cell, row-major, b's rows
+    found by binary searches (the test reference of ``_table_conflicts``)."""
+    mcap = t_q.shape[0]
+    ar = jnp.arange(qcap, dtype=jnp.int32)
+    big = jnp.iinfo(jnp.int32).max
+    key_qx = jnp.where(t_valid, t_q * n_x + xr, big)  # nondecreasing in (q, x, y, q') order
+    c_row = jnp.repeat(jnp.arange(mcap, dtype=jnp.int32), qcap)  # [mcap * qcap]
+    c_b = jnp.tile(ar, mcap)
+    key_qxy = jnp.where(t_valid, t_q * n_xy + xyr, big)
+    probe_qx = c_b * n_x + xr[c_row]  # (b, x of row)
+    pos = jnp.searchsorted(key_qx, probe_qx)
+    obs = key_qx[jnp.clip(pos, 0, mcap - 1)] == probe_qx  # b observes the row's input
+    probe_qxy = c_b * n_xy + xyr[c_row]
+    lo = jnp.searchsorted(key_qxy, probe_qxy, side="left")  # b's rows with the same (x, y)
+    hi = jnp.searchsorted(key_qxy, probe_qxy, side="right")
+    lo_qx = jnp.searchsorted(key_qx, probe_qx, side="left")
+    hi_qx = jnp.searchsorted(key_qx, probe_qx, side="right")
+    c_a = t_q[c_row]  # the row's own state
+    active = t_valid[c_row] & obs & (c_b < n_states)
+    if mode != "support":
+        # A (q, x) that is nondeterministic at either state (in its output for mode "output",
+        # in (y, q') for mode "deterministic") is a conflict: the split that made it is kept
+        # until the pair is resolved (see ExtractConfig.merge). Where b does not observe the
+        # row's input the ranges differ between the two lookups, but ``active`` masks them.
+        row_lo = jnp.searchsorted(key_qx, key_qx, side="left")
+        row_hi = jnp.searchsorted(key_qx, key_qx, side="right")
+        if mode == "deterministic":
+            nd_b = (hi_qx - lo_qx) > 1  # per cell: (b, x of row) has several rows
+            nd_row = (row_hi - row_lo) > 1  # [mcap]
+        else:
+            last = jnp.clip(hi_qx - 1, 0, mcap - 1)
+            nd_b = t_y[jnp.clip(lo_qx, 0, mcap - 1)] != t_y[last]  # rows sorted by y in (q, x)
+            nd_row = t_y[jnp.clip(row_lo, 0, mcap - 1)] != t_y[jnp.clip(row_hi - 1, 0, mcap - 1)]
+        hard = active & (nd_b | nd_row[c_row]) & (c_b != c_a)
+    else:
+        hard = jnp.zeros_like(active)
+    q1 = succ[c_row]
+    # Most (b, x, y) have one row: the successor test loops over the widest range only.
+    fan = jnp.max(jnp.where(active, hi - lo, 0))
+    pair_cell = jnp.where(active, c_a * qcap + c_b, qcap * qcap)  # violations land on (a, b)
+
+    def conflicts(c):
+        # e: some row of b with the row's (x, y) has a successor q2 with c[q1, q2].
+        def any_succ(k, e):
+            j = lo + k
+            return e | ((j < hi) & c[q1, succ[jnp.clip(j, 0, mcap - 1)]])
+
+        e = jax.lax.fori_loop(0, fan, any_succ, jnp.zeros_like(active))
+        viol = (active & ~e) | hard
+        at = jnp.where(viol, pair_cell, qcap * qcap)
+        v = jnp.zeros(qcap * qcap, bool).at[at].set(True, mode="drop").reshape(qcap, qcap)
+        return v | v.T
+
+    return conflicts
 
 
 def equivalence_blocks(
@@ -131,13 +253,12 @@ def equivalence_blocks(
     first (``t_valid``); ``n_q`` int32 [>= qcap] events leaving each state.
     ``x_cap`` / ``xy_cap`` (static, optional): bounds on the distinct inputs / (input, output)
     pairs among the rows; given, the rows of every (state, input) and (state, input, output)
-    are looked up in [qcap * cap] tables (one gather per (row, state)) instead of binary
-    searches (log2(mcap) dependent gathers per (row, state): on the full grid, 256 states x
-    32k rows, 2.6 of the call's 2.5-5 s; same result), and only the cells (row, state b)
-    where b observes the row's input are visited (``_cells``), ``cell_cap`` (static, default
-    ``qcap * mcap``) of them at most; with more, ``n_blocks`` is -1 and the blocks are wrong.
-    Without the bounds every (row, state) cell is visited, rows found by binary searches (the
-    test reference of the lookups). Same blocks either way.
+    are looked up in [qcap * cap] tables instead of binary searches, and the conflicts come
+    from ``_table_conflicts`` (module docstring); ``cell_cap`` (static, default
+    ``qcap * mcap``) bounds the observed (row, state b) cells, b < n_states observing the
+    row's input (the extractor sizes it from ``Analysis.n_equiv_cells``): with more,
+    ``n_blocks`` is -1. Without the bounds every (row, state) cell is visited, rows found by
+    binary searches (the test reference of the lookups). Same blocks either way.
     Returns ``block`` int32 [qcap] (-1 for no state), ``survivor`` int32 [qcap]
     (the best-observed member of each block), ``n_blocks`` int32 [] (-1: cell list too short).
     """
@@ -145,69 +266,18 @@ def equivalence_blocks(
     ar = jnp.arange(qcap, dtype=jnp.int32)
     xr, n_x = _dense_rank(t_valid, t_x)
     xyr, n_xy = _dense_rank(t_valid, t_x, t_y)
-    big = jnp.iinfo(jnp.int32).max
-    key_qx = jnp.where(t_valid, t_q * n_x + xr, big)  # nondecreasing in (q, x, y, q') order
+    succ = jnp.where(t_valid, t_next, 0)
     if x_cap is not None and xy_cap is not None:
         xc, xyc = min(x_cap, mcap), min(xy_cap, mcap)  # dense ranks are < both bounds
-        lo_qx_t, hi_qx_t = _row_ranges(t_valid, t_q, xr, xc, qcap)
-        lo_t, hi_t = _row_ranges(t_valid, t_q, xyr, xyc, qcap)
-        ccap = qcap * mcap if cell_cap is None else min(cell_cap, qcap * mcap)
-        c_row, c_b, obs, n_cells = _cells(t_valid, xr, lo_qx_t, hi_qx_t, qcap, xc, ccap)
-        overflow = n_cells > ccap
-        cell_qx = c_b * xc + xr[c_row]  # [ccap]: (b, x of row)
-        cell_qxy = c_b * xyc + xyr[c_row]  # (b, (x, y) of row)
-        lo_qx, hi_qx = lo_qx_t[cell_qx], hi_qx_t[cell_qx]
-        lo, hi = lo_t[cell_qxy], hi_t[cell_qxy]  # b's rows with the same (x, y)
+        conflicts, n_cells = _table_conflicts(
+            t_valid, t_q, t_y, xr, xyr, succ, n_states, qcap, xc, xyc, mode
+        )
+        overflow = n_cells > (qcap * mcap if cell_cap is None else min(cell_cap, qcap * mcap))
     else:
-        # Every (row, state) cell, row-major; b's rows found by binary searches.
-        c_row = jnp.repeat(jnp.arange(mcap, dtype=jnp.int32), qcap)  # [mcap * qcap]
-        c_b = jnp.tile(ar, mcap)
+        conflicts = _cell_conflicts(
+            t_q, t_y, t_valid, xr, xyr, n_x, n_xy, succ, n_states, qcap, mode
+        )
         overflow = jnp.asarray(False)
-        key_qxy = jnp.where(t_valid, t_q * n_xy + xyr, big)
-        probe_qx = c_b * n_x + xr[c_row]  # (b, x of row)
-        pos = jnp.searchsorted(key_qx, probe_qx)
-        obs = key_qx[jnp.clip(pos, 0, mcap - 1)] == probe_qx  # b observes the row's input
-        probe_qxy = c_b * n_xy + xyr[c_row]
-        lo = jnp.searchsorted(key_qxy, probe_qxy, side="left")  # b's rows with the same (x, y)
-        hi = jnp.searchsorted(key_qxy, probe_qxy, side="right")
-        lo_qx = jnp.searchsorted(key_qx, probe_qx, side="left")
-        hi_qx = jnp.searchsorted(key_qx, probe_qx, side="right")
-    c_a = t_q[c_row]  # the row's own state
-    active = t_valid[c_row] & obs & (c_b < n_states)
-    if mode != "support":
-        # A (q, x) that is nondeterministic at either state (in its output for mode "output",
-        # in (y, q') for mode "deterministic") is a conflict: the split that made it is kept
-        # until the pair is resolved (see ExtractConfig.merge). Where b does not observe the
-        # row's input the ranges differ between the two lookups, but ``active`` masks them.
-        row_lo = jnp.searchsorted(key_qx, key_qx, side="left")
-        row_hi = jnp.searchsorted(key_qx, key_qx, side="right")
-        if mode == "deterministic":
-            nd_b = (hi_qx - lo_qx) > 1  # per cell: (b, x of row) has several rows
-            nd_row = (row_hi - row_lo) > 1  # [mcap]
-        else:
-            last = jnp.clip(hi_qx - 1, 0, mcap - 1)
-            nd_b = t_y[jnp.clip(lo_qx, 0, mcap - 1)] != t_y[last]  # rows sorted by y in (q, x)
-            nd_row = t_y[jnp.clip(row_lo, 0, mcap - 1)] != t_y[jnp.clip(row_hi - 1, 0, mcap - 1)]
-        hard = active & (nd_b | nd_row[c_row]) & (c_b != c_a)
-    else:
-        hard = jnp.zeros_like(active)
-    succ = jnp.where(t_valid, t_next, 0)
-    q1 = succ[c_row]
-    # Most (b, x, y) have one row: the successor test loops over the widest range only.
-    fan = jnp.max(jnp.where(active, hi - lo, 0))
-    pair_cell = jnp.where(active, c_a * qcap + c_b, qcap * qcap)  # violations land on (a, b)
-
-    def conflicts(c):
-        # e: some row of b with the row's (x, y) has a successor q2 with c[q1, q2].
-        def any_succ(k, e):
-            j = lo + k
-            return e | ((j < hi) & c[q1, succ[jnp.clip(j, 0, mcap - 1)]])
-
-        e = jax.lax.fori_loop(0, fan, any_succ, jnp.zeros_like(active))
-        viol = (active & ~e) | hard
-        at = jnp.where(viol, pair_cell, qcap * qcap)
-        v = jnp.zeros(qcap * qcap, bool).at[at].set(True, mode="drop").reshape(qcap, qcap)
-        return v | v.T
 
     def fix_cond(carry):
         return carry[1]

@@ -205,6 +205,72 @@ def test_equivalence_row_tables_equal_the_binary_search():
     assert int(short[2]) == -1  # a cell list too short is reported, never used silently
 
 
+@pytest.mark.parametrize("mode", ["support", "output", "deterministic"])
+def test_equivalence_tables_equal_the_cell_reference(mode, monkeypatch):
+    """The capped path's conflicts (fixed pairs from matmuls over the state x input tables,
+    the other pairs' cells listed ``LIVE_CHUNK`` at a time) equal the every-cell binary-search
+    path's for random compatibilities (dense ones: single cells decide), and so do the blocks,
+    in every merge mode, with a chunk much shorter than the cell list (so chunk edges cut
+    through states' cells), on copies of states whose successors are again copies, partial
+    observation, and nondeterministic pairs shared by copies (the same support: only the
+    hard-conflict rule of modes "output" / "deterministic" keeps those copies apart)."""
+    import jax
+    import jax.numpy as jnp
+
+    from cryssmex_jax import _equivalence as eq
+
+    monkeypatch.setattr(eq, "LIVE_CHUNK", 7)
+    rng = np.random.default_rng(11)
+    n_true, n_states, qcap, mcap = 5, 15, 16, 256
+    codes = np.array([2, 5, 9, 14])
+    delta = rng.integers(0, n_true, (n_true, len(codes)))
+    lam = rng.integers(0, 2, (n_true, len(codes)))
+    rows = set()
+    for q in range(n_states):  # q, q + 5, q + 10: copies of true state q % 5
+        for j in rng.choice(len(codes), 3, replace=False):
+            t = q % n_true
+            rows.add((q, codes[j], lam[t, j], delta[t, j] + n_true * rng.integers(0, 3)))
+    for pair, other_y in (((1, 6), True), ((3, 8), False)):  # the same extra in both copies
+        x = min(
+            {x for q, x, _, _ in rows if q == pair[0]} & {x for q, x, _, _ in rows if q == pair[1]}
+        )
+        j, t = int(np.searchsorted(codes, x)), pair[0] % n_true
+        y, nxt = (1 - lam[t, j], delta[t, j]) if other_y else (lam[t, j], delta[t, j] + n_true)
+        rows.update((q, x, y, nxt) for q in pair)  # output / next state nondeterministic
+    t = np.array(sorted(rows), np.int32)
+    pad = mcap - len(t)
+    cols = [jnp.asarray(np.concatenate([t[:, i], np.zeros(pad, np.int32)])) for i in range(4)]
+    valid = jnp.asarray(np.arange(mcap) < len(t))
+    n_q = jnp.asarray(rng.integers(1, 100, qcap).astype(np.int32))
+    n = jnp.asarray(n_states, jnp.int32)
+
+    def both(c, t_q, t_x, t_y, t_next, t_valid):
+        xr, n_x = eq._dense_rank(t_valid, t_x)
+        xyr, n_xy = eq._dense_rank(t_valid, t_x, t_y)
+        succ = jnp.where(t_valid, t_next, 0)
+        table, _ = eq._table_conflicts(t_valid, t_q, t_y, xr, xyr, succ, n, qcap, 4, 8, mode)
+        cell = eq._cell_conflicts(t_q, t_y, t_valid, xr, xyr, n_x, n_xy, succ, n, qcap, mode)
+        return table(c), cell(c)
+
+    both = jax.jit(both)
+    for density in (*np.linspace(0.3, 0.99, 24), 1.0):
+        c = rng.random((qcap, qcap)) < density
+        c = jnp.asarray(c & c.T | np.eye(qcap, dtype=bool))
+        table, cell = both(c, *cols, valid)
+        np.testing.assert_array_equal(np.asarray(table), np.asarray(cell))
+    args = (*cols, valid, n_q, n, qcap, mode)
+    static = ("qcap", "mode", "x_cap", "xy_cap", "cell_cap")
+    search = jax.jit(eq.equivalence_blocks, static_argnames=static)(*args)
+    table = jax.jit(eq.equivalence_blocks, static_argnames=static)(*args, x_cap=4, xy_cap=8)
+    for a, b in zip(search, table, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert 1 < int(table[2]) < n_states  # copies merged, not everything merged
+    if mode == "support":  # the nondeterministic copies 1 and 6 merge only here
+        assert int(table[0][1]) == int(table[0][6])
+    else:
+        assert int(table[0][1]) != int(table[0][6])
+
+
 def test_count_paths_agree():
     """count's three ways to list the transitions (a dense histogram, one packed-key sort, a
     four-operand sort; chosen by the size of the symbol tables) and a short transition list

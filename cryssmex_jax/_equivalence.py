@@ -20,7 +20,7 @@ Everything is an array program over the sparse list of distinct transitions
 (capacity ``mcap``) and ``[qcap, qcap]`` tables. A (row, state b) cell carries a
 constraint where b observes the row's input. With the symbol bounds (the extractor's
 path) most cells conflict whatever ``C`` is (b lacks the row's output, or a hard
-conflict): those pairs come from two matmuls over [qcap, input] and [qcap, (input,
+conflict): those pairs come from matmuls of [qcap, input] and [qcap, (input,
 output)] tables, and only the cells of the remaining pairs are listed in each fixpoint
 round (``_table_conflicts``). Why: on the full grid's fold 0 (246-485 states, 8-19M
 observed cells) the remaining pairs are ~1 % of the pairs; the list of every observed
@@ -108,7 +108,7 @@ def _table_conflicts(
 
     A cell (row of a, state b observing the row's input) is violated either for every ``c``
     (fixed: b has no row with the row's (x, y), or a hard conflict) or by ``c`` (no successor of
-    b's (x, y) rows compatible with the row's). The fixed pairs are two matmuls over
+    b's (x, y) rows compatible with the row's). The fixed pairs are matmuls of
     [qcap, inputs] and [qcap, (input, output)] tables; only the cells of the other pairs
     (``ok``) are listed, afresh in each call (``LIVE_CHUNK`` at a time: a's rows x a's ok
     partners, row-major). Why: on the full grid's fold 0 (8-19M observed cells, 246-441
@@ -132,7 +132,9 @@ def _table_conflicts(
             first = t_y[jnp.clip(lo_qx_t, 0, mcap - 1)]
             nd = first != t_y[jnp.clip(hi_qx_t - 1, 0, mcap - 1)]  # rows sorted by y in (q, x)
         nd = nd.reshape(qcap, xc) & obs
-        hard = _meets(nd, obs_b) | _meets(obs, nd & obs_b)  # x observed by both, one nondet.
+        # x observed by both, nondeterministic at either (the second term is the first's
+        # transpose except for a state >= n_states with rows: kept, the cells' rule exactly).
+        hard = _meets(nd, obs_b) | _meets(obs, nd & obs_b)
         fixed = fixed | (hard & (ar[:, None] != ar[None, :]))
     v_fixed = (fixed | fixed.T).reshape(-1)
     ok = ~(fixed | fixed.T) & (ar < n_states)[None, :]  # pairs whose cells depend on c

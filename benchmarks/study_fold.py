@@ -2,8 +2,8 @@
 
 The study behind the full grid's state (README, full-grid bullet; ``configs/full_grid.toml``):
 each variant is a ``--set`` override of the config, extracted on one fold's training pushes of
-an already simulated dataset and scored by the pipeline's own ``fold_data`` /
-``fold_predictions`` / ``fold_scores``, so a row of the study is a row of the run.
+an already simulated dataset by the pipeline's own steps (``fold_data``, its checkpointed
+extraction, ``score_fold``), so a row of the study is a row of the run.
 
 ``--inner`` chooses a setting without touching a test push: it extracts on the fold's *fit*
 part and scores its *selection* part (``experiments.evaluate.selection_split``, the inner split
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import tempfile
 import time
 
 import numpy as np
@@ -29,29 +30,11 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import load_config
-from experiments.evaluate import (
-    attach_inner,
-    fold_scores,
-    inner_fold,
-    kfold_split,
-    selection_split,
-)
-from experiments.pipeline import fold_data, fold_predictions, with_encoding
+from experiments.evaluate import inner_fold, kfold_split, selection_split
+from experiments.pipeline import _extract, fold_data, score_fold, with_encoding
+from experiments.rundir import RunDir
 
 SHOWN = (("one_step", None), ("forecast", 10), ("outcome", None))
-
-
-def _extract(train, cfg, tag: str):
-    events = cx.Events.from_sequences(list(train.states), list(train.inputs), list(train.outputs))
-    t0 = time.perf_counter()
-
-    def progress(r):
-        print(
-            f"  [{tag}] iteration {r.iteration}: |Q| {r.n_states} ({r.seconds:.1f} s)", flush=True
-        )
-
-    result = cx.extract(events, cfg.extract, progress=progress)
-    return result, time.perf_counter() - t0
 
 
 def main(argv=None) -> dict:
@@ -66,20 +49,27 @@ def main(argv=None) -> dict:
     a = ap.parse_args(argv)
 
     cfg = load_config(a.config, a.set)
+    ev = dataclasses.replace(cfg.evaluation, smoothing=a.smooth)
+    cfg = dataclasses.replace(cfg, evaluation=ev)
     ds = with_encoding(mp.load_dataset(a.dataset), cfg)
     n = len(ds.actions)
-    folds = kfold_split(n, cfg.evaluation.folds, cfg.evaluation.seed)
+    folds = kfold_split(n, ev.folds, ev.seed)
     if not 0 <= a.fold < len(folds):
         raise SystemExit(f"--fold {a.fold}: the config has {len(folds)} folds")
     held = folds[a.fold]
     fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(n), held), held)
-    ev = cfg.evaluation
     if a.inner:
         fd = inner_fold(fd, *selection_split(len(fd.train), ev.selection_fraction, ev.seed))
 
-    result, seconds = _extract(fd.train, cfg, "fold")
-    machine = cx.Machine.from_json(result.machine.to_json())  # as the run reloads it
-    preds = fold_predictions(cfg, machine, fd)
+    # The run's own fold steps (extraction with checkpoints, score_fold with its inner-split
+    # machine), in a scratch run directory.
+    with tempfile.TemporaryDirectory(prefix="study_fold-") as tmp:
+        rd = RunDir(tmp)
+        t0 = time.perf_counter()
+        result = _extract(cfg, fd.train, rd / "fold" / "checkpoints", None)
+        seconds = time.perf_counter() - t0
+        machine = cx.Machine.from_json(result.machine.to_json())  # as the run reloads it
+        scores = score_fold(cfg, rd, "fold", machine, fd)
     out = {
         "config": a.config,
         "set": a.set,
@@ -88,16 +78,9 @@ def main(argv=None) -> dict:
         "extract_s": seconds,
         "stop": result.stop_reason,
         "states": machine.n_states,
-        "iterations": result.history[-1].iteration,
+        "iterations": result.iterations,
+        "scores": [s.to_dict() for s in scores],
     }
-    if a.smooth:
-        inner = inner_fold(fd, *selection_split(len(fd.train), ev.selection_fraction, ev.seed))
-        ires, _ = _extract(inner.train, cfg, "inner")
-        im = cx.Machine.from_json(ires.machine.to_json())
-        inner_preds = fold_predictions(dataclasses.replace(cfg, compare=None), im, inner)
-        preds = attach_inner(preds, inner_preds)
-    scores = fold_scores(preds)
-    out["scores"] = [s.to_dict() for s in scores]
     print(
         f"{out['stop']}: {out['states']} states, {out['iterations']} iterations, "
         f"{seconds:.0f} s extraction"

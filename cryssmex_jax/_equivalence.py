@@ -136,8 +136,8 @@ def _table_conflicts(
         # transpose except for a state >= n_states with rows: kept, the cells' rule exactly).
         hard = _meets(nd, obs_b) | _meets(obs, nd & obs_b)
         fixed = fixed | (hard & (ar[:, None] != ar[None, :]))
-    v_fixed = (fixed | fixed.T).reshape(-1)
-    ok = ~(fixed | fixed.T) & (ar < n_states)[None, :]  # pairs whose cells depend on c
+    fixed = fixed | fixed.T
+    ok = ~fixed & (ar < n_states)[None, :]  # pairs whose cells depend on c
     r_lo, r_hi = _row_ranges(t_valid, t_q, jnp.zeros_like(t_q), 1, qcap)  # each state's rows
     deg = jnp.sum(ok.astype(jnp.int32), axis=1)
     p_start = _cumsum(deg) - deg
@@ -171,7 +171,7 @@ def _table_conflicts(
             at = jnp.where(cell & ~e, a * qcap + b, qcap * qcap)
             return k0 + chunk, v.at[at].set(True, mode="drop")
 
-        _, v = jax.lax.while_loop(lambda carry: carry[0] < total, body, (0, v_fixed))
+        _, v = jax.lax.while_loop(lambda carry: carry[0] < total, body, (0, fixed.reshape(-1)))
         v = v.reshape(qcap, qcap)
         return v | v.T
 

@@ -30,8 +30,8 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import load_config
-from experiments.evaluate import inner_fold, kfold_split, selection_split
-from experiments.pipeline import _extract, fold_data, score_fold, with_encoding
+from experiments.evaluate import fold_data, inner_fold, kfold_split, score_fold, selection_split
+from experiments.pipeline import _extract, with_encoding
 from experiments.rundir import RunDir
 
 SHOWN = (("one_step", None), ("forecast", 10), ("outcome", None))

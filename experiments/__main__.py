@@ -7,7 +7,7 @@
     python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]
 
 Thin CLI (house style): parse arguments, pick the run directory, call one library function
-(``experiments.run``, ``experiments.rank.rank_run``, ``experiments.pipeline.compare_predictions``), print
+(``experiments.run``, ``experiments.rank.rank_run``, ``experiments.evaluate.rescore_peers``), print
 one screen. Exit status 2 for a bad config or an unusable (differing, locked) run directory.
 """
 
@@ -20,15 +20,13 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from experiments._jax_cache import enable_compilation_cache
 from experiments.config import CompareConfig, ConfigError, load_table
-from experiments.evaluate import FoldScore, aggregate, baseline_predictions, fold_scores
-from experiments.pipeline import compare_predictions, fold_data, load_run
+from experiments.evaluate import aggregate, rescore_peers
+from experiments.pipeline import load_run
 from experiments.rank import rank_run
-from experiments.report.compare import PEER_METHODS, compare_markdown, has_peers
-from experiments.rundir import RunDirError
+from experiments.report.compare import compare_markdown, has_peers
+from experiments.rundir import RunDir, RunDirError
 from experiments.runner import default_run_dir, load, run
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -133,9 +131,8 @@ def _rank(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     """The peers' table of a run (experiments.report.compare): from its evaluation.json when the
     run had [compare] (and no --eps / --recurrent asks for other peers), else the peers computed
-    now on the run's folds beside the fold scores the run stored (folds/<k>/scores.json; a fold
-    without them gets the baselines only). Common-mass columns of peers computed here are over
-    the peers and the baselines."""
+    now on the run's folds beside the fold scores the run stored (``evaluate.rescore_peers``).
+    Common-mass columns of peers computed here are over the peers and the baselines."""
     run = load_run(args.run_dir)
     timings = _read_timings(args.run_dir)
     if has_peers(run.rows) and args.eps is None and not args.recurrent:
@@ -152,22 +149,7 @@ def _compare(args: argparse.Namespace) -> int:
         recurrent=base.recurrent or args.recurrent,
     )
     config = dataclasses.replace(run.config, compare=cfg)
-    n = len(run.dataset.actions)
-    per_fold = []
-    for k, test in enumerate(run.events.folds):
-        held = np.asarray(test, np.int64)
-        fd, _ = fold_data(run.dataset, config, np.setdiff1d(np.arange(n), held), held)
-        stored = Path(args.run_dir) / "folds" / str(k) / "scores.json"
-        peers = compare_predictions(config, fd)
-        if stored.is_file():
-            kept = [FoldScore.from_dict(d) for d in json.loads(stored.read_text())]
-            kept = [s for s in kept if s.method not in PEER_METHODS]
-            new = [s for s in fold_scores(peers) if s.method in PEER_METHODS]
-            per_fold.append(kept + new)
-        else:
-            per_fold.append(
-                fold_scores(baseline_predictions(fd, horizons=config.evaluation.horizons) + peers)
-            )
+    per_fold = rescore_peers(config, RunDir(args.run_dir), run.dataset, run.events.folds)
     print(compare_markdown(aggregate(per_fold), timings=timings))
     return 0
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -45,25 +45,19 @@ from experiments.config import (
     config_hash,
 )
 from experiments.evaluate import (
-    MODE_TRAINING,
-    PAIRED_TEST,
-    PROB_FLOOR,
     EvalRecord,
-    FoldData,
-    FoldScore,
-    Prediction,
     aggregate,
-    attach_inner,
-    baseline_predictions,
+    evaluation_json,
+    fold_data,
     fold_scores,
-    inner_fold,
     kfold_split,
-    machine_predictions,
-    next_state_baselines,
-    selection_split,
+    records_of,
+    run_fold,
+    training_predictions,
 )
-from experiments.events import Sequences, fold_sequences, sequences_from_dataset
-from experiments.peers import ioalergia_predictions, recurrent_predictions
+from experiments.evaluate import compare_predictions as compare_predictions  # re-exported
+from experiments.evaluate import score_fold as score_fold  # re-exported
+from experiments.events import Sequences, sequences_from_dataset
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.rundir import RunDir, RunDirError, log
 from experiments.summary import ExperimentSummary
@@ -175,32 +169,6 @@ def events_record(config: ExperimentConfig, dataset: mp.Dataset) -> EventsRecord
     )
 
 
-def fold_data(
-    dataset: mp.Dataset, config: ExperimentConfig, train_idx, test_idx
-) -> tuple[FoldData, cx.Normalizer]:
-    """The event sequences (and outcomes, action parameters) of one fold's train / test pushes.
-
-    The ONE place the events are built for extraction and evaluation: both sets are normalised
-    with the normaliser fitted on the training pushes (``events.fold_sequences``).
-    """
-    train, test, normalizer = fold_sequences(dataset, config.events, train_idx, test_idx)
-    outcome = np.asarray(dataset.outcome, np.int64)
-    actions = np.asarray(dataset.motor_features, np.float64)
-    tr, te = np.asarray(train_idx, np.int64), np.asarray(test_idx, np.int64)
-    fd = FoldData(
-        train=train,
-        test=test,
-        outcome_train=outcome[tr],
-        outcome_test=outcome[te],
-        actions_train=actions[tr],
-        actions_test=actions[te],
-        n_outputs=len(mp.LABELS),
-        n_outcomes=len(mp.OUTCOMES),
-        rest_output=mp.LABELS.index(0.0),
-    )
-    return fd, normalizer
-
-
 def _stage_events(
     config: ExperimentConfig, rd: RunDir, dataset: mp.Dataset
 ) -> tuple[EventsRecord, bool]:
@@ -263,127 +231,6 @@ def _stage_extract(
     return (machine, record), False
 
 
-def fold_predictions(
-    config: ExperimentConfig, machine: cx.Machine, fd: FoldData
-) -> list[Prediction]:
-    """Every row of one fold: the machine in every mode, the baselines, the peers if asked."""
-    ev = config.evaluation
-    bo = ev.backoff
-    preds = machine_predictions(
-        machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=bo
-    )
-    preds += baseline_predictions(fd, horizons=ev.horizons, backoff=bo)
-    preds += next_state_baselines(machine, fd, backoff=bo)
-    if config.compare is not None:
-        preds += compare_predictions(config, fd)
-    return preds
-
-
-def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Prediction]:
-    """The peers' rows of a fold ([compare]; experiments.peers): IOAlergia (the (encoding, eps)
-    sweep, best per mode on the training pushes) and the recurrent network, in every mode. A peer
-    whose optional extra is missing is left out (logged)."""
-    if config.compare is None:
-        raise ConfigError("compare_predictions: the config has no [compare] table")
-    cfg, ev = config.compare, config.evaluation
-    preds: list[Prediction] = []
-    if cfg.aalpy:
-        try:
-            preds += ioalergia_predictions(
-                fd,
-                cfg,
-                horizons=ev.horizons,
-                filter_outputs=ev.filter_outputs,
-                seed=ev.seed,
-                backoff=ev.backoff,
-            )
-        except ImportError as e:
-            log(f"evaluate: [compare] aalpy needs AALpy ({e}); rows left out")
-    if cfg.recurrent:
-        try:
-            preds += recurrent_predictions(fd, cfg, horizons=ev.horizons, seed=ev.seed)
-        except ImportError as e:
-            log(f"evaluate: [compare] recurrent needs flax ({e}); rows left out")
-    return preds
-
-
-def _fold(
-    config: ExperimentConfig,
-    rd: RunDir,
-    ds: mp.Dataset,
-    k: int,
-    test_idx: Sequence[int],
-    hook: IterationHook | None,
-) -> list[FoldScore]:
-    """Fold k: extract from the other folds' pushes (resumable), score, write folds/<k>/."""
-    name = f"folds/{k}"
-    if rd.exists(f"{name}/scores.json"):
-        return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
-    (rd / name).mkdir(parents=True, exist_ok=True)
-    held = np.asarray(test_idx, np.int64)
-    train_idx = np.setdiff1d(np.arange(len(ds.actions)), held)
-    fd, normalizer = fold_data(ds, config, train_idx, held)
-    # Always through cx.extract: after a kill it resumes from the fold's checkpoints (at once when
-    # the extraction had finished), and the machine it returns is in the fold's (normalised)
-    # units, which is what its sequences are in; machine.json gets the normaliser for users.
-    log(f"evaluate: fold {k + 1}/{config.evaluation.folds}, {len(train_idx)} training pushes")
-    result = _extract(config, fd.train, rd / name / "checkpoints", hook)
-    rd.write_text(f"{name}/machine.json", result.machine.with_normalizer(normalizer).to_json())
-    rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result).to_dict())
-    # Scored with the machine as its JSON holds it, so a fresh fold and a resumed one agree.
-    scoring = cx.Machine.from_json(result.machine.to_json())
-    scores = score_fold(config, rd, name, scoring, fd, hook)
-    rd.write_json(f"{name}/scores.json", [s.to_dict() for s in scores])
-    return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
-
-
-def score_fold(
-    config: ExperimentConfig,
-    rd: RunDir,
-    name: str,
-    machine: cx.Machine,
-    fd: FoldData,
-    hook: IterationHook | None = None,
-) -> list[FoldScore]:
-    """Every row of fold ``name`` scored (``evaluate.fold_scores``); with ``[evaluation]
-    smoothing`` each row's smoothing weight λ comes from its prediction of the fold's inner split
-    (never from ``fd.test``'s labels)."""
-    preds = fold_predictions(config, machine, fd)
-    if config.evaluation.smoothing:
-        preds = attach_inner(preds, _inner_predictions(config, rd, name, fd, hook))
-    return fold_scores(preds)
-
-
-def _inner_predictions(
-    config: ExperimentConfig, rd: RunDir, name: str, fd: FoldData, hook: IterationHook | None
-) -> list[Prediction]:
-    """The machine and the baselines on the fold's inner split (``evaluate.selection_split``):
-    a machine extracted from its fit part (resumable, ``<fold>/inner/checkpoints``) predicts its
-    selection part; these choose each method's smoothing weight λ (the peers bring their own)."""
-    ev = config.evaluation
-    fit, sel = selection_split(len(fd.train), ev.selection_fraction, ev.seed)
-    inner = inner_fold(fd, fit, sel)
-    result = _extract(config, inner.train, rd / name / "inner" / "checkpoints", hook)
-    machine = cx.Machine.from_json(result.machine.to_json())
-    return fold_predictions(dataclasses.replace(config, compare=None), machine, inner)
-
-
-def evaluation_json(config: ExperimentConfig, records: Sequence[EvalRecord]) -> dict:
-    """evaluation.json's content (one record per method and mode: experiments.evaluate)."""
-    ev = config.evaluation
-    return {
-        "prob_floor": PROB_FLOOR,
-        "folds": ev.folds,
-        "seed": ev.seed,
-        "horizons": list(ev.horizons),
-        "filter_outputs": ev.filter_outputs,
-        "smoothing": ev.smoothing,
-        "selection_fraction": ev.selection_fraction,
-        "test": PAIRED_TEST,
-        "records": [r.to_dict() for r in records],
-    }
-
-
 def _stage_evaluate(
     config: ExperimentConfig,
     rd: RunDir,
@@ -395,7 +242,11 @@ def _stage_evaluate(
     if rd.exists("evaluation.json"):
         return records_of(rd.read_json("evaluation.json")), True
     if record.folds:
-        per_fold = [_fold(config, rd, ds, k, f, hook) for k, f in enumerate(record.folds)]
+        n = config.evaluation.folds
+        per_fold = [
+            run_fold(config, rd, ds, f"folds/{k}", f, hook, f"fold {k + 1}/{n}")
+            for k, f in enumerate(record.folds)
+        ]
     else:  # folds = 0: only the fit of the all-pushes machine on its own pushes
         fd, _ = fold_data(ds, config, np.asarray(record.train), [])
         machine = machine.with_normalizer(None)  # the events are normalised: score in their units
@@ -403,20 +254,6 @@ def _stage_evaluate(
     rd.write_json("evaluation.json", evaluation_json(config, aggregate(per_fold)))
     # What the file holds (NaN -> null -> NaN), so a fresh run and a resumed one agree.
     return records_of(rd.read_json("evaluation.json")), False
-
-
-def training_predictions(machine: cx.Machine, fd: FoldData) -> list[Prediction]:
-    """The machine open loop on the pushes it was extracted from (``training`` mode only)."""
-    own = dataclasses.replace(
-        fd, test=fd.train, outcome_test=fd.outcome_train, actions_test=fd.actions_train
-    )
-    preds = machine_predictions(machine, own, horizons=(1,), filter_outputs=False)
-    return [p for p in preds if p.mode == MODE_TRAINING]
-
-
-def records_of(evaluation: dict) -> tuple[EvalRecord, ...]:
-    """The EvalRecords of a parsed evaluation.json."""
-    return tuple(EvalRecord.from_dict(r) for r in evaluation["records"])
 
 
 # --------------------------------------------------------------------------- one experiment

@@ -34,6 +34,7 @@ from experiments.evaluate import (
     MODE_ONE_STEP,
     MODE_OPEN_LOOP,
     baseline_predictions,
+    fold_data,
     machine_predictions,
     machine_table,
     score,
@@ -96,8 +97,6 @@ def held_out_forecasts(
 ) -> list[PushForecast]:
     """The best, median and worst held-out push (fewer when fewer are held out; [] with
     ``folds = 0``), each with every row of :data:`ROWS` and the predicted tilt."""
-    from experiments.pipeline import fold_data  # lazy: the pipeline imports the report
-
     ev = config.evaluation
     candidates = []
     for k, held in enumerate(record.folds):

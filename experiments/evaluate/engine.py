@@ -1,0 +1,232 @@
+"""One fold scored: every method's predictions, the inner split that chooses λ, the scorer.
+
+:func:`score_fold` is the one entry every caller scores a fold through (the pipeline, the
+report's forecasts, ``compare``, the benchmarks); :func:`run_fold` is the per-fold driver of
+the pipeline (extract on the fold's training pushes, score, write its own sub-directory).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+import cryssmex_jax as cx
+import mjx_polyflap as mp
+from experiments.config import ConfigError, ExperimentConfig
+from experiments.evaluate.aggregate import EvalRecord
+from experiments.evaluate.baselines import baseline_predictions, next_state_baselines
+from experiments.evaluate.folds import FoldData, fold_data, inner_fold, selection_split
+from experiments.evaluate.keys import BASELINES, MODE_TRAINING, PAIRED_TEST
+from experiments.evaluate.modes import machine_predictions
+from experiments.evaluate.scoring import (
+    PROB_FLOOR,
+    FoldScore,
+    Prediction,
+    attach_inner,
+    fold_scores,
+)
+from experiments.events import Sequences
+from experiments.records import ExtractionRecord
+from experiments.rundir import RunDir, log
+
+__all__ = [
+    "compare_predictions",
+    "evaluation_json",
+    "fold_predictions",
+    "records_of",
+    "rescore_peers",
+    "run_fold",
+    "score_fold",
+    "training_predictions",
+]
+
+IterationHook = Callable[[cx.IterationRecord], None]
+
+
+def _extract(
+    config: ExperimentConfig, train: Sequences, checkpoint_dir: Path, hook: IterationHook | None
+) -> cx.ExtractResult:
+    """The pipeline's checkpointed extraction (its progress bar included)."""
+    from experiments.pipeline import _extract as extract  # lazy: the pipeline imports this
+
+    return extract(config, train, checkpoint_dir, hook)
+
+
+def fold_predictions(
+    config: ExperimentConfig, machine: cx.Machine | None, fd: FoldData
+) -> list[Prediction]:
+    """Every row of one fold: the machine in every mode, the baselines, the peers if asked
+    (``machine = None``: the baselines and the peers only)."""
+    ev = config.evaluation
+    bo = ev.backoff
+    preds: list[Prediction] = []
+    if machine is not None:
+        preds += machine_predictions(
+            machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=bo
+        )
+    preds += baseline_predictions(fd, horizons=ev.horizons, backoff=bo)
+    if machine is not None:
+        preds += next_state_baselines(machine, fd, backoff=bo)
+    if config.compare is not None:
+        preds += compare_predictions(config, fd)
+    return preds
+
+
+def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Prediction]:
+    """The peers' rows of a fold ([compare]; experiments.peers): IOAlergia (the (encoding, eps)
+    sweep, best per mode on the training pushes) and the recurrent network, in every mode. A peer
+    whose optional extra is missing is left out (logged)."""
+    from experiments.peers import ioalergia_predictions, recurrent_predictions  # they import us
+
+    if config.compare is None:
+        raise ConfigError("compare_predictions: the config has no [compare] table")
+    cfg, ev = config.compare, config.evaluation
+    preds: list[Prediction] = []
+    if cfg.aalpy:
+        try:
+            preds += ioalergia_predictions(
+                fd,
+                cfg,
+                horizons=ev.horizons,
+                filter_outputs=ev.filter_outputs,
+                seed=ev.seed,
+                backoff=ev.backoff,
+            )
+        except ImportError as e:
+            log(f"evaluate: [compare] aalpy needs AALpy ({e}); rows left out")
+    if cfg.recurrent:
+        try:
+            preds += recurrent_predictions(fd, cfg, horizons=ev.horizons, seed=ev.seed)
+        except ImportError as e:
+            log(f"evaluate: [compare] recurrent needs flax ({e}); rows left out")
+    return preds
+
+
+def score_fold(
+    config: ExperimentConfig,
+    rd: RunDir,
+    name: str,
+    machine: cx.Machine | None,
+    fd: FoldData,
+    hook: IterationHook | None = None,
+) -> list[FoldScore]:
+    """Every row of fold ``name`` scored (``fold_scores``); with ``[evaluation] smoothing``
+    each row's smoothing weight λ comes from its prediction of the fold's inner split (never
+    from ``fd.test``'s labels). ``machine = None``: the baselines and peers only (no inner
+    extraction; nothing is written under ``rd``)."""
+    preds = fold_predictions(config, machine, fd)
+    if config.evaluation.smoothing:
+        inner = _inner_predictions(config, rd, name, fd, hook, with_machine=machine is not None)
+        preds = attach_inner(preds, inner)
+    return fold_scores(preds)
+
+
+def _inner_predictions(
+    config: ExperimentConfig,
+    rd: RunDir,
+    name: str,
+    fd: FoldData,
+    hook: IterationHook | None,
+    *,
+    with_machine: bool = True,
+) -> list[Prediction]:
+    """The machine and the baselines on the fold's inner split (``selection_split``): a machine
+    extracted from its fit part (resumable, ``<fold>/inner/checkpoints``) predicts its selection
+    part; these choose each method's smoothing weight λ (the peers bring their own)."""
+    ev = config.evaluation
+    fit, sel = selection_split(len(fd.train), ev.selection_fraction, ev.seed)
+    inner = inner_fold(fd, fit, sel)
+    machine = None
+    if with_machine:
+        result = _extract(config, inner.train, rd / name / "inner" / "checkpoints", hook)
+        machine = cx.Machine.from_json(result.machine.to_json())
+    return fold_predictions(dataclasses.replace(config, compare=None), machine, inner)
+
+
+def run_fold(
+    config: ExperimentConfig,
+    rd: RunDir,
+    ds: mp.Dataset,
+    name: str,
+    test_idx: Sequence[int],
+    hook: IterationHook | None = None,
+    label: str = "",
+) -> list[FoldScore]:
+    """One evaluation unit: extract from the pushes not in ``test_idx`` (resumable), score,
+    write ``<name>/`` (machine.json, extraction.json, scores.json: its presence ends the unit).
+    Writes nothing outside ``<name>/``."""
+    if rd.exists(f"{name}/scores.json"):
+        return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
+    (rd / name).mkdir(parents=True, exist_ok=True)
+    held = np.asarray(test_idx, np.int64)
+    train_idx = np.setdiff1d(np.arange(len(ds.actions)), held)
+    fd, normalizer = fold_data(ds, config, train_idx, held)
+    # Always through cx.extract: after a kill it resumes from the fold's checkpoints (at once when
+    # the extraction had finished), and the machine it returns is in the fold's (normalised)
+    # units, which is what its sequences are in; machine.json gets the normaliser for users.
+    log(f"evaluate: {label or name}, {len(train_idx)} training pushes")
+    result = _extract(config, fd.train, rd / name / "checkpoints", hook)
+    rd.write_text(f"{name}/machine.json", result.machine.with_normalizer(normalizer).to_json())
+    rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result).to_dict())
+    # Scored with the machine as its JSON holds it, so a fresh fold and a resumed one agree.
+    scoring = cx.Machine.from_json(result.machine.to_json())
+    scores = score_fold(config, rd, name, scoring, fd, hook)
+    rd.write_json(f"{name}/scores.json", [s.to_dict() for s in scores])
+    return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
+
+
+def rescore_peers(
+    config: ExperimentConfig, rd: RunDir, dataset: mp.Dataset, folds: Sequence[Sequence[int]]
+) -> list[list[FoldScore]]:
+    """Per fold of a finished run: its stored rows (``folds/<k>/scores.json``) with the peers of
+    ``config``'s ``[compare]`` scored now through :func:`score_fold` (without the machine) in
+    place of any stored row of the same method; a fold without stored rows gets the baselines
+    and the peers. Writes nothing under ``rd``."""
+    per_fold = []
+    n = len(dataset.actions)
+    for k, test in enumerate(folds):
+        name = f"folds/{k}"
+        held = np.asarray(test, np.int64)
+        fd, _ = fold_data(dataset, config, np.setdiff1d(np.arange(n), held), held)
+        fresh = score_fold(config, rd, name, None, fd)
+        if not rd.exists(f"{name}/scores.json"):
+            per_fold.append(fresh)
+            continue
+        peers = {s.method for s in fresh if s.method not in BASELINES}
+        stored = [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
+        kept = [s for s in stored if s.method not in peers]
+        per_fold.append(kept + [s for s in fresh if s.method in peers])
+    return per_fold
+
+
+def evaluation_json(config: ExperimentConfig, records: Sequence[EvalRecord]) -> dict:
+    """evaluation.json's content (one record per method and mode)."""
+    ev = config.evaluation
+    return {
+        "prob_floor": PROB_FLOOR,
+        "folds": ev.folds,
+        "seed": ev.seed,
+        "horizons": list(ev.horizons),
+        "filter_outputs": ev.filter_outputs,
+        "smoothing": ev.smoothing,
+        "selection_fraction": ev.selection_fraction,
+        "test": PAIRED_TEST,
+        "records": [r.to_dict() for r in records],
+    }
+
+
+def training_predictions(machine: cx.Machine, fd: FoldData) -> list[Prediction]:
+    """The machine open loop on the pushes it was extracted from (``training`` mode only)."""
+    own = dataclasses.replace(
+        fd, test=fd.train, outcome_test=fd.outcome_train, actions_test=fd.actions_train
+    )
+    preds = machine_predictions(machine, own, horizons=(1,), filter_outputs=False)
+    return [p for p in preds if p.mode == MODE_TRAINING]
+
+
+def records_of(evaluation: dict) -> tuple[EvalRecord, ...]:
+    """The EvalRecords of a parsed evaluation.json."""
+    return tuple(EvalRecord.from_dict(r) for r in evaluation["records"])

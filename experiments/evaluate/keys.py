@@ -1,0 +1,53 @@
+"""The table's stable keys: method, mode and baseline names (JSON keys and display labels)."""
+
+from __future__ import annotations
+
+__all__ = [
+    "BASELINES",
+    "BASE_MAJORITY",
+    "BASE_MARKOV",
+    "BASE_NEAREST",
+    "BASE_PERSISTENCE",
+    "BASE_PER_SYMBOL",
+    "METHOD_AALPY",
+    "METHOD_MACHINE",
+    "MODES",
+    "MODE_FILTERED",
+    "MODE_FORECAST",
+    "MODE_NEXT_STATE",
+    "MODE_ONE_STEP",
+    "MODE_OPEN_LOOP",
+    "MODE_OUTCOME",
+    "MODE_TRAINING",
+    "PAIRED_TEST",
+]
+
+# Method names of the table rows (the display labels; code keys rows on these constants).
+METHOD_MACHINE = "CrySSMEx"
+METHOD_AALPY = "AALpy IOAlergia"
+
+
+MODE_ONE_STEP = "one_step"
+MODE_NEXT_STATE = "next_state"
+MODE_FILTERED = "filtered"
+MODE_FORECAST = "forecast"
+MODE_OPEN_LOOP = "open_loop"
+MODE_OUTCOME = "outcome"
+MODE_TRAINING = "training"
+MODES = (
+    MODE_ONE_STEP,
+    MODE_NEXT_STATE,
+    MODE_FILTERED,
+    MODE_FORECAST,
+    MODE_OPEN_LOOP,
+    MODE_OUTCOME,
+    MODE_TRAINING,
+)
+
+BASE_MAJORITY = "majority"
+BASE_PER_SYMBOL = "per-symbol"
+BASE_PERSISTENCE = "persistence"
+BASE_MARKOV = "Markov"
+BASE_NEAREST = "nearest neighbour"
+BASELINES = (BASE_MAJORITY, BASE_PER_SYMBOL, BASE_PERSISTENCE, BASE_MARKOV, BASE_NEAREST)
+PAIRED_TEST = "scipy.stats.ttest_rel (paired over folds, two-sided)"

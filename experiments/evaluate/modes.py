@@ -1,0 +1,232 @@
+"""The machine's predictions in every mode of the k-fold table (rules in the comment below)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Collection, Sequence
+
+import numpy as np
+
+import cryssmex_jax as cx
+from experiments.evaluate.backoff import _backed_off, _Lookup, no_mass_causes
+from experiments.evaluate.folds import FoldData, _alphabet, _flat
+from experiments.evaluate.forward import (
+    _forward_chunked,
+    _forward_out,
+    _point,
+    _quantized,
+    _shift_rows,
+)
+from experiments.evaluate.keys import (
+    METHOD_MACHINE,
+    MODE_FILTERED,
+    MODE_FORECAST,
+    MODE_NEXT_STATE,
+    MODE_ONE_STEP,
+    MODE_OPEN_LOOP,
+    MODE_OUTCOME,
+    MODE_TRAINING,
+    MODES,
+)
+from experiments.evaluate.outcome import _outcome_fallback, outcome_table, outcome_through
+from experiments.evaluate.scoring import Prediction, unseen_input_fraction
+
+__all__ = ["machine_predictions", "machine_table"]
+
+# =========================================================================== k-fold evaluation
+#
+# The evaluation of issue 9 (cryssmex.md §5): every method of every mode is a distribution over
+# the next target per step ([B, T, L], all zero = no mass), produced by one cx.forward pass
+# (the nearest-neighbour outcome baseline excepted: it is not a machine), filled by the ONE
+# fallback and scored by the ONE scorer (:func:`score`). Modes:
+#
+# * ``one_step``: at step t+1 the belief is reset to the observed state Λ(s_t)
+#   (``observed_states``); target y_{t+1}. Baselines whose state is an output (persistence,
+#   Markov) are reset to the observed y_t; y_0 = the "at rest" label 0.0 (the polyflap rests
+#   before every push), so persistence predicts "no motion" for the first step.
+# * ``next_state``: the same pass's belief over q' against Λ(s_{t+1}); baselines over the
+#   quantized states (majority, per-symbol p(q' | x), persistence q' = Λ(s_t)).
+# * ``filtered``: a belief carried through the push. Before step t+1 the machine's predicted
+#   belief π (forward from the last belief, conditioned on y_t when ``filter_outputs``) is
+#   updated with the observed pose: b ∝ π · 1[q = Λ(s_t)]. With the hard quantizer this is the
+#   point mass on Λ(s_t) whenever π(Λ(s_t)) > 0; where π gives Λ(s_t) no mass the observation
+#   is kept out and b = π (the ε -> 0 limit of an ε-noisy quantizer, b ∝ π · ((1-ε)1[q = Λ(s_t)]
+#   + ε/|Q|)); an empty π (no mass at all) restarts at the point mass on Λ(s_t). So filtered
+#   differs from one_step exactly where the machine's own dynamics exclude the observed state
+#   (``prior_kept_fraction`` in the fold details). Output-state baselines see the observed
+#   outputs as in one_step; AALpy's belief is conditioned on the observed outputs.
+# * ``forecast`` (horizon h): from the observed state at every step k of a push (Λ(s_k) for
+#   the machine, y_k for the output-state baselines), open loop over the inputs x_{k+1..};
+#   target y_{k+h}, over every k with k + h <= T_i. Horizon ``None`` = to the end of the push:
+#   every (k, k + j) pair, j = 1..T_i - k, pooled.
+# * ``open_loop``: the forecast from k = 0 to the end (the pre-issue-9 "CrySSMEx" row).
+# * ``outcome``: one target per push, its outcome class (mp.OUTCOMES). The machine runs open
+#   loop from Λ(s_0) with the push's symbols; its belief over the final state is mapped through
+#   a per-final-state outcome table p(o | Λ(s_T)) counted on the training pushes. Chosen over
+#   mapping the forecast labels by the dataset's rule because that rule reads θ and the
+#   displacement (mp's outcome_classes), which the thresholded rate labels do not determine.
+#   Baselines: majority, per-symbol = p(o | the push's whole input sequence), and the nearest
+#   training push in the action parameters (the dataset's z-scored motor features: start x, y,
+#   z, speed, angle; ties averaged).
+# * ``training``: the machine open loop on its own training pushes (a lookup table scores 1).
+#
+# Back-off (``[evaluation] backoff``, every state-based method alike: the machine, the label
+# machines of the baselines, IOAlergia; :func:`state_backoff`): before any pass, a method's
+# table gets rows for every (state, symbol) pair it never saw, from the state's own rows over
+# all inputs ("state": p(y, q' | q)), optionally weighted by the symbol's p(y | x) / p(y)
+# ("product", the default: the naive-Bayes combination of the two shorter contexts, measured in
+# ``EvaluationConfig``). The one-step record's details keep why the machine's raw table had no
+# row (``unseen_symbol`` / ``unseen_state`` / ``unseen_pair``: fractions of the queries), so the
+# gap stays visible when the back-off fills it.
+#
+# Fallback (every method, every mode): a step without mass gets the per-symbol distribution of
+# its target step's input symbol counted on the training pushes, else (symbol never seen) the
+# training majority; for outcomes the per-sequence then the majority outcome distribution. The
+# no-mass fraction is measured before the fallback (after the back-off). Each method is also scored on the steps
+# where every method of its mode has mass (``*_common``).
+#
+# Smoothing (every method, every mode; module docstring): the same fallback distribution is
+# mixed in with the weight λ at the steps with mass; λ comes from the method's prediction of the
+# inner split (``Prediction.inner``: the machine extracted again from the fit part of the
+# training pushes, the baselines counted on it, IOAlergia's chosen setting, the network fitted
+# on it), so no test label chooses it. The raw and the smoothed log-likelihood are both kept.
+
+
+def _wanted(modes: Collection[str] | None) -> Callable[[str], bool]:
+    """mode -> whether to predict it: every mode for ``modes = None``; an unknown name is an
+    error (a typo would otherwise predict nothing)."""
+    if modes is None:
+        return lambda mode: True
+    unknown = sorted(set(modes) - set(MODES))
+    if unknown:
+        raise ValueError(f"unknown evaluation mode(s) {unknown}; known: {list(MODES)}")
+    return frozenset(modes).__contains__
+
+
+def machine_table(machine: cx.Machine, fd: FoldData, backoff: str = "none") -> cx.Transitions:
+    """The transition table a machine is scored with on ``fd``: its own, completed by
+    :func:`state_backoff` under ``backoff`` (:data:`BACKOFFS`) from ``fd``'s training steps."""
+    tr = fd.train
+    return _backed_off(
+        machine.transitions,
+        backoff,
+        _alphabet(fd),
+        _flat(tr.inputs),
+        _flat(tr.outputs),
+        fd.n_outputs,
+    )
+
+
+def machine_predictions(
+    machine: cx.Machine,
+    fd: FoldData,
+    *,
+    horizons: Sequence[int],
+    filter_outputs: bool,
+    backoff: str = "none",
+    modes: Collection[str] | None = None,
+) -> list[Prediction]:
+    """Every mode's predictions of an extracted machine on a fold's test pushes (module rules);
+    ``backoff`` (:data:`BACKOFFS`): its table completed by :func:`state_backoff`; ``modes``: only
+    these (:data:`MODES`, None = all; the report draws three). Open loop without forecast runs
+    only the rows from k = 0: the forecast's B·T rows are most of the cost on the full grid."""
+    want = _wanted(modes)
+    tr, te = fd.train, fd.test
+    n_y, n_q = fd.n_outputs, machine.n_states
+    table = machine_table(machine, fd, backoff)
+    x, y = te.padded_inputs(), te.padded_outputs()
+    length = np.asarray([len(v) for v in te.inputs], np.int64)
+    q_all = _quantized(machine.quantize, te)  # [B, T+1]
+    q_tr = _quantized(machine.quantize, tr)
+    out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
+    preds: list[Prediction] = []
+    empty = np.zeros((len(te), n_q))
+
+    def pred(mode, probs, fb, targets, horizon=None, details=()):
+        preds.append(
+            Prediction(METHOD_MACHINE, mode, horizon, probs, fb, targets, n_q, tuple(details))
+        )
+
+    # one step and next state: one pass with the belief reset to Λ(s_t) at every step
+    if want(MODE_ONE_STEP) or want(MODE_NEXT_STATE):
+        out_p, st_p = _forward_out(table, empty, x, n_y, observed_states=q_all[:, :-1])
+    if want(MODE_ONE_STEP):
+        causes = no_mass_causes(machine.transitions, _flat(tr.inputs), q_all[:, :-1], x)
+        pred(MODE_ONE_STEP, out_p, out_fb(x), y, details=tuple(sorted(causes.items())))
+    if want(MODE_NEXT_STATE):
+        q_next = np.where(y >= 0, q_all[:, 1:], -1)
+        st_fb = _Lookup(
+            _flat(tr.inputs),
+            _flat(tuple(r[1 : len(s)] for r, s in zip(q_tr, tr.states, strict=True))),
+            n_q,
+        )
+        st_mass = st_p.sum(axis=2, keepdims=True)
+        pred(
+            MODE_NEXT_STATE,
+            np.divide(st_p, st_mass, out=np.zeros_like(st_p), where=st_mass > 0),
+            st_fb(x),
+            q_next,
+        )
+
+    # filtered: a belief carried step by step, updated with the observed pose (module rules)
+    n_t = x.shape[1]
+    if want(MODE_FILTERED):
+        filt = np.zeros((len(te), n_t, n_y))
+        b = _point(q_all[:, 0], n_q)
+        kept = 0
+        for t in range(n_t):
+            if t > 0:
+                qh = q_all[:, t]
+                live = x[:, t] >= 0
+                has_prior = b.sum(axis=1) > 0
+                at_obs = b[np.arange(len(te)), np.maximum(qh, 0)] > 0
+                keep = live & has_prior & ~at_obs
+                kept += int(keep.sum())
+                b = np.where((live & ~keep)[:, None], _point(np.where(live, qh, -1), n_q), b)
+            ys = y[:, t : t + 1] if filter_outputs else None
+            o, s = _forward_out(table, b, x[:, t : t + 1], n_y, outputs=ys)
+            filt[:, t] = o[:, 0]
+            b = np.where((x[:, t] >= 0)[:, None], s[:, 0], b)
+        n_steps = max(int((y >= 0).sum()), 1)
+        details = (("prior_kept_fraction", kept / n_steps),)
+        pred(MODE_FILTERED, filt, out_fb(x), y, details=details)
+
+    # forecasts from every observed state; open loop = the rows starting at k = 0
+    if want(MODE_FORECAST) or want(MODE_OPEN_LOOP):
+        xs, ii, kk = _shift_rows(x, length)
+        ys_rows, _, _ = _shift_rows(y, length)
+        if not want(MODE_FORECAST):
+            rows = np.flatnonzero(kk == 0)
+            xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
+        fc = _forward_chunked(table, _point(q_all[ii, kk], n_q), xs, n_y)
+        fb_rows = out_fb(xs)
+    if want(MODE_FORECAST):
+        for h in (*horizons, None):
+            if h is None:
+                pred(MODE_FORECAST, fc, fb_rows, ys_rows)
+            elif h <= n_t:
+                cut = slice(h - 1, h)
+                pred(MODE_FORECAST, fc[:, cut], fb_rows[:, cut], ys_rows[:, cut], h)
+    if want(MODE_OPEN_LOOP):
+        first = kk == 0
+        unseen = (("unseen_input_fraction", unseen_input_fraction(tr, te)),)
+        pred(MODE_OPEN_LOOP, fc[first], fb_rows[first], ys_rows[first], details=unseen)
+
+    # outcome: the open-loop belief over the final state through p(o | Λ(s_T)) of training
+    if want(MODE_OUTCOME):
+        final_q_tr = np.asarray(
+            [r[len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)], np.int64
+        )
+        p_o = outcome_table(_point(final_q_tr, n_q), fd.outcome_train, fd.n_outcomes)
+        _, st_open = _forward_out(table, _point(q_all[:, 0], n_q), x, n_y)
+        last = np.maximum(length - 1, 0)
+        b_final = st_open[np.arange(len(te)), last] * (length > 0)[:, None]
+        po = outcome_through(p_o, b_final)
+        outcome_fb = _outcome_fallback(fd)[:, None, :]
+        pred(MODE_OUTCOME, po[:, None, :], outcome_fb, fd.outcome_test[:, None])
+
+    # the fit on the training pushes themselves (open loop from Λ(s_0))
+    if want(MODE_TRAINING):
+        tx = tr.padded_inputs()
+        to, _ = _forward_out(table, _point(q_tr[:, 0], n_q), tx, n_y)
+        pred(MODE_TRAINING, to, out_fb(tx), tr.padded_outputs())
+    return preds

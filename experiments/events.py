@@ -2,7 +2,8 @@
 
 Events (seed paper, Sec. 3; cryssmex.md §1): one sequence per push, truncated at the push's
 recorded length T_i: states s_0..s_T = the named components of [events] state (polyflap pose /
-velocity, finger pose, motor features; ``mp.Dataset.component``), inputs x_1..x_T = the dataset's
+velocity, finger pose, motor features, the "rel.*" state in the polyflap's own frame;
+``mp.Dataset.component``), inputs x_1..x_T = the dataset's
 input symbols, outputs y_1..y_T = the dataset's output symbols (indices into mjx_polyflap.LABELS).
 
 :func:`sequences_from_dataset` gives the states in raw units (or through a given normaliser);

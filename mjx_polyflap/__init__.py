@@ -10,7 +10,8 @@ the seed paper). Public API (usage in the project README):
   picks by ``resolve_backend``), ``rollout`` (one MJX push), ``build_mjcf`` / ``build_model``
   (the scene), ``frames_per_speed`` (recorded steps per speed)
 * data: ``Dataset``, ``load_dataset``, ``LABELS``, ``LABEL_NAMES``, ``OUTCOMES``, ``COLUMNS`` /
-  ``COMPONENTS`` (array columns, "flap.roll" -> (array, column)), ``encode_inputs``,
+  ``COMPONENTS`` (array columns, "flap.roll" -> (array, column); "rel.*" in the polyflap's own
+  frame), ``encode_inputs``,
   ``contact_rates`` (per start position)
 * arm: ``solve_ik``, ``REACH_TOLERANCE``, ``IKConfig``; pictures: ``render_frame``, ``render_frames``,
   ``render_images``, ``render_pose``, ``render_animation``

@@ -44,6 +44,31 @@ under ``"columns"``, each array's column names and units (``COLUMNS``), the name
 ``motor_features``; a loader maps a component name such as ``"flap.roll"`` to an array and column
 with ``COMPONENTS``. The zip is written with fixed timestamps and order, so the same config and
 seed give a byte-identical file.
+
+Computed on first use, not stored (so they add nothing to the file or its hash):
+``previous_output`` (the "output.*" indicators) and ``relative`` [N, F, 17], the "rel.*" state in
+the polyflap's own frame (``_frame``; units in ``COLUMNS["relative"]``, frames in the metadata's
+``"relative_frames"``):
+
+=====================  =====  =========================================================
+component              unit   frame / meaning
+=====================  =====  =========================================================
+rel.finger_x|y|z       m      ball centre relative to the fold-line centre, flap body frame
+rel.finger_vx|vy|vz    m/s    its rate of change (ball velocity relative to the flap point
+                              it is at), flap body frame
+rel.push_angle         rad    push direction against the flap normal at frame 0, about the
+                              vertical (0 = square on), constant in a push
+rel.tilt, tilt_rate    rad,   tilt θ about the fold line (= "flap.tilt") and its rate
+                       rad/s
+rel.contact            m      ball surface to the nearest flap surface, < 0 = penetration
+rel.dx|dy|dz           m      fold-line centre displacement since frame 0, start frame
+rel.dyaw               rad    yaw change since frame 0 (about the vertical)
+rel.flap_vx|vy|vz      m/s    fold-line centre velocity, start frame
+rel.yaw_rate           rad/s  angular velocity about the vertical
+=====================  =====  =========================================================
+
+None of them changes when the whole scene is turned about the vertical or moved; the absolute
+action ("motor.start_x|y|z") stays available beside them.
 """
 
 from __future__ import annotations
@@ -58,8 +83,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_polyflap._actions import Actions
+from mjx_polyflap._actions import Actions, push_lines
 from mjx_polyflap._config import Config
+from mjx_polyflap._frame import RELATIVE, relative_state
 from mjx_polyflap._records import (
     LABELS,
     MOTOR_FEATURES,
@@ -90,6 +116,8 @@ COLUMNS = {
     "finger_velocity": (("vx", "vy", "vz"), ("m/s",) * 3),
     "joints": (("J1", "J2", "J3", "J4", "J5"), ("rad",) * 5),
     "motor_features": (MOTOR_FEATURES, ("1",) * 5),
+    # computed from the arrays above, not stored (``Dataset.relative``, ``_frame``)
+    "relative": (tuple(RELATIVE), tuple(u for u, _ in RELATIVE.values())),
 }
 _COMPONENT_PREFIX = {
     "flap": "poses",
@@ -117,6 +145,13 @@ for _j, _col in enumerate(COLUMNS["finger_velocity"][0]):
 OUTPUT_COMPONENTS = tuple("output." + n.replace(" ", "_") for n in LABEL_NAMES)
 for _j, _name in enumerate(OUTPUT_COMPONENTS):
     COMPONENTS[_name] = ("previous_output", _j)
+# The polyflap-frame components ("rel.finger_x", "rel.contact", ...; ``_frame`` documents each
+# column's unit and frame): ``Dataset.relative``, computed on first use from the recorded arrays.
+# "rel.tilt" is the tilt θ (already about the polyflap's own fold line).
+RELATIVE_PREFIX = "rel."
+for _j, _col in enumerate(RELATIVE):
+    COMPONENTS[RELATIVE_PREFIX + _col] = ("relative", _j)
+COMPONENTS[RELATIVE_PREFIX + "tilt"] = ("tilt", None)
 # The time since the push started, s (frame k -> k * push.sample_period): the time step as a
 # state feature, for an input symbol without it ([encoding] time_step = false).
 COMPONENTS["push.time"] = ("time", None)
@@ -187,8 +222,9 @@ class Dataset:
         """The per-frame values [N, F] of a named state component (``COMPONENTS``: e.g.
         ``"flap.roll"``, ``"flap.vx"``, ``"finger.z"``, ``"joint.J2"``, ``"flap.tilt"``, the
         previous-output indicator ``"output.tilts_over"``: 1.0 where y_t is that label, see
-        :attr:`previous_output`; ``"push.time"``: frame k's time k x sample_period, s) or the
-        per-push motor feature [N] (``"motor.speed"``)."""
+        :attr:`previous_output`; ``"push.time"``: frame k's time k x sample_period, s; the
+        polyflap-frame ``"rel.*"`` components of :attr:`relative`, e.g. ``"rel.finger_x"``) or
+        the per-push motor feature [N] (``"motor.speed"``)."""
         if name not in COMPONENTS:
             raise ValueError(f"unknown dataset component {name!r}; known: {sorted(COMPONENTS)}")
         array, col = COMPONENTS[name]
@@ -214,6 +250,24 @@ class Dataset:
             pad = np.arange(f)[None, :] > self.length[:, None]
             out = np.where(pad, last, out)
         out.setflags(write=False)  # cached: state_frames reads it once per push and component
+        return out
+
+    @functools.cached_property
+    def relative(self) -> np.ndarray:
+        """float64 [N, F, len(RELATIVE)]: the state in the polyflap's own frame (finger relative
+        to the flap, push direction against its normal, tilt rate, contact distance, displacement
+        since the start pose; ``_frame`` documents each column's unit and frame), from the
+        recorded poses, velocities and the push lines of ``config``; read-only."""
+        direction = push_lines(self.config.scene, self.config.push, self.actions)["direction"]
+        out = relative_state(
+            self.poses,
+            self.flap_velocity,
+            self.finger,
+            self.finger_velocity,
+            direction,
+            self.config.scene,
+        )
+        out.setflags(write=False)
         return out
 
     def __len__(self) -> int:
@@ -375,7 +429,9 @@ def describe(mean: np.ndarray, sd: np.ndarray) -> dict:
             "time": "frame k at k * push.sample_period s; labels y_t for t = 1..length",
             "padding": "frames after length repeat the last frame; inputs/output_symbols -1, "
             "outputs NaN",
+            "relative": "computed, not stored: the rel.* components in the polyflap's frame",
         },
+        "relative_frames": {k: f for k, (_, f) in RELATIVE.items()},
     }
 
 

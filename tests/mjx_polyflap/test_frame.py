@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from _sim_util import short_native
 
 import mjx_polyflap as mp
 from mjx_polyflap import _frame, _records, _scene
+from tests.mjx_polyflap._sim_util import short_native
 
 SCENE = mp.SceneConfig()
 COL = {name: j for j, name in enumerate(_frame.RELATIVE)}

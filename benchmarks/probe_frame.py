@@ -51,18 +51,45 @@ def _weights(state, **by_name) -> tuple[float, ...]:
 
 
 def frame_variants() -> dict[str, tuple[tuple[str, ...], tuple[float, ...]]]:
-    """name -> (state, scale) of the polyflap-frame states tried."""
+    """name -> (state, scale) of the polyflap-frame states tried: the whole set under a few
+    weightings, then smaller sets (what the drop-one rows of the whole set pointed at)."""
     act3 = {n: 3.0 for n in ACTION}
     no_flap_v = tuple(n for n in FRAME_STATE if n not in FLAP_V)
+    compact = FINGER + ACTION + ("rel.tilt", "rel.tilt_rate") + DISPLACEMENT + OUTPUTS
+    no_rate = tuple(n for n in compact if n != "rel.tilt_rate")
+    y2 = {"outputs": 2.0}
     return {
         "frame, all x 1": (FRAME_STATE, _weights(FRAME_STATE)),
-        "frame, y_t x 2": (FRAME_STATE, _weights(FRAME_STATE, outputs=2.0)),
-        "frame, y_t x 2, action x 3": (FRAME_STATE, _weights(FRAME_STATE, outputs=2.0, **act3)),
+        "frame, y_t x 2": (FRAME_STATE, _weights(FRAME_STATE, **y2)),
+        "frame, y_t x 2, action x 3": (FRAME_STATE, _weights(FRAME_STATE, **y2, **act3)),
         "frame, y_t x 2, finger x 2": (
             FRAME_STATE,
-            _weights(FRAME_STATE, outputs=2.0, **{n: 2.0 for n in FINGER}),
+            _weights(FRAME_STATE, **y2, **{n: 2.0 for n in FINGER}),
         ),
-        "frame no flap velocity, y_t x 2": (no_flap_v, _weights(no_flap_v, outputs=2.0)),
+        "frame no flap velocity, y_t x 2": (no_flap_v, _weights(no_flap_v, **y2)),
+        "compact, y_t x 2": (compact, _weights(compact, **y2)),
+        "compact, y_t x 2, finger x 2": (
+            compact,
+            _weights(compact, **y2, **{n: 2.0 for n in FINGER}),
+        ),
+        "compact, y_t x 3, finger x 2": (
+            compact,
+            _weights(compact, outputs=3.0, **{n: 2.0 for n in FINGER}),
+        ),
+        "compact - tilt rate, y_t x 2": (no_rate, _weights(no_rate, **y2)),
+        "compact, y_t x 2, action x 2": (
+            compact,
+            _weights(compact, **y2, **{n: 2.0 for n in ACTION}),
+        ),
+        "compact, y_t x 2, displacement x 2": (
+            compact,
+            _weights(compact, **y2, **{n: 2.0 for n in DISPLACEMENT}),
+        ),
+        "compact + contact, y_t x 2": (compact + CONTACT, _weights(compact + CONTACT, **y2)),
+        "compact + finger velocity, y_t x 2": (
+            compact + FINGER_V,
+            _weights(compact + FINGER_V, **y2),
+        ),
     }
 
 

@@ -12,8 +12,8 @@ y_{k+h}, every k with k + h <= T_i, as the evaluation's forecast mode) by
   indicators kept 0/1 as ``indicators = "unit"``): that training push's y_{k+h}.
 
 The shipped state is the config's ``[events]``; the polyflap-frame states are those of
-``frame_variants`` ("rel.*" components, ``mjx_polyflap._frame``). ``--drop`` adds the drop-one rows of
-the best frame state. NumPy only, no extraction::
+``frame_variants`` ("rel.*" components, ``mjx_polyflap._frame``). ``--drop`` adds the drop-one
+rows of the best frame state. NumPy only, no extraction::
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/probe_frame.py --dataset runs/x/dataset.npz \\
         --config configs/full_grid.toml --drop --out probe.json

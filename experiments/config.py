@@ -44,6 +44,7 @@ import mjx_polyflap as mp
 from typed_config import ConfigError, describe, from_table, to_plain
 
 __all__ = [
+    "SPLIT_KINDS",
     "ActiveConfig",
     "CompareConfig",
     "ConfigError",
@@ -157,10 +158,22 @@ class EventsConfig:
         return self.scale if self.scale else (1.0,) * len(self.state)
 
 
+# The kinds of outer split (experiments.evaluate.splits).
+SPLIT_KINDS = ("pushes", "start_positions", "angle_bands", "speeds")
+
+
 @dataclasses.dataclass(frozen=True)
 class EvaluationConfig:
     """How the machine is evaluated (``experiments.evaluate``; cryssmex.md §5).
 
+    split:          the outer split(s) of the evaluation, one kind or a list of kinds
+                    (``experiments.evaluate.splits``): "pushes" (the default: a random k-fold
+                    over pushes), "start_positions", "angle_bands", "speeds" (held-out
+                    actions); each kind is its own results table, the inner split of every
+                    fold is drawn the same way.
+    lookups:        also score the lookup baselines that memorise the training pushes (nearest
+                    push in action parameters, nearest training state at the same step, the
+                    (speed, start, angle bucket, step) table; ``experiments.evaluate.lookups``).
     folds:          k of the k-fold cross-validation over pushes (every push held out once; each
                     fold extracts its own machine), in [2, 20], or 0 = no held-out evaluation
                     (only the fit on the training pushes). Default 5, as the issue asks: measured
@@ -212,8 +225,18 @@ class EvaluationConfig:
     backoff: Literal["none", "state", "product"] = "product"
     smoothing: bool = True
     selection_fraction: float = 0.25
+    split: str | tuple[str, ...] = "pushes"
+    lookups: bool = True
 
     def __post_init__(self) -> None:
+        kinds = self.split_kinds
+        bad = [k for k in kinds if k not in SPLIT_KINDS] or (
+            ["(none)"] if not kinds else [k for k in kinds if kinds.count(k) > 1][:1]
+        )
+        if bad:
+            raise ValueError(
+                f"split: {bad[0]!r} is not a kind or is repeated; allowed: {list(SPLIT_KINDS)}"
+            )
         if not (self.folds == 0 or 2 <= self.folds <= 20):
             raise ValueError(f"folds: must be 0 or in [2, 20], got {self.folds}")
         if not (0.0 < self.selection_fraction <= 0.5):
@@ -230,6 +253,11 @@ class EvaluationConfig:
         if not h or any(v < 1 for v in h) or any(b <= a for a, b in itertools.pairwise(h)):
             raise ValueError(f"horizons: must be increasing integers >= 1, got {list(h)}")
         object.__setattr__(self, "horizons", h)
+
+    @property
+    def split_kinds(self) -> tuple[str, ...]:
+        """``split`` as a tuple of kinds."""
+        return (self.split,) if isinstance(self.split, str) else tuple(self.split)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -47,10 +47,11 @@ from experiments.config import (
 from experiments.evaluate import (
     EvalRecord,
     aggregate,
+    aggregate_tables,
     evaluation_json,
+    evaluation_units,
     fold_data,
     fold_scores,
-    kfold_split,
     records_of,
     run_fold,
     training_predictions,
@@ -140,8 +141,13 @@ def events_record(config: ExperimentConfig, dataset: mp.Dataset) -> EventsRecord
     """The k-fold partition and the (all-pushes) training events' summary for `config`."""
     n = len(dataset.actions)
     train_idx = np.arange(n, dtype=np.int64)
-    k = config.evaluation.folds
-    folds = kfold_split(n, k, config.evaluation.seed) if k else ()
+    units = evaluation_units(config, dataset.actions)
+    folds = tuple(f.test for f in units if f.kind == "pushes")
+    splits = tuple(
+        {"kind": f.kind, "index": f.index, "group": f.group, "table": f.table, "test": f.test}
+        for f in units
+        if f.kind != "pushes"
+    )
     train = sequences_from_dataset(dataset, config.events, train_idx)
     x_train = np.concatenate(train.inputs) if train.n_steps else np.zeros(0, np.int64)
     # How often an input symbol recurs across pushes: the issue's encoding point.
@@ -156,7 +162,7 @@ def events_record(config: ExperimentConfig, dataset: mp.Dataset) -> EventsRecord
         train=tuple(int(i) for i in train_idx),
         held_out=(),
         n_train_pushes=n,
-        n_held_out_pushes=sum(len(f) for f in folds),
+        n_held_out_pushes=len(np.unique(np.concatenate([f.test for f in units]))) if units else 0,
         n_events=int(train.n_steps),
         state_components=tuple(config.events.state),
         n_input_symbols=int(dataset.n_input_symbols),
@@ -166,6 +172,7 @@ def events_record(config: ExperimentConfig, dataset: mp.Dataset) -> EventsRecord
         n_outputs_observed=len(np.unique(np.concatenate(train.outputs))) if train.n_steps else 0,
         n_train_events_input_max=int(x_train.max()) if len(x_train) else -1,
         folds=tuple(tuple(int(i) for i in f) for f in folds),
+        splits=tuple({**d, "test": [int(i) for i in d["test"]]} for d in splits),
     )
 
 
@@ -241,17 +248,15 @@ def _stage_evaluate(
 ) -> tuple[tuple[EvalRecord, ...], bool]:
     if rd.exists("evaluation.json"):
         return records_of(rd.read_json("evaluation.json")), True
-    if record.folds:
-        n = config.evaluation.folds
-        per_fold = [
-            run_fold(config, rd, ds, f"folds/{k}", f, hook, f"fold {k + 1}/{n}")
-            for k, f in enumerate(record.folds)
-        ]
+    units = evaluation_units(config, ds.actions)
+    if units:  # the one loop over the evaluation units (split kind, fold)
+        per_unit = [run_fold(config, rd, ds, unit, hook) for unit in units]
+        records = aggregate_tables(units, per_unit)
     else:  # folds = 0: only the fit of the all-pushes machine on its own pushes
         fd, _ = fold_data(ds, config, np.asarray(record.train), [])
         machine = machine.with_normalizer(None)  # the events are normalised: score in their units
-        per_fold = [fold_scores(training_predictions(machine, fd))]
-    rd.write_json("evaluation.json", evaluation_json(config, aggregate(per_fold)))
+        records = aggregate([fold_scores(training_predictions(machine, fd))])
+    rd.write_json("evaluation.json", evaluation_json(config, records))
     # What the file holds (NaN -> null -> NaN), so a fresh run and a resumed one agree.
     return records_of(rd.read_json("evaluation.json")), False
 

@@ -33,6 +33,8 @@ class EventsRecord:
     held_out: pushes never used for that machine (none: the k-fold evaluation holds out every
     push once, in ``folds``, each fold extracting its own machine);
     folds: the held-out push indices of each fold of ``[evaluation] folds`` (() when 0).
+    splits: the folds of the other ``[evaluation] split`` kinds: kind, index, group (label),
+    table and test (held-out push indices) each; written only when there are any.
     n_symbols_in_one_push_only, mean_pushes_per_symbol: how often an input symbol recurs across
     training pushes (the encoding point of the report).
     """
@@ -52,11 +54,14 @@ class EventsRecord:
     n_outputs_observed: int
     n_train_events_input_max: int
     folds: tuple[tuple[int, ...], ...] = ()
+    splits: tuple[dict[str, Any], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d = {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
         d["folds"] = [list(f) for f in self.folds]
+        if not self.splits:
+            del d["splits"]
         return d
 
     @classmethod
@@ -65,6 +70,7 @@ class EventsRecord:
         for k in ("train", "held_out", "state_components"):
             d[k] = tuple(d[k])
         d["folds"] = tuple(tuple(f) for f in d.get("folds", ()))
+        d["splits"] = tuple(dict(f) for f in d.get("splits", ()))
         return cls(**d)
 
 

@@ -59,8 +59,10 @@ from experiments.evaluate.backoff import _backed_off as _backed_off
 from experiments.evaluate.backoff import _Lookup as _Lookup
 from experiments.evaluate.baselines import baseline_predictions, next_state_baselines
 from experiments.evaluate.engine import (
+    aggregate_tables,
     compare_predictions,
     evaluation_json,
+    evaluation_units,
     fold_predictions,
     records_of,
     rescore_peers,
@@ -72,8 +74,7 @@ from experiments.evaluate.folds import (
     FoldData,
     fold_data,
     inner_fold,
-    kfold_split,
-    selection_split,
+    inner_positions,
 )
 from experiments.evaluate.folds import _flat as _flat
 from experiments.evaluate.forward import _forward_chunked as _forward_chunked
@@ -114,6 +115,16 @@ from experiments.evaluate.scoring import (
     smoothing_weight,
     unseen_input_fraction,
 )
+from experiments.evaluate.splits import (
+    SPLIT_KINDS,
+    SPLIT_TABLES,
+    Fold,
+    inner_split,
+    kfold_split,
+    outer_folds,
+    selection_split,
+    unit_name,
+)
 
 __all__ = [
     "BACKOFFS",
@@ -135,22 +146,29 @@ __all__ = [
     "MODE_TRAINING",
     "PAIRED_TEST",
     "PROB_FLOOR",
+    "SPLIT_KINDS",
+    "SPLIT_TABLES",
     "EvalRecord",
+    "Fold",
     "FoldData",
     "FoldScore",
     "Prediction",
     "Scores",
     "Stat",
     "aggregate",
+    "aggregate_tables",
     "attach_inner",
     "baseline_predictions",
     "compare_predictions",
     "evaluation_json",
+    "evaluation_units",
     "find_record",
     "fold_data",
     "fold_predictions",
     "fold_scores",
     "inner_fold",
+    "inner_positions",
+    "inner_split",
     "kfold_split",
     "machine_predictions",
     "machine_table",
@@ -158,6 +176,7 @@ __all__ = [
     "no_mass_causes",
     "outcome_table",
     "outcome_through",
+    "outer_folds",
     "paired_p",
     "records_of",
     "rescore_peers",
@@ -169,5 +188,6 @@ __all__ = [
     "smoothing_weight",
     "state_backoff",
     "training_predictions",
+    "unit_name",
     "unseen_input_fraction",
 ]

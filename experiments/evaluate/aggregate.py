@@ -88,6 +88,7 @@ class EvalRecord:
     smoothing_weight: Stat = _NO_STAT
     versus_log_likelihood_smoothed: str = ""
     p_log_likelihood_smoothed: float = math.nan
+    split: str = "pushes"  # the results table (splits.SPLIT_TABLES)
 
     @property
     def label(self) -> str:
@@ -101,6 +102,8 @@ class EvalRecord:
         for k in _STATS:
             d[k] = d[k].to_dict()
         d["details"] = dict(self.details)
+        if self.split == "pushes":  # the default table: written as evaluation.json always had it
+            del d["split"]
         return d
 
     @classmethod
@@ -183,9 +186,19 @@ def aggregate(folds: Sequence[Sequence[FoldScore]]) -> tuple[EvalRecord, ...]:
 
 
 def find_record(
-    records: Sequence[EvalRecord], method: str, mode: str, horizon: int | None = None
+    records: Sequence[EvalRecord],
+    method: str,
+    mode: str,
+    horizon: int | None = None,
+    split: str | None = None,
 ) -> EvalRecord | None:
-    """The record of (method, mode, horizon), or None."""
+    """The record of (method, mode, horizon) in table ``split`` (None: the first table that has
+    one), or None."""
     return next(
-        (r for r in records if (r.method, r.mode, r.horizon) == (method, mode, horizon)), None
+        (
+            r
+            for r in records
+            if (r.method, r.mode, r.horizon) == (method, mode, horizon) and split in (None, r.split)
+        ),
+        None,
     )

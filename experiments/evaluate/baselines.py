@@ -29,6 +29,7 @@ from experiments.evaluate.keys import (
     MODE_OPEN_LOOP,
     MODE_OUTCOME,
 )
+from experiments.evaluate.lookups import nearest_push_weights
 from experiments.evaluate.modes import _wanted
 from experiments.evaluate.outcome import _outcome_fallback
 from experiments.evaluate.scoring import Prediction, _output_distribution
@@ -175,9 +176,8 @@ def _outcome_baselines(fd: FoldData) -> list[Prediction]:
     target = fd.outcome_test[:, None]
     fb = _outcome_fallback(fd)[:, None, :]
     majority = np.broadcast_to(_output_distribution(fd.outcome_train, n_c), fb.shape)
-    d = ((fd.actions_test[:, None, :] - fd.actions_train[None, :, :]) ** 2).sum(axis=2)  # [B, Bt]
-    nearest = (d == d.min(axis=1, keepdims=True)) if d.size else np.zeros(d.shape, bool)
-    nn = nearest.astype(np.float64) @ np.eye(n_c)[fd.outcome_train]
+    nearest = nearest_push_weights(fd.actions_test, fd.actions_train, 1)  # ties voted
+    nn = nearest @ np.eye(n_c)[fd.outcome_train]
     nn /= np.maximum(nn.sum(axis=1, keepdims=True), 1e-300)
     return [
         Prediction(BASE_MAJORITY, MODE_OUTCOME, None, np.array(majority), fb, target, 1),

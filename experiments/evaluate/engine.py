@@ -16,10 +16,11 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ConfigError, ExperimentConfig
-from experiments.evaluate.aggregate import EvalRecord
+from experiments.evaluate.aggregate import EvalRecord, aggregate
 from experiments.evaluate.baselines import baseline_predictions, next_state_baselines
-from experiments.evaluate.folds import FoldData, fold_data, inner_fold, selection_split
+from experiments.evaluate.folds import FoldData, fold_data, inner_fold, inner_positions
 from experiments.evaluate.keys import BASELINES, MODE_TRAINING, PAIRED_TEST
+from experiments.evaluate.lookups import lookup_predictions
 from experiments.evaluate.modes import machine_predictions
 from experiments.evaluate.scoring import (
     PROB_FLOOR,
@@ -28,13 +29,16 @@ from experiments.evaluate.scoring import (
     attach_inner,
     fold_scores,
 )
+from experiments.evaluate.splits import SPLIT_TABLES, Fold, outer_folds, unit_name
 from experiments.events import Sequences
 from experiments.records import ExtractionRecord
 from experiments.rundir import RunDir, log
 
 __all__ = [
+    "aggregate_tables",
     "compare_predictions",
     "evaluation_json",
+    "evaluation_units",
     "fold_predictions",
     "records_of",
     "rescore_peers",
@@ -68,6 +72,8 @@ def fold_predictions(
             machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=bo
         )
     preds += baseline_predictions(fd, horizons=ev.horizons, backoff=bo)
+    if ev.lookups:
+        preds += lookup_predictions(fd, horizons=ev.horizons)
     if machine is not None:
         preds += next_state_baselines(machine, fd, backoff=bo)
     if config.compare is not None:
@@ -137,7 +143,7 @@ def _inner_predictions(
     extracted from its fit part (resumable, ``<fold>/inner/checkpoints``) predicts its selection
     part; these choose each method's smoothing weight λ (the peers bring their own)."""
     ev = config.evaluation
-    fit, sel = selection_split(len(fd.train), ev.selection_fraction, ev.seed)
+    fit, sel = inner_positions(fd, ev.selection_fraction, ev.seed)
     inner = inner_fold(fd, fit, sel)
     machine = None
     if with_machine:
@@ -146,28 +152,40 @@ def _inner_predictions(
     return fold_predictions(dataclasses.replace(config, compare=None), machine, inner)
 
 
+def evaluation_units(config: ExperimentConfig, actions: mp.Actions) -> tuple[Fold, ...]:
+    """Every outer fold of every ``[evaluation] split`` kind, in the config's kind order (none
+    with ``folds = 0``): the pipeline's evaluation units."""
+    ev = config.evaluation
+    if not ev.folds:
+        return ()
+    return tuple(
+        f for kind in ev.split_kinds for f in outer_folds(actions, kind, ev.folds, ev.seed)
+    )
+
+
 def run_fold(
     config: ExperimentConfig,
     rd: RunDir,
     ds: mp.Dataset,
-    name: str,
-    test_idx: Sequence[int],
+    fold: Fold,
     hook: IterationHook | None = None,
-    label: str = "",
 ) -> list[FoldScore]:
-    """One evaluation unit: extract from the pushes not in ``test_idx`` (resumable), score,
-    write ``<name>/`` (machine.json, extraction.json, scores.json: its presence ends the unit).
-    Writes nothing outside ``<name>/``."""
+    """One evaluation unit: extract from the pushes not in ``fold.test`` (resumable), score,
+    write its sub-directory (:func:`unit_name`: machine.json, extraction.json, scores.json, whose
+    presence ends the unit). Writes nothing outside it."""
+    name = unit_name(fold)
     if rd.exists(f"{name}/scores.json"):
         return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
     (rd / name).mkdir(parents=True, exist_ok=True)
-    held = np.asarray(test_idx, np.int64)
+    held = np.asarray(fold.test, np.int64)
     train_idx = np.setdiff1d(np.arange(len(ds.actions)), held)
-    fd, normalizer = fold_data(ds, config, train_idx, held)
+    fd, normalizer = fold_data(ds, config, train_idx, held, fold.kind)
     # Always through cx.extract: after a kill it resumes from the fold's checkpoints (at once when
     # the extraction had finished), and the machine it returns is in the fold's (normalised)
     # units, which is what its sequences are in; machine.json gets the normaliser for users.
-    log(f"evaluate: {label or name}, {len(train_idx)} training pushes")
+    where = "" if fold.kind == "pushes" else f"{fold.kind} "
+    n = config.evaluation.folds if fold.kind == "pushes" else fold.group
+    log(f"evaluate: {where}fold {fold.index + 1}/{n}, {len(train_idx)} training pushes")
     result = _extract(config, fd.train, rd / name / "checkpoints", hook)
     rd.write_text(f"{name}/machine.json", result.machine.with_normalizer(normalizer).to_json())
     rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result).to_dict())
@@ -176,6 +194,19 @@ def run_fold(
     scores = score_fold(config, rd, name, scoring, fd, hook)
     rd.write_json(f"{name}/scores.json", [s.to_dict() for s in scores])
     return [FoldScore.from_dict(d) for d in rd.read_json(f"{name}/scores.json")]
+
+
+def aggregate_tables(
+    units: Sequence[Fold], per_unit: Sequence[Sequence[FoldScore]]
+) -> tuple[EvalRecord, ...]:
+    """One :func:`aggregate` per results table (:data:`SPLIT_TABLES` order), each record
+    carrying its table in ``split``."""
+    out: list[EvalRecord] = []
+    for table in SPLIT_TABLES:
+        scores = [s for f, s in zip(units, per_unit, strict=True) if f.table == table]
+        if scores:
+            out += [dataclasses.replace(r, split=table) for r in aggregate(scores)]
+    return tuple(out)
 
 
 def rescore_peers(
@@ -205,7 +236,9 @@ def rescore_peers(
 def evaluation_json(config: ExperimentConfig, records: Sequence[EvalRecord]) -> dict:
     """evaluation.json's content (one record per method and mode)."""
     ev = config.evaluation
+    tables = {} if ev.split == "pushes" else {"split": list(ev.split_kinds)}
     return {
+        **tables,
         "prob_floor": PROB_FLOOR,
         "folds": ev.folds,
         "seed": ev.seed,

@@ -9,9 +9,10 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig
+from experiments.evaluate.splits import inner_split, selection_split
 from experiments.events import Sequences, fold_sequences
 
-__all__ = ["FoldData", "fold_data", "inner_fold", "kfold_split", "selection_split"]
+__all__ = ["FoldData", "fold_data", "inner_fold", "inner_positions"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,6 +28,13 @@ class FoldData:
     n_outputs: int
     n_outcomes: int
     rest_output: int  # the output y_0 "before" a push: the polyflap is at rest (label 0.0)
+    # (fit, selection) positions of the training pushes of a grouped split's inner split
+    # (splits.inner_split); None: the pushes split (selection_split)
+    inner: tuple[np.ndarray, np.ndarray] | None = None
+    # int [B_train, 3] / [B, 3]: (start position, speed, angle in degrees) of each push (the
+    # action table's cells); None where the fold was built without the grid actions
+    grid_train: np.ndarray | None = None
+    grid_test: np.ndarray | None = None
 
 
 def _flat(seqs: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -39,16 +47,20 @@ def _alphabet(fd: FoldData) -> np.ndarray:
 
 
 def fold_data(
-    dataset: mp.Dataset, config: ExperimentConfig, train_idx, test_idx
+    dataset: mp.Dataset, config: ExperimentConfig, train_idx, test_idx, kind: str = "pushes"
 ) -> tuple[FoldData, cx.Normalizer]:
     """The event sequences (and outcomes, action parameters) of one fold's train / test pushes.
 
     The ONE place the events are built for extraction and evaluation: both sets are normalised
-    with the normaliser fitted on the training pushes (``events.fold_sequences``).
+    with the normaliser fitted on the training pushes (``events.fold_sequences``). ``kind``: the
+    split the fold belongs to; a grouped kind's inner split (``FoldData.inner``) keeps its
+    groups whole.
     """
     train, test, normalizer = fold_sequences(dataset, config.events, train_idx, test_idx)
     outcome = np.asarray(dataset.outcome, np.int64)
     actions = np.asarray(dataset.motor_features, np.float64)
+    a = dataset.actions
+    grid = np.stack([a.start_position, a.speed, a.angle], axis=1).astype(np.int64)
     tr, te = np.asarray(train_idx, np.int64), np.asarray(test_idx, np.int64)
     fd = FoldData(
         train=train,
@@ -60,34 +72,22 @@ def fold_data(
         n_outputs=len(mp.LABELS),
         n_outcomes=len(mp.OUTCOMES),
         rest_output=mp.LABELS.index(0.0),
+        grid_train=grid[tr],
+        grid_test=grid[te],
     )
+    if kind != "pushes":
+        ev = config.evaluation
+        inner = inner_split(dataset.actions, tr, kind, ev.selection_fraction, ev.seed)
+        fd = dataclasses.replace(fd, inner=inner)
     return fd, normalizer
 
 
-def kfold_split(n: int, folds: int, seed: int) -> tuple[np.ndarray, ...]:
-    """Seeded k-fold partition of pushes 0..n-1: the held-out pushes of each fold, sorted.
-
-    A permutation by ``numpy.random.default_rng(seed)`` cut into ``folds`` parts of sizes
-    differing by at most one (``numpy.array_split``); every push is held out exactly once.
-    """
-    if folds < 2 or folds > n:
-        raise ValueError(f"kfold_split: need 2 <= folds <= n pushes, got folds={folds}, n={n}")
-    perm = np.random.default_rng(seed).permutation(n)
-    return tuple(np.sort(p).astype(np.int64) for p in np.array_split(perm, folds))
-
-
-def selection_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Seeded (fit, selection) positions of a fold's n training pushes, sorted; >= 1 in each.
-
-    The inner split every method's settings are chosen on (IOAlergia's (encoding, eps) in
-    ``experiments.peers``, the smoothing weight λ of every method): ``round(fraction * n)``
-    pushes, drawn by ``numpy.random.default_rng([seed, 11])``, are scored, the rest fit.
-    """
-    if n < 2:
-        raise ValueError(f"selection_split: need at least 2 training pushes, got {n}")
-    n_sel = min(max(round(fraction * n), 1), n - 1)
-    perm = np.random.default_rng([seed, 11]).permutation(n)
-    return np.sort(perm[n_sel:]), np.sort(perm[:n_sel])
+def inner_positions(fd: FoldData, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(fit, selection) positions of ``fd``'s training pushes: the fold's own grouped inner
+    split when it has one, else :func:`selection_split` (the same draw for every method)."""
+    if fd.inner is not None:
+        return fd.inner
+    return selection_split(len(fd.train), fraction, seed)
 
 
 def inner_fold(fd: FoldData, fit: np.ndarray, sel: np.ndarray) -> FoldData:
@@ -102,4 +102,7 @@ def inner_fold(fd: FoldData, fit: np.ndarray, sel: np.ndarray) -> FoldData:
         outcome_test=fd.outcome_train[sel],
         actions_train=fd.actions_train[fit],
         actions_test=fd.actions_train[sel],
+        inner=None,
+        grid_train=None if fd.grid_train is None else fd.grid_train[fit],
+        grid_test=None if fd.grid_train is None else fd.grid_train[sel],
     )

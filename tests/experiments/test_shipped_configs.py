@@ -47,3 +47,13 @@ def test_reproduce_config_is_the_issue_grid_on_the_paper_pushes():
         assert (c.actions.mode, c.actions.n) == (paper.actions.mode, paper.actions.n)
         assert c.push == paper.push and c.scene == paper.scene and c.labels == paper.labels
         assert c.events.components[:6] == paper.events.components[:6]
+
+
+def test_generalise_config_is_the_full_grid_on_every_split_kind():
+    from experiments.evaluate.splits import SPLIT_KINDS
+
+    gen = load_config(CONFIGS / "generalise.toml")
+    grid = load_config(CONFIGS / "full_grid.toml")
+    assert gen.evaluation.split_kinds == SPLIT_KINDS
+    diff = config_diff(config_to_dict(gen), config_to_dict(grid))
+    assert set(diff) <= {"name", "description", "evaluation.split"}, diff

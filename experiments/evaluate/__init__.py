@@ -88,6 +88,13 @@ from experiments.evaluate.keys import (
     BASE_PER_SYMBOL,
     BASE_PERSISTENCE,
     BASELINES,
+    LABELS,
+    LOOKUP_ACTION_TABLE,
+    LOOKUP_PUSH_K1,
+    LOOKUP_PUSH_K5,
+    LOOKUP_STATE_K1,
+    LOOKUP_STATE_K5,
+    LOOKUPS,
     METHOD_AALPY,
     METHOD_MACHINE,
     MODE_FILTERED,
@@ -99,7 +106,9 @@ from experiments.evaluate.keys import (
     MODE_TRAINING,
     MODES,
     PAIRED_TEST,
+    label,
 )
+from experiments.evaluate.lookups import lookup_predictions
 from experiments.evaluate.modes import machine_predictions, machine_table
 from experiments.evaluate.outcome import _outcome_fallback as _outcome_fallback
 from experiments.evaluate.outcome import outcome_table, outcome_through
@@ -134,6 +143,13 @@ __all__ = [
     "BASE_NEAREST",
     "BASE_PERSISTENCE",
     "BASE_PER_SYMBOL",
+    "LABELS",
+    "LOOKUPS",
+    "LOOKUP_ACTION_TABLE",
+    "LOOKUP_PUSH_K1",
+    "LOOKUP_PUSH_K5",
+    "LOOKUP_STATE_K1",
+    "LOOKUP_STATE_K5",
     "METHOD_AALPY",
     "METHOD_MACHINE",
     "MODES",
@@ -170,6 +186,8 @@ __all__ = [
     "inner_positions",
     "inner_split",
     "kfold_split",
+    "label",
+    "lookup_predictions",
     "machine_predictions",
     "machine_table",
     "next_state_baselines",

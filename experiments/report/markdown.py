@@ -24,13 +24,17 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig, config_to_dict
 from experiments.evaluate import (
+    LOOKUPS,
     METHOD_MACHINE,
     MODE_OPEN_LOOP,
     PAIRED_TEST,
     PROB_FLOOR,
+    SPLIT_TABLES,
     EvalRecord,
     Stat,
     find_record,
+    label,
+    paired_p,
 )
 from experiments.events import resting_state
 from experiments.records import EventsRecord, ExtractionRecord
@@ -468,9 +472,14 @@ def _p(name: str, p: float) -> str:
 def evaluation_markdown(
     config: ExperimentConfig, ev: EventsRecord, records: Sequence[EvalRecord]
 ) -> list[str]:
-    """The report's one evaluation table (evaluation.json's records, one row each)."""
+    """The report's detailed evaluation table (evaluation.json's records, one row each) of the
+    first split table present ("pushes" when run); every table: :func:`split_tables_markdown`."""
     k = config.evaluation.folds
     lines = ["## Evaluation", ""]
+    present = [t for t in SPLIT_TABLES if any(r.split == t for r in records)]
+    if present and present[0] != "pushes":
+        lines += [f"Split shown here: `{present[0]}` (every split: *Results per split*).", ""]
+    records = [r for r in records if not present or r.split == present[0]]
     if k:
         lines += [
             f"{k}-fold cross-validation over the {ev.n_train_pushes} pushes (seeded partition, "
@@ -541,6 +550,106 @@ def evaluation_markdown(
             "prior (elsewhere the hard quantizer collapses it onto the observed state, as in one "
             "step).",
         ]
+    return lines
+
+
+_TABLE_TITLES = {
+    "pushes": "random pushes held out",
+    "start_positions": "whole start positions held out",
+    "angle_bands": "interior angle bands held out (interpolation)",
+    "angle_extrapolation": "the lowest and highest angle band held out (extrapolation)",
+    "speeds": "the middle speed held out, the outer two trained",
+}
+
+
+def _grid_modes(records: Sequence[EvalRecord]) -> list[tuple[str, int | None]]:
+    order = []
+    for r in records:
+        key = (r.mode, r.horizon)
+        if r.mode not in ("training", "next_state", "filtered") and key not in order:
+            order.append(key)
+    return order
+
+
+def learning_seconds(rd: RunDir, ev: EventsRecord) -> dict[str, Stat]:
+    """Per results table: the seconds of each fold machine's extraction (the sum of its
+    iterations' ``seconds`` in ``<fold>/extraction.json``), as a Stat over the folds."""
+    units = [("pushes", f"folds/{k}") for k in range(len(ev.folds))]
+    units += [(d["table"], f"folds/{d['kind']}/{d['index']}") for d in ev.splits]
+    out: dict[str, list[float]] = {}
+    for table, name in units:
+        if rd.exists(f"{name}/extraction.json"):
+            hist = rd.read_json(f"{name}/extraction.json").get("history", [])
+            out.setdefault(table, []).append(float(sum(h.get("seconds", 0.0) for h in hist)))
+    return {t: Stat.of(v) for t, v in out.items()}
+
+
+def split_tables_markdown(
+    records: Sequence[EvalRecord],
+    ev: EventsRecord,
+    learning: dict[str, Stat] | None = None,
+) -> list[str]:
+    """One results table per split (``EvalRecord.split``): method x mode accuracy, mean ± sd
+    over the folds, with the paired test of each method against the machine; the machine's
+    states and learning time under each table. The report's Markdown and HTML both show it."""
+    learning = learning or {}
+    lines = ["## Results per split", ""]
+    lines += [
+        "Accuracy per method (rows) and mode (columns), mean ± sd over the folds of each split; "
+        f"p: {PAIRED_TEST} of the method against CrySSMEx over the folds. The folds share "
+        "most of their training pushes, so the fold values are not independent and p is "
+        "optimistic. Lookups: " + "; ".join(f"`{k}` = {label(k)}" for k in LOOKUPS) + ".",
+        "",
+    ]
+    groups = {}
+    for d in ev.splits:
+        groups.setdefault(d["table"], []).append(d["group"])
+    for table in SPLIT_TABLES:
+        rows = [r for r in records if r.split == table]
+        if not rows:
+            continue
+        modes = _grid_modes(rows)
+        n_folds = max(len(r.accuracy.folds) for r in rows)
+        lines += [f"### {table}: {_TABLE_TITLES[table]}", ""]
+        if table in groups:
+            lines += ["Folds: " + "; ".join(groups[table]) + ".", ""]
+        if n_folds < 2:
+            lines += [f"{n_folds} fold: no paired test over folds is possible.", ""]
+        head = [
+            "forecast to end"
+            if m == "forecast" and h is None
+            else f"forecast h={h}"
+            if m == "forecast"
+            else m.replace("_", " ")
+            for m, h in modes
+        ]
+        lines += ["| method | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
+        methods = list(dict.fromkeys(r.method for r in rows))
+        for method in methods:
+            cells = []
+            for m, h in modes:
+                r = find_record(rows, method, m, h, table)
+                ours = find_record(rows, METHOD_MACHINE, m, h, table)
+                if r is None:
+                    cells.append("–")
+                    continue
+                cell = _pm(r.accuracy)
+                if ours is not None and method != METHOD_MACHINE and n_folds >= 2:
+                    pv = paired_p(r.accuracy.folds, ours.accuracy.folds)
+                    if math.isfinite(pv):
+                        cell += f" (p {_fmt(pv, 3) if pv >= 1e-3 else f'{pv:.1e}'})"
+                cells.append(cell)
+            name = f"**{method}**" if method == METHOD_MACHINE else label(method)
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        ours = next((r for r in rows if r.method == METHOD_MACHINE), None)
+        facts = []
+        if ours is not None:
+            facts.append(f"CrySSMEx states per fold: {_pm(ours.n_states)}")
+        if table in learning:
+            facts.append(f"learning time per fold machine: {_pm(learning[table])} s")
+        if facts:
+            lines += ["", "; ".join(facts) + "."]
+        lines.append("")
     return lines
 
 
@@ -626,6 +735,8 @@ def _markdown(
         for f in forecast_figs:
             lines += image(f, f"forecast, {f[9:-4]} held-out push")
     lines += evaluation_markdown(config, ev, inp.rows)
+    if any(r.split != "pushes" for r in inp.rows) or any(r.method in LOOKUPS for r in inp.rows):
+        lines += ["", *split_tables_markdown(inp.rows, ev, learning_seconds(rd, ev))]
     if has_peers(inp.rows):  # [compare]: the peers' table (issue 11; experiments.report.compare)
         lines += ["", "## Peers", "", compare_markdown(inp.rows, timings=timings)]
     lines += ["", "## Input encoding", "", _encoding_text(config, ev, inp.rows), ""]

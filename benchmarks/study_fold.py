@@ -6,8 +6,8 @@ an already simulated dataset by the pipeline's own steps (``fold_data``, its che
 extraction, ``score_fold``), so a row of the study is a row of the run.
 
 ``--inner`` chooses a setting without touching a test push: it extracts on the fold's *fit*
-part and scores its *selection* part (``experiments.evaluate.selection_split``, the inner split
-every method's smoothing weight is chosen on). ``--smooth`` adds that inner machine to score the
+part and scores its *selection* part (``experiments.evaluate.inner_positions``, the inner split
+every method's smoothing weight is chosen on, drawn as ``--split`` draws it). ``--smooth`` adds that inner machine to score the
 smoothed log-likelihood as the run does (a second extraction).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/study_fold.py configs/full_grid.toml \\
@@ -30,7 +30,7 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import load_config
-from experiments.evaluate import fold_data, inner_fold, kfold_split, score_fold, selection_split
+from experiments.evaluate import fold_data, inner_fold, inner_positions, outer_folds, score_fold
 from experiments.pipeline import _extract, with_encoding
 from experiments.rundir import RunDir
 
@@ -42,6 +42,7 @@ def main(argv=None) -> dict:
     ap.add_argument("config", help="a configs/*.toml")
     ap.add_argument("--dataset", required=True, help="dataset.npz of a run of that config")
     ap.add_argument("--fold", type=int, default=0)
+    ap.add_argument("--split", default="pushes", help="split kind (experiments.evaluate.splits)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--inner", action="store_true", help="fit / selection split of the fold")
     ap.add_argument("--smooth", action="store_true", help="smoothed log-likelihood (2nd machine)")
@@ -53,13 +54,13 @@ def main(argv=None) -> dict:
     cfg = dataclasses.replace(cfg, evaluation=ev)
     ds = with_encoding(mp.load_dataset(a.dataset), cfg)
     n = len(ds.actions)
-    folds = kfold_split(n, ev.folds, ev.seed)
+    folds = outer_folds(ds.actions, a.split, ev.folds, ev.seed)
     if not 0 <= a.fold < len(folds):
-        raise SystemExit(f"--fold {a.fold}: the config has {len(folds)} folds")
-    held = folds[a.fold]
-    fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(n), held), held)
+        raise SystemExit(f"--fold {a.fold}: the {a.split} split has {len(folds)} folds")
+    held = folds[a.fold].test
+    fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(n), held), held, a.split)
     if a.inner:
-        fd = inner_fold(fd, *selection_split(len(fd.train), ev.selection_fraction, ev.seed))
+        fd = inner_fold(fd, *inner_positions(fd, ev.selection_fraction, ev.seed))
 
     # The run's own fold steps (extraction with checkpoints, score_fold with its inner-split
     # machine), in a scratch run directory.
@@ -74,6 +75,7 @@ def main(argv=None) -> dict:
         "config": a.config,
         "set": a.set,
         "fold": a.fold,
+        "split": a.split,
         "inner": a.inner,
         "extract_s": seconds,
         "stop": result.stop_reason,

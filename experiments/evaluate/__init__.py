@@ -3,9 +3,11 @@
 Modules, one concept each: ``keys`` (method / mode names), ``scoring`` (the scorer, the
 smoothing rule), ``backoff``, ``forward`` (the forward-pass helpers), ``folds`` (fold data and
 partitions), ``modes`` (the machine in every mode), ``outcome`` (p(outcome | final state)),
-``baselines``, ``aggregate`` (over folds, paired tests), ``engine`` (``score_fold``).
+``baselines``, ``lookups`` (the memorising baselines), ``splits`` (outer folds over pushes or
+unseen actions, the inner split), ``aggregate`` (over folds, paired tests), ``engine``
+(``score_fold``, the per-fold driver).
 
-The **k-fold table** of every experiment (issue 9; from ``kfold_split`` on): modes one step /
+The **k-fold table** of every experiment (folds from ``splits``): modes one step /
 next state / filtered / forecast / open loop / outcome / training, the baselines majority,
 per-symbol, persistence, Markov and nearest neighbour, one fallback, common-mass scores and a
 paired test over folds -> one ``EvalRecord`` per (method, mode, horizon) in ``evaluation.json``.

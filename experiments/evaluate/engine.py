@@ -183,9 +183,12 @@ def run_fold(
     # Always through cx.extract: after a kill it resumes from the fold's checkpoints (at once when
     # the extraction had finished), and the machine it returns is in the fold's (normalised)
     # units, which is what its sequences are in; machine.json gets the normaliser for users.
-    where = "" if fold.kind == "pushes" else f"{fold.kind} "
-    n = config.evaluation.folds if fold.kind == "pushes" else fold.group
-    log(f"evaluate: {where}fold {fold.index + 1}/{n}, {len(train_idx)} training pushes")
+    what = (
+        f"fold {fold.index + 1}/{config.evaluation.folds}"
+        if fold.kind == "pushes"
+        else f"{fold.kind} fold {fold.index + 1} ({fold.group})"
+    )
+    log(f"evaluate: {what}, {len(train_idx)} training pushes")
     result = _extract(config, fd.train, rd / name / "checkpoints", hook)
     rd.write_text(f"{name}/machine.json", result.machine.with_normalizer(normalizer).to_json())
     rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result).to_dict())

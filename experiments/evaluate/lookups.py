@@ -149,12 +149,13 @@ def _votes(
     out = np.zeros((n_r, n_t, n_l))
     t_max = labels.shape[1]
     safe = np.maximum(nb, 0)
+    rows = np.arange(n_r)[:, None] * n_l
     for j in range(n_t):
         col = start[:, None] + j  # [R, 1]
         lab = np.where((nb >= 0) & (col < t_max), labels[safe, np.minimum(col, t_max - 1)], -1)
         ok = lab >= 0
-        r, kk = np.nonzero(ok)
-        np.add.at(out[:, j], (r, lab[r, kk]), w[r, kk])
+        idx = (rows + lab)[ok]
+        out[:, j] = np.bincount(idx, weights=w[ok], minlength=n_r * n_l).reshape(n_r, n_l)
     mass = out.sum(axis=2, keepdims=True)
     return np.divide(out, mass, out=np.zeros_like(out), where=mass > 0)
 

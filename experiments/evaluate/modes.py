@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Collection, Sequence
 
 import numpy as np
@@ -34,7 +35,7 @@ __all__ = ["machine_predictions", "machine_table"]
 
 # =========================================================================== k-fold evaluation
 #
-# The evaluation of issue 9 (cryssmex.md §5): every method of every mode is a distribution over
+# The evaluation (cryssmex.md §5): every method of every mode is a distribution over
 # the next target per step ([B, T, L], all zero = no mass), produced by one cx.forward pass
 # (the nearest-neighbour outcome baseline excepted: it is not a machine), filled by the ONE
 # fallback and scored by the ONE scorer (:func:`score`). Modes:
@@ -58,7 +59,7 @@ __all__ = ["machine_predictions", "machine_table"]
 #   the machine, y_k for the output-state baselines), open loop over the inputs x_{k+1..};
 #   target y_{k+h}, over every k with k + h <= T_i. Horizon ``None`` = to the end of the push:
 #   every (k, k + j) pair, j = 1..T_i - k, pooled.
-# * ``open_loop``: the forecast from k = 0 to the end (the pre-issue-9 "CrySSMEx" row).
+# * ``open_loop``: the forecast from k = 0 to the end.
 # * ``outcome``: one target per push, its outcome class (mp.OUTCOMES). The machine runs open
 #   loop from Λ(s_0) with the push's symbols; its belief over the final state is mapped through
 #   a per-final-state outcome table p(o | Λ(s_T)) counted on the training pushes. Chosen over
@@ -116,6 +117,128 @@ def machine_table(machine: cx.Machine, fd: FoldData, backoff: str = "none") -> c
     )
 
 
+class _MachineFold:
+    """What every mode of one machine on one fold shares (arrays computed once, on demand)."""
+
+    def __init__(self, machine: cx.Machine, fd: FoldData, backoff: str):
+        self.fd, self.machine = fd, machine
+        self.n_y, self.n_q = fd.n_outputs, machine.n_states
+        self.table = machine_table(machine, fd, backoff)
+        te, tr = fd.test, fd.train
+        self.x, self.y = te.padded_inputs(), te.padded_outputs()
+        self.length = np.asarray([len(v) for v in te.inputs], np.int64)
+        self.q_all = _quantized(machine.quantize, te)  # [B, T+1]
+        self.q_tr = _quantized(machine.quantize, tr)
+        self.out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), self.n_y)
+
+    def pred(self, mode, probs, fb, targets, horizon=None, details=()) -> Prediction:
+        return Prediction(
+            METHOD_MACHINE, mode, horizon, probs, fb, targets, self.n_q, tuple(details)
+        )
+
+    @functools.cached_property
+    def observed_pass(self) -> tuple[np.ndarray, np.ndarray]:
+        """One pass with the belief reset to Λ(s_t) at every step (one step, next state)."""
+        empty = np.zeros((len(self.fd.test), self.n_q))
+        return _forward_out(self.table, empty, self.x, self.n_y, observed_states=self.q_all[:, :-1])
+
+
+def _one_step(c: _MachineFold) -> Prediction:
+    out_p, _ = c.observed_pass
+    causes = no_mass_causes(c.machine.transitions, _flat(c.fd.train.inputs), c.q_all[:, :-1], c.x)
+    return c.pred(MODE_ONE_STEP, out_p, c.out_fb(c.x), c.y, details=tuple(sorted(causes.items())))
+
+
+def _next_state(c: _MachineFold) -> Prediction:
+    _, st_p = c.observed_pass
+    tr = c.fd.train
+    q_next = np.where(c.y >= 0, c.q_all[:, 1:], -1)
+    st_fb = _Lookup(
+        _flat(tr.inputs),
+        _flat(tuple(r[1 : len(s)] for r, s in zip(c.q_tr, tr.states, strict=True))),
+        c.n_q,
+    )
+    st_mass = st_p.sum(axis=2, keepdims=True)
+    probs = np.divide(st_p, st_mass, out=np.zeros_like(st_p), where=st_mass > 0)
+    return c.pred(MODE_NEXT_STATE, probs, st_fb(c.x), q_next)
+
+
+def _filtered(c: _MachineFold, filter_outputs: bool) -> Prediction:
+    """A belief carried step by step, updated with the observed pose (module rules)."""
+    x, y, q_all, n_q = c.x, c.y, c.q_all, c.n_q
+    n_b, n_t = x.shape
+    filt = np.zeros((n_b, n_t, c.n_y))
+    b = _point(q_all[:, 0], n_q)
+    kept = 0
+    for t in range(n_t):
+        if t > 0:
+            qh = q_all[:, t]
+            live = x[:, t] >= 0
+            has_prior = b.sum(axis=1) > 0
+            at_obs = b[np.arange(n_b), np.maximum(qh, 0)] > 0
+            keep = live & has_prior & ~at_obs
+            kept += int(keep.sum())
+            b = np.where((live & ~keep)[:, None], _point(np.where(live, qh, -1), n_q), b)
+        ys = y[:, t : t + 1] if filter_outputs else None
+        o, s = _forward_out(c.table, b, x[:, t : t + 1], c.n_y, outputs=ys)
+        filt[:, t] = o[:, 0]
+        b = np.where((x[:, t] >= 0)[:, None], s[:, 0], b)
+    n_steps = max(int((y >= 0).sum()), 1)
+    details = (("prior_kept_fraction", kept / n_steps),)
+    return c.pred(MODE_FILTERED, filt, c.out_fb(x), y, details=details)
+
+
+def _forecasts(
+    c: _MachineFold, horizons: Sequence[int] | None, open_loop: bool
+) -> list[Prediction]:
+    """Forecasts from every observed state (``horizons``, None = not asked); open loop = the
+    rows starting at k = 0 (only those are run when no forecast is asked)."""
+    xs, ii, kk = _shift_rows(c.x, c.length)
+    ys_rows, _, _ = _shift_rows(c.y, c.length)
+    if horizons is None:
+        rows = np.flatnonzero(kk == 0)
+        xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
+    fc = _forward_chunked(c.table, _point(c.q_all[ii, kk], c.n_q), xs, c.n_y)
+    fb_rows = c.out_fb(xs)
+    out = []
+    for h in (*horizons, None) if horizons is not None else ():
+        if h is None:
+            out.append(c.pred(MODE_FORECAST, fc, fb_rows, ys_rows))
+        elif h <= c.x.shape[1]:
+            cut = slice(h - 1, h)
+            out.append(c.pred(MODE_FORECAST, fc[:, cut], fb_rows[:, cut], ys_rows[:, cut], h))
+    if open_loop:
+        first = kk == 0
+        unseen = (("unseen_input_fraction", unseen_input_fraction(c.fd.train, c.fd.test)),)
+        out.append(
+            c.pred(MODE_OPEN_LOOP, fc[first], fb_rows[first], ys_rows[first], details=unseen)
+        )
+    return out
+
+
+def _outcome(c: _MachineFold) -> Prediction:
+    """The open-loop belief over the final state through p(o | Λ(s_T)) of training."""
+    fd, tr = c.fd, c.fd.train
+    final_q_tr = np.asarray(
+        [r[len(s) - 1] for r, s in zip(c.q_tr, tr.states, strict=True)], np.int64
+    )
+    p_o = outcome_table(_point(final_q_tr, c.n_q), fd.outcome_train, fd.n_outcomes)
+    _, st_open = _forward_out(c.table, _point(c.q_all[:, 0], c.n_q), c.x, c.n_y)
+    last = np.maximum(c.length - 1, 0)
+    b_final = st_open[np.arange(len(fd.test)), last] * (c.length > 0)[:, None]
+    po = outcome_through(p_o, b_final)
+    outcome_fb = _outcome_fallback(fd)[:, None, :]
+    return c.pred(MODE_OUTCOME, po[:, None, :], outcome_fb, fd.outcome_test[:, None])
+
+
+def _training(c: _MachineFold) -> Prediction:
+    """The fit on the training pushes themselves (open loop from Λ(s_0))."""
+    tr = c.fd.train
+    tx = tr.padded_inputs()
+    to, _ = _forward_out(c.table, _point(c.q_tr[:, 0], c.n_q), tx, c.n_y)
+    return c.pred(MODE_TRAINING, to, c.out_fb(tx), tr.padded_outputs())
+
+
 def machine_predictions(
     machine: cx.Machine,
     fd: FoldData,
@@ -125,108 +248,24 @@ def machine_predictions(
     backoff: str = "none",
     modes: Collection[str] | None = None,
 ) -> list[Prediction]:
-    """Every mode's predictions of an extracted machine on a fold's test pushes (module rules);
-    ``backoff`` (:data:`BACKOFFS`): its table completed by :func:`state_backoff`; ``modes``: only
-    these (:data:`MODES`, None = all; the report draws three). Open loop without forecast runs
-    only the rows from k = 0: the forecast's B·T rows are most of the cost on the full grid."""
+    """Every mode's predictions of an extracted machine on a fold's test pushes (module rules;
+    one function per mode above); ``backoff`` (:data:`BACKOFFS`): its table completed by
+    :func:`state_backoff`; ``modes``: only these (:data:`MODES`, None = all; the report draws
+    three). Open loop without forecast runs only the rows from k = 0: the forecast's B·T rows
+    are most of the cost on the full grid."""
     want = _wanted(modes)
-    tr, te = fd.train, fd.test
-    n_y, n_q = fd.n_outputs, machine.n_states
-    table = machine_table(machine, fd, backoff)
-    x, y = te.padded_inputs(), te.padded_outputs()
-    length = np.asarray([len(v) for v in te.inputs], np.int64)
-    q_all = _quantized(machine.quantize, te)  # [B, T+1]
-    q_tr = _quantized(machine.quantize, tr)
-    out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
+    c = _MachineFold(machine, fd, backoff)
     preds: list[Prediction] = []
-    empty = np.zeros((len(te), n_q))
-
-    def pred(mode, probs, fb, targets, horizon=None, details=()):
-        preds.append(
-            Prediction(METHOD_MACHINE, mode, horizon, probs, fb, targets, n_q, tuple(details))
-        )
-
-    # one step and next state: one pass with the belief reset to Λ(s_t) at every step
-    if want(MODE_ONE_STEP) or want(MODE_NEXT_STATE):
-        out_p, st_p = _forward_out(table, empty, x, n_y, observed_states=q_all[:, :-1])
     if want(MODE_ONE_STEP):
-        causes = no_mass_causes(machine.transitions, _flat(tr.inputs), q_all[:, :-1], x)
-        pred(MODE_ONE_STEP, out_p, out_fb(x), y, details=tuple(sorted(causes.items())))
+        preds.append(_one_step(c))
     if want(MODE_NEXT_STATE):
-        q_next = np.where(y >= 0, q_all[:, 1:], -1)
-        st_fb = _Lookup(
-            _flat(tr.inputs),
-            _flat(tuple(r[1 : len(s)] for r, s in zip(q_tr, tr.states, strict=True))),
-            n_q,
-        )
-        st_mass = st_p.sum(axis=2, keepdims=True)
-        pred(
-            MODE_NEXT_STATE,
-            np.divide(st_p, st_mass, out=np.zeros_like(st_p), where=st_mass > 0),
-            st_fb(x),
-            q_next,
-        )
-
-    # filtered: a belief carried step by step, updated with the observed pose (module rules)
-    n_t = x.shape[1]
+        preds.append(_next_state(c))
     if want(MODE_FILTERED):
-        filt = np.zeros((len(te), n_t, n_y))
-        b = _point(q_all[:, 0], n_q)
-        kept = 0
-        for t in range(n_t):
-            if t > 0:
-                qh = q_all[:, t]
-                live = x[:, t] >= 0
-                has_prior = b.sum(axis=1) > 0
-                at_obs = b[np.arange(len(te)), np.maximum(qh, 0)] > 0
-                keep = live & has_prior & ~at_obs
-                kept += int(keep.sum())
-                b = np.where((live & ~keep)[:, None], _point(np.where(live, qh, -1), n_q), b)
-            ys = y[:, t : t + 1] if filter_outputs else None
-            o, s = _forward_out(table, b, x[:, t : t + 1], n_y, outputs=ys)
-            filt[:, t] = o[:, 0]
-            b = np.where((x[:, t] >= 0)[:, None], s[:, 0], b)
-        n_steps = max(int((y >= 0).sum()), 1)
-        details = (("prior_kept_fraction", kept / n_steps),)
-        pred(MODE_FILTERED, filt, out_fb(x), y, details=details)
-
-    # forecasts from every observed state; open loop = the rows starting at k = 0
+        preds.append(_filtered(c, filter_outputs))
     if want(MODE_FORECAST) or want(MODE_OPEN_LOOP):
-        xs, ii, kk = _shift_rows(x, length)
-        ys_rows, _, _ = _shift_rows(y, length)
-        if not want(MODE_FORECAST):
-            rows = np.flatnonzero(kk == 0)
-            xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
-        fc = _forward_chunked(table, _point(q_all[ii, kk], n_q), xs, n_y)
-        fb_rows = out_fb(xs)
-    if want(MODE_FORECAST):
-        for h in (*horizons, None):
-            if h is None:
-                pred(MODE_FORECAST, fc, fb_rows, ys_rows)
-            elif h <= n_t:
-                cut = slice(h - 1, h)
-                pred(MODE_FORECAST, fc[:, cut], fb_rows[:, cut], ys_rows[:, cut], h)
-    if want(MODE_OPEN_LOOP):
-        first = kk == 0
-        unseen = (("unseen_input_fraction", unseen_input_fraction(tr, te)),)
-        pred(MODE_OPEN_LOOP, fc[first], fb_rows[first], ys_rows[first], details=unseen)
-
-    # outcome: the open-loop belief over the final state through p(o | Λ(s_T)) of training
+        preds += _forecasts(c, horizons if want(MODE_FORECAST) else None, want(MODE_OPEN_LOOP))
     if want(MODE_OUTCOME):
-        final_q_tr = np.asarray(
-            [r[len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)], np.int64
-        )
-        p_o = outcome_table(_point(final_q_tr, n_q), fd.outcome_train, fd.n_outcomes)
-        _, st_open = _forward_out(table, _point(q_all[:, 0], n_q), x, n_y)
-        last = np.maximum(length - 1, 0)
-        b_final = st_open[np.arange(len(te)), last] * (length > 0)[:, None]
-        po = outcome_through(p_o, b_final)
-        outcome_fb = _outcome_fallback(fd)[:, None, :]
-        pred(MODE_OUTCOME, po[:, None, :], outcome_fb, fd.outcome_test[:, None])
-
-    # the fit on the training pushes themselves (open loop from Λ(s_0))
+        preds.append(_outcome(c))
     if want(MODE_TRAINING):
-        tx = tr.padded_inputs()
-        to, _ = _forward_out(table, _point(q_tr[:, 0], n_q), tx, n_y)
-        pred(MODE_TRAINING, to, out_fb(tx), tr.padded_outputs())
+        preds.append(_training(c))
     return preds

@@ -1,4 +1,4 @@
-"""Forecasts drawn against what happened (issue 14, item 4).
+"""Forecasts drawn against what happened.
 
 For the held-out pushes of the k-fold evaluation, each scored by the machine of the fold that
 held it out (``folds/<k>/machine.json``), with the same predictions the evaluation scores

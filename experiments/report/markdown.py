@@ -737,7 +737,7 @@ def _markdown(
     lines += evaluation_markdown(config, ev, inp.rows)
     if any(r.split != "pushes" for r in inp.rows) or any(r.method in LOOKUPS for r in inp.rows):
         lines += ["", *split_tables_markdown(inp.rows, ev, learning_seconds(rd, ev))]
-    if has_peers(inp.rows):  # [compare]: the peers' table (issue 11; experiments.report.compare)
+    if has_peers(inp.rows):  # [compare]: the peers' table (experiments.report.compare)
         lines += ["", "## Peers", "", compare_markdown(inp.rows, timings=timings)]
     lines += ["", "## Input encoding", "", _encoding_text(config, ev, inp.rows), ""]
     if config.report.note:

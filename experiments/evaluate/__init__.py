@@ -3,9 +3,11 @@
 Modules, one concept each: ``keys`` (method / mode names), ``scoring`` (the scorer, the
 smoothing rule), ``backoff``, ``forward`` (the forward-pass helpers), ``folds`` (fold data and
 partitions), ``modes`` (the machine in every mode), ``outcome`` (p(outcome | final state)),
-``baselines``, ``aggregate`` (over folds, paired tests), ``engine`` (``score_fold``).
+``baselines``, ``lookups`` (the memorising baselines), ``splits`` (outer folds over pushes or
+unseen actions, the inner split), ``aggregate`` (over folds, paired tests), ``engine``
+(``score_fold``, the per-fold driver).
 
-The **k-fold table** of every experiment (issue 9; from ``kfold_split`` on): modes one step /
+The **k-fold table** of every experiment (folds from ``splits``): modes one step /
 next state / filtered / forecast / open loop / outcome / training, the baselines majority,
 per-symbol, persistence, Markov and nearest neighbour, one fallback, common-mass scores and a
 paired test over folds -> one ``EvalRecord`` per (method, mode, horizon) in ``evaluation.json``.
@@ -59,8 +61,10 @@ from experiments.evaluate.backoff import _backed_off as _backed_off
 from experiments.evaluate.backoff import _Lookup as _Lookup
 from experiments.evaluate.baselines import baseline_predictions, next_state_baselines
 from experiments.evaluate.engine import (
+    aggregate_tables,
     compare_predictions,
     evaluation_json,
+    evaluation_units,
     fold_predictions,
     records_of,
     rescore_peers,
@@ -72,8 +76,7 @@ from experiments.evaluate.folds import (
     FoldData,
     fold_data,
     inner_fold,
-    kfold_split,
-    selection_split,
+    inner_positions,
 )
 from experiments.evaluate.folds import _flat as _flat
 from experiments.evaluate.forward import _forward_chunked as _forward_chunked
@@ -87,6 +90,13 @@ from experiments.evaluate.keys import (
     BASE_PER_SYMBOL,
     BASE_PERSISTENCE,
     BASELINES,
+    LABELS,
+    LOOKUP_ACTION_TABLE,
+    LOOKUP_PUSH_K1,
+    LOOKUP_PUSH_K5,
+    LOOKUP_STATE_K1,
+    LOOKUP_STATE_K5,
+    LOOKUPS,
     METHOD_AALPY,
     METHOD_MACHINE,
     MODE_FILTERED,
@@ -98,7 +108,9 @@ from experiments.evaluate.keys import (
     MODE_TRAINING,
     MODES,
     PAIRED_TEST,
+    label,
 )
+from experiments.evaluate.lookups import lookup_predictions
 from experiments.evaluate.modes import machine_predictions, machine_table
 from experiments.evaluate.outcome import _outcome_fallback as _outcome_fallback
 from experiments.evaluate.outcome import outcome_table, outcome_through
@@ -114,6 +126,16 @@ from experiments.evaluate.scoring import (
     smoothing_weight,
     unseen_input_fraction,
 )
+from experiments.evaluate.splits import (
+    SPLIT_KINDS,
+    SPLIT_TABLES,
+    Fold,
+    inner_split,
+    kfold_split,
+    outer_folds,
+    selection_split,
+    unit_name,
+)
 
 __all__ = [
     "BACKOFFS",
@@ -123,6 +145,13 @@ __all__ = [
     "BASE_NEAREST",
     "BASE_PERSISTENCE",
     "BASE_PER_SYMBOL",
+    "LABELS",
+    "LOOKUPS",
+    "LOOKUP_ACTION_TABLE",
+    "LOOKUP_PUSH_K1",
+    "LOOKUP_PUSH_K5",
+    "LOOKUP_STATE_K1",
+    "LOOKUP_STATE_K5",
     "METHOD_AALPY",
     "METHOD_MACHINE",
     "MODES",
@@ -135,29 +164,39 @@ __all__ = [
     "MODE_TRAINING",
     "PAIRED_TEST",
     "PROB_FLOOR",
+    "SPLIT_KINDS",
+    "SPLIT_TABLES",
     "EvalRecord",
+    "Fold",
     "FoldData",
     "FoldScore",
     "Prediction",
     "Scores",
     "Stat",
     "aggregate",
+    "aggregate_tables",
     "attach_inner",
     "baseline_predictions",
     "compare_predictions",
     "evaluation_json",
+    "evaluation_units",
     "find_record",
     "fold_data",
     "fold_predictions",
     "fold_scores",
     "inner_fold",
+    "inner_positions",
+    "inner_split",
     "kfold_split",
+    "label",
+    "lookup_predictions",
     "machine_predictions",
     "machine_table",
     "next_state_baselines",
     "no_mass_causes",
     "outcome_table",
     "outcome_through",
+    "outer_folds",
     "paired_p",
     "records_of",
     "rescore_peers",
@@ -169,5 +208,6 @@ __all__ = [
     "smoothing_weight",
     "state_backoff",
     "training_predictions",
+    "unit_name",
     "unseen_input_fraction",
 ]

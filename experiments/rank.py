@@ -6,10 +6,12 @@ of the full 18 × 3 × 61 grid builds
 
 * the input sequence: ``mp.encode_inputs`` with the run's ``[encoding]`` and ``[push]``, for
   the push's length (its speed's recorded step count, as in the dataset);
-* the start vector: the polyflap's resting pose -- the first recorded frame of the
-  dataset, which is the same for every push (the scene always starts at rest) -- cut to
-  the run's ``[events]`` state components in raw units (the machine's stored normaliser maps
-  it as it mapped the training events),
+* the start vector: the action's own first frame (:func:`start_states`) -- the polyflap's
+  resting pose (every push starts at rest), the finger at the start of the action's push line
+  (``mp.push_lines``) and the action's motor features normalised with the dataset's mean / sd --
+  cut to the run's ``[events]`` state components in raw units by ``events.state_frames``, the
+  code that built the training events (the machine's stored normaliser maps it as it mapped
+  them). For an action of the dataset it is its recorded first frame;
 
 and computes ``cx.action_uncertainty_batch`` (summed entropy of the predicted outputs,
 unobserved transitions counted as ``log|Y|`` per step; ``cryssmex_jax``).
@@ -37,13 +39,22 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import _io
-from experiments.config import ExperimentConfig
-from experiments.events import resting_state
+from experiments.config import EventsConfig, ExperimentConfig
+from experiments.events import state_frames
 from experiments.pipeline import load_run
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
+from mjx_polyflap._records import finger_rpy, motor_features
 
-__all__ = ["GridUncertainty", "RankResult", "grid_uncertainty", "plot_grid", "rank_run"]
+__all__ = [
+    "GridUncertainty",
+    "RankResult",
+    "grid_uncertainty",
+    "plot_grid",
+    "rank_run",
+    "start_record",
+    "start_states",
+]
 
 POSITION_NAMES = tuple(
     f"{side} {height} {lat}"
@@ -81,14 +92,73 @@ def _lengths(dataset: mp.Dataset, speeds: np.ndarray, push_cfg: mp.PushConfig) -
     return np.asarray(per_speed, dtype=np.int64)[np.asarray(speeds)]
 
 
+# components whose frame-0 value needs the arm's IK at the finger's start point
+_ARM = ("finger.roll", "finger.pitch", "finger.yaw")
+
+
+def start_record(dataset: mp.Dataset, actions: mp.Actions, arm: bool = True) -> mp.Dataset:
+    """A one-frame ``mp.Dataset`` (length 0) of ``actions`` as each would start in ``dataset``'s
+    scene: the resting polyflap of its first frame (the same for every push), the finger at the
+    start of the action's push line, the arm's IK joints there (``arm=False``: NaN, for a state
+    without joints or finger orientation; the IK compiles), the action's motor features with
+    ``dataset``'s normalisation, and "no movement" as the previous output."""
+    cfg = dataset.config
+    n = len(actions)
+    lines = mp.push_lines(cfg.scene, cfg.push, actions)
+    stats = dataset.metadata["motor_features_raw"]
+    if arm:
+        uniq, inverse = np.unique(lines["start"], axis=0, return_inverse=True)
+        joints, err = mp.solve_ik(uniq)  # the start point depends on the start position only
+        joints, err = joints[inverse.reshape(-1)], err[inverse.reshape(-1)]
+    else:
+        joints, err = np.full((n, 5), np.nan), np.full(n, np.nan)
+
+    def rest(a: np.ndarray) -> np.ndarray:  # [N, 1, ...]: the first frame of push 0 for all
+        a = np.asarray(a)[:1, :1]
+        return np.broadcast_to(a, (n, 1, *a.shape[2:])).copy()
+
+    return dataclasses.replace(
+        dataset,
+        actions=actions,
+        length=np.zeros(n, np.int64),
+        poses=rest(dataset.poses),
+        flap_velocity=rest(dataset.flap_velocity),
+        finger=np.concatenate([lines["start"], finger_rpy(joints)], axis=1)[:, None, :],
+        finger_velocity=rest(dataset.finger_velocity),
+        tilt=rest(dataset.tilt),
+        joints=joints[:, None, :],
+        ik_error=err[:, None],
+        motor_features=motor_features(
+            actions, lines, cfg.push.distance, stats=(stats["mean"], stats["sd"])
+        ),
+        inputs=np.zeros((n, 0), np.int64),
+        outputs=np.zeros((n, 0)),
+        output_symbols=np.zeros((n, 0), np.int64),
+        outcome=np.zeros(n, np.int64),
+    )
+
+
+def start_states(dataset: mp.Dataset, events: EventsConfig, actions: mp.Actions) -> np.ndarray:
+    """float64 [N, D]: the ``[events]`` state each action starts from, raw units, built by
+    ``events.state_frames`` from :func:`start_record` (so the machine sees the start as it saw
+    every training push's first frame)."""
+    comps = events.components
+    arm = any(c in _ARM or c.startswith("joint.") for c in comps)
+    record = start_record(dataset, actions, arm=arm)
+    if not len(actions):
+        return np.zeros((0, len(comps)))
+    return np.stack([state_frames(record, events, i)[0] for i in range(len(actions))])
+
+
 def grid_uncertainty(
-    machine: cx.Machine, config: ExperimentConfig, start_vector: np.ndarray, dataset: mp.Dataset
+    machine: cx.Machine, config: ExperimentConfig, dataset: mp.Dataset
 ) -> GridUncertainty:
-    """Uncertainty of every grid action from ``start_vector`` [D] (one batched forward pass)."""
+    """Uncertainty of every grid action from its own start state (:func:`start_states`; one
+    batched forward pass)."""
     actions = mp.select_actions(mp.ActionConfig(mode="grid"))
     length = _lengths(dataset, actions.speed, config.push)
     inputs, _ = mp.encode_inputs(actions, length, config.encoding, config.push)  # [N, T_max]
-    sv = np.asarray(start_vector, dtype=np.float64)
+    sv = start_states(dataset, config.events, actions)
     pred = cx.predict_batch(machine, sv, inputs, centroids=np.zeros((machine.n_states, 0)))
     u = cx.action_uncertainty_batch(machine, sv, inputs)
     return GridUncertainty(
@@ -182,11 +252,10 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
     """
     run = load_run(run_dir)
     config, machine, dataset = run.config, run.machine, run.dataset
-    # [D] resting pose in raw units: machine.json holds the run's normaliser, so the ranking goes
-    # through the same transform as the training events.
-    start = resting_state(dataset, config.events)
+    # raw units: machine.json holds the run's normaliser, so the ranking goes through the same
+    # transform as the training events.
     t0 = time.perf_counter()
-    res = grid_uncertainty(machine, config, start, dataset)
+    res = grid_uncertainty(machine, config, dataset)
     seconds = time.perf_counter() - t0
     trained_set = {tuple(int(v) for v in dataset.actions[int(i)]) for i in run.events.train}
     trained = np.array(
@@ -227,7 +296,7 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
                 "run_dir": str(rd.path),
                 "n_actions": len(rows),
                 "n_states": int(machine.n_states),
-                "start_vector": [float(v) for v in start],
+                "state_components": list(config.events.components),
                 "rule": "U = sum_t [mass_t * H(p_t) + (1 - mass_t) * log|Y|] nats "
                 "(cryssmex_jax.action_uncertainty)",
                 "seconds": seconds,

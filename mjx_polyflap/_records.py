@@ -317,10 +317,19 @@ def motor_feature_stats(
     return raw, raw.mean(axis=0), raw.std(axis=0)
 
 
-def motor_features(actions: Actions, lines: dict[str, np.ndarray], distance: float) -> np.ndarray:
+def motor_features(
+    actions: Actions,
+    lines: dict[str, np.ndarray],
+    distance: float,
+    *,
+    stats: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """m: the raw motor command of :func:`motor_feature_stats` normalised to mean 0, sd 1 over
-    the dataset (a constant column becomes 0). float [N, 5]."""
+    the dataset (a constant column becomes 0). float [N, 5]. ``stats`` = (mean [5], sd [5]) of
+    another dataset normalises these actions as that dataset's were (default: their own)."""
     raw, mean, sd = motor_feature_stats(actions, lines, distance)
+    if stats is not None:
+        mean, sd = (np.asarray(a, np.float64) for a in stats)
     return np.where(sd > 1e-12, (raw - mean) / np.where(sd > 1e-12, sd, 1.0), 0.0)
 
 

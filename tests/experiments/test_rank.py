@@ -1,0 +1,84 @@
+"""`rank`: every grid action starts from its own first frame, so the ranking tells apart what the
+machine's start cells tell apart."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from support.machines import HandMachine
+
+import mjx_polyflap as mp
+from experiments.config import EventsConfig
+from experiments.events import state_frames
+from experiments.rank import grid_uncertainty, start_states
+
+# one of each kind: resting pose, velocity, finger position and orientation (IK), joint, motor
+# features, previous output, time
+EVERY_KIND = (
+    "flap.x",
+    "flap.tilt",
+    "flap.vx",
+    "finger.x",
+    "finger.y",
+    "finger.z",
+    "finger.roll",
+    "finger.pitch",
+    "joint.J2",
+    "finger.vz",
+    "motor.start_x",
+    "motor.start_z",
+    "motor.speed",
+    "motor.angle",
+    "output.no_movement",
+    "output.tilts_over",
+    "push.time",
+)
+
+
+def test_an_action_of_the_dataset_starts_from_its_recorded_first_frame(smoke):
+    _, out, _ = smoke
+    ds = mp.load_dataset(out / "dataset.npz")
+    events = EventsConfig(state=EVERY_KIND)
+    recorded = np.stack([state_frames(ds, events, i)[0] for i in range(len(ds))])
+    np.testing.assert_allclose(start_states(ds, events, ds.actions), recorded, rtol=0, atol=1e-9)
+
+
+def test_start_states_differ_by_the_actions_finger_start_and_angle(smoke):
+    _, out, _ = smoke
+    ds = mp.load_dataset(out / "dataset.npz")
+    events = EventsConfig(state=("flap.z", "finger.x", "finger.z", "motor.speed", "motor.angle"))
+    acts = mp.Actions.from_list([(4, 2, 70), (4, 2, 110), (7, 2, 70)])
+    s = start_states(ds, events, acts)
+    assert np.all(s[:, 0] == ds.poses[0, 0, 2])  # every push starts from the resting polyflap
+    assert s[0, 4] < s[1, 4]  # angle 70° < 110°, z-scored with the dataset's mean and sd
+    assert s[0, 2] < s[2, 2]  # position 7 (top) starts higher than 4 (centre)
+    np.testing.assert_array_equal(s[0, :4], s[1, :4])  # only the angle differs
+
+
+def _angle_machine(n_inputs: int, column: int) -> HandMachine:
+    """Two states split by the sign of state component ``column``: state 0 outputs "no movement"
+    or "moves forwards" (3 : 1) on every symbol, state 1 "tilts over" for sure."""
+    rows = [(0, x, 2, 0, 3) for x in range(n_inputs)] + [(0, x, 4, 0, 1) for x in range(n_inputs)]
+    rows += [(1, x, 1, 1, 2) for x in range(n_inputs)]
+    v0, v1 = np.zeros((1, 2)), np.zeros((1, 2))
+    v0[0, column], v1[0, column] = -1.0, 1.0
+    return HandMachine(rows, {0: v0, 1: v1}, n_outputs=len(mp.LABELS), n_inputs=n_inputs)
+
+
+def test_actions_differing_only_in_angle_rank_apart_when_their_cells_differ(smoke):
+    config, out, _ = smoke
+    ds = mp.load_dataset(out / "dataset.npz")
+    config = dataclasses.replace(config, events=EventsConfig(state=("motor.angle", "flap.z")))
+    n_inputs = int(ds.n_input_symbols)
+
+    def u(machine, angle):
+        res = grid_uncertainty(machine, config, ds)
+        return res.uncertainty[(res.position == 4) & (res.speed == 2) & (res.angle == angle)][0]
+
+    by_angle = _angle_machine(n_inputs, column=0)  # dataset's angles have mean 90°
+    assert u(by_angle, 70) > u(by_angle, 110) == 0.0
+    by_pose = _angle_machine(n_inputs, column=1)  # the resting pose: the same cell for both
+    assert u(by_pose, 70) == u(by_pose, 110)
+    res = grid_uncertainty(by_angle, config, ds)
+    assert len(np.unique(np.round(res.uncertainty, 9))) > 3  # more than one value per speed

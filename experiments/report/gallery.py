@@ -1,9 +1,8 @@
-"""The state gallery (issue 14, item 2): the polyflap and finger rendered at each state's pose.
+"""The state gallery: the polyflap and finger rendered at each state's mean pose.
 
-A state's pose is its model vector in raw units (the machine's normaliser inverted), completed
-from its nearest training frame for what the state vector does not hold (``states.py``); the
-arm is posed with that frame's IK joints (the model vector's finger differs from the frame's by
-less than the quantization, so the rod meets the ball to within millimetres). Rendered offscreen
+A state's pose is the mean of the recorded poses of the frames quantized into it, the finger
+and the arm's joints likewise (``states.py``), so a state whose frames lean over is drawn
+leaning over; each thumbnail is captioned with the frames' mean tilt θ. Rendered offscreen
 (MuJoCo, ``MUJOCO_GL=egl``) through ``mjx_polyflap._render.render_poses``.
 """
 
@@ -22,7 +21,7 @@ from experiments.config import ExperimentConfig
 from experiments.report.figures import Figure, pyplot, save_figure
 from experiments.report.states import StateInfo
 
-__all__ = ["THUMB_SIZE", "gallery_camera", "render_gallery"]
+__all__ = ["THUMB_SIZE", "gallery_camera", "render_gallery", "thumb_caption"]
 
 THUMB_SIZE = (240, 180)  # px (width, height) of one state's thumbnail
 _COLS = 4
@@ -40,6 +39,13 @@ def gallery_camera(infos: Sequence[StateInfo], yaw_deg: float) -> dict:
         "azimuth": float(yaw_deg),
         "elevation": -15.0,
     }
+
+
+def thumb_caption(info: StateInfo) -> str:
+    """The line under a state's thumbnail: its frames' mean tilt θ, time of visit and count."""
+    return (
+        f"mean θ {info.mean_tilt_rad:+.2f} rad, t ≈ {info.mean_time_s:.1f} s, {info.frames} frames"
+    )
 
 
 def render_gallery(
@@ -84,13 +90,10 @@ def render_gallery(
         info = chosen[k]
         ax.imshow(images[k])
         ax.set_title(f"q{info.q}: {info.description} → {info.leads_to}", fontsize=8)
-        ax.set_xlabel(
-            f"θ {info.tilt_rad:+.2f} rad, t ≈ {info.mean_time_s:.1f} s, {info.frames} frames",
-            fontsize=6.5,
-        )
+        ax.set_xlabel(thumb_caption(info), fontsize=6.5)
     left_out = n_states - len(chosen)
     fig.suptitle(
-        f"the {len(chosen)} most visited of {n_states} states at their model vectors"
+        f"the {len(chosen)} most visited of {n_states} states, each at the mean pose of its frames"
         + (f" ({left_out} left out)" if left_out else ""),
         fontsize=9,
     )

@@ -8,8 +8,9 @@ that pass through q. A short description ("resting", "sliding forward", "tilting
 "falling over", "fallen over", ...) is derived from the dominant output on entry and the mean
 tilt, with the thresholds of the run's ``[labels]`` (those that define the outputs and outcomes,
 scenario.md), so it means what the labels mean; ``leads_to`` names the outcome most of its
-pushes end in. The states' poses (for the gallery and the predicted tilt) are their model vectors in raw
-units, completed from the nearest training frame for the components the state does not hold.
+pushes end in. A state's pose (for the gallery and the predicted tilt) is the mean of the recorded
+poses of the frames quantized into it (:func:`mean_pose`): what the state holds, in the units of
+the scene, whatever the state vector's components or normalisation.
 
 Written as ``states.json`` beside ``machine.json`` (cryssmex_jax's machine format is not
 changed by the report).
@@ -28,8 +29,9 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig
 from experiments.events import state_frames
+from mjx_polyflap._records import matrix_to_rpy
 
-__all__ = ["StateInfo", "describe_states", "states_json"]
+__all__ = ["StateInfo", "describe_states", "label_key", "mean_pose", "states_json"]
 
 _POSE = ("flap.x", "flap.y", "flap.z", "flap.roll", "flap.pitch", "flap.yaw")
 _FINGER = ("finger.x", "finger.y", "finger.z")
@@ -40,8 +42,10 @@ class StateInfo:
     """One state's summary (units in the names: _s seconds, _rad radians, _mps metres/second).
 
     entry_outputs: {label value as text: events entering q with it}; outcomes: {outcome class:
-    pushes passing through q}; leads_to: the outcome of at least 2/3 of them, else "mixed"; pose [6] / finger [3] / joints [5]: what the state is drawn as
-    (model vector in raw units, completed from its nearest training frame); tilt_rad: θ of that
+    pushes passing through q}; leads_to: the outcome of at least 2/3 of them, else "mixed";
+    pose [6] / finger [3] / joints [5]: what the state is drawn as, the mean of the recorded
+    polyflap poses (:func:`mean_pose`), ball centres and joint angles of the frames quantized into
+    q (a state without frames: its model vector's nearest training frame); tilt_rad: θ of that
     pose (the state's predicted tilt); mean_*: over the frames quantized into q.
     """
 
@@ -70,7 +74,8 @@ class StateInfo:
         return d
 
 
-def _label_text(y: int) -> str:
+def label_key(y: int) -> str:
+    """The key of output ``y`` (an index into LABELS) in ``entry_outputs``: its value as text."""
     v = mp.LABELS[int(y)]
     return f"{v:+g}" if v else "0"
 
@@ -80,6 +85,15 @@ def _tilt_of_pose(pose: np.ndarray) -> float:
     quat = np.empty(4)
     mujoco.mju_mat2Quat(quat, np.asarray(mp.rpy_to_matrix(pose[3:6]), np.float64).reshape(9))
     return float(mp.tilt_from_qpos(np.concatenate([pose[:3], quat])[None, :])[0])
+
+
+def mean_pose(poses: np.ndarray) -> np.ndarray:
+    """The mean of recorded polyflap poses [K, 6] -> [6]: the mean position and the rotation
+    nearest (Frobenius) to the mean rotation matrix, so angles near ±π average without wrapping."""
+    p = np.asarray(poses, np.float64).reshape(-1, 6)
+    u, _, vt = np.linalg.svd(np.asarray(mp.rpy_to_matrix(p[:, 3:])).mean(axis=0))
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    return np.concatenate([p[:, :3].mean(axis=0), matrix_to_rpy(u @ d @ vt)])
 
 
 def _describe(entry: np.ndarray, tilt: float, config: ExperimentConfig) -> str:
@@ -168,41 +182,29 @@ def describe_states(
         if qs
         else np.zeros((0, 2), np.int64)
     )
-    norm = machine.normalizer
+    poses_all = np.asarray(dataset.poses, np.float64)
+    finger_all = np.asarray(dataset.finger, np.float64)[..., :3]
+    joints_all = np.asarray(dataset.joints, np.float64)
     out = []
     for q in range(n_q):
         n = frames[q]
         mean = sums[q] / n if n else np.full(5, math.nan)
-        mv = np.asarray(machine.model_vectors(q), np.float64)  # [k, D] raw units
         mine = np.flatnonzero(all_q == q)
-        if len(mine) and len(mv):
-            centre = norm.apply(all_frames[mine]).mean(axis=0)
-            v = mv[int(np.argmin(((norm.apply(mv) - centre) ** 2).sum(axis=1)))]
-            near = mine[
-                int(np.argmin(((norm.apply(all_frames[mine]) - norm.apply(v[None])) ** 2).sum(1)))
-            ]
-        elif len(mv):
-            v = mv[0]
-            d = ((norm.apply(all_frames) - norm.apply(v[None])) ** 2).sum(1)
-            near = int(np.argmin(d))
-        else:  # a state without a model vector: the root's only leaf (one-state machine)
-            v = all_frames[mine].mean(axis=0) if len(mine) else all_frames[0]
-            near = mine[0] if len(mine) else 0
-        pi, fk = (int(a) for a in frame_ref[near])
-        pose = np.asarray(dataset.poses[pi, fk], np.float64).copy()
-        finger = np.asarray(dataset.finger[pi, fk, :3], np.float64).copy()
-        for j, c in enumerate(comps):
-            if c in _POSE:
-                pose[_POSE.index(c)] = v[j]
-            elif c in _FINGER:
-                finger[_FINGER.index(c)] = v[j]
-        joints = np.asarray(dataset.joints[pi, fk], np.float64)
+        if not len(mine):  # not visited: the training frame nearest to its first model vector
+            mv = np.asarray(machine.model_vectors(q), np.float64).reshape(-1, len(comps))
+            norm = machine.normalizer
+            ref = norm.apply(mv[:1]) if len(mv) else norm.apply(all_frames[:1])
+            mine = np.array([int(np.argmin(((norm.apply(all_frames) - ref) ** 2).sum(1)))])
+        pi, fk = frame_ref[mine, 0], frame_ref[mine, 1]
+        pose = mean_pose(poses_all[pi, fk])
+        finger = finger_all[pi, fk].mean(axis=0)
+        joints = joints_all[pi, fk].mean(axis=0)
         outcomes = {
             mp.OUTCOMES[c]: int(sum(outcome[i] == c for i in through[q]))
             for c in range(len(mp.OUTCOMES))
             if any(outcome[i] == c for i in through[q])
         }
-        tilt_q = float(v[comps.index("flap.tilt")]) if "flap.tilt" in comps else _tilt_of_pose(pose)
+        tilt_q = _tilt_of_pose(pose)
         desc = _describe(entry[q], float(mean[0]), config) if n else "not visited"
         out.append(
             StateInfo(
@@ -211,7 +213,7 @@ def describe_states(
                 frames=int(n),
                 pushes=len(through[q]),
                 entry_outputs={
-                    _label_text(y): int(entry[q, y]) for y in range(n_y) if entry[q, y] > 0
+                    label_key(y): int(entry[q, y]) for y in range(n_y) if entry[q, y] > 0
                 },
                 outcomes=outcomes,
                 leads_to=_leads_to(outcomes),
@@ -254,8 +256,8 @@ def states_json(infos: Sequence[StateInfo]) -> dict:
         "fields": {
             "description": "from the dominant output on entry, mean tilt θ and its rate, and the "
             "fold-line speed, with the run's [labels] thresholds (experiments.report.states)",
-            "pose": "x, y, z (m), roll, pitch, yaw (rad): the model vector in raw units, completed "
-            "from the nearest training frame",
+            "pose": "x, y, z (m), roll, pitch, yaw (rad): the mean of the recorded poses of the "
+            "frames quantized into the state (mean position, mean rotation)",
             "tilt_rad": "θ of that pose, the state's predicted tilt",
         },
         "states": [i.to_dict() for i in infos],

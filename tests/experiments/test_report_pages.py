@@ -22,7 +22,8 @@ from experiments.config import ReportConfig
 from experiments.events import resting_state
 from experiments.report import automaton
 from experiments.report.forecasts import ROWS, held_out_forecasts
-from experiments.report.states import describe_states
+from experiments.report.gallery import thumb_caption
+from experiments.report.states import _tilt_of_pose, describe_states, mean_pose
 
 WORDS = (
     "resting",
@@ -93,6 +94,24 @@ def test_states_are_described_from_their_events(smoke):
     # the same numbers from the function (states.json is what it returns)
     again = describe_states(machine, ds, config, train)
     assert [a.to_dict() for a in again] == json.loads(json.dumps(states))
+
+
+def test_a_leaning_state_is_drawn_and_captioned_at_the_mean_tilt_of_its_frames(smoke_states):
+    _, _, infos = smoke_states
+    leaning = [i for i in infos if i.frames and i.mean_tilt_rad > 0.2]
+    assert leaning  # the smoke pushes tilt and flip the polyflap
+    for info in leaning:
+        assert _tilt_of_pose(np.asarray(info.pose)) == pytest.approx(info.tilt_rad, abs=1e-9)
+        assert info.tilt_rad == pytest.approx(info.mean_tilt_rad, abs=0.15)
+        assert f"θ {info.mean_tilt_rad:+.2f} rad" in thumb_caption(info)
+
+
+def test_mean_pose_averages_rotations_without_wrapping():
+    a = np.array([0.1, 0.2, 0.0, 0.0, 0.0, math.pi - 0.1])
+    b = np.array([0.3, 0.2, 0.0, 0.0, 0.0, -math.pi + 0.1])
+    m = mean_pose(np.stack([a, b]))
+    np.testing.assert_allclose(m[:3], [0.2, 0.2, 0.0], atol=1e-12)
+    assert abs(abs(m[5]) - math.pi) < 1e-9  # the two yaws 0.2 rad apart across ±π, not 0
 
 
 def test_forecasts_show_the_held_out_truth_ranked_best_to_worst(smoke):

@@ -215,6 +215,7 @@ def plot_grid(
             ax.set_ylabel("start position")
         if np.any(tsel):
             ax.legend(loc="lower right", fontsize=7)
+    fig.subplots_adjust(top=0.84 if "\n" in title else 0.9)  # the title above the panels'
     fig.colorbar(im, ax=list(axes), label="action uncertainty (nats)")
     fig.suptitle(title or "Action uncertainty over the grid")
     _io.write_with(Path(path), lambda p: fig.savefig(p, dpi=dpi, format="png"))
@@ -222,15 +223,23 @@ def plot_grid(
 
 
 def _symbol_note(config: ExperimentConfig) -> str:
-    """Which action parts the input symbol lacks: the machine cannot tell those apart."""
-    enc = config.encoding
+    """Which action parts neither the input symbol nor the start state holds: the machine cannot
+    tell those apart."""
+    enc, comps = config.encoding, config.events.components
     # (speed off still changes the sequence length, so only position and angle are listed)
-    missing = [] if enc.position else ["start position"]
-    if enc.angle == "none":
+    at_rest = ("finger.vx", "finger.vy", "finger.vz")  # 0 at every start
+    by_position = [
+        c for c in comps if c.startswith(("finger.", "joint.", "motor.start_")) and c not in at_rest
+    ]
+    missing = [] if enc.position or by_position else ["start position"]
+    if enc.angle == "none" and "motor.angle" not in comps:
         missing.append("angle")
     if not missing:
         return ""
-    return f"\n{', '.join(missing)} not in the input symbol: uncertainty is constant along them"
+    return (
+        f"\n{', '.join(missing)} in neither the input symbol nor the start state: "
+        "uncertainty is constant along them"
+    )
 
 
 @dataclasses.dataclass(frozen=True)

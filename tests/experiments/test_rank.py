@@ -11,7 +11,7 @@ from support.machines import HandMachine
 import mjx_polyflap as mp
 from experiments.config import EventsConfig
 from experiments.events import state_frames
-from experiments.rank import grid_uncertainty, start_states
+from experiments.rank import _symbol_note, grid_uncertainty, start_states
 
 # one of each kind: resting pose, velocity, finger position and orientation (IK), joint, motor
 # features, previous output, time
@@ -82,3 +82,14 @@ def test_actions_differing_only_in_angle_rank_apart_when_their_cells_differ(smok
     assert u(by_pose, 70) == u(by_pose, 110)
     res = grid_uncertainty(by_angle, config, ds)
     assert len(np.unique(np.round(res.uncertainty, 9))) > 3  # more than one value per speed
+
+
+def test_the_picture_says_which_action_parts_the_machine_cannot_tell_apart(smoke):
+    config, _, _ = smoke  # the input symbol is the time step only
+
+    def note(*state):
+        return _symbol_note(dataclasses.replace(config, events=EventsConfig(state=state)))
+
+    assert note("flap.z", "finger.x", "motor.angle") == ""
+    assert "start position" not in note("flap.z", "motor.start_y") and "angle" in note("flap.z")
+    assert "start position, angle in neither" in note("flap.z", "finger.vx")

@@ -1,21 +1,28 @@
-"""The automaton drawn so that a push reads left to right (issue 14, item 3).
+"""The automaton drawn so that a push reads left to right.
 
 Edges are aggregated per state pair, ``p(q' | q) = Σ_{x,y} n(q, x, y, q') / Σ n(q, ·)``
 (cryssmex.md §2). The polyflap is sampled every 0.1 s, so most events stay in their state and
 p(q'|q) of every other edge is small; an edge is therefore drawn by where the push goes when it
-leaves q, ``p(q' | q, q' != q)`` (width and opacity grow with it; rare ones, below ``RARE``, thin,
-dashed and faded), and the self-loop's p(q|q) is written beside the state (↺). States carry
-their description (``experiments.report.states``) and are coloured by their tilt θ. Two
+leaves q, ``p(q' | q, q' != q)`` (width and opacity grow with it), and the self-loop's p(q|q) is
+written beside the state (↺). States carry their description (``experiments.report.states``)
+and are coloured by their tilt θ; outputs are written by name (``mp.LABEL_NAMES``). Two
 readings, ``[report] automaton``:
 
 * ``"moore"`` (the seed paper's Fig. 2): each state shows the outputs with which it is entered,
   each edge a box of the input symbols that take it;
 * ``"mealy"``: each edge shows "output: input symbols".
 
+A picture of up to ``_FADED_UP_TO`` states draws every edge (rare ones, below ``RARE``, thin,
+dashed and faded). A bigger one draws of each state only its main leaving edges
+(:func:`main_edges`) and labels only the strong, often seen ones with their share (and, Mealy,
+the commonest output): drawn all with their symbols, a machine of a few dozen states is a
+wall of crossing lines and text. ``machine.dot`` (every edge, with the descriptions and symbols as tooltips) is
+always written.
+
 Layout: columns by the time a push typically first enters a state (left to right, so a push
 reads left to right); within a column the order Graphviz ``dot`` gives when it is on PATH
-(``[report] layout = "auto"``), else (or ``"dynamics"``) the project's own order, by mean tilt θ.
-``machine.dot`` (the same graph, with the descriptions as tooltips) is always written.
+(``[report] layout = "auto"``), else (or ``"dynamics"``) the project's own order: by mean tilt θ,
+then sorted next to the states each links to (:func:`dynamics_positions`).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import dataclasses
 import math
 import shutil
 import subprocess
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,9 +41,11 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.report.figures import Figure, pyplot, save_figure
-from experiments.report.states import StateInfo, visit_order
+from experiments.report.states import StateInfo, label_key, visit_order
 
 __all__ = [
+    "MAIN_EDGES",
+    "MAIN_SHARE",
     "RARE",
     "Edge",
     "automaton_dot",
@@ -45,6 +55,7 @@ __all__ = [
     "graphviz_grid",
     "graphviz_positions",
     "machine_edges",
+    "main_edges",
 ]
 
 # An edge that takes less than this share of the events leaving its state is "rare": thin,
@@ -58,6 +69,12 @@ LABELLED = 0.2
 LABELLED_BIG = 0.5  # the same for pictures of more than _FADED_UP_TO states
 _TIME_RANKS = 8  # Graphviz ranks: the typical time of first entry cut into this many columns
 _FADED_UP_TO = 12  # drawn states up to which rare edges are drawn faded (beyond: left out)
+# Pictures of more than _FADED_UP_TO states draw of each state's leaving edges only its main
+# ones: at most MAIN_EDGES, each taking at least MAIN_SHARE of the events leaving the state (the
+# strongest always); labels only on edges of at least LABELLED_BIG seen LABEL_COUNT times or more.
+MAIN_EDGES = 2
+MAIN_SHARE = 0.2
+LABEL_COUNT = 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,8 +130,8 @@ def drawn_states(infos: Sequence[StateInfo], limit: int, initial: int) -> list[i
 
 
 def _label(y: int) -> str:
-    v = mp.LABELS[int(y)]
-    return f"{v:+g}" if v else "0"
+    """An output's name (``mp.LABEL_NAMES``): "tilts over", not its code +1."""
+    return mp.LABEL_NAMES[int(y)]
 
 
 def _inputs_text(xs: Sequence[int]) -> str:
@@ -135,16 +152,46 @@ def _inputs_text(xs: Sequence[int]) -> str:
 
 
 def _entry_text(info: StateInfo) -> str:
-    outs = sorted(info.entry_outputs.items(), key=lambda kv: -kv[1])
-    return "y " + " ".join(k for k, _ in outs) if outs else "y –"
+    """The outputs a state is entered with, by name and share, the two commonest (Moore)."""
+    outs = sorted(info.entry_outputs.items(), key=lambda kv: (-kv[1], kv[0]))
+    if not outs:
+        return "entered: –"
+    names = {label_key(y): _label(y) for y in range(len(mp.LABELS))}
+    total = sum(n for _, n in outs)
+    more = f" and {len(outs) - 2} more" if len(outs) > 2 else ""
+    return "entered: " + ", ".join(f"{names[k]} {n / total:.0%}" for k, n in outs[:2]) + more
 
 
-def _edge_text(e: Edge, kind: str) -> str:
+def _edge_text(e: Edge, kind: str, short: bool = False) -> str:
+    """An edge's label: its input symbols (Moore) or "output: input symbols" (Mealy) and its
+    share; ``short``: the share alone, after the commonest output's name for Mealy (the
+    symbols of a big machine's edges are in machine.dot and the SVG's tooltips)."""
     w = e.prob if e.q == e.q2 else e.leave
+    if short:
+        if kind == "moore":
+            return f"{w:.2f}"
+        y = max(e.by_output, key=lambda y: (len(e.by_output[y]), -y))
+        return f"{_label(y)} {w:.2f}"
     if kind == "moore":
         return f"[{_inputs_text(e.inputs)}] {w:.2f}"
     lines = [f"{_label(y)}: {_inputs_text(xs)}" for y, xs in e.by_output.items()]
     return "\n".join(lines) + f"\np {w:.2f}"
+
+
+def main_edges(edges: Sequence[Edge], states: Sequence[int]) -> list[Edge]:
+    """The edges between ``states`` that a picture of more than ``_FADED_UP_TO`` states draws:
+    of each state's leaving edges the ``MAIN_EDGES`` strongest taking at least ``MAIN_SHARE``
+    (the strongest always), so the paths the pushes take are not hidden under the rare ones."""
+    sset = set(states)
+    by_q: dict[int, list[Edge]] = collections.defaultdict(list)
+    for e in edges:
+        if e.q in sset and e.q2 in sset and e.q != e.q2:
+            by_q[e.q].append(e)
+    kept = []
+    for q in sorted(by_q):
+        out = sorted(by_q[q], key=lambda e: (-e.leave, e.q2))
+        kept += [e for k, e in enumerate(out[:MAIN_EDGES]) if k == 0 or e.leave >= MAIN_SHARE]
+    return sorted(kept, key=lambda e: (e.q, e.q2))
 
 
 def _tilt_colour(theta: float, fallen: float) -> str:
@@ -282,12 +329,54 @@ def graphviz_grid(
 
 
 def dynamics_positions(
-    infos: Sequence[StateInfo], states: Sequence[int]
+    infos: Sequence[StateInfo], states: Sequence[int], edges: Sequence[Edge] | None = None
 ) -> dict[int, tuple[float, float]]:
     """The project's layout on the time grid: each column's states by mean tilt θ, the most
     tilted over at the top (placed at their (time, θ) the nodes of the paper machine, nearly
-    all upright, piled onto each other)."""
-    return _grid(infos, states, lambda q: (-infos[q].mean_tilt_rad, q))
+    all upright, piled onto each other). With ``edges``: from that order, each column is then
+    sorted by the mean height of its states' neighbours over the drawn edges (the barycentre
+    heuristic of layered drawing, sweeps left to right and back), so few edges cross."""
+    pos = _grid(infos, states, lambda q: (-infos[q].mean_tilt_rad, q))
+    if not edges:
+        return pos
+    drawn = main_edges(edges, states) if len(states) > _FADED_UP_TO else edges
+    sset = set(states)
+    nbrs: dict[int, list[tuple[int, float]]] = collections.defaultdict(list)
+    for e in drawn:
+        if e.q != e.q2 and e.q in sset and e.q2 in sset:
+            nbrs[e.q].append((e.q2, e.leave))
+            nbrs[e.q2].append((e.q, e.leave))
+    cols: dict[float, list[int]] = collections.defaultdict(list)
+    for q in states:
+        cols[pos[q][0]].append(q)
+    xs = sorted(cols)
+    for sweep in range(8):
+        for x in xs if sweep % 2 == 0 else xs[::-1]:
+            qs = cols[x]
+
+            def centre(q, x=x):
+                ws = [(pos[r][1], w) for r, w in nbrs[q] if pos[r][0] != x]
+                total = sum(w for _, w in ws)
+                return sum(y * w for y, w in ws) / total if total else pos[q][1]
+
+            qs.sort(key=lambda q: (-centre(q), -pos[q][1], q))
+            for k, q in enumerate(qs):
+                pos[q] = (x, (len(qs) - 1) / 2.0 - k)
+    return pos
+
+
+_NODE_TEXT_PT = 6.5  # font size of the text under a state
+_LABEL_AT = 0.4  # where along an edge (0 source, 1 target) its label sits
+
+
+def _below_text(info: StateInfo, kind: str, loop: float | None) -> str:
+    """The lines under a state: (Moore) the outputs it is entered with, one a line; its
+    description, the outcome its pushes lead to and its self-loop's p(q|q)."""
+    text = f"{info.description}\n→ {info.leads_to}" + (f"  ↺{loop:.2f}" if loop is not None else "")
+    if kind != "moore":
+        return text
+    entry = _entry_text(info).replace(": ", ":\n", 1).replace(", ", "\n")
+    return entry + "\n" + text
 
 
 def draw_automaton(
@@ -316,19 +405,25 @@ def draw_automaton(
     node_pt = 24.0 if n <= 12 else 17.0  # marker radius in points
     shown = [e for e in edges if e.q in sset and e.q2 in sset]
     loops = {e.q: e.prob for e in shown if e.q == e.q2}
-    # Big machines: rare edges are left out of the picture (they are in machine.dot); drawn
+    big = n > _FADED_UP_TO
+    # Big machines: only each state's main edges (main_edges; all are in machine.dot); drawn
     # faded, the 272 edges of the 32-state paper machine hid the paths the pushes take.
-    hidden = [e for e in shown if e.q != e.q2 and e.leave < RARE] if n > _FADED_UP_TO else []
-    drawn_edges = [e for e in shown if e.q != e.q2 and not (n > _FADED_UP_TO and e.leave < RARE)]
+    drawn_edges = main_edges(edges, states) if big else [e for e in shown if e.q != e.q2]
+    hidden = len([e for e in shown if e.q != e.q2]) - len(drawn_edges)
     xs = [p[0] for p in positions.values()]
     ys = [p[1] for p in positions.values()]
+    below = {q: _below_text(infos[q], kind, loops.get(q)) for q in states}
     if xs:
         padx = max((max(xs) - min(xs)) * 0.08, 0.5)
         pady = max((max(ys) - min(ys)) * 0.12, 0.3)
+        # room under the lowest states for their text: its share of the axes' height in points
+        lines = max((t.count("\n") + 1 for t in below.values()), default=0)
+        share = min((node_pt + 6 + 1.25 * _NODE_TEXT_PT * lines) / (72 * height * 0.8), 0.45)
+        span = max(ys) - min(ys) + pady
         ax.set_xlim(min(xs) - padx, max(xs) + padx)
-        ax.set_ylim(min(ys) - pady, max(ys) + pady)
+        ax.set_ylim(min(ys) - max(pady, share * span / (1 - share)), max(ys) + pady)
     to_px, to_data = ax.transData.transform, ax.transData.inverted().transform
-    label_from = LABELLED if n <= _FADED_UP_TO else LABELLED_BIG
+    label_from = LABELLED_BIG if big else LABELLED
     for e in sorted(drawn_edges, key=lambda e: e.leave):  # heavy on top
         p1, p2 = positions[e.q], positions[e.q2]
         rare = e.leave < RARE
@@ -349,16 +444,19 @@ def draw_automaton(
             },
             zorder=1,
         )
-        if e.leave >= label_from:
-            # the middle of matplotlib's arc3 curve: halfway to its control point (pixels)
-            (ax_, ay_), (bx_, by_) = to_px(p1), to_px(p2)
-            mx, my = to_data(
-                ((ax_ + bx_) / 2 + 0.09 * (by_ - ay_), (ay_ + by_) / 2 - 0.09 * (bx_ - ax_))
-            )
+        if e.leave >= label_from and (not big or e.count >= LABEL_COUNT):
+            # a point of matplotlib's arc3 curve (a quadratic Bézier, control point rad x the
+            # normal from the middle), nearer the source, so the labels of q -> q' and q' -> q
+            # part (pixels)
+            a_, b_ = np.asarray(to_px(p1)), np.asarray(to_px(p2))
+            d = b_ - a_
+            c = (a_ + b_) / 2 + 0.18 * np.array([d[1], -d[0]])
+            t = _LABEL_AT
+            mx, my = to_data((1 - t) ** 2 * a_ + 2 * t * (1 - t) * c + t**2 * b_)
             ax.annotate(
-                _edge_text(e, kind),
+                _edge_text(e, kind, short=big),
                 (mx, my),
-                fontsize=5.5,
+                fontsize=6.5 if big else 7,
                 ha="center",
                 va="center",
                 color="#222222",
@@ -386,19 +484,15 @@ def draw_automaton(
         )
         coll.set_gid(f"state-q{q}")
         ax.annotate(f"q{q}", (x, y), ha="center", va="center", fontsize=8, weight="bold", zorder=4)
-        below = f"{info.description}\n→ {info.leads_to}"
-        if q in loops:
-            below += f"  ↺{loops[q]:.2f}"
-        if kind == "moore":
-            below = _entry_text(info) + "\n" + below
         ax.annotate(
-            below,
+            below[q],
             (x, y),
             xytext=(0, -node_pt - 3),
             textcoords="offset points",
             ha="center",
             va="top",
-            fontsize=6,
+            fontsize=_NODE_TEXT_PT,
+            bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 0.1},
             zorder=4,
         )
     ranks = _time_ranks(infos, states)
@@ -417,32 +511,60 @@ def draw_automaton(
     ax.set_xticklabels([f"{a:.1f}-{b:.1f}" for _, a, b in ticks], fontsize=7)
     ax.set_yticks([])
     ax.set_xlabel("time a push typically enters the state (s), one column per interval")
-    ax.set_ylabel(
-        "order within a column: Graphviz dot's (no unit)"
-        if engine == "graphviz"
-        else "order within a column: by mean tilt θ, most tilted over on top (no unit)"
+    if engine == "graphviz":
+        order = "Graphviz dot's"
+    elif positions == dynamics_positions(infos, states):
+        order = "by mean tilt θ, most tilted over on top"
+    else:
+        order = "by mean tilt θ, then next to the states it links to"
+    ax.set_ylabel(f"order in a column: {order}", fontsize=8)
+    on_edges = (
+        f"p on the edges of ≥ {LABELLED_BIG:g} seen ≥ {LABEL_COUNT} times"
+        if big
+        else "[input symbols] p on the edges"
     )
     reading = (
-        "Moore: outputs on entry above each state, [input symbols] p on the edges"
+        f"Moore: the outputs each state is entered with under it, {on_edges}"
         if kind == "moore"
-        else "Mealy: output: input symbols on the edges"
+        else (
+            f"Mealy: the commonest output and p on the edges of ≥ {LABELLED_BIG:g} seen "
+            f"≥ {LABEL_COUNT} times"
+            if big
+            else "Mealy: output: input symbols on the edges"
+        )
     )
     left_out = n_states - n
-    ax.set_title(
+    head = (
         f"{n} of {n_states} states"
         + (f" (the most visited; {left_out} left out)" if left_out else "")
-        + (f", {len(hidden)} rare edges left out" if hidden else "")
-        + f" — {reading}; edge width ~ p(q' | leaving q), dashed < {RARE:g}; ↺ p(q|q); "
-        "thick ring = resting state",
-        fontsize=8.5,
+        + (
+            f"; of each state's leaving edges the {MAIN_EDGES} strongest taking ≥ {MAIN_SHARE:g} "
+            f"({hidden} weaker ones left out, all in machine.dot)"
+            if big
+            else ""
+        )
     )
+    legend = (
+        f"{reading}; edge width ~ p(q' | leaving q)"
+        + ("" if big else f", dashed < {RARE:g}")
+        + "; ↺ p(q|q); thick ring = resting state"
+    )
+    title = ax.set_title("", fontsize=8.5)
     from matplotlib.colors import TwoSlopeNorm  # lazy: matplotlib is heavy
 
     sm = plt.cm.ScalarMappable(
         cmap="coolwarm", norm=TwoSlopeNorm(vcenter=0.0, vmin=-0.6, vmax=max(fallen, 0.1))
     )
     fig.colorbar(sm, ax=ax, fraction=0.03, pad=0.01, label="state tilt θ (rad)")
-    fig.tight_layout()
+    # the title wrapped to the canvas: lines of a few characters fewer until it fits
+    chars, canvas = int(width * 72 / (8.5 * 0.5)), fig.bbox
+    while True:
+        title.set_text("\n".join(textwrap.wrap(head, chars) + textwrap.wrap(legend, chars)))
+        fig.tight_layout()
+        box = title.get_window_extent(fig.canvas.get_renderer())
+        if chars <= 30 or (canvas.x0 <= box.x0 and box.x1 <= canvas.x1 and box.y1 <= canvas.y1):
+            break
+        chars = int(chars * 0.9)
     record = save_figure(fig, png)
     save_figure(fig, svg, fmt="svg")
     plt.close(fig)

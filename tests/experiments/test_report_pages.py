@@ -23,7 +23,7 @@ from experiments.events import resting_state
 from experiments.report import automaton
 from experiments.report.forecasts import ROWS, held_out_forecasts
 from experiments.report.gallery import thumb_caption
-from experiments.report.states import _tilt_of_pose, describe_states, mean_pose
+from experiments.report.states import _tilt_of_pose, describe_states, label_key, mean_pose
 
 WORDS = (
     "resting",
@@ -246,7 +246,7 @@ def test_dot_reads_the_machine_as_asked(smoke_states, kind):
     for q in states:
         assert f"  q{q} [label=" in dot
     entry = [ln for ln in dot.splitlines() if "[label=" in ln and "->" not in ln]
-    assert all(("\\ny " in ln) == (kind == "moore") for ln in entry)  # outputs on entry: Moore
+    assert all(("\\nentered: " in ln) == (kind == "moore") for ln in entry)  # Moore: outputs
     total = {q: sum(e.count for e in edges if e.q == q) for q in states}
     for e in edges:
         assert e.prob == pytest.approx(e.count / total[e.q])
@@ -258,6 +258,63 @@ def test_dot_reads_the_machine_as_asked(smoke_states, kind):
         out_edges = [e.leave for e in edges if e.q == q and e.q2 != q]
         if out_edges:
             assert sum(out_edges) == pytest.approx(1.0)
+
+
+def test_outputs_are_named_not_coded(smoke_states):
+    _, machine, infos = smoke_states
+    visited = [i for i in infos if i.entry_outputs]
+    for info in visited:
+        text = automaton._entry_text(info)
+        top = max(info.entry_outputs, key=lambda k: (info.entry_outputs[k], k))
+        assert mp.LABEL_NAMES[[label_key(y) for y in range(len(mp.LABELS))].index(top)] in text
+        assert not re.search(r"[+-]\d", text)  # no label codes such as +0.5 or -1
+    for e in automaton.machine_edges(machine):
+        mealy = automaton._edge_text(e, "mealy")
+        assert all(mp.LABEL_NAMES[y] + ":" in mealy for y in e.by_output)
+        assert automaton._edge_text(e, "mealy", short=True).rsplit(" ", 1)[0] in mp.LABEL_NAMES
+
+
+def test_a_big_machine_draws_each_states_main_edges_only(smoke_states):
+    _, machine, _ = smoke_states
+    edges = automaton.machine_edges(machine)
+    states = list(range(machine.n_states))
+    kept = automaton.main_edges(edges, states)
+    for q in states:
+        out = sorted((e for e in edges if e.q == q and e.q2 != q), key=lambda e: -e.leave)
+        mine = [e for e in kept if e.q == q]
+        assert len(mine) <= automaton.MAIN_EDGES and (mine[:1] == out[:1])
+        assert all(e.leave >= automaton.MAIN_SHARE for e in mine[1:])
+
+
+@pytest.mark.parametrize("kind", ["moore", "mealy"])
+def test_the_automaton_title_is_inside_the_picture(smoke_states, tmp_path, monkeypatch, kind):
+    _, machine, infos = smoke_states
+    boxes = []
+    save = automaton.save_figure
+
+    def spy(fig, path, **kw):
+        boxes.append((fig.axes[0].title.get_window_extent(fig.canvas.get_renderer()), fig.bbox))
+        return save(fig, path, **kw)
+
+    monkeypatch.setattr(automaton, "save_figure", spy)
+    states = list(range(machine.n_states))
+    edges = automaton.machine_edges(machine)
+    automaton.draw_automaton(
+        infos,
+        edges,
+        states,
+        kind=kind,
+        initial=0,
+        fallen=1.2,
+        positions=automaton.dynamics_positions(infos, states, edges),
+        engine="dynamics",
+        n_states=machine.n_states,
+        png=tmp_path / "m.png",
+        svg=tmp_path / "m.svg",
+        dpi=80,
+    )
+    title, canvas = boxes[0]
+    assert canvas.x0 <= title.x0 and title.x1 <= canvas.x1 and title.y1 <= canvas.y1
 
 
 def test_layouts(smoke_states, monkeypatch):
@@ -272,6 +329,9 @@ def test_layouts(smoke_states, monkeypatch):
             elif pos[a][0] == pos[b][0] and pos[a][1] > pos[b][1]:  # most tilted on top
                 assert infos[a].mean_tilt_rad >= infos[b].mean_tilt_rad
     edges = automaton.machine_edges(machine)
+    linked = automaton.dynamics_positions(infos, states, edges)  # each column re-ordered
+    assert {q: p[0] for q, p in linked.items()} == {q: p[0] for q, p in pos.items()}
+    assert sorted(linked.values()) == sorted(pos.values())
     dot = automaton.automaton_dot(infos, edges, states, kind="mealy", initial=0, fallen=1.2)
     if shutil.which("dot"):
         assert set(automaton.graphviz_positions(dot)) == set(states)

@@ -10,7 +10,7 @@ forecast of the whole push from its first pose) are drawn as
   open loop (from the first pose), persistence and Markov one step, Markov open loop; a dot
   marks steps where a method had no mass (its fallback is shown);
 * the tilt θ over time: recorded, and predicted as the expectation of the state tilts
-  (``StateInfo.tilt_rad``, the states' model-vector poses) under the machine's one-step
+  (``StateInfo.tilt_rad``, the tilt of each state's mean pose) under the machine's one-step
   next-state distribution and under its open-loop belief.
 """
 

@@ -307,7 +307,7 @@ def _draw_automaton(
     if engine == "graphviz":
         pos = graphviz_grid(infos, states, pos)
     else:
-        pos = dynamics_positions(infos, states)
+        pos = dynamics_positions(infos, states, edges)
         if rep.layout == "auto":
             notes.append(
                 "Graphviz `dot` is not on PATH: the automaton is laid out by the project "
@@ -334,7 +334,7 @@ def _draw_automaton(
         + (
             "in each column in Graphviz dot's order"
             if engine == "graphviz"
-            else "in each column the most tilted over on top"
+            else "in each column by mean tilt θ, then next to the states it links to"
         )
         + ": follow the thick arrows from the ringed resting state to read a typical push"
         + (f"; {left} rarely visited states left out." if left else "."),
@@ -374,7 +374,7 @@ def _draw_gallery(
     left = len(infos) - len(top)
     add(
         fig,
-        "Each state as the polyflap pose it stands for (its model vector, rendered), most "
+        "Each state as the polyflap pose it stands for (the mean pose of its frames, rendered), most "
         "visited first: what the machine means by 'resting', 'tilting', 'fallen'"
         + (f"; {left} less visited states left out." if left else "."),
     )

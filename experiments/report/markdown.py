@@ -513,7 +513,8 @@ def evaluation_markdown(
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
-        name = f"**{r.method}**" if not r.baseline else r.method
+        plain = r.baseline or r.method in LOOKUPS
+        name = label(r.method) if plain else f"**{r.method}**"
         lam = r.smoothing_weight.mean
         smooth = _pm(r.log_likelihood_smoothed) + (f" ({lam:.2g})" if math.isfinite(lam) else "")
         lines.append(

@@ -52,6 +52,7 @@ from experiments.report.figures import Figure, caption, plot_iterations, plot_ou
 from experiments.report.forecasts import PushForecast, held_out_forecasts, plot_forecasts
 from experiments.report.gallery import render_gallery
 from experiments.report.html import report_html
+from experiments.report.provenance import provenance
 from experiments.report.states import (
     StateInfo,
     describe_states,
@@ -427,6 +428,7 @@ def _summary(
         "timings": dict(rd.timings),
         "resumed_stages": list(inp.resumed),
         "package_versions": package_versions(),
+        "provenance": provenance(),
         "dataset_hash": ev.dataset_hash,
         "paper": PAPER,
         "config": config_to_dict(config),
@@ -585,14 +587,75 @@ def learning_seconds(rd: RunDir, ev: EventsRecord) -> dict[str, Stat]:
     return {t: Stat.of(v) for t, v in out.items()}
 
 
+ALPHA = 0.05  # the significance level of the worded verdicts
+
+
+def _who(method: str) -> str:
+    if method == METHOD_MACHINE:
+        return f"**{method}**"
+    return f"the lookup `{method}`" if method in LOOKUPS else label(method)
+
+
+def split_verdict(rows: Sequence[EvalRecord]) -> str:
+    """One sentence on who wins in each mode of one split's records: the best mean accuracy,
+    and whether it differs from the machine's (or the machine from the runner-up) at p < ALPHA
+    in :data:`PAIRED_TEST` over the folds."""
+    parts, wins = [], 0
+    for m, h in _grid_modes(rows):
+        cand = [r for r in rows if (r.mode, r.horizon) == (m, h) and math.isfinite(r.accuracy.mean)]
+        if not cand:
+            continue
+        name = next(iter(cand)).label
+        cand.sort(key=lambda r: (-r.accuracy.mean, r.method != METHOD_MACHINE))
+        best = cand[0]
+        ours = next((r for r in cand if r.method == METHOD_MACHINE), None)
+        if ours is None:
+            parts.append(f"{name}: {_who(best.method)} ({best.accuracy.mean:.3f}; no CrySSMEx)")
+            continue
+        other = cand[1] if best is ours and len(cand) > 1 else best
+        if other is ours:
+            parts.append(f"{name}: **{METHOD_MACHINE}** alone ({ours.accuracy.mean:.3f})")
+            continue
+        p = paired_p(other.accuracy.folds, ours.accuracy.folds)
+        if not math.isfinite(p):
+            sig = "no test"
+        else:
+            sig = ("significant" if p < ALPHA else "not significant") + f", p {_fmt(p, 3)}"
+        if best is ours and ours.accuracy.mean > other.accuracy.mean:
+            wins += 1
+            parts.append(
+                f"{name}: **{METHOD_MACHINE}** {ours.accuracy.mean:.3f} ahead of "
+                f"{_who(other.method)} {other.accuracy.mean:.3f} ({sig})"
+            )
+        elif best.accuracy.mean == ours.accuracy.mean:
+            parts.append(
+                f"{name}: **{METHOD_MACHINE}** tied with {_who(other.method)} "
+                f"({ours.accuracy.mean:.3f})"
+            )
+        else:
+            parts.append(
+                f"{name}: {_who(best.method)} {best.accuracy.mean:.3f} ahead of "
+                f"**{METHOD_MACHINE}** {ours.accuracy.mean:.3f} ({sig})"
+            )
+    if not parts:
+        return ""
+    return (
+        f"Who wins (best mean accuracy; significance at p < {ALPHA}): {'; '.join(parts)}. "
+        f"CrySSMEx has the best mean in {wins} of {len(parts)} modes."
+    )
+
+
 def split_tables_markdown(
     records: Sequence[EvalRecord],
     ev: EventsRecord,
     learning: dict[str, Stat] | None = None,
+    *,
+    verdicts: bool = False,
 ) -> list[str]:
     """One results table per split (``EvalRecord.split``): method x mode accuracy, mean ± sd
     over the folds, with the paired test of each method against the machine; the machine's
-    states and learning time under each table. The report's Markdown and HTML both show it."""
+    states and learning time under each table (with ``verdicts``, :func:`split_verdict` too).
+    The report's Markdown and HTML both show it."""
     learning = learning or {}
     lines = ["## Results per split", ""]
     lines += [
@@ -650,6 +713,8 @@ def split_tables_markdown(
             facts.append(f"learning time per fold machine: {_pm(learning[table])} s")
         if facts:
             lines += ["", "; ".join(facts) + "."]
+        if verdicts and split_verdict(rows):
+            lines += ["", split_verdict(rows)]
         lines.append("")
     return lines
 

@@ -1,0 +1,373 @@
+"""docs/results.md and docs/benchmarks.md, generated from run directories and benchmark outputs.
+
+    python -m experiments results RUN_DIR [RUN_DIR ...] [--out docs/results.md]
+        [--benchmarks JSON ...] [--benchmarks-out docs/benchmarks.md]
+
+Every section is stamped with the config, the commit and the machine it came from (what the run
+recorded: ``summary.json``'s ``provenance``, a benchmark JSON's ``stamp``), so that nothing in
+these documents is copied by hand. The tables are the report's own (``markdown``,
+``experiments.sweep``, ``experiments.active.report``); only the stamps and the benchmark tables
+are written here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from experiments.config import ConfigError, config_from_dict
+from experiments.evaluate import MODE_TRAINING, records_of
+from experiments.records import EventsRecord
+from experiments.report.markdown import learning_seconds, split_tables_markdown
+from experiments.report.provenance import commit, machine
+from experiments.rundir import RunDir
+
+__all__ = [
+    "ResultsError",
+    "add_parser",
+    "benchmarks_markdown",
+    "main",
+    "results_markdown",
+    "run_kind",
+]
+
+IDLE_LOAD = 0.5  # 1-min load average below which the machine counts as idle before a benchmark
+
+
+class ResultsError(ValueError):
+    """A run directory or benchmark output that cannot be read (the message names the file)."""
+
+
+def _read(path: Path, what: str = "") -> Any:
+    if not path.is_file():
+        raise ResultsError(f"{path}: missing{what}")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise ResultsError(f"{path}: not JSON ({e})") from None
+
+
+def run_kind(path: Path) -> str:
+    """``experiment``, ``sweep`` or ``active``, by the files the run directory holds."""
+    if not (path / "config.json").is_file():
+        raise ResultsError(f"{path / 'config.json'}: missing (not a run directory)")
+    if (path / "sweep.json").is_file():
+        return "sweep"
+    return "active" if _read(path / "config.json").get("active") else "experiment"
+
+
+# --------------------------------------------------------------------------- stamps
+
+
+def _commit_text(c: dict[str, Any] | None) -> str:
+    if not c:
+        return "commit not recorded"
+    return f"commit `{c['sha'][:12]}`" + (" (uncommitted changes)" if c.get("dirty") else "")
+
+
+def _machine_text(m: dict[str, Any] | None) -> str:
+    if not m:
+        return "machine not recorded"
+    text = f"{m['cpu']}, {m['cores']} cores"
+    if m.get("usable_cores") not in (None, m["cores"]):
+        text += f" ({m['usable_cores']} usable)"
+    text += f", {m['system']}, Python {m['python']}"
+    if m.get("devices"):
+        text += f", JAX {m.get('jax_backend')} ({', '.join(m['devices'])})"
+    return text
+
+
+def _load_text(start: Sequence[float] | None, end: Sequence[float] | None, cores: Any) -> str:
+    if not start:
+        return "load not recorded"
+    text = f"load average (1 min) {start[0]:.2f} at the start"
+    if end:
+        text += f", {end[0]:.2f} at the end"
+    idle = start[0] < IDLE_LOAD
+    return text + (f" on {cores} cores" if cores else "") + (": idle" if idle else ": busy")
+
+
+def _stamp(name: str, description: str, prov: dict[str, Any] | None, extra: str) -> list[str]:
+    prov = prov or {}
+    m = prov.get("machine")
+    lines = [
+        f"Config `{name}`: {description}".rstrip(": "),
+        "",
+        f"- code: {_commit_text(prov.get('commit'))}",
+        f"- machine: {_machine_text(m)}"
+        + (
+            f"; load average (1 min) {prov['load_average'][0]:.2f} as the report was written"
+            if prov.get("load_average")
+            else ""
+        ),
+        f"- {extra}",
+        "",
+    ]
+    return lines
+
+
+def _demote(lines: Sequence[str], by: int) -> list[str]:
+    """Headings one level (or ``by``) deeper, images dropped (they live in the run directory)."""
+    out = []
+    for line in lines:
+        if line.startswith("!["):
+            continue
+        out.append("#" * by + line if line.startswith("#") else line)
+    return out
+
+
+# --------------------------------------------------------------------------- run directories
+
+
+def _wall(timings: dict[str, float]) -> str:
+    if not timings:
+        return "wall time not recorded"
+    parts = ", ".join(f"{k} {v:.1f}" for k, v in timings.items())
+    return f"wall time {sum(timings.values()):.1f} s ({parts})"
+
+
+def _experiment(path: Path) -> list[str]:
+    cfg = _read(path / "config.json")
+    ev = EventsRecord.from_dict(_read(path / "events.json"))
+    records = records_of(_read(path / "evaluation.json"))
+    summary = _read(path / "summary.json") if (path / "summary.json").is_file() else {}
+    timings = _read(path / "timings.json") if (path / "timings.json").is_file() else {}
+    e = cfg.get("evaluation", {})
+    lines = [f"## {cfg['name']} (`{path.name}`)", ""]
+    lines += _stamp(
+        cfg["name"],
+        cfg.get("description", ""),
+        summary.get("provenance"),
+        f"{_wall(timings)}; {e.get('folds')} folds, seed {e.get('seed')}",
+    )
+    if not any(r.mode != MODE_TRAINING for r in records):
+        return [
+            *lines,
+            "`[evaluation] folds = 0`: no held-out evaluation, only the training fit.",
+            "",
+        ]
+    tables = split_tables_markdown(records, ev, learning_seconds(RunDir(path), ev), verdicts=True)
+    return [*lines, *_demote(tables[2:], 0)]  # the section's heading replaces the tables'
+
+
+def _sweep(path: Path) -> list[str]:
+    from experiments.sweep import Sweep, aggregate_table, extraction_table, table_markdown
+
+    spec = _read(path / "config.json")
+    data = _read(path / "sweep.json")
+    base = config_from_dict(spec["base"], str(path / "config.json"))
+    options = spec.get("options", {})
+    sweep = Sweep(str(path), base, tuple(data["keys"]), (), (), options.get("stages", "all"), None)
+    rows = data["rows"]
+    if sweep.stages == "extract":
+        table = extraction_table(sweep, rows)
+        agg = options.get("aggregate")
+        if agg is not None:
+            sweep = Sweep(str(path), base, sweep.keys, (), (), "extract", agg)
+            table = aggregate_table(sweep, rows) + "\n\nEvery run:\n\n" + table
+    else:
+        table = table_markdown(sweep, rows)
+    seconds = data.get("seconds_this_invocation")
+    wall = f"wall time {seconds:.1f} s" if seconds is not None else "wall time not recorded"
+    lines = [f"## sweep {base.name} (`{path.name}`)", ""]
+    first = path / str(rows[0]["run"]) / "summary.json" if rows else path
+    prov = _read(first).get("provenance") if first.is_file() else None  # its first run's
+    lines += _stamp(base.name, base.description, prov, f"{wall}; {len(rows)} runs")
+    return [*lines, table, ""]
+
+
+def _active(path: Path) -> list[str]:
+    from experiments.active.report import report_markdown
+    from experiments.summary import ActiveSummary
+
+    config = config_from_dict(_read(path / "config.json"), str(path / "config.json"))
+    d = _read(path / "summary.json")
+    summary = ActiveSummary(
+        **{
+            **d,
+            "out_dir": path,
+            "strategies": tuple(d["strategies"]),
+            "seeds": tuple(d["seeds"]),
+            "files": tuple(d["files"]),
+        }
+    )
+    text = report_markdown(config, range(summary.n_pool), summary)  # the pool only by its size
+    body = text.splitlines()[4:]  # after the title and the description, which the stamp gives
+    lines = [f"## Active learning: {config.name} (`{path.name}`)", ""]
+    lines += _stamp(
+        config.name,
+        config.description,
+        d.get("provenance"),
+        f"wall time {summary.seconds:.1f} s; seeds {list(summary.seeds)}",
+    )
+    return [*lines, *_demote(body, 1)]
+
+
+_SECTIONS = {"experiment": _experiment, "sweep": _sweep, "active": _active}
+
+
+def _generated(command: str) -> list[str]:
+    return [
+        f"Generated by `{command}` at {_commit_text(commit())} on {_machine_text(machine(False))}"
+        ". Do not edit by hand: rerun the command.",
+        "",
+    ]
+
+
+def results_markdown(run_dirs: Sequence[str | Path], command: str) -> str:
+    """docs/results.md: one stamped section per run directory (experiment, sweep or active)."""
+    lines = ["# Results", "", *_generated(command)]
+    lines += [
+        "Each section: the config, the commit and the machine the run recorded, then its results "
+        "tables as the run's own report writes them (the figures are in the run directory's "
+        "`report.html`).",
+        "",
+    ]
+    for d in run_dirs:
+        path = Path(d)
+        if not path.is_dir():
+            raise ResultsError(f"{path}: not a directory")
+        lines += _SECTIONS[run_kind(path)](path)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+# --------------------------------------------------------------------------- benchmarks
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return "–" if math.isnan(v) else f"{v:.4g}"
+    if isinstance(v, list) and all(isinstance(x, int | float) for x in v):
+        return ", ".join(_cell(x) for x in v)
+    return str(v).replace("|", "\\|").replace("\n", " ")
+
+
+def _scalar(v: Any) -> bool:
+    return not isinstance(v, dict | list) or all(isinstance(x, int | float) for x in v)
+
+
+def _table(rows: Sequence[dict[str, Any]]) -> list[str]:
+    cols = list(dict.fromkeys(k for r in rows for k, v in r.items() if _scalar(v)))
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(_cell(r.get(k)) for k in cols) + " |" for r in rows]
+    nested = sorted({k for r in rows for k, v in r.items() if not _scalar(v)})
+    if nested:
+        lines += ["", "Nested fields not shown: " + ", ".join(f"`{k}`" for k in nested) + "."]
+    return lines
+
+
+def _benchmark(path: Path) -> list[str]:
+    data = _read(path)
+    if isinstance(data, list):
+        data = {"results": data}
+    stamp = data.pop("stamp", None) or {}
+    lines = [f"## {path.stem}", ""]
+    lines += [
+        f"- command: `{stamp['command']}`" if stamp.get("command") else "- command not recorded",
+        f"- code: {_commit_text(stamp.get('commit'))}",
+        f"- machine: {_machine_text(stamp.get('machine'))}",
+        "- "
+        + _load_text(
+            stamp.get("load_average"),
+            stamp.get("load_average_end"),
+            (stamp.get("machine") or {}).get("cores"),
+        ),
+        "",
+    ]
+    for key, value in data.items():
+        if isinstance(value, list) and value and all(isinstance(r, dict) for r in value):
+            lines += [f"### {key}", "", *_table(value), ""]
+        elif isinstance(value, dict) and value:
+            flat = {k: v for k, v in value.items() if _scalar(v)}
+            if flat:
+                lines += [f"### {key}", "", "| key | value |", "|---|---|"]
+                lines += [f"| {k} | {_cell(v)} |" for k, v in flat.items()]
+                lines.append("")
+    return lines
+
+
+def benchmarks_markdown(outputs: Sequence[str | Path], command: str) -> str:
+    """docs/benchmarks.md: one stamped section per benchmark JSON output, its tables as stored."""
+    lines = ["# Benchmarks", "", *_generated(command)]
+    lines += [
+        f"Each section: the command that measured it, the commit, the machine and its 1-min load "
+        f"average before and after (idle: below {IDLE_LOAD} before the benchmark started), "
+        "then every table of its JSON output.",
+        "",
+    ]
+    for p in outputs:
+        lines += _benchmark(Path(p))
+    return "\n".join(lines).rstrip() + "\n"
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """The ``results`` subcommand on an argparse subparsers object."""
+    r = subparsers.add_parser(
+        "results", help="docs/results.md (and docs/benchmarks.md) from run directories"
+    )
+    r.add_argument("run_dirs", nargs="*", type=Path, metavar="RUN_DIR", help="run directories")
+    r.add_argument("--out", type=Path, default=Path("docs/results.md"), help="results Markdown")
+    r.add_argument(
+        "--benchmarks", nargs="+", type=Path, default=[], metavar="JSON", help="benchmark outputs"
+    )
+    r.add_argument(
+        "--benchmarks-out",
+        type=Path,
+        default=Path("docs/benchmarks.md"),
+        help="benchmarks Markdown (written when --benchmarks is given)",
+    )
+    return r
+
+
+def _as_typed(args: argparse.Namespace) -> str:
+    cmd = ["python", "-m", "experiments", "results", *[Path(d).name for d in args.run_dirs]]
+    if args.benchmarks:
+        cmd += ["--benchmarks", *[Path(b).name for b in args.benchmarks]]
+    return shlex.join(cmd)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m experiments results ...``: write the documents; 2 on an unreadable input."""
+    p = argparse.ArgumentParser(prog="python -m experiments")
+    add_parser(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(["results", *(argv or [])])
+    return run_results(args)
+
+
+def run_results(args: argparse.Namespace) -> int:
+    """Write what ``args`` (parsed by :func:`add_parser`'s parser) asks for."""
+    if not args.run_dirs and not args.benchmarks:
+        print("error: results: give at least one RUN_DIR or --benchmarks JSON", file=sys.stderr)
+        return 2
+    command = _as_typed(args)
+    try:
+        docs = []
+        if args.run_dirs:
+            docs.append((args.out, results_markdown(args.run_dirs, command)))
+        if args.benchmarks:
+            docs.append((args.benchmarks_out, benchmarks_markdown(args.benchmarks, command)))
+    except (ResultsError, ConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for out, text in docs:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+        print(f"wrote {out} ({len(text.splitlines())} lines)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,132 @@
+"""docs/results.md and docs/benchmarks.md generated from a hand-written run directory and a
+benchmark output: stamped, one table per split, the winner worded from the records."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from support.cli import SMOKE
+
+from experiments import load_config
+from experiments.config import canonical_json
+from experiments.evaluate import (
+    BASE_MARKOV,
+    METHOD_MACHINE,
+    MODE_ONE_STEP,
+    MODE_OPEN_LOOP,
+    EvalRecord,
+    Stat,
+)
+from experiments.records import EventsRecord
+from experiments.report.provenance import benchmark_stamp, provenance
+from experiments.report.results import main
+
+NAN = Stat(math.nan, math.nan, ())
+
+
+def _record(method: str, mode: str, folds: list[float], split: str = "pushes") -> EvalRecord:
+    return EvalRecord(
+        method=method,
+        mode=mode,
+        horizon=None,
+        accuracy=Stat.of(folds),
+        log_likelihood=NAN,
+        accuracy_common=NAN,
+        log_likelihood_common=NAN,
+        no_mass_fraction=NAN,
+        n_states=Stat.of([4.0] * len(folds)) if method == METHOD_MACHINE else NAN,
+        n_steps=100,
+        n_common_steps=100,
+        baseline=method != METHOD_MACHINE,
+        split=split,
+    )
+
+
+@pytest.fixture
+def run_dir(tmp_path):
+    """A run directory of two splits: Markov wins one step clearly on pushes, the machine wins
+    open loop on start positions."""
+    rd = tmp_path / "fake-run"
+    rd.mkdir()
+    (rd / "config.json").write_text(canonical_json(load_config(SMOKE)))
+    events = EventsRecord(
+        dataset_hash="d",
+        events_hash="e",
+        train=(0, 1, 2, 3),
+        held_out=(),
+        n_train_pushes=4,
+        n_held_out_pushes=0,
+        n_events=40,
+        state_components=("pose",),
+        n_input_symbols=3,
+        n_inputs_observed=3,
+        n_symbols_in_one_push_only=0,
+        mean_pushes_per_symbol=2.0,
+        n_outputs_observed=2,
+        n_train_events_input_max=10,
+        folds=((0, 1), (2, 3)),
+        splits=(
+            {"kind": "start_positions", "index": 0, "group": "start 0", "table": "start_positions"},
+        ),
+    )
+    (rd / "events.json").write_text(json.dumps(events.to_dict()))
+    records = [
+        _record(METHOD_MACHINE, MODE_ONE_STEP, [0.60, 0.62, 0.61]),
+        _record(BASE_MARKOV, MODE_ONE_STEP, [0.90, 0.93, 0.91]),
+        _record(METHOD_MACHINE, MODE_OPEN_LOOP, [0.80, 0.70, 0.75], "start_positions"),
+        _record(BASE_MARKOV, MODE_OPEN_LOOP, [0.50, 0.55, 0.52], "start_positions"),
+    ]
+    (rd / "evaluation.json").write_text(json.dumps({"records": [r.to_dict() for r in records]}))
+    (rd / "timings.json").write_text(json.dumps({"simulate": 1.5, "extract": 2.5}))
+    summary = {"provenance": provenance(devices=False)}
+    summary["provenance"]["commit"] = {"sha": "0123456789abcdef", "dirty": False}
+    (rd / "summary.json").write_text(json.dumps(summary))
+    return rd
+
+
+def test_results_doc_is_stamped_with_config_commit_machine_and_wall_time(run_dir, tmp_path):
+    out = tmp_path / "docs" / "results.md"
+    assert main([str(run_dir), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "Config `smoke`" in text
+    assert "commit `0123456789ab`" in text
+    assert f"machine: {provenance(devices=False)['machine']['cpu']}" in text
+    assert "wall time 4.0 s" in text
+    assert str(tmp_path) not in text  # names the run directory, never its path
+
+
+def test_results_doc_has_one_table_per_split_and_names_the_winner(run_dir, tmp_path):
+    out = tmp_path / "results.md"
+    assert main([str(run_dir), "--out", str(out)]) == 0
+    text = out.read_text()
+    pushes, starts = text.split("### start_positions")
+    assert "### pushes" in pushes and "| **CrySSMEx** |" in pushes and "| **CrySSMEx** |" in starts
+    assert "one step: Markov 0.913 ahead of **CrySSMEx** 0.610 (significant" in pushes
+    assert "open loop: **CrySSMEx** 0.750 ahead of Markov 0.523" in starts
+    assert "CrySSMEx has the best mean in 1 of 1 modes" in starts
+    assert "p is optimistic" in text
+
+
+def test_a_missing_file_is_a_one_line_error_naming_it(run_dir, tmp_path, capsys):
+    (run_dir / "evaluation.json").unlink()
+    assert main([str(run_dir), "--out", str(tmp_path / "r.md")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {run_dir / 'evaluation.json'}: missing"
+    assert not (tmp_path / "r.md").exists()
+
+
+def test_benchmarks_doc_shows_command_stamp_idleness_and_rows(tmp_path):
+    stamp = benchmark_stamp(provenance(devices=False))
+    stamp["load_average"], stamp["load_average_end"] = [0.1, 0.2, 0.3], [1.9, 1.0, 0.5]
+    bench = tmp_path / "bench_x.json"
+    rows = [{"case": "paper", "seconds": 1.23456, "profile": {"a": 1}}, {"case": "synthetic"}]
+    bench.write_text(json.dumps({"stamp": stamp, "rows": rows}))
+    out = tmp_path / "benchmarks.md"
+    assert main(["--benchmarks", str(bench), "--benchmarks-out", str(out)]) == 0
+    text = out.read_text()
+    assert f"- command: `{stamp['command']}`" in text
+    assert "0.10 at the start, 1.90 at the end" in text and ": idle" in text
+    assert "| case | seconds |" in text and "| paper | 1.235 |" in text
+    assert "| synthetic | – |" in text and "Nested fields not shown: `profile`." in text

@@ -33,7 +33,8 @@ load time. ``--second-process`` runs only that (on ``--cases`` if given).
 The robot cases extract with their config's ``[extract]``, the reference with the same
 settings.
 
-Writes ``benchmarks/out/bench_cryssmex.json`` and prints markdown tables.
+Writes ``benchmarks/out/bench_cryssmex.json`` (stamped with commit, machine and load, for
+``python -m experiments results --benchmarks``) and prints markdown tables.
 """
 
 from __future__ import annotations
@@ -359,8 +360,11 @@ def main() -> None:
         print(json.dumps(_worker(impl, case, cache)))
         return
 
+    from experiments.report.provenance import benchmark_stamp, provenance
+
+    start = provenance(devices=False)  # before anything is measured (the load of other work)
     if args.table:
-        _table(args)
+        _table(args, start)
         return
 
     cases = [c for c in args.cases if c != "synthetic"]
@@ -388,13 +392,17 @@ def main() -> None:
             cache_rows += _second_process(case, args.timeout)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
+    stamp = benchmark_stamp(start)
     with open(args.out, "w") as f:
-        json.dump({"meta": meta, "rows": rows, "cache": cache_rows}, f, indent=1)
+        json.dump({"stamp": stamp, "meta": meta, "rows": rows, "cache": cache_rows}, f, indent=1)
     _print_tables(rows, cache_rows)
 
 
-def _table(args) -> None:
-    """``--table``: the README's rows in one run (see ``--help``)."""
+def _table(args, start: dict) -> None:
+    """``--table``: the README's rows in one run (see ``--help``); ``start``: the provenance
+    taken before it measured."""
+    from experiments.report.provenance import benchmark_stamp
+
     t_start = time.perf_counter()
     rows, cache_rows = [], []
     for case in ("paper", "full_grid"):
@@ -422,8 +430,9 @@ def _table(args) -> None:
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
     meta["seconds"] = round(time.perf_counter() - t_start, 1)
+    out = {"stamp": benchmark_stamp(start), "meta": meta, "rows": rows, "cache": cache_rows}
     with open(args.out, "w") as f:
-        json.dump({"meta": meta, "rows": rows, "cache": cache_rows, "long": long_case}, f, indent=1)
+        json.dump({**out, "long": long_case}, f, indent=1)
     _print_tables(rows, cache_rows)
     if "error" in long_case:
         print(f"\n10^6 x 50 long case: error {long_case['error'][-200:]!r}")

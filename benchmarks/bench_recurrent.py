@@ -2,6 +2,7 @@
 
     python benchmarks/bench_recurrent.py synthetic [--lr 1e-3 3e-3 1e-2]   # push-like toy task
     python benchmarks/bench_recurrent.py real DATASET.npz [--no-states]      # an mjx_polyflap dataset
+    python benchmarks/bench_recurrent.py synthetic --json benchmarks/out/bench_recurrent.json
 
 Modes (rows of ``RecurrentModel.output_probs``): one-step = observed_until T (teacher forced);
 forecast h = the label h steps after the last observed one, from every cut t0 = 1..T_i - h
@@ -15,11 +16,14 @@ dataset's motor features; a seeded 80/20 split of the pushes (seed 0).
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
 from experiments.recurrent import PushSequences, RecurrentConfig, fit_recurrent
+from experiments.report.provenance import benchmark_stamp, provenance
 
 
 def push_like(n: int, seed: int) -> PushSequences:
@@ -82,7 +86,8 @@ def scores(model, train: PushSequences, held: PushSequences, horizon: int) -> di
     }
 
 
-def _report(name: str, model, rep, train, held, horizon: int) -> None:
+def _report(name: str, model, rep, train, held, horizon: int) -> dict:
+    """Print one fit's line and return it as a row (the ``--json`` output's)."""
     s = scores(model, train, held, horizon)
     print(
         f"{name}: fit {rep.seconds:.1f} s ({rep.epochs} epochs, best {rep.best_epoch}, "
@@ -90,9 +95,17 @@ def _report(name: str, model, rep, train, held, horizon: int) -> None:
         f"{model.n_parameters} parameters)"
     )
     print("   " + "  ".join(f"{k} {v:.3f}" for k, v in s.items()))
+    return {
+        "fit": name,
+        "fit_s": rep.seconds,
+        "epochs": rep.epochs,
+        "best_epoch": rep.best_epoch,
+        "parameters": model.n_parameters,
+        **s,
+    }
 
 
-def real(path: str, no_states: bool, cfg: RecurrentConfig, horizon: int) -> None:
+def real(path: str, no_states: bool, cfg: RecurrentConfig, horizon: int) -> dict:
     import mjx_polyflap as mp
 
     ds = mp.load_dataset(path)
@@ -114,7 +127,7 @@ def real(path: str, no_states: bool, cfg: RecurrentConfig, horizon: int) -> None
     model, rep = fit_recurrent(train, cfg)
     what = "labels only" if no_states else "flap pose + finger"
     name = f"{path} ({what}, {cfg.cell} {cfg.hidden}, teacher forcing {cfg.teacher_forcing:g})"
-    _report(name, model, rep, train, held, horizon)
+    return _report(name, model, rep, train, held, horizon)
 
 
 def main() -> None:
@@ -129,18 +142,27 @@ def main() -> None:
     )
     ap.add_argument("--horizon", type=int, default=10)
     ap.add_argument("--max-epochs", type=int, default=RecurrentConfig().max_epochs)
+    ap.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="also write the rows, stamped (for python -m experiments results --benchmarks)",
+    )
     a = ap.parse_args()
+    start = provenance(devices=False)  # before anything is measured (the load of other work)
+    rows = []
     for lr, tf in [(lr, tf) for lr in a.lr for tf in a.teacher_forcing]:
         cfg = RecurrentConfig(
             cell=a.cell, learning_rate=lr, max_epochs=a.max_epochs, teacher_forcing=tf
         )
         t = time.perf_counter()
         if a.task == "real":
-            real(a.dataset, a.no_states, cfg, a.horizon)
+            row = real(a.dataset, a.no_states, cfg, a.horizon)
         else:
             train, held = push_like(300, 0), push_like(100, 1)
             model, rep = fit_recurrent(train, cfg)
-            _report(
+            row = _report(
                 f"synthetic push-like, lr {lr:g}, teacher forcing {tf:g}",
                 model,
                 rep,
@@ -148,7 +170,11 @@ def main() -> None:
                 held,
                 a.horizon,
             )
-        print(f"   wall {time.perf_counter() - t:.1f} s")
+        rows.append({**row, "wall_s": time.perf_counter() - t})
+        print(f"   wall {rows[-1]['wall_s']:.1f} s")
+    if a.json is not None:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps({"stamp": benchmark_stamp(start), "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

@@ -10,12 +10,13 @@ device count is fixed when JAX starts).
     .venv/bin/python benchmarks/bench_sim.py --agreement     # MJX solver settings vs native
     .venv/bin/python benchmarks/bench_sim.py --noise         # resting noise floor of both engines
 
-Results are printed and written as JSON to ``benchmarks/out/``. Steps count the physics steps
+Results are printed and written as JSON to ``benchmarks/out/`` (``{"stamp", "results"}``: the
+commit, machine and load for ``python -m experiments results --benchmarks``). Steps count the physics steps
 actually simulated: every push runs its own speed's duration + settle (chunks are grouped by
 speed).
 
-Results: see the README table (section "Simulation benchmark"), regenerated from this script's
-output.
+Tables: ``python -m experiments results --benchmarks benchmarks/out/bench_sim.json`` writes them
+into docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -257,10 +258,15 @@ def main(argv=None) -> int:
     if args.worker:
         print(json.dumps(worker(args)))
         return 0
+    from experiments.report.provenance import benchmark_stamp, provenance
+
+    start = provenance(devices=False)  # before anything is measured (the load of other work)
     OUT.mkdir(parents=True, exist_ok=True)
     if args.noise:
         res = _noise(args)
-        (OUT / "noise.json").write_text(json.dumps(res, indent=2))
+        (OUT / "noise.json").write_text(
+            json.dumps({"stamp": benchmark_stamp(start), **res}, indent=2)
+        )
         print(json.dumps(res, indent=2))
         return 0
     results = []
@@ -330,7 +336,8 @@ def main(argv=None) -> int:
         name = "bench_sim.json"
     for rec in results:
         _strip(rec)
-    (OUT / name).write_text(json.dumps(results, indent=2))
+    stamped = {"stamp": benchmark_stamp(start), "results": results}
+    (OUT / name).write_text(json.dumps(stamped, indent=2))
     print(json.dumps(results))
     return 0
 

@@ -247,6 +247,8 @@ def _cell(v: Any) -> str:
         return "yes" if v else "no"
     if isinstance(v, float):
         return "–" if math.isnan(v) else f"{v:.4g}"
+    if isinstance(v, list) and not v:
+        return "–"
     if isinstance(v, list) and all(isinstance(x, int | float) for x in v):
         return ", ".join(_cell(x) for x in v)
     return str(v).replace("|", "\\|").replace("\n", " ")
@@ -256,14 +258,52 @@ def _scalar(v: Any) -> bool:
     return not isinstance(v, dict | list) or all(isinstance(x, int | float) for x in v)
 
 
+def _flat(row: dict[str, Any], prefix: str = "") -> tuple[dict[str, Any], set[str]]:
+    """Nested dicts as dotted keys; (the scalar fields, the names of the others)."""
+    flat, left = {}, set()
+    for k, v in row.items():
+        if isinstance(v, dict):
+            f, other = _flat(v, f"{prefix}{k}.")
+            flat.update(f)
+            left |= other
+        elif _scalar(v):
+            flat[prefix + k] = v
+        else:
+            left.add(prefix + k)
+    return flat, left
+
+
+MAX_COLUMNS = 10  # a wider table is written transposed: one row per field, one column per row
+
+
 def _table(rows: Sequence[dict[str, Any]]) -> list[str]:
-    cols = list(dict.fromkeys(k for r in rows for k, v in r.items() if _scalar(v)))
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(_cell(r.get(k)) for k in cols) + " |" for r in rows]
-    nested = sorted({k for r in rows for k, v in r.items() if not _scalar(v)})
+    flats = [_flat(r) for r in rows]
+    cols = list(dict.fromkeys(k for f, _ in flats for k in f))
+    nested = sorted(set().union(*(o for _, o in flats)))
+    if len(cols) <= MAX_COLUMNS:
+        lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        lines += ["| " + " | ".join(_cell(f.get(k)) for k in cols) + " |" for f, _ in flats]
+    else:
+        names = [f"row {i + 1}" for i in range(len(flats))]
+        named = sorted(cols, key=lambda k: k.rsplit(".", 1)[-1] not in ("case", "name", "fit"))
+        for k in named:  # a field that tells the rows apart names them, "case" or "name" first
+            vals = [f.get(k) for f, _ in flats]
+            if all(isinstance(v, str) for v in vals) and len(set(vals)) == len(vals):
+                names = vals
+                break
+        lines = [
+            "| field | " + " | ".join(map(_cell, names)) + " |",
+            "|---" * (len(names) + 1) + "|",
+        ]
+        lines += [f"| {k} | " + " | ".join(_cell(f.get(k)) for f, _ in flats) + " |" for k in cols]
     if nested:
-        lines += ["", "Nested fields not shown: " + ", ".join(f"`{k}`" for k in nested) + "."]
+        lines += ["", "Fields not shown (lists): " + ", ".join(f"`{k}`" for k in nested) + "."]
     return lines
+
+
+def _command_text(command: str) -> str:
+    """The command with every absolute path reduced to its file name (no machine paths)."""
+    return shlex.join(Path(t).name if t.startswith("/") else t for t in shlex.split(command))
 
 
 def _benchmark(path: Path) -> list[str]:
@@ -273,7 +313,9 @@ def _benchmark(path: Path) -> list[str]:
     stamp = data.pop("stamp", None) or {}
     lines = [f"## {path.stem}", ""]
     lines += [
-        f"- command: `{stamp['command']}`" if stamp.get("command") else "- command not recorded",
+        f"- command: `{_command_text(stamp['command'])}`"
+        if stamp.get("command")
+        else "- command not recorded",
         f"- code: {_commit_text(stamp.get('commit'))}",
         f"- machine: {_machine_text(stamp.get('machine'))}",
         "- "
@@ -288,7 +330,7 @@ def _benchmark(path: Path) -> list[str]:
         if isinstance(value, list) and value and all(isinstance(r, dict) for r in value):
             lines += [f"### {key}", "", *_table(value), ""]
         elif isinstance(value, dict) and value:
-            flat = {k: v for k, v in value.items() if _scalar(v)}
+            flat = _flat(value)[0]
             if flat:
                 lines += [f"### {key}", "", "| key | value |", "|---|---|"]
                 lines += [f"| {k} | {_cell(v)} |" for k, v in flat.items()]

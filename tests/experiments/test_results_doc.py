@@ -121,12 +121,12 @@ def test_benchmarks_doc_shows_command_stamp_idleness_and_rows(tmp_path):
     stamp = benchmark_stamp(provenance(devices=False))
     stamp["load_average"], stamp["load_average_end"] = [0.1, 0.2, 0.3], [1.9, 1.0, 0.5]
     bench = tmp_path / "bench_x.json"
-    rows = [{"case": "paper", "seconds": 1.23456, "profile": {"a": 1}}, {"case": "synthetic"}]
+    rows = [{"case": "paper", "seconds": 1.23456, "log": [[1, 2]]}, {"case": "synthetic"}]
     bench.write_text(json.dumps({"stamp": stamp, "rows": rows}))
     out = tmp_path / "benchmarks.md"
     assert main(["--benchmarks", str(bench), "--benchmarks-out", str(out)]) == 0
     text = out.read_text()
-    assert f"- command: `{stamp['command']}`" in text
+    assert "- command: `python " in text and str(tmp_path) not in text
     assert "0.10 at the start, 1.90 at the end" in text and ": idle" in text
     assert "| case | seconds |" in text and "| paper | 1.235 |" in text
-    assert "| synthetic | – |" in text and "Nested fields not shown: `profile`." in text
+    assert "| synthetic | – |" in text and "Fields not shown (lists): `log`." in text

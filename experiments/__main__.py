@@ -5,10 +5,14 @@
     python -m experiments --list                (the shipped configs)
     python -m experiments rank RUN_DIR [--out PNG]
     python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]
+    --debug (anywhere): show the traceback of an error instead of its one line
 
 Thin CLI (house style): parse arguments, pick the run directory, call one library function
 (``experiments.run``, ``experiments.rank.rank_run``, ``experiments.pipeline.compare_predictions``), print
-one screen. Exit status 2 for a bad config or an unusable (differing, locked) run directory.
+one screen. Every error is one line on stderr; exit status 2 for a bad config or flag, or an
+unusable (differing, locked, damaged, unwritable) run directory; 1 for a failed write (a full
+disk, a file-size limit: rerun to resume) or an unexpected error; 130 when interrupted (Ctrl-C;
+rerun to resume).
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import argparse
 import dataclasses
 import json
 import sys
+import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,6 +39,19 @@ from experiments.runner import default_run_dir, load, run
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 COMMANDS = ("run", "rank", "compare")
+DEBUG = "--debug"
+EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 2, 1, 130
+
+
+def _eps(text: str) -> float:
+    """An IOAlergia eps flag value: a number in (0, 2] (CompareConfig's range)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < value <= 2.0:
+        raise argparse.ArgumentTypeError(f"{text} is not in (0, 2]")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -49,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
         "  python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]\n"
         "(python -m experiments COMMAND --help for each command's options)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        DEBUG, action="store_true", help="show an error's traceback instead of its one line"
     )
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run (or resume) a config: experiment, sweep, active, compare")
@@ -80,7 +102,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("run_dir", type=Path, help="a finished run directory")
     c.add_argument(
         "--eps",
-        type=float,
+        type=_eps,
         nargs="+",
         default=None,
         help="IOAlergia's Hoeffding eps values to sweep, each in (0, 2] (recomputes the peers)",
@@ -177,18 +199,54 @@ def _read_timings(run_dir: Path) -> dict[str, float]:
     return dict(json.loads(path.read_text())) if path.is_file() else {}
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
+    """A Python warning as one line, without its source line (the CLI's warnings format)."""
+    return f"warning: {message}\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = DEBUG in argv
+    argv = [a for a in argv if a != DEBUG]
     if not argv or argv[0] not in (*COMMANDS, "-h", "--help"):
         argv = ["run", *argv]  # the short form: python -m experiments CONFIG ...
     args = _parser().parse_args(argv)
+    if not debug:
+        warnings.formatwarning = _one_line_warning
     enable_compilation_cache()
     command = {"run": _run, "rank": _rank, "compare": _compare}[args.command]
     try:
         return command(args)
+    except KeyboardInterrupt:
+        if debug:
+            traceback.print_exc()
+        print("interrupted; rerun to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (ConfigError, RunDirError) as e:
+        if debug:
+            traceback.print_exc()
         print(f"error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    except OSError as e:
+        if debug:
+            traceback.print_exc()
+        where = f"{e.filename}: " if e.filename else ""
+        print(
+            f"error: {where}{e.strerror or e} (free space or fix permissions, then rerun to "
+            "resume)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
+    except Exception as e:
+        if debug:
+            raise
+        first = str(e).splitlines()[0] if str(e) else ""
+        print(
+            f"error: {type(e).__name__}: {first} (unexpected; rerun with {DEBUG} for the "
+            "traceback)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

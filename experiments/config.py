@@ -54,6 +54,7 @@ __all__ = [
     "ReportConfig",
     "apply_overrides",
     "canonical_json",
+    "check_runnable",
     "config_diff",
     "config_from_dict",
     "config_hash",
@@ -542,10 +543,20 @@ def _load_table(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(f"{path}: cannot read config file: {e.strerror or e}") from e
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"{path}: not a text file (byte {e.start} is not UTF-8); a config is a TOML file "
+            "such as configs/smoke.toml"
+        ) from e
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    if not table:
+        raise ConfigError(
+            f"{path}: empty config file (no keys); start from a shipped config "
+            '(python -m experiments --list), e.g. extends = "smoke.toml"'
+        )
     parent = table.pop("extends", None)
     if parent is None:
         return table
@@ -615,7 +626,32 @@ def config_from_dict(table: Mapping[str, Any], where: str = "<config>") -> Exper
     """Build and validate an ExperimentConfig from a plain (TOML-shaped) dict."""
     table = dict(table)
     table.pop("sweep", None)
-    return from_table(ExperimentConfig, table, where)
+    config = from_table(ExperimentConfig, table, where)
+    check_runnable(config, where)
+    return config
+
+
+def check_runnable(config: ExperimentConfig, where: str = "<config>") -> None:
+    """What the sections' own checks cannot see, checked before anything is simulated: every
+    push records at least one step (``push.sample_period`` within the shortest push), and a
+    k-fold evaluation has at least ``folds`` actions to hold out. Raises ConfigError naming the
+    key."""
+    push = config.push
+    shortest = min(push.durations) + push.settle
+    if push.sample_period > shortest:
+        raise ConfigError(
+            f"{where}: push.sample_period: {push.sample_period} s is longer than the shortest "
+            f"push ({shortest:g} s = min(durations) + settle), which would record no step; "
+            "lower it"
+        )
+    folds = config.evaluation.folds
+    if config.active is None and folds:
+        n = len(mp.select_actions(config.actions))
+        if folds > n:
+            raise ConfigError(
+                f"{where}: evaluation.folds: {folds} folds need at least {folds} pushes, but "
+                f"[actions] gives {n}; lower folds (2 <= folds <= pushes, or 0) or add actions"
+            )
 
 
 def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentConfig:

@@ -28,15 +28,17 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
-from experiments import report
+from experiments import _io, report
 from experiments.config import (
     ConfigError,
     ExperimentConfig,
@@ -65,7 +67,7 @@ from experiments.evaluate import (
 from experiments.events import Sequences, fold_sequences, sequences_from_dataset
 from experiments.peers import ioalergia_predictions, recurrent_predictions
 from experiments.records import EventsRecord, ExtractionRecord
-from experiments.rundir import RunDir, RunDirError, log
+from experiments.rundir import DAMAGED, RunDir, RunDirError, damage_reason, log
 from experiments.summary import ExperimentSummary
 
 __all__ = [
@@ -92,7 +94,7 @@ def load_dataset_for(config: ExperimentConfig, path: Path) -> mp.Dataset | None:
         return None
     try:
         ds = mp.load_dataset(path)
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, KeyError, EOFError, zipfile.BadZipFile) as e:
         log(f"simulate: ignoring unreadable {path.name} ({e}); simulating again")
         return None
     if ds.config != config.sim_config():
@@ -205,32 +207,40 @@ def _stage_events(
     config: ExperimentConfig, rd: RunDir, dataset: mp.Dataset
 ) -> tuple[EventsRecord, bool]:
     fresh = events_record(config, dataset)
-    if rd.exists("events.json"):
-        if rd.read_json("events.json") == fresh.to_dict():
-            return fresh, True
-        log("events: dataset or split changed; discarding the extraction")
-        rd.remove("machine.json", "extraction.json", "evaluation.json", "summary.json")
+    had = rd.exists("events.json")
+    stored = rd.read_or_drop("events.json", lambda d: d)
+    if stored == fresh.to_dict():
+        return fresh, True
+    if had:  # changed or damaged: what was extracted from it cannot be trusted
+        if stored is not None:
+            log("events: dataset or split changed; discarding the extraction")
+        rd.remove("machine.json", "extraction.json", "evaluation.json", *rd.report_files)
         rd.remove("checkpoints", "folds")
     rd.write_json("events.json", fresh.to_dict())
     return fresh, False
 
 
 def _progress_bar(config: ExperimentConfig, hook: IterationHook | None):
-    bar = tqdm(
-        total=config.extract.max_iterations,
-        desc="extract",
-        unit="it",
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
+    """The extraction's bar: a count of iterations (it stops when no split helps, long before
+    ``max_iterations``), the states and remaining entropy, and the stop reason at the end."""
+    bar = tqdm(desc="extract", unit="it", file=sys.stderr, dynamic_ncols=True)
+    last: list[cx.IterationRecord] = []
 
     def progress(rec: cx.IterationRecord) -> None:
         bar.update(1)
         bar.set_postfix_str(f"|Q|={rec.n_states} H={rec.sum_n_HY + rec.sum_n_HQ:.4g}")
+        last[:] = [rec]
         if hook is not None:
             hook(rec)
 
-    return progress, bar.close
+    def close(result: cx.ExtractResult | None = None) -> None:
+        if result is not None:
+            bar.set_postfix_str(
+                f"|Q|={result.machine.n_states}, stopped: {result.stop_reason}", refresh=False
+            )
+        bar.close()
+
+    return progress, close
 
 
 def _extract(
@@ -241,22 +251,37 @@ def _extract(
         raise ValueError("extract: the training pushes have no recorded steps (no events)")
     events = cx.Events.from_sequences(list(train.states), list(train.inputs), list(train.outputs))
     progress, close = _progress_bar(config, hook)
+    result = None
     try:
-        return cx.extract(events, config.extract, checkpoint_dir=checkpoint_dir, progress=progress)
+        result = cx.extract(
+            events, config.extract, checkpoint_dir=checkpoint_dir, progress=progress
+        )
+        return result
     finally:
-        close()
+        close(result)
 
 
 def _stage_extract(
     config: ExperimentConfig, rd: RunDir, ds: mp.Dataset, hook: IterationHook | None
 ) -> tuple[tuple[cx.Machine, ExtractionRecord], bool]:
-    if rd.exists("machine.json", "extraction.json"):
-        machine = cx.Machine.from_json(rd.read_text("machine.json"))
-        return (machine, ExtractionRecord.from_dict(rd.read_json("extraction.json"))), True
+    had = rd.exists("machine.json", "extraction.json")
+    record = rd.read_or_drop("extraction.json", ExtractionRecord.from_dict)
+    stored = rd.read_or_drop(
+        "machine.json", lambda t: (t, cx.Machine.from_json(t)), json_file=False
+    )
+    if stored is not None and record is not None:
+        if record.matches(*stored):
+            return (stored[1], record), True
+        log(
+            f"warning: {rd / 'machine.json'}: not the machine {rd / 'extraction.json'} "
+            f"describes ({stored[1].n_states} states, {record.n_states} there); recomputing it"
+        )
+    if had:  # the report (and a folds = 0 evaluation) may show the damaged machine: redo them
+        rd.remove(*rd.report_files, *(() if config.evaluation.folds else ("evaluation.json",)))
     fd, normalizer = fold_data(ds, config, np.arange(len(ds.actions)), [])
     result = _extract(config, fd.train, rd / "checkpoints", hook)
-    record = ExtractionRecord.of(result)
     machine = result.machine.with_normalizer(normalizer)  # as saved: raw-unit methods
+    record = ExtractionRecord.of(result, machine.to_json())
     # extraction.json last: its presence marks the stage done (machine.json alone is not enough).
     rd.write_text("machine.json", machine.to_json())
     rd.write_json("extraction.json", record.to_dict())
@@ -439,8 +464,15 @@ def run_experiment(
     if dataset is not None and dataset.config != config.sim_config():
         raise ConfigError("run: the dataset passed in was simulated with another config")
     ds = rd.stage("simulate", lambda: _stage_simulate(config, rd, dataset))
+    _check_pushes(config, ds)
     record = rd.stage("events", lambda: _stage_events(config, rd, ds))
     machine, extraction = rd.stage("extract", lambda: _stage_extract(config, rd, ds, on_iteration))
+    # A damaged stored result is dropped (one warning line naming it) and computed again.
+    rd.read_or_drop("evaluation.json", records_of)
+    for k in range(len(record.folds)):
+        rd.read_or_drop(f"folds/{k}/scores.json", lambda d: [FoldScore.from_dict(x) for x in d])
+    if rd.read_or_drop("summary.json", lambda d: list(d["files"])) is None:
+        rd.remove(*rd.report_files)
     rows = rd.stage(
         "evaluate", lambda: _stage_evaluate(config, rd, ds, record, machine, on_iteration)
     )
@@ -477,6 +509,24 @@ def run_experiment(
     )
 
 
+def _check_pushes(config: ExperimentConfig, ds: mp.Dataset) -> None:
+    """The simulated pushes against what the config needs of them (before any extraction):
+    some pushes at all (every action may be excluded), and at least ``[evaluation] folds``."""
+    n, folds = len(ds.actions), config.evaluation.folds
+    if n == 0:
+        reasons = sorted(set(ds.excluded_reasons))
+        raise ConfigError(
+            f"actions: every one of the {len(ds.excluded_actions)} actions is excluded "
+            f"({', '.join(reasons) or 'none recorded'}), so there are no pushes; choose "
+            "reachable actions"
+        )
+    if folds and folds > n:
+        raise ConfigError(
+            f"evaluation.folds: {folds} folds need at least {folds} pushes, but {n} were "
+            f"simulated ({len(ds.excluded_actions)} actions excluded); lower folds or add actions"
+        )
+
+
 # --------------------------------------------------------------------------- reading a finished run
 
 
@@ -505,14 +555,24 @@ def load_run(run_dir: str | Path) -> LoadedRun:
                 f"RUN_DIR {rd.path}: no {name} (run `python -m experiments run CONFIG` "
                 "to its extract stage first)"
             )
-    config = config_from_dict(rd.read_json("config.json"), str(rd / "config.json"))
+
+    def read(name: str, parse: Callable[[Path], Any]) -> Any:
+        try:
+            return parse(rd / name)
+        except (*DAMAGED, OSError, zipfile.BadZipFile) as e:
+            raise RunDirError(
+                f"{rd / name}: damaged ({damage_reason(e)}); rerun `python -m experiments run "
+                f"{rd / 'config.json'} --out {rd.path}` to recompute it"
+            ) from e
+
+    config = read("config.json", lambda p: config_from_dict(_io.read_json(p), str(p)))
     rows = ()
     if rd.exists("evaluation.json"):
-        rows = records_of(rd.read_json("evaluation.json"))
+        rows = read("evaluation.json", lambda p: records_of(_io.read_json(p)))
     return LoadedRun(
         config=config,
-        dataset=mp.load_dataset(rd / "dataset.npz"),
-        machine=cx.Machine.from_json(rd.read_text("machine.json")),
-        events=EventsRecord.from_dict(rd.read_json("events.json")),
+        dataset=read("dataset.npz", mp.load_dataset),
+        machine=read("machine.json", lambda p: cx.Machine.from_json(p.read_text("utf-8"))),
+        events=read("events.json", lambda p: EventsRecord.from_dict(_io.read_json(p))),
         rows=rows,
     )

@@ -7,6 +7,7 @@ Each record is a frozen dataclass with ``to_dict`` (what the JSON file holds) an
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from typing import Any
 
 import numpy as np
@@ -79,7 +80,11 @@ def history_dict(rec: cx.IterationRecord) -> dict[str, Any]:
 
 @dataclasses.dataclass(frozen=True)
 class ExtractionRecord:
-    """``extraction.json``: how the extraction ended, and its per-iteration history."""
+    """``extraction.json``: how the extraction ended, and its per-iteration history.
+
+    machine_sha256: sha256 of the machine.json text written beside it ("" when not recorded),
+    so a machine.json that is not this extraction's (damaged, or another run's) is recognised.
+    """
 
     converged: bool
     stop_reason: str
@@ -89,9 +94,11 @@ class ExtractionRecord:
     n_outputs: int
     is_deterministic: bool
     history: tuple[cx.IterationRecord, ...]
+    machine_sha256: str = ""
 
     @classmethod
-    def of(cls, result: cx.ExtractResult) -> ExtractionRecord:
+    def of(cls, result: cx.ExtractResult, machine_json: str | None = None) -> ExtractionRecord:
+        """The record of `result`; `machine_json`: the machine.json text saved beside it."""
         m = result.machine
         return cls(
             converged=bool(result.converged),
@@ -102,11 +109,24 @@ class ExtractionRecord:
             n_outputs=int(m.n_outputs),
             is_deterministic=bool(m.is_deterministic),
             history=tuple(result.history),
+            machine_sha256="" if machine_json is None else _sha256(machine_json),
+        )
+
+    def matches(self, machine_json: str, machine: cx.Machine) -> bool:
+        """Whether `machine` (parsed from `machine_json`) is the machine this record describes."""
+        if self.machine_sha256 and self.machine_sha256 != _sha256(machine_json):
+            return False
+        return (machine.n_states, machine.n_inputs, machine.n_outputs) == (
+            self.n_states,
+            self.n_inputs,
+            self.n_outputs,
         )
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["history"] = [history_dict(r) for r in self.history]
+        if not self.machine_sha256:
+            del d["machine_sha256"]
         return d
 
     @classmethod
@@ -114,3 +134,7 @@ class ExtractionRecord:
         d = dict(_fields(cls, d))
         d["history"] = tuple(cx.IterationRecord(**r) for r in d["history"])
         return cls(**d)
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()

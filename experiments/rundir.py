@@ -10,7 +10,10 @@ whether a directory may be used and that writes into it:
 * **prepare** -- :meth:`RunDir.prepare` refuses a non-empty directory that is not a run
   directory, refuses a stored ``config.json`` that differs from the requested config (naming
   the differing keys; only ``description`` and ``report.*`` may change, and then the report
-  outputs are dropped so the report is redone), and with ``force`` starts over.
+  outputs are dropped so the report is redone) or that is damaged or missing beside a run's
+  files, and with ``force`` starts over.
+* **damaged files** -- :meth:`RunDir.read_or_drop` reads a stored result; one that does not
+  parse is removed with one warning line naming it, so its stage recomputes it.
 * **atomic writes** -- every file goes through ``experiments._io`` (temp file, fsync, rename).
 * **stages and timings** -- :meth:`RunDir.stage` runs one stage, logs it, records its seconds in
   ``timings.json`` (a stage reused on resume keeps its first timing) and which stages were reused.
@@ -19,7 +22,9 @@ whether a directory may be used and that writes into it:
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
+import json
 import os
 import shutil
 import sys
@@ -31,12 +36,25 @@ from typing import Any, TypeVar
 from experiments import _io
 from experiments.config import canonical_json, config_diff, config_to_dict
 
-__all__ = ["RunDir", "RunDirError", "RunDirLocked", "log"]
+__all__ = ["DAMAGED", "RunDir", "RunDirError", "RunDirLocked", "damage_reason", "log"]
 
 T = TypeVar("T")
 LOCK_NAME = ".lock"
 CONFIG_NAME = "config.json"
 TIMINGS_NAME = "timings.json"
+# Files only a run writes: a directory holding one of them is a run directory that lost its
+# config.json (``--force`` may start it over), not a stranger's directory.
+RUN_FILES = (
+    TIMINGS_NAME,
+    "dataset.npz",
+    "events.json",
+    "extraction.json",
+    "machine.json",
+    "evaluation.json",
+    "summary.json",
+)
+# What parsing a damaged stored file raises (json, the records' from_dict, Machine.from_json).
+DAMAGED = (ValueError, KeyError, TypeError, IndexError, AttributeError, UnicodeDecodeError)
 
 
 class RunDirError(ValueError):
@@ -60,6 +78,17 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def damage_reason(e: BaseException) -> str:
+    """One line of what is wrong with a file's content."""
+    if isinstance(e, json.JSONDecodeError):
+        return f"not JSON ({e.msg} at line {e.lineno})"
+    if isinstance(e, UnicodeDecodeError):
+        return "not UTF-8 text"
+    if isinstance(e, KeyError):
+        return f"missing key {e}"
+    return (str(e) or type(e).__name__).splitlines()[0]
+
+
 def _is_bookkeeping(p: Path) -> bool:
     return p.name == LOCK_NAME or p.name.startswith(".tmp-")
 
@@ -80,8 +109,20 @@ class RunDir:
     def locked(self) -> Iterator[RunDir]:
         """Hold the exclusive lock for the block; raises RunDirLocked naming the holder's pid."""
         self._check_usable()
-        self.path.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            where = Path(e.filename) if e.filename else self.path
+            fix = (
+                "a parent of it is a file"
+                if e.errno in (errno.ENOTDIR, errno.EEXIST)
+                else "make it writable"
+            )
+            raise RunDirError(
+                f"{where}: cannot create the run directory's lock {self.path / LOCK_NAME} "
+                f"({e.strerror or e}; {fix}, or choose another --out)"
+            ) from e
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -103,18 +144,26 @@ class RunDir:
             raise RuntimeError(f"{self.path}: RunDir used for writing without holding its lock")
 
     # ----------------------------------------------------------------- prepare
-    def _check_usable(self) -> None:
+    def _check_usable(self, *, force: bool | None = None) -> None:
+        """Refuse a file, or a non-empty directory that is not a run directory. A run directory
+        that lost its config.json (it holds RUN_FILES) passes the lock's check (force=None) and
+        is refused by prepare unless ``force``."""
         p = self.path
         if p.exists() and not p.is_dir():
-            raise RunDirError(f"{p}: exists and is not a directory")
-        if (
-            p.is_dir()
-            and not (p / CONFIG_NAME).is_file()
-            and any(not _is_bookkeeping(c) for c in p.iterdir())
-        ):
+            raise RunDirError(f"{p}: exists and is not a directory (choose another --out)")
+        if not p.is_dir() or (p / CONFIG_NAME).is_file():
+            return
+        if not any(not _is_bookkeeping(c) for c in p.iterdir()):
+            return
+        if not any((p / n).exists() for n in RUN_FILES):
             raise RunDirError(
                 f"{p}: not empty and has no {CONFIG_NAME}, so it is not a run directory; "
                 "refusing to write into it (choose another --out)"
+            )
+        if force is False:
+            raise RunDirError(
+                f"{p / CONFIG_NAME}: missing beside a run's files, so they cannot be checked "
+                "against the config (use --force to start over, or another --out)"
             )
 
     def prepare(self, config: Any, *, force: bool = False) -> None:
@@ -125,9 +174,9 @@ class RunDir:
         differ: then ``report_files`` are removed so the report is redone).
         """
         self._require_lock()
-        self._check_usable()
+        self._check_usable(force=force)
         stored = self.path / CONFIG_NAME
-        if force and stored.is_file():
+        if force and any(not _is_bookkeeping(c) for c in self.path.iterdir()):
             log(f"--force: removing the previous run in {self.path}")
             for child in self.path.iterdir():
                 if _is_bookkeeping(child):
@@ -137,7 +186,16 @@ class RunDir:
                 else:
                     child.unlink()
         if stored.is_file():
-            diff = config_diff(_io.read_json(stored), _io.roundtrip(config_to_dict(config)))
+            try:
+                previous = _io.read_json(stored)
+                if not isinstance(previous, dict):
+                    raise ValueError(f"a JSON {type(previous).__name__}, not an object")
+            except DAMAGED as e:
+                raise RunDirError(
+                    f"{stored}: damaged ({damage_reason(e)}), so the run's files cannot be checked "
+                    "against the config (use --force to start over, or another --out)"
+                ) from e
+            diff = config_diff(previous, _io.roundtrip(config_to_dict(config)))
             hard = [k for k in diff if not (k == "description" or k.startswith("report."))]
             if hard:
                 raise RunDirError(
@@ -148,8 +206,7 @@ class RunDir:
             if diff:  # only report settings changed: keep the results, redo the report
                 self.remove(*self.report_files)
         _io.write_text(stored, canonical_json(config))
-        timings = self.path / TIMINGS_NAME
-        self.timings = dict(_io.read_json(timings)) if timings.is_file() else {}
+        self.timings = self.read_or_drop(TIMINGS_NAME, _timings) or {}
         self.resumed = []
 
     # ----------------------------------------------------------------- files
@@ -164,6 +221,23 @@ class RunDir:
 
     def read_text(self, name: str) -> str:
         return (self.path / name).read_text(encoding="utf-8")
+
+    def read_or_drop(
+        self, name: str, parse: Callable[[Any], T], *, json_file: bool = True
+    ) -> T | None:
+        """``parse`` of the stored file ``name`` (its JSON value, or its text if not
+        ``json_file``); None if it is missing, or damaged: then it is removed with one warning
+        line naming it, so that its stage computes it again."""
+        path = self.path / name
+        if not path.is_file():
+            return None
+        try:
+            text = path.read_text(encoding="utf-8")
+            return parse(json.loads(text) if json_file else text)
+        except DAMAGED as e:
+            log(f"warning: {path}: damaged ({damage_reason(e)}); recomputing it")
+            self.remove(name)
+            return None
 
     def write_json(self, name: str, obj: Any) -> None:
         self._require_lock()
@@ -204,3 +278,9 @@ class RunDir:
     def stage_timings(self, order: tuple[str, ...]) -> Mapping[str, float]:
         """Seconds per stage in ``order`` (stages never run are absent)."""
         return {k: self.timings[k] for k in order if k in self.timings}
+
+
+def _timings(d: Any) -> dict[str, float]:
+    if not isinstance(d, dict) or not all(isinstance(v, int | float) for v in d.values()):
+        raise ValueError("expected an object of seconds per stage")
+    return {str(k): float(v) for k, v in d.items()}

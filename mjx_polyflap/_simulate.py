@@ -291,10 +291,12 @@ def _solve_ik(targets: np.ndarray):
     )
 
 
-def _simulate_round(config, actions, n_frames, batch, devices, progress):
+def _simulate_round(config, actions, n_frames, batch, devices, bar):
     """IK, physics and exclusions of ``actions`` (every array over F = ``n_frames`` + 1 frames):
     a dict of the kept pushes' ``keep`` (bool [N] over ``actions``), ``lines``, ``qpos``,
-    ``qvel``, ``joints``, ``ik_error``, and ``excluded`` [(action, reason)] in exclusion order."""
+    ``qvel``, ``joints``, ``ik_error``, and ``excluded`` [(action, reason)] in exclusion order.
+    ``bar``: the progress bar (or None); the actions out of reach leave its total."""
+    progress = bar.update if bar is not None else None
     scene, push = config.scene, config.push
     substeps = round(push.sample_period / scene.timestep)
     fps = frames_per_speed(push)
@@ -316,6 +318,9 @@ def _simulate_round(config, actions, n_frames, batch, devices, progress):
         bad = ik_error.max(axis=1) > _ik.REACH_TOLERANCE
         excluded += [(actions[i], "unreachable") for i in np.flatnonzero(bad)]
         keep &= ~bad
+        if bar is not None and bad.any():
+            bar.total -= int(bad.sum())
+            bar.refresh()
     else:
         joints = np.zeros((*finger_pos.shape[:2], 5))
         ik_error = np.zeros(finger_pos.shape[:2])
@@ -424,7 +429,8 @@ def simulate(
     warning per reason and listed in ``Dataset.excluded``.
 
     ``devices``: MJX devices to deal the batches to (default all ``jax.devices()``).
-    ``progress``: tqdm bar over pushes, updated per batch.
+    ``progress``: tqdm bar over the pushes simulated (a top-up round adds to its total, an
+    action out of reach leaves it), updated per batch.
     """
     if not isinstance(config, Config):
         raise ValueError(f"config must be an mjx_polyflap.Config, got {type(config).__name__}")
@@ -449,17 +455,19 @@ def simulate(
         bar = tqdm(total=len(actions), desc="simulate", unit="push")
     parts = []
     try:
-        cb = bar.update if bar is not None else None
-        parts.append(_simulate_round(config, actions, n_frames, batch, devices, cb))
+        parts.append(_simulate_round(config, actions, n_frames, batch, devices, bar))
         if sample:
             taken = want
             while (got := sum(int(p["keep"].sum()) for p in parts)) < want and taken < len(order):
                 more = order[taken : taken + want - got]  # the next draws replace the excluded
                 taken += len(more)
                 drawn.append(more)
+                if bar is not None:  # the bar counts the pushes simulated, top-ups included
+                    bar.total += len(more)
+                    bar.refresh()
                 extra = grid[more]
                 nf = max(n_frames, *(fps[s] for s in set(extra.speed.tolist())))
-                parts.append(_simulate_round(config, extra, nf, batch, devices, cb))
+                parts.append(_simulate_round(config, extra, nf, batch, devices, bar))
     finally:
         if bar is not None:
             bar.close()

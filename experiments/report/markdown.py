@@ -15,6 +15,7 @@ import dataclasses
 import importlib.metadata
 import math
 import platform
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -544,6 +545,14 @@ def evaluation_markdown(
     return lines
 
 
+def _description(config: ExperimentConfig, n_pushes: int) -> str:
+    """The config's description with its count of sampled actions from the run's own config
+    (a ``--set actions.n=30`` run of a "90 sampled actions" config says 30)."""
+    a = config.actions
+    own = f"{a.n} sampled actions" if a.mode == "sample" else f"{n_pushes} {a.mode} actions"
+    return re.sub(r"\b\d+ sampled actions\b", own, config.description)
+
+
 def _markdown(
     config: ExperimentConfig,
     rd: RunDir,
@@ -565,7 +574,7 @@ def _markdown(
         return [f"![{alt}]({name})", "", f"*{figs[name].caption}*", ""]
 
     timings, notes = rd.timings, summary["notes"]
-    lines = [f"# {config.name}", "", config.description, ""]
+    lines = [f"# {config.name}", "", _description(config, len(dataset.actions)), ""]
     lines += [
         "## Result beside the paper",
         "",

@@ -224,17 +224,16 @@ def _progress_bar(config: ExperimentConfig, hook: IterationHook | None):
     """The extraction's bar: a count of iterations (it stops when no split helps, long before
     ``max_iterations``), the states and remaining entropy, and the stop reason at the end."""
     bar = tqdm(desc="extract", unit="it", file=sys.stderr, dynamic_ncols=True)
-    last: list[cx.IterationRecord] = []
 
     def progress(rec: cx.IterationRecord) -> None:
-        bar.update(1)
+        bar.update(rec.iteration - bar.n)  # the iteration count, also when resumed
         bar.set_postfix_str(f"|Q|={rec.n_states} H={rec.sum_n_HY + rec.sum_n_HQ:.4g}")
-        last[:] = [rec]
         if hook is not None:
             hook(rec)
 
     def close(result: cx.ExtractResult | None = None) -> None:
         if result is not None:
+            bar.n = result.iterations
             bar.set_postfix_str(
                 f"|Q|={result.machine.n_states}, stopped: {result.stop_reason}", refresh=False
             )

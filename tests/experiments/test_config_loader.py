@@ -176,7 +176,7 @@ def test_bad_set_syntax(text, match):
 
 
 def test_bad_set_values_are_validated(tmp_path):
-    p = _write(tmp_path, "")
+    p = _write(tmp_path, 'name = "t"\n')
     with pytest.raises(ConfigError, match=r"with --set scene\.friction=-2.*\[scene\].*friction"):
         load_config(p, ["scene.friction=-2"])
     with pytest.raises(ConfigError, match=r"unknown key 'scene\.nope'"):
@@ -217,9 +217,9 @@ def test_events_config_checks():
 
 
 def test_canonical_json_and_diff(tmp_path):
-    p = _write(tmp_path, "")
+    p = _write(tmp_path, 'name = "t"\n')
     a = load_config(p)
-    b = load_config(p, ["scene.mass=0.05", "actions.mode=sample", "actions.n=3"])
+    b = load_config(p, ["scene.mass=0.05", "actions.mode=sample", "actions.n=5"])
     assert canonical_json(a) == canonical_json(load_config(p))
     assert config_diff(config_to_dict(a), config_to_dict(b)) == [
         "actions.mode",
@@ -303,3 +303,45 @@ def test_one_loader_for_every_package():
         mp.Config.from_dict({"scene": {"fold_angle_deg": "90"}})
     with pytest.raises(ConfigError, match=r"unknown key 'sceen'"):
         mp.Config.from_dict({"sceen": {}})
+
+
+@pytest.mark.parametrize(
+    "text", ["", "\n  \n", "# only a comment\n"], ids=["empty", "blank", "comment"]
+)
+def test_an_empty_config_file_is_an_error_naming_it(tmp_path, text):
+    p = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match=rf"^{p}: empty config file"):
+        load_config(p)
+
+
+def test_a_binary_config_file_is_an_error_naming_it(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(ConfigError, match=rf"^{p}: not a text file"):
+        load_table(p)
+
+
+SMALL = """name = "t"
+[actions]
+mode = "list"
+actions = [[4, 2, 90], [7, 2, 90], [13, 2, 90]]
+[evaluation]
+folds = 3
+"""
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        (["evaluation.folds=4"], "evaluation.folds"),
+        (["actions.actions=[[4, 2, 90]]"], "evaluation.folds"),
+        (["push.sample_period=10.0"], "push.sample_period"),
+    ],
+)
+def test_configs_that_cannot_run_are_refused_before_simulating(tmp_path, overrides, key):
+    """More folds than listed actions, or a sample period longer than the shortest push: a
+    ConfigError naming the key at load time, not a crash after the simulation."""
+    p = _write(tmp_path, SMALL)
+    load_config(p)  # as many folds as pushes is fine
+    with pytest.raises(ConfigError, match=rf"{key}: "):
+        load_config(p, overrides)

@@ -211,10 +211,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv or argv[0] not in (*COMMANDS, "-h", "--help"):
         argv = ["run", *argv]  # the short form: python -m experiments CONFIG ...
     args = _parser().parse_args(argv)
-    if not debug:
-        warnings.formatwarning = _one_line_warning
     enable_compilation_cache()
     command = {"run": _run, "rank": _rank, "compare": _compare}[args.command]
+    previous = warnings.formatwarning
+    if not debug:
+        warnings.formatwarning = _one_line_warning
+    try:
+        return _guarded(command, args, debug)
+    finally:
+        warnings.formatwarning = previous
+
+
+def _guarded(command, args: argparse.Namespace, debug: bool) -> int:
+    """Run the command; every error one line on stderr (with ``--debug`` its traceback too)."""
     try:
         return command(args)
     except KeyboardInterrupt:

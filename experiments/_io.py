@@ -24,7 +24,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside `path` (same suffix); on success rename it onto `path`.
 
     A process killed inside the block leaves at most a stray ``.tmp-*`` file, never a partial
-    `path`: a rerun sees either the old complete file or none.
+    `path`: a rerun sees either the old complete file or none. An OSError that names no file
+    (a full disk, a file-size limit hit by a library's writer) is re-raised naming `path`.
     """
     path = Path(path)
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
@@ -35,6 +36,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
                 os.fsync(f.fileno())
         os.replace(tmp, path)
         _fsync_dir(path.parent)
+    except OSError as e:
+        if e.filename is None:
+            e.filename = str(path)
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()

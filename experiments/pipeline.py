@@ -95,7 +95,7 @@ def load_dataset_for(config: ExperimentConfig, path: Path) -> mp.Dataset | None:
     try:
         ds = mp.load_dataset(path)
     except (ValueError, OSError, KeyError, EOFError, zipfile.BadZipFile) as e:
-        log(f"simulate: ignoring unreadable {path.name} ({e}); simulating again")
+        log(f"warning: {path}: damaged ({damage_reason(e)}); simulating again")
         return None
     if ds.config != config.sim_config():
         log(f"simulate: {path.name} was simulated with another config; simulating again")
@@ -469,7 +469,9 @@ def run_experiment(
     # A damaged stored result is dropped (one warning line naming it) and computed again.
     rd.read_or_drop("evaluation.json", records_of)
     for k in range(len(record.folds)):
-        rd.read_or_drop(f"folds/{k}/scores.json", lambda d: [FoldScore.from_dict(x) for x in d])
+        name = f"folds/{k}/scores.json"
+        if rd.exists(name) and rd.read_or_drop(name, _fold_scores) is None:
+            rd.remove("evaluation.json")  # aggregated from the folds: again with this one
     if rd.read_or_drop("summary.json", lambda d: list(d["files"])) is None:
         rd.remove(*rd.report_files)
     rows = rd.stage(
@@ -506,6 +508,10 @@ def run_experiment(
         files=tuple(files),
         resumed=tuple(rd.resumed),
     )
+
+
+def _fold_scores(d: list) -> list[FoldScore]:
+    return [FoldScore.from_dict(x) for x in d]
 
 
 def _check_pushes(config: ExperimentConfig, ds: mp.Dataset) -> None:

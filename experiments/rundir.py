@@ -206,7 +206,10 @@ class RunDir:
             if diff:  # only report settings changed: keep the results, redo the report
                 self.remove(*self.report_files)
         _io.write_text(stored, canonical_json(config))
+        had = self.exists(TIMINGS_NAME)
         self.timings = self.read_or_drop(TIMINGS_NAME, _timings) or {}
+        if had and not self.exists(TIMINGS_NAME):  # damaged: the stages' times are lost
+            self.write_json(TIMINGS_NAME, self.timings)
         self.resumed = []
 
     # ----------------------------------------------------------------- files

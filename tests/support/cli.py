@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import signal
@@ -43,6 +45,20 @@ def run_cli(
     )
 
 
+def run_main(args: list[str]) -> subprocess.CompletedProcess:
+    """The CLI's ``main(args)`` in this process (its compiled functions stay warm across calls):
+    its exit status (a usage error's too) and what it printed on stdout and stderr."""
+    from experiments.__main__ import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(args)
+        except SystemExit as e:  # argparse's usage errors
+            rc = e.code
+    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
+
+
 def run_and_kill(
     args: list[str],
     env: dict[str, str],
@@ -61,6 +77,23 @@ def run_and_kill(
         if python_args
         else [sys.executable, "-m", "experiments", *args]
     )
+    return _signal_when(cmd, env, when, signal.SIGKILL, timeout).stderr
+
+
+def run_and_interrupt(
+    args: list[str], env: dict[str, str], when: Callable[[str], bool], timeout: float = 300
+) -> subprocess.CompletedProcess:
+    """Start the CLI with Ctrl-C's default action, send SIGINT to it (as a terminal does) as
+    soon as `when(stderr so far)` is true, and let it end: its exit status and whole stderr."""
+    cmd = [sys.executable, "-m", "experiments", *args]
+    return _signal_when(cmd, env, when, signal.SIGINT, timeout)
+
+
+def _signal_when(
+    cmd: list[str], env: dict[str, str], when: Callable[[str], bool], sig: int, timeout: float
+) -> subprocess.CompletedProcess:
+    """Run `cmd`, send `sig` to its process group once `when(stderr so far)`, wait (60 s) for its
+    end: (returncode, stderr). AssertionError if it ends before the condition."""
     proc = subprocess.Popen(
         cmd,
         cwd=ROOT,
@@ -68,6 +101,8 @@ def run_and_kill(
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         start_new_session=True,
+        # SIGINT's default action even if this process was started with it ignored
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     os.set_blocking(proc.stderr.fileno(), False)
     err = b""
@@ -79,15 +114,16 @@ def run_and_kill(
                 err += chunk
             text = err.decode(errors="replace")
             if when(text):
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=60)
-                return text
+                os.killpg(proc.pid, sig)
+                rc = proc.wait(timeout=60)
+                err += proc.stderr.read() or b""
+                return subprocess.CompletedProcess(cmd, rc, "", err.decode(errors="replace"))
             if proc.poll() is not None:
                 raise AssertionError(
-                    f"process ended (rc {proc.returncode}) before the kill point:\n{text[-3000:]}"
+                    f"process ended (rc {proc.returncode}) before the signal:\n{text[-3000:]}"
                 )
             if time.monotonic() - t0 > timeout:
-                raise AssertionError(f"kill point not reached in {timeout} s:\n{text[-3000:]}")
+                raise AssertionError(f"signal point not reached in {timeout} s:\n{text[-3000:]}")
             time.sleep(0.05)
     finally:
         if proc.poll() is None:

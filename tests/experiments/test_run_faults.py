@@ -1,0 +1,219 @@
+"""A run directory's fault matrix: each damage to a finished smoke run, then the CLI on it again.
+
+Every damaged file is either computed again (one warning line naming it, and the run ends with
+the undamaged run's machine.json and evaluation.json byte for byte) or refused (exit 2, one
+error line naming the file and the fix). No traceback reaches the user in either case. The runs
+go through the CLI's ``main`` in this process (``support.cli.run_main``: its compiled functions
+stay warm); Ctrl-C goes to a real subprocess.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from support.cli import SMOKE, cli_env, run_and_interrupt, run_main
+
+pytestmark = pytest.mark.slow
+
+# No frame rendering: the report stage, redone by many cases, stays short. The reference below
+# is run with the same flag, so the stored config matches.
+ARGS = ["run", str(SMOKE), "--set", "report.render_frame=false"]
+RESULTS = ("machine.json", "evaluation.json")
+REPORT = ("summary.json", "report.md", "report.html")
+
+
+@pytest.fixture(scope="module")
+def reference(smoke, tmp_path_factory) -> Path:
+    """The session's smoke run with the report redone without frames: the undamaged run."""
+    ref = tmp_path_factory.mktemp("faults") / "ref"
+    shutil.copytree(smoke[1], ref)
+    r = run_main([*ARGS, "--out", str(ref)])
+    assert r.returncode == 0, r.stderr[-2000:]
+    return ref
+
+
+def _copy(reference: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "run"
+    shutil.copytree(reference, out)
+    return out
+
+
+def _clean(err: str) -> None:
+    assert "Traceback" not in err and "unexpected" not in err, err[-3000:]
+
+
+def _lines(err: str, prefix: str) -> list[str]:
+    return [ln for ln in err.replace("\r", "\n").splitlines() if ln.startswith(prefix)]
+
+
+def _same_results(out: Path, reference: Path, names: tuple[str, ...] = RESULTS) -> None:
+    for name in names:
+        assert (out / name).read_bytes() == (reference / name).read_bytes(), name
+
+
+def _write(name: str, data: str) -> Callable[[Path], None]:
+    return lambda out: (out / name).write_text(data)
+
+
+def _fold_machine(out: Path) -> None:
+    shutil.copy(out / "folds" / "0" / "machine.json", out / "machine.json")
+
+
+# Recomputed files whose bytes hold timings or a zip's time stamps.
+NOT_BYTE_EQUAL = ("timings.json", "summary.json", "dataset.npz")
+RECOMPUTED = {
+    "machine.json garbage": ("machine.json", _write("machine.json", "garbage\n")),
+    "machine.json empty": ("machine.json", _write("machine.json", "")),
+    "machine.json wrong keys": ("machine.json", _write("machine.json", '{"n_states": 3}\n')),
+    "machine.json of a fold": ("machine.json", _fold_machine),
+    "events.json not JSON": ("events.json", _write("events.json", '{"train": [0, 1')),
+    "extraction.json not JSON": ("extraction.json", _write("extraction.json", "\x00\x01")),
+    "evaluation.json not JSON": ("evaluation.json", _write("evaluation.json", "[")),
+    "fold scores not JSON": ("folds/0/scores.json", _write("folds/0/scores.json", "nope")),
+    "summary.json not JSON": ("summary.json", _write("summary.json", "")),
+    "timings.json not JSON": ("timings.json", _write("timings.json", "{1}")),
+    "dataset.npz garbage": ("dataset.npz", _write("dataset.npz", "PK not a zip")),
+}
+
+
+@pytest.mark.parametrize("case", list(RECOMPUTED))
+def test_a_damaged_result_is_recomputed_with_one_warning_naming_it(reference, tmp_path, case):
+    name, damage = RECOMPUTED[case]
+    out = _copy(reference, tmp_path)
+    damage(out)
+    r = run_main([*ARGS, "--out", str(out)])
+    assert r.returncode == 0, r.stderr[-3000:]
+    _clean(r.stderr)
+    warnings = _lines(r.stderr, "warning:")
+    assert len(warnings) == 1 and str(out / name) in warnings[0], r.stderr[-3000:]
+    assert (out / name).is_file()
+    _same_results(out, reference, RESULTS if name in NOT_BYTE_EQUAL else (*RESULTS, name))
+    if name == "machine.json":  # the report is redrawn from the run's own machine
+        _same_results(out, reference, ("states.json", "machine.dot"))
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["n_states"] == json.loads((out / "machine.json").read_text())["n_states"]
+
+
+def _refused(r, name: str) -> None:
+    _clean(r.stderr)
+    assert r.returncode == 2, r.stderr[-3000:]
+    errors = _lines(r.stderr, "error:")
+    assert len(errors) == 1 and name in errors[0], r.stderr[-3000:]
+
+
+def test_a_damaged_config_json_is_refused_naming_it_and_debug_shows_the_traceback(
+    reference, tmp_path
+):
+    out = _copy(reference, tmp_path)
+    (out / "config.json").write_text('{"name": ')
+    r = run_main([*ARGS, "--out", str(out)])
+    _refused(r, str(out / "config.json"))
+    assert "--force" in r.stderr
+    r = run_main([*ARGS, "--out", str(out), "--debug"])
+    assert r.returncode == 2 and "Traceback" in r.stderr
+
+
+def test_a_deleted_config_json_is_refused_and_force_starts_over(reference, tmp_path):
+    out = _copy(reference, tmp_path)
+    (out / "config.json").unlink()
+    _refused(run_main([*ARGS, "--out", str(out)]), str(out / "config.json"))
+    r = run_main([*ARGS, "--out", str(out), "--force"])
+    assert r.returncode == 0, r.stderr[-3000:]
+    _clean(r.stderr)
+    assert "--force: removing the previous run" in r.stderr
+    _same_results(out, reference)
+
+
+def test_an_out_under_a_file_or_an_unwritable_lock_is_refused_naming_it(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("x")
+    _refused(run_main([*ARGS, "--out", str(tmp_path / "file" / "run")]), str(tmp_path / "file"))
+
+    import experiments.rundir
+
+    real_open = experiments.rundir.os.open
+
+    def read_only(path, *a, **k):  # what a read-only directory answers (root ignores chmod)
+        if str(path).endswith(".lock"):
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(experiments.rundir.os, "open", read_only)
+    _refused(run_main([*ARGS, "--out", str(tmp_path / "ro")]), str(tmp_path / "ro" / ".lock"))
+
+
+def test_a_file_size_limit_mid_run_is_one_line_and_the_rerun_recovers(reference, tmp_path):
+    """A write that fails (a full disk, a file-size limit): exit 1 naming the file; the rerun
+    ends with the undamaged results."""
+    out = _copy(reference, tmp_path)
+    for name in ("machine.json", "extraction.json", "evaluation.json", *REPORT):
+        (out / name).unlink()
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (32_000, hard))  # evaluation.json is larger
+    try:
+        r = run_main([*ARGS, "--out", str(out)])
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    _clean(r.stderr)
+    assert r.returncode == 1, r.stderr[-3000:]
+    errors = _lines(r.stderr, "error:")
+    assert (
+        len(errors) == 1 and str(out / "evaluation.json") in errors[0] and "rerun" in errors[0]
+    ), r.stderr
+    assert not list(out.glob(".tmp-*"))
+    r = run_main([*ARGS, "--out", str(out)])
+    assert r.returncode == 0, r.stderr[-3000:]
+    _same_results(out, reference)
+
+
+def test_ctrl_c_ends_in_one_line_and_the_rerun_resumes(reference, tmp_path):
+    out = _copy(reference, tmp_path)
+    for name in REPORT:
+        (out / name).unlink()
+    r = run_and_interrupt(
+        [*ARGS, "--out", str(out)], cli_env(), lambda err: "evaluate: already done" in err
+    )
+    assert r.returncode == 130, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    assert r.stderr.rstrip().splitlines()[-1] == "interrupted; rerun to resume"
+    r = run_main([*ARGS, "--out", str(out)])
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (out / "report.md").is_file()
+    _same_results(out, reference)
+
+
+BAD_CONFIGS = {
+    "binary": (lambda p: p.write_bytes(bytes(range(256)) * 8), [], "not a text file"),
+    "empty": (lambda p: p.write_text(""), [], "empty config file"),
+    "folds > pushes": (
+        lambda p: shutil.copy(SMOKE, p),
+        ["--set", "evaluation.folds=7"],
+        "evaluation.folds",
+    ),
+    "sample period > push": (
+        lambda p: shutil.copy(SMOKE, p),
+        ["--set", "push.sample_period=5.0"],
+        "push.sample_period",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CONFIGS))
+def test_a_bad_config_file_is_one_line_before_simulating(tmp_path, case):
+    write, flags, what = BAD_CONFIGS[case]
+    path = tmp_path / "c.toml"
+    write(path)
+    r = run_main(["run", str(path), *flags, "--out", str(tmp_path / "run")])
+    _refused(r, what)
+    assert str(path) in r.stderr and "simulate" not in r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_bad_flag_value_is_a_usage_error(reference):
+    r = run_main(["compare", str(reference), "--eps", "0"])
+    assert r.returncode == 2 and "--eps: 0 is not in (0, 2]" in r.stderr
+    _clean(r.stderr)

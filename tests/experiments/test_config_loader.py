@@ -345,3 +345,16 @@ def test_configs_that_cannot_run_are_refused_before_simulating(tmp_path, overrid
     load_config(p)  # as many folds as pushes is fine
     with pytest.raises(ConfigError, match=rf"{key}: "):
         load_config(p, overrides)
+
+
+def test_the_report_description_counts_the_runs_own_sampled_actions():
+    """A ``--set actions.n=30`` run of the paper config (its description: "90 sampled actions")
+    says 30 in its report."""
+    from experiments.report.markdown import _description
+
+    paper = ROOT / "configs" / "paper.toml"
+    assert "90 sampled actions" in load_config(paper).description
+    text = _description(load_config(paper, ["actions.n=30"]), 30)
+    assert "30 sampled actions" in text and "90" not in text
+    listed = load_config(ROOT / "configs" / "smoke.toml")
+    assert _description(listed, 6) == listed.description

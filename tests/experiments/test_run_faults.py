@@ -9,16 +9,19 @@ stay warm); Ctrl-C goes to a real subprocess.
 
 from __future__ import annotations
 
+import io
 import json
 import resource
 import shutil
+import types
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from support.cli import SMOKE, cli_env, run_and_interrupt, run_main
 
-pytestmark = pytest.mark.slow
+import cryssmex_jax as cx
+from experiments import pipeline
 
 # No frame rendering: the report stage, redone by many cases, stays short. The reference below
 # is run with the same flag, so the stored config matches.
@@ -81,6 +84,7 @@ RECOMPUTED = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(RECOMPUTED))
 def test_a_damaged_result_is_recomputed_with_one_warning_naming_it(reference, tmp_path, case):
     name, damage = RECOMPUTED[case]
@@ -106,6 +110,7 @@ def _refused(r, name: str) -> None:
     assert len(errors) == 1 and name in errors[0], r.stderr[-3000:]
 
 
+@pytest.mark.slow
 def test_a_damaged_config_json_is_refused_naming_it_and_debug_shows_the_traceback(
     reference, tmp_path
 ):
@@ -118,6 +123,7 @@ def test_a_damaged_config_json_is_refused_naming_it_and_debug_shows_the_tracebac
     assert r.returncode == 2 and "Traceback" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_deleted_config_json_is_refused_and_force_starts_over(reference, tmp_path):
     out = _copy(reference, tmp_path)
     (out / "config.json").unlink()
@@ -146,6 +152,7 @@ def test_an_out_under_a_file_or_an_unwritable_lock_is_refused_naming_it(tmp_path
     _refused(run_main([*ARGS, "--out", str(tmp_path / "ro")]), str(tmp_path / "ro" / ".lock"))
 
 
+@pytest.mark.slow
 def test_a_file_size_limit_mid_run_is_one_line_and_the_rerun_recovers(reference, tmp_path):
     """A write that fails (a full disk, a file-size limit): exit 1 naming the file; the rerun
     ends with the undamaged results."""
@@ -170,6 +177,7 @@ def test_a_file_size_limit_mid_run_is_one_line_and_the_rerun_recovers(reference,
     _same_results(out, reference)
 
 
+@pytest.mark.slow
 def test_ctrl_c_ends_in_one_line_and_the_rerun_resumes(reference, tmp_path):
     out = _copy(reference, tmp_path)
     for name in REPORT:
@@ -213,7 +221,25 @@ def test_a_bad_config_file_is_one_line_before_simulating(tmp_path, case):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_bad_flag_value_is_a_usage_error(reference):
     r = run_main(["compare", str(reference), "--eps", "0"])
     assert r.returncode == 2 and "--eps: 0 is not in (0, 2]" in r.stderr
     _clean(r.stderr)
+
+
+def test_the_extraction_bar_counts_iterations_and_ends_on_the_stop_reason(monkeypatch):
+    """No total (an extraction stops long before max_iterations); the count is the iteration,
+    also when resumed past the first; the last line names the stop reason."""
+    err = io.StringIO()
+    monkeypatch.setattr(pipeline.sys, "stderr", err)
+    seen = []
+    progress, close = pipeline._progress_bar(pipeline.ExperimentConfig(), seen.append)
+    for i in (3, 4):
+        progress(cx.IterationRecord(i, i + 1, 1.0, 2.0, 0))
+    machine = types.SimpleNamespace(n_states=5)
+    close(types.SimpleNamespace(machine=machine, iterations=4, stop_reason="no split possible"))
+    last = err.getvalue().replace("\r", "\n").strip().splitlines()[-1]
+    assert last.startswith("extract: 4it") and "/" not in last.split("[")[0], last
+    assert "|Q|=5, stopped: no split possible" in last
+    assert [r.iteration for r in seen] == [3, 4]

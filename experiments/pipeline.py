@@ -567,7 +567,7 @@ def load_run(run_dir: str | Path) -> LoadedRun:
         except (*DAMAGED, OSError, zipfile.BadZipFile) as e:
             raise RunDirError(
                 f"{rd / name}: damaged ({damage_reason(e)}); rerun `python -m experiments run "
-                f"{rd / 'config.json'} --out {rd.path}` to recompute it"
+                f"CONFIG --out {rd.path}` with the run's config file to recompute it"
             ) from e
 
     config = read("config.json", lambda p: config_from_dict(_io.read_json(p), str(p)))

@@ -4,8 +4,8 @@
         [--benchmarks JSON ...] [--benchmarks-out docs/benchmarks.md]
 
 Every section is stamped with the config, the commit and the machine it came from (what the run
-recorded: ``summary.json``'s ``provenance``, a benchmark JSON's ``stamp``), so that nothing in
-these documents is copied by hand. The tables are the report's own (``markdown``,
+recorded with ``experiments.report.provenance``, in ``provenance.json`` or ``summary.json``; a
+benchmark JSON's ``stamp``), so that nothing in these documents is copied by hand. The tables are the report's own (``markdown``,
 ``experiments.sweep``, ``experiments.active.report``); only the stamps and the benchmark tables
 are written here.
 """
@@ -93,11 +93,20 @@ def _load_text(start: Sequence[float] | None, end: Sequence[float] | None, cores
     return text + (f" on {cores} cores" if cores else "") + (": idle" if idle else ": busy")
 
 
-def _stamp(name: str, description: str, prov: dict[str, Any] | None, extra: str) -> list[str]:
-    prov = prov or {}
+def _provenance(path: Path) -> dict[str, Any]:
+    """What the run recorded about where it ran: ``provenance.json``, else ``summary.json``'s
+    ``provenance`` (empty when neither has it)."""
+    if (path / "provenance.json").is_file():
+        return _read(path / "provenance.json")
+    if (path / "summary.json").is_file():
+        return _read(path / "summary.json").get("provenance") or {}
+    return {}
+
+
+def _stamp(name: str, description: str, prov: dict[str, Any], extra: str) -> list[str]:
     m = prov.get("machine")
     lines = [
-        f"Config `{name}`: {description}".rstrip(": "),
+        f"Config `{name}`" + (f": {description}" if description else ""),
         "",
         f"- code: {_commit_text(prov.get('commit'))}",
         f"- machine: {_machine_text(m)}"
@@ -113,10 +122,10 @@ def _stamp(name: str, description: str, prov: dict[str, Any] | None, extra: str)
 
 
 def _demote(lines: Sequence[str], by: int) -> list[str]:
-    """Headings one level (or ``by``) deeper, images dropped (they live in the run directory)."""
-    out = []
+    """Headings ``by`` levels deeper, images dropped (they live in the run directory)."""
+    out: list[str] = []
     for line in lines:
-        if line.startswith("!["):
+        if line.startswith("![") or (not line and out and not out[-1]):
             continue
         out.append("#" * by + line if line.startswith("#") else line)
     return out
@@ -136,14 +145,13 @@ def _experiment(path: Path) -> list[str]:
     cfg = _read(path / "config.json")
     ev = EventsRecord.from_dict(_read(path / "events.json"))
     records = records_of(_read(path / "evaluation.json"))
-    summary = _read(path / "summary.json") if (path / "summary.json").is_file() else {}
     timings = _read(path / "timings.json") if (path / "timings.json").is_file() else {}
     e = cfg.get("evaluation", {})
     lines = [f"## {cfg['name']} (`{path.name}`)", ""]
     lines += _stamp(
         cfg["name"],
         cfg.get("description", ""),
-        summary.get("provenance"),
+        _provenance(path),
         f"{_wall(timings)}; {e.get('folds')} folds, seed {e.get('seed')}",
     )
     if not any(r.mode != MODE_TRAINING for r in records):
@@ -163,23 +171,34 @@ def _sweep(path: Path) -> list[str]:
     data = _read(path / "sweep.json")
     base = config_from_dict(spec["base"], str(path / "config.json"))
     options = spec.get("options", {})
-    sweep = Sweep(str(path), base, tuple(data["keys"]), (), (), options.get("stages", "all"), None)
+    stages, agg = options.get("stages", "all"), options.get("aggregate")
+    sweep = Sweep(str(path), base, tuple(data["keys"]), (), (), stages, agg)
     rows = data["rows"]
-    if sweep.stages == "extract":
-        table = extraction_table(sweep, rows)
-        agg = options.get("aggregate")
-        if agg is not None:
-            sweep = Sweep(str(path), base, sweep.keys, (), (), "extract", agg)
-            table = aggregate_table(sweep, rows) + "\n\nEvery run:\n\n" + table
-    else:
+    if stages != "extract":
         table = table_markdown(sweep, rows)
+    elif agg is None:
+        table = extraction_table(sweep, rows)
+    else:  # as sweep.md writes it
+        table = aggregate_table(sweep, rows) + "\n\nEvery run:\n\n" + extraction_table(sweep, rows)
     seconds = data.get("seconds_this_invocation")
+    if seconds is None:  # stages = "all": the sum of its runs' stages
+        runs = [path / str(r["run"]) / "timings.json" for r in rows]
+        seconds = sum(sum(_read(t).values()) for t in runs if t.is_file()) if rows else None
     wall = f"wall time {seconds:.1f} s" if seconds is not None else "wall time not recorded"
     lines = [f"## sweep {base.name} (`{path.name}`)", ""]
-    first = path / str(rows[0]["run"]) / "summary.json" if rows else path
-    prov = _read(first).get("provenance") if first.is_file() else None  # its first run's
+    prov = _provenance(path) or (_provenance(path / str(rows[0]["run"])) if rows else {})
     lines += _stamp(base.name, base.description, prov, f"{wall}; {len(rows)} runs")
     return [*lines, table, ""]
+
+
+def _floats(obj: Any, key: str = "") -> Any:
+    """summary.json's statistics with null read back as NaN (JSON has no NaN; the active
+    report formats every mean, sd and p as a float)."""
+    if isinstance(obj, dict):
+        return {k: _floats(v, k) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [math.nan if v is None else _floats(v) for v in obj]
+    return math.nan if obj is None and key in ("mean", "sd", "p") else obj
 
 
 def _active(path: Path) -> list[str]:
@@ -195,6 +214,8 @@ def _active(path: Path) -> list[str]:
             "strategies": tuple(d["strategies"]),
             "seeds": tuple(d["seeds"]),
             "files": tuple(d["files"]),
+            "curves": _floats(d["curves"]),
+            "comparison": _floats(d["comparison"]),
         }
     )
     text = report_markdown(config, range(summary.n_pool), summary)  # the pool only by its size
@@ -203,7 +224,7 @@ def _active(path: Path) -> list[str]:
     lines += _stamp(
         config.name,
         config.description,
-        d.get("provenance"),
+        _provenance(path),
         f"wall time {summary.seconds:.1f} s; seeds {list(summary.seeds)}",
     )
     return [*lines, *_demote(body, 1)]

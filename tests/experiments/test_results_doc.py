@@ -130,3 +130,35 @@ def test_benchmarks_doc_shows_command_stamp_idleness_and_rows(tmp_path):
     assert "0.10 at the start, 1.90 at the end" in text and ": idle" in text
     assert "| case | seconds |" in text and "| paper | 1.235 |" in text
     assert "| synthetic | – |" in text and "Fields not shown (lists): `log`." in text
+
+
+def test_sweep_section_is_the_sweep_table_stamped_from_its_first_run(run_dir, tmp_path):
+    sweep = tmp_path / "fake-sweep"
+    (sweep / "00").mkdir(parents=True)
+    base = json.loads(canonical_json(load_config(SMOKE)))
+    (sweep / "config.json").write_text(json.dumps({"base": base, "sweep": {"seed": ["0"]}}))
+    row = {
+        "run": "00",
+        "seed": 0,
+        "n_input_symbols": 24,
+        "n_inputs": 14,
+        "one_push_fraction": 0.5,
+        "iterations": 5,
+        "n_states": 4,
+        "converged": True,
+        "stop_reason": "deterministic",
+        "accuracy": 0.625,
+        "per_input_accuracy": 0.5,
+        "majority_accuracy": 0.25,
+        "unseen_input_fraction": 0.0,
+        "log_likelihood_per_step": -1.0,
+    }
+    (sweep / "sweep.json").write_text(json.dumps({"keys": ["seed"], "rows": [row]}))
+    for name in ("summary.json", "timings.json"):
+        (sweep / "00" / name).write_text((run_dir / name).read_text())
+    out = tmp_path / "results.md"
+    assert main([str(sweep), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "## sweep smoke (`fake-sweep`)" in text and "commit `0123456789ab`" in text
+    assert "| 00 | 0 | 24 | 14 | 50 % | 5 | 4 | yes | 0.625 |" in text
+    assert "wall time 4.0 s; 1 runs" in text

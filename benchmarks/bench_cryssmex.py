@@ -360,7 +360,7 @@ def main() -> None:
         print(json.dumps(_worker(impl, case, cache)))
         return
 
-    from experiments.report.provenance import benchmark_stamp, provenance
+    from experiments.provenance import benchmark_stamp, provenance
 
     start = provenance(devices=False)  # before anything is measured (the load of other work)
     if args.table:
@@ -401,7 +401,7 @@ def main() -> None:
 def _table(args, start: dict) -> None:
     """``--table``: the README's rows in one run (see ``--help``); ``start``: the provenance
     taken before it measured."""
-    from experiments.report.provenance import benchmark_stamp
+    from experiments.provenance import benchmark_stamp
 
     t_start = time.perf_counter()
     rows, cache_rows = [], []

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.provenance import benchmark_stamp, provenance
 from experiments.recurrent import PushSequences, RecurrentConfig, fit_recurrent
-from experiments.report.provenance import benchmark_stamp, provenance
 
 
 def push_like(n: int, seed: int) -> PushSequences:

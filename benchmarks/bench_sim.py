@@ -258,7 +258,7 @@ def main(argv=None) -> int:
     if args.worker:
         print(json.dumps(worker(args)))
         return 0
-    from experiments.report.provenance import benchmark_stamp, provenance
+    from experiments.provenance import benchmark_stamp, provenance
 
     start = provenance(devices=False)  # before anything is measured (the load of other work)
     OUT.mkdir(parents=True, exist_ok=True)

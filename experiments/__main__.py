@@ -31,12 +31,13 @@ from experiments.config import CompareConfig, ConfigError, load_table
 from experiments.evaluate import aggregate, rescore_peers
 from experiments.pipeline import load_run
 from experiments.rank import rank_run
+from experiments.report import results as results_cmd
 from experiments.report.compare import compare_markdown, has_peers
 from experiments.rundir import RunDir, RunDirError
 from experiments.runner import default_run_dir, load, run
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-COMMANDS = ("run", "rank", "compare")
+COMMANDS = ("run", "rank", "compare", "results")
 DEBUG = "--debug"
 EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 2, 1, 130
 
@@ -110,6 +111,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also train the recurrent peer per fold (recomputes the peers)",
     )
+    results_cmd.add_parser(sub)
     return p
 
 
@@ -194,7 +196,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv = ["run", *argv]  # the short form: python -m experiments CONFIG ...
     args = _parser().parse_args(argv)
     enable_compilation_cache()
-    command = {"run": _run, "rank": _rank, "compare": _compare}[args.command]
+    command = {
+        "run": _run,
+        "rank": _rank,
+        "compare": _compare,
+        "results": results_cmd.run_results,
+    }[args.command]
     previous = warnings.formatwarning
     if not debug:
         warnings.formatwarning = _one_line_warning

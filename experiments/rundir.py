@@ -35,6 +35,7 @@ from typing import Any, TypeVar
 
 from experiments import _io
 from experiments.config import canonical_json, config_diff, config_to_dict
+from experiments.provenance import provenance
 
 __all__ = ["DAMAGED", "RunDir", "RunDirError", "RunDirLocked", "damage_reason", "log"]
 
@@ -44,6 +45,7 @@ CONFIG_NAME = "config.json"
 TIMINGS_NAME = "timings.json"
 # Files only a run writes: a directory holding one of them is a run directory that lost its
 # config.json (``--force`` may start it over), not a stranger's directory.
+PROVENANCE_NAME = "provenance.json"
 RUN_FILES = (
     TIMINGS_NAME,
     "dataset.npz",
@@ -206,6 +208,8 @@ class RunDir:
             if diff:  # only report settings changed: keep the results, redo the report
                 self.remove(*self.report_files)
         _io.write_text(stored, canonical_json(config))
+        # Where this invocation's results come from: commit, machine, load (docs/results.md).
+        _io.write_json(self.path / PROVENANCE_NAME, provenance())
         had = self.exists(TIMINGS_NAME)
         self.timings = self.read_or_drop(TIMINGS_NAME, _timings) or {}
         if had and not self.exists(TIMINGS_NAME):  # damaged: the stages' times are lost

@@ -53,7 +53,6 @@ from experiments.report.figures import Figure, caption, plot_iterations, plot_ou
 from experiments.report.forecasts import PushForecast, held_out_forecasts, plot_forecasts
 from experiments.report.gallery import render_gallery
 from experiments.report.html import report_html
-from experiments.report.provenance import provenance
 from experiments.report.states import (
     StateInfo,
     describe_states,
@@ -429,7 +428,6 @@ def _summary(
         "timings": dict(rd.timings),
         "resumed_stages": list(inp.resumed),
         "package_versions": package_versions(),
-        "provenance": provenance(),
         "dataset_hash": ev.dataset_hash,
         "paper": PAPER,
         "config": config_to_dict(config),

@@ -4,8 +4,8 @@
         [--benchmarks JSON ...] [--benchmarks-out docs/benchmarks.md]
 
 Every section is stamped with the config, the commit and the machine it came from (what the run
-recorded with ``experiments.report.provenance``, in ``provenance.json`` or ``summary.json``; a
-benchmark JSON's ``stamp``), so that nothing in these documents is copied by hand. The tables are the report's own (``markdown``,
+recorded with ``experiments.provenance`` in ``provenance.json``, older runs in ``summary.json``;
+a benchmark JSON's ``stamp``), so that nothing in these documents is copied by hand. The tables are the report's own (``markdown``,
 ``experiments.sweep``, ``experiments.active.report``); only the stamps and the benchmark tables
 are written here.
 """
@@ -23,9 +23,9 @@ from typing import Any
 
 from experiments.config import ConfigError, config_from_dict
 from experiments.evaluate import MODE_TRAINING, records_of
+from experiments.provenance import commit, machine
 from experiments.records import EventsRecord
 from experiments.report.markdown import learning_seconds, split_tables_markdown
-from experiments.report.provenance import commit, machine
 from experiments.rundir import RunDir
 
 __all__ = [

@@ -423,7 +423,7 @@ def test_without_graphviz_the_report_draws_its_own_layout(
     assert (tmp_path / "machine.dot").read_text() == (out / "machine.dot").read_text()
     assert any("graphviz" in t for t in notes)
     ((fig, text),) = added
-    assert fig.file == "machine.png" and "most tilted over on top" in text and "dot" not in text
+    assert fig.file == "machine.png" and "in each column by mean tilt" in text and "dot" not in text
     with Image.open(tmp_path / "machine.png") as im:
         assert im.size == (fig.width, fig.height)
     svg = (tmp_path / "machine.svg").read_text()

@@ -19,8 +19,8 @@ from experiments.evaluate import (
     EvalRecord,
     Stat,
 )
+from experiments.provenance import benchmark_stamp, provenance
 from experiments.records import EventsRecord
-from experiments.report.provenance import benchmark_stamp, provenance
 from experiments.report.results import main
 
 NAN = Stat(math.nan, math.nan, ())

@@ -1,6 +1,6 @@
 """Where a result came from: the commit of the code, the machine, how busy it was.
 
-Runs store :func:`provenance` in ``summary.json``; benchmarks store :func:`benchmark_stamp` in
+Runs store :func:`provenance` in ``provenance.json``; benchmarks store :func:`benchmark_stamp` in
 their JSON output. ``experiments.report.results`` prints both as the stamp of every table.
 """
 
@@ -16,7 +16,7 @@ from typing import Any
 
 __all__ = ["benchmark_stamp", "commit", "machine", "provenance"]
 
-ROOT = Path(__file__).resolve().parents[2]  # the checkout that holds the experiments package
+ROOT = Path(__file__).resolve().parents[1]  # the checkout that holds the experiments package
 
 
 def commit(root: Path = ROOT) -> dict[str, Any] | None:

@@ -1,4 +1,4 @@
-"""The recurrent peer (experiments.recurrent): training time and accuracy, against persistence.
+"""The recurrent peer (experiments.peers.network): training time and accuracy, against persistence.
 
     python benchmarks/bench_recurrent.py synthetic [--lr 1e-3 3e-3 1e-2]   # push-like toy task
     python benchmarks/bench_recurrent.py real DATASET.npz [--no-states]      # an mjx_polyflap dataset
@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from experiments.recurrent import PushSequences, RecurrentConfig, fit_recurrent
+from experiments.peers.network import PushSequences, RecurrentConfig, fit_recurrent
 
 
 def push_like(n: int, seed: int) -> PushSequences:

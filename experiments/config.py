@@ -402,6 +402,8 @@ class RecurrentConfig:
 
 # IOAlergia's encodings (experiments.peers.ENCODINGS): the input symbol it learns from.
 PeerEncoding = Literal["run", "speed", "constant"]
+# The recurrent peers' cells (RecurrentConfig.cell; experiments.peers.PEERS keys).
+RecurrentCell = Literal["lstm", "gru"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -426,16 +428,29 @@ class CompareConfig:
     selection_fraction: share of each fold's training pushes held out (seeded by
                 [evaluation] seed) to pick the best (encoding, eps) per mode; the chosen setting
                 is then learned on all the fold's training pushes. The test pushes never choose.
-    recurrent:  train the recurrent peer (experiments.recurrent) per fold; off by default (it
-                costs a network fit per fold; configs/compare.toml turns it on).
+    max_traces: IOAlergia learns from at most this many of the training pushes (a subsample
+                seeded by [evaluation] seed; none = all). AALpy's prefix tree and merges are pure
+                Python and their cost grows faster than the pushes with the many states the
+                "constant" and "speed" encodings keep: on a full-grid fold (2,600 training pushes)
+                one high-eps "constant" fit alone takes minutes, and the sweep learns every
+                setting (configs/compare_full_grid.toml says what it uses).
+    recurrent:  the recurrent peer(s) (experiments.peers.recurrent) per fold: false (none, the
+                default: a network fit per fold costs), true (the [compare.network] cell, an LSTM
+                unless it says "gru"), a cell ("lstm" / "gru") or a list of cells (both, one row
+                set each). The cell named here overrides [compare.network] cell.
     network:    the recurrent peer's size and training ([compare.network], RecurrentConfig).
+
+    A peer whose optional extra is missing (AALpy for IOAlergia, flax for the networks) fails
+    here, on loading the config, before any fold work (a ConfigError naming the extra and its
+    install command).
     """
 
     aalpy: bool = True
     eps: tuple[float, ...] | float = (0.005, 0.05, 0.5, 1.0, 1.5, 2.0)
     encodings: tuple[PeerEncoding, ...] = ("run", "speed", "constant")
     selection_fraction: float = 0.25
-    recurrent: bool = False
+    max_traces: int | None = None
+    recurrent: bool | RecurrentCell | tuple[RecurrentCell, ...] = False
     network: RecurrentConfig = dataclasses.field(default_factory=RecurrentConfig)
 
     def __post_init__(self) -> None:
@@ -464,11 +479,43 @@ class CompareConfig:
             )
         if not isinstance(self.network, RecurrentConfig):
             raise ValueError(f"network: expected a [compare.network] table, got {self.network!r}")
+        if self.max_traces is not None and (
+            isinstance(self.max_traces, bool)
+            or not isinstance(self.max_traces, int)
+            or self.max_traces < 2
+        ):
+            raise ValueError(f"max_traces: must be an int >= 2 or absent, got {self.max_traces!r}")
+        if isinstance(self.recurrent, list | tuple):
+            object.__setattr__(self, "recurrent", tuple(self.recurrent))
+        cells = typing.get_args(RecurrentCell)
+        for c in self.cells:
+            if c not in cells:
+                raise ValueError(f"recurrent: unknown cell {c!r}; allowed: true, false, {cells}")
+        if len(set(self.cells)) != len(self.cells):
+            raise ValueError(f"recurrent: cells must be distinct, got {list(self.cells)}")
+        from experiments.peers.registry import PEERS  # import-light: no AALpy, no flax
+
+        missing = PEERS.missing_extra(self.peer_keys)
+        if missing is not None:
+            raise ConfigError(missing)
 
     @property
     def eps_values(self) -> tuple[float, ...]:
         """The eps sweep as a tuple (a single number is a sweep of one)."""
         return (self.eps,) if isinstance(self.eps, int | float) else tuple(self.eps)
+
+    @property
+    def cells(self) -> tuple[str, ...]:
+        """The recurrent peers' cells (``recurrent``: false = none, true = the network's)."""
+        r = self.recurrent
+        if isinstance(r, bool):
+            return (self.network.cell,) if r else ()
+        return (r,) if isinstance(r, str) else tuple(r)
+
+    @property
+    def peer_keys(self) -> tuple[str, ...]:
+        """The peers asked for, as ``experiments.peers.PEERS`` keys: IOAlergia, then the cells."""
+        return (("ioalergia",) if self.aalpy else ()) + self.cells
 
 
 @dataclasses.dataclass(frozen=True)

@@ -63,7 +63,7 @@ from experiments.evaluate import (
     selection_split,
 )
 from experiments.events import Sequences, fold_sequences, sequences_from_dataset
-from experiments.peers import ioalergia_predictions, recurrent_predictions
+from experiments.peers import peer_predictions
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.rundir import RunDir, RunDirError, log
 from experiments.summary import ExperimentSummary
@@ -280,31 +280,10 @@ def fold_predictions(
 
 
 def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Prediction]:
-    """The peers' rows of a fold ([compare]; experiments.peers): IOAlergia (the (encoding, eps)
-    sweep, best per mode on the training pushes) and the recurrent network, in every mode. A peer
-    whose optional extra is missing is left out (logged)."""
+    """The peers' rows of a fold ([compare]; ``experiments.peers.peer_predictions``)."""
     if config.compare is None:
         raise ConfigError("compare_predictions: the config has no [compare] table")
-    cfg, ev = config.compare, config.evaluation
-    preds: list[Prediction] = []
-    if cfg.aalpy:
-        try:
-            preds += ioalergia_predictions(
-                fd,
-                cfg,
-                horizons=ev.horizons,
-                filter_outputs=ev.filter_outputs,
-                seed=ev.seed,
-                backoff=ev.backoff,
-            )
-        except ImportError as e:
-            log(f"evaluate: [compare] aalpy needs AALpy ({e}); rows left out")
-    if cfg.recurrent:
-        try:
-            preds += recurrent_predictions(fd, cfg, horizons=ev.horizons, seed=ev.seed)
-        except ImportError as e:
-            log(f"evaluate: [compare] recurrent needs flax ({e}); rows left out")
-    return preds
+    return peer_predictions(config, fd)
 
 
 def _fold(

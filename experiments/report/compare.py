@@ -2,7 +2,8 @@
 and the baselines, per mode, on the same folds (``evaluation.json``'s records).
 
 One function, :func:`compare_markdown`, used by the report (``report.md``'s "Peers" section) and
-by ``python -m experiments compare RUN_DIR``.
+by ``python -m experiments compare RUN_DIR``. The rows' method of a peer is its registry key; the
+table shows its label (``experiments.peers.PEERS``).
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ import math
 from collections.abc import Mapping, Sequence
 
 from experiments.evaluate import (
-    METHOD_AALPY,
     METHOD_MACHINE,
     MODE_NEXT_STATE,
     MODE_TRAINING,
@@ -19,11 +19,11 @@ from experiments.evaluate import (
     EvalRecord,
     paired_p,
 )
-from experiments.peers import ENCODINGS, METHOD_GRU, METHOD_LSTM
+from experiments.peers import ENCODINGS, PEERS
 
 __all__ = ["PEER_METHODS", "compare_markdown", "has_peers"]
 
-PEER_METHODS = (METHOD_AALPY, METHOD_LSTM, METHOD_GRU)
+PEER_METHODS = tuple(PEERS)  # the peers' rows' method: their registry keys
 _ALPHA = 0.05  # the verdict's significance level (two-sided paired test over the folds)
 
 
@@ -56,7 +56,7 @@ def _seconds(r: EvalRecord, timings: Mapping[str, float]) -> str:
 
 def _setting(r: EvalRecord) -> str:
     """IOAlergia's chosen setting (fold means of the details: one value when every fold agrees)."""
-    if r.method != METHOD_AALPY or "encoding" not in r.details:
+    if r.method != PEERS["ioalergia"].key or "encoding" not in r.details:
         return ""
     e = r.details["encoding"]
     enc = ENCODINGS[round(e)] if abs(e - round(e)) < 1e-9 else "mixed"
@@ -123,7 +123,7 @@ def compare_markdown(
             va, pa = _versus(r, ref, "accuracy")
             vl, pl = _versus(r, ref, "log_likelihood")
             vs, ps = _versus(r, ref, "log_likelihood_smoothed")
-            name = f"**{r.method}**" if r.method == METHOD_MACHINE else r.method
+            name = f"**{r.method}**" if r.method == METHOD_MACHINE else PEERS.label(r.method)
             lines.append(
                 f"| {label} | {name} | {_setting(r)} | {_pm(r.accuracy.mean, r.accuracy.sd)} "
                 f"| {_pm(r.log_likelihood.mean, r.log_likelihood.sd, 2)} "
@@ -133,9 +133,9 @@ def compare_markdown(
                 f"| {vs} {f'({_p(ps)})' if _p(ps) else ''} |"
             )
             if va == "**wins**":
-                wins.append(r.method)
+                wins.append(PEERS.label(r.method))
             elif va == "loses":
-                losses.append(r.method)
+                losses.append(PEERS.label(r.method))
         if ref is None:  # no CrySSMEx row in this mode (a run directory without fold scores)
             continue
         verdicts.append(

@@ -11,10 +11,8 @@ pytest.importorskip("aalpy")
 
 from aalpy.automata import StochasticMealyMachine
 
-from experiments.aalpy import learn_ioalergia, smm_table, to_aalpy_traces
 from experiments.config import CompareConfig
 from experiments.evaluate import (
-    METHOD_AALPY,
     MODE_OPEN_LOOP,
     PROB_FLOOR,
     fold_scores,
@@ -22,7 +20,8 @@ from experiments.evaluate import (
     unseen_input_fraction,
 )
 from experiments.events import Sequences
-from experiments.peers import _smm_predictions, ioalergia_predictions
+from experiments.peers.aalpy import learn_ioalergia, smm_table, to_aalpy_traces
+from experiments.peers.ioalergia import _smm_predictions, ioalergia_predictions
 
 
 def _seqs(traces):
@@ -129,7 +128,7 @@ def test_ioalergia_recovers_known_model_and_compare_dict():
         seed=0,
     )
     r = next(s for s in fold_scores(preds) if s.mode == MODE_OPEN_LOOP)
-    assert r.method == METHOD_AALPY
+    assert r.method == "ioalergia"
     assert set(r.to_dict()) >= {"accuracy", "log_likelihood", "no_mass_fraction", "n_states"}
     assert r.details["eps"] == 0.05 and r.details["learn_seconds"] >= 0.0
     assert r.n_states == 2 and r.no_mass_fraction == 0.0

@@ -216,7 +216,7 @@ def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
 def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
     """python -m experiments compare RUN_DIR: IOAlergia on the run's own split."""
     from experiments.config import CompareConfig
-    from experiments.evaluate import METHOD_AALPY, MODE_OPEN_LOOP, fold_scores
+    from experiments.evaluate import MODE_OPEN_LOOP, fold_scores
     from experiments.peers import ioalergia_predictions
     from experiments.pipeline import fold_data
 
@@ -233,9 +233,7 @@ def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
     preds = ioalergia_predictions(
         fd, CompareConfig(encodings=("run",)), horizons=(), filter_outputs=True, seed=0
     )
-    row = next(
-        s for s in fold_scores(preds) if (s.method, s.mode) == (METHOD_AALPY, MODE_OPEN_LOOP)
-    )
+    row = next(s for s in fold_scores(preds) if (s.method, s.mode) == ("ioalergia", MODE_OPEN_LOOP))
     assert row.n_states >= 1 and 0.0 <= row.accuracy <= 1.0
     assert row.n_steps == sum(
         int(mp.load_dataset(run_dir / "dataset.npz").length[i]) for i in rec["held_out"]

@@ -16,7 +16,6 @@ from experiments import load_config
 from experiments.__main__ import main as cli_main
 from experiments.config import CompareConfig, ConfigError, RecurrentConfig
 from experiments.evaluate import (
-    METHOD_AALPY,
     METHOD_MACHINE,
     MODE_FILTERED,
     MODE_FORECAST,
@@ -58,7 +57,7 @@ def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
     horizons = [h for h in cfg.evaluation.horizons if h <= fd.test.padded_outputs().shape[1]]
     want = {(MODE_ONE_STEP, None), (MODE_FILTERED, None), (MODE_OPEN_LOOP, None)}
     want |= {(MODE_OUTCOME, None), (MODE_FORECAST, None)} | {(MODE_FORECAST, h) for h in horizons}
-    for method in (METHOD_AALPY, "GRU"):
+    for method in ("ioalergia", "gru"):
         got = {(p.mode, p.horizon) for p in preds if p.method == method}
         assert got == want, method
     scores = fold_scores(preds)
@@ -70,7 +69,7 @@ def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
             assert s.n_steps == n_test_steps
         if s.mode == MODE_OUTCOME:
             assert s.n_steps == len(fd.test)
-    gru = [s for s in scores if s.method == "GRU"]
+    gru = [s for s in scores if s.method == "gru"]
     assert all(s.no_mass_fraction == 0.0 for s in gru)  # a network always has mass
     # both peers bring their own inner-split prediction (IOAlergia: its chosen setting's; the
     # network: refitted on the inner split): every row gets a smoothing weight and a smoothed
@@ -86,10 +85,10 @@ def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
         assert s.details["n_parameters"] == 3 * (n_in * h + h + h * h) + h * y + y
         assert s.details["epochs"] == TINY.max_epochs and s.details["train_seconds"] > 0
     for p in preds:
-        if p.method == "GRU" and p.mode != MODE_OUTCOME:
+        if p.method == "gru" and p.mode != MODE_OUTCOME:
             live = p.targets >= 0
             np.testing.assert_allclose(p.probs.sum(-1)[live], 1.0, atol=1e-12)
-    io = [s for s in scores if s.method == METHOD_AALPY]
+    io = [s for s in scores if s.method == "ioalergia"]
     assert all(s.details["eps"] in cfg.compare.eps_values for s in io)
 
 
@@ -110,12 +109,12 @@ def test_ioalergia_choice_never_reads_the_test_pushes(fold0):
         return {
             (p.mode, p.horizon): (dict(p.details)["eps"], dict(p.details)["encoding"])
             for p in ps
-            if p.method == METHOD_AALPY
+            if p.method == "ioalergia"
         }
 
     again = compare_predictions(aalpy_only, fd)
     assert choice(compare_predictions(aalpy_only, scrambled)) == choice(preds) == choice(again)
-    first = [p for p in preds if p.method == METHOD_AALPY]
+    first = [p for p in preds if p.method == "ioalergia"]
     for p, q in zip(first, again, strict=True):  # deterministic
         np.testing.assert_array_equal(p.probs, q.probs)
 

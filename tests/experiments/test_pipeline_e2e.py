@@ -21,7 +21,6 @@ from experiments.evaluate import (
     BASE_MAJORITY,
     BASE_PER_SYMBOL,
     BASELINES,
-    METHOD_AALPY,
     METHOD_MACHINE,
     MODE_FILTERED,
     MODE_ONE_STEP,
@@ -321,7 +320,7 @@ def test_compare_rows_are_scored_by_the_same_evaluation(smoke):
     fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(len(ds.actions)), held), held)
     scores = {(s.method, s.mode): s for s in fold_scores(compare_predictions(cfg, fd))}
     # issue 11: every mode now (tests/experiments/test_compare_peers.py checks them all)
-    stepwise = {(METHOD_AALPY, MODE_OPEN_LOOP), (METHOD_AALPY, MODE_FILTERED)}
+    stepwise = {("ioalergia", MODE_OPEN_LOOP), ("ioalergia", MODE_FILTERED)}
     assert stepwise <= set(scores)
     for s in (scores[k] for k in stepwise):
         assert 0.0 <= s.accuracy <= 1.0 and s.log_likelihood <= 0.0

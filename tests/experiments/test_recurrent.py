@@ -1,4 +1,4 @@
-"""experiments.recurrent: the LSTM peer learns a known task, is deterministic, never reads hidden
+"""experiments.peers.network: the LSTM peer learns a known task, is deterministic, never reads hidden
 observations in forecast mode, refuses bad input by name, and keeps its best validation params.
 
 Every fit here has the same shapes, cell, width and batch size, so the training epoch compiles once
@@ -14,8 +14,8 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import recurrent
-from experiments.recurrent import PushSequences, RecurrentConfig, fit_recurrent
+from experiments.peers import network as recurrent
+from experiments.peers.network import PushSequences, RecurrentConfig, fit_recurrent
 
 T, Y, D = 12, 3, 2
 CFG = RecurrentConfig(hidden=16, learning_rate=1e-2, batch_size=16, max_epochs=150, patience=30)

@@ -59,7 +59,7 @@ try:
     from flax import nnx
 except ImportError as e:  # an optional extra: say which
     raise ImportError(
-        "experiments.recurrent needs flax (the 'peers' extra): pip install -e '.[peers]'"
+        "experiments.peers.network needs flax (the 'peers' extra): pip install 'polyflap-automata[peers]'"
     ) from e
 
 # The config lives with the other configs (flax-free, so [compare] loads without the extra).
@@ -161,13 +161,36 @@ class PushSequences:
         )
 
 
-def _device_data(seqs: PushSequences) -> dict[str, jax.Array]:
-    """The arrays the compiled functions read (float32 / int32)."""
+def bucket(n: int) -> int:
+    """``n`` rounded up to the next of 8 steps per power of two (1..8, 10, 12, .., 16, 20, ..):
+    the padded sizes the compiled programs see, so folds of nearly the same size share one
+    program and the padding wastes at most an eighth."""
+    if n <= 8:
+        return max(n, 1)
+    step = 1 << (int(n - 1).bit_length() - 4)
+    return -(-n // step) * step
+
+
+def _device_data(seqs: PushSequences, rows: int | None = None) -> dict[str, jax.Array]:
+    """The arrays the compiled functions read (float32 / int32), padded to ``rows`` pushes
+    (default: ``bucket(B)``) and ``bucket(T)`` steps with empty pushes and steps (length 0,
+    label -1: no loss, no prediction read)."""
+    b, t = seqs.outputs.shape
+    rows = bucket(b) if rows is None else rows
+    steps = bucket(t)
+    states = np.zeros((rows, steps + 1, seqs.states.shape[2]), np.float32)
+    states[:b, : t + 1] = seqs.states
+    motor = np.zeros((rows, seqs.motor.shape[1]), np.float32)
+    motor[:b] = seqs.motor
+    outputs = np.full((rows, steps), -1, np.int32)
+    outputs[:b, :t] = seqs.outputs
+    lengths = np.zeros(rows, np.int32)
+    lengths[:b] = seqs.lengths
     return {
-        "states": jnp.asarray(seqs.states, jnp.float32),  # [B, T+1, D]
-        "motor": jnp.asarray(seqs.motor, jnp.float32),  # [B, M]
-        "outputs": jnp.asarray(seqs.outputs, jnp.int32),  # [B, T]
-        "lengths": jnp.asarray(seqs.lengths, jnp.int32),  # [B]
+        "states": jnp.asarray(states),  # [B, T+1, D]
+        "motor": jnp.asarray(motor),  # [B, M]
+        "outputs": jnp.asarray(outputs),  # [B, T]
+        "lengths": jnp.asarray(lengths),  # [B]
     }
 
 
@@ -254,18 +277,23 @@ def _take(data: dict[str, jax.Array], index: jax.Array) -> dict[str, jax.Array]:
     return {k: v[index] for k, v in data.items()}
 
 
-def _epoch(graphdef, batch_size, params, opt_state, key, data, t_max, learning_rate, clip, tf):
+def _epoch(
+    graphdef, batch_size, params, opt_state, key, data, n_real, t_max, learning_rate, clip, tf
+):
     """One pass over the training pushes in shuffled batches (module docstring, "Training").
 
+    ``data`` holds ``n_real`` pushes (a traced count) and then empty padding pushes up to a
+    multiple of ``batch_size``: the real ones are shuffled into the first batches, and a batch
+    with no real push leaves the parameters and the optimiser alone.
     Returns (params, opt_state, mean training loss per recorded step over the epoch).
     """
     n = data["outputs"].shape[0]
-    n_batches = -(-n // batch_size)
+    n_batches = n // batch_size
     k_perm, k_cut = jax.random.split(key)
-    perm = jax.random.permutation(k_perm, n)
-    pad = n_batches * batch_size - n
-    index = jnp.concatenate([perm, perm[:pad]]).reshape(n_batches, batch_size)
-    weight = (jnp.arange(n_batches * batch_size) < n).astype(jnp.float32)
+    real = jnp.arange(n) < n_real
+    order = jnp.where(real, jax.random.uniform(k_perm, (n,)), 2.0)
+    index = jnp.argsort(order).reshape(n_batches, batch_size)  # real pushes first, shuffled
+    weight = (jnp.arange(n) < n_real).astype(jnp.float32)
     weight = weight.reshape(n_batches, batch_size)  # padded rows weigh 0
     cut_keys = jax.random.split(k_cut, n_batches)
     tx = _optimizer(learning_rate, clip)
@@ -284,12 +312,16 @@ def _epoch(graphdef, batch_size, params, opt_state, key, data, t_max, learning_r
         t0 = jax.random.randint(k_t0, (batch_size,), 0, batch["lengths"] + 1)  # 0..T_i
         cut = jnp.where(full, batch["lengths"], t0)
         (loss, n_obs), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, batch, cut, w)
-        # optax's adam computes its bias correction as ``b ** count`` (Python float ** int32),
-        # which jax_numpy_dtype_promotion="strict" (our tests) refuses; optax's own code, so the
-        # standard promotion is switched on for this one call only.
-        with jax.numpy_dtype_promotion("standard"):
-            updates, s = tx.update(grads, s, p)
-        p = optax.apply_updates(p, updates)
+
+        def update(p, s):
+            # optax's adam computes its bias correction as ``b ** count`` (Python float ** int32),
+            # which jax_numpy_dtype_promotion="strict" (our tests) refuses; optax's own code, so
+            # the standard promotion is switched on for this one call only.
+            with jax.numpy_dtype_promotion("standard"):
+                updates, s = tx.update(grads, s, p)
+            return optax.apply_updates(p, updates), s
+
+        p, s = jax.lax.cond(jnp.sum(w) > 0, update, lambda p, s: (p, s), p, s)
         return (p, s, tot + loss * n_obs, cnt + n_obs), None
 
     zero = jnp.zeros((), jnp.float32)
@@ -368,14 +400,17 @@ class RecurrentModel:
             raise ValueError(f"observed_until: values must lie in 0..T={t}")
         if b == 0 or t == 0:
             return np.zeros((b, t, self.n_outputs), np.float64)
+        data = _device_data(seqs)
+        ou_rows = np.zeros(data["lengths"].shape[0], np.int32)
+        ou_rows[:b] = ou
         p = _probs_jit(
             self.graphdef,
             self.params,
-            _device_data(seqs),
-            jnp.asarray(ou, jnp.int32),
+            data,
+            jnp.asarray(ou_rows),
             jnp.asarray(self.t_max, jnp.float32),
         )
-        p = np.asarray(p, dtype=np.float64)
+        p = np.asarray(p, dtype=np.float64)[:b, :t]
         p /= p.sum(axis=-1, keepdims=True)
         p[np.arange(t)[None, :] >= seqs.lengths[:, None]] = 0.0
         return p
@@ -439,14 +474,19 @@ def fit_recurrent(
         raise ValueError("PushSequences.outputs: need T >= 1 steps to fit")
     t_start = time.perf_counter()
     fit_idx, val_idx = _split(len(train), cfg)
-    fit_data = _device_data(train.take(fit_idx))
+    batch_size = min(cfg.batch_size, len(fit_idx))
+    fit_rows = batch_size * bucket(-(-len(fit_idx) // batch_size))
+    fit_data = _device_data(train.take(fit_idx), fit_rows)
     val_data = _device_data(train.take(val_idx))
+    n_real = jnp.asarray(len(fit_idx), jnp.int32)
     val_lengths = train.lengths[val_idx]
     rng = np.random.default_rng([cfg.seed, 1])
     val_t0 = rng.integers(0, val_lengths + 1)  # [n_val]
     val_full = rng.random(len(val_idx)) < cfg.teacher_forcing
     val_cut = np.where(val_full, val_lengths, val_t0)  # the training cuts' law, drawn once
-    val_cut_j = jnp.asarray(val_cut, jnp.int32)
+    val_cut_j = np.zeros(val_data["lengths"].shape[0], np.int32)
+    val_cut_j[: len(val_cut)] = val_cut
+    val_cut_j = jnp.asarray(val_cut_j)
 
     d, m, y = train.states.shape[2], train.motor.shape[1], train.n_outputs
     key_init, key_train = jax.random.split(jax.random.key(cfg.seed))
@@ -460,7 +500,6 @@ def fit_recurrent(
     tf = jnp.asarray(cfg.teacher_forcing, jnp.float32)
     opt_state = _optimizer(lr, clip).init(params)
     t_max = jnp.asarray(train.n_steps, jnp.float32)
-    batch_size = min(cfg.batch_size, len(fit_idx))
 
     best, best_epoch, best_params, stopped = math.inf, -1, params, False
     train_hist: list[float] = []
@@ -468,7 +507,17 @@ def fit_recurrent(
     for epoch in range(cfg.max_epochs):
         key_train, key_epoch = jax.random.split(key_train)
         params, opt_state, loss = _epoch_jit(
-            graphdef, batch_size, params, opt_state, key_epoch, fit_data, t_max, lr, clip, tf
+            graphdef,
+            batch_size,
+            params,
+            opt_state,
+            key_epoch,
+            fit_data,
+            n_real,
+            t_max,
+            lr,
+            clip,
+            tf,
         )
         val = float(_mean_nll_jit(graphdef, params, val_data, val_cut_j, t_max))
         train_hist.append(float(loss))

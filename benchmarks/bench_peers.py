@@ -6,7 +6,8 @@
 The fold is a seeded random split of the dataset's pushes (``--test-fraction`` held out), built
 by the pipeline's own ``fold_data``; the peers are built from the config's ``[compare]`` by the
 registry and run through the protocol exactly as ``experiments.peers.peer_predictions`` does
-(the same inner split). Printed per peer: fit and predict seconds, its size, the accuracy of a
+(the same inner split). Printed per peer: fit and predict wall seconds (and the process's CPU
+seconds: on a shared machine the wall time is the CPU time stretched by the load), its size, the accuracy of a
 few modes, and the number of compiled recurrent programs after it (a second fold of the same
 shape compiles none: ``--folds 2``).
 """
@@ -72,13 +73,13 @@ def main() -> None:
         inner = inner_fold(fd, *selection_split(len(fd.train), cfg.selection_fraction, ev.seed))
         for key in args.peers or cfg.peer_keys:
             peer = PEERS[key].build(cfg)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fitted = peer.fit(fd, inner=inner, seed=ev.seed)
             t_fit = time.perf_counter() - t0
             preds = fitted.predict(
                 fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=ev.backoff
             )
-            t_all = time.perf_counter() - t0
+            t_all, cpu = time.perf_counter() - t0, time.process_time() - c0
             by = {(s.mode, s.horizon): s for s in fold_scores(preds)}
             acc = ", ".join(
                 f"{m}{'' if h is None else f' h={h}'} {by[(m, h)].accuracy:.3f}"
@@ -88,7 +89,8 @@ def main() -> None:
             d = dict(preds[0].details)
             extra = "".join(f", {k} {d[k]:g}" for k in ("epochs", "eps", "encoding") if k in d)
             print(
-                f"  {PEERS.label(key)}: fit {t_fit:.1f} s, fit + predict {t_all:.1f} s, "
+                f"  {PEERS.label(key)}: fit {t_fit:.1f} s, fit + predict {t_all:.1f} s "
+                f"(CPU {cpu:.1f} s), "
                 f"learn_seconds {fitted.learn_seconds:.1f}, size {fitted.size}{extra}; {acc}; "
                 f"compiled programs {_compiled()}",
                 flush=True,

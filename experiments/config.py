@@ -408,7 +408,7 @@ RecurrentCell = Literal["lstm", "gru"]
 
 @dataclasses.dataclass(frozen=True)
 class CompareConfig:
-    """The peers on the same folds (issue 11; experiments.peers): AALpy's IOAlergia and a
+    """The peers on the same folds (experiments.peers): AALpy's IOAlergia and a
     recurrent network, scored in the evaluation's modes beside CrySSMEx.
 
     aalpy:      learn passive IOAlergia on each fold's training pushes (symbols only, no poses).
@@ -419,12 +419,12 @@ class CompareConfig:
                 and 1 of configs/compare.toml: at eps <= 0.5 IOAlergia merges everything into
                 1-2 states with every encoding (filtered accuracy 0.58-0.73); with the constant
                 symbol it needs eps 1.5-2 (160-370 states, filtered accuracy 0.86-0.91 there).
-                The issue's 0.005-0.5 alone would not give it a fair chance.
+                The low range 0.005-0.5 alone would not give it a fair chance.
     encodings:  input symbols IOAlergia learns from, from "run" (the run's own [encoding]
                 symbol), "speed" (the push's speed only: 3 symbols) and "constant" (one symbol).
                 With the time step in the run's symbol, inputs at different depths of the prefix
                 tree never meet, so IOAlergia merges everything into one state (the per-symbol
-                table, issue 11); the others let it learn from recurring symbols.
+                table); the others let it learn from recurring symbols.
     selection_fraction: share of each fold's training pushes held out (seeded by
                 [evaluation] seed) to pick the best (encoding, eps) per mode; the chosen setting
                 is then learned on all the fold's training pushes. The test pushes never choose.

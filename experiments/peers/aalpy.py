@@ -22,7 +22,7 @@ is out of date, the code reads pairs):
 
 AALpy has no likelihood function: its learned model becomes a ``cx.Transitions`` table
 (probabilities as weights) and is scored by the experiments' k-fold evaluation itself
-(``experiments.peers.ioalergia_predictions``: the one forward pass, the one scorer).
+(``experiments.peers.ioalergia``: the one forward pass, the one scorer).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""A recurrent next-label predictor: the LSTM (or GRU) peer of CrySSMEx (issue 11, item 2).
+"""A recurrent next-label predictor: the LSTM (or GRU) peer of CrySSMEx.
 
 A yardstick, not the product: a small recurrent network that reads a push step by step and
 predicts the distribution of the next output label, in every evaluation mode of the automaton
@@ -36,6 +36,11 @@ GRU cells (``nnx.OptimizedLSTMCell``, ``nnx.GRUCell``) and the functional ``spli
 so the parameters are a plain pytree that ``jax.jit``, ``jax.vmap``, ``lax.scan`` and optax handle;
 flax 0.12 installs beside jax 0.10.2 without changing jax, jaxlib or orbax. Optax trains it (adam
 with global-norm clipping), the optimiser the project already uses.
+
+Compiled once per shape: the pushes are padded (empty pushes, empty steps) to ``bucket``ed
+counts, so every fit and prediction of about the same size -- the folds of one run -- reuses one
+program for the epoch, the validation loss and the prediction; a batch of padding only leaves
+the parameters alone.
 
 Determinism: the validation split is a NumPy permutation of the seed, the initial parameters,
 batch order and cuts come from ``jax.random.key(seed)``; on the CPU the same data and config give

@@ -1,4 +1,4 @@
-"""The comparison table of issue 11: CrySSMEx beside its peers (IOAlergia, the recurrent network)
+"""The comparison table: CrySSMEx beside its peers (IOAlergia, the recurrent network)
 and the baselines, per mode, on the same folds (``evaluation.json``'s records).
 
 One function, :func:`compare_markdown`, used by the report (``report.md``'s "Peers" section) and

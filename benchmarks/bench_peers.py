@@ -29,7 +29,7 @@ from experiments.evaluate import (
     inner_fold,
     selection_split,
 )
-from experiments.peers import PEERS
+from experiments.peers import ENCODINGS, PEERS
 from experiments.pipeline import fold_data
 
 
@@ -87,7 +87,14 @@ def main() -> None:
                 if (m, h) in by
             )
             d = dict(preds[0].details)
-            extra = "".join(f", {k} {d[k]:g}" for k in ("epochs", "eps", "encoding") if k in d)
+            extra = f", epochs {d['epochs']:g}" if "epochs" in d else ""
+            chosen = sorted(
+                {(dict(p.details)["encoding"], dict(p.details)["eps"]) for p in preds}
+                if "eps" in d
+                else ()
+            )
+            if chosen:  # IOAlergia: the (encoding, eps) settings the inner split chose
+                extra += ", chosen " + " ".join(f"{ENCODINGS[int(e)]}/{x:g}" for e, x in chosen)
             print(
                 f"  {PEERS.label(key)}: fit {t_fit:.1f} s, fit + predict {t_all:.1f} s "
                 f"(CPU {cpu:.1f} s), "

@@ -82,33 +82,12 @@ def fold_predictions(
 
 
 def compare_predictions(config: ExperimentConfig, fd: FoldData) -> list[Prediction]:
-    """The peers' rows of a fold ([compare]; experiments.peers): IOAlergia (the (encoding, eps)
-    sweep, best per mode on the training pushes) and the recurrent network, in every mode. A peer
-    whose optional extra is missing is left out (logged)."""
-    from experiments.peers import ioalergia_predictions, recurrent_predictions  # they import us
+    """The peers' rows of a fold (``[compare]``; ``experiments.peers.peer_predictions``)."""
+    from experiments.peers import peer_predictions  # the peers import this package
 
     if config.compare is None:
         raise ConfigError("compare_predictions: the config has no [compare] table")
-    cfg, ev = config.compare, config.evaluation
-    preds: list[Prediction] = []
-    if cfg.aalpy:
-        try:
-            preds += ioalergia_predictions(
-                fd,
-                cfg,
-                horizons=ev.horizons,
-                filter_outputs=ev.filter_outputs,
-                seed=ev.seed,
-                backoff=ev.backoff,
-            )
-        except ImportError as e:
-            log(f"evaluate: [compare] aalpy needs AALpy ({e}); rows left out")
-    if cfg.recurrent:
-        try:
-            preds += recurrent_predictions(fd, cfg, horizons=ev.horizons, seed=ev.seed)
-        except ImportError as e:
-            log(f"evaluate: [compare] recurrent needs flax ({e}); rows left out")
-    return preds
+    return peer_predictions(config, fd)
 
 
 def score_fold(

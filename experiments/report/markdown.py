@@ -515,7 +515,7 @@ def evaluation_markdown(
     ]
     for r in records:
         plain = r.baseline or r.method in LOOKUPS
-        name = label(r.method) if plain else f"**{r.method}**"
+        name = label(r.method) if plain else f"**{label(r.method)}**"
         lam = r.smoothing_weight.mean
         smooth = _pm(r.log_likelihood_smoothed) + (f" ({lam:.2g})" if math.isfinite(lam) else "")
         lines.append(

@@ -49,11 +49,13 @@ def test_reproduce_config_is_the_issue_grid_on_the_paper_pushes():
         assert c.events.components[:6] == paper.events.components[:6]
 
 
-def test_generalise_config_is_the_full_grid_on_every_split_kind():
+def test_generalise_config_is_the_full_grid_and_its_peers_on_every_split_kind():
     from experiments.evaluate.splits import SPLIT_KINDS
 
     gen = load_config(CONFIGS / "generalise.toml")
     grid = load_config(CONFIGS / "full_grid.toml")
     assert gen.evaluation.split_kinds == SPLIT_KINDS
+    assert gen.compare is not None and set(gen.compare.peer_keys) == {"ioalergia", "lstm", "gru"}
     diff = config_diff(config_to_dict(gen), config_to_dict(grid))
-    assert set(diff) <= {"name", "description", "evaluation.split"}, diff
+    assert {k.split(".")[0] for k in diff} <= {"name", "description", "evaluation", "compare"}
+    assert {k for k in diff if k.startswith("evaluation.")} == {"evaluation.split"}, diff

@@ -7,6 +7,7 @@ prediction / action uncertainty built on it.
 """
 
 from cryssmex_jax._config import MERGE_MODES, SPLIT_MODES, ExtractConfig
+from cryssmex_jax._errors import InputError, MachineError
 from cryssmex_jax._events import Events
 from cryssmex_jax._extract import (
     STOP_REASONS,
@@ -41,8 +42,10 @@ __all__ = [
     "ExtractContext",
     "ExtractResult",
     "ExtractState",
+    "InputError",
     "IterationRecord",
     "Machine",
+    "MachineError",
     "Normalizer",
     "Prediction",
     "Transitions",

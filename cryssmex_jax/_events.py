@@ -13,6 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+_F32_MAX = float(np.finfo(np.float32).max)
+
 
 def _as_symbols(values, name: str) -> np.ndarray:
     arr = np.asarray(values)
@@ -36,15 +38,20 @@ def _as_vectors(values, name: str) -> np.ndarray:
     arr = np.asarray(values)
     if arr.dtype.kind not in "fiub":
         raise ValueError(f"{name}: state vectors must be numeric, got dtype {arr.dtype}")
-    arr = arr.astype(np.float32)
     if arr.ndim != 2:
         raise ValueError(
             f"{name}: expected a 2-D array [N, D] of state vectors, got shape {arr.shape}"
         )
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
-        raise ValueError(f"{name}: state vectors contain NaN or inf (first at row {bad})")
-    return arr
+    if arr.dtype.kind == "f":
+        # Checked before the cast: a float64 beyond float32's range would become inf.
+        bad = ~np.isfinite(arr) | (np.abs(arr) > _F32_MAX)
+        if np.any(bad):
+            r, c = (int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"{name}: row {r}, component {c} is {float(arr[r, c])!r}; state vectors must be "
+                f"finite float32 values (no NaN or inf, |v| <= {_F32_MAX:.7g})"
+            )
+    return arr.astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -79,6 +79,7 @@ from cryssmex_jax._quantizer import (
     merge_redirect,
     split,
 )
+from cryssmex_jax._scale import exponent_for, rescale
 
 STOP_REASONS = (
     "deterministic",
@@ -420,7 +421,9 @@ class Context:
 
     The event rows are padded from N to ``nb`` = :func:`bucket` (N) (zero vectors, symbol 0;
     masked by ``n_valid`` in every kernel) and the symbol value tables to a power of two, so
-    event sets of similar size share the compiled units (module docstring).
+    event sets of similar size share the compiled units (module docstring). The vectors are
+    multiplied by ``2**scale_exponent`` (``_scale``: exact; 0 for data of ordinary magnitude),
+    so their squared distances neither overflow nor underflow float32.
     """
 
     cfg: ExtractConfig
@@ -431,6 +434,7 @@ class Context:
     ranks: tuple  # dense symbol ranks (x_rank [nb], y_rank [nb], x_values, y_values (padded))
     nb: int  # padded event count
     n_valid: jax.Array  # int32 []: N, the real events
+    scale_exponent: int = 0  # the vectors are the events' x 2**scale_exponent
 
     @classmethod
     def build(cls, events: Events, cfg: ExtractConfig, pad: bool = True) -> Context:
@@ -452,8 +456,9 @@ class Context:
         ranks = tuple(
             jnp.asarray(a.astype(np.int32)) for a in (rows(xr), rows(yr), table(xv), table(yv))
         )
+        k = exponent_for(max(np.abs(events.state).max(), np.abs(events.next_state).max()))
         vec = np.zeros((2 * nb, d), np.float32)
-        vec[:n], vec[nb : nb + n] = events.state, events.next_state
+        vec[:n], vec[nb : nb + n] = (rescale(v, k) for v in (events.state, events.next_state))
         return cls(
             cfg=cfg,
             events=events,
@@ -463,6 +468,7 @@ class Context:
             ranks=ranks,
             nb=nb,
             n_valid=jnp.asarray(n, jnp.int32),
+            scale_exponent=k,
         )
 
     @property
@@ -707,6 +713,7 @@ def _machine(ctx: Context, st: ExtractState) -> Machine:
         # number the doubling extractor wrote, so machine files keep their bytes.
         capacity=_capacity(n, ctx.cfg.initial_capacity, CAP_GROWTH),
         chunk_size=ctx.cfg.chunk_size,
+        scale_exponent=ctx.scale_exponent,
     )
 
 

@@ -14,13 +14,36 @@ import jax.numpy as jnp
 import numpy as np
 
 from cryssmex_jax._compiled import cached_jit
+from cryssmex_jax._errors import InputError, MachineError
 from cryssmex_jax._forward import Transitions, forward
 from cryssmex_jax._normalize import Normalizer
-from cryssmex_jax._quantizer import LEAF, Quantizer, pad_rows
+from cryssmex_jax._quantizer import DEAD, INTERNAL, LEAF, Quantizer, pad_rows
 from cryssmex_jax._quantizer import quantize as _quantize_kernel
+from cryssmex_jax._scale import component_limit, rescale
 
 _FORMAT = "cryssmex_jax.Machine"
 _VERSION = 1
+# The keys of a machine document: every one required, the optional ones written only when they
+# differ from their default (so machines without them keep their bytes).
+_KEYS = (
+    "capacity",
+    "child",
+    "chunk_size",
+    "dim",
+    "format",
+    "kind",
+    "mv_count",
+    "mv_start",
+    "n_inputs",
+    "n_outputs",
+    "n_states",
+    "transitions",
+    "vectors",
+    "version",
+)
+_OPTIONAL_KEYS = ("normalizer", "scale_exponent")
+_TRANSITION_KEYS = ("count", "next_q", "q", "x", "y")
+_MAX_EXPONENT = 300  # |scale_exponent|: 2**k stays a finite, normal float64
 
 
 @cached_jit(static_argnames="chunk")
@@ -52,6 +75,7 @@ class Machine:
         n_outputs: int,
         capacity: int,
         chunk_size: int = 16384,
+        scale_exponent: int = 0,
     ):
         self._kind = np.asarray(kind, np.int32)
         self._mv_start = np.asarray(mv_start, np.int32)
@@ -65,21 +89,128 @@ class Machine:
         self.n_outputs = int(n_outputs)
         self.capacity = int(capacity)
         self.chunk_size = int(chunk_size)
+        self.scale_exponent = int(scale_exponent)
         live = self._kind == LEAF
         self.n_states = int(live.sum())
         self._leaf_state = np.where(live, np.cumsum(live) - 1, -1)
         self._state_node = np.flatnonzero(live)
-        n_nodes = self._kind.shape[0]
-        if self.capacity < n_nodes:
-            raise ValueError(f"Machine: capacity {capacity} < number of nodes {n_nodes}")
+        self._check_arrays()
         t = transitions
-        if len(t) and (t.q.max() >= self.n_states or t.next_q.max() >= self.n_states):
-            raise ValueError("Machine: transitions refer to a state >= n_states")
+        self._input_symbols = np.unique(t.x)
         self._pair_start, self._pair_end = t.pair_start, t.pair_end
         self._pair_n = t.pair_total
         self._pair_q = t.q[self._pair_start]
         self._pair_x = t.x[self._pair_start]
         self._normalizer = Normalizer.identity(self.dim)
+
+    def _check_arrays(self) -> None:
+        """Shapes, index ranges, finiteness and an acyclic quantizer (the descent must end at a
+        live leaf for every vector); raises :class:`MachineError` naming the array and value."""
+        kind, start, count, vec, child = (
+            self._kind,
+            self._mv_start,
+            self._mv_count,
+            self._vectors,
+            self._child,
+        )
+        n = kind.shape[0] if kind.ndim == 1 else 0
+        if kind.ndim != 1 or n == 0:
+            raise MachineError(
+                f"Machine: kind must be int[n_nodes] with n_nodes >= 1, got {kind.shape}"
+            )
+        for name, a, size in (
+            ("mv_start", start, n),
+            ("mv_count", count, n),
+            ("child", child, n - 1),
+        ):
+            if a.shape != (size,):
+                raise MachineError(f"Machine: {name} must have shape ({size},), got {a.shape}")
+        if vec.ndim != 2 or vec.shape[0] != n - 1 or vec.shape[1] < 1:
+            raise MachineError(
+                f"Machine: vectors must have shape ({n - 1}, D >= 1), got {vec.shape}"
+            )
+        bad = ~np.isin(kind, (INTERNAL, LEAF, DEAD))
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise MachineError(f"Machine: kind[{i}] = {int(kind[i])} is not a node kind (1, 2, 3)")
+        if kind[0] == DEAD:
+            raise MachineError("Machine: the root node (kind[0]) is a dead leaf")
+        if self.n_states == 0:
+            raise MachineError("Machine: the quantizer has no live leaf (no state)")
+        if not np.all(np.isfinite(vec)):
+            r, c = (int(i) for i in np.argwhere(~np.isfinite(vec))[0])
+            raise MachineError(f"Machine: vectors[{r}][{c}] = {float(vec[r, c])!r} is not finite")
+        lim = component_limit(vec.shape[1])
+        if vec.size and np.abs(vec).max() > lim:
+            r, c = (int(i) for i in np.argwhere(np.abs(vec) > lim)[0])
+            raise MachineError(
+                f"Machine: vectors[{r}][{c}] = {float(vec[r, c])!r} exceeds {lim:.3g} (float32 "
+                "squared distances would overflow)"
+            )
+        inner = np.flatnonzero(kind == INTERNAL)
+        lo, k = start[inner].astype(np.int64), count[inner].astype(np.int64)
+        bad = (k < 1) | (lo < 0) | (lo + k > n - 1)
+        if np.any(bad):
+            i = int(inner[np.flatnonzero(bad)[0]])
+            raise MachineError(
+                f"Machine: node {i} has model vectors {int(start[i])}..{int(start[i]) + int(count[i]) - 1}, "
+                f"outside 0..{n - 2}"
+            )
+        bad = (child < 0) | (child >= n)
+        bad[~bad] = kind[child[~bad]] == DEAD
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise MachineError(
+                f"Machine: child[{i}] = {int(child[i])} is not a live node (0..{n - 1}, not dead)"
+            )
+        # Kahn's algorithm on the edges node -> child of its model vectors: a cycle would make
+        # the descent loop for ever.
+        mv = (
+            np.concatenate([np.arange(a, a + b) for a, b in zip(lo, k, strict=True)])
+            if len(inner)
+            else np.zeros(0, np.int64)
+        )
+        indeg = np.bincount(child[mv], minlength=n)
+        out = dict(zip(inner.tolist(), np.split(child[mv], np.cumsum(k)[:-1]), strict=True))
+        todo = [int(i) for i in np.flatnonzero(indeg == 0)]
+        done = 0
+        while todo:
+            i = todo.pop()
+            done += 1
+            for c in out.get(i, ()):
+                indeg[c] -= 1
+                if indeg[c] == 0:
+                    todo.append(int(c))
+        if done < n:
+            raise MachineError("Machine: the quantizer's child pointers form a cycle")
+        if self.capacity < n:
+            raise MachineError(f"Machine: capacity {self.capacity} < number of nodes {n}")
+        if self.chunk_size < 1:
+            raise MachineError(f"Machine: chunk_size {self.chunk_size} must be >= 1")
+        if self.n_inputs < 1 or self.n_outputs < 1:
+            raise MachineError(
+                f"Machine: n_inputs {self.n_inputs} and n_outputs {self.n_outputs} must be >= 1"
+            )
+        if abs(self.scale_exponent) > _MAX_EXPONENT:
+            raise MachineError(
+                f"Machine: scale_exponent {self.scale_exponent} is outside -{_MAX_EXPONENT}..{_MAX_EXPONENT}"
+            )
+        t = self.transitions
+        if not isinstance(t, Transitions):
+            raise MachineError(
+                f"Machine: transitions must be a cx.Transitions, got {type(t).__name__}"
+            )
+        for name, a, size in (
+            ("q", t.q, self.n_states),
+            ("next_q", t.next_q, self.n_states),
+            ("x", t.x, self.n_inputs),
+            ("y", t.y, self.n_outputs),
+        ):
+            if len(t) and a.max() >= size:
+                i = int(np.argmax(a))
+                raise MachineError(
+                    f"Machine: transitions.{name}[{i}] = {int(a[i])} is out of range 0..{size - 1}"
+                )
 
     # ----------------------------------------------------------------- normaliser
     @property
@@ -131,20 +262,66 @@ class Machine:
     # ----------------------------------------------------------------- using it
     def quantize(self, vectors) -> np.ndarray:
         """Λ(v): raw [N, D] -> int [N], nearest model vector at each node down to a leaf (spec §3),
-        after :attr:`normalizer`."""
-        v = np.asarray(vectors)
-        if v.ndim == 2 and v.shape[1] == self.dim and not self._normalizer.is_identity:
-            v = self._normalizer.apply(v)
-        v = np.asarray(v, np.float32)
-        if v.ndim != 2 or v.shape[1] != self.dim:
-            raise ValueError(f"quantize: expected vectors [N, {self.dim}], got shape {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise ValueError("quantize: vectors contain NaN or inf")
+        after :attr:`normalizer` and the extractor's exact ``2**scale_exponent`` (``_scale``).
+
+        Raises :class:`InputError` for a row with a NaN / inf component or one so large that its
+        squared distances overflow float32 (naming the row, component and value)."""
+        raw = np.asarray(vectors)
+        if raw.ndim != 2 or raw.shape[1] != self.dim or raw.dtype.kind not in "fiub":
+            raise InputError(
+                f"quantize: expected numeric vectors [N, {self.dim}], got {raw.dtype} {raw.shape}"
+            )
+        v = raw if self._normalizer.is_identity else self._normalizer.apply(raw)
+        a = np.abs(np.asarray(v, np.float64)) * 2.0**self.scale_exponent
+        lim = component_limit(self.dim)
+        bad = ~(a <= lim)  # NaN too
+        if np.any(bad):
+            r, c = (int(i) for i in np.argwhere(bad)[0])
+            val, norm = float(raw[r, c]), float(np.asarray(v, np.float64)[r, c])
+            if not np.isfinite(norm):
+                raise InputError(f"quantize: row {r}, component {c} is {val!r}: not finite")
+            where = "" if self._normalizer.is_identity else f" ({norm:.3g} after the normaliser)"
+            raise InputError(
+                f"quantize: row {r}, component {c} is {val!r}{where}: beyond "
+                f"±{lim * 2.0**-self.scale_exponent:.3g}, where float32 squared distances overflow"
+            )
+        v = rescale(v, self.scale_exponent)
         if v.shape[0] == 0:
             return np.zeros(0, np.int64)
         return np.asarray(_quantize_jit(self.quantizer(), jnp.asarray(v), self.chunk_size)).astype(
             np.int64
         )
+
+    @property
+    def input_symbols(self) -> np.ndarray:
+        """int64 [k]: the input symbols the machine observed (sorted)."""
+        return self._input_symbols
+
+    def check_inputs(self, inputs, unseen: str = "error") -> np.ndarray:
+        """``inputs`` as int64 (any shape, ``-1`` = padding), checked: with ``unseen="error"`` a
+        symbol the machine never observed raises :class:`InputError` naming it and its position;
+        with ``unseen="no_mass"`` it is allowed (its transitions carry no mass, the documented
+        rule of prediction and uncertainty). Below -1 is always an error."""
+        if unseen not in ("error", "no_mass"):
+            raise ValueError(f"unseen={unseen!r}; allowed values are 'error', 'no_mass'")
+        xs = np.asarray(inputs)
+        if xs.size and xs.dtype.kind not in "iu":
+            raise InputError(f"input symbols must be integers, got dtype {xs.dtype}")
+        xs = xs.astype(np.int64)
+        bad = xs < -1
+        if unseen == "error":
+            bad |= (xs >= 0) & ~np.isin(xs, self._input_symbols)
+        if np.any(bad):
+            at = tuple(int(i) for i in np.argwhere(bad)[0])
+            x = int(xs[at])
+            why = (
+                "below -1 (the padding symbol)"
+                if x < -1
+                else f"never observed by the machine ({len(self._input_symbols)} symbols in "
+                f"0..{self.n_inputs - 1}; pass unseen='no_mass' to give it no mass)"
+            )
+            raise InputError(f"input symbol {x} at position {list(at)} is {why}")
+        return xs
 
     def _pair_index(self, q: int, x: int) -> int:
         """Index of observed pair (q, x), or -1."""
@@ -161,9 +338,9 @@ class Machine:
         """float64 [n_outputs, n_states]: ``p(q', y | q, x)``; all zero for an unobserved pair (spec §2)."""
         q, x = int(q), int(x)
         if not 0 <= q < self.n_states:
-            raise ValueError(f"transition: state q={q} out of range 0..{self.n_states - 1}")
+            raise InputError(f"transition: state q={q} out of range 0..{self.n_states - 1}")
         if x < 0:
-            raise ValueError(f"transition: input x={x} must be >= 0")
+            raise InputError(f"transition: input x={x} must be >= 0")
         out = np.zeros((self.n_outputs, self.n_states))
         i = self._pair_index(q, x)
         if i >= 0:
@@ -172,20 +349,21 @@ class Machine:
             out[t.y[sl], t.next_q[sl]] = t.count[sl] / self._pair_n[i]
         return out
 
-    def predict_outputs(self, start_vector, inputs) -> np.ndarray:
+    def predict_outputs(self, start_vector, inputs, unseen: str = "error") -> np.ndarray:
         """float64 [T, n_outputs]: output distributions along ``inputs`` from ``start_vector`` (spec §5).
 
         ``P(y) ∝ Σ_q P(q) Σ_q' p(q', y | q, x)``; ``P'(q') ∝ Σ_q P(q) Σ_y p(q', y | q, x)``.
         A row is all 0 where the machine has no mass (unobserved transition); the
         state distribution is renormalised over the mass that remains. One sequence of
-        :func:`cryssmex_jax.forward` in open loop.
+        :func:`cryssmex_jax.forward` in open loop. ``unseen``: see :meth:`check_inputs`.
         """
         s = np.asarray(start_vector, np.float64).reshape(1, -1)
         xs = np.asarray(inputs)
         if xs.ndim != 1 or (xs.size and xs.dtype.kind not in "iu"):
-            raise ValueError("predict_outputs: inputs must be a 1-D integer array")
+            raise InputError("predict_outputs: inputs must be a 1-D integer array")
         if xs.size and xs.min() < 0:
-            raise ValueError(f"predict_outputs: input symbol {xs.min()} is negative")
+            raise InputError(f"predict_outputs: input symbol {xs.min()} is negative")
+        xs = self.check_inputs(xs, unseen)
         b0 = np.zeros((1, self.n_states))
         b0[0, self.quantize(s)[0]] = 1.0
         out, _, _ = forward(self.transitions, b0, xs[None, :], n_outputs=self.n_outputs)
@@ -193,15 +371,17 @@ class Machine:
 
     def model_vectors(self, q: int) -> np.ndarray:
         """[k, D]: the model vectors whose pointer leads to state ``q``'s leaf (spec §5), in raw
-        units (float32 as stored with the identity normaliser, else float64 through its inverse)."""
+        units (float32 as stored with the identity normaliser and no rescaling, else float64
+        through their inverses)."""
         q = int(q)
         if not 0 <= q < self.n_states:
-            raise ValueError(f"model_vectors: state q={q} out of range 0..{self.n_states - 1}")
+            raise InputError(f"model_vectors: state q={q} out of range 0..{self.n_states - 1}")
         n_mv = self.n_nodes - 1
         hits = np.flatnonzero(self._child[:n_mv] == self._state_node[q])
-        if self._normalizer.is_identity:
+        if self._normalizer.is_identity and self.scale_exponent == 0:
             return self._vectors[hits].copy()
-        return self._normalizer.invert(self._vectors[hits].astype(np.float64))
+        v = self._vectors[hits].astype(np.float64) * 2.0**-self.scale_exponent
+        return self._normalizer.invert(v)
 
     # ----------------------------------------------------------------- serialisation
     def to_dict(self) -> dict:
@@ -233,6 +413,8 @@ class Machine:
         # and files without the key load as identity.
         if not self._normalizer.is_identity:
             d["normalizer"] = self._normalizer.to_dict()
+        if self.scale_exponent != 0:
+            d["scale_exponent"] = self.scale_exponent
         return d
 
     def to_json(self) -> str:
@@ -241,39 +423,79 @@ class Machine:
 
     @classmethod
     def from_json(cls, text: str) -> Machine:
-        """Inverse of :meth:`to_json`; raises ``ValueError`` on a malformed document."""
+        """Inverse of :meth:`to_json`. Every key, type, shape and index is checked: a malformed
+        document raises :class:`MachineError` (a ``ValueError``) with one line naming the key."""
         try:
             d = json.loads(text)
-        except json.JSONDecodeError as err:
-            raise ValueError(f"Machine.from_json: not JSON ({err})") from None
-        if not isinstance(d, dict) or d.get("format") != _FORMAT:
-            raise ValueError(f"Machine.from_json: 'format' must be {_FORMAT!r}")
-        if d.get("version") != _VERSION:
-            raise ValueError(f"Machine.from_json: unsupported version {d.get('version')!r}")
+        except (json.JSONDecodeError, TypeError) as err:
+            raise MachineError(f"Machine.from_json: not JSON ({err})") from None
+        if not isinstance(d, dict):
+            raise MachineError(f"Machine.from_json: expected a JSON object, got {type(d).__name__}")
+        missing = [k for k in _KEYS if k not in d]
+        unknown = sorted(set(d) - set(_KEYS) - set(_OPTIONAL_KEYS))
+        if missing or unknown:
+            what = f"missing key {missing[0]!r}" if missing else f"unknown key {unknown[0]!r}"
+            raise MachineError(f"Machine.from_json: {what}")
+        if d["format"] != _FORMAT:
+            raise MachineError(
+                f"Machine.from_json: 'format' must be {_FORMAT!r}, got {d['format']!r}"
+            )
+        if d["version"] != _VERSION:
+            raise MachineError(f"Machine.from_json: unsupported version {d['version']!r}")
+        ints = {
+            k: _int(d, k)
+            for k in ("n_states", "n_inputs", "n_outputs", "dim", "capacity", "chunk_size")
+        }
+        t = d["transitions"]
+        if not isinstance(t, dict) or sorted(t) != list(_TRANSITION_KEYS):
+            keys = sorted(t) if isinstance(t, dict) else type(t).__name__
+            raise MachineError(
+                f"Machine.from_json: 'transitions' must have exactly the keys {list(_TRANSITION_KEYS)}, got {keys}"
+            )
+        vectors = _array(d["vectors"], "vectors", float)
+        n_mv = len(d["vectors"]) if isinstance(d["vectors"], list) else 0
+        if vectors.shape != (n_mv, ints["dim"]) and not (n_mv == 0 and vectors.size == 0):
+            raise MachineError(
+                f"Machine.from_json: 'vectors' must be [n_nodes - 1, dim={ints['dim']}], got shape {vectors.shape}"
+            )
         try:
-            vectors = np.asarray(d["vectors"], np.float32).reshape(-1, int(d["dim"]))
-            m = cls(
-                kind=np.asarray(d["kind"], np.int32),
-                mv_start=np.asarray(d["mv_start"], np.int32),
-                mv_count=np.asarray(d["mv_count"], np.int32),
-                vectors=vectors,
-                child=np.asarray(d["child"], np.int32),
-                transitions=Transitions(
-                    **{k: d["transitions"][k] for k in ("q", "x", "y", "next_q", "count")}
-                ),
-                n_inputs=d["n_inputs"],
-                n_outputs=d["n_outputs"],
-                capacity=d["capacity"],
-                chunk_size=d["chunk_size"],
+            table = Transitions(
+                **{
+                    k: _array(t[k], f"transitions.{k}", None if k == "count" else int)
+                    for k in _TRANSITION_KEYS
+                }
             )
-            if "normalizer" in d:
-                m = m.with_normalizer(Normalizer.from_dict(d["normalizer"]))
-        except KeyError as err:
-            raise ValueError(f"Machine.from_json: missing key {err}") from None
-        if m.n_states != d["n_states"]:
-            raise ValueError(
-                f"Machine.from_json: n_states {d['n_states']} does not match the quantizer"
+        except MachineError:
+            raise
+        except ValueError as err:
+            raise MachineError(f"Machine.from_json: 'transitions': {err}") from None
+        m = cls(
+            kind=_array(d["kind"], "kind", int),
+            mv_start=_array(d["mv_start"], "mv_start", int),
+            mv_count=_array(d["mv_count"], "mv_count", int),
+            vectors=vectors.reshape(-1, ints["dim"]).astype(np.float32),
+            child=_array(d["child"], "child", int),
+            transitions=table,
+            n_inputs=ints["n_inputs"],
+            n_outputs=ints["n_outputs"],
+            capacity=ints["capacity"],
+            chunk_size=ints["chunk_size"],
+            scale_exponent=_int(d, "scale_exponent") if "scale_exponent" in d else 0,
+        )
+        if m.n_states != ints["n_states"]:
+            raise MachineError(
+                f"Machine.from_json: 'n_states' is {ints['n_states']}, the quantizer has {m.n_states} live leaves"
             )
+        if "normalizer" in d:
+            try:
+                norm = Normalizer.from_dict(d["normalizer"])
+            except ValueError as err:
+                raise MachineError(f"Machine.from_json: 'normalizer': {err}") from None
+            if norm.dim != m.dim:
+                raise MachineError(
+                    f"Machine.from_json: 'normalizer' has {norm.dim} components, the vectors {m.dim}"
+                )
+            m = m.with_normalizer(norm)
         return m
 
     def to_dot(self, kind: str = "mealy") -> str:
@@ -311,3 +533,30 @@ class Machine:
             f"Machine(n_states={self.n_states}, n_inputs={self.n_inputs}, "
             f"n_outputs={self.n_outputs}, deterministic={self.is_deterministic})"
         )
+
+
+def _int(d: dict, key: str) -> int:
+    """``d[key]`` as an int (a JSON integer, not a bool or float)."""
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise MachineError(f"Machine.from_json: {key!r} must be an integer, got {v!r}")
+    return v
+
+
+def _array(v, key: str, kind) -> np.ndarray:
+    """A JSON list as an array: ``kind`` int (int32 values), float (finite values), None (numbers)."""
+    if not isinstance(v, list):
+        raise MachineError(f"Machine.from_json: {key!r} must be a list, got {type(v).__name__}")
+    try:
+        a = np.asarray(v)
+    except ValueError:
+        raise MachineError(f"Machine.from_json: {key!r} is a ragged list") from None
+    if a.size == 0:
+        return np.zeros(a.shape, np.int64 if kind is int else np.float64)
+    if a.dtype.kind not in ("iu" if kind is int else "iuf"):
+        raise MachineError(
+            f"Machine.from_json: {key!r} must hold {'integers' if kind is int else 'numbers'}, got {a.dtype}"
+        )
+    if kind is int and (a.min() < -(2**31) or a.max() >= 2**31):
+        raise MachineError(f"Machine.from_json: {key!r} has values outside int32")
+    return a

@@ -109,6 +109,7 @@ def predict_batch(
     inputs: np.ndarray,
     *,
     centroids: np.ndarray | None = None,
+    unseen: str = "error",
 ) -> Prediction:
     """Open-loop prediction for N actions at once (Jacobsson 2006 §5; rules in the module docstring).
 
@@ -118,11 +119,14 @@ def predict_batch(
         inputs: int[N, T] input symbols, -1 padding after each action's length.
         centroids: precomputed ``state_centroids(machine)`` (pass it when calling repeatedly
             with one machine; an array [n_states, 0] skips the pose).
+        unseen: ``"error"`` (default): an input symbol the machine never observed raises
+            ``cx.InputError`` naming it; ``"no_mass"``: its transitions carry no mass (the
+            uncertainty rule counts them as ``log|Y|``). ``Machine.check_inputs``.
 
     Returns:
         ``Prediction`` whose fields carry a leading ``[N]`` axis (``start_state`` int64[N]).
     """
-    xs = np.asarray(inputs, dtype=np.int64)
+    xs = machine.check_inputs(inputs, unseen)
     if xs.ndim != 2:
         raise ValueError(f"inputs: expected int[N, T], got shape {xs.shape}")
     sv = np.asarray(start_vectors, dtype=np.float64)
@@ -147,13 +151,15 @@ def predict_batch(
     )
 
 
-def predict(machine: Machine, start_vector: np.ndarray, inputs: np.ndarray) -> Prediction:
+def predict(
+    machine: Machine, start_vector: np.ndarray, inputs: np.ndarray, *, unseen: str = "error"
+) -> Prediction:
     """Open-loop prediction along one action: start_vector float[D], inputs int[T] -> ``Prediction``.
 
     Jacobsson 2006 §5 (parsing): the initial distribution is a point mass on the
     quantized start vector; ``P'(q') ∝ Σ_q P(q) Σ_y p(q', y | q, x)`` and
     ``P(y) ∝ Σ_q P(q) Σ_q' p(q', y | q, x)``; see the module docstring for how
-    missing mass and the predicted pose are defined.
+    missing mass and the predicted pose are defined. ``unseen``: as in :func:`predict_batch`.
     """
     sv = np.asarray(start_vector, dtype=np.float64)
     xs = np.asarray(inputs, dtype=np.int64)
@@ -161,7 +167,7 @@ def predict(machine: Machine, start_vector: np.ndarray, inputs: np.ndarray) -> P
         raise ValueError(f"start_vector: expected float[D], got shape {sv.shape}")
     if xs.ndim != 1:
         raise ValueError(f"inputs: expected int[T], got shape {xs.shape}")
-    p = predict_batch(machine, sv[None, :], xs[None, :])
+    p = predict_batch(machine, sv[None, :], xs[None, :], unseen=unseen)
     return Prediction(
         start_state=int(p.start_state[0]),
         output_probs=p.output_probs[0],
@@ -186,22 +192,26 @@ def _uncertainty(
 
 
 def action_uncertainty_batch(
-    machine: Machine, start_vectors: np.ndarray, inputs: np.ndarray
+    machine: Machine, start_vectors: np.ndarray, inputs: np.ndarray, *, unseen: str = "error"
 ) -> np.ndarray:
     """Uncertainty of N actions: float[N, D] or [D], int[N, T] (-1 padding) -> float64[N] nats.
 
     ``U = Σ_t [mass[t] · H(output_probs[t]) + (1 - mass[t]) · log|Y|]`` over each action's
     own steps (the seed paper's action uncertainty; module docstring for the rule).
+    ``unseen``: as in :func:`predict_batch` (``"no_mass"`` to rank actions with new symbols).
     """
-    xs = np.asarray(inputs, dtype=np.int64)
+    xs = machine.check_inputs(inputs, unseen)
     centroids = np.zeros((machine.n_states, 0))  # the pose is not needed here
-    p = predict_batch(machine, start_vectors, xs, centroids=centroids)
+    p = predict_batch(machine, start_vectors, xs, centroids=centroids, unseen=unseen)
     return _uncertainty(p.output_probs, p.mass, xs >= 0, machine.n_outputs)
 
 
-def action_uncertainty(machine: Machine, start_vector: np.ndarray, inputs: np.ndarray) -> float:
+def action_uncertainty(
+    machine: Machine, start_vector: np.ndarray, inputs: np.ndarray, *, unseen: str = "error"
+) -> float:
     """Uncertainty of one action (nats): summed entropy of its predicted outputs, missing mass
-    counted as ``log|Y|`` per unit per step (module docstring). start_vector float[D], inputs int[T].
+    counted as ``log|Y|`` per unit per step (module docstring). start_vector float[D], inputs int[T];
+    ``unseen``: as in :func:`predict_batch`.
     """
     sv = np.asarray(start_vector, dtype=np.float64)
     xs = np.asarray(inputs, dtype=np.int64)
@@ -209,4 +219,4 @@ def action_uncertainty(machine: Machine, start_vector: np.ndarray, inputs: np.nd
         raise ValueError(
             f"action_uncertainty: expected start_vector float[D] and inputs int[T], got {sv.shape}, {xs.shape}"
         )
-    return float(action_uncertainty_batch(machine, sv[None, :], xs[None, :])[0])
+    return float(action_uncertainty_batch(machine, sv[None, :], xs[None, :], unseen=unseen)[0])

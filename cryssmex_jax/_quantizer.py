@@ -194,7 +194,9 @@ def _descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Arra
         m = start[node] + j  # [C] model vector compared at this step
         diff = v - quant.vectors[m]  # [C, D]
         d = jnp.sum(diff * diff, axis=1)
-        better = inner & (d < best_d)  # strict: ties keep the lower index
+        # Strict: ties keep the lower index. The first model vector is always taken, so a
+        # distance that is inf or NaN still leads to a child and the loop ends.
+        better = inner & ((d < best_d) | (j == 0))
         best_d = jnp.where(better, d, best_d)
         best_c = jnp.where(better, quant.child[m], best_c)
         last = inner & (j + 1 >= count[node])

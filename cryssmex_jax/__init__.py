@@ -4,6 +4,13 @@
 ``Machine`` (quantizer + sparse ``Transitions``), the one forward pass ``forward`` over
 ``Transitions`` (open loop, filtered on outputs / observed states, one step, forecast), and
 prediction / action uncertainty built on it.
+
+Compiled programs are kept on disk between processes by default (JAX's persistent cache and the
+package's serialized executables, under ``$XDG_CACHE_HOME/polyflap-automata/jax``): a second
+process skips compilation. ``POLYFLAP_JAX_CACHE=off`` turns both off, ``POLYFLAP_JAX_CACHE=DIR``
+moves them (``cryssmex_jax._cache``). Errors are ``ValueError`` subclasses with one-line
+messages: ``MachineError`` (a malformed machine or machine file), ``InputError`` (a query the
+machine cannot answer: an unseen input symbol, a vector float32 distances cannot represent).
 """
 
 from cryssmex_jax._config import MERGE_MODES, SPLIT_MODES, ExtractConfig

@@ -44,12 +44,19 @@ def _as_vectors(values, name: str) -> np.ndarray:
         )
     if arr.dtype.kind == "f":
         # Checked before the cast: a float64 beyond float32's range would become inf.
-        bad = ~np.isfinite(arr) | (np.abs(arr) > _F32_MAX)
+        bad = ~np.isfinite(arr)
         if np.any(bad):
             r, c = (int(i) for i in np.argwhere(bad)[0])
             raise ValueError(
-                f"{name}: row {r}, component {c} is {float(arr[r, c])!r}; state vectors must be "
-                f"finite float32 values (no NaN or inf, |v| <= {_F32_MAX:.7g})"
+                f"{name}: state vectors contain NaN or inf (first at row {r}); component {c} "
+                f"is {float(arr[r, c])!r}"
+            )
+        bad = np.abs(arr) > _F32_MAX
+        if np.any(bad):
+            r, c = (int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"{name}: row {r}, component {c} is {float(arr[r, c])!r}, beyond float32 "
+                f"(state vectors are float32: |v| <= {_F32_MAX:.7g})"
             )
     return arr.astype(np.float32)
 

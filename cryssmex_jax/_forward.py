@@ -32,7 +32,9 @@ import functools
 
 import numpy as np
 
-__all__ = ["Transitions", "forward"]
+from cryssmex_jax._errors import InputError
+
+__all__ = ["Transitions", "check_symbols", "forward"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -106,6 +108,11 @@ class Transitions:
 
     # ----------------------------------------------------------------- derived (cached)
     @functools.cached_property
+    def input_symbols(self) -> np.ndarray:
+        """int64[k]: the distinct input symbols of the rows, sorted."""
+        return np.unique(self.x)
+
+    @functools.cached_property
     def pair_start(self) -> np.ndarray:
         """int64[P]: first row of each observed pair ``(q, x)`` (rows of a pair are contiguous)."""
         if not len(self):
@@ -140,6 +147,37 @@ class Transitions:
     def _by_input(self) -> np.ndarray:
         """int64[R]: row order by (x, q, y, q') -- a step's rows contiguous, states ascending."""
         return np.argsort(self.x, kind="stable")
+
+
+def check_symbols(table: Transitions, inputs, unseen: str = "error") -> np.ndarray:
+    """``inputs`` (any shape, ``-1`` = padding) as int64, checked against ``table``'s symbols.
+
+    ``unseen="error"``: a symbol no row has raises ``cx.InputError`` naming it and its position
+    (a query the machine cannot answer, e.g. a wrong encoding); ``"no_mass"``: allowed, its
+    transitions carry no mass (the uncertainty rule counts them as ``log|Y|``). Below -1 is
+    always an error."""
+    if unseen not in ("error", "no_mass"):
+        raise ValueError(f"unseen={unseen!r}; allowed values are 'error', 'no_mass'")
+    xs = np.asarray(inputs)
+    if xs.size and xs.dtype.kind not in "iu":
+        raise InputError(f"input symbols must be integers, got dtype {xs.dtype}")
+    xs = xs.astype(np.int64)
+    bad = xs < -1
+    if unseen == "error":
+        bad |= (xs >= 0) & ~np.isin(xs, table.input_symbols)
+    if np.any(bad):
+        at = [int(i) for i in np.argwhere(bad)[0]]
+        x = int(xs[tuple(at)])
+        sym = table.input_symbols
+        why = (
+            "below -1 (the padding symbol)"
+            if x < -1
+            else f"never observed (the machine's {len(sym)} input symbols lie in "
+            f"{int(sym.min()) if len(sym) else 0}..{int(sym.max()) if len(sym) else -1}; "
+            "unseen='no_mass' gives it no mass)"
+        )
+        raise InputError(f"input symbol {x} at {at} is {why}")
+    return xs
 
 
 def forward(

@@ -15,7 +15,7 @@ import numpy as np
 
 from cryssmex_jax._compiled import cached_jit
 from cryssmex_jax._errors import InputError, MachineError
-from cryssmex_jax._forward import Transitions, forward
+from cryssmex_jax._forward import Transitions, check_symbols, forward
 from cryssmex_jax._normalize import Normalizer
 from cryssmex_jax._quantizer import DEAD, INTERNAL, LEAF, Quantizer, pad_rows
 from cryssmex_jax._quantizer import quantize as _quantize_kernel
@@ -96,7 +96,6 @@ class Machine:
         self._state_node = np.flatnonzero(live)
         self._check_arrays()
         t = transitions
-        self._input_symbols = np.unique(t.x)
         self._pair_start, self._pair_end = t.pair_start, t.pair_end
         self._pair_n = t.pair_total
         self._pair_q = t.q[self._pair_start]
@@ -171,7 +170,7 @@ class Machine:
             else np.zeros(0, np.int64)
         )
         indeg = np.bincount(child[mv], minlength=n)
-        out = dict(zip(inner.tolist(), np.split(child[mv], np.cumsum(k)[:-1]), strict=True))
+        out = dict(zip(inner.tolist(), np.split(child[mv], np.cumsum(k)[:-1]), strict=False))
         todo = [int(i) for i in np.flatnonzero(indeg == 0)]
         done = 0
         while todo:
@@ -295,33 +294,7 @@ class Machine:
     @property
     def input_symbols(self) -> np.ndarray:
         """int64 [k]: the input symbols the machine observed (sorted)."""
-        return self._input_symbols
-
-    def check_inputs(self, inputs, unseen: str = "error") -> np.ndarray:
-        """``inputs`` as int64 (any shape, ``-1`` = padding), checked: with ``unseen="error"`` a
-        symbol the machine never observed raises :class:`InputError` naming it and its position;
-        with ``unseen="no_mass"`` it is allowed (its transitions carry no mass, the documented
-        rule of prediction and uncertainty). Below -1 is always an error."""
-        if unseen not in ("error", "no_mass"):
-            raise ValueError(f"unseen={unseen!r}; allowed values are 'error', 'no_mass'")
-        xs = np.asarray(inputs)
-        if xs.size and xs.dtype.kind not in "iu":
-            raise InputError(f"input symbols must be integers, got dtype {xs.dtype}")
-        xs = xs.astype(np.int64)
-        bad = xs < -1
-        if unseen == "error":
-            bad |= (xs >= 0) & ~np.isin(xs, self._input_symbols)
-        if np.any(bad):
-            at = tuple(int(i) for i in np.argwhere(bad)[0])
-            x = int(xs[at])
-            why = (
-                "below -1 (the padding symbol)"
-                if x < -1
-                else f"never observed by the machine ({len(self._input_symbols)} symbols in "
-                f"0..{self.n_inputs - 1}; pass unseen='no_mass' to give it no mass)"
-            )
-            raise InputError(f"input symbol {x} at position {list(at)} is {why}")
-        return xs
+        return self.transitions.input_symbols
 
     def _pair_index(self, q: int, x: int) -> int:
         """Index of observed pair (q, x), or -1."""
@@ -355,7 +328,7 @@ class Machine:
         ``P(y) ∝ Σ_q P(q) Σ_q' p(q', y | q, x)``; ``P'(q') ∝ Σ_q P(q) Σ_y p(q', y | q, x)``.
         A row is all 0 where the machine has no mass (unobserved transition); the
         state distribution is renormalised over the mass that remains. One sequence of
-        :func:`cryssmex_jax.forward` in open loop. ``unseen``: see :meth:`check_inputs`.
+        :func:`cryssmex_jax.forward` in open loop. ``unseen``: as in :func:`cryssmex_jax.predict`.
         """
         s = np.asarray(start_vector, np.float64).reshape(1, -1)
         xs = np.asarray(inputs)
@@ -363,7 +336,7 @@ class Machine:
             raise InputError("predict_outputs: inputs must be a 1-D integer array")
         if xs.size and xs.min() < 0:
             raise InputError(f"predict_outputs: input symbol {xs.min()} is negative")
-        xs = self.check_inputs(xs, unseen)
+        xs = check_symbols(self.transitions, xs, unseen)
         b0 = np.zeros((1, self.n_states))
         b0[0, self.quantize(s)[0]] = 1.0
         out, _, _ = forward(self.transitions, b0, xs[None, :], n_outputs=self.n_outputs)
@@ -431,17 +404,17 @@ class Machine:
             raise MachineError(f"Machine.from_json: not JSON ({err})") from None
         if not isinstance(d, dict):
             raise MachineError(f"Machine.from_json: expected a JSON object, got {type(d).__name__}")
+        if d.get("format") != _FORMAT:  # first: another kind of document is not a machine
+            raise MachineError(
+                f"Machine.from_json: 'format' must be {_FORMAT!r}, got {d.get('format')!r}"
+            )
+        if d.get("version") != _VERSION:
+            raise MachineError(f"Machine.from_json: unsupported version {d.get('version')!r}")
         missing = [k for k in _KEYS if k not in d]
         unknown = sorted(set(d) - set(_KEYS) - set(_OPTIONAL_KEYS))
         if missing or unknown:
             what = f"missing key {missing[0]!r}" if missing else f"unknown key {unknown[0]!r}"
             raise MachineError(f"Machine.from_json: {what}")
-        if d["format"] != _FORMAT:
-            raise MachineError(
-                f"Machine.from_json: 'format' must be {_FORMAT!r}, got {d['format']!r}"
-            )
-        if d["version"] != _VERSION:
-            raise MachineError(f"Machine.from_json: unsupported version {d['version']!r}")
         ints = {
             k: _int(d, k)
             for k in ("n_states", "n_inputs", "n_outputs", "dim", "capacity", "chunk_size")

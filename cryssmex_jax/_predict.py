@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from cryssmex_jax._forward import forward
+from cryssmex_jax._forward import check_symbols, forward
 from cryssmex_jax._machine import Machine
 
 __all__ = [
@@ -121,12 +121,12 @@ def predict_batch(
             with one machine; an array [n_states, 0] skips the pose).
         unseen: ``"error"`` (default): an input symbol the machine never observed raises
             ``cx.InputError`` naming it; ``"no_mass"``: its transitions carry no mass (the
-            uncertainty rule counts them as ``log|Y|``). ``Machine.check_inputs``.
+            uncertainty rule counts them as ``log|Y|``).
 
     Returns:
         ``Prediction`` whose fields carry a leading ``[N]`` axis (``start_state`` int64[N]).
     """
-    xs = machine.check_inputs(inputs, unseen)
+    xs = check_symbols(machine.transitions, inputs, unseen)
     if xs.ndim != 2:
         raise ValueError(f"inputs: expected int[N, T], got shape {xs.shape}")
     sv = np.asarray(start_vectors, dtype=np.float64)
@@ -200,7 +200,7 @@ def action_uncertainty_batch(
     own steps (the seed paper's action uncertainty; module docstring for the rule).
     ``unseen``: as in :func:`predict_batch` (``"no_mass"`` to rank actions with new symbols).
     """
-    xs = machine.check_inputs(inputs, unseen)
+    xs = check_symbols(machine.transitions, inputs, unseen)
     centroids = np.zeros((machine.n_states, 0))  # the pose is not needed here
     p = predict_batch(machine, start_vectors, xs, centroids=centroids, unseen=unseen)
     return _uncertainty(p.output_probs, p.mass, xs >= 0, machine.n_outputs)

@@ -10,7 +10,7 @@ from _cx_util import make_case
 
 import cryssmex_jax as cx
 
-_, events, _ = make_case(int(sys.argv[1]), 3, n_sequences=40, length=20)
+_, events, _ = make_case(int(sys.argv[1]), 2, n_sequences=40, length=20)
 base = None
 for scale in (1.0, 1e-20, 1e19, 1e30, 2.0**70):
     ev = cx.Events(events.state * scale, events.input, events.output, events.next_state * scale)

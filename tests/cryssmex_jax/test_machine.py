@@ -54,7 +54,7 @@ def test_predict_outputs_reports_missing_mass(case):
     _gt, events, result = case
     m = result.machine
     s0 = events.state[0]
-    pred = m.predict_outputs(s0, np.array([0, m.n_inputs + 3, 0]))
+    pred = m.predict_outputs(s0, np.array([0, m.n_inputs + 3, 0]), unseen="no_mass")
     assert pred.shape == (3, m.n_outputs)
     assert pred[0].sum() == pytest.approx(1.0)
     assert np.all(pred[1:] == 0.0)  # unobserved input: no invented prediction

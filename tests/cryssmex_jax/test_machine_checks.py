@@ -99,7 +99,7 @@ def test_not_json_and_wrong_type_are_machine_errors():
 def test_unseen_input_symbols_are_refused_unless_asked():
     m = _machine()
     for x in (1, 3, 2**40):  # 1: inside 0..n_inputs-1 but never observed
-        with pytest.raises(cx.InputError, match=f"input symbol {x} at position"):
+        with pytest.raises(cx.InputError, match=rf"input symbol {x} at \[0, 1\] is never observed"):
             cx.predict(m, np.zeros(2), np.array([0, x]))
         with pytest.raises(cx.InputError, match=f"input symbol {x}"):
             cx.action_uncertainty_batch(m, np.zeros(2), np.array([[x, -1]]))

@@ -35,8 +35,8 @@ def test_uncertainty_grows_with_unseen_transitions():
     # q1 never saw x0: lost at step 2 of 4 -> steps 2..4 cost log|Y| each.
     u1 = cx.action_uncertainty(m, start, np.array([0, 0, 1, 1]))
     assert u1 == pytest.approx(3 * log_y)
-    # lost already at step 1 (x=7 never seen) -> all 4 steps.
-    u2 = cx.action_uncertainty(m, start, np.array([7, 0, 1, 1]))
+    # lost already at step 1 (x=7 never seen, allowed on request) -> all 4 steps.
+    u2 = cx.action_uncertainty(m, start, np.array([7, 0, 1, 1]), unseen="no_mass")
     assert u2 == pytest.approx(4 * log_y)
     u0 = cx.action_uncertainty(m, start, np.array([0, 1, 0, 1]))
     assert u0 == 0.0 < u1 < u2
@@ -96,8 +96,8 @@ def test_batched_matches_slow_reference_on_random_machine():
     inputs = np.full((n, t), -1)
     for i in range(n):
         inputs[i, : lengths[i]] = rng.integers(0, n_inputs + 1, size=lengths[i])  # n_inputs: unseen
-    p = cx.predict_batch(m, starts, inputs)
-    u = cx.action_uncertainty_batch(m, starts, inputs)
+    p = cx.predict_batch(m, starts, inputs, unseen="no_mass")
+    u = cx.action_uncertainty_batch(m, starts, inputs, unseen="no_mass")
     for i in range(n):
         ti = lengths[i]
         out_ref, st_ref, mass_ref = slow_predict(m, starts[i], inputs[i, :ti])
@@ -105,14 +105,16 @@ def test_batched_matches_slow_reference_on_random_machine():
         np.testing.assert_allclose(p.state_probs[i, :ti], st_ref, atol=1e-12)
         np.testing.assert_allclose(p.mass[i, :ti], mass_ref, atol=1e-12)
         np.testing.assert_array_equal(p.output_probs[i, ti:], 0.0)
-        single = cx.action_uncertainty(m, starts[i], inputs[i, :ti])
+        single = cx.action_uncertainty(m, starts[i], inputs[i, :ti], unseen="no_mass")
         assert u[i] == pytest.approx(single, abs=1e-12)
         h = -np.sum(
             np.where(out_ref > 0, out_ref * np.log(np.where(out_ref > 0, out_ref, 1)), 0), 1
         )
         assert single == pytest.approx(np.sum(mass_ref * h + (1 - mass_ref) * math.log(n_out)))
     # determinism: bit-identical on a second call
-    np.testing.assert_array_equal(cx.action_uncertainty_batch(m, starts, inputs), u)
+    np.testing.assert_array_equal(
+        cx.action_uncertainty_batch(m, starts, inputs, unseen="no_mass"), u
+    )
 
 
 def test_bad_shapes_are_value_errors():
@@ -153,8 +155,10 @@ def test_real_machine_agrees_with_predict_outputs_and_covers_training(extracted)
     rng = np.random.default_rng(1)
     for i in range(10):
         xs = rng.integers(0, 3, size=9)  # symbol 2 never occurs in training
-        p = cx.predict(m, states[i][0], xs)
-        np.testing.assert_allclose(p.output_probs, m.predict_outputs(states[i][0], xs), atol=1e-12)
+        p = cx.predict(m, states[i][0], xs, unseen="no_mass")
+        np.testing.assert_allclose(
+            p.output_probs, m.predict_outputs(states[i][0], xs, unseen="no_mass"), atol=1e-12
+        )
     for s, xs in zip(states, inputs, strict=True):
         # every training push is covered exactly by a deterministic machine: uncertainty 0
         assert cx.action_uncertainty(m, s[0], xs) == 0.0
@@ -164,10 +168,10 @@ def test_real_machine_agrees_with_predict_outputs_and_covers_training(extracted)
     # one unseen transition at step 4 of 8 costs log|Y| for each of the 5 remaining steps
     xs = inputs[0].copy()
     xs[3] = 2
-    u = cx.action_uncertainty(m, states[0][0], xs)
+    u = cx.action_uncertainty(m, states[0][0], xs, unseen="no_mass")
     assert u == pytest.approx(5 * math.log(m.n_outputs))
     batch = cx.action_uncertainty_batch(
-        m, np.stack([s[0] for s in states[:2]]), np.stack([inputs[0], xs])
+        m, np.stack([s[0] for s in states[:2]]), np.stack([inputs[0], xs]), unseen="no_mass"
     )
     np.testing.assert_array_equal(batch, [0.0, u])
 

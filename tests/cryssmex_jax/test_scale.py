@@ -43,7 +43,7 @@ def test_unrepresentable_vectors_are_refused_naming_row_component_and_value():
         cx.Events(s, np.zeros(5, np.int64), np.zeros(5, np.int64), np.ones((5, 3)))
     states = [np.ones((4, 3)), np.ones((3, 3))]
     states[1][1, 0] = np.nan
-    with pytest.raises(ValueError, match=r"sequence 1: .*row 1, component 0 is nan"):
+    with pytest.raises(ValueError, match=r"sequence 1: .*first at row 1\); component 0 is nan"):
         cx.Events.from_sequences(states, [np.zeros(3, int), np.zeros(2, int)], [[0] * 3, [0] * 2])
 
 

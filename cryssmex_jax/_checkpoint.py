@@ -8,20 +8,41 @@ partitions seen so far (for the split-undone-by-merge check), the history, the c
 config and the event-set fingerprint. Restore reads ``meta`` first and restores ``state``
 against ``jax.eval_shape`` of arrays of the stored capacity; the state's analysis (a cache) is
 recomputed from the restored arrays.
+
+A step that cannot be restored (data failing orbax's checksum, metadata that is not JSON or
+lacks a field, missing files) is damaged: :meth:`Checkpointer.latest` logs one warning line
+naming its directory, deletes it (so the resumed run can write that step again) and falls back
+to the step before; with no intact step the extraction starts over.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 
 import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
+import tensorstore as ts
 
 from cryssmex_jax._quantizer import init_quantizer
 
 MAX_TO_KEEP = 3
+_log = logging.getLogger(__name__)
+# The fields of a step's JSON record (Checkpointer.save).
+_META_KEYS = (
+    "iteration",
+    "best",
+    "since",
+    "seen",
+    "history",
+    "capacity",
+    "dim",
+    "n_events",
+    "events",
+    "config",
+)
 
 
 class Checkpointer:
@@ -35,11 +56,25 @@ class Checkpointer:
         )
 
     def latest(self) -> tuple[dict, dict] | None:
-        """The latest ({"quantizer", "node"}, meta), or None for an empty directory."""
-        step = self._mgr.latest_step()
-        if step is None:
-            return None
+        """The latest intact ({"quantizer", "node"}, meta), or None when no step is intact (or
+        none exists). Damaged steps after it are deleted, each with one warning line."""
+        for step in sorted(self._mgr.all_steps(), reverse=True):
+            try:
+                return self._restore(step)
+            except Exception as err:  # any unreadable step is skipped, never fatal
+                path = self._step_dir(step)
+                reason = " ".join(str(err).split())[:200] or type(err).__name__
+                _log.warning(
+                    "checkpoint %s is damaged (%s); falling back to the step before", path, reason
+                )
+                self._mgr.delete(step)
+        return None
+
+    def _restore(self, step: int) -> tuple[dict, dict]:
         meta = self._mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+        missing = [k for k in _META_KEYS if not isinstance(meta, dict) or k not in meta]
+        if missing:
+            raise ValueError(f"its metadata lacks {missing[0]!r}")
         cap, dim, n = int(meta["capacity"]), int(meta["dim"]), int(meta["n_events"])
         abstract = jax.eval_shape(
             lambda: {
@@ -47,10 +82,14 @@ class Checkpointer:
                 "node": jnp.zeros(2 * n, jnp.int32),
             }
         )
+        _read_arrays(os.path.join(self._step_dir(step), "state"), abstract)
         state = self._mgr.restore(
             step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
         )["state"]
         return state, meta
+
+    def _step_dir(self, step: int) -> str:
+        return os.path.join(os.fspath(self._mgr.directory), str(step))
 
     def save(self, st, config_fields: dict, events_fp: str, n_events: int) -> None:
         """Save ExtractState ``st`` (its arrays + counters) with the config and event identity."""
@@ -77,6 +116,31 @@ class Checkpointer:
     def close(self) -> None:
         self._mgr.wait_until_finished()
         self._mgr.close()
+
+
+def _read_arrays(state_dir: str, abstract) -> None:
+    """Read every array of a step's ``state`` item with tensorstore (orbax's storage: zarr arrays
+    in an OCDBT database, one per pytree path, e.g. ``quantizer.kind``), raising on the first
+    that fails its checksum or cannot be decoded.
+
+    Why before orbax's restore: orbax reads the arrays in concurrent asyncio tasks; when one fails
+    the others' errors are never retrieved, and asyncio prints them (tracebacks) when the tasks
+    are collected. A synchronous read of a few kilobytes to megabytes finds the damage first."""
+    for path, _ in jax.tree_util.tree_flatten_with_path(abstract)[0]:
+        # DictKey .key / GetAttrKey .name (the Quantizer's fields): orbax's "quantizer.kind".
+        name = ".".join(str(k.key if hasattr(k, "key") else k.name) for k in path)
+        spec = {
+            "driver": "zarr",
+            "kvstore": {
+                "driver": "ocdbt",
+                "base": {"driver": "file", "path": state_dir + os.sep},
+                "path": f"{name}/",
+            },
+        }
+        try:
+            ts.open(spec, open=True).result().read().result()
+        except Exception as err:
+            raise ValueError(f"array {name!r} is unreadable ({err})") from None
 
 
 def check_compatible(

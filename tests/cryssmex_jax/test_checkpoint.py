@@ -113,3 +113,44 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     resumed = cx.extract(events, cfg, checkpoint_dir=ckpt)
     assert resumed.machine.to_json() == full.machine.to_json()
     assert resumed.history == full.history
+
+
+def _damage_data(step_dir):
+    """Flip bytes in every array data file of a step (orbax's checksum then fails)."""
+    files = [p for p in (step_dir / "state").rglob("*") if p.is_file() and p.parent.name == "d"]
+    assert files
+    for p in files:
+        data = bytearray(p.read_bytes())
+        for i in range(0, len(data), 7):
+            data[i] ^= 0xFF
+        p.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("damage", ["data", "meta", "both", "all"])
+def test_damaged_steps_fall_back_to_the_latest_intact_one(case, tmp_path, caplog, damage):
+    events, cfg, full = case
+    with pytest.raises(_Stop):
+        cx.extract(events, cfg, checkpoint_dir=tmp_path, progress=_stop_after(3))
+    if damage in ("data", "both"):
+        _damage_data(tmp_path / "3")
+    if damage in ("meta", "both"):
+        (tmp_path / "2" / "meta" / "metadata").write_text("{not json")
+    if damage == "all":
+        for step in "321":
+            (tmp_path / step / "meta" / "metadata").write_bytes(b"\x00\xff")
+    bad = {"data": ["3"], "meta": ["2"], "both": ["3", "2"], "all": ["3", "2", "1"]}[damage]
+    resumed = []
+    with caplog.at_level("WARNING", logger="cryssmex_jax._checkpoint"):
+        again = cx.extract(events, cfg, checkpoint_dir=tmp_path, progress=resumed.append)
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    if damage == "meta":  # step 3 is the latest and intact: step 2 is never read
+        assert warned == [] and resumed[0].iteration == 4
+    else:
+        assert len(warned) == len(bad)
+        for msg, step in zip(warned, bad, strict=True):
+            assert str(tmp_path / step) in msg and "\n" not in msg
+        # Resumed after the latest intact step (none intact: from the start, iteration 0).
+        first = {"data": 3, "both": 2, "all": 0}[damage]
+        assert resumed[0].iteration == first
+    assert again.machine.to_json() == full.machine.to_json()
+    assert again.history == full.history and again.stop_reason == full.stop_reason

@@ -2,10 +2,11 @@
 compiling them again (issue 10 item 2, "no compile wall").
 
 :func:`cached_jit` is ``jax.jit`` for the package's compiled units (the extractor's five units,
-``Machine.quantize``). While no module cache directory is set (the default, and always with
-``POLYFLAP_JAX_CACHE=off``, as in the tests) a call is exactly the plain ``jax.jit`` call. With
-one set (:func:`set_cache_dir`; ``experiments._jax_cache.enable_compilation_cache`` sets it next
-to JAX's persistent cache), the first call with a new abstract signature looks for a serialized
+``Machine.quantize``). While no module cache directory is set (always with
+``POLYFLAP_JAX_CACHE=off``, as in the tests) a call is exactly the plain ``jax.jit`` call. By
+default the first call of a unit sets one (``cryssmex_jax._cache.enable_default``: next
+to JAX's persistent cache, which it turns on too); :func:`set_cache_dir` chooses another or turns
+it off. With one set, the first call with a new abstract signature looks for a serialized
 executable under the directory and, on a hit, runs it; on a miss it lowers and compiles
 (``jit.lower(...).compile()``: the same executable the jit call would build) and writes it.
 
@@ -28,7 +29,7 @@ Entries (one file per unit and signature, ``<unit>-<key>.jaxexe``):
   edited kernel never loads a stale executable), the JAX settings that change a trace (x64,
   default matmul precision), the pytree structure, every leaf's shape / dtype / weak type and
   the static arguments. The directory itself is per process configuration (JAX / jaxlib
-  versions, platform, device count, ``XLA_FLAGS``: ``experiments._jax_cache.config_tag``).
+  versions, platform, device count, ``XLA_FLAGS``: ``cryssmex_jax._cache.config_tag``).
 * content: a magic line, the SHA-256 of the payload, the payload (the pickled executable and
   its input / output tree structures). Written to a temporary sibling and renamed into place, so
   two processes sharing the directory see a complete entry or none.
@@ -64,7 +65,8 @@ _log = logging.getLogger(__name__)
 _MAGIC = b"cryssmex_jax executable 1\n"
 _SUFFIX = ".jaxexe"
 
-_cache_dir: Path | None = None
+_UNSET = object()  # no choice made yet: the first compiled call turns the default cache on
+_cache_dir = _UNSET  # Path, None (off) or _UNSET
 # Counts and seconds of this process's module-cache work (benchmark, tests): entries loaded, units
 # compiled because no readable entry existed, entries found unreadable, entries written.
 _stats = {
@@ -169,8 +171,8 @@ def cache_stats() -> dict:
 
 def set_cache_dir(path: str | os.PathLike | None) -> Path | None:
     """Store and load compiled units under ``path`` (created); ``None`` turns the module cache
-    off (every unit is then a plain ``jax.jit``). Returns the directory. Applications call it
-    (``experiments._jax_cache``); the package never sets it itself."""
+    off (every unit is then a plain ``jax.jit``). Returns the directory. Without a call, the first
+    compiled call sets the default (:func:`cache_dir`)."""
     global _cache_dir
     if path is None:
         _cache_dir = None
@@ -182,7 +184,19 @@ def set_cache_dir(path: str | os.PathLike | None) -> Path | None:
 
 
 def cache_dir() -> Path | None:
-    """The module cache directory, or ``None`` when it is off."""
+    """The module cache directory, or ``None`` when it is off; with no choice made yet, the
+    default of ``cryssmex_jax._cache.enable_default`` (``POLYFLAP_JAX_CACHE``; a
+    directory that cannot be created leaves the cache off, logged)."""
+    global _cache_dir
+    if _cache_dir is _UNSET:
+        from cryssmex_jax._cache import enable_default  # imports this module
+
+        try:
+            if enable_default() is None:
+                _cache_dir = None
+        except OSError as err:
+            _log.info("module cache: cannot use the default directory (%s); off", err)
+            _cache_dir = None
     return _cache_dir
 
 
@@ -249,7 +263,7 @@ class CachedJit:
         return self._jit.lower(*args, **kwargs)
 
     def __call__(self, *args, **kwargs):
-        directory = _cache_dir
+        directory = cache_dir()
         if directory is None:
             return self._jit(*args, **kwargs)
         args, kwargs = self._as_keywords(args, kwargs)

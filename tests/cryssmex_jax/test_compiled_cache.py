@@ -242,3 +242,29 @@ def test_crowded_process_releases_its_programs_and_reloads_them(module_cache, mo
 
 def test_map_pressure_reads_this_process():
     assert 0.0 < _compiled._map_pressure() < _compiled.MAP_SHARE  # a test process is far below
+
+
+# A library user's process: no cache call at all (POLYFLAP_JAX_CACHE unset, the cache directory
+# under XDG_CACHE_HOME); the first compiled call turns both caches on.
+_DEFAULT_CHILD = r"""
+import numpy as np
+import cryssmex_jax as cx
+from cryssmex_jax import _compiled
+m = cx.Machine(kind=[1, 2, 2], mv_start=[0, 0, 0], mv_count=[2, 0, 0],
+               vectors=[[0.0, 0.0], [1.0, 1.0]], child=[1, 2],
+               transitions=cx.Transitions(q=[0], x=[0], y=[0], next_q=[1], count=[1]),
+               n_inputs=1, n_outputs=1, capacity=4)
+q = m.quantize(np.array([[0.1, 0.0], [0.9, 1.0]])).tolist()
+print(json.dumps({"dir": str(_compiled.cache_dir()), "q": q,
+                  "jax_dir": str(jax.config.jax_compilation_cache_dir), **_compiled.cache_stats()}))
+"""
+
+
+def test_library_use_turns_the_caches_on_by_default(tmp_path):
+    first = run_cache_child(_DEFAULT_CHILD, timeout=300, XDG_CACHE_HOME=str(tmp_path))
+    base = tmp_path / "polyflap-automata" / "jax"
+    assert os.path.dirname(first["dir"]) == first["jax_dir"]
+    assert os.path.dirname(first["jax_dir"]) == str(base)
+    assert first["misses"] == 1 and first["written"] == 1 and first["q"] == [0, 1]
+    second = run_cache_child(_DEFAULT_CHILD, timeout=300, XDG_CACHE_HOME=str(tmp_path))
+    assert second["hits"] == 1 and second["misses"] == 0 and second["q"] == [0, 1]

@@ -5,10 +5,12 @@ Run in a subprocess by test_scale.py, whose timeout is the bound on a hang."""
 import json
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 from _cx_util import make_case
 
 import cryssmex_jax as cx
+from cryssmex_jax._quantizer import quantize
 
 _, events, _ = make_case(int(sys.argv[1]), 2, n_sequences=40, length=20)
 base = None
@@ -35,3 +37,7 @@ for scale in (1.0, 1e-20, 1e19, 1e30, 2.0**70):
             )
         )
     print(json.dumps(row), flush=True)
+# The kernel itself on vectors whose distances are inf (Machine.quantize refuses them): the
+# descent still ends at a leaf.
+far = jnp.asarray(np.array([[3e38, -3e38], [np.inf, 0.0]], np.float32))
+print(json.dumps({"far": np.asarray(quantize(m.quantizer(), far, 2)).tolist()}), flush=True)

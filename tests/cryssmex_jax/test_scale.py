@@ -15,7 +15,7 @@ HERE = Path(__file__).parent
 
 
 @pytest.mark.slow
-def test_extraction_is_scale_invariant_and_returns():
+def test_extraction_is_scale_invariant_and_every_descent_returns():
     proc = subprocess.run(
         [sys.executable, str(HERE / "_cx_scale_script.py"), "3"],
         cwd=HERE,
@@ -24,7 +24,8 @@ def test_extraction_is_scale_invariant_and_returns():
         timeout=600,  # a hang (the candidate loop on inf distances) fails here
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    rows = [json.loads(line) for line in proc.stdout.splitlines()]
+    *rows, far = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert all(0 <= q < rows[0]["n_states"] for q in far["far"])  # inf distances: still a leaf
     assert [r["scale"] for r in rows] == [1.0, 1e-20, 1e19, 1e30, 2.0**70]
     base = rows[0]
     assert base["n_states"] >= 3 and base["k"] == 0  # ordinary data: not rescaled

@@ -18,12 +18,17 @@ The compile caches (``experiments._jax_cache``: JAX's persistent cache and cryss
 cache of serialized executables) are measured on the paper case: two fresh processes on one
 empty cache directory; each one's first extraction minus the warm one is its compile time, split
 by JAX's own stage timings (trace, lower, XLA compile or cache retrieval) and the module cache's
-load time. ``--second-process`` runs only that (on ``--cases`` if given).
+load time. ``--second-process`` runs only that (on ``--cases`` if given). ``--library`` measures
+the same two fresh processes as a library user runs them: no cache call, the caches on by
+default (``POLYFLAP_JAX_CACHE`` pointing at the empty directory), on every case.
 
     .venv/bin/python benchmarks/bench_cryssmex.py                # everything (tens of minutes)
     .venv/bin/python benchmarks/bench_cryssmex.py --quick        # paper + 10^4 synthetic
     .venv/bin/python benchmarks/bench_cryssmex.py --cases paper  # the robot's events only
     .venv/bin/python benchmarks/bench_cryssmex.py --second-process  # the compile caches only
+    # 10^6 synthetic events against the reference run in full, and a library user's first call:
+    .venv/bin/python benchmarks/bench_cryssmex.py --cases synthetic --events 1000000 \
+        --grid 6x10 --ref-max 1000000 --library
     # every row of the README table, one run (~25 min on 2 idle cores, estimated):
     .venv/bin/python benchmarks/bench_cryssmex.py --table --dataset runs/full_grid_final/dataset.npz
     # the full grid's fold 0 from an already simulated dataset, first 8 iterations only:
@@ -190,13 +195,15 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
     s, x, y, sn = _events(case)
     out = {"impl": impl, "case": case, "n_events": len(x), "dim": int(s.shape[1])}
     out["n_inputs"] = len(set(x.tolist()))
-    if impl in ("compiled", "cache"):
+    if impl == "library":  # the default caches, directed at the empty directory by the switch
+        from cryssmex_jax._cache import ENV
+
+        os.environ[ENV] = cache_dir
+    if impl in ("compiled", "cache", "library"):
         events_seen = collections.Counter()
         stage_seconds = collections.defaultdict(float)
-        if impl == "cache":
+        if impl in ("cache", "library"):
             from jax import monitoring
-
-            from experiments._jax_cache import enable_compilation_cache
 
             def listen(name, **kw):
                 if name.startswith("/jax/compilation_cache/cache_"):
@@ -211,10 +218,15 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
 
             monitoring.register_event_listener(listen)
             monitoring.register_event_duration_secs_listener(listen_duration)
+        if impl == "cache":
+            from experiments._jax_cache import enable_compilation_cache
+
             enable_compilation_cache(cache_dir)
         import cryssmex_jax as cx
         from cryssmex_jax import _compiled
 
+        if impl == "compiled":  # no cache at all: every unit traced, lowered and compiled
+            _compiled.set_cache_dir(None)
         events = cx.Events(s, x, y, sn)
         cfg = _extract_config(case)
         t0 = time.perf_counter()
@@ -300,13 +312,14 @@ def _run(impl, case, timeout, cache_dir=""):
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def _second_process(case: str, timeout: float) -> list[dict]:
+def _second_process(case: str, timeout: float, impl: str = "cache") -> list[dict]:
     """Two fresh processes extracting ``case`` on one empty cache directory (JAX's persistent
-    cache + cryssmex_jax's module cache, ``experiments._jax_cache``)."""
+    cache + cryssmex_jax's module cache: turned on by ``experiments._jax_cache`` for ``cache``,
+    by default for ``library``)."""
     out = []
     with tempfile.TemporaryDirectory() as cache_dir:
         for process in ("first", "second"):
-            r = _run("cache", case, timeout, cache_dir)
+            r = _run(impl, case, timeout, cache_dir)
             r["process"] = process
             out.append(r)
             print(json.dumps(r), file=sys.stderr, flush=True)
@@ -345,6 +358,11 @@ def main() -> None:
         "fold 0 (--dataset) each in two fresh processes on one empty cache directory (cold, "
         "warm, second process), 10^4 / 10^5 / 10^6 synthetic events at both grid points, the "
         "10^6 x 50 long case (bench_cryssmex_long.py); profiles of every warm run",
+    )
+    ap.add_argument(
+        "--library",
+        action="store_true",
+        help="also, per case: two fresh processes using the library alone (caches on by default)",
     )
     ap.add_argument("--worker", nargs=3, metavar=("IMPL", "CASE", "CACHE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -386,6 +404,8 @@ def main() -> None:
         print(json.dumps(row), file=sys.stderr, flush=True)
         if case == "paper":
             cache_rows += _second_process(case, args.timeout)
+        if args.library and "error" not in comp:
+            cache_rows += _second_process(case, args.timeout, impl="library")
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
     with open(args.out, "w") as f:
@@ -560,11 +580,12 @@ def _print_tables(rows, cache_rows) -> None:
         print("|---|---|---|---|---|---|---|---|---|---|")
         for r in cache_rows:
             if "error" in r:
-                print(f"| {r['case']} | {r['process']} | error |")
+                print(f"| {r['case']} | {r['impl']} {r['process']} | error |")
                 continue
             ev, st, mc = r.get("cache_events", {}), r["stage_seconds"], r["module_cache"]
             print(
-                f"| {r['case']} | {r['process']} | {r['cold_seconds']:.3g} | {r['seconds']:.3g} | "
+                f"| {r['case']} | {r['impl']} {r['process']} | {r['cold_seconds']:.3g} | "
+                f"{r['seconds']:.3g} | "
                 f"{r['compile_seconds']:.3g} | {st.get('trace', 0):.3g} | "
                 f"{st.get('lower', 0):.3g} | {st.get('xla', 0):.3g} | "
                 f"{ev.get('cache_hits', 0)} / {ev.get('cache_misses', 0)} | "

@@ -196,9 +196,9 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
     out = {"impl": impl, "case": case, "n_events": len(x), "dim": int(s.shape[1])}
     out["n_inputs"] = len(set(x.tolist()))
     if impl == "library":  # the default caches, directed at the empty directory by the switch
-        from cryssmex_jax._cache import ENV
+        from cryssmex_jax import CACHE_ENV
 
-        os.environ[ENV] = cache_dir
+        os.environ[CACHE_ENV] = cache_dir
     if impl in ("compiled", "cache", "library"):
         events_seen = collections.Counter()
         stage_seconds = collections.defaultdict(float)

@@ -7,12 +7,14 @@ prediction / action uncertainty built on it.
 
 Compiled programs are kept on disk between processes by default (JAX's persistent cache and the
 package's serialized executables, under ``$XDG_CACHE_HOME/polyflap-automata/jax``): a second
-process skips compilation. ``POLYFLAP_JAX_CACHE=off`` turns both off, ``POLYFLAP_JAX_CACHE=DIR``
-moves them (``cryssmex_jax._cache``). Errors are ``ValueError`` subclasses with one-line
+process skips compilation. ``POLYFLAP_JAX_CACHE=off`` (``CACHE_ENV``) turns both off,
+``POLYFLAP_JAX_CACHE=DIR`` moves them; ``enable_compilation_cache(DIR)`` chooses in code. Errors are ``ValueError`` subclasses with one-line
 messages: ``MachineError`` (a malformed machine or machine file), ``InputError`` (a query the
 machine cannot answer: an unseen input symbol, a vector float32 distances cannot represent).
 """
 
+from cryssmex_jax._cache import ENV as CACHE_ENV
+from cryssmex_jax._cache import enable_compilation_cache
 from cryssmex_jax._config import MERGE_MODES, SPLIT_MODES, ExtractConfig
 from cryssmex_jax._errors import InputError, MachineError
 from cryssmex_jax._events import Events
@@ -40,6 +42,7 @@ from cryssmex_jax._predict import (
 )
 
 __all__ = [
+    "CACHE_ENV",
     "MERGE_MODES",
     "NORMALIZE_MODES",
     "SPLIT_MODES",
@@ -59,6 +62,7 @@ __all__ = [
     "action_uncertainty",
     "action_uncertainty_batch",
     "compiled_functions",
+    "enable_compilation_cache",
     "extract",
     "extract_init",
     "extract_step",

@@ -159,8 +159,10 @@ def grid_uncertainty(
     length = _lengths(dataset, actions.speed, config.push)
     inputs, _ = mp.encode_inputs(actions, length, config.encoding, config.push)  # [N, T_max]
     sv = start_states(dataset, config.events, actions)
-    pred = cx.predict_batch(machine, sv, inputs, centroids=np.zeros((machine.n_states, 0)))
-    u = cx.action_uncertainty_batch(machine, sv, inputs)
+    pred = cx.predict_batch(
+        machine, sv, inputs, centroids=np.zeros((machine.n_states, 0)), unseen="no_mass"
+    )
+    u = cx.action_uncertainty_batch(machine, sv, inputs, unseen="no_mass")
     return GridUncertainty(
         position=np.asarray(actions.start_position, dtype=np.int64),
         speed=np.asarray(actions.speed, dtype=np.int64),

@@ -76,8 +76,10 @@ def action_uncertainty(
     length = (xs >= 0).sum(axis=1)
     if np.any(length == 0):
         raise ValueError("action_uncertainty: a candidate has no input step")
-    u_y = cx.action_uncertainty_batch(machine, starts, xs) / length
-    p = cx.predict_batch(machine, starts, xs, centroids=np.zeros((machine.n_states, 0)))
+    u_y = cx.action_uncertainty_batch(machine, starts, xs, unseen="no_mass") / length
+    p = cx.predict_batch(
+        machine, starts, xs, centroids=np.zeros((machine.n_states, 0)), unseen="no_mass"
+    )
     rows = np.arange(len(xs))
     b_t = p.state_probs[rows, length - 1]  # [N, Q] normalised belief after the last step
     m_t = p.mass[rows, length - 1]  # [N]

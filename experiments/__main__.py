@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments._jax_cache import enable_compilation_cache
+from experiments.cluster import cluster
 from experiments.config import CompareConfig, ConfigError, load_table
 from experiments.evaluate import FoldScore, aggregate, baseline_predictions, fold_scores
 from experiments.pipeline import compare_predictions, fold_data, load_run
@@ -73,6 +74,21 @@ def _parser() -> argparse.ArgumentParser:
         help="start over in --out even if it holds a run (of any config)",
     )
     r.add_argument("--list", action="store_true", help="list the shipped configs and exit")
+    r.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run the folds / sweep members as tasks on a local Dask cluster of N "
+        "single-threaded worker processes (needs the cluster extra)",
+    )
+    r.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run them on the workers of the running Dask scheduler at ADDRESS, e.g. "
+        "tcp://host:8786 (the workers must see the run directory at the same path)",
+    )
     k = sub.add_parser("rank", help="rank every grid action by a run's action uncertainty")
     k.add_argument("run_dir", type=Path, help="a finished run directory")
     k.add_argument("--out", type=Path, default=None, help="PNG of the grid (CSV/JSON beside it)")
@@ -113,7 +129,9 @@ def _run(args: argparse.Namespace) -> int:
     if not args.config:
         _parser().error("a config file is required (or --list)")
     config = load(args.config, args.overrides)
-    summary = run(config, args.out or default_run_dir(config), force=args.force)
+    with cluster(args.workers, args.scheduler) as executor:
+        out = args.out or default_run_dir(config)
+        summary = run(config, out, force=args.force, executor=executor)
     print(summary.text())
     return 0
 

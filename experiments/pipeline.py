@@ -30,6 +30,7 @@ import dataclasses
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -37,6 +38,8 @@ from tqdm.auto import tqdm
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import report
+from experiments.cluster import map_units
+from experiments.cluster.units import fold_unit
 from experiments.config import (
     ConfigError,
     ExperimentConfig,
@@ -391,11 +394,15 @@ def _stage_evaluate(
     record: EventsRecord,
     machine: cx.Machine,
     hook: IterationHook | None,
+    executor: Any = None,
 ) -> tuple[tuple[EvalRecord, ...], bool]:
     if rd.exists("evaluation.json"):
         return records_of(rd.read_json("evaluation.json")), True
     if record.folds:
-        per_fold = [_fold(config, rd, ds, k, f, hook) for k, f in enumerate(record.folds)]
+        folds = range(len(record.folds))
+        per_fold = map_units(
+            fold_unit, config, rd.path, folds, executor=executor, dataset=ds, hook=hook
+        )
     else:  # folds = 0: only the fit of the all-pushes machine on its own pushes
         fd, _ = fold_data(ds, config, np.asarray(record.train), [])
         machine = machine.with_normalizer(None)  # the events are normalised: score in their units
@@ -428,13 +435,16 @@ def run_experiment(
     *,
     dataset: mp.Dataset | None = None,
     on_iteration: IterationHook | None = None,
+    executor: Any = None,
 ) -> ExperimentSummary:
     """Run (or resume) the stages of `config` in the prepared, locked run directory `rd`.
 
     dataset: an already simulated mp.Dataset for exactly config.sim_config() (the sweep passes
              one to reuse physics across runs); None = simulate (or reuse rd/dataset.npz).
     on_iteration: called once per extraction iteration (after the progress bar), e.g. to slow a
-             run down in a kill test.
+             run down in a kill test (in this process only: not on a cluster's workers).
+    executor: None (every fold in this process) or a ``distributed.Client``: each fold one task
+             (``experiments.cluster``).
     """
     if dataset is not None and dataset.config != config.sim_config():
         raise ConfigError("run: the dataset passed in was simulated with another config")
@@ -442,7 +452,7 @@ def run_experiment(
     record = rd.stage("events", lambda: _stage_events(config, rd, ds))
     machine, extraction = rd.stage("extract", lambda: _stage_extract(config, rd, ds, on_iteration))
     rows = rd.stage(
-        "evaluate", lambda: _stage_evaluate(config, rd, ds, record, machine, on_iteration)
+        "evaluate", lambda: _stage_evaluate(config, rd, ds, record, machine, on_iteration, executor)
     )
     files = rd.stage(
         "report",

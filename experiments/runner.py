@@ -15,6 +15,7 @@ from __future__ import annotations
 import datetime
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import mjx_polyflap as mp
 from experiments.active import run_active
@@ -57,6 +58,7 @@ def run(
     dataset: mp.Dataset | None = None,
     on_iteration: IterationHook | None = None,
     progress: bool = True,
+    executor: Any = None,
 ) -> Summary:
     """Run (or resume) `config` in `workdir`; returns its typed summary (module docstring).
 
@@ -64,11 +66,13 @@ def run(
     dataset:      an experiment's already simulated dataset for exactly config.sim_config().
     on_iteration: called once per extraction iteration of an experiment (cx.extract's progress).
     progress:     progress bars of the active-learning loop.
+    executor:     None (in this process) or a ``distributed.Client`` (``experiments.cluster``):
+                  the folds of an experiment and the members of a sweep run as its tasks.
     Raises RunDirError when `workdir` holds a run of a different config (naming the keys), and
     RunDirLocked when another process is running in it (naming its pid).
     """
     if isinstance(config, Sweep):
-        return run_sweep(config, workdir, force=force)
+        return run_sweep(config, workdir, force=force, executor=executor)
     if not isinstance(config, ExperimentConfig):
         raise TypeError(
             f"run: config must be an ExperimentConfig or a Sweep, got {type(config).__name__}"
@@ -78,4 +82,6 @@ def run(
         rd.prepare(config, force=force)
         if config.active is not None:
             return run_active(config, rd, progress=progress)
-        return run_experiment(config, rd, dataset=dataset, on_iteration=on_iteration)
+        return run_experiment(
+            config, rd, dataset=dataset, on_iteration=on_iteration, executor=executor
+        )

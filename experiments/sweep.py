@@ -37,6 +37,8 @@ import numpy as np
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
+from experiments.cluster import map_units
+from experiments.cluster.units import sweep_member
 from experiments.config import (
     ConfigError,
     ExperimentConfig,
@@ -58,7 +60,7 @@ from experiments.report import REPORT_FILES
 from experiments.rundir import RunDir, log
 from experiments.summary import ExperimentSummary, SweepSummary
 
-__all__ = ["SWEEP_STAGES", "Sweep", "load_sweep", "run_sweep"]
+__all__ = ["SWEEP_STAGES", "Sweep", "load_sweep", "run_member", "run_sweep"]
 
 SWEEP_STAGES = ("all", "extract")
 _OPTIONS = ("stages", "aggregate")
@@ -206,75 +208,39 @@ def _metric(summary: ExperimentSummary, method: str, mode: str, stat: str) -> fl
     return getattr(r, stat).mean
 
 
-def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> SweepSummary:
+def run_sweep(
+    sweep: Sweep, out_dir: str | Path, *, force: bool = False, executor: Any = None
+) -> SweepSummary:
     """Run every combination of `sweep` under `out_dir` (resumable run by run; `out_dir` is a
-    run directory of its own, locked while the sweep runs, holding the sweep's spec)."""
+    run directory of its own, locked while the sweep runs, holding the sweep's spec).
+
+    executor: None (one member after another in this process, sharing datasets in memory) or a
+    ``distributed.Client`` (``experiments.cluster``): each member one task; the first member of
+    each distinct physics runs first, so the others re-encode its dataset instead of simulating.
+    """
     if sweep.stages == "extract":
         return _run_extract_sweep(sweep, out_dir, force=force)
     root = RunDir(out_dir)
     with root.locked():
-        root.prepare(sweep.spec(), force=force)
-        datasets: dict[str, mp.Dataset] = {}
-        summaries, rows = [], []
-        for i, config in enumerate(sweep.configs):
-            run_dir = root / f"{i:02d}"
-            log(f"\n== sweep run {i + 1}/{len(sweep.configs)}: {sweep.label(i)} -> {run_dir}")
-            key = physics_key(config)
-            ds = datasets.get(key)
-            if ds is not None:
-                ds = with_encoding(
-                    ds, config
-                )  # same pushes, other input symbols: no new simulation
-            elif not force:
-                ds = load_dataset_for(config, run_dir / "dataset.npz")
-            rd = RunDir(run_dir, report_files=REPORT_FILES)
-            with rd.locked():
-                rd.prepare(config, force=force)
-                summary = run_experiment(config, rd, dataset=ds)
-            if ds is None:
-                ds = mp.load_dataset(run_dir / "dataset.npz")
-            datasets[key] = ds
-            summaries.append(summary)
-            ev = rd.read_json("events.json")
-            rows.append(
-                {
-                    "run": f"{i:02d}",
-                    **dict(zip(sweep.keys, sweep.combinations[i], strict=True)),
-                    "n_actions": summary.n_actions,
-                    "n_input_symbols": ev["n_input_symbols"],
-                    "n_inputs": summary.n_inputs,
-                    "one_push_fraction": ev["n_symbols_in_one_push_only"]
-                    / max(ev["n_inputs_observed"], 1),
-                    "iterations": summary.iterations,
-                    "n_states": summary.n_states,
-                    "converged": summary.converged,
-                    "stop_reason": summary.stop_reason,
-                    # held-out = the machine open loop, one step = the machine reset to the
-                    # observed pose, per-input / majority = the baselines open loop
-                    "accuracy": _metric(summary, METHOD_MACHINE, MODE_OPEN_LOOP, "accuracy"),
-                    "log_likelihood_per_step": _metric(
-                        summary, METHOD_MACHINE, MODE_OPEN_LOOP, "log_likelihood"
-                    ),
-                    "no_mass_fraction": _metric(
-                        summary, METHOD_MACHINE, MODE_OPEN_LOOP, "no_mass_fraction"
-                    ),
-                    "unseen_input_fraction": _metric(
-                        summary, METHOD_MACHINE, MODE_OPEN_LOOP, "details.unseen_input_fraction"
-                    ),
-                    "per_input_accuracy": _metric(
-                        summary, BASE_PER_SYMBOL, MODE_OPEN_LOOP, "accuracy"
-                    ),
-                    "majority_accuracy": _metric(
-                        summary, BASE_MAJORITY, MODE_OPEN_LOOP, "accuracy"
-                    ),
-                    "one_step_accuracy": _metric(
-                        summary, METHOD_MACHINE, MODE_ONE_STEP, "accuracy"
-                    ),
-                    "one_step_no_mass_fraction": _metric(
-                        summary, METHOD_MACHINE, MODE_ONE_STEP, "no_mass_fraction"
-                    ),
-                }
-            )
+        root.prepare(sweep.spec(), force=force)  # with force the members' directories go too
+        members = range(len(sweep.configs))
+        if executor is None:
+            done = map_units(sweep_member, sweep, root.path, members, datasets={})
+        else:
+            first: dict[str, int] = {}
+            for i, config in enumerate(sweep.configs):
+                first.setdefault(physics_key(config), i)
+            lead = sorted(first.values())
+            waves = (lead, [i for i in members if i not in first.values()])
+            by_member: dict[int, Any] = {}
+            for wave in waves:
+                results = map_units(
+                    sweep_member, sweep, root.path, wave, executor=executor, desc="sweep"
+                )
+                by_member.update(zip(wave, results, strict=True))
+            done = [by_member[i] for i in members]
+        summaries = [summary for summary, _ in done]
+        rows = [row for _, row in done]
         table = table_markdown(sweep, rows)
         root.write_json("sweep.json", {"keys": list(sweep.keys), "rows": rows})
         root.write_text(
@@ -288,6 +254,78 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool = False) -> Swee
         table=table,
         files=("config.json", "sweep.md", "sweep.json"),
     )
+
+
+def _member_dataset(
+    sweep: Sweep, root: Path, i: int, datasets: dict[str, mp.Dataset]
+) -> mp.Dataset | None:
+    """Member i's dataset without simulating: one of the same physics in ``datasets`` or on disk
+    (its own ``dataset.npz``, else a finished member's of the same physics), re-encoded for it;
+    None = the member simulates."""
+    config = sweep.configs[i]
+    key = physics_key(config)
+    ds = datasets.get(key)
+    if ds is not None:
+        return with_encoding(ds, config)  # same pushes, other input symbols: no new simulation
+    ds = load_dataset_for(config, root / f"{i:02d}" / "dataset.npz")
+    if ds is not None:
+        return ds
+    for j, other in enumerate(sweep.configs):
+        path = root / f"{j:02d}" / "dataset.npz"
+        if j != i and physics_key(other) == key and path.is_file():
+            try:
+                return with_encoding(mp.load_dataset(path), config)
+            except (ValueError, OSError) as e:
+                log(f"simulate: ignoring {path} ({e})")
+    return None
+
+
+def run_member(
+    sweep: Sweep, root: Path, i: int, datasets: dict[str, mp.Dataset]
+) -> tuple[ExperimentSummary, dict[str, Any]]:
+    """Run (or resume) member i of ``sweep`` in ``root/<i>``: (its summary, its sweep.json row).
+    ``datasets`` (by physics key) gains the member's dataset."""
+    config = sweep.configs[i]
+    run_dir = root / f"{i:02d}"
+    log(f"\n== sweep run {i + 1}/{len(sweep.configs)}: {sweep.label(i)} -> {run_dir}")
+    ds = _member_dataset(sweep, root, i, datasets)
+    rd = RunDir(run_dir, report_files=REPORT_FILES)
+    with rd.locked():
+        rd.prepare(config)
+        summary = run_experiment(config, rd, dataset=ds)
+    if ds is None:
+        ds = mp.load_dataset(run_dir / "dataset.npz")
+    datasets[physics_key(config)] = ds
+    ev = rd.read_json("events.json")
+    row = {
+        "run": f"{i:02d}",
+        **dict(zip(sweep.keys, sweep.combinations[i], strict=True)),
+        "n_actions": summary.n_actions,
+        "n_input_symbols": ev["n_input_symbols"],
+        "n_inputs": summary.n_inputs,
+        "one_push_fraction": ev["n_symbols_in_one_push_only"] / max(ev["n_inputs_observed"], 1),
+        "iterations": summary.iterations,
+        "n_states": summary.n_states,
+        "converged": summary.converged,
+        "stop_reason": summary.stop_reason,
+        # held-out = the machine open loop, one step = the machine reset to the
+        # observed pose, per-input / majority = the baselines open loop
+        "accuracy": _metric(summary, METHOD_MACHINE, MODE_OPEN_LOOP, "accuracy"),
+        "log_likelihood_per_step": _metric(
+            summary, METHOD_MACHINE, MODE_OPEN_LOOP, "log_likelihood"
+        ),
+        "no_mass_fraction": _metric(summary, METHOD_MACHINE, MODE_OPEN_LOOP, "no_mass_fraction"),
+        "unseen_input_fraction": _metric(
+            summary, METHOD_MACHINE, MODE_OPEN_LOOP, "details.unseen_input_fraction"
+        ),
+        "per_input_accuracy": _metric(summary, BASE_PER_SYMBOL, MODE_OPEN_LOOP, "accuracy"),
+        "majority_accuracy": _metric(summary, BASE_MAJORITY, MODE_OPEN_LOOP, "accuracy"),
+        "one_step_accuracy": _metric(summary, METHOD_MACHINE, MODE_ONE_STEP, "accuracy"),
+        "one_step_no_mass_fraction": _metric(
+            summary, METHOD_MACHINE, MODE_ONE_STEP, "no_mass_fraction"
+        ),
+    }
+    return summary, row
 
 
 # --------------------------------------------------------------------------- stages = "extract"

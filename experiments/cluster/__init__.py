@@ -1,0 +1,160 @@
+"""Units of work as tasks: run in this process (the default) or on a Dask distributed cluster.
+
+A *unit* is one independent piece of a run (a fold, a sweep member) done by a module-level
+function ``fn(config, run_dir, unit)`` that writes only its own checkpointed sub-directory of
+``run_dir`` and returns a small picklable result. A unit run again (a rerun of the run, or a task
+rescheduled after its worker died) resumes from that sub-directory. :func:`map_units` runs the
+units and returns their results in unit order, so the stage that aggregates them writes the same
+bytes whoever ran them.
+
+* ``executor=None`` (the default): a plain loop in this process; Dask is never imported.
+* :func:`cluster` (the CLI's ``--workers N`` / ``--scheduler ADDRESS``): a
+  ``distributed.Client``; every worker first gets this process's JAX settings and compilation
+  cache (``experiments.cluster._worker.JaxSettings``), so its units compute what this process would, bit for bit.
+
+The run directory's lock stays with the driver (the process that called ``experiments.run``):
+units never take it. A unit opens the directory with :func:`task_dir`, which checks that the
+directory is there and holds this run's config, so a worker without the shared filesystem fails
+with the path instead of writing a second, private run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from experiments.config import ConfigError, canonical_json
+from experiments.rundir import CONFIG_NAME, RunDir, RunDirError, log
+
+__all__ = ["ClusterError", "TaskDir", "cluster", "map_units", "task_dir"]
+
+
+class ClusterError(ConfigError):
+    """``--workers`` / ``--scheduler`` cannot give a cluster (reported like a bad config value)."""
+
+
+class TaskDir(RunDir):
+    """A run directory opened by a unit: writes without the lock, which the driver holds."""
+
+    def _require_lock(self) -> None:
+        pass
+
+
+def task_dir(config: Any, run_dir: str | Path) -> TaskDir:
+    """``run_dir`` for a unit of the run of ``config``; raises RunDirError naming the path when
+    the directory is missing (a worker that does not share the filesystem) or holds another run."""
+    path = Path(run_dir)
+    stored = path / CONFIG_NAME
+    if not stored.is_file():
+        raise RunDirError(
+            f"{stored}: not found on the worker (pid {os.getpid()}); every worker must see the "
+            "run directory at the same path (a shared filesystem)"
+        )
+    if stored.read_text(encoding="utf-8") != canonical_json(config):
+        raise RunDirError(f"{path}: holds another run's {CONFIG_NAME} than this unit's")
+    return TaskDir(path)
+
+
+def _timed(fn: Callable, config: Any, run_dir: str, unit: Any) -> tuple[Any, float]:
+    t0 = time.perf_counter()
+    return fn(config, Path(run_dir), unit), time.perf_counter() - t0
+
+
+def map_units(
+    fn: Callable[..., Any],
+    config: Any,
+    run_dir: str | Path,
+    units: Iterable[Any],
+    *,
+    executor: Any = None,
+    desc: str = "tasks",
+    **local: Any,
+) -> list[Any]:
+    """``[fn(config, run_dir, u) for u in units]``, in unit order, in this process or as one task
+    per unit on ``executor`` (a ``distributed.Client``) behind one progress bar.
+
+    local: keyword arguments only the in-process loop passes to ``fn`` (objects of this process,
+    such as an iteration hook or a dataset already in memory); tasks rebuild them from
+    ``run_dir``. A failed task raises its own exception here, after the other tasks are cancelled.
+    """
+    units = list(units)
+    if executor is None:
+        return [fn(config, Path(run_dir), u, **local) for u in units]
+    from distributed import as_completed
+    from tqdm.auto import tqdm
+
+    tag = uuid.uuid4().hex[:8]
+    futures = [
+        executor.submit(
+            _timed, fn, config, str(run_dir), u, key=f"{fn.__name__}-{u}-{tag}", pure=False
+        )
+        for u in units
+    ]
+    try:
+        with tqdm(total=len(futures), desc=desc, unit="task", file=sys.stderr) as bar:
+            for f in as_completed(futures):
+                f.result()  # raises the task's exception
+                bar.update(1)
+        out = []
+        for u, f in zip(units, futures, strict=True):
+            result, seconds = f.result()
+            log(f"{desc}: unit {u} took {seconds:.1f} s")
+            out.append(result)
+        return out
+    finally:
+        for f in futures:
+            f.cancel()
+
+
+@contextlib.contextmanager
+def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
+    """The executor for :func:`map_units`: ``None`` (in-process) when neither is given, a
+    ``distributed.Client`` of a new ``LocalCluster`` of ``workers`` single-threaded worker
+    processes, or of the running scheduler at ``scheduler``. Raises ClusterError naming the
+    address it cannot reach, or when Dask is not installed (the ``cluster`` extra)."""
+    if workers is None and scheduler is None:
+        yield None
+        return
+    if workers is not None and scheduler is not None:
+        raise ClusterError("--workers and --scheduler: give one (a local cluster or a running one)")
+    if workers is not None and workers < 1:
+        raise ClusterError(f"--workers: expected a positive number of workers, got {workers}")
+    try:
+        import distributed
+    except ImportError as e:
+        raise ClusterError(
+            f"--workers / --scheduler need Dask distributed (pip install -e '.[cluster]'): {e}"
+        ) from e
+    with contextlib.ExitStack() as stack:
+        if workers is not None:
+            local = stack.enter_context(
+                distributed.LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs="error",
+                )
+            )
+            client = stack.enter_context(distributed.Client(local))
+            log(f"cluster: {workers} local worker processes")
+        else:
+            try:
+                client = stack.enter_context(distributed.Client(scheduler, timeout=10))
+            except (OSError, TimeoutError, ValueError) as e:
+                raise ClusterError(
+                    f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({e})"
+                ) from e
+            log(
+                f"cluster: scheduler {scheduler}, {len(client.scheduler_info()['workers'])} workers"
+            )
+        from experiments.cluster._worker import JaxSettings
+
+        client.register_plugin(JaxSettings())
+        yield client

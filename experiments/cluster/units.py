@@ -1,0 +1,48 @@
+"""The units of a run, as tasks (``experiments.cluster.map_units``): a fold, a sweep member.
+
+Each is a module-level function of (config, run directory, unit id) that rebuilds what it needs
+from the run directory and writes only its own sub-directory, so any worker that sees the
+directory can run it and a second run of it (rerun, rescheduled task) resumes from there.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+__all__ = ["fold_unit", "sweep_member"]
+
+
+def fold_unit(
+    config: Any, run_dir: Path, k: int, *, dataset: Any = None, hook: Any = None
+) -> list[Any]:
+    """Outer fold ``k`` of the run in ``run_dir`` with its inner split (extraction, scoring):
+    writes ``folds/<k>/``, returns its FoldScores. The inner split is part of the unit because
+    the fold's scores need its predictions (each row's smoothing weight).
+
+    dataset, hook: the in-process loop's dataset in memory and iteration hook; a task reads the
+    dataset from ``dataset.npz`` and the partition from ``events.json``."""
+    from experiments import pipeline
+    from experiments.cluster import task_dir
+    from experiments.records import EventsRecord
+
+    rd = task_dir(config, run_dir)
+    folds = EventsRecord.from_dict(rd.read_json("events.json")).folds
+    if dataset is None:
+        dataset = pipeline.load_dataset_for(config, rd / "dataset.npz")
+        if dataset is None:
+            raise FileNotFoundError(f"{rd / 'dataset.npz'}: missing or not this run's dataset")
+    return pipeline._fold(config, rd, dataset, k, folds[k], hook)
+
+
+def sweep_member(sweep: Any, root: Path, i: int, *, datasets: dict | None = None) -> Any:
+    """Member ``i`` of ``sweep`` in ``root/<i>`` (a run directory of its own, locked by the unit
+    while it runs): (its ExperimentSummary, its sweep.json row).
+
+    datasets: the in-process loop's datasets by physics; a task reuses the dataset of a finished
+    member with the same physics (its ``dataset.npz``), else simulates."""
+    from experiments import sweep as sw
+    from experiments.cluster import task_dir
+
+    task_dir(sweep.spec(), root)
+    return sw.run_member(sweep, Path(root), i, {} if datasets is None else datasets)

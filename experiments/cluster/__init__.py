@@ -21,6 +21,7 @@ with the path instead of writing a second, private run.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import sys
 import time
@@ -139,7 +140,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
                     threads_per_worker=1,
                     processes=True,
                     dashboard_address=None,
-                    silence_logs="error",
+                    silence_logs=logging.ERROR,
                 )
             )
             client = stack.enter_context(distributed.Client(local))

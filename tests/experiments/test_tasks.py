@@ -22,11 +22,12 @@ from experiments.cluster import ClusterError, cluster, map_units, task_dir
 from experiments.cluster.units import fold_unit
 from experiments.rundir import RunDir, RunDirError, RunDirLocked
 
+# What the run computes (extraction.json and timings.json also hold seconds).
 COMPARED = ("machine.json", "evaluation.json", "folds/0/machine.json", "folds/1/machine.json")
 
 
 def _same_bytes(a: Path, b: Path) -> None:
-    names = [*COMPARED, *(str(p.relative_to(a)) for p in a.glob("folds/*/*.json"))]
+    names = [*COMPARED, *(str(p.relative_to(a)) for p in a.glob("folds/*/scores.json"))]
     for name in sorted(set(names)):
         assert (b / name).read_bytes() == (a / name).read_bytes(), name
 
@@ -125,6 +126,7 @@ def test_killed_worker_task_is_rescheduled_and_the_run_ends_identical(tmp_path, 
     shutil.rmtree(out / "folds")
     for name in ("evaluation.json", "summary.json", "report.md"):
         (out / name).unlink()
+    client.restart()  # cold workers: compiling keeps a fold busy long enough to be killed in it
     result: dict = {}
     thread = threading.Thread(
         target=lambda: result.update(summary=run(config, out, executor=client))
@@ -133,7 +135,8 @@ def test_killed_worker_task_is_rescheduled_and_the_run_ends_identical(tmp_path, 
     killed = None
     deadline = time.monotonic() + 240
     while killed is None and thread.is_alive() and time.monotonic() < deadline:
-        if any((out / "folds").glob("*/checkpoints/*")):
+        if any((out / "folds").glob("*/checkpoints")):  # a fold has started extracting
+            time.sleep(1.0)  # well inside its first iteration (compiling on a cold worker)
             killed = _busy_worker_pid(client, "fold_unit-")
             if killed is not None:
                 os.kill(killed, signal.SIGKILL)

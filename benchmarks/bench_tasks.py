@@ -6,7 +6,7 @@ would give on this run's tasks.
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_tasks.py configs/paper.toml
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_tasks.py configs/full_grid.toml --workers 1 2
 
-Each run gets a fresh run directory and (unless ``--warm-cache``) an empty JAX compilation cache,
+Each run is a process of its own with a fresh run directory and (unless ``--warm-cache``) an empty JAX compilation cache,
 so a later run does not load what an earlier one compiled. The critical path is the stages that
 run in the driver (simulate, events, the all-pushes extraction, the aggregation and the report)
 plus the longest task; ``10 workers`` is the makespan of the tasks scheduled longest first on 10
@@ -20,6 +20,7 @@ import heapq
 import json
 import os
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -89,17 +90,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--out", type=Path, default=None, help="parent of the run directories")
     p.add_argument("--warm-cache", action="store_true", help="one compilation cache for all runs")
+    p.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # a child's run
     args = p.parse_args(argv)
-
-    from experiments import load_config
-
-    config = load_config(args.config)
     base = Path(args.out or tempfile.mkdtemp(prefix="bench_tasks-"))
     shared = base / "jax-cache"
+    if args.one is not None:
+        from experiments import load_config
+
+        n = args.one
+        cache = shared if args.warm_cache else base / f"jax-cache-{n}"
+        row = one_run(load_config(args.config), base / f"run-{n}w", n, cache)
+        (base / f"row-{n}w.json").write_text(json.dumps(row, indent=1) + "\n")
+        return 0
     rows = []
     for n in args.workers:
-        cache = shared if args.warm_cache else base / f"jax-cache-{n}"
-        row = one_run(config, base / f"run-{n}w", n, cache)
+        # A process per run: the driver's own compiled programs do not carry over either.
+        cmd = [sys.executable, __file__, args.config, "--one", str(n), "--out", str(base)]
+        subprocess.run(cmd + (["--warm-cache"] if args.warm_cache else []), check=True)
+        row = json.loads((base / f"row-{n}w.json").read_text())
         rows.append(row)
         print(
             f"{n} worker(s): wall {row['wall_s']:.1f} s, CPU driver {row['cpu_driver_s']:.1f} s "

@@ -140,6 +140,8 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
                     threads_per_worker=1,
                     processes=True,
                     dashboard_address=None,
+                    # the scheduler's HTTP routes on a free port: several clusters on one machine
+                    scheduler_kwargs={"dashboard_address": ":0"},
                     silence_logs=logging.ERROR,
                 )
             )

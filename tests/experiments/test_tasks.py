@@ -13,9 +13,11 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from support.cli import ROOT, SMOKE
 
+import mjx_polyflap as mp
 from experiments import load_config, run
 from experiments.__main__ import main
 from experiments.cluster import ClusterError, cluster, map_units, task_dir
@@ -146,3 +148,20 @@ def test_killed_worker_task_is_rescheduled_and_the_run_ends_identical(tmp_path, 
     assert "summary" in result, "the run did not finish after the kill"
     assert killed not in client.run(os.getpid).values()
     _same_bytes(ref, out)
+
+
+@pytest.mark.slow
+@pytest.mark.cluster
+def test_sweep_members_as_tasks_reuse_the_first_members_pushes(tmp_path, smoke, client):
+    from experiments.sweep import load_sweep, run_sweep
+
+    _, ref, _ = smoke
+    path = tmp_path / "sweep.toml"
+    path.write_text(SMOKE.read_text() + '\n[sweep]\n"encoding.position" = [false, true]\n')
+    out = tmp_path / "sweep"
+    result = run_sweep(load_sweep(path), out, executor=client)
+    assert [r["encoding.position"] for r in result.rows] == [False, True]
+    _same_bytes(ref, out / "00")  # the first member is the smoke config itself
+    a, b = (mp.load_dataset(out / f"{i:02d}" / "dataset.npz") for i in (0, 1))
+    assert a.content_hash != b.content_hash and a.n_input_symbols < b.n_input_symbols
+    np.testing.assert_array_equal(a.poses, b.poses)

@@ -8,9 +8,9 @@ Every combination of the listed values (in file order, last key fastest) becomes
 ``<out>/<index>-<key=value,...>/``; the runs share one Python process, so compiled JAX functions
 (the batched rollout, the extraction step) are reused across them, and a dataset is simulated once
 per distinct simulation config (the runs that differ only in extraction / events / evaluation
-settings reuse it). With an executor (``--workers`` / ``--scheduler``: ``experiments.cluster``)
-each combination is one task instead. ``sweep.md`` / ``sweep.json`` hold the table across the runs: |X|, iterations,
-states and held-out accuracy per combination.
+settings reuse it); with an executor (``--workers`` / ``--scheduler``, ``experiments.cluster``)
+each combination is one task instead. ``sweep.md`` / ``sweep.json`` hold the table across the
+runs: |X|, iterations, states and held-out accuracy per combination.
 
 Keys without a dot in [sweep] are options of the sweep itself, not swept:
 

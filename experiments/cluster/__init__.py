@@ -10,7 +10,7 @@ bytes whoever ran them.
 * ``executor=None`` (the default): a plain loop in this process; Dask is never imported.
 * :func:`cluster` (the CLI's ``--workers N`` / ``--scheduler ADDRESS``): a
   ``distributed.Client``; every worker first gets this process's JAX settings and compilation
-  cache (``experiments.cluster._worker.JaxSettings``), so its units compute what this process would, bit for bit.
+  cache (``experiments.cluster._worker.WorkerSettings``), so its units compute what this process would, bit for bit.
 
 The run directory's lock stays with the driver (the process that called ``experiments.run``):
 units never take it. A unit opens the directory with :func:`task_dir`, which checks that the
@@ -157,7 +157,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
             log(
                 f"cluster: scheduler {scheduler}, {len(client.scheduler_info()['workers'])} workers"
             )
-        from experiments.cluster._worker import JaxSettings
+        from experiments.cluster._worker import WorkerSettings
 
-        client.register_plugin(JaxSettings())
+        client.register_plugin(WorkerSettings())
         yield client

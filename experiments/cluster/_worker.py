@@ -8,7 +8,7 @@ from typing import Any
 
 from distributed import WorkerPlugin
 
-__all__ = ["JAX_OPTIONS", "JaxSettings"]
+__all__ = ["JAX_OPTIONS", "WorkerSettings"]
 
 # JAX options that change what a program computes or where it runs; a worker copies the driver's.
 JAX_OPTIONS = (
@@ -22,12 +22,13 @@ JAX_OPTIONS = (
 )
 
 
-class JaxSettings(WorkerPlugin):
+class WorkerSettings(WorkerPlugin):
     """A Dask worker plugin: the driver's ``XLA_FLAGS``, JAX options and compilation cache in the
-    worker before its first task (workers of one machine share the cache directory). Refuses a
-    worker whose JAX already started with another device count (its programs would differ)."""
+    worker before its first task (workers of one machine share the cache directory), and no
+    progress bars of its own (the driver shows one over all tasks). Refuses a worker whose JAX
+    already started with another device count (its programs would differ)."""
 
-    name = "polyflap-jax-settings"
+    name = "polyflap-worker-settings"
 
     def __init__(self) -> None:
         import jax
@@ -40,6 +41,7 @@ class JaxSettings(WorkerPlugin):
         self.cache_base = str(Path(cache).parent) if cache else None
 
     def setup(self, worker: Any = None) -> None:
+        os.environ["TQDM_DISABLE"] = "1"
         if self.xla_flags is not None:
             os.environ["XLA_FLAGS"] = self.xla_flags
         import jax

@@ -72,6 +72,11 @@ def test_cluster_options_are_checked_before_starting():
         assert executor is None
 
 
+def test_cli_refuses_a_bad_worker_count_with_exit_2(tmp_path, capsys):
+    assert main(["run", str(SMOKE), "--out", str(tmp_path / "run"), "--workers", "0"]) == 2
+    assert "--workers" in capsys.readouterr().err
+
+
 @pytest.mark.cluster
 def test_unreachable_scheduler_exits_2_naming_the_address(tmp_path, capsys):
     address = "tcp://127.0.0.1:9"

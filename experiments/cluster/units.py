@@ -10,29 +10,31 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from experiments.rundir import RunDirError
+
 __all__ = ["fold_unit", "sweep_member"]
 
 
 def fold_unit(
-    config: Any, run_dir: Path, k: int, *, dataset: Any = None, hook: Any = None
+    config: Any, run_dir: Path, i: int, *, dataset: Any = None, hook: Any = None
 ) -> list[Any]:
-    """Outer fold ``k`` of the run in ``run_dir`` with its inner split (extraction, scoring):
-    writes ``folds/<k>/``, returns its FoldScores. The inner split is part of the unit because
-    the fold's scores need its predictions (each row's smoothing weight).
+    """Evaluation unit ``i`` of the run in ``run_dir`` (``evaluate.evaluation_units``: one
+    (split kind, fold), its inner split included): writes its sub-directory, returns its
+    FoldScores. The inner split is part of the unit because the unit's scores need its
+    predictions (each row's smoothing weight).
 
     dataset, hook: the in-process loop's dataset in memory and iteration hook; a task reads the
-    dataset from ``dataset.npz`` and the partition from ``events.json``."""
-    from experiments import pipeline
+    dataset from ``dataset.npz``."""
+    from experiments import evaluate, pipeline
     from experiments.cluster import task_dir
-    from experiments.records import EventsRecord
 
     rd = task_dir(config, run_dir)
-    folds = EventsRecord.from_dict(rd.read_json("events.json")).folds
     if dataset is None:
         dataset = pipeline.load_dataset_for(config, rd / "dataset.npz")
         if dataset is None:
-            raise FileNotFoundError(f"{rd / 'dataset.npz'}: missing or not this run's dataset")
-    return pipeline._fold(config, rd, dataset, k, folds[k], hook)
+            raise RunDirError(f"{rd / 'dataset.npz'}: missing or not this run's dataset")
+    units = evaluate.evaluation_units(config, dataset.actions)
+    return evaluate.run_fold(config, rd, dataset, units[i], hook)
 
 
 def sweep_member(sweep: Any, root: Path, i: int, *, datasets: dict | None = None) -> Any:

@@ -1,4 +1,4 @@
-"""Forecasts drawn against what happened (issue 14, item 4).
+"""Forecasts drawn against what happened.
 
 For the held-out pushes of the k-fold evaluation, each scored by the machine of the fold that
 held it out (``folds/<k>/machine.json``), with the same predictions the evaluation scores
@@ -10,7 +10,7 @@ forecast of the whole push from its first pose) are drawn as
   open loop (from the first pose), persistence and Markov one step, Markov open loop; a dot
   marks steps where a method had no mass (its fallback is shown);
 * the tilt θ over time: recorded, and predicted as the expectation of the state tilts
-  (``StateInfo.tilt_rad``, the states' model-vector poses) under the machine's one-step
+  (``StateInfo.tilt_rad``, the tilt of each state's mean pose) under the machine's one-step
   next-state distribution and under its open-loop belief.
 """
 
@@ -34,6 +34,7 @@ from experiments.evaluate import (
     MODE_ONE_STEP,
     MODE_OPEN_LOOP,
     baseline_predictions,
+    fold_data,
     machine_predictions,
     machine_table,
     score,
@@ -96,8 +97,6 @@ def held_out_forecasts(
 ) -> list[PushForecast]:
     """The best, median and worst held-out push (fewer when fewer are held out; [] with
     ``folds = 0``), each with every row of :data:`ROWS` and the predicted tilt."""
-    from experiments.pipeline import fold_data  # lazy: the pipeline imports the report
-
     ev = config.evaluation
     candidates = []
     for k, held in enumerate(record.folds):

@@ -39,6 +39,8 @@ from tqdm.auto import tqdm
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import _io, report
+from experiments.cluster import map_units
+from experiments.cluster.units import fold_unit
 from experiments.config import (
     ConfigError,
     ExperimentConfig,
@@ -56,7 +58,6 @@ from experiments.evaluate import (
     fold_data,
     fold_scores,
     records_of,
-    run_fold,
     training_predictions,
     unit_name,
 )
@@ -271,12 +272,15 @@ def _stage_evaluate(
     record: EventsRecord,
     machine: cx.Machine,
     hook: IterationHook | None,
+    executor: Any = None,
 ) -> tuple[tuple[EvalRecord, ...], bool]:
     if rd.exists("evaluation.json"):
         return records_of(rd.read_json("evaluation.json")), True
     units = evaluation_units(config, ds.actions)
-    if units:  # the one loop over the evaluation units (split kind, fold)
-        per_unit = [run_fold(config, rd, ds, unit, hook) for unit in units]
+    if units:  # the one loop over the evaluation units (split kind, fold): a task each
+        per_unit = map_units(
+            fold_unit, config, rd.path, range(len(units)), executor=executor, dataset=ds, hook=hook
+        )
         records = aggregate_tables(units, per_unit)
     else:  # folds = 0: only the fit of the all-pushes machine on its own pushes
         fd, _ = fold_data(ds, config, np.asarray(record.train), [])
@@ -296,13 +300,16 @@ def run_experiment(
     *,
     dataset: mp.Dataset | None = None,
     on_iteration: IterationHook | None = None,
+    executor: Any = None,
 ) -> ExperimentSummary:
     """Run (or resume) the stages of `config` in the prepared, locked run directory `rd`.
 
     dataset: an already simulated mp.Dataset for exactly config.sim_config() (the sweep passes
              one to reuse physics across runs); None = simulate (or reuse rd/dataset.npz).
     on_iteration: called once per extraction iteration (after the progress bar), e.g. to slow a
-             run down in a kill test.
+             run down in a kill test (in this process only: not on a cluster's workers).
+    executor: None (every fold in this process) or a ``distributed.Client``: each fold one task
+             (``experiments.cluster``).
     """
     if dataset is not None and dataset.config != config.sim_config():
         raise ConfigError("run: the dataset passed in was simulated with another config")
@@ -319,7 +326,7 @@ def run_experiment(
     if rd.read_or_drop("summary.json", lambda d: list(d["files"])) is None:
         rd.remove(*rd.report_files)
     rows = rd.stage(
-        "evaluate", lambda: _stage_evaluate(config, rd, ds, record, machine, on_iteration)
+        "evaluate", lambda: _stage_evaluate(config, rd, ds, record, machine, on_iteration, executor)
     )
     files = rd.stage(
         "report",

@@ -79,8 +79,7 @@ def _robot_events(name: str, fold: int = 0):
     key = hashlib.sha256(f"{parts} fold {fold}".encode()).hexdigest()[:12]
     path = os.path.join(OUT, f"events_{name}_{key}.npz")
     if not os.path.exists(path):
-        from experiments.evaluate import kfold_split
-        from experiments.pipeline import fold_data
+        from experiments.evaluate import fold_data, kfold_split
 
         dataset = os.environ.get("BENCH_CX_DATASET", "") if name == "full_grid" else ""
         if dataset:  # the full grid's already simulated dataset.npz (--dataset)

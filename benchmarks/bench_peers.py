@@ -25,12 +25,12 @@ from experiments.evaluate import (
     MODE_FORECAST,
     MODE_ONE_STEP,
     MODE_OUTCOME,
+    fold_data,
     fold_scores,
     inner_fold,
     selection_split,
 )
 from experiments.peers import ENCODINGS, PEERS
-from experiments.pipeline import fold_data
 
 
 def _compiled() -> int:

@@ -31,8 +31,9 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import load_config
 from experiments.evaluate import fold_data, inner_fold, inner_positions, outer_folds, score_fold
-from experiments.pipeline import _extract, with_encoding
 from experiments.rundir import RunDir
+from experiments.stages.extract import extract_events
+from experiments.stages.simulate import with_encoding
 
 SHOWN = (("one_step", None), ("forecast", 10), ("outcome", None))
 
@@ -67,7 +68,7 @@ def main(argv=None) -> dict:
     with tempfile.TemporaryDirectory(prefix="study_fold-") as tmp:
         rd = RunDir(tmp)
         t0 = time.perf_counter()
-        result = _extract(cfg, fd.train, rd / "fold" / "checkpoints", None)
+        result = extract_events(cfg, fd.train, rd / "fold" / "checkpoints", None)
         seconds = time.perf_counter() - t0
         machine = cx.Machine.from_json(result.machine.to_json())  # as the run reloads it
         scores = score_fold(cfg, rd, "fold", machine, fd)

@@ -30,12 +30,12 @@ from experiments._jax_cache import enable_compilation_cache
 from experiments.cluster import cluster
 from experiments.config import CompareConfig, ConfigError, load_table
 from experiments.evaluate import aggregate, rescore_peers
-from experiments.pipeline import load_run
 from experiments.rank import rank_run
 from experiments.report import results as results_cmd
 from experiments.report.compare import compare_markdown, has_peers
 from experiments.rundir import RunDir, RunDirError
 from experiments.runner import default_run_dir, load, run
+from experiments.stages import load_run
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 COMMANDS = ("run", "rank", "compare", "results")

@@ -1,6 +1,6 @@
 """Rank every action of the grid by the uncertainty of a trained run's machine.
 
-``python -m experiments rank RUN_DIR [--png PNG]`` loads the run (``pipeline.load_run``: its
+``python -m experiments rank RUN_DIR [--png PNG]`` loads the run (``experiments.stages.load_run``: its
 ``machine.json``, resolved config, dataset and split), then for every action
 of the full 18 × 3 × 61 grid builds
 
@@ -41,9 +41,9 @@ import mjx_polyflap as mp
 from experiments import _io
 from experiments.config import EventsConfig, ExperimentConfig
 from experiments.events import state_frames
-from experiments.pipeline import load_run
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
+from experiments.stages import load_run
 from mjx_polyflap._records import finger_rpy, motor_features
 
 __all__ = [

@@ -5,7 +5,7 @@
 * an ``ExperimentConfig`` with an ``[active]`` table -> the active-learning loop
   (``experiments.active``) -> :class:`~experiments.summary.ActiveSummary`;
 * any other ``ExperimentConfig`` (with a ``[compare]`` table the held-out table gains the AALpy
-  row) -> the stages of ``experiments.pipeline`` -> :class:`~experiments.summary.ExperimentSummary`.
+  row) -> the stages of ``experiments.stages`` -> :class:`~experiments.summary.ExperimentSummary`.
 
 Every kind runs in a :class:`~experiments.rundir.RunDir`, locked for the whole run.
 """
@@ -20,9 +20,9 @@ from typing import Any
 import mjx_polyflap as mp
 from experiments.active import run_active
 from experiments.config import ExperimentConfig, load_config, load_table
-from experiments.pipeline import IterationHook, run_experiment
 from experiments.report import REPORT_FILES
 from experiments.rundir import RunDir
+from experiments.stages import IterationHook, run_experiment
 from experiments.summary import Summary
 from experiments.sweep import Sweep, load_sweep, run_sweep
 

@@ -56,9 +56,10 @@ from experiments.evaluate import (
     find_record,
 )
 from experiments.events import fit_normalizer, sequences_from_dataset
-from experiments.pipeline import load_dataset_for, physics_key, run_experiment, with_encoding
 from experiments.report import REPORT_FILES
 from experiments.rundir import RunDir, log
+from experiments.stages import run_experiment
+from experiments.stages.simulate import load_dataset_for, physics_key, with_encoding
 from experiments.summary import ExperimentSummary, SweepSummary
 
 __all__ = ["SWEEP_STAGES", "Sweep", "load_sweep", "run_member", "run_sweep"]

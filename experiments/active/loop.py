@@ -36,10 +36,10 @@ from experiments.evaluate import (
     MODE_OUTCOME,
     FoldScore,
     baseline_predictions,
+    fold_data,
     fold_scores,
     machine_predictions,
 )
-from experiments.pipeline import fold_data
 from experiments.rundir import RunDir
 from experiments.summary import ActiveSummary
 

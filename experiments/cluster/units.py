@@ -25,12 +25,13 @@ def fold_unit(
 
     dataset, hook: the in-process loop's dataset in memory and iteration hook; a task reads the
     dataset from ``dataset.npz``."""
-    from experiments import evaluate, pipeline
+    from experiments import evaluate
     from experiments.cluster import task_dir
+    from experiments.stages.simulate import load_dataset_for
 
     rd = task_dir(config, run_dir)
     if dataset is None:
-        dataset = pipeline.load_dataset_for(config, rd / "dataset.npz")
+        dataset = load_dataset_for(config, rd / "dataset.npz")
         if dataset is None:
             raise RunDirError(f"{rd / 'dataset.npz'}: missing or not this run's dataset")
     units = evaluate.evaluation_units(config, dataset.actions)

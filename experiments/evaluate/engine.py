@@ -53,10 +53,10 @@ IterationHook = Callable[[cx.IterationRecord], None]
 def _extract(
     config: ExperimentConfig, train: Sequences, checkpoint_dir: Path, hook: IterationHook | None
 ) -> cx.ExtractResult:
-    """The pipeline's checkpointed extraction (its progress bar included)."""
-    from experiments.pipeline import _extract as extract  # lazy: the pipeline imports this
+    """The extract stage's checkpointed extraction (its progress bar included)."""
+    from experiments.stages.extract import extract_events  # lazy: the stages import this
 
-    return extract(config, train, checkpoint_dir, hook)
+    return extract_events(config, train, checkpoint_dir, hook)
 
 
 def fold_predictions(

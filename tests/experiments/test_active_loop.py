@@ -17,7 +17,8 @@ import mjx_polyflap as mp
 from experiments import ActiveSummary, RunDirError, run
 from experiments.__main__ import main as cli_main
 from experiments.config import load_config
-from experiments.pipeline import events_record, load_run
+from experiments.stages import load_run
+from experiments.stages.events import events_record
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "configs" / "smoke.toml"
@@ -216,9 +217,8 @@ def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
 def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
     """python -m experiments compare RUN_DIR: IOAlergia on the run's own split."""
     from experiments.config import CompareConfig
-    from experiments.evaluate import MODE_OPEN_LOOP, fold_scores
+    from experiments.evaluate import MODE_OPEN_LOOP, fold_data, fold_scores
     from experiments.peers import ioalergia_predictions
-    from experiments.pipeline import fold_data
 
     config, ref_out, _, _ = reference
     rec = json.loads((ref_out / "active/uncertainty/seed-3/round-1.json").read_text())

@@ -25,9 +25,10 @@ from experiments.evaluate import (
     FoldScore,
     aggregate,
     baseline_predictions,
+    compare_predictions,
+    fold_data,
     fold_scores,
 )
-from experiments.pipeline import compare_predictions, fold_data
 from experiments.report.compare import compare_markdown
 
 pytest.importorskip("aalpy")

@@ -315,8 +315,8 @@ def test_smoothing_weights_come_from_the_training_pushes_only(smoke, tmp_path):
 
     import cryssmex_jax as cx
     import mjx_polyflap as mp
+    from experiments.evaluate import fold_data, score_fold
     from experiments.events import Sequences
-    from experiments.pipeline import fold_data, score_fold
     from experiments.rundir import RunDir
 
     config, out, _ = smoke

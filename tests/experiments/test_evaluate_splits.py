@@ -217,12 +217,10 @@ def test_scrambled_test_labels_change_no_smoothing_weight(tmp_path):
 
 def test_every_caller_scores_through_the_one_score_fold(monkeypatch, tmp_path):
     import benchmarks.study_fold as study
-    import experiments.pipeline as pipeline
     import experiments.report.forecasts as forecasts
 
-    assert pipeline.score_fold is engine.score_fold
     assert study.score_fold is engine.score_fold
-    assert "experiments.pipeline" not in Path(forecasts.__file__).read_text()
+    assert "experiments.stages" not in Path(forecasts.__file__).read_text()
     # compare's rescoring goes through engine.score_fold (looked up at call time)
     calls = []
     monkeypatch.setattr(engine, "score_fold", lambda *a, **k: calls.append(a) or [])

@@ -8,7 +8,7 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ConfigError, EventsConfig, from_table
 from experiments.events import fit_normalizer, fold_sequences, resting_state, state_frames
-from experiments.pipeline import load_run
+from experiments.stages import load_run
 from tests.mjx_polyflap._sim_util import short_native
 
 STATE = ("flap.x", "flap.roll", "flap.vx", "flap.wz", "finger.z", "motor.speed", "motor.angle")

@@ -29,7 +29,7 @@ from experiments.evaluate import (
     MODES,
     find_record,
 )
-from experiments.pipeline import STAGES
+from experiments.stages import STAGES
 
 SUMMARY_FIELDS = (
     "n_actions",
@@ -309,8 +309,7 @@ def test_sweep_runs_every_combination_in_one_process_simulating_once(smoke, tmp_
 def test_compare_rows_are_scored_by_the_same_evaluation(smoke):
     """[compare] aalpy = true adds IOAlergia's open-loop and filtered records on the same folds,
     scored like every other row."""
-    from experiments.evaluate import fold_scores
-    from experiments.pipeline import compare_predictions, fold_data
+    from experiments.evaluate import compare_predictions, fold_data, fold_scores
 
     _, out, _ = smoke
     ds = mp.load_dataset(out / "dataset.npz")

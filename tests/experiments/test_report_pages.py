@@ -125,7 +125,7 @@ def test_forecasts_show_the_held_out_truth_ranked_best_to_worst(smoke):
     for r in ranks:
         assert r["push"] in folds[r["fold"]]  # scored by the machine that held it out
     ds = mp.load_dataset(out / "dataset.npz")
-    from experiments.pipeline import load_run
+    from experiments.stages import load_run
 
     fcs = held_out_forecasts(config, out, ds, load_run(out).events)
     assert [f.summary() for f in fcs] == ranks
@@ -153,7 +153,7 @@ def test_forecast_tilt_curve_uses_the_backed_off_table_of_the_open_loop_row(smok
         for k in ("q", "x", "y", "next_q", "count"):
             t[k] = [v for v, kept in zip(t[k], keep, strict=True) if kept]
         path.write_text(json.dumps(d))
-    from experiments.pipeline import load_run
+    from experiments.stages import load_run
 
     assert config.evaluation.backoff != "none"
     row = next(r for r, (name, _, _) in enumerate(ROWS) if name == "CrySSMEx open loop")

@@ -21,7 +21,7 @@ import pytest
 from support.cli import SMOKE, cli_env, run_and_interrupt, run_main
 
 import cryssmex_jax as cx
-from experiments import pipeline
+from experiments.stages import extract as extract_stage
 
 # No frame rendering: the report stage, redone by many cases, stays short. The reference below
 # is run with the same flag, so the stored config matches.
@@ -232,9 +232,9 @@ def test_the_extraction_bar_counts_iterations_and_ends_on_the_stop_reason(monkey
     """No total (an extraction stops long before max_iterations); the count is the iteration,
     also when resumed past the first; the last line names the stop reason."""
     err = io.StringIO()
-    monkeypatch.setattr(pipeline.sys, "stderr", err)
+    monkeypatch.setattr(extract_stage.sys, "stderr", err)
     seen = []
-    progress, close = pipeline._progress_bar(pipeline.ExperimentConfig(), seen.append)
+    progress, close = extract_stage.progress_bar(extract_stage.ExperimentConfig(), seen.append)
     for i in (3, 4):
         progress(cx.IterationRecord(i, i + 1, 1.0, 2.0, 0))
     machine = types.SimpleNamespace(n_states=5)

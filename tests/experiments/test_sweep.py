@@ -13,7 +13,7 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ConfigError
 from experiments.events import fit_normalizer, sequences_from_dataset
-from experiments.pipeline import physics_key
+from experiments.stages.simulate import physics_key
 from experiments.sweep import load_sweep, run_sweep
 
 _GRID = """
@@ -69,7 +69,7 @@ def test_extract_sweep_grid_aggregates_and_resumes(smoke, tmp_path, monkeypatch)
     c = sweep.configs[5]
     name = f"dataset-{hashlib.sha256(physics_key(c).encode()).hexdigest()[:12]}.npz"
     ds = mp.load_dataset(out / name)
-    from experiments.pipeline import with_encoding
+    from experiments.stages.simulate import with_encoding
 
     ds = with_encoding(ds, c)
     idx = range(len(ds.actions))

@@ -1,0 +1,72 @@
+"""The simulate stage: the pushes of the config as an ``mp.Dataset`` in ``dataset.npz``.
+
+A stored dataset is reused when it loads and was simulated with this config; one of the same
+physics under another ``[encoding]`` is re-encoded without simulating (:func:`with_encoding`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zipfile
+from pathlib import Path
+
+import mjx_polyflap as mp
+from experiments.config import ExperimentConfig, canonical_json
+from experiments.rundir import RunDir, damage_reason, log
+
+__all__ = ["load_dataset_for", "physics_key", "run", "with_encoding"]
+
+
+def load_dataset_for(config: ExperimentConfig, path: Path) -> mp.Dataset | None:
+    """The dataset at `path` if it exists, loads, and was simulated with this config; else None."""
+    if not path.is_file():
+        return None
+    try:
+        ds = mp.load_dataset(path)
+    except (ValueError, OSError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        log(f"warning: {path}: damaged ({damage_reason(e)}); simulating again")
+        return None
+    if ds.config != config.sim_config():
+        log(f"simulate: {path.name} was simulated with another config; simulating again")
+        return None
+    return ds
+
+
+def physics_key(config: ExperimentConfig) -> str:
+    """Canonical JSON of the sim config without its encoding: equal keys = the same physics."""
+    return canonical_json(dataclasses.replace(config.sim_config(), encoding=mp.EncodingConfig()))
+
+
+def with_encoding(dataset: mp.Dataset, config: ExperimentConfig) -> mp.Dataset:
+    """`dataset` re-encoded for `config` when it holds the same physics (only [encoding] differs).
+
+    The input symbols are a pure function of the actions, lengths, encoding and push protocol
+    (mp.encode_inputs), so a dataset of the same simulated pushes needs no new simulation.
+    Raises ValueError if the physics differ.
+    """
+    target = config.sim_config()
+    if dataset.config == target:
+        return dataset
+    if dataclasses.replace(dataset.config, encoding=target.encoding) != target:
+        raise ValueError("with_encoding: the dataset was simulated with other physics")
+    inputs, n_symbols = mp.encode_inputs(
+        dataset.actions, dataset.length, target.encoding, target.push
+    )
+    # encode_inputs pads to the config's longest push; the dataset stores its own longest only.
+    inputs = inputs[:, : dataset.inputs.shape[1]]
+    return dataclasses.replace(dataset, inputs=inputs, n_input_symbols=n_symbols, config=target)
+
+
+def run(
+    config: ExperimentConfig, rd: RunDir, dataset: mp.Dataset | None = None
+) -> tuple[mp.Dataset, bool]:
+    """(the run's dataset, reused): rd/dataset.npz if it fits the config, else `dataset` (an
+    already simulated one for exactly ``config.sim_config()``) or a new simulation, written."""
+    ds = load_dataset_for(config, rd / "dataset.npz")
+    if ds is not None:
+        return ds, True
+    if dataset is None:
+        log(f"simulate: {config.actions.mode} actions, backend {config.simulation.backend}")
+        dataset = mp.simulate(config.sim_config(), progress=True)
+    rd.write_with("dataset.npz", dataset.save)
+    return dataset, False

@@ -1,15 +1,16 @@
-"""python -m experiments run CONFIG | rank RUN_DIR | compare RUN_DIR   (the one CLI)
+"""python -m experiments run CONFIG | rank RUN_DIR | compare RUN_DIR | results RUN_DIR...
 
     python -m experiments run CONFIG [--out DIR] [--set section.key=value ...] [--force]
     python -m experiments CONFIG ...            (short form of run)
     python -m experiments --list                (the shipped configs)
     python -m experiments rank RUN_DIR [--out PNG]
     python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]
+    python -m experiments results RUN_DIR ... [--out MD] [--benchmarks JSON ...] [--benchmarks-out MD]
     --debug (anywhere): show the traceback of an error instead of its one line
 
 Thin CLI (house style): parse arguments, pick the run directory, call one library function
-(``experiments.run``, ``experiments.rank.rank_run``, ``experiments.evaluate.rescore_peers``), print
-one screen. Every error is one line on stderr; exit status 2 for a bad config or flag, or an
+(``experiments.run``, ``experiments.rank.rank_run``, ``experiments.report.compare_run``,
+``experiments.report.results.write_results``), print one screen. Every error is one line on stderr; exit status 2 for a bad config or flag, or an
 unusable (differing, locked, damaged, unwritable) run directory; 1 for a failed write (a full
 disk, a file-size limit: rerun to resume) or an unexpected error; 130 when interrupted (Ctrl-C;
 rerun to resume).
@@ -18,8 +19,6 @@ rerun to resume).
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import sys
 import traceback
 import warnings
@@ -28,14 +27,12 @@ from pathlib import Path
 
 from experiments._jax_cache import enable_compilation_cache
 from experiments.cluster import cluster
-from experiments.config import CompareConfig, ConfigError, load_table
-from experiments.evaluate import aggregate, rescore_peers
+from experiments.config import ConfigError, load_table
 from experiments.rank import rank_run
-from experiments.report import results as results_cmd
-from experiments.report.compare import compare_markdown, has_peers
-from experiments.rundir import RunDir, RunDirError
+from experiments.report.compare import compare_run
+from experiments.report.results import ResultsError, write_results
+from experiments.rundir import RunDirError
 from experiments.runner import default_run_dir, load, run
-from experiments.stages import load_run
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 COMMANDS = ("run", "rank", "compare", "results")
@@ -66,6 +63,7 @@ def _parser() -> argparse.ArgumentParser:
         "  python -m experiments --list\n"
         "  python -m experiments rank RUN_DIR [--out PNG]\n"
         "  python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]\n"
+        "  python -m experiments results RUN_DIR ... [--out MD] [--benchmarks JSON ...]\n"
         "(python -m experiments COMMAND --help for each command's options)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -127,7 +125,20 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also train the recurrent peer per fold (recomputes the peers)",
     )
-    results_cmd.add_parser(sub)
+    s = sub.add_parser(
+        "results", help="docs/results.md (and docs/benchmarks.md) from run directories"
+    )
+    s.add_argument("run_dirs", nargs="*", type=Path, metavar="RUN_DIR", help="run directories")
+    s.add_argument("--out", type=Path, default=Path("docs/results.md"), help="results Markdown")
+    s.add_argument(
+        "--benchmarks", nargs="+", type=Path, default=[], metavar="JSON", help="benchmark outputs"
+    )
+    s.add_argument(
+        "--benchmarks-out",
+        type=Path,
+        default=Path("docs/benchmarks.md"),
+        help="benchmarks Markdown (written when --benchmarks is given)",
+    )
     return p
 
 
@@ -171,34 +182,17 @@ def _rank(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    """The peers' table of a run (experiments.report.compare): from its evaluation.json when the
-    run had [compare] (and no --eps / --recurrent asks for other peers), else the peers computed
-    now on the run's folds beside the fold scores the run stored (``evaluate.rescore_peers``).
-    Common-mass columns of peers computed here are over the peers and the baselines."""
-    run = load_run(args.run_dir)
-    timings = _read_timings(args.run_dir)
-    if has_peers(run.rows) and args.eps is None and not args.recurrent:
-        print(compare_markdown(run.rows, timings=timings))
-        return 0
-    if not run.events.folds:
-        print("error: the run has no folds ([evaluation] folds = 0)", file=sys.stderr)
-        return 2
-    base = run.config.compare or CompareConfig()
-    cfg = dataclasses.replace(
-        base,
-        aalpy=True,
-        eps=base.eps if args.eps is None else tuple(args.eps),
-        recurrent=base.recurrent or args.recurrent,
-    )
-    config = dataclasses.replace(run.config, compare=cfg)
-    per_fold = rescore_peers(config, RunDir(args.run_dir), run.dataset, run.events.folds)
-    print(compare_markdown(aggregate(per_fold), timings=timings))
+    print(compare_run(args.run_dir, eps=args.eps, recurrent=args.recurrent))
     return 0
 
 
-def _read_timings(run_dir: Path) -> dict[str, float]:
-    path = Path(run_dir) / "timings.json"
-    return dict(json.loads(path.read_text())) if path.is_file() else {}
+def _results(args: argparse.Namespace) -> int:
+    written = write_results(
+        args.run_dirs, out=args.out, benchmarks=args.benchmarks, benchmarks_out=args.benchmarks_out
+    )
+    for path, n_lines in written:
+        print(f"wrote {path} ({n_lines} lines)")
+    return 0
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
@@ -218,7 +212,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "run": _run,
         "rank": _rank,
         "compare": _compare,
-        "results": results_cmd.run_results,
+        "results": _results,
     }[args.command]
     previous = warnings.formatwarning
     if not debug:
@@ -238,7 +232,7 @@ def _guarded(command, args: argparse.Namespace, debug: bool) -> int:
             traceback.print_exc()
         print("interrupted; rerun to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except (ConfigError, RunDirError) as e:
+    except (ConfigError, RunDirError, ResultsError) as e:
         if debug:
             traceback.print_exc()
         print(f"error: {e}", file=sys.stderr)

@@ -1,27 +1,34 @@
 """The comparison table: CrySSMEx beside its peers (IOAlergia, the recurrent network)
 and the baselines, per mode, on the same folds (``evaluation.json``'s records).
 
-One function, :func:`compare_markdown`, used by the report (``report.md``'s "Peers" section) and
-by ``python -m experiments compare RUN_DIR``. The rows' method of a peer is its registry key; the
+One table, :func:`compare_markdown`, used by the report (``report.md``'s "Peers" section) and,
+through :func:`compare_run`, by ``python -m experiments compare RUN_DIR``. The rows' method of a peer is its registry key; the
 table shows its label (``experiments.peers.PEERS``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
+from experiments.config import CompareConfig
 from experiments.evaluate import (
     METHOD_MACHINE,
     MODE_NEXT_STATE,
     MODE_TRAINING,
     PAIRED_TEST,
     EvalRecord,
+    aggregate,
     paired_p,
+    rescore_peers,
 )
 from experiments.peers import ENCODINGS, PEERS
+from experiments.rundir import RunDir, RunDirError
 
-__all__ = ["PEER_METHODS", "compare_markdown", "has_peers"]
+__all__ = ["PEER_METHODS", "compare_markdown", "compare_run", "has_peers"]
 
 PEER_METHODS = tuple(PEERS)  # the peers' rows' method: their registry keys
 _ALPHA = 0.05  # the verdict's significance level (two-sided paired test over the folds)
@@ -143,3 +150,33 @@ def compare_markdown(
             f"worse than {', '.join(losses) or 'none'} (p < {_ALPHA}; the rest ties)."
         )
     return "\n".join([*lines, "", "Where CrySSMEx wins and loses (accuracy):", "", *verdicts])
+
+
+def compare_run(
+    run_dir: str | Path, *, eps: Sequence[float] | None = None, recurrent: bool = False
+) -> str:
+    """The peers' table of a finished run: from its evaluation.json when the run had [compare]
+    (and neither `eps` nor `recurrent` asks for other peers), else the peers computed now on the
+    run's folds beside the fold scores the run stored (``evaluate.rescore_peers``; IOAlergia
+    always, with the `eps` values to sweep if given, the recurrent peer if `recurrent`).
+    Common-mass columns of peers computed here are over the peers and the baselines. Writes
+    nothing; raises RunDirError for a run without folds."""
+    from experiments.stages import load_run  # lazy: the stages' report imports this module
+
+    run = load_run(run_dir)
+    path = Path(run_dir) / "timings.json"
+    timings = dict(json.loads(path.read_text())) if path.is_file() else {}
+    if has_peers(run.rows) and eps is None and not recurrent:
+        return compare_markdown(run.rows, timings=timings)
+    if not run.events.folds:
+        raise RunDirError("the run has no folds ([evaluation] folds = 0)")
+    base = run.config.compare or CompareConfig()
+    cfg = dataclasses.replace(
+        base,
+        aalpy=True,
+        eps=base.eps if eps is None else tuple(eps),
+        recurrent=base.recurrent or recurrent,
+    )
+    config = dataclasses.replace(run.config, compare=cfg)
+    per_fold = rescore_peers(config, RunDir(run_dir), run.dataset, run.events.folds)
+    return compare_markdown(aggregate(per_fold), timings=timings)

@@ -12,16 +12,14 @@ are written here.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import shlex
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from experiments.config import ConfigError, config_from_dict
+from experiments.config import config_from_dict
 from experiments.evaluate import MODE_TRAINING, records_of
 from experiments.provenance import commit, machine
 from experiments.records import EventsRecord
@@ -30,11 +28,11 @@ from experiments.rundir import RunDir
 
 __all__ = [
     "ResultsError",
-    "add_parser",
     "benchmarks_markdown",
-    "main",
+    "results_command",
     "results_markdown",
     "run_kind",
+    "write_results",
 ]
 
 IDLE_LOAD = 0.5  # 1-min load average below which the machine counts as idle before a benchmark
@@ -373,64 +371,36 @@ def benchmarks_markdown(outputs: Sequence[str | Path], command: str) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-# --------------------------------------------------------------------------- CLI
+# --------------------------------------------------------------------------- the documents
 
 
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """The ``results`` subcommand on an argparse subparsers object."""
-    r = subparsers.add_parser(
-        "results", help="docs/results.md (and docs/benchmarks.md) from run directories"
-    )
-    r.add_argument("run_dirs", nargs="*", type=Path, metavar="RUN_DIR", help="run directories")
-    r.add_argument("--out", type=Path, default=Path("docs/results.md"), help="results Markdown")
-    r.add_argument(
-        "--benchmarks", nargs="+", type=Path, default=[], metavar="JSON", help="benchmark outputs"
-    )
-    r.add_argument(
-        "--benchmarks-out",
-        type=Path,
-        default=Path("docs/benchmarks.md"),
-        help="benchmarks Markdown (written when --benchmarks is given)",
-    )
-    return r
-
-
-def _as_typed(args: argparse.Namespace) -> str:
-    cmd = ["python", "-m", "experiments", "results", *[Path(d).name for d in args.run_dirs]]
-    if args.benchmarks:
-        cmd += ["--benchmarks", *[Path(b).name for b in args.benchmarks]]
+def results_command(run_dirs: Sequence[str | Path], benchmarks: Sequence[str | Path] = ()) -> str:
+    """The command line that regenerates the documents, as printed under their title."""
+    cmd = ["python", "-m", "experiments", "results", *[Path(d).name for d in run_dirs]]
+    if benchmarks:
+        cmd += ["--benchmarks", *[Path(b).name for b in benchmarks]]
     return shlex.join(cmd)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m experiments results ...``: write the documents; 2 on an unreadable input."""
-    p = argparse.ArgumentParser(prog="python -m experiments")
-    add_parser(p.add_subparsers(dest="command", required=True))
-    args = p.parse_args(["results", *(argv or [])])
-    return run_results(args)
-
-
-def run_results(args: argparse.Namespace) -> int:
-    """Write what ``args`` (parsed by :func:`add_parser`'s parser) asks for."""
-    if not args.run_dirs and not args.benchmarks:
-        print("error: results: give at least one RUN_DIR or --benchmarks JSON", file=sys.stderr)
-        return 2
-    command = _as_typed(args)
-    try:
-        docs = []
-        if args.run_dirs:
-            docs.append((args.out, results_markdown(args.run_dirs, command)))
-        if args.benchmarks:
-            docs.append((args.benchmarks_out, benchmarks_markdown(args.benchmarks, command)))
-    except (ResultsError, ConfigError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    for out, text in docs:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text, encoding="utf-8")
-        print(f"wrote {out} ({len(text.splitlines())} lines)")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+def write_results(
+    run_dirs: Sequence[str | Path],
+    *,
+    out: Path,
+    benchmarks: Sequence[str | Path] = (),
+    benchmarks_out: Path,
+) -> list[tuple[Path, int]]:
+    """Write `out` from `run_dirs` (if any) and `benchmarks_out` from `benchmarks` (if any);
+    returns (file, lines) per document written. Nothing is written unless every input reads;
+    raises ResultsError (or ConfigError) naming the unreadable input, or when given none."""
+    if not run_dirs and not benchmarks:
+        raise ResultsError("results: give at least one RUN_DIR or --benchmarks JSON")
+    command = results_command(run_dirs, benchmarks)
+    docs = []
+    if run_dirs:
+        docs.append((Path(out), results_markdown(run_dirs, command)))
+    if benchmarks:
+        docs.append((Path(benchmarks_out), benchmarks_markdown(benchmarks, command)))
+    for path, text in docs:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+    return [(path, len(text.splitlines())) for path, text in docs]

@@ -10,6 +10,7 @@ import pytest
 from support.cli import SMOKE
 
 from experiments import load_config
+from experiments.__main__ import main as cli_main
 from experiments.config import canonical_json
 from experiments.evaluate import (
     BASE_MARKOV,
@@ -21,7 +22,6 @@ from experiments.evaluate import (
 )
 from experiments.provenance import benchmark_stamp, provenance
 from experiments.records import EventsRecord
-from experiments.report.results import main
 
 NAN = Stat(math.nan, math.nan, ())
 
@@ -88,7 +88,7 @@ def run_dir(tmp_path):
 
 def test_results_doc_is_stamped_with_config_commit_machine_and_wall_time(run_dir, tmp_path):
     out = tmp_path / "docs" / "results.md"
-    assert main([str(run_dir), "--out", str(out)]) == 0
+    assert cli_main(["results", str(run_dir), "--out", str(out)]) == 0
     text = out.read_text()
     assert "Config `smoke`" in text
     assert "commit `0123456789ab`" in text
@@ -99,7 +99,7 @@ def test_results_doc_is_stamped_with_config_commit_machine_and_wall_time(run_dir
 
 def test_results_doc_has_one_table_per_split_and_names_the_winner(run_dir, tmp_path):
     out = tmp_path / "results.md"
-    assert main([str(run_dir), "--out", str(out)]) == 0
+    assert cli_main(["results", str(run_dir), "--out", str(out)]) == 0
     text = out.read_text()
     pushes, starts = text.split("### start_positions")
     assert "### pushes" in pushes and "| **CrySSMEx** |" in pushes and "| **CrySSMEx** |" in starts
@@ -111,7 +111,7 @@ def test_results_doc_has_one_table_per_split_and_names_the_winner(run_dir, tmp_p
 
 def test_a_missing_file_is_a_one_line_error_naming_it(run_dir, tmp_path, capsys):
     (run_dir / "evaluation.json").unlink()
-    assert main([str(run_dir), "--out", str(tmp_path / "r.md")]) == 2
+    assert cli_main(["results", str(run_dir), "--out", str(tmp_path / "r.md")]) == 2
     err = capsys.readouterr().err.strip()
     assert err == f"error: {run_dir / 'evaluation.json'}: missing"
     assert not (tmp_path / "r.md").exists()
@@ -124,7 +124,7 @@ def test_benchmarks_doc_shows_command_stamp_idleness_and_rows(tmp_path):
     rows = [{"case": "paper", "seconds": 1.23456, "log": [[1, 2]]}, {"case": "synthetic"}]
     bench.write_text(json.dumps({"stamp": stamp, "rows": rows}))
     out = tmp_path / "benchmarks.md"
-    assert main(["--benchmarks", str(bench), "--benchmarks-out", str(out)]) == 0
+    assert cli_main(["results", "--benchmarks", str(bench), "--benchmarks-out", str(out)]) == 0
     text = out.read_text()
     assert "- command: `python " in text and str(tmp_path) not in text
     assert "0.10 at the start, 1.90 at the end" in text and ": idle" in text
@@ -157,7 +157,7 @@ def test_sweep_section_is_the_sweep_table_stamped_from_its_first_run(run_dir, tm
     for name in ("summary.json", "timings.json"):
         (sweep / "00" / name).write_text((run_dir / name).read_text())
     out = tmp_path / "results.md"
-    assert main([str(sweep), "--out", str(out)]) == 0
+    assert cli_main(["results", str(sweep), "--out", str(out)]) == 0
     text = out.read_text()
     assert "## sweep smoke (`fake-sweep`)" in text and "commit `0123456789ab`" in text
     assert "| 00 | 0 | 24 | 14 | 50 % | 5 | 4 | yes | 0.625 |" in text

@@ -31,6 +31,7 @@ from experiments.config import ConfigError, load_table
 from experiments.rank import rank_run
 from experiments.report.compare import compare_run
 from experiments.report.results import ResultsError, write_results
+from experiments.report.summary import summary_text
 from experiments.rundir import RunDirError
 from experiments.runner import default_run_dir, load, run
 
@@ -165,7 +166,7 @@ def _run(args: argparse.Namespace) -> int:
     with cluster(args.workers, args.scheduler) as executor:
         out = args.out or default_run_dir(config)
         summary = run(config, out, force=args.force, executor=executor)
-    print(summary.text())
+    print(summary_text(summary))
     return 0
 
 

@@ -57,6 +57,7 @@ from experiments.evaluate import (
 )
 from experiments.events import fit_normalizer, sequences_from_dataset
 from experiments.report import REPORT_FILES
+from experiments.report.sweep import short_value, sweep_markdown, sweep_table
 from experiments.rundir import RunDir, log
 from experiments.stages import run_experiment
 from experiments.stages.simulate import load_dataset_for, physics_key, with_encoding
@@ -95,12 +96,8 @@ class Sweep:
 
     def label(self, i: int) -> str:
         return ",".join(
-            f"{k}={_short(v)}" for k, v in zip(self.keys, self.combinations[i], strict=True)
+            f"{k}={short_value(v)}" for k, v in zip(self.keys, self.combinations[i], strict=True)
         )
-
-
-def _short(v: Any) -> str:
-    return json.dumps(v).strip('"').replace(" ", "")
 
 
 def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> Sweep:
@@ -153,52 +150,6 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> Sweep:
     return Sweep(where, base, tuple(keys), combos, tuple(configs), stages, aggregate)
 
 
-def table_markdown(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
-    """sweep.md's table: one line per combination."""
-    cols = [
-        "run",
-        *sweep.keys,
-        "|X| alphabet",
-        "|X| observed",
-        "symbols in 1 push",
-        "iterations",
-        "states",
-        "converged",
-        "held-out acc.",
-        "per-input acc.",
-        "majority acc.",
-        "unseen-symbol steps",
-        "held-out log-lik.",
-        "one-step acc.",
-        "one-step no-mass",
-    ]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for r in rows:
-        vals = [
-            r["run"],
-            *[_short(r[k]) for k in sweep.keys],
-            r["n_input_symbols"],
-            r["n_inputs"],
-            f"{100 * r['one_push_fraction']:.0f} %",
-            r["iterations"],
-            r["n_states"],
-            "yes" if r["converged"] else f"no ({r['stop_reason']})",
-            _f(r["accuracy"]),
-            _f(r["per_input_accuracy"]),
-            _f(r["majority_accuracy"]),
-            _f(r["unseen_input_fraction"]),
-            _f(r["log_likelihood_per_step"]),
-            _f(r.get("one_step_accuracy")),
-            _f(r.get("one_step_no_mass_fraction")),
-        ]
-        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
-    return "\n".join(lines)
-
-
-def _f(v: Any) -> str:
-    return "–" if v is None else f"{v:.3f}"
-
-
 def _metric(summary: ExperimentSummary, method: str, mode: str, stat: str) -> float | None:
     """The fold mean of ``stat`` of the (method, mode) record of the run's evaluation.json
     (None when the run has no such record); ``details.<name>`` reads a record's details."""
@@ -243,11 +194,9 @@ def run_sweep(
             done = [by_member[i] for i in members]
         summaries = [summary for summary, _ in done]
         rows = [row for _, row in done]
-        table = table_markdown(sweep, rows)
+        table = sweep_table(sweep, rows)
         root.write_json("sweep.json", {"keys": list(sweep.keys), "rows": rows})
-        root.write_text(
-            "sweep.md", f"# sweep {sweep.base.name}\n\n{sweep.base.description}\n\n{table}\n"
-        )
+        root.write_text("sweep.md", sweep_markdown(sweep, rows))
     return SweepSummary(
         out_dir=root.path,
         name=sweep.base.name,
@@ -416,21 +365,12 @@ def _run_extract_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool) -> Swe
                     rd.write_json("row.json", row)
             rows.append(row)
         seconds = time.perf_counter() - t_sweep
-        table = extraction_table(sweep, rows)
-        if sweep.aggregate is not None:
-            table = aggregate_table(sweep, rows) + "\n\nEvery run:\n\n" + table
+        table = sweep_table(sweep, rows)
         root.write_json(
             "sweep.json",
             {"keys": list(sweep.keys), "rows": rows, "seconds_this_invocation": seconds},
         )
-        root.write_text(
-            "sweep.md",
-            f"# sweep {sweep.base.name}\n\n{sweep.base.description}\n\n"
-            f"Extraction from all pushes of each sample (stages = extract). "
-            f"{len(rows)} runs; this invocation took {seconds:.0f} s "
-            "(runs resumed from disk take no time).\n\n"
-            f"{table}\n",
-        )
+        root.write_text("sweep.md", sweep_markdown(sweep, rows, seconds=seconds))
     return SweepSummary(
         out_dir=root.path,
         name=sweep.base.name,
@@ -439,76 +379,3 @@ def _run_extract_sweep(sweep: Sweep, out_dir: str | Path, *, force: bool) -> Swe
         table=table,
         files=("config.json", "sweep.md", "sweep.json"),
     )
-
-
-def _f1(v: float | None) -> str:
-    return "–" if v is None else f"{v:.1f}"
-
-
-def _state_label(v: Any) -> str:
-    if isinstance(v, list) and all(isinstance(c, str) for c in v):
-        return "+".join(v)
-    return _short(v)
-
-
-def extraction_table(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
-    """One line per run of a stages = "extract" sweep."""
-    cols = [
-        "run",
-        *sweep.keys,
-        "events",
-        "symbols seen",
-        "converged",
-        "iterations",
-        "states",
-        "s (first)",
-        "s (warm)",
-    ]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for r in rows:
-        vals = [
-            r["run"],
-            *[_state_label(r[k]) for k in sweep.keys],
-            r["n_events"],
-            r["n_inputs"],
-            "yes" if r["converged"] else f"no ({r['stop_reason']})",
-            r["iterations"],
-            r["n_states"],
-            f"{r['extract_seconds']:.1f}",
-            _f1(r.get("warm_seconds")),
-        ]
-        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
-    return "\n".join(lines)
-
-
-def aggregate_table(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
-    """One line per combination of the keys other than ``sweep.aggregate``, over its values:
-    converged k/n, accepted iterations and states as mean (min-max), mean extraction seconds,
-    and the stop reasons of the runs that did not converge."""
-    agg = sweep.aggregate
-    keys = [k for k in sweep.keys if k != agg]
-    groups: dict[str, list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault(json.dumps([r[k] for k in keys]), []).append(r)
-    cols = [*keys, "converged", "iterations", "states", "s (first)", "s (warm)", "other stops"]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for rs in groups.values():
-        it = np.asarray([r["iterations"] for r in rs])
-        st = np.asarray([r["n_states"] for r in rs])
-        sec = np.asarray([r["extract_seconds"] for r in rs])
-        warm = [r["warm_seconds"] for r in rs if "warm_seconds" in r]
-        stops: dict[str, int] = {}
-        for r in rs:
-            if not r["converged"]:
-                stops[r["stop_reason"]] = stops.get(r["stop_reason"], 0) + 1
-        vals = [
-            *[_state_label(rs[0][k]) for k in keys],
-            f"{sum(r['converged'] for r in rs)}/{len(rs)}",
-            f"{it.mean():.1f} ({it.min()}–{it.max()})",
-            f"{st.mean():.1f} ({st.min()}–{st.max()})",
-            f"{sec.mean():.1f}",
-            _f1(float(np.mean(warm)) if warm else None),
-            ", ".join(f"{k} {v}" for k, v in stops.items()) or "–",
-        ]
-        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
-    return "\n".join(lines)

@@ -6,7 +6,7 @@
 Every section is stamped with the config, the commit and the machine it came from (what the run
 recorded with ``experiments.provenance`` in ``provenance.json``, older runs in ``summary.json``;
 a benchmark JSON's ``stamp``), so that nothing in these documents is copied by hand. The tables are the report's own (``markdown``,
-``experiments.sweep``, ``experiments.active.report``); only the stamps and the benchmark tables
+``sweep``, ``experiments.active.report``); only the stamps and the benchmark tables
 are written here.
 """
 
@@ -24,6 +24,7 @@ from experiments.evaluate import MODE_TRAINING, records_of
 from experiments.provenance import commit, machine
 from experiments.records import EventsRecord
 from experiments.report.markdown import learning_seconds, split_tables_markdown
+from experiments.report.sweep import sweep_table
 from experiments.rundir import RunDir
 
 __all__ = [
@@ -163,7 +164,7 @@ def _experiment(path: Path) -> list[str]:
 
 
 def _sweep(path: Path) -> list[str]:
-    from experiments.sweep import Sweep, aggregate_table, extraction_table, table_markdown
+    from experiments.sweep import Sweep
 
     spec = _read(path / "config.json")
     data = _read(path / "sweep.json")
@@ -172,12 +173,7 @@ def _sweep(path: Path) -> list[str]:
     stages, agg = options.get("stages", "all"), options.get("aggregate")
     sweep = Sweep(str(path), base, tuple(data["keys"]), (), (), stages, agg)
     rows = data["rows"]
-    if stages != "extract":
-        table = table_markdown(sweep, rows)
-    elif agg is None:
-        table = extraction_table(sweep, rows)
-    else:  # as sweep.md writes it
-        table = aggregate_table(sweep, rows) + "\n\nEvery run:\n\n" + extraction_table(sweep, rows)
+    table = sweep_table(sweep, rows)
     seconds = data.get("seconds_this_invocation")
     if seconds is None:  # stages = "all": the sum of its runs' stages
         runs = [path / str(r["run"]) / "timings.json" for r in rows]

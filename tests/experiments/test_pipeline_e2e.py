@@ -29,6 +29,7 @@ from experiments.evaluate import (
     MODES,
     find_record,
 )
+from experiments.report.summary import summary_text
 from experiments.stages import STAGES
 
 SUMMARY_FIELDS = (
@@ -103,7 +104,7 @@ def test_smoke_evaluation_records(smoke):
     for f in range(k):
         assert (out / "folds" / str(f) / "scores.json").is_file()
         cx.Machine.from_json((out / "folds" / str(f) / "machine.json").read_text())
-    assert "k-fold evaluation" in summary.text()
+    assert "k-fold evaluation" in summary_text(summary)
 
 
 def test_kfold_resumes_to_the_same_evaluation(smoke, tmp_path):

@@ -11,14 +11,16 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Literal
 
+from experiments.config import ExperimentConfig, config_to_dict
 from experiments.evaluate import EvalRecord
 
-__all__ = ["ActiveSummary", "ExperimentSummary", "Summary", "SweepSummary"]
+__all__ = ["ActiveSummary", "ExperimentSummary", "ReportSummary", "Summary", "SweepSummary"]
 
 
 @dataclasses.dataclass(frozen=True)
 class ExperimentSummary:
-    """A finished experiment (also the core of its summary.json)."""
+    """A finished experiment (what ``experiments.run`` returns; summary.json is its
+    :class:`ReportSummary`)."""
 
     out_dir: Path
     name: str
@@ -35,6 +37,46 @@ class ExperimentSummary:
     files: tuple[str, ...]
     resumed: tuple[str, ...]
     kind: Literal["experiment"] = "experiment"
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportSummary:
+    """An experiment's summary.json (``to_dict()``), written by the report stage: the counts and
+    the evaluation the report shows, the timings of the stages before it, and what it drew."""
+
+    name: str
+    description: str
+    n_actions: int
+    n_train_pushes: int
+    n_held_out_pushes: int
+    n_events: int
+    n_inputs: int
+    n_input_symbols: int
+    n_symbols_in_one_push_only: int
+    n_outputs: int
+    iterations: int
+    n_states: int
+    converged: bool
+    stop_reason: str
+    outcomes: dict[str, int]  # pushes per outcome class
+    evaluation: tuple[EvalRecord, ...]
+    timings: dict[str, float]
+    resumed_stages: tuple[str, ...]
+    package_versions: dict[str, str]
+    dataset_hash: str
+    paper: dict[str, Any]  # the seed paper's extraction (experiments.report.PAPER)
+    config: ExperimentConfig
+    notes: tuple[str, ...]
+    files: tuple[str, ...]
+    figures: tuple[dict[str, Any], ...]  # experiments.report.Figure.to_dict() per figure
+    states: tuple[dict[str, Any], ...]  # {"q", "description", "frames"} per state
+    forecasts: tuple[dict[str, Any], ...]  # the drawn held-out pushes' forecast scores
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["evaluation"] = [r.to_dict() for r in self.evaluation]
+        d["config"] = config_to_dict(self.config)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
-from experiments.config import ExperimentConfig, config_to_dict
+from experiments.config import ExperimentConfig
 from experiments.evaluate import (
     LOOKUPS,
     METHOD_MACHINE,
@@ -61,6 +61,7 @@ from experiments.report.states import (
     visit_order,
 )
 from experiments.rundir import RunDir
+from experiments.summary import ReportSummary
 
 __all__ = ["PAPER", "REPORT_FILES", "ReportInputs", "package_versions", "write_report"]
 
@@ -205,14 +206,8 @@ def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tup
     )
     _draw_gallery(config, rd, infos, files, notes, add, hover)
     forecasts = _draw_forecasts(config, rd, inp, notes, add)
-    summary = _summary(config, rd, inp, notes)
     files += ["summary.json", "report.md", "report.html"]
-    summary["files"] = files
-    summary["figures"] = [f.to_dict() for f in figs.values()]
-    summary["states"] = [
-        {"q": i.q, "description": i.description, "frames": i.frames} for i in infos
-    ]
-    summary["forecasts"] = [fc.summary() for fc in forecasts]
+    summary = _summary(config, rd, inp, notes, files, figs, infos, forecasts)
     text = _markdown(config, rd, inp, summary, files, scene, initial, n_states, infos, figs)
     rd.write_text("report.md", text)
     rd.write_text(
@@ -227,7 +222,7 @@ def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tup
             states=hover,
         ),
     )
-    rd.write_json("summary.json", summary)
+    rd.write_json("summary.json", summary.to_dict())
     return files, False
 
 
@@ -403,36 +398,47 @@ def _draw_forecasts(
 
 
 def _summary(
-    config: ExperimentConfig, rd: RunDir, inp: ReportInputs, notes: list[str]
-) -> dict[str, Any]:
-    """summary.json's content (without ``files``)."""
+    config: ExperimentConfig,
+    rd: RunDir,
+    inp: ReportInputs,
+    notes: list[str],
+    files: list[str],
+    figs: dict[str, Figure],
+    infos: Sequence[StateInfo],
+    forecasts: Sequence[PushForecast],
+) -> ReportSummary:
+    """summary.json of this report."""
     ev, ex, dataset = inp.events, inp.extraction, inp.dataset
     outcome_counts = collections.Counter(int(o) for o in np.asarray(dataset.outcome))
-    return {
-        "name": config.name,
-        "description": config.description,
-        "n_actions": len(dataset.actions),
-        "n_train_pushes": ev.n_train_pushes,
-        "n_held_out_pushes": ev.n_held_out_pushes,
-        "n_events": ev.n_events,
-        "n_inputs": ev.n_inputs_observed,
-        "n_input_symbols": ev.n_input_symbols,
-        "n_symbols_in_one_push_only": ev.n_symbols_in_one_push_only,
-        "n_outputs": ex.n_outputs,
-        "iterations": ex.iterations,
-        "n_states": ex.n_states,
-        "converged": ex.converged,
-        "stop_reason": ex.stop_reason,
-        "outcomes": {mp.OUTCOMES[k]: outcome_counts.get(k, 0) for k in range(len(mp.OUTCOMES))},
-        "evaluation": [r.to_dict() for r in inp.rows],
-        "timings": dict(rd.timings),
-        "resumed_stages": list(inp.resumed),
-        "package_versions": package_versions(),
-        "dataset_hash": ev.dataset_hash,
-        "paper": PAPER,
-        "config": config_to_dict(config),
-        "notes": notes,
-    }
+    return ReportSummary(
+        name=config.name,
+        description=config.description,
+        n_actions=len(dataset.actions),
+        n_train_pushes=ev.n_train_pushes,
+        n_held_out_pushes=ev.n_held_out_pushes,
+        n_events=ev.n_events,
+        n_inputs=ev.n_inputs_observed,
+        n_input_symbols=ev.n_input_symbols,
+        n_symbols_in_one_push_only=ev.n_symbols_in_one_push_only,
+        n_outputs=ex.n_outputs,
+        iterations=ex.iterations,
+        n_states=ex.n_states,
+        converged=ex.converged,
+        stop_reason=ex.stop_reason,
+        outcomes={mp.OUTCOMES[k]: outcome_counts.get(k, 0) for k in range(len(mp.OUTCOMES))},
+        evaluation=tuple(inp.rows),
+        timings=dict(rd.timings),
+        resumed_stages=tuple(inp.resumed),
+        package_versions=package_versions(),
+        dataset_hash=ev.dataset_hash,
+        paper=PAPER,
+        config=config,
+        notes=tuple(notes),
+        files=tuple(files),
+        figures=tuple(f.to_dict() for f in figs.values()),
+        states=tuple({"q": i.q, "description": i.description, "frames": i.frames} for i in infos),
+        forecasts=tuple(fc.summary() for fc in forecasts),
+    )
 
 
 def _states_table(infos: Sequence[StateInfo], limit: int) -> list[str]:
@@ -730,7 +736,7 @@ def _markdown(
     config: ExperimentConfig,
     rd: RunDir,
     inp: ReportInputs,
-    summary: dict[str, Any],
+    summary: ReportSummary,
     files: list[str],
     scene: tuple[int | None, bool],
     initial: int,
@@ -746,7 +752,7 @@ def _markdown(
             return []
         return [f"![{alt}]({name})", "", f"*{figs[name].caption}*", ""]
 
-    timings, notes = rd.timings, summary["notes"]
+    timings, notes = rd.timings, summary.notes
     lines = [f"# {config.name}", "", _description(config, len(dataset.actions)), ""]
     lines += [
         "## Result beside the paper",
@@ -763,7 +769,7 @@ def _markdown(
     ]
     lines += ["## Extraction", "", *image("iterations.png", "|Q| and remaining entropy")]
     lines += ["## Pushes", "", "| outcome | pushes |", "|---|---|"]
-    lines += [f"| {k} | {v} |" for k, v in summary["outcomes"].items()]
+    lines += [f"| {k} | {v} |" for k, v in summary.outcomes.items()]
     lines += ["", *image("outcomes.png", "outcome of every push on the action grid")]
     push, gif = scene
     if push is not None:
@@ -822,7 +828,7 @@ def _markdown(
         lines.append(f"| {k} | {timings[k]:.1f} |")
     if inp.resumed:
         lines += ["", f"Resumed: {', '.join(inp.resumed)} reused from an earlier run."]
-    versions = summary["package_versions"]
+    versions = summary.package_versions
     lines += ["", "## Versions", "", ", ".join(f"{k} {v}" for k, v in versions.items()), ""]
     if notes:
         lines += ["## Notes", "", *[f"- {n}" for n in notes], ""]

@@ -5,7 +5,8 @@
 
 Library entry points: ``experiments.load(path, overrides=()) -> ExperimentConfig | Sweep`` and
 ``experiments.run(config, workdir) -> Summary`` (``ExperimentSummary``, ``SweepSummary`` or
-``ActiveSummary``, by the kind of config).
+``ActiveSummary``, by the kind of config). One experiment's stages, one module each:
+``experiments.stages`` (simulate, events, extract, evaluate, report).
 """
 
 from experiments.config import ConfigError, ExperimentConfig, load_config

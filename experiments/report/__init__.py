@@ -1,6 +1,8 @@
-"""The report stage: what the states mean (``states``), figures (``figures``), the automaton drawn
-(``automaton``), the state gallery (``gallery``), held-out forecasts (``forecasts``), report.md and
-summary.json (``markdown``), report.html (``html``)."""
+"""Every document the project writes. The report stage: what the states mean (``states``),
+figures (``figures``), the automaton drawn (``automaton``), the state gallery (``gallery``),
+held-out forecasts (``forecasts``), report.md and summary.json (``markdown``), report.html
+(``html``). Beside it: the peers' table (``compare``), sweep.md (``sweep``), the CLI's end-of-run
+text (``summary``), docs/results.md and docs/benchmarks.md (``results``)."""
 
 from experiments.report.automaton import automaton_dot, draw_automaton, machine_edges
 from experiments.report.figures import Figure, plot_iterations, plot_outcomes

@@ -156,12 +156,12 @@ def _profiled():
     return seconds, calls
 
 
-UNITS = ("_analyze", "_split", "_count", "_equivalence", "_merge", "_summary")
+UNITS = ("_analyze", "_split", "_count", "_equivalence", "_merge", "_host_analysis")
 
 
 def _print_profile(profile: dict, total: float, iterations: int) -> None:
     """Markdown table of one profiled run: calls, seconds, ms per call, s per iteration and
-    share of the run for each compiled unit (``_summary`` is the host copy of an analysis), the
+    share of the run for each compiled unit (``_host_analysis`` is the host copy of an analysis), the
     rest of the loop (host: candidate lists, hashing, dispatch) as ``host``."""
     print("| unit | calls | s | ms/call | s/iteration | share |")
     print("|---|---|---|---|---|---|")
@@ -197,7 +197,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
     out = {"impl": impl, "case": case, "n_events": len(x), "dim": int(s.shape[1])}
     out["n_inputs"] = len(set(x.tolist()))
     if impl == "library":  # the default caches, directed at the empty directory by the switch
-        from cryssmex_jax import CACHE_ENV
+        from cryssmex_jax.cache import ENV as CACHE_ENV
 
         os.environ[CACHE_ENV] = cache_dir
     if impl in ("compiled", "cache", "library"):
@@ -225,6 +225,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
             enable_compilation_cache(cache_dir)
         import cryssmex_jax as cx
         from cryssmex_jax import _compiled
+        from cryssmex_jax._extract import compiled_functions
 
         if impl == "compiled":  # no cache at all: every unit traced, lowered and compiled
             _compiled.set_cache_dir(None)
@@ -240,7 +241,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
             k: round(v, 3) if isinstance(v, float) else v
             for k, v in _compiled.cache_stats().items()
         }
-        out["programs"] = sum(f._cache_size() for f in cx.compiled_functions().values())
+        out["programs"] = sum(f._cache_size() for f in compiled_functions().values())
         seconds, calls = _profiled()  # the warm run's profile (cache runs too: --table)
         _compiled.profile_programs(True)  # run s per program, in the warm run
         t0 = time.perf_counter()
@@ -564,7 +565,7 @@ def _print_tables(rows, cache_rows) -> None:
             f"{c['peak_rss_mb']:.0f} | {rs_txt} | {'-' if sp is None else f'{sp:.3g}x'} |"
         )
     print("\nProfile of the warm runs (calls, seconds inside each compiled unit):\n")
-    units = ["_analyze", "_split", "_count", "_equivalence", "_merge", "_summary"]
+    units = ["_analyze", "_split", "_count", "_equivalence", "_merge", "_host_analysis"]
     print("| case | warm s | " + " | ".join(u.strip("_") for u in units) + " |")
     print("|---|---|" + "---|" * len(units))
     for row in rows:

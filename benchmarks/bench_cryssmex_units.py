@@ -56,16 +56,15 @@ def split_count() -> None:
     s, x, y, sn = bench._synthetic_events(1_000_000, 6, 10)
     events = cx.Events(s, x, y, sn)
     cfg = cx.ExtractConfig()
-    ctx = E.Context.build(events, cfg)
-    st = E.init(events, cfg, ctx)
-    phase, cand = E._candidates(st.summary, cfg)[0]
+    ctx, st = E.init(events, cfg)
+    phase, cand = E._candidates(st.host, cfg)[0]
     t_split = _best(lambda: E._try_split(ctx, st, phase, cand))
     q1, node1, _ = E._try_split(ctx, st, phase, cand)
-    # Context.count: the count as the extractor calls it (state and transition-list
+    # ExtractContext.count: the count as the extractor calls it (state and transition-list
     # capacities) plus the host summary, which is timed on its own too.
-    t_count = _best(lambda: ctx.count(q1, node1, st.summary.n_trans)[0])
-    an, _ = ctx.count(q1, node1, st.summary.n_trans)
-    t_summary = _best(lambda: E._summary(an, ctx.n))
+    t_count = _best(lambda: ctx.count(q1, node1, st.host.n_trans)[0])
+    an, _ = ctx.count(q1, node1, st.host.n_trans)
+    t_summary = _best(lambda: E._host_analysis(an, ctx.n))
     print(
         f"split {t_split:.3f} s  count + summary {t_count:.3f} s  summary {t_summary:.3f} s  "
         f"states {int(an.n_states)}"

@@ -1,44 +1,19 @@
 """Compiled units that a later process loads from disk instead of tracing, lowering and
-compiling them again (issue 10 item 2, "no compile wall").
+compiling them again.
 
 :func:`cached_jit` is ``jax.jit`` for the package's compiled units (the extractor's five units,
 ``Machine.quantize``). While no module cache directory is set (always with
 ``POLYFLAP_JAX_CACHE=off``, as in the tests) a call is exactly the plain ``jax.jit`` call. By
-default the first call of a unit sets one (``cryssmex_jax._cache.enable_default``: next
-to JAX's persistent cache, which it turns on too); :func:`set_cache_dir` chooses another or turns
-it off. With one set, the first call with a new abstract signature looks for a serialized
-executable under the directory and, on a hit, runs it; on a miss it lowers and compiles
-(``jit.lower(...).compile()``: the same executable the jit call would build) and writes it.
-
-Why executables and not ``jax.export`` modules: JAX's persistent compilation cache already stores
-executables, but keyed by the *lowered* module, so every process traces and lowers each program
-before it can look the key up (measured on the paper events, 42 programs: 2.6 s tracing + 3.5 s
-lowering + 2.0 s cache retrieval, 8.5 s in all). A ``jax.export`` module skips the tracing of
-the kernel but not a lowering (``Exported.call`` is traced and lowered into a new module, whose
-key is hashed and then looked up in the persistent cache); a serialized executable
-(``jax.experimental.serialize_executable``) skips tracing, lowering and compiling, and costs one
-deserialisation, the same step the persistent cache ends with. Measured (analyze at the paper
-shape, fresh process, loaded machine): exported module 0.26-0.43 s (after a first process compiled
-its wrapper again, 5.3 s), executable 0.19-0.20 s; and ``Exported.serialize`` needs the
-``flatbuffers`` package (not a dependency) and a serializer registered per pytree type. The whole
-paper extraction: ``benchmarks/bench_cryssmex.py --second-process`` (README, "CrySSMEx benchmark").
-
-Entries (one file per unit and signature, ``<unit>-<key>.jaxexe``):
-
-* key: SHA-256 of the unit name, :func:`source_digest` (every ``.py`` file of this package, so an
-  edited kernel never loads a stale executable), the JAX settings that change a trace (x64,
-  default matmul precision), the pytree structure, every leaf's shape / dtype / weak type and
-  the static arguments. The directory itself is per process configuration (JAX / jaxlib
-  versions, platform, device count, ``XLA_FLAGS``: ``cryssmex_jax._cache.config_tag``).
-* content: a magic line, the SHA-256 of the payload, the payload (the pickled executable and
-  its input / output tree structures). Written to a temporary sibling and renamed into place, so
-  two processes sharing the directory see a complete entry or none.
-* an entry that cannot be read (truncated, corrupt, from another jaxlib) is ignored, compiled
-  again and rewritten; the checksum is verified before anything reaches XLA, so a damaged file
-  never reaches the deserialiser.
-
-Only calls whose arrays all live on the default device take this path (the executable is loaded
-for that device); anything else (sharded arguments, another device) is the plain jit call.
+default the first call of a unit sets one (``cryssmex_jax.cache.enable_default``);
+:func:`set_cache_dir` chooses another or turns it off. With one set, the first call with a new
+abstract signature loads a serialized executable from the directory or, on a miss, lowers and
+compiles (the executable the jit call would build) and writes it atomically
+(``<unit>-<key>.jaxexe``: a magic line, the payload's SHA-256, the payload). The key covers the
+unit, :func:`source_digest`, the trace-relevant JAX settings, the pytree structure, every
+leaf's shape / dtype / weak type and the static arguments. An unreadable entry is compiled
+again and rewritten; a damaged file never reaches the deserialiser. Only calls whose arrays all
+live on the default device take this path. The process's state is one object, :data:`REGISTRY`.
+Why executables, and the measurements: docs/design/compile-cache.md.
 """
 
 from __future__ import annotations
@@ -66,50 +41,46 @@ _MAGIC = b"cryssmex_jax executable 1\n"
 _SUFFIX = ".jaxexe"
 
 _UNSET = object()  # no choice made yet: the first compiled call turns the default cache on
-_cache_dir = _UNSET  # Path, None (off) or _UNSET
-# Counts and seconds of this process's module-cache work (benchmark, tests): entries loaded, units
-# compiled because no readable entry existed, entries found unreadable, entries written.
-_stats = {
-    "hits": 0,
-    "misses": 0,
-    "bad": 0,
-    "written": 0,
-    "load_s": 0.0,
-    "compile_s": 0.0,
-    "released": 0,
-}
-_units: weakref.WeakSet[CachedJit] = weakref.WeakSet()  # every unit, for release_programs
-# One row per program this process loaded or compiled through the module cache (the benchmark's
-# program table, issue 10: "list every compiled program"): unit, static arguments, the distinct
-# argument shapes, how it was made (loaded / compiled), seconds to lower, compile, load, and with
-# profile_programs(True) the seconds and calls of its runs (each call blocked until ready).
-_programs: list[dict] = []
-_profile_runs = False
+_STAT_KEYS = ("hits", "misses", "bad", "written", "load_s", "compile_s", "released")
 
-# Share of the kernel's limit on memory mappings (Linux vm.max_map_count, 65,530 by default) past
-# which release_if_crowded drops the compiled programs. Why: XLA's CPU backend maps the code of
-# every kernel of every executable separately, ~300 mappings a program of the extractor; the full
-# grid's experiment (three event-count buckets x ~46 programs, the evaluation's forward passes)
-# passed the limit after 11 minutes and died in LLVM ("Cannot allocate memory", then a
-# segfault), and so did a long configs/reproduce.toml sweep, with 20 GB of RAM free. Released
-# executables free their mappings (measured: 40 programs 1,582 -> 523 mappings); the next call
-# loads its unit from the module cache (~0.1 s) or compiles it again.
+
+class Registry:
+    """This process's module-cache state, in one object so a test can :meth:`reset` it.
+
+    directory: Path, None (off) or unset (the first compiled call picks the default);
+    stats: counts and seconds of the module-cache work (entries loaded, units compiled because
+    no readable entry existed, entries found unreadable, entries written, seconds loading /
+    compiling, program releases); units: every :class:`CachedJit` (for release_programs);
+    programs: one row per program loaded or compiled through the module cache (unit, static
+    arguments, argument shapes, how it was made, seconds to lower / compile / load, and with
+    profiling on the seconds and calls of its runs).
+    """
+
+    def __init__(self) -> None:
+        self.units: weakref.WeakSet[CachedJit] = weakref.WeakSet()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to a fresh process: no directory chosen, zero counters, no program rows, no
+        profiling, no loaded executables (the units stay registered)."""
+        self.directory = _UNSET
+        self.stats: dict = {k: 0.0 if k.endswith("_s") else 0 for k in _STAT_KEYS}
+        self.programs: list[dict] = []
+        self.profile_runs = False
+        for unit in list(self.units):
+            unit._loaded.clear()
+
+
+REGISTRY = Registry()
+
+# Share of the kernel's limit on memory mappings (Linux vm.max_map_count) past which
+# release_if_crowded drops the compiled programs: XLA's CPU backend maps every kernel's code
+# separately, and a long process otherwise dies in LLVM (docs/design/capacities.md).
 MAP_SHARE = 0.5
 
 
-# XLA options of every unit (jax.jit(..., compiler_options=...)), module cache on or off: none.
-# Tried on the full grid's fold (issue 10, "XLA options that trade run time for compile time";
-# loaded 2-core machine, one run each, first 2-3 iterations, 7-10 programs):
-#   xla_backend_optimization_level=0    XLA compile -30 %, warm 2x, and another machine (the
-#                                       model vectors' last bits moved): out
-#   xla_backend_optimization_level=1    no change
-#   xla_llvm_disable_expensive_passes   compile -8 %, same machine: too little to matter
-#   xla_cpu_parallel_codegen_split_count=1   within the noise
-#   xla_cpu_use_fusion_emitters=False   compile -17 to -37 %, same machine, but the equivalence
-#                                       kernel 1.5-2x slower warm (0.17-0.20 s -> 0.30-0.39 s a
-#                                       call at full-grid size), the whole fold's warm run
-#                                       8.4 -> 23 s: out
-# (xla_cpu_disable_loop_unrolling, xla_cpu_disable_slp_vectorizer: not accepted by jaxlib 0.10.)
+# XLA options of every unit (jax.jit(..., compiler_options=...)): none; the options tried and
+# why each is out: docs/design/capacities.md.
 XLA_OPTIONS: dict = {}
 
 
@@ -132,10 +103,10 @@ def _map_pressure() -> float:
 def release_programs() -> None:
     """Drop every compiled program this process holds (``jax.clear_caches`` and the units' loaded
     executables), so XLA frees their memory and mappings; later calls load or compile again."""
-    for unit in list(_units):
+    for unit in list(REGISTRY.units):
         unit._loaded.clear()
     jax.clear_caches()
-    _stats["released"] += 1
+    REGISTRY.stats["released"] += 1
 
 
 def release_if_crowded() -> bool:
@@ -150,54 +121,51 @@ def release_if_crowded() -> bool:
 
 
 def program_log() -> list[dict]:
-    """Copies of this process's program rows (see ``_programs``): one per loaded or compiled
+    """Copies of this process's program rows (``Registry.programs``): one per loaded or compiled
     program of the module cache path (empty while the module cache is off)."""
-    return [dict(r) for r in _programs]
+    return [dict(r) for r in REGISTRY.programs]
 
 
 def profile_programs(on: bool) -> None:
     """Time every module-cache call per program (blocked until ready; the benchmark only: a
     blocked call serialises the host and the device)."""
-    global _profile_runs
-    _profile_runs = bool(on)
+    REGISTRY.profile_runs = bool(on)
 
 
 def cache_stats() -> dict:
     """A copy of this process's module-cache counters (hits, misses, bad, written, load_s,
     compile_s: seconds spent loading entries / lowering + compiling on a miss; released: how
     often the compiled programs were dropped, :func:`release_programs`)."""
-    return dict(_stats)
+    return dict(REGISTRY.stats)
 
 
 def set_cache_dir(path: str | os.PathLike | None) -> Path | None:
     """Store and load compiled units under ``path`` (created); ``None`` turns the module cache
     off (every unit is then a plain ``jax.jit``). Returns the directory. Without a call, the first
     compiled call sets the default (:func:`cache_dir`)."""
-    global _cache_dir
     if path is None:
-        _cache_dir = None
+        REGISTRY.directory = None
         return None
     directory = Path(path).expanduser()
     directory.mkdir(parents=True, exist_ok=True)
-    _cache_dir = directory
+    REGISTRY.directory = directory
     return directory
 
 
 def cache_dir() -> Path | None:
     """The module cache directory, or ``None`` when it is off; with no choice made yet, the
-    default of ``cryssmex_jax._cache.enable_default`` (``POLYFLAP_JAX_CACHE``; a
+    default of ``cryssmex_jax.cache.enable_default`` (``POLYFLAP_JAX_CACHE``; a
     directory that cannot be created leaves the cache off, logged)."""
-    global _cache_dir
-    if _cache_dir is _UNSET:
-        from cryssmex_jax._cache import enable_default  # imports this module
+    if REGISTRY.directory is _UNSET:
+        from cryssmex_jax.cache import enable_default  # imports this module
 
         try:
             if enable_default() is None:
-                _cache_dir = None
+                REGISTRY.directory = None
         except OSError as err:
             _log.info("module cache: cannot use the default directory (%s); off", err)
-            _cache_dir = None
-    return _cache_dir
+            REGISTRY.directory = None
+    return REGISTRY.directory
 
 
 @functools.cache
@@ -242,7 +210,7 @@ class CachedJit:
         self._loaded: dict[tuple, tuple[Callable, dict]] = {}
         self._params = tuple(inspect.signature(fun).parameters)
         functools.update_wrapper(self, fun)
-        _units.add(self)
+        REGISTRY.units.add(self)
 
     def _as_keywords(self, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
         """A static argument passed by position (``f(q, v, 256)``), and every argument after it,
@@ -279,7 +247,7 @@ class CachedJit:
             entry = self._load_or_compile(directory, tree, sig, static, args, kwargs)
             self._loaded[key] = entry
         compiled, row = entry
-        if not _profile_runs:
+        if not REGISTRY.profile_runs:
             return compiled(*args, **dynamic)
         t0 = time.perf_counter()
         out = jax.block_until_ready(compiled(*args, **dynamic))
@@ -318,15 +286,15 @@ class CachedJit:
             "run_s": 0.0,
             "calls": 0,
         }
-        _programs.append(row)
+        REGISTRY.programs.append(row)
         t0 = time.perf_counter()
         compiled = _read(path)
         if compiled is not None:
-            _stats["hits"] += 1
+            REGISTRY.stats["hits"] += 1
             row["load_s"] = time.perf_counter() - t0
-            _stats["load_s"] += row["load_s"]
+            REGISTRY.stats["load_s"] += row["load_s"]
             return compiled, row
-        _stats["misses"] += 1
+        REGISTRY.stats["misses"] += 1
         row["made"] = "compiled"
         t0 = time.perf_counter()
         with _fresh_compile():
@@ -335,7 +303,7 @@ class CachedJit:
             compiled = lowered.compile()
         t2 = time.perf_counter()
         row["lower_s"], row["compile_s"] = t1 - t0, t2 - t1
-        _stats["compile_s"] += t2 - t0
+        REGISTRY.stats["compile_s"] += t2 - t0
         _write(path, compiled)
         return compiled, row
 
@@ -378,7 +346,7 @@ def _read(path: Path):
     except FileNotFoundError:
         return None
     except OSError as err:
-        _stats["bad"] += 1
+        REGISTRY.stats["bad"] += 1
         _log.info("module cache: cannot read %s (%s); compiling", path, err)
         return None
     head = len(_MAGIC) + 32
@@ -387,7 +355,7 @@ def _read(path: Path):
         data[: len(_MAGIC)] != _MAGIC
         or hashlib.sha256(payload).digest() != data[len(_MAGIC) : head]
     ):
-        _stats["bad"] += 1
+        REGISTRY.stats["bad"] += 1
         _log.info("module cache: %s is damaged (bad header or checksum); compiling", path)
         return None
     try:
@@ -398,7 +366,7 @@ def _read(path: Path):
             blob, in_tree, out_tree, execution_devices=jax.devices()[:1]
         )
     except Exception as err:  # any unreadable entry is recompiled, never fatal
-        _stats["bad"] += 1
+        REGISTRY.stats["bad"] += 1
         _log.info("module cache: cannot load %s (%r); compiling", path, err)
         return None
 
@@ -418,7 +386,7 @@ def _write(path: Path, compiled) -> None:
             with os.fdopen(fd, "wb") as f:
                 f.write(data)
             os.replace(tmp, path)
-            _stats["written"] += 1
+            REGISTRY.stats["written"] += 1
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)

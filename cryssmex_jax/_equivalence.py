@@ -1,6 +1,6 @@
 """Equivalent states: support-based greatest-fixpoint compatibility, one greedy grouping, refinement.
 
-Project spec §4 ("Equivalence" and its lessons), after Jacobsson 2006 §3.4:
+docs/cryssmex.md §4 ("Equivalence"), after Jacobsson 2006 §3.4:
 
 1. **Compatibility** ``C`` (greatest fixpoint): start with all pairs compatible;
    remove ``(a, b)`` when, for some input ``x`` observed at both, a transition
@@ -22,10 +22,8 @@ constraint where b observes the row's input. With the symbol bounds (the extract
 path) most cells conflict whatever ``C`` is (b lacks the row's output, or a hard
 conflict): those pairs come from matmuls of [qcap, input] and [qcap, (input,
 output)] tables, and only the cells of the remaining pairs are listed in each fixpoint
-round (``_table_conflicts``). Why: on the full grid's fold 0 (246-485 states, 8-19M
-observed cells) the remaining pairs are ~1 % of the pairs; the list of every observed
-cell (which had replaced a dense ``[mcap, qcap]`` table) still cost 1-2 s a call.
-Without the bounds every (row, state) cell is visited (``_cell_conflicts``, the
+round (``_table_conflicts``). Why: on large machines the remaining pairs are ~1 % of the
+pairs (docs/design/capacities.md). Without the bounds every (row, state) cell is visited (``_cell_conflicts``, the
 reference); the conflicts, hence ``C`` in every round and the blocks, are the same.
 """
 
@@ -34,8 +32,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from cryssmex_jax._histogram import _changed
-from cryssmex_jax._quantizer import _compact, _cumsum
+from cryssmex_jax._histogram import changed_at
+from cryssmex_jax._quantizer import compact, prefix_sum
 
 # Cells per step of the capped path's conflict loop (a call costs ceil(cells / chunk) steps).
 LIVE_CHUNK = 2**14
@@ -48,7 +46,7 @@ def _dense_rank(valid, *keys):
     ks = tuple(jnp.where(valid, k, big) for k in keys)
     idx = jnp.arange(m, dtype=jnp.int32)
     *sk, perm = jax.lax.sort((*ks, idx), num_keys=len(ks) + 1)
-    r_sorted = _cumsum(_changed(*sk).astype(jnp.int32)) - 1
+    r_sorted = prefix_sum(changed_at(*sk).astype(jnp.int32)) - 1
     return jnp.zeros(m, jnp.int32).at[perm].set(r_sorted), r_sorted[-1] + 1
 
 
@@ -111,9 +109,8 @@ def _table_conflicts(
     b's (x, y) rows compatible with the row's). The fixed pairs are matmuls of
     [qcap, inputs] and [qcap, (input, output)] tables; only the cells of the other pairs
     (``ok``) are listed, afresh in each call (``LIVE_CHUNK`` at a time: a's rows x a's ok
-    partners, row-major). Why: on the full grid's fold 0 (8-19M observed cells, 246-441
-    states) the ok pairs are ~0.1-1 % of the pairs, and the per-cell list of every observed
-    cell cost ~90 % of the equivalence (1-2 s a call); the conflicts are the same.
+    partners, row-major). Why: on large machines the ok pairs are ~0.1-1 % of the pairs
+    (docs/design/capacities.md); the conflicts are the same.
     """
     mcap = t_q.shape[0]
     ar = jnp.arange(qcap, dtype=jnp.int32)
@@ -140,10 +137,10 @@ def _table_conflicts(
     ok = ~fixed & (ar < n_states)[None, :]  # pairs whose cells depend on c
     r_lo, r_hi = _row_ranges(t_valid, t_q, jnp.zeros_like(t_q), 1, qcap)  # each state's rows
     deg = jnp.sum(ok.astype(jnp.int32), axis=1)
-    p_start = _cumsum(deg) - deg
-    partner = _compact(ok.reshape(-1), qcap * qcap, 0) % qcap  # a-major
+    p_start = prefix_sum(deg) - deg
+    partner = compact(ok.reshape(-1), qcap * qcap, 0) % qcap  # a-major
     n_c = (r_hi - r_lo) * deg  # a's cells: its rows x its ok partners
-    c_end = _cumsum(n_c)
+    c_end = prefix_sum(n_c)
     c_start, total = c_end - n_c, c_end[-1]
     chunk = LIVE_CHUNK
 

@@ -1,4 +1,4 @@
-"""Events: the event set Ω of CrySSMEx (Jacobsson 2006, §3.1; project spec §1).
+"""Events: the event set Ω of CrySSMEx (Jacobsson 2006, §3.1; docs/cryssmex.md §1).
 
 An event ``ω = (s, x, y, s')`` is the state vector before a step, the input
 symbol, the output symbol and the state vector after. Sequences
@@ -107,7 +107,7 @@ class Events:
         """Pool sequences into events: ``states[i]`` float [T_i+1, D], ``inputs[i]``/``outputs[i]`` int [T_i].
 
         Sequence ``i`` yields the events ``(s_{t-1}, x_t, y_t, s_t)`` for ``t = 1..T_i``
-        (project spec §1). Errors name the offending sequence index.
+        (docs/cryssmex.md §1). Errors name the offending sequence index.
         """
         if not (len(states) == len(inputs) == len(outputs)):
             raise ValueError(

@@ -1,51 +1,21 @@
-"""The CrySSMEx loop (Jacobsson 2006, §3.5; project spec §4).
+"""The CrySSMEx loop (Jacobsson 2006, §3.5; docs/cryssmex.md §4).
 
-Pure core, optax/diffrax style: :func:`init` builds the :class:`ExtractState`
-of an event set, :func:`step` maps a state to the next accepted iteration or to
-a stop reason; ``extract`` is the one impure loop (timing, progress callback,
+Pure core: :func:`init` builds the :class:`ExtractContext` and the :class:`ExtractState` of
+an event set, :func:`step` maps a state to the next accepted iteration or names why the loop
+stops (``STOP_REASONS``); :func:`extract` is the one impure loop (timing, progress callback,
 checkpoints). A checkpoint is exactly an ``ExtractState`` plus the config.
 
-Compiled units (jitted here, at the driver; none inside the kernels), each once
-per capacity: ``analyze`` (quantize from the root + count; only at init and
-resume), ``split`` (split + the one-level descent of the split cells' vectors +
-"did it move an event?"), ``count`` (the SSM of given leaves), ``equivalence``
-and ``merge`` (merge + where every vector's leaf went). The state carries the
-leaf every event vector reached, so an iteration never re-quantizes: a split
-moves only the vectors of the split cells one level down, a merge redirects
-leaves. Capacities (quantizer nodes, states, distinct transitions, split
-groups, equivalence cells) are powers of two and grow geometrically (x8 nodes,
-x4 states outside count, nb / 4^k transition lists, x2 the rest; see the
-constants below), so the number of compiles is logarithmic in the final size.
+One iteration: candidates of the output phase (a pair with two outputs above the noise floor),
+else of the next-state phase, weakest first; splits are tried in that order and the first
+whose merge does not give back a partition seen before is the iteration (docs/cryssmex.md §4
+for the rules, docs/design/noise-and-stopping.md for the variants and stop reasons).
 
-The data sizes are bucketed too (issue 10, "no recompile per fold"): the event
-count N is padded to the next size in {2^k, 3·2^(k-1)} (at least ``N_MIN``)
-with padding rows that every kernel masks out by the dynamic ``n_valid``, and
-the tables of distinct input and output symbols to the next power of two. So
-the folds, seeds and active-learning rounds of one experiment (event counts a
-few percent apart) share every compiled unit, and a padded run is bit-identical
-to an unpadded one (``Context.build(..., pad=False)``, tested). ``D`` is not
-padded: an extra zero column would change the order of the float32 sum of the
-squared distances.
-
-One iteration:
-
-1. Output phase if some observed ``(q, x)`` has two outputs of at least
-   ``min_split_events`` events each (the noise rule; 1 = the spec), else the
-   next-state phase (two next states of that many events); candidates are the
-   pairs of that phase, weakest first (largest ``n·H``, ties by larger ``n``,
-   lower ``q``, lower ``x``). With ``next_state_fallback``, when every
-   output-phase candidate fails the next-state candidates are tried too.
-2. Try candidate splits in order (``"all"``: first every candidate state split
-   on its own weakest pair, then single pairs; ``"weakest"``: single pairs). A
-   split that does not change the event partition is ineffective; one whose
-   following merge gives back a partition seen before is "undone by merge" and
-   rolled back. The first candidate that survives is the iteration.
-3. Stop: ``"deterministic"`` (converged: no candidate left; with the noise
-   rule the remaining nondeterminism is noise, counted in ``n_noise``),
-   ``"no split possible"`` (every
-   candidate ineffective), ``"split undone by merge"``, ``"exploded"`` (|Q| >
-   ``max_states``), ``"patience"`` (no new maximum of |Q| in ``patience``
-   iterations), ``"max_iterations"``.
+Five compiled units (``analyze``, ``split``, ``count``, ``equivalence``, ``merge``), jitted
+here at the driver. The state carries the leaf every event vector reached, so an iteration
+never re-quantizes. Capacities grow geometrically and event counts are padded to buckets, so
+the number of compiles is logarithmic in the final size and the folds of one experiment share
+every program; a padded run is bit-identical to an unpadded one
+(``ExtractContext.build(..., pad=False)``). Why these sizes: docs/design/capacities.md.
 """
 
 from __future__ import annotations
@@ -71,8 +41,8 @@ from cryssmex_jax._quantizer import (
     INTERNAL,
     LEAF,
     Quantizer,
-    _compact,
-    _descend_chunk,
+    compact,
+    descend_chunk,
     grow,
     init_quantizer,
     merge,
@@ -116,38 +86,20 @@ class ExtractResult:
     iterations: int  # accepted iterations (len(history) - 1: history includes iteration 0)
 
 
-# Capacity floors: small problems share one compiled program per unit. Measured on the paper's
-# events (fold 0 training pushes of configs/paper.toml, 3,530 events, D = 11; not used by the
-# tests), floors (quantizer nodes = ExtractConfig.initial_capacity, QCAP_MIN, MCAP_MIN) x growth:
-#   16, 32, 512, x2 (before):  24 programs, 98-136 s of trace+lower+compile, warm 0.57-1.0 s
-#   128, 64, 4096, x2 (now):    8 programs, 39-43 s,                          warm 1.35-1.44 s
-#   128, 64, 2048, x4:          9 programs, 48-54 s,                          warm 2.3-2.9 s
-#   128, 64, 2048, x2:          9 programs, 50 s,                             warm 0.98 s
-#   64, 32, 2048, x2:          15 programs, 62 s,                             warm 0.70 s
-# (1-2 runs each on the loaded 2-core machine; identical machines apart from the capacity field.)
-# That table sized the paper's run; the full grid's fold (issue 10, "no compile wall") passes
-# through many more capacities, hence the steps below (node arrays x8 from 1024, states x4
-# outside count, transition lists nb / 4^k; the equivalence's [mcap, qcap] table is a cell list
-# now, so larger steps no longer oversize a dense table).
+# Capacity floors and growth factors (measured choices: docs/design/capacities.md).
 QCAP_MIN = 64  # states
 MCAP_MIN = 4096  # distinct transitions
 CAP_GROWTH = 2  # factor between successive capacities (states; a machine's node capacity)
 # The extractor's quantizer arrays start at max(initial_capacity, NODE_MIN) nodes and grow x8:
-# node-sized work is small (the descent costs O(path), not O(nodes); split / count / merge touch
-# [nodes] arrays once), so large steps cost little and every unit sees fewer node capacities
-# (issue 10, fewer programs). Full grid's fold 0 (169 states, ~600 nodes): from 128 x2, 4 node
-# capacities (46 programs with the other keys); 128 x8, 2 (25); from 1024, 1 (see the README).
+# node-sized work is small (a descent costs O(path), not O(nodes)), so large steps cost little.
 NODE_MIN = 1024
 NODE_GROWTH = 8
 # State capacities of split, equivalence and merge grow x4 (64, 256, 1024): each step is a
 # program of each; the state-sized work is small next to the per-event and per-cell passes
 # (equivalence: [qcap, qcap] tables beside its 10^5-10^6 cells). count keeps x2 (its scap).
 STATE_GROWTH = 4
-# Transition-list lengths: nb / 4^k (Context.tcap). Before: 4096 x 2^k, 6 lengths on the full
-# grid's fold (4,096 .. 131,072), each a count and an equivalence program of its own. x8 (2
-# lengths there) made the fold's warm run 2x slower: count's (pair, q') sort with its payload
-# and the equivalence's rank sorts cost by the list's rows (count 40 -> 130-160 ms a call at
-# 131,072 rows instead of 65,536; equivalence 0.25-0.53 -> 0.9-1.15 s a call).
+# Transition-list lengths: nb / 4^k (ExtractContext.tcap); count's and the equivalence's sorts
+# cost by the list's rows, so larger steps slow the warm run.
 TCAP_STEP = 4
 N_MIN = 1024  # events (padded event count)
 SYMBOLS_MIN = 8  # distinct input / output symbols (padded value tables)
@@ -165,7 +117,7 @@ def _capacity(n: int, floor: int, growth: int = CAP_GROWTH) -> int:
 
 def _state_capacity(n_states: int) -> int:
     """The state capacity (the split's, equivalence's and merge's ``qcap``; count's ``scap``
-    grows x2, see Context.count) of ``n_states`` states: QCAP_MIN x STATE_GROWTH^k."""
+    grows x2, see ExtractContext.count) of ``n_states`` states: QCAP_MIN x STATE_GROWTH^k."""
     return _capacity(n_states, QCAP_MIN, STATE_GROWTH)
 
 
@@ -207,14 +159,13 @@ def _descend_moved(quant, vectors, nodes, moved, chunk):
     vectors of the split cells: ~2N/|Q| of them), the other rows keep ``nodes``. The moved rows
     are listed (a prefix sum) and descended ``chunk`` at a time in a loop that stops after the
     last listed chunk; each vector's descent is independent of its chunk, so the leaves are the
-    full descent's. Why: the split cells' vectors are spread over the whole event order, so the
-    full descent stepped through every chunk; at 10^6 events, 15 states, 465k of 2.1M vectors
-    moved: 39 ms instead of 83 ms (best of 3, loaded 2-core machine, /tmp script of the session
-    that made this change; same leaves). Padding rows never move (they count nowhere)."""
+    full descent's. Why: the split cells' vectors are spread over the whole event order, so a
+    full descent steps through every chunk (docs/design/capacities.md). Padding rows never move
+    (they count nowhere)."""
     m = vectors.shape[0]
     chunk = max(1, min(chunk, m))
     n_chunks = -(-m // chunk)
-    rows = _compact(moved, n_chunks * chunk, m)  # [n_chunks * chunk], fill m (no row)
+    rows = compact(moved, n_chunks * chunk, m)  # [n_chunks * chunk], fill m (no row)
     n_moved = jnp.sum(moved.astype(jnp.int32))
     a_leaf = jnp.argmax(quant.kind == LEAF).astype(jnp.int32)
 
@@ -223,7 +174,7 @@ def _descend_moved(quant, vectors, nodes, moved, chunk):
         ids = jax.lax.dynamic_slice(rows, (i * chunk,), (chunk,))
         r = jnp.clip(ids, 0, m - 1)
         # List padding starts at a leaf, so it takes no step of the descent (and is dropped).
-        leaf = _descend_chunk(quant, vectors[r], jnp.where(ids < m, nodes[r], a_leaf))
+        leaf = descend_chunk(quant, vectors[r], jnp.where(ids < m, nodes[r], a_leaf))
         return i + 1, out.at[ids].set(leaf, mode="drop")
 
     _, out = jax.lax.while_loop(lambda c: c[0] * chunk < n_moved, body, (0, nodes))
@@ -240,12 +191,11 @@ def _equivalence_rows(an: Analysis, qcap: int, mode: str, x_cap: int, xy_cap: in
 
     Noise transitions are left out (a stray event must not keep two true twins apart): the kept
     rows are compacted to the front of a list as long as the analysis's (``tcap`` rows), so the
-    program is keyed by the count's list length and not by a second row capacity (issue 10,
-    fewer programs: on the full grid's fold the pairs (tcap, mcap) made 9 of 12 equivalence
-    programs distinct)."""
+    program is keyed by the count's list length and not by a second row capacity (fewer
+    programs)."""
     valid_rows = an.t_first & ~an.t_noise
     n = an.t_first.shape[0]
-    rows = _compact(valid_rows, n, n)
+    rows = compact(valid_rows, n, n)
     valid = rows < n
     r = jnp.clip(rows, 0, n - 1)
     return equivalence_blocks(
@@ -298,7 +248,7 @@ class _Phase:
 
 
 @dataclasses.dataclass(frozen=True)
-class Summary:
+class HostAnalysis:
     """Host copies of the Analysis numbers the loop needs (derived from the state's arrays)."""
 
     n_states: int
@@ -314,8 +264,8 @@ class Summary:
     fingerprint: str  # hash of the canonical event partition
 
 
-def _summary(an: Analysis, n: int) -> Summary:
-    """Host copy of ``an``; ``n`` = real events (the arrays may be padded, see Context)."""
+def _host_analysis(an: Analysis, n: int) -> HostAnalysis:
+    """Host copy of ``an``; ``n`` = real events (the arrays may be padded, see ExtractContext)."""
     k = int(an.n_pairs)
     pq, px, pn = (np.asarray(a)[:k] for a in (an.pair_q, an.pair_x, an.pair_n))
     nb = an.q.shape[0]
@@ -339,7 +289,7 @@ def _summary(an: Analysis, n: int) -> Summary:
                 (weak if is_weak else phases).append(
                     _Phase(output, pq[o], px[o], groups[o], is_weak)
                 )
-    return Summary(
+    return HostAnalysis(
         n_states=int(an.n_states),
         n_trans=int(an.n_trans),
         n_equiv_rows=int(np.count_nonzero(np.asarray(an.t_first) & ~np.asarray(an.t_noise))),
@@ -355,12 +305,12 @@ def _summary(an: Analysis, n: int) -> Summary:
     )
 
 
-def _candidates(h: Summary, cfg: ExtractConfig) -> list[tuple[_Phase, list[int]]]:
+def _candidates(h: HostAnalysis, cfg: ExtractConfig) -> list[tuple[_Phase, list[int]]]:
     """Candidate splits: (phase, indices into its pairs), at most ``max_split_tries`` per phase.
 
     Noise-level candidates first (one per phase: every weak state at once in ``"all"`` mode,
     the weakest pair in ``"weakest"`` mode; accepted only if they add no state, see ``step``),
-    then the others. The output phase comes first (spec §4); with ``next_state_fallback`` its
+    then the others. The output phase comes first (docs/cryssmex.md §4); with ``next_state_fallback`` its
     candidates exhausted (e.g. identical vectors with different outputs), the next-state
     phase is tried.
     """
@@ -388,10 +338,10 @@ class ExtractState:
     """Everything one extraction needs to resume (a checkpoint is this plus the config).
 
     =============  =======================  ============================================
-    quantizer      Quantizer                the CVQ (spec §3) at its capacity
+    quantizer      Quantizer                the CVQ (docs/cryssmex.md §3) at its capacity
     node           int32 [2 N_b]            leaf reached by every state vector, then every
                                             next-state vector, each half padded from N to
-                                            the bucket N_b (``Context``; derived from the
+                                            the bucket N_b (``ExtractContext``; derived from the
                                             quantizer, kept so an iteration never
                                             re-quantizes; checkpoints store the [2N] rows)
     iteration      int                      accepted iterations so far
@@ -400,7 +350,7 @@ class ExtractState:
     history        tuple[IterationRecord]   iteration 0 .. iteration
     analysis       Analysis                 the SSM of (quantizer, node): a cache, recomputed
                                             on restore, not saved
-    summary        Summary                  host copy of ``analysis`` (cache, not saved)
+    host           HostAnalysis             host copy of ``analysis`` (cache, not saved)
     =============  =======================  ============================================
     """
 
@@ -412,11 +362,11 @@ class ExtractState:
     seen: tuple[str, ...]
     history: tuple[IterationRecord, ...]
     analysis: Analysis = dataclasses.field(compare=False, repr=False)
-    summary: Summary = dataclasses.field(compare=False, repr=False)
+    host: HostAnalysis = dataclasses.field(compare=False, repr=False)
 
 
 @dataclasses.dataclass(frozen=True)
-class Context:
+class ExtractContext:
     """Static context of one extraction: the events on the device, symbol ranks, the config.
 
     The event rows are padded from N to ``nb`` = :func:`bucket` (N) (zero vectors, symbol 0;
@@ -437,7 +387,7 @@ class Context:
     scale_exponent: int = 0  # the vectors are the events' x 2**scale_exponent
 
     @classmethod
-    def build(cls, events: Events, cfg: ExtractConfig, pad: bool = True) -> Context:
+    def build(cls, events: Events, cfg: ExtractConfig, pad: bool = True) -> ExtractContext:
         """``pad=False``: no padding (nb = N; the tests compare it with the padded run)."""
         n, d = events.n_events, events.dim
         nb = bucket(n) if pad else n
@@ -471,6 +421,10 @@ class Context:
             scale_exponent=k,
         )
 
+    def machine(self, st: ExtractState) -> Machine:
+        """The machine extracted at state ``st``."""
+        return _to_machine(self, st)
+
     @property
     def n(self) -> int:
         return self.events.n_events
@@ -501,7 +455,7 @@ class Context:
 
     def count(
         self, quant: Quantizer, node: jax.Array, n_trans: int = 0
-    ) -> tuple[Analysis, Summary]:
+    ) -> tuple[Analysis, HostAnalysis]:
         """The analysis of (``quant``, ``node``); ``n_trans``: the distinct transitions expected
         (the previous analysis's), which sizes the transition list; counted again with a longer
         list when it overflowed (same result whatever the list's length)."""
@@ -509,8 +463,7 @@ class Context:
         # Bound on the states, the packed key's factor: the quantizer's leaves (host copy of a
         # [cap] array), rounded up to a capacity so that runs share programs.
         # x2 here, not STATE_GROWTH: scap is also the packed key's state factor, and the
-        # count's dense-table / sort choice depends on it (x4 put the 10^6-event long case,
-        # 90 states, at scap 256: 8M cells, the sort path; count 217 -> 404 ms a call, same load).
+        # count's dense-table / sort choice depends on it (docs/design/capacities.md).
         scap = _capacity(int(np.count_nonzero(np.asarray(quant.kind) == LEAF)), QCAP_MIN)
         tcap = self.tcap(n_trans)
         while True:
@@ -529,18 +482,18 @@ class Context:
             )
             n_found = int(an.n_trans)
             if n_found <= tcap:
-                return an, _summary(an, self.n)
+                return an, _host_analysis(an, self.n)
             tcap = self.tcap(n_found)
 
 
-def _record(iteration: int, h: Summary, tries: int, seconds: float) -> IterationRecord:
+def _record(iteration: int, h: HostAnalysis, tries: int, seconds: float) -> IterationRecord:
     return IterationRecord(
         iteration, h.n_states, h.sum_nHY, h.sum_nHQ, h.n_nondet, h.n_noise, tries, seconds
     )
 
 
 def restore(
-    ctx: Context, quant: Quantizer, node, iteration, best, since, seen, history
+    ctx: ExtractContext, quant: Quantizer, node, iteration, best, since, seen, history
 ) -> ExtractState:
     """An ExtractState from its saved parts (``node`` int32 [2N]; the analysis is recomputed)."""
     node = ctx.padded_nodes(node)
@@ -548,9 +501,18 @@ def restore(
     return ExtractState(quant, node, iteration, best, since, tuple(seen), tuple(history), an, h)
 
 
-def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> ExtractState:
-    """The state of iteration 0: one leaf, |Q| = 1 (spec §4, first line)."""
-    ctx = Context.build(events, cfg) if ctx is None else ctx
+def init(
+    events: Events, cfg: ExtractConfig | None = None, *, pad: bool = True
+) -> tuple[ExtractContext, ExtractState]:
+    """The extraction's context and its state at iteration 0: one leaf, |Q| = 1
+    (docs/cryssmex.md §4, first line). ``pad=False``: no event padding (``ExtractContext.build``)."""
+    ctx = ExtractContext.build(events, ExtractConfig() if cfg is None else cfg, pad=pad)
+    return ctx, _first_state(ctx)
+
+
+def _first_state(ctx: ExtractContext) -> ExtractState:
+    """The state of iteration 0 in ``ctx``."""
+    events, cfg = ctx.events, ctx.cfg
     t0 = time.perf_counter()
     quant = init_quantizer(max(cfg.initial_capacity, NODE_MIN), events.dim)
     nb = ctx.nb
@@ -577,15 +539,15 @@ def init(events: Events, cfg: ExtractConfig, ctx: Context | None = None) -> Extr
     an = analyze(ctx.tcap(0))
     if int(an.n_trans) > ctx.tcap(0):
         an = analyze(nb)
-    h = _summary(an, ctx.n)
+    h = _host_analysis(an, ctx.n)
     node = jnp.concatenate([an.node, an.next_node])
     rec = _record(0, h, 0, time.perf_counter() - t0)
     return ExtractState(quant, node, 0, h.n_states, 0, (h.fingerprint,), (rec,), an, h)
 
 
-def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
+def _try_split(ctx: ExtractContext, st: ExtractState, phase: _Phase, cand: list[int]):
     """Split on the candidate pairs ``cand`` of ``phase``; (quantizer, leaves, moved?)."""
-    quant, an, h = st.quantizer, st.analysis, st.summary
+    quant, an, h = st.quantizer, st.analysis, st.host
     n_groups = int(sum(int(phase.groups[i]) for i in cand))
     need = int(quant.n_nodes) + n_groups
     if need > quant.capacity:
@@ -614,7 +576,7 @@ def _try_split(ctx: Context, st: ExtractState, phase: _Phase, cand: list[int]):
     )
 
 
-def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
+def _merge_step(ctx: ExtractContext, quant: Quantizer, node, an: Analysis, h: HostAnalysis):
     qcap = _state_capacity(h.n_states)
     mcap = int(an.t_first.shape[0])  # the equivalence's rows: the count's list (its tcap)
     if qcap * max(mcap, 2) >= 2**31:
@@ -644,17 +606,18 @@ def _merge_step(ctx: Context, quant: Quantizer, node, an: Analysis, h: Summary):
     return _merge(quant, node, block, survivor)
 
 
-def step(ctx: Context, st: ExtractState) -> ExtractState | str:
-    """One CrySSMEx iteration (spec §4): the next accepted state, or the stop reason."""
-    cfg, h = ctx.cfg, st.summary
+def step(ctx: ExtractContext, st: ExtractState) -> tuple[ExtractState, str | None]:
+    """One CrySSMEx iteration (docs/cryssmex.md §4): ``(next accepted state, None)``, or
+    ``(st, stop reason)`` (one of ``STOP_REASONS``) when the loop ends at ``st``."""
+    cfg, h = ctx.cfg, st.host
     if not h.phases:
-        return "deterministic"
+        return st, "deterministic"
     if h.n_states > cfg.max_states:
-        return "exploded"
+        return st, "exploded"
     if st.since >= cfg.patience:
-        return "patience"
+        return st, "patience"
     if st.iteration >= cfg.max_iterations:
-        return "max_iterations"
+        return st, "max_iterations"
     t0 = time.perf_counter()
     any_effective = False
     tries = 0
@@ -674,7 +637,7 @@ def step(ctx: Context, st: ExtractState) -> ExtractState | str:
         iteration = st.iteration + 1
         best, since = (h2.n_states, 0) if h2.n_states > st.best else (st.best, st.since + 1)
         rec = _record(iteration, h2, tries, time.perf_counter() - t0)
-        return ExtractState(
+        nxt = ExtractState(
             q2,
             node2,
             iteration,
@@ -685,10 +648,11 @@ def step(ctx: Context, st: ExtractState) -> ExtractState | str:
             an2,
             h2,
         )
-    return "split undone by merge" if any_effective else "no split possible"
+        return nxt, None
+    return st, "split undone by merge" if any_effective else "no split possible"
 
 
-def _machine(ctx: Context, st: ExtractState) -> Machine:
+def _to_machine(ctx: ExtractContext, st: ExtractState) -> Machine:
     quant, an = st.quantizer, st.analysis
     n = int(quant.n_nodes)
     first = np.asarray(an.t_first)
@@ -723,7 +687,7 @@ def extract(
     checkpoint_dir=None,
     progress: Callable[[IterationRecord], Any] | None = None,
 ) -> ExtractResult:
-    """Extract an SSM from ``events`` with CrySSMEx (Jacobsson 2006, §3.5; spec §4).
+    """Extract an SSM from ``events`` with CrySSMEx (Jacobsson 2006, §3.5; docs/cryssmex.md §4).
 
     The one impure loop over :func:`step`: times iterations, calls ``progress(record)`` once
     per iteration, and with ``checkpoint_dir`` saves every accepted state (orbax, last few
@@ -739,7 +703,7 @@ def extract(
     if not isinstance(cfg, ExtractConfig):
         raise ValueError(f"extract: cfg must be an ExtractConfig, got {type(cfg).__name__}")
     release_if_crowded()  # a long-lived process (folds, sweeps) must not run out of mappings
-    ctx = Context.build(events, cfg)
+    ctx = ExtractContext.build(events, cfg)
     ckpt = Checkpointer(checkpoint_dir) if checkpoint_dir is not None else None
     try:
         restored = ckpt.latest() if ckpt is not None else None
@@ -759,15 +723,13 @@ def extract(
                 [IterationRecord(**r) for r in meta["history"]],
             )
         else:
-            st = init(events, cfg, ctx)
+            st = _first_state(ctx)
             if progress is not None:
                 progress(st.history[0])
         while True:
-            nxt = step(ctx, st)
-            if isinstance(nxt, str):
-                reason = nxt
+            st, reason = step(ctx, st)
+            if reason is not None:
                 break
-            st = nxt
             if ckpt is not None:
                 saved = dataclasses.replace(st, node=ctx.unpadded_nodes(st.node))
                 ckpt.save(saved, cfg.result_fields(), events.fingerprint, events.n_events)
@@ -777,7 +739,7 @@ def extract(
         if ckpt is not None:
             ckpt.close()
     return ExtractResult(
-        machine=_machine(ctx, st),
+        machine=_to_machine(ctx, st),
         converged=reason == "deterministic",
         stop_reason=reason,
         history=st.history,

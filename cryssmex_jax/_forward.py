@@ -1,4 +1,4 @@
-"""The one sparse transition type and the one forward pass over it (spec §2, §5; Jacobsson 2006 §5).
+"""The one sparse transition type and the one forward pass over it (docs/cryssmex.md §2, §5; Jacobsson 2006 §5).
 
 :class:`Transitions` holds the observed rows ``(q, x, y, q', n)`` of a substochastic
 sequential machine, sorted by ``(q, x, y, q')``; it keeps the counts (what CrySSMEx
@@ -189,7 +189,7 @@ def forward(
     outputs: np.ndarray | None = None,
     observed_states: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Batched substochastic forward pass (spec §5 parsing; the one kernel of every mode).
+    """Batched substochastic forward pass (docs/cryssmex.md §5 parsing; the one kernel of every mode).
 
     Args:
         table: the machine's transitions; states ``0..Q-1`` with ``Q = init_belief.shape[1]``.
@@ -212,8 +212,8 @@ def forward(
     state): open loop, the probability that every transition so far was observed in
     training; filtered on outputs, the probability of the observed outputs. A step without
     mass gives all-zero rows, and the belief stays empty until the next observed state.
-    The products are taken as ``(b(q) · n) / n(q, x)``, summed over ``q`` in ascending order,
-    the arithmetic of ``Machine.predict_outputs`` before it became this function.
+    The products are taken as ``(b(q) · n) / n(q, x)``, summed over ``q`` in ascending order
+    (fixed arithmetic: same inputs, same bits).
 
     Returns:
         output_probs float64[B, T, Y], state_probs float64[B, T, Q] (normalised belief after

@@ -1,4 +1,4 @@
-"""Counting the SSM of a quantization: sort flat event keys, segment-sum, entropies (spec §2).
+"""Counting the SSM of a quantization: sort flat event keys, segment-sum, entropies (docs/cryssmex.md §2).
 
 The distinct transitions ``(q, x, y, q')`` and their counts ``n(q, x, y, q')`` come from one
 pass over the events (a dense histogram of a packed int32 key where it has at most 4 cells an
@@ -19,11 +19,11 @@ import jax.numpy as jnp
 
 from cryssmex_jax._quantizer import (
     Quantizer,
-    _compact,
-    _cumsum,
-    _dense,
+    compact,
     leaf_states,
+    prefix_sum,
     quantize_nodes,
+    use_dense_table,
 )
 
 
@@ -60,7 +60,7 @@ class Analysis:
     f(q, x) = max(m, ρ·n(q, x))): in a pair with several transitions, a transition (y, q') is
     noise when ``n(q, x, y) < f`` or ``n(q, x, ·, q') < f``; a pair is a split candidate only
     with >= 2 outputs (output phase) or >= 2 next states (next-state phase) of >= f events
-    each. m = 1, ρ = 0: nothing is noise (the spec's rule).
+    each. m = 1, ρ = 0: nothing is noise (the paper's rule).
     """
 
     node: jax.Array
@@ -94,7 +94,7 @@ class Analysis:
     n_equiv_cells: jax.Array
 
 
-def _changed(*keys: jax.Array) -> jax.Array:
+def changed_at(*keys: jax.Array) -> jax.Array:
     """bool [N]: True where any key differs from the previous element (True at 0)."""
     diff = jnp.zeros(keys[0].shape[0] - 1, bool)
     for k in keys:
@@ -114,7 +114,7 @@ def _runs(first_sub, sub_pair, weight, pair_n, min_events, min_fraction):
     (0 on padding rows, which come last): Σ_c c·log(n_pair/c), #sub-keys, #sub-keys above
     the noise floor (:func:`_small`); and c of each element's run."""
     n = first_sub.shape[0]
-    sub_id = _cumsum(first_sub.astype(jnp.int32)) - 1
+    sub_id = prefix_sum(first_sub.astype(jnp.int32)) - 1
     sub_n = jax.ops.segment_sum(weight, sub_id, num_segments=n)  # [N]
     # Pair of each sub-run, written from its first row only (padding rows write nothing).
     seg_pair = (
@@ -148,20 +148,20 @@ def _transitions(q, qn, x, y, valid, n_valid, ranks, scap, tcap):
         xr, yr, xv, yv = ranks
         n_x, n_y = xv.shape[0], yv.shape[0]
         key = ((q * n_x + xr) * n_y + yr) * scap + qn  # same order as (q, x, y, q')
-        if _dense(n_cells, n):
+        if use_dense_table(n_cells, n):
             hist = (
                 jnp.zeros(n_cells, jnp.int32).at[jnp.where(valid, key, n_cells)].add(1, mode="drop")
             )
             nonzero = hist > 0
             n_trans = jnp.sum(nonzero.astype(jnp.int32))
-            tkey = _compact(nonzero, tcap, n_cells)
+            tkey = compact(nonzero, tcap, n_cells)
             t_count = jnp.where(tkey < n_cells, hist[jnp.clip(tkey, 0, n_cells - 1)], 0)
         else:
             # One operand: several times faster than a sort with payload.
             skey = jnp.sort(jnp.where(valid, key, big))  # padding (big) sorts last
-            first = _changed(skey) & valid  # sorted order: the first n_valid rows are events
+            first = changed_at(skey) & valid  # sorted order: the first n_valid rows are events
             n_trans = jnp.sum(first.astype(jnp.int32))
-            pos = _compact(first, tcap, n)
+            pos = compact(first, tcap, n)
             tkey = skey[jnp.clip(pos, 0, n - 1)]
             nxt = jnp.concatenate([pos[1:], jnp.full(1, n, jnp.int32)])
             t_count = jnp.where(pos < n, jnp.minimum(nxt, n_valid) - pos, 0)
@@ -179,9 +179,9 @@ def _transitions(q, qn, x, y, valid, n_valid, ranks, scap, tcap):
     else:
         a_q, a_x, a_y, a_n = jax.lax.sort((jnp.where(valid, q, big), x, y, qn), num_keys=4)
         a_xr = None
-    first = _changed(a_q, a_x, a_y, a_n) & valid
+    first = changed_at(a_q, a_x, a_y, a_n) & valid
     n_trans = jnp.sum(first.astype(jnp.int32))
-    pos = _compact(first, tcap, n)
+    pos = compact(first, tcap, n)
     r = jnp.clip(pos, 0, n - 1)
     nxt = jnp.concatenate([pos[1:], jnp.full(1, n, jnp.int32)])
     t_count = jnp.where(pos < n, jnp.minimum(nxt, n_valid) - pos, 0)
@@ -203,7 +203,7 @@ def count(
     tcap: int | None = None,
 ) -> Analysis:
     """Count the SSM ``n(q, x, y, q')`` of events whose ends reached leaves ``node``/``next_node``
-    (spec §2, eq. for P). ``x``/``y`` int32 [N]. ``ranks`` (optional): ``(x_rank [N], y_rank [N],
+    (docs/cryssmex.md §2, eq. for P). ``x``/``y`` int32 [N]. ``ranks`` (optional): ``(x_rank [N], y_rank [N],
     x_values [>= n_x], y_values [>= n_y])`` dense ranks of the symbols (the value tables may be
     padded); with them, and when ``scap²·n_x·n_y < 2^31``, the events are ordered by one packed
     int32 key (counted in a dense table where it has at most 4 cells an event, else sorted).
@@ -214,7 +214,7 @@ def count(
     default N): rows of the transition and pair lists; everything after the per-event state
     ids is computed on that list (distinct transitions: a few thousand where N is 10^6). When
     ``n_trans`` > ``tcap`` the lists are truncated and the caller must count again with a
-    larger ``tcap`` (``_extract.Context.count`` does).
+    larger ``tcap`` (``_extract.ExtractContext.count`` does).
     """
     n = x.shape[0]
     cap = quant.capacity
@@ -246,15 +246,15 @@ def count(
     new_t = tidx < n_trans
     t_q = jnp.where(new_t, t_q, big)
     t_qc, t_nc = jnp.clip(t_q, 0, scap - 1), jnp.clip(t_n, 0, scap - 1)
-    new_pair = _changed(t_q, t_x) & new_t
-    pair_id = _cumsum(new_pair.astype(jnp.int32)) - 1
+    new_pair = changed_at(t_q, t_x) & new_t
+    pair_id = prefix_sum(new_pair.astype(jnp.int32)) - 1
     n_pairs = pair_id[-1] + 1
     pair_n = jax.ops.segment_sum(t_count, pair_id, num_segments=t)
     pair_at = jnp.where(new_pair, pair_id, t)  # each pair written from its first row
     pair_q = jnp.zeros(t, jnp.int32).at[pair_at].set(t_q, mode="drop")
     pair_x = jnp.zeros(t, jnp.int32).at[pair_at].set(t_x, mode="drop")
     pair_nt = jax.ops.segment_sum(new_t.astype(jnp.int32), pair_id, num_segments=t)
-    new_qxy = _changed(t_q, t_x, t_y) & new_t
+    new_qxy = changed_at(t_q, t_x, t_y) & new_t
     pair_nHY, pair_ny, pair_ny_sig, n_y_elem = _runs(
         new_qxy, pair_id, t_count, pair_n, min_events, min_fraction
     )
@@ -267,7 +267,7 @@ def count(
         s2, w2 = jax.lax.sort((key2, t_count), num_keys=1)
         b_pair = jnp.where(s2 != big, s2 // scap, big)
         pair_nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
-            _changed(s2), b_pair, w2, pair_n, min_events, min_fraction
+            changed_at(s2), b_pair, w2, pair_n, min_events, min_fraction
         )
         n_q_row = n_q_run[jnp.clip(jnp.searchsorted(s2, key2), 0, t - 1)]
     else:
@@ -275,7 +275,7 @@ def count(
         r_next = jnp.where(new_t, t_nc, big)
         b_pair, b_n, w2, perm2 = jax.lax.sort((r_pair, r_next, t_count, tidx), num_keys=2)
         pair_nHQ, pair_nq, pair_nq_sig, n_q_run = _runs(
-            _changed(b_pair, b_n), b_pair, w2, pair_n, min_events, min_fraction
+            changed_at(b_pair, b_n), b_pair, w2, pair_n, min_events, min_fraction
         )
         n_q_row = jnp.zeros(t, jnp.int32).at[perm2].set(n_q_run)
 
@@ -355,7 +355,7 @@ def analyze(
     scap: int | None = None,
     tcap: int | None = None,
 ) -> Analysis:
-    """Quantize both ends of every event from the root (spec §3) and :func:`count` the SSM.
+    """Quantize both ends of every event from the root (docs/cryssmex.md §3) and :func:`count` the SSM.
 
     ``state``/``next_state`` float32 [N, D]; ``n_valid``, ``scap``, ``tcap`` as in :func:`count`.
     """

@@ -1,4 +1,4 @@
-"""The extracted machine: CVQ arrays + sparse transition counts (spec §2, §3, §5).
+"""The extracted machine: CVQ arrays + sparse transition counts (docs/cryssmex.md §2, §3, §5).
 
 Host-side (NumPy) object. ``quantize`` runs the compiled DAG descent of
 :mod:`cryssmex_jax._quantizer` (jitted here, at the public entry point).
@@ -15,7 +15,7 @@ import numpy as np
 
 from cryssmex_jax._compiled import cached_jit
 from cryssmex_jax._errors import InputError, MachineError
-from cryssmex_jax._forward import Transitions, check_symbols, forward
+from cryssmex_jax._forward import Transitions
 from cryssmex_jax._normalize import Normalizer
 from cryssmex_jax._quantizer import DEAD, INTERNAL, LEAF, Quantizer, pad_rows
 from cryssmex_jax._quantizer import quantize as _quantize_kernel
@@ -52,14 +52,14 @@ def _quantize_jit(quant: Quantizer, vectors: jax.Array, chunk: int) -> jax.Array
 
 
 class Machine:
-    """A substochastic sequential machine ``⟨Q, X, Y, P⟩`` with its state quantizer (spec §2–§3).
+    """A substochastic sequential machine ``⟨Q, X, Y, P⟩`` with its state quantizer (docs/cryssmex.md §2–§3).
 
     ``P(q', y | q, x) = n(q, x, y, q') / n(q, x)`` from :attr:`transitions`;
     unobserved ``(q, x)`` rows carry no mass.
 
     :attr:`normalizer` (identity unless set with :meth:`with_normalizer`) maps raw state vectors
     to the space the quantizer was extracted in; every public method that takes or returns
-    state vectors (``quantize``, ``predict_outputs``, ``model_vectors``) works in RAW units.
+    state vectors (``quantize``, ``model_vectors``, ``cx.predict``) works in RAW units.
     """
 
     def __init__(
@@ -242,7 +242,7 @@ class Machine:
 
     @property
     def is_deterministic(self) -> bool:
-        """Every observed ``(q, x)`` has exactly one ``(y, q')`` with mass (spec §2)."""
+        """Every observed ``(q, x)`` has exactly one ``(y, q')`` with mass (docs/cryssmex.md §2)."""
         return bool(np.all(self._pair_end - self._pair_start == 1))
 
     def quantizer(self) -> Quantizer:
@@ -260,7 +260,7 @@ class Machine:
 
     # ----------------------------------------------------------------- using it
     def quantize(self, vectors) -> np.ndarray:
-        """Λ(v): raw [N, D] -> int [N], nearest model vector at each node down to a leaf (spec §3),
+        """Λ(v): raw [N, D] -> int [N], nearest model vector at each node down to a leaf (docs/cryssmex.md §3),
         after :attr:`normalizer` and the extractor's exact ``2**scale_exponent`` (``_scale``).
 
         Raises :class:`InputError` for a row with a NaN / inf component or one so large that its
@@ -308,7 +308,7 @@ class Machine:
         return -1
 
     def transition(self, q: int, x: int) -> np.ndarray:
-        """float64 [n_outputs, n_states]: ``p(q', y | q, x)``; all zero for an unobserved pair (spec §2)."""
+        """float64 [n_outputs, n_states]: ``p(q', y | q, x)``; all zero for an unobserved pair (docs/cryssmex.md §2)."""
         q, x = int(q), int(x)
         if not 0 <= q < self.n_states:
             raise InputError(f"transition: state q={q} out of range 0..{self.n_states - 1}")
@@ -322,28 +322,8 @@ class Machine:
             out[t.y[sl], t.next_q[sl]] = t.count[sl] / self._pair_n[i]
         return out
 
-    def predict_outputs(self, start_vector, inputs, unseen: str = "error") -> np.ndarray:
-        """float64 [T, n_outputs]: output distributions along ``inputs`` from ``start_vector`` (spec §5).
-
-        ``P(y) ∝ Σ_q P(q) Σ_q' p(q', y | q, x)``; ``P'(q') ∝ Σ_q P(q) Σ_y p(q', y | q, x)``.
-        A row is all 0 where the machine has no mass (unobserved transition); the
-        state distribution is renormalised over the mass that remains. One sequence of
-        :func:`cryssmex_jax.forward` in open loop. ``unseen``: as in :func:`cryssmex_jax.predict`.
-        """
-        s = np.asarray(start_vector, np.float64).reshape(1, -1)
-        xs = np.asarray(inputs)
-        if xs.ndim != 1 or (xs.size and xs.dtype.kind not in "iu"):
-            raise InputError("predict_outputs: inputs must be a 1-D integer array")
-        if xs.size and xs.min() < 0:
-            raise InputError(f"predict_outputs: input symbol {xs.min()} is negative")
-        xs = check_symbols(self.transitions, xs, unseen)
-        b0 = np.zeros((1, self.n_states))
-        b0[0, self.quantize(s)[0]] = 1.0
-        out, _, _ = forward(self.transitions, b0, xs[None, :], n_outputs=self.n_outputs)
-        return out[0]
-
     def model_vectors(self, q: int) -> np.ndarray:
-        """[k, D]: the model vectors whose pointer leads to state ``q``'s leaf (spec §5), in raw
+        """[k, D]: the model vectors whose pointer leads to state ``q``'s leaf (docs/cryssmex.md §5), in raw
         units (float32 as stored with the identity normaliser and no rescaling, else float64
         through their inverses)."""
         q = int(q)

@@ -1,4 +1,4 @@
-"""The state normaliser: the affine map from raw state components to the quantizer's space (spec §1).
+"""The state normaliser: the affine map from raw state components to the quantizer's space (docs/cryssmex.md §1).
 
 ``v_norm = (v - offset) / scale`` per component. CrySSMEx quantizes by Euclidean distance, so
 components in different units (m, rad, m/s, z-scored motor features) must be put on one scale;

@@ -9,8 +9,8 @@ The *uncertainty* of an action (seed paper: "the extracted automata give a measu
 of how uncertain the consequences of an action are") is the summed entropy of its
 predicted outputs, with unobserved transitions counted as maximally uncertain.
 
-Implementation: every prediction here is one call of :func:`cryssmex_jax.forward`
-(``cryssmex_jax._forward``) over the machine's :class:`Transitions`, in open loop.
+Every prediction here is one open-loop call of :func:`cryssmex_jax.forward` over the
+machine's :class:`Transitions`; a single action is the batch of one.
 
 The rules, stated once (they are what the tests check):
 
@@ -46,17 +46,10 @@ import numpy as np
 from cryssmex_jax._forward import check_symbols, forward
 from cryssmex_jax._machine import Machine
 
-__all__ = [
-    "Prediction",
-    "action_uncertainty",
-    "action_uncertainty_batch",
-    "predict",
-    "predict_batch",
-    "state_centroids",
-]
+__all__ = ["PredictResult", "action_uncertainty", "predict"]
 
 
-def state_centroids(machine: Machine) -> np.ndarray:
+def _centroids(machine: Machine) -> np.ndarray:
     """Centroid ``c_q`` of each state's model vectors: float64[n_states, D], NaN rows for none."""
     out = np.full((machine.n_states, machine.dim), np.nan)
     for q in range(machine.n_states):
@@ -67,19 +60,20 @@ def state_centroids(machine: Machine) -> np.ndarray:
 
 
 @dataclasses.dataclass(frozen=True)
-class Prediction:
-    """What a machine predicts along one action (single instance; see ``predict_batch`` for [N, ...]).
+class PredictResult:
+    """What a machine predicts along N actions (``T`` steps, rules in the module docstring).
 
-    Fields (``T`` steps, rules in the module docstring):
-        start_state: int -- ``quantize(start_vector)``
-        output_probs: float64[T, n_outputs] -- p(y_t | x_1..t), all-zero at no mass
-        state_probs: float64[T, n_states] -- p(q_t | x_1..t), all-zero at no mass
-        predicted_pose: float64[T, D] -- ``Σ_q state_probs[t, q] · c_q``, NaN at no mass
-        mass: float64[T] -- probability that transitions 1..t were all observed
-        likely_state: int64[T] -- argmax of ``state_probs``, -1 at no mass
+    Fields:
+        start_state: int64[N] -- ``quantize(start_vector)``
+        output_probs: float64[N, T, n_outputs] -- p(y_t | x_1..t), all-zero at no mass
+        state_probs: float64[N, T, n_states] -- p(q_t | x_1..t), all-zero at no mass
+        predicted_pose: float64[N, T, D] -- ``Σ_q state_probs[t, q] · c_q``, NaN at no mass
+            ([N, T, 0] when ``predict(..., pose=False)``)
+        mass: float64[N, T] -- probability that transitions 1..t were all observed
+        likely_state: int64[N, T] -- argmax of ``state_probs``, -1 at no mass
     """
 
-    start_state: int | np.ndarray
+    start_state: np.ndarray
     output_probs: np.ndarray
     state_probs: np.ndarray
     predicted_pose: np.ndarray
@@ -88,7 +82,7 @@ class Prediction:
 
     @property
     def predicted_outputs(self) -> np.ndarray:
-        """int64[T]: argmax output per step (ties to the lowest index), -1 at no mass."""
+        """int64[N, T]: argmax output per step (ties to the lowest index), -1 at no mass."""
         return np.where(self.mass > 0, np.argmax(self.output_probs, axis=-1), -1)
 
 
@@ -103,78 +97,64 @@ def _pose(state_probs: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     return np.where(tot > 0, pose, np.nan)
 
 
-def predict_batch(
+def _batch(start_vectors, inputs) -> tuple[np.ndarray, np.ndarray]:
+    """(float64[N, D], int[N, T]); a start [D] with inputs [T] is the batch of one."""
+    sv = np.asarray(start_vectors, dtype=np.float64)
+    xs = np.asarray(inputs)
+    if xs.ndim == 1:
+        xs = xs[None, :]
+        if sv.ndim == 1:
+            sv = sv[None, :]
+    if xs.ndim != 2:
+        raise ValueError(f"inputs: expected int[N, T] or int[T], got shape {xs.shape}")
+    if sv.ndim == 1:
+        sv = np.broadcast_to(sv, (xs.shape[0], sv.shape[0]))
+    if sv.ndim != 2 or sv.shape[0] != xs.shape[0]:
+        raise ValueError(
+            f"start_vectors: expected [{xs.shape[0]}, D] or [D] for inputs of shape "
+            f"{xs.shape}, got {sv.shape}"
+        )
+    return sv, xs
+
+
+def predict(
     machine: Machine,
     start_vectors: np.ndarray,
     inputs: np.ndarray,
     *,
-    centroids: np.ndarray | None = None,
+    pose: bool = True,
     unseen: str = "error",
-) -> Prediction:
+) -> PredictResult:
     """Open-loop prediction for N actions at once (Jacobsson 2006 §5; rules in the module docstring).
 
     Args:
         machine: the extracted machine.
-        start_vectors: float[N, D] (or [D], shared by all actions) start state vectors.
-        inputs: int[N, T] input symbols, -1 padding after each action's length.
-        centroids: precomputed ``state_centroids(machine)`` (pass it when calling repeatedly
-            with one machine; an array [n_states, 0] skips the pose).
+        start_vectors: float[N, D] start state vectors, or [D] shared by all actions.
+        inputs: int[N, T] input symbols, -1 padding after each action's length; int[T] with a
+            start [D] is the batch of one.
+        pose: compute ``predicted_pose`` (False skips it: the field is [N, T, 0]).
         unseen: ``"error"`` (default): an input symbol the machine never observed raises
             ``cx.InputError`` naming it; ``"no_mass"``: its transitions carry no mass (the
             uncertainty rule counts them as ``log|Y|``).
 
     Returns:
-        ``Prediction`` whose fields carry a leading ``[N]`` axis (``start_state`` int64[N]).
+        ``PredictResult`` whose fields carry a leading ``[N]`` axis.
     """
-    xs = check_symbols(machine.transitions, inputs, unseen)
-    if xs.ndim != 2:
-        raise ValueError(f"inputs: expected int[N, T], got shape {xs.shape}")
-    sv = np.asarray(start_vectors, dtype=np.float64)
-    if sv.ndim == 1:
-        sv = np.broadcast_to(sv, (xs.shape[0], sv.shape[0]))
-    if sv.ndim != 2 or sv.shape[0] != xs.shape[0]:
-        raise ValueError(f"start_vectors: expected [{xs.shape[0]}, D] or [D], got {sv.shape}")
-    centroids = state_centroids(machine) if centroids is None else centroids
+    sv, xs = _batch(start_vectors, inputs)
+    xs = check_symbols(machine.transitions, xs, unseen)
+    centroids = _centroids(machine) if pose else np.zeros((machine.n_states, 0))
     q0 = np.asarray(machine.quantize(np.ascontiguousarray(sv)), dtype=np.int64).reshape(-1)
     b0 = np.zeros((xs.shape[0], machine.n_states))
     b0[np.arange(xs.shape[0]), q0] = 1.0
     out_p, st_p, mass = forward(machine.transitions, b0, xs, n_outputs=machine.n_outputs)
-    pose = _pose(st_p, centroids)
     likely = np.where(mass > 0, np.argmax(st_p, axis=-1), -1)
-    return Prediction(
+    return PredictResult(
         start_state=q0,
         output_probs=out_p,
         state_probs=st_p,
-        predicted_pose=pose,
+        predicted_pose=_pose(st_p, centroids),
         mass=mass,
         likely_state=likely,
-    )
-
-
-def predict(
-    machine: Machine, start_vector: np.ndarray, inputs: np.ndarray, *, unseen: str = "error"
-) -> Prediction:
-    """Open-loop prediction along one action: start_vector float[D], inputs int[T] -> ``Prediction``.
-
-    Jacobsson 2006 §5 (parsing): the initial distribution is a point mass on the
-    quantized start vector; ``P'(q') ∝ Σ_q P(q) Σ_y p(q', y | q, x)`` and
-    ``P(y) ∝ Σ_q P(q) Σ_q' p(q', y | q, x)``; see the module docstring for how
-    missing mass and the predicted pose are defined. ``unseen``: as in :func:`predict_batch`.
-    """
-    sv = np.asarray(start_vector, dtype=np.float64)
-    xs = np.asarray(inputs, dtype=np.int64)
-    if sv.ndim != 1:
-        raise ValueError(f"start_vector: expected float[D], got shape {sv.shape}")
-    if xs.ndim != 1:
-        raise ValueError(f"inputs: expected int[T], got shape {xs.shape}")
-    p = predict_batch(machine, sv[None, :], xs[None, :], unseen=unseen)
-    return Prediction(
-        start_state=int(p.start_state[0]),
-        output_probs=p.output_probs[0],
-        state_probs=p.state_probs[0],
-        predicted_pose=p.predicted_pose[0],
-        mass=p.mass[0],
-        likely_state=p.likely_state[0],
     )
 
 
@@ -191,32 +171,17 @@ def _uncertainty(
     return np.where(valid, per_step, 0.0).sum(axis=-1)
 
 
-def action_uncertainty_batch(
+def action_uncertainty(
     machine: Machine, start_vectors: np.ndarray, inputs: np.ndarray, *, unseen: str = "error"
 ) -> np.ndarray:
-    """Uncertainty of N actions: float[N, D] or [D], int[N, T] (-1 padding) -> float64[N] nats.
+    """Uncertainty of N actions (nats): float[N, D] or [D], int[N, T] (-1 padding) -> float64[N].
 
     ``U = Σ_t [mass[t] · H(output_probs[t]) + (1 - mass[t]) · log|Y|]`` over each action's
-    own steps (the seed paper's action uncertainty; module docstring for the rule).
-    ``unseen``: as in :func:`predict_batch` (``"no_mass"`` to rank actions with new symbols).
+    own steps (the seed paper's action uncertainty; module docstring for the rule). A start
+    [D] with inputs int[T] is the batch of one. ``unseen``: as in :func:`predict`
+    (``"no_mass"`` to rank actions with new symbols).
     """
-    xs = check_symbols(machine.transitions, inputs, unseen)
-    centroids = np.zeros((machine.n_states, 0))  # the pose is not needed here
-    p = predict_batch(machine, start_vectors, xs, centroids=centroids, unseen=unseen)
+    sv, xs = _batch(start_vectors, inputs)
+    xs = check_symbols(machine.transitions, xs, unseen)
+    p = predict(machine, sv, xs, pose=False, unseen=unseen)
     return _uncertainty(p.output_probs, p.mass, xs >= 0, machine.n_outputs)
-
-
-def action_uncertainty(
-    machine: Machine, start_vector: np.ndarray, inputs: np.ndarray, *, unseen: str = "error"
-) -> float:
-    """Uncertainty of one action (nats): summed entropy of its predicted outputs, missing mass
-    counted as ``log|Y|`` per unit per step (module docstring). start_vector float[D], inputs int[T];
-    ``unseen``: as in :func:`predict_batch`.
-    """
-    sv = np.asarray(start_vector, dtype=np.float64)
-    xs = np.asarray(inputs, dtype=np.int64)
-    if sv.ndim != 1 or xs.ndim != 1:
-        raise ValueError(
-            f"action_uncertainty: expected start_vector float[D] and inputs int[T], got {sv.shape}, {xs.shape}"
-        )
-    return float(action_uncertainty_batch(machine, sv[None, :], xs[None, :], unseen=unseen)[0])

@@ -1,4 +1,4 @@
-"""The crystalline vector quantizer (CVQ) as an array-encoded DAG (Jacobsson 2006, §3.3; spec §3).
+"""The crystalline vector quantizer (CVQ) as an array-encoded DAG (Jacobsson 2006, §3.3; docs/cryssmex.md §3).
 
 Nodes and model vectors live in fixed-capacity arrays (``cap`` nodes and ``cap``
 model vectors: a split that makes ``k`` groups adds ``k`` model vectors and
@@ -26,28 +26,16 @@ import numpy as np
 FREE, INTERNAL, LEAF, DEAD = 0, 1, 2, 3
 
 # Dense counting instead of comparison sorts while the table has at most this many cells per
-# event (tables of up to 2^16 cells always count). Measured on XLA CPU, 2^20 int32 keys (2 shared cores,
-# loaded): jnp.sort 0.50 s, a sort with one payload 2.4 s, searchsorted of 2^20 queries 0.84 s;
-# a histogram scatter-add 13 ms, a prefix scan (_cumsum) ~11 ms per 2^20 cells. So a table
-# costs well under a tenth of a sort per cell per event; 4 keeps a margin for noisy figures.
-# (Synthetic 6x10 cases, |Q| = 20: 2^19 cells at 10^6 events; the full grid's table, 2^31,
-# keeps the sorts.)
+# event (tables of up to 2^16 cells always count): on XLA CPU a table costs well under a tenth
+# of a sort per cell per event; 4 keeps a margin.
 DENSE_CELLS_PER_EVENT = 4
 
 
 # Prefix scans of N-sized int32 vectors, blocked: rows of SCAN_BLOCK elements scanned along the
 # row (jax.lax.cumsum / cummax: one reduce-window), the rows' totals scanned the same way, then
 # added. Integer sums and maxima are exact in any association: the same values as any scan.
-# Why blocked: lax.associative_scan (the previous way; jnp.cumsum on XLA CPU is a slow
-# reduce-window, 2^20 int32: 12 ms) emits ~4 kernels per level of its log2(N)-deep tree, ~70
-# kernels a scan at 131k elements: 1.5-2.0 s of XLA compile per scan, a third of a count
-# program's compile, and code that every later process loads again. Measured (loaded 2-core
-# machine, best of 7, /tmp script of the session that made this change):
-#               compile s   run ms at 131k / 1M / 4M
-#   associative 1.5 - 2.0   0.54 / 4.3 / 31
-#   lax.cumsum  0.3 - 0.5   1.04 / 12  / 84
-#   blocked 256 0.3 - 0.5   0.79 / 6.7 / 51-56
-#   blocked 1024 0.35-0.48  0.57 / 6.2 / 26
+# Why blocked: lax.associative_scan emits tens of kernels a scan and compiles for seconds
+# (docs/design/capacities.md).
 SCAN_BLOCK = 1024
 
 
@@ -66,7 +54,7 @@ def _blocked_scan(a: jax.Array, scan, combine, fill) -> jax.Array:
     return combine(inner, before[:, None]).reshape(-1)[:n]
 
 
-def _cumsum(a: jax.Array) -> jax.Array:
+def prefix_sum(a: jax.Array) -> jax.Array:
     """Inclusive prefix sum of an int vector."""
     return _blocked_scan(a, jax.lax.cumsum, jnp.add, 0)
 
@@ -76,14 +64,14 @@ def _cummax(a: jax.Array) -> jax.Array:
     return _blocked_scan(a, jax.lax.cummax, jnp.maximum, jnp.iinfo(a.dtype).min)
 
 
-def _compact(mask: jax.Array, size: int, fill: int) -> jax.Array:
-    """``jnp.nonzero(mask, size=size, fill_value=fill)[0]`` (int32) with :func:`_cumsum`."""
-    pos = _cumsum(mask.astype(jnp.int32)) - 1
+def compact(mask: jax.Array, size: int, fill: int) -> jax.Array:
+    """``jnp.nonzero(mask, size=size, fill_value=fill)[0]`` (int32) with :func:`prefix_sum`."""
+    pos = prefix_sum(mask.astype(jnp.int32)) - 1
     idx = jnp.arange(mask.shape[0], dtype=jnp.int32)
     return jnp.full(size, fill, jnp.int32).at[jnp.where(mask, pos, size)].set(idx, mode="drop")
 
 
-def _dense(n_cells: int, n: int) -> bool:
+def use_dense_table(n_cells: int, n: int) -> bool:
     """Static: count in a dense table of ``n_cells`` cells rather than sort ``n`` keys."""
     return n_cells <= max(DENSE_CELLS_PER_EVENT * n, 2**16)
 
@@ -118,7 +106,7 @@ class Quantizer:
 
 
 def init_quantizer(cap: int, dim: int) -> Quantizer:
-    """A single leaf: |Q| = 1 (spec §3, "Start")."""
+    """A single leaf: |Q| = 1 (docs/cryssmex.md §3, "Start")."""
     kind = np.zeros(cap, np.int32)
     kind[0] = LEAF
     return Quantizer(
@@ -171,7 +159,7 @@ def state_nodes(quant: Quantizer, qcap: int) -> jax.Array:
     return nodes.astype(jnp.int32)
 
 
-def _descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Array:
+def descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Array:
     """[C, D], start nodes int32 [C] -> int32 [C] leaf nodes: nearest model vector at each node,
     ties to the lowest index.
 
@@ -179,7 +167,7 @@ def _descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Arra
     ``j``-th); after the node's last one it moves to the nearest's child. Work is
     O(C · D · Σ k along the path), not O(C · cap) per level, and the distance is the exact
     Σ(v − m)² in float32: v − m is exact for nearby v, m (Sterbenz), so poses 1e-5 apart around
-    (0.2, 0.2, 0, …) keep their digits, where ‖m‖² − 2v·m loses them (spec §1 "Precision").
+    (0.2, 0.2, 0, …) keep their digits, where ‖m‖² − 2v·m loses them (docs/cryssmex.md §1 "Precision").
     """
     c = v.shape[0]
     kind, start, count = quant.kind, quant.mv_start, quant.mv_count
@@ -227,14 +215,12 @@ def quantize_nodes(
     v = jnp.pad(vectors, ((0, pad), (0, 0))).reshape(n_chunks, chunk, d)
     node0 = jnp.zeros(n, jnp.int32) if start is None else start.astype(jnp.int32)
     node0 = jnp.pad(node0, (0, pad)).reshape(n_chunks, chunk)
-    nodes = jax.lax.map(
-        lambda c: _descend_chunk(quant, c[0], c[1]), (v, node0)
-    )  # [n_chunks, chunk]
+    nodes = jax.lax.map(lambda c: descend_chunk(quant, c[0], c[1]), (v, node0))  # [n_chunks, chunk]
     return nodes.reshape(-1)[:n]
 
 
 def quantize(quant: Quantizer, vectors: jax.Array, chunk: int) -> jax.Array:
-    """Λ(v) for a batch (spec §3): [N, D] -> int32 [N] state ids."""
+    """Λ(v) for a batch (docs/cryssmex.md §3): [N, D] -> int32 [N] state ids."""
     return leaf_states(quant)[quantize_nodes(quant, vectors, chunk)]
 
 
@@ -258,11 +244,11 @@ def _sorted_groups(q, label, sel, qcap, n_labels, gcap, min_events):
     prev_q = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sq[:-1]])
     prev_l = jnp.concatenate([jnp.full((1,), -1, jnp.int32), sl[:-1]])
     new_group = ssel & ((sq != prev_q) | (sl != prev_l))
-    raw_sorted = jnp.where(ssel, _cumsum(new_group.astype(jnp.int32)) - 1, n)  # [N]
+    raw_sorted = jnp.where(ssel, prefix_sum(new_group.astype(jnp.int32)) - 1, n)  # [N]
     raw_count = jax.ops.segment_sum(ssel.astype(jnp.int32), raw_sorted, num_segments=n)  # [N]
     # Noise rule: only groups of >= min_events events become model vectors, renumbered densely.
     keep = raw_count >= min_events
-    new_id = jnp.where(keep, _cumsum(keep.astype(jnp.int32)) - 1, gcap)  # [N] per raw group
+    new_id = jnp.where(keep, prefix_sum(keep.astype(jnp.int32)) - 1, gcap)  # [N] per raw group
     gid_sorted = jnp.where(ssel, new_id[jnp.clip(raw_sorted, 0, n - 1)], gcap)
     if perm is None:  # group of each event: its key's first position in the sorted keys
         gid = jnp.where(sel, gid_sorted[jnp.searchsorted(sp, packed)], gcap)
@@ -284,14 +270,14 @@ def split(
     min_events: jax.Array | int = 1,
     n_valid: jax.Array | int | None = None,
 ) -> Quantizer:
-    """Split leaves by group means (spec §3 "Split"; Jacobsson 2006 §3.3).
+    """Split leaves by group means (docs/cryssmex.md §3 "Split"; Jacobsson 2006 §3.3).
 
     ``selected_input`` int32 [qcap]: for each state the input whose events give
     the split data (-1: do not split this state) — split data are taken per
     (state, input) pair. Events ``i`` with ``q[i] = p`` and ``x[i] = selected_input[p]``
     are grouped by ``label[i]`` (output or next state); groups of fewer than
     ``min_events`` events are noise and dropped (the project's noise rule, see
-    ``ExtractConfig.min_split_events``; 1 keeps every group, the spec's rule). State
+    ``ExtractConfig.min_split_events``; 1 keeps every group, the paper's rule). State
     ``p``'s leaf becomes an internal node whose model vectors are the kept group means
     (groups in label order), each pointing to a fresh leaf. ``gcap`` >= total number of
     groups. ``n_labels`` (static, optional): labels are < n_labels; then one packed key is
@@ -316,14 +302,14 @@ def split(
     sel = (q >= 0) & (q < qcap) & (selected_input[qc] == x) & (selected_input[qc] >= 0)
     if n_valid is not None:
         sel = sel & (idx < n_valid)
-    if n_labels > 0 and _dense(qcap * n_labels, n):
+    if n_labels > 0 and use_dense_table(qcap * n_labels, n):
         # The groups are the nonempty cells of a dense (state, label) table, numbered in cell
         # order = the (q, label) order of the sorts below: same groups, same ids, no sort.
         n_cells = qcap * n_labels
         cell = jnp.where(sel, q * n_labels + label, n_cells)  # [N]
         raw = jnp.zeros(n_cells, jnp.int32).at[cell].add(1, mode="drop")  # events per group
         keep_c = (raw > 0) & (raw >= min_events)  # the noise rule, as below
-        id_c = jnp.where(keep_c, _cumsum(keep_c.astype(jnp.int32)) - 1, gcap)
+        id_c = jnp.where(keep_c, prefix_sum(keep_c.astype(jnp.int32)) - 1, gcap)
         gid = jnp.where(sel, id_c[jnp.clip(cell, 0, n_cells - 1)], gcap)
         cell_q = jnp.arange(n_cells, dtype=jnp.int32) // n_labels
         g_state = jnp.full(gcap, -1, jnp.int32).at[id_c].set(cell_q, mode="drop")  # [gcap]
@@ -388,7 +374,7 @@ def merge_redirect(quant: Quantizer, block: jax.Array, survivor: jax.Array) -> j
 
 
 def merge(quant: Quantizer, block: jax.Array, survivor: jax.Array) -> Quantizer:
-    """Merge blocks of equivalent states (spec §3 "Merge").
+    """Merge blocks of equivalent states (docs/cryssmex.md §3 "Merge").
 
     ``block`` int32 [qcap]: block of each state (-1: no state); ``survivor`` int32
     [qcap]: the state whose leaf a block keeps. Every pointer to a leaf of a block

@@ -6,7 +6,7 @@ motor command (speed, angle), so it differs between actions) and its input symbo
 
     U = U_y / T + U_o
 
-* ``U_y`` is the seed paper's action uncertainty, ``cx.action_uncertainty_batch``: the summed
+* ``U_y`` is the seed paper's action uncertainty, ``cx.action_uncertainty``: the summed
   entropy of the predicted outputs along the push, the mass lost at unobserved transitions counted
   as ``log|Y|`` per step (the documented rule, ``cryssmex_jax._predict``). Divided by the push's
   ``T`` steps it is the expected entropy of one step's output, so a long (slow) push does not win
@@ -76,10 +76,8 @@ def action_uncertainty(
     length = (xs >= 0).sum(axis=1)
     if np.any(length == 0):
         raise ValueError("action_uncertainty: a candidate has no input step")
-    u_y = cx.action_uncertainty_batch(machine, starts, xs, unseen="no_mass") / length
-    p = cx.predict_batch(
-        machine, starts, xs, centroids=np.zeros((machine.n_states, 0)), unseen="no_mass"
-    )
+    u_y = cx.action_uncertainty(machine, starts, xs, unseen="no_mass") / length
+    p = cx.predict(machine, starts, xs, pose=False, unseen="no_mass")
     rows = np.arange(len(xs))
     b_t = p.state_probs[rows, length - 1]  # [N, Q] normalised belief after the last step
     m_t = p.mass[rows, length - 1]  # [N]

@@ -179,9 +179,11 @@ def assert_matches_reference(events, cfg, result):
 def assert_recovers(gt: GroundTruth, result, rng, n_fresh: int = 20, length: int = 15):
     """Deterministic, minimal, isomorphic to the truth on every observed transition, and the true
     outputs on fresh sequences wherever the data covered the transitions."""
+    import cryssmex_jax as cx
+
     m = result.machine
     noise = result.history[-1].n_noise
-    # With the default noise rule (issue 10) a clean case may end with a few events left as
+    # With the default noise rule a clean case may end with a few events left as
     # noise (a vector of a cut cluster in a neighbour's cell): then the machine is
     # deterministic up to them and every (state, input)'s majority transition is the true one.
     assert result.converged and result.stop_reason == "deterministic"
@@ -202,7 +204,7 @@ def assert_recovers(gt: GroundTruth, result, rng, n_fresh: int = 20, length: int
     states, inputs, outputs, _ = sample(gt, rng, n_fresh, length)
     covered = 0
     for s, xs, ys in zip(states, inputs, outputs, strict=True):
-        pred = m.predict_outputs(s[0], xs)  # [T, n_outputs]
+        pred = cx.predict(m, s[0], xs, pose=False).output_probs[0]  # [T, n_outputs]
         mass = pred.sum(axis=1) > 0
         # Mass is lost only at an unobserved transition, and then for good.
         assert np.all(np.diff(mass.astype(int)) <= 0)
@@ -223,7 +225,7 @@ def kill_case():
 
 
 def make_noisy_case(seed: int, dim: int, kind: str, n_sequences: int = 120, length: int = 25):
-    """Ground-truth case ``seed`` with stray vectors (issue 10 item 4), as :func:`make_case`.
+    """Ground-truth case ``seed`` with stray vectors, as :func:`make_case`.
 
     ``kind="stray"``: three vectors of the sampled sequences are moved into another state's
     cell (drawn around that state's centre), so each sits among the wrong cluster both as the
@@ -258,6 +260,8 @@ def assert_recovers_noisy(gt: GroundTruth, result, rng, n_fresh: int = 100, leng
     """Stray events left as noise: the run ends on "deterministic" (no candidate left), the true
     state count, centres one-to-one onto states, and >= 99.9 % of the fresh steps with mass
     predicted right (the machine's most likely output), mass on at least half of them."""
+    import cryssmex_jax as cx
+
     m = result.machine
     assert result.converged and result.stop_reason == "deterministic", result.stop_reason
     assert m.n_states == gt.n_states, (m.n_states, gt.n_states)
@@ -266,7 +270,7 @@ def assert_recovers_noisy(gt: GroundTruth, result, rng, n_fresh: int = 100, leng
     states, inputs, outputs, _ = sample(gt, rng, n_fresh, length)
     right = covered = 0
     for s, xs, ys in zip(states, inputs, outputs, strict=True):
-        pred = m.predict_outputs(s[0], xs)  # [T, n_outputs]
+        pred = cx.predict(m, s[0], xs, pose=False).output_probs[0]  # [T, n_outputs]
         mass = pred.sum(axis=1) > 0
         right += int((pred[mass].argmax(axis=1) == ys[mass]).sum())
         covered += int(mass.sum())
@@ -278,8 +282,8 @@ def rest_pose_case(seed: int, n_sequences: int = 60, length: int = 12):
     """Ground truth (4 states, 3 inputs, 3 outputs, d = 2) whose sequences all start from ONE
     resting vector (0.2, 0.2) + 1e-6 (π, e), as every push starts from the same pose: the first
     step, input 3, has a random output 0/1 there. The pair observed only at the rest vector has
-    groups of identical vectors with different outputs: their means must tie exactly (issue 10
-    item 2, where compiled and reference parted on the paper's events). Returns the events."""
+    groups of identical vectors with different outputs: their means must tie exactly (where
+    otherwise compiled and reference part on the paper's events). Returns the events."""
     import cryssmex_jax as cx
 
     rng = np.random.default_rng(seed)
@@ -296,10 +300,9 @@ def rest_pose_case(seed: int, n_sequences: int = 60, length: int = 12):
 def run_steps(events, cfg, pad: bool = True):
     """(stop reason, final ExtractState, Machine) of init + step with a context padded or not."""
     import cryssmex_jax as cx
-    from cryssmex_jax._extract import _machine
 
-    ctx = cx.ExtractContext.build(events, cfg, pad=pad)
-    st = cx.extract_init(events, cfg, ctx)
-    while not isinstance(nxt := cx.extract_step(ctx, st), str):
-        st = nxt
-    return nxt, st, _machine(ctx, st)
+    ctx, st = cx.init(events, cfg, pad=pad)
+    reason = None
+    while reason is None:
+        st, reason = cx.step(ctx, st)
+    return reason, st, ctx.machine(st)

@@ -53,14 +53,16 @@ def test_resume_equals_uninterrupted(case, tmp_path):
 
 
 def test_init_and_step_are_the_loop(case):
-    """extract is init + step until a stop reason (issue 13 item 2); the state is frozen."""
+    """extract is init + step until a stop reason; the state is frozen."""
     events, cfg, full = case
-    ctx = cx.ExtractContext.build(events, cfg)
-    st = cx.extract_init(events, cfg, ctx)
-    while not isinstance(nxt := cx.extract_step(ctx, st), str):
-        assert nxt.iteration == st.iteration + 1
+    ctx, st = cx.init(events, cfg)
+    reason = None
+    while reason is None:
+        nxt, reason = cx.step(ctx, st)
+        assert nxt is st if reason is not None else nxt.iteration == st.iteration + 1
         st = nxt
-    assert nxt == full.stop_reason
+    assert reason == full.stop_reason
+    assert ctx.machine(st).to_json() == full.machine.to_json()
     assert st.history == full.history and st.iteration == full.iterations == len(st.history) - 1
     with pytest.raises(AttributeError):
         st.iteration = 0

@@ -1,4 +1,4 @@
-"""The module cache of cryssmex_jax._compiled (issue 10 item 2): a compiled unit is stored as a
+"""The module cache of cryssmex_jax._compiled: a compiled unit is stored as a
 serialized executable and a later process (or a fresh unit) loads it instead of tracing, lowering
 and compiling; damaged entries are recompiled and rewritten; off, a unit is the plain jit."""
 
@@ -81,7 +81,7 @@ def test_a_fresh_unit_loads_the_entry(module_cache):
 
 
 def test_program_log_lists_each_program_once_with_how_it_was_made(module_cache):
-    """The benchmark's program table (issue 10): one row per program of the module-cache path,
+    """The benchmark's program table: one row per program of the module-cache path,
     compiled (lower and XLA seconds) or loaded (load seconds), with its static arguments and
     argument shapes; with profile_programs on, its runs are timed and counted."""
     start = len(_compiled.program_log())
@@ -101,6 +101,26 @@ def test_program_log_lists_each_program_once_with_how_it_was_made(module_cache):
         assert row["unit"] == "_kernel" and row["static"] == {"k": 5}
         assert row["shapes"] == [[3], [8]]
     assert compiled["calls"] == 0 and loaded["calls"] == 2 and loaded["run_s"] > 0
+
+
+def test_registry_reset_forgets_directory_counters_rows_and_executables(module_cache):
+    """The module cache's state is one object: reset gives a fresh process's state (a test
+    that needs a clean slate calls it), and the choice of directory is put back afterwards."""
+    unit = _unit()
+    _call(unit)
+    held = unit._cache_size()
+    assert _compiled.program_log()
+    saved = _compiled.REGISTRY.directory
+    try:
+        _compiled.REGISTRY.reset()
+        assert _compiled.REGISTRY.directory is _compiled._UNSET
+        assert _compiled.program_log() == [] and not _compiled.REGISTRY.profile_runs
+        assert set(_compiled.cache_stats().values()) == {0}
+        assert unit._cache_size() == held - 1  # its executable is dropped, the unit kept
+    finally:
+        _compiled.REGISTRY.directory = saved
+    _call(unit)  # loads its entry again
+    assert _compiled.cache_stats()["hits"] == 1
 
 
 def test_a_static_argument_passed_by_position(module_cache):

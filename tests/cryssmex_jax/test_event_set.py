@@ -1,4 +1,4 @@
-"""Bad input raises ValueError naming the problem (issue 3), and Events pools sequences (spec §1)."""
+"""Bad input raises ValueError naming the problem, and Events pools sequences (docs/cryssmex.md §1)."""
 
 import numpy as np
 import pytest

@@ -1,5 +1,5 @@
 """Ground truth: random minimal Mealy machines embedded in R^d are recovered exactly, and the
-compiled extractor agrees with the plain reference on every case (issue 3, "Tests must show")."""
+compiled extractor agrees with the plain reference on every case (docs/cryssmex.md §6)."""
 
 import numpy as np
 import pytest
@@ -45,7 +45,7 @@ def test_weakest_split_mode_recovers_too(seed):
 
 @pytest.mark.slow
 def test_bigger_sweep_success_rate():
-    """Seeds 12..31 at d=2: the known limit (a stray vector seen only as a successor, spec §4)
+    """Seeds 12..31 at d=2: the known limit (a stray vector seen only as a successor, docs/cryssmex.md §4)
     may fail a few; at least 90 % recover exactly, and every run stops well before the cap."""
     cfg = cx.ExtractConfig(max_states=100)  # a failing case stops at "exploded" sooner
     ok, failed = 0, []
@@ -62,7 +62,7 @@ def test_bigger_sweep_success_rate():
 
 
 def test_support_merge_does_not_livelock():
-    """The spec's support-only merge undoes the first output split on this case; the roll-back
+    """The paper's support-only merge undoes the first output split on this case; the roll-back
     detects it and stops with a reason instead of looping to the iteration cap."""
     cfg = cx.ExtractConfig(merge="support", max_iterations=50)
     _, events, _ = make_case(3, 2)
@@ -84,7 +84,7 @@ def test_no_partition_repeats_in_history():
 
 
 def test_pose_scale_clusters_1e5_apart_quantize_exactly():
-    """Issue 9 item 2: two states 1e-5 apart around the rest pose (0.2, 0.2, 0, 0, 0, 0), noise
+    """Two states 1e-5 apart around the rest pose (0.2, 0.2, 0, 0, 0, 0), noise
     1e-7: the compiled nearest-vector test (Σ(v − m)² in float32) agrees with the float64
     reference and the true 2-state machine comes out (‖m‖² − 2v·m in float32 gave 3 states)."""
     from _cx_util import GroundTruth, sample
@@ -103,7 +103,7 @@ def test_pose_scale_clusters_1e5_apart_quantize_exactly():
 
 @pytest.mark.parametrize(("kind", "seed"), [("stray", 2), ("stray", 7), ("label", 1), ("label", 9)])
 def test_stray_vectors_are_noise_not_states(kind, seed):
-    """Issue 10 item 4: three vectors inside another state's cell, or 0.1 % of the outputs
+    """Three vectors inside another state's cell, or 0.1 % of the outputs
     flipped, come out as noise under the default rule: the true state count, a run that ends
     on "deterministic", >= 99.9 % of the fresh steps right; the same as the reference."""
     gt, events, rng = make_noisy_case(seed, 2, kind)
@@ -114,7 +114,7 @@ def test_stray_vectors_are_noise_not_states(kind, seed):
 
 
 def test_min_split_events_1_is_the_spec_rule():
-    """The spec's rule is two settings away: with ``min_split_events=1`` and no relative floor
+    """The paper's rule is two settings away: with ``min_split_events=1`` and no relative floor
     (``min_split_fraction=0``) nothing is noise and a stray vector forces splits (the issue's
     889-state explosion), as in the reference."""
     cfg = cx.ExtractConfig(min_split_events=1, min_split_fraction=0.0, max_states=60)
@@ -127,7 +127,7 @@ def test_min_split_events_1_is_the_spec_rule():
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_identical_rest_vectors_tie_like_the_reference(seed):
-    """Issue 10 item 2: every sequence starts from one resting vector, where the first output is
+    """Every sequence starts from one resting vector, where the first output is
     random. The split groups of that pair are identical vectors; their means must be exactly
     equal so the tie goes to the lowest index, as in the float64 reference. Before the fix
     (means as offset + mean(v - offset) in float32) these seeds parted from the reference
@@ -141,7 +141,7 @@ def test_identical_rest_vectors_tie_like_the_reference(seed):
 
 
 def test_padding_to_the_bucket_is_bit_identical():
-    """Issue 10 item 1: the event rows are padded to a bucket (780 -> 1024 events, symbol tables
+    """The event rows are padded to a bucket (780 -> 1024 events, symbol tables
     to 8) so a new N does not recompile; the padded run equals the unpadded one bit for bit
     (history with its entropies, stop reason, machine JSON: model vectors and counts)."""
     from _cx_util import rest_pose_case, run_steps

@@ -44,17 +44,18 @@ def test_transition_probabilities_are_counts_over_n(case):
         want = np.zeros((m.n_outputs, m.n_states))
         np.add.at(want, (events.output[sel], qn[sel]), 1.0 / sel.sum())
         np.testing.assert_allclose(m.transition(qq, x), want)
-    # An unobserved pair carries no mass (substochastic, spec §2).
+    # An unobserved pair carries no mass (substochastic, docs/cryssmex.md §2).
     assert m.transition(0, m.n_inputs + 7).sum() == 0.0
     with pytest.raises(ValueError, match="out of range"):
         m.transition(m.n_states, 0)
 
 
-def test_predict_outputs_reports_missing_mass(case):
+def test_predicted_outputs_report_missing_mass(case):
     _gt, events, result = case
     m = result.machine
     s0 = events.state[0]
-    pred = m.predict_outputs(s0, np.array([0, m.n_inputs + 3, 0]), unseen="no_mass")
+    xs = np.array([0, m.n_inputs + 3, 0])
+    pred = cx.predict(m, s0, xs, unseen="no_mass").output_probs[0]
     assert pred.shape == (3, m.n_outputs)
     assert pred[0].sum() == pytest.approx(1.0)
     assert np.all(pred[1:] == 0.0)  # unobserved input: no invented prediction
@@ -109,12 +110,12 @@ def test_stochastic_data_stops_with_reason_and_probabilities():
 
 
 def test_compiles_are_shared_and_logarithmic():
-    """Issue 10 item 1: a second extraction with another event count in the same bucket (a fold,
+    """A second extraction with another event count in the same bucket (a fold,
     seed or active-learning round of the same experiment) compiles nothing; the first compiles
     each unit at most once per capacity doubling."""
-    from cryssmex_jax._extract import bucket
+    from cryssmex_jax._extract import bucket, compiled_functions
 
-    fns = cx.compiled_functions()
+    fns = compiled_functions()
     _, events, _ = make_case(9, 7, n_sequences=31)  # D = 7: shapes no other test uses
     before = {k: f._cache_size() for k, f in fns.items()}
     result = cx.extract(events)

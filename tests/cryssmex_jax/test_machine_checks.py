@@ -102,15 +102,13 @@ def test_unseen_input_symbols_are_refused_unless_asked():
         with pytest.raises(cx.InputError, match=rf"input symbol {x} at \[0, 1\] is never observed"):
             cx.predict(m, np.zeros(2), np.array([0, x]))
         with pytest.raises(cx.InputError, match=f"input symbol {x}"):
-            cx.action_uncertainty_batch(m, np.zeros(2), np.array([[x, -1]]))
-        with pytest.raises(cx.InputError, match=f"input symbol {x}"):
-            m.predict_outputs(np.zeros(2), np.array([x]))
+            cx.action_uncertainty(m, np.zeros(2), np.array([[x, -1]]))
     with pytest.raises(cx.InputError, match="input symbol -3"):
-        cx.predict_batch(m, np.zeros(2), np.array([[0, -3]]), unseen="no_mass")
+        cx.predict(m, np.zeros(2), np.array([[0, -3]]), unseen="no_mass")
     # The documented rule on request: an unseen symbol carries no mass, costing log|Y| a step.
     u = cx.action_uncertainty(m, np.zeros(2), np.array([0, 2**40]), unseen="no_mass")
-    assert u == pytest.approx(np.log(2))
-    assert cx.predict(m, np.zeros(2), np.array([0, 1]), unseen="no_mass").mass[1] == 0.0
+    assert u.shape == (1,) and u[0] == pytest.approx(np.log(2))
+    assert cx.predict(m, np.zeros(2), np.array([0, 1]), unseen="no_mass").mass[0, 1] == 0.0
 
 
 def test_quantize_refuses_what_float32_cannot_compare():

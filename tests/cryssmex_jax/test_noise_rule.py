@@ -1,4 +1,4 @@
-"""The relative noise floor (``ExtractConfig.min_split_fraction``, issue 10 item 4 at scale).
+"""The relative noise floor (``ExtractConfig.min_split_fraction``) at scale.
 
 With many events per (state, input) pair, a fixed floor ``min_split_events = 2`` counts any
 label flicker seen twice as a genuine second output, so every pair stays "nondeterministic"

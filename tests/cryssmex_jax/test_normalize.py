@@ -75,8 +75,8 @@ def test_machine_with_normalizer_takes_raw_vectors(case):
     for q in range(m.n_states):
         np.testing.assert_allclose(mn.model_vectors(q), n.invert(m.model_vectors(q)), rtol=1e-15)
     np.testing.assert_array_equal(
-        mn.predict_outputs(raw[0], events.input[:5]),
-        m.predict_outputs(events.state[0], events.input[:5]),
+        cx.predict(mn, raw[0], events.input[:5]).output_probs,
+        cx.predict(m, events.state[0], events.input[:5]).output_probs,
     )
     # machine.json stores it; a file without one (older machines) loads as the identity.
     back = cx.Machine.from_json(mn.to_json())

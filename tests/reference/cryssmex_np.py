@@ -1,9 +1,9 @@
-"""A vectorised NumPy CrySSMEx with the same rules as ``cryssmex_jax`` (issue 10 item 3).
+"""A vectorised NumPy CrySSMEx with the same rules as ``cryssmex_jax``.
 
 Written from ``docs/cryssmex.md`` §2–§4 and the rules stated in ``cryssmex_jax``'s module
 docstrings, independent of its code: float64 arithmetic, ``np.unique`` / ``bincount`` /
 ``lexsort`` / boolean matrix products, no Python loop over events. Two loops remain, both
-by definition sequential: the greedy grouping of the equivalence (spec §4: each state in
+by definition sequential: the greedy grouping of the equivalence (docs/cryssmex.md §4: each state in
 order of decreasing n(q) joins the first block it is compatible with in full — a loop over
 states with a vectorised body), and the DAG descent (a loop over the model vectors of the
 current nodes, vectorised over all vectors). Every analysis quantizes from the root (no
@@ -17,7 +17,7 @@ next states (next-state phase) of at least f events each, a weak one with two gr
 is deterministic (converged) when no strong candidate is left. Each iteration tries the weak
 candidates first (one per phase), accepting one only if it adds no state after the merge (noise-level
 evidence may move vectors between states, never create one), then the strong ones. A split
-makes a model vector of every group of its pair. m = 1, ρ = 0: no noise, no weak pair (the spec).
+makes a model vector of every group of its pair. m = 1, ρ = 0: no noise, no weak pair (the paper's rule).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ INTERNAL, LEAF, DEAD = 1, 2, 3
 
 @dataclasses.dataclass
 class Quant:
-    """Arrays of the CVQ (spec §3): node kind/start/count, model vectors and their children."""
+    """Arrays of the CVQ (docs/cryssmex.md §3): node kind/start/count, model vectors and their children."""
 
     kind: np.ndarray  # int [n_nodes]
     start: np.ndarray  # int [n_nodes]
@@ -86,7 +86,7 @@ def _small(c: np.ndarray, n: np.ndarray, m: int, rho: float) -> np.ndarray:
 
 
 def analyze(quant: Quant, s, x, y, sn, m: int = 1, rho: float = 0.0) -> dict:
-    """The SSM of the quantization (spec §2) with the noise rule's per-row flags and candidates."""
+    """The SSM of the quantization (docs/cryssmex.md §2) with the noise rule's per-row flags and candidates."""
     q, qn = quant.quantize(s), quant.quantize(sn)
     allq = np.concatenate([q, qn])
     _, first = np.unique(allq, return_index=True)
@@ -198,7 +198,9 @@ def _greedy(order: np.ndarray, compat: np.ndarray) -> np.ndarray:
     """Block of each state: in ``order`` each joins the first block it is compatible with in full."""
     block = np.full(len(order), -1)
     n_blocks = 0
-    for s in order:  # sequential by definition (spec §4: one deterministic greedy choice)
+    for (
+        s
+    ) in order:  # sequential by definition (docs/cryssmex.md §4: one deterministic greedy choice)
         member = block >= 0
         bad = np.bincount(block[member], ~compat[s, member], minlength=n_blocks) > 0
         ok = np.flatnonzero(~bad)

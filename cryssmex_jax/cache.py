@@ -1,49 +1,16 @@
 """Where compiled programs are kept between processes: JAX's persistent compilation cache and
 cryssmex_jax's module cache (``_compiled``), ON by default.
 
-The first process on a machine compiles the CrySSMEx units (and, in the applications, the
-simulation rollout and IK: tens of seconds to minutes on 2 cores); later processes load the
-executables from disk. A library user gets this without doing anything: the first call of a
-compiled unit turns both caches on (:func:`enable_compilation_cache` with the default
-directory), unless ``POLYFLAP_JAX_CACHE=off`` (the switch; the test suite sets it) or the
-application chose first (:func:`enable_compilation_cache` with a path, or
-``cryssmex_jax._compiled.set_cache_dir``). Turning them on sets JAX's global
-``jax_compilation_cache_dir`` (and caches every program, however quick to compile), unless the
-process had set that directory itself: then JAX's setting is left as it is.
+The first process compiles the CrySSMEx units; later processes load the executables from disk.
+The first call of a compiled unit turns both caches on (:func:`enable_compilation_cache` with
+the default directory) unless ``POLYFLAP_JAX_CACHE=off`` (:data:`ENV`; the test suite sets it)
+or the application chose first (:func:`enable_compilation_cache` with a path). Turning them on
+sets JAX's global ``jax_compilation_cache_dir`` unless the process had set it itself.
 
-Directory: ``$POLYFLAP_JAX_CACHE`` if set (``off`` disables the cache), else JAX's own
-``JAX_COMPILATION_CACHE_DIR`` if the user set it, else ``$XDG_CACHE_HOME/polyflap-automata/jax``
-(default ``~/.cache/polyflap-automata/jax``). Entries go into a subdirectory per *process
-configuration* (:func:`config_tag`: the JAX and jaxlib versions, the platform setting, the
-``XLA_FLAGS`` and the number of local devices), e.g. ``jax-0.10.2-cpu-2dev-3f9a1c0d/``.
-
-JAX's cache keys an executable by the lowered module, so a process that hits it still traces and
-lowers every program (the paper extraction: 8.5 s of 42 programs, nearly all of it that). So the
-same subdirectory also holds ``cryssmex_jax/`` (:data:`MODULE_SUBDIR`): the extractor's units as
-serialized executables keyed by their abstract signature and a digest of the package source
-(``cryssmex_jax._compiled``), which a later process loads without tracing or lowering. Off
-(``POLYFLAP_JAX_CACHE=off``) both caches are off and every unit is the plain ``jax.jit``.
-
-Why the subdirectory (what sharing a directory can and cannot do, investigated for the CI abort,
-SIGABRT in XLA while deserialising a cached MJX rollout written by another process):
-
-* JAX's cache key deliberately leaves ``--xla_force_host_platform_device_count`` out
-  (``jax._src.cache_key.xla_flags_to_exclude_from_cache_key``), so a process with 2 host devices
-  (the tests) and one with 1 (the CLI) can look up each other's entries; the executable is then
-  deserialised against the reader's devices and compile options. We could not make that abort
-  with small sharded and unsharded programs (2 -> 1 -> 4 devices on one directory: each count
-  wrote its own keys, nothing crashed), but nothing guarantees it for every program, and the
-  subdirectory takes the question away: differently configured processes never share entries.
-* JAX writes an entry with ``Path.write_bytes`` (no temporary file, no rename; the file lock is
-  only used when an eviction size is set, which needs the ``filelock`` package), so a reader
-  racing a writer can read a partial entry. Measured: a truncated entry, and a validly
-  compressed half executable, give ``UserWarning: Error reading persistent compilation cache
-  entry`` and a normal compile, not an abort; three processes filling one empty directory at
-  once, three times, all finished cleanly. So concurrent use costs at worst a warning and one
-  extra compile. The test suite runs with the cache off (``tests/conftest.py``) because warnings
-  are errors there.
-
-The cause of the CI abort itself was not reproduced.
+Directory: ``$POLYFLAP_JAX_CACHE`` if set, else ``JAX_COMPILATION_CACHE_DIR``, else
+``$XDG_CACHE_HOME/polyflap-automata/jax``; entries go into a subdirectory per process
+configuration (:func:`config_tag`), which also holds the module cache (:data:`MODULE_SUBDIR`).
+Why the module cache and the per-configuration subdirectory: docs/design/compile-cache.md.
 """
 
 from __future__ import annotations

@@ -47,7 +47,7 @@ def _config(args, iterations=None, ls=None, backend="mjx", n_threads=None, full=
         solver_iterations=iterations or mp.SceneConfig().solver_iterations,
         ls_iterations=ls or mp.SceneConfig().ls_iterations,
     )
-    return mp.Config(
+    return mp.ScenarioConfig(
         scene=scene,
         actions=actions,
         simulation=mp.SimConfig(backend=backend, chunk_size=args.chunk, n_threads=n_threads),

@@ -1,7 +1,7 @@
 """Experiment configuration: TOML files -> frozen, typed, validated dataclasses.
 
 The one loader of the project (:func:`typed_config.from_table`, stdlib only, also what
-``mjx_polyflap.Config.from_dict`` uses) walks the fields of any dataclass, converts TOML lists
+``mjx_polyflap.ScenarioConfig.from_dict`` uses) walks the fields of any dataclass, converts TOML lists
 to tuples, checks every value against the field's annotated type, recurses into nested
 dataclasses, and turns every problem into a :class:`ConfigError` that names the file, the dotted
 key and what is allowed. Range checks live in the dataclasses' own ``__post_init__`` (the
@@ -557,7 +557,7 @@ class ExperimentConfig:
     seed:        master seed of the experiment, recorded in the summary and passed to the
                  active-learning driver; the split and the action sample have their own seeds
                  ([evaluation].seed, [actions].seed) so each part can be varied alone.
-    events:      how pushes become CrySSMEx events (experiments' own; not in mp.Config).
+    events:      how pushes become CrySSMEx events (experiments' own; not in mp.ScenarioConfig).
     active / compare: optional; absent table = None.
     """
 
@@ -586,11 +586,11 @@ class ExperimentConfig:
             raise ValueError("description: must be one line")
         if self.seed < 0:
             raise ValueError(f"seed: must be >= 0, got {self.seed}")
-        self.sim_config()  # cross-section checks of mp.Config (e.g. sample_period vs timestep)
+        self.sim_config()  # cross-section checks of mp.ScenarioConfig (e.g. sample_period vs timestep)
 
-    def sim_config(self) -> mp.Config:
-        """The mjx_polyflap part of this experiment as one mp.Config."""
-        return mp.Config(
+    def sim_config(self) -> mp.ScenarioConfig:
+        """The mjx_polyflap part of this experiment as one mp.ScenarioConfig."""
+        return mp.ScenarioConfig(
             scene=self.scene,
             actions=self.actions,
             push=self.push,

@@ -13,7 +13,7 @@ of the full 18 × 3 × 61 grid builds
   code that built the training events (the machine's stored normaliser maps it as it mapped
   them). For an action of the dataset it is its recorded first frame;
 
-and computes ``cx.action_uncertainty_batch`` (summed entropy of the predicted outputs,
+and computes ``cx.action_uncertainty`` (summed entropy of the predicted outputs,
 unobserved transitions counted as ``log|Y|`` per step; ``cryssmex_jax``).
 
 Writes beside the run (or where ``--out`` says):
@@ -44,7 +44,7 @@ from experiments.events import state_frames
 from experiments.pipeline import load_run
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
-from mjx_polyflap._records import finger_rpy, motor_features
+from mjx_polyflap._labels import finger_rpy, motor_features
 
 __all__ = [
     "GridUncertainty",
@@ -159,10 +159,8 @@ def grid_uncertainty(
     length = _lengths(dataset, actions.speed, config.push)
     inputs, _ = mp.encode_inputs(actions, length, config.encoding, config.push)  # [N, T_max]
     sv = start_states(dataset, config.events, actions)
-    pred = cx.predict_batch(
-        machine, sv, inputs, centroids=np.zeros((machine.n_states, 0)), unseen="no_mass"
-    )
-    u = cx.action_uncertainty_batch(machine, sv, inputs, unseen="no_mass")
+    pred = cx.predict(machine, sv, inputs, pose=False, unseen="no_mass")
+    u = cx.action_uncertainty(machine, sv, inputs, unseen="no_mass")
     return GridUncertainty(
         position=np.asarray(actions.start_position, dtype=np.int64),
         speed=np.asarray(actions.speed, dtype=np.int64),

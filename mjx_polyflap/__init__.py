@@ -1,10 +1,10 @@
 """mjx_polyflap: the Katana/polyflap push scenario as one batched MuJoCo MJX simulation.
 
-Scenario: ``shared/docs/scenario.md`` (robot, polyflap, 18 start positions, push protocol, labels of
+Scenario: ``docs/scenario.md`` (robot, polyflap, 18 start positions, push protocol, labels of
 the seed paper). Public API (usage in the project README):
 
 * configs: ``SceneConfig``, ``ActionConfig``, ``PushConfig``, ``LabelConfig``, ``EncodingConfig``,
-  ``SimConfig``, ``Config``
+  ``SimConfig``, ``ScenarioConfig``
 * actions: ``Actions``, ``select_actions``
 * simulation: ``simulate`` (native ``mujoco.rollout`` or MJX ``jit(vmap(scan))``; ``"auto"``
   picks by ``resolve_backend``), ``rollout`` (one MJX push), ``build_mjcf`` / ``build_model``
@@ -20,15 +20,15 @@ the seed paper). Public API (usage in the project README):
 from mjx_polyflap._actions import Actions, push_lines, select_actions
 from mjx_polyflap._config import (
     ActionConfig,
-    Config,
     EncodingConfig,
     LabelConfig,
     PushConfig,
+    ScenarioConfig,
     SceneConfig,
     SimConfig,
 )
 from mjx_polyflap._dataset import COLUMNS, COMPONENTS, LABEL_NAMES, Dataset, load_dataset
-from mjx_polyflap._records import (
+from mjx_polyflap._labels import (
     LABELS,
     OUTCOMES,
     contact_rates,
@@ -49,11 +49,11 @@ __all__ = [
     "OUTCOMES",
     "ActionConfig",
     "Actions",
-    "Config",
     "Dataset",
     "EncodingConfig",
     "LabelConfig",
     "PushConfig",
+    "ScenarioConfig",
     "SceneConfig",
     "SimConfig",
     "build_mjcf",

@@ -9,15 +9,14 @@ the flap's horizontal normal (front: towards -y of the body frame, over the lyin
 towards +y). The push direction Θ is measured in the horizontal plane from the line joining the
 start point to the centre of the standing flap (the paper: "in the direction to the center of the
 standing polyflap side"): Θ = 90° points straight at that centre, also from the side starts, and
-other angles rotate it about the vertical by ``Θ - 90°`` (counter-clockwise positive). (Rotating
-the flap normal instead, as before, made 90° run parallel to the centre line from the side starts
-and 46 % of side pushes missed the 0.05 m half-wide flap from their 0.06 m offset.) The ball's
+other angles rotate it about the vertical by ``Θ - 90°`` (counter-clockwise positive); why not
+the flap normal: docs/scenario.md ("Actions"). The ball's
 target moves ``distance`` along that line at constant speed in ``durations[speed]`` s (speed
 ``distance / duration`` m/s), then stays at rest.
 
 Front pushes at centre/top height tilt the polyflap about its fold line (it falls over onto the
 standing flap's face); pushes from behind drive the standing flap towards the lying flap, which
-needs more torque than friction allows, so the polyflap slides (scenario.md, measured facts).
+needs more torque than friction allows, so the polyflap slides (docs/scenario.md).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Frozen, validated configuration of the polyflap push scenario.
 
-Every default is the value of ``shared/docs/scenario.md``; every field has its unit in the comment
+Every default is the value of ``docs/scenario.md``; every field has its unit in the comment
 beside it. ``__post_init__`` raises ``ValueError`` naming the field, the bad value and the allowed
 range. All fields are plain TOML-compatible types (int, float, str, bool, tuples of them); lists
 are converted to tuples so a config built from a TOML table is hashable and comparable.
@@ -72,12 +72,8 @@ class SceneConfig:
     """The world: table, L-shaped polyflap, ball finger, integrator and MJX solver settings.
 
     ``solver_iterations`` / ``ls_iterations`` are the Newton solver limits used by BOTH backends (the
-    native oracle uses the same MjModel). 16/4 runs Newton to convergence: native labels at 10/16,
-    16/16, 16/8, 16/4, 30/30 and 50/50 are identical on two held-out 128-push samples (seeds 1,
-    3), while the former 8/16 stopped short of it (90-94 % identical label sequences against
-    50/50, and MJX vs native 84 %; converged, MJX vs native 92 %). The line search needs no more
-    than 4 steps (16/4 == 16/16 in both engines) and MJX runs 1.4x faster at 4 (``_simulate.py``
-    module docstring).
+    native oracle uses the same MjModel). 16/4 runs Newton to convergence, and the line search
+    needs no more than 4 steps (docs/design/mjx-solver.md has the measurements).
     """
 
     fold_angle_deg: float = 90.0  # deg, angle between the two flaps, (45, 150]
@@ -90,14 +86,14 @@ class SceneConfig:
     finger_radius: float = 0.015  # m, ball at the end of the finger rod
     timestep: float = 0.002  # s, physics step
     # s, contact time constant (MuJoCo solref[0]; MuJoCo's default 0.02). 0.004 = 2 dt, the
-    # stiffest stable: measured on a 128-push sample (seed 3), native 8/16 vs 50/50 solver labels
-    # agree on 94 % of sequences (0.02: 83-91 %), and flap creep / penetration shrink with it.
+    # stiffest stable (why: docs/design/mjx-solver.md).
     contact_timeconst: float = 0.004
     finger_mass: float = 0.1  # kg, the dynamic ball (its weld makes tracking mass-independent)
     finger_timeconst: float = 0.004  # s, weld time constant of the ball to its target (>= 2 dt)
     arm_base: bool = True  # the Katana base (plate + column) as a static collider
-    solver_iterations: int = 16  # 1, Newton iterations (MuJoCo `iterations`), see above
-    ls_iterations: int = 4  # 1, line-search iterations (MuJoCo `ls_iterations`), see above
+    # Solver settings of both engines (chosen by MJX-native agreement: docs/design/mjx-solver.md)
+    solver_iterations: int = 16  # 1, Newton iterations (MuJoCo `iterations`)
+    ls_iterations: int = 4  # 1, line-search iterations (MuJoCo `ls_iterations`)
 
     def __post_init__(self):
         c = "SceneConfig"
@@ -258,10 +254,8 @@ class LabelConfig:
     """Output labels ``y_t`` and outcome classes.
 
     The label thresholds are RATES (per second), applied to the change over one sampling period
-    divided by that period, so they mean the same at any ``PushConfig.sample_period``. The
-    original smlearning code used 0.005 rad and 1e-6 m per 0.1 s sample; 1e-6 m (1e-5 m/s) lies
-    inside MJX's float32 resting noise. ``move_speed`` is chosen above both engines' measured
-    noise floor and below real motion (``_records.py`` module docstring has the numbers).
+    divided by that period, so they mean the same at any ``PushConfig.sample_period``; they lie
+    above both engines' resting noise and below real motion (docs/design/mjx-solver.md).
     """
 
     tilt_rate: float = 0.1  # rad/s, |dθ/dt| beyond which y_t = ±1 (smlearning: 0.05)
@@ -285,7 +279,7 @@ class LabelConfig:
 @dataclasses.dataclass(frozen=True)
 class EncodingConfig:
     """Which parts of the motor command enter the input symbol ``x_t`` (mixed radix, see
-    ``_records.encode_inputs``)."""
+    ``_labels.encode_inputs``)."""
 
     position: bool = True  # include start position (radix 18)
     speed: bool = True  # include speed (radix 3)
@@ -316,10 +310,8 @@ class SimConfig:
     backend: str = "auto"  # "auto" | "mjx" | "mujoco" (native mujoco.rollout, the test oracle)
     chunk_size: int = 32  # pushes per device per compiled batch (a chunk = chunk_size x devices)
     n_threads: int | None = None  # native backend threads; None = os.cpu_count()
-    # MJX arithmetic. float64 (jax x64 inside the simulation only): MJX float32 lets a resting
-    # polyflap creep up to 1.3e-4 m/s and its per-step labels agreed with native float64 MuJoCo on
-    # only 96.0-99.1 % of steps (two 120/128-push samples); float64 removes the creep (4e-10 m/s)
-    # and agrees on 99.4-99.7 % (_records.py docstring), at ~1.7x the float32 cost.
+    # MJX arithmetic. float64 (jax x64 inside the simulation only) removes float32's resting
+    # creep of the polyflap and agrees better with native MuJoCo (docs/design/mjx-solver.md).
     mjx_dtype: str = "float64"  # "float64" | "float32"
 
     def __post_init__(self):
@@ -346,7 +338,7 @@ _SECTIONS = {
 
 
 @dataclasses.dataclass(frozen=True)
-class Config:
+class ScenarioConfig:
     """The whole simulation config (nested, frozen)."""
 
     scene: SceneConfig = dataclasses.field(default_factory=SceneConfig)
@@ -360,10 +352,12 @@ class Config:
         for name, cls in _SECTIONS.items():
             v = getattr(self, name)
             if isinstance(v, dict):
-                v = from_table(cls, v, "Config", key=name)
+                v = from_table(cls, v, "ScenarioConfig", key=name)
                 object.__setattr__(self, name, v)
             if not isinstance(v, cls):
-                raise ValueError(f"Config.{name} must be a {cls.__name__}, got {type(v).__name__}")
+                raise ValueError(
+                    f"ScenarioConfig.{name} must be a {cls.__name__}, got {type(v).__name__}"
+                )
         sp, dt = self.push.sample_period, self.scene.timestep
         k = sp / dt
         if abs(k - round(k)) > 1e-6 or round(k) < 1:
@@ -389,12 +383,12 @@ class Config:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Config:
+    def from_dict(cls, d: dict[str, Any]) -> ScenarioConfig:
         """The inverse of :meth:`to_dict`, through the project's one loader
         (:func:`typed_config.from_table`): unknown keys and wrong types raise ``ConfigError``
         (a ``ValueError``) naming the dotted key."""
-        return from_table(cls, d, "Config")
+        return from_table(cls, d, "ScenarioConfig")
 
     @classmethod
-    def from_json(cls, text: str) -> Config:
+    def from_json(cls, text: str) -> ScenarioConfig:
         return cls.from_dict(json.loads(text))

@@ -19,7 +19,7 @@ flap_velocity      float64 [N, F, 6]   polyflap velocity from the simulation (fr
                                        wz (rad/s, world frame)
 finger             float64 [N, F, 6]   finger pose: ball centre x, y, z (m) from the simulated
                                        ball; roll, pitch, yaw (rad) of the finger rod from the IK
-                                       joints (``_records.finger_rpy``)
+                                       joints (``_labels.finger_rpy``)
 finger_velocity    float64 [N, F, 3]   ball centre velocity vx, vy, vz (m/s, world)
 tilt               float64 [N, F]      tilt θ about the fold line, rad (+ = falling over)
 joints             float64 [N, F, 5]   Katana joint angles J1..J5 from IK, rad
@@ -84,9 +84,9 @@ from pathlib import Path
 import numpy as np
 
 from mjx_polyflap._actions import Actions, push_lines
-from mjx_polyflap._config import Config
+from mjx_polyflap._config import ScenarioConfig
 from mjx_polyflap._frame import RELATIVE, relative_state
-from mjx_polyflap._records import (
+from mjx_polyflap._labels import (
     LABELS,
     MOTOR_FEATURES,
     MOTOR_UNITS,
@@ -215,7 +215,7 @@ class Dataset:
     outcome: np.ndarray
     excluded_actions: np.ndarray
     excluded_reasons: tuple[str, ...]
-    config: Config
+    config: ScenarioConfig
     metadata: dict
 
     def component(self, name: str) -> np.ndarray:
@@ -328,7 +328,7 @@ class Dataset:
         return path
 
 
-def _hash(arrays: dict[str, np.ndarray], config: Config, n_symbols: int) -> str:
+def _hash(arrays: dict[str, np.ndarray], config: ScenarioConfig, n_symbols: int) -> str:
     h = hashlib.sha256()
     for name in _ARRAYS:
         a = np.ascontiguousarray(arrays[name])
@@ -348,7 +348,7 @@ def _edge_pad(x: np.ndarray, length: np.ndarray) -> np.ndarray:
 
 def build_dataset(
     *,
-    config: Config,
+    config: ScenarioConfig,
     actions: Actions,
     lines: dict[str, np.ndarray],
     qpos: np.ndarray,
@@ -435,7 +435,9 @@ def describe(mean: np.ndarray, sd: np.ndarray) -> dict:
     }
 
 
-def _validate(a: dict[str, np.ndarray], n_symbols: int, config: Config, *, where: str) -> None:
+def _validate(
+    a: dict[str, np.ndarray], n_symbols: int, config: ScenarioConfig, *, where: str
+) -> None:
     def fail(msg):
         raise ValueError(f"{where}: {msg}")
 
@@ -546,7 +548,7 @@ def load_dataset(path) -> Dataset:
     if meta.get("format") != FORMAT:
         raise ValueError(f"{where}: format {meta.get('format')!r}; expected {FORMAT!r}")
     try:
-        config = Config.from_dict(meta["config"])
+        config = ScenarioConfig.from_dict(meta["config"])
         n_symbols = int(meta["n_input_symbols"])
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{where}: metadata lacks a valid config / n_input_symbols: {e}") from e

@@ -44,7 +44,7 @@ from __future__ import annotations
 import numpy as np
 
 from mjx_polyflap._config import SceneConfig
-from mjx_polyflap._records import rpy_to_matrix
+from mjx_polyflap._labels import rpy_to_matrix
 
 _BT, _B0 = "flap body frame at the frame", "flap body frame at frame 0"
 # column -> (unit, frame): see the module docstring.
@@ -78,7 +78,7 @@ def flap_distance(points: np.ndarray, scene: SceneConfig) -> np.ndarray:
     out = None
     for c, h, rot in (
         (g["lying_pos"], g["lying_half"], np.eye(3)),
-        (g["stand_pos"], g["stand_half"], _scene._rot_x(float(g["stand_beta"]))),
+        (g["stand_pos"], g["stand_half"], _scene.rot_x(float(g["stand_beta"]))),
     ):
         q = np.abs((points - c) @ rot) - h  # box frame: |p| - half sizes
         d = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)

@@ -96,8 +96,8 @@ class IKConfig:
 # A forward posture with the finger vertical (a3 = J2 + J3 - J4 = -pi/2), a
 # stretched low one (far targets), and one leaning back over the top (offset
 # pi) for targets whose azimuth lies in J1's gap near +-pi. On the push grid
-# the first alone reaches every path point; a high-elbow fourth start was
-# dropped (measured: it never improved the finger tilt by more than 0.02 deg).
+# the first alone reaches every path point (a high-elbow fourth start never improves the
+# finger tilt by more than 0.02 deg).
 _STARTS = np.array(
     [
         [0.0, 0.6, -1.2, 0.6 - 1.2 + math.pi / 2],

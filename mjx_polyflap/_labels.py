@@ -17,32 +17,9 @@ could express), so "flipped" is judged relative to the fold: final θ >= ``flipp
 
 Labels y_t (smlearning rule, thresholds as RATES): the change of θ and of the fold-line centre
 along the push axis over one sampling period, divided by the period, so the thresholds do not
-depend on ``sample_period``. Measured (128 seeded pushes, seed 3 - not the test sample -, 90°
-fold, default scene; "resting" = the first 0.4 s, before the ball reaches the flap):
-
-    resting noise floor        speed along the push axis        tilt rate
-    native (float64)           max 2.4e-7 m/s (median 0)        max 2.7e-7 rad/s
-    MJX float32                median 1.0e-5, max 1.3e-4 m/s    max 1.6e-3 rad/s
-    MJX float64 (jax x64)      max 4.3e-10 m/s                  max 8.4e-10 rad/s
-
-so MJX's creep (1-13 µm per 0.1 s sample; the smlearning 1e-6 m per sample = 1e-5 m/s lies
-inside it) is float32 rounding in the contact solve, not physics: float64 MJX removes it (the
-source fix, hence ``SimConfig.mjx_dtype = "float64"`` by default). Real
-motion: the pushes move at 40/50/67 mm/s; the native per-step speeds have their density minimum
-between 2 and 5 mm/s (37-48 of 6,530 steps per bin against 330-1,330 in each bin from 10 to
-50 mm/s), the tilt rates theirs between 0.05 and 0.15 rad/s. Hence ``move_speed`` = 3 mm/s (23x
-the largest float32 creep, at the density minimum) and ``tilt_rate`` = 0.1 rad/s (60x MJX's tilt
-noise, at its minimum; smlearning's 0.005 rad per 0.1 s = 0.05 rad/s sits on the slow-rocking
-shoulder). On that sample MJX float32 vs native then agree on 99.1 % of per-step labels (the
-smlearning thresholds: 76.7 %) and 79 % of pushes have identical sequences (float64 MJX: 99.4 %
-and 83 %;
-native vs native with solver 8/16 vs 50/50: 94 %). Most of those differences came from the
-solver, not the rule: at 8 Newton iterations neither engine had converged in some steps. With
-the converged 16/4 (``SceneConfig``) MJX float64 vs native agree on 99.8-99.9 % of steps and
-91.8-95.9 % of sequences (seeds 1, 3, 7; ``_simulate.py`` has the table and the per-push causes);
-what remains are tilt events (a rocking flap's apex, a landing) a few ms apart in the two engines,
-on different sides of a sample boundary, which no per-sample threshold removes. The thresholds
-are unchanged.
+depend on ``sample_period``. ``move_speed`` = 3 mm/s and ``tilt_rate`` = 0.1 rad/s lie at the
+density minimum of the per-step rates, far above the engines' resting noise; the measurements:
+docs/design/mjx-solver.md ("Label thresholds"); the rule: docs/scenario.md.
 """
 
 from __future__ import annotations
@@ -184,7 +161,7 @@ def flap_points(scene, n: int = 11) -> np.ndarray:
     pts = []
     for c, h, rot in (
         (g["lying_pos"], g["lying_half"], np.eye(3)),
-        (g["stand_pos"], g["stand_half"], _scene._rot_x(float(g["stand_beta"]))),
+        (g["stand_pos"], g["stand_half"], _scene.rot_x(float(g["stand_beta"]))),
     ):
         thin = int(np.argmin(h))
         wide = [k for k in range(3) if k != thin]
@@ -205,8 +182,7 @@ def base_penetration(poses: np.ndarray, scene, *, chunk: int = 4096) -> np.ndarr
 
     Only frames whose body origin is within ``BASE_RADIUS`` + the points' largest distance from
     the origin of the capsule's axis can have a point inside it; the others are exactly 0 and
-    are skipped (on the full grid all but a few hundred of 200k frames: this check took 50 s of
-    the grid's run when every point of every frame was tested)."""
+    are skipped (on the full grid all but a few hundred of 200k frames)."""
     from mjx_polyflap import _scene
 
     local = flap_points(scene)  # [P, 3]

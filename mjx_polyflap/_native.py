@@ -17,9 +17,7 @@ from mujoco import rollout as mj_rollout
 from mjx_polyflap._actions import finger_position
 from mjx_polyflap._scene import FINGER_JOINTS, N_QPOS, N_QVEL, POLYFLAP_BODY, TARGET_BODY
 
-# Pushes per rollout call. Native CPU time of 256 pushes on 2 threads (loaded machine, process
-# CPU seconds, one run each at 32 and 64, three at 128, so only roughly): 7.8 s at 32, 6.8 s at
-# 64, 6.2-7.0 s at 128 (fewer calls and fewer joins of the thread pool); 128 x 3,000 steps x 20
+# Pushes per rollout call: larger calls join the thread pool less often; 128 x 3,000 steps x 20
 # state values is a 61 MB buffer.
 NATIVE_CHUNK = 128
 

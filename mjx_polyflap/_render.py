@@ -1,12 +1,12 @@
 """Offscreen pictures of the push scene: Katana arm posed by IK, finger ball, polyflap.
 
-Issue 2, "Pictures": render the scene to PNG at chosen frames and a short
+Render the scene to PNG at chosen frames and a short
 animation (GIF) of one push, offscreen with ``MUJOCO_GL=egl``. The render
 model is the simulation scene (``_scene.build_mjcf``) with the visual Katana
 of ``_katana.arm_xml()`` inserted; every frame sets
 
 * the polyflap's free joint from ``dataset.poses[i, k]`` (x, y, z, roll, pitch,
-  yaw with R = Rz(yaw) Ry(pitch) Rx(roll), the convention of ``_records``),
+  yaw with R = Rz(yaw) Ry(pitch) Rx(roll), the convention of ``_labels``),
 * the simulated finger ball (its slide joints, and its weld target) at
   ``dataset.finger[i, k, :3]``,
 * the arm joints from ``dataset.joints[i, k]`` (the IK solution; the arm's own
@@ -112,7 +112,7 @@ def _set_state(
     finger_pos: np.ndarray,
 ) -> None:
     """Write one recorded state into ``data`` and run kinematics."""
-    from mjx_polyflap._records import rpy_to_matrix
+    from mjx_polyflap._labels import rpy_to_matrix
     from mjx_polyflap._scene import FINGER_JOINTS, POLYFLAP_BODY, TARGET_BODY
 
     pose = np.asarray(polyflap_pose, np.float64)
@@ -189,7 +189,7 @@ def render_pose(
 
     Args:
       scene_config: ``SceneConfig`` (fold angle, sizes, ... of the polyflap), or a
-        ``Config`` (its ``scene`` is used).
+        ``ScenarioConfig`` (its ``scene`` is used).
       polyflap_pose: [6] x, y, z (m), roll, pitch, yaw (rad) of the polyflap body.
       joints: [5] Katana joint angles J1..J5 (rad), e.g. from ``solve_ik``.
       finger_pos: [3] ball centre (m).
@@ -259,7 +259,7 @@ def render_images(
 ) -> np.ndarray:
     """Pictures of recorded frames of one push: uint8 [len(frame_indices), height, width, 3].
 
-    ``config``: the ``mp.Config`` the dataset was simulated with (its ``scene``
+    ``config``: the ``mp.ScenarioConfig`` the dataset was simulated with (its ``scene``
     and ``push.sample_period``); ``dataset``: ``mp.Dataset`` (``poses``,
     ``joints``, ``finger``, ``length``, ``actions``). Frame k of push i is the
     state at t = k * sample_period, k in [0, length[i]]. ``caption`` writes push,

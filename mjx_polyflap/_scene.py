@@ -49,7 +49,7 @@ FLAP_GEOMS = ("lying_flap", "standing_flap")
 FINGER_GEOM = "finger_ball"
 
 
-def _rot_x(beta: float) -> np.ndarray:
+def rot_x(beta: float) -> np.ndarray:
     c, s = math.cos(beta), math.sin(beta)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
@@ -69,7 +69,7 @@ def flap_geometry(scene: SceneConfig) -> dict[str, np.ndarray]:
     direction = np.array([0.0, -math.cos(fold), math.sin(fold)])
     stand_c = direction * s / 2
     stand_h = np.array([s / 2, t / 2, s / 2])
-    rot = _rot_x(beta)
+    rot = rot_x(beta)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
     # Each box is lifted so that its own lowest corner touches z = 0: the lying flap lies flat on
     # the table and the standing flap's bottom edge just touches it (the boxes overlap slightly at

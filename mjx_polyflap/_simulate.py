@@ -1,73 +1,29 @@
 """``simulate``: every selected push as one batched simulation, MJX or native ``mujoco.rollout``.
 
 Backend: ``SimConfig.backend="auto"`` (default) runs native ``mujoco.rollout`` (C MuJoCo, float64,
-multi-threaded) when JAX has only CPU devices, because on a CPU it is several times faster than
-MJX (``benchmarks/bench_sim.py``), and MJX when an accelerator (GPU/TPU) is present; the choice
-and its reason are logged (logger ``mjx_polyflap``, level INFO) and stored in the dataset's
-metadata (``"backend"``).
+multi-threaded) when JAX has only CPU devices, where it is several times faster than MJX
+(``benchmarks/bench_sim.py``), and MJX when an accelerator is present; the choice and its reason
+are logged (logger ``mjx_polyflap``) and stored in the dataset's metadata (``"backend"``).
 
-The batched MJX simulation is fixed-shape local batches of ONE compiled program, dealt to every
-device: pushes are grouped by speed, each group cut into local batches of ``batch_size`` pushes
-(at most ``SimConfig.chunk_size``, as small as the same number of batches allows; the last batch
-of a group padded with copies of its first push), and the batches are dealt to
-``jax.devices()`` in turn, each device running the vmapped ``rollout`` on its batch (see
-``_sharded_call``). Each device compiles that program once (``_executable``). Every batch simulates exactly its speed's frames
-(``n_active``, a runtime argument: no push runs longer than its duration + settle, and one
-compile serves all speeds). Results are bit-identical for 1 and 2 devices because the batches
-are cut before they are dealt and every device runs the same program on the same batch.
+The batched MJX simulation is fixed-shape local batches of ONE compiled program per device:
+pushes are grouped by speed, each group cut into local batches of ``batch_size`` pushes (at most
+``SimConfig.chunk_size``; the last batch of a group padded with copies of its first push), and
+the batches are dealt to ``jax.devices()`` in turn (``_sharded_call``, ``_executable``). Every
+batch simulates exactly its speed's frames (``n_active``, a runtime argument: one compile serves
+all speeds). Results are bit-identical for 1 and 2 devices because the batches are cut before
+they are dealt.
 
-Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``, used by BOTH backends)
-and MJX precision (``SimConfig.mjx_dtype``) were chosen by outcome AND per-step label AND
-label-sequence agreement of MJX with native MuJoCo (float64) on the same model, on samples the
-tests do not use (seeds 1 and 3, 128 drawn pushes each; 2 CPU devices, loaded machine):
+Solver settings (``SceneConfig.solver_iterations`` / ``ls_iterations``, used by both backends)
+and MJX precision (``SimConfig.mjx_dtype``) are the ones under which MJX agrees best with native
+MuJoCo on outcomes, per-step labels and label sequences; the measurements:
+docs/design/mjx-solver.md.
 
-    sample   MJX      iterations/ls   outcomes   labels/step   identical seqs   MJX CPU-s
-    seed 1   float64  8/16            99.2 %     99.63 %       84.4 %           126
-    seed 1   float64  16/16           100 %      99.79 %       91.8 %           137
-    seed 1   float64  16/4 (default)  100 %      99.79 %       91.8 %            97
-    seed 3   float64  16/4 (default)  100 %      99.90 %       95.9 %           103
-    seed 7   float64  16/4 (the test sample, checked by tests/mjx_polyflap/test_sim_agreement.py):
-                                      100 %      99.83 %       93.5 %
-
-(each engine at the same setting; "MJX CPU-s": process CPU seconds of the MJX run, compile
-included, loaded machine). The
-cause of the former 80-84 %: at 8 Newton iterations NATIVE MuJoCo itself had not converged in
-some steps (native 8/16 vs 50/50: 90.2 % / 94.4 % identical sequences on seeds 1 / 3), while
-native 10/16, 12/16, 16/16, 16/8, 16/4, 20/20, 30/30 and 50/50 give identical labels, as does a
-tolerance of 1e-12 instead of 1e-8 (Newton ends in a few iterations once the active set is
-right; the cap of 8 cut it short where contacts change). Per failing push (seed 1, 8/16), 9 of
-19 were a sliding flap's stop: the 0.1 s sample right after the finger stops holds the flap's
-0.2-0.5 mm coast to rest, a mean 1-6 mm/s around the 3 mm/s threshold, with MJX and native
-coasting differently; at 16/4 none of these remain. What remains (10 / 5 / 8 pushes on seeds 1 / 3
-/ 7) are tilt events: the apex of a rocking flap that falls back (mean tilt rate over the sample
-0.03 vs 0.11 rad/s around the 0.1 rad/s threshold) and a landing a few ms earlier in one engine
-(0.015 rad left to fall in the next sample in one, 0 in the other), i.e. the same event on
-different sides of a sample boundary, which no per-sample threshold removes. The label rule is
-unchanged. ``ls_iterations`` 4 gives the same labels as 16 in both engines (seed 1) and runs MJX
-1.4x faster; native costs the same at 8/16 and 16/4 (Newton rarely needs more than 8). On the
-paper's 90 pushes (``configs/paper.toml``, native) 8/16 -> 16/4 keeps every outcome and the label
-shares (0: 0.5815 -> 0.5819, +0.5: 0.3474 -> 0.3467, -1: 0.0140 -> 0.0142, +1: 0.0571 ->
-0.0571), with 7 of 90 sequences differing in a step.
-
-Float64 MJX (the default) removes float32's resting creep (``_records.py``). Float32 at 16/4
-(seed 3): 100 % outcomes, 99.36 % labels per step, but 82.0 % identical sequences (float64:
-95.9 %), with stick-slip chatter of alternating +-1 tilt labels, for 73 instead of 103 CPU-s
-(1.4x): not adopted. Earlier float32
-measurements at 8/16 (seed 3): 97.7 % outcomes, 99.1 % labels per step, 78.9 % identical
-sequences (float64: 98.4 / 99.4 / 82.8 %). Levers measured on the batched float64 rollout
-earlier (one CPU device, local batch 27, 10 frames of 27 fast pushes, physics steps per
-CPU-second, machine under load ~9, so ratios only): 8/16 9.8k; ``ls_iterations`` 4: 15.1k
-(1.55x, now adopted with 16 iterations); 4/8: 13.0k (1.33x, not converged); no arm-base collider
-(its two capsule-box pairs, MJX's convex path): 11.5k (1.18x; the base is what keeps the
-polyflap out of the robot); native ``mujoco.rollout``, 1 thread, same pushes: 98.9k.
-
-MJX internals rely on implicit rank and dtype promotion, which the strict test settings
-(``jax_numpy_rank_promotion="raise"``, ``jax_numpy_dtype_promotion="strict"``) reject, so the MJX
-calls are wrapped in ``jax.numpy_rank_promotion("allow")`` + ``jax.numpy_dtype_promotion("standard")``
-here (and only here).
+MJX internals rely on implicit rank and dtype promotion, which the strict test settings reject,
+so the MJX calls are wrapped in ``jax.numpy_rank_promotion("allow")`` +
+``jax.numpy_dtype_promotion("standard")`` here (and only here).
 
 Arm kinematics: the finger's recorded frames are known before the physics runs (the line), so
-batched IK (ARM's ``_ik.solve_ik``) runs first; actions whose path exceeds ``REACH_TOLERANCE`` at any
+batched IK (``_ik.solve_ik``) runs first; actions whose path exceeds ``REACH_TOLERANCE`` at any
 frame are excluded with a warning naming how many and which, never simulated. Pushes whose state
 goes non-finite are excluded after simulation the same way (recorded in ``Dataset.excluded``).
 """
@@ -92,10 +48,10 @@ from mjx_polyflap._actions import (
     sample_order,
     select_actions,
 )
-from mjx_polyflap._config import Config
+from mjx_polyflap._config import ScenarioConfig
 from mjx_polyflap._dataset import Dataset, build_dataset
+from mjx_polyflap._labels import base_penetration, frames_per_speed, poses_from_qpos
 from mjx_polyflap._native import run_native
-from mjx_polyflap._records import base_penetration, frames_per_speed, poses_from_qpos
 from mjx_polyflap._rollout import batched_rollout
 from mjx_polyflap._scene import N_QPOS, N_QVEL, build_model
 
@@ -213,10 +169,8 @@ def _sharded_call(exes, models, batches, devices):
 
     Every device executes the SAME single-device binary on a local batch of the same size, and
     the batches are cut before they are dealt to devices, so the results are bit-identical for
-    any device count. (``jit`` of a sharded global batch, or ``shard_map``, compiles an SPMD
-    program for 2 partitions that differs from the 1-device one: XLA's different fusion order
-    gave 1e-8 differences that contact dynamics grew to 1e-3 m, measured; re-measured with
-    ``shard_map`` on 1 vs 2 devices at equal local batch: 1.6e-2 m after 0.8 s.)
+    any device count (a sharded global batch compiles an SPMD program whose fusion order differs:
+    docs/design/mjx-solver.md, "Per-device programs").
     """
     outs = []
     for (n_active, *arrays), device in zip(batches, devices, strict=False):
@@ -226,7 +180,7 @@ def _sharded_call(exes, models, batches, devices):
 
 
 def run_mjx(
-    config: Config,
+    config: ScenarioConfig,
     lines: dict[str, np.ndarray],
     speeds: np.ndarray,
     n_frames: int,
@@ -415,7 +369,7 @@ def _pad_frames(a: np.ndarray, frames: int) -> np.ndarray:
 
 
 def simulate(
-    config: Config, actions: Actions | None = None, *, progress: bool = True, devices=None
+    config: ScenarioConfig, actions: Actions | None = None, *, progress: bool = True, devices=None
 ) -> Dataset:
     """Simulate every push of ``actions`` (default ``select_actions(config.actions)``) and record
     the dataset of the seed paper's push experiment (poses f_t, p_t, tilt θ, motor features,
@@ -432,8 +386,10 @@ def simulate(
     ``progress``: tqdm bar over the pushes simulated (a top-up round adds to its total, an
     action out of reach leaves it), updated per batch.
     """
-    if not isinstance(config, Config):
-        raise ValueError(f"config must be an mjx_polyflap.Config, got {type(config).__name__}")
+    if not isinstance(config, ScenarioConfig):
+        raise ValueError(
+            f"config must be an mjx_polyflap.ScenarioConfig, got {type(config).__name__}"
+        )
     sample = actions is None and config.actions.mode == "sample"
     drawn = []  # grid indices of each round's actions (mode "sample")
     if sample:

@@ -29,7 +29,7 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig
 from experiments.events import state_frames
-from mjx_polyflap._records import matrix_to_rpy
+from mjx_polyflap._labels import matrix_to_rpy
 
 __all__ = ["StateInfo", "describe_states", "label_key", "mean_pose", "states_json"]
 

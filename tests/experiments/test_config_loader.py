@@ -291,18 +291,18 @@ def test_literal_modes_name_the_allowed_values(tmp_path):
 
 
 def test_one_loader_for_every_package():
-    """mjx_polyflap's Config.from_dict goes through the same loader (typed_config.from_table) as
+    """mjx_polyflap's ScenarioConfig.from_dict goes through the same loader (typed_config.from_table) as
     the experiment files: the same checks, the same errors naming the dotted key."""
     import mjx_polyflap as mp
     import typed_config
 
     assert ConfigError is typed_config.ConfigError and from_table is typed_config.from_table
-    cfg = mp.Config(scene=mp.SceneConfig(fold_angle_deg=110.0))
-    assert mp.Config.from_dict(cfg.to_dict()) == cfg
+    cfg = mp.ScenarioConfig(scene=mp.SceneConfig(fold_angle_deg=110.0))
+    assert mp.ScenarioConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ConfigError, match=r"scene\.fold_angle_deg: expected float, got string"):
-        mp.Config.from_dict({"scene": {"fold_angle_deg": "90"}})
+        mp.ScenarioConfig.from_dict({"scene": {"fold_angle_deg": "90"}})
     with pytest.raises(ConfigError, match=r"unknown key 'sceen'"):
-        mp.Config.from_dict({"sceen": {}})
+        mp.ScenarioConfig.from_dict({"sceen": {}})
 
 
 @pytest.mark.parametrize(

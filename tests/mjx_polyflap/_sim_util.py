@@ -1,5 +1,5 @@
 """Shared helpers of the sim tests: small fixed configs and cached simulations (so each compiled
-function and each native grid is computed once per test session)."""
+function and each native grid is computed once per test run)."""
 
 from __future__ import annotations
 
@@ -17,11 +17,11 @@ SHORT_ACTIONS = mp.Actions.from_list([(4, 2, 90), (13, 2, 80), (7, 2, 100), (1, 
 CHUNK = 2  # pushes per device: one compiled executable per mesh for the short-protocol tests
 
 
-def short_config(backend: str = "mjx") -> mp.Config:
+def short_config(backend: str = "mjx") -> mp.ScenarioConfig:
     """The short protocol; ``backend`` explicit (the default config's "auto" is native on CPU).
     MJX in float32 here: these are the JAX-contract tests of the rollout (its float64 default
     is exercised by the agreement tests), and float32 compiles and runs faster."""
-    return mp.Config(
+    return mp.ScenarioConfig(
         push=SHORT_PUSH,
         actions=mp.ActionConfig(mode="list", actions=tuple(SHORT_ACTIONS.to_list())),
         simulation=mp.SimConfig(backend=backend, chunk_size=CHUNK, mjx_dtype="float32"),
@@ -74,10 +74,10 @@ def short_native() -> mp.Dataset:
 
 def grid_config(
     fold: float = 90.0, step: int = 10, backend: str = "mujoco", positions=tuple(range(18))
-) -> mp.Config:
+) -> mp.ScenarioConfig:
     """``positions`` (default all 18) x 3 speeds x angles 60..120 every ``step`` deg, full
     protocol."""
-    return mp.Config(
+    return mp.ScenarioConfig(
         scene=mp.SceneConfig(fold_angle_deg=fold),
         actions=mp.ActionConfig(positions=positions, angles=tuple(range(60, 121, step))),
         simulation=mp.SimConfig(backend=backend, chunk_size=64, n_threads=2),
@@ -96,7 +96,7 @@ def agreement_actions() -> mp.Actions:
     return mp.select_actions(mp.ActionConfig(mode="sample", n=128, seed=7))
 
 
-def _quiet_simulate(config: mp.Config) -> mp.Dataset:
+def _quiet_simulate(config: mp.ScenarioConfig) -> mp.Dataset:
     """simulate, letting through only the expected warning (pushes jammed against the arm's
     base: excluded and named); any other warning is raised."""
     with warnings.catch_warnings(record=True) as caught:
@@ -128,9 +128,11 @@ def agreement_pair() -> tuple[mp.Dataset, mp.Dataset]:
     base = dict(
         actions=mp.ActionConfig(mode="list", actions=tuple(acts.to_list())),
     )
-    mjx = _quiet_simulate(mp.Config(**base, simulation=mp.SimConfig(backend="mjx", chunk_size=32)))
+    mjx = _quiet_simulate(
+        mp.ScenarioConfig(**base, simulation=mp.SimConfig(backend="mjx", chunk_size=32))
+    )
     native = _quiet_simulate(
-        mp.Config(**base, simulation=mp.SimConfig(backend="mujoco", n_threads=2))
+        mp.ScenarioConfig(**base, simulation=mp.SimConfig(backend="mujoco", n_threads=2))
     )
     both = set(mjx.actions.to_list()) & set(native.actions.to_list())
     assert len(both) >= len(acts) - 8, (mjx.excluded, native.excluded)
@@ -149,13 +151,13 @@ def outcome_counts(ds: mp.Dataset, mask: np.ndarray) -> np.ndarray:
 def _box_points(ds: mp.Dataset) -> np.ndarray:
     """World points on both flap boxes (corners and a 5 x 5 grid of each mid-plane) for every
     frame: float [N, F, P, 3]."""
-    from mjx_polyflap import _records, _scene
+    from mjx_polyflap import _labels, _scene
 
     g = _scene.flap_geometry(ds.config.scene)
     pts = []
     for c, h, rot in (
         (g["lying_pos"], g["lying_half"], np.eye(3)),
-        (g["stand_pos"], g["stand_half"], _scene._rot_x(float(g["stand_beta"]))),
+        (g["stand_pos"], g["stand_half"], _scene.rot_x(float(g["stand_beta"]))),
     ):
         u = np.linspace(-1, 1, 5)
         corners = [[a, b, e] for a in (-1, 1) for b in (-1, 1) for e in (-1, 1)]
@@ -165,7 +167,7 @@ def _box_points(ds: mp.Dataset) -> np.ndarray:
         local = c + (np.array(corners + [list(p) for p in grid]) * h) @ rot.T  # [P, 3]
         pts.append(local)
     local = np.concatenate(pts)  # [P, 3], polyflap body frame
-    r = _records.rpy_to_matrix(ds.poses[..., 3:6])  # [N, F, 3, 3]
+    r = _labels.rpy_to_matrix(ds.poses[..., 3:6])  # [N, F, 3, 3]
     return ds.poses[..., None, :3] + np.einsum("nfij,pj->nfpi", r, local)
 
 
@@ -177,15 +179,15 @@ def flap_table_penetration(ds: mp.Dataset) -> np.ndarray:
 def ball_flap_penetration(ds: mp.Dataset) -> np.ndarray:
     """Depth (m, >= 0) of the finger ball inside either flap box, [N, F] (exact sphere-box
     signed distance in each box's frame)."""
-    from mjx_polyflap import _records, _scene
+    from mjx_polyflap import _labels, _scene
 
     g = _scene.flap_geometry(ds.config.scene)
-    r_body = _records.rpy_to_matrix(ds.poses[..., 3:6])  # [N, F, 3, 3]
+    r_body = _labels.rpy_to_matrix(ds.poses[..., 3:6])  # [N, F, 3, 3]
     ball = ds.finger[..., :3]
     depth = np.zeros(ball.shape[:2])
     for c, h, rot in (
         (g["lying_pos"], g["lying_half"], np.eye(3)),
-        (g["stand_pos"], g["stand_half"], _scene._rot_x(float(g["stand_beta"]))),
+        (g["stand_pos"], g["stand_half"], _scene.rot_x(float(g["stand_beta"]))),
     ):
         rel = np.einsum("nfji,nfj->nfi", r_body, ball - ds.poses[..., :3]) - c  # body frame
         p = np.abs(rel @ rot) - h  # box frame, |p| - half

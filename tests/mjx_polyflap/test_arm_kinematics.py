@@ -1,4 +1,4 @@
-"""Katana MJCF, forward kinematics against MuJoCo, and the batched IK (issue 2, "Arm kinematics")."""
+"""Katana MJCF, forward kinematics against MuJoCo, and the batched IK."""
 
 import jax
 import jax.numpy as jnp

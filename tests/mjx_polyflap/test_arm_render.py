@@ -1,4 +1,4 @@
-"""Offscreen rendering of the push scene with the IK-posed Katana (issue 2, "Pictures")."""
+"""Offscreen rendering of the push scene with the IK-posed Katana."""
 
 import mujoco
 import numpy as np
@@ -13,7 +13,7 @@ W, H = 160, 120  # small pictures: rendering cost scales with pixels
 
 @pytest.fixture(scope="module")
 def config():
-    return _config.Config()
+    return _config.ScenarioConfig()
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +52,7 @@ def test_render_state_puts_arm_finger_on_the_ball(dataset, config):
 
 def test_render_pose_sets_polyflap_orientation(config, tmp_path):
     """rpy (ZYX) of the pose goes into the free joint: the body's rotation matrix matches."""
-    from mjx_polyflap._records import rpy_to_matrix
+    from mjx_polyflap._labels import rpy_to_matrix
 
     model = _render._render_model(config.scene)
     data = mujoco.MjData(model)
@@ -67,7 +67,7 @@ def test_render_pose_sets_polyflap_orientation(config, tmp_path):
     )
     img = _png(path)
     assert img.shape == (H, W, 3) and img.std() > 10
-    # a full Config works too and gives the same picture
+    # a full ScenarioConfig works too and gives the same picture
     again = _render.render_pose(
         config, pose, q, [0.2, 0.15, 0.05], tmp_path / "again.png", width=W, height=H
     )
@@ -110,7 +110,7 @@ def test_render_frames_writes_each_requested_frame(dataset, config, tmp_path):
 
 def test_render_animation_gif_has_one_frame_per_record(tmp_path):
     # a coarse 0.25 s sample period keeps the GIF short: (3 s push + 1 s settle) -> 17 frames
-    config = _config.Config(push=_config.PushConfig(sample_period=0.25))
+    config = _config.ScenarioConfig(push=_config.PushConfig(sample_period=0.25))
     dataset = util.kinematic_dataset([(4, 2, 90)], period=0.25)
     path = _render.render_animation(
         config, dataset, 0, tmp_path / "push.gif", fps=20, width=W, height=H
@@ -159,7 +159,7 @@ def test_render_a_simulated_push_through_the_public_api(tmp_path):
     """SIM's native simulation of one push -> Dataset (saved and loaded) -> public render API."""
     import mjx_polyflap as mp
 
-    cfg = mp.Config(
+    cfg = mp.ScenarioConfig(
         actions=mp.ActionConfig(mode="list", actions=((4, 2, 90),)),
         push=mp.PushConfig(sample_period=0.25),
         simulation=mp.SimConfig(backend="mujoco"),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mjx_polyflap as mp
-from mjx_polyflap import _frame, _records, _scene
+from mjx_polyflap import _frame, _labels, _scene
 from tests.mjx_polyflap._sim_util import short_native
 
 SCENE = mp.SceneConfig()
@@ -17,14 +17,14 @@ COL = {name: j for j, name in enumerate(_frame.RELATIVE)}
 
 
 def _rz(deg: float) -> np.ndarray:
-    return _records.rpy_to_matrix(np.array([0.0, 0.0, math.radians(deg)]))
+    return _labels.rpy_to_matrix(np.array([0.0, 0.0, math.radians(deg)]))
 
 
 def _one_frame(flap_pose, body_point, *, flap_v=(0, 0, 0, 0, 0, 0), finger_v=(0, 0, 0)):
     """relative_state of one push, 2 frames (frame 0 = frame 1) with the finger at ``body_point``
     of the flap (its body frame) and a push along the flap's +y normal."""
     pose = np.asarray(flap_pose, np.float64)
-    r = _records.rpy_to_matrix(pose[3:6])
+    r = _labels.rpy_to_matrix(pose[3:6])
     finger = pose[:3] + r @ np.asarray(body_point, np.float64)
     rep = lambda x: np.broadcast_to(np.asarray(x, np.float64), (1, 2, len(x))).copy()  # noqa: E731
     return _frame.relative_state(
@@ -43,7 +43,7 @@ def test_finger_riding_on_a_spinning_sliding_flap_has_zero_relative_velocity():
     pose = (0.2, 0.1, 0.0, 0.0, 0.0, math.radians(-50.0))
     point = np.array([0.02, -0.03, 0.04])
     v, w = np.array([0.05, -0.02, 0.0]), np.array([0.0, 0.0, 1.5])
-    arm = _records.rpy_to_matrix(np.asarray(pose[3:]))[..., :, :] @ point
+    arm = _labels.rpy_to_matrix(np.asarray(pose[3:]))[..., :, :] @ point
     rel = _one_frame(pose, point, flap_v=(*v, *w), finger_v=v + np.cross(w, arm))
     np.testing.assert_allclose(
         rel[[COL["finger_vx"], COL["finger_vy"], COL["finger_vz"]]], 0.0, atol=1e-12
@@ -102,8 +102,8 @@ def _moved(ds: mp.Dataset, deg: float, shift) -> tuple:
     through the arm's base and then shifted by ``shift`` (m)."""
     r = _rz(deg)
     turn = lambda x: x @ r.T  # noqa: E731  world vectors [..., 3]
-    flap_r = np.einsum("ij,nfjk->nfik", r, _records.rpy_to_matrix(ds.poses[..., 3:6]))
-    poses = np.concatenate([turn(ds.poses[..., :3]) + shift, _records.matrix_to_rpy(flap_r)], -1)
+    flap_r = np.einsum("ij,nfjk->nfik", r, _labels.rpy_to_matrix(ds.poses[..., 3:6]))
+    poses = np.concatenate([turn(ds.poses[..., :3]) + shift, _labels.matrix_to_rpy(flap_r)], -1)
     flap_v = np.concatenate([turn(ds.flap_velocity[..., :3]), turn(ds.flap_velocity[..., 3:])], -1)
     direction = mp.push_lines(ds.config.scene, ds.config.push, ds.actions)["direction"]
     return (

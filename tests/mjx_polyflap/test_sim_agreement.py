@@ -48,7 +48,7 @@ def _label_agreement():
 
 @pytest.mark.slow
 def test_mjx_labels_agree_with_native_per_step():
-    """Issue 8's per-step target: >= 99 % (measured 99.0-99.4 % in float64 on held-out samples;
+    """The per-step target: >= 99 % (measured 99.0-99.4 % in float64 on held-out samples;
     float32 MJX: 96.0-99.1 %)."""
     mjx, native, valid, same = _label_agreement()
     per_step = same[valid].mean()
@@ -71,9 +71,9 @@ def test_mjx_label_sequences_mostly_identical():
 
 @pytest.mark.slow
 def test_mjx_label_sequences_identical_target():
-    """Issue 8's target, met since both engines run Newton to convergence (16/4): the remaining
+    """The sequence target, met since both engines run Newton to convergence (16/4): the remaining
     differences are tilt events a few ms apart (a rocking flap's apex, a landing) that fall on
-    different sides of a sample boundary (``_records.py`` docstring)."""
+    different sides of a sample boundary (``_labels.py`` docstring)."""
     mjx, _, _, same = _label_agreement()
     identical = same.all(axis=1).mean()
     assert identical >= 0.90, (identical, [mjx.actions[i] for i in np.flatnonzero(~same.all(1))])

@@ -14,7 +14,7 @@ def test_defaults_match_scenario():
     assert s.position == (0.2, 0.2, 0.0) and s.finger_radius == 0.015 and s.timestep == 0.002
     assert p.distance == 0.2 and p.durations == (5.0, 4.0, 3.0) and p.settle == 1.0
     # Rates, chosen above both engines' resting noise floor and at the minimum of the measured
-    # rate density (_records.py docstring); the original used 0.005 rad / 1e-6 m per 0.1 s sample.
+    # rate density (_labels.py docstring); the original used 0.005 rad / 1e-6 m per 0.1 s sample.
     assert (lab.tilt_rate, lab.move_speed, lab.tilted, lab.flipped_fraction) == (
         0.1,
         3e-3,
@@ -51,12 +51,15 @@ def test_defaults_match_scenario():
         (lambda: mp.LabelConfig(flipped_fraction=1.5), "flipped_fraction=1.5"),
         (lambda: mp.LabelConfig(move_speed=-1.0), "move_speed=-1.0"),
         (lambda: mp.SceneConfig(finger_mass=0.0), "finger_mass=0.0"),
-        (lambda: mp.Config(scene=mp.SceneConfig(finger_timeconst=0.001)), "finger_timeconst"),
+        (
+            lambda: mp.ScenarioConfig(scene=mp.SceneConfig(finger_timeconst=0.001)),
+            "finger_timeconst",
+        ),
         (lambda: mp.EncodingConfig(angle="coarse"), "angle='coarse'"),
         (lambda: mp.SimConfig(backend="bullet"), "backend='bullet'"),
         (lambda: mp.SimConfig(chunk_size=0), "chunk_size=0"),
         (lambda: mp.SimConfig(mjx_dtype="float16"), "mjx_dtype='float16'"),
-        (lambda: mp.Config(push=mp.PushConfig(sample_period=0.003)), "sample_period=0.003"),
+        (lambda: mp.ScenarioConfig(push=mp.PushConfig(sample_period=0.003)), "sample_period=0.003"),
     ],
 )
 def test_bad_values_raise_with_value_and_range(make, needle):
@@ -78,10 +81,10 @@ def test_frozen_and_toml_style_construction():
     assert a.actions == ((1, 2, 90), (3, 0, 60))
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.mass = 1.0  # type: ignore[misc]
-    cfg = mp.Config(scene=s, actions=a)
-    assert mp.Config.from_json(cfg.to_json()) == cfg
+    cfg = mp.ScenarioConfig(scene=s, actions=a)
+    assert mp.ScenarioConfig.from_json(cfg.to_json()) == cfg
     with pytest.raises(ValueError, match="unknown key"):
-        mp.Config.from_dict({"scene": {"masss": 1.0}})
+        mp.ScenarioConfig.from_dict({"scene": {"masss": 1.0}})
 
 
 def test_select_modes():

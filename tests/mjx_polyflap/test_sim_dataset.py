@@ -36,7 +36,7 @@ def test_contract_fields_and_shapes():
     import mujoco
 
     from mjx_polyflap._actions import finger_position
-    from mjx_polyflap._records import quat_to_matrix
+    from mjx_polyflap._labels import quat_to_matrix
 
     m = mp.build_model(ds.config.scene)
     d = mujoco.MjData(m)
@@ -70,14 +70,14 @@ def test_metadata_names_every_column_and_code():
     assert mf["names"] == ["start_x", "start_y", "start_z", "speed", "angle"]
     assert mf["units"][3] == "m/s" and len(mf["mean"]) == len(mf["sd"]) == 5
     # The stored mean/sd reproduce the normalised features from the raw command.
-    from mjx_polyflap import _records
+    from mjx_polyflap import _labels
 
     lines = mp.push_lines(ds.config.scene, ds.config.push, ds.actions)
-    raw, _, _ = _records.motor_feature_stats(ds.actions, lines, ds.config.push.distance)
+    raw, _, _ = _labels.motor_feature_stats(ds.actions, lines, ds.config.push.distance)
     sd = np.where(np.asarray(mf["sd"]) > 1e-12, mf["sd"], 1.0)
     expect = np.where(np.asarray(mf["sd"]) > 1e-12, (raw - mf["mean"]) / sd, 0.0)
     np.testing.assert_allclose(ds.motor_features, expect, atol=1e-12)
-    # Named components map to the arrays (issue 9 builds the CrySSMEx state from them).
+    # Named components map to the arrays (the experiments build the CrySSMEx state from them).
     np.testing.assert_array_equal(ds.component("flap.roll"), ds.poses[..., 3])
     np.testing.assert_array_equal(ds.component("flap.vx"), ds.flap_velocity[..., 0])
     np.testing.assert_array_equal(ds.component("finger.z"), ds.finger[..., 2])
@@ -160,7 +160,7 @@ def test_bad_contents_rejected(tmp_path):
 
 def test_unreachable_actions_excluded_with_warning(tmp_path):
     cfg = short_config("mujoco")
-    far = mp.Config(
+    far = mp.ScenarioConfig(
         scene=mp.SceneConfig(position=(1.5, 0.0, 0.0)),
         push=cfg.push,
         actions=cfg.actions,
@@ -184,7 +184,7 @@ def test_sample_holds_exactly_n_admissible_pushes_and_warns_once():
     from mjx_polyflap._actions import sample_order
 
     actions = mp.ActionConfig(mode="sample", positions=(11,), angles=(100, 110, 120), n=5, seed=0)
-    cfg = mp.Config(actions=actions, simulation=mp.SimConfig(backend="mujoco", n_threads=2))
+    cfg = mp.ScenarioConfig(actions=actions, simulation=mp.SimConfig(backend="mujoco", n_threads=2))
     with pytest.warns(UserWarning) as caught:
         ds = mp.simulate(cfg, progress=False)
     assert len(caught) == 1, [str(w.message) for w in caught]

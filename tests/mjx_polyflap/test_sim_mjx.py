@@ -89,7 +89,7 @@ jax.monitoring.register_event_duration_secs_listener(
 def test_second_call_does_not_recompile():
     short_mjx(2)
     _EVENTS.clear()
-    again = mp.simulate(short_config(), progress=False)  # same shapes, fresh Config object
+    again = mp.simulate(short_config(), progress=False)  # same shapes, fresh ScenarioConfig object
     assert _EVENTS == []  # neither a trace nor an XLA backend compile
     assert again.content_hash == short_mjx(2).content_hash  # deterministic
 
@@ -113,7 +113,7 @@ def test_batches_are_as_small_as_the_fewest_batches_allow():
 
 def test_one_compile_per_device():
     """The batched rollout compiles once per device for all chunks of a run (the chunks share one
-    shape); counted while short_mjx(2) ran first in this session (IK compiles are not counted)."""
+    shape); counted while short_mjx(2) ran first in this process (IK compiles are not counted)."""
     compiled = [name for name in short_mjx_compiles() if "rollout" in name]
     assert len(compiled) == len(jax.devices()), compiled
     key = (short_config().scene, "float32", 0.2, 8, 50, 2)  # scene, dtype, line, frames, batch

@@ -77,7 +77,7 @@ def test_dynamic_finger_tracks_its_line_and_barely_penetrates():
     within 1 mm of its commanded line at every recorded frame (the mocap ball dug 1.5-2.5 mm into
     the flap and up to 4.3 mm into the table); flap-in-table <= 0.5 mm except in frames where the
     polyflap is landing (|vz| >= 0.02 m/s): there the soft contact's impact transient reaches
-    0.97 mm (native, measured), so issue 8's 0.5 mm holds for resting/pushing contact only."""
+    0.97 mm (native, measured), so the 0.5 mm target holds for resting/pushing contact only."""
     for ds in agreement_pair():
         assert ball_flap_penetration(ds).max() <= 5e-4, ball_flap_penetration(ds).max()
         table = flap_table_penetration(ds)
@@ -92,15 +92,15 @@ def test_polyflap_never_inside_the_robot_base():
     """Over the 378-push grid: no recorded state has the polyflap more than 0.5 mm inside the
     arm's base (the collider stops it; pushes that jam it against the base are excluded)."""
     ds = native_grid(90.0)
-    depth = depth_inside_base(ds)  # independent, coarser reference of _records.base_penetration
+    depth = depth_inside_base(ds)  # independent, coarser reference of _labels.base_penetration
     assert depth.max() <= 5e-4 + 2e-4, (depth.max(), ds.actions[int(depth.max(axis=1).argmax())])
     assert all(r in ("arm base",) for _, r in ds.excluded)
     # The base matters: some pushes slide the polyflap against it (touching: within 1 mm).
-    from mjx_polyflap import _records
+    from mjx_polyflap import _labels
 
     shifted = ds.poses.copy()
     shifted[..., :2] *= 1 - 0.002 / np.hypot(shifted[..., :1], shifted[..., 1:2])  # 2 mm closer
-    assert (_records.base_penetration(shifted, ds.config.scene).max(axis=1) > 0).any()
+    assert (_labels.base_penetration(shifted, ds.config.scene).max(axis=1) > 0).any()
 
 
 def test_resting_polyflap_drifts_less_than_1mm_per_second():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mjx_polyflap as mp
-from mjx_polyflap import _records as rec
+from mjx_polyflap import _labels as rec
 from mjx_polyflap._actions import decode_position, finger_position
 from mjx_polyflap._native import initial_state, initial_states
 from tests.mjx_polyflap._sim_util import position_code

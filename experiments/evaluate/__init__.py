@@ -53,19 +53,14 @@ from __future__ import annotations
 
 from experiments.evaluate.aggregate import EvalRecord, Stat, aggregate, find_record, paired_p
 from experiments.evaluate.backoff import (
-    BACKOFFS,
-    no_mass_causes,
     state_backoff,
 )
-from experiments.evaluate.backoff import _backed_off as _backed_off
-from experiments.evaluate.backoff import _Lookup as _Lookup
 from experiments.evaluate.baselines import baseline_predictions, next_state_baselines
 from experiments.evaluate.engine import (
     aggregate_tables,
     compare_predictions,
     evaluation_json,
     evaluation_units,
-    fold_predictions,
     records_of,
     rescore_peers,
     run_fold,
@@ -78,11 +73,6 @@ from experiments.evaluate.folds import (
     inner_fold,
     inner_positions,
 )
-from experiments.evaluate.folds import _flat as _flat
-from experiments.evaluate.forward import _forward_chunked as _forward_chunked
-from experiments.evaluate.forward import _forward_out as _forward_out
-from experiments.evaluate.forward import _point as _point
-from experiments.evaluate.forward import _shift_rows as _shift_rows
 from experiments.evaluate.keys import (
     BASE_MAJORITY,
     BASE_MARKOV,
@@ -90,14 +80,12 @@ from experiments.evaluate.keys import (
     BASE_PER_SYMBOL,
     BASE_PERSISTENCE,
     BASELINES,
-    LABELS,
     LOOKUP_ACTION_TABLE,
     LOOKUP_PUSH_K1,
     LOOKUP_PUSH_K5,
     LOOKUP_STATE_K1,
     LOOKUP_STATE_K5,
     LOOKUPS,
-    METHOD_AALPY,
     METHOD_MACHINE,
     MODE_FILTERED,
     MODE_FORECAST,
@@ -112,25 +100,17 @@ from experiments.evaluate.keys import (
 )
 from experiments.evaluate.lookups import lookup_predictions
 from experiments.evaluate.modes import machine_predictions, machine_table
-from experiments.evaluate.outcome import _outcome_fallback as _outcome_fallback
-from experiments.evaluate.outcome import outcome_table, outcome_through
 from experiments.evaluate.scoring import (
     PROB_FLOOR,
     FoldScore,
     Prediction,
-    Scores,
-    attach_inner,
     fold_scores,
     score,
-    smoothed,
     smoothing_weight,
     unseen_input_fraction,
 )
 from experiments.evaluate.splits import (
-    SPLIT_KINDS,
     SPLIT_TABLES,
-    Fold,
-    inner_split,
     kfold_split,
     outer_folds,
     selection_split,
@@ -138,21 +118,18 @@ from experiments.evaluate.splits import (
 )
 
 __all__ = [
-    "BACKOFFS",
     "BASELINES",
     "BASE_MAJORITY",
     "BASE_MARKOV",
     "BASE_NEAREST",
     "BASE_PERSISTENCE",
     "BASE_PER_SYMBOL",
-    "LABELS",
     "LOOKUPS",
     "LOOKUP_ACTION_TABLE",
     "LOOKUP_PUSH_K1",
     "LOOKUP_PUSH_K5",
     "LOOKUP_STATE_K1",
     "LOOKUP_STATE_K5",
-    "METHOD_AALPY",
     "METHOD_MACHINE",
     "MODES",
     "MODE_FILTERED",
@@ -164,38 +141,29 @@ __all__ = [
     "MODE_TRAINING",
     "PAIRED_TEST",
     "PROB_FLOOR",
-    "SPLIT_KINDS",
     "SPLIT_TABLES",
     "EvalRecord",
-    "Fold",
     "FoldData",
     "FoldScore",
     "Prediction",
-    "Scores",
     "Stat",
     "aggregate",
     "aggregate_tables",
-    "attach_inner",
     "baseline_predictions",
     "compare_predictions",
     "evaluation_json",
     "evaluation_units",
     "find_record",
     "fold_data",
-    "fold_predictions",
     "fold_scores",
     "inner_fold",
     "inner_positions",
-    "inner_split",
     "kfold_split",
     "label",
     "lookup_predictions",
     "machine_predictions",
     "machine_table",
     "next_state_baselines",
-    "no_mass_causes",
-    "outcome_table",
-    "outcome_through",
     "outer_folds",
     "paired_p",
     "records_of",
@@ -204,7 +172,6 @@ __all__ = [
     "score",
     "score_fold",
     "selection_split",
-    "smoothed",
     "smoothing_weight",
     "state_backoff",
     "training_predictions",

@@ -7,17 +7,17 @@ import math
 import numpy as np
 
 import cryssmex_jax as cx
-from experiments.evaluate.scoring import _output_distribution
+from experiments.evaluate.scoring import output_distribution
 
-__all__ = ["BACKOFFS", "no_mass_causes", "state_backoff"]
+__all__ = ["BACKOFFS", "Lookup", "backed_off", "no_mass_causes", "state_backoff"]
 
 
-class _Lookup:
+class Lookup:
     """The per-symbol distribution of a label, the training majority as its fallback."""
 
     def __init__(self, x: np.ndarray, y: np.ndarray, n_labels: int):
         self.n = n_labels
-        self.majority = _output_distribution(y, n_labels)
+        self.majority = output_distribution(y, n_labels)
         self.seen = np.unique(x)
         counts = np.zeros((len(self.seen) + 1, n_labels))
         np.add.at(counts, (np.searchsorted(self.seen, x), y), 1.0)
@@ -40,7 +40,7 @@ BACKOFFS = ("none", "state", "product")
 def state_backoff(
     table: cx.Transitions,
     alphabet: np.ndarray,
-    symbol_ratio: _Lookup | None = None,
+    symbol_ratio: Lookup | None = None,
 ) -> cx.Transitions:
     """``table`` completed by a back-off at its unseen (state, symbol) pairs: every (q, x) with
     q a source state of the table and x in ``alphabet`` that has no row gets the rows of q
@@ -93,7 +93,7 @@ def state_backoff(
     )
 
 
-def _backed_off(
+def backed_off(
     table: cx.Transitions,
     backoff: str,
     alphabet: np.ndarray,
@@ -107,7 +107,7 @@ def _backed_off(
         raise ValueError(f"evaluation.backoff: unknown {backoff!r}; allowed: {BACKOFFS}")
     if backoff == "none":
         return table
-    ratio = _Lookup(x, y, n_labels) if backoff == "product" else None
+    ratio = Lookup(x, y, n_labels) if backoff == "product" else None
     return state_backoff(table, alphabet, ratio)
 
 

@@ -7,14 +7,14 @@ from collections.abc import Collection, Sequence
 import numpy as np
 
 import cryssmex_jax as cx
-from experiments.evaluate.backoff import _backed_off, _Lookup
-from experiments.evaluate.folds import FoldData, _flat
+from experiments.evaluate.backoff import Lookup, backed_off
+from experiments.evaluate.folds import FoldData, flat
 from experiments.evaluate.forward import (
-    _forward_chunked,
-    _forward_out,
-    _point,
-    _quantized,
-    _shift_rows,
+    forward_chunked,
+    forward_out,
+    point,
+    quantized,
+    shift_rows,
 )
 from experiments.evaluate.keys import (
     BASE_MAJORITY,
@@ -30,9 +30,9 @@ from experiments.evaluate.keys import (
     MODE_OUTCOME,
 )
 from experiments.evaluate.lookups import nearest_push_weights
-from experiments.evaluate.modes import _wanted
-from experiments.evaluate.outcome import _outcome_fallback
-from experiments.evaluate.scoring import Prediction, _output_distribution
+from experiments.evaluate.modes import wanted
+from experiments.evaluate.outcome import outcome_fallback
+from experiments.evaluate.scoring import Prediction, output_distribution
 
 __all__ = ["baseline_predictions", "next_state_baselines"]
 
@@ -81,24 +81,24 @@ def baseline_predictions(
     ``backoff``: each label machine through :func:`state_backoff` (only Markov changes: its
     unseen (y_t, x) gets p(y | y_t), times p(y | x) / p(y) with ``"product"``; per-symbol's
     unseen symbol gets the majority, which its fallback gave it already)."""
-    want = _wanted(modes)
+    want = wanted(modes)
     tr, te = fd.train, fd.test
     n_y = fd.n_outputs
     x, y = te.padded_inputs(), te.padded_outputs()
     length = np.asarray([len(v) for v in te.inputs], np.int64)
-    x_tr, y_tr = _flat(tr.inputs), _flat(tr.outputs)
+    x_tr, y_tr = flat(tr.inputs), flat(tr.outputs)
     y0 = fd.rest_output  # y_0: the polyflap rests before every push, so persistence has a y_0
-    prev_tr = _flat(tuple(np.concatenate([[y0], o[:-1]]).astype(np.int64) for o in tr.outputs))
-    alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
+    prev_tr = flat(tuple(np.concatenate([[y0], o[:-1]]).astype(np.int64) for o in tr.outputs))
+    alphabet = np.unique(np.concatenate([x_tr, flat(te.inputs)]))
     tables = _label_tables(x_tr, y_tr, prev_tr, n_y, alphabet)
     tables = {
-        k: (_backed_off(t, backoff, alphabet, x_tr, y_tr, n_y), n) for k, (t, n) in tables.items()
+        k: (backed_off(t, backoff, alphabet, x_tr, y_tr, n_y), n) for k, (t, n) in tables.items()
     }
-    out_fb = _Lookup(x_tr, y_tr, n_y)
+    out_fb = Lookup(x_tr, y_tr, n_y)
     # the previous output before each step (the resting y_0 before the first)
     prev = np.where(y >= 0, np.concatenate([np.full((len(te), 1), y0), y[:, :-1]], axis=1), -1)
-    xs, ii, kk = _shift_rows(x, length)
-    ys_rows, _, _ = _shift_rows(y, length)
+    xs, ii, kk = shift_rows(x, length)
+    ys_rows, _, _ = shift_rows(y, length)
     if not want(MODE_FORECAST):  # open loop only: the rows from k = 0
         rows = np.flatnonzero(kk == 0)
         xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
@@ -108,14 +108,14 @@ def baseline_predictions(
         state = name in _OUTPUT_STATE
         if want(MODE_ONE_STEP) or want(MODE_FILTERED):
             obs = prev if state else np.where(x >= 0, 0, -1)
-            one, _ = _forward_out(table, np.zeros((len(te), n_s)), x, n_y, observed_states=obs)
+            one, _ = forward_out(table, np.zeros((len(te), n_s)), x, n_y, observed_states=obs)
             for mode in (MODE_ONE_STEP, MODE_FILTERED):
                 if want(mode):
                     preds.append(Prediction(name, mode, None, one, out_fb(x), y, n_s))
         if not (want(MODE_FORECAST) or want(MODE_OPEN_LOOP)):
             continue
         start = prev[ii, kk] if state else np.zeros(len(ii), np.int64)
-        fc = _forward_chunked(table, _point(start, n_s), xs, n_y)
+        fc = forward_chunked(table, point(start, n_s), xs, n_y)
         for h in (*horizons, None) if want(MODE_FORECAST) else ():
             if h is None:
                 preds.append(Prediction(name, MODE_FORECAST, None, fc, fb_rows, ys_rows, n_s))
@@ -147,16 +147,16 @@ def next_state_baselines(
     tr, te = fd.train, fd.test
     n_q = machine.n_states
     x, y = te.padded_inputs(), te.padded_outputs()
-    q_tr, q_te = _quantized(machine.quantize, tr), _quantized(machine.quantize, te)
-    x_tr = _flat(tr.inputs)
-    nxt = _flat(tuple(r[1 : len(s)] for r, s in zip(q_tr, tr.states, strict=True)))
-    cur = _flat(tuple(r[: len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)))
-    alphabet = np.unique(np.concatenate([x_tr, _flat(te.inputs)]))
+    q_tr, q_te = quantized(machine.quantize, tr), quantized(machine.quantize, te)
+    x_tr = flat(tr.inputs)
+    nxt = flat(tuple(r[1 : len(s)] for r, s in zip(q_tr, tr.states, strict=True)))
+    cur = flat(tuple(r[: len(s) - 1] for r, s in zip(q_tr, tr.states, strict=True)))
+    alphabet = np.unique(np.concatenate([x_tr, flat(te.inputs)]))
     tables = _label_tables(x_tr, nxt, cur, n_q, alphabet)
     tables = {
-        k: (_backed_off(t, backoff, alphabet, x_tr, nxt, n_q), n) for k, (t, n) in tables.items()
+        k: (backed_off(t, backoff, alphabet, x_tr, nxt, n_q), n) for k, (t, n) in tables.items()
     }
-    fb = _Lookup(x_tr, nxt, n_q)(x)
+    fb = Lookup(x_tr, nxt, n_q)(x)
     target = np.where(y >= 0, q_te[:, 1:], -1)
     preds = []
     for name in (BASE_MAJORITY, BASE_PER_SYMBOL, BASE_PERSISTENCE):
@@ -166,7 +166,7 @@ def next_state_baselines(
             if name == BASE_PERSISTENCE
             else np.where(x >= 0, 0, -1)
         )
-        out, _ = _forward_out(table, np.zeros((len(te), n_s)), x, n_q, observed_states=obs)
+        out, _ = forward_out(table, np.zeros((len(te), n_s)), x, n_q, observed_states=obs)
         preds.append(Prediction(name, MODE_NEXT_STATE, None, out, fb, target, n_s))
     return preds
 
@@ -174,8 +174,8 @@ def next_state_baselines(
 def _outcome_baselines(fd: FoldData) -> list[Prediction]:
     n_c = fd.n_outcomes
     target = fd.outcome_test[:, None]
-    fb = _outcome_fallback(fd)[:, None, :]
-    majority = np.broadcast_to(_output_distribution(fd.outcome_train, n_c), fb.shape)
+    fb = outcome_fallback(fd)[:, None, :]
+    majority = np.broadcast_to(output_distribution(fd.outcome_train, n_c), fb.shape)
     nearest = nearest_push_weights(fd.actions_test, fd.actions_train, 1)  # ties voted
     nn = nearest @ np.eye(n_c)[fd.outcome_train]
     nn /= np.maximum(nn.sum(axis=1, keepdims=True), 1e-300)

@@ -12,7 +12,7 @@ from experiments.config import ExperimentConfig
 from experiments.evaluate.splits import inner_split, selection_split
 from experiments.events import Sequences, fold_sequences
 
-__all__ = ["FoldData", "fold_data", "inner_fold", "inner_positions"]
+__all__ = ["FoldData", "alphabet", "flat", "fold_data", "inner_fold", "inner_positions"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,13 +37,13 @@ class FoldData:
     grid_test: np.ndarray | None = None
 
 
-def _flat(seqs: tuple[np.ndarray, ...]) -> np.ndarray:
+def flat(seqs: tuple[np.ndarray, ...]) -> np.ndarray:
     return np.concatenate(seqs) if len(seqs) else np.zeros(0, np.int64)
 
 
-def _alphabet(fd: FoldData) -> np.ndarray:
+def alphabet(fd: FoldData) -> np.ndarray:
     """The input symbols of the fold's training and test pushes (no label is read)."""
-    return np.unique(np.concatenate([_flat(fd.train.inputs), _flat(fd.test.inputs)]))
+    return np.unique(np.concatenate([flat(fd.train.inputs), flat(fd.test.inputs)]))
 
 
 def fold_data(

@@ -5,17 +5,17 @@ from __future__ import annotations
 import numpy as np
 
 import cryssmex_jax as cx
-from experiments.evaluate.scoring import _normalised
+from experiments.evaluate.scoring import normalised
 from experiments.events import Sequences
 
-__all__ = []
+__all__ = ["forward_chunked", "forward_out", "point", "quantized", "shift_rows"]
 
 # Elements of one forward pass's state-probability block: forecasts run B·T rows of T steps;
 # chunking the rows keeps forward's [rows, T, Q] float64 block near 80 MB.
 _FORWARD_BLOCK = 10_000_000
 
 
-def _point(q: np.ndarray, n: int) -> np.ndarray:
+def point(q: np.ndarray, n: int) -> np.ndarray:
     """float [R, n] point masses on q int[R] (rows with q < 0 stay empty)."""
     b = np.zeros((len(q), n))
     ok = q >= 0
@@ -23,25 +23,25 @@ def _point(q: np.ndarray, n: int) -> np.ndarray:
     return b
 
 
-def _forward_out(table, b0, inputs, n_out, **kw) -> tuple[np.ndarray, np.ndarray]:
+def forward_out(table, b0, inputs, n_out, **kw) -> tuple[np.ndarray, np.ndarray]:
     """(output_probs normalised [R, T, Y], state_probs [R, T, Q]) of cx.forward."""
     out_p, st_p, _ = cx.forward(table, b0, inputs, n_outputs=n_out, **kw)
-    return _normalised(out_p), st_p
+    return normalised(out_p), st_p
 
 
-def _forward_chunked(table, b0, inputs, n_out) -> np.ndarray:
+def forward_chunked(table, b0, inputs, n_out) -> np.ndarray:
     """Normalised open-loop output distributions [R, T, Y], forward run over row chunks."""
     n_r, n_t = inputs.shape
     step = max(1, _FORWARD_BLOCK // max(1, n_t * max(b0.shape[1], n_out)))
     out = np.zeros((n_r, n_t, n_out))
     for lo in range(0, n_r, step):
-        out[lo : lo + step] = _forward_out(
-            table, b0[lo : lo + step], inputs[lo : lo + step], n_out
-        )[0]
+        out[lo : lo + step] = forward_out(table, b0[lo : lo + step], inputs[lo : lo + step], n_out)[
+            0
+        ]
     return out
 
 
-def _quantized(quantize, seqs: Sequences) -> np.ndarray:
+def quantized(quantize, seqs: Sequences) -> np.ndarray:
     """int64 [B, T_max + 1]: Λ(s_0..s_T) of every push (one quantize call), -1 after its end."""
     n_t = max((len(x) for x in seqs.inputs), default=0)
     out = np.full((len(seqs), n_t + 1), -1, np.int64)
@@ -55,7 +55,7 @@ def _quantized(quantize, seqs: Sequences) -> np.ndarray:
     return out
 
 
-def _shift_rows(a: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def shift_rows(a: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Forecast rows of a [B, T] step array: row (i, k) = a[i, k:] padded with -1, k < T_i.
 
     Returns (rows [R, T], push index [R], start step k [R]).

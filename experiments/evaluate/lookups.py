@@ -29,9 +29,9 @@ from collections.abc import Collection, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from experiments.evaluate.backoff import _Lookup
-from experiments.evaluate.folds import FoldData, _flat
-from experiments.evaluate.forward import _shift_rows
+from experiments.evaluate.backoff import Lookup
+from experiments.evaluate.folds import FoldData, flat
+from experiments.evaluate.forward import shift_rows
 from experiments.evaluate.keys import (
     LOOKUP_ACTION_TABLE,
     LOOKUP_PUSH_K1,
@@ -43,8 +43,8 @@ from experiments.evaluate.keys import (
     MODE_OPEN_LOOP,
     MODE_OUTCOME,
 )
-from experiments.evaluate.modes import _wanted
-from experiments.evaluate.outcome import _outcome_fallback
+from experiments.evaluate.modes import wanted
+from experiments.evaluate.outcome import outcome_fallback
 from experiments.evaluate.scoring import Prediction
 
 __all__ = [
@@ -175,16 +175,16 @@ def lookup_predictions(
     fd: FoldData, *, horizons: Sequence[int], modes: Collection[str] | None = None
 ) -> list[Prediction]:
     """Every lookup's predictions on a fold's test pushes (module docstring)."""
-    want = _wanted(modes)
+    want = wanted(modes)
     tr, te = fd.train, fd.test
     n_y, n_c = fd.n_outputs, fd.n_outcomes
     x, y = te.padded_inputs(), te.padded_outputs()
     n_t = x.shape[1]
     length = np.asarray([len(v) for v in te.inputs], np.int64)
     y_tr = tr.padded_outputs()
-    out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
-    xs, ii, kk = _shift_rows(x, length)
-    ys_rows, _, _ = _shift_rows(y, length)
+    out_fb = Lookup(flat(tr.inputs), flat(tr.outputs), n_y)
+    xs, ii, kk = shift_rows(x, length)
+    ys_rows, _, _ = shift_rows(y, length)
     if not (want(MODE_FORECAST) or want(MODE_ONE_STEP)):  # open loop only: rows from k = 0
         rows = np.flatnonzero(kk == 0)
         xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
@@ -225,7 +225,7 @@ def lookup_predictions(
             first = kk == 0
             pred(MODE_OPEN_LOOP, fc[first], fb_rows[first], ys_rows[first])
     if want(MODE_OUTCOME):
-        fb = _outcome_fallback(fd)[:, None, :]
+        fb = outcome_fallback(fd)[:, None, :]
         target = fd.outcome_test[:, None]
         for name, w in push_sets.items():
             if name == LOOKUP_PUSH_K1:

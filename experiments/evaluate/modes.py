@@ -8,14 +8,14 @@ from collections.abc import Callable, Collection, Sequence
 import numpy as np
 
 import cryssmex_jax as cx
-from experiments.evaluate.backoff import _backed_off, _Lookup, no_mass_causes
-from experiments.evaluate.folds import FoldData, _alphabet, _flat
+from experiments.evaluate.backoff import Lookup, backed_off, no_mass_causes
+from experiments.evaluate.folds import FoldData, alphabet, flat
 from experiments.evaluate.forward import (
-    _forward_chunked,
-    _forward_out,
-    _point,
-    _quantized,
-    _shift_rows,
+    forward_chunked,
+    forward_out,
+    point,
+    quantized,
+    shift_rows,
 )
 from experiments.evaluate.keys import (
     METHOD_MACHINE,
@@ -28,10 +28,10 @@ from experiments.evaluate.keys import (
     MODE_TRAINING,
     MODES,
 )
-from experiments.evaluate.outcome import _outcome_fallback, outcome_table, outcome_through
+from experiments.evaluate.outcome import outcome_fallback, outcome_table, outcome_through
 from experiments.evaluate.scoring import Prediction, unseen_input_fraction
 
-__all__ = ["machine_predictions", "machine_table"]
+__all__ = ["machine_predictions", "machine_table", "wanted"]
 
 # =========================================================================== k-fold evaluation
 #
@@ -92,7 +92,7 @@ __all__ = ["machine_predictions", "machine_table"]
 # on it), so no test label chooses it. The raw and the smoothed log-likelihood are both kept.
 
 
-def _wanted(modes: Collection[str] | None) -> Callable[[str], bool]:
+def wanted(modes: Collection[str] | None) -> Callable[[str], bool]:
     """mode -> whether to predict it: every mode for ``modes = None``; an unknown name is an
     error (a typo would otherwise predict nothing)."""
     if modes is None:
@@ -107,12 +107,12 @@ def machine_table(machine: cx.Machine, fd: FoldData, backoff: str = "none") -> c
     """The transition table a machine is scored with on ``fd``: its own, completed by
     :func:`state_backoff` under ``backoff`` (:data:`BACKOFFS`) from ``fd``'s training steps."""
     tr = fd.train
-    return _backed_off(
+    return backed_off(
         machine.transitions,
         backoff,
-        _alphabet(fd),
-        _flat(tr.inputs),
-        _flat(tr.outputs),
+        alphabet(fd),
+        flat(tr.inputs),
+        flat(tr.outputs),
         fd.n_outputs,
     )
 
@@ -127,9 +127,9 @@ class _MachineFold:
         te, tr = fd.test, fd.train
         self.x, self.y = te.padded_inputs(), te.padded_outputs()
         self.length = np.asarray([len(v) for v in te.inputs], np.int64)
-        self.q_all = _quantized(machine.quantize, te)  # [B, T+1]
-        self.q_tr = _quantized(machine.quantize, tr)
-        self.out_fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), self.n_y)
+        self.q_all = quantized(machine.quantize, te)  # [B, T+1]
+        self.q_tr = quantized(machine.quantize, tr)
+        self.out_fb = Lookup(flat(tr.inputs), flat(tr.outputs), self.n_y)
 
     def pred(self, mode, probs, fb, targets, horizon=None, details=()) -> Prediction:
         return Prediction(
@@ -140,12 +140,12 @@ class _MachineFold:
     def observed_pass(self) -> tuple[np.ndarray, np.ndarray]:
         """One pass with the belief reset to Λ(s_t) at every step (one step, next state)."""
         empty = np.zeros((len(self.fd.test), self.n_q))
-        return _forward_out(self.table, empty, self.x, self.n_y, observed_states=self.q_all[:, :-1])
+        return forward_out(self.table, empty, self.x, self.n_y, observed_states=self.q_all[:, :-1])
 
 
 def _one_step(c: _MachineFold) -> Prediction:
     out_p, _ = c.observed_pass
-    causes = no_mass_causes(c.machine.transitions, _flat(c.fd.train.inputs), c.q_all[:, :-1], c.x)
+    causes = no_mass_causes(c.machine.transitions, flat(c.fd.train.inputs), c.q_all[:, :-1], c.x)
     return c.pred(MODE_ONE_STEP, out_p, c.out_fb(c.x), c.y, details=tuple(sorted(causes.items())))
 
 
@@ -153,9 +153,9 @@ def _next_state(c: _MachineFold) -> Prediction:
     _, st_p = c.observed_pass
     tr = c.fd.train
     q_next = np.where(c.y >= 0, c.q_all[:, 1:], -1)
-    st_fb = _Lookup(
-        _flat(tr.inputs),
-        _flat(tuple(r[1 : len(s)] for r, s in zip(c.q_tr, tr.states, strict=True))),
+    st_fb = Lookup(
+        flat(tr.inputs),
+        flat(tuple(r[1 : len(s)] for r, s in zip(c.q_tr, tr.states, strict=True))),
         c.n_q,
     )
     st_mass = st_p.sum(axis=2, keepdims=True)
@@ -168,7 +168,7 @@ def _filtered(c: _MachineFold, filter_outputs: bool) -> Prediction:
     x, y, q_all, n_q = c.x, c.y, c.q_all, c.n_q
     n_b, n_t = x.shape
     filt = np.zeros((n_b, n_t, c.n_y))
-    b = _point(q_all[:, 0], n_q)
+    b = point(q_all[:, 0], n_q)
     kept = 0
     for t in range(n_t):
         if t > 0:
@@ -178,9 +178,9 @@ def _filtered(c: _MachineFold, filter_outputs: bool) -> Prediction:
             at_obs = b[np.arange(n_b), np.maximum(qh, 0)] > 0
             keep = live & has_prior & ~at_obs
             kept += int(keep.sum())
-            b = np.where((live & ~keep)[:, None], _point(np.where(live, qh, -1), n_q), b)
+            b = np.where((live & ~keep)[:, None], point(np.where(live, qh, -1), n_q), b)
         ys = y[:, t : t + 1] if filter_outputs else None
-        o, s = _forward_out(c.table, b, x[:, t : t + 1], c.n_y, outputs=ys)
+        o, s = forward_out(c.table, b, x[:, t : t + 1], c.n_y, outputs=ys)
         filt[:, t] = o[:, 0]
         b = np.where((x[:, t] >= 0)[:, None], s[:, 0], b)
     n_steps = max(int((y >= 0).sum()), 1)
@@ -193,12 +193,12 @@ def _forecasts(
 ) -> list[Prediction]:
     """Forecasts from every observed state (``horizons``, None = not asked); open loop = the
     rows starting at k = 0 (only those are run when no forecast is asked)."""
-    xs, ii, kk = _shift_rows(c.x, c.length)
-    ys_rows, _, _ = _shift_rows(c.y, c.length)
+    xs, ii, kk = shift_rows(c.x, c.length)
+    ys_rows, _, _ = shift_rows(c.y, c.length)
     if horizons is None:
         rows = np.flatnonzero(kk == 0)
         xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
-    fc = _forward_chunked(c.table, _point(c.q_all[ii, kk], c.n_q), xs, c.n_y)
+    fc = forward_chunked(c.table, point(c.q_all[ii, kk], c.n_q), xs, c.n_y)
     fb_rows = c.out_fb(xs)
     out = []
     for h in (*horizons, None) if horizons is not None else ():
@@ -222,12 +222,12 @@ def _outcome(c: _MachineFold) -> Prediction:
     final_q_tr = np.asarray(
         [r[len(s) - 1] for r, s in zip(c.q_tr, tr.states, strict=True)], np.int64
     )
-    p_o = outcome_table(_point(final_q_tr, c.n_q), fd.outcome_train, fd.n_outcomes)
-    _, st_open = _forward_out(c.table, _point(c.q_all[:, 0], c.n_q), c.x, c.n_y)
+    p_o = outcome_table(point(final_q_tr, c.n_q), fd.outcome_train, fd.n_outcomes)
+    _, st_open = forward_out(c.table, point(c.q_all[:, 0], c.n_q), c.x, c.n_y)
     last = np.maximum(c.length - 1, 0)
     b_final = st_open[np.arange(len(fd.test)), last] * (c.length > 0)[:, None]
     po = outcome_through(p_o, b_final)
-    outcome_fb = _outcome_fallback(fd)[:, None, :]
+    outcome_fb = outcome_fallback(fd)[:, None, :]
     return c.pred(MODE_OUTCOME, po[:, None, :], outcome_fb, fd.outcome_test[:, None])
 
 
@@ -235,7 +235,7 @@ def _training(c: _MachineFold) -> Prediction:
     """The fit on the training pushes themselves (open loop from Λ(s_0))."""
     tr = c.fd.train
     tx = tr.padded_inputs()
-    to, _ = _forward_out(c.table, _point(c.q_tr[:, 0], c.n_q), tx, c.n_y)
+    to, _ = forward_out(c.table, point(c.q_tr[:, 0], c.n_q), tx, c.n_y)
     return c.pred(MODE_TRAINING, to, c.out_fb(tx), tr.padded_outputs())
 
 
@@ -253,7 +253,7 @@ def machine_predictions(
     :func:`state_backoff`; ``modes``: only these (:data:`MODES`, None = all; the report draws
     three). Open loop without forecast runs only the rows from k = 0: the forecast's B·T rows
     are most of the cost on the full grid."""
-    want = _wanted(modes)
+    want = wanted(modes)
     c = _MachineFold(machine, fd, backoff)
     preds: list[Prediction] = []
     if want(MODE_ONE_STEP):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from experiments.evaluate.folds import FoldData
-from experiments.evaluate.scoring import _output_distribution
+from experiments.evaluate.scoring import output_distribution
 from experiments.events import Sequences
 
-__all__ = ["outcome_table", "outcome_through"]
+__all__ = ["outcome_fallback", "outcome_table", "outcome_through"]
 
 
 def outcome_table(final_beliefs: np.ndarray, outcomes: np.ndarray, n_outcomes: int) -> np.ndarray:
@@ -35,9 +35,9 @@ def _sequence_keys(seqs: Sequences) -> list[bytes]:
     return [np.asarray(x, np.int64).tobytes() for x in seqs.inputs]
 
 
-def _outcome_fallback(fd: FoldData) -> np.ndarray:
+def outcome_fallback(fd: FoldData) -> np.ndarray:
     """[B, C]: p(o | the push's input sequence) on the training pushes, else the majority."""
-    majority = _output_distribution(fd.outcome_train, fd.n_outcomes)
+    majority = output_distribution(fd.outcome_train, fd.n_outcomes)
     by_seq: dict[bytes, np.ndarray] = {}
     for k, o in zip(_sequence_keys(fd.train), fd.outcome_train, strict=True):
         by_seq.setdefault(k, np.zeros(fd.n_outcomes))[o] += 1.0

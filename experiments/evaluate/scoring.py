@@ -18,6 +18,8 @@ __all__ = [
     "Scores",
     "attach_inner",
     "fold_scores",
+    "normalised",
+    "output_distribution",
     "score",
     "smoothed",
     "smoothing_weight",
@@ -83,13 +85,13 @@ def unseen_input_fraction(train: Sequences, held: Sequences) -> float:
     return float(1.0 - np.isin(x, seen).mean())
 
 
-def _normalised(out_p: np.ndarray) -> np.ndarray:
+def normalised(out_p: np.ndarray) -> np.ndarray:
     """Rows with mass scaled to sum exactly 1 (forward's rows do up to rounding)."""
     mass = out_p.sum(axis=2, keepdims=True)  # [B, T, 1]
     return np.divide(out_p, mass, out=np.zeros_like(out_p), where=mass > 0)
 
 
-def _output_distribution(outputs: np.ndarray, n_outputs: int) -> np.ndarray:
+def output_distribution(outputs: np.ndarray, n_outputs: int) -> np.ndarray:
     counts = np.bincount(outputs, minlength=n_outputs).astype(np.float64)[:n_outputs]
     return counts / max(counts.sum(), 1.0)
 

@@ -14,8 +14,8 @@ from experiments.evaluate import (
     MODE_OUTCOME,
     FoldData,
     Prediction,
-    _outcome_fallback,
 )
+from experiments.evaluate.outcome import outcome_fallback
 
 __all__ = ["forecast_predictions", "outcome_prediction", "with_test"]
 
@@ -85,7 +85,7 @@ def outcome_prediction(method: str, po: np.ndarray, fd: FoldData, size, details)
         MODE_OUTCOME,
         None,
         po[:, None, :],
-        _outcome_fallback(fd)[:, None, :],
+        outcome_fallback(fd)[:, None, :],
         fd.outcome_test[:, None],
         size,
         details,

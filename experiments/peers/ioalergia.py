@@ -40,21 +40,24 @@ from experiments.evaluate import (
     MODE_ONE_STEP,
     FoldData,
     Prediction,
-    _backed_off,
-    _flat,
-    _forward_chunked,
-    _forward_out,
-    _Lookup,
-    _point,
-    _shift_rows,
     fold_scores,
     inner_fold,
     selection_split,
 )
+from experiments.evaluate.backoff import Lookup, backed_off
+from experiments.evaluate.folds import flat
+from experiments.evaluate.forward import forward_chunked, forward_out, point, shift_rows
 from experiments.peers.common import forecast_predictions, outcome_prediction, with_test
 from experiments.peers.registry import PEERS, PeerSpec
 
-__all__ = ["ENCODINGS", "IOAlergia", "IOAlergiaFit", "ioalergia_predictions", "peer_symbols"]
+__all__ = [
+    "ENCODINGS",
+    "IOAlergia",
+    "IOAlergiaFit",
+    "ioalergia_predictions",
+    "peer_symbols",
+    "smm_predictions",
+]
 
 ENCODINGS = ("run", "speed", "constant")
 _SPEED = mp.COMPONENTS["motor.speed"][1]  # column of the z-scored speed in FoldData.actions_*
@@ -93,7 +96,7 @@ def _pad(seqs: Sequence[np.ndarray], width: int) -> np.ndarray:
     return out
 
 
-def _smm_predictions(
+def smm_predictions(
     method: str,
     table: cx.Transitions,
     n_states: int,
@@ -111,12 +114,12 @@ def _smm_predictions(
     ``backoff``: its table completed as every state-based method's (``evaluate.state_backoff``,
     on its own symbols)."""
     tr, te, n_y = fd.train, fd.test, fd.n_outputs
-    table = _backed_off(
+    table = backed_off(
         table,
         backoff,
         np.unique(np.concatenate([*symbols[0], *symbols[1]])),
-        _flat(symbols[0]),
-        _flat(tr.outputs),
+        flat(symbols[0]),
+        flat(tr.outputs),
         n_y,
     )
     y = te.padded_outputs()
@@ -124,33 +127,33 @@ def _smm_predictions(
     x_run = te.padded_inputs()
     x = _pad(symbols[1], n_t)
     length = np.asarray([len(v) for v in te.inputs], np.int64)
-    fb_lookup = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)  # the one fallback: run symbols
+    fb_lookup = Lookup(flat(tr.inputs), flat(tr.outputs), n_y)  # the one fallback: run symbols
     fb = fb_lookup(x_run)
-    b0 = _point(np.full(len(te), q0, np.int64), n_states)
-    filt, st_f = _forward_out(table, b0, x, n_y, outputs=y if filter_outputs else None)
+    b0 = point(np.full(len(te), q0, np.int64), n_states)
+    filt, st_f = forward_out(table, b0, x, n_y, outputs=y if filter_outputs else None)
     preds = [
         Prediction(method, MODE_ONE_STEP, None, filt, fb, y, n_states, details),
         Prediction(method, MODE_FILTERED, None, filt, fb, y, n_states, details),
     ]
     # forecasts: open loop from the filtered belief after step k (b0 before the first step)
     beliefs = np.concatenate([b0[:, None, :], st_f], axis=1)  # [B, T+1, Q]
-    xs, ii, kk = _shift_rows(x, length)
-    xs_run, _, _ = _shift_rows(x_run, length)
-    ys_rows, _, _ = _shift_rows(y, length)
-    fc = _forward_chunked(table, beliefs[ii, kk], xs, n_y)
+    xs, ii, kk = shift_rows(x, length)
+    xs_run, _, _ = shift_rows(x_run, length)
+    ys_rows, _, _ = shift_rows(y, length)
+    fc = forward_chunked(table, beliefs[ii, kk], xs, n_y)
     preds += forecast_predictions(
         method, fc, fb_lookup(xs_run), ys_rows, kk, horizons, n_states, details
     )
     # outcome: open-loop final belief through p(o | q) of the training pushes' final beliefs
     x_tr = _pad(symbols[0], max((len(v) for v in tr.inputs), default=0))
     len_tr = np.asarray([len(v) for v in tr.inputs], np.int64)
-    b0_tr = _point(np.full(len(tr), q0, np.int64), n_states)
-    _, st_tr = _forward_out(table, b0_tr, x_tr, n_y, outputs=tr.padded_outputs())
+    b0_tr = point(np.full(len(tr), q0, np.int64), n_states)
+    _, st_tr = forward_out(table, b0_tr, x_tr, n_y, outputs=tr.padded_outputs())
     final_tr = st_tr[np.arange(len(tr)), np.maximum(len_tr - 1, 0)] * (len_tr > 0)[:, None]
     table_o = final_tr.T @ np.eye(fd.n_outcomes)[fd.outcome_train]  # [Q, C]
     row_n = table_o.sum(axis=1, keepdims=True)
     p_o = np.divide(table_o, row_n, out=np.zeros_like(table_o), where=row_n > 0)
-    _, st_open = _forward_out(table, b0, x, n_y)
+    _, st_open = forward_out(table, b0, x, n_y)
     b_final = st_open[np.arange(len(te)), np.maximum(length - 1, 0)] * (length > 0)[:, None]
     b_final = b_final * (row_n[:, 0] > 0)[None, :]  # mass only where the table knows the state
     po = b_final @ p_o
@@ -252,7 +255,7 @@ class IOAlergiaFit:
         key, settings = self.peer.key, self.peer.settings
         inner_preds: list[Prediction] = []
         for k, m in enumerate(self.sweep):
-            inner_preds += _smm_predictions(
+            inner_preds += smm_predictions(
                 str(k), m.table, m.n_states, m.q0, self.inner, m.symbols, **kw
             )
         best: dict[tuple[str, int | None], int] = {}
@@ -277,7 +280,7 @@ class IOAlergiaFit:
                 ("selection_seconds", self.selection_seconds),
             )
             symbols = peer_symbols(fd, enc)
-            for p in _smm_predictions(
+            for p in smm_predictions(
                 key, m.table, m.n_states, m.q0, fd, symbols, details=details, **kw
             ):
                 if not best or best.get((p.mode, p.horizon)) == k:

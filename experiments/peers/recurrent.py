@@ -26,12 +26,12 @@ from experiments.evaluate import (
     MODE_ONE_STEP,
     FoldData,
     Prediction,
-    _flat,
-    _Lookup,
-    _shift_rows,
     inner_fold,
     selection_split,
 )
+from experiments.evaluate.backoff import Lookup
+from experiments.evaluate.folds import flat
+from experiments.evaluate.forward import shift_rows
 from experiments.events import Sequences
 from experiments.peers.common import forecast_predictions, outcome_prediction, with_test
 from experiments.peers.registry import PEERS, PeerSpec
@@ -178,10 +178,10 @@ def _rows(method: str, size: int, fit, fd: FoldData, horizons: Sequence[int]) ->
     )
     y = te.padded_outputs()
     n_te, b_te, b_tr = y.shape[1], len(te), len(tr)
-    fb_lookup = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)
+    fb_lookup = Lookup(flat(tr.inputs), flat(tr.outputs), n_y)
     x_run = te.padded_inputs()
-    xs_run, ii, kk = _shift_rows(x_run, test.lengths)
-    ys_rows, _, _ = _shift_rows(y, test.lengths)
+    xs_run, ii, kk = shift_rows(x_run, test.lengths)
+    ys_rows, _, _ = shift_rows(y, test.lengths)
     # Every prediction in one batched pass (one compiled program): the test pushes fully
     # observed (one step), cut at every step k (forecast rows; k = 0 is the open loop), and the
     # training pushes open loop (the outcome's reference forecasts).

@@ -21,7 +21,7 @@ from experiments.evaluate import (
 )
 from experiments.events import Sequences
 from experiments.peers.aalpy import learn_ioalergia, smm_table, to_aalpy_traces
-from experiments.peers.ioalergia import _smm_predictions, ioalergia_predictions
+from experiments.peers.ioalergia import ioalergia_predictions, smm_predictions
 
 
 def _seqs(traces):
@@ -48,7 +48,7 @@ def test_forward_matches_hand_computed():
     xs = np.array([[0, 0, 1], [1, 5, -1]])
     test = [(np.array([0, 0, 1]), np.array([1, 1, 2])), (np.array([1, 5]), np.array([2, 0]))]
     fd = _fold_of(test, test, outcome_train=[0, 0], outcome_test=[0, 0])
-    preds = _smm_predictions(
+    preds = smm_predictions(
         "io",
         table,
         n_states,
@@ -174,7 +174,7 @@ def test_filtered_forward_matches_hand_computed():
     test = [(np.array([0, 0, 1]), np.array([0, 1, 2])), (np.array([0, 0]), np.array([1, 1]))]
     train = [(np.array([0, 0]), np.array([1, 1])), (np.array([1, 0]), np.array([2, 0]))]
     fd = _fold_of(train, test, outcome_train=[1, 0], outcome_test=[0, 1])
-    preds = _smm_predictions(
+    preds = smm_predictions(
         "io",
         table,
         n_states,

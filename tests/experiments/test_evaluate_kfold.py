@@ -360,9 +360,9 @@ def test_state_backoff_completes_unseen_pairs_from_the_state_rows():
     assert rows == old | new
     # "product": the q0 rows on x9 weighted by p(y | x9) / p(y) of the training steps below
     # (x9 -> y2 once, y1 once; y1 3/4 and y2 1/4 overall: ratios 2/3 and 2)
-    from experiments.evaluate import _Lookup
+    from experiments.evaluate.backoff import Lookup
 
-    ratio = _Lookup(np.array([5, 5, 9, 9]), np.array([1, 1, 1, 2]), 3)
+    ratio = Lookup(np.array([5, 5, 9, 9]), np.array([1, 1, 1, 2]), 3)
     p = state_backoff(t, np.array([5, 7, 9]), ratio)
     at = (p.q == 0) & (p.x == 9)
     got = dict(

@@ -505,7 +505,7 @@ def _long_case(timeout: float) -> dict:
 
 
 def _print_programs(cache_rows) -> None:
-    """The program table (issue 10: "list every compiled program"): per fresh process of the
+    """The program table: per fresh process of the
     cache runs, every program of the module-cache path with its unit, static arguments (the key
     capacities), argument shapes, how it was made and the seconds to lower, compile, load and
     run (the warm run's calls), then the totals per unit."""

@@ -1,4 +1,4 @@
-"""10^6 events × 50 iterations (issue 10's target: <= 60 s): an 80-state, 10-input, 4-output
+"""10^6 events × 50 iterations (target: <= 60 s): an 80-state, 10-input, 4-output
 ground-truth Mealy machine in R^6 (``tests/cryssmex_jax/_cx_util.ground_truth``, seed 7), 20,000
 sequences of 50 steps, extracted with ``split="weakest"`` (one pair a split) and
 ``max_iterations = 50`` so that the run is exactly 50 iterations (the truth has more states than

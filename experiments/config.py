@@ -89,7 +89,7 @@ def state_component_names() -> tuple[str, ...]:
 
 @dataclasses.dataclass(frozen=True)
 class EventsConfig:
-    """How a recorded push becomes a CrySSMEx event sequence (seed paper, Sec. 3; cryssmex.md §1).
+    """How a recorded push becomes a CrySSMEx event sequence (seed paper, Sec. 3; docs/cryssmex.md §1).
 
     state:     named components of the state vector s_t, in this order (``mp.COMPONENTS``):
                "flap.x|y|z|roll|pitch|yaw" (polyflap pose, m / rad), "flap.tilt" (rad about the
@@ -101,7 +101,7 @@ class EventsConfig:
                indicators of the previous output y_t at frame t, frame 0 = "no movement": what
                persistence and the Markov baseline read) and "push.time" (s since the push began:
                the time step as a state feature).
-               The bare pose names "x" .. "yaw" of older configs mean "flap.x" .. "flap.yaw".
+               The bare pose names "x" .. "yaw" mean "flap.x" .. "flap.yaw".
     normalize: "zscore" (default; the paper normalises every feature to mean 0, sd 1): the mean
                and sd of each component over the TRAINING pushes' frames, stored with the machine
                (cx.Normalizer) so held-out pushes, predictions and the uncertainty ranking go
@@ -110,13 +110,9 @@ class EventsConfig:
                CrySSMEx quantizes by Euclidean distance, so this weighs a component. Empty = 1.0.
     indicators: how the previous-output indicators "output.<label>" (0/1 one-hot of y_t) are
                scaled under normalize = "zscore": "unit" (default) keeps them 0/1 (times their
-               `scale` entry), so any change of label moves the vector by sqrt(2) sd-units, the
-               size of a typical pose difference; "zscore" z-scores them like every component,
-               which blows a rare label up: "moves backwards" is 2e-4 of the full grid's steps,
-               sd 0.014, so its 1 becomes 71 sd-units. "unit" is the a-priori choice, not a
-               measured win: on full-grid fold 0 (configs/full_grid.toml) "zscore" scored on par
-               (one step 0.972 vs 0.970, smoothed log-lik. -0.106 vs -0.110, h = 10 0.892 vs
-               0.886; one fold, not run on the others). Ignored under normalize = "none".
+               `scale` entry), so any change of label moves the vector by sqrt(2) sd-units;
+               "zscore" z-scores them like every component, which blows a rare label up.
+               Ignored under normalize = "none". Why "unit": docs/design/state-weights.md.
     """
 
     state: tuple[str, ...] = FLAP_POSE
@@ -165,7 +161,9 @@ SPLIT_KINDS = ("pushes", "start_positions", "angle_bands", "speeds")
 
 @dataclasses.dataclass(frozen=True)
 class EvaluationConfig:
-    """How the machine is evaluated (``experiments.evaluate``; cryssmex.md §5).
+    """How the machine is evaluated (``experiments.evaluate``; docs/cryssmex.md §5). The reasons
+    for the defaults (folds, back-off, smoothing, the inner split) and their measurements are in
+    docs/design/backoff-and-smoothing.md.
 
     split:          the outer split(s) of the evaluation, one kind or a list of kinds
                     (``experiments.evaluate.splits``): "pushes" (the default: a random k-fold
@@ -177,12 +175,7 @@ class EvaluationConfig:
                     (speed, start, angle bucket, step) table; ``experiments.evaluate.lookups``).
     folds:          k of the k-fold cross-validation over pushes (every push held out once; each
                     fold extracts its own machine), in [2, 20], or 0 = no held-out evaluation
-                    (only the fit on the training pushes). Default 5, as the issue asks: measured
-                    on configs/paper.toml (88 pushes, 6 extractions: all pushes + 5 folds) on the
-                    2 shared cores under other jobs' load: with a warm JAX compilation cache 107 s
-                    wall (47 s CPU; extraction 10 s, the 5 folds 42 s), cold (first run, every
-                    kernel compiled) 470 s wall at load average 14 but 173 s CPU, so an idle
-                    2-core first run fits the README's 5 minutes; scoring a fold is ~1 s CPU.
+                    (only the fit on the training pushes). Default 5.
     seed:           seed of the fold partition (and of the active loop's split; numpy default_rng).
     horizons:       forecast horizons h in steps (each >= 1, increasing); "to the end of the push"
                     is always added.
@@ -195,25 +188,15 @@ class EvaluationConfig:
                     (``evaluate.state_backoff``): "none" = no mass (then the shared per-symbol
                     fallback), "state" = its own p(y, q' | q) over all inputs, "product" = that
                     times p(y | x) / p(y) of the training pushes (the naive-Bayes combination of
-                    the two shorter contexts). Default "product", measured on
-                    configs/paper.toml's 5 folds (README "Paper config as shipped"): every
-                    no-mass one-step query of the machine is an unseen pair (0 unseen symbols,
-                    0 unseen states); at those steps "product" predicts y_{t+1} right 0.788 of
-                    the time, the per-symbol fallback 0.705, "state" 0.664, the same state at the
-                    neighbouring time steps t ± 1 / 3 0.727 / 0.734; over all steps one step
-                    0.762 -> 0.784, filtered 0.824 -> 0.838, next state 0.512 -> 0.714, forecast
-                    h = 10 0.694 -> 0.692, outcome 0.700 = 0.700; Markov 0.951 -> 0.952.
-                    Checked on the other 90-push sample (actions.seed = 1, 5 folds): one step
-                    0.764 -> 0.779 ("state" 0.735), filtered 0.827 -> 0.832, next state
-                    0.554 -> 0.735, h = 10 0.715 -> 0.718.
+                    the two shorter contexts). Default "product".
     smoothing:      also score every method's log-likelihood smoothed by the back-off mixture
                     (1 − λ) p + λ p_fallback, λ chosen per method and mode on an inner split of
                     each fold's training pushes (``experiments.evaluate``; costs one more
                     extraction per fold, on the inner split's fit part).
     selection_fraction: share of each fold's training pushes in that inner split's selection
-                    part, in (0, 0.5]. 0.25: the share IOAlergia's settings were already chosen
-                    on (``[compare] selection_fraction``), so with equal values and the same
-                    ``seed`` every method's λ and IOAlergia's eps come from the same pushes.
+                    part, in (0, 0.5]. 0.25, as ``[compare] selection_fraction``: with equal
+                    values and the same ``seed`` every method's λ and IOAlergia's eps come from
+                    the same pushes.
 
     The log-likelihood's probability floor is one constant, ``experiments.evaluate.PROB_FLOOR``.
     """
@@ -323,7 +306,7 @@ class ReportConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ActiveConfig:
-    """Active learning (issues 5 and 12; run by experiments.active.run_active).
+    """Active learning (run by experiments.active.run_active).
 
     initial_pushes: pushes drawn (seeded) before the first extraction, >= 1; the same for every
                     strategy of a seed.
@@ -341,10 +324,8 @@ class ActiveConfig:
                     of speeds), the strategy choosing within each speed. A push's length is set
                     by its speed (60 / 50 / 40 steps), so then every strategy and seed has the
                     same number of events at a budget: the same recorded steps per round (a fair
-                    cost), and one XLA compilation of the extractor per budget instead of one
-                    per distinct event count (measured on configs/active.toml's pool, loaded
-                    2-core machine: a first extraction at a new event count took 25-106 s, the
-                    same one compiled 0.01-0.08 s). False: free choice of speed.
+                    cost), and one compilation of the extractor per budget
+                    (docs/design/capacities.md). False: free choice of speed.
     """
 
     initial_pushes: int = 6
@@ -393,25 +374,19 @@ def _check_net_float(name: str, v: Any, lo: float, hi: float, *, open_lo: bool =
 class RecurrentConfig:
     """Network size and training of the recurrent peer (validated on construction).
 
-    Defaults measured with ``benchmarks/bench_recurrent.py`` (its synthetic push-like task and
-    a native 90-push paper split; not the tests' data): see the comment beside each. Loaded
-    2-core CPU, so the times are rough.
+    The defaults' measurements (``benchmarks/bench_recurrent.py``) are in docs/design/peers.md.
     """
 
     cell: Literal["lstm", "gru"] = "lstm"  # flax nnx.OptimizedLSTMCell / nnx.GRUCell
-    hidden: int = 64  # cell width (units); the issue's 64-unit GRU reached 0.985 one-step
-    # adam step size. Synthetic task: 1e-3 / 3e-3 / 1e-2 stopped after 193 / 72 / 113 epochs with
-    # the same accuracy (one-step 0.992, forecast h=10 0.980-0.983).
-    learning_rate: float = 3e-3
+    hidden: int = 64  # cell width (units)
+    learning_rate: float = 3e-3  # adam step size
     max_grad_norm: float = 1.0  # global-norm gradient clipping (the usual guard for BPTT)
     batch_size: int = 32  # pushes per optimiser step (the last batch is padded, padding weighs 0)
     max_epochs: int = 300  # upper bound on passes over the training pushes
     patience: int = 20  # epochs without a lower validation loss before stopping (not tuned)
     validation_fraction: float = 0.2  # share of the training pushes held out for early stopping
     # Probability that a push in a batch is fully observed (cut t0 = T_i) instead of cut at a
-    # uniform t0. 0 vs 0.5: synthetic forecast h=10 0.980 vs 0.971, outcome 0.966 vs 0.936, one-step
-    # equal; paper split (90 pushes) within noise. 0 is the simplest scheme and no worse. (Seen
-    # after choosing, full grid 80/20: h=10 0.985 vs 0.982, outcome 0.984 vs 0.974, one-step 0.990.)
+    # uniform t0.
     teacher_forcing: float = 0.0
     seed: int = 0  # validation split, initial parameters, batch order, observation cuts
 
@@ -444,11 +419,7 @@ class CompareConfig:
     eps:        IOAlergia's Hoeffding significances to sweep, each in (0, 2] (one number is a
                 sweep of one, kept as given; ``eps_values`` is always the tuple). Default: the
                 whole range, 0.005 to 2. Larger eps = a stricter compatibility test = fewer
-                merges. Measured on the inner selection splits (53 training pushes) of folds 0
-                and 1 of configs/compare.toml: at eps <= 0.5 IOAlergia merges everything into
-                1-2 states with every encoding (filtered accuracy 0.58-0.73); with the constant
-                symbol it needs eps 1.5-2 (160-370 states, filtered accuracy 0.86-0.91 there).
-                The low range 0.005-0.5 alone would not give it a fair chance.
+                merges; why the whole range: docs/design/peers.md.
     encodings:  input symbols IOAlergia learns from, from "run" (the run's own [encoding]
                 symbol), "speed" (the push's speed only: 3 symbols) and "constant" (one symbol).
                 With the time step in the run's symbol, inputs at different depths of the prefix
@@ -460,9 +431,7 @@ class CompareConfig:
     max_traces: IOAlergia learns from at most this many of the training pushes (a subsample
                 seeded by [evaluation] seed; none = all). AALpy's prefix tree and merges are pure
                 Python and their cost grows faster than the pushes with the many states the
-                "constant" and "speed" encodings keep: on a full-grid fold (2,600 training pushes)
-                one high-eps "constant" fit alone takes minutes, and the sweep learns every
-                setting (configs/compare_full_grid.toml says what it uses).
+                "constant" and "speed" encodings keep (docs/design/peers.md).
     recurrent:  the recurrent peer(s) (experiments.peers.recurrent) per fold: false (none, the
                 default: a network fit per fold costs), true (the [compare.network] cell, an LSTM
                 unless it says "gru"), a cell ("lstm" / "gru") or a list of cells (both, one row

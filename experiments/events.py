@@ -1,6 +1,6 @@
 """How recorded pushes become CrySSMEx event sequences, and the seeded train/held-out split.
 
-Events (seed paper, Sec. 3; cryssmex.md §1): one sequence per push, truncated at the push's
+Events (seed paper, Sec. 3; docs/cryssmex.md §1): one sequence per push, truncated at the push's
 recorded length T_i: states s_0..s_T = the named components of [events] state (polyflap pose /
 velocity, finger pose, motor features, the "rel.*" state in the polyflap's own frame;
 ``mp.Dataset.component``), inputs x_1..x_T = the dataset's

@@ -21,7 +21,7 @@ label machine, or the AALpy IOAlergia model's (``experiments.peers``) -- scored 
 The scoring rule (:func:`score`), per step:
 
 * **no mass**: the machine has no observed transition for the current belief and input
-  (substochastic rows, cryssmex.md §2) -- also every step at or after an input symbol the machine
+  (substochastic rows, docs/cryssmex.md §2) -- also every step at or after an input symbol the machine
   has never seen. Such a step counts as a wrong prediction and its probability of the true
   output is the floor :data:`PROB_FLOOR`.
 * **accuracy**: the prediction is the most probable output (ties -> the lowest label index);

@@ -54,7 +54,7 @@ _STATS = (
     "log_likelihood_smoothed",
     "smoothing_weight",
 )
-_NO_STAT = Stat(math.nan, math.nan, ())  # a metric an older evaluation.json does not hold
+_NO_STAT = Stat(math.nan, math.nan, ())  # a metric a stored evaluation.json does not hold
 
 
 @dataclasses.dataclass(frozen=True)

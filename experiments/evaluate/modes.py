@@ -35,7 +35,7 @@ __all__ = ["machine_predictions", "machine_table", "wanted"]
 
 # =========================================================================== k-fold evaluation
 #
-# The evaluation (cryssmex.md §5): every method of every mode is a distribution over
+# The evaluation (docs/cryssmex.md §5): every method of every mode is a distribution over
 # the next target per step ([B, T, L], all zero = no mass), produced by one cx.forward pass
 # (the nearest-neighbour outcome baseline excepted: it is not a machine), filled by the ONE
 # fallback and scored by the ONE scorer (:func:`score`). Modes:

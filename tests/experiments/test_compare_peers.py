@@ -1,4 +1,4 @@
-"""Issue 11: the peers (IOAlergia swept, a recurrent network) on the smoke run's folds, scored
+"""The peers (IOAlergia swept, a recurrent network) on the smoke run's folds, scored
 in every mode by the one evaluation, the comparison table, the CLI and the [compare] config."""
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ pytest.importorskip("flax")
 
 # A tiny network, a few epochs: the test checks the wiring, not the network's skill. The GRU
 # cell here (the LSTM is test_recurrent's): its one compiled fit serves both the peer's wiring
-# and the GRU's parameter count below (it used to be a slow test of its own there).
+# and the GRU's parameter count below.
 TINY = RecurrentConfig(cell="gru", hidden=4, max_epochs=2, patience=2, batch_size=4)
 
 

@@ -210,7 +210,7 @@ def test_from_table_is_generic_and_reusable():
 
 
 def test_events_config_checks():
-    # Named components (issue 9): the bare pose names of older configs mean the flap's pose.
+    # Named components: a bare pose name means the flap's pose.
     assert EventsConfig(state=("z", "roll")).components == ("flap.z", "flap.roll")
     with pytest.raises(ValueError, match="one entry per state component"):
         EventsConfig(state=("x",), scale=(1.0, 2.0))

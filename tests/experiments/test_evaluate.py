@@ -195,7 +195,7 @@ class _FakeDataset:
 
 def test_sequences_truncate_at_length_and_pick_scaled_components():
     ds = _FakeDataset()
-    # The [events] scale now lives in the normaliser (issue 9); "none" = the scaling alone.
+    # The [events] scale lives in the normaliser; "none" = the scaling alone.
     cfg = EventsConfig(state=("z", "yaw"), normalize="none", scale=(10.0, 1.0))
     s = sequences_from_dataset(ds, cfg, [1, 0], fit_normalizer(ds, cfg, [1, 0]))
     assert s.index.tolist() == [1, 0]

@@ -1,5 +1,5 @@
 """The persistent compilation cache (experiments._jax_cache): a second process loads what the
-first compiled (issue 10 item 2), from a subdirectory per process configuration."""
+first compiled, from a subdirectory per process configuration."""
 
 import os
 

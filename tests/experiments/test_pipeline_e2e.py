@@ -319,7 +319,7 @@ def test_compare_rows_are_scored_by_the_same_evaluation(smoke):
     held = np.asarray(ev["folds"][0])
     fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(len(ds.actions)), held), held)
     scores = {(s.method, s.mode): s for s in fold_scores(compare_predictions(cfg, fd))}
-    # issue 11: every mode now (tests/experiments/test_compare_peers.py checks them all)
+    # IOAlergia is scored in every mode (tests/experiments/test_compare_peers.py checks them all)
     stepwise = {("ioalergia", MODE_OPEN_LOOP), ("ioalergia", MODE_FILTERED)}
     assert stepwise <= set(scores)
     for s in (scores[k] for k in stepwise):

@@ -1,4 +1,4 @@
-"""The report of the session's smoke run (issue 14): states described, figures of their stated
+"""The report of the shared smoke run: states described, figures of their stated
 size, forecasts of held-out pushes, report.html self-contained; the automaton's DOT and layouts."""
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ REPORT = ("summary.json", "report.md", "report.html")
 
 @pytest.fixture(scope="module")
 def reference(smoke, tmp_path_factory) -> Path:
-    """The session's smoke run with the report redone without frames: the undamaged run."""
+    """The shared smoke run with the report redone without frames: the undamaged run."""
     ref = tmp_path_factory.mktemp("faults") / "ref"
     shutil.copytree(smoke[1], ref)
     r = run_main([*ARGS, "--out", str(ref)])

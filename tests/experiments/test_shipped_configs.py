@@ -9,7 +9,7 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 def test_active_config_loads_with_a_pool_large_enough():
     c = load_config(CONFIGS / "active.toml")
-    assert c.active is not None and len(c.active.seeds) >= 10  # issue 12: >= 10 seeds
+    assert c.active is not None and len(c.active.seeds) >= 10  # >= 10 seeds for the paired tests
     assert set(c.active.strategies) == {"uncertainty", "random", "stratified"}
     pool = len(c.actions.positions) * len(c.actions.speeds) * len(c.actions.angles)
     held = round(c.evaluation.held_out_fraction * pool)

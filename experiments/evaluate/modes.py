@@ -74,8 +74,8 @@ __all__ = ["machine_predictions", "machine_table", "wanted"]
 # machines of the baselines, IOAlergia; :func:`state_backoff`): before any pass, a method's
 # table gets rows for every (state, symbol) pair it never saw, from the state's own rows over
 # all inputs ("state": p(y, q' | q)), optionally weighted by the symbol's p(y | x) / p(y)
-# ("product", the default: the naive-Bayes combination of the two shorter contexts, measured in
-# ``EvaluationConfig``). The one-step record's details keep why the machine's raw table had no
+# ("product", the default: the naive-Bayes combination of the two shorter contexts; measured in
+# docs/design/backoff-and-smoothing.md). The one-step record's details keep why the machine's raw table had no
 # row (``unseen_symbol`` / ``unseen_state`` / ``unseen_pair``: fractions of the queries), so the
 # gap stays visible when the back-off fills it.
 #

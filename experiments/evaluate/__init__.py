@@ -18,33 +18,15 @@ Every prediction except the nearest-neighbour outcome baseline is a :func:`cryss
 pass (the one forward kernel) over a sparse transition table -- the machine's, a baseline's
 label machine, or the AALpy IOAlergia model's (``experiments.peers``) -- scored by :func:`score`.
 
-The scoring rule (:func:`score`), per step:
-
-* **no mass**: the machine has no observed transition for the current belief and input
-  (substochastic rows, docs/cryssmex.md §2) -- also every step at or after an input symbol the machine
-  has never seen. Such a step counts as a wrong prediction and its probability of the true
-  output is the floor :data:`PROB_FLOOR`.
-* **accuracy**: the prediction is the most probable output (ties -> the lowest label index);
-  correct when it equals the true output. ``accuracy_with_mass`` is the same over the steps
-  with mass only.
-* **log-likelihood per step** (raw): mean over all held-out steps of ln max(p(true y),
-  PROB_FLOOR), with p the step's output distribution normalised over its mass (a true output of
-  probability 0 under a distribution that has mass is floored the same way).
-* **smoothed log-likelihood** (:func:`fold_scores`, ``log_likelihood_smoothed``): the same mean
-  of the back-off mixture p_λ = (1 − λ) p + λ p_fallback at the steps with mass (p_fallback = the
-  per-symbol / majority distribution the no-mass steps get, module rules below), p_fallback
-  where there is none. One rule for every method (machine, baselines, peers): a method's
-  maximum-likelihood counts give an unseen transition probability 0, and the floor then
-  dominates the mean (ln 1e-6 = −13.8 nats); the mixture is the standard back-off
-  (Jelinek–Mercer interpolation) of that estimate towards the fallback. The mixture form was
-  chosen over the count-aware Dirichlet form (n p + α p_fb) / (n + α) because the recurrent
-  peer and the forecasts (beliefs propagated over several steps) have no per-step count n.
-  λ is chosen per (method, mode, horizon) by :func:`smoothing_weight` on the method's
-  prediction of an inner split of the fold's TRAINING pushes (:func:`selection_split`: the
-  method refitted on the fit part, scored on the selection part; ``Prediction.inner``), never on
-  the test pushes. Accuracy is always that of the unsmoothed distribution: mixing can move the
-  argmax (p = (.6, .4), p_fallback = (0, 1), λ = .3 -> (.42, .58)), and the accuracy column
-  stays what the method itself predicts.
+The scoring rule (:func:`score`), per step: a step without mass (no observed transition for the
+belief and input: substochastic rows, docs/cryssmex.md §2) is wrong and scores the floor
+:data:`PROB_FLOOR`; accuracy is the argmax (ties -> the lowest label), ``accuracy_with_mass``
+the same over the steps with mass; the log-likelihood is the mean of ln max(p(true y),
+PROB_FLOOR), raw and (:func:`fold_scores`, ``log_likelihood_smoothed``) of the back-off mixture
+(1 − λ) p + λ p_fallback, λ chosen per (method, mode, horizon) by :func:`smoothing_weight` on an
+inner split of the fold's training pushes (``Prediction.inner``), never on the test pushes.
+Accuracy stays that of the unsmoothed distribution. The rules and why:
+docs/design/backoff-and-smoothing.md.
 
 ``unseen_input_fraction`` (the open-loop record's details): the fraction of test steps whose
 input symbol never occurs in the training pushes -- steps every symbol-keyed method must guess."""
@@ -52,9 +34,7 @@ input symbol never occurs in the training pushes -- steps every symbol-keyed met
 from __future__ import annotations
 
 from experiments.evaluate.aggregate import EvalRecord, Stat, aggregate, find_record, paired_p
-from experiments.evaluate.backoff import (
-    state_backoff,
-)
+from experiments.evaluate.backoff import state_backoff
 from experiments.evaluate.baselines import baseline_predictions, next_state_baselines
 from experiments.evaluate.engine import (
     aggregate_tables,

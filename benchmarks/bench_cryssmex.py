@@ -29,7 +29,7 @@ default (``POLYFLAP_JAX_CACHE`` pointing at the empty directory), on every case.
     # 10^6 synthetic events against the reference run in full, and a library user's first call:
     .venv/bin/python benchmarks/bench_cryssmex.py --cases synthetic --events 1000000 \
         --grid 6x10 --ref-max 1000000 --library
-    # every row of the README table, one run (~25 min on 2 idle cores, estimated):
+    # every row of the benchmark table (docs/benchmarks.md), one run:
     .venv/bin/python benchmarks/bench_cryssmex.py --table --dataset runs/full_grid_final/dataset.npz
     # the full grid's fold 0 from an already simulated dataset, first 8 iterations only:
     .venv/bin/python benchmarks/bench_cryssmex.py --cases full_grid \
@@ -355,7 +355,7 @@ def main() -> None:
     ap.add_argument(
         "--table",
         action="store_true",
-        help="every row of the README table in one run: the paper events and the full grid's "
+        help="every row of the benchmark table (docs/benchmarks.md) in one run: the paper events and the full grid's "
         "fold 0 (--dataset) each in two fresh processes on one empty cache directory (cold, "
         "warm, second process), 10^4 / 10^5 / 10^6 synthetic events at both grid points, the "
         "10^6 x 50 long case (bench_cryssmex_long.py); profiles of every warm run",
@@ -419,7 +419,7 @@ def main() -> None:
 
 
 def _table(args, start: dict) -> None:
-    """``--table``: the README's rows in one run (see ``--help``); ``start``: the provenance
+    """``--table``: the benchmark table's rows in one run (see ``--help``); ``start``: the provenance
     taken before it measured."""
     from experiments.provenance import benchmark_stamp
 

@@ -1,6 +1,6 @@
 """One fold of a config's k-fold evaluation, scored as ``python -m experiments`` scores it.
 
-The study behind the full grid's state (README, full-grid bullet; ``configs/full_grid.toml``):
+The study behind the full grid's state (docs/design/state-weights.md; ``configs/full_grid.toml``):
 each variant is a ``--set`` override of the config, extracted on one fold's training pushes of
 an already simulated dataset by the pipeline's own steps (``fold_data``, its checkpointed
 extraction, ``score_fold``), so a row of the study is a row of the run.

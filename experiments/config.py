@@ -257,7 +257,7 @@ class ReportConfig:
     max_drawn_states: the automaton picture (machine.png / .svg / .dot) shows at most this many
                    states, the most visited (the resting state always), and says how many are
                    left out, in [1, 200]. 40: every state of the paper config's machines
-                   (32-38 states, README) is drawn, the rarely visited tilted ones included.
+                   (32-38 states) is drawn, the rarely visited tilted ones included.
     gallery_states: thumbnails of the most visited states rendered at the mean pose of their frames
                    (gallery.png, gallery/q<k>.png; needs an OpenGL context, so only with
                    render_frame), in [0, 200]; 0 = no gallery. 16: four rows of four, which

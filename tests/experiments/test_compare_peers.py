@@ -52,6 +52,7 @@ def fold0(smoke):
     return cfg, fd, compare_predictions(cfg, fd)
 
 
+@pytest.mark.slow
 def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
     cfg, fd, preds = fold0
     horizons = [h for h in cfg.evaluation.horizons if h <= fd.test.padded_outputs().shape[1]]
@@ -92,6 +93,7 @@ def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
     assert all(s.details["eps"] in cfg.compare.eps_values for s in io)
 
 
+@pytest.mark.slow
 def test_ioalergia_choice_never_reads_the_test_pushes(fold0):
     """The (encoding, eps) per mode is chosen on the training pushes: scrambling the test
     pushes' labels changes the scores, not the choices; and the same data gives the same rows."""
@@ -119,6 +121,7 @@ def test_ioalergia_choice_never_reads_the_test_pushes(fold0):
         np.testing.assert_array_equal(p.probs, q.probs)
 
 
+@pytest.mark.slow
 def test_table_has_every_method_per_mode_and_the_paired_test(fold0, smoke):
     """The comparison table over two 'folds' (fold 0 scored twice, as a stand-in) has CrySSMEx's
     stored rows beside the peers and the baselines, with the verdict column."""

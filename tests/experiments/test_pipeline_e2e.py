@@ -262,6 +262,7 @@ def test_sequences_match_dataset(smoke):
     assert np.all(ds.inputs[ev["train"][0], : ds.length[ev["train"][0]]] >= 0)
 
 
+@pytest.mark.slow
 def test_sweep_runs_every_combination_in_one_process_simulating_once(smoke, tmp_path, monkeypatch):
     from experiments.sweep import load_sweep, run_sweep
 

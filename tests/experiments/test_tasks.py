@@ -93,6 +93,7 @@ def client():
         yield c
 
 
+@pytest.mark.slow
 @pytest.mark.cluster
 def test_two_workers_write_the_in_process_bytes(tmp_path, smoke, client):
     _, ref, _ = smoke
@@ -125,6 +126,7 @@ def _busy_worker_pid(client, key_prefix: str) -> int | None:
     return None
 
 
+@pytest.mark.slow
 @pytest.mark.cluster
 def test_killed_worker_task_is_rescheduled_and_the_run_ends_identical(tmp_path, smoke, client):
     config, ref, _ = smoke

@@ -1,4 +1,4 @@
-"""Issue 11: the peers (IOAlergia swept, a recurrent network) on the smoke run's folds, scored
+"""The peers (IOAlergia swept, a recurrent network) on the smoke run's folds, scored
 in every mode by the one evaluation, the comparison table, the CLI and the [compare] config."""
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ pytest.importorskip("flax")
 
 # A tiny network, a few epochs: the test checks the wiring, not the network's skill. The GRU
 # cell here (the LSTM is test_recurrent's): its one compiled fit serves both the peer's wiring
-# and the GRU's parameter count below (it used to be a slow test of its own there).
+# and the GRU's parameter count below.
 TINY = RecurrentConfig(cell="gru", hidden=4, max_epochs=2, patience=2, batch_size=4)
 
 
@@ -53,6 +53,7 @@ def fold0(smoke):
     return cfg, fd, compare_predictions(cfg, fd)
 
 
+@pytest.mark.slow
 def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
     cfg, fd, preds = fold0
     horizons = [h for h in cfg.evaluation.horizons if h <= fd.test.padded_outputs().shape[1]]
@@ -93,6 +94,7 @@ def test_every_mode_of_both_peers_is_scored_on_the_test_pushes(fold0):
     assert all(s.details["eps"] in cfg.compare.eps_values for s in io)
 
 
+@pytest.mark.slow
 def test_ioalergia_choice_never_reads_the_test_pushes(fold0):
     """The (encoding, eps) per mode is chosen on the training pushes: scrambling the test
     pushes' labels changes the scores, not the choices; and the same data gives the same rows."""
@@ -120,6 +122,7 @@ def test_ioalergia_choice_never_reads_the_test_pushes(fold0):
         np.testing.assert_array_equal(p.probs, q.probs)
 
 
+@pytest.mark.slow
 def test_table_has_every_method_per_mode_and_the_paired_test(fold0, smoke):
     """The comparison table over two 'folds' (fold 0 scored twice, as a stand-in) has CrySSMEx's
     stored rows beside the peers and the baselines, with the verdict column."""

@@ -1,4 +1,4 @@
-"""report.html: the report as one self-contained page (issue 14, item 5).
+"""report.html: the report as one self-contained page, figures embedded.
 
 The page is ``report.md`` converted (headings, paragraphs, lists, tables, images: the subset
 the report writes), so the two never say different things. Every image is embedded as a

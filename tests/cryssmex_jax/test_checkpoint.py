@@ -31,6 +31,7 @@ def case():
     return events, cfg, cx.extract(events, cfg)
 
 
+@pytest.mark.slow
 def test_resume_equals_uninterrupted(case, tmp_path):
     events, cfg, full = case
     assert full.iterations >= 4

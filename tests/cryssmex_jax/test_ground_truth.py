@@ -24,7 +24,16 @@ def test_recovers_minimal_machine_d2(seed):
     assert_recovers(gt, result, rng)
 
 
-@pytest.mark.parametrize(("dim", "seed"), [(6, 100), (6, 101), (100, 200), (100, 201), (1000, 300)])
+@pytest.mark.parametrize(
+    ("dim", "seed"),
+    [
+        (6, 100),
+        (100, 200),
+        pytest.param(6, 101, marks=pytest.mark.slow),
+        pytest.param(100, 201, marks=pytest.mark.slow),
+        pytest.param(1000, 300, marks=pytest.mark.slow),
+    ],
+)
 def test_recovers_minimal_machine_high_dim(dim, seed):
     gt, events, rng = make_case(seed, dim)
     result = cx.extract(events, CFG)

@@ -86,6 +86,7 @@ def test_dot_output(case):
         m.to_dot("graph")
 
 
+@pytest.mark.slow
 def test_stochastic_data_stops_with_reason_and_probabilities():
     """4-state automaton, state 0 branches with p = 0.3 (identical vectors: cannot be split)."""
     p = 0.3

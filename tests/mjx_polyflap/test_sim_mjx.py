@@ -71,6 +71,7 @@ def test_vmap_equals_loop_and_shapes():
     assert ds.poses.shape == (4, n_frames + 1, 6) and ds.inputs.shape == (4, n_frames)
 
 
+@pytest.mark.slow
 def test_one_device_equals_two_devices():
     assert len(jax.devices()) == 2
     one, two = short_mjx(1), short_mjx(2)
@@ -129,6 +130,7 @@ def test_short_pushes_match_native():
     np.testing.assert_array_equal(mjx.outcome, native.outcome)
 
 
+@pytest.mark.slow
 def test_rollout_flags_non_finite():
     mx, d0, args = _model_and_line(0)
     args[1] = jnp.full((3,), jnp.nan, jnp.float32)  # a NaN push direction

@@ -132,6 +132,9 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
         raise ClusterError(
             f"--workers / --scheduler need Dask distributed (pip install -e '.[cluster]'): {e}"
         ) from e
+    # The scheduler of a local cluster runs in this process: its INFO lines (every connection,
+    # every plugin) would bury the progress bar.
+    logging.getLogger("distributed").setLevel(logging.WARNING)
     with contextlib.ExitStack() as stack:
         if workers is not None:
             local = stack.enter_context(

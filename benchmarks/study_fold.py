@@ -37,8 +37,9 @@ from experiments.rundir import RunDir
 SHOWN = (("one_step", None), ("forecast", 10), ("outcome", None))
 
 
-def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def fold_arguments(description: str) -> argparse.ArgumentParser:
+    """The arguments that name one fold of a config (shared with ``study_forecast.py``)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("config", help="a configs/*.toml")
     ap.add_argument("--dataset", required=True, help="dataset.npz of a run of that config")
     ap.add_argument("--fold", type=int, default=0)
@@ -47,8 +48,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--inner", action="store_true", help="fit / selection split of the fold")
     ap.add_argument("--smooth", action="store_true", help="smoothed log-likelihood (2nd machine)")
     ap.add_argument("--out", default="", help="JSON file of the scores")
-    a = ap.parse_args(argv)
+    ap.add_argument("--machine", default="", help="machine JSON (written after the extraction)")
+    return ap
 
+
+def study_fold(a: argparse.Namespace):
+    """(config, FoldData) of the fold ``a`` names (the inner split's with ``a.inner``)."""
     cfg = load_config(a.config, a.set)
     ev = dataclasses.replace(cfg.evaluation, smoothing=a.smooth)
     cfg = dataclasses.replace(cfg, evaluation=ev)
@@ -61,6 +66,12 @@ def main(argv=None) -> dict:
     fd, _ = fold_data(ds, cfg, np.setdiff1d(np.arange(n), held), held, a.split)
     if a.inner:
         fd = inner_fold(fd, *inner_positions(fd, ev.selection_fraction, ev.seed))
+    return cfg, fd
+
+
+def main(argv=None) -> dict:
+    a = fold_arguments(__doc__.split("\n\n")[0]).parse_args(argv)
+    cfg, fd = study_fold(a)
 
     # The run's own fold steps (extraction with checkpoints, score_fold with its inner-split
     # machine), in a scratch run directory.
@@ -70,6 +81,9 @@ def main(argv=None) -> dict:
         result = _extract(cfg, fd.train, rd / "fold" / "checkpoints", None)
         seconds = time.perf_counter() - t0
         machine = cx.Machine.from_json(result.machine.to_json())  # as the run reloads it
+        if a.machine:
+            with open(a.machine, "w") as f:
+                f.write(result.machine.to_json())
         scores = score_fold(cfg, rd, "fold", machine, fd)
     out = {
         "config": a.config,
@@ -81,6 +95,7 @@ def main(argv=None) -> dict:
         "stop": result.stop_reason,
         "states": machine.n_states,
         "iterations": result.iterations,
+        "states_by_iteration": [r.n_states for r in result.history],
         "scores": [s.to_dict() for s in scores],
     }
     print(

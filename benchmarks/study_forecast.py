@@ -1,0 +1,172 @@
+"""Where a machine's open-loop forecast loses its sharpness, on one fold (``study_fold.py``'s).
+
+Reads a machine that ``study_fold.py --machine`` wrote for the same fold and arguments and
+forecasts the fold's test (or, with ``--inner``, selection) pushes from every observed state
+Λ(s_k), h steps ahead, four ways:
+
+* ``belief``: the evaluation's forecast (``cx.forward`` open loop, the belief over states);
+* ``anchor``: the same steps, but after each one the belief is put back on its most likely
+  state (a point rollout: does the spread of the belief cost accuracy, or the cells?);
+* ``cells``: the h-step table of the cells, p(y_{k+h} | Λ(s_k), x_{k+h}) counted on the
+  training pushes (no rollout at all: what the cell at k tells about the label h steps later;
+  the input symbol fixes the speed and the step);
+* ``nearest``: the nearest training state at the same step (``lookups.state_neighbours``), the
+  lookup the machine is compared with.
+
+Each row: accuracy (no mass falls back to the per-symbol distribution, as the evaluation does)
+and the belief's mean largest state probability at that horizon (1 = a point).
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/study_forecast.py configs/full_grid.toml \\
+        --dataset runs/full_grid/dataset.npz --split start_positions --inner \\
+        --machine m.json --out forecast.json
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+import cryssmex_jax as cx
+from benchmarks.study_fold import fold_arguments, study_fold
+from experiments.evaluate.backoff import _backed_off, _Lookup
+from experiments.evaluate.folds import _alphabet, _flat
+from experiments.evaluate.forward import _point, _quantized, _shift_rows
+from experiments.evaluate.lookups import _votes, state_neighbours
+from experiments.evaluate.modes import machine_table
+from mjx_polyflap._records import input_radices
+
+HORIZONS = (1, 5, 10)
+
+
+def _accuracy(probs: np.ndarray, fallback: np.ndarray, target: np.ndarray) -> float:
+    """Accuracy of probs [R, Y] (rows without mass take ``fallback``) on target [R] (-1 = none)."""
+    ok = target >= 0
+    p = np.where((probs.sum(axis=1) > 0)[:, None], probs, fallback)
+    return float((np.argmax(p, axis=1) == target)[ok].mean())
+
+
+def _rollout(table, b0, xs, n_y, anchor: bool):
+    """Output distributions [R, H, Y] and the largest state probability [R, H] of h = 1..H."""
+    n_r, n_h = xs.shape
+    out = np.zeros((n_r, n_h, n_y))
+    peak = np.zeros((n_r, n_h))
+    b = b0
+    for t in range(n_h):
+        o, s, _ = cx.forward(table, b, xs[:, t : t + 1], n_outputs=n_y)
+        o, s = o[:, 0], s[:, 0]
+        out[:, t] = o / np.maximum(o.sum(axis=1, keepdims=True), 1e-300)
+        peak[:, t] = s.max(axis=1)
+        if anchor:
+            s = _point(np.where(s.sum(axis=1) > 0, s.argmax(axis=1), -1), s.shape[1])
+        b = np.where((xs[:, t] >= 0)[:, None], s, b)
+    return out, peak
+
+
+def time_backoff(table: cx.Transitions, alphabet: np.ndarray, t_radix: int) -> cx.Transitions:
+    """``table`` completed at its unseen (state, symbol) pairs by the state's rows at the same
+    symbol's nearest observed time step (symbol = ... * t_radix + t; ties: both, averaged), as
+    probabilities; a state with no row of that speed keeps no row (the evaluation's back-off
+    then fills it). Observed pairs are unchanged (their probabilities)."""
+    prob = table.prob
+    rows_q, rows_x, rows_y, rows_n, rows_w = [table.q], [table.x], [table.y], [table.next_q], [prob]
+    alphabet = np.unique(alphabet)
+    for q in np.unique(table.q):
+        at = np.flatnonzero(table.q == q)
+        seen = np.unique(table.x[at])
+        for x in np.setdiff1d(alphabet, seen):
+            same = seen[seen // t_radix == x // t_radix]
+            if not len(same):
+                continue
+            gap = np.abs(same % t_radix - x % t_radix)
+            near = same[gap == gap.min()]
+            pick = at[np.isin(table.x[at], near)]
+            rows_q.append(table.q[pick])
+            rows_x.append(np.full(len(pick), x))
+            rows_y.append(table.y[pick])
+            rows_n.append(table.next_q[pick])
+            rows_w.append(prob[pick] / len(near))
+    cat = [np.concatenate(r) for r in (rows_q, rows_x, rows_y, rows_n, rows_w)]
+    return cx.Transitions.from_rows(*cat)
+
+
+def main(argv=None) -> dict:
+    ap = fold_arguments(__doc__.split("\n\n")[0])
+    a = ap.parse_args(argv)
+    if not a.machine:
+        raise SystemExit("--machine: the machine JSON study_fold.py wrote for this fold")
+    cfg, fd = study_fold(a)
+    with open(a.machine) as f:
+        machine = cx.Machine.from_json(f.read())
+    n_y, n_q, h_max = fd.n_outputs, machine.n_states, max(HORIZONS)
+    te, tr = fd.test, fd.train
+    table = machine_table(machine, fd, cfg.evaluation.backoff)
+    x, y = te.padded_inputs(), te.padded_outputs()
+    length = np.asarray([len(v) for v in te.inputs], np.int64)
+    q_te, q_tr = _quantized(machine.quantize, te), _quantized(machine.quantize, tr)
+    xs, ii, kk = _shift_rows(x, length)
+    ys, _, _ = _shift_rows(y, length)
+    xs, ys = xs[:, :h_max], ys[:, :h_max]
+    fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)(xs)  # [R, H, Y]
+    b0 = _point(q_te[ii, kk], n_q)
+    sim = cfg.sim_config()
+    t_radix = dict(input_radices(sim.encoding, sim.push)).get("time_step", 1)
+    timed = machine_table(machine, fd, "none")
+    timed = time_backoff(timed, _alphabet(fd), t_radix) if t_radix > 1 else timed
+    timed = _backed_off(
+        timed,
+        cfg.evaluation.backoff,
+        _alphabet(fd),
+        _flat(tr.inputs),
+        _flat(tr.outputs),
+        n_y,
+    )
+    rows = {}
+    for name, tab, anchor in (
+        ("belief", table, False),
+        ("anchor", table, True),
+        ("time", timed, False),
+    ):
+        out, peak = _rollout(tab, b0, xs, n_y, anchor)
+        rows[name] = {
+            h: (_accuracy(out[:, h - 1], fb[:, h - 1], ys[:, h - 1]), float(peak[:, h - 1].mean()))
+            for h in HORIZONS
+        }
+    # The cells' h-step table from the training pushes: (Λ(s_k), x_{k+h}) -> y_{k+h}.
+    xt, yt = tr.padded_inputs(), tr.padded_outputs()
+    lt = np.asarray([len(v) for v in tr.inputs], np.int64)
+    xts, it, kt = _shift_rows(xt, lt)
+    yts, _, _ = _shift_rows(yt, lt)
+    x_codes = np.unique(np.concatenate([_flat(tr.inputs), _flat(te.inputs)]))
+    rows["cells"] = {}
+    for h in HORIZONS:
+        key_tr = q_tr[it, kt] * len(x_codes) + np.searchsorted(x_codes, xts[:, h - 1])
+        ok = yts[:, h - 1] >= 0
+        keys, inv = np.unique(key_tr[ok], return_inverse=True)
+        counts = np.zeros((len(keys), n_y))
+        np.add.at(counts, (inv, yts[ok, h - 1]), 1.0)
+        key_te = q_te[ii, kk] * len(x_codes) + np.searchsorted(x_codes, np.maximum(xs[:, h - 1], 0))
+        pos = np.clip(np.searchsorted(keys, key_te), 0, max(len(keys) - 1, 0))
+        hit = (keys[pos] == key_te) if len(keys) else np.zeros(len(key_te), bool)
+        probs = np.where(hit[:, None], counts[pos], 0.0)
+        rows["cells"][h] = (_accuracy(probs, fb[:, h - 1], ys[:, h - 1]), float(hit.mean()))
+    # The nearest training state at the same step, its label h steps later.
+    query = np.stack([te.states[i][k] for i, k in zip(ii, kk, strict=True)])
+    nb, w = state_neighbours(tr.states, query, kk, 1)
+    votes = _votes(yt, nb, w, kk, h_max, n_y)
+    rows["nearest"] = {
+        h: (_accuracy(votes[:, h - 1], fb[:, h - 1], ys[:, h - 1]), 1.0) for h in HORIZONS
+    }
+    out = {"fold": a.fold, "split": a.split, "inner": a.inner, "set": a.set, "states": n_q}
+    out["rows"] = {k: {str(h): v for h, v in r.items()} for k, r in rows.items()}
+    for name, r in rows.items():
+        cells = "  ".join(f"h={h}: {acc:.3f} ({side:.2f})" for h, (acc, side) in r.items())
+        print(f"{name:<8} {cells}")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(out, f, indent=1)
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -2,11 +2,14 @@
 
 Reads a machine that ``study_fold.py --machine`` wrote for the same fold and arguments and
 forecasts the fold's test (or, with ``--inner``, selection) pushes from every observed state
-Λ(s_k), h steps ahead, four ways:
+Λ(s_k), h steps ahead, five ways:
 
 * ``belief``: the evaluation's forecast (``cx.forward`` open loop, the belief over states);
 * ``anchor``: the same steps, but after each one the belief is put back on its most likely
   state (a point rollout: does the spread of the belief cost accuracy, or the cells?);
+* ``time``: the belief rollout with the machine's unseen (state, symbol) pairs filled first by
+  :func:`time_backoff` (the state's rows at the nearest observed time step of the same speed),
+  then by the evaluation's back-off;
 * ``cells``: the h-step table of the cells, p(y_{k+h} | Λ(s_k), x_{k+h}) counted on the
   training pushes (no rollout at all: what the cell at k tells about the label h steps later;
   the input symbol fixes the speed and the step);
@@ -14,7 +17,8 @@ forecasts the fold's test (or, with ``--inner``, selection) pushes from every ob
   lookup the machine is compared with.
 
 Each row: accuracy (no mass falls back to the per-symbol distribution, as the evaluation does)
-and the belief's mean largest state probability at that horizon (1 = a point).
+and the belief's mean largest state probability at that horizon (1 = a point; for ``cells``
+the fraction of queries whose (cell, symbol) was seen in training).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/study_forecast.py configs/full_grid.toml \\
         --dataset runs/full_grid/dataset.npz --split start_positions --inner \\

@@ -13,8 +13,9 @@ smoothed log-likelihood as the run does (a second extraction).
     PYTHONPATH=$PWD .venv/bin/python benchmarks/study_fold.py configs/full_grid.toml \\
         --dataset runs/full_grid/dataset.npz --inner --set 'events.scale=[...]' --out w40.json
 
-Writes the scores, the extraction's stop, states, iterations and seconds as JSON (``--out``)
-and prints the machine's, persistence's and Markov's main rows.
+Writes the scores, the extraction's stop, states (after each iteration too), iterations and
+seconds as JSON (``--out``), the machine with ``--machine`` (read by ``study_forecast.py``), and
+prints the machine's, persistence's and Markov's main rows.
 """
 
 from __future__ import annotations

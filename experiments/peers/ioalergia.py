@@ -47,6 +47,7 @@ from experiments.evaluate import (
 from experiments.evaluate.backoff import Lookup, backed_off
 from experiments.evaluate.folds import flat
 from experiments.evaluate.forward import forward_chunked, forward_out, point, shift_rows
+from experiments.evaluate.outcome import outcome_table, outcome_through
 from experiments.peers.common import forecast_predictions, outcome_prediction, with_test
 from experiments.peers.registry import PEERS, PeerSpec
 
@@ -150,15 +151,10 @@ def smm_predictions(
     b0_tr = point(np.full(len(tr), q0, np.int64), n_states)
     _, st_tr = forward_out(table, b0_tr, x_tr, n_y, outputs=tr.padded_outputs())
     final_tr = st_tr[np.arange(len(tr)), np.maximum(len_tr - 1, 0)] * (len_tr > 0)[:, None]
-    table_o = final_tr.T @ np.eye(fd.n_outcomes)[fd.outcome_train]  # [Q, C]
-    row_n = table_o.sum(axis=1, keepdims=True)
-    p_o = np.divide(table_o, row_n, out=np.zeros_like(table_o), where=row_n > 0)
+    p_o = outcome_table(final_tr, fd.outcome_train, fd.n_outcomes)
     _, st_open = forward_out(table, b0, x, n_y)
     b_final = st_open[np.arange(len(te)), np.maximum(length - 1, 0)] * (length > 0)[:, None]
-    b_final = b_final * (row_n[:, 0] > 0)[None, :]  # mass only where the table knows the state
-    po = b_final @ p_o
-    s_o = po.sum(axis=1, keepdims=True)
-    po = np.divide(po, s_o, out=np.zeros_like(po), where=s_o > 0)
+    po = outcome_through(p_o, b_final)
     preds.append(outcome_prediction(method, po, fd, n_states, details))
     return preds
 

@@ -65,7 +65,7 @@ __all__ = [
 ]
 
 POSE_COMPONENTS = ("x", "y", "z", "roll", "pitch", "yaw")
-Strategy = Literal["uncertainty", "random", "stratified"]
+Strategy = Literal["information_gain", "uncertainty", "random", "stratified", "farthest"]
 
 
 # --------------------------------------------------------------------------- experiments' own configs
@@ -294,40 +294,57 @@ class ReportConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ActiveConfig:
-    """Active learning (issues 5 and 12; run by experiments.active.run_active).
+    """Active learning (run by experiments.active.run_active; rules in experiments.active).
 
     initial_pushes: pushes drawn (seeded) before the first extraction, >= 1; the same for every
                     strategy of a seed.
     batch_size:     pushes added per round, >= 1.
     rounds:         number of acquisition rounds, >= 1.
-    strategies:     selection strategies compared, from ("uncertainty", "random", "stratified"):
-                    the machine's action uncertainty (experiments.active.acquire), a uniform draw,
-                    and a uniform draw among the candidates whose (start position, speed) cell,
-                    then start position, then speed is least represented in the training set
-                    (each cell once before any repeats).
-    seeds:          one run per seed and strategy, each >= 0.
-    horizon:        forecast horizon h (steps, >= 1) of the learning curves' forecast metrics.
+    strategies:     selection strategies compared, from ("information_gain", "uncertainty",
+                    "random", "stratified", "farthest"): the expected information gain of the
+                    committee's Dirichlet posteriors, greedy over the batch
+                    (experiments.active.acquire), the machine's action uncertainty, a uniform
+                    draw, a uniform draw among the least represented (start position, speed)
+                    cells (the control every strategy is tested against), and the farthest
+                    point in the action space (z-scored motor features).
+    seeds:          one run per seed and strategy, each >= 0; a seed fixes the held-out and the
+                    initial pushes of every strategy.
+    horizon:        forecast horizon h (steps, >= 1) of the learning curves' forecast metrics;
+                    it must be one of ``[evaluation] horizons`` (the scorer's rows).
     balance_speeds: every strategy draws the initial pushes and each batch as equal shares of
                     every speed of the pool (initial_pushes and batch_size multiples of the number
-                    of speeds), the strategy choosing within each speed. A push's length is set
-                    by its speed (60 / 50 / 40 steps), so then every strategy and seed has the
-                    same number of events at a budget: the same recorded steps per round (a fair
-                    cost), and one XLA compilation of the extractor per budget instead of one
-                    per distinct event count (measured on configs/active.toml's pool, loaded
-                    2-core machine: a first extraction at a new event count took 25-106 s, the
-                    same one compiled 0.01-0.08 s). False: free choice of speed.
+                    of speeds), the strategy choosing within each speed, so every strategy and
+                    seed has the same recorded steps at a budget (a fair cost). False: free
+                    choice of speed.
+    split:          how each seed's held-out pushes are drawn: "pushes" (a seeded share of the
+                    pushes) or "start_positions" (every push of a seeded share of the start
+                    positions: unseen starts); the share is ``[evaluation] held_out_fraction``.
+    committee:      machines the information gain is averaged over, >= 1: the round's machine
+                    with its transition counts taken on bootstrap resamples of the training
+                    pushes (the first: the training pushes themselves).
+    score_pushes:   the held-out pushes each round is scored on: a seeded sample of this many of
+                    the seed's held-out pushes (the same for every strategy; all of them are kept
+                    out of the candidates), or 0 = all of them. The scorer's cost grows with the
+                    held-out steps (every forecast row), which dominate a round on a large pool.
+    prior_strength: α0 > 0, the pseudo-count of the Dirichlet prior of each (state, symbol) pair
+                    (its shape: the back-off distribution of the pair) and of each final state's
+                    outcome (its shape: the training outcome distribution).
     """
 
     initial_pushes: int = 6
     batch_size: int = 6
     rounds: int = 5
-    strategies: tuple[Strategy, ...] = ("uncertainty", "random", "stratified")
+    strategies: tuple[Strategy, ...] = ("information_gain", "uncertainty", "random", "stratified")
     seeds: tuple[int, ...] = tuple(range(10))
     horizon: int = 10
     balance_speeds: bool = True
+    split: Literal["pushes", "start_positions"] = "pushes"
+    committee: int = 3
+    score_pushes: int = 0
+    prior_strength: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("initial_pushes", "batch_size", "rounds", "horizon"):
+        for name in ("initial_pushes", "batch_size", "rounds", "horizon", "committee"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
         allowed = typing.get_args(Strategy)
@@ -345,6 +362,16 @@ class ActiveConfig:
                 raise ValueError(f"seeds: must be >= 0, got {s}")
         if len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"seeds: must be distinct, got {self.seeds}")
+        if self.score_pushes < 0:
+            raise ValueError(f"score_pushes: must be >= 0 (0 = all), got {self.score_pushes}")
+        if self.split not in ("pushes", "start_positions"):
+            raise ValueError(
+                f"split: unknown {self.split!r}; allowed: ('pushes', 'start_positions')"
+            )
+        if not (math.isfinite(self.prior_strength) and self.prior_strength > 0):
+            raise ValueError(
+                f"prior_strength: must be a finite number > 0, got {self.prior_strength}"
+            )
 
 
 def _check_net_int(name: str, v: Any, lo: int, hi: int) -> None:

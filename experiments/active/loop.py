@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import shutil
 import time
 from typing import Any
 
@@ -13,8 +14,15 @@ from tqdm.auto import tqdm
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
-from experiments.active.acquire import action_uncertainty, outcome_table, select_batch
+from experiments.active.acquire import (
+    action_uncertainty,
+    committee_of,
+    information_gain_batch,
+    select_batch,
+)
 from experiments.active.pool import (
+    TAG_COMMITTEE,
+    TAG_HELD,
     TAG_RANDOM,
     TAG_STRATA,
     TAG_TIES,
@@ -24,65 +32,96 @@ from experiments.active.pool import (
     split_pool,
 )
 from experiments.active.report import plot_curves, report_markdown
-from experiments.active.stats import CURVE_METRICS, curves_of, paired_tests, reach, target
+from experiments.active.stats import (
+    CURVE_METRICS,
+    REFERENCE,
+    curves_of,
+    paired_tests,
+    reach,
+    target,
+)
 from experiments.config import ExperimentConfig
 from experiments.evaluate import (
     BASE_MARKOV,
     BASE_NEAREST,
-    BASE_PERSISTENCE,
+    BASE_PER_SYMBOL,
     METHOD_MACHINE,
     MODE_FORECAST,
     MODE_ONE_STEP,
     MODE_OUTCOME,
+    PROB_FLOOR,
     FoldScore,
-    baseline_predictions,
-    fold_scores,
+    fold_data,
     machine_predictions,
+    outcome_table,
+    score_fold,
+    smoothed,
 )
-from experiments.pipeline import fold_data
 from experiments.rundir import RunDir
 from experiments.summary import ActiveSummary
 
-__all__ = ["RoundMetrics", "RoundRecord", "run_active", "select_batch"]
+__all__ = [
+    "RARE_OUTCOMES",
+    "RoundMetrics",
+    "RoundRecord",
+    "rare_outcome_log_likelihood",
+    "run_active",
+]
 
+# The outcome classes whose log-likelihood is its own curve: the rare consequences of a push.
+RARE_OUTCOMES = ("tilted", "flipped")
 # Every number of a round record (the curves' keys; extract_seconds is timing, not a result).
 CURVE_KEYS = (
     *CURVE_METRICS,
+    "one_step_log_likelihood_raw",
+    "one_step_zero_probability",
     "one_step_no_mass",
-    "forecast_no_mass",
-    "outcome_no_mass",
+    "forecast_log_likelihood_raw",
+    "outcome_log_likelihood_raw",
     "markov_one_step_log_likelihood",
+    "per_symbol_one_step_log_likelihood",
     "markov_forecast_log_likelihood",
     "nearest_outcome_accuracy",
     "n_states",
 )
-_TAGS = {"uncertainty": TAG_TIES, "random": TAG_RANDOM, "stratified": TAG_STRATA}
+_TAGS = {
+    "information_gain": TAG_TIES,
+    "uncertainty": TAG_TIES,
+    "random": TAG_RANDOM,
+    "stratified": TAG_STRATA,
+    "farthest": TAG_TIES,
+}
 
 
 @dataclasses.dataclass(frozen=True)
 class RoundMetrics:
-    """A round's machine on the seed's held-out pushes (``experiments.evaluate``'s k-fold modes and
-    scorer on one split), with the Markov / persistence / nearest-neighbour baselines beside it.
+    """A round's machine on the seed's held-out pushes, every number from the evaluation's one
+    scorer (``experiments.evaluate.score_fold`` with the ``[evaluation]`` back-off and smoothing).
 
-    ``*_log_likelihood`` is per scored step (floor ``PROB_FLOOR``); ``*_no_mass`` the fraction of
-    held-out queries the machine has no observed transition for (before the fallback).
-    ``forecast_*`` is open loop ``[active] horizon`` steps ahead from every observed state.
+    ``*_log_likelihood`` is the smoothed log-likelihood per scored step (λ chosen on the round's
+    inner split), ``*_raw`` the unsmoothed one (floor ``PROB_FLOOR``); ``one_step_zero_probability``
+    the share of held-out steps whose true output got probability 0 before the floor;
+    ``*_no_mass`` the share without mass after the back-off. ``forecast_*`` is open loop
+    ``[active] horizon`` steps ahead from every observed state. ``rare_outcome_log_likelihood``:
+    the smoothed outcome log-likelihood over the held-out pushes of the :data:`RARE_OUTCOMES`
+    classes (NaN without one). Markov / per-symbol / nearest neighbour: baselines of the scorer.
     """
 
     one_step_accuracy: float
     one_step_log_likelihood: float
+    one_step_log_likelihood_raw: float
+    one_step_zero_probability: float
     one_step_no_mass: float
     forecast_accuracy: float
     forecast_log_likelihood: float
-    forecast_no_mass: float
+    forecast_log_likelihood_raw: float
     outcome_accuracy: float
     outcome_log_likelihood: float
-    outcome_no_mass: float
-    markov_one_step_accuracy: float
+    outcome_log_likelihood_raw: float
+    rare_outcome_log_likelihood: float
+    n_rare_outcomes: int
     markov_one_step_log_likelihood: float
-    persistence_one_step_accuracy: float
-    persistence_one_step_log_likelihood: float
-    markov_forecast_accuracy: float
+    per_symbol_one_step_log_likelihood: float
     markov_forecast_log_likelihood: float
     nearest_outcome_accuracy: float
     n_states: int
@@ -100,7 +139,10 @@ class RoundMetrics:
 class RoundRecord:
     """``active/<strategy>/seed-<k>/round-<r>.json``: one round of one (strategy, seed).
 
-    metrics: the machine of this round's training set (RoundMetrics).
+    held_out: the seed's held-out pushes (never candidates); scored: those the metrics are
+    measured on (``[active] score_pushes``); metrics: the machine of this round's training set
+    (RoundMetrics); pick_score: each pick's
+    information gain / uncertainty / distance when the strategy has one (else empty).
     """
 
     strategy: str
@@ -109,10 +151,11 @@ class RoundRecord:
     n_pushes: int
     train: list[int]
     held_out: list[int]
+    scored: list[int]
     metrics: RoundMetrics
     picks: list[int]
     pick_actions: list[list[int]]
-    pick_uncertainty: list[float]
+    pick_score: list[float]
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -122,8 +165,32 @@ class RoundRecord:
         return cls(**{**d, "metrics": RoundMetrics.from_dict(d["metrics"])})
 
 
-def _train_key(train) -> str:
-    return hashlib.sha256(np.asarray(sorted(train), dtype=np.int64).tobytes()).hexdigest()[:20]
+def _train_key(train, scored) -> str:
+    """The cache key of a round: its training and its scored pushes."""
+    h = hashlib.sha256(np.asarray(sorted(train), dtype=np.int64).tobytes())
+    h.update(np.asarray(sorted(scored), dtype=np.int64).tobytes())
+    return h.hexdigest()[:20]
+
+
+def rare_outcome_log_likelihood(pred, weight: float, rare: np.ndarray) -> tuple[float, int]:
+    """(mean ln max(p_λ(o), PROB_FLOOR) over the pushes whose true outcome is in ``rare``
+    int[K], their number): ``pred`` the outcome Prediction, ``weight`` its λ (NaN -> 0, the
+    fallback at the pushes without mass only)."""
+    lam = weight if math.isfinite(weight) else 0.0
+    p = smoothed(pred, lam)[:, 0, :]  # [B, C]
+    o = pred.targets[:, 0]
+    sel = np.flatnonzero(np.isin(o, rare))
+    if not len(sel):
+        return math.nan, 0
+    return float(np.mean(np.log(np.maximum(p[sel, o[sel]], PROB_FLOOR)))), len(sel)
+
+
+def _zero_share(pred) -> float:
+    """Share of scored steps whose true label has probability 0 (before the floor)."""
+    p = smoothed(pred, 0.0)
+    valid = pred.targets >= 0
+    b, t = np.nonzero(valid)
+    return float(np.mean(p[b, t, pred.targets[b, t]] <= 0.0)) if len(b) else math.nan
 
 
 def _fit_and_score(
@@ -132,21 +199,20 @@ def _fit_and_score(
     train: np.ndarray,
     held: np.ndarray,
     rd: RunDir,
-    baselines: bool,
 ) -> tuple[cx.Machine, RoundMetrics]:
-    """Extract a machine from the pool pushes ``train``, score it on ``held`` (cached by train set).
+    """Extract a machine from the pool pushes ``train``, score it on ``held`` through
+    ``score_fold`` (cached by both sets; its inner extraction's checkpoints are removed after).
 
-    The events come from ``pipeline.fold_data`` (the one place they are built): the ``[events]``
+    The events come from ``evaluate.fold_data`` (the one place they are built): the ``[events]``
     normaliser is fitted on the training pushes only. The returned machine carries it, so its
     methods take the raw ``pool.starts``; fresh and cached rounds both return it from JSON.
-    ``baselines``: also score the Markov / persistence / nearest-neighbour baselines (NaN
-    otherwise): ~3 s a round on the loaded 2-core machine, so the loop asks for them in the last
-    round only, where the report quotes them.
     """
-    name = f"active/cache/{_train_key(train)}{'-b' if baselines else ''}.json"
+    key = _train_key(train, held)
+    name = f"active/cache/{key}.json"
     if rd.exists(name):
         rec = rd.read_json(name)
         return cx.Machine.from_json(rec["machine"]), RoundMetrics.from_dict(rec["metrics"])
+    ev, h = config.evaluation, config.active.horizon
     fd, norm = fold_data(pool.dataset, config, np.sort(train), np.asarray(held, np.int64))
     events = cx.Events.from_sequences(
         list(fd.train.states), list(fd.train.inputs), list(fd.train.outputs)
@@ -155,45 +221,48 @@ def _fit_and_score(
     result = cx.extract(events, config.extract)
     seconds = time.perf_counter() - t0
     scoring = cx.Machine.from_json(result.machine.to_json())  # as its JSON holds it
-    h = config.active.horizon
-    preds = machine_predictions(
-        scoring, fd, horizons=(h,), filter_outputs=config.evaluation.filter_outputs
-    )
-    if baselines:
-        preds += baseline_predictions(fd, horizons=(h,))
-    by = {(s.method, s.mode, s.horizon): s for s in fold_scores(preds)}
-    missing = FoldScore("", "", None, math.nan, math.nan, math.nan, math.nan, math.nan, 0, 0, 0)
+    scores = score_fold(config, rd, f"active/cache/{key}", scoring, fd)
+    shutil.rmtree(rd / "active" / "cache" / key, ignore_errors=True)
+    by = {s.key: s for s in scores}
+    missing = FoldScore("", "", None, *([math.nan] * 5), 0, 0, 0)
 
     def get(method, mode, horizon=None):
-        key = (method, mode, horizon)
-        return by[key] if method == METHOD_MACHINE else by.get(key, missing)
+        return by.get((method, mode, horizon), missing)
 
     one, fc, out = (
         get(METHOD_MACHINE, MODE_ONE_STEP),
         get(METHOD_MACHINE, MODE_FORECAST, h),
         get(METHOD_MACHINE, MODE_OUTCOME),
     )
-    mk1, ps1, mkf = (
-        get(BASE_MARKOV, MODE_ONE_STEP),
-        get(BASE_PERSISTENCE, MODE_ONE_STEP),
-        get(BASE_MARKOV, MODE_FORECAST, h),
+    p_one, p_out = machine_predictions(
+        scoring,
+        fd,
+        horizons=(),
+        filter_outputs=ev.filter_outputs,
+        backoff=ev.backoff,
+        modes=(MODE_ONE_STEP, MODE_OUTCOME),
     )
+    rare = np.asarray([mp.OUTCOMES.index(o) for o in RARE_OUTCOMES], np.int64)
+    rare_ll, n_rare = rare_outcome_log_likelihood(p_out, out.smoothing_weight, rare)
     metrics = RoundMetrics(
         one_step_accuracy=one.accuracy,
-        one_step_log_likelihood=one.log_likelihood,
+        one_step_log_likelihood=one.log_likelihood_smoothed,
+        one_step_log_likelihood_raw=one.log_likelihood,
+        one_step_zero_probability=_zero_share(p_one),
         one_step_no_mass=one.no_mass_fraction,
         forecast_accuracy=fc.accuracy,
-        forecast_log_likelihood=fc.log_likelihood,
-        forecast_no_mass=fc.no_mass_fraction,
+        forecast_log_likelihood=fc.log_likelihood_smoothed,
+        forecast_log_likelihood_raw=fc.log_likelihood,
         outcome_accuracy=out.accuracy,
-        outcome_log_likelihood=out.log_likelihood,
-        outcome_no_mass=out.no_mass_fraction,
-        markov_one_step_accuracy=mk1.accuracy,
-        markov_one_step_log_likelihood=mk1.log_likelihood,
-        persistence_one_step_accuracy=ps1.accuracy,
-        persistence_one_step_log_likelihood=ps1.log_likelihood,
-        markov_forecast_accuracy=mkf.accuracy,
-        markov_forecast_log_likelihood=mkf.log_likelihood,
+        outcome_log_likelihood=out.log_likelihood_smoothed,
+        outcome_log_likelihood_raw=out.log_likelihood,
+        rare_outcome_log_likelihood=rare_ll,
+        n_rare_outcomes=n_rare,
+        markov_one_step_log_likelihood=get(BASE_MARKOV, MODE_ONE_STEP).log_likelihood_smoothed,
+        per_symbol_one_step_log_likelihood=get(
+            BASE_PER_SYMBOL, MODE_ONE_STEP
+        ).log_likelihood_smoothed,
+        markov_forecast_log_likelihood=get(BASE_MARKOV, MODE_FORECAST, h).log_likelihood_smoothed,
         nearest_outcome_accuracy=get(BASE_NEAREST, MODE_OUTCOME).accuracy,
         n_states=int(result.machine.n_states),
         iterations=result.iterations,
@@ -213,14 +282,70 @@ def _fit_and_score(
     return cx.Machine.from_json(machine_json), metrics
 
 
-def _uncertainty(machine: cx.Machine, pool: ActivePool, train, cand) -> np.ndarray:
-    """``acquire.action_uncertainty`` of the candidates ``cand`` under the round's machine, the
-    outcome table counted on the training pushes' final frames (raw units, as the machine takes)."""
-    train = np.asarray(train, np.int64)
-    finals = np.stack([pool.seqs.states[int(i)][-1] for i in train])
-    outcomes = np.asarray(pool.dataset.outcome, np.int64)[train]
-    table = outcome_table(machine, finals, outcomes, len(mp.OUTCOMES))
-    return action_uncertainty(machine, pool.starts[cand], pool.inputs[cand], table)
+def _pick(
+    config: ExperimentConfig,
+    pool: ActivePool,
+    strategy: str,
+    seed: int,
+    r: int,
+    machine: cx.Machine,
+    train: list[int],
+    held: np.ndarray,
+) -> tuple[list[int], list[float]]:
+    """One batch of ``strategy`` (acquire) from the candidates left: (picks, their scores)."""
+    a = config.active
+    strata = np.asarray(pool.dataset.actions, np.int64)[:, :2]  # (start position, speed)
+    tr = np.asarray(train, np.int64)
+    cand = np.setdiff1d(np.setdiff1d(np.arange(len(pool)), held), tr)
+    gen = rng(config.seed, seed, _TAGS[strategy], r)
+    outcomes = np.asarray(pool.dataset.outcome, np.int64)
+    if strategy == "information_gain":
+        com = committee_of(
+            machine,
+            pool.subset(tr),
+            pool.starts[cand],
+            pool.inputs[cand],
+            outcomes[tr],
+            len(mp.OUTCOMES),
+            len(mp.LABELS),
+            members=a.committee,
+            alpha0=a.prior_strength,
+            gen=rng(config.seed, seed, TAG_COMMITTEE, r),
+        )
+        sel, gain = information_gain_batch(
+            com,
+            cand,
+            a.batch_size,
+            gen,
+            strata=strata[cand],
+            taken=strata[tr],
+            balance=a.balance_speeds,
+        )
+        return [int(i) for i in sel], [float(g) for g in gain]
+    u = None
+    if strategy == "uncertainty":
+        finals = np.stack([pool.seqs.states[int(i)][-1] for i in tr])
+        q = np.asarray(machine.quantize(np.ascontiguousarray(finals)), np.int64)
+        p_o = outcome_table(np.eye(machine.n_states)[q], outcomes[tr], len(mp.OUTCOMES))
+        u = action_uncertainty(machine, pool.starts[cand], pool.inputs[cand], p_o)
+    feats = np.asarray(pool.dataset.motor_features, np.float64)
+    sel = select_batch(
+        strategy,
+        u,
+        cand,
+        a.batch_size,
+        gen,
+        strata=strata[cand],
+        taken=strata[tr],
+        balance=a.balance_speeds,
+        features=feats[cand],
+        taken_features=feats[tr],
+    )
+    score: list[float] = []
+    if u is not None:
+        pos = {int(c): k for k, c in enumerate(cand)}
+        score = [float(u[pos[int(i)]]) for i in sel]
+    return [int(i) for i in sel], score
 
 
 def _run_one(
@@ -234,7 +359,12 @@ def _run_one(
     """All rounds of one (strategy, seed), resuming from the round records on disk."""
     a = config.active
     strata = np.asarray(pool.dataset.actions, np.int64)[:, :2]  # (start position, speed)
-    held, init = split_pool(len(pool), config, seed, strata[:, 1] if a.balance_speeds else None)
+    held, init = split_pool(
+        pool.dataset.actions, config, seed, strata[:, 1] if a.balance_speeds else None
+    )
+    scored = held
+    if 0 < a.score_pushes < len(held):
+        scored = np.sort(rng(config.seed, seed, TAG_HELD, 1).choice(held, a.score_pushes, False))
     d = f"active/{strategy}/seed-{seed}"
     (rd / d).mkdir(parents=True, exist_ok=True)
     records: list[RoundRecord] = []
@@ -246,28 +376,11 @@ def _run_one(
             if rec.train != train:
                 raise ValueError(f"{rd / name}: stored training set differs from the replayed one")
         else:
-            machine, metrics = _fit_and_score(
-                config, pool, np.asarray(train), held, rd, baselines=r == a.rounds
-            )
+            machine, metrics = _fit_and_score(config, pool, np.asarray(train), scored, rd)
             picks: list[int] = []
-            pick_u: list[float] = []
+            score: list[float] = []
             if r < a.rounds:
-                cand = np.setdiff1d(np.setdiff1d(np.arange(len(pool)), held), train)
-                u = _uncertainty(machine, pool, train, cand) if strategy == "uncertainty" else None
-                sel = select_batch(
-                    strategy,
-                    u,
-                    cand,
-                    a.batch_size,
-                    rng(config.seed, seed, _TAGS[strategy], r),
-                    strata=strata[cand],
-                    taken=strata[np.asarray(train, np.int64)],
-                    balance=a.balance_speeds,
-                )
-                picks = [int(i) for i in sel]
-                if u is not None:
-                    pos = {int(c): k for k, c in enumerate(cand)}
-                    pick_u = [float(u[pos[i]]) for i in picks]
+                picks, score = _pick(config, pool, strategy, seed, r, machine, train, held)
             rec = RoundRecord(
                 strategy=strategy,
                 seed=int(seed),
@@ -275,10 +388,11 @@ def _run_one(
                 n_pushes=len(train),
                 train=train,
                 held_out=[int(i) for i in held],
+                scored=[int(i) for i in scored],
                 metrics=metrics,
                 picks=picks,
                 pick_actions=[[int(v) for v in pool.dataset.actions[i]] for i in picks],
-                pick_uncertainty=pick_u,
+                pick_score=score,
             )
             rd.write_json(name, rec.to_dict())
         records.append(rec)
@@ -305,7 +419,12 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     t0 = time.perf_counter()
     pool = build_pool(config, rd, progress=progress)
     speeds = np.asarray(pool.dataset.actions, np.int64)[:, 1] if a.balance_speeds else None
-    split_pool(len(pool), config, a.seeds[0], speeds)  # validate sizes before any extraction
+    if a.horizon not in config.evaluation.horizons:
+        raise ValueError(
+            f"active.horizon={a.horizon}: must be one of evaluation.horizons "
+            f"{list(config.evaluation.horizons)} (the scorer's forecast rows)"
+        )
+    split_pool(pool.dataset.actions, config, a.seeds[0], speeds)  # sizes, before any extraction
     (rd / "active" / "cache").mkdir(parents=True, exist_ok=True)
     bar = (
         tqdm(total=len(a.seeds) * len(a.strategies) * (a.rounds + 1), desc="active rounds")
@@ -322,11 +441,12 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
         if bar is not None:
             bar.close()
     curves = {k: curves_of(records, k) for k in CURVE_KEYS}
-    tests = {
-        f"{s} vs {b}": {k: paired_tests(curves[k], s, b) for k in CURVE_METRICS}
-        for s, b in (("uncertainty", "random"), ("uncertainty", "stratified"))
-        if s in a.strategies and b in a.strategies
-    }
+    others = [s for s in a.strategies if s != REFERENCE]
+    tests = (
+        {k: paired_tests(curves[k], others, REFERENCE) for k in CURVE_METRICS}
+        if REFERENCE in a.strategies and others
+        else {}
+    )
     reached = {k: reach(curves[k]) for k in CURVE_METRICS}
     summary = ActiveSummary(
         out_dir=rd.path,
@@ -351,8 +471,9 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
         seconds=time.perf_counter() - t0,
         extract_seconds_total=_extract_seconds(rd),
         reach=reached,
+        files=("summary.json", "report.md", "learning_curves.png", "curves/", "active/"),
     )
-    plot_curves(curves, a.horizon, rd, "learning_curves.png", config.report.dpi)
+    plot_curves(curves, tests, a.horizon, rd, "learning_curves.png", config.report.dpi)
     rd.write_text("report.md", report_markdown(config, pool, summary))
     rd.write_json("summary.json", summary.to_dict())
     return summary

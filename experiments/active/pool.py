@@ -10,9 +10,11 @@ import numpy as np
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig, canonical_json
 from experiments.events import Sequences, sequences_from_dataset
+from experiments.pipeline import load_dataset_for
 from experiments.rundir import RunDir
 
 __all__ = [
+    "SPLITS",
     "TAG_HELD",
     "TAG_INIT",
     "TAG_RANDOM",
@@ -20,12 +22,16 @@ __all__ = [
     "TAG_TIES",
     "ActivePool",
     "build_pool",
+    "held_out",
     "rng",
     "split_pool",
 ]
 
 # Streams of numpy.random.default_rng([config.seed, seed_k, tag, round]).
 TAG_HELD, TAG_INIT, TAG_TIES, TAG_RANDOM, TAG_STRATA = 1, 2, 3, 4, 5
+TAG_COMMITTEE = 6
+# The held-out kinds of ``[active] split`` (a subset of the evaluation's split kinds).
+SPLITS = ("pushes", "start_positions")
 
 
 def rng(config_seed: int, seed: int, tag: int, r: int = 0) -> np.random.Generator:
@@ -73,7 +79,9 @@ def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     """Simulate the ``[actions]`` pool once (one batched ``mp.simulate``), or reload it.
 
     The dataset is kept in ``active/pool.npz`` with the hash of the simulation config;
-    a stored pool of another config is refused (``ValueError`` naming both hashes).
+    a stored pool of another config is refused (``ValueError`` naming both hashes). A run
+    directory's ``dataset.npz`` simulated with the same config (the pipeline's simulate stage
+    reuses it the same way, ``pipeline.load_dataset_for``) is taken instead of simulating.
     """
     (rd / "active").mkdir(parents=True, exist_ok=True)
     meta_path, data_path = "active/pool.json", "active/pool.npz"
@@ -87,26 +95,66 @@ def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
             )
         dataset = mp.load_dataset(rd / data_path)
     else:
-        dataset = mp.simulate(config.sim_config(), None, progress=progress)
+        dataset = load_dataset_for(config, rd / "dataset.npz")
+        if dataset is None:
+            dataset = mp.simulate(config.sim_config(), None, progress=progress)
         rd.write_with(data_path, dataset.save)
         rd.write_json(meta_path, {"sim_hash": want, "n_pushes": len(dataset.actions)})
     return _pool_from_dataset(dataset, config.events)
 
 
+def _outer_folds(actions: np.ndarray, kind: str, folds: int, seed: int) -> tuple[np.ndarray, ...]:
+    """The held-out pushes of each of ``folds`` seeded folds of the pool's ``actions`` int[N, 3]
+    (start position, speed, angle): ``"pushes"`` a seeded partition of the pushes,
+    ``"start_positions"`` of the start positions (every push of a held-out position is held out)."""
+    gen = np.random.default_rng(seed)
+    n = len(actions)
+    if kind == "pushes":
+        parts = np.array_split(gen.permutation(n), folds)
+        return tuple(np.sort(p).astype(np.int64) for p in parts)
+    if kind == "start_positions":
+        positions = np.unique(actions[:, 0])
+        if folds > len(positions):
+            raise ValueError(
+                f"evaluation.held_out_fraction: {folds} folds of {len(positions)} start positions"
+            )
+        groups = np.array_split(gen.permutation(positions), folds)
+        return tuple(np.flatnonzero(np.isin(actions[:, 0], g)).astype(np.int64) for g in groups)
+    raise ValueError(f"active.split: unknown {kind!r}; allowed: {SPLITS}")
+
+
+def held_out(actions: np.ndarray, config: ExperimentConfig, seed: int) -> np.ndarray:
+    """The seed's held-out pushes int64[H] (sorted): fold 0 of ``round(1 / held_out_fraction)``
+    folds of ``[active] split``'s kind, the partition seeded by ``(config.seed, seed)``."""
+    a, ev = config.active, config.evaluation
+    if a is None:
+        raise ValueError("held_out: the config has no [active] table")
+    if ev.held_out_fraction <= 0:
+        raise ValueError(
+            f"evaluation.held_out_fraction={ev.held_out_fraction}: the active loop needs > 0"
+        )
+    folds = max(2, round(1.0 / ev.held_out_fraction))
+    split_seed = int(rng(config.seed, seed, TAG_HELD).integers(2**31))
+    acts = np.asarray(actions, np.int64).reshape(-1, 3)
+    return np.sort(_outer_folds(acts, a.split, folds, split_seed)[0])
+
+
 def split_pool(
-    n: int, config: ExperimentConfig, seed: int, speeds: np.ndarray | None = None
+    actions: np.ndarray, config: ExperimentConfig, seed: int, speeds: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-seed (held_out int[n_held], initial int[initial_pushes]) pool indices, seeded.
 
-    ``speeds`` int[n] (the pool's speed of every push; ``[active] balance_speeds``): the initial
+    ``actions`` int[N, 3] the pool's actions; the held-out pushes are :func:`held_out`'s.
+    ``speeds`` int[N] (the pool's speed of every push; ``[active] balance_speeds``): the initial
     pushes are equal shares of every speed. Raises ``ValueError`` naming the keys when the pool is
     too small for ``initial_pushes + rounds * batch_size`` candidates or the shares do not divide.
     """
     a = config.active
     if a is None:
         raise ValueError("split_pool: the config has no [active] table")
-    n_held = round(config.evaluation.held_out_fraction * n)
-    n_held = max(n_held, 1) if n >= 2 else 0
+    n = len(actions)
+    held = held_out(actions, config, seed)
+    n_held = len(held)
     need = a.initial_pushes + a.rounds * a.batch_size
     if n - n_held < need:
         raise ValueError(
@@ -115,7 +163,6 @@ def split_pool(
             f"{n - n_held} candidates < active.initial_pushes + active.rounds * active.batch_size "
             f"= {need}; enlarge [actions] or shrink [active]"
         )
-    held = np.sort(rng(config.seed, seed, TAG_HELD).permutation(n)[:n_held])
     cand = np.setdiff1d(np.arange(n), held)
     gen = rng(config.seed, seed, TAG_INIT)
     if speeds is None:

@@ -1,4 +1,4 @@
-"""The active-learning report: one learning-curve figure, one curve table, the paired tests."""
+"""The active-learning report: one learning-curve figure per score, its table, the tests."""
 
 from __future__ import annotations
 
@@ -6,59 +6,106 @@ import math
 
 import numpy as np
 
-from experiments.active.acquire import TIE_DECIMALS
 from experiments.active.pool import ActivePool
-from experiments.active.stats import ALPHA, CURVE_METRICS, PAIRED_TEST
+from experiments.active.stats import ALPHA, CORRECTION, CURVE_METRICS, PAIRED_TEST, REFERENCE
 from experiments.config import ExperimentConfig
 from experiments.evaluate import PROB_FLOOR
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
 from experiments.summary import ActiveSummary
 
-__all__ = ["metric_label", "plot_curves", "report_markdown"]
+__all__ = ["curve_file", "metric_label", "plot_curves", "report_markdown"]
+
+# The band of every curve: the 95 % interval of the mean over seeds (normal approximation).
+BAND_Z = 1.96
 
 
 def metric_label(metric: str, horizon: int) -> str:
     """The display name of a curve metric."""
     return {
         "one_step_accuracy": "one-step accuracy",
-        "one_step_log_likelihood": "one-step log-lik (nats/step)",
+        "one_step_log_likelihood": "one-step log-lik, smoothed (nats/step)",
+        "one_step_log_likelihood_raw": "one-step log-lik, raw (nats/step)",
+        "one_step_zero_probability": "one-step share of p(true) = 0",
         "forecast_accuracy": f"forecast h={horizon} accuracy",
-        "forecast_log_likelihood": f"forecast h={horizon} log-lik (nats/step)",
+        "forecast_log_likelihood": f"forecast h={horizon} log-lik, smoothed (nats/step)",
         "outcome_accuracy": "outcome accuracy",
-        "one_step_no_mass": "one-step no-mass fraction",
+        "outcome_log_likelihood": "outcome log-lik, smoothed (nats/push)",
+        "rare_outcome_log_likelihood": "rare-outcome (tilted, flipped) log-lik, smoothed",
+        "one_step_no_mass": "one-step no-mass share",
     }.get(metric, metric.replace("_", " "))
 
 
-def plot_curves(curves: dict, horizon: int, rd: RunDir, name: str, dpi: int) -> None:
-    """Learning curves (mean ± sd over seeds) of every curve metric, every strategy, one figure."""
+def curve_file(metric: str) -> str:
+    """The run-directory file of one metric's figure."""
+    return f"curves/{metric}.png"
+
+
+def _draw(ax, curves: dict, metric: str, tests: dict) -> None:
+    for strategy, c in curves[metric].items():
+        x, mu = np.array(c["n_pushes"]), np.array(c["mean"], float)
+        band = BAND_Z * np.nan_to_num(np.array(c["sem"], float))
+        (line,) = ax.plot(x, mu, marker="o", ms=3, label=strategy)
+        ax.fill_between(x, mu - band, mu + band, alpha=0.15, color=line.get_color())
+        rows = tests.get(metric, {}).get(strategy, [])
+        won = [k for k, r in enumerate(rows) if r["beats"]]
+        if won:
+            ax.plot(x[won], mu[won], "*", ms=13, color=line.get_color(), mec="k", mew=0.6)
+    ax.set_xlabel("training pushes")
+    ax.grid(alpha=0.3)
+
+
+def plot_curves(
+    curves: dict, tests: dict, horizon: int, rd: RunDir, name: str, dpi: int
+) -> list[str]:
+    """One figure per curve metric (``curve_file``) and all of them in ``name``: mean over seeds,
+    the 95 % band of the mean, a star where a strategy beats the reference (corrected test).
+    Returns the files written."""
     plt = pyplot()
-    metrics = (*CURVE_METRICS, "one_step_no_mass")
-    fig, axes = plt.subplots(2, 3, figsize=(14, 7.5))
-    for ax, metric in zip(axes.ravel(), metrics, strict=True):
-        for strategy, c in curves[metric].items():
-            x, mu = np.array(c["n_pushes"]), np.array(c["mean"])
-            sd = np.nan_to_num(np.array(c["sd"]))
-            ax.plot(x, mu, marker="o", label=strategy)
-            ax.fill_between(x, mu - sd, mu + sd, alpha=0.15)
-        ax.set_xlabel("training pushes")
-        ax.set_title(metric_label(metric, horizon), fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend()
+    (rd / "curves").mkdir(parents=True, exist_ok=True)
     n_seeds = len(next(iter(curves[CURVE_METRICS[0]].values()))["per_seed"])
-    fig.suptitle(f"Active learning, held-out pushes: mean ± sd over {n_seeds} seeds")
+    note = (
+        f"mean over {n_seeds} seeds, band: 95 % of the mean; * beats {REFERENCE} "
+        f"(Holm-corrected p < {ALPHA})"
+    )
+    files = []
+    for metric in CURVE_METRICS:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        _draw(ax, curves, metric, tests)
+        ax.set_title(f"{metric_label(metric, horizon)}\n{note}", fontsize=9)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        rd.write_with(curve_file(metric), lambda p, f=fig: f.savefig(p, dpi=dpi, format="png"))
+        plt.close(fig)
+        files.append(curve_file(metric))
+    over = (*CURVE_METRICS, "one_step_zero_probability")
+    fig, axes = plt.subplots(2, 4, figsize=(19, 8))
+    for ax, metric in zip(axes.ravel(), over, strict=True):
+        _draw(ax, curves, metric, tests)
+        ax.set_title(metric_label(metric, horizon), fontsize=10)
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"Active learning on held-out pushes: {note}")
     fig.tight_layout()
     rd.write_with(name, lambda p: fig.savefig(p, dpi=dpi, format="png"))
     plt.close(fig)
+    return [name, *files]
 
 
 def _p(p: float) -> str:
     return "–" if not math.isfinite(p) else f"{p:.3g}"
 
 
+def _split_text(config: ExperimentConfig) -> str:
+    kind = config.active.split
+    share = config.evaluation.held_out_fraction
+    if kind == "start_positions":
+        return f"every push of a seeded {share:.0%} of the start positions (unseen starts)"
+    return f"a seeded {share:.0%} of the pushes"
+
+
 def report_markdown(config: ExperimentConfig, pool: ActivePool, summary: ActiveSummary) -> str:
-    """report.md of an active-learning run."""
-    a = config.active
+    """report.md of an active-learning run: per score its figure and table side by side."""
+    a, ev = config.active, config.evaluation
     h = a.horizon
     cv = summary.curves
     strategies = list(summary.strategies)
@@ -67,84 +114,59 @@ def report_markdown(config: ExperimentConfig, pool: ActivePool, summary: ActiveS
         "",
         config.description or "",
         "",
-        f"Pool: {len(pool)} simulated pushes (the `[actions]` selection, simulated once; a pick is a "
-        f"lookup of its recorded push). Per seed {summary.n_held_out} pushes are held out and "
-        f"{a.initial_pushes} start the training set, the same for every strategy; then {a.rounds} "
-        f"rounds add {a.batch_size} pushes each. Strategies: {', '.join(strategies)}; "
-        f"{len(a.seeds)} seeds. State: `{', '.join(config.events.components)}` "
-        f"({config.events.normalize}, fitted on each round's training pushes). "
-        "Uncertainty = expected entropy of one predicted output step (the summed output entropy "
-        "over the push's steps) + expected entropy of the predicted outcome class, unobserved "
-        f"transitions at the maximum (`experiments.active.acquire`; ties to 1e-{TIE_DECIMALS} "
-        "nats by the seed). Stratified random: each (start position, speed) once before any "
-        "repeats.",
-        "",
-        "![learning curves](learning_curves.png)",
+        f"Pool: {len(pool)} simulated pushes (the `[actions]` selection, simulated once; a pick is "
+        f"a lookup of its recorded push). Held out per seed: {_split_text(config)} "
+        f"({summary.n_held_out} pushes for the first seed); {a.initial_pushes} pushes start the "
+        f"training set; both the same for every strategy of a seed. Then {a.rounds} rounds add "
+        f"{a.batch_size} pushes each. Strategies: {', '.join(strategies)}; {len(a.seeds)} seeds. "
+        f"State: `{', '.join(config.events.components)}`. Every score is the evaluation's one "
+        f"scorer (`experiments.evaluate.score_fold`: back-off `{ev.backoff}`, log-likelihoods "
+        "smoothed with λ chosen on each round's inner split); the raw log-likelihood and the "
+        "share of steps whose true output got probability 0 are diagnostics. Information gain: "
+        f"Dirichlet posteriors (prior strength {a.prior_strength:g}, the back-off distribution "
+        f"as the prior's shape), averaged over {a.committee} bootstrap count tables, greedy over "
+        "the batch (`experiments.active.acquire`).",
         "",
         "## Result",
         "",
         summary.verdict["target"],
         "",
-    ]
-    lines += [f"- {v}" for k, v in summary.verdict.items() if k != "target"]
-    lines += ["", "## Learning curves (held-out, mean ± sd over seeds)", ""]
-    cols = [*CURVE_METRICS, "one_step_no_mass", "n_states"]
-    lines.append("| pushes | strategy | " + " | ".join(metric_label(m, h) for m in cols) + " |")
-    lines.append("|" + "---|" * (2 + len(cols)))
-    for k, n in enumerate(cv[CURVE_METRICS[0]][strategies[0]]["n_pushes"]):
-        for s in strategies:
-            row = [str(n), s]
-            for m in cols:
-                c = cv[m][s]
-                fmt = ".1f" if m == "n_states" else ".3f"
-                row.append(f"{c['mean'][k]:{fmt}} ± {np.nan_to_num(c['sd'][k]):{fmt}}")
-            lines.append("| " + " | ".join(row) + " |")
-    lines += [
-        "",
-        "Baselines on the same training pushes (mean over seeds, last round): "
-        + "; ".join(
-            f"{s}: Markov one-step log-lik {cv['markov_one_step_log_likelihood'][s]['mean'][-1]:.3f}, "
-            f"Markov forecast h={h} log-lik {cv['markov_forecast_log_likelihood'][s]['mean'][-1]:.3f}, "
-            f"nearest-neighbour outcome accuracy {cv['nearest_outcome_accuracy'][s]['mean'][-1]:.3f}"
-            for s in strategies
-        )
-        + f". Steps without mass fall back to the per-symbol distribution (floor ln {PROB_FLOOR:g}).",
-        "",
-        f"## Paired tests per budget ({PAIRED_TEST}; beats = mean > 0 and p < {ALPHA})",
+        f"Tests: {PAIRED_TEST} of each strategy against {REFERENCE} random at every budget; "
+        f"{CORRECTION} (p_holm); a star in a figure and **beats** in a table: mean difference "
+        f"> 0 and p_holm < {ALPHA}.",
         "",
     ]
-    if summary.comparison:
-        pairs = list(summary.comparison)
-        lines.append(
-            "| metric | pushes | " + " | ".join(f"{p}: mean diff (p)" for p in pairs) + " |"
-        )
-        lines.append("|" + "---|" * (2 + len(pairs)))
-        for m in CURVE_METRICS:
-            for k, n in enumerate(cv[m][strategies[0]]["n_pushes"]):
-                if k == 0:
-                    continue  # round 0 is shared by every strategy: difference 0
-                row = [metric_label(m, h), str(n)]
-                for p in pairs:
-                    t = summary.comparison[p][m][k]
-                    mark = " **beats**" if t["beats"] else (" **loses**" if t["loses"] else "")
-                    row.append(f"{t['mean']:+.4f} ({_p(t['p'])}){mark}")
-                lines.append("| " + " | ".join(row) + " |")
-        rows = [
-            t
-            for p in pairs
-            for m in CURVE_METRICS
-            for t in summary.comparison[p][m][1:]  # round 0 shared
-        ]
-        n_sig = sum(t["beats"] or t["loses"] for t in rows)
+    for metric in CURVE_METRICS:
         lines += [
+            f"## {metric_label(metric, h)}",
             "",
-            f"{n_sig} of these {len(rows)} tests reach p < {ALPHA}; with no difference at all, "
-            f"about {len(rows) * ALPHA:.1f} would by chance (no correction for multiple tests).",
+            f"![{metric}]({curve_file(metric)})",
+            "",
+            "| pushes | "
+            + " | ".join(strategies)
+            + " | "
+            + " | ".join(f"{s} − {REFERENCE} (p_holm)" for s in strategies if s != REFERENCE)
+            + " |",
         ]
-    else:
-        lines.append("Only one strategy: no comparison.")
-    lines += ["", "## Pushes needed to reach random's final score (mean curves)", ""]
-    lines.append("| metric | random's final | " + " | ".join(strategies) + " |")
+        others = [s for s in strategies if s != REFERENCE]
+        lines.append("|" + "---|" * (1 + len(strategies) + len(others)))
+        tests = summary.comparison.get(metric, {})
+        for k, n in enumerate(cv[metric][strategies[0]]["n_pushes"]):
+            row = [str(n)]
+            for s in strategies:
+                c = cv[metric][s]
+                row.append(f"{c['mean'][k]:.3f} ± {np.nan_to_num(c['sd'][k]):.3f}")
+            for s in others:
+                if s not in tests:
+                    row.append("–")
+                    continue
+                t = tests[s][k]
+                mark = " **beats**" if t["beats"] else (" **loses**" if t["loses"] else "")
+                row.append(f"{t['mean']:+.4f} ({_p(t['p_holm'])}){mark}")
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    lines += [f"## Pushes needed to reach {REFERENCE}'s final score (mean curves)", ""]
+    lines.append(f"| metric | {REFERENCE}'s final | " + " | ".join(strategies) + " |")
     lines.append("|" + "---|" * (2 + len(strategies)))
     for m in CURVE_METRICS:
         r = summary.reach.get(m)
@@ -159,12 +181,33 @@ def report_markdown(config: ExperimentConfig, pool: ActivePool, summary: ActiveS
                 else f"{v['n_pushes']} ({v['fewer']:.0%} fewer)"
             )
         lines.append("| " + " | ".join(row) + " |")
+    diag = ("one_step_log_likelihood_raw", "one_step_zero_probability", "n_states")
+    lines += ["", "## Diagnostics (mean ± sd over seeds)", ""]
+    lines.append("| pushes | strategy | " + " | ".join(metric_label(m, h) for m in diag) + " |")
+    lines.append("|" + "---|" * (2 + len(diag)))
+    for k, n in enumerate(cv[diag[0]][strategies[0]]["n_pushes"]):
+        for s in strategies:
+            cells = [
+                f"{cv[m][s]['mean'][k]:.3f} ± {np.nan_to_num(cv[m][s]['sd'][k]):.3f}" for m in diag
+            ]
+            lines.append(f"| {n} | {s} | " + " | ".join(cells) + " |")
     lines += [
+        "",
+        "Baselines of the scorer on the same training pushes (mean over seeds, last round): "
+        + "; ".join(
+            f"{s}: Markov one-step {cv['markov_one_step_log_likelihood'][s]['mean'][-1]:.3f}, "
+            f"per-symbol one-step {cv['per_symbol_one_step_log_likelihood'][s]['mean'][-1]:.3f}, "
+            f"Markov h={h} {cv['markov_forecast_log_likelihood'][s]['mean'][-1]:.3f} (smoothed "
+            f"nats/step), nearest-neighbour outcome accuracy "
+            f"{cv['nearest_outcome_accuracy'][s]['mean'][-1]:.3f}"
+            for s in strategies
+        )
+        + f". Log-likelihood floor ln {PROB_FLOOR:g}.",
         "",
         f"Wall time of this process: {summary.seconds:.1f} s (a resumed run counts only its own "
         f"part); extraction time summed over all distinct training sets: "
-        f"{summary.extract_seconds_total:.1f} s (nearly all XLA compilation for each new event "
-        "count). Round records: `active/<strategy>/seed-<k>/round-<r>.json`.",
+        f"{summary.extract_seconds_total:.1f} s. Round records: "
+        "`active/<strategy>/seed-<k>/round-<r>.json`.",
         "",
     ]
     return "\n".join(lines)

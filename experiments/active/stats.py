@@ -1,14 +1,17 @@
-"""Active-learning statistics: learning curves over seeds, paired tests per budget, the target.
+"""Active-learning statistics: learning curves over seeds, corrected paired tests, the target.
 
-Every comparison is paired by seed (the strategies of one seed share the pool, the held-out pushes
-and the initial pushes) and tested at each budget with :data:`PAIRED_TEST` (two-sided p,
-``experiments.evaluate.paired_p``). A strategy **beats** another at a budget only where its mean
-difference is > 0 and p < :data:`ALPHA`; all curve metrics are higher-is-better.
+Every comparison is against stratified random (:data:`REFERENCE`, the control to beat), paired
+by seed (the strategies of one seed share the pool, the held-out pushes and the initial pushes)
+and tested at each budget with :data:`PAIRED_TEST`. The p-values of one metric -- every other
+strategy at every budget after the shared first one -- are one family, corrected by Holm's
+step-down method (:func:`holm`). A strategy **beats** the reference at a budget where its mean
+difference is > 0 and the corrected p < :data:`ALPHA`; all curve metrics are higher-is-better.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -17,70 +20,103 @@ from experiments.evaluate import paired_p
 
 __all__ = [
     "ALPHA",
+    "CORRECTION",
     "CURVE_METRICS",
     "FEWER_TARGET",
     "PAIRED_TEST",
+    "REFERENCE",
     "curves_of",
+    "holm",
     "paired_tests",
     "reach",
     "target",
 ]
 
 ALPHA = 0.05
-FEWER_TARGET = 0.30  # issue 12 item 5: random's final score with >= 30 % fewer pushes
+FEWER_TARGET = 0.30  # the reference's final score with >= 30 % fewer pushes
+REFERENCE = "stratified"
 PAIRED_TEST = "paired t-test over seeds (scipy.stats.ttest_rel, two-sided)"
-# The learning curves' metrics (held-out, issue 12 item 3), all higher-is-better.
+CORRECTION = "Holm step-down over every strategy and budget of a metric"
+# The learning curves' metrics (held-out, smoothed log-likelihoods), all higher-is-better.
 CURVE_METRICS = (
-    "one_step_accuracy",
     "one_step_log_likelihood",
-    "forecast_accuracy",
+    "one_step_accuracy",
     "forecast_log_likelihood",
+    "forecast_accuracy",
+    "outcome_log_likelihood",
     "outcome_accuracy",
+    "rare_outcome_log_likelihood",
 )
 
 
 def curves_of(records: dict[str, list[list[dict]]], key: str) -> dict[str, dict[str, list[float]]]:
-    """{strategy: {"n_pushes", "mean", "sd" (ddof 1; NaN for one seed), "per_seed" [seed][round]}}."""
+    """{strategy: {"n_pushes", "mean", "sd" (ddof 1; NaN for one seed), "sem", "per_seed"
+    [seed][round]}}; NaN values (a seed without any held-out push of a class) are left out."""
     out = {}
     for strategy, per_seed in records.items():
         vals = np.array([[rec["metrics"][key] for rec in recs] for recs in per_seed], dtype=float)
-        sd = np.std(vals, axis=0, ddof=1) if len(vals) > 1 else np.full(vals.shape[1], math.nan)
+        n = np.isfinite(vals).sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(n > 0, np.nansum(vals, axis=0) / np.maximum(n, 1), math.nan)
+            dev = np.where(np.isfinite(vals), vals - mean[None, :], 0.0)
+            sd = np.where(n > 1, np.sqrt((dev**2).sum(axis=0) / np.maximum(n - 1, 1)), math.nan)
         out[strategy] = {
             "n_pushes": [int(rec["n_pushes"]) for rec in per_seed[0]],
-            "mean": np.mean(vals, axis=0).tolist(),
+            "mean": mean.tolist(),
             "sd": sd.tolist(),
+            "sem": (sd / np.sqrt(np.maximum(n, 1))).tolist(),
             "per_seed": vals.tolist(),
         }
     return out
 
 
-def paired_tests(curves: dict, a: str, b: str) -> list[dict[str, Any]]:
-    """Per budget: ``a`` minus ``b`` paired by seed -> {"n_pushes", "mean", "sd", "p", "better",
-    "worse", "n_seeds", "beats" (mean > 0 and p < ALPHA), "loses" (mean < 0 and p < ALPHA)}."""
-    u, r = np.asarray(curves[a]["per_seed"]), np.asarray(curves[b]["per_seed"])
-    out = []
-    for k, n in enumerate(curves[a]["n_pushes"]):
-        d = u[:, k] - r[:, k]
-        p = paired_p(u[:, k], r[:, k])
-        mean = float(np.mean(d))
-        sig = math.isfinite(p) and p < ALPHA
-        out.append(
-            {
-                "n_pushes": int(n),
-                "mean": mean,
-                "sd": float(np.std(d, ddof=1)) if len(d) > 1 else math.nan,
-                "p": p,
-                "better": int(np.sum(d > 0)),
-                "worse": int(np.sum(d < 0)),
-                "n_seeds": len(d),
-                "beats": bool(sig and mean > 0),
-                "loses": bool(sig and mean < 0),
-            }
-        )
-    return out
+def holm(p: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (NaN stays NaN and is not counted in the family)."""
+    p = np.asarray(p, np.float64)
+    ok = np.flatnonzero(np.isfinite(p))
+    adj = np.full(len(p), math.nan)
+    order = ok[np.argsort(p[ok], kind="stable")]
+    m, run = len(order), 0.0
+    for k, i in enumerate(order):
+        run = max(run, min(1.0, (m - k) * p[i]))
+        adj[i] = run
+    return adj.tolist()
 
 
-def reach(curves: dict, reference: str = "random") -> dict[str, Any] | None:
+def paired_tests(curves: dict, strategies: Sequence[str], reference: str) -> dict[str, list]:
+    """Per strategy and budget, the strategy minus ``reference`` paired by seed ->
+    {strategy: [{"n_pushes", "mean", "sd", "p" (uncorrected), "p_holm", "better", "worse",
+    "n_seeds", "beats" (mean > 0 and p_holm < ALPHA), "loses"}]}; the first budget (shared by
+    every strategy) is reported but not tested."""
+    ref = np.asarray(curves[reference]["per_seed"])
+    rows: dict[str, list[dict[str, Any]]] = {}
+    for s in strategies:
+        u = np.asarray(curves[s]["per_seed"])
+        rows[s] = []
+        for k, n in enumerate(curves[s]["n_pushes"]):
+            d = u[:, k] - ref[:, k]
+            d = d[np.isfinite(d)]
+            rows[s].append(
+                {
+                    "n_pushes": int(n),
+                    "mean": float(np.mean(d)) if len(d) else math.nan,
+                    "sd": float(np.std(d, ddof=1)) if len(d) > 1 else math.nan,
+                    "p": paired_p(u[:, k], ref[:, k]) if k > 0 else math.nan,
+                    "better": int(np.sum(d > 0)),
+                    "worse": int(np.sum(d < 0)),
+                    "n_seeds": len(d),
+                }
+            )
+    flat = [r for s in strategies for r in rows[s]]
+    for r, q in zip(flat, holm([r["p"] for r in flat]), strict=True):
+        sig = math.isfinite(q) and q < ALPHA
+        r["p_holm"] = q
+        r["beats"] = bool(sig and r["mean"] > 0)
+        r["loses"] = bool(sig and r["mean"] < 0)
+    return rows
+
+
+def reach(curves: dict, reference: str = REFERENCE) -> dict[str, Any] | None:
     """Pushes each strategy needs for its mean curve to reach ``reference``'s final mean.
 
     {"target": the reference's mean at its last budget, "final_pushes": that budget,
@@ -115,58 +151,57 @@ def reach(curves: dict, reference: str = "random") -> dict[str, Any] | None:
 
 
 def _budgets(rows: list[dict], key: str) -> str:
-    ns = [str(r["n_pushes"]) for r in rows if r[key]]
+    ns = [str(r["n_pushes"]) for r in rows if r.get(key)]
     return f"{', '.join(ns)} pushes" if ns else "no budget"
 
 
-def target(curves: dict, tests: dict, reached: dict) -> dict[str, str]:
-    """The worded result: one line per (comparison, metric) and the issue's target, plainly."""
+def target(curves: dict, tests: dict, reached: dict, strategy: str = "information_gain") -> dict:
+    """The worded result: one line per (strategy, metric) against the reference, and the target
+    (``strategy`` reaches the reference's final smoothed one-step log-likelihood with >=
+    FEWER_TARGET fewer pushes and beats it on the rare-outcome log-likelihood at some budget)."""
     out: dict[str, str] = {}
-    for pair, per_metric in tests.items():
-        for metric, rows in per_metric.items():
+    for metric, per in tests.items():
+        for s, rows in per.items():
             last = rows[-1]
-            out[f"{pair}: {metric}"] = (
-                f"{pair}, {metric.replace('_', ' ')}: beats at {_budgets(rows, 'beats')}, "
-                f"loses at {_budgets(rows, 'loses')} (p < {ALPHA}, {PAIRED_TEST}); at "
-                f"{last['n_pushes']} pushes {last['mean']:+.4f} (better on {last['better']} / "
-                f"{last['n_seeds']} seeds, p = {last['p']:.3g})."
+            out[f"{s} vs {REFERENCE}: {metric}"] = (
+                f"{s} vs {REFERENCE}, {metric.replace('_', ' ')}: beats at "
+                f"{_budgets(rows, 'beats')}, loses at {_budgets(rows, 'loses')} (Holm-corrected "
+                f"p < {ALPHA}); at {last['n_pushes']} pushes {last['mean']:+.4f} (better on "
+                f"{last['better']} / {last['n_seeds']} seeds, p = {last['p']:.3g}, corrected "
+                f"{last['p_holm']:.3g})."
             )
     r = reached.get("one_step_log_likelihood")
-    if r is None or "uncertainty" not in r["strategies"]:
-        out["target"] = "Target not evaluated: needs the uncertainty and random strategies."
+    rare = tests.get("rare_outcome_log_likelihood", {}).get(strategy)
+    if r is None or strategy not in r["strategies"] or rare is None:
+        out["target"] = f"Target not evaluated: needs the {strategy} and {REFERENCE} strategies."
         return out
-    u = r["strategies"]["uncertainty"]
+    u = r["strategies"][strategy]
     first = r["first_pushes"]
-    # Reached at the shared initial pushes: random's final score is no better than where every
-    # strategy started, so "fewer pushes" measures nothing; not counted as meeting the target.
     degenerate = u["n_pushes"] == first
     fewer_ok = not degenerate and u["fewer"] is not None and u["fewer"] >= FEWER_TARGET - 1e-12
-    strat = tests.get("uncertainty vs stratified", {}).get("one_step_log_likelihood")
-    beats_strat = bool(strat and strat[-1]["beats"])
+    beats = [row for row in rare if row["beats"]]
     reach_txt = (
-        f"reaches random's final one-step log-likelihood ({r['target']:.3f} nats at "
-        f"{r['final_pushes']} pushes) at {u['n_pushes']} pushes ({u['fewer']:.0%} fewer; its "
-        f"values there vs random's final, p = {u['p_vs_final']:.3g})"
+        f"reaches {REFERENCE}'s final smoothed one-step log-likelihood ({r['target']:.3f} nats "
+        f"at {r['final_pushes']} pushes) at {u['n_pushes']} pushes ({u['fewer']:.0%} fewer)"
         if u["n_pushes"] is not None
-        else f"never reaches random's final one-step log-likelihood ({r['target']:.3f} nats)"
-    )
-    strat_txt = (
-        "no stratified run"
-        if strat is None
-        else (
-            f"against stratified random at {strat[-1]['n_pushes']} pushes "
-            f"{strat[-1]['mean']:+.4f} nats, p = {strat[-1]['p']:.3g}"
-        )
+        else f"never reaches {REFERENCE}'s final smoothed one-step log-likelihood "
+        f"({r['target']:.3f} nats)"
     )
     if degenerate:
-        reach_txt += (
-            f" -- the shared {first} initial pushes: random's final score is no better than the "
-            "start, so this is no saving"
-        )
-    met = fewer_ok and beats_strat
+        reach_txt += f" -- the shared {first} initial pushes, so no saving"
+    best = max(rare[1:], key=lambda row: row["mean"] if math.isfinite(row["mean"]) else -math.inf)
+    rare_txt = (
+        f"beats it on the rare-outcome log-likelihood at {_budgets(rare, 'beats')}"
+        if beats
+        else f"does not beat it on the rare-outcome log-likelihood at any budget (best: "
+        f"{best['mean']:+.3f} nats at {best['n_pushes']} pushes, corrected p = "
+        f"{best['p_holm']:.3g})"
+    )
+    met = fewer_ok and bool(beats)
     out["target"] = (
-        f"Target (uncertainty reaches random's final one-step log-likelihood with >= "
-        f"{FEWER_TARGET:.0%} fewer pushes and beats stratified random at p < {ALPHA}): "
-        f"**{'met' if met else 'not met'}**. Uncertainty {reach_txt}; {strat_txt}."
+        f"Target ({strategy} reaches {REFERENCE} random's final smoothed one-step "
+        f"log-likelihood with >= {FEWER_TARGET:.0%} fewer pushes and beats it on the rare-outcome "
+        f"log-likelihood at some budget, Holm-corrected p < {ALPHA}): "
+        f"**{'met' if met else 'not met'}**. {strategy} {reach_txt}; it {rare_txt}."
     )
     return out

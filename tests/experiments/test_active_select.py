@@ -1,4 +1,5 @@
-"""Active learning without simulation: uncertainty, batch selection, splits, the paired tests."""
+"""Active learning without simulation: information gain, uncertainty, batch selection, splits,
+the corrected paired tests."""
 
 import math
 import types
@@ -7,9 +8,16 @@ import numpy as np
 import pytest
 from support.machines import HandMachine
 
+import cryssmex_jax as cx
 from experiments.active import action_uncertainty, select_batch, split_pool
-from experiments.active.acquire import outcome_table
-from experiments.active.stats import paired_tests, reach, target
+from experiments.active.acquire import (
+    committee_of,
+    dirichlet_information,
+    information_gain_batch,
+)
+from experiments.active.pool import held_out
+from experiments.active.stats import holm, paired_tests, reach, target
+from experiments.evaluate import outcome_table
 
 
 def test_uncertainty_selection_highest_first_ties_by_seed():
@@ -39,29 +47,52 @@ def test_random_selection_is_seeded_and_without_replacement():
 def test_selection_errors_name_the_problem():
     with pytest.raises(ValueError, match="batch_size"):
         select_batch("random", None, np.arange(3), 4, np.random.default_rng(0))
-    with pytest.raises(ValueError, match="strategies"):
+    with pytest.raises(ValueError, match="unknown strategy .entropy."):
         select_batch("entropy", np.zeros(3), np.arange(3), 1, np.random.default_rng(0))
 
 
-def _cfg(initial=2, batch=2, rounds=2, frac=0.25, seed=0):
+def _cfg(initial=2, batch=2, rounds=2, frac=0.25, seed=0, split="pushes"):
     return types.SimpleNamespace(
         seed=seed,
-        active=types.SimpleNamespace(initial_pushes=initial, batch_size=batch, rounds=rounds),
+        active=types.SimpleNamespace(
+            initial_pushes=initial, batch_size=batch, rounds=rounds, split=split
+        ),
         evaluation=types.SimpleNamespace(held_out_fraction=frac),
     )
 
 
+def _actions(n, positions=4, speeds=1):
+    """int[n, 3] (start position, speed, angle) of a made-up pool."""
+    k = np.arange(n)
+    return np.stack([k % positions, (k // positions) % speeds, k], axis=1)
+
+
 def test_split_is_fixed_per_seed_and_disjoint():
-    held, init = split_pool(20, _cfg(), seed=3)
-    held2, init2 = split_pool(20, _cfg(), seed=3)
+    acts = _actions(20)
+    held, init = split_pool(acts, _cfg(), seed=3)
+    held2, init2 = split_pool(acts, _cfg(), seed=3)
     np.testing.assert_array_equal(held, held2)
     np.testing.assert_array_equal(init, init2)
     assert len(held) == 5 and len(init) == 2 and not set(held) & set(init)
-    assert not np.array_equal(split_pool(20, _cfg(), seed=4)[0], held)
+    assert not np.array_equal(split_pool(acts, _cfg(), seed=4)[0], held)
     with pytest.raises(
         ValueError, match=r"active.initial_pushes \+ active.rounds \* active.batch_size"
     ):
-        split_pool(8, _cfg(initial=4, batch=2, rounds=2), seed=0)
+        split_pool(_actions(8), _cfg(initial=4, batch=2, rounds=2), seed=0)
+
+
+def test_start_position_split_holds_out_every_push_of_its_positions():
+    acts = _actions(40, positions=10)
+    cfg = _cfg(frac=0.2, split="start_positions")
+    held = held_out(acts, cfg, seed=1)
+    pos = set(acts[held, 0].tolist())
+    assert len(pos) == 2  # a fifth of the 10 start positions
+    rest = np.setdiff1d(np.arange(40), held)
+    assert not pos & set(acts[rest, 0].tolist())  # unseen starts: no training push has them
+    others = {frozenset(acts[held_out(acts, cfg, seed=s), 0].tolist()) for s in range(6)}
+    assert len(others) > 1  # the held-out positions change with the seed
+    with pytest.raises(ValueError, match="unknown 'angles'"):
+        held_out(acts, _cfg(split="angles"), seed=0)
 
 
 def test_stratified_takes_every_cell_once_before_any_repeat():
@@ -94,8 +125,9 @@ def test_action_uncertainty_rule():
     )
     # outcome counts of training pushes ending in q0: 3 x class 2; in q1: class 0 and class 1
     finals = np.array([[-1.0, 0.0]] * 3 + [[1.0, 0.0]] * 2)
-    table = outcome_table(machine, finals, np.array([2, 2, 2, 0, 1]), 4)
-    np.testing.assert_array_equal(table, [[0, 0, 3, 0], [1, 1, 0, 0], [0, 0, 0, 0]])
+    q = machine.quantize(finals)
+    table = outcome_table(np.eye(3)[q], np.array([2, 2, 2, 0, 1]), 4)
+    np.testing.assert_array_equal(table, [[0, 0, 1, 0], [0.5, 0.5, 0, 0], [0, 0, 0, 0]])
     starts = np.array([[-1.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, 9.0]])
     inputs = np.array([[0, 0, -1], [1, 1, 1], [0, 0, 0], [0, 0, 0]])
     u = action_uncertainty(machine, starts, inputs, table)
@@ -115,72 +147,179 @@ def _curves(per_seed: dict[str, list[list[float]]], n_pushes=(2, 4, 6)) -> dict:
     }
 
 
-def test_paired_tests_beat_only_at_p_below_005():
+def test_holm_adjusts_step_down_and_keeps_order():
+    adj = holm([0.01, 0.04, 0.03, math.nan, 0.5])
+    # 4 tests: 0.01 * 4, then max(0.04, 0.03 * 3) = 0.09, max(0.09, 0.04 * 2), 0.5 * 1
+    assert adj[0] == pytest.approx(0.04) and adj[2] == pytest.approx(0.09)
+    assert adj[1] == pytest.approx(0.09) and adj[4] == pytest.approx(0.5)
+    assert math.isnan(adj[3])
+
+
+def test_paired_tests_beat_only_at_corrected_p_below_005():
     rng = np.random.default_rng(0)
     base = rng.normal(0.5, 0.05, size=(10, 3))
     noise = rng.normal(0.0, 0.01, size=(10, 3))
     better = base + np.array([0.0, 0.05, 0.1]) + noise * np.array([0, 1, 1])
-    c = _curves({"uncertainty": better.tolist(), "random": base.tolist()})
-    rows = paired_tests(c, "uncertainty", "random")
+    c = _curves({"uncertainty": better.tolist(), "stratified": base.tolist()})
+    rows = paired_tests(c, ["uncertainty"], "stratified")["uncertainty"]
     assert [r["n_pushes"] for r in rows] == [2, 4, 6]
-    assert rows[0]["p"] == 1.0 and not rows[0]["beats"]  # shared round 0: difference 0
-    assert rows[2]["beats"] and rows[2]["p"] < 1e-6 and rows[2]["better"] == 10
-    # the issue's case: 5 seeds, mean difference 2.3 standard errors -> p ~ 0.08: no "beats"
+    assert math.isnan(rows[0]["p"]) and not rows[0]["beats"]  # the shared first budget
+    assert rows[2]["beats"] and rows[2]["p_holm"] < 1e-5 and rows[2]["better"] == 10
+    assert rows[2]["p_holm"] >= rows[2]["p"]
+    # 5 seeds, mean difference 3 standard errors: p ~ 0.04 alone, not after Holm over 4 tests
     d = np.array([1.0, -0.6, 1.4, 0.2, 1.5])
-    d = (d - d.mean()) / d.std(ddof=1)  # sd 1, mean 0
-    d = d + 2.3 / math.sqrt(5)  # mean = 2.3 SE
-    u = (0.5 + 0.01 * d)[:, None] * np.ones((1, 2))
-    r = 0.5 * np.ones((5, 2))
-    two_se = paired_tests(_curves({"u": u.tolist(), "r": r.tolist()}, (2, 4)), "u", "r")[1]
-    assert 0.05 < two_se["p"] < 0.1 and not two_se["beats"] and two_se["better"] >= 4
-    worse = paired_tests(c, "random", "uncertainty")[2]
+    d = (d - d.mean()) / d.std(ddof=1) + 3.0 / math.sqrt(5)
+    u = (0.5 + 0.01 * d)[:, None] * np.ones((1, 3))
+    r = 0.5 * np.ones((5, 3))
+    c2 = _curves({"u": u.tolist(), "v": u.tolist(), "r": r.tolist()})
+    out = paired_tests(c2, ["u", "v"], "r")
+    assert out["u"][1]["p"] < 0.05 and out["u"][1]["p_holm"] > 0.05 and not out["u"][1]["beats"]
+    worse = paired_tests(c, ["stratified"], "uncertainty")["stratified"][2]
     assert worse["loses"] and not worse["beats"]
 
 
 def test_reach_and_the_target_are_worded_by_the_numbers():
     seeds = 6
+    n = (6, 12, 18, 24)
     ramp = np.array([-3.0, -2.0, -1.5, -1.2])
     jitter = np.linspace(-0.01, 0.01, seeds)[:, None]
-    curves = {
-        "uncertainty": _curves(
-            {"uncertainty": (ramp + np.array([0, 1.0, 1.2, 1.3]) + jitter).tolist()},
-            (6, 12, 18, 24),
-        )["uncertainty"],
-        "random": _curves({"random": (ramp + 0 * jitter).tolist()}, (6, 12, 18, 24))["random"],
-        "stratified": _curves({"s": (ramp + 0.4 + 0 * jitter).tolist()}, (6, 12, 18, 24))["s"],
-    }
-    r = reach(curves)
-    assert r["target"] == pytest.approx(-1.2) and r["final_pushes"] == 24
-    assert r["strategies"]["uncertainty"]["n_pushes"] == 12  # -1.0 >= -1.2 already at 12
-    assert r["strategies"]["random"]["n_pushes"] == 24
-    assert r["strategies"]["stratified"]["fewer"] == pytest.approx(0.25)  # 18 of 24
-    tests = {
-        "uncertainty vs random": {
-            "one_step_log_likelihood": paired_tests(curves, "uncertainty", "random")
-        },
-        "uncertainty vs stratified": {
-            "one_step_log_likelihood": paired_tests(curves, "uncertainty", "stratified")
-        },
-    }
-    words = target(curves, tests, {"one_step_log_likelihood": r})
-    assert "**met**" in words["target"] and "50% fewer" in words["target"]
-    assert "beats at 12, 18, 24 pushes" in words["uncertainty vs random: one_step_log_likelihood"]
-    # without a significant win over stratified random the target is not met
-    flat = {**curves, "stratified": curves["uncertainty"]}
-    tests["uncertainty vs stratified"]["one_step_log_likelihood"] = paired_tests(
-        flat, "uncertainty", "stratified"
+    gain = ramp + np.array([0, 1.0, 1.2, 1.3]) + jitter
+    one = _curves(
+        {"information_gain": gain.tolist(), "stratified": (ramp + 0 * jitter).tolist()}, n
     )
-    assert "**not met**" in target(flat, tests, {"one_step_log_likelihood": r})["target"]
-    # random's final no better than the shared start: reached "at once" is no saving
+    r = reach(one)
+    assert r["target"] == pytest.approx(-1.2) and r["final_pushes"] == 24
+    assert r["strategies"]["information_gain"]["n_pushes"] == 12  # -1.0 >= -1.2 already at 12
+    assert r["strategies"]["stratified"]["n_pushes"] == 24
+    rare_up = _curves(
+        {"information_gain": gain.tolist(), "stratified": (ramp + 0 * jitter).tolist()}, n
+    )
+    rare_flat = _curves(
+        {"information_gain": (ramp + jitter).tolist(), "stratified": (ramp + jitter).tolist()}, n
+    )
+    ig = ["information_gain"]
+    tests = {
+        "one_step_log_likelihood": paired_tests(one, ig, "stratified"),
+        "rare_outcome_log_likelihood": paired_tests(rare_up, ig, "stratified"),
+    }
+    words = target(one, tests, {"one_step_log_likelihood": r})
+    assert "**met**" in words["target"] and "50% fewer" in words["target"]
+    assert (
+        "beats at 12, 18, 24 pushes"
+        in words["information_gain vs stratified: one_step_log_likelihood"]
+    )
+    # without a corrected win on the rare outcomes the target is not met
+    tests["rare_outcome_log_likelihood"] = paired_tests(rare_flat, ig, "stratified")
+    words = target(one, tests, {"one_step_log_likelihood": r})["target"]
+    assert "**not met**" in words and "does not beat it on the rare-outcome" in words
+    # the reference's final no better than the shared start: reached "at once" is no saving
     down = {
         s: {**c, "mean": c["mean"][::-1], "per_seed": [v[::-1] for v in c["per_seed"]]}
-        for s, c in curves.items()
+        for s, c in one.items()
     }
-    tests["uncertainty vs stratified"]["one_step_log_likelihood"] = paired_tests(
-        down, "uncertainty", "stratified"
-    )
+    tests["rare_outcome_log_likelihood"] = paired_tests(rare_up, ig, "stratified")
     words = target(down, tests, {"one_step_log_likelihood": reach(down)})["target"]
     assert "**not met**" in words and "no saving" in words
+
+
+def _two_state_machine():
+    """q0 at x < 0: x0 -> y1 (7 times) or y2 (once); q1 at x > 0: x0 -> y1 or y3 (1 + 1)."""
+    return HandMachine(
+        rows=[(0, 0, 1, 0, 7), (0, 0, 2, 0, 1), (1, 0, 1, 1, 1), (1, 0, 3, 1, 1)],
+        vectors={0: [[-1.0, 0.0]], 1: [[1.0, 0.0]]},
+        n_outputs=5,
+        n_inputs=3,
+    )
+
+
+class _Seqs:
+    """The Sequences fields the committee reads (states [T + 1, D], inputs [T], outputs [T])."""
+
+    def __init__(self, states, inputs, outputs):
+        self.states, self.inputs, self.outputs = states, inputs, outputs
+
+    def __len__(self):
+        return len(self.states)
+
+
+def _train(machine, starts, inputs) -> _Seqs:
+    """Training pushes that stay in their start state and reproduce the machine's counts."""
+    states, ins, outs = [], [], []
+    rows = machine.transitions
+    for s, xs in zip(starts, inputs, strict=True):
+        q = int(machine.quantize(np.asarray([s]))[0])
+        at = np.flatnonzero((rows.q == q) & (rows.x == xs[0]))
+        states.append(np.asarray([s] * (len(xs) + 1), np.float64))
+        ins.append(np.asarray(xs, np.int64))
+        outs.append(np.repeat(rows.y[at], rows.count[at])[: len(xs)])
+    return _Seqs(states, ins, outs)
+
+
+def test_dirichlet_information_is_the_one_draw_mutual_information():
+    # Dirichlet(1, 1): I = ln 2 - psi(3) + psi(2) = ln 2 - 1/2
+    i = dirichlet_information(np.array([0.5, 0.5]), np.array([0, 0]), np.array([2.0]))
+    assert i[0] == pytest.approx(math.log(2) - 0.5)
+    # more pseudo-counts -> less to learn; a point mass -> nothing
+    m = np.array([0.5, 0.5, 0.5, 0.5, 1.0])
+    g = dirichlet_information(m, np.array([0, 0, 1, 1, 2]), np.array([2.0, 20.0, 3.0]))
+    assert g[0] > g[1] > 0 and g[2] == pytest.approx(0.0)
+
+
+def test_information_gain_ranks_unseen_pairs_by_their_backoff_prior():
+    """An unseen pair of a deterministic state gains less than one of a noisy state (the prior
+    is the state's back-off distribution, not "maximal"), and a batch spreads its picks."""
+    machine = _two_state_machine()
+    # training: 8 steps of q0 with x0, 2 steps of q1 with x0 (as the machine's rows)
+    train = _train(machine, [[-1.0, 0.0], [1.0, 0.0]], [[0] * 8, [0, 0]])
+    starts = np.array([[-1.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [1.0, 0.0]])
+    inputs = np.array([[1, -1], [1, -1], [0, -1], [1, -1]])  # unseen x1 at q0 / q1, seen x0 at q0
+    com = committee_of(
+        machine,
+        train,
+        starts,
+        inputs,
+        np.array([2, 2]),
+        4,
+        5,
+        members=1,
+        alpha0=1.0,
+        gen=np.random.default_rng(0),
+    )
+    g = com.gains()
+    assert g[1] > g[0] > 0  # noisy q1's unseen pair above nearly deterministic q0's
+    assert g[0] > g[2]  # q0's seen pair (8 draws) below its unseen one
+    assert g[1] == pytest.approx(g[3])  # candidates 1 and 3: the same action
+    strata = np.array([[0, 0], [1, 0], [0, 0], [1, 0]])
+    picks, gains = information_gain_batch(
+        com,
+        np.array([10, 11, 12, 13]),
+        2,
+        np.random.default_rng(0),
+        strata=strata,
+        taken=np.zeros((0, 2), np.int64),
+    )
+    assert picks[0] in (11, 13) and gains[0] == pytest.approx(g[1])
+    # the copy of the first pick lost its lead: the second pick is another action
+    assert picks[1] not in (11, 13), picks
+    with pytest.raises(ValueError, match="select_batch: unknown strategy 'information_gain'"):
+        select_batch("information_gain", None, np.arange(3), 1, np.random.default_rng(0))
+    assert isinstance(machine.transitions, cx.Transitions)
+
+
+def test_farthest_point_picks_the_emptiest_action_region_first():
+    feats = np.array([[0.0, 0.0], [0.1, 0.0], [5.0, 5.0], [5.1, 5.0], [2.0, 2.0]])
+    cand = np.arange(20, 25)
+    picks = select_batch(
+        "farthest",
+        None,
+        cand,
+        2,
+        np.random.default_rng(0),
+        features=feats,
+        taken_features=np.array([[0.0, 0.1]]),
+    )
+    assert picks[0] in (22, 23)  # the far pair
+    assert picks[1] == 24  # then the middle, not the far pair's twin
 
 
 def test_balanced_speeds_give_every_strategy_the_same_speed_shares():
@@ -206,8 +345,9 @@ def test_balanced_speeds_give_every_strategy_the_same_speed_shares():
                 assert set(picks[strata[picks, 1] == v]) == set(of_v[-2:])
     with pytest.raises(ValueError, match="multiple of the 3 speeds"):
         select_batch("random", None, cand, 4, np.random.default_rng(0), strata=strata, balance=True)
-    speeds = np.arange(30) % 3
-    held, init = split_pool(30, _cfg(initial=3, batch=3, rounds=2, frac=0.2), 1, speeds)
+    acts = _actions(30, positions=5, speeds=3)
+    speeds = acts[:, 1]
+    held, init = split_pool(acts, _cfg(initial=3, batch=3, rounds=2, frac=0.2), 1, speeds)
     assert sorted(speeds[init].tolist()) == [0, 1, 2] and not set(held) & set(init)
     with pytest.raises(ValueError, match=r"active.initial_pushes=2: .* multiple of the pool's 3"):
-        split_pool(30, _cfg(initial=2, batch=3, rounds=2), 1, speeds)
+        split_pool(acts, _cfg(initial=2, batch=3, rounds=2), 1, speeds)

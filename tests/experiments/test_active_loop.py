@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import ActiveSummary, RunDirError, run
 from experiments.__main__ import main as cli_main
@@ -30,10 +31,12 @@ OVERRIDES = [
     "evaluation.held_out_fraction=0.25",
     "active.initial_pushes=2",
     "active.batch_size=2",
-    "active.rounds=1",  # one acquisition round: 4 extractions for the three strategies
-    'active.strategies=["uncertainty", "random", "stratified"]',
+    "active.rounds=1",  # one acquisition round: 6 training sets for the five strategies
+    'active.strategies=["information_gain", "uncertainty", "random", "stratified", "farthest"]',
     "active.seeds=[3]",
 ]
+
+STRATEGIES = ("information_gain", "uncertainty", "random", "stratified", "farthest")
 
 pytestmark = pytest.mark.slow
 
@@ -57,7 +60,7 @@ def _rounds(out: Path) -> dict:
         recs[str(p.relative_to(out))] = (
             rec["train"],
             rec["picks"],
-            rec["pick_uncertainty"],
+            rec["pick_score"],
             metrics,
         )
     return recs
@@ -65,11 +68,16 @@ def _rounds(out: Path) -> dict:
 
 def test_two_rounds_run_and_write_everything(reference):
     _config, out, summary, _ = reference
-    for name in ("summary.json", "report.md", "learning_curves.png", "config.json"):
+    names = ("summary.json", "report.md", "learning_curves.png", "config.json")
+    for name in (
+        *names,
+        "curves/one_step_log_likelihood.png",
+        "curves/rare_outcome_log_likelihood.png",
+    ):
         assert (out / name).is_file(), name
     recs = _rounds(out)
-    assert len(recs) == 3 * 1 * 2  # strategies x seeds x (rounds + 1)
-    for strategy in ("uncertainty", "random", "stratified"):
+    assert len(recs) == 5 * 1 * 2  # strategies x seeds x (rounds + 1)
+    for strategy in STRATEGIES:
         for metric in ("one_step_log_likelihood", "forecast_accuracy", "outcome_accuracy"):
             c = summary.curves[metric][strategy]
             assert c["n_pushes"] == [2, 4]
@@ -82,7 +90,8 @@ def test_two_rounds_run_and_write_everything(reference):
         assert u0["train"] == r0["train"] == s0["train"]
         assert u0["held_out"] == r0["held_out"] == s0["held_out"]
         assert u0["metrics"] == r0["metrics"] == s0["metrics"]
-        for strategy in ("uncertainty", "random", "stratified"):
+        assert 0.0 <= u0["metrics"]["one_step_zero_probability"] <= 1.0
+        for strategy in STRATEGIES:
             train = set()
             for r in range(2):
                 rec = json.loads(
@@ -94,8 +103,10 @@ def test_two_rounds_run_and_write_everything(reference):
                 train = set(rec["train"]) | set(rec["picks"])
                 assert len(rec["picks"]) == (2 if r < 1 else 0)
                 if strategy == "uncertainty" and rec["picks"]:
-                    u = rec["pick_uncertainty"]
+                    u = rec["pick_score"]
                     assert u == sorted(u, reverse=True)
+                if strategy == "information_gain" and rec["picks"]:
+                    assert len(rec["pick_score"]) == 2 and min(rec["pick_score"]) >= 0.0
     # stratified: an untaken (position, speed) cell first, while one is left among the candidates
     pool = mp.load_dataset(out / "active" / "pool.npz")
     srec = [
@@ -110,9 +121,37 @@ def test_two_rounds_run_and_write_everything(reference):
         taken.append(pick)
     report = (out / "report.md").read_text()
     assert "## Result" in report and "| pushes | strategy |" in report
-    assert "uncertainty vs stratified" in report and "Target" in report
+    assert "information_gain − stratified" in report and "Target" in report
+    assert "Holm" in report
     summary_file = json.loads((out / "summary.json").read_text())
     assert summary_file["picks"] == json.loads(json.dumps(summary.picks))
+
+
+def test_round_metrics_are_the_evaluation_scorers_rows(reference, tmp_path):
+    """One score: a round's figures are score_fold's rows of its machine on its scored pushes."""
+    from experiments.evaluate import METHOD_MACHINE, MODE_ONE_STEP, MODE_OUTCOME, score_fold
+    from experiments.evaluate import fold_data as evaluate_fold_data
+    from experiments.rundir import RunDir
+
+    config, out, _, _ = reference
+    rec = json.loads((out / "active/random/seed-3/round-1.json").read_text())
+    cache = next(
+        json.loads(p.read_text())
+        for p in (out / "active/cache").glob("*.json")
+        if json.loads(p.read_text())["train"] == sorted(rec["train"])
+    )
+    pool = mp.load_dataset(out / "active" / "pool.npz")
+    fd, _ = evaluate_fold_data(pool, config, sorted(rec["train"]), rec["scored"])
+    machine = cx.Machine.from_json(cache["machine"]).with_normalizer(None)
+    rd = RunDir(tmp_path / "score")
+    with rd.locked():
+        rows = {s.key: s for s in score_fold(config, rd, "fold", machine, fd)}
+    one = rows[(METHOD_MACHINE, MODE_ONE_STEP, None)]
+    m = rec["metrics"]
+    assert m["one_step_log_likelihood"] == one.log_likelihood_smoothed
+    assert m["one_step_log_likelihood_raw"] == one.log_likelihood
+    assert m["one_step_accuracy"] == one.accuracy
+    assert m["outcome_accuracy"] == rows[(METHOD_MACHINE, MODE_OUTCOME, None)].accuracy
 
 
 def test_pool_lookup_equals_simulating_the_picks(reference):

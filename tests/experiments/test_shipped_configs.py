@@ -7,13 +7,21 @@ from experiments.config import config_diff, config_to_dict, load_config
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-def test_active_config_loads_with_a_pool_large_enough():
-    c = load_config(CONFIGS / "active.toml")
-    assert c.active is not None and len(c.active.seeds) >= 10  # issue 12: >= 10 seeds
-    assert set(c.active.strategies) == {"uncertainty", "random", "stratified"}
-    pool = len(c.actions.positions) * len(c.actions.speeds) * len(c.actions.angles)
-    held = round(c.evaluation.held_out_fraction * pool)
-    assert pool - held >= c.active.initial_pushes + c.active.rounds * c.active.batch_size
+def test_active_configs_load_with_a_pool_large_enough():
+    for name, strategies in (
+        ("active.toml", {"information_gain", "uncertainty", "random", "stratified", "farthest"}),
+        ("active_full_grid.toml", {"information_gain", "random", "stratified", "farthest"}),
+    ):
+        c = load_config(CONFIGS / name)
+        assert c.active is not None and len(c.active.seeds) >= 30, name
+        assert set(c.active.strategies) == strategies, name
+        assert c.active.horizon in c.evaluation.horizons, name
+        pool = len(c.actions.positions) * len(c.actions.speeds) * len(c.actions.angles)
+        held = round(c.evaluation.held_out_fraction * pool)
+        assert pool - held >= c.active.initial_pushes + c.active.rounds * c.active.batch_size
+    grid = load_config(CONFIGS / "active_full_grid.toml")
+    full = load_config(CONFIGS / "full_grid.toml")
+    assert grid.sim_config() == full.sim_config()  # the full grid's dataset is reusable
 
 
 def test_compare_config_is_the_paper_config_plus_aalpy():

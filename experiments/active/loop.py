@@ -66,6 +66,7 @@ __all__ = [
     "RoundRecord",
     "rare_outcome_log_likelihood",
     "run_active",
+    "summarise",
 ]
 
 # The outcome classes whose log-likelihood is its own curve: the rare consequences of a push.
@@ -440,6 +441,21 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     finally:
         if bar is not None:
             bar.close()
+    return summarise(config, pool, records, rd, time.perf_counter() - t0, _extract_seconds(rd))
+
+
+def summarise(
+    config: ExperimentConfig,
+    pool: ActivePool,
+    records: dict[str, list[list[dict]]],
+    rd: RunDir,
+    seconds: float,
+    extract_seconds: float,
+) -> ActiveSummary:
+    """Curves, corrected tests, figures, report.md and summary.json of the round records
+    ``records`` {strategy: [per seed of ``config.active.seeds``: [round record dicts]]}, written
+    into the locked ``rd``."""
+    a = config.active
     curves = {k: curves_of(records, k) for k in CURVE_KEYS}
     others = [s for s in a.strategies if s != REFERENCE]
     tests = (
@@ -468,8 +484,8 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
             }
             for s, per in records.items()
         },
-        seconds=time.perf_counter() - t0,
-        extract_seconds_total=_extract_seconds(rd),
+        seconds=seconds,
+        extract_seconds_total=extract_seconds,
         reach=reached,
         files=("summary.json", "report.md", "learning_curves.png", "curves/", "active/"),
     )

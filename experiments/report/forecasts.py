@@ -1,4 +1,4 @@
-"""Forecasts drawn against what happened (issue 14, item 4).
+"""Forecasts drawn against what happened.
 
 For the held-out pushes of the k-fold evaluation, each scored by the machine of the fold that
 held it out (``folds/<k>/machine.json``), with the same predictions the evaluation scores
@@ -10,7 +10,7 @@ forecast of the whole push from its first pose) are drawn as
   open loop (from the first pose), persistence and Markov one step, Markov open loop; a dot
   marks steps where a method had no mass (its fallback is shown);
 * the tilt θ over time: recorded, and predicted as the expectation of the state tilts
-  (``StateInfo.tilt_rad``, the states' model-vector poses) under the machine's one-step
+  (``StateInfo.tilt_rad``, the tilt of each state's mean pose) under the machine's one-step
   next-state distribution and under its open-loop belief.
 """
 

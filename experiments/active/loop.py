@@ -214,7 +214,9 @@ def _fit_and_score(
         rec = rd.read_json(name)
         return cx.Machine.from_json(rec["machine"]), RoundMetrics.from_dict(rec["metrics"])
     ev, h = config.evaluation, config.active.horizon
-    fd, norm = fold_data(pool.dataset, config, np.sort(train), np.asarray(held, np.int64))
+    fd, norm = fold_data(
+        pool.dataset, config, np.sort(train), np.asarray(held, np.int64), config.active.split
+    )
     events = cx.Events.from_sequences(
         list(fd.train.states), list(fd.train.inputs), list(fd.train.outputs)
     )

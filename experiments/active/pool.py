@@ -9,6 +9,7 @@ import numpy as np
 
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig, canonical_json
+from experiments.evaluate.splits import outer_folds
 from experiments.events import Sequences, sequences_from_dataset
 from experiments.pipeline import load_dataset_for
 from experiments.rundir import RunDir
@@ -30,7 +31,8 @@ __all__ = [
 # Streams of numpy.random.default_rng([config.seed, seed_k, tag, round]).
 TAG_HELD, TAG_INIT, TAG_TIES, TAG_RANDOM, TAG_STRATA = 1, 2, 3, 4, 5
 TAG_COMMITTEE = 6
-# The held-out kinds of ``[active] split`` (a subset of the evaluation's split kinds).
+# The held-out kinds of ``[active] split`` (those of the evaluation's split kinds whose folds
+# a seed draws).
 SPLITS = ("pushes", "start_positions")
 
 
@@ -103,29 +105,10 @@ def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     return _pool_from_dataset(dataset, config.events)
 
 
-def _outer_folds(actions: np.ndarray, kind: str, folds: int, seed: int) -> tuple[np.ndarray, ...]:
-    """The held-out pushes of each of ``folds`` seeded folds of the pool's ``actions`` int[N, 3]
-    (start position, speed, angle): ``"pushes"`` a seeded partition of the pushes,
-    ``"start_positions"`` of the start positions (every push of a held-out position is held out)."""
-    gen = np.random.default_rng(seed)
-    n = len(actions)
-    if kind == "pushes":
-        parts = np.array_split(gen.permutation(n), folds)
-        return tuple(np.sort(p).astype(np.int64) for p in parts)
-    if kind == "start_positions":
-        positions = np.unique(actions[:, 0])
-        if folds > len(positions):
-            raise ValueError(
-                f"evaluation.held_out_fraction: {folds} folds of {len(positions)} start positions"
-            )
-        groups = np.array_split(gen.permutation(positions), folds)
-        return tuple(np.flatnonzero(np.isin(actions[:, 0], g)).astype(np.int64) for g in groups)
-    raise ValueError(f"active.split: unknown {kind!r}; allowed: {SPLITS}")
-
-
-def held_out(actions: np.ndarray, config: ExperimentConfig, seed: int) -> np.ndarray:
+def held_out(actions: mp.Actions, config: ExperimentConfig, seed: int) -> np.ndarray:
     """The seed's held-out pushes int64[H] (sorted): fold 0 of ``round(1 / held_out_fraction)``
-    folds of ``[active] split``'s kind, the partition seeded by ``(config.seed, seed)``."""
+    outer folds of ``[active] split``'s kind (``evaluate.splits.outer_folds``), the partition
+    seeded by ``(config.seed, seed)``."""
     a, ev = config.active, config.evaluation
     if a is None:
         raise ValueError("held_out: the config has no [active] table")
@@ -135,16 +118,15 @@ def held_out(actions: np.ndarray, config: ExperimentConfig, seed: int) -> np.nda
         )
     folds = max(2, round(1.0 / ev.held_out_fraction))
     split_seed = int(rng(config.seed, seed, TAG_HELD).integers(2**31))
-    acts = np.asarray(actions, np.int64).reshape(-1, 3)
-    return np.sort(_outer_folds(acts, a.split, folds, split_seed)[0])
+    return np.sort(outer_folds(actions, a.split, folds, split_seed)[0].test).astype(np.int64)
 
 
 def split_pool(
-    actions: np.ndarray, config: ExperimentConfig, seed: int, speeds: np.ndarray | None = None
+    actions: mp.Actions, config: ExperimentConfig, seed: int, speeds: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-seed (held_out int[n_held], initial int[initial_pushes]) pool indices, seeded.
 
-    ``actions`` int[N, 3] the pool's actions; the held-out pushes are :func:`held_out`'s.
+    ``actions`` the pool's actions; the held-out pushes are :func:`held_out`'s.
     ``speeds`` int[N] (the pool's speed of every push; ``[active] balance_speeds``): the initial
     pushes are equal shares of every speed. Raises ``ValueError`` naming the keys when the pool is
     too small for ``initial_pushes + rounds * batch_size`` candidates or the shares do not divide.

@@ -9,6 +9,7 @@ import pytest
 from support.machines import HandMachine
 
 import cryssmex_jax as cx
+import mjx_polyflap as mp
 from experiments.active import action_uncertainty, select_batch, split_pool
 from experiments.active.acquire import (
     committee_of,
@@ -47,7 +48,7 @@ def test_random_selection_is_seeded_and_without_replacement():
 def test_selection_errors_name_the_problem():
     with pytest.raises(ValueError, match="batch_size"):
         select_batch("random", None, np.arange(3), 4, np.random.default_rng(0))
-    with pytest.raises(ValueError, match="unknown strategy .entropy."):
+    with pytest.raises(ValueError, match="unknown strategy 'entropy'"):
         select_batch("entropy", np.zeros(3), np.arange(3), 1, np.random.default_rng(0))
 
 
@@ -61,10 +62,11 @@ def _cfg(initial=2, batch=2, rounds=2, frac=0.25, seed=0, split="pushes"):
     )
 
 
-def _actions(n, positions=4, speeds=1):
-    """int[n, 3] (start position, speed, angle) of a made-up pool."""
-    k = np.arange(n)
-    return np.stack([k % positions, (k // positions) % speeds, k], axis=1)
+def _actions(n, positions=(0, 1, 9, 10), speeds=1) -> mp.Actions:
+    """A made-up pool of n actions over ``positions`` (front < 9 <= back) and ``speeds``."""
+    return mp.Actions.from_list(
+        [(positions[k % len(positions)], (k // len(positions)) % speeds, 60 + k) for k in range(n)]
+    )
 
 
 def test_split_is_fixed_per_seed_and_disjoint():
@@ -82,16 +84,17 @@ def test_split_is_fixed_per_seed_and_disjoint():
 
 
 def test_start_position_split_holds_out_every_push_of_its_positions():
-    acts = _actions(40, positions=10)
+    acts = _actions(40, positions=(0, 1, 2, 3, 4, 9, 10, 11, 12, 13))
+    start = np.asarray(acts.start_position)
     cfg = _cfg(frac=0.2, split="start_positions")
     held = held_out(acts, cfg, seed=1)
-    pos = set(acts[held, 0].tolist())
+    pos = set(start[held].tolist())
     assert len(pos) == 2  # a fifth of the 10 start positions
     rest = np.setdiff1d(np.arange(40), held)
-    assert not pos & set(acts[rest, 0].tolist())  # unseen starts: no training push has them
-    others = {frozenset(acts[held_out(acts, cfg, seed=s), 0].tolist()) for s in range(6)}
+    assert not pos & set(start[rest].tolist())  # unseen starts: no training push has them
+    others = {frozenset(start[held_out(acts, cfg, seed=s)].tolist()) for s in range(6)}
     assert len(others) > 1  # the held-out positions change with the seed
-    with pytest.raises(ValueError, match="unknown 'angles'"):
+    with pytest.raises(ValueError, match="unknown kind 'angles'"):
         held_out(acts, _cfg(split="angles"), seed=0)
 
 
@@ -345,8 +348,8 @@ def test_balanced_speeds_give_every_strategy_the_same_speed_shares():
                 assert set(picks[strata[picks, 1] == v]) == set(of_v[-2:])
     with pytest.raises(ValueError, match="multiple of the 3 speeds"):
         select_batch("random", None, cand, 4, np.random.default_rng(0), strata=strata, balance=True)
-    acts = _actions(30, positions=5, speeds=3)
-    speeds = acts[:, 1]
+    acts = _actions(30, positions=(0, 1, 2, 9, 10), speeds=3)
+    speeds = np.asarray(acts.speed)
     held, init = split_pool(acts, _cfg(initial=3, batch=3, rounds=2, frac=0.2), 1, speeds)
     assert sorted(speeds[init].tolist()) == [0, 1, 2] and not set(held) & set(init)
     with pytest.raises(ValueError, match=r"active.initial_pushes=2: .* multiple of the pool's 3"):

@@ -5,10 +5,14 @@
     python -m experiments --list                (the shipped configs)
     python -m experiments rank RUN_DIR [--out PNG]
     python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]
+    --debug (anywhere): show the traceback of an error instead of its one line
 
 Thin CLI (house style): parse arguments, pick the run directory, call one library function
 (``experiments.run``, ``experiments.rank.rank_run``, ``experiments.evaluate.rescore_peers``), print
-one screen. Exit status 2 for a bad config or an unusable (differing, locked) run directory.
+one screen. Every error is one line on stderr; exit status 2 for a bad config or flag, or an
+unusable (differing, locked, damaged, unwritable) run directory; 1 for a failed write (a full
+disk, a file-size limit: rerun to resume) or an unexpected error; 130 when interrupted (Ctrl-C;
+rerun to resume).
 """
 
 from __future__ import annotations
@@ -17,20 +21,37 @@ import argparse
 import dataclasses
 import json
 import sys
+import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
 from experiments._jax_cache import enable_compilation_cache
+from experiments.cluster import cluster
 from experiments.config import CompareConfig, ConfigError, load_table
 from experiments.evaluate import aggregate, rescore_peers
 from experiments.pipeline import load_run
 from experiments.rank import rank_run
+from experiments.report import results as results_cmd
 from experiments.report.compare import compare_markdown, has_peers
 from experiments.rundir import RunDir, RunDirError
 from experiments.runner import default_run_dir, load, run
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-COMMANDS = ("run", "rank", "compare")
+COMMANDS = ("run", "rank", "compare", "results")
+DEBUG = "--debug"
+EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 2, 1, 130
+
+
+def _eps(text: str) -> float:
+    """An IOAlergia eps flag value: a number in (0, 2] (CompareConfig's range)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < value <= 2.0:
+        raise argparse.ArgumentTypeError(f"{text} is not in (0, 2]")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -47,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
         "  python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]\n"
         "(python -m experiments COMMAND --help for each command's options)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        DEBUG, action="store_true", help="show an error's traceback instead of its one line"
     )
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run (or resume) a config: experiment, sweep, active, compare")
@@ -71,6 +95,21 @@ def _parser() -> argparse.ArgumentParser:
         help="start over in --out even if it holds a run (of any config)",
     )
     r.add_argument("--list", action="store_true", help="list the shipped configs and exit")
+    r.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run the folds / sweep members as tasks on a local Dask cluster of N "
+        "single-threaded worker processes (needs the cluster extra)",
+    )
+    r.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run them on the workers of the running Dask scheduler at ADDRESS, e.g. "
+        "tcp://host:8786 (the workers must see the run directory at the same path)",
+    )
     k = sub.add_parser("rank", help="rank every grid action by a run's action uncertainty")
     k.add_argument("run_dir", type=Path, help="a finished run directory")
     k.add_argument("--out", type=Path, default=None, help="PNG of the grid (CSV/JSON beside it)")
@@ -78,7 +117,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("run_dir", type=Path, help="a finished run directory")
     c.add_argument(
         "--eps",
-        type=float,
+        type=_eps,
         nargs="+",
         default=None,
         help="IOAlergia's Hoeffding eps values to sweep, each in (0, 2] (recomputes the peers)",
@@ -88,6 +127,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also train the recurrent peer per fold (recomputes the peers)",
     )
+    results_cmd.add_parser(sub)
     return p
 
 
@@ -111,7 +151,9 @@ def _run(args: argparse.Namespace) -> int:
     if not args.config:
         _parser().error("a config file is required (or --list)")
     config = load(args.config, args.overrides)
-    summary = run(config, args.out or default_run_dir(config), force=args.force)
+    with cluster(args.workers, args.scheduler) as executor:
+        out = args.out or default_run_dir(config)
+        summary = run(config, out, force=args.force, executor=executor)
     print(summary.text())
     return 0
 
@@ -159,18 +201,68 @@ def _read_timings(run_dir: Path) -> dict[str, float]:
     return dict(json.loads(path.read_text())) if path.is_file() else {}
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
+    """A Python warning as one line, without its source line (the CLI's warnings format)."""
+    return f"warning: {message}\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = DEBUG in argv
+    argv = [a for a in argv if a != DEBUG]
     if not argv or argv[0] not in (*COMMANDS, "-h", "--help"):
         argv = ["run", *argv]  # the short form: python -m experiments CONFIG ...
     args = _parser().parse_args(argv)
     enable_compilation_cache()
-    command = {"run": _run, "rank": _rank, "compare": _compare}[args.command]
+    command = {
+        "run": _run,
+        "rank": _rank,
+        "compare": _compare,
+        "results": results_cmd.run_results,
+    }[args.command]
+    previous = warnings.formatwarning
+    if not debug:
+        warnings.formatwarning = _one_line_warning
+    try:
+        return _guarded(command, args, debug)
+    finally:
+        warnings.formatwarning = previous
+
+
+def _guarded(command, args: argparse.Namespace, debug: bool) -> int:
+    """Run the command; every error one line on stderr (with ``--debug`` its traceback too)."""
     try:
         return command(args)
+    except KeyboardInterrupt:
+        if debug:
+            traceback.print_exc()
+        print("interrupted; rerun to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (ConfigError, RunDirError) as e:
+        if debug:
+            traceback.print_exc()
         print(f"error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    except OSError as e:
+        if debug:
+            traceback.print_exc()
+        where = f"{e.filename}: " if e.filename else ""
+        print(
+            f"error: {where}{e.strerror or e} (free space or fix permissions, then rerun to "
+            "resume)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
+    except Exception as e:
+        if debug:
+            raise
+        first = str(e).splitlines()[0] if str(e) else ""
+        print(
+            f"error: {type(e).__name__}: {first} (unexpected; rerun with {DEBUG} for the "
+            "traceback)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

@@ -55,6 +55,7 @@ __all__ = [
     "ReportConfig",
     "apply_overrides",
     "canonical_json",
+    "check_runnable",
     "config_diff",
     "config_from_dict",
     "config_hash",
@@ -457,11 +458,13 @@ class RecurrentConfig:
 
 # IOAlergia's encodings (experiments.peers.ENCODINGS): the input symbol it learns from.
 PeerEncoding = Literal["run", "speed", "constant"]
+# The recurrent peers' cells (RecurrentConfig.cell; experiments.peers.PEERS keys).
+RecurrentCell = Literal["lstm", "gru"]
 
 
 @dataclasses.dataclass(frozen=True)
 class CompareConfig:
-    """The peers on the same folds (issue 11; experiments.peers): AALpy's IOAlergia and a
+    """The peers on the same folds (experiments.peers): AALpy's IOAlergia and a
     recurrent network, scored in the evaluation's modes beside CrySSMEx.
 
     aalpy:      learn passive IOAlergia on each fold's training pushes (symbols only, no poses).
@@ -472,25 +475,38 @@ class CompareConfig:
                 and 1 of configs/compare.toml: at eps <= 0.5 IOAlergia merges everything into
                 1-2 states with every encoding (filtered accuracy 0.58-0.73); with the constant
                 symbol it needs eps 1.5-2 (160-370 states, filtered accuracy 0.86-0.91 there).
-                The issue's 0.005-0.5 alone would not give it a fair chance.
+                The low range 0.005-0.5 alone would not give it a fair chance.
     encodings:  input symbols IOAlergia learns from, from "run" (the run's own [encoding]
                 symbol), "speed" (the push's speed only: 3 symbols) and "constant" (one symbol).
                 With the time step in the run's symbol, inputs at different depths of the prefix
                 tree never meet, so IOAlergia merges everything into one state (the per-symbol
-                table, issue 11); the others let it learn from recurring symbols.
+                table); the others let it learn from recurring symbols.
     selection_fraction: share of each fold's training pushes held out (seeded by
                 [evaluation] seed) to pick the best (encoding, eps) per mode; the chosen setting
                 is then learned on all the fold's training pushes. The test pushes never choose.
-    recurrent:  train the recurrent peer (experiments.recurrent) per fold; off by default (it
-                costs a network fit per fold; configs/compare.toml turns it on).
+    max_traces: IOAlergia learns from at most this many of the training pushes (a subsample
+                seeded by [evaluation] seed; none = all). AALpy's prefix tree and merges are pure
+                Python and their cost grows faster than the pushes with the many states the
+                "constant" and "speed" encodings keep: on a full-grid fold (2,600 training pushes)
+                one high-eps "constant" fit alone takes minutes, and the sweep learns every
+                setting (configs/compare_full_grid.toml says what it uses).
+    recurrent:  the recurrent peer(s) (experiments.peers.recurrent) per fold: false (none, the
+                default: a network fit per fold costs), true (the [compare.network] cell, an LSTM
+                unless it says "gru"), a cell ("lstm" / "gru") or a list of cells (both, one row
+                set each). The cell named here overrides [compare.network] cell.
     network:    the recurrent peer's size and training ([compare.network], RecurrentConfig).
+
+    A peer whose optional extra is missing (AALpy for IOAlergia, flax for the networks) fails
+    here, on loading the config, before any fold work (a ConfigError naming the extra and its
+    install command).
     """
 
     aalpy: bool = True
     eps: tuple[float, ...] | float = (0.005, 0.05, 0.5, 1.0, 1.5, 2.0)
     encodings: tuple[PeerEncoding, ...] = ("run", "speed", "constant")
     selection_fraction: float = 0.25
-    recurrent: bool = False
+    max_traces: int | None = None
+    recurrent: bool | RecurrentCell | tuple[RecurrentCell, ...] = False
     network: RecurrentConfig = dataclasses.field(default_factory=RecurrentConfig)
 
     def __post_init__(self) -> None:
@@ -519,11 +535,43 @@ class CompareConfig:
             )
         if not isinstance(self.network, RecurrentConfig):
             raise ValueError(f"network: expected a [compare.network] table, got {self.network!r}")
+        if self.max_traces is not None and (
+            isinstance(self.max_traces, bool)
+            or not isinstance(self.max_traces, int)
+            or self.max_traces < 2
+        ):
+            raise ValueError(f"max_traces: must be an int >= 2 or absent, got {self.max_traces!r}")
+        if isinstance(self.recurrent, list | tuple):
+            object.__setattr__(self, "recurrent", tuple(self.recurrent))
+        cells = typing.get_args(RecurrentCell)
+        for c in self.cells:
+            if c not in cells:
+                raise ValueError(f"recurrent: unknown cell {c!r}; allowed: true, false, {cells}")
+        if len(set(self.cells)) != len(self.cells):
+            raise ValueError(f"recurrent: cells must be distinct, got {list(self.cells)}")
+        from experiments.peers.registry import PEERS  # import-light: no AALpy, no flax
+
+        missing = PEERS.missing_extra(self.peer_keys)
+        if missing is not None:
+            raise ConfigError(missing)
 
     @property
     def eps_values(self) -> tuple[float, ...]:
         """The eps sweep as a tuple (a single number is a sweep of one)."""
         return (self.eps,) if isinstance(self.eps, int | float) else tuple(self.eps)
+
+    @property
+    def cells(self) -> tuple[str, ...]:
+        """The recurrent peers' cells (``recurrent``: false = none, true = the network's)."""
+        r = self.recurrent
+        if isinstance(r, bool):
+            return (self.network.cell,) if r else ()
+        return (r,) if isinstance(r, str) else tuple(r)
+
+    @property
+    def peer_keys(self) -> tuple[str, ...]:
+        """The peers asked for, as ``experiments.peers.PEERS`` keys: IOAlergia, then the cells."""
+        return (("ioalergia",) if self.aalpy else ()) + self.cells
 
 
 @dataclasses.dataclass(frozen=True)
@@ -597,10 +645,20 @@ def _load_table(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(f"{path}: cannot read config file: {e.strerror or e}") from e
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"{path}: not a text file (byte {e.start} is not UTF-8); a config is a TOML file "
+            "such as configs/smoke.toml"
+        ) from e
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    if not table:
+        raise ConfigError(
+            f"{path}: empty config file (no keys); start from a shipped config "
+            '(python -m experiments --list), e.g. extends = "smoke.toml"'
+        )
     parent = table.pop("extends", None)
     if parent is None:
         return table
@@ -670,7 +728,32 @@ def config_from_dict(table: Mapping[str, Any], where: str = "<config>") -> Exper
     """Build and validate an ExperimentConfig from a plain (TOML-shaped) dict."""
     table = dict(table)
     table.pop("sweep", None)
-    return from_table(ExperimentConfig, table, where)
+    config = from_table(ExperimentConfig, table, where)
+    check_runnable(config, where)
+    return config
+
+
+def check_runnable(config: ExperimentConfig, where: str = "<config>") -> None:
+    """What the sections' own checks cannot see, checked before anything is simulated: every
+    push records at least one step (``push.sample_period`` within the shortest push), and a
+    k-fold evaluation has at least ``folds`` actions to hold out. Raises ConfigError naming the
+    key."""
+    push = config.push
+    shortest = min(push.durations) + push.settle
+    if push.sample_period > shortest:
+        raise ConfigError(
+            f"{where}: push.sample_period: {push.sample_period} s is longer than the shortest "
+            f"push ({shortest:g} s = min(durations) + settle), which would record no step; "
+            "lower it"
+        )
+    folds = config.evaluation.folds
+    if config.active is None and folds:
+        n = len(mp.select_actions(config.actions))
+        if folds > n:
+            raise ConfigError(
+                f"{where}: evaluation.folds: {folds} folds need at least {folds} pushes, but "
+                f"[actions] gives {n}; lower folds (2 <= folds <= pushes, or 0) or add actions"
+            )
 
 
 def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentConfig:

@@ -77,5 +77,8 @@ LABELS = {
 
 
 def label(method: str) -> str:
-    """The display label of a method key (the key itself where it has none)."""
-    return LABELS.get(method, method)
+    """The display label of a method key: the evaluation's own, a peer's (``experiments.peers``
+    registry), else the key itself."""
+    from experiments.peers.registry import PEERS  # the registry imports nothing of ours
+
+    return LABELS.get(method) or PEERS.label(method)

@@ -91,8 +91,8 @@ def plot_curves(
     return [name, *files]
 
 
-def _p(p: float) -> str:
-    return "–" if not math.isfinite(p) else f"{p:.3g}"
+def _p(p: float | None) -> str:
+    return "–" if p is None or not math.isfinite(p) else f"{p:.3g}"
 
 
 def _split_text(config: ExperimentConfig) -> str:

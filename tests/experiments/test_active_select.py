@@ -354,3 +354,19 @@ def test_balanced_speeds_give_every_strategy_the_same_speed_shares():
     assert sorted(speeds[init].tolist()) == [0, 1, 2] and not set(held) & set(init)
     with pytest.raises(ValueError, match=r"active.initial_pushes=2: .* multiple of the pool's 3"):
         split_pool(acts, _cfg(initial=2, batch=3, rounds=2), 1, speeds)
+
+
+def test_rare_outcome_log_likelihood_scores_only_the_rare_pushes_smoothed():
+    from experiments.active.loop import rare_outcome_log_likelihood
+    from experiments.evaluate import Prediction
+
+    probs = np.array([[[0.5, 0.5, 0.0, 0.0]], [[0.0, 0.0, 0.8, 0.2]], [[0.0, 0.0, 0.0, 0.0]]])
+    fallback = np.full((3, 1, 4), 0.25)
+    targets = np.array([[0], [2], [3]])  # a common outcome, then two rare ones
+    pred = Prediction("m", "outcome", None, probs, fallback, targets, 2)
+    ll, n = rare_outcome_log_likelihood(pred, 0.5, np.array([2, 3]))
+    # push 1: 0.5 * 0.8 + 0.5 * 0.25; push 2 has no mass: the fallback 0.25
+    assert n == 2 and ll == pytest.approx((math.log(0.525) + math.log(0.25)) / 2)
+    raw, _ = rare_outcome_log_likelihood(pred, math.nan, np.array([2, 3]))
+    assert raw == pytest.approx((math.log(0.8) + math.log(0.25)) / 2)
+    assert math.isnan(rare_outcome_log_likelihood(pred, 0.5, np.array([1]))[0])

@@ -33,12 +33,12 @@ import numpy as np
 
 import cryssmex_jax as cx
 from benchmarks.study_fold import fold_arguments, study_fold
-from experiments.evaluate.backoff import _backed_off, _Lookup
-from experiments.evaluate.folds import _alphabet, _flat
-from experiments.evaluate.forward import _point, _quantized, _shift_rows
-from experiments.evaluate.lookups import _votes, state_neighbours
+from experiments.evaluate.backoff import Lookup, backed_off
+from experiments.evaluate.folds import alphabet, flat
+from experiments.evaluate.forward import point, quantized, shift_rows
+from experiments.evaluate.lookups import neighbour_votes, state_neighbours
 from experiments.evaluate.modes import machine_table
-from mjx_polyflap._records import input_radices
+from mjx_polyflap._labels import input_radices
 
 HORIZONS = (1, 5, 10)
 
@@ -62,7 +62,7 @@ def _rollout(table, b0, xs, n_y, anchor: bool):
         out[:, t] = o / np.maximum(o.sum(axis=1, keepdims=True), 1e-300)
         peak[:, t] = s.max(axis=1)
         if anchor:
-            s = _point(np.where(s.sum(axis=1) > 0, s.argmax(axis=1), -1), s.shape[1])
+            s = point(np.where(s.sum(axis=1) > 0, s.argmax(axis=1), -1), s.shape[1])
         b = np.where((xs[:, t] >= 0)[:, None], s, b)
     return out, peak
 
@@ -107,22 +107,22 @@ def main(argv=None) -> dict:
     table = machine_table(machine, fd, cfg.evaluation.backoff)
     x, y = te.padded_inputs(), te.padded_outputs()
     length = np.asarray([len(v) for v in te.inputs], np.int64)
-    q_te, q_tr = _quantized(machine.quantize, te), _quantized(machine.quantize, tr)
-    xs, ii, kk = _shift_rows(x, length)
-    ys, _, _ = _shift_rows(y, length)
+    q_te, q_tr = quantized(machine.quantize, te), quantized(machine.quantize, tr)
+    xs, ii, kk = shift_rows(x, length)
+    ys, _, _ = shift_rows(y, length)
     xs, ys = xs[:, :h_max], ys[:, :h_max]
-    fb = _Lookup(_flat(tr.inputs), _flat(tr.outputs), n_y)(xs)  # [R, H, Y]
-    b0 = _point(q_te[ii, kk], n_q)
+    fb = Lookup(flat(tr.inputs), flat(tr.outputs), n_y)(xs)  # [R, H, Y]
+    b0 = point(q_te[ii, kk], n_q)
     sim = cfg.sim_config()
     t_radix = dict(input_radices(sim.encoding, sim.push)).get("time_step", 1)
     timed = machine_table(machine, fd, "none")
-    timed = time_backoff(timed, _alphabet(fd), t_radix) if t_radix > 1 else timed
-    timed = _backed_off(
+    timed = time_backoff(timed, alphabet(fd), t_radix) if t_radix > 1 else timed
+    timed = backed_off(
         timed,
         cfg.evaluation.backoff,
-        _alphabet(fd),
-        _flat(tr.inputs),
-        _flat(tr.outputs),
+        alphabet(fd),
+        flat(tr.inputs),
+        flat(tr.outputs),
         n_y,
     )
     rows = {}
@@ -139,9 +139,9 @@ def main(argv=None) -> dict:
     # The cells' h-step table from the training pushes: (Λ(s_k), x_{k+h}) -> y_{k+h}.
     xt, yt = tr.padded_inputs(), tr.padded_outputs()
     lt = np.asarray([len(v) for v in tr.inputs], np.int64)
-    xts, it, kt = _shift_rows(xt, lt)
-    yts, _, _ = _shift_rows(yt, lt)
-    x_codes = np.unique(np.concatenate([_flat(tr.inputs), _flat(te.inputs)]))
+    xts, it, kt = shift_rows(xt, lt)
+    yts, _, _ = shift_rows(yt, lt)
+    x_codes = np.unique(np.concatenate([flat(tr.inputs), flat(te.inputs)]))
     rows["cells"] = {}
     for h in HORIZONS:
         key_tr = q_tr[it, kt] * len(x_codes) + np.searchsorted(x_codes, xts[:, h - 1])
@@ -157,7 +157,7 @@ def main(argv=None) -> dict:
     # The nearest training state at the same step, its label h steps later.
     query = np.stack([te.states[i][k] for i, k in zip(ii, kk, strict=True)])
     nb, w = state_neighbours(tr.states, query, kk, 1)
-    votes = _votes(yt, nb, w, kk, h_max, n_y)
+    votes = neighbour_votes(yt, nb, w, kk, h_max, n_y)
     rows["nearest"] = {
         h: (_accuracy(votes[:, h - 1], fb[:, h - 1], ys[:, h - 1]), 1.0) for h in HORIZONS
     }

@@ -9,10 +9,13 @@ import numpy as np
 
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig, canonical_json
+from experiments.evaluate.splits import outer_folds
 from experiments.events import Sequences, sequences_from_dataset
 from experiments.rundir import RunDir
+from experiments.stages.simulate import load_dataset_for
 
 __all__ = [
+    "SPLITS",
     "TAG_HELD",
     "TAG_INIT",
     "TAG_RANDOM",
@@ -20,12 +23,17 @@ __all__ = [
     "TAG_TIES",
     "ActivePool",
     "build_pool",
+    "held_out",
     "rng",
     "split_pool",
 ]
 
 # Streams of numpy.random.default_rng([config.seed, seed_k, tag, round]).
 TAG_HELD, TAG_INIT, TAG_TIES, TAG_RANDOM, TAG_STRATA = 1, 2, 3, 4, 5
+TAG_COMMITTEE = 6
+# The held-out kinds of ``[active] split`` (those of the evaluation's split kinds whose folds
+# a seed draws).
+SPLITS = ("pushes", "start_positions")
 
 
 def rng(config_seed: int, seed: int, tag: int, r: int = 0) -> np.random.Generator:
@@ -73,7 +81,9 @@ def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     """Simulate the ``[actions]`` pool once (one batched ``mp.simulate``), or reload it.
 
     The dataset is kept in ``active/pool.npz`` with the hash of the simulation config;
-    a stored pool of another config is refused (``ValueError`` naming both hashes).
+    a stored pool of another config is refused (``ValueError`` naming both hashes). A run
+    directory's ``dataset.npz`` simulated with the same config (the pipeline's simulate stage
+    reuses it the same way, ``pipeline.load_dataset_for``) is taken instead of simulating.
     """
     (rd / "active").mkdir(parents=True, exist_ok=True)
     meta_path, data_path = "active/pool.json", "active/pool.npz"
@@ -87,26 +97,46 @@ def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
             )
         dataset = mp.load_dataset(rd / data_path)
     else:
-        dataset = mp.simulate(config.sim_config(), None, progress=progress)
+        dataset = load_dataset_for(config, rd / "dataset.npz")
+        if dataset is None:
+            dataset = mp.simulate(config.sim_config(), None, progress=progress)
         rd.write_with(data_path, dataset.save)
         rd.write_json(meta_path, {"sim_hash": want, "n_pushes": len(dataset.actions)})
     return _pool_from_dataset(dataset, config.events)
 
 
+def held_out(actions: mp.Actions, config: ExperimentConfig, seed: int) -> np.ndarray:
+    """The seed's held-out pushes int64[H] (sorted): fold 0 of ``round(1 / held_out_fraction)``
+    outer folds of ``[active] split``'s kind (``evaluate.splits.outer_folds``), the partition
+    seeded by ``(config.seed, seed)``."""
+    a, ev = config.active, config.evaluation
+    if a is None:
+        raise ValueError("held_out: the config has no [active] table")
+    if ev.held_out_fraction <= 0:
+        raise ValueError(
+            f"evaluation.held_out_fraction={ev.held_out_fraction}: the active loop needs > 0"
+        )
+    folds = max(2, round(1.0 / ev.held_out_fraction))
+    split_seed = int(rng(config.seed, seed, TAG_HELD).integers(2**31))
+    return np.sort(outer_folds(actions, a.split, folds, split_seed)[0].test).astype(np.int64)
+
+
 def split_pool(
-    n: int, config: ExperimentConfig, seed: int, speeds: np.ndarray | None = None
+    actions: mp.Actions, config: ExperimentConfig, seed: int, speeds: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-seed (held_out int[n_held], initial int[initial_pushes]) pool indices, seeded.
 
-    ``speeds`` int[n] (the pool's speed of every push; ``[active] balance_speeds``): the initial
+    ``actions`` the pool's actions; the held-out pushes are :func:`held_out`'s.
+    ``speeds`` int[N] (the pool's speed of every push; ``[active] balance_speeds``): the initial
     pushes are equal shares of every speed. Raises ``ValueError`` naming the keys when the pool is
     too small for ``initial_pushes + rounds * batch_size`` candidates or the shares do not divide.
     """
     a = config.active
     if a is None:
         raise ValueError("split_pool: the config has no [active] table")
-    n_held = round(config.evaluation.held_out_fraction * n)
-    n_held = max(n_held, 1) if n >= 2 else 0
+    n = len(actions)
+    held = held_out(actions, config, seed)
+    n_held = len(held)
     need = a.initial_pushes + a.rounds * a.batch_size
     if n - n_held < need:
         raise ValueError(
@@ -115,7 +145,6 @@ def split_pool(
             f"{n - n_held} candidates < active.initial_pushes + active.rounds * active.batch_size "
             f"= {need}; enlarge [actions] or shrink [active]"
         )
-    held = np.sort(rng(config.seed, seed, TAG_HELD).permutation(n)[:n_held])
     cand = np.setdiff1d(np.arange(n), held)
     gen = rng(config.seed, seed, TAG_INIT)
     if speeds is None:

@@ -53,6 +53,7 @@ __all__ = [
     "action_table_weights",
     "lookup_predictions",
     "nearest_push_weights",
+    "neighbour_votes",
     "state_neighbours",
 ]
 
@@ -140,7 +141,7 @@ def state_neighbours(
     return nb, (nb >= 0).astype(np.float64)
 
 
-def _votes(
+def neighbour_votes(
     labels: np.ndarray, nb: np.ndarray, w: np.ndarray, start: np.ndarray, n_t: int, n_l: int
 ):
     """float [R, n_t, L]: column j = the normalised votes of neighbours ``nb`` [R, K] (weights w)
@@ -205,7 +206,7 @@ def lookup_predictions(
 
     preds: list[Prediction] = []
     for name, (nb, w) in rows_nb.items():
-        fc = _votes(y_tr, nb, w, kk, n_t, n_y)  # [R, T, L]
+        fc = neighbour_votes(y_tr, nb, w, kk, n_t, n_y)  # [R, T, L]
 
         def pred(mode, probs, fb, targets, horizon=None, _name=name):
             preds.append(Prediction(_name, mode, horizon, probs, fb, targets, 0, details))

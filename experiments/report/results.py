@@ -6,7 +6,7 @@
 Every section is stamped with the config, the commit and the machine it came from (what the run
 recorded with ``experiments.provenance`` in ``provenance.json``, older runs in ``summary.json``;
 a benchmark JSON's ``stamp``), so that nothing in these documents is copied by hand. The tables are the report's own (``markdown``,
-``sweep``, ``experiments.active.report``); only the stamps and the benchmark tables
+``sweep``, ``experiments.report.active``); only the stamps and the benchmark tables
 are written here.
 """
 
@@ -196,7 +196,7 @@ def _floats(obj: Any, key: str = "") -> Any:
 
 
 def _active(path: Path) -> list[str]:
-    from experiments.active.report import report_markdown
+    from experiments.report.active import report_markdown
     from experiments.summary import ActiveSummary
 
     config = config_from_dict(_read(path / "config.json"), str(path / "config.json"))

@@ -13,8 +13,10 @@ of the full 18 × 3 × 61 grid builds
   code that built the training events (the machine's stored normaliser maps it as it mapped
   them). For an action of the dataset it is its recorded first frame;
 
-and computes ``cx.action_uncertainty`` (summed entropy of the predicted outputs,
-unobserved transitions counted as ``log|Y|`` per step; ``cryssmex_jax``).
+and computes the action uncertainty the active loop ranks candidates by
+(``experiments.active.acquire.action_uncertainty``: the expected entropy of one predicted output
+step plus that of the predicted outcome class, through the outcome table of the run's own pushes;
+unobserved transitions and unknown final states count as maximal).
 
 Writes beside the run (or where ``--out`` says):
 
@@ -39,8 +41,10 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import _io
+from experiments.active.acquire import action_uncertainty
 from experiments.config import EventsConfig, ExperimentConfig
-from experiments.events import state_frames
+from experiments.evaluate.outcome import outcome_table
+from experiments.events import sequences_from_dataset, state_frames
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
 from experiments.stages import load_run
@@ -150,6 +154,13 @@ def start_states(dataset: mp.Dataset, events: EventsConfig, actions: mp.Actions)
     return np.stack([state_frames(record, events, i)[0] for i in range(len(actions))])
 
 
+def _outcome_table(machine: cx.Machine, config: ExperimentConfig, dataset: mp.Dataset):
+    """p(o | q) float[Q, O] over the final states of the run's pushes (the active loop's table)."""
+    seqs = sequences_from_dataset(dataset, config.events, range(len(dataset)))
+    finals = np.asarray(machine.quantize(np.stack([s[-1] for s in seqs.states])), np.int64)
+    return outcome_table(np.eye(machine.n_states)[finals], dataset.outcome, len(mp.OUTCOMES))
+
+
 def grid_uncertainty(
     machine: cx.Machine, config: ExperimentConfig, dataset: mp.Dataset
 ) -> GridUncertainty:
@@ -160,7 +171,7 @@ def grid_uncertainty(
     inputs, _ = mp.encode_inputs(actions, length, config.encoding, config.push)  # [N, T_max]
     sv = start_states(dataset, config.events, actions)
     pred = cx.predict(machine, sv, inputs, pose=False, unseen="no_mass")
-    u = cx.action_uncertainty(machine, sv, inputs, unseen="no_mass")
+    u = action_uncertainty(machine, sv, inputs, _outcome_table(machine, config, dataset))
     return GridUncertainty(
         position=np.asarray(actions.start_position, dtype=np.int64),
         speed=np.asarray(actions.speed, dtype=np.int64),

@@ -18,7 +18,7 @@ from experiments.active.acquire import (
 )
 from experiments.active.pool import held_out
 from experiments.active.stats import holm, paired_tests, reach, target
-from experiments.evaluate import outcome_table
+from experiments.evaluate.outcome import outcome_table
 
 
 def test_uncertainty_selection_highest_first_ties_by_seed():

@@ -81,7 +81,8 @@ def test_actions_differing_only_in_angle_rank_apart_when_their_cells_differ(smok
     by_pose = _angle_machine(n_inputs, column=1)  # the resting pose: the same cell for both
     assert u(by_pose, 70) == u(by_pose, 110)
     res = grid_uncertainty(by_angle, config, ds)
-    assert len(np.unique(np.round(res.uncertainty, 9))) > 3  # more than one value per speed
+    for speed in range(3):  # more than one value per speed: the angle's cell, not the speed
+        assert len(np.unique(np.round(res.uncertainty[res.speed == speed], 9))) > 1
 
 
 def test_the_picture_says_which_action_parts_the_machine_cannot_tell_apart(smoke):

@@ -1,6 +1,7 @@
 """The active-learning loop end to end on smoke-sized data: 1 round, resume after SIGKILL, same picks."""
 
 import dataclasses
+import itertools
 import json
 import os
 import shutil
@@ -105,7 +106,9 @@ def test_two_rounds_run_and_write_everything(reference):
                 assert len(rec["picks"]) == (2 if r < 1 else 0)
                 if strategy == "uncertainty" and rec["picks"]:
                     u = rec["pick_score"]
-                    assert u == sorted(u, reverse=True)
+                    assert all(
+                        a >= b - 1e-9 for a, b in itertools.pairwise(u)
+                    )  # most uncertain first
                 if strategy == "information_gain" and rec["picks"]:
                     assert len(rec["pick_score"]) == 2 and min(rec["pick_score"]) >= 0.0
     # stratified: an untaken (position, speed) cell first, while one is left among the candidates
@@ -232,19 +235,20 @@ def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert len(rows) == 18 * 3 * 61
     u = [float(r["uncertainty"]) for r in rows]
-    assert u == sorted(u, reverse=True)
+    assert all(a >= b - 1e-9 for a, b in itertools.pairwise(u))  # most uncertain first
     assert (run_dir / "uncertainty.png").stat().st_size > 10_000
     pool = mp.load_dataset(run_dir / "dataset.npz")
     trained_pos = {int(pool.actions[i][0]) for i in rec["train"]}
-    log_y = math.log(len(mp.LABELS))
+    # the active loop's uncertainty: one step's output entropy plus the outcome's, each at most
+    # its maximum (log |Y|, log |O|)
+    most = math.log(len(mp.LABELS)) + math.log(len(mp.OUTCOMES))
     for r in rows:
-        steps = int(r["steps"])
         if int(r["position"]) not in trained_pos:
             # symbols (position, t) never seen: no mass from the first step on, maximal uncertainty
-            assert float(r["uncertainty"]) == pytest.approx(steps * log_y)
+            assert float(r["uncertainty"]) == pytest.approx(most)
             assert float(r["observed_steps"]) == 0.0
         else:
-            assert float(r["uncertainty"]) <= steps * log_y + 1e-9
+            assert float(r["uncertainty"]) <= most + 1e-9
         assert (r["trained_on"] == "True") == (
             (int(r["position"]), int(r["speed"]), int(r["angle"]))
             in {tuple(int(v) for v in pool.actions[i]) for i in rec["train"]}

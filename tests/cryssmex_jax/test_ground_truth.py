@@ -110,7 +110,15 @@ def test_pose_scale_clusters_1e5_apart_quantize_exactly():
     assert_recovers(gt, result, rng)
 
 
-@pytest.mark.parametrize(("kind", "seed"), [("stray", 2), ("stray", 7), ("label", 1), ("label", 9)])
+@pytest.mark.parametrize(
+    ("kind", "seed"),
+    [
+        ("stray", 2),
+        ("label", 1),
+        pytest.param("stray", 7, marks=pytest.mark.slow),
+        pytest.param("label", 9, marks=pytest.mark.slow),
+    ],
+)
 def test_stray_vectors_are_noise_not_states(kind, seed):
     """Three vectors inside another state's cell, or 0.1 % of the outputs
     flipped, come out as noise under the default rule: the true state count, a run that ends

@@ -78,6 +78,7 @@ def test_cli_refuses_a_bad_worker_count_with_exit_2(tmp_path, capsys):
 
 
 @pytest.mark.cluster
+@pytest.mark.slow
 def test_unreachable_scheduler_exits_2_naming_the_address(tmp_path, capsys):
     address = "tcp://127.0.0.1:9"
     code = main(["run", str(SMOKE), "--out", str(tmp_path / "run"), "--scheduler", address])

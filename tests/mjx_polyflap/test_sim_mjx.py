@@ -87,6 +87,7 @@ jax.monitoring.register_event_duration_secs_listener(
 )
 
 
+@pytest.mark.slow
 def test_second_call_does_not_recompile():
     short_mjx(2)
     _EVENTS.clear()

@@ -43,7 +43,7 @@ import mjx_polyflap as mp
 from experiments import _io
 from experiments.active.acquire import action_uncertainty
 from experiments.config import EventsConfig, ExperimentConfig
-from experiments.evaluate.outcome import outcome_table
+from experiments.evaluate.outcome import machine_outcome_table
 from experiments.events import sequences_from_dataset, state_frames
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
@@ -157,8 +157,8 @@ def start_states(dataset: mp.Dataset, events: EventsConfig, actions: mp.Actions)
 def _outcome_table(machine: cx.Machine, config: ExperimentConfig, dataset: mp.Dataset):
     """p(o | q) float[Q, O] over the final states of the run's pushes (the active loop's table)."""
     seqs = sequences_from_dataset(dataset, config.events, range(len(dataset)))
-    finals = np.asarray(machine.quantize(np.stack([s[-1] for s in seqs.states])), np.int64)
-    return outcome_table(np.eye(machine.n_states)[finals], dataset.outcome, len(mp.OUTCOMES))
+    finals = np.stack([s[-1] for s in seqs.states])
+    return machine_outcome_table(machine, finals, dataset.outcome, len(mp.OUTCOMES))
 
 
 def grid_uncertainty(

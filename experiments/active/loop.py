@@ -54,7 +54,7 @@ from experiments.evaluate import (
     machine_predictions,
     score_fold,
 )
-from experiments.evaluate.outcome import outcome_table
+from experiments.evaluate.outcome import machine_outcome_table
 from experiments.evaluate.scoring import smoothed
 from experiments.report.active import plot_curves, report_markdown
 from experiments.rundir import RunDir
@@ -328,8 +328,7 @@ def _pick(
     u = None
     if strategy == "uncertainty":
         finals = np.stack([pool.seqs.states[int(i)][-1] for i in tr])
-        q = np.asarray(machine.quantize(np.ascontiguousarray(finals)), np.int64)
-        p_o = outcome_table(np.eye(machine.n_states)[q], outcomes[tr], len(mp.OUTCOMES))
+        p_o = machine_outcome_table(machine, finals, outcomes[tr], len(mp.OUTCOMES))
         u = action_uncertainty(machine, pool.starts[cand], pool.inputs[cand], p_o)
     feats = np.asarray(pool.dataset.motor_features, np.float64)
     sel = select_batch(

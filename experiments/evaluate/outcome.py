@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+import cryssmex_jax as cx
 from experiments.evaluate.folds import FoldData
+from experiments.evaluate.forward import point
 from experiments.evaluate.scoring import output_distribution
 from experiments.events import Sequences
 
-__all__ = ["outcome_fallback", "outcome_table", "outcome_through"]
+__all__ = ["machine_outcome_table", "outcome_fallback", "outcome_table", "outcome_through"]
 
 
 def outcome_table(final_beliefs: np.ndarray, outcomes: np.ndarray, n_outcomes: int) -> np.ndarray:
@@ -20,6 +22,15 @@ def outcome_table(final_beliefs: np.ndarray, outcomes: np.ndarray, n_outcomes: i
     counts = np.asarray(final_beliefs, np.float64).T @ onehot  # [Q, C]
     row_n = counts.sum(axis=1, keepdims=True)
     return np.divide(counts, row_n, out=np.zeros_like(counts), where=row_n > 0)
+
+
+def machine_outcome_table(
+    machine: cx.Machine, final_vectors: np.ndarray, outcomes: np.ndarray, n_outcomes: int
+) -> np.ndarray:
+    """float [Q, C]: :func:`outcome_table` over the states ``machine`` quantizes the pushes' last
+    state vectors ``final_vectors`` float [B, D] to (the machine's own units)."""
+    q = np.asarray(machine.quantize(np.ascontiguousarray(final_vectors)), np.int64)
+    return outcome_table(point(q, machine.n_states), outcomes, n_outcomes)
 
 
 def outcome_through(p_o: np.ndarray, final_beliefs: np.ndarray) -> np.ndarray:

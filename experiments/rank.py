@@ -30,6 +30,7 @@ Writes beside the run (or where ``--out`` says):
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
@@ -266,9 +267,11 @@ class RankResult:
 
 
 def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
-    """Rank the grid by uncertainty for a finished run (holding its lock while writing).
+    """Rank the grid by uncertainty for a finished run.
 
     png: path of the grid picture (default RUN_DIR/uncertainty.png); the CSV / JSON go beside it.
+    Writing into the run directory holds its lock; writing elsewhere only reads the run (its files
+    are written atomically), so a ranking to another folder runs beside a process that holds it.
     """
     run = load_run(run_dir)
     config, machine, dataset = run.config, run.machine, run.dataset
@@ -307,7 +310,8 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
     w.writerows(rows)
-    with rd.locked():
+    inside = out_png.resolve().is_relative_to(rd.path.resolve())
+    with rd.locked() if inside else contextlib.nullcontext():
         out_png.parent.mkdir(parents=True, exist_ok=True)
         _io.write_text(csv_path, buf.getvalue())
         _io.write_json(

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from support.machines import HandMachine
 
 import mjx_polyflap as mp
@@ -94,3 +95,15 @@ def test_the_picture_says_which_action_parts_the_machine_cannot_tell_apart(smoke
     assert note("flap.z", "finger.x", "motor.angle") == ""
     assert "start position" not in note("flap.z", "motor.start_y") and "angle" in note("flap.z")
     assert "start position, angle in neither" in note("flap.z", "finger.vx")
+
+
+def test_a_ranking_written_elsewhere_runs_beside_the_runs_lock_holder(smoke, tmp_path):
+    from experiments.rank import rank_run
+    from experiments.rundir import RunDir, RunDirLocked
+
+    _, out, _ = smoke
+    with RunDir(out).locked():  # another process running (resuming, ranking) in the run dir
+        res = rank_run(out, png=tmp_path / "ranking" / "u.png")
+        assert res.csv.is_file() and res.png.is_file() and res.csv.parent == tmp_path / "ranking"
+        with pytest.raises(RunDirLocked):
+            rank_run(out)  # into the run directory: waits for the lock's holder

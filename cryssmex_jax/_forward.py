@@ -188,7 +188,8 @@ def forward(
     n_outputs: int,
     outputs: np.ndarray | None = None,
     observed_states: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    states: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Batched substochastic forward pass (docs/cryssmex.md §5 parsing; the one kernel of every mode).
 
     Args:
@@ -203,6 +204,8 @@ def forward(
         observed_states: optional int[B, T] state ids (the quantized observed state vector
             the step's input acts on), ``-1`` = not observed. Where observed, the belief
             is reset to a point mass on it before step ``t`` and the mass restarts at 1.
+        states: False skips the [B, T, Q] belief history (``state_probs`` is None): the
+            output distributions and masses alone, at a fraction of the memory.
 
     Rules, per step ``t`` with input ``x``: ``J(y, q') = Σ_q b(q) n(q, x, y, q') / n(q, x)``
     (``b`` the normalised belief); the step's mass is ``m = Σ J``;
@@ -212,8 +215,8 @@ def forward(
     state): open loop, the probability that every transition so far was observed in
     training; filtered on outputs, the probability of the observed outputs. A step without
     mass gives all-zero rows, and the belief stays empty until the next observed state.
-    The products are taken as ``(b(q) · n) / n(q, x)``, summed over ``q`` in ascending order
-    (fixed arithmetic: same inputs, same bits).
+    The terms ``(b(q) · n) / n(q, x)`` of the states with ``b(q) > 0`` are summed in one
+    fixed order (``q`` ascending, then the table's ``(y, q')`` order): same inputs, same bits.
 
     Returns:
         output_probs float64[B, T, Y], state_probs float64[B, T, Q] (normalised belief after
@@ -242,12 +245,13 @@ def forward(
     order = table._by_input
     tx, tq, ty, tn = table.x[order], table.q[order], table.y[order], table.next_q[order]
     tc, tt = table.count[order], table.row_total[order]
+    tkey = tx * n_q + tq  # non-decreasing: rows are sorted by (q, x, y, q'), so by (x, q) here
     run = b.sum(axis=1)  # [B] mass carried so far
     with np.errstate(invalid="ignore", divide="ignore"):
         b = np.where((run > 0)[:, None], b / run[:, None], 0.0)
     n_t = xs.shape[1]
     out_p = np.zeros((n_b, n_t, n_y))
-    st_p = np.zeros((n_b, n_t, n_q))
+    st_p = np.zeros((n_b, n_t, n_q)) if states else None
     mass = np.zeros((n_b, n_t))
     rows_b = np.arange(n_b)
     for t in range(n_t):  # T is ~60: a loop over steps, vectorised over the batch and the rows
@@ -259,38 +263,47 @@ def forward(
             point[rows_b, np.maximum(qs[:, t], 0)] = 1.0
             b = np.where(seen[:, None], point, b)
             run = np.where(seen, 1.0, run)
-        lo = np.searchsorted(tx, x, side="left")
-        hi = np.searchsorted(tx, x, side="right")
+        has_rows = np.searchsorted(tx, x, side="right") > np.searchsorted(tx, x, side="left")
         # Only sequences that still carry mass and whose input has rows do work this step (the
         # rest lose all mass or are padding); their dense joint is [L, Y, Q], L <= B.
-        live = valid & (hi > lo) & (run > 0)
+        live = valid & has_rows & (run > 0)
         idx = np.flatnonzero(live)
         n_l = idx.shape[0]
-        cnt = np.where(live, hi - lo, 0)
+        # One (sequence, row) pair per row of (x, q) with b(q) > 0 (a zero-belief state's rows
+        # add nothing); every sum below runs over these pairs in their order, never over a dense
+        # [L, Y, Q] joint (with the next state as the output that is Q^2 cells a sequence).
+        bl = b[idx]
+        l_nz, q_nz = np.nonzero(bl)  # l ascending, then q ascending: the table's order
+        key = x[idx][l_nz] * n_q + q_nz
+        lo = np.searchsorted(tkey, key, side="left")
+        cnt = np.searchsorted(tkey, key, side="right") - lo
         start = np.cumsum(cnt) - cnt
-        act = np.repeat(rows_b, cnt)  # [P] sequence of each (sequence, row) pair
-        row = lo[act] + (np.arange(act.shape[0]) - start[act])  # [P] table row
-        w = b[act, tq[row]] * tc[row] / tt[row]
-        cell = ((np.cumsum(live) - 1)[act] * n_y + ty[row]) * n_q + tn[row]
-        joint = np.bincount(cell, weights=w, minlength=n_l * n_y * n_q).reshape(n_l, n_y, n_q)
-        step = joint.reshape(n_l, n_y * n_q).sum(axis=1)  # [L]
-        nb, factor = joint.sum(axis=1), step  # [L, Q], [L]
+        nz = np.repeat(np.arange(key.shape[0]), cnt)  # [P] belief entry of each pair
+        row = lo[nz] + (np.arange(nz.shape[0]) - start[nz])  # [P] table row
+        w = bl[l_nz, q_nz][nz] * tc[row] / tt[row]  # [P] J's terms b(q) n(q, x, y, q') / n(q, x)
+        pl, py, pn = l_nz[nz], ty[row], tn[row]
+        step = np.bincount(pl, weights=w, minlength=n_l)  # [L] Σ J
+        out_l = np.bincount(pl * n_y + py, weights=w, minlength=n_l * n_y).reshape(n_l, n_y)
+        nb = np.bincount(pl * n_q + pn, weights=w, minlength=n_l * n_q).reshape(n_l, n_q)
+        factor = step
         if ys is not None:
             y_l = ys[idx, t]
             cond = y_l >= 0
-            picked = joint[np.arange(n_l), np.maximum(y_l, 0)]  # [L, Q]
+            hit = py == y_l[pl]  # the pairs of the observed output
+            picked = np.bincount(
+                pl[hit] * n_q + pn[hit], weights=w[hit], minlength=n_l * n_q
+            ).reshape(n_l, n_q)
             nb = np.where(cond[:, None], picked, nb)
-            factor = np.where(cond, picked.sum(axis=1), step)
+            factor = np.where(cond, np.bincount(pl[hit], weights=w[hit], minlength=n_l), step)
         with np.errstate(invalid="ignore", divide="ignore"):
-            out_p[idx, t] = np.where((step > 0)[:, None], joint.sum(axis=2) / step[:, None], 0.0)
+            out_p[idx, t] = np.where((step > 0)[:, None], out_l / step[:, None], 0.0)
             nb = np.where((factor > 0)[:, None], nb / factor[:, None], 0.0)
-        new_b = np.zeros((n_b, n_q))
-        new_b[idx] = nb
-        new_factor = np.zeros(n_b)
-        new_factor[idx] = factor
-        b = np.where(valid[:, None], new_b, b)
-        run = np.where(valid, run * new_factor, run)
-        st_p[:, t] = b
+        lost = valid & ~live  # a step without mass: the belief is empty until a reset
+        b[lost], run[lost] = 0.0, 0.0
+        b[idx] = nb
+        run[idx] *= factor
+        if states:
+            st_p[:, t] = b
         mass[:, t] = run
     return out_p, st_p, mass
 

@@ -108,7 +108,9 @@ def baseline_predictions(
         state = name in _OUTPUT_STATE
         if want(MODE_ONE_STEP) or want(MODE_FILTERED):
             obs = prev if state else np.where(x >= 0, 0, -1)
-            one, _ = forward_out(table, np.zeros((len(te), n_s)), x, n_y, observed_states=obs)
+            one, _ = forward_out(
+                table, np.zeros((len(te), n_s)), x, n_y, observed_states=obs, states=False
+            )
             for mode in (MODE_ONE_STEP, MODE_FILTERED):
                 if want(mode):
                     preds.append(Prediction(name, mode, None, one, out_fb(x), y, n_s))
@@ -166,7 +168,9 @@ def next_state_baselines(
             if name == BASE_PERSISTENCE
             else np.where(x >= 0, 0, -1)
         )
-        out, _ = forward_out(table, np.zeros((len(te), n_s)), x, n_q, observed_states=obs)
+        out, _ = forward_out(
+            table, np.zeros((len(te), n_s)), x, n_q, observed_states=obs, states=False
+        )
         preds.append(Prediction(name, MODE_NEXT_STATE, None, out, fb, target, n_s))
     return preds
 

@@ -23,8 +23,9 @@ def point(q: np.ndarray, n: int) -> np.ndarray:
     return b
 
 
-def forward_out(table, b0, inputs, n_out, **kw) -> tuple[np.ndarray, np.ndarray]:
-    """(output_probs normalised [R, T, Y], state_probs [R, T, Q]) of cx.forward."""
+def forward_out(table, b0, inputs, n_out, **kw) -> tuple[np.ndarray, np.ndarray | None]:
+    """(output_probs normalised [R, T, Y], state_probs [R, T, Q]) of cx.forward (``states=False``:
+    None for the state probabilities)."""
     out_p, st_p, _ = cx.forward(table, b0, inputs, n_outputs=n_out, **kw)
     return normalised(out_p), st_p
 
@@ -35,9 +36,8 @@ def forward_chunked(table, b0, inputs, n_out) -> np.ndarray:
     step = max(1, _FORWARD_BLOCK // max(1, n_t * max(b0.shape[1], n_out)))
     out = np.zeros((n_r, n_t, n_out))
     for lo in range(0, n_r, step):
-        out[lo : lo + step] = forward_out(table, b0[lo : lo + step], inputs[lo : lo + step], n_out)[
-            0
-        ]
+        rows = slice(lo, lo + step)
+        out[rows] = forward_out(table, b0[rows], inputs[rows], n_out, states=False)[0]
     return out
 
 

@@ -235,7 +235,7 @@ def _training(c: _MachineFold) -> Prediction:
     """The fit on the training pushes themselves (open loop from Λ(s_0))."""
     tr = c.fd.train
     tx = tr.padded_inputs()
-    to, _ = forward_out(c.table, point(c.q_tr[:, 0], c.n_q), tx, c.n_y)
+    to, _ = forward_out(c.table, point(c.q_tr[:, 0], c.n_q), tx, c.n_y, states=False)
     return c.pred(MODE_TRAINING, to, c.out_fb(tx), tr.padded_outputs())
 
 

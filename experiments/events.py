@@ -30,6 +30,7 @@ __all__ = [
     "Sequences",
     "fit_normalizer",
     "fold_sequences",
+    "push_states",
     "resting_state",
     "sequences_from_dataset",
     "split_actions",
@@ -128,18 +129,23 @@ def split_actions(n: int, cfg: EvaluationConfig) -> tuple[np.ndarray, np.ndarray
     return np.sort(perm[n_held:]), np.sort(perm[:n_held])
 
 
-def state_frames(dataset: mp.Dataset, cfg: EventsConfig, i: int) -> np.ndarray:
-    """float64 [T_i + 1, D]: push ``i``'s frames 0..T_i of the [events] state components, raw units.
+def push_states(dataset: mp.Dataset, cfg: EventsConfig, index: Sequence[int]) -> list[np.ndarray]:
+    """float64 [T_i + 1, D] for each push ``i`` of ``index``: its frames 0..T_i of the [events]
+    state components, raw units. A per-push motor feature (``"motor.angle"``) is repeated on every
+    frame. Each component is read from the dataset once for all the pushes."""
+    index = np.asarray(index, dtype=np.int64).reshape(-1)
+    n_frames = np.asarray(dataset.poses).shape[1]
+    block = np.empty((len(index), n_frames, len(cfg.components)))
+    for k, name in enumerate(cfg.components):
+        a = np.asarray(dataset.component(name))[index]
+        block[:, :, k] = a[:, None] if a.ndim == 1 else a
+    length = np.asarray(dataset.length)[index]
+    return [block[j, : int(t) + 1] for j, t in enumerate(length)]
 
-    A per-push motor feature (``"motor.angle"``) is repeated on every frame.
-    """
-    t = int(np.asarray(dataset.length)[i])
-    cols = []
-    for name in cfg.components:
-        a = np.asarray(dataset.component(name))
-        v = a[i] if a.ndim == 1 else a[i, : t + 1]
-        cols.append(np.broadcast_to(np.asarray(v, dtype=np.float64), (t + 1,)))
-    return np.stack(cols, axis=1)
+
+def state_frames(dataset: mp.Dataset, cfg: EventsConfig, i: int) -> np.ndarray:
+    """float64 [T_i + 1, D]: push ``i``'s frames (:func:`push_states` of one push)."""
+    return push_states(dataset, cfg, [i])[0]
 
 
 def resting_state(dataset: mp.Dataset, cfg: EventsConfig) -> np.ndarray:
@@ -158,9 +164,8 @@ def sequences_from_dataset(
     ``normalizer.apply``-ed when one is given."""
     length = np.asarray(dataset.length)
     states, inputs, outputs = [], [], []
-    for i in index:
+    for i, s in zip(index, push_states(dataset, cfg, index), strict=True):
         t = int(length[i])
-        s = state_frames(dataset, cfg, int(i))  # [T+1, D]
         states.append(s if normalizer is None else normalizer.apply(s))
         inputs.append(np.asarray(dataset.inputs[i, :t], dtype=np.int64))
         outputs.append(np.asarray(dataset.output_symbols[i, :t], dtype=np.int64))
@@ -176,7 +181,7 @@ def fit_normalizer(
     s_0..s_T of the pushes ``train_index`` (mean / sd per component for "zscore"; the
     previous-output indicators "output.*" keep offset 0 / scale 1 under ``indicators = "unit"``)."""
     names = cfg.components
-    frames = [state_frames(dataset, cfg, int(i)) for i in train_index]
+    frames = push_states(dataset, cfg, train_index)
     v = np.concatenate(frames) if frames else np.zeros((0, len(names)))
     if cfg.normalize == "zscore" and len(v) == 0:
         raise ValueError("fit_normalizer: normalize='zscore' needs at least one training push")

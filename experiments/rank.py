@@ -9,7 +9,7 @@ of the full 18 × 3 × 61 grid builds
 * the start vector: the action's own first frame (:func:`start_states`) -- the polyflap's
   resting pose (every push starts at rest), the finger at the start of the action's push line
   (``mp.push_lines``) and the action's motor features normalised with the dataset's mean / sd --
-  cut to the run's ``[events]`` state components in raw units by ``events.state_frames``, the
+  cut to the run's ``[events]`` state components in raw units by ``events.push_states``, the
   code that built the training events (the machine's stored normaliser maps it as it mapped
   them). For an action of the dataset it is its recorded first frame;
 
@@ -45,7 +45,7 @@ from experiments import _io
 from experiments.active.acquire import action_uncertainty
 from experiments.config import EventsConfig, ExperimentConfig
 from experiments.evaluate.outcome import machine_outcome_table
-from experiments.events import sequences_from_dataset, state_frames
+from experiments.events import push_states, sequences_from_dataset
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
 from experiments.stages import load_run
@@ -145,14 +145,14 @@ def start_record(dataset: mp.Dataset, actions: mp.Actions, arm: bool = True) -> 
 
 def start_states(dataset: mp.Dataset, events: EventsConfig, actions: mp.Actions) -> np.ndarray:
     """float64 [N, D]: the ``[events]`` state each action starts from, raw units, built by
-    ``events.state_frames`` from :func:`start_record` (so the machine sees the start as it saw
+    ``events.push_states`` from :func:`start_record` (so the machine sees the start as it saw
     every training push's first frame)."""
     comps = events.components
     arm = any(c in _ARM or c.startswith("joint.") for c in comps)
     record = start_record(dataset, actions, arm=arm)
     if not len(actions):
         return np.zeros((0, len(comps)))
-    return np.stack([state_frames(record, events, i)[0] for i in range(len(actions))])
+    return np.stack([s[0] for s in push_states(record, events, range(len(actions)))])
 
 
 def _outcome_table(machine: cx.Machine, config: ExperimentConfig, dataset: mp.Dataset):

@@ -249,7 +249,7 @@ class Dataset:
             last = np.take_along_axis(out, self.length[:, None], axis=1)  # frame length_i
             pad = np.arange(f)[None, :] > self.length[:, None]
             out = np.where(pad, last, out)
-        out.setflags(write=False)  # cached: state_frames reads it once per push and component
+        out.setflags(write=False)  # cached: read by every previous-output component
         return out
 
     @functools.cached_property

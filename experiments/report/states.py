@@ -28,7 +28,7 @@ import numpy as np
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig
-from experiments.events import state_frames
+from experiments.events import push_states
 from mjx_polyflap._labels import matrix_to_rpy
 
 __all__ = ["StateInfo", "describe_states", "label_key", "mean_pose", "states_json"]
@@ -140,7 +140,7 @@ def describe_states(
     n_q, n_y = int(machine.n_states), len(mp.LABELS)
     comps = list(config.events.components)
     period = float(config.push.sample_period)
-    raw = [state_frames(dataset, config.events, int(i)) for i in pushes]  # [T_i + 1, D] each
+    raw = push_states(dataset, config.events, pushes)  # [T_i + 1, D] each
     # one quantize call for all frames (a call per push costs a dispatch each: 36 s on the grid)
     q_flat = np.asarray(machine.quantize(np.concatenate(raw))) if raw else np.zeros(0, np.int64)
     qs = np.split(q_flat, np.cumsum([len(s) for s in raw])[:-1]) if raw else []

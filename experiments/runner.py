@@ -67,7 +67,8 @@ def run(
     on_iteration: called once per extraction iteration of an experiment (cx.extract's progress).
     progress:     progress bars of the active-learning loop.
     executor:     None (in this process) or a ``distributed.Client`` (``experiments.cluster``):
-                  the folds of an experiment and the members of a sweep run as its tasks.
+                  the folds of an experiment, the members of a sweep and the seeds of an
+                  active-learning run as its tasks.
     Raises RunDirError when `workdir` holds a run of a different config (naming the keys), and
     RunDirLocked when another process is running in it (naming its pid).
     """
@@ -81,7 +82,7 @@ def run(
     with rd.locked():
         rd.prepare(config, force=force)
         if config.active is not None:
-            return run_active(config, rd, progress=progress)
+            return run_active(config, rd, progress=progress, executor=executor)
         return run_experiment(
             config, rd, dataset=dataset, on_iteration=on_iteration, executor=executor
         )

@@ -39,6 +39,8 @@ from experiments.active.stats import (
     reach,
     target,
 )
+from experiments.cluster import map_units
+from experiments.cluster.units import active_seed
 from experiments.config import ExperimentConfig
 from experiments.evaluate import (
     BASE_MARKOV,
@@ -66,6 +68,7 @@ __all__ = [
     "RoundRecord",
     "rare_outcome_log_likelihood",
     "run_active",
+    "run_seed",
     "summarise",
 ]
 
@@ -412,9 +415,26 @@ def _extract_seconds(rd: RunDir) -> float:
     )
 
 
-def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -> ActiveSummary:
+def run_seed(
+    config: ExperimentConfig, rd: RunDir, pool: ActivePool, seed: int, bar: tqdm | None = None
+) -> dict[str, list[dict]]:
+    """Every strategy of one seed, resuming from its round records: {strategy: [round dicts]}
+    (the active loop's unit: ``experiments.cluster.units.active_seed``)."""
+    return {
+        s: [r.to_dict() for r in _run_one(config, pool, s, seed, rd, bar)]
+        for s in config.active.strategies
+    }
+
+
+def run_active(
+    config: ExperimentConfig, rd: RunDir, *, progress: bool = True, executor: Any = None
+) -> ActiveSummary:
     """Run the active-learning experiment of ``config.active`` in the prepared, locked ``rd``
-    (package docstring). Writes summary.json, report.md and learning_curves.png."""
+    (package docstring). Writes summary.json, report.md and learning_curves.png.
+
+    executor: None (every seed in this process, a progress bar over the rounds) or a
+    ``distributed.Client``: each seed one task (``experiments.cluster``), the bar over the seeds.
+    """
     a = config.active
     if a is None:
         raise ValueError("run_active: the config has no [active] table")
@@ -430,18 +450,24 @@ def run_active(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     (rd / "active" / "cache").mkdir(parents=True, exist_ok=True)
     bar = (
         tqdm(total=len(a.seeds) * len(a.strategies) * (a.rounds + 1), desc="active rounds")
-        if progress
+        if progress and executor is None
         else None
     )
-    records: dict[str, list[list[dict]]] = {s: [] for s in a.strategies}
     try:
-        for seed in a.seeds:
-            for strategy in a.strategies:
-                recs = _run_one(config, pool, strategy, seed, rd, bar)
-                records[strategy].append([r.to_dict() for r in recs])
+        per_seed = map_units(
+            active_seed,
+            config,
+            rd.path,
+            a.seeds,
+            executor=executor,
+            desc="active seeds",
+            pool=pool,
+            bar=bar,
+        )
     finally:
         if bar is not None:
             bar.close()
+    records = {s: [seed_records[s] for seed_records in per_seed] for s in a.strategies}
     return summarise(config, pool, records, rd, time.perf_counter() - t0, _extract_seconds(rd))
 
 

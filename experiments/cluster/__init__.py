@@ -1,8 +1,8 @@
 """Units of work as tasks: run in this process (the default) or on a Dask distributed cluster.
 
-A *unit* is one independent piece of a run (a fold, a sweep member) done by a module-level
-function ``fn(config, run_dir, unit)`` that writes only its own checkpointed sub-directory of
-``run_dir`` and returns a small picklable result. A unit run again (a rerun of the run, or a task
+A *unit* is one independent piece of a run (a fold, a sweep member, an active-learning seed)
+done by a module-level function ``fn(config, run_dir, unit)`` that writes only its own
+checkpointed sub-directory of ``run_dir`` and returns a small picklable result. A unit run again (a rerun of the run, or a task
 rescheduled after its worker died) resumes from that sub-directory. :func:`map_units` runs the
 units and returns their results in unit order, so the stage that aggregates them writes the same
 bytes whoever ran them.

@@ -1,4 +1,5 @@
-"""The units of a run, as tasks (``experiments.cluster.map_units``): a fold, a sweep member.
+"""The units of a run, as tasks (``experiments.cluster.map_units``): a fold, a sweep member, an
+active-learning seed.
 
 Each is a module-level function of (config, run directory, unit id) that rebuilds what it needs
 from the run directory and writes only its own sub-directory, so any worker that sees the
@@ -12,7 +13,7 @@ from typing import Any
 
 from experiments.rundir import RunDirError
 
-__all__ = ["fold_unit", "sweep_member"]
+__all__ = ["active_seed", "fold_unit", "sweep_member"]
 
 
 def fold_unit(
@@ -49,3 +50,24 @@ def sweep_member(sweep: Any, root: Path, i: int, *, datasets: dict | None = None
 
     task_dir(sweep.spec(), root)
     return sw.run_member(sweep, Path(root), i, {} if datasets is None else datasets)
+
+
+def active_seed(
+    config: Any, run_dir: Path, seed: int, *, pool: Any = None, bar: Any = None
+) -> dict[str, list[dict]]:
+    """Every strategy of active-learning seed ``seed`` (``experiments.active.run_seed``): writes
+    its round records under ``active/<strategy>/seed-<seed>/`` and the training sets it scores
+    under ``active/cache/``, returns {strategy: [round dicts]}.
+
+    pool, bar: the in-process loop's pool and progress bar; a task reads the pool the driver
+    stored (``active/pool.npz``)."""
+    from experiments.active.loop import run_seed
+    from experiments.active.pool import build_pool
+    from experiments.cluster import task_dir
+
+    rd = task_dir(config, run_dir)
+    if pool is None:
+        if not rd.exists("active/pool.npz"):
+            raise RunDirError(f"{rd / 'active' / 'pool.npz'}: missing (the driver stores it first)")
+        pool = build_pool(config, rd, progress=False)
+    return run_seed(config, rd, pool, seed, bar)

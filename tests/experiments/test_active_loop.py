@@ -209,6 +209,19 @@ def test_resume_after_sigkill_gives_the_same_picks(reference, tmp_path):
     )
 
 
+@pytest.mark.cluster
+def test_seeds_as_tasks_on_two_workers_give_the_in_process_rounds(reference, tmp_path):
+    pytest.importorskip("distributed")
+    from experiments.cluster import cluster
+
+    config, ref_out, ref_summary, _ = reference
+    out = tmp_path / "tasks"
+    with cluster(workers=2) as client:
+        summary = run(config, out, progress=False, executor=client)
+    assert _rounds(out) == _rounds(ref_out)
+    assert summary.picks == ref_summary.picks
+
+
 def test_a_differing_config_is_refused(reference):
     _config, out, _, _ = reference
     other = load_config(SMOKE, [*OVERRIDES, "active.batch_size=1"])

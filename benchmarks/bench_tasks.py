@@ -10,7 +10,8 @@ Each run is a process of its own with a fresh run directory and (unless ``--warm
 so a later run does not load what an earlier one compiled. The critical path is the stages that
 run in the driver (simulate, events, the all-pushes extraction, the aggregation and the report)
 plus the longest task; ``10 workers`` is the makespan of the tasks scheduled longest first on 10
-workers. Results are printed and written as JSON to ``benchmarks/out/bench_tasks.json``.
+workers. Results are printed and written as JSON to ``benchmarks/out/bench_tasks_<config>.json``
+(stamped with the commit, machine and load, for ``python -m experiments results --benchmarks``).
 """
 
 from __future__ import annotations
@@ -102,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
         row = one_run(load_config(args.config), base / f"run-{n}w", n, cache)
         (base / f"row-{n}w.json").write_text(json.dumps(row, indent=1) + "\n")
         return 0
+    from experiments.provenance import benchmark_stamp, provenance
+
+    start = provenance(devices=False)  # before anything is measured (the load of other work)
     rows = []
     for n in args.workers:
         # A process per run: the driver's own compiled programs do not carry over either.
@@ -130,8 +134,17 @@ def main(argv: list[str] | None = None) -> int:
         f"load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}, {os.cpu_count()} CPUs"
     )
     OUT.mkdir(exist_ok=True)
-    result = {"config": args.config, "cpus": os.cpu_count(), "load": load, "same_bytes": same}
-    (OUT / "bench_tasks.json").write_text(json.dumps({**result, "runs": rows}, indent=1) + "\n")
+    summary = [
+        {k: v for k, v in row.items() if not isinstance(v, dict)} for row in rows
+    ]  # one line per worker count; the per-stage and per-task seconds follow it in "runs"
+    result = {
+        "stamp": benchmark_stamp(start),
+        "meta": {"config": args.config, "cpus": os.cpu_count(), "same_bytes": same},
+        "workers": summary,
+        "runs": rows,
+    }
+    path = OUT / f"bench_tasks_{Path(args.config).stem}.json"
+    path.write_text(json.dumps(result, indent=1) + "\n")
     return 0 if same else 1
 
 

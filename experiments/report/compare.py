@@ -91,17 +91,19 @@ def _p(p: float) -> str:
 def compare_markdown(
     records: Sequence[EvalRecord], *, timings: Mapping[str, float] | None = None
 ) -> str:
-    """Markdown: one table, per mode every method with accuracy, log-likelihood per step,
+    """Markdown: one table, per mode (and per results table, when there are several: the mode
+    is then prefixed with its split) every method with accuracy, log-likelihood per step,
     no-mass fraction (mean ± sd over folds), size (states or parameters), learning time, and
     CrySSMEx's paired test against it (:data:`experiments.evaluate.PAIRED_TEST`): "wins" /
     "loses" at p < 0.05, else "tie". Then one line per mode saying where CrySSMEx wins and loses.
     Next state and training are left out (no peer has them)."""
     timings = dict(timings or {})
-    by_mode: dict[tuple[str, int | None], list[EvalRecord]] = {}
+    by_mode: dict[tuple[str, str, int | None], list[EvalRecord]] = {}
     for r in records:
         if r.mode in (MODE_NEXT_STATE, MODE_TRAINING):
             continue
-        by_mode.setdefault((r.mode, r.horizon), []).append(r)
+        by_mode.setdefault((r.split, r.mode, r.horizon), []).append(r)
+    several = len({split for split, _, _ in by_mode}) > 1  # the mode names its results table
     lines = [
         "CrySSMEx against the peers a user would pick instead and the baselines, on the same "
         f"folds, same fallback, same scorer; mean ± sd over the folds. *Smoothed*: the "
@@ -124,7 +126,7 @@ def compare_markdown(
     verdicts: list[str] = []
     for group in by_mode.values():
         ref = next((r for r in group if r.method == METHOD_MACHINE), None)
-        label = group[0].label
+        label = f"{group[0].split}: {group[0].label}" if several else group[0].label
         wins, losses = [], []
         for r in group:
             va, pa = _versus(r, ref, "accuracy")

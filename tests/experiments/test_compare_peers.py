@@ -178,3 +178,21 @@ def test_compare_config_eps_is_a_sweep_or_one_number():
     assert c.compare.eps_values == (0.01, 0.1) and c.compare.network.hidden == 8
     assert not c.compare.recurrent and c.compare.aalpy
     assert math.isclose(c.compare.selection_fraction, 0.25)
+
+
+def test_table_of_several_splits_pairs_each_with_its_own_machine_row(smoke):
+    """A run with several results tables (a 1-fold "speeds" split beside the k folds of
+    "pushes"): each mode's rows are paired with the machine's row of the same table."""
+    from experiments.evaluate import Stat, records_of
+
+    _, out, _ = smoke
+    rows = records_of(json.loads((out / "evaluation.json").read_text()))
+
+    def one_fold(r):
+        stats = [f.name for f in dataclasses.fields(r) if isinstance(getattr(r, f.name), Stat)]
+        cut = {k: Stat.of(getattr(r, k).folds[:1]) for k in stats}
+        return dataclasses.replace(r, split="speeds", **cut)
+
+    md = compare_markdown([*rows, *(one_fold(r) for r in rows)])
+    assert "| pushes: one step | **CrySSMEx** |" in md
+    assert "| speeds: one step | **CrySSMEx** |" in md

@@ -227,7 +227,8 @@ def _fit_and_score(
     result = cx.extract(events, config.extract)
     seconds = time.perf_counter() - t0
     scoring = cx.Machine.from_json(result.machine.to_json())  # as its JSON holds it
-    scores = score_fold(config, rd, f"active/cache/{key}", scoring, fd)
+    # no forecast to the end: the curves use one horizon, and the rows to the end cost most
+    scores = score_fold(config, rd, f"active/cache/{key}", scoring, fd, to_end=False)
     shutil.rmtree(rd / "active" / "cache" / key, ignore_errors=True)
     by = {s.key: s for s in scores}
     missing = FoldScore("", "", None, *([math.nan] * 5), 0, 0, 0)

@@ -10,7 +10,7 @@ import cryssmex_jax as cx
 from experiments.evaluate.backoff import Lookup, backed_off
 from experiments.evaluate.folds import FoldData, flat
 from experiments.evaluate.forward import (
-    forward_chunked,
+    forecast_passes,
     forward_out,
     point,
     quantized,
@@ -74,10 +74,11 @@ def baseline_predictions(
     horizons: Sequence[int],
     backoff: str = "none",
     modes: Collection[str] | None = None,
+    to_end: bool = True,
 ) -> list[Prediction]:
     """Every baseline's predictions on a fold's test pushes, each a cx.forward pass over its
     label machine (the nearest neighbour excepted); the same modes as the machine's
-    (``modes``: only these, as :func:`machine_predictions`).
+    (``modes``, ``to_end``: as :func:`machine_predictions`).
     ``backoff``: each label machine through :func:`state_backoff` (only Markov changes: its
     unseen (y_t, x) gets p(y | y_t), times p(y | x) / p(y) with ``"product"``; per-symbol's
     unseen symbol gets the majority, which its fallback gave it already)."""
@@ -117,8 +118,12 @@ def baseline_predictions(
         if not (want(MODE_FORECAST) or want(MODE_OPEN_LOOP)):
             continue
         start = prev[ii, kk] if state else np.zeros(len(ii), np.int64)
-        fc = forward_chunked(table, point(start, n_s), xs, n_y)
-        for h in (*horizons, None) if want(MODE_FORECAST) else ():
+        steps = max(horizons) if want(MODE_FORECAST) and not to_end and horizons else None
+        fc, fc_open = forecast_passes(
+            table, point(start, n_s), xs, kk, n_y, steps=steps, open_loop=want(MODE_OPEN_LOOP)
+        )
+        ends = (None,) if to_end else ()
+        for h in (*horizons, *ends) if want(MODE_FORECAST) else ():
             if h is None:
                 preds.append(Prediction(name, MODE_FORECAST, None, fc, fb_rows, ys_rows, n_s))
             elif h <= x.shape[1]:
@@ -131,9 +136,7 @@ def baseline_predictions(
         if want(MODE_OPEN_LOOP):
             first = kk == 0
             preds.append(
-                Prediction(
-                    name, MODE_OPEN_LOOP, None, fc[first], fb_rows[first], ys_rows[first], n_s
-                )
+                Prediction(name, MODE_OPEN_LOOP, None, fc_open, fb_rows[first], ys_rows[first], n_s)
             )
     if want(MODE_OUTCOME):
         preds += _outcome_baselines(fd)

@@ -19,7 +19,7 @@ from experiments.config import ConfigError, ExperimentConfig
 from experiments.evaluate.aggregate import EvalRecord, aggregate
 from experiments.evaluate.baselines import baseline_predictions, next_state_baselines
 from experiments.evaluate.folds import FoldData, fold_data, inner_fold, inner_positions
-from experiments.evaluate.keys import BASELINES, MODE_TRAINING, PAIRED_TEST
+from experiments.evaluate.keys import BASELINES, MODE_FORECAST, MODE_TRAINING, PAIRED_TEST
 from experiments.evaluate.lookups import lookup_predictions
 from experiments.evaluate.modes import machine_predictions
 from experiments.evaluate.scoring import (
@@ -60,24 +60,33 @@ def _extract(
 
 
 def fold_predictions(
-    config: ExperimentConfig, machine: cx.Machine | None, fd: FoldData
+    config: ExperimentConfig, machine: cx.Machine | None, fd: FoldData, *, to_end: bool = True
 ) -> list[Prediction]:
     """Every row of one fold: the machine in every mode, the baselines, the peers if asked
-    (``machine = None``: the baselines and the peers only)."""
+    (``machine = None``: the baselines and the peers only). ``to_end`` False: no row of the
+    forecast to the push's end (the machine's and the baselines' forecasts then run only
+    max(horizons) steps: the active loop's scorer, whose curves use one horizon)."""
     ev = config.evaluation
     bo = ev.backoff
     preds: list[Prediction] = []
     if machine is not None:
         preds += machine_predictions(
-            machine, fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=bo
+            machine,
+            fd,
+            horizons=ev.horizons,
+            filter_outputs=ev.filter_outputs,
+            backoff=bo,
+            to_end=to_end,
         )
-    preds += baseline_predictions(fd, horizons=ev.horizons, backoff=bo)
+    preds += baseline_predictions(fd, horizons=ev.horizons, backoff=bo, to_end=to_end)
     if ev.lookups:
         preds += lookup_predictions(fd, horizons=ev.horizons)
     if machine is not None:
         preds += next_state_baselines(machine, fd, backoff=bo)
     if config.compare is not None:
         preds += compare_predictions(config, fd)
+    if not to_end:
+        preds = [p for p in preds if not (p.mode == MODE_FORECAST and p.horizon is None)]
     return preds
 
 
@@ -97,14 +106,18 @@ def score_fold(
     machine: cx.Machine | None,
     fd: FoldData,
     hook: IterationHook | None = None,
+    *,
+    to_end: bool = True,
 ) -> list[FoldScore]:
     """Every row of fold ``name`` scored (``fold_scores``); with ``[evaluation] smoothing``
     each row's smoothing weight λ comes from its prediction of the fold's inner split (never
     from ``fd.test``'s labels). ``machine = None``: the baselines and peers only (no inner
-    extraction; nothing is written under ``rd``)."""
-    preds = fold_predictions(config, machine, fd)
+    extraction; nothing is written under ``rd``). ``to_end``: as :func:`fold_predictions`."""
+    preds = fold_predictions(config, machine, fd, to_end=to_end)
     if config.evaluation.smoothing:
-        inner = _inner_predictions(config, rd, name, fd, hook, with_machine=machine is not None)
+        inner = _inner_predictions(
+            config, rd, name, fd, hook, with_machine=machine is not None, to_end=to_end
+        )
         preds = attach_inner(preds, inner)
     return fold_scores(preds)
 
@@ -117,6 +130,7 @@ def _inner_predictions(
     hook: IterationHook | None,
     *,
     with_machine: bool = True,
+    to_end: bool = True,
 ) -> list[Prediction]:
     """The machine and the baselines on the fold's inner split (``selection_split``): a machine
     extracted from its fit part (resumable, ``<fold>/inner/checkpoints``) predicts its selection
@@ -128,7 +142,9 @@ def _inner_predictions(
     if with_machine:
         result = _extract(config, inner.train, rd / name / "inner" / "checkpoints", hook)
         machine = cx.Machine.from_json(result.machine.to_json())
-    return fold_predictions(dataclasses.replace(config, compare=None), machine, inner)
+    return fold_predictions(
+        dataclasses.replace(config, compare=None), machine, inner, to_end=to_end
+    )
 
 
 def evaluation_units(config: ExperimentConfig, actions: mp.Actions) -> tuple[Fold, ...]:

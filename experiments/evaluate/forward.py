@@ -8,7 +8,7 @@ import cryssmex_jax as cx
 from experiments.evaluate.scoring import normalised
 from experiments.events import Sequences
 
-__all__ = ["forward_chunked", "forward_out", "point", "quantized", "shift_rows"]
+__all__ = ["forecast_passes", "forward_chunked", "forward_out", "point", "quantized", "shift_rows"]
 
 # Elements of one forward pass's state-probability block: forecasts run B·T rows of T steps;
 # chunking the rows keeps forward's [rows, T, Q] float64 block near 80 MB.
@@ -39,6 +39,22 @@ def forward_chunked(table, b0, inputs, n_out) -> np.ndarray:
         rows = slice(lo, lo + step)
         out[rows] = forward_out(table, b0[rows], inputs[rows], n_out, states=False)[0]
     return out
+
+
+def forecast_passes(
+    table, b0, xs, kk, n_out, *, steps: int | None, open_loop: bool
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(forecast [R, S, Y], open loop [R0, T, Y] or None) of the forecast rows ``xs`` (row r
+    starts at step ``kk[r]`` of its push, belief ``b0[r]``): every row run ``steps`` steps (None:
+    to its push's end), and the rows from k = 0 run to their end for the open loop (from the
+    same pass when it ran them in full). A row's distributions do not depend on the other rows
+    of its pass, so a shorter pass gives the same first steps, bit for bit."""
+    full = steps is None or steps >= xs.shape[1]
+    fc = forward_chunked(table, b0, xs if full else xs[:, :steps], n_out)
+    if not open_loop:
+        return fc, None
+    first = kk == 0
+    return fc, fc[first] if full else forward_chunked(table, b0[first], xs[first], n_out)
 
 
 def quantized(quantize, seqs: Sequences) -> np.ndarray:

@@ -11,7 +11,7 @@ import cryssmex_jax as cx
 from experiments.evaluate.backoff import Lookup, backed_off, no_mass_causes
 from experiments.evaluate.folds import FoldData, alphabet, flat
 from experiments.evaluate.forward import (
-    forward_chunked,
+    forecast_passes,
     forward_out,
     point,
     quantized,
@@ -189,19 +189,23 @@ def _filtered(c: _MachineFold, filter_outputs: bool) -> Prediction:
 
 
 def _forecasts(
-    c: _MachineFold, horizons: Sequence[int] | None, open_loop: bool
+    c: _MachineFold, horizons: Sequence[int] | None, open_loop: bool, to_end: bool = True
 ) -> list[Prediction]:
-    """Forecasts from every observed state (``horizons``, None = not asked); open loop = the
-    rows starting at k = 0 (only those are run when no forecast is asked)."""
+    """Forecasts from every observed state (``horizons``, None = not asked; ``to_end``: also
+    to the push's end, else each row runs only max(horizons) steps); open loop = the rows
+    starting at k = 0 (only those are run when no forecast is asked)."""
     xs, ii, kk = shift_rows(c.x, c.length)
     ys_rows, _, _ = shift_rows(c.y, c.length)
     if horizons is None:
         rows = np.flatnonzero(kk == 0)
         xs, ii, kk, ys_rows = xs[rows], ii[rows], kk[rows], ys_rows[rows]
-    fc = forward_chunked(c.table, point(c.q_all[ii, kk], c.n_q), xs, c.n_y)
+    steps = None if horizons is None or to_end else max(horizons)
+    fc, fc_open = forecast_passes(
+        c.table, point(c.q_all[ii, kk], c.n_q), xs, kk, c.n_y, steps=steps, open_loop=open_loop
+    )
     fb_rows = c.out_fb(xs)
     out = []
-    for h in (*horizons, None) if horizons is not None else ():
+    for h in (*horizons, *((None,) if to_end else ())) if horizons is not None else ():
         if h is None:
             out.append(c.pred(MODE_FORECAST, fc, fb_rows, ys_rows))
         elif h <= c.x.shape[1]:
@@ -210,9 +214,7 @@ def _forecasts(
     if open_loop:
         first = kk == 0
         unseen = (("unseen_input_fraction", unseen_input_fraction(c.fd.train, c.fd.test)),)
-        out.append(
-            c.pred(MODE_OPEN_LOOP, fc[first], fb_rows[first], ys_rows[first], details=unseen)
-        )
+        out.append(c.pred(MODE_OPEN_LOOP, fc_open, fb_rows[first], ys_rows[first], details=unseen))
     return out
 
 
@@ -247,11 +249,13 @@ def machine_predictions(
     filter_outputs: bool,
     backoff: str = "none",
     modes: Collection[str] | None = None,
+    to_end: bool = True,
 ) -> list[Prediction]:
     """Every mode's predictions of an extracted machine on a fold's test pushes (module rules;
     one function per mode above); ``backoff`` (:data:`BACKOFFS`): its table completed by
     :func:`state_backoff`; ``modes``: only these (:data:`MODES`, None = all; the report draws
-    three). Open loop without forecast runs only the rows from k = 0: the forecast's B·T rows
+    three); ``to_end`` False: no forecast to the push's end (the forecast rows run only
+    max(horizons) steps). Open loop without forecast runs only the rows from k = 0: the forecast's B·T rows
     are most of the cost on the full grid."""
     want = wanted(modes)
     c = _MachineFold(machine, fd, backoff)
@@ -263,7 +267,9 @@ def machine_predictions(
     if want(MODE_FILTERED):
         preds.append(_filtered(c, filter_outputs))
     if want(MODE_FORECAST) or want(MODE_OPEN_LOOP):
-        preds += _forecasts(c, horizons if want(MODE_FORECAST) else None, want(MODE_OPEN_LOOP))
+        preds += _forecasts(
+            c, horizons if want(MODE_FORECAST) else None, want(MODE_OPEN_LOOP), to_end
+        )
     if want(MODE_OUTCOME):
         preds.append(_outcome(c))
     if want(MODE_TRAINING):

@@ -169,6 +169,9 @@ def assert_matches_reference(events, cfg, result):
     assert m.n_states == a["n_states"]
     np.testing.assert_array_equal(m.quantize(events.state), a["q"])
     np.testing.assert_array_equal(m.quantize(events.next_state), a["next_q"])
+    # The reference's walks, each continued from its previous leaf, end where one from the root does.
+    np.testing.assert_array_equal(quant.quantize(events.state.astype(np.float64)), a["q"])
+    np.testing.assert_array_equal(quant.quantize(events.next_state.astype(np.float64)), a["next_q"])
     # Same model vectors (float32 sums vs float64 reference).
     leaves = quant.live()
     for q in range(m.n_states):

@@ -1,13 +1,17 @@
 """A vectorised NumPy CrySSMEx with the same rules as ``cryssmex_jax``.
 
 Written from ``docs/cryssmex.md`` §2–§4 and the rules stated in ``cryssmex_jax``'s module
-docstrings, independent of its code: float64 arithmetic, ``np.unique`` / ``bincount`` /
-``lexsort`` / boolean matrix products, no Python loop over events. Two loops remain, both
-by definition sequential: the greedy grouping of the equivalence (docs/cryssmex.md §4: each state in
-order of decreasing n(q) joins the first block it is compatible with in full — a loop over
-states with a vectorised body), and the DAG descent (a loop over the model vectors of the
-current nodes, vectorised over all vectors). Every analysis quantizes from the root (no
-incremental leaf bookkeeping as in the compiled version), so the two share no shortcut.
+docstrings, independent of its code: float64 arithmetic, ``bincount`` over one integer key
+per event (the transitions, a split's groups), ``np.unique`` / ``lexsort`` on the small
+per-transition tables, boolean matrix products, no Python loop over events. Two loops remain,
+both by definition sequential: the greedy grouping of the equivalence (docs/cryssmex.md §4:
+each state in order of decreasing n(q) joins the first block it is compatible with in full — a
+loop over states with a vectorised body), and the DAG descent (a loop over the internal nodes
+that events are at, vectorised over their events). An analysis continues each event's walk down
+the DAG from the leaf the one before it reached: a split only turns leaves into internal nodes
+(their events walk on from there) and a merge only redirects pointers to leaves (a merged leaf's
+events move to its survivor), so the leaf is the one a walk from the root reaches
+(``Quant.quantize``, which the tests compare it with).
 
 Noise rule (``min_split_events`` = m, ``min_split_fraction`` = ρ): the floor of a (state,
 input) pair is f = max(m, ρ·n(q, x)) (ρ·n(q, x) as a float32 product). In a pair with several
@@ -53,24 +57,53 @@ class Quant:
         s[self.live()] = np.arange(len(self.live()))
         return s
 
+    def descend(self, v: np.ndarray, node: np.ndarray) -> np.ndarray:
+        """Λ's walk down the DAG, continued from each row's ``node`` to a leaf: at an internal
+        node the nearest of its model vectors (Σ(v − m)², ties to the lowest index) names the
+        child. The leaf node of every row."""
+        node = node.copy()
+        at = np.flatnonzero(self.kind[node] == INTERNAL)
+        at = at[np.argsort(node[at], kind="stable")]
+        ks, begin = np.unique(node[at], return_index=True)
+        todo = list(zip(ks.tolist(), np.split(at, begin[1:]), strict=True)) if len(at) else []
+        while todo:  # one (internal node, its rows) at a time: a walk over the DAG's nodes
+            k, idx = todo.pop()
+            first = self.start[k]
+            mv = self.vectors[first : first + self.count[k]]
+            choice = np.empty(len(idx), np.int64)
+            step = max(1, _BLOCK // (len(mv) * v.shape[1]))
+            for b in range(0, len(idx), step):  # blocks small enough to stay in cache
+                d = v[idx[b : b + step], None, :] - mv[None, :, :]
+                d *= d
+                choice[b : b + step] = d.sum(axis=2).argmin(axis=1)  # first minimum: lowest index
+            node[idx] = self.child[first + choice]
+            for j in range(len(mv)):
+                if self.kind[self.child[first + j]] == INTERNAL:
+                    todo.append((self.child[first + j], idx[choice == j]))
+        return node
+
     def quantize(self, v: np.ndarray) -> np.ndarray:
-        """Λ(v) for all rows of v: nearest model vector (Σ(v − m)², ties to the lowest index)."""
-        node = np.zeros(len(v), np.int64)
-        while True:
-            inner = np.flatnonzero(self.kind[node] == INTERNAL)
-            if not len(inner):
-                return self.state_of_node()[node]
-            nd = node[inner]
-            best = np.full(len(inner), np.inf)
-            best_c = np.zeros(len(inner), np.int64)
-            for j in range(int(self.count[nd].max())):
-                has = j < self.count[nd]
-                m = np.where(has, self.start[nd] + j, 0)
-                d = ((v[inner] - self.vectors[m]) ** 2).sum(axis=1)
-                better = has & (d < best)
-                best = np.where(better, d, best)
-                best_c = np.where(better, self.child[m], best_c)
-            node[inner] = best_c
+        """Λ(v) for all rows of v: the state of the leaf the walk from the root reaches."""
+        return self.state_of_node()[self.descend(v, np.zeros(len(v), np.int64))]
+
+
+_BLOCK = 1 << 16  # distance-matrix entries per block of the quantization
+
+
+def _distinct(key: np.ndarray, size: int, inverse: bool = True):
+    """Sorted distinct values of the int64 ``key`` (all in [0, size)), their counts and (if
+    ``inverse``) the position of each key's value among them: a ``bincount`` over the key's
+    range when that range is not much larger than the key, a sort otherwise."""
+    if size <= 4 * len(key) + (1 << 16):
+        n = np.bincount(key, minlength=size)
+        u = np.flatnonzero(n)
+        if not inverse:
+            return u, n[u], None
+        pos = np.zeros(size, np.int64)
+        pos[u] = np.arange(len(u))
+        return u, n[u], pos[key]
+    u, inv, n = np.unique(key, return_inverse=True, return_counts=True)
+    return u, n, inv.reshape(-1)
 
 
 def _runs_count(keys: np.ndarray, weights=None):
@@ -85,17 +118,66 @@ def _small(c: np.ndarray, n: np.ndarray, m: int, rho: float) -> np.ndarray:
     return (c < m) | (c.astype(np.float32) < np.float32(rho) * n.astype(np.float32))
 
 
-def analyze(quant: Quant, s, x, y, sn, m: int = 1, rho: float = 0.0) -> dict:
-    """The SSM of the quantization (docs/cryssmex.md §2) with the noise rule's per-row flags and candidates."""
-    q, qn = quant.quantize(s), quant.quantize(sn)
-    allq = np.concatenate([q, qn])
-    _, first = np.unique(allq, return_index=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty(allq.max() + 1, np.int32)
-    rank[np.unique(allq)[order]] = np.arange(len(order), dtype=np.int32)
-    partition = rank[allq].astype(np.int32)
-    rows, _, t_count = _runs_count(np.stack([q, x, y, qn], 1).astype(np.int64))
+@dataclasses.dataclass
+class Events:
+    """The event set: vectors s, s' (float32 values), and each event's (x, y) as the rank
+    ``xy`` of the pair among the distinct pairs ``pair_x``, ``pair_y`` (lexicographic order)."""
+
+    s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    sn: np.ndarray
+    xy: np.ndarray
+    pair_x: np.ndarray
+    pair_y: np.ndarray
+
+    @classmethod
+    def of(cls, s, x, y, sn) -> Events:
+        x0, y0 = x.min(initial=0), y.min(initial=0)
+        n_y = int(y.max(initial=0) - y0) + 1
+        code = (x - x0) * n_y + (y - y0)
+        u, _, xy = _distinct(code, int(code.max(initial=0)) + 1)
+        return cls(s, x, y, sn, xy, u // n_y + x0, u % n_y + y0)
+
+
+def _first_seen(q: np.ndarray, qn: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """The states of ``present`` in order of their first occurrence in (q, qn): blocks of
+    doubling size from the start, until every present state has been seen."""
+    first = np.full(len(present), -1)
+    todo, n, b, size = int(present.sum()), len(q), 0, 1024
+    while todo:
+        part = q[b : b + size] if b < n else qn[b - n : b - n + size]
+        u, i = np.unique(part, return_index=True)
+        new = first[u] < 0
+        first[u[new]] = b + i[new]
+        todo -= int(new.sum())
+        b += len(part)
+        size *= 2
+    seen = np.flatnonzero(first >= 0)
+    return seen[np.argsort(first[seen])]
+
+
+def analyze(quant: Quant, ev: Events, m: int = 1, rho: float = 0.0, start=None) -> dict:
+    """The SSM of the quantization (docs/cryssmex.md §2) with the noise rule's per-row flags and
+    candidates. ``start``: the nodes (of s, of s') that each event's walk down the DAG
+    continues from (module docstring); the root when None."""
+    if start is None:
+        start = (np.zeros(len(ev.x), np.int64),) * 2
+    node, next_node = quant.descend(ev.s, start[0]), quant.descend(ev.sn, start[1])
+    q, qn = quant.state_of_node()[node], quant.state_of_node()[next_node]
+    n_states, n_xy = len(quant.live()), len(ev.pair_x)
+    key = (q * n_xy + ev.xy) * n_states + qn  # (q, x, y, q') in lexicographic order
+    u, t_count, _ = _distinct(key, n_states * n_xy * n_states, inverse=False)
+    qn_r, rest = u % n_states, u // n_states
+    rows = np.stack([rest // n_xy, ev.pair_x[rest % n_xy], ev.pair_y[rest % n_xy], qn_r], 1)
     t_count = t_count.astype(np.int64)
+    present = np.zeros(n_states, bool)
+    present[rows[:, 0]] = present[rows[:, 3]] = True
+    # The partition of all vectors (s then s'), its blocks numbered in order of first occurrence.
+    rank = np.empty(n_states, np.int32)
+    rank[_first_seen(q, qn, present)] = np.arange(int(present.sum()), dtype=np.int32)
+    fingerprint = hashlib.sha256(rank[q].tobytes())
+    fingerprint.update(rank[qn].tobytes())
     pairs, pair_of_row, pair_n = _runs_count(rows[:, :2], t_count)
     pair_n = pair_n.astype(np.int64)
     pair_nt = np.bincount(pair_of_row, minlength=len(pairs))
@@ -124,14 +206,16 @@ def analyze(quant: Quant, s, x, y, sn, m: int = 1, rho: float = 0.0) -> dict:
     return {
         "q": q,
         "next_q": qn,
-        "fingerprint": hashlib.sha256(partition.tobytes()).hexdigest(),
+        "node": node,
+        "next_node": next_node,
+        "fingerprint": fingerprint.hexdigest(),
         "rows": rows,
         "count": t_count,
         "noise": noise,
-        "n_q": np.bincount(q, minlength=len(quant.live())),
+        "n_q": np.bincount(rows[:, 0], t_count, minlength=n_states).astype(np.int64),
         "phases": phases,
         "weak": weak,
-        "n_states": len(quant.live()),
+        "n_states": n_states,
         "n_nondet": int((pair_nt > 1).sum()),
         "n_noise": int(t_count[noise].sum()),
         "sum_nHY": float(nHY.sum()),
@@ -139,19 +223,23 @@ def analyze(quant: Quant, s, x, y, sn, m: int = 1, rho: float = 0.0) -> dict:
     }
 
 
-def split(quant: Quant, a: dict, s, x, y, output: bool, chosen: np.ndarray) -> Quant:
+def split(quant: Quant, a: dict, ev: Events, output: bool, chosen: np.ndarray) -> Quant:
     """Split the leaves of the states ``chosen[:, 0]`` on their pairs' events grouped by label
     (every group, however small: the noise rule decides which pairs are split, not how)."""
-    label = y if output else a["next_q"]
+    label = ev.y if output else a["next_q"]
     sel_x = np.full(a["n_states"], -1)
     sel_x[chosen[:, 0]] = chosen[:, 1]
-    ev = np.flatnonzero(sel_x[a["q"]] == x)
-    keys, inv, n = _runs_count(np.stack([a["q"][ev], label[ev]], 1).astype(np.int64))
+    idx = np.flatnonzero(sel_x[a["q"]] == ev.x)
+    l0 = label[idx].min(initial=0)
+    n_label = int(label[idx].max(initial=0) - l0) + 1
+    u, n, inv = _distinct(a["q"][idx] * n_label + (label[idx] - l0), a["n_states"] * n_label)
+    keys = np.stack([u // n_label, u % n_label + l0], 1)
     keep = np.ones(len(n), bool)
     per_state = np.bincount(keys[keep, 0], minlength=a["n_states"])
     keep &= per_state[keys[:, 0]] >= 2
-    sums = np.zeros((len(keys), s.shape[1]))
-    np.add.at(sums, inv, s[ev])
+    v = ev.s[idx]
+    # Sums in event order, as an unbuffered np.add.at would add them.
+    sums = np.stack([np.bincount(inv, v[:, j], minlength=len(u)) for j in range(v.shape[1])], 1)
     means = (sums / n[:, None])[keep]
     g_state = keys[keep, 0]
     leaves = quant.live()
@@ -247,8 +335,9 @@ def equivalence(a: dict, mode: str) -> np.ndarray:
         block = new
 
 
-def merge(quant: Quant, block: np.ndarray, order: np.ndarray) -> Quant:
-    """Redirect every pointer to a leaf of a block to its best-observed member's leaf."""
+def merge(quant: Quant, block: np.ndarray, order: np.ndarray):
+    """Redirect every pointer to a leaf of a block to its best-observed member's leaf: the
+    quantizer, and the node each node's events reach in it (a merged leaf's: its survivor)."""
     leaves = quant.live()
     pos = np.empty(len(order), np.int64)
     pos[order] = np.arange(len(order))
@@ -259,7 +348,7 @@ def merge(quant: Quant, block: np.ndarray, order: np.ndarray) -> Quant:
     target[leaves] = keep
     kind = quant.kind.copy()
     kind[leaves[keep != leaves]] = DEAD
-    return dataclasses.replace(quant, kind=kind, child=target[quant.child])
+    return dataclasses.replace(quant, kind=kind, child=target[quant.child]), target
 
 
 def candidates(phases: list, mode: str, limit: int, fallback: bool):
@@ -319,10 +408,10 @@ def extract(
     # copies of one resting pose) are inexact, and the two parted on the paper's events.
     s = np.asarray(s, np.float32).astype(np.float64)
     sn = np.asarray(sn, np.float32).astype(np.float64)
-    x, y = np.asarray(x, np.int64), np.asarray(y, np.int64)
+    ev = Events.of(s, np.asarray(x, np.int64), np.asarray(y, np.int64), sn)
     m, rho = min_split_events, min_split_fraction
     quant = Quant.leaf(s.shape[1])
-    a = analyze(quant, s, x, y, sn, m, rho)
+    a = analyze(quant, ev, m, rho)
 
     def rec(i, a):
         return (i, a["n_states"], a["sum_nHY"], a["sum_nHQ"], a["n_nondet"], a["n_noise"])
@@ -346,14 +435,14 @@ def extract(
         strong = candidates(a["phases"], split_mode, max_split_tries, next_state_fallback)
         weak = candidates(a["weak"], split_mode, 1, next_state_fallback)  # one try per phase
         for kind, (output, cand) in [("weak", c) for c in weak] + [("strong", c) for c in strong]:
-            q1 = split(quant, a, s, x, y, output, cand)
-            a1 = analyze(q1, s, x, y, sn, m, rho)
+            q1 = split(quant, a, ev, output, cand)
+            a1 = analyze(q1, ev, m, rho, (a["node"], a["next_node"]))
             if a1["fingerprint"] == a["fingerprint"]:
                 continue
             any_eff |= kind == "strong"
             block, order = equivalence(a1, merge_mode)
-            q2 = merge(q1, block, order)
-            a2 = analyze(q2, s, x, y, sn, m, rho)
+            q2, moved = merge(q1, block, order)
+            a2 = analyze(q2, ev, m, rho, (moved[a1["node"]], moved[a1["next_node"]]))
             if a2["fingerprint"] in seen:
                 continue
             if kind == "weak" and a2["n_states"] > a["n_states"]:

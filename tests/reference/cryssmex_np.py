@@ -57,25 +57,40 @@ class Quant:
         s[self.live()] = np.arange(len(self.live()))
         return s
 
-    def descend(self, v: np.ndarray, node: np.ndarray) -> np.ndarray:
-        """Λ's walk down the DAG, continued from each row's ``node`` to a leaf: at an internal
-        node the nearest of its model vectors (Σ(v − m)², ties to the lowest index) names the
-        child. The leaf node of every row."""
+    def descend(self, vt: np.ndarray, node: np.ndarray) -> np.ndarray:
+        """Λ's walk down the DAG, continued from each vector's ``node`` to a leaf: at an
+        internal node the nearest of its model vectors (Σ(v − m)², ties to the lowest index)
+        names the child. ``vt``: the vectors as columns (float64 [D, n]). The leaf of each."""
         node = node.copy()
         at = np.flatnonzero(self.kind[node] == INTERNAL)
-        at = at[np.argsort(node[at], kind="stable")]
-        ks, begin = np.unique(node[at], return_index=True)
-        todo = list(zip(ks.tolist(), np.split(at, begin[1:]), strict=True)) if len(at) else []
-        while todo:  # one (internal node, its rows) at a time: a walk over the DAG's nodes
+        if not len(at):
+            return node
+        k = node[at]
+        if len(self.kind) <= 1 << 16:
+            k = k.astype(np.uint16)  # a stable sort of 16-bit keys is a radix sort
+        order = np.argsort(k, kind="stable")
+        at, k = at[order], k[order]
+        begin = np.flatnonzero(k[1:] != k[:-1]) + 1
+        todo = list(zip(k[np.r_[0, begin]].tolist(), np.split(at, begin), strict=True))
+        while todo:  # one (internal node, its vectors) at a time: a walk over the DAG's nodes
             k, idx = todo.pop()
             first = self.start[k]
             mv = self.vectors[first : first + self.count[k]]
             choice = np.empty(len(idx), np.int64)
-            step = max(1, _BLOCK // (len(mv) * v.shape[1]))
-            for b in range(0, len(idx), step):  # blocks small enough to stay in cache
-                d = v[idx[b : b + step], None, :] - mv[None, :, :]
-                d *= d
-                choice[b : b + step] = d.sum(axis=2).argmin(axis=1)  # first minimum: lowest index
+            for b in range(0, len(idx), _BLOCK):  # blocks small enough to stay in cache
+                cols = vt[:, idx[b : b + _BLOCK]]
+                best, arg = None, np.zeros(cols.shape[1], np.int64)
+                for j, m in enumerate(mv):
+                    d = [c - mj for c, mj in zip(cols, m, strict=True)]
+                    for c in d:
+                        c *= c
+                    d = _row_sum(d)
+                    if best is None:
+                        best = d
+                    else:  # strictly nearer: a tie keeps the lower index
+                        arg[d < best] = j
+                        np.minimum(best, d, out=best)
+                choice[b : b + _BLOCK] = arg
             node[idx] = self.child[first + choice]
             for j in range(len(mv)):
                 if self.kind[self.child[first + j]] == INTERNAL:
@@ -84,10 +99,35 @@ class Quant:
 
     def quantize(self, v: np.ndarray) -> np.ndarray:
         """Λ(v) for all rows of v: the state of the leaf the walk from the root reaches."""
-        return self.state_of_node()[self.descend(v, np.zeros(len(v), np.int64))]
+        vt = np.ascontiguousarray(np.asarray(v, np.float64).T)
+        return self.state_of_node()[self.descend(vt, np.zeros(len(v), np.int64))]
 
 
-_BLOCK = 1 << 16  # distance-matrix entries per block of the quantization
+_BLOCK = 16384  # vectors per block of the quantization
+
+
+def _row_sum(cols: list) -> np.ndarray:
+    """Σ of the arrays ``cols`` (overwritten) in the order NumPy sums the D entries of a row
+    (pairwise, eight accumulators per 8..128 entries), so a distance is bit for bit the
+    ``((v - m) ** 2).sum(axis=1)`` of the row layout, whatever D."""
+    n = len(cols)
+    if n < 8:
+        for c in cols[1:]:
+            cols[0] += c
+        return cols[0]
+    if n > 128:
+        half = n // 2 - (n // 2) % 8
+        total = _row_sum(cols[:half])
+        total += _row_sum(cols[half:])
+        return total
+    acc, rest = cols[:8], n - n % 8
+    for i in range(8, rest):
+        acc[i % 8] += cols[i]
+    for i, j in ((0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (4, 6), (0, 4)):
+        acc[i] += acc[j]
+    for c in cols[rest:]:
+        acc[0] += c
+    return acc[0]
 
 
 def _distinct(key: np.ndarray, size: int, inverse: bool = True):
@@ -120,13 +160,14 @@ def _small(c: np.ndarray, n: np.ndarray, m: int, rho: float) -> np.ndarray:
 
 @dataclasses.dataclass
 class Events:
-    """The event set: vectors s, s' (float32 values), and each event's (x, y) as the rank
-    ``xy`` of the pair among the distinct pairs ``pair_x``, ``pair_y`` (lexicographic order)."""
+    """The event set: vectors s, s' as columns (float64 [D, n] of float32 values), and each
+    event's (x, y) as the rank ``xy`` of the pair among the distinct pairs ``pair_x``,
+    ``pair_y`` (lexicographic order)."""
 
-    s: np.ndarray
+    st: np.ndarray
     x: np.ndarray
     y: np.ndarray
-    sn: np.ndarray
+    snt: np.ndarray
     xy: np.ndarray
     pair_x: np.ndarray
     pair_y: np.ndarray
@@ -137,7 +178,8 @@ class Events:
         n_y = int(y.max(initial=0) - y0) + 1
         code = (x - x0) * n_y + (y - y0)
         u, _, xy = _distinct(code, int(code.max(initial=0)) + 1)
-        return cls(s, x, y, sn, xy, u // n_y + x0, u % n_y + y0)
+        st, snt = (np.ascontiguousarray(v.T) for v in (s, sn))
+        return cls(st, x, y, snt, xy, u // n_y + x0, u % n_y + y0)
 
 
 def _first_seen(q: np.ndarray, qn: np.ndarray, present: np.ndarray) -> np.ndarray:
@@ -163,7 +205,7 @@ def analyze(quant: Quant, ev: Events, m: int = 1, rho: float = 0.0, start=None) 
     continues from (module docstring); the root when None."""
     if start is None:
         start = (np.zeros(len(ev.x), np.int64),) * 2
-    node, next_node = quant.descend(ev.s, start[0]), quant.descend(ev.sn, start[1])
+    node, next_node = quant.descend(ev.st, start[0]), quant.descend(ev.snt, start[1])
     q, qn = quant.state_of_node()[node], quant.state_of_node()[next_node]
     n_states, n_xy = len(quant.live()), len(ev.pair_x)
     key = (q * n_xy + ev.xy) * n_states + qn  # (q, x, y, q') in lexicographic order
@@ -237,9 +279,8 @@ def split(quant: Quant, a: dict, ev: Events, output: bool, chosen: np.ndarray) -
     keep = np.ones(len(n), bool)
     per_state = np.bincount(keys[keep, 0], minlength=a["n_states"])
     keep &= per_state[keys[:, 0]] >= 2
-    v = ev.s[idx]
-    # Sums in event order, as an unbuffered np.add.at would add them.
-    sums = np.stack([np.bincount(inv, v[:, j], minlength=len(u)) for j in range(v.shape[1])], 1)
+    # Sums in event order, as np.add.at adds them.
+    sums = np.stack([np.bincount(inv, c[idx], minlength=len(u)) for c in ev.st], 1)
     means = (sums / n[:, None])[keep]
     g_state = keys[keep, 0]
     leaves = quant.live()

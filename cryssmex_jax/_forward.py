@@ -263,15 +263,14 @@ def forward(
             point[rows_b, np.maximum(qs[:, t], 0)] = 1.0
             b = np.where(seen[:, None], point, b)
             run = np.where(seen, 1.0, run)
-        has_rows = np.searchsorted(tx, x, side="right") > np.searchsorted(tx, x, side="left")
-        # Only sequences that still carry mass and whose input has rows do work this step (the
-        # rest lose all mass or are padding); their dense joint is [L, Y, Q], L <= B.
-        live = valid & has_rows & (run > 0)
+        # Only sequences that still carry mass do work this step (padding carries its belief).
+        live = valid & (run > 0)
         idx = np.flatnonzero(live)
         n_l = idx.shape[0]
         # One (sequence, row) pair per row of (x, q) with b(q) > 0 (a zero-belief state's rows
         # add nothing); every sum below runs over these pairs in their order, never over a dense
-        # [L, Y, Q] joint (with the next state as the output that is Q^2 cells a sequence).
+        # [L, Y, Q] joint (with the next state as the output that is Q^2 cells a sequence). A
+        # sequence with no pair (its input or its states' (q, x) never seen) gets step mass 0.
         bl = b[idx]
         l_nz, q_nz = np.nonzero(bl)  # l ascending, then q ascending: the table's order
         key = x[idx][l_nz] * n_q + q_nz
@@ -298,9 +297,9 @@ def forward(
         with np.errstate(invalid="ignore", divide="ignore"):
             out_p[idx, t] = np.where((step > 0)[:, None], out_l / step[:, None], 0.0)
             nb = np.where((factor > 0)[:, None], nb / factor[:, None], 0.0)
-        lost = valid & ~live  # a step without mass: the belief is empty until a reset
+        lost = valid & ~live  # the belief stays empty until a reset
         b[lost], run[lost] = 0.0, 0.0
-        b[idx] = nb
+        b[idx] = nb  # all zero, and run 0, where the step had no mass
         run[idx] *= factor
         if states:
             st_p[:, t] = b

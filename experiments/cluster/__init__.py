@@ -2,10 +2,10 @@
 
 A *unit* is one independent piece of a run (a fold, a sweep member, an active-learning seed)
 done by a module-level function ``fn(config, run_dir, unit)`` that writes only its own
-checkpointed sub-directory of ``run_dir`` and returns a small picklable result. A unit run again (a rerun of the run, or a task
-rescheduled after its worker died) resumes from that sub-directory. :func:`map_units` runs the
-units and returns their results in unit order, so the stage that aggregates them writes the same
-bytes whoever ran them.
+checkpointed sub-directory of ``run_dir`` and returns a small picklable result. A unit run again
+(a rerun of the run, or a task rescheduled after its worker died) resumes from that
+sub-directory. :func:`map_units` runs the units and returns their results in unit order, so the
+stage that aggregates them writes the same bytes whoever ran them.
 
 * ``executor=None`` (the default): a plain loop in this process; Dask is never imported.
 * :func:`cluster` (the CLI's ``--workers N`` / ``--scheduler ADDRESS``): a

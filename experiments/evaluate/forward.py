@@ -10,8 +10,8 @@ from experiments.events import Sequences
 
 __all__ = ["forecast_passes", "forward_chunked", "forward_out", "point", "quantized", "shift_rows"]
 
-# Elements of one forward pass's state-probability block: forecasts run B·T rows of T steps;
-# chunking the rows keeps forward's [rows, T, Q] float64 block near 80 MB.
+# Rows · T · max(Q, Y) of one forward pass: forecasts run B·T rows of up to T steps; chunking
+# the rows bounds a pass's per-step belief and (sequence, row) pairs and its [rows, T, Y] output.
 _FORWARD_BLOCK = 10_000_000
 
 

@@ -205,7 +205,8 @@ def _forecasts(
     )
     fb_rows = c.out_fb(xs)
     out = []
-    for h in (*horizons, *((None,) if to_end else ())) if horizons is not None else ():
+    ends = (None,) if to_end else ()  # None: the forecast to the push's end
+    for h in (*horizons, *ends) if horizons is not None else ():
         if h is None:
             out.append(c.pred(MODE_FORECAST, fc, fb_rows, ys_rows))
         elif h <= c.x.shape[1]:
@@ -255,8 +256,8 @@ def machine_predictions(
     one function per mode above); ``backoff`` (:data:`BACKOFFS`): its table completed by
     :func:`state_backoff`; ``modes``: only these (:data:`MODES`, None = all; the report draws
     three); ``to_end`` False: no forecast to the push's end (the forecast rows run only
-    max(horizons) steps). Open loop without forecast runs only the rows from k = 0: the forecast's B·T rows
-    are most of the cost on the full grid."""
+    max(horizons) steps). Open loop without forecast runs only the rows from k = 0: the
+    forecast's B·T rows are most of the cost on the full grid."""
     want = wanted(modes)
     c = _MachineFold(machine, fd, backoff)
     preds: list[Prediction] = []

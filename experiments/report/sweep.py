@@ -68,7 +68,7 @@ def _table_all(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
         "one-step acc.",
         "one-step no-mass",
     ]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    body = []
     for r in rows:
         vals = [
             r["run"],
@@ -87,7 +87,14 @@ def _table_all(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
             _f(r.get("one_step_accuracy")),
             _f(r.get("one_step_no_mass_fraction")),
         ]
-        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
+        body.append(vals)
+    return _markdown_table(cols, body)
+
+
+def _markdown_table(cols: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A Markdown table: the header ``cols``, then one line per row of values (``str`` of each)."""
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(v) for v in vals) + " |" for vals in rows]
     return "\n".join(lines)
 
 
@@ -118,7 +125,7 @@ def _table_extract(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
         "s (first)",
         "s (warm)",
     ]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    body = []
     for r in rows:
         vals = [
             r["run"],
@@ -131,8 +138,8 @@ def _table_extract(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
             f"{r['extract_seconds']:.1f}",
             _f1(r.get("warm_seconds")),
         ]
-        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
-    return "\n".join(lines)
+        body.append(vals)
+    return _markdown_table(cols, body)
 
 
 def _table_aggregate(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
@@ -145,7 +152,7 @@ def _table_aggregate(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
     for r in rows:
         groups.setdefault(json.dumps([r[k] for k in keys]), []).append(r)
     cols = [*keys, "converged", "iterations", "states", "s (first)", "s (warm)", "other stops"]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    body = []
     for rs in groups.values():
         it = np.asarray([r["iterations"] for r in rs])
         st = np.asarray([r["n_states"] for r in rs])
@@ -164,5 +171,5 @@ def _table_aggregate(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
             _f1(float(np.mean(warm)) if warm else None),
             ", ".join(f"{k} {v}" for k, v in stops.items()) or "–",
         ]
-        lines.append("| " + " | ".join(str(v) for v in vals) + " |")
-    return "\n".join(lines)
+        body.append(vals)
+    return _markdown_table(cols, body)

@@ -10,8 +10,8 @@ else of the next-state phase, weakest first; splits are tried in that order and 
 whose merge does not give back a partition seen before is the iteration (docs/cryssmex.md §4
 for the rules, docs/design/noise-and-stopping.md for the variants and stop reasons).
 
-Five compiled units (``analyze``, ``split``, ``count``, ``equivalence``, ``merge``), jitted
-here at the driver. The state carries the leaf every event vector reached, so an iteration
+Four compiled units (``split``, ``count``, ``equivalence``, ``merge``), jitted here at the
+driver. The state carries the leaf every event vector reached, so an iteration
 never re-quantizes. Capacities grow geometrically and event counts are padded to buckets, so
 the number of compiles is logarithmic in the final size and the folds of one experiment share
 every program; a padded run is bit-identical to an unpadded one
@@ -21,6 +21,7 @@ every program; a padded run is bit-identical to an unpadded one
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import time
 from collections.abc import Callable
@@ -35,18 +36,18 @@ from cryssmex_jax._compiled import cached_jit, release_if_crowded
 from cryssmex_jax._config import ExtractConfig
 from cryssmex_jax._equivalence import equivalence_blocks
 from cryssmex_jax._events import Events
-from cryssmex_jax._histogram import Analysis, analyze, count
+from cryssmex_jax._histogram import Analysis, count
 from cryssmex_jax._machine import Machine, Transitions
 from cryssmex_jax._quantizer import (
     INTERNAL,
     LEAF,
     Quantizer,
     compact,
-    descend_chunk,
     grow,
     init_quantizer,
     merge,
     merge_redirect,
+    nearest_child,
     split,
 )
 from cryssmex_jax._scale import exponent_for, rescale
@@ -134,51 +135,39 @@ def bucket(n: int, floor: int = N_MIN) -> int:
 
 
 def _split_descend(
-    quant, vectors, nodes, q, x, label, sel, min_events, n_valid, gcap, n_labels, chunk
+    quant, vectors, vectors_t, nodes, q, x, label, sel, min_events, n_valid, gcap, n_labels, chunk
 ):
     """Split (``_quantizer.split``), then move the vectors of the split cells one level down.
 
     ``vectors`` float32 [2N, D] (states then next states, each half padded after ``n_valid``),
-    ``nodes`` int32 [2N] their leaves. Returns the split quantizer, the new leaves and whether
-    some cell's vectors (padding excluded) now reach two different leaves (else the split moved
-    no event: the partition is unchanged).
+    ``vectors_t`` the same feature-major [D, 2N], ``nodes`` int32 [2N] their leaves. Returns the
+    split quantizer, the new leaves and whether some cell's vectors (padding excluded) now
+    reach two different leaves (else the split moved no event: the partition is unchanged).
+
+    A split cell's children are fresh leaves, so its vectors move exactly one level
+    (``nearest_child``); the other rows keep their leaves.
     """
     n = q.shape[0]
     q1 = split(quant, vectors[:n], q, x, label, sel, gcap, n_labels, min_events, n_valid)
     valid = jnp.arange(n, dtype=jnp.int32) < n_valid
-    moved = (q1.kind[nodes] == INTERNAL) & jnp.concatenate([valid, valid])
-    new = _descend_moved(q1, vectors, nodes, moved, chunk)
+    live = jnp.concatenate([valid, valid])
+    moved = (q1.kind[nodes] == INTERNAL) & live
+    # A split cell gets one group per label at most.
+    max_children = n_labels if n_labels > 0 else gcap
+    new = nearest_child(q1, vectors_t, nodes, live, max_children, chunk)
     cap = q1.capacity
     lo = jax.ops.segment_min(jnp.where(moved, new, cap), nodes, num_segments=cap)
     hi = jax.ops.segment_max(jnp.where(moved, new, -1), nodes, num_segments=cap)
     return q1, new, jnp.any((hi >= 0) & (lo != hi))
 
 
-def _descend_moved(quant, vectors, nodes, moved, chunk):
-    """``quantize_nodes(quant, vectors, chunk, start=nodes)`` for the ``moved`` rows only (the
-    vectors of the split cells: ~2N/|Q| of them), the other rows keep ``nodes``. The moved rows
-    are listed (a prefix sum) and descended ``chunk`` at a time in a loop that stops after the
-    last listed chunk; each vector's descent is independent of its chunk, so the leaves are the
-    full descent's. Why: the split cells' vectors are spread over the whole event order, so a
-    full descent steps through every chunk (docs/design/capacities.md). Padding rows never move
-    (they count nowhere)."""
-    m = vectors.shape[0]
-    chunk = max(1, min(chunk, m))
-    n_chunks = -(-m // chunk)
-    rows = compact(moved, n_chunks * chunk, m)  # [n_chunks * chunk], fill m (no row)
-    n_moved = jnp.sum(moved.astype(jnp.int32))
-    a_leaf = jnp.argmax(quant.kind == LEAF).astype(jnp.int32)
-
-    def body(carry):
-        i, out = carry
-        ids = jax.lax.dynamic_slice(rows, (i * chunk,), (chunk,))
-        r = jnp.clip(ids, 0, m - 1)
-        # List padding starts at a leaf, so it takes no step of the descent (and is dropped).
-        leaf = descend_chunk(quant, vectors[r], jnp.where(ids < m, nodes[r], a_leaf))
-        return i + 1, out.at[ids].set(leaf, mode="drop")
-
-    _, out = jax.lax.while_loop(lambda c: c[0] * chunk < n_moved, body, (0, nodes))
-    return out
+def _count_nodes(quant, nodes, x, y, ranks, min_events, n_valid, min_fraction, scap, tcap):
+    """``count`` of the leaves ``nodes`` int32 [2N] (states, then next states): the halves are
+    sliced inside the program, not as two eager copies before it."""
+    n = x.shape[0]
+    return count(
+        quant, nodes[:n], nodes[n:], x, y, ranks, min_events, n_valid, min_fraction, scap, tcap
+    )
 
 
 def _merge_nodes(quant, nodes, block, survivor):
@@ -216,8 +205,7 @@ def _equivalence_rows(an: Analysis, qcap: int, mode: str, x_cap: int, xy_cap: in
 
 # The compiled units (jit at the driver, none inside the kernels; ``cached_jit`` is ``jax.jit``
 # unless an application set a module cache directory: then a later process loads them, _compiled).
-_analyze = cached_jit(analyze, static_argnames=("chunk", "scap", "tcap"))
-_count = cached_jit(count, static_argnames=("scap", "tcap"))
+_count = cached_jit(_count_nodes, static_argnames=("scap", "tcap"))
 _split = cached_jit(_split_descend, static_argnames=("gcap", "n_labels", "chunk"))
 _merge = cached_jit(_merge_nodes)
 _equivalence = cached_jit(
@@ -228,7 +216,6 @@ _equivalence = cached_jit(
 def compiled_functions() -> dict:
     """The jitted units (for compile counting: ``f._cache_size()``)."""
     return {
-        "analyze": _analyze,
         "count": _count,
         "split": _split,
         "merge": _merge,
@@ -261,16 +248,24 @@ class HostAnalysis:
     sum_nHQ: float
     phases: tuple[_Phase, ...]  # output phase (if any pair has 2 kept outputs), then next state
     weak: tuple[_Phase, ...]  # the same for the noise-level pairs
-    fingerprint: str  # hash of the canonical event partition
+    partition: jax.Array = dataclasses.field(repr=False, compare=False)  # Analysis.partition [2 nb]
+    n: int = 0  # real events (rows of each half of ``partition``)
+
+    @functools.cached_property
+    def fingerprint(self) -> str:
+        """Hash of the canonical event partition (the valid rows of both halves). Computed when
+        first asked: the loop asks only for accepted partitions and their candidates after the
+        merge, not for every count (hashing 2N ids costs a few ms at 10^6 events)."""
+        part = np.asarray(self.partition)
+        nb = part.shape[0] // 2
+        part = np.concatenate([part[: self.n], part[nb : nb + self.n]])
+        return hashlib.sha256(part.tobytes()).hexdigest()
 
 
 def _host_analysis(an: Analysis, n: int) -> HostAnalysis:
     """Host copy of ``an``; ``n`` = real events (the arrays may be padded, see ExtractContext)."""
     k = int(an.n_pairs)
     pq, px, pn = (np.asarray(a)[:k] for a in (an.pair_q, an.pair_x, an.pair_n))
-    nb = an.q.shape[0]
-    part = np.asarray(an.partition)
-    part = np.concatenate([part[:n], part[nb : nb + n]])  # the valid rows of both halves
     phases, weak = [], []
     for output, sig, groups, score in (
         (True, an.pair_ny_sig, an.pair_ny, an.pair_nHY),
@@ -301,7 +296,8 @@ def _host_analysis(an: Analysis, n: int) -> HostAnalysis:
         sum_nHQ=float(np.sum(np.asarray(an.pair_nHQ)[:k], dtype=np.float64)),
         phases=tuple(phases),
         weak=tuple(weak),
-        fingerprint=hashlib.sha256(part.tobytes()).hexdigest(),
+        partition=an.partition,
+        n=n,
     )
 
 
@@ -379,6 +375,7 @@ class ExtractContext:
     cfg: ExtractConfig
     events: Events
     vectors: jax.Array  # float32 [2 nb, D]: states (N rows + padding), then next states (same)
+    vectors_t: jax.Array  # float32 [D, 2 nb]: the same, feature-major (the split's descent)
     x: jax.Array  # int32 [nb]
     y: jax.Array  # int32 [nb]
     ranks: tuple  # dense symbol ranks (x_rank [nb], y_rank [nb], x_values, y_values (padded))
@@ -413,6 +410,7 @@ class ExtractContext:
             cfg=cfg,
             events=events,
             vectors=jnp.asarray(vec),
+            vectors_t=jnp.asarray(np.ascontiguousarray(vec.T)),
             x=jnp.asarray(rows(events.input)),
             y=jnp.asarray(rows(events.output)),
             ranks=ranks,
@@ -459,7 +457,6 @@ class ExtractContext:
         """The analysis of (``quant``, ``node``); ``n_trans``: the distinct transitions expected
         (the previous analysis's), which sizes the transition list; counted again with a longer
         list when it overflowed (same result whatever the list's length)."""
-        nb = self.nb
         # Bound on the states, the packed key's factor: the quantizer's leaves (host copy of a
         # [cap] array), rounded up to a capacity so that runs share programs.
         # x2 here, not STATE_GROWTH: scap is also the packed key's state factor, and the
@@ -469,8 +466,7 @@ class ExtractContext:
         while True:
             an = _count(
                 quant,
-                node[:nb],
-                node[nb:],
+                node,
                 self.x,
                 self.y,
                 self.ranks,
@@ -511,36 +507,12 @@ def init(
 
 
 def _first_state(ctx: ExtractContext) -> ExtractState:
-    """The state of iteration 0 in ``ctx``."""
-    events, cfg = ctx.events, ctx.cfg
+    """The state of iteration 0 in ``ctx``: one leaf, the root (node 0), which every vector
+    reaches without a comparison, so there is nothing to quantize, only to count."""
     t0 = time.perf_counter()
-    quant = init_quantizer(max(cfg.initial_capacity, NODE_MIN), events.dim)
-    nb = ctx.nb
-
-    def analyze(tcap: int) -> Analysis:
-        return _analyze(
-            quant,
-            ctx.vectors[:nb],
-            ctx.x,
-            ctx.y,
-            ctx.vectors[nb:],
-            chunk=cfg.chunk_size,
-            ranks=ctx.ranks,
-            min_events=cfg.min_split_events,
-            n_valid=ctx.n_valid,
-            min_fraction=np.float32(cfg.min_split_fraction),
-            scap=QCAP_MIN,  # one state
-            tcap=tcap,
-        )
-
-    # One state has at most |X|·|Y| transitions (tables padded to 2^k); more than fit the
-    # shortest list (MCAP_MIN / 2 (input, output) pairs) are counted again in a list as long as
-    # the events.
-    an = analyze(ctx.tcap(0))
-    if int(an.n_trans) > ctx.tcap(0):
-        an = analyze(nb)
-    h = _host_analysis(an, ctx.n)
-    node = jnp.concatenate([an.node, an.next_node])
+    quant = init_quantizer(max(ctx.cfg.initial_capacity, NODE_MIN), ctx.events.dim)
+    node = jnp.zeros(2 * ctx.nb, jnp.int32)
+    an, h = ctx.count(quant, node)
     rec = _record(0, h, 0, time.perf_counter() - t0)
     return ExtractState(quant, node, 0, h.n_states, 0, (h.fingerprint,), (rec,), an, h)
 
@@ -563,6 +535,7 @@ def _try_split(ctx: ExtractContext, st: ExtractState, phase: _Phase, cand: list[
     return _split(
         quant,
         ctx.vectors,
+        ctx.vectors_t,
         st.node,
         an.q,
         ctx.x,

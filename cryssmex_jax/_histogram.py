@@ -22,7 +22,6 @@ from cryssmex_jax._quantizer import (
     compact,
     leaf_states,
     prefix_sum,
-    quantize_nodes,
     use_dense_table,
 )
 
@@ -339,26 +338,3 @@ def count(
         output_phase=output_phase,
         n_equiv_cells=n_cells,
     )
-
-
-def analyze(
-    quant: Quantizer,
-    state: jax.Array,
-    x: jax.Array,
-    y: jax.Array,
-    next_state: jax.Array,
-    chunk: int,
-    ranks: tuple | None = None,
-    min_events: jax.Array | int = 1,
-    n_valid: jax.Array | int | None = None,
-    min_fraction: jax.Array | float = 0.0,
-    scap: int | None = None,
-    tcap: int | None = None,
-) -> Analysis:
-    """Quantize both ends of every event from the root (docs/cryssmex.md §3) and :func:`count` the SSM.
-
-    ``state``/``next_state`` float32 [N, D]; ``n_valid``, ``scap``, ``tcap`` as in :func:`count`.
-    """
-    node = quantize_nodes(quant, state, chunk)
-    next_node = quantize_nodes(quant, next_state, chunk)
-    return count(quant, node, next_node, x, y, ranks, min_events, n_valid, min_fraction, scap, tcap)

@@ -159,9 +159,23 @@ def state_nodes(quant: Quantizer, qcap: int) -> jax.Array:
     return nodes.astype(jnp.int32)
 
 
-def descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Array:
-    """[C, D], start nodes int32 [C] -> int32 [C] leaf nodes: nearest model vector at each node,
-    ties to the lowest index.
+def sq_dist(vt, mt) -> jax.Array:
+    """Σ_d (v − m)² of feature-major vectors (``[D, C]`` arrays, or D rows of [C]) in float32,
+    added in order d = 0, 1, …: the one definition of the quantizer's distance, the same bits
+    in every program it is compiled into (the extraction's descent and ``Machine.quantize``
+    agree). The ``maximum(·, 0)`` (a no-op on squares) keeps XLA from contracting a square and
+    the running sum into a fused multiply-add, which it does or not depending on fusion."""
+    total = None
+    for k in range(len(vt)):
+        diff = vt[k] - mt[k]
+        sq = jnp.maximum(diff * diff, 0.0)
+        total = sq if total is None else total + sq
+    return total
+
+
+def descend_chunk(quant: Quantizer, vt: jax.Array, node0: jax.Array) -> jax.Array:
+    """Feature-major vectors [D, C], start nodes int32 [C] -> int32 [C] leaf nodes: nearest
+    model vector at each node, ties to the lowest index.
 
     One ``while_loop`` step compares every vector with ONE model vector of its current node (the
     ``j``-th); after the node's last one it moves to the nearest's child. Work is
@@ -169,8 +183,9 @@ def descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Array
     Σ(v − m)² in float32: v − m is exact for nearby v, m (Sterbenz), so poses 1e-5 apart around
     (0.2, 0.2, 0, …) keep their digits, where ‖m‖² − 2v·m loses them (docs/cryssmex.md §1 "Precision").
     """
-    c = v.shape[0]
+    c = vt.shape[1]
     kind, start, count = quant.kind, quant.mv_start, quant.mv_count
+    cols = [quant.vectors[:, k] for k in range(vt.shape[0])]  # 1-D tables (gathers fuse)
 
     def cond(carry):
         node = carry[0]
@@ -180,8 +195,7 @@ def descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Array
         node, j, best_d, best_c = carry
         inner = kind[node] == INTERNAL
         m = start[node] + j  # [C] model vector compared at this step
-        diff = v - quant.vectors[m]  # [C, D]
-        d = jnp.sum(diff * diff, axis=1)
+        d = sq_dist(vt, [col[m] for col in cols])
         # Strict: ties keep the lower index. The first model vector is always taken, so a
         # distance that is inf or NaN still leads to a child and the loop ends.
         better = inner & ((d < best_d) | (j == 0))
@@ -194,9 +208,72 @@ def descend_chunk(quant: Quantizer, v: jax.Array, node0: jax.Array) -> jax.Array
         return node, j, best_d, best_c
 
     zeros = jnp.zeros(c, jnp.int32)
-    init = (node0, zeros, jnp.full(c, jnp.inf, v.dtype), zeros)
+    init = (node0, zeros, jnp.full(c, jnp.inf, vt.dtype), zeros)
     node, *_ = jax.lax.while_loop(cond, body, init)
     return node
+
+
+# Model vectors compared in one fused pass over every row by :func:`nearest_child`; a node
+# with more continues in a loop over its rows only. A comparison loop compiled as a while loop
+# gathers the model vectors element by element each step (several times slower than the
+# unrolled, fused pass), and a split cell rarely gets more groups than this.
+UNROLL = 8
+
+
+def nearest_child(
+    quant: Quantizer, vt: jax.Array, node: jax.Array, live: jax.Array, max_children: int, chunk: int
+) -> jax.Array:
+    """One level of :func:`descend_chunk` for every row at once: feature-major vectors [D, C]
+    at nodes ``node`` int32 [C] -> the child of each ``live`` row's nearest model vector where
+    its node is internal (ties to the lowest index; the same distances, so the same children);
+    every other row keeps its node. ``max_children`` (static) bounds any node's model vectors.
+
+    The first :data:`UNROLL` model vectors of every node are compared in one unrolled pass
+    (the components gathered from 1-D tables, which fuse with the arithmetic); rows whose node
+    has more are listed and compared again, with all of them, in a loop of ``chunk`` rows at a
+    time (carrying the pass's distances over would keep XLA from fusing the pass's gathers)."""
+    cap = quant.capacity
+    d_dim, c = vt.shape
+    inner = live & (quant.kind[node] == INTERNAL)
+    start = quant.mv_start[node]
+    count = jnp.where(inner, quant.mv_count[node], 0)
+    cols = [quant.vectors[:, k] for k in range(d_dim)]  # 1-D tables
+
+    def compare(v, start, count, j, best_d, best_j):
+        m = jnp.clip(start + j, 0, cap - 1)
+        d = sq_dist(v, [col[m] for col in cols])
+        better = (j < count) & ((d < best_d) | (j == 0))
+        return jnp.where(better, d, best_d), jnp.where(better, j, best_j)
+
+    best_d = jnp.full(c, jnp.inf, vt.dtype)
+    best_j = jnp.zeros(c, jnp.int32)
+    for j in range(min(UNROLL, max_children)):
+        best_d, best_j = compare(vt, start, count, j, best_d, best_j)
+
+    if max_children > UNROLL:
+
+        def rest(best_j):
+            more = count > UNROLL
+            n_chunks = -(-c // chunk)
+            rows = compact(more, n_chunks * chunk, c)
+            n_more = jnp.sum(more.astype(jnp.int32))
+
+            def body(carry):
+                i, best_j = carry
+                ids = jax.lax.dynamic_slice(rows, (i * chunk,), (chunk,))
+                r = jnp.clip(ids, 0, c - 1)
+                v = jnp.stack([vt[k][r] for k in range(d_dim)])
+                s, n = start[r], jnp.where(ids < c, count[r], 0)
+                init = (jnp.full(chunk, jnp.inf, vt.dtype), jnp.zeros(chunk, jnp.int32))
+                _, j = jax.lax.fori_loop(
+                    0, jnp.max(n), lambda j, cr: compare(v, s, n, j, *cr), init
+                )
+                return i + 1, best_j.at[ids].set(j, mode="drop")
+
+            return jax.lax.while_loop(lambda cr: cr[0] * chunk < n_more, body, (0, best_j))[1]
+
+        best_j = jax.lax.cond(jnp.max(count) > UNROLL, rest, lambda b: b, best_j)
+    return jnp.where(count > 0, quant.child[jnp.clip(start + best_j, 0, cap - 1)], node)
 
 
 def quantize_nodes(
@@ -212,10 +289,12 @@ def quantize_nodes(
     chunk = max(1, min(chunk, n))
     n_chunks = -(-n // chunk)
     pad = n_chunks * chunk - n
-    v = jnp.pad(vectors, ((0, pad), (0, 0))).reshape(n_chunks, chunk, d)
+    vt = jnp.pad(vectors, ((0, pad), (0, 0))).reshape(n_chunks, chunk, d).transpose(0, 2, 1)
     node0 = jnp.zeros(n, jnp.int32) if start is None else start.astype(jnp.int32)
     node0 = jnp.pad(node0, (0, pad)).reshape(n_chunks, chunk)
-    nodes = jax.lax.map(lambda c: descend_chunk(quant, c[0], c[1]), (v, node0))  # [n_chunks, chunk]
+    nodes = jax.lax.map(
+        lambda c: descend_chunk(quant, c[0], c[1]), (vt, node0)
+    )  # [n_chunks, chunk]
     return nodes.reshape(-1)[:n]
 
 

@@ -123,7 +123,7 @@ def test_compiles_are_shared_and_logarithmic():
     mid = {k: f._cache_size() for k, f in fns.items()}
     doublings = int(np.log2(result.machine.capacity // cx.ExtractConfig().initial_capacity)) + 1
     new = {k: mid[k] - before[k] for k in fns}
-    assert new["analyze"] >= 1  # new bucket: analyze compiles
+    assert new["count"] >= 1  # new bucket: count compiles
     for k in fns:
         assert new[k] <= 2 * doublings, (k, new, doublings)
     n = 740  # 775 events -> 740: both padded to 1024

@@ -51,6 +51,7 @@ import hashlib
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -155,7 +156,7 @@ def _profiled():
     return seconds, calls
 
 
-UNITS = ("_analyze", "_split", "_count", "_equivalence", "_merge", "_host_analysis")
+UNITS = ("_split", "_count", "_equivalence", "_merge", "_host_analysis")
 
 
 def _print_profile(profile: dict, total: float, iterations: int) -> None:
@@ -187,6 +188,11 @@ def _extract_config(case: str):
         cfg = load_config(os.path.join(ROOT, "configs", f"{case}.toml")).extract
     cap = int(os.environ.get("BENCH_CX_MAX_ITERATIONS", "0"))
     return dataclasses.replace(cfg, max_iterations=cap) if cap else cfg
+
+
+def _repeats() -> int:
+    """Steady runs per implementation and case (``--repeats``, passed to the workers)."""
+    return max(1, int(os.environ.get("BENCH_CX_REPEATS", "3")))
 
 
 def _worker(impl: str, case: str, cache_dir: str) -> dict:
@@ -241,11 +247,19 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
             for k, v in _compiled.cache_stats().items()
         }
         out["programs"] = sum(f._cache_size() for f in compiled_functions().values())
-        seconds, calls = _profiled()  # the warm run's profile (cache runs too: --table)
-        _compiled.profile_programs(True)  # run s per program, in the warm run
+        # Steady: the median of REPEATS unprofiled warm runs (the profile's blocking after every
+        # unit would slow the run it times), then one profiled run for the breakdown.
+        runs = []
+        for _ in range(_repeats()):
+            t0 = time.perf_counter()
+            r = cx.extract(events, cfg)
+            runs.append(time.perf_counter() - t0)
+        warm = statistics.median(runs)
+        seconds, calls = _profiled()  # the profiled warm run (cache runs too: --table)
+        _compiled.profile_programs(True)  # run s per program, in the profiled run
         t0 = time.perf_counter()
         r = cx.extract(events, cfg)
-        warm = time.perf_counter() - t0
+        out["profiled_seconds"] = time.perf_counter() - t0
         _compiled.profile_programs(False)
         # Every program of the module-cache path: made (loaded / compiled) in the cold run, run
         # s / calls in the warm run (empty for "compiled": the module cache is off there).
@@ -260,6 +274,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
                 json.dump([dataclasses.astuple(h)[:-1] for h in r.history], f)
         out.update(
             seconds=warm,
+            warm_runs=[round(t, 4) for t in runs],
             cold_seconds=cold,
             compile_seconds=max(cold - warm, 0.0),
             iterations=r.iterations,
@@ -279,13 +294,19 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
     else:
         from reference import cryssmex_np as ref
 
-        t0 = time.perf_counter()
         # float32 vectors, as cx.Events stores them (the reference rounds float64 input too).
         s, sn = s.astype(np.float32), sn.astype(np.float32)
         cfg = _extract_config(case)
-        _, a, reason, hist = ref.extract_with(cfg, s, x, y, sn)
+        # The first call, then REPEATS more: steady is their median, as the compiled run's.
+        runs = []
+        for _ in range(1 + _repeats()):
+            t0 = time.perf_counter()
+            _, a, reason, hist = ref.extract_with(cfg, s, x, y, sn)
+            runs.append(time.perf_counter() - t0)
         out.update(
-            seconds=time.perf_counter() - t0,
+            seconds=statistics.median(runs[1:]),
+            first_seconds=runs[0],
+            warm_runs=[round(t, 4) for t in runs[1:]],
             iterations=len(hist) - 1,
             n_states=a["n_states"],
             stop_reason=reason,
@@ -365,8 +386,23 @@ def main() -> None:
         action="store_true",
         help="also, per case: two fresh processes using the library alone (caches on by default)",
     )
+    ap.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="steady runs per implementation (the median is reported; the reference's first "
+        "call is reported on its own)",
+    )
+    ap.add_argument(
+        "--other-core-busy",
+        action="store_true",
+        help="keep one core busy (a spinning subprocess) while measuring: the ratio beside "
+        "other work",
+    )
     ap.add_argument("--worker", nargs=3, metavar=("IMPL", "CASE", "CACHE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if not args.worker:
+        os.environ["BENCH_CX_REPEATS"] = str(args.repeats)  # to the workers
     if args.quick:
         args.cases, args.events = ["paper", "synthetic"], [10_000]
     if args.max_iterations:
@@ -378,9 +414,23 @@ def main() -> None:
         print(json.dumps(_worker(impl, case, cache)))
         return
 
-    from experiments.provenance import benchmark_stamp, provenance
+    from experiments.provenance import provenance
 
     start = provenance(devices=False)  # before anything is measured (the load of other work)
+    if args.other_core_busy:
+        spin = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        try:
+            _main(args, start)
+        finally:
+            spin.kill()
+        return
+    _main(args, start)
+
+
+def _main(args, start: dict) -> None:
+    """Every measurement of one invocation (``main`` after argument parsing)."""
+    from experiments.provenance import benchmark_stamp
+
     if args.table:
         _table(args, start)
         return
@@ -412,6 +462,7 @@ def main() -> None:
             cache_rows += _second_process(case, args.timeout, impl="library")
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
+    meta["other_core_busy"] = bool(args.other_core_busy)
     stamp = benchmark_stamp(start)
     with open(args.out, "w") as f:
         json.dump({"stamp": stamp, "meta": meta, "rows": rows, "cache": cache_rows}, f, indent=1)
@@ -564,7 +615,7 @@ def _print_tables(rows, cache_rows) -> None:
             f"{c['peak_rss_mb']:.0f} | {rs_txt} | {'-' if sp is None else f'{sp:.3g}x'} |"
         )
     print("\nProfile of the warm runs (calls, seconds inside each compiled unit):\n")
-    units = ["_analyze", "_split", "_count", "_equivalence", "_merge", "_host_analysis"]
+    units = ["_split", "_count", "_equivalence", "_merge", "_host_analysis"]
     print("| case | warm s | " + " | ".join(u.strip("_") for u in units) + " |")
     print("|---|---|" + "---|" * len(units))
     for row in rows:

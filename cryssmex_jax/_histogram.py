@@ -225,7 +225,6 @@ def count(
     idx = jnp.arange(n, dtype=jnp.int32)
     n_valid = n if n_valid is None else n_valid
     valid = idx < n_valid  # [N] events (not padding), input order
-    valid_i = valid.astype(jnp.int32)
     big = jnp.iinfo(jnp.int32).max
 
     # Canonical partition of the 2N vectors: state ids renumbered by first occurrence.
@@ -305,7 +304,9 @@ def count(
     pair_valid = tidx < n_pairs
     output_phase = jnp.any(pair_valid & (pair_ny_sig > 1))
 
-    n_q = jax.ops.segment_sum(valid_i, q, num_segments=scap)  # states < n_states <= scap
+    # n(q) from the transition list (its counts sum to the events of each state): the same
+    # integers as a sum over the events, without a scatter of N events into a few bins.
+    n_q = jax.ops.segment_sum(jnp.where(new_t, t_count, 0), t_qc, num_segments=scap)
     n_states = jnp.sum((quant.kind == 2).astype(jnp.int32))
     return Analysis(
         node=node,

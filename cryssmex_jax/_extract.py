@@ -550,6 +550,8 @@ def _try_split(ctx: ExtractContext, st: ExtractState, phase: _Phase, cand: list[
 
 
 def _merge_step(ctx: ExtractContext, quant: Quantizer, node, an: Analysis, h: HostAnalysis):
+    """The merge of ``an``'s equivalent states: (quantizer, leaves), or None when every state
+    is a block of its own."""
     qcap = _state_capacity(h.n_states)
     mcap = int(an.t_first.shape[0])  # the equivalence's rows: the count's list (its tcap)
     if qcap * max(mcap, 2) >= 2**31:
@@ -574,8 +576,11 @@ def _merge_step(ctx: ExtractContext, quant: Quantizer, node, an: Analysis, h: Ho
         xy_cap=x_cap * y_cap,
         cell_cap=ccap,
     )
-    if int(n_blocks) < 0:  # cannot happen: ccap >= the cells counted in the same analysis
+    n_blocks = int(n_blocks)
+    if n_blocks < 0:  # cannot happen: ccap >= the cells counted in the same analysis
         raise RuntimeError(f"extract: {h.n_equiv_cells} equivalence cells exceed {ccap}")
+    if n_blocks == h.n_states:
+        return None  # every block one state, its own survivor: the merge would change nothing
     return _merge(quant, node, block, survivor)
 
 
@@ -601,8 +606,12 @@ def step(ctx: ExtractContext, st: ExtractState) -> tuple[ExtractState, str | Non
             continue  # ineffective: the split moved no event
         any_effective |= not phase.weak
         an1, h1 = ctx.count(q1, node1, h.n_trans)
-        q2, node2 = _merge_step(ctx, q1, node1, an1, h1)
-        an2, h2 = ctx.count(q2, node2, h1.n_trans)
+        merged = _merge_step(ctx, q1, node1, an1, h1)
+        if merged is None:  # nothing merges: the same quantizer, leaves and analysis
+            q2, node2, an2, h2 = q1, node1, an1, h1
+        else:
+            q2, node2 = merged
+            an2, h2 = ctx.count(q2, node2, h1.n_trans)
         if h2.fingerprint in st.seen:
             continue  # split undone by merge: roll back, try the next candidate
         if phase.weak and h2.n_states > h.n_states:

@@ -11,9 +11,12 @@ Cases, each in its own subprocess (so peak RSS is per case):
 * synthetic: a random 20-state, 4-output Mealy machine with |X| inputs, states as noisy clusters
   in R^D, sequences of 50 steps (``--events``, ``--grid DxX``).
 
-Per case: ``extract`` twice in one process (cold, then warm; compile s = cold - warm), the warm run
-profiled per compiled unit (time inside each jitted call, blocked until ready); the reference once
-(up to ``--ref-max`` events; beyond, its s/iteration is extrapolated linearly in the event count).
+Per case: ``extract`` cold, then ``--repeats`` warm runs in one process (steady: their median;
+compile s = cold - steady), then one more run profiled per compiled unit (time inside each
+jitted call, blocked until ready); the reference its first call and ``--repeats`` more in its
+own process (up to ``--ref-max`` events; beyond, its s/iteration is extrapolated linearly in the
+event count). ``--race`` adds both in one process with their runs alternating: the median of the
+per-pair ratios, the figure to trust on a machine whose speed drifts.
 The compile caches (``experiments._jax_cache``: JAX's persistent cache and cryssmex_jax's module
 cache of serialized executables) are measured on the paper case: two fresh processes on one
 empty cache directory; each one's first extraction minus the warm one is its compile time, split
@@ -26,9 +29,10 @@ default (``POLYFLAP_JAX_CACHE`` pointing at the empty directory), on every case.
     .venv/bin/python benchmarks/bench_cryssmex.py --quick        # paper + 10^4 synthetic
     .venv/bin/python benchmarks/bench_cryssmex.py --cases paper  # the robot's events only
     .venv/bin/python benchmarks/bench_cryssmex.py --second-process  # the compile caches only
-    # 10^6 synthetic events against the reference run in full, and a library user's first call:
+    # 10^6 synthetic events against the reference run in full, raced in one process, and a
+    # library user's first call (add --other-core-busy for the ratio beside other work):
     .venv/bin/python benchmarks/bench_cryssmex.py --cases synthetic --events 1000000 \
-        --grid 6x10 --ref-max 1000000 --library
+        --grid 6x10 --ref-max 1000000 --library --race --repeats 7
     # every row of the benchmark table (docs/benchmarks.md), one run:
     .venv/bin/python benchmarks/bench_cryssmex.py --table --dataset runs/full_grid_final/dataset.npz
     # the full grid's fold 0 from an already simulated dataset, first 8 iterations only:
@@ -205,6 +209,8 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         from cryssmex_jax.cache import ENV as CACHE_ENV
 
         os.environ[CACHE_ENV] = cache_dir
+    if impl == "race":
+        return _race(out, case, s, x, y, sn)
     if impl in ("compiled", "cache", "library"):
         events_seen = collections.Counter()
         stage_seconds = collections.defaultdict(float)
@@ -334,6 +340,46 @@ def _run(impl, case, timeout, cache_dir=""):
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def _race(out: dict, case: str, s, x, y, sn) -> dict:
+    """Both implementations in one process, runs alternating (compiled, reference) REPEATS
+    times after one of each: on a machine whose speed drifts (shared cores), each pair runs
+    under the same conditions, so the median of the per-pair ratios is the robust figure."""
+    import numpy as np
+    from reference import cryssmex_np as ref
+
+    import cryssmex_jax as cx
+    from cryssmex_jax import _compiled
+
+    _compiled.set_cache_dir(None)
+    cfg = _extract_config(case)
+    events = cx.Events(s, x, y, sn)
+    s32, sn32 = s.astype(np.float32), sn.astype(np.float32)
+    cx.extract(events, cfg)
+    ref.extract_with(cfg, s32, x, y, sn32)
+    compiled, reference = [], []
+    for _ in range(_repeats()):
+        t0 = time.perf_counter()
+        r = cx.extract(events, cfg)
+        compiled.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        _, a, _, _ = ref.extract_with(cfg, s32, x, y, sn32)
+        reference.append(time.perf_counter() - t0)
+    ratios = [b / c for c, b in zip(compiled, reference, strict=True)]
+    out.update(
+        compiled_seconds=statistics.median(compiled),
+        reference_seconds=statistics.median(reference),
+        ratio=statistics.median(ratios),
+        ratio_min=min(ratios),
+        ratio_max=max(ratios),
+        compiled_runs=[round(t, 4) for t in compiled],
+        reference_runs=[round(t, 4) for t in reference],
+        iterations=r.iterations,
+        n_states=r.machine.n_states,
+        reference_n_states=int(a["n_states"]),
+    )
+    return out
+
+
 def _second_process(case: str, timeout: float, impl: str = "cache") -> list[dict]:
     """Two fresh processes extracting ``case`` on one empty cache directory (JAX's persistent
     cache + cryssmex_jax's module cache: turned on by ``experiments._jax_cache`` for ``cache``,
@@ -394,6 +440,12 @@ def main() -> None:
         "call is reported on its own)",
     )
     ap.add_argument(
+        "--race",
+        action="store_true",
+        help="also, per case: both implementations in one process, runs alternating, the "
+        "median of the per-pair ratios (robust to a machine whose speed drifts)",
+    )
+    ap.add_argument(
         "--other-core-busy",
         action="store_true",
         help="keep one core busy (a spinning subprocess) while measuring: the ratio beside "
@@ -440,7 +492,7 @@ def _main(args, start: dict) -> None:
         for g in args.grid:
             d, nx = g.split("x")
             cases += [f"{n}x{d}x{nx}" for n in sorted(args.events)]
-    rows, cache_rows = [], []
+    rows, cache_rows, race_rows = [], [], []
     ref_rate: dict[str, float] = {}
     if args.second_process:
         cache_cases = cases if "--cases" in sys.argv else ["paper"]
@@ -460,13 +512,26 @@ def _main(args, start: dict) -> None:
             cache_rows += _second_process(case, args.timeout)
         if args.library and "error" not in comp:
             cache_rows += _second_process(case, args.timeout, impl="library")
+        if args.race and "error" not in comp:
+            race_rows.append(_run("race", case, args.timeout))
+            print(json.dumps(race_rows[-1]), file=sys.stderr, flush=True)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
     meta["other_core_busy"] = bool(args.other_core_busy)
     stamp = benchmark_stamp(start)
     with open(args.out, "w") as f:
-        json.dump({"stamp": stamp, "meta": meta, "rows": rows, "cache": cache_rows}, f, indent=1)
+        out = {"stamp": stamp, "meta": meta, "rows": rows, "cache": cache_rows}
+        json.dump({**out, "race": race_rows} if race_rows else out, f, indent=1)
     _print_tables(rows, cache_rows)
+    for r in race_rows:
+        if "error" in r:
+            print(f"\nrace {r['case']}: error {r['error'][-200:]!r}")
+            continue
+        print(
+            f"\nrace {r['case']} (one process, alternating, {len(r['compiled_runs'])} pairs): "
+            f"compiled {r['compiled_seconds']:.3f} s, reference {r['reference_seconds']:.3f} s, "
+            f"ratio {r['ratio']:.2f}x (pairs {r['ratio_min']:.2f}-{r['ratio_max']:.2f}x)"
+        )
 
 
 def _table(args, start: dict) -> None:

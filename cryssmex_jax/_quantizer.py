@@ -281,9 +281,9 @@ def quantize_nodes(
 ) -> jax.Array:
     """[N, D] -> int32 [N] leaf nodes, descending the DAG in chunks of ``chunk`` vectors.
 
-    ``start`` int32 [N] (optional): the node each vector descends from (default the root). The
-    extractor passes the leaves the vectors reached before a split, so only the split cells move
-    (one level), the rest stay where they are. Memory is O(chunk * D); never N x nodes x D.
+    ``start`` int32 [N] (optional): the node each vector descends from (default the root).
+    Each chunk is transposed to the feature-major layout :func:`descend_chunk` compares in.
+    Memory is O(chunk * D); never N x nodes x D.
     """
     n, d = vectors.shape
     chunk = max(1, min(chunk, n))

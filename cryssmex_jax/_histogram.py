@@ -33,7 +33,6 @@ class Analysis:
     ``T`` = ``tcap`` of :func:`count`, the rows of the transition list).
 
     ==============  =================  =================================================
-    node, next_node int32 [N]          leaf node reached by s, s' (the extractor keeps them)
     q, next_q       int32 [N]          Λ(s), Λ(s') per event
     partition       int32 [2N]         (q, next_q) renumbered by first occurrence
     t_q .. t_next   int32 [T]          distinct transitions in (q, x, y, q') order
@@ -49,11 +48,10 @@ class Analysis:
                                        reads; -1 without ``ranks``)
     ==============  =================  =================================================
 
-    Padding (``n_valid`` < N): rows ``n_valid ..`` of ``node``/``next_node``/``x``/``y`` are
-    padding (the extractor pads the event count to a bucket so a new N does not recompile).
-    They count nowhere: every count, entropy, pair and transition is that of the first
-    ``n_valid`` events, and ``partition``
-    is meaningful only on the valid rows of each half.
+    Padding (``n_valid`` < N): rows ``n_valid ..`` of the leaves, ``x`` and ``y`` are padding
+    (the extractor pads the event count to a bucket so a new N does not recompile). They count
+    nowhere: every count, entropy, pair and transition is that of the first ``n_valid`` events,
+    and ``partition`` is meaningful only on the valid rows of each half.
 
     Noise rule (``ExtractConfig.min_split_events`` = m, ``min_split_fraction`` = ρ; floor
     f(q, x) = max(m, ρ·n(q, x))): in a pair with several transitions, a transition (y, q') is
@@ -62,8 +60,6 @@ class Analysis:
     each. m = 1, ρ = 0: nothing is noise (the paper's rule).
     """
 
-    node: jax.Array
-    next_node: jax.Array
     q: jax.Array
     next_q: jax.Array
     partition: jax.Array
@@ -309,8 +305,6 @@ def count(
     n_q = jax.ops.segment_sum(jnp.where(new_t, t_count, 0), t_qc, num_segments=scap)
     n_states = jnp.sum((quant.kind == 2).astype(jnp.int32))
     return Analysis(
-        node=node,
-        next_node=next_node,
         q=q,
         next_q=qn,
         partition=partition,

@@ -479,6 +479,17 @@ def main() -> None:
     _main(args, start)
 
 
+def _meta(args) -> dict:
+    """The invocation's facts beside the stamp: cores, load at the end, arguments, and whether
+    another core was kept busy."""
+    return {
+        "cpu_count": os.cpu_count(),
+        "load_average": os.getloadavg(),
+        "argv": sys.argv[1:],
+        "other_core_busy": bool(args.other_core_busy),
+    }
+
+
 def _main(args, start: dict) -> None:
     """Every measurement of one invocation (``main`` after argument parsing)."""
     from experiments.provenance import benchmark_stamp
@@ -516,8 +527,7 @@ def _main(args, start: dict) -> None:
             race_rows.append(_run("race", case, args.timeout))
             print(json.dumps(race_rows[-1]), file=sys.stderr, flush=True)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
-    meta["other_core_busy"] = bool(args.other_core_busy)
+    meta = _meta(args)
     stamp = benchmark_stamp(start)
     with open(args.out, "w") as f:
         out = {"stamp": stamp, "meta": meta, "rows": rows, "cache": cache_rows}
@@ -564,7 +574,7 @@ def _table(args, start: dict) -> None:
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     long_case = _long_case(args.timeout)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "argv": sys.argv[1:]}
+    meta = _meta(args)
     meta["seconds"] = round(time.perf_counter() - t_start, 1)
     out = {"stamp": benchmark_stamp(start), "meta": meta, "rows": rows, "cache": cache_rows}
     with open(args.out, "w") as f:
@@ -680,15 +690,14 @@ def _print_tables(rows, cache_rows) -> None:
             f"{c['peak_rss_mb']:.0f} | {rs_txt} | {'-' if sp is None else f'{sp:.3g}x'} |"
         )
     print("\nProfile of the warm runs (calls, seconds inside each compiled unit):\n")
-    units = ["_split", "_count", "_equivalence", "_merge", "_host_analysis"]
-    print("| case | warm s | " + " | ".join(u.strip("_") for u in units) + " |")
-    print("|---|---|" + "---|" * len(units))
+    print("| case | warm s | " + " | ".join(u.strip("_") for u in UNITS) + " |")
+    print("|---|---|" + "---|" * len(UNITS))
     for row in rows:
         c = row["compiled"]
         if "error" in c:
             continue
         prof = c.get("profile", {})
-        cells = [f"{prof[u][0]} / {prof[u][1]:.3g} s" if u in prof else "-" for u in units]
+        cells = [f"{prof[u][0]} / {prof[u][1]:.3g} s" if u in prof else "-" for u in UNITS]
         print(f"| {c['case']} | {c['seconds']:.3g} | " + " | ".join(cells) + " |")
     for row in rows:
         c = row["compiled"]

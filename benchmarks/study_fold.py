@@ -13,6 +13,11 @@ smoothed log-likelihood as the run does (a second extraction).
     PYTHONPATH=$PWD .venv/bin/python benchmarks/study_fold.py configs/full_grid.toml \\
         --dataset runs/full_grid/dataset.npz --inner --set 'events.scale=[...]' --out w40.json
 
+``--joint-output`` extracts with a richer output symbol, (label, X): X = the push's outcome class
+(``outcome``) or the label K steps later (``future:K``, the push's last label past its end), so
+the output-entropy splits separate by X too; the machine is then scored as a label machine, X
+summed out of its transitions (:func:`label_machine`).
+
 Writes the scores, the extraction's stop, states (after each iteration too), iterations and
 seconds as JSON (``--out``), the machine with ``--machine`` (read by ``study_forecast.py``), and
 prints the machine's, persistence's and Markov's main rows.
@@ -51,7 +56,41 @@ def fold_arguments(description: str) -> argparse.ArgumentParser:
     ap.add_argument("--smooth", action="store_true", help="smoothed log-likelihood (2nd machine)")
     ap.add_argument("--out", default="", help="JSON file of the scores")
     ap.add_argument("--machine", default="", help="machine JSON (written after the extraction)")
+    ap.add_argument(
+        "--joint-output",
+        default="",
+        metavar="outcome|future:K",
+        help="extract with the output symbol (label, X), score with X summed out",
+    )
     return ap
+
+
+def joint_outputs(fd, spec: str) -> tuple[tuple[np.ndarray, ...], int]:
+    """(the training pushes' output symbols label * k + X, k) for ``--joint-output`` ``spec``."""
+    tr = fd.train
+    if spec == "outcome":
+        k = fd.n_outcomes
+        return tuple(y * k + o for y, o in zip(tr.outputs, fd.outcome_train, strict=True)), k
+    kind, _, h = spec.partition(":")
+    if kind != "future" or not h.isdigit() or int(h) < 1:
+        raise SystemExit(f"--joint-output {spec!r}: expected 'outcome' or 'future:K', K >= 1")
+    k, h = fd.n_outputs, int(h)
+    later = (np.concatenate([y[h:], np.repeat(y[-1:], min(h, len(y)))]) for y in tr.outputs)
+    return tuple(y * k + z for y, z in zip(tr.outputs, later, strict=True)), k
+
+
+def label_machine(machine: cx.Machine, k: int, n_labels: int) -> cx.Machine:
+    """``machine`` (output symbols label * k + X) with X summed out of its transitions."""
+    d = json.loads(machine.to_json())
+    t = d["transitions"]
+    key = np.stack([t["q"], t["x"], np.asarray(t["y"]) // k, t["next_q"]], axis=1)
+    rows, inv = np.unique(key, axis=0, return_inverse=True)  # sorted (q, x, y, q'), as stored
+    count = np.zeros(len(rows), np.int64)
+    np.add.at(count, inv.reshape(-1), t["count"])
+    d["transitions"] = dict(zip(("q", "x", "y", "next_q"), rows.T.tolist(), strict=True))
+    d["transitions"]["count"] = count.tolist()
+    d["n_outputs"] = n_labels
+    return cx.Machine.from_json(json.dumps(d))
 
 
 def study_fold(a: argparse.Namespace):
@@ -79,13 +118,19 @@ def main(argv=None) -> dict:
     # machine), in a scratch run directory.
     with tempfile.TemporaryDirectory(prefix="study_fold-") as tmp:
         rd = RunDir(tmp)
+        train, k = fd.train, 1
+        if a.joint_output:
+            outputs, k = joint_outputs(fd, a.joint_output)
+            train = dataclasses.replace(train, outputs=outputs)
         t0 = time.perf_counter()
-        result = extract_events(cfg, fd.train, rd / "fold" / "checkpoints", None)
+        result = extract_events(cfg, train, rd / "fold" / "checkpoints", None)
         seconds = time.perf_counter() - t0
         machine = cx.Machine.from_json(result.machine.to_json())  # as the run reloads it
+        if k > 1:
+            machine = label_machine(machine, k, fd.n_outputs)
         if a.machine:
             with open(a.machine, "w") as f:
-                f.write(result.machine.to_json())
+                f.write(machine.to_json())
         scores = score_fold(cfg, rd, "fold", machine, fd)
     out = {
         "config": a.config,
@@ -93,6 +138,7 @@ def main(argv=None) -> dict:
         "fold": a.fold,
         "split": a.split,
         "inner": a.inner,
+        "joint_output": a.joint_output,
         "extract_s": seconds,
         "stop": result.stop_reason,
         "states": machine.n_states,

@@ -1,5 +1,6 @@
 """experiments.evaluate's splits over unseen actions, the lookup baselines on a hand-made grid,
-the inner split's independence of the test labels, and the one score_fold every caller uses."""
+the inner split's independence of the test labels, the one score_fold every caller uses, and
+study_fold.py's joint output symbols."""
 
 from __future__ import annotations
 
@@ -228,3 +229,43 @@ def test_every_caller_scores_through_the_one_score_fold(monkeypatch, tmp_path):
     ds = dataclasses.make_dataclass("D", ["actions"])(GRID)
     engine.rescore_peers(ExperimentConfig(), RunDir(tmp_path), ds, [[0, 1], [2, 3]])
     assert len(calls) == 2
+
+
+def test_study_fold_joint_output_sums_back_to_the_label_machine(smoke):
+    """``study_fold.py --joint-output``: the (label, X) symbols it extracts with, and the label
+    machine it scores (X summed out of the transitions, counts split over X added back)."""
+    import json
+
+    import cryssmex_jax as cx
+    from benchmarks.study_fold import joint_outputs, label_machine
+
+    train = Sequences(
+        states=(np.zeros((5, 1)), np.zeros((2, 1))),
+        inputs=(np.zeros(4, np.int64), np.zeros(1, np.int64)),
+        outputs=(np.array([0, 1, 2, 3]), np.array([4])),
+        index=np.arange(2),
+    )
+    fd = dataclasses.make_dataclass("F", ["train", "outcome_train", "n_outcomes", "n_outputs"])(
+        train, np.array([3, 1]), 4, 5
+    )
+    future, k = joint_outputs(fd, "future:2")
+    assert k == 5 and [f.tolist() for f in future] == [[2, 8, 13, 18], [24]]
+    outcome, k = joint_outputs(fd, "outcome")
+    assert k == 4 and [o.tolist() for o in outcome] == [[3, 7, 11, 15], [17]]
+    with pytest.raises(SystemExit, match="future:K"):
+        joint_outputs(fd, "future:0")
+
+    _, rd, _ = smoke
+    machine = cx.Machine.from_json((rd / "machine.json").read_text())
+    d = json.loads(machine.to_json())
+    t = d["transitions"]
+    rows = []  # every row's count split over X = 0, 1 (a count of 1 stays whole at X = 1)
+    for q, x, y, nq, c in zip(t["q"], t["x"], t["y"], t["next_q"], t["count"], strict=True):
+        rows += [(q, x, 2 * y, nq, c // 2)] if c // 2 else []
+        rows += [(q, x, 2 * y + 1, nq, c - c // 2)]
+    rows.sort()
+    columns = np.asarray(rows, np.int64).T.tolist()
+    d["transitions"] = dict(zip(("q", "x", "y", "next_q", "count"), columns, strict=True))
+    d["n_outputs"] = 2 * machine.n_outputs
+    joint = cx.Machine.from_json(json.dumps(d))
+    assert label_machine(joint, 2, machine.n_outputs).to_json() == machine.to_json()

@@ -2,7 +2,7 @@
 
 Reads a machine that ``study_fold.py --machine`` wrote for the same fold and arguments and
 forecasts the fold's test (or, with ``--inner``, selection) pushes from every observed state
-Λ(s_k), h steps ahead, five ways:
+Λ(s_k), h steps ahead, six ways:
 
 * ``belief``: the evaluation's forecast (``cx.forward`` open loop, the belief over states);
 * ``anchor``: the same steps, but after each one the belief is put back on its most likely
@@ -10,6 +10,10 @@ forecasts the fold's test (or, with ``--inner``, selection) pushes from every ob
 * ``time``: the belief rollout with the machine's unseen (state, symbol) pairs filled first by
   :func:`time_backoff` (the state's rows at the nearest observed time step of the same speed),
   then by the evaluation's back-off;
+* ``by y_t``: the belief rollout of the cells crossed with the previous output, (Λ(s_k), y_k)
+  with y_0 the resting label, its transitions counted again on the training pushes and completed
+  by the evaluation's back-off (:func:`by_previous_output`: do the cells lose what the label
+  they were entered with tells?);
 * ``cells``: the h-step table of the cells, p(y_{k+h} | Λ(s_k), x_{k+h}) counted on the
   training pushes (no rollout at all: what the cell at k tells about the label h steps later;
   the input symbol fixes the speed and the step);
@@ -94,6 +98,27 @@ def time_backoff(table: cx.Transitions, alphabet: np.ndarray, t_radix: int) -> c
     return cx.Transitions.from_rows(*cat)
 
 
+def previous_outputs(outputs: np.ndarray, rest: int) -> np.ndarray:
+    """int [B, T+1]: y_t, the label each state s_t was entered with (y_0 = ``rest``), from the
+    padded outputs [B, T] (-1 = padding)."""
+    return np.concatenate([np.full((len(outputs), 1), rest), outputs], axis=1)
+
+
+def by_previous_output(
+    q_tr: np.ndarray, tr, rest: int, n_y: int
+) -> tuple[cx.Transitions, np.ndarray]:
+    """(the transitions of the states Λ(s_t) * n_y + y_t, counted on the training pushes ``tr``
+    whose quantized states are ``q_tr`` [B, T+1]; the crossed states [B, T+1], -1 = padding)."""
+    prev = previous_outputs(tr.padded_outputs(), rest)
+    crossed = np.where((q_tr >= 0) & (prev >= 0), q_tr * n_y + prev, -1)
+    x, y = tr.padded_inputs(), tr.padded_outputs()
+    live = y >= 0
+    table = cx.Transitions.from_rows(
+        crossed[:, :-1][live], x[live], y[live], crossed[:, 1:][live], np.ones(live.sum(), np.int64)
+    )
+    return table, crossed
+
+
 def main(argv=None) -> dict:
     ap = fold_arguments(__doc__.split("\n\n")[0])
     a = ap.parse_args(argv)
@@ -125,13 +150,20 @@ def main(argv=None) -> dict:
         flat(tr.outputs),
         n_y,
     )
+    crossed, _ = by_previous_output(q_tr, tr, fd.rest_output, n_y)
+    crossed = backed_off(
+        crossed, cfg.evaluation.backoff, alphabet(fd), flat(tr.inputs), flat(tr.outputs), n_y
+    )
+    prev_te = previous_outputs(y, fd.rest_output)
+    b0_crossed = point(q_te[ii, kk] * n_y + prev_te[ii, kk], n_q * n_y)
     rows = {}
-    for name, tab, anchor in (
-        ("belief", table, False),
-        ("anchor", table, True),
-        ("time", timed, False),
+    for name, tab, start, anchor in (
+        ("belief", table, b0, False),
+        ("anchor", table, b0, True),
+        ("time", timed, b0, False),
+        ("by y_t", crossed, b0_crossed, False),
     ):
-        out, peak = _rollout(tab, b0, xs, n_y, anchor)
+        out, peak = _rollout(tab, start, xs, n_y, anchor)
         rows[name] = {
             h: (_accuracy(out[:, h - 1], fb[:, h - 1], ys[:, h - 1]), float(peak[:, h - 1].mean()))
             for h in HORIZONS

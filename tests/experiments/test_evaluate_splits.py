@@ -269,3 +269,26 @@ def test_study_fold_joint_output_sums_back_to_the_label_machine(smoke):
     d["n_outputs"] = 2 * machine.n_outputs
     joint = cx.Machine.from_json(json.dumps(d))
     assert label_machine(joint, 2, machine.n_outputs).to_json() == machine.to_json()
+
+
+def test_study_forecast_crosses_the_cells_with_the_previous_output():
+    """``study_forecast.py``'s "by y_t" row: state s_t becomes (Λ(s_t), y_t), y_0 the resting
+    label, and the transitions are counted again between the crossed states."""
+    from benchmarks.study_forecast import by_previous_output
+
+    tr = Sequences(
+        states=(np.zeros((4, 1)), np.zeros((2, 1))),
+        inputs=(np.array([0, 1, 1]), np.array([0])),
+        outputs=(np.array([2, 2, 0]), np.array([1])),
+        index=np.arange(2),
+    )
+    q_tr = np.array([[0, 1, 1, 0], [0, 1, -1, -1]])  # Λ(s_t), -1 = padding
+    table, crossed = by_previous_output(q_tr, tr, rest=2, n_y=3)
+    assert crossed.tolist() == [[2, 5, 5, 0], [2, 4, -1, -1]]
+    rows = np.stack([table.q, table.x, table.y, table.next_q, table.count], axis=1)
+    assert sorted(rows.tolist()) == [
+        [2, 0, 1, 4, 1],
+        [2, 0, 2, 5, 1],
+        [5, 1, 0, 0, 1],
+        [5, 1, 2, 5, 1],
+    ]

@@ -112,6 +112,8 @@ def study_fold(a: argparse.Namespace):
 
 def main(argv=None) -> dict:
     a = fold_arguments(__doc__.split("\n\n")[0]).parse_args(argv)
+    if a.joint_output and a.smooth:  # the inner machine of --smooth is extracted on the labels
+        raise SystemExit("--joint-output and --smooth: not together")
     cfg, fd = study_fold(a)
 
     # The run's own fold steps (extraction with checkpoints, score_fold with its inner-split

@@ -199,6 +199,16 @@ def _repeats() -> int:
     return max(1, int(os.environ.get("BENCH_CX_REPEATS", "3")))
 
 
+def _timed(fn, n: int) -> tuple[list[float], object]:
+    """(the seconds of ``n`` calls of ``fn``, the last call's result)."""
+    runs, result = [], None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        result = fn()
+        runs.append(time.perf_counter() - t0)
+    return runs, result
+
+
 def _worker(impl: str, case: str, cache_dir: str) -> dict:
     import numpy as np
 
@@ -255,11 +265,7 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         out["programs"] = sum(f._cache_size() for f in compiled_functions().values())
         # Steady: the median of REPEATS unprofiled warm runs (the profile's blocking after every
         # unit would slow the run it times), then one profiled run for the breakdown.
-        runs = []
-        for _ in range(_repeats()):
-            t0 = time.perf_counter()
-            r = cx.extract(events, cfg)
-            runs.append(time.perf_counter() - t0)
+        runs, _ = _timed(lambda: cx.extract(events, cfg), _repeats())
         warm = statistics.median(runs)
         seconds, calls = _profiled()  # the profiled warm run (cache runs too: --table)
         _compiled.profile_programs(True)  # run s per program, in the profiled run
@@ -304,11 +310,9 @@ def _worker(impl: str, case: str, cache_dir: str) -> dict:
         s, sn = s.astype(np.float32), sn.astype(np.float32)
         cfg = _extract_config(case)
         # The first call, then REPEATS more: steady is their median, as the compiled run's.
-        runs = []
-        for _ in range(1 + _repeats()):
-            t0 = time.perf_counter()
-            _, a, reason, hist = ref.extract_with(cfg, s, x, y, sn)
-            runs.append(time.perf_counter() - t0)
+        runs, (_, a, reason, hist) = _timed(
+            lambda: ref.extract_with(cfg, s, x, y, sn), 1 + _repeats()
+        )
         out.update(
             seconds=statistics.median(runs[1:]),
             first_seconds=runs[0],

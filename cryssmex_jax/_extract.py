@@ -406,14 +406,11 @@ class ExtractContext:
         k = exponent_for(max(np.abs(events.state).max(), np.abs(events.next_state).max()))
         vec = np.zeros((2 * nb, d), np.float32)
         vec[:n], vec[nb : nb + n] = (rescale(v, k) for v in (events.state, events.next_state))
-        # One host-to-device copy; the feature-major layout is transposed on the device, which
-        # is faster than a host transpose and a second copy.
-        vectors = jax.device_put(vec)
         return cls(
             cfg=cfg,
             events=events,
-            vectors=vectors,
-            vectors_t=vectors.T,
+            vectors=jnp.asarray(vec),
+            vectors_t=jnp.asarray(np.ascontiguousarray(vec.T)),
             x=jnp.asarray(rows(events.input)),
             y=jnp.asarray(rows(events.output)),
             ranks=ranks,

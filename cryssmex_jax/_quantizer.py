@@ -173,6 +173,33 @@ def sq_dist(vt, mt) -> jax.Array:
     return total
 
 
+# Vectors of up to this many features are compared in one unrolled expression (the model
+# vectors' components gathered from 1-D tables, which fuse with the arithmetic); longer ones in
+# a loop over the features, the same sum in the same order, whose program does not grow with D
+# (unrolled, a program's size and its compile time grow with D: docs/design/capacities.md).
+UNROLL_FEATURES = 32
+
+
+def feature_tables(vectors: jax.Array) -> list[jax.Array] | jax.Array:
+    """What :func:`model_distance` reads the model vectors ``vectors`` [cap, D] from: their 1-D
+    columns when D <= :data:`UNROLL_FEATURES`, else the array itself."""
+    d_dim = vectors.shape[1]
+    return [vectors[:, k] for k in range(d_dim)] if d_dim <= UNROLL_FEATURES else vectors
+
+
+def model_distance(vt: jax.Array, tables, m: jax.Array) -> jax.Array:
+    """:func:`sq_dist` between feature-major vectors ``vt`` [D, C] and the model vectors ``m``
+    int [C] (``tables`` from :func:`feature_tables`): the same bits on both paths."""
+    if isinstance(tables, list):
+        return sq_dist(vt, [col[m] for col in tables])
+
+    def term(k):
+        diff = jax.lax.dynamic_index_in_dim(vt, k, keepdims=False) - tables[m, k]
+        return jnp.maximum(diff * diff, 0.0)
+
+    return jax.lax.fori_loop(1, vt.shape[0], lambda k, total: total + term(k), term(0))
+
+
 def descend_chunk(quant: Quantizer, vt: jax.Array, node0: jax.Array) -> jax.Array:
     """Feature-major vectors [D, C], start nodes int32 [C] -> int32 [C] leaf nodes: nearest
     model vector at each node, ties to the lowest index.
@@ -185,7 +212,7 @@ def descend_chunk(quant: Quantizer, vt: jax.Array, node0: jax.Array) -> jax.Arra
     """
     c = vt.shape[1]
     kind, start, count = quant.kind, quant.mv_start, quant.mv_count
-    cols = [quant.vectors[:, k] for k in range(vt.shape[0])]  # 1-D tables (gathers fuse)
+    tables = feature_tables(quant.vectors)
 
     def cond(carry):
         node = carry[0]
@@ -195,7 +222,7 @@ def descend_chunk(quant: Quantizer, vt: jax.Array, node0: jax.Array) -> jax.Arra
         node, j, best_d, best_c = carry
         inner = kind[node] == INTERNAL
         m = start[node] + j  # [C] model vector compared at this step
-        d = sq_dist(vt, [col[m] for col in cols])
+        d = model_distance(vt, tables, m)
         # Strict: ties keep the lower index. The first model vector is always taken, so a
         # distance that is inf or NaN still leads to a child and the loop ends.
         better = inner & ((d < best_d) | (j == 0))
@@ -237,11 +264,11 @@ def nearest_child(
     inner = live & (quant.kind[node] == INTERNAL)
     start = quant.mv_start[node]
     count = jnp.where(inner, quant.mv_count[node], 0)
-    cols = [quant.vectors[:, k] for k in range(d_dim)]  # 1-D tables
+    tables = feature_tables(quant.vectors)
 
     def compare(v, start, count, j, best_d, best_j):
         m = jnp.clip(start + j, 0, cap - 1)
-        d = sq_dist(v, [col[m] for col in cols])
+        d = model_distance(v, tables, m)
         better = (j < count) & ((d < best_d) | (j == 0))
         return jnp.where(better, d, best_d), jnp.where(better, j, best_j)
 
@@ -262,7 +289,11 @@ def nearest_child(
                 i, best_j = carry
                 ids = jax.lax.dynamic_slice(rows, (i * chunk,), (chunk,))
                 r = jnp.clip(ids, 0, c - 1)
-                v = jnp.stack([vt[k][r] for k in range(d_dim)])
+                v = (
+                    jnp.stack([vt[k][r] for k in range(d_dim)])
+                    if d_dim <= UNROLL_FEATURES
+                    else vt[:, r]
+                )
                 s, n = start[r], jnp.where(ids < c, count[r], 0)
                 init = (jnp.full(chunk, jnp.inf, vt.dtype), jnp.zeros(chunk, jnp.int32))
                 _, j = jax.lax.fori_loop(

@@ -4,6 +4,7 @@ and the full walk ``Machine.quantize`` runs must name the same child for every v
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from cryssmex_jax import _quantizer as Qz
 
@@ -26,6 +27,24 @@ def test_sq_dist_is_the_sequential_float32_sum():
         m = rng.normal(size=d).astype(np.float32)
         got = jax.jit(lambda vt, mt: Qz.sq_dist(vt, mt))(v.T.copy(), np.repeat(m[:, None], 4096, 1))
         np.testing.assert_array_equal(np.asarray(got), _sequential_sq_dist(v, m))
+
+
+def test_model_distance_is_the_same_sum_unrolled_and_as_a_loop():
+    """Both paths of ``model_distance`` (the unrolled expression over 1-D tables, the loop over
+    the features of the array) give the sequential float32 sum, bit for bit, on both sides of
+    ``UNROLL_FEATURES``; ``feature_tables`` picks the path by D."""
+    rng = np.random.default_rng(2)
+    for d in (6, Qz.UNROLL_FEATURES + 5):
+        v = rng.normal(size=(2048, d)).astype(np.float32)
+        mv = rng.normal(size=(7, d)).astype(np.float32)
+        m = rng.integers(0, 7, size=2048).astype(np.int32)
+        expect = _sequential_sq_dist(v, mv[m])
+        vt, table = jnp.asarray(v.T.copy()), jnp.asarray(mv)
+        columns = [table[:, k] for k in range(d)]
+        for tables in (columns, table):
+            got = jax.jit(lambda vt, t, m: Qz.model_distance(vt, t, m))(vt, tables, m)
+            np.testing.assert_array_equal(np.asarray(got), expect)
+        assert isinstance(Qz.feature_tables(table), list) == (d <= Qz.UNROLL_FEATURES)
 
 
 def _one_level_quantizer(rng, counts: list[int], dim: int) -> Qz.Quantizer:
@@ -56,13 +75,15 @@ def _one_level_quantizer(rng, counts: list[int], dim: int) -> Qz.Quantizer:
     )
 
 
-def test_nearest_child_is_the_walk_one_level_down():
+@pytest.mark.parametrize("dim", [5, Qz.UNROLL_FEATURES + 3])
+def test_nearest_child_is_the_walk_one_level_down(dim):
     """Nodes with 1, 3 and 8 model vectors (the unrolled pass) and 9 and 20 (the loop beyond it),
     exact ties, rows already at leaves and rows that are not live: ``nearest_child`` names the
     child the full walk reaches and the NumPy argmin (ties to the lowest index) picks; the
-    others keep their node."""
+    others keep their node. With the features unrolled (D = 5) and in a loop (D above
+    ``UNROLL_FEATURES``)."""
     rng = np.random.default_rng(1)
-    counts, dim, n = [3, 9, 1, Qz.UNROLL, 20], 5, 3000
+    counts, n = [3, 9, 1, Qz.UNROLL, 20], 3000
     quant = _one_level_quantizer(rng, counts, dim)
     v = rng.normal(size=(n, dim)).astype(np.float32)
     cap = quant.capacity

@@ -15,8 +15,9 @@ Per case: ``extract`` cold, then ``--repeats`` warm runs in one process (steady:
 compile s = cold - steady), then one more run profiled per compiled unit (time inside each
 jitted call, blocked until ready); the reference its first call and ``--repeats`` more in its
 own process (up to ``--ref-max`` events; beyond, its s/iteration is extrapolated linearly in the
-event count). ``--race`` adds both in one process with their runs alternating: the median of the
-per-pair ratios, the figure to trust on a machine whose speed drifts.
+event count). ``--race`` adds both in one process, taking turns of two back-to-back runs each:
+the median of the per-pair ratios of the steady (second) runs, the figure to trust on a machine
+whose speed drifts, and of the first runs, which follow the other implementation's turn.
 The compile caches (``experiments._jax_cache``: JAX's persistent cache and cryssmex_jax's module
 cache of serialized executables) are measured on the paper case: two fresh processes on one
 empty cache directory; each one's first extraction minus the warm one is its compile time, split
@@ -345,9 +346,12 @@ def _run(impl, case, timeout, cache_dir=""):
 
 
 def _race(out: dict, case: str, s, x, y, sn) -> dict:
-    """Both implementations in one process, runs alternating (compiled, reference) REPEATS
-    times after one of each: on a machine whose speed drifts (shared cores), each pair runs
-    under the same conditions, so the median of the per-pair ratios is the robust figure."""
+    """Both implementations in one process, in pairs of turns after one run of each: in a turn
+    an implementation runs twice back to back. The second run of a turn is its steady time (the
+    process's memory already laid out for it, as in a run of its own); the first follows the
+    other implementation's turn. On a machine whose speed drifts (shared cores) each pair runs
+    under the same conditions, so the median of the per-pair ratios is the robust figure:
+    ``ratio`` of the steady runs, ``ratio_after_other`` of the first runs."""
     import numpy as np
     from reference import cryssmex_np as ref
 
@@ -358,25 +362,34 @@ def _race(out: dict, case: str, s, x, y, sn) -> dict:
     cfg = _extract_config(case)
     events = cx.Events(s, x, y, sn)
     s32, sn32 = s.astype(np.float32), sn.astype(np.float32)
-    cx.extract(events, cfg)
-    ref.extract_with(cfg, s32, x, y, sn32)
-    compiled, reference = [], []
+    runs = {"compiled": lambda: cx.extract(events, cfg)}
+    runs["reference"] = lambda: ref.extract_with(cfg, s32, x, y, sn32)
+    last = {name: f() for name, f in runs.items()}
+    first = {name: [] for name in runs}
+    steady = {name: [] for name in runs}
     for _ in range(_repeats()):
-        t0 = time.perf_counter()
-        r = cx.extract(events, cfg)
-        compiled.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        _, a, _, _ = ref.extract_with(cfg, s32, x, y, sn32)
-        reference.append(time.perf_counter() - t0)
-    ratios = [b / c for c, b in zip(compiled, reference, strict=True)]
+        for name, f in runs.items():
+            (a, b), last[name] = _timed(f, 2)
+            first[name].append(a)
+            steady[name].append(b)
+
+    def ratios(t):
+        return [b / c for c, b in zip(t["compiled"], t["reference"], strict=True)]
+
+    r, (_, a, _, _) = last["compiled"], last["reference"]
     out.update(
-        compiled_seconds=statistics.median(compiled),
-        reference_seconds=statistics.median(reference),
-        ratio=statistics.median(ratios),
-        ratio_min=min(ratios),
-        ratio_max=max(ratios),
-        compiled_runs=[round(t, 4) for t in compiled],
-        reference_runs=[round(t, 4) for t in reference],
+        compiled_seconds=statistics.median(steady["compiled"]),
+        reference_seconds=statistics.median(steady["reference"]),
+        ratio=statistics.median(ratios(steady)),
+        ratio_min=min(ratios(steady)),
+        ratio_max=max(ratios(steady)),
+        compiled_runs=[round(t, 4) for t in steady["compiled"]],
+        reference_runs=[round(t, 4) for t in steady["reference"]],
+        compiled_after_other_seconds=statistics.median(first["compiled"]),
+        reference_after_other_seconds=statistics.median(first["reference"]),
+        ratio_after_other=statistics.median(ratios(first)),
+        compiled_after_other_runs=[round(t, 4) for t in first["compiled"]],
+        reference_after_other_runs=[round(t, 4) for t in first["reference"]],
         iterations=r.iterations,
         n_states=r.machine.n_states,
         reference_n_states=int(a["n_states"]),
@@ -446,8 +459,8 @@ def main() -> None:
     ap.add_argument(
         "--race",
         action="store_true",
-        help="also, per case: both implementations in one process, runs alternating, the "
-        "median of the per-pair ratios (robust to a machine whose speed drifts)",
+        help="also, per case: both implementations in one process taking turns (two runs "
+        "each), the median of the per-pair ratios (robust to a machine whose speed drifts)",
     )
     ap.add_argument(
         "--other-core-busy",
@@ -542,9 +555,12 @@ def _main(args, start: dict) -> None:
             print(f"\nrace {r['case']}: error {r['error'][-200:]!r}")
             continue
         print(
-            f"\nrace {r['case']} (one process, alternating, {len(r['compiled_runs'])} pairs): "
-            f"compiled {r['compiled_seconds']:.3f} s, reference {r['reference_seconds']:.3f} s, "
-            f"ratio {r['ratio']:.2f}x (pairs {r['ratio_min']:.2f}-{r['ratio_max']:.2f}x)"
+            f"\nrace {r['case']} (one process, {len(r['compiled_runs'])} pairs of turns): "
+            f"steady: compiled {r['compiled_seconds']:.3f} s, reference "
+            f"{r['reference_seconds']:.3f} s, ratio {r['ratio']:.2f}x (pairs "
+            f"{r['ratio_min']:.2f}-{r['ratio_max']:.2f}x); after the other's turn: compiled "
+            f"{r['compiled_after_other_seconds']:.3f} s, reference "
+            f"{r['reference_after_other_seconds']:.3f} s, ratio {r['ratio_after_other']:.2f}x"
         )
 
 

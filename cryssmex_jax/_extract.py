@@ -258,8 +258,9 @@ class HostAnalysis:
         merge, not for every count (hashing 2N ids costs a few ms at 10^6 events)."""
         part = np.asarray(self.partition)
         nb = part.shape[0] // 2
-        part = np.concatenate([part[: self.n], part[nb : nb + self.n]])
-        return hashlib.sha256(part.tobytes()).hexdigest()
+        h = hashlib.sha256(part[: self.n])  # the two halves' bytes in a row, without a copy
+        h.update(part[nb : nb + self.n])
+        return h.hexdigest()
 
 
 def _host_analysis(an: Analysis, n: int) -> HostAnalysis:

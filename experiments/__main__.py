@@ -19,7 +19,11 @@ rerun to resume).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
+import threading
 import traceback
 import warnings
 from collections.abc import Sequence
@@ -224,23 +228,87 @@ def main(argv: Sequence[str] | None = None) -> int:
         warnings.formatwarning = previous
 
 
+# Seconds between re-raises of an interrupt that has not reached the command's handler yet.
+INTERRUPT_RESEND_S = 0.5
+
+
+@contextlib.contextmanager
+def _one_interrupt():
+    """Ctrl-C as one KeyboardInterrupt that reaches the command; yields the acknowledgement.
+
+    Python raises the interrupt in whatever code runs when the signal arrives; where that is a
+    garbage-collector callback or a finalizer, the exception is printed and dropped
+    ("Exception ignored in ...") and the run would go on. So after a first SIGINT it is sent
+    again every ``INTERRUPT_RESEND_S`` until the command's handler calls the acknowledgement,
+    and a dropped one is not printed; from then on SIGINT is ignored, so the one-line exit
+    cannot itself be interrupted."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: None  # signal handlers can only be set from the main thread
+        return
+    caught = threading.Event()
+    resender: list[threading.Thread] = []
+
+    def resend() -> None:
+        while not caught.wait(INTERRUPT_RESEND_S):
+            os.kill(os.getpid(), signal.SIGINT)
+
+    def on_sigint(signum, frame):
+        if caught.is_set():
+            return  # sent just before the resender stopped
+        if not resender:
+            resender.append(threading.Thread(target=resend, daemon=True))
+            resender[0].start()
+        raise KeyboardInterrupt
+
+    def acknowledge() -> None:
+        caught.set()
+        for th in resender:
+            th.join()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # also through interpreter shutdown
+
+    def unraisable(u) -> None:
+        if not isinstance(u.exc_value, KeyboardInterrupt):  # a dropped one is sent again
+            unraisable_before(u)
+
+    previous, unraisable_before = signal.signal(signal.SIGINT, on_sigint), sys.unraisablehook
+    sys.unraisablehook = unraisable
+    try:
+        yield acknowledge
+    finally:
+        interrupted = bool(resender)
+        acknowledge()
+        sys.unraisablehook = unraisable_before
+        if not interrupted:
+            signal.signal(signal.SIGINT, previous)
+
+
 def _guarded(command, args: argparse.Namespace, debug: bool) -> int:
     """Run the command; every error one line on stderr (with ``--debug`` its traceback too)."""
-    try:
-        return command(args)
-    except KeyboardInterrupt:
+    with _one_interrupt() as acknowledge:
+        try:
+            return command(args)
+        except BaseException as e:
+            acknowledge()  # an interrupt not yet delivered must not cut the line short
+            return _one_line(e, debug)
+
+
+def _one_line(e: BaseException, debug: bool) -> int:
+    """Print the command's exception ``e`` as one line; the exit status it gets."""
+    if isinstance(e, KeyboardInterrupt):
         if debug:
-            traceback.print_exc()
+            traceback.print_exception(e)
         print("interrupted; rerun to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except (ConfigError, RunDirError, ResultsError) as e:
+    if not isinstance(e, Exception):
+        raise e  # SystemExit and the like: not an error of the command's
+    if isinstance(e, ConfigError | RunDirError | ResultsError):
         if debug:
-            traceback.print_exc()
+            traceback.print_exception(e)
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except OSError as e:
+    if isinstance(e, OSError):
         if debug:
-            traceback.print_exc()
+            traceback.print_exception(e)
         where = f"{e.filename}: " if e.filename else ""
         print(
             f"error: {where}{e.strerror or e} (free space or fix permissions, then rerun to "
@@ -248,16 +316,14 @@ def _guarded(command, args: argparse.Namespace, debug: bool) -> int:
             file=sys.stderr,
         )
         return EXIT_FAILED
-    except Exception as e:
-        if debug:
-            raise
-        first = str(e).splitlines()[0] if str(e) else ""
-        print(
-            f"error: {type(e).__name__}: {first} (unexpected; rerun with {DEBUG} for the "
-            "traceback)",
-            file=sys.stderr,
-        )
-        return EXIT_FAILED
+    if debug:
+        raise e
+    first = str(e).splitlines()[0] if str(e) else ""
+    print(
+        f"error: {type(e).__name__}: {first} (unexpected; rerun with {DEBUG} for the traceback)",
+        file=sys.stderr,
+    )
+    return EXIT_FAILED
 
 
 if __name__ == "__main__":

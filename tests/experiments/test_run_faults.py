@@ -13,6 +13,8 @@ import io
 import json
 import resource
 import shutil
+import subprocess
+import sys
 import types
 from collections.abc import Callable
 from pathlib import Path
@@ -192,6 +194,53 @@ def test_ctrl_c_ends_in_one_line_and_the_rerun_resumes(reference, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     assert (out / "report.md").is_file()
     _same_results(out, reference)
+
+
+# A command whose first garbage collection sends Ctrl-C to its own process and goes on inside
+# the collector's callback: Python raises the KeyboardInterrupt there and drops it ("Exception
+# ignored in ..."), as it does in a finalizer or in JAX's own gc callback.
+DROPPED_INTERRUPT = """
+import gc, os, signal, sys, time
+from experiments.__main__ import _guarded
+
+fired = []
+
+def callback(phase, info):
+    if phase == "start" and not fired:
+        fired.append(1)
+        try:  # the interrupt is raised here, inside the callback (os.kill checks for it)
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(10**6):
+                pass
+        except KeyboardInterrupt:
+            print("raised in the callback", file=sys.stderr)
+            raise
+
+def command(args):
+    gc.callbacks.append(callback)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 30:
+        gc.collect()
+        time.sleep(0.01)
+    return 0
+
+sys.exit(_guarded(command, None, False))
+"""
+
+
+def test_an_interrupt_dropped_in_a_gc_callback_still_ends_the_command():
+    r = subprocess.run(
+        [sys.executable, "-c", DROPPED_INTERRUPT],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=cli_env(),
+        check=False,
+    )
+    assert "raised in the callback" in r.stderr, r.stderr  # and dropped there
+    assert r.returncode == 130, r.stderr
+    assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr, r.stderr
+    assert r.stderr.rstrip().splitlines()[-1] == "interrupted; rerun to resume"
 
 
 BAD_CONFIGS = {

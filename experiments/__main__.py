@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import os
 import signal
 import sys
@@ -229,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 # Seconds between re-raises of an interrupt that has not reached the command's handler yet.
-INTERRUPT_RESEND_S = 0.5
+INTERRUPT_RESEND_S = 0.1
 
 
 @contextlib.contextmanager
@@ -239,14 +240,24 @@ def _one_interrupt():
     Python raises the interrupt in whatever code runs when the signal arrives; where that is a
     garbage-collector callback or a finalizer, the exception is printed and dropped
     ("Exception ignored in ...") and the run would go on. So after a first SIGINT it is sent
-    again every ``INTERRUPT_RESEND_S`` until the command's handler calls the acknowledgement,
-    and a dropped one is not printed; from then on SIGINT is ignored, so the one-line exit
-    cannot itself be interrupted."""
+    again every ``INTERRUPT_RESEND_S`` until the command's handler calls the acknowledgement;
+    one that arrives while the collector runs (its callbacks, the finalizers it calls) waits for
+    the next, and one dropped elsewhere (a finalizer run outside a collection) is not printed.
+    From then on SIGINT is ignored, so the one-line exit cannot itself be interrupted."""
     if threading.current_thread() is not threading.main_thread():
         yield lambda: None  # signal handlers can only be set from the main thread
         return
     caught = threading.Event()
     resender: list[threading.Thread] = []
+    collecting = [False]  # between the collector's first "start" and last "stop" callback
+
+    def collection_starts(phase, info) -> None:
+        if phase == "start":
+            collecting[0] = True
+
+    def collection_stops(phase, info) -> None:
+        if phase == "stop":
+            collecting[0] = False
 
     def resend() -> None:
         while not caught.wait(INTERRUPT_RESEND_S):
@@ -258,13 +269,20 @@ def _one_interrupt():
         if not resender:
             resender.append(threading.Thread(target=resend, daemon=True))
             resender[0].start()
-        raise KeyboardInterrupt
+        if not collecting[0]:  # raised inside the collector it would be dropped
+            raise KeyboardInterrupt
 
     def acknowledge() -> None:
         caught.set()
         for th in resender:
             th.join()
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # also through interpreter shutdown
+        if resender:
+            # An interrupt raised inside code run from a string (exec or eval of text: a
+            # dataclass's generated methods, a namedtuple) marks the interpreter even when it is
+            # caught, and under `python -m` CPython then ends the process with SIGINT instead of
+            # the command's exit status. Every string evaluation clears the mark as it starts.
+            exec("pass")
 
     def unraisable(u) -> None:
         if not isinstance(u.exc_value, KeyboardInterrupt):  # a dropped one is sent again
@@ -272,11 +290,15 @@ def _one_interrupt():
 
     previous, unraisable_before = signal.signal(signal.SIGINT, on_sigint), sys.unraisablehook
     sys.unraisablehook = unraisable
+    gc.callbacks.insert(0, collection_starts)  # around the callbacks registered so far (JAX's)
+    gc.callbacks.append(collection_stops)
     try:
         yield acknowledge
     finally:
         interrupted = bool(resender)
         acknowledge()
+        gc.callbacks.remove(collection_starts)
+        gc.callbacks.remove(collection_stops)
         sys.unraisablehook = unraisable_before
         if not interrupted:
             signal.signal(signal.SIGINT, previous)

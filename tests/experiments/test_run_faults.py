@@ -196,31 +196,45 @@ def test_ctrl_c_ends_in_one_line_and_the_rerun_resumes(reference, tmp_path):
     _same_results(out, reference)
 
 
-# A command whose first garbage collection sends Ctrl-C to its own process and goes on inside
-# the collector's callback: Python raises the KeyboardInterrupt there and drops it ("Exception
-# ignored in ..."), as it does in a finalizer or in JAX's own gc callback.
-DROPPED_INTERRUPT = """
+# Commands that send Ctrl-C to their own process inside code where Python would raise the
+# KeyboardInterrupt and drop it ("Exception ignored in ..."), and then go on for 30 s: a
+# callback of the garbage collector (as JAX's own gc callback is) and a finalizer run outside
+# any collection. Each such piece of code prints what became of the interrupt there. (The
+# command then sleeps: a loop that spends most of its time collecting, with JAX's slow gc
+# callback, would see every signal again inside a collection.)
+INTERRUPTED_INSIDE = """
 import gc, os, signal, sys, time
 from experiments.__main__ import _guarded
+
+def interrupt_here(where):
+    try:  # os.kill runs the handler at once, in this code
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(10**6):
+            pass
+        print("no interrupt in the " + where, file=sys.stderr)
+    except KeyboardInterrupt:
+        print("raised in the " + where, file=sys.stderr)
+        raise
 
 fired = []
 
 def callback(phase, info):
     if phase == "start" and not fired:
         fired.append(1)
-        try:  # the interrupt is raised here, inside the callback (os.kill checks for it)
-            os.kill(os.getpid(), signal.SIGINT)
-            for _ in range(10**6):
-                pass
-        except KeyboardInterrupt:
-            print("raised in the callback", file=sys.stderr)
-            raise
+        interrupt_here("collector")
+
+class Finalized:
+    def __del__(self):
+        interrupt_here("finalizer")
 
 def command(args):
-    gc.callbacks.append(callback)
+    if sys.argv[1] == "collector":
+        gc.callbacks.append(callback)
+        gc.collect()
+    else:
+        Finalized()  # no reference left: its finalizer runs now, not in a collection
     t0 = time.monotonic()
     while time.monotonic() - t0 < 30:
-        gc.collect()
         time.sleep(0.01)
     return 0
 
@@ -228,18 +242,55 @@ sys.exit(_guarded(command, None, False))
 """
 
 
-def test_an_interrupt_dropped_in_a_gc_callback_still_ends_the_command():
+@pytest.mark.parametrize(
+    "where, there",
+    [
+        ("collector", "no interrupt in the collector"),  # it waits for the next one
+        ("finalizer", "raised in the finalizer"),  # dropped there, and sent again
+    ],
+)
+def test_an_interrupt_where_python_would_drop_it_still_ends_the_command(where, there):
     r = subprocess.run(
-        [sys.executable, "-c", DROPPED_INTERRUPT],
+        [sys.executable, "-c", INTERRUPTED_INSIDE, where],
         capture_output=True,
         text=True,
         timeout=60,
         env=cli_env(),
         check=False,
     )
-    assert "raised in the callback" in r.stderr, r.stderr  # and dropped there
+    assert there in r.stderr, r.stderr
     assert r.returncode == 130, r.stderr
     assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr, r.stderr
+    assert r.stderr.rstrip().splitlines()[-1] == "interrupted; rerun to resume"
+
+
+# A command interrupted inside code run from a string (exec or eval of text, as a dataclass's
+# generated methods or a namedtuple are): CPython marks the interpreter, and under `python -m`
+# it then ends by sending itself SIGINT, although the command caught the interrupt.
+INTERRUPT_IN_EXEC = """
+import sys
+from experiments.__main__ import _guarded
+
+def command(args):
+    exec("import os, signal\\nos.kill(os.getpid(), signal.SIGINT)\\nfor _ in range(10**7): pass")
+    return 0
+
+sys.exit(_guarded(command, None, False))
+"""
+
+
+def test_an_interrupt_in_code_run_from_a_string_ends_with_status_130(tmp_path):
+    (tmp_path / "interrupted_in_exec.py").write_text(INTERRUPT_IN_EXEC)
+    r = subprocess.run(
+        [sys.executable, "-m", "interrupted_in_exec"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=cli_env(),
+        check=False,
+    )
+    assert r.returncode == 130, r.stderr  # -2: killed by its own SIGINT
     assert r.stderr.rstrip().splitlines()[-1] == "interrupted; rerun to resume"
 
 

@@ -13,14 +13,12 @@ import io
 import json
 import resource
 import shutil
-import subprocess
-import sys
 import types
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from support.cli import SMOKE, cli_env, run_and_interrupt, run_main
+from support.cli import SMOKE, cli_env, run_and_interrupt, run_cli, run_main
 
 import cryssmex_jax as cx
 from experiments.stages import extract as extract_stage
@@ -250,14 +248,7 @@ sys.exit(_guarded(command, None, False))
     ],
 )
 def test_an_interrupt_where_python_would_drop_it_still_ends_the_command(where, there):
-    r = subprocess.run(
-        [sys.executable, "-c", INTERRUPTED_INSIDE, where],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env=cli_env(),
-        check=False,
-    )
+    r = run_cli([], cli_env(), 60, python_args=["-c", INTERRUPTED_INSIDE, where])
     assert there in r.stderr, r.stderr
     assert r.returncode == 130, r.stderr
     assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr, r.stderr
@@ -281,15 +272,7 @@ sys.exit(_guarded(command, None, False))
 
 def test_an_interrupt_in_code_run_from_a_string_ends_with_status_130(tmp_path):
     (tmp_path / "interrupted_in_exec.py").write_text(INTERRUPT_IN_EXEC)
-    r = subprocess.run(
-        [sys.executable, "-m", "interrupted_in_exec"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env=cli_env(),
-        check=False,
-    )
+    r = run_cli([], cli_env(), 60, python_args=["-m", "interrupted_in_exec"], cwd=tmp_path)
     assert r.returncode == 130, r.stderr  # -2: killed by its own SIGINT
     assert r.stderr.rstrip().splitlines()[-1] == "interrupted; rerun to resume"
 

@@ -33,11 +33,23 @@ def cli_env(cache_dir: Path | None = None, **extra: str) -> dict[str, str]:
 
 
 def run_cli(
-    args: list[str], env: dict[str, str], timeout: float = 300
+    args: list[str],
+    env: dict[str, str],
+    timeout: float = 300,
+    *,
+    python_args: list[str] | None = None,
+    cwd: Path = ROOT,
 ) -> subprocess.CompletedProcess:
+    """Run the CLI (or ``python *python_args``) in ``cwd`` to its end: exit status, stdout and
+    stderr."""
+    cmd = (
+        [sys.executable, *python_args]
+        if python_args
+        else [sys.executable, "-m", "experiments", *args]
+    )
     return subprocess.run(
-        [sys.executable, "-m", "experiments", *args],
-        cwd=ROOT,
+        cmd,
+        cwd=cwd,
         env=env,
         capture_output=True,
         text=True,

@@ -362,8 +362,10 @@ def _race(out: dict, case: str, s, x, y, sn) -> dict:
     cfg = _extract_config(case)
     events = cx.Events(s, x, y, sn)
     s32, sn32 = s.astype(np.float32), sn.astype(np.float32)
-    runs = {"compiled": lambda: cx.extract(events, cfg)}
-    runs["reference"] = lambda: ref.extract_with(cfg, s32, x, y, sn32)
+    runs = {
+        "compiled": lambda: cx.extract(events, cfg),
+        "reference": lambda: ref.extract_with(cfg, s32, x, y, sn32),
+    }
     last = {name: f() for name, f in runs.items()}
     first = {name: [] for name in runs}
     steady = {name: [] for name in runs}
@@ -377,12 +379,13 @@ def _race(out: dict, case: str, s, x, y, sn) -> dict:
         return [b / c for c, b in zip(t["compiled"], t["reference"], strict=True)]
 
     r, (_, a, _, _) = last["compiled"], last["reference"]
+    steady_ratios = ratios(steady)
     out.update(
         compiled_seconds=statistics.median(steady["compiled"]),
         reference_seconds=statistics.median(steady["reference"]),
-        ratio=statistics.median(ratios(steady)),
-        ratio_min=min(ratios(steady)),
-        ratio_max=max(ratios(steady)),
+        ratio=statistics.median(steady_ratios),
+        ratio_min=min(steady_ratios),
+        ratio_max=max(steady_ratios),
         compiled_runs=[round(t, 4) for t in steady["compiled"]],
         reference_runs=[round(t, 4) for t in steady["reference"]],
         compiled_after_other_seconds=statistics.median(first["compiled"]),

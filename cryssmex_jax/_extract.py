@@ -362,6 +362,24 @@ class ExtractState:
     host: HostAnalysis = dataclasses.field(compare=False, repr=False)
 
 
+# Bytes: the CPU client takes a host buffer aligned to this as the device buffer, without a copy.
+_HOST_ALIGN = 64
+
+
+def _host_buffer(shape: tuple[int, ...], dtype) -> np.ndarray:
+    """An uninitialised host array whose data start on a ``_HOST_ALIGN``-byte boundary."""
+    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    raw = np.empty(size + _HOST_ALIGN, np.uint8)
+    start = -raw.ctypes.data % _HOST_ALIGN
+    return raw[start : start + size].view(dtype).reshape(shape)
+
+
+def _on_device(a: np.ndarray) -> jax.Array:
+    """``a`` on the default device; on CPU an aligned ``a`` becomes the device buffer itself, so
+    the 50 MB vector arrays of 10^6 events are not copied. ``a`` must not change afterwards."""
+    return jax.device_put(a, may_alias=True)
+
+
 @dataclasses.dataclass(frozen=True)
 class ExtractContext:
     """Static context of one extraction: the events on the device, symbol ranks, the config.
@@ -390,9 +408,9 @@ class ExtractContext:
         n, d = events.n_events, events.dim
         nb = bucket(n) if pad else n
 
-        def rows(a, fill=0):
-            out = np.full((nb, *a.shape[1:]), fill, a.dtype)
-            out[:n] = a
+        def rows(a):
+            out = _host_buffer((nb, *a.shape[1:]), a.dtype)
+            out[:n], out[n:] = a, 0
             return out
 
         def table(v):
@@ -402,18 +420,22 @@ class ExtractContext:
         xv, xr = np.unique(events.input, return_inverse=True)
         yv, yr = np.unique(events.output, return_inverse=True)
         ranks = tuple(
-            jnp.asarray(a.astype(np.int32)) for a in (rows(xr), rows(yr), table(xv), table(yv))
+            _on_device(a.astype(np.int32, copy=False))
+            for a in (rows(xr.astype(np.int32)), rows(yr.astype(np.int32)), table(xv), table(yv))
         )
         k = exponent_for(max(np.abs(events.state).max(), np.abs(events.next_state).max()))
-        vec = np.zeros((2 * nb, d), np.float32)
+        vec = _host_buffer((2 * nb, d), np.float32)
         vec[:n], vec[nb : nb + n] = (rescale(v, k) for v in (events.state, events.next_state))
+        vec[n:nb], vec[nb + n :] = 0, 0
+        vec_t = _host_buffer((d, 2 * nb), np.float32)
+        vec_t[...] = vec.T
         return cls(
             cfg=cfg,
             events=events,
-            vectors=jnp.asarray(vec),
-            vectors_t=jnp.asarray(np.ascontiguousarray(vec.T)),
-            x=jnp.asarray(rows(events.input)),
-            y=jnp.asarray(rows(events.output)),
+            vectors=_on_device(vec),
+            vectors_t=_on_device(vec_t),
+            x=_on_device(rows(events.input)),
+            y=_on_device(rows(events.output)),
             ranks=ranks,
             nb=nb,
             n_valid=jnp.asarray(n, jnp.int32),

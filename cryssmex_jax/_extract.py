@@ -408,8 +408,8 @@ class ExtractContext:
         n, d = events.n_events, events.dim
         nb = bucket(n) if pad else n
 
-        def rows(a):
-            out = _host_buffer((nb, *a.shape[1:]), a.dtype)
+        def rows(a, dtype=np.int32):
+            out = _host_buffer((nb, *a.shape[1:]), dtype)
             out[:n], out[n:] = a, 0
             return out
 
@@ -419,10 +419,8 @@ class ExtractContext:
 
         xv, xr = np.unique(events.input, return_inverse=True)
         yv, yr = np.unique(events.output, return_inverse=True)
-        ranks = tuple(
-            _on_device(a.astype(np.int32, copy=False))
-            for a in (rows(xr.astype(np.int32)), rows(yr.astype(np.int32)), table(xv), table(yv))
-        )
+        # The symbols are int32 (Events), so are their value tables; the ranks are cast in rows.
+        ranks = tuple(map(_on_device, (rows(xr), rows(yr), table(xv), table(yv))))
         k = exponent_for(max(np.abs(events.state).max(), np.abs(events.next_state).max()))
         vec = _host_buffer((2 * nb, d), np.float32)
         vec[:n], vec[nb : nb + n] = (rescale(v, k) for v in (events.state, events.next_state))

@@ -24,6 +24,10 @@ Each row: accuracy (no mass falls back to the per-symbol distribution, as the ev
 and the belief's mean largest state probability at that horizon (1 = a point; for ``cells``
 the fraction of queries whose (cell, symbol) was seen in training).
 
+Then the one-step forecast taken apart (``one_step``): its accuracy on the steps whose label
+stays and on those where it changes, at (state, symbol) pairs the machine saw and at those the
+back-off filled, and from each previous label the predicted and the true next labels.
+
     PYTHONPATH=$PWD .venv/bin/python benchmarks/study_forecast.py configs/full_grid.toml \\
         --dataset runs/full_grid/dataset.npz --split start_positions --inner \\
         --machine m.json --out forecast.json
@@ -119,6 +123,36 @@ def by_previous_output(
     return table, crossed
 
 
+def one_step_breakdown(pred, prev, target, seen, n_y) -> dict:
+    """The one-step forecast's accuracy by (pair seen?, label stays?) and, from each previous
+    label, the counts of the predicted and of the true next labels. ``pred`` [R] the argmax
+    labels, ``prev`` / ``target`` [R] y_k and y_{k+1} (-1 = none), ``seen`` bool [R]: the machine
+    observed the (state, symbol) pair (else the back-off filled it)."""
+    ok = target >= 0
+    right, stays = pred == target, prev == target
+    out = {}
+    for name, k in (
+        ("label stays", stays),
+        ("label changes", ~stays),
+        ("seen, stays", seen & stays),
+        ("seen, changes", seen & ~stays),
+        ("backed off, stays", ~seen & stays),
+        ("backed off, changes", ~seen & ~stays),
+    ):
+        k = k & ok
+        acc = float(right[k].mean()) if k.any() else float("nan")
+        out[name] = {"share": float(k.sum() / max(ok.sum(), 1)), "accuracy": acc}
+    out["from"] = {
+        int(y): {
+            "predicted": np.bincount(pred[ok & (prev == y)], minlength=n_y).tolist(),
+            "true": np.bincount(target[ok & (prev == y)], minlength=n_y).tolist(),
+        }
+        for y in range(n_y)
+        if (ok & (prev == y)).any()
+    }
+    return out
+
+
 def main(argv=None) -> dict:
     ap = fold_arguments(__doc__.split("\n\n")[0])
     a = ap.parse_args(argv)
@@ -164,6 +198,8 @@ def main(argv=None) -> dict:
         ("by y_t", crossed, b0_crossed, False),
     ):
         out, peak = _rollout(tab, start, xs, n_y, anchor)
+        if name == "belief":
+            first = out[:, 0]
         rows[name] = {
             h: (_accuracy(out[:, h - 1], fb[:, h - 1], ys[:, h - 1]), float(peak[:, h - 1].mean()))
             for h in HORIZONS
@@ -193,11 +229,23 @@ def main(argv=None) -> dict:
     rows["nearest"] = {
         h: (_accuracy(votes[:, h - 1], fb[:, h - 1], ys[:, h - 1]), 1.0) for h in HORIZONS
     }
+    # The one-step forecast taken apart: label kept or changed, pair seen or backed off.
+    raw = machine.transitions
+    radix = int(max(raw.x.max(initial=0), xs.max(initial=0))) + 1
+    seen = np.isin(q_te[ii, kk] * radix + xs[:, 0], raw.q.astype(np.int64) * radix + raw.x)
+    p1 = np.where((first.sum(axis=1) > 0)[:, None], first, fb[:, 0])
+    split = one_step_breakdown(p1.argmax(axis=1), prev_te[ii, kk], ys[:, 0], seen, n_y)
     out = {"fold": a.fold, "split": a.split, "inner": a.inner, "set": a.set, "states": n_q}
+    out["one_step"] = split
     out["rows"] = {k: {str(h): v for h, v in r.items()} for k, r in rows.items()}
     for name, r in rows.items():
         cells = "  ".join(f"h={h}: {acc:.3f} ({side:.2f})" for h, (acc, side) in r.items())
         print(f"{name:<8} {cells}")
+    for name, v in split.items():
+        if name != "from":
+            print(f"one step, {name:<20} share {v['share']:.3f}  accuracy {v['accuracy']:.3f}")
+    for y0, v in split["from"].items():
+        print(f"one step from label {y0}: predicted {v['predicted']}, true {v['true']}")
     if a.out:
         with open(a.out, "w") as f:
             json.dump(out, f, indent=1)

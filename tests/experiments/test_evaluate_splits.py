@@ -292,3 +292,25 @@ def test_study_forecast_crosses_the_cells_with_the_previous_output():
         [5, 1, 0, 0, 1],
         [5, 1, 2, 5, 1],
     ]
+
+
+def test_study_forecast_takes_the_one_step_forecast_apart():
+    """``study_forecast.py``'s one-step breakdown: accuracy where the label stays and where it
+    changes, at seen and backed-off pairs, and from each previous label the predicted and true
+    next labels (padding, target -1, left out)."""
+    from benchmarks.study_forecast import one_step_breakdown
+
+    pred = np.array([2, 0, 2, 1, 2, 0])
+    prev = np.array([2, 2, 2, 1, 0, 2])
+    target = np.array([2, 2, 1, 1, 2, -1])
+    seen = np.array([True, True, True, False, False, True])
+    out = one_step_breakdown(pred, prev, target, seen, n_y=3)
+    assert out["label stays"] == {"share": 0.6, "accuracy": 2 / 3}  # steps 0, 1, 3
+    assert out["label changes"] == {"share": 0.4, "accuracy": 0.5}  # steps 2, 4
+    assert out["seen, stays"]["accuracy"] == 0.5 and out["backed off, stays"]["accuracy"] == 1.0
+    assert out["seen, changes"]["accuracy"] == 0.0 and out["backed off, changes"]["accuracy"] == 1.0
+    assert out["from"] == {
+        0: {"predicted": [0, 0, 1], "true": [0, 0, 1]},
+        1: {"predicted": [0, 1, 0], "true": [0, 1, 0]},
+        2: {"predicted": [1, 0, 2], "true": [0, 1, 2]},
+    }

@@ -194,7 +194,7 @@ def target(curves: dict, tests: dict, reached: dict, strategy: str = "informatio
         f"beats it on the rare-outcome log-likelihood at {_budgets(rare, 'beats')}"
         if beats
         else f"does not beat it on the rare-outcome log-likelihood at any budget (best: "
-        f"{best['mean']:+.3f} nats at {best['n_pushes']} pushes, corrected p = "
+        f"{best['mean']:+z.3f} nats at {best['n_pushes']} pushes, corrected p = "
         f"{best['p_holm']:.3g})"
     )
     met = fewer_ok and bool(beats)

@@ -165,7 +165,7 @@ def report_markdown(config: ExperimentConfig, pool: ActivePool, summary: ActiveS
                     continue
                 t = tests[s][k]
                 mark = " **beats**" if t["beats"] else (" **loses**" if t["loses"] else "")
-                row.append(f"{t['mean']:+.4f} ({_p(t['p_holm'])}){mark}")
+                row.append(f"{t['mean']:+z.4f} ({_p(t['p_holm'])}){mark}")
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     lines += [f"## Pushes needed to reach {REFERENCE}'s final score (mean curves)", ""]

@@ -44,7 +44,7 @@ def gallery_camera(infos: Sequence[StateInfo], yaw_deg: float) -> dict:
 def thumb_caption(info: StateInfo) -> str:
     """The line under a state's thumbnail: its frames' mean tilt θ, time of visit and count."""
     return (
-        f"mean θ {info.mean_tilt_rad:+.2f} rad, t ≈ {info.mean_time_s:.1f} s, {info.frames} frames"
+        f"mean θ {info.mean_tilt_rad:+z.2f} rad, t ≈ {info.mean_time_s:.1f} s, {info.frames} frames"
     )
 
 

@@ -114,7 +114,7 @@ def _fmt(v: Any, digits: int = 3) -> str:
     if isinstance(v, float):
         if math.isnan(v):
             return "–"
-        return f"{v:.{digits}f}"
+        return f"{v:z.{digits}f}"  # z: -0.001 reads 0.00, not -0.00
     return str(v)
 
 

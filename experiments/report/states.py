@@ -243,7 +243,7 @@ def short_text(info: StateInfo) -> str:
         return info.description
     outs = ", ".join(f"{n} {k}" for k, n in sorted(info.outcomes.items(), key=lambda kv: -kv[1]))
     return (
-        f"{info.description} (pushes → {info.leads_to}); θ {info.mean_tilt_rad:+.2f} rad, "
+        f"{info.description} (pushes → {info.leads_to}); θ {info.mean_tilt_rad:+z.2f} rad, "
         f"t ≈ {info.mean_time_s:.1f} s; {info.frames} frames of {info.pushes} pushes ({outs})"
     )
 

@@ -4,6 +4,7 @@ size, forecasts of held-out pushes, report.html self-contained; the automaton's 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import html.parser
 import io
@@ -23,7 +24,13 @@ from experiments.events import resting_state
 from experiments.report import automaton
 from experiments.report.forecasts import ROWS, held_out_forecasts
 from experiments.report.gallery import thumb_caption
-from experiments.report.states import _tilt_of_pose, describe_states, label_key, mean_pose
+from experiments.report.states import (
+    _tilt_of_pose,
+    describe_states,
+    label_key,
+    mean_pose,
+    short_text,
+)
 
 WORDS = (
     "resting",
@@ -104,6 +111,12 @@ def test_a_leaning_state_is_drawn_and_captioned_at_the_mean_tilt_of_its_frames(s
         assert _tilt_of_pose(np.asarray(info.pose)) == pytest.approx(info.tilt_rad, abs=1e-9)
         assert info.tilt_rad == pytest.approx(info.mean_tilt_rad, abs=0.15)
         assert f"θ {info.mean_tilt_rad:+.2f} rad" in thumb_caption(info)
+
+
+def test_an_upright_state_is_captioned_plus_zero_not_minus_zero(smoke_states):
+    _, _, infos = smoke_states
+    upright = dataclasses.replace(next(i for i in infos if i.frames), mean_tilt_rad=-0.001)
+    assert "θ +0.00 rad" in thumb_caption(upright) and "θ +0.00 rad" in short_text(upright)
 
 
 def test_mean_pose_averages_rotations_without_wrapping():

@@ -172,3 +172,10 @@ def test_padding_to_the_bucket_is_bit_identical():
     assert padded[0] == unpadded[0]
     assert padded[1].history == unpadded[1].history and padded[1].seen == unpadded[1].seen
     assert padded[2].to_json() == unpadded[2].to_json()
+
+
+def test_study_ground_truth_counts_the_cases_it_recovers():
+    """``benchmarks/study_ground_truth.py`` (the rates in docs/cryssmex.md §4) on seeds 0..3."""
+    from benchmarks.study_ground_truth import main
+
+    assert main(["--seeds", "0", "4"]) == {"cases": 4, "failed": []}

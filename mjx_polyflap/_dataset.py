@@ -36,10 +36,10 @@ excluded_reasons   str [K]             why
 
 plus ``__meta__`` (a uint8 array holding UTF-8 JSON): the config, ``n_input_symbols``, package
 versions, format version, ``content_hash`` (SHA-256 over every array's name, dtype, shape and
-bytes and the config JSON; package versions are not hashed), the backend that simulated it,
-``contact_rate_by_position`` (share of each start position's pushes that touched the flap, null
-for a position without pushes; ``mjx_polyflap.contact_rates``) and,
-under ``"columns"``, each array's column names and units (``COLUMNS``), the names behind the
+bytes and the config JSON as written; package versions are not hashed), the backend that
+simulated it, ``contact_rate_by_position`` (share of each start position's pushes that touched
+the flap, null for a position without pushes; ``mjx_polyflap.contact_rates``) and, under
+``"columns"``, each array's column names and units (``COLUMNS``), the names behind the
 ``outcome`` and ``output_symbols`` codes, the pose conventions and the mean/sd used for
 ``motor_features``; a loader maps a component name such as ``"flap.roll"`` to an array and column
 with ``COMPONENTS``. The zip is written with fixed timestamps and order, so the same config and
@@ -301,7 +301,7 @@ class Dataset:
 
     @property
     def content_hash(self) -> str:
-        return _hash(self.arrays(), self.config, self.n_input_symbols)
+        return _hash(self.arrays(), self.config.to_json(), self.n_input_symbols)
 
     def save(self, path) -> Path:
         """Write the ``.npz`` (byte-identical for identical content)."""
@@ -328,13 +328,14 @@ class Dataset:
         return path
 
 
-def _hash(arrays: dict[str, np.ndarray], config: ScenarioConfig, n_symbols: int) -> str:
+def _hash(arrays: dict[str, np.ndarray], config_json: str, n_symbols: int) -> str:
+    """The content hash of the arrays, the config's JSON (sorted keys) and the symbol count."""
     h = hashlib.sha256()
     for name in _ARRAYS:
         a = np.ascontiguousarray(arrays[name])
         h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
         h.update(a.tobytes())
-    h.update(config.to_json().encode())
+    h.update(config_json.encode())
     h.update(str(int(n_symbols)).encode())
     return h.hexdigest()
 
@@ -553,7 +554,9 @@ def load_dataset(path) -> Dataset:
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{where}: metadata lacks a valid config / n_input_symbols: {e}") from e
     _validate(raw, n_symbols, config, where=where)
-    digest = _hash(raw, config, n_symbols)
+    # Checked against the config as the file holds it, not as this version writes it back: a
+    # config field added since the file was written (loaded at its default) is not an alteration.
+    digest = _hash(raw, json.dumps(meta["config"], sort_keys=True), n_symbols)
     if digest != meta.get("content_hash"):
         raise ValueError(f"{where}: content hash mismatch (file altered or corrupt)")
     metadata = {k: v for k, v in meta.items() if k not in ("config", "n_input_symbols")}

@@ -1,6 +1,7 @@
 """Dataset file: round trip, byte-identical re-save and re-simulation, validating loader (truncated,
 foreign, tampered files fail clearly)."""
 
+import io
 import zipfile
 
 import numpy as np
@@ -216,3 +217,44 @@ def test_previous_output_and_time_components():
         assert (hot[i, t + 1 :].argmax(axis=-1) == ds.output_symbols[i, t - 1]).all()
     dt = ds.config.push.sample_period
     np.testing.assert_allclose(ds.component("push.time")[2], np.arange(ds.poses.shape[1]) * dt)
+
+
+def _rewrite_meta(src, dst, edit, rehash: bool):
+    """Copy a dataset with its metadata's config edited (``edit(config_dict)``), its content
+    hash recomputed over the edited config as a writer of that config would (``rehash``) or
+    kept."""
+    import json
+
+    from mjx_polyflap._dataset import _ARRAYS, _hash
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        meta = json.loads(np.load(src)["__meta__"].tobytes().decode())
+        edit(meta["config"])
+        if rehash:
+            arrays = {k: np.load(src)[k] for k in _ARRAYS}
+            config_json = json.dumps(meta["config"], sort_keys=True)
+            meta["content_hash"] = _hash(arrays, config_json, meta["n_input_symbols"])
+        buf = io.BytesIO()
+        np.lib.format.write_array(
+            buf, np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
+        )
+        for item in zin.infolist():
+            data = buf.getvalue() if item.filename == "__meta__.npy" else zin.read(item)
+            zout.writestr(item, data)
+
+
+def test_a_file_from_before_a_config_field_was_added_loads_and_an_edited_config_does_not(tmp_path):
+    """The hash is checked against the config as written: a file whose config lacks a field this
+    version has (an older writer) loads, the field at its default; a config edited in the file
+    is an alteration."""
+    ds = short_native()
+    path = ds.save(tmp_path / "a.npz")
+    _rewrite_meta(path, tmp_path / "old.npz", lambda c: c["encoding"].pop("angle_bin_deg"), True)
+    back = mp.load_dataset(tmp_path / "old.npz")
+    assert back.config == ds.config  # angle_bin_deg at its default, as ds has it
+    np.testing.assert_array_equal(back.poses, ds.poses)
+    _rewrite_meta(
+        path, tmp_path / "edited.npz", lambda c: c["encoding"].update(angle_bin_deg=5), False
+    )
+    with pytest.raises(ValueError, match="content hash mismatch"):
+        mp.load_dataset(tmp_path / "edited.npz")

@@ -144,9 +144,16 @@ def _read_arrays(state_dir: str, abstract) -> None:
 
 
 def check_compatible(
-    meta: dict, config_fields: dict, events_fp: str, n_events: int, dim: int
+    meta: dict,
+    config_fields: dict,
+    events_fp: str,
+    n_events: int,
+    dim: int,
+    defaults: dict | None = None,
 ) -> None:
-    """Refuse a checkpoint from other events or another config, saying what differs."""
+    """Refuse a checkpoint from other events or another config, saying what differs. A field
+    the checkpoint's config lacks (saved before the field existed) counts as its value in
+    ``defaults``, the config's defaults."""
     problems = []
     if meta.get("events") != events_fp:
         problems.append(
@@ -155,7 +162,7 @@ def check_compatible(
         )
     if meta.get("dim") != dim:
         problems.append(f"state dimension differs (checkpoint D={meta.get('dim')}, now D={dim})")
-    stored = meta.get("config", {})
+    stored = {**(defaults or {}), **meta.get("config", {})}
     for key in sorted(set(stored) | set(config_fields)):
         if stored.get(key) != config_fields.get(key):
             problems.append(

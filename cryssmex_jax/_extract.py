@@ -713,7 +713,12 @@ def extract(
         if restored is not None:
             arrays, meta = restored
             check_compatible(
-                meta, cfg.result_fields(), events.fingerprint, events.n_events, events.dim
+                meta,
+                cfg.result_fields(),
+                events.fingerprint,
+                events.n_events,
+                events.dim,
+                ExtractConfig().result_fields(),
             )
             st = restore(
                 ctx,

@@ -60,10 +60,12 @@ __all__ = [
     "config_from_dict",
     "config_hash",
     "config_to_dict",
+    "defaults_of",
     "from_table",
     "load_config",
     "load_table",
     "parse_override",
+    "with_defaults",
 ]
 
 POSE_COMPONENTS = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -756,6 +758,46 @@ def canonical_json(config: Any) -> str:
 def config_hash(config: Any) -> str:
     """sha256 of the canonical JSON of a config (or of one section of it)."""
     return hashlib.sha256(canonical_json(config).encode()).hexdigest()
+
+
+def defaults_of(config: Any) -> dict[str, Any]:
+    """The plain dict of ``config``'s shape with every value at its class's default: each
+    dataclass section (an optional one too, where ``config`` has it) as its own type's default
+    instance; a field without a default is left out. A plain mapping (a sweep's stored spec)
+    keeps only its dataclass values' defaults."""
+    if isinstance(config, Mapping):
+        return {
+            k: defaults_of(v)
+            for k, v in config.items()
+            if dataclasses.is_dataclass(v) or isinstance(v, Mapping)
+        }
+    if not dataclasses.is_dataclass(config):
+        return {}
+    try:
+        default = type(config)()
+    except (TypeError, ValueError):  # required fields, or defaults that do not validate alone
+        default = None
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = defaults_of(value)
+        elif default is not None:
+            out[f.name] = to_plain(getattr(default, f.name))
+    return out
+
+
+def with_defaults(stored: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+    """``stored`` (a plain config dict) with every key it lacks, at any depth, taken from
+    ``defaults``: a config written before a field existed reads as that field at its default,
+    which is what the field's default means for the code that wrote it."""
+    out = dict(stored)
+    for k, v in defaults.items():
+        if k not in out:
+            out[k] = v
+        elif isinstance(out[k], Mapping) and isinstance(v, Mapping):
+            out[k] = with_defaults(out[k], v)
+    return out
 
 
 def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") -> list[str]:

@@ -34,7 +34,13 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from experiments import _io
-from experiments.config import canonical_json, config_diff, config_to_dict
+from experiments.config import (
+    canonical_json,
+    config_diff,
+    config_to_dict,
+    defaults_of,
+    with_defaults,
+)
 from experiments.provenance import provenance
 
 __all__ = ["DAMAGED", "RunDir", "RunDirError", "RunDirLocked", "damage_reason", "log"]
@@ -197,6 +203,8 @@ class RunDir:
                     f"{stored}: damaged ({damage_reason(e)}), so the run's files cannot be checked "
                     "against the config (use --force to start over, or another --out)"
                 ) from e
+            # A key the stored config lacks (written before that field existed) is its default.
+            previous = with_defaults(previous, _io.roundtrip(defaults_of(config)))
             diff = config_diff(previous, _io.roundtrip(config_to_dict(config)))
             hard = [k for k in diff if not (k == "description" or k.startswith("report."))]
             if hard:

@@ -1,5 +1,7 @@
 """Checkpoints: resume == uninterrupted (in process and after SIGKILL), foreign checkpoints refused."""
 
+import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -82,6 +84,24 @@ def test_foreign_checkpoint_is_refused(case, tmp_path):
         cx.extract(events, cx.ExtractConfig(split="weakest"), checkpoint_dir=tmp_path)
     # Capacity and chunking only change memory: accepted.
     cx.extract(events, cx.ExtractConfig(chunk_size=100), checkpoint_dir=tmp_path)
+
+
+def test_a_checkpoint_saved_before_a_config_field_existed_resumes(case, tmp_path):
+    """A config field the checkpoint's record lacks counts as its default: the run resumes to
+    the uninterrupted machine, and a field set away from its default is still refused."""
+    events, cfg, _ = case
+    with pytest.raises(_Stop):
+        cx.extract(events, cfg, checkpoint_dir=tmp_path, progress=_stop_after(1))
+    (record,) = tmp_path.glob("*/meta/metadata")
+    meta = json.loads(record.read_text())
+    assert meta["config"].pop("next_state_fallback") == cx.ExtractConfig().next_state_fallback
+    record.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"config field 'next_state_fallback' differs"):
+        cx.extract(
+            events, dataclasses.replace(cfg, next_state_fallback=False), checkpoint_dir=tmp_path
+        )
+    resumed = cx.extract(events, cfg, checkpoint_dir=tmp_path)
+    assert resumed.machine.to_json() == cx.extract(events, cfg).machine.to_json()
 
 
 @pytest.mark.slow

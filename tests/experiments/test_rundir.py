@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -94,3 +95,35 @@ def test_run_subcommand_equals_the_short_form(smoke):
     assert "reused: simulate, events, extract, evaluate, report" in r.stdout
     r = run_cli(["--help"], cli_env())
     assert r.returncode == 0 and "rank RUN_DIR" in r.stdout and "compare RUN_DIR" in r.stdout
+
+
+def test_a_config_stored_before_a_field_existed_reads_as_its_default(tmp_path):
+    """A stored config.json that lacks a key (written before the field existed) is that key at
+    its default: the run directory is accepted; a key that differs, or that the request sets
+    away from the default, is still refused by name."""
+    import json
+
+    from experiments.config import load_config
+
+    config = load_config(SMOKE)
+    rd = RunDir(tmp_path / "r")
+    with rd.locked():
+        rd.prepare(config)
+    stored = tmp_path / "r" / "config.json"
+    old = json.loads(stored.read_text())
+    del old["encoding"]["angle_bin_deg"], old["extract"]["next_state_fallback"]
+    stored.write_text(json.dumps(old))
+    with rd.locked():
+        rd.prepare(config)  # accepted, and stored again in full
+    assert json.loads(stored.read_text())["encoding"]["angle_bin_deg"] == 10
+    stored.write_text(json.dumps(old))
+    other = dataclasses.replace(
+        config, encoding=dataclasses.replace(config.encoding, angle_bin_deg=5)
+    )
+    with (
+        pytest.raises(
+            RunDirError, match=r"differs from the requested one in encoding\.angle_bin_deg"
+        ),
+        rd.locked(),
+    ):
+        rd.prepare(other)

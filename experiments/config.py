@@ -763,8 +763,8 @@ def config_hash(config: Any) -> str:
 def defaults_of(config: Any) -> dict[str, Any]:
     """The plain dict of ``config``'s shape with every value at its class's default: each
     dataclass section (an optional one too, where ``config`` has it) as its own type's default
-    instance; a field without a default is left out. A plain mapping (a sweep's stored spec)
-    keeps only its dataclass values' defaults."""
+    instance. A class that cannot be built from its defaults alone gives only its sections, and
+    a plain mapping (a sweep's stored spec) only its dataclass values' defaults."""
     if isinstance(config, Mapping):
         return {
             k: defaults_of(v)

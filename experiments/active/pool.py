@@ -80,8 +80,10 @@ def _sim_hash(config: ExperimentConfig) -> str:
 def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -> ActivePool:
     """Simulate the ``[actions]`` pool once (one batched ``mp.simulate``), or reload it.
 
-    The dataset is kept in ``active/pool.npz`` with the hash of the simulation config;
-    a stored pool of another config is refused (``ValueError`` naming both hashes). A run
+    The dataset is kept in ``active/pool.npz`` with the hash of the simulation config; a stored
+    pool simulated with another config is refused (``ValueError`` naming both hashes). The
+    dataset's own config decides, so a pool from before a config field existed (the field at
+    its default) is the same config. A run
     directory's ``dataset.npz`` simulated with the same config (the pipeline's simulate stage
     reuses it the same way, ``pipeline.load_dataset_for``) is taken instead of simulating.
     """
@@ -90,12 +92,12 @@ def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     want = _sim_hash(config)
     if rd.exists(meta_path, data_path):
         meta = rd.read_json(meta_path)
-        if meta.get("sim_hash") != want:
+        dataset = mp.load_dataset(rd / data_path)
+        if dataset.config != config.sim_config():
             raise ValueError(
                 f"{rd / meta_path}: pool simulated with config hash {meta.get('sim_hash')}, "
                 f"requested {want}; use a fresh --out directory"
             )
-        dataset = mp.load_dataset(rd / data_path)
     else:
         dataset = load_dataset_for(config, rd / "dataset.npz")
         if dataset is None:

@@ -307,3 +307,24 @@ def _run_dir_of(config, ref_out: Path, tmp_path: Path, rec: dict, machine_json: 
     ev = dataclasses.replace(ev, train=tuple(sorted(rec["train"])), held_out=tuple(rec["held_out"]))
     (run_dir / "events.json").write_text(json.dumps(ev.to_dict()))
     return run_dir
+
+
+def test_the_stored_pool_is_judged_by_its_datasets_config(reference, tmp_path):
+    """A stored pool whose recorded config hash differs (written before a config field
+    existed) but whose dataset was simulated with the requested config is reused; a pool of
+    another simulation config is refused naming both hashes."""
+    from experiments.active.pool import build_pool
+    from experiments.rundir import RunDir
+
+    config, out, _, _ = reference
+    rd = RunDir(tmp_path / "r")
+    with rd.locked():
+        rd.prepare(config)
+        (rd / "active").mkdir()
+        shutil.copy(out / "active/pool.npz", rd / "active/pool.npz")
+        (rd / "active/pool.json").write_text(json.dumps({"sim_hash": "0123456789abcdef"}))
+        pool = build_pool(config, rd, progress=False)
+        assert len(pool.dataset.actions) == len(POOL)
+        other = dataclasses.replace(config, push=dataclasses.replace(config.push, distance=0.15))
+        with pytest.raises(ValueError, match="pool simulated with config hash 0123456789abcdef"):
+            build_pool(other, rd, progress=False)

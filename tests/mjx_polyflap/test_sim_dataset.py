@@ -1,7 +1,6 @@
 """Dataset file: round trip, byte-identical re-save and re-simulation, validating loader (truncated,
 foreign, tampered files fail clearly)."""
 
-import io
 import zipfile
 
 import numpy as np
@@ -227,20 +226,15 @@ def _rewrite_meta(src, dst, edit, rehash: bool):
 
     from mjx_polyflap._dataset import _ARRAYS, _hash
 
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        meta = json.loads(np.load(src)["__meta__"].tobytes().decode())
-        edit(meta["config"])
-        if rehash:
-            arrays = {k: np.load(src)[k] for k in _ARRAYS}
-            config_json = json.dumps(meta["config"], sort_keys=True)
-            meta["content_hash"] = _hash(arrays, config_json, meta["n_input_symbols"])
-        buf = io.BytesIO()
-        np.lib.format.write_array(
-            buf, np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
-        )
-        for item in zin.infolist():
-            data = buf.getvalue() if item.filename == "__meta__.npy" else zin.read(item)
-            zout.writestr(item, data)
+    stored = np.load(src)
+    meta = json.loads(stored["__meta__"].tobytes().decode())
+    edit(meta["config"])
+    if rehash:
+        arrays = {k: stored[k] for k in _ARRAYS}
+        config_json = json.dumps(meta["config"], sort_keys=True)
+        meta["content_hash"] = _hash(arrays, config_json, meta["n_input_symbols"])
+    text = json.dumps(meta, sort_keys=True).encode()
+    _rewrite(src, dst, "__meta__", np.frombuffer(text, dtype=np.uint8))
 
 
 def test_a_file_from_before_a_config_field_was_added_loads_and_an_edited_config_does_not(tmp_path):

@@ -83,9 +83,9 @@ def build_pool(config: ExperimentConfig, rd: RunDir, *, progress: bool = True) -
     The dataset is kept in ``active/pool.npz`` with the hash of the simulation config; a stored
     pool simulated with another config is refused (``ValueError`` naming both hashes). The
     dataset's own config decides, so a pool from before a config field existed (the field at
-    its default) is the same config. A run
-    directory's ``dataset.npz`` simulated with the same config (the pipeline's simulate stage
-    reuses it the same way, ``pipeline.load_dataset_for``) is taken instead of simulating.
+    its default) is the same config. A run directory's ``dataset.npz`` simulated with the same
+    config (the pipeline's simulate stage reuses it the same way, ``load_dataset_for``) is
+    taken instead of simulating.
     """
     (rd / "active").mkdir(parents=True, exist_ok=True)
     meta_path, data_path = "active/pool.json", "active/pool.npz"

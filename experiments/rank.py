@@ -169,7 +169,9 @@ def grid_uncertainty(
     batched forward pass)."""
     actions = mp.select_actions(mp.ActionConfig(mode="grid"))
     length = _lengths(dataset, actions.speed, config.push)
-    inputs, _ = mp.encode_inputs(actions, length, config.encoding, config.push)  # [N, T_max]
+    inputs, _ = mp.encode_inputs(
+        actions, length, config.encoding, config.push, config.scene
+    )  # [N, T_max]
     sv = start_states(dataset, config.events, actions)
     pred = cx.predict(machine, sv, inputs, pose=False, unseen="no_mass")
     u = action_uncertainty(machine, sv, inputs, _outcome_table(machine, config, dataset))

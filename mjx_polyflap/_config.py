@@ -286,16 +286,25 @@ class EncodingConfig:
     angle: str = "exact"  # "exact" (radix 61) | "bin" (radix ceil(61/angle_bin_deg)) | "none"
     angle_bin_deg: int = 10  # deg, bin width for angle="bin"
     time_step: bool = True  # include the time step t (radix T_max)
+    # include the contact phase: how far the commanded push has gone past its first touch of the
+    # polyflap's start pose, in bins of contact_bin_mm, and one code per settling step (radix
+    # ceil(2 * distance / contact_bin_mm) + settle / sample_period; _labels.contact_phase)
+    contact_phase: bool = False
+    # mm, bin width of the contact phase: 4, 6 and 8 mm on the inner splits of held-out start
+    # positions, 6 forecast best at h = 10 (docs/design/state-weights.md)
+    contact_bin_mm: int = 6
 
     def __post_init__(self):
         c = "EncodingConfig"
-        for f in ("position", "speed", "time_step"):
+        for f in ("position", "speed", "time_step", "contact_phase"):
             if not isinstance(getattr(self, f), bool):
                 raise ValueError(f"{c}.{f}={getattr(self, f)!r} must be true or false")
         if self.angle not in ("exact", "bin", "none"):
             raise ValueError(f"{c}.angle={self.angle!r}; allowed 'exact', 'bin', 'none'")
         _check_type(c, "angle_bin_deg", self.angle_bin_deg, (int,))
         _check_range(c, "angle_bin_deg", self.angle_bin_deg, 1, ANGLE_MAX - ANGLE_MIN + 1)
+        _check_type(c, "contact_bin_mm", self.contact_bin_mm, (int,))
+        _check_range(c, "contact_bin_mm", self.contact_bin_mm, 1, 1000)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -370,7 +370,7 @@ def build_dataset(
     outputs = output_labels(
         tilt, position, lines["direction"], length, config.labels, config.push.sample_period
     )
-    inputs, n_symbols = encode_inputs(actions, length, config.encoding, config.push)
+    inputs, n_symbols = encode_inputs(actions, length, config.encoding, config.push, config.scene)
     inputs = inputs[:, : f - 1] if inputs.shape[1] >= f - 1 else inputs
     joints = _edge_pad(np.asarray(joints, np.float64), length)
     finger = np.concatenate([qpos[..., 7:10], finger_rpy(joints)], axis=-1)

@@ -131,3 +131,42 @@ def relative_state(
         ],
         axis=-1,
     )
+
+
+def planned_advance(
+    actions, scene: SceneConfig, push, steps: int, samples: int = 400
+) -> tuple[np.ndarray, np.ndarray]:
+    """How far the commanded push has gone past its first touch of the polyflap, at the end of
+    each step: a function of the action and the scene alone, known before the push starts.
+
+    The ball target moves along its line (``push_lines``) by ``s(τ) = distance · min(τ /
+    duration, 1)``; ``s_c`` is the first path length at which the ball would touch the polyflap
+    standing at its start pose (``SceneConfig.position``, ``yaw_deg``), found on ``samples``
+    points of the line and interpolated linearly between the last free and the first touching
+    one. Returns (advance float [N, steps], m: ``s((k+1) · sample_period) - s_c``, < 0 before
+    the touch, -inf for a line that never touches; moving bool [N, steps]: the target still
+    moves during step k).
+    """
+    from mjx_polyflap._actions import push_lines
+
+    lines = push_lines(scene, push, actions)
+    tau = (np.arange(steps) + 1) * push.sample_period  # [steps], end of step k
+    frac = np.minimum(tau[None, :] / lines["duration"][:, None], 1.0)  # [N, steps]
+    s = np.linspace(0.0, push.distance, samples + 1)  # [S]
+    pts = lines["start"][:, None, :] + lines["direction"][:, None, :] * s[None, :, None]
+    yaw = np.radians(scene.yaw_deg)
+    to_body = np.array(
+        [[np.cos(yaw), np.sin(yaw), 0.0], [-np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1]]
+    )
+    body = (pts - np.asarray(scene.position)) @ to_body.T  # world -> start body frame
+    gap = flap_distance(body, scene) - scene.finger_radius  # [N, S]
+    touches = gap <= 0.0
+    first = np.argmax(touches, axis=1)  # [N]
+    rows = np.arange(len(first))
+    before = np.maximum(first - 1, 0)
+    g0, g1 = gap[rows, before], gap[rows, first]
+    w = np.where(first > 0, g0 / np.maximum(g0 - g1, 1e-12), 0.0)  # fraction past `before`
+    s_c = np.where(touches.any(axis=1), s[before] + w * (s[first] - s[before]), np.inf)
+    advance = frac * push.distance - s_c[:, None]
+    moving = tau[None, :] <= lines["duration"][:, None] + 1e-9
+    return advance, moving

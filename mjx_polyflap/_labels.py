@@ -37,6 +37,7 @@ from mjx_polyflap._config import (
     EncodingConfig,
     LabelConfig,
     PushConfig,
+    SceneConfig,
 )
 
 LABELS = (-1.0, 1.0, 0.0, -0.5, 0.5)
@@ -238,22 +239,71 @@ def input_radices(encoding: EncodingConfig, push: PushConfig) -> list[tuple[str,
         radices.append(("angle", n_angles))
     elif encoding.angle == "bin":
         radices.append(("angle", math.ceil(n_angles / encoding.angle_bin_deg)))
+    if encoding.contact_phase:
+        radices.append(("contact_phase", contact_phase_radix(encoding, push)))
     if encoding.time_step:
         radices.append(("time_step", max(frames_per_speed(push))))
     return radices
 
 
+def contact_phase_radix(encoding: EncodingConfig, push: PushConfig) -> int:
+    """Codes of the contact phase: the advance bins over [-distance, distance) and one code per
+    settling step (:func:`contact_phase`)."""
+    return _advance_bins(encoding, push) + round(push.settle / push.sample_period)
+
+
+def _advance_bins(encoding: EncodingConfig, push: PushConfig) -> int:
+    return math.ceil(2 * push.distance / (encoding.contact_bin_mm * 1e-3) - 1e-9)
+
+
+def contact_phase(
+    actions: Actions, encoding: EncodingConfig, push: PushConfig, scene: SceneConfig
+) -> np.ndarray:
+    """The contact-phase digit of each step, int [N, T_max] (the config's longest push).
+
+    While the finger's target moves, the bin of ``_frame.planned_advance``, how far the commanded
+    push has gone past its first touch of the polyflap's start pose: bin ``b`` holds advances in
+    ``[-distance + b·w, -distance + (b+1)·w)``, ``w = contact_bin_mm``, clipped to the range (a
+    line that never touches stays in bin 0, the farthest before a touch). While it settles,
+    one code per step after the motion: ``bins + k`` for the k-th settling step. The digit is a
+    function of the action and the scene, so a push starts its contact at the same code
+    wherever and however fast it starts, and an action never tried has its symbols too.
+    """
+    from mjx_polyflap._frame import planned_advance
+
+    t_max = max(frames_per_speed(push))
+    advance, moving = planned_advance(actions, scene, push, t_max)
+    bins = _advance_bins(encoding, push)
+    w = encoding.contact_bin_mm * 1e-3
+    rel = np.where(np.isfinite(advance), advance + push.distance, 0.0)
+    b = np.clip(np.floor(rel / w + 1e-9), 0, bins - 1).astype(np.int64)
+    steps = np.arange(t_max)[None, :]
+    first_settle = np.sum(moving, axis=1, keepdims=True)  # [N, 1]
+    n_settle = contact_phase_radix(encoding, push) - bins
+    settle = bins + np.clip(steps - first_settle, 0, n_settle - 1)
+    return np.where(moving, b, settle)
+
+
 def encode_inputs(
-    actions: Actions, length: np.ndarray, encoding: EncodingConfig, push: PushConfig
+    actions: Actions,
+    length: np.ndarray,
+    encoding: EncodingConfig,
+    push: PushConfig,
+    scene: SceneConfig | None = None,
 ) -> tuple[np.ndarray, int]:
     """Input symbols x_t (seed paper: the motor command with the time step encoded in the symbol).
 
     Mixed radix over the enabled parts, most significant first: start position (18), speed (3),
-    angle (61 exact / ceil(61 / angle_bin_deg) bins / absent), time step t-1 (T_max of the config,
-    i.e. the longest speed's step count, NOT of the dataset), so the same (action, t) gets the
-    same code in every dataset of this encoding. Returns (int [N, T_max] with -1 after
-    ``length``, n_symbols = product of the radices).
+    angle (61 exact / ceil(61 / angle_bin_deg) bins / absent), contact phase
+    (:func:`contact_phase`, which needs the ``scene``), time step t-1 (T_max of the config, i.e.
+    the longest speed's step count, NOT of the dataset), so the same (action, t) gets the same
+    code in every dataset of this encoding. Returns (int [N, T_max] with -1 after ``length``,
+    n_symbols = product of the radices).
     """
+    if encoding.contact_phase and scene is None:
+        raise ValueError(
+            "encode_inputs: the contact phase ([encoding] contact_phase) needs the scene"
+        )
     length = np.asarray(length, dtype=np.int64)
     t_max = max(frames_per_speed(push))
     n = len(actions)
@@ -266,6 +316,8 @@ def encode_inputs(
         else ((actions.angle - ANGLE_MIN) // encoding.angle_bin_deg)[:, None],
         "time_step": t,
     }
+    if encoding.contact_phase:
+        digits["contact_phase"] = contact_phase(actions, encoding, push, scene)
     code = np.zeros((n, t_max), dtype=np.int64)
     n_symbols = 1
     for name, radix in input_radices(encoding, push):

@@ -125,6 +125,7 @@ def _encoding_text(config: ExperimentConfig, ev: EventsRecord, rows: Sequence[Ev
         for n, on in (
             ("start position", enc.position),
             ("speed", enc.speed),
+            (f"contact phase in {enc.contact_bin_mm} mm bins", enc.contact_phase),
             ("time step", enc.time_step),
         )
         if on

@@ -1,7 +1,7 @@
 """Physics facts of the push grid (scenario.md), on the native backend (fast oracle): every outcome
 class and label at a 90° fold, front centre/top pushes tilt or flip more than low ones, pushes from
 behind never flip, fallen polyflaps at a 120° fold are "flipped" (θ = π - fold), every start
-position touches the flap at Θ = 90°, the dynamic finger tracks its line and barely penetrates,
+position touches the flap at Θ = 90° where its planned line first touches it, the dynamic finger tracks its line and barely penetrates,
 the polyflap never enters the robot's base, a resting polyflap drifts < 1 mm in 1 s."""
 
 import mujoco
@@ -69,6 +69,25 @@ def test_every_start_position_touches_the_flap_at_90_degrees():
     assert not missed, missed
     rates = mp.contact_rates(ds)  # over all angles 60..120: the report's per-position table
     assert rates.shape == (18,) and (rates > 0).all()
+
+
+def test_planned_first_touch_is_the_simulated_one():
+    """The contact phase's first touch, planned from the action and the scene alone
+    (``_frame.planned_advance``), is where the simulated ball first comes within 1 mm of the
+    polyflap, to the step (the 1 mm lets it arrive one step early); a line that never touches
+    in the plan never moves the polyflap."""
+    from mjx_polyflap._frame import RELATIVE, planned_advance
+
+    ds = native_grid(90.0)
+    steps = ds.inputs.shape[1]
+    advance, _ = planned_advance(ds.actions, ds.config.scene, ds.config.push, steps)
+    gap = ds.relative[:, 1:, list(RELATIVE).index("contact")]  # frame k + 1: after step k
+    near = (gap <= 1e-3) & (np.arange(steps)[None, :] < ds.length[:, None])
+    planned = (advance >= 0).any(axis=1)
+    assert planned.mean() > 0.8 and near[planned].any(axis=1).all()
+    early = np.argmax(near, axis=1)[planned] - np.argmax(advance >= 0, axis=1)[planned]
+    assert set(np.unique(early).tolist()) <= {-1, 0}, np.unique(early, return_counts=True)
+    assert (ds.outcome[~planned] == 0).all()
 
 
 @pytest.mark.slow

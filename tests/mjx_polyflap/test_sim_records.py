@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import mjx_polyflap as mp
+from mjx_polyflap import _frame as rec_frame
 from mjx_polyflap import _labels as rec
 from mjx_polyflap._actions import decode_position, finger_position
 from mjx_polyflap._native import initial_state, initial_states
@@ -278,6 +279,51 @@ def test_input_encoding_stable_and_unique():
     assert nn == 60 and none[0, :3].tolist() == [0, 1, 2]
     l2 = fps[sub.speed[2]]
     assert (none[2, l2:] == -1).all() and (none[2, :l2] >= 0).all()
+
+
+def test_contact_phase_codes():
+    """The contact phase: one digit per step from the action and the scene alone; its bins rise
+    through the motion, the touch falls in the same bin at every speed, mirrored pushes (left
+    start at Θ, right start at 180° - Θ) share their codes, and the settling steps count on."""
+    scene, push = mp.SceneConfig(), mp.PushConfig()
+    enc = mp.EncodingConfig(position=False, angle="none", time_step=False, contact_phase=True)
+    grid = mp.select_actions(mp.ActionConfig())
+    fps = np.asarray(rec.frames_per_speed(push))
+    codes, n_sym = mp.encode_inputs(grid, fps[grid.speed], enc, push, scene)
+    bins = -(-2 * 200 // 6)
+    assert n_sym == 3 * (bins + 10) and codes.max() < n_sym
+    phase = codes % (bins + 10)
+    speed = codes // (bins + 10)
+    valid = codes >= 0
+    assert (speed[valid] == np.broadcast_to(grid.speed[:, None], codes.shape)[valid]).all()
+    moving = np.arange(codes.shape[1])[None, :] < (fps[grid.speed] - 10)[:, None]
+    assert (phase[moving] < bins).all() and (phase[valid & ~moving] >= bins).all()
+    assert (np.diff(np.where(moving, phase, bins), axis=1) >= 0).all()  # advance only grows
+    for i in (0, 2000):  # settling: one code per step after the motion
+        settle = phase[i, valid[i] & ~moving[i]]
+        assert settle.tolist() == list(range(bins, bins + 10)), settle
+    # A square push from the front centre touches in the bin of zero advance at every speed.
+    advance, _ = rec_frame.planned_advance(grid, scene, push, codes.shape[1])
+    touch_bin = int(0.2 // 6e-3)  # advances in [-distance, distance), bins of 6 mm
+    square = np.flatnonzero((grid.start_position == 4) & (grid.angle == 90))
+    assert len(square) == 3
+    for i in square:
+        k = int(np.argmax(advance[i] >= 0))
+        assert phase[i, k] == int((advance[i, k] + 0.2) // 6e-3), (i, k, phase[i, k])
+        assert advance[i, k - 1] < 0 and phase[i, k - 1] <= touch_bin <= phase[i, k]
+    # Mirror: left (side 0) at Θ and right (side 2) at 180° - Θ.
+    left = mp.Actions(np.array([0, 3, 9]), np.array([0, 1, 2]), np.array([70, 90, 115]))
+    right = mp.Actions(left.start_position + 2, left.speed, 180 - left.angle)
+    length = fps[left.speed]
+    np.testing.assert_array_equal(
+        mp.encode_inputs(left, length, enc, push, scene)[0],
+        mp.encode_inputs(right, length, enc, push, scene)[0],
+    )
+    # A line that never touches stays in bin 0 while it moves.
+    miss = np.flatnonzero(~(advance > -np.inf).all(axis=1))
+    assert len(miss) and (phase[miss][moving[miss]] == 0).all()
+    with pytest.raises(ValueError, match="needs the scene"):
+        mp.encode_inputs(left, length, enc, push)
 
 
 def test_motor_features_normalised():

@@ -1,7 +1,8 @@
 """The simulate stage: the pushes of the config as an ``mp.Dataset`` in ``dataset.npz``.
 
 A stored dataset is reused when it loads and was simulated with this config; one of the same
-physics under another ``[encoding]`` is re-encoded without simulating (:func:`with_encoding`).
+physics under another ``[encoding]`` is re-encoded without simulating (:func:`with_encoding`) and
+written back.
 """
 
 from __future__ import annotations
@@ -19,22 +20,39 @@ __all__ = ["load_dataset_for", "physics_key", "run", "with_encoding"]
 
 def load_dataset_for(config: ExperimentConfig, path: Path) -> mp.Dataset | None:
     """The dataset at `path` if it exists, loads, and was simulated with this config; else None."""
+    return _stored(config, path, reencode=False)[0]
+
+
+def _stored(
+    config: ExperimentConfig, path: Path, *, reencode: bool
+) -> tuple[mp.Dataset | None, bool]:
+    """(the dataset at `path` for this config or None, whether it was re-encoded): with
+    ``reencode``, one of the same physics under another ``[encoding]`` comes back re-encoded
+    (:func:`with_encoding`; the file is left as it is)."""
     if not path.is_file():
-        return None
+        return None, False
     try:
         ds = mp.load_dataset(path)
     except (ValueError, OSError, KeyError, EOFError, zipfile.BadZipFile) as e:
         log(f"warning: {path}: damaged ({damage_reason(e)}); simulating again")
-        return None
-    if ds.config != config.sim_config():
-        log(f"simulate: {path.name} was simulated with another config; simulating again")
-        return None
-    return ds
+        return None, False
+    if ds.config == config.sim_config():
+        return ds, False
+    if reencode and physics_key_of(ds.config) == physics_key(config):
+        log(f"simulate: {path.name} holds the same pushes under another [encoding]; re-encoded")
+        return with_encoding(ds, config), True
+    log(f"simulate: {path.name} was simulated with another config; simulating again")
+    return None, False
 
 
 def physics_key(config: ExperimentConfig) -> str:
     """Canonical JSON of the sim config without its encoding: equal keys = the same physics."""
-    return canonical_json(dataclasses.replace(config.sim_config(), encoding=mp.EncodingConfig()))
+    return physics_key_of(config.sim_config())
+
+
+def physics_key_of(sim: mp.ScenarioConfig) -> str:
+    """:func:`physics_key` of a simulation config (a dataset's ``config``)."""
+    return canonical_json(dataclasses.replace(sim, encoding=mp.EncodingConfig()))
 
 
 def with_encoding(dataset: mp.Dataset, config: ExperimentConfig) -> mp.Dataset:
@@ -50,7 +68,7 @@ def with_encoding(dataset: mp.Dataset, config: ExperimentConfig) -> mp.Dataset:
     if dataclasses.replace(dataset.config, encoding=target.encoding) != target:
         raise ValueError("with_encoding: the dataset was simulated with other physics")
     inputs, n_symbols = mp.encode_inputs(
-        dataset.actions, dataset.length, target.encoding, target.push
+        dataset.actions, dataset.length, target.encoding, target.push, target.scene
     )
     # encode_inputs pads to the config's longest push; the dataset stores its own longest only.
     inputs = inputs[:, : dataset.inputs.shape[1]]
@@ -62,9 +80,12 @@ def run(
 ) -> tuple[mp.Dataset, bool]:
     """(the run's dataset, reused): rd/dataset.npz if it fits the config, else `dataset` (an
     already simulated one for exactly ``config.sim_config()``) or a new simulation, written."""
-    ds = load_dataset_for(config, rd / "dataset.npz")
-    if ds is not None:
+    ds, reencoded = _stored(config, rd / "dataset.npz", reencode=True)
+    if ds is not None and not reencoded:
         return ds, True
+    if ds is not None:  # written back, so the file says what the run uses
+        rd.write_with("dataset.npz", ds.save)
+        return ds, False
     if dataset is None:
         log(f"simulate: {config.actions.mode} actions, backend {config.simulation.backend}")
         dataset = mp.simulate(config.sim_config(), progress=True)

@@ -127,3 +127,37 @@ def test_a_config_stored_before_a_field_existed_reads_as_its_default(tmp_path):
         rd.locked(),
     ):
         rd.prepare(other)
+
+
+def test_a_stored_dataset_under_another_encoding_is_re_encoded_not_simulated(
+    smoke, tmp_path, monkeypatch
+):
+    """The simulate stage on a run directory whose dataset.npz holds the same pushes under
+    another [encoding]: re-encoded and written back, no simulation; the rerun reuses it."""
+    import shutil
+
+    import numpy as np
+
+    import mjx_polyflap as mp
+    from experiments.stages import simulate
+
+    config, out, _ = smoke
+    enc = dataclasses.replace(config.encoding, time_step=False, contact_phase=True)
+    other = dataclasses.replace(config, encoding=enc)
+    rd = RunDir(tmp_path / "r")
+    with rd.locked():
+        rd.prepare(other)
+    shutil.copy(out / "dataset.npz", tmp_path / "r" / "dataset.npz")
+    monkeypatch.setattr(mp, "simulate", lambda *a, **k: pytest.fail("must not simulate"))
+    with rd.locked():
+        ds, reused = simulate.run(other, rd)
+        assert not reused and ds.config == other.sim_config()
+        stored = mp.load_dataset(tmp_path / "r" / "dataset.npz")
+        assert stored.config == other.sim_config()
+        want, n = mp.encode_inputs(ds.actions, ds.length, enc, other.push, other.scene)
+        np.testing.assert_array_equal(stored.inputs, want[:, : stored.inputs.shape[1]])
+        assert stored.n_input_symbols == n
+        np.testing.assert_array_equal(stored.poses, mp.load_dataset(out / "dataset.npz").poses)
+        assert simulate.run(other, rd)[1]  # reused as it is now
+        physics = dataclasses.replace(other, push=dataclasses.replace(other.push, settle=2.0))
+        assert simulate.load_dataset_for(physics, tmp_path / "r" / "dataset.npz") is None

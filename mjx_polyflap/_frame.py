@@ -36,15 +36,22 @@ yaw_rate     rad/s  angular velocity about the vertical (world z; unchanged by a
 ===========  =====  ==========================================================================
 
 The tilt θ itself (``flap.tilt``), the flap's roll and pitch and the previous-output indicators
-(``output.*``) are frame-free already.
+(``output.*``) are frame-free already. :func:`planned_advance` is the push's plan in the same
+frame: how far the commanded line has gone past its first touch of the flap's start pose (the
+input symbol's contact phase, ``_labels.contact_phase``).
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from mjx_polyflap._config import SceneConfig
+from mjx_polyflap._config import PushConfig, SceneConfig
 from mjx_polyflap._labels import rpy_to_matrix
+
+if TYPE_CHECKING:
+    from mjx_polyflap._actions import Actions
 
 _BT, _B0 = "flap body frame at the frame", "flap body frame at frame 0"
 # column -> (unit, frame): see the module docstring.
@@ -134,7 +141,7 @@ def relative_state(
 
 
 def planned_advance(
-    actions, scene: SceneConfig, push, steps: int, samples: int = 400
+    actions: Actions, scene: SceneConfig, push: PushConfig, steps: int, samples: int = 400
 ) -> tuple[np.ndarray, np.ndarray]:
     """How far the commanded push has gone past its first touch of the polyflap, at the end of
     each step: a function of the action and the scene alone, known before the push starts.

@@ -8,8 +8,8 @@ forecasts the fold's test (or, with ``--inner``, selection) pushes from every ob
 * ``anchor``: the same steps, but after each one the belief is put back on its most likely
   state (a point rollout: does the spread of the belief cost accuracy, or the cells?);
 * ``time``: the belief rollout with the machine's unseen (state, symbol) pairs filled first by
-  :func:`time_backoff` (the state's rows at the nearest observed time step of the same speed),
-  then by the evaluation's back-off;
+  :func:`time_backoff` (the state's rows at the nearest observed time step, or contact-phase
+  code, of the same speed), then by the evaluation's back-off;
 * ``by y_t``: the belief rollout of the cells crossed with the previous output, (Λ(s_k), y_k)
   with y_0 the resting label, its transitions counted again on the training pushes and completed
   by the evaluation's back-off (:func:`by_previous_output`: do the cells lose what the label
@@ -173,7 +173,8 @@ def main(argv=None) -> dict:
     fb = Lookup(flat(tr.inputs), flat(tr.outputs), n_y)(xs)  # [R, H, Y]
     b0 = point(q_te[ii, kk], n_q)
     sim = cfg.sim_config()
-    t_radix = dict(input_radices(sim.encoding, sim.push)).get("time_step", 1)
+    radices = dict(input_radices(sim.encoding, sim.push))  # the clock is the last digit
+    t_radix = radices.get("time_step", radices.get("contact_phase", 1))
     timed = machine_table(machine, fd, "none")
     timed = time_backoff(timed, alphabet(fd), t_radix) if t_radix > 1 else timed
     timed = backed_off(

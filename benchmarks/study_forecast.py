@@ -1,6 +1,7 @@
 """Where a machine's open-loop forecast loses its sharpness, on one fold (``study_fold.py``'s).
 
-Reads a machine that ``study_fold.py --machine`` wrote for the same fold and arguments and
+Reads a machine that ``study_fold.py --machine`` wrote for the same fold and arguments (or the
+run's ``folds/<split>/<k>/machine.json``) and
 forecasts the fold's test (or, with ``--inner``, selection) pushes from every observed state
 Λ(s_k), h steps ahead, six ways:
 
@@ -73,6 +74,14 @@ def _rollout(table, b0, xs, n_y, anchor: bool):
             s = point(np.where(s.sum(axis=1) > 0, s.argmax(axis=1), -1), s.shape[1])
         b = np.where((xs[:, t] >= 0)[:, None], s, b)
     return out, peak
+
+
+def fold_machine(path: str) -> cx.Machine:
+    """The machine at ``path`` for the fold's states, which ``study_fold`` has normalised: a run's
+    fold machine carries its fold's normaliser, which is dropped (applied twice it would move
+    every state); ``study_fold.py --machine`` writes one without."""
+    with open(path) as f:
+        return cx.Machine.from_json(f.read()).with_normalizer(None)
 
 
 def time_backoff(table: cx.Transitions, alphabet: np.ndarray, t_radix: int) -> cx.Transitions:
@@ -157,10 +166,12 @@ def main(argv=None) -> dict:
     ap = fold_arguments(__doc__.split("\n\n")[0])
     a = ap.parse_args(argv)
     if not a.machine:
-        raise SystemExit("--machine: the machine JSON study_fold.py wrote for this fold")
+        raise SystemExit(
+            "--machine: the machine JSON study_fold.py wrote for this fold, or the run's "
+            "folds/<split>/<k>/machine.json"
+        )
     cfg, fd = study_fold(a)
-    with open(a.machine) as f:
-        machine = cx.Machine.from_json(f.read())
+    machine = fold_machine(a.machine)
     n_y, n_q, h_max = fd.n_outputs, machine.n_states, max(HORIZONS)
     te, tr = fd.test, fd.train
     table = machine_table(machine, fd, cfg.evaluation.backoff)

@@ -314,3 +314,24 @@ def test_study_forecast_takes_the_one_step_forecast_apart():
         1: {"predicted": [0, 1, 0], "true": [0, 1, 0]},
         2: {"predicted": [1, 0, 2], "true": [0, 1, 2]},
     }
+
+
+def test_study_forecast_reads_a_runs_fold_machine_without_normalising_twice(smoke, tmp_path):
+    """A run's fold machine.json carries its normaliser; ``study_forecast`` reads it for states
+    that are normalised already, so it quantizes them as the machine without one does."""
+    import cryssmex_jax as cx
+    from benchmarks.study_forecast import fold_machine
+
+    _, out, _ = smoke
+    path = next(out.glob("folds/*/machine.json"))
+    with_norm = cx.Machine.from_json(path.read_text())
+    assert not with_norm.normalizer.is_identity
+    bare = tmp_path / "bare.json"
+    bare.write_text(with_norm.with_normalizer(None).to_json())
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(50, with_norm.dim))
+    for p in (path, bare):
+        np.testing.assert_array_equal(
+            fold_machine(str(p)).quantize(v), with_norm.with_normalizer(None).quantize(v)
+        )
+    assert not np.allclose(with_norm.normalizer.apply(v), v)  # applied twice it moves them

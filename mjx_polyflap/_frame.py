@@ -161,11 +161,8 @@ def planned_advance(
     frac = np.minimum(tau[None, :] / lines["duration"][:, None], 1.0)  # [N, steps]
     s = np.linspace(0.0, push.distance, samples + 1)  # [S]
     pts = lines["start"][:, None, :] + lines["direction"][:, None, :] * s[None, :, None]
-    yaw = np.radians(scene.yaw_deg)
-    to_body = np.array(
-        [[np.cos(yaw), np.sin(yaw), 0.0], [-np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1]]
-    )
-    body = (pts - np.asarray(scene.position)) @ to_body.T  # world -> start body frame
+    r0 = rpy_to_matrix(np.array([0.0, 0.0, np.radians(scene.yaw_deg)]))  # the start pose
+    body = (pts - np.asarray(scene.position)) @ r0  # R_0^T (p - p_0): the start body frame
     gap = flap_distance(body, scene) - scene.finger_radius  # [N, S]
     touches = gap <= 0.0
     first = np.argmax(touches, axis=1)  # [N]

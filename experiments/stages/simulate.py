@@ -38,7 +38,7 @@ def _stored(
         return None, False
     if ds.config == config.sim_config():
         return ds, False
-    if reencode and physics_key_of(ds.config) == physics_key(config):
+    if reencode and _same_physics(ds.config, config.sim_config()):
         log(f"simulate: {path.name} holds the same pushes under another [encoding]; re-encoded")
         return with_encoding(ds, config), True
     log(f"simulate: {path.name} was simulated with another config; simulating again")
@@ -47,12 +47,12 @@ def _stored(
 
 def physics_key(config: ExperimentConfig) -> str:
     """Canonical JSON of the sim config without its encoding: equal keys = the same physics."""
-    return physics_key_of(config.sim_config())
+    return canonical_json(dataclasses.replace(config.sim_config(), encoding=mp.EncodingConfig()))
 
 
-def physics_key_of(sim: mp.ScenarioConfig) -> str:
-    """:func:`physics_key` of a simulation config (a dataset's ``config``)."""
-    return canonical_json(dataclasses.replace(sim, encoding=mp.EncodingConfig()))
+def _same_physics(stored: mp.ScenarioConfig, target: mp.ScenarioConfig) -> bool:
+    """The two simulation configs differ in their ``[encoding]`` at most."""
+    return dataclasses.replace(stored, encoding=target.encoding) == target
 
 
 def with_encoding(dataset: mp.Dataset, config: ExperimentConfig) -> mp.Dataset:
@@ -65,7 +65,7 @@ def with_encoding(dataset: mp.Dataset, config: ExperimentConfig) -> mp.Dataset:
     target = config.sim_config()
     if dataset.config == target:
         return dataset
-    if dataclasses.replace(dataset.config, encoding=target.encoding) != target:
+    if not _same_physics(dataset.config, target):
         raise ValueError("with_encoding: the dataset was simulated with other physics")
     inputs, n_symbols = mp.encode_inputs(
         dataset.actions, dataset.length, target.encoding, target.push, target.scene

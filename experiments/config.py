@@ -199,6 +199,16 @@ class EvaluationConfig:
                     part, in (0, 0.5]. 0.25, as ``[compare] selection_fraction``: with equal
                     values and the same ``seed`` every method's λ and IOAlergia's eps come from
                     the same pushes.
+    outcome:        how the machine reads a push's outcome off its open loop from the first
+                    state (``evaluate.outcome``): "final_state" = its belief over the final
+                    state through p(o | q_T) of the training pushes (the paper's reading, the
+                    default: the published results of every config but the polyflap-frame ones
+                    were measured with it; the peers and ``rank`` read it too); "label_set" =
+                    its belief over (final state, the labels shown so far) through p(o | q_T,
+                    labels shown). Pushes that tilted and fell back, slid, or never moved can
+                    end at rest in one cell: the labels shown keep the push's course.
+                    configs/full_grid_frame.toml uses "label_set", chosen on inner splits of
+                    held-out start positions (docs/design/state-weights.md).
 
     The log-likelihood's probability floor is one constant, ``experiments.evaluate.PROB_FLOOR``.
     """
@@ -213,6 +223,7 @@ class EvaluationConfig:
     selection_fraction: float = 0.25
     split: str | tuple[str, ...] = "pushes"
     lookups: bool = True
+    outcome: Literal["final_state", "label_set"] = "final_state"
 
     def __post_init__(self) -> None:
         kinds = self.split_kinds

@@ -248,6 +248,7 @@ def _fit_and_score(
         filter_outputs=ev.filter_outputs,
         backoff=ev.backoff,
         modes=(MODE_ONE_STEP, MODE_OUTCOME),
+        outcome=ev.outcome,
     )
     rare = np.asarray([mp.OUTCOMES.index(o) for o in RARE_OUTCOMES], np.int64)
     rare_ll, n_rare = rare_outcome_log_likelihood(p_out, out.smoothing_weight, rare)

@@ -77,6 +77,7 @@ def fold_predictions(
             filter_outputs=ev.filter_outputs,
             backoff=bo,
             to_end=to_end,
+            outcome=ev.outcome,
         )
     preds += baseline_predictions(fd, horizons=ev.horizons, backoff=bo, to_end=to_end)
     if ev.lookups:

@@ -8,7 +8,15 @@ import cryssmex_jax as cx
 from experiments.evaluate.scoring import normalised
 from experiments.events import Sequences
 
-__all__ = ["forecast_passes", "forward_chunked", "forward_out", "point", "quantized", "shift_rows"]
+__all__ = [
+    "final_belief",
+    "forecast_passes",
+    "forward_chunked",
+    "forward_out",
+    "point",
+    "quantized",
+    "shift_rows",
+]
 
 # Rows · T · max(Q, Y) of one forward pass: forecasts run B·T rows of up to T steps; chunking
 # the rows bounds a pass's per-step belief and (sequence, row) pairs and its [rows, T, Y] output.
@@ -38,6 +46,21 @@ def forward_chunked(table, b0, inputs, n_out) -> np.ndarray:
     for lo in range(0, n_r, step):
         rows = slice(lo, lo + step)
         out[rows] = forward_out(table, b0[rows], inputs[rows], n_out, states=False)[0]
+    return out
+
+
+def final_belief(table, b0, inputs, n_out) -> np.ndarray:
+    """float [R, Q]: the open-loop belief after each row's last step (padding, ``-1``, carries
+    it), forward run over row chunks so that no pass holds more than ``_FORWARD_BLOCK`` cells of
+    its [rows, T, Q] belief history; all zero where the row lost its mass."""
+    n_r, n_t = inputs.shape
+    if n_t == 0:
+        return np.array(b0, np.float64)
+    step = max(1, _FORWARD_BLOCK // max(1, n_t * max(b0.shape[1], n_out)))
+    out = np.zeros((n_r, b0.shape[1]))
+    for lo in range(0, n_r, step):
+        rows = slice(lo, lo + step)
+        out[rows] = forward_out(table, b0[rows], inputs[rows], n_out)[1][:, -1]
     return out
 
 

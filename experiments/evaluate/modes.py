@@ -28,7 +28,7 @@ from experiments.evaluate.keys import (
     MODE_TRAINING,
     MODES,
 )
-from experiments.evaluate.outcome import outcome_fallback, outcome_table, outcome_through
+from experiments.evaluate.outcome import open_loop_outcome, outcome_fallback
 from experiments.evaluate.scoring import Prediction, unseen_input_fraction
 
 __all__ = ["machine_predictions", "machine_table", "wanted"]
@@ -62,9 +62,12 @@ __all__ = ["machine_predictions", "machine_table", "wanted"]
 # * ``open_loop``: the forecast from k = 0 to the end.
 # * ``outcome``: one target per push, its outcome class (mp.OUTCOMES). The machine runs open
 #   loop from Λ(s_0) with the push's symbols; its belief over the final state is mapped through
-#   a per-final-state outcome table p(o | Λ(s_T)) counted on the training pushes. Chosen over
-#   mapping the forecast labels by the dataset's rule because that rule reads θ and the
-#   displacement (mp's outcome_classes), which the thresholded rate labels do not determine.
+#   a per-final-state outcome table p(o | Λ(s_T)) counted on the training pushes, or (``[evaluation]
+#   outcome = "label_set"``) its belief over (final state, labels shown) through p(o | Λ(s_T),
+#   labels shown) (``outcome.LabelSets``: the outcome is a fact about the push's whole course,
+#   which a final cell at rest forgets). Both tables are counted, not the dataset's rule applied
+#   to forecast labels: that rule reads θ and the displacement (mp's outcome_classes), which the
+#   thresholded rate labels do not determine.
 #   Baselines: majority, per-symbol = p(o | the push's whole input sequence), and the nearest
 #   training push in the action parameters (the dataset's z-scored motor features: start x, y,
 #   z, speed, angle; ties averaged).
@@ -120,8 +123,8 @@ def machine_table(machine: cx.Machine, fd: FoldData, backoff: str = "none") -> c
 class _MachineFold:
     """What every mode of one machine on one fold shares (arrays computed once, on demand)."""
 
-    def __init__(self, machine: cx.Machine, fd: FoldData, backoff: str):
-        self.fd, self.machine = fd, machine
+    def __init__(self, machine: cx.Machine, fd: FoldData, backoff: str, outcome_readout: str):
+        self.fd, self.machine, self.outcome_readout = fd, machine, outcome_readout
         self.n_y, self.n_q = fd.n_outputs, machine.n_states
         self.table = machine_table(machine, fd, backoff)
         te, tr = fd.test, fd.train
@@ -220,16 +223,24 @@ def _forecasts(
 
 
 def _outcome(c: _MachineFold) -> Prediction:
-    """The open-loop belief over the final state through p(o | Λ(s_T)) of training."""
+    """The open-loop belief over the final state (crossed with the labels shown, under the
+    ``"label_set"`` readout) through the outcome table of the training pushes."""
     fd, tr = c.fd, c.fd.train
     final_q_tr = np.asarray(
         [r[len(s) - 1] for r, s in zip(c.q_tr, tr.states, strict=True)], np.int64
     )
-    p_o = outcome_table(point(final_q_tr, c.n_q), fd.outcome_train, fd.n_outcomes)
-    _, st_open = forward_out(c.table, point(c.q_all[:, 0], c.n_q), c.x, c.n_y)
-    last = np.maximum(c.length - 1, 0)
-    b_final = st_open[np.arange(len(fd.test)), last] * (c.length > 0)[:, None]
-    po = outcome_through(p_o, b_final)
+    po = open_loop_outcome(
+        c.outcome_readout,
+        c.table,
+        point(c.q_all[:, 0], c.n_q),
+        c.x,
+        c.length,
+        point(final_q_tr, c.n_q),
+        tr.outputs,
+        fd.outcome_train,
+        c.n_y,
+        fd.n_outcomes,
+    )
     outcome_fb = outcome_fallback(fd)[:, None, :]
     return c.pred(MODE_OUTCOME, po[:, None, :], outcome_fb, fd.outcome_test[:, None])
 
@@ -251,15 +262,17 @@ def machine_predictions(
     backoff: str = "none",
     modes: Collection[str] | None = None,
     to_end: bool = True,
+    outcome: str = "final_state",
 ) -> list[Prediction]:
     """Every mode's predictions of an extracted machine on a fold's test pushes (module rules;
     one function per mode above); ``backoff`` (:data:`BACKOFFS`): its table completed by
-    :func:`state_backoff`; ``modes``: only these (:data:`MODES`, None = all; the report draws
+    :func:`state_backoff`; ``outcome``: the outcome mode's readout (``outcome.READOUTS``);
+    ``modes``: only these (:data:`MODES`, None = all; the report draws
     three); ``to_end`` False: no forecast to the push's end (the forecast rows run only
     max(horizons) steps). Open loop without forecast runs only the rows from k = 0: the
     forecast's B·T rows are most of the cost on the full grid."""
     want = wanted(modes)
-    c = _MachineFold(machine, fd, backoff)
+    c = _MachineFold(machine, fd, backoff, outcome)
     preds: list[Prediction] = []
     if want(MODE_ONE_STEP):
         preds.append(_one_step(c))

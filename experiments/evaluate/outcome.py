@@ -1,16 +1,43 @@
-"""The outcome mode's pieces written once: p(outcome | final state) and the outcome fallback."""
+"""The outcome mode's pieces written once: p(outcome | final state), its label-set monitor, and
+the outcome fallback.
+
+Two readouts of a state-based method's open loop (``[evaluation] outcome``, :data:`READOUTS`):
+
+* ``"final_state"``: the belief over the final state through p(o | q_T), counted on the training
+  pushes' final states.
+* ``"label_set"``: the same pass over the method's states crossed with the set of labels the push
+  has shown so far (:class:`LabelSets`), through p(o | q_T, labels shown). A push's outcome is a
+  fact about its whole course (how far it tilted, how far it slid: ``mp``'s outcome rule), and
+  pushes that tilted and fell back, slid, or never moved can all end at rest in one cell; the
+  labels a push has shown keep that history, and the crossed pass gives the method's own
+  probability of every set exactly (a forward pass over the product of the method and a
+  deterministic monitor).
+"""
 
 from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 
 import cryssmex_jax as cx
 from experiments.evaluate.folds import FoldData
-from experiments.evaluate.forward import point
+from experiments.evaluate.forward import final_belief, point
 from experiments.evaluate.scoring import output_distribution
 from experiments.events import Sequences
 
-__all__ = ["machine_outcome_table", "outcome_fallback", "outcome_table", "outcome_through"]
+__all__ = [
+    "READOUTS",
+    "LabelSets",
+    "machine_outcome_table",
+    "open_loop_outcome",
+    "outcome_fallback",
+    "outcome_table",
+    "outcome_through",
+]
+
+READOUTS = ("final_state", "label_set")
 
 
 def outcome_table(final_beliefs: np.ndarray, outcomes: np.ndarray, n_outcomes: int) -> np.ndarray:
@@ -40,6 +67,108 @@ def outcome_through(p_o: np.ndarray, final_beliefs: np.ndarray) -> np.ndarray:
     po = (final_beliefs * known[None, :]) @ p_o
     s_o = po.sum(axis=1, keepdims=True)
     return np.divide(po, s_o, out=np.zeros_like(po), where=s_o > 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelSets:
+    """The labels a push has shown so far, as a deterministic monitor: its states are the label
+    sets the training pushes reach (every prefix's, the empty set first) and one last state for
+    any other set (it keeps every later label: a set the training never showed has no outcome
+    row, so its mass drops out of :func:`outcome_through`)."""
+
+    masks: tuple[int, ...]  # bit masks (bit y: label y shown), the empty set first
+
+    @classmethod
+    def of(cls, outputs: Sequence[np.ndarray], n_outputs: int) -> LabelSets:
+        """The monitor of the training pushes' label sequences ``outputs`` (labels < n_outputs)."""
+        if n_outputs > 62:
+            raise ValueError(
+                f"LabelSets: at most 62 labels are monitored as bit masks, got {n_outputs}"
+            )
+        seen = {0}
+        for ys in outputs:
+            m = 0
+            for y in np.asarray(ys, np.int64):
+                m |= 1 << int(y)
+                seen.add(m)
+        return cls(tuple(sorted(seen)))
+
+    @property
+    def n(self) -> int:
+        """Monitor states: the sets, then the one for any other set."""
+        return len(self.masks) + 1
+
+    def _index(self, masks: np.ndarray) -> np.ndarray:
+        known = np.asarray(self.masks, np.int64)
+        at = np.clip(np.searchsorted(known, masks), 0, len(known) - 1)
+        return np.where(known[at] == masks, at, len(known))
+
+    def final(self, outputs: Sequence[np.ndarray]) -> np.ndarray:
+        """int64 [B]: the monitor state each whole label sequence ends in."""
+        masks = [np.bitwise_or.reduce(1 << np.asarray(ys, np.int64), initial=0) for ys in outputs]
+        return self._index(np.asarray(masks, np.int64))
+
+    def crossed(self, table: cx.Transitions) -> cx.Transitions:
+        """``table`` over the states q · n + s: every row (q, x, y, q') once per monitor state s,
+        to (q' · n + s ∪ {y}) with the same count (the other-set state stays where it is)."""
+        n, k = self.n, len(self.masks)
+        s = np.arange(n, dtype=np.int64)
+        after = np.asarray(self.masks, np.int64)[np.minimum(s, k - 1)][None, :] | (
+            1 << table.y[:, None]
+        )
+        nxt = np.where(s[None, :] < k, self._index(after), k)
+        q = (table.q[:, None] * n + s[None, :]).ravel()
+        x, y = np.repeat(table.x, n), np.repeat(table.y, n)
+        nq = (table.next_q[:, None] * n + nxt).ravel()
+        order = np.lexsort((nq, y, x, q))
+        return cx.Transitions(
+            q=q[order],
+            x=x[order],
+            y=y[order],
+            next_q=nq[order],
+            count=np.repeat(table.count, n)[order],
+        )
+
+    def start(self, belief: np.ndarray) -> np.ndarray:
+        """float [B, Q · n]: a belief over the method's states [B, Q], nothing shown yet."""
+        out = np.zeros((belief.shape[0], belief.shape[1] * self.n))
+        out[:, :: self.n] = belief
+        return out
+
+    def joint(self, belief: np.ndarray, outputs: Sequence[np.ndarray]) -> np.ndarray:
+        """float [B, Q · n]: final-state beliefs [B, Q] of pushes whose labels ``outputs`` are
+        known (the training pushes'), on their own label set."""
+        out = np.zeros((belief.shape[0], belief.shape[1], self.n))
+        out[np.arange(belief.shape[0]), :, self.final(outputs)] = belief
+        return out.reshape(belief.shape[0], -1)
+
+
+def open_loop_outcome(
+    readout: str,
+    table: cx.Transitions,
+    b0_test: np.ndarray,
+    x_test: np.ndarray,
+    length_test: np.ndarray,
+    final_train: np.ndarray,
+    train_outputs: Sequence[np.ndarray],
+    outcome_train: np.ndarray,
+    n_outputs: int,
+    n_outcomes: int,
+) -> np.ndarray:
+    """float [B, C]: the test pushes' outcome distributions of a state-based method (its table
+    ``table`` over Q states), open loop from ``b0_test`` [B, Q] over the symbols ``x_test``
+    [B, T] (``length_test`` [B]), through the outcome table of the training pushes' final-state
+    beliefs ``final_train`` [B_tr, Q], their labels and outcomes; ``readout`` one of
+    :data:`READOUTS` (module docstring)."""
+    if readout not in READOUTS:
+        raise ValueError(f"outcome readout {readout!r}; allowed: {list(READOUTS)}")
+    if readout == "label_set":
+        sets = LabelSets.of(train_outputs, n_outputs)
+        final_train = sets.joint(final_train, train_outputs)
+        table, b0_test = sets.crossed(table), sets.start(b0_test)
+    p_o = outcome_table(final_train, outcome_train, n_outcomes)
+    b_final = final_belief(table, b0_test, x_test, n_outputs) * (length_test > 0)[:, None]
+    return outcome_through(p_o, b_final)
 
 
 def _sequence_keys(seqs: Sequences) -> list[bytes]:

@@ -500,7 +500,13 @@ def evaluation_markdown(
             + (" and output" if config.evaluation.filter_outputs else "")
             + "; *forecast h* predicts y_{t+h} open loop from the observed state at every t "
             "(*to end*: every later step of the push); *open loop* from the first pose only; "
-            "*outcome* the push's outcome class before the push. Accuracy: the most probable "
+            "*outcome* the push's outcome class before the push, the machine's read off its "
+            + (
+                "final state crossed with the labels the open loop has shown"
+                if config.evaluation.outcome == "label_set"
+                else "final state"
+            )
+            + ". Accuracy: the most probable "
             "target is the true one. Log-likelihood: mean ln max(p(true), eps) per step, "
             f"eps = {PROB_FLOOR:g}. A step where a method has no mass (unseen (state, symbol) or "
             "symbol) gets the per-symbol distribution of training, else the majority, for every "

@@ -414,3 +414,15 @@ def test_modes_filter_predicts_only_those_modes_with_the_same_values():
         np.testing.assert_array_equal(p.fallback, ref.fallback)
     with pytest.raises(ValueError, match="forcast"):
         machine_predictions(m, fd, modes=("forcast",), **kw)
+
+
+def test_outcome_readout_reaches_the_machine_predictions():
+    fd = _fold()
+    kw = {"horizons": (), "filter_outputs": True, "modes": (MODE_OUTCOME,)}
+    (pred,) = machine_predictions(TwoStateMachine(), fd, outcome="label_set", **kw)
+    # Both training pushes end having shown the labels {2, 4}; the test pushes' open loops never
+    # show label 4 (push 1: inputs x0 only) or lose their mass (push 0): no outcome row, no mass
+    # (the final-state readout gives push 1 mass: test_outcome_known_answer).
+    np.testing.assert_array_equal(pred.probs, 0.0)
+    with pytest.raises(ValueError, match="readout 'bogus'"):
+        machine_predictions(TwoStateMachine(), fd, outcome="bogus", **kw)

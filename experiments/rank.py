@@ -15,8 +15,9 @@ of the full 18 × 3 × 61 grid builds
 
 and computes the action uncertainty the active loop ranks candidates by
 (``experiments.active.acquire.action_uncertainty``: the expected entropy of one predicted output
-step plus that of the predicted outcome class, through the outcome table of the run's own pushes;
-unobserved transitions and unknown final states count as maximal).
+step plus that of the predicted outcome class, through the outcome table of the run's own pushes,
+read as the run's ``[evaluation] outcome`` says; unobserved transitions and unknown final states
+count as maximal).
 
 Writes beside the run (or where ``--out`` says):
 
@@ -44,7 +45,7 @@ import mjx_polyflap as mp
 from experiments import _io
 from experiments.active.acquire import action_uncertainty
 from experiments.config import EventsConfig, ExperimentConfig
-from experiments.evaluate.outcome import machine_outcome_table
+from experiments.evaluate.outcome import machine_outcome_readout
 from experiments.events import push_states, sequences_from_dataset
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
@@ -156,10 +157,14 @@ def start_states(dataset: mp.Dataset, events: EventsConfig, actions: mp.Actions)
 
 
 def _outcome_table(machine: cx.Machine, config: ExperimentConfig, dataset: mp.Dataset):
-    """p(o | q) float[Q, O] over the final states of the run's pushes (the active loop's table)."""
+    """(p(o | q) float[Q, O] over the final states of the run's pushes, None), or under the
+    run's ``[evaluation] outcome = "label_set"`` the table over (final state, label set) and its
+    monitor (``evaluate.outcome.machine_outcome_readout``: the evaluation's readout)."""
     seqs = sequences_from_dataset(dataset, config.events, range(len(dataset)))
     finals = np.stack([s[-1] for s in seqs.states])
-    return machine_outcome_table(machine, finals, dataset.outcome, len(mp.OUTCOMES))
+    return machine_outcome_readout(
+        machine, finals, seqs.outputs, dataset.outcome, len(mp.OUTCOMES), config.evaluation.outcome
+    )
 
 
 def grid_uncertainty(
@@ -174,7 +179,8 @@ def grid_uncertainty(
     )  # [N, T_max]
     sv = start_states(dataset, config.events, actions)
     pred = cx.predict(machine, sv, inputs, pose=False, unseen="no_mass")
-    u = action_uncertainty(machine, sv, inputs, _outcome_table(machine, config, dataset))
+    p_o, sets = _outcome_table(machine, config, dataset)
+    u = action_uncertainty(machine, sv, inputs, p_o, sets)
     return GridUncertainty(
         position=np.asarray(actions.start_position, dtype=np.int64),
         speed=np.asarray(actions.speed, dtype=np.int64),

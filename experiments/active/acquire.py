@@ -25,7 +25,8 @@ draws (``A += b``, ᾱ kept), so a second copy of one action gains less than the
 **Uncertainty** (``action_uncertainty``; for comparison): ``U = U_y / T + U_o``, the expected
 entropy of one predicted output step (``cx.action_uncertainty`` over the push's T steps,
 unobserved transitions at ``log|Y|``) plus that of the predicted outcome class through
-``experiments.evaluate.outcome_table``, unknown final states at ``log|O|``.
+``experiments.evaluate.outcome_table`` (over the final state crossed with the labels shown under
+the ``"label_set"`` readout), unknown final states at ``log|O|``.
 
 **Controls** (``select_batch``): ``random`` a seeded uniform draw; ``stratified`` one pick at a
 time among the candidates whose (start position, speed) cell, then start position, then speed
@@ -45,6 +46,7 @@ from scipy.special import digamma
 
 import cryssmex_jax as cx
 from experiments.evaluate import state_backoff
+from experiments.evaluate.outcome import LabelSets
 
 __all__ = [
     "STRATEGIES",
@@ -68,19 +70,33 @@ def _entropy(p: np.ndarray) -> np.ndarray:
 
 
 def action_uncertainty(
-    machine: cx.Machine, starts: np.ndarray, inputs: np.ndarray, p_o: np.ndarray
+    machine: cx.Machine,
+    starts: np.ndarray,
+    inputs: np.ndarray,
+    p_o: np.ndarray,
+    sets: LabelSets | None = None,
 ) -> np.ndarray:
     """``U`` (module docstring) of N candidates: starts float[N, D], inputs int[N, T] (-1 padding),
-    p_o float[Q, O] the ``outcome_table`` of the training pushes -> float64[N] nats."""
+    p_o float[Q, O] the ``outcome_table`` of the training pushes -> float64[N] nats. With
+    ``sets`` (the ``"label_set"`` outcome readout, ``evaluate.outcome``) ``p_o`` is the table
+    [Q · n, O] over (final state, label set) and the open loop runs over the machine crossed
+    with that monitor (its outputs and masses are the machine's own)."""
     xs = np.asarray(inputs, np.int64)
     length = (xs >= 0).sum(axis=1)
     if np.any(length == 0):
         raise ValueError("action_uncertainty: a candidate has no input step")
     u_y = cx.action_uncertainty(machine, starts, xs, unseen="no_mass") / length
-    p = cx.predict(machine, starts, xs, pose=False, unseen="no_mass")
     rows = np.arange(len(xs))
-    b_t = p.state_probs[rows, length - 1]  # [N, Q] normalised belief after the last step
-    m_t = p.mass[rows, length - 1]  # [N]
+    if sets is None:
+        p = cx.predict(machine, starts, xs, pose=False, unseen="no_mass")
+        state_probs, mass = p.state_probs, p.mass
+    else:
+        q0 = np.asarray(machine.quantize(np.ascontiguousarray(starts)), np.int64)
+        b0 = sets.start(np.eye(machine.n_states)[q0])
+        crossed = sets.crossed(machine.transitions)
+        _, state_probs, mass = cx.forward(crossed, b0, xs, n_outputs=machine.n_outputs)
+    b_t = state_probs[rows, length - 1]  # [N, Q] normalised belief after the last step
+    m_t = mass[rows, length - 1]  # [N]
     known = p_o.sum(axis=1) > 0
     b_known = b_t * known[None, :]
     k = b_known.sum(axis=1)

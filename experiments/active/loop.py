@@ -56,7 +56,7 @@ from experiments.evaluate import (
     machine_predictions,
     score_fold,
 )
-from experiments.evaluate.outcome import machine_outcome_table
+from experiments.evaluate.outcome import machine_outcome_readout
 from experiments.evaluate.scoring import smoothed
 from experiments.report.active import plot_curves, report_markdown
 from experiments.rundir import RunDir
@@ -333,8 +333,15 @@ def _pick(
     u = None
     if strategy == "uncertainty":
         finals = np.stack([pool.seqs.states[int(i)][-1] for i in tr])
-        p_o = machine_outcome_table(machine, finals, outcomes[tr], len(mp.OUTCOMES))
-        u = action_uncertainty(machine, pool.starts[cand], pool.inputs[cand], p_o)
+        p_o, sets = machine_outcome_readout(
+            machine,
+            finals,
+            [pool.seqs.outputs[int(i)] for i in tr],
+            outcomes[tr],
+            len(mp.OUTCOMES),
+            config.evaluation.outcome,
+        )
+        u = action_uncertainty(machine, pool.starts[cand], pool.inputs[cand], p_o, sets)
     feats = np.asarray(pool.dataset.motor_features, np.float64)
     sel = select_batch(
         strategy,

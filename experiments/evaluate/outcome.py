@@ -30,6 +30,7 @@ from experiments.events import Sequences
 __all__ = [
     "READOUTS",
     "LabelSets",
+    "machine_outcome_readout",
     "machine_outcome_table",
     "open_loop_outcome",
     "outcome_fallback",
@@ -38,6 +39,9 @@ __all__ = [
 ]
 
 READOUTS = ("final_state", "label_set")
+# Labels one push may show for the label-set monitor (it holds all 2^k subsets of a push's k
+# labels; the robot's pushes show at most its 5).
+MAX_SET_LABELS = 12
 
 
 def outcome_table(final_beliefs: np.ndarray, outcomes: np.ndarray, n_outcomes: int) -> np.ndarray:
@@ -60,6 +64,29 @@ def machine_outcome_table(
     return outcome_table(point(q, machine.n_states), outcomes, n_outcomes)
 
 
+def machine_outcome_readout(
+    machine: cx.Machine,
+    final_vectors: np.ndarray,
+    outputs: Sequence[np.ndarray],
+    outcomes: np.ndarray,
+    n_outcomes: int,
+    readout: str,
+) -> tuple[np.ndarray, LabelSets | None]:
+    """(the outcome table, the label-set monitor or None) of ``readout`` (:data:`READOUTS`) over
+    pushes whose last state vectors are ``final_vectors`` float [B, D] (the machine's own units)
+    and whose label sequences are ``outputs``: :func:`machine_outcome_table` [Q, C] for
+    ``"final_state"``; for ``"label_set"`` the table [Q · n, C] over (final state, label set) and
+    the monitor it is indexed by (``LabelSets.crossed`` runs the machine's open loop over it)."""
+    if readout not in READOUTS:
+        raise ValueError(f"outcome readout {readout!r}; allowed: {list(READOUTS)}")
+    if readout == "final_state":
+        return machine_outcome_table(machine, final_vectors, outcomes, n_outcomes), None
+    sets = LabelSets.of(outputs, machine.n_outputs)
+    q = np.asarray(machine.quantize(np.ascontiguousarray(final_vectors)), np.int64)
+    joint = sets.joint(point(q, machine.n_states), outputs)
+    return outcome_table(joint, outcomes, n_outcomes), sets
+
+
 def outcome_through(p_o: np.ndarray, final_beliefs: np.ndarray) -> np.ndarray:
     """float [B, C]: test pushes' final-state beliefs [B, Q] mapped through ``p_o``
     (:func:`outcome_table`), normalised; mass only from states the table knows."""
@@ -71,12 +98,14 @@ def outcome_through(p_o: np.ndarray, final_beliefs: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class LabelSets:
-    """The labels a push has shown so far, as a deterministic monitor: its states are the label
-    sets the training pushes reach (every prefix's, the empty set first) and one last state for
-    any other set (it keeps every later label: a set the training never showed has no outcome
-    row, so its mass drops out of :func:`outcome_through`)."""
+    """The labels a push has shown so far, as a deterministic monitor. Its states are every
+    subset of a label set that some training push ends with (so every set that can still grow
+    into one, in whatever order its labels come), the empty set first, and one last state for any
+    other set: a set no training push ends within can only grow into sets that no training push
+    ends with either, so that state keeps it (no outcome row: its mass drops out of
+    :func:`outcome_through`)."""
 
-    masks: tuple[int, ...]  # bit masks (bit y: label y shown), the empty set first
+    masks: tuple[int, ...]  # bit masks (bit y: label y shown), ascending: the empty set first
 
     @classmethod
     def of(cls, outputs: Sequence[np.ndarray], n_outputs: int) -> LabelSets:
@@ -86,11 +115,16 @@ class LabelSets:
                 f"LabelSets: at most 62 labels are monitored as bit masks, got {n_outputs}"
             )
         seen = {0}
-        for ys in outputs:
-            m = 0
-            for y in np.asarray(ys, np.int64):
-                m |= 1 << int(y)
-                seen.add(m)
+        for whole in {int(m) for m in _masks(outputs)}:
+            if whole.bit_count() > MAX_SET_LABELS:
+                raise ValueError(
+                    f"LabelSets: a push shows {whole.bit_count()} labels; the monitor holds "
+                    f"every subset of a push's labels, at most {MAX_SET_LABELS} of them"
+                )
+            sub = whole
+            while sub:  # every nonempty submask of the push's whole set
+                seen.add(sub)
+                sub = (sub - 1) & whole
         return cls(tuple(sorted(seen)))
 
     @property
@@ -105,8 +139,7 @@ class LabelSets:
 
     def final(self, outputs: Sequence[np.ndarray]) -> np.ndarray:
         """int64 [B]: the monitor state each whole label sequence ends in."""
-        masks = [np.bitwise_or.reduce(1 << np.asarray(ys, np.int64), initial=0) for ys in outputs]
-        return self._index(np.asarray(masks, np.int64))
+        return self._index(_masks(outputs))
 
     def crossed(self, table: cx.Transitions) -> cx.Transitions:
         """``table`` over the states q · n + s: every row (q, x, y, q') once per monitor state s,
@@ -141,6 +174,14 @@ class LabelSets:
         out = np.zeros((belief.shape[0], belief.shape[1], self.n))
         out[np.arange(belief.shape[0]), :, self.final(outputs)] = belief
         return out.reshape(belief.shape[0], -1)
+
+
+def _masks(outputs: Sequence[np.ndarray]) -> np.ndarray:
+    """int64 [B]: the bit mask of the labels each sequence shows."""
+    return np.asarray(
+        [np.bitwise_or.reduce(1 << np.asarray(ys, np.int64), initial=0) for ys in outputs],
+        np.int64,
+    )
 
 
 def open_loop_outcome(

@@ -18,7 +18,7 @@ from experiments.active.acquire import (
 )
 from experiments.active.pool import held_out
 from experiments.active.stats import holm, paired_tests, reach, target
-from experiments.evaluate.outcome import outcome_table
+from experiments.evaluate.outcome import machine_outcome_readout, outcome_table
 
 
 def test_uncertainty_selection_highest_first_ties_by_seed():
@@ -141,6 +141,34 @@ def test_action_uncertainty_rule():
     assert u[3] == pytest.approx(0.0 + log_o)  # outputs known, final state not in the table
     with pytest.raises(ValueError, match="no input step"):
         action_uncertainty(machine, starts[:1], np.array([[-1, -1]]), table)
+
+
+def test_action_uncertainty_over_the_labels_shown():
+    """Under the "label_set" readout the outcome term reads (final state, labels shown): two
+    courses that end in one state part by the labels they showed."""
+    machine = HandMachine(
+        rows=[(0, 0, 1, 0, 4), (1, 0, 1, 1, 2), (1, 0, 3, 1, 2)],
+        vectors={0: [[-1.0, 0.0]], 1: [[1.0, 0.0]]},
+        n_outputs=5,
+        n_inputs=2,
+    )
+    finals = np.array([[-1.0, 0.0]] * 3 + [[1.0, 0.0]] * 2)
+    outputs = [np.array([1, 1])] * 3 + [np.array([1, 1, 1]), np.array([1, 3, 1])]
+    outcomes = np.array([2, 2, 2, 0, 1])
+    p_o, sets = machine_outcome_readout(machine, finals, outputs, outcomes, 4, "label_set")
+    assert sets.masks == (0, 1 << 1, 1 << 3, (1 << 1) | (1 << 3)) and p_o.shape == (2 * sets.n, 4)
+    starts = np.array([[-1.0, 0.0], [1.0, 0.0]])
+    inputs = np.array([[0, 0, -1], [0, 0, 0]])
+    u = action_uncertainty(machine, starts, inputs, p_o, sets)
+    # q0: y1 twice, labels {1}, outcome 2 surely. q1, three steps of y1 or y3: {1} 1/8 -> outcome
+    # 0, {1, 3} 3/4 -> outcome 1, {3} 1/8 (no training push ends with it: counted as unknown).
+    h = -(1 / 7) * math.log(1 / 7) - (6 / 7) * math.log(6 / 7)
+    assert u[0] == 0.0
+    assert u[1] == pytest.approx(math.log(2) + 7 / 8 * h + 1 / 8 * math.log(4))
+    p_f, none = machine_outcome_readout(machine, finals, outputs, outcomes, 4, "final_state")
+    assert none is None
+    u_f = action_uncertainty(machine, starts, inputs, p_f)
+    assert u_f[1] == pytest.approx(2 * math.log(2))  # the final state alone: two outcomes
 
 
 def _curves(per_seed: dict[str, list[list[float]]], n_pushes=(2, 4, 6)) -> dict:

@@ -57,15 +57,25 @@ def test_final_state_readout_forgets_the_course_the_label_set_keeps_it():
     assert READOUTS == ("final_state", "label_set")
 
 
-def test_label_sets_are_the_training_prefixes_and_one_other():
+def test_label_sets_are_the_subsets_of_the_training_sets_and_one_other():
     sets = LabelSets.of((np.array([2, 2, 4]), np.array([1])), N_OUT)
-    assert sets.masks == (0, 1 << 1, 1 << 2, (1 << 2) | (1 << 4))
-    assert sets.n == 5
-    # whole sequences: {2, 4}, {} (no steps), and {1, 2}, which no training prefix showed
-    idx = sets.final((np.array([4, 2]), np.array([], np.int64), np.array([2, 1])))
-    np.testing.assert_array_equal(idx, [3, 0, 4])
+    assert sets.masks == (0, 1 << 1, 1 << 2, 1 << 4, (1 << 2) | (1 << 4))
+    assert sets.n == 6
+    # whole sequences: {2, 4}, {} (no steps), {4} (a subset, whatever the order), and {1, 2},
+    # which no training push ends within
+    seqs = (np.array([4, 2]), np.array([], np.int64), np.array([4]), np.array([2, 1]))
+    np.testing.assert_array_equal(sets.final(seqs), [4, 0, 3, 5])
+    # the order labels come in does not matter: 4 then 2 reaches {2, 4} as 2 then 4 does
+    table = _table([(0, 0, 4, 0, 1), (0, 1, 2, 0, 1)])
+    crossed = sets.crossed(table)
+    b0 = sets.start(np.ones((1, 1)))
+    for x in ([0, 1], [1, 0]):
+        _, st, _ = cx.forward(crossed, b0, np.array([x]), n_outputs=N_OUT)
+        np.testing.assert_array_equal(st[0, -1], np.eye(sets.n)[4])
     with pytest.raises(ValueError, match="at most 62 labels"):
         LabelSets.of((np.array([0]),), 63)
+    with pytest.raises(ValueError, match="shows 13 labels"):
+        LabelSets.of((np.arange(13),), 20)
 
 
 def test_crossed_table_sums_back_to_the_method():

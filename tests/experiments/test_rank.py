@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from support.machines import HandMachine
 
+import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import EventsConfig
 from experiments.events import state_frames
@@ -107,3 +108,17 @@ def test_a_ranking_written_elsewhere_runs_beside_the_runs_lock_holder(smoke, tmp
         assert res.csv.is_file() and res.png.is_file() and res.csv.parent == tmp_path / "ranking"
         with pytest.raises(RunDirLocked):
             rank_run(out)  # into the run directory: waits for the lock's holder
+
+
+def test_the_ranking_reads_the_outcome_as_the_run_evaluates_it(smoke):
+    config, out, _ = smoke
+    ds = mp.load_dataset(out / "dataset.npz")
+    machine = cx.Machine.from_json((out / "machine.json").read_text())
+    label_set = dataclasses.replace(
+        config, evaluation=dataclasses.replace(config.evaluation, outcome="label_set")
+    )
+    final, shown = grid_uncertainty(machine, config, ds), grid_uncertainty(machine, label_set, ds)
+    assert np.all(np.isfinite(shown.uncertainty)) and np.all(shown.uncertainty >= 0)
+    # the outputs' part and the masses are the machine's own under either readout
+    np.testing.assert_array_equal(shown.observed_steps, final.observed_steps)
+    assert shown.uncertainty.shape == final.uncertainty.shape

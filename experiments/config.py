@@ -208,7 +208,7 @@ class EvaluationConfig:
                     cell: the labels shown keep the push's course, but each (final state, label
                     set) needs training pushes of its own. On the paper config's inner splits
                     (54 fit pushes) "label_set" loses (0.67 against 0.74, 3 folds); on the full
-                    grid's held-out start positions it wins (0.82 / 0.84 against 0.67 / 0.69),
+                    grid's held-out start positions it wins (0.80 / 0.84 against 0.67 / 0.69),
                     and configs/full_grid_frame.toml uses it (docs/design/state-weights.md).
 
     The log-likelihood's probability floor is one constant, ``experiments.evaluate.PROB_FLOOR``.

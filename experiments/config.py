@@ -202,16 +202,17 @@ class EvaluationConfig:
     outcome:        how the machine reads a push's outcome off its open loop from the first
                     state (``evaluate.outcome``): "final_state" = its belief over the final
                     state through p(o | q_T) of the training pushes (the paper's reading, the
-                    default; the peers read the outcome this way whatever the key says);
-                    "label_set" = its belief over (final state, the labels shown so far) through
-                    p(o | q_T, labels shown). Pushes that tilted and fell back, slid, or never
-                    moved can end at rest in one cell: the labels shown keep the push's course,
-                    but each (final state, label set) needs training pushes of its own. On the
-                    paper config's inner splits (54 fit pushes: 22 rows, half of one push)
-                    "label_set" loses (0.67 against 0.74, 3 folds); on the full grid's held-out
-                    start positions it wins (0.80 / 0.84 against 0.67 / 0.69), and
-                    configs/full_grid_frame.toml uses it (docs/design/state-weights.md). ``rank``
-                    and the active loop's outcome uncertainty read it as the evaluation does.
+                    default); "label_set" = its belief over (final state, the labels shown so
+                    far) through p(o | q_T, labels shown). Pushes that tilted and fell back,
+                    slid, or never moved can end at rest in one cell: the labels shown keep the
+                    push's course, but each (final state, label set) needs training pushes of
+                    its own. On the paper config's inner splits (54 fit pushes: 22 rows, half of
+                    one push) "label_set" loses (0.67 against 0.74, 3 folds); on the full
+                    grid's held-out start positions it wins (0.80 / 0.84 against 0.67 / 0.69),
+                    and configs/full_grid_frame.toml uses it (docs/design/state-weights.md).
+                    IOAlergia's outcome, ``rank`` and the active loop's outcome uncertainty are
+                    read the same way; the recurrent peers take the outcome of the training push
+                    whose forecast is nearest theirs, under either value.
 
     The log-likelihood's probability floor is one constant, ``experiments.evaluate.PROB_FLOOR``.
     """

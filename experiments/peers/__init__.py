@@ -47,7 +47,8 @@ def peer_predictions(config: ExperimentConfig, fd: FoldData) -> list[Prediction]
     peer fitted on the fold's training pushes with the fold's inner split (``inner_positions``:
     drawn as the fold's split kind draws it, ``[compare] selection_fraction`` of the pushes,
     seeded by ``[evaluation] seed``), then predicting the test pushes with
-    ``[evaluation]``'s horizons, output filtering and back-off. No ``[compare]``: no rows."""
+    ``[evaluation]``'s horizons, output filtering, back-off and outcome readout. No ``[compare]``:
+    no rows."""
     cfg, ev = config.compare, config.evaluation
     if cfg is None:
         return []
@@ -56,6 +57,10 @@ def peer_predictions(config: ExperimentConfig, fd: FoldData) -> list[Prediction]
     for key in cfg.peer_keys:
         fitted = PEERS[key].build(cfg).fit(fd, inner=inner, seed=ev.seed)
         preds += fitted.predict(
-            fd, horizons=ev.horizons, filter_outputs=ev.filter_outputs, backoff=ev.backoff
+            fd,
+            horizons=ev.horizons,
+            filter_outputs=ev.filter_outputs,
+            backoff=ev.backoff,
+            outcome=ev.outcome,
         )
     return preds

@@ -47,7 +47,7 @@ from experiments.evaluate import (
 from experiments.evaluate.backoff import Lookup, backed_off
 from experiments.evaluate.folds import flat
 from experiments.evaluate.forward import forward_chunked, forward_out, point, shift_rows
-from experiments.evaluate.outcome import outcome_table, outcome_through
+from experiments.evaluate.outcome import open_loop_outcome
 from experiments.peers.common import forecast_predictions, outcome_prediction, with_test
 from experiments.peers.registry import PEERS, PeerSpec
 
@@ -109,11 +109,13 @@ def smm_predictions(
     filter_outputs: bool,
     details: tuple[tuple[str, float], ...] = (),
     backoff: str = "none",
+    outcome: str = "final_state",
 ) -> list[Prediction]:
     """Every mode's predictions of a symbols-only machine from its initial state ``q0``
     (module docstring), fed the symbols ``symbols`` = (training, test) of its encoding;
     ``backoff``: its table completed as every state-based method's (``evaluate.state_backoff``,
-    on its own symbols)."""
+    on its own symbols); ``outcome``: the outcome readout, as the machine's
+    (``evaluate.outcome.READOUTS``)."""
     tr, te, n_y = fd.train, fd.test, fd.n_outputs
     table = backed_off(
         table,
@@ -145,16 +147,16 @@ def smm_predictions(
     preds += forecast_predictions(
         method, fc, fb_lookup(xs_run), ys_rows, kk, horizons, n_states, details
     )
-    # outcome: open-loop final belief through p(o | q) of the training pushes' final beliefs
+    # outcome: open-loop final belief through p(o | q) (or p(o | q, labels shown)) of the
+    # training pushes' final beliefs, filtered on their labels
     x_tr = _pad(symbols[0], max((len(v) for v in tr.inputs), default=0))
     len_tr = np.asarray([len(v) for v in tr.inputs], np.int64)
     b0_tr = point(np.full(len(tr), q0, np.int64), n_states)
     _, st_tr = forward_out(table, b0_tr, x_tr, n_y, outputs=tr.padded_outputs())
     final_tr = st_tr[np.arange(len(tr)), np.maximum(len_tr - 1, 0)] * (len_tr > 0)[:, None]
-    p_o = outcome_table(final_tr, fd.outcome_train, fd.n_outcomes)
-    _, st_open = forward_out(table, b0, x, n_y)
-    b_final = st_open[np.arange(len(te)), np.maximum(length - 1, 0)] * (length > 0)[:, None]
-    po = outcome_through(p_o, b_final)
+    po = open_loop_outcome(
+        outcome, table, b0, x, length, final_tr, tr.outputs, fd.outcome_train, n_y, fd.n_outcomes
+    )
     preds.append(outcome_prediction(method, po, fd, n_states, details))
     return preds
 
@@ -243,11 +245,22 @@ class IOAlergiaFit:
         return self._learned[k]
 
     def predict(
-        self, test: FoldData, *, horizons: Sequence[int], filter_outputs: bool, backoff: str
+        self,
+        test: FoldData,
+        *,
+        horizons: Sequence[int],
+        filter_outputs: bool,
+        backoff: str,
+        outcome: str = "final_state",
     ) -> list[Prediction]:
         """Details per row: ``eps``, ``encoding`` (index into :data:`ENCODINGS`),
         ``learn_seconds`` (the chosen model's fit), ``selection_seconds`` (the sweep)."""
-        kw = {"horizons": horizons, "filter_outputs": filter_outputs, "backoff": backoff}
+        kw = {
+            "horizons": horizons,
+            "filter_outputs": filter_outputs,
+            "backoff": backoff,
+            "outcome": outcome,
+        }
         key, settings = self.peer.key, self.peer.settings
         inner_preds: list[Prediction] = []
         for k, m in enumerate(self.sweep):

@@ -40,8 +40,11 @@ class Fitted(Protocol):
         horizons: Sequence[int],
         filter_outputs: bool,
         backoff: str,
+        outcome: str = "final_state",
     ) -> list[Prediction]:
-        """Rows of ``test``'s test pushes (its training side must be the one it was fit on)."""
+        """Rows of ``test``'s test pushes (its training side must be the one it was fit on);
+        ``outcome``: the ``[evaluation] outcome`` readout, for a peer whose outcome is read off a
+        state-based open loop (``evaluate.outcome``)."""
         ...
 
 

@@ -135,11 +135,18 @@ class RecurrentFit:
         return float(sum(f[1].seconds for f in self.fits if f is not None))
 
     def predict(
-        self, test: FoldData, *, horizons: Sequence[int], filter_outputs: bool, backoff: str
+        self,
+        test: FoldData,
+        *,
+        horizons: Sequence[int],
+        filter_outputs: bool,
+        backoff: str,
+        outcome: str = "final_state",
     ) -> list[Prediction]:
         """Details per row: ``train_seconds``, ``epochs``, ``n_parameters`` (of the network
-        fitted on all the training pushes). ``filter_outputs`` and ``backoff`` do not apply (it
-        always reads the observed labels; it always has mass)."""
+        fitted on all the training pushes). ``filter_outputs``, ``backoff`` and ``outcome`` do not
+        apply (it always reads the observed labels; it always has mass; its outcome is its
+        own)."""
         key, width = self.peer.key, self.peer.cfg.network.hidden
         preds = _rows(key, width, self.fits[0], with_test(self.train, test), horizons)
         if self.inner is None:

@@ -192,3 +192,23 @@ def test_folds_of_about_one_size_share_the_compiled_programs():
         second, horizons=HORIZONS, filter_outputs=True, backoff="none"
     )
     assert [f._cache_size() for f in jitted] == compiled
+
+
+def test_ioalergia_reads_the_outcome_as_the_evaluation_says():
+    fd = _fold(24, 8)
+    fitted = PEERS["ioalergia"].build(CFG).fit(fd, inner=_inner(fd), seed=0)
+    kw = {"horizons": (1,), "filter_outputs": True, "backoff": "none"}
+    rows = {}
+    for readout in ("final_state", "label_set"):
+        preds = fitted.predict(fd, outcome=readout, **kw)
+        (p,) = [p for p in preds if p.mode == "outcome"]
+        sums = p.probs.sum(axis=-1)
+        assert np.all(np.isclose(sums, 1.0) | (sums == 0.0))
+        rows[readout] = p
+    # the other modes do not depend on the readout
+    same = [p for p in fitted.predict(fd, **kw) if p.mode != "outcome"]
+    other = [p for p in fitted.predict(fd, outcome="label_set", **kw) if p.mode != "outcome"]
+    for a, b in zip(same, other, strict=True):
+        np.testing.assert_array_equal(a.probs, b.probs)
+    with pytest.raises(ValueError, match="readout 'bogus'"):
+        fitted.predict(fd, outcome="bogus", **kw)

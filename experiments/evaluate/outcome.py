@@ -31,11 +31,11 @@ __all__ = [
     "READOUTS",
     "LabelSets",
     "machine_outcome_readout",
-    "machine_outcome_table",
     "open_loop_outcome",
     "outcome_fallback",
     "outcome_table",
     "outcome_through",
+    "training_outcome_table",
 ]
 
 READOUTS = ("final_state", "label_set")
@@ -55,13 +55,26 @@ def outcome_table(final_beliefs: np.ndarray, outcomes: np.ndarray, n_outcomes: i
     return np.divide(counts, row_n, out=np.zeros_like(counts), where=row_n > 0)
 
 
-def machine_outcome_table(
-    machine: cx.Machine, final_vectors: np.ndarray, outcomes: np.ndarray, n_outcomes: int
-) -> np.ndarray:
-    """float [Q, C]: :func:`outcome_table` over the states ``machine`` quantizes the pushes' last
-    state vectors ``final_vectors`` float [B, D] to (the machine's own units)."""
-    q = np.asarray(machine.quantize(np.ascontiguousarray(final_vectors)), np.int64)
-    return outcome_table(point(q, machine.n_states), outcomes, n_outcomes)
+def training_outcome_table(
+    readout: str,
+    final_beliefs: np.ndarray,
+    outputs: Sequence[np.ndarray],
+    outcomes: np.ndarray,
+    n_outputs: int,
+    n_outcomes: int,
+) -> tuple[np.ndarray, LabelSets | None]:
+    """(the outcome table, the label-set monitor or None) of ``readout`` (:data:`READOUTS`) from
+    the training pushes' final-state beliefs ``final_beliefs`` float [B, Q], their label
+    sequences ``outputs`` (labels < n_outputs) and outcome classes: :func:`outcome_table` [Q, C]
+    for ``"final_state"``; for ``"label_set"`` the table [Q · n, C] over (final state, label set)
+    and the monitor it is indexed by (``LabelSets.crossed`` runs an open loop over it)."""
+    if readout not in READOUTS:
+        raise ValueError(f"outcome readout {readout!r}; allowed: {list(READOUTS)}")
+    sets = None
+    if readout == "label_set":
+        sets = LabelSets.of(outputs, n_outputs)
+        final_beliefs = sets.joint(final_beliefs, outputs)
+    return outcome_table(final_beliefs, outcomes, n_outcomes), sets
 
 
 def machine_outcome_readout(
@@ -72,19 +85,12 @@ def machine_outcome_readout(
     n_outcomes: int,
     readout: str,
 ) -> tuple[np.ndarray, LabelSets | None]:
-    """(the outcome table, the label-set monitor or None) of ``readout`` (:data:`READOUTS`) over
-    pushes whose last state vectors are ``final_vectors`` float [B, D] (the machine's own units)
-    and whose label sequences are ``outputs``: :func:`machine_outcome_table` [Q, C] for
-    ``"final_state"``; for ``"label_set"`` the table [Q · n, C] over (final state, label set) and
-    the monitor it is indexed by (``LabelSets.crossed`` runs the machine's open loop over it)."""
-    if readout not in READOUTS:
-        raise ValueError(f"outcome readout {readout!r}; allowed: {list(READOUTS)}")
-    if readout == "final_state":
-        return machine_outcome_table(machine, final_vectors, outcomes, n_outcomes), None
-    sets = LabelSets.of(outputs, machine.n_outputs)
+    """:func:`training_outcome_table` over the states ``machine`` quantizes the pushes' last
+    state vectors ``final_vectors`` float [B, D] to (the machine's own units)."""
     q = np.asarray(machine.quantize(np.ascontiguousarray(final_vectors)), np.int64)
-    joint = sets.joint(point(q, machine.n_states), outputs)
-    return outcome_table(joint, outcomes, n_outcomes), sets
+    return training_outcome_table(
+        readout, point(q, machine.n_states), outputs, outcomes, machine.n_outputs, n_outcomes
+    )
 
 
 def outcome_through(p_o: np.ndarray, final_beliefs: np.ndarray) -> np.ndarray:
@@ -201,13 +207,11 @@ def open_loop_outcome(
     [B, T] (``length_test`` [B]), through the outcome table of the training pushes' final-state
     beliefs ``final_train`` [B_tr, Q], their labels and outcomes; ``readout`` one of
     :data:`READOUTS` (module docstring)."""
-    if readout not in READOUTS:
-        raise ValueError(f"outcome readout {readout!r}; allowed: {list(READOUTS)}")
-    if readout == "label_set":
-        sets = LabelSets.of(train_outputs, n_outputs)
-        final_train = sets.joint(final_train, train_outputs)
+    p_o, sets = training_outcome_table(
+        readout, final_train, train_outputs, outcome_train, n_outputs, n_outcomes
+    )
+    if sets is not None:
         table, b0_test = sets.crossed(table), sets.start(b0_test)
-    p_o = outcome_table(final_train, outcome_train, n_outcomes)
     b_final = final_belief(table, b0_test, x_test, n_outputs) * (length_test > 0)[:, None]
     return outcome_through(p_o, b_final)
 

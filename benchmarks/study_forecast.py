@@ -3,7 +3,7 @@
 Reads a machine that ``study_fold.py --machine`` wrote for the same fold and arguments (or the
 run's ``folds/<split>/<k>/machine.json``) and
 forecasts the fold's test (or, with ``--inner``, selection) pushes from every observed state
-Λ(s_k), h steps ahead, six ways:
+Λ(s_k), h steps ahead, six ways (and one per prior weight):
 
 * ``belief``: the evaluation's forecast (``cx.forward`` open loop, the belief over states);
 * ``anchor``: the same steps, but after each one the belief is put back on its most likely
@@ -15,6 +15,8 @@ forecasts the fold's test (or, with ``--inner``, selection) pushes from every ob
   with y_0 the resting label, its transitions counted again on the training pushes and completed
   by the evaluation's back-off (:func:`by_previous_output`: do the cells lose what the label
   they were entered with tells?);
+* ``prior w`` (``--prior-weights``): the crossed cells of ``by y_t`` drawn toward Markov's
+  p(y | x, y_t) as a Dirichlet prior of w events (:func:`markov_prior`);
 * ``cells``: the h-step table of the cells, p(y_{k+h} | Λ(s_k), x_{k+h}) counted on the
   training pushes (no rollout at all: what the cell at k tells about the label h steps later;
   the input symbol fixes the speed and the step);
@@ -132,6 +134,54 @@ def by_previous_output(
     return table, crossed
 
 
+def markov_prior(crossed: cx.Transitions, tr, rest: int, n_y: int, weight: float) -> cx.Transitions:
+    """The crossed cells' rows (``by_previous_output``'s counts) drawn toward Markov's
+    p(y | x, y_t) as a Dirichlet prior of ``weight`` events: at a seen pair (c, x) with n events,
+    p(y, c' | c, x) = (n(c, x, y, c') + weight · p_M(y | x, y_c) · p(c' | c, x, y)) / (n + weight),
+    where p(c' | c, x, y) is the pair's own next state when it emitted y, else where the training
+    events of (x, y) went. Unseen pairs stay unseen (the evaluation's back-off fills them)."""
+    prev = previous_outputs(tr.padded_outputs(), rest)[:, :-1]
+    x, y = tr.padded_inputs(), tr.padded_outputs()
+    live = y >= 0
+    markov: dict[tuple[int, int], np.ndarray] = {}
+    for xi, pi, yi in zip(x[live], prev[live], y[live], strict=True):
+        markov.setdefault((int(xi), int(pi)), np.zeros(n_y))[yi] += 1.0
+    goes: dict[tuple[int, int], dict[int, float]] = {}
+    for xi, yi, ci, ni in zip(crossed.x, crossed.y, crossed.next_q, crossed.count, strict=True):
+        d = goes.setdefault((int(xi), int(yi)), {})
+        d[int(ci)] = d.get(int(ci), 0.0) + float(ni)
+    rows: list[tuple[int, int, int, int, float]] = []
+    keys = crossed.q * (crossed.x.max() + 1) + crossed.x
+    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    stops = np.r_[starts[1:], len(keys)]
+    for a, b in zip(starts, stops, strict=True):
+        c, xi = int(crossed.q[a]), int(crossed.x[a])
+        cnt = crossed.count[a:b].astype(float)
+        n = cnt.sum()
+        for k in range(a, b):
+            rows.append(
+                (c, xi, int(crossed.y[k]), int(crossed.next_q[k]), cnt[k - a] / (n + weight))
+            )
+        m = markov.get((xi, c % n_y))
+        if m is None or weight <= 0:
+            continue
+        m = m / m.sum()
+        for yi in np.flatnonzero(m):
+            own = crossed.y[a:b] == yi
+            if own.any():
+                nxt = {
+                    int(q): float(w)
+                    for q, w in zip(crossed.next_q[a:b][own], cnt[own], strict=True)
+                }
+            else:
+                nxt = goes.get((xi, int(yi)), {int(yi): 1.0})  # crossed state (0, y) if none
+            tot = sum(nxt.values())
+            for q, w in nxt.items():
+                rows.append((c, xi, int(yi), q, weight * m[yi] * w / tot / (n + weight)))
+    arr = np.asarray(rows, dtype=np.float64)
+    return cx.Transitions.from_rows(*(arr[:, i].astype(np.int64) for i in range(4)), arr[:, 4])
+
+
 def one_step_breakdown(pred, prev, target, seen, n_y) -> dict:
     """The one-step forecast's accuracy by (pair seen?, label stays?) and, from each previous
     label, the counts of the predicted and of the true next labels. ``pred`` [R] the argmax
@@ -164,6 +214,12 @@ def one_step_breakdown(pred, prev, target, seen, n_y) -> dict:
 
 def main(argv=None) -> dict:
     ap = fold_arguments(__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--prior-weights",
+        type=lambda v: [float(w) for w in v.split(",") if w],
+        default=[],
+        help="comma-separated Dirichlet weights of Markov's prior on the crossed cells",
+    )
     a = ap.parse_args(argv)
     if not a.machine:
         raise SystemExit(
@@ -196,10 +252,21 @@ def main(argv=None) -> dict:
         flat(tr.outputs),
         n_y,
     )
-    crossed, _ = by_previous_output(q_tr, tr, fd.rest_output, n_y)
+    counted, _ = by_previous_output(q_tr, tr, fd.rest_output, n_y)
     crossed = backed_off(
-        crossed, cfg.evaluation.backoff, alphabet(fd), flat(tr.inputs), flat(tr.outputs), n_y
+        counted, cfg.evaluation.backoff, alphabet(fd), flat(tr.inputs), flat(tr.outputs), n_y
     )
+    priors = {
+        w: backed_off(
+            markov_prior(counted, tr, fd.rest_output, n_y, w),
+            cfg.evaluation.backoff,
+            alphabet(fd),
+            flat(tr.inputs),
+            flat(tr.outputs),
+            n_y,
+        )
+        for w in a.prior_weights
+    }
     prev_te = previous_outputs(y, fd.rest_output)
     b0_crossed = point(q_te[ii, kk] * n_y + prev_te[ii, kk], n_q * n_y)
     rows = {}
@@ -208,6 +275,7 @@ def main(argv=None) -> dict:
         ("anchor", table, b0, True),
         ("time", timed, b0, False),
         ("by y_t", crossed, b0_crossed, False),
+        *((f"prior {w:g}", tab, b0_crossed, False) for w, tab in priors.items()),
     ):
         out, peak = _rollout(tab, start, xs, n_y, anchor)
         if name == "belief":

@@ -294,6 +294,37 @@ def test_study_forecast_crosses_the_cells_with_the_previous_output():
     ]
 
 
+def test_study_forecast_draws_the_crossed_cells_toward_markov():
+    """``study_forecast.py``'s "prior w" rows: a seen pair's rows become (n(c, x, y, c') + w ·
+    p_M(y | x, y_c) · p(c' | c, x, y)) / (n + w); a label the pair never emitted goes where the
+    training events of (x, y) went; w = 0 leaves the pair's own probabilities."""
+    from benchmarks.study_forecast import by_previous_output, markov_prior
+
+    tr = Sequences(  # two cells, one context (x = 0, y_t = 0): Markov p(y | 0, 0) = (2/3, 1/3)
+        states=(np.zeros((2, 1)), np.zeros((2, 1)), np.zeros((2, 1))),
+        inputs=(np.array([0]), np.array([0]), np.array([0])),
+        outputs=(np.array([1]), np.array([0]), np.array([0])),
+        index=np.arange(3),
+    )
+    q_tr = np.array([[0, 0], [1, 1], [1, 1]])
+    counted, _ = by_previous_output(q_tr, tr, rest=0, n_y=2)
+
+    def rows(t):
+        return {
+            (int(a), int(b), int(c), int(d)): float(w)
+            for a, b, c, d, w in zip(t.q, t.x, t.y, t.next_q, t.count, strict=True)
+        }
+
+    assert rows(markov_prior(counted, tr, rest=0, n_y=2, weight=0.0)) == {
+        (0, 0, 1, 1): 1.0,
+        (2, 0, 0, 2): 1.0,
+    }
+    got = rows(markov_prior(counted, tr, rest=0, n_y=2, weight=3.0))
+    want = {(0, 0, 0, 2): 0.5, (0, 0, 1, 1): 0.5, (2, 0, 0, 2): 0.8, (2, 0, 1, 1): 0.2}
+    assert got.keys() == want.keys()
+    np.testing.assert_allclose([got[k] for k in want], list(want.values()))
+
+
 def test_study_forecast_takes_the_one_step_forecast_apart():
     """``study_forecast.py``'s one-step breakdown: accuracy where the label stays and where it
     changes, at seen and backed-off pairs, and from each previous label the predicted and true

@@ -118,6 +118,19 @@ class ExtractionRecord:
             machine_sha256="" if machine_json is None else _sha256(machine_json),
         )
 
+    @property
+    def stop_text(self) -> str:
+        """How the extraction ended, for a reader: the stop reason, except that a machine which
+        stopped "deterministic" under the noise rule but still has stochastic (state, input)
+        pairs says so (the rule set their rare transitions aside: docs/cryssmex.md §4)."""
+        if self.stop_reason != "deterministic" or self.is_deterministic or not self.history:
+            return self.stop_reason
+        last = self.history[-1]
+        return (
+            f"deterministic up to the noise rule: {last.n_noise:,} events on "
+            f"{last.n_nondeterministic:,} stochastic (state, input) pairs below the split floor"
+        )
+
     def matches(self, machine_json: str, machine: cx.Machine) -> bool:
         """Whether `machine` (parsed from `machine_json`) is the machine this record describes."""
         if self.machine_sha256 and self.machine_sha256 != _sha256(machine_json):

@@ -36,6 +36,7 @@ class ExperimentSummary:
     evaluation: tuple[EvalRecord, ...]  # evaluation.json's k-fold records
     files: tuple[str, ...]
     resumed: tuple[str, ...]
+    stop_text: str = ""  # the stop reason as the report says it (ExtractionRecord.stop_text)
     kind: Literal["experiment"] = "experiment"
 
 

@@ -474,7 +474,9 @@ def _pm(s: Stat) -> str:
 
 
 def _p(name: str, p: float) -> str:
-    return "" if not name else f"{name}: {_fmt(p, 3) if p >= 1e-3 else f'{p:.1e}'}"
+    if not name:
+        return ""
+    return f"{name}: {_fmt(p, 3) if not math.isfinite(p) or p >= 1e-3 else f'{p:.1e}'}"
 
 
 def evaluation_markdown(
@@ -771,7 +773,7 @@ def _markdown(
         f"| input symbols observed | – | {ev.n_inputs_observed} |",
         f"| iterations | {PAPER['iterations']} | {ex.iterations} |",
         f"| states | {PAPER['n_states']} | {ex.n_states} |",
-        f"| converged (deterministic) | yes | {_fmt(ex.converged)} ({ex.stop_reason}) |",
+        f"| converged (deterministic) | yes | {_fmt(ex.converged)} ({ex.stop_text}) |",
         "",
     ]
     lines += ["## Extraction", "", *image("iterations.png", "|Q| and remaining entropy")]

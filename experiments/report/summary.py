@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from experiments.evaluate import METHOD_MACHINE, MODE_FORECAST, MODE_TRAINING, EvalRecord
 from experiments.summary import ActiveSummary, ExperimentSummary, Summary, SweepSummary
 
@@ -22,7 +24,7 @@ def _experiment_text(s: ExperimentSummary) -> str:
         f"\n== {s.name}: {s.out_dir}",
         f"actions {s.n_actions}, events {s.n_events}, inputs {s.n_inputs}, outputs {s.n_outputs}",
         f"extraction: {s.iterations} iterations, {s.n_states} states, "
-        f"converged={s.converged} ({s.stop_reason})",
+        f"converged={s.converged} ({s.stop_text or s.stop_reason})",
     ]
     lines += evaluation_lines(s.evaluation)
     lines.append("timings: " + ", ".join(f"{k} {v:.1f}s" for k, v in s.timings.items()))
@@ -43,7 +45,8 @@ def evaluation_lines(records: tuple[EvalRecord, ...]) -> list[str]:
     for r in ours:
         if r.mode == MODE_FORECAST and r.horizon is None:
             continue
-        vs = f"  vs {r.versus_accuracy} p={r.p_accuracy:.3g}" if r.versus_accuracy else ""
+        p = f"{r.p_accuracy:.3g}" if math.isfinite(r.p_accuracy) else "– (no test)"
+        vs = f"  vs {r.versus_accuracy} p={p}" if r.versus_accuracy else ""
         best = next(
             (
                 b

@@ -97,6 +97,7 @@ def run_experiment(
         n_states=extraction.n_states,
         converged=extraction.converged,
         stop_reason=extraction.stop_reason,
+        stop_text=extraction.stop_text,
         timings=dict(rd.stage_timings(STAGES)),
         evaluation=rows,
         files=tuple(files),

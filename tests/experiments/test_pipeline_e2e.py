@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import time
@@ -326,3 +327,37 @@ def test_compare_rows_are_scored_by_the_same_evaluation(smoke):
     for s in (scores[k] for k in stepwise):
         assert 0.0 <= s.accuracy <= 1.0 and s.log_likelihood <= 0.0
         assert s.n_steps == sum(len(ds.inputs[i][ds.inputs[i] >= 0]) for i in held)
+
+
+def test_stop_text_says_when_deterministic_means_up_to_the_noise_rule(smoke):
+    """A machine that stopped "deterministic" but keeps stochastic pairs below the split floor
+    is not reported as plainly deterministic: the console and the report say the noise rule's
+    part, with its counts; a truly deterministic machine and every other stop keep the reason."""
+    import cryssmex_jax as cx
+    from experiments.records import ExtractionRecord
+
+    last = cx.IterationRecord(3, 4, 0.5, 0.2, n_nondeterministic=7, n_noise=1234)
+    rec = ExtractionRecord(
+        converged=True,
+        stop_reason="deterministic",
+        iterations=3,
+        n_states=4,
+        n_inputs=2,
+        n_outputs=2,
+        is_deterministic=False,
+        history=(last,),
+    )
+    assert rec.stop_text == (
+        "deterministic up to the noise rule: 1,234 events on 7 stochastic (state, input) pairs "
+        "below the split floor"
+    )
+    assert dataclasses.replace(rec, is_deterministic=True).stop_text == "deterministic"
+    assert dataclasses.replace(rec, stop_reason="patience").stop_text == "patience"
+    _, out, summary = smoke
+    ex = json.loads((out / "extraction.json").read_text())
+    shown = summary.stop_text
+    assert shown.startswith(ex["stop_reason"])
+    assert (ex["stop_reason"] == "deterministic" and not ex["is_deterministic"]) == (
+        shown != ex["stop_reason"]
+    )
+    assert f"({shown}) |" in (out / "report.md").read_text()

@@ -125,10 +125,13 @@ def paired_p(a, b) -> float:
     if len(d) < 2:
         return math.nan
     # Zero variance (up to rounding: fold means of equal counts differ in the last bits), where
-    # scipy warns of catastrophic cancellation and returns NaN: t is 0 or ±inf.
+    # scipy warns of catastrophic cancellation and returns NaN. Equal values: p = 1. A constant
+    # nonzero difference leaves the test without a variance to judge it by (t = ±inf on two
+    # folds that differ by the same amount is no evidence): no p, shown as "–" and never
+    # counted significant.
     scale = max(1.0, float(np.abs(d).max()))
     if float(np.ptp(d)) <= 1e-12 * scale:
-        return 1.0 if abs(float(d.mean())) <= 1e-12 * scale else 0.0
+        return 1.0 if abs(float(d.mean())) <= 1e-12 * scale else math.nan
     from scipy.stats import ttest_rel  # lazy: only the k-fold table needs scipy
 
     return float(ttest_rel(x[ok], y[ok]).pvalue)

@@ -147,9 +147,12 @@ def compare_markdown(
                 losses.append(PEERS.label(r.method))
         if ref is None:  # no CrySSMEx row in this mode (a run directory without fold scores)
             continue
+        said = [f"better than {', '.join(wins)}"] if wins else []
+        said += [f"worse than {', '.join(losses)}"] if losses else []
         verdicts.append(
-            f"- {label}: accuracy better than {', '.join(wins) or 'none'}; "
-            f"worse than {', '.join(losses) or 'none'} (p < {_ALPHA}; the rest ties)."
+            f"- {label}: accuracy {'; '.join(said)} (p < {_ALPHA}; the rest ties)."
+            if said
+            else f"- {label}: no significant win or loss in accuracy (p < {_ALPHA})."
         )
     return "\n".join([*lines, "", "Where CrySSMEx wins and loses (accuracy):", "", *verdicts])
 

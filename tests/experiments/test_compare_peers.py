@@ -140,8 +140,12 @@ def test_table_has_every_method_per_mode_and_the_paired_test(fold0, smoke):
         assert row in md
     assert "| outcome | nearest neighbour |" in md and "12.5 (all pushes)" in md
     assert "never sees the poses" in md and "Where CrySSMEx wins and loses" in md
-    # identical folds: every difference is constant, so the verdict is exact (p = 0 or 1)
-    assert "tie (1.000)" in md
+    # identical folds: every difference is constant, so equal rows tie (p = 1) and the others
+    # have no variance to be tested by ("–", never a win or a loss)
+    assert "tie (1.000)" in md and "| – |" in md
+    table = md.split("Where CrySSMEx wins and loses")[0].split("|---|")[1]
+    assert "**wins**" not in table and "loses" not in table
+    assert "no significant win or loss in accuracy" in md and "than none" not in md
 
 
 def test_cli_compare_prints_the_table_of_a_run(smoke, capsys):

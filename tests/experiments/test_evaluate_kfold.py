@@ -225,7 +225,8 @@ def test_aggregate_tests_against_the_best_baseline():
     assert r.accuracy.folds == tuple(ours) and r.n_steps == 40
     assert rec[BASE_MARKOV].baseline and math.isnan(rec[BASE_MARKOV].p_accuracy)
     assert EvalRecord.from_dict(r.to_dict()) == r
-    assert paired_p([1.0, 2.0], [0.5, 1.5]) == 0.0 and paired_p([1.0, 2.0], [1.0, 2.0]) == 1.0
+    # a constant nonzero difference has no variance to test by: no p (not p = 0, "significant")
+    assert math.isnan(paired_p([1.0, 2.0], [0.5, 1.5])) and paired_p([1.0, 2.0], [1.0, 2.0]) == 1.0
     assert math.isnan(paired_p([1.0], [0.0]))
     # equal up to rounding (fold means of equal counts): no scipy precision warning, p = 1
     assert paired_p([0.1 + 0.2, 0.3, 0.7], [0.3, 0.1 + 0.2, 0.7]) == 1.0

@@ -383,8 +383,8 @@ def simulate(
     warning per reason and listed in ``Dataset.excluded``.
 
     ``devices``: MJX devices to deal the batches to (default all ``jax.devices()``).
-    ``progress``: tqdm bar over the pushes simulated (a top-up round adds to its total, an
-    action out of reach leaves it), updated per batch.
+    ``progress``: tqdm bar over the pushes simulated, updated per batch (an action out of reach
+    leaves its total); a top-up round that replaces excluded draws has a bar of its own.
     """
     if not isinstance(config, ScenarioConfig):
         raise ValueError(
@@ -418,9 +418,11 @@ def simulate(
                 more = order[taken : taken + want - got]  # the next draws replace the excluded
                 taken += len(more)
                 drawn.append(more)
-                if bar is not None:  # the bar counts the pushes simulated, top-ups included
-                    bar.total += len(more)
-                    bar.refresh()
+                if bar is not None:  # a bar of its own: the first one ends at its total
+                    from tqdm.auto import tqdm
+
+                    bar.close()
+                    bar = tqdm(total=len(more), desc="simulate (replacing excluded)", unit="push")
                 extra = grid[more]
                 nf = max(n_frames, *(fps[s] for s in set(extra.speed.tolist())))
                 parts.append(_simulate_round(config, extra, nf, batch, devices, bar))

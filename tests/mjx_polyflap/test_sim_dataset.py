@@ -176,18 +176,29 @@ def test_unreachable_actions_excluded_with_warning(tmp_path):
     assert back.excluded == ds.excluded and len(back) == 0
 
 
-def test_sample_holds_exactly_n_admissible_pushes_and_warns_once():
+def test_sample_holds_exactly_n_admissible_pushes_and_warns_once(capsys):
     """mode "sample" draws from the admissible actions: (11, *, 110) jam the polyflap against the
     arm's base, and seed 0's first 5 draws of this sub-grid hit them three times in a row (two
     top-up rounds); the dataset still holds 5 pushes, the first 5 admissible of the seeded order,
-    and one warning names all 3 excluded actions."""
+    and one warning names all 3 excluded actions. Each round has a progress bar of its own whose
+    total never changes, so no bar reads 5/5 and then 5/6."""
+    import re
+
     from mjx_polyflap._actions import sample_order
 
     actions = mp.ActionConfig(mode="sample", positions=(11,), angles=(100, 110, 120), n=5, seed=0)
     cfg = mp.ScenarioConfig(actions=actions, simulation=mp.SimConfig(backend="mujoco", n_threads=2))
     with pytest.warns(UserWarning) as caught:
-        ds = mp.simulate(cfg, progress=False)
+        ds = mp.simulate(cfg, progress=True)
     assert len(caught) == 1, [str(w.message) for w in caught]
+    bars: dict[str, set[int]] = {}
+    for desc, done, total in re.findall(
+        r"(simulate[^:]*): .*?(\d+)/(\d+)", capsys.readouterr().err
+    ):
+        assert int(done) <= int(total)
+        bars.setdefault(desc, set()).add(int(total))
+    assert bars["simulate"] == {5} and all(len(t) == 1 for t in bars.values()), bars
+    assert "simulate (replacing excluded)" in bars
     msg = str(caught[0].message)
     assert "3 pushes pressed the polyflap" in msg and "holds 5 of the n=5 pushes" in msg
     jammed = [(11, 1, 110), (11, 2, 110), (11, 0, 110)]

@@ -179,10 +179,11 @@ def run_fold(
     # Always through cx.extract: after a kill it resumes from the fold's checkpoints (at once when
     # the extraction had finished), and the machine it returns is in the fold's (normalised)
     # units, which is what its sequences are in; machine.json gets the normaliser for users.
+    # Numbered from 0, as the run directory's folds/<k>/, summary.json and the figures number them.
     what = (
-        f"fold {fold.index + 1}/{config.evaluation.folds}"
+        f"fold {fold.index} of 0..{config.evaluation.folds - 1}"
         if fold.kind == "pushes"
-        else f"{fold.kind} fold {fold.index + 1} ({fold.group})"
+        else f"{fold.kind} fold {fold.index} ({fold.group})"
     )
     log(f"evaluate: {what}, {len(train_idx)} training pushes")
     result = _extract(config, fd.train, rd / name / "checkpoints", hook)

@@ -32,7 +32,7 @@ from pathlib import Path
 
 from experiments._jax_cache import enable_compilation_cache
 from experiments.cluster import cluster
-from experiments.config import ConfigError, load_table
+from experiments.config import SHIPPED_CONFIGS, ConfigError, load_table
 from experiments.rank import rank_run
 from experiments.report.compare import compare_run
 from experiments.report.results import ResultsError, write_results
@@ -40,7 +40,7 @@ from experiments.report.summary import summary_text
 from experiments.rundir import RunDirError
 from experiments.runner import default_run_dir, load, run
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+CONFIG_DIR = SHIPPED_CONFIGS
 COMMANDS = ("run", "rank", "compare", "results")
 DEBUG = "--debug"
 EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 2, 1, 130

@@ -815,6 +815,10 @@ def with_defaults(stored: Mapping[str, Any], defaults: Mapping[str, Any]) -> dic
     return out
 
 
+# The configs shipped with the project (``python -m experiments --list``).
+SHIPPED_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
 def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") -> list[str]:
     """Dotted keys whose values differ between two plain config dicts (sorted)."""
     keys = sorted(set(a) | set(b))

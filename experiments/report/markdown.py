@@ -13,9 +13,9 @@ from __future__ import annotations
 import collections
 import dataclasses
 import importlib.metadata
+import json
 import math
 import platform
-import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -23,7 +23,14 @@ import numpy as np
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
-from experiments.config import ExperimentConfig
+from experiments.config import (
+    SHIPPED_CONFIGS,
+    ConfigError,
+    ExperimentConfig,
+    canonical_json,
+    config_diff,
+    load_config,
+)
 from experiments.evaluate import (
     LOOKUPS,
     METHOD_MACHINE,
@@ -733,12 +740,34 @@ def split_tables_markdown(
     return lines
 
 
-def _description(config: ExperimentConfig, n_pushes: int) -> str:
-    """The config's description with its count of sampled actions from the run's own config
-    (a ``--set actions.n=30`` run of a "90 sampled actions" config says 30)."""
-    a = config.actions
-    own = f"{a.n} sampled actions" if a.mode == "sample" else f"{n_pushes} {a.mode} actions"
-    return re.sub(r"\b\d+ sampled actions\b", own, config.description)
+def _description(config: ExperimentConfig) -> str:
+    """The config's description, and where the run's settings differ from the shipped config
+    that description was written for (``--set`` overrides: a ``--set actions.n=30`` run of a
+    "90 sampled actions" config names ``actions.n = 30``), so the text never claims settings the
+    run did not use. A config of the user's own (no shipped config of its name and
+    description) keeps its description as it is."""
+    text = config.description
+    shipped = SHIPPED_CONFIGS / f"{config.name}.toml"
+    if not text or not shipped.is_file():
+        return text
+    try:
+        base = load_config(shipped)
+    except ConfigError:
+        return text
+    if base.description != text:
+        return text
+    ours, theirs = json.loads(canonical_json(config)), json.loads(canonical_json(base))
+    keys = config_diff(ours, theirs)
+    if not keys:
+        return text
+
+    def value(tree: dict, key: str) -> str:
+        for part in key.split("."):
+            tree = tree.get(part, "<absent>") if isinstance(tree, dict) else "<absent>"
+        return json.dumps(tree)
+
+    changed = ", ".join(f"`{k}` = {value(ours, k)} (the config: {value(theirs, k)})" for k in keys)
+    return f"{text}\n\nThis run differs from `configs/{shipped.name}` in {changed}."
 
 
 def _markdown(
@@ -762,7 +791,7 @@ def _markdown(
         return [f"![{alt}]({name})", "", f"*{figs[name].caption}*", ""]
 
     timings, notes = rd.timings, summary.notes
-    lines = [f"# {config.name}", "", _description(config, len(dataset.actions)), ""]
+    lines = [f"# {config.name}", "", _description(config), ""]
     lines += [
         "## Result beside the paper",
         "",

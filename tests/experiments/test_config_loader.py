@@ -347,14 +347,22 @@ def test_configs_that_cannot_run_are_refused_before_simulating(tmp_path, overrid
         load_config(p, overrides)
 
 
-def test_the_report_description_counts_the_runs_own_sampled_actions():
-    """A ``--set actions.n=30`` run of the paper config (its description: "90 sampled actions")
-    says 30 in its report."""
+def test_the_report_description_names_the_runs_own_overrides(tmp_path):
+    """A ``--set actions.n=30 --set encoding.angle="bin"`` run of the paper config (its
+    description: "90 sampled actions", "input = (speed, time step)") names both overrides beside
+    the description; the shipped config itself, and a config of the user's own, keep theirs."""
     from experiments.report.markdown import _description
 
     paper = ROOT / "configs" / "paper.toml"
     assert "90 sampled actions" in load_config(paper).description
-    text = _description(load_config(paper, ["actions.n=30"]), 30)
-    assert "30 sampled actions" in text and "90" not in text
-    listed = load_config(ROOT / "configs" / "smoke.toml")
-    assert _description(listed, 6) == listed.description
+    text = _description(load_config(paper, ["actions.n=30", 'encoding.angle="bin"']))
+    assert text.startswith(load_config(paper).description)
+    assert "This run differs from `configs/paper.toml` in `actions.n` = 30 (the config: 90), "
+    assert "`actions.n` = 30 (the config: 90)" in text
+    assert '`encoding.angle` = "bin" (the config: "none")' in text
+    for name in ("paper.toml", "smoke.toml"):
+        shipped = load_config(ROOT / "configs" / name)
+        assert _description(shipped) == shipped.description
+    own = tmp_path / "paper.toml"  # the shipped name, a description of the user's own
+    own.write_text('name = "paper"\ndescription = "mine"\n[actions]\nmode = "sample"\nn = 12\n')
+    assert _description(load_config(own)) == "mine"

@@ -78,7 +78,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run (or resume) a config: experiment, sweep, active, compare")
-    r.add_argument("config", nargs="?", help="TOML config file, e.g. configs/paper.toml")
+    r.add_argument(
+        "config",
+        nargs="?",
+        help="TOML config file, e.g. configs/paper.toml, or a shipped config's name (paper; --list)",
+    )
     r.add_argument(
         "--out",
         type=Path,
@@ -160,14 +164,32 @@ def list_configs(directory: Path = CONFIG_DIR) -> list[tuple[str, str]]:
     return out
 
 
+def config_path(arg: str) -> Path:
+    """The config file ``arg`` names: the path itself where it exists, else the shipped config
+    of that name (``paper``, ``paper.toml``), so ``--list``'s names work from any directory."""
+    path = Path(arg)
+    if path.exists():
+        return path
+    for shipped in (CONFIG_DIR / arg, CONFIG_DIR / f"{arg}.toml"):
+        if path.name == arg and shipped.is_file():
+            return shipped
+    return path  # load() names it in its one-line error
+
+
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the working directory where it lies below it, else absolute."""
+    rel = os.path.relpath(path)
+    return str(path) if rel.startswith("..") else rel
+
+
 def _run(args: argparse.Namespace) -> int:
     if args.list:
         for name, desc in list_configs():
-            print(f"configs/{name:<24} {desc}")
+            print(f"{_shown_path(CONFIG_DIR / name):<32} {desc}")
         return 0
     if not args.config:
         _parser().error("a config file is required (or --list)")
-    config = load(args.config, args.overrides)
+    config = load(config_path(args.config), args.overrides)
     with cluster(args.workers, args.scheduler) as executor:
         out = args.out or default_run_dir(config)
         summary = run(config, out, force=args.force, executor=executor)

@@ -618,10 +618,15 @@ class ExperimentConfig:
 # --------------------------------------------------------------------------- files and overrides
 
 
+# The configs shipped with the project (``python -m experiments --list``).
+SHIPPED_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
 def load_table(path: str | Path) -> dict[str, Any]:
     """Read a TOML file with its ``extends`` chain resolved; errors are ConfigErrors naming the file.
 
-    ``extends = "paper.toml"`` (a path relative to the file) starts from that file's table and
+    ``extends = "paper.toml"`` (a path relative to the file, else the shipped config of that
+    name, so a config of one's own anywhere can start from one) starts from that file's table and
     merges this file's keys over it: a table merges key by key (recursively), any other value
     replaces the inherited one. The result holds no ``extends`` key.
     """
@@ -653,6 +658,14 @@ def _load_table(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     if not isinstance(parent, str):
         raise ConfigError(f"{path}: extends: expected a file name (string), got {describe(parent)}")
     base_path = (path.parent / parent).resolve()
+    shipped = SHIPPED_CONFIGS / parent
+    if not base_path.exists() and Path(parent).name == parent and shipped.is_file():
+        base_path = shipped.resolve()  # a shipped config's name, from a file anywhere
+    if not base_path.is_file():
+        raise ConfigError(
+            f"{path}: extends = {parent!r}: no file {base_path} (a path relative to {path.name}, "
+            "or a shipped config's name: python -m experiments --list)"
+        )
     if base_path in chain or base_path == path.resolve():
         raise ConfigError(f"{path}: extends {parent!r} makes a cycle")
     base = _load_table(base_path, (*chain, path.resolve()))
@@ -813,10 +826,6 @@ def with_defaults(stored: Mapping[str, Any], defaults: Mapping[str, Any]) -> dic
         elif isinstance(out[k], Mapping) and isinstance(v, Mapping):
             out[k] = with_defaults(out[k], v)
     return out
-
-
-# The configs shipped with the project (``python -m experiments --list``).
-SHIPPED_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 
 def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") -> list[str]:

@@ -279,8 +279,27 @@ def test_extends_merges_tables_key_by_key(tmp_path):
     with pytest.raises(ConfigError, match="cycle"):
         load_config(tmp_path / "a.toml")
     (tmp_path / "c.toml").write_text('extends = "missing.toml"\n')
-    with pytest.raises(ConfigError, match=r"missing\.toml"):
+    with pytest.raises(ConfigError, match=r"c\.toml: extends = 'missing\.toml': no file"):
         load_config(tmp_path / "c.toml")
+
+
+def test_extends_and_the_command_line_find_shipped_configs_from_anywhere(tmp_path, monkeypatch):
+    """A config of one's own outside configs/ can extend a shipped config by its name (the
+    empty-file error suggests exactly that), and the command line takes a shipped config's
+    name, so the names --list prints work from any directory."""
+    from experiments.__main__ import config_path, list_configs
+
+    mine = tmp_path / "mine.toml"
+    mine.write_text('extends = "smoke.toml"\nname = "mine"\n')
+    c = load_config(mine)
+    assert c.name == "mine" and c.actions == load_config(ROOT / "configs" / "smoke.toml").actions
+    monkeypatch.chdir(tmp_path)
+    for arg in ("smoke", "smoke.toml"):
+        assert config_path(arg) == ROOT / "configs" / "smoke.toml"
+    assert config_path("mine.toml") == Path("mine.toml")  # a file here comes first
+    assert config_path("nope.toml") == Path("nope.toml")  # load() names it in its error
+    assert config_path("sub/smoke.toml") == Path("sub/smoke.toml")  # a path is never redirected
+    assert {n for n, _ in list_configs()} >= {"smoke.toml", "paper.toml"}
 
 
 def test_literal_modes_name_the_allowed_values(tmp_path):

@@ -162,6 +162,13 @@ def _encoding_text(config: ExperimentConfig, ev: EventsRecord, rows: Sequence[Ev
                 else "."
             )
         )
+    elif n_obs and one > n_obs / 2:
+        lines.append(
+            f"Most input symbols ({100.0 * one / n_obs:.0f} %) occur in one push only: at them the "
+            "machine is close to a lookup table and knows little about an unseen push. The "
+            "others recur across pushes, and where one is followed by different outputs the "
+            "states have to carry the difference."
+        )
     else:
         lines.append(
             "Symbols recur across pushes, so one symbol can be followed by different outputs in "

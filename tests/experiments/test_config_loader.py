@@ -385,3 +385,26 @@ def test_the_report_description_names_the_runs_own_overrides(tmp_path):
     own = tmp_path / "paper.toml"  # the shipped name, a description of the user's own
     own.write_text('name = "paper"\ndescription = "mine"\n[actions]\nmode = "sample"\nn = 12\n')
     assert _description(load_config(own)) == "mine"
+
+
+def test_the_report_says_how_many_input_symbols_recur():
+    """The encoding paragraph follows the run's counts: every symbol in one push, most of them
+    (the 67 % of a smoke run with the angle in the symbol), or symbols that recur."""
+    from types import SimpleNamespace
+
+    from experiments.report.markdown import _encoding_text
+
+    config = load_config(ROOT / "configs" / "smoke.toml")
+
+    def text(one, observed=42):
+        ev = SimpleNamespace(
+            n_inputs_observed=observed,
+            n_symbols_in_one_push_only=one,
+            n_input_symbols=100,
+            mean_pushes_per_symbol=2.0,
+        )
+        return _encoding_text(config, ev, [])
+
+    assert "Every input symbol occurs in one push only" in text(42)
+    assert "Most input symbols (67 %) occur in one push only" in text(28)
+    assert "Symbols recur across pushes" in text(5) and "Most" not in text(5)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import difflib
 import gc
 import os
 import signal
@@ -228,13 +229,32 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     return f"warning: {message}\n"
 
 
+def _misspelt_command(word: str) -> None:
+    """A usage error for a first argument that is no config and reads like a command ("rnak"),
+    instead of taking it for a config file and failing on the next argument."""
+    if not word or word.startswith("-") or config_path(word).exists():
+        return
+    close = difflib.get_close_matches(word, COMMANDS, n=1)
+    if close and not word.endswith(".toml"):
+        _parser().error(
+            f"unknown command {word!r} (did you mean {close[0]!r}?); commands: "
+            f"{', '.join(COMMANDS)}, or a config file"
+        )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = DEBUG in argv
     argv = [a for a in argv if a != DEBUG]
     if not argv or argv[0] not in (*COMMANDS, "-h", "--help"):
+        _misspelt_command(argv[0] if argv else "")
         argv = ["run", *argv]  # the short form: python -m experiments CONFIG ...
     args = _parser().parse_args(argv)
+    if args.command == "rank" and args.out is not None and args.out.suffix.lower() != ".png":
+        _parser().error(
+            f"rank --out {args.out}: the ranking's picture is a PNG; give a name "
+            "ending in .png (its CSV and JSON are written beside it)"
+        )
     enable_compilation_cache()
     command = {
         "run": _run,

@@ -311,6 +311,17 @@ def test_a_bad_flag_value_is_a_usage_error(reference):
     _clean(r.stderr)
 
 
+def test_a_misspelt_command_and_a_rank_picture_that_is_no_png_are_usage_errors(tmp_path):
+    """ "rnak RUN" names the unknown command and the one meant (it was taken for a config file
+    and failed on RUN), and ``rank --out x.txt`` is refused before anything is written (it wrote
+    a PNG named x.txt)."""
+    r = run_main(["rnak", str(tmp_path)])
+    assert r.returncode == 2 and "unknown command 'rnak' (did you mean 'rank'?)" in r.stderr
+    r = run_main(["rank", str(tmp_path), "--out", str(tmp_path / "x.txt")])
+    assert r.returncode == 2 and "ending in .png" in r.stderr and not (tmp_path / "x.txt").exists()
+    _clean(r.stderr)
+
+
 def test_the_extraction_bar_counts_iterations_and_ends_on_the_stop_reason(monkeypatch):
     """No total (an extraction stops long before max_iterations); the count is the iteration,
     also when resumed past the first; the last line names the stop reason."""

@@ -87,6 +87,21 @@ _PACKAGES = (
 )
 # What a report-only config change removes so that the report is redone.
 REPORT_FILES = ("summary.json", "report.md", "report.html")
+# Everything else the report stage may draw or write: removed before a report is redone, so a
+# figure the new settings leave out (report.render_frame = false) does not outlive its report.
+DRAWN_FILES = (
+    "iterations.png",
+    "outcomes.png",
+    "frame.png",
+    "push.gif",
+    "states.json",
+    "machine.dot",
+    "machine.png",
+    "machine.svg",
+    "gallery.png",
+    "gallery",
+    "forecast_*.png",
+)
 STAGE_ORDER = ("simulate", "events", "extract", "evaluate", "report")
 
 
@@ -184,6 +199,7 @@ def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tup
     returns (files, reused)."""
     if rd.exists(*REPORT_FILES):
         return list(rd.read_json("summary.json")["files"]), True
+    rd.remove(*(p.name for pattern in DRAWN_FILES for p in rd.path.glob(pattern)))
     rep = config.report
     files: list[str] = [
         "config.json",

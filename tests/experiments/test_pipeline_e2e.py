@@ -156,6 +156,11 @@ def test_report_only_change_redoes_the_report_only(smoke, tmp_path):
     assert (copy / "machine.json").read_bytes() == (out / "machine.json").read_bytes()
     with Image.open(copy / "iterations.png") as a, Image.open(out / "iterations.png") as b:
         assert a.size[0] < b.size[0]
+    # the figures the new settings leave out are gone with the old report, the rest redrawn
+    assert (out / "frame.png").exists() and (out / "push.gif").exists()
+    assert not (copy / "frame.png").exists() and not (copy / "push.gif").exists()
+    for f in json.loads((copy / "summary.json").read_text())["files"]:
+        assert (copy / f).exists(), f
 
 
 def test_force_starts_over(smoke, tmp_path):

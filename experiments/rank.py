@@ -212,11 +212,11 @@ def plot_grid(
         im = ax.imshow(
             img,
             aspect="auto",
-            origin="upper",
+            origin="lower",  # position 0 at the bottom, as in the report's outcomes.png
             cmap="viridis",
             vmin=0.0,
             vmax=max(vmax, 1e-9),
-            extent=(59.5, 120.5, 17.5, -0.5),
+            extent=(59.5, 120.5, -0.5, 17.5),
         )
         tsel = sel & trained
         ax.scatter(
@@ -233,8 +233,11 @@ def plot_grid(
             ax.set_yticks(range(18))
             ax.set_yticklabels([f"{i}: {n}" for i, n in enumerate(POSITION_NAMES)], fontsize=7)
             ax.set_ylabel("start position")
-        if np.any(tsel):
-            ax.legend(loc="lower right", fontsize=7)
+    if np.any(trained):  # below the panels, where it covers no action
+        from matplotlib.lines import Line2D
+
+        dot = Line2D([], [], color="red", marker="o", ls="", markersize=3, label="trained on")
+        fig.legend(handles=[dot], loc="lower left", fontsize=8, frameon=False)
     fig.subplots_adjust(top=0.84 if "\n" in title else 0.9)  # the title above the panels'
     fig.colorbar(im, ax=list(axes), label="action uncertainty (nats)")
     fig.suptitle(title or "Action uncertainty over the grid")

@@ -96,10 +96,11 @@ def plot_outcomes(dataset: mp.Dataset, path: Path, dpi: int = 110) -> Figure:
         [f"{p} {('F', 'B')[p // 9]}{'LCT'[(p % 9) // 3]}{'lmr'[p % 3]}" for p in range(18)],
         fontsize=6,
     )
-    axes[0].set_ylabel("start position (F/B front/back, L/C/T height, l/m/r side)")
+    axes[0].set_ylabel("start position")
     handles = [Patch(color=c, label=n) for c, n in zip(OUTCOME_COLOURS, mp.OUTCOMES, strict=True)]
     handles.append(Patch(facecolor="white", edgecolor="k", label="not simulated"))
     fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8)
+    fig.text(0.01, 0.01, "positions: F/B front/back, L/C/T height, l/m/r side", fontsize=7)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     record = save_figure(fig, path)
     plt.close(fig)

@@ -240,7 +240,7 @@ def test_sigkill_during_simulation_and_extraction_resumes_to_the_same_machine(sm
     assert not (out / "extraction.json").exists(), "the kill should land inside extraction"
     # and once more inside the k-fold evaluation: fold 0 scored, fold 1 extracting (the hook's
     # 2 s per iteration keeps the kill inside it)
-    run_and_kill([], env, _first_seen("evaluate: fold 2/", 0.5), python_args=slow)
+    run_and_kill([], env, _first_seen("evaluate: fold 1 of", 0.5), python_args=slow)
     assert (out / "extraction.json").is_file() and (out / "folds/0/scores.json").is_file()
     assert not (out / "folds/1/scores.json").exists(), "the kill should land inside fold 1"
 

@@ -41,7 +41,6 @@ from experiments.report.summary import summary_text
 from experiments.rundir import RunDirError
 from experiments.runner import default_run_dir, load, run
 
-CONFIG_DIR = SHIPPED_CONFIGS
 COMMANDS = ("run", "rank", "compare", "results")
 DEBUG = "--debug"
 EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 2, 1, 130
@@ -153,7 +152,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def list_configs(directory: Path = CONFIG_DIR) -> list[tuple[str, str]]:
+def list_configs(directory: Path = SHIPPED_CONFIGS) -> list[tuple[str, str]]:
     """(file name, description line) of every shipped config (``extends`` resolved)."""
     out = []
     for path in sorted(directory.glob("*.toml")):
@@ -171,7 +170,7 @@ def config_path(arg: str) -> Path:
     path = Path(arg)
     if path.exists():
         return path
-    for shipped in (CONFIG_DIR / arg, CONFIG_DIR / f"{arg}.toml"):
+    for shipped in (SHIPPED_CONFIGS / arg, SHIPPED_CONFIGS / f"{arg}.toml"):
         if path.name == arg and shipped.is_file():
             return shipped
     return path  # load() names it in its one-line error
@@ -186,7 +185,7 @@ def _shown_path(path: Path) -> str:
 def _run(args: argparse.Namespace) -> int:
     if args.list:
         for name, desc in list_configs():
-            print(f"{_shown_path(CONFIG_DIR / name):<32} {desc}")
+            print(f"{_shown_path(SHIPPED_CONFIGS / name):<32} {desc}")
         return 0
     if not args.config:
         _parser().error("a config file is required (or --list)")

@@ -503,10 +503,14 @@ def _pm(s: Stat) -> str:
     return f"{s.mean:.3f}" if math.isnan(s.sd) else f"{s.mean:.3f} ± {s.sd:.3f}"
 
 
+def _p_value(p: float) -> str:
+    """A p-value as the tables print it: 3 decimals, small ones in scientific notation, "–"
+    where there is no test."""
+    return _fmt(p, 3) if not math.isfinite(p) or p >= 1e-3 else f"{p:.1e}"
+
+
 def _p(name: str, p: float) -> str:
-    if not name:
-        return ""
-    return f"{name}: {_fmt(p, 3) if not math.isfinite(p) or p >= 1e-3 else f'{p:.1e}'}"
+    return f"{name}: {_p_value(p)}" if name else ""
 
 
 def evaluation_markdown(
@@ -745,7 +749,7 @@ def split_tables_markdown(
                 if ours is not None and method != METHOD_MACHINE and n_folds >= 2:
                     pv = paired_p(r.accuracy.folds, ours.accuracy.folds)
                     if math.isfinite(pv):
-                        cell += f" (p {_fmt(pv, 3) if pv >= 1e-3 else f'{pv:.1e}'})"
+                        cell += f" (p {_p_value(pv)})"
                 cells.append(cell)
             name = f"**{method}**" if method == METHOD_MACHINE else label(method)
             lines.append(f"| {name} | " + " | ".join(cells) + " |")

@@ -404,11 +404,15 @@ def simulate(
     n_frames = max((fps[s] for s in set(actions.speed.tolist())), default=1)
     # One MJX batch size for every round of a sample, so top-up rounds reuse the first compile.
     batch = batch_size(np.bincount(actions.speed, minlength=3), config.simulation.chunk_size)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(actions), desc="simulate", unit="push")
+    def new_bar(total: int, desc: str):
+        if not progress:
+            return None
+        from tqdm.auto import tqdm  # lazy: only with a bar
+
+        return tqdm(total=total, desc=desc, unit="push")
+
+    bar = new_bar(len(actions), "simulate")
     parts = []
     try:
         parts.append(_simulate_round(config, actions, n_frames, batch, devices, bar))
@@ -419,10 +423,8 @@ def simulate(
                 taken += len(more)
                 drawn.append(more)
                 if bar is not None:  # a bar of its own: the first one ends at its total
-                    from tqdm.auto import tqdm
-
                     bar.close()
-                    bar = tqdm(total=len(more), desc="simulate (replacing excluded)", unit="push")
+                    bar = new_bar(len(more), "simulate (replacing excluded)")
                 extra = grid[more]
                 nf = max(n_frames, *(fps[s] for s in set(extra.speed.tolist())))
                 parts.append(_simulate_round(config, extra, nf, batch, devices, bar))

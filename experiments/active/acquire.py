@@ -46,6 +46,7 @@ from scipy.special import digamma
 
 import cryssmex_jax as cx
 from experiments.evaluate import state_backoff
+from experiments.evaluate.forward import point
 from experiments.evaluate.outcome import LabelSets
 
 __all__ = [
@@ -92,7 +93,7 @@ def action_uncertainty(
         state_probs, mass = p.state_probs, p.mass
     else:
         q0 = np.asarray(machine.quantize(np.ascontiguousarray(starts)), np.int64)
-        b0 = sets.start(np.eye(machine.n_states)[q0])
+        b0 = sets.start(point(q0, machine.n_states))
         crossed = sets.crossed(machine.transitions)
         _, state_probs, mass = cx.forward(crossed, b0, xs, n_outputs=machine.n_outputs)
     b_t = state_probs[rows, length - 1]  # [N, Q] normalised belief after the last step

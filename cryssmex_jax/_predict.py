@@ -85,6 +85,13 @@ class PredictResult:
         """int64[N, T]: argmax output per step (ties to the lowest index), -1 at no mass."""
         return np.where(self.mass > 0, np.argmax(self.output_probs, axis=-1), -1)
 
+    def uncertainty(self, inputs: np.ndarray) -> np.ndarray:
+        """float64[N] nats: the module docstring's ``U`` of these predictions over the steps of
+        ``inputs`` int[N, T] that are not padding (:func:`action_uncertainty` without a second
+        pass, for a caller that needs the prediction too)."""
+        valid = np.asarray(inputs).reshape(self.mass.shape) >= 0
+        return _uncertainty(self.output_probs, self.mass, valid, self.output_probs.shape[-1])
+
 
 def _pose(state_probs: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     """[..., S] x [S, D] -> [..., D]; states without a centroid are dropped and the rest renormalised."""
@@ -182,6 +189,4 @@ def action_uncertainty(
     (``"no_mass"`` to rank actions with new symbols).
     """
     sv, xs = _batch(start_vectors, inputs)
-    xs = check_symbols(machine.transitions, xs, unseen)
-    p = predict(machine, sv, xs, pose=False, unseen=unseen)
-    return _uncertainty(p.output_probs, p.mass, xs >= 0, machine.n_outputs)
+    return predict(machine, sv, xs, pose=False, unseen=unseen).uncertainty(xs)

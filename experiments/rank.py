@@ -180,7 +180,7 @@ def grid_uncertainty(
     sv = start_states(dataset, config.events, actions)
     pred = cx.predict(machine, sv, inputs, pose=False, unseen="no_mass")
     p_o, sets = _outcome_table(machine, config, dataset)
-    u = action_uncertainty(machine, sv, inputs, p_o, sets)
+    u = action_uncertainty(machine, sv, inputs, p_o, sets, prediction=pred)
     return GridUncertainty(
         position=np.asarray(actions.start_position, dtype=np.int64),
         speed=np.asarray(actions.speed, dtype=np.int64),

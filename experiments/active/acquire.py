@@ -76,20 +76,25 @@ def action_uncertainty(
     inputs: np.ndarray,
     p_o: np.ndarray,
     sets: LabelSets | None = None,
+    prediction: cx.PredictResult | None = None,
 ) -> np.ndarray:
     """``U`` (module docstring) of N candidates: starts float[N, D], inputs int[N, T] (-1 padding),
     p_o float[Q, O] the ``outcome_table`` of the training pushes -> float64[N] nats. With
     ``sets`` (the ``"label_set"`` outcome readout, ``evaluate.outcome``) ``p_o`` is the table
     [Q · n, O] over (final state, label set) and the open loop runs over the machine crossed
-    with that monitor (its outputs and masses are the machine's own)."""
+    with that monitor (its outputs and masses are the machine's own). ``prediction``: the
+    caller's ``cx.predict(machine, starts, inputs, pose=False, unseen="no_mass")``, if it has
+    one (else it is made here)."""
     xs = np.asarray(inputs, np.int64)
     length = (xs >= 0).sum(axis=1)
     if np.any(length == 0):
         raise ValueError("action_uncertainty: a candidate has no input step")
-    u_y = cx.action_uncertainty(machine, starts, xs, unseen="no_mass") / length
+    p = prediction
+    if p is None:
+        p = cx.predict(machine, starts, xs, pose=False, unseen="no_mass")
+    u_y = p.uncertainty(xs) / length
     rows = np.arange(len(xs))
     if sets is None:
-        p = cx.predict(machine, starts, xs, pose=False, unseen="no_mass")
         state_probs, mass = p.state_probs, p.mass
     else:
         q0 = np.asarray(machine.quantize(np.ascontiguousarray(starts)), np.int64)

@@ -101,6 +101,7 @@ def test_batched_matches_slow_reference_on_random_machine():
         inputs[i, : lengths[i]] = rng.integers(0, n_inputs + 1, size=lengths[i])  # n_inputs: unseen
     p = cx.predict(m, starts, inputs, unseen="no_mass")
     u = cx.action_uncertainty(m, starts, inputs, unseen="no_mass")
+    np.testing.assert_array_equal(p.uncertainty(inputs), u)  # the same rule, one pass
     for i in range(n):
         ti = lengths[i]
         out_ref, st_ref, mass_ref = slow_predict(m, starts[i], inputs[i, :ti])

@@ -141,6 +141,10 @@ def test_action_uncertainty_rule():
     assert u[3] == pytest.approx(0.0 + log_o)  # outputs known, final state not in the table
     with pytest.raises(ValueError, match="no input step"):
         action_uncertainty(machine, starts[:1], np.array([[-1, -1]]), table)
+    given = cx.predict(machine, starts, inputs, pose=False, unseen="no_mass")
+    np.testing.assert_array_equal(
+        action_uncertainty(machine, starts, inputs, table, None, given), u
+    )
 
 
 def test_action_uncertainty_over_the_labels_shown():
@@ -160,6 +164,8 @@ def test_action_uncertainty_over_the_labels_shown():
     starts = np.array([[-1.0, 0.0], [1.0, 0.0]])
     inputs = np.array([[0, 0, -1], [0, 0, 0]])
     u = action_uncertainty(machine, starts, inputs, p_o, sets)
+    given = cx.predict(machine, starts, inputs, pose=False, unseen="no_mass")
+    np.testing.assert_array_equal(action_uncertainty(machine, starts, inputs, p_o, sets, given), u)
     # q0: y1 twice, labels {1}, outcome 2 surely. q1, three steps of y1 or y3: {1} 1/8 -> outcome
     # 0, {1, 3} 3/4 -> outcome 1, {3} 1/8 (no training push ends with it: counted as unknown).
     h = -(1 / 7) * math.log(1 / 7) - (6 / 7) * math.log(6 / 7)

@@ -668,7 +668,7 @@ def split_verdict(rows: Sequence[EvalRecord]) -> str:
         if not math.isfinite(p):
             sig = "no test"
         else:
-            sig = ("significant" if p < ALPHA else "not significant") + f", p {_fmt(p, 3)}"
+            sig = ("significant" if p < ALPHA else "not significant") + f", p {_p_value(p)}"
         if best is ours and ours.accuracy.mean > other.accuracy.mean:
             wins += 1
             parts.append(

@@ -103,7 +103,8 @@ def test_results_doc_has_one_table_per_split_and_names_the_winner(run_dir, tmp_p
     text = out.read_text()
     pushes, starts = text.split("### start_positions")
     assert "### pushes" in pushes and "| **CrySSMEx** |" in pushes and "| **CrySSMEx** |" in starts
-    assert "one step: Markov 0.913 ahead of **CrySSMEx** 0.610 (significant" in pushes
+    # p 1.2e-04, as the table prints it (not rounded to "0.000")
+    assert "one step: Markov 0.913 ahead of **CrySSMEx** 0.610 (significant, p 1.2e-04)" in pushes
     assert "open loop: **CrySSMEx** 0.750 ahead of Markov 0.523" in starts
     assert "CrySSMEx has the best mean in 1 of 1 modes" in starts
     assert "p is optimistic" in text

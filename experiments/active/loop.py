@@ -33,6 +33,7 @@ from experiments.active.pool import (
 )
 from experiments.active.stats import (
     CURVE_METRICS,
+    RARE_OUTCOMES,
     REFERENCE,
     curves_of,
     paired_tests,
@@ -72,8 +73,6 @@ __all__ = [
     "summarise",
 ]
 
-# The outcome classes whose log-likelihood is its own curve: the rare consequences of a push.
-RARE_OUTCOMES = ("tilted", "flipped")
 # Every number of a round record (the curves' keys; extract_seconds is timing, not a result).
 CURVE_KEYS = (
     *CURVE_METRICS,
@@ -526,6 +525,6 @@ def summarise(
         files=("summary.json", "report.md", "learning_curves.png", "curves/", "active/"),
     )
     plot_curves(curves, tests, a.horizon, rd, "learning_curves.png", config.report.dpi)
-    rd.write_text("report.md", report_markdown(config, pool, summary))
+    rd.write_text("report.md", report_markdown(config, summary, pool.dataset))
     rd.write_json("summary.json", summary.to_dict())
     return summary

@@ -24,6 +24,7 @@ __all__ = [
     "CURVE_METRICS",
     "FEWER_TARGET",
     "PAIRED_TEST",
+    "RARE_OUTCOMES",
     "REFERENCE",
     "curves_of",
     "holm",
@@ -33,6 +34,8 @@ __all__ = [
 ]
 
 ALPHA = 0.05
+# The outcome classes whose log-likelihood is its own curve: the rare consequences of a push.
+RARE_OUTCOMES = ("tilted", "flipped")
 FEWER_TARGET = 0.30  # the reference's final score with >= 30 % fewer pushes
 REFERENCE = "stratified"
 PAIRED_TEST = "paired t-test over seeds (scipy.stats.ttest_rel, two-sided)"

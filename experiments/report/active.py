@@ -3,21 +3,25 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from experiments.active.stats import ALPHA, CORRECTION, CURVE_METRICS, PAIRED_TEST, REFERENCE
+import mjx_polyflap as mp
+from experiments.active.stats import (
+    ALPHA,
+    CORRECTION,
+    CURVE_METRICS,
+    PAIRED_TEST,
+    RARE_OUTCOMES,
+    REFERENCE,
+)
 from experiments.config import ExperimentConfig
 from experiments.evaluate import PROB_FLOOR
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
 from experiments.summary import ActiveSummary
 
-if TYPE_CHECKING:
-    from experiments.active.pool import ActivePool
-
-__all__ = ["curve_file", "metric_label", "plot_curves", "report_markdown"]
+__all__ = ["curve_file", "metric_label", "pick_mix", "plot_curves", "report_markdown"]
 
 # The band of every curve: the 95 % interval of the mean over seeds (normal approximation).
 BAND_Z = 1.96
@@ -106,8 +110,54 @@ def _split_text(config: ExperimentConfig) -> str:
     return f"a seeded {share:.0%} of the pushes"
 
 
-def report_markdown(config: ExperimentConfig, pool: ActivePool, summary: ActiveSummary) -> str:
-    """report.md of an active-learning run: per score its figure and table side by side."""
+def pick_mix(dataset: mp.Dataset, picks: dict[str, dict[str, list[list[int]]]]) -> list[str]:
+    """A table of what each strategy picked, every round of every seed pooled (``picks``:
+    ``ActiveSummary.picks``, indices into the pool ``dataset``), against the whole pool: the
+    share of rare outcomes (:data:`RARE_OUTCOMES`), the spread of a seed's push angles and the
+    start positions its picks cover (means over the seeds), and the share of each speed. Does a strategy seek out the
+    rare consequences, or spread its pushes wider than the pool is spread?"""
+    outcome = np.asarray(dataset.outcome, np.int64)
+    angle = np.asarray(dataset.actions.angle, np.float64)
+    start = np.asarray(dataset.actions.start_position, np.int64)
+    speed = np.asarray(dataset.actions.speed, np.int64)
+    rare = np.isin(outcome, [mp.OUTCOMES.index(o) for o in RARE_OUTCOMES])
+    n_speeds = int(speed.max(initial=0)) + 1
+
+    def row(name: str, groups: list[np.ndarray]) -> str:
+        every = np.concatenate(groups)
+        shares = np.bincount(speed[every], minlength=n_speeds) / max(len(every), 1)
+        spread = np.mean([angle[g].std() for g in groups])
+        starts = np.mean([len(np.unique(start[g])) for g in groups])
+        return (
+            f"| {name} | {len(every) / len(groups):.0f} | {rare[every].mean():.1%} | "
+            f"{spread:.1f} | {starts:.1f} | {' / '.join(f'{v:.2f}' for v in shares)} |"
+        )
+
+    lines = [
+        "## What each strategy picked (every round of every seed)",
+        "",
+        "A seed picks among the pushes it did not hold out; the spread of the angles and the "
+        "start positions covered are a seed's own, averaged over the seeds.",
+        "",
+        f"| strategy | pushes per seed | {' or '.join(RARE_OUTCOMES)} | sd of the angle (°) | "
+        f"start positions | speeds {' / '.join(map(str, range(n_speeds)))} |",
+        "|---|---|---|---|---|---|",
+    ]
+    for strategy, seeds in picks.items():
+        groups = [
+            np.concatenate([np.asarray(r, np.int64) for r in rounds]) for rounds in seeds.values()
+        ]
+        if groups and sum(map(len, groups)):
+            lines.append(row(strategy, groups))
+    lines.append(row("the pool", [np.arange(len(outcome))]))
+    return lines
+
+
+def report_markdown(
+    config: ExperimentConfig, summary: ActiveSummary, dataset: mp.Dataset | None = None
+) -> str:
+    """report.md of an active-learning run: per score its figure and table side by side, and
+    with the pool's ``dataset`` what each strategy picked (:func:`pick_mix`)."""
     a, ev = config.active, config.evaluation
     h = a.horizon
     cv = summary.curves
@@ -117,7 +167,7 @@ def report_markdown(config: ExperimentConfig, pool: ActivePool, summary: ActiveS
         "",
         config.description or "",
         "",
-        f"Pool: {len(pool)} simulated pushes (the `[actions]` selection, simulated once; a pick is "
+        f"Pool: {summary.n_pool} simulated pushes (the `[actions]` selection, simulated once; a pick is "
         f"a lookup of its recorded push). Held out per seed: {_split_text(config)} "
         f"({summary.n_held_out} pushes for the first seed); {a.initial_pushes} pushes start the "
         f"training set; both the same for every strategy of a seed. Then {a.rounds} rounds add "
@@ -184,6 +234,8 @@ def report_markdown(config: ExperimentConfig, pool: ActivePool, summary: ActiveS
                 else f"{v['n_pushes']} ({v['fewer']:.0%} fewer)"
             )
         lines.append("| " + " | ".join(row) + " |")
+    if dataset is not None:
+        lines += ["", *pick_mix(dataset, summary.picks)]
     diag = ("one_step_log_likelihood_raw", "one_step_zero_probability", "n_states")
     lines += ["", "## Diagnostics (mean ± sd over seeds)", ""]
     lines.append("| pushes | strategy | " + " | ".join(metric_label(m, h) for m in diag) + " |")

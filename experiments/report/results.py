@@ -195,6 +195,22 @@ def _floats(obj: Any, key: str = "") -> Any:
     return math.nan if obj is None and key in ("mean", "sd", "p") else obj
 
 
+def _pool(path: Path):
+    """The active run's stored pool (for the table of what each strategy picked), or ``None``
+    where the run directory holds none."""
+    import mjx_polyflap as mp
+
+    pool = path / "active" / "pool.npz"
+    if not pool.is_file():
+        return None
+    try:
+        return mp.load_dataset(pool)
+    except ValueError as e:
+        raise ResultsError(
+            f"{e} (rerun the run's config on it to simulate the pool again)"
+        ) from None
+
+
 def _active(path: Path) -> list[str]:
     from experiments.report.active import report_markdown
     from experiments.summary import ActiveSummary
@@ -212,7 +228,7 @@ def _active(path: Path) -> list[str]:
             "comparison": _floats(d["comparison"]),
         }
     )
-    text = report_markdown(config, range(summary.n_pool), summary)  # the pool only by its size
+    text = report_markdown(config, summary, _pool(path))
     body = text.splitlines()[4:]  # after the title and the description, which the stamp gives
     lines = [f"## Active learning: {config.name} (`{path.name}`)", ""]
     lines += _stamp(

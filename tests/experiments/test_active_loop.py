@@ -127,6 +127,10 @@ def test_two_rounds_run_and_write_everything(reference):
     assert "## Result" in report and "| pushes | strategy |" in report
     assert "information_gain − stratified" in report and "Target" in report
     assert "Holm" in report
+    # what each strategy picked: 2 pushes per seed (one round of 2), and the whole pool's mix
+    assert "| stratified | 2 | " in report and f"| the pool | {len(pool.actions)} | " in report
+    rare = np.isin(pool.outcome, [mp.OUTCOMES.index("tilted"), mp.OUTCOMES.index("flipped")])
+    assert f"| the pool | {len(pool.actions)} | {rare.mean():.1%} | " in report
     summary_file = json.loads((out / "summary.json").read_text())
     assert summary_file["picks"] == json.loads(json.dumps(summary.picks))
 

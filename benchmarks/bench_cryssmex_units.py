@@ -5,8 +5,8 @@ and a run measures mostly the load when other jobs share the cores. This one tim
 calls (best of a few) on fixed inputs, so two checkouts run at the same time under the same load
 give a fair ratio:
 
-    git archive BASE | tar -x -C /tmp/base
-    PYTHONPATH=/tmp/base .venv/bin/python benchmarks/bench_cryssmex_units.py split_count &
+    base=$(mktemp -d) && git archive BASE | tar -x -C "$base"
+    PYTHONPATH="$base" .venv/bin/python benchmarks/bench_cryssmex_units.py split_count &
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_cryssmex_units.py split_count
 
 (the script imports cryssmex_jax from ``PYTHONPATH``, the synthetic events and nothing else

@@ -91,10 +91,10 @@ def map_units(
     from tqdm.auto import tqdm
 
     tag = uuid.uuid4().hex[:8]
+    # Absolute: a worker started in another directory reads the same run directory.
+    where = str(Path(run_dir).absolute())
     futures = [
-        executor.submit(
-            _timed, fn, config, str(run_dir), u, key=f"{fn.__name__}-{u}-{tag}", pure=False
-        )
+        executor.submit(_timed, fn, config, where, u, key=f"{fn.__name__}-{u}-{tag}", pure=False)
         for u in units
     ]
     try:

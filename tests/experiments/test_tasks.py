@@ -112,6 +112,20 @@ def test_worker_without_the_run_directory_names_the_path(tmp_path, smoke, client
         map_units(fold_unit, config, missing, [0], executor=client)
 
 
+def _run_dir_of(config, run_dir, unit):
+    return str(run_dir)
+
+
+@pytest.mark.cluster
+def test_tasks_get_the_run_directory_as_an_absolute_path(tmp_path, client, monkeypatch):
+    """A worker started in another directory (a cluster's) must find a relative --out."""
+    monkeypatch.chdir(tmp_path)
+    assert (
+        map_units(_run_dir_of, None, "runs/x", [0, 1], executor=client)
+        == [str(tmp_path / "runs" / "x")] * 2
+    )
+
+
 @pytest.mark.cluster
 def test_driver_lock_refuses_a_second_run_on_the_directory(tmp_path, smoke, client):
     config, _, _ = smoke

@@ -28,7 +28,8 @@ IterationHook = Callable[[cx.IterationRecord], None]
 
 def progress_bar(config: ExperimentConfig, hook: IterationHook | None):
     """The extraction's bar: a count of iterations (it stops when no split helps, long before
-    ``max_iterations``), the states and remaining entropy, and the stop reason at the end."""
+    ``max_iterations``), the states and remaining entropy, and at the end the stop reason as
+    the report says it (``ExtractionRecord.stop_text``)."""
     bar = tqdm(desc="extract", unit="it", file=sys.stderr, dynamic_ncols=True)
 
     def progress(rec: cx.IterationRecord) -> None:
@@ -41,7 +42,8 @@ def progress_bar(config: ExperimentConfig, hook: IterationHook | None):
         if result is not None:
             bar.n = result.iterations
             bar.set_postfix_str(
-                f"|Q|={result.machine.n_states}, stopped: {result.stop_reason}", refresh=False
+                f"|Q|={result.machine.n_states}, stopped: {ExtractionRecord.of(result).stop_text}",
+                refresh=False,
             )
         bar.close()
 

@@ -331,9 +331,18 @@ def test_the_extraction_bar_counts_iterations_and_ends_on_the_stop_reason(monkey
     progress, close = extract_stage.progress_bar(extract_stage.ExperimentConfig(), seen.append)
     for i in (3, 4):
         progress(cx.IterationRecord(i, i + 1, 1.0, 2.0, 0))
-    machine = types.SimpleNamespace(n_states=5)
-    close(types.SimpleNamespace(machine=machine, iterations=4, stop_reason="no split possible"))
+    machine = types.SimpleNamespace(n_states=5, n_inputs=2, n_outputs=2, is_deterministic=False)
+    history = (cx.IterationRecord(4, 5, 1.0, 2.0, n_nondeterministic=3, n_noise=40),)
+
+    def result(reason):
+        return cx.ExtractResult(machine, True, reason, history, iterations=4)
+
+    close(result("no split possible"))
     last = err.getvalue().replace("\r", "\n").strip().splitlines()[-1]
     assert last.startswith("extract: 4it") and "/" not in last.split("[")[0], last
     assert "|Q|=5, stopped: no split possible" in last
     assert [r.iteration for r in seen] == [3, 4]
+    # "deterministic" with stochastic pairs left below the split floor says so, as the report does
+    extract_stage.progress_bar(extract_stage.ExperimentConfig(), None)[1](result("deterministic"))
+    last = err.getvalue().replace("\r", "\n").strip().splitlines()[-1]
+    assert "stopped: deterministic up to the noise rule: 40 events on 3 stochastic" in last

@@ -50,21 +50,22 @@ def short_value(v: Any) -> str:
 
 
 def _table_all(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
-    """One line per combination of a stages = "all" sweep."""
+    """One line per combination of a stages = "all" sweep: the machine's held-out fold means
+    open loop and one step (reset to the observed pose), the baselines' open loop."""
     cols = [
         "run",
         *sweep.keys,
-        "|X| alphabet",
-        "|X| observed",
+        "input symbols",
+        "input symbols observed",
         "symbols in 1 push",
         "iterations",
         "states",
         "converged",
-        "held-out acc.",
+        "open-loop acc.",
         "per-input acc.",
         "majority acc.",
         "unseen-symbol steps",
-        "held-out log-lik.",
+        "open-loop log-lik.",
         "one-step acc.",
         "one-step no-mass",
     ]
@@ -92,9 +93,14 @@ def _table_all(sweep: Sweep, rows: Sequence[dict[str, Any]]) -> str:
 
 
 def _markdown_table(cols: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """A Markdown table: the header ``cols``, then one line per row of values (``str`` of each)."""
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(v) for v in vals) + " |" for vals in rows]
+    """A Markdown table: the header ``cols``, then one line per row of values (``str`` of each),
+    with any ``|`` in a cell escaped so that every line has the delimiter row's cells."""
+
+    def line(vals: Sequence[Any]) -> str:
+        return "| " + " | ".join(str(v).replace("|", "\\|") for v in vals) + " |"
+
+    lines = [line(cols), "|" + "---|" * len(cols)]
+    lines += [line(vals) for vals in rows]
     return "\n".join(lines)
 
 

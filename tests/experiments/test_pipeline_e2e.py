@@ -300,7 +300,7 @@ def test_sweep_runs_every_combination_in_one_process_simulating_once(smoke, tmp_
     assert [r["encoding.position"] for r in rows] == [False, True]
     assert rows[0]["n_inputs"] < rows[1]["n_inputs"]
     table = (out / "sweep.md").read_text()
-    assert "held-out acc." in table and "|X| observed" in table
+    assert "open-loop acc." in table and "input symbols observed" in table
     # the table's columns are the fold means of the run's k-fold records, keyed (method, mode)
     recs = result.runs[0].evaluation
     for col, method, mode in (

@@ -4,6 +4,7 @@ one simulation per physics reused across symbols, resumable, rows = the extracti
 import dataclasses
 import hashlib
 import json
+import re
 
 import numpy as np
 import pytest
@@ -91,3 +92,47 @@ def test_extract_sweep_grid_aggregates_and_resumes(smoke, tmp_path, monkeypatch)
     again = run_sweep(load_sweep(_write(tmp_path, _GRID)), out)
     assert [r["n_states"] for r in again.rows] == [r["n_states"] for r in rows]
     assert np.all([r["extract_seconds"] > 0 for r in rows])
+
+
+def _cells(line: str) -> int:
+    """The cells of a Markdown table line: its unescaped pipes, less one."""
+    return len(re.findall(r"(?<!\\)\|", line)) - 1
+
+
+def _table_rows_match_the_delimiter(table: str) -> None:
+    lines = [ln for ln in table.splitlines() if ln.startswith("|")]
+    delim = next(ln for ln in lines if set(ln) <= set("|-"))
+    assert all(_cells(ln) == _cells(delim) for ln in lines), table
+
+
+def test_sweep_tables_have_as_many_cells_per_row_as_the_delimiter():
+    from types import SimpleNamespace
+
+    from experiments.report.sweep import sweep_table
+
+    row = {
+        "run": "00",
+        "seed": "a|b",
+        "n_input_symbols": 24,
+        "n_inputs": 14,
+        "one_push_fraction": 0.5,
+        "iterations": 5,
+        "n_states": 4,
+        "converged": False,
+        "stop_reason": "budget",
+        "accuracy": 0.625,
+        "per_input_accuracy": 0.5,
+        "majority_accuracy": 0.25,
+        "unseen_input_fraction": 0.0,
+        "log_likelihood_per_step": -1.0,
+        "n_events": 100,
+        "extract_seconds": 1.0,
+    }
+    every = SimpleNamespace(stages="all", keys=("seed",), aggregate=None)
+    table = sweep_table(every, [row])
+    _table_rows_match_the_delimiter(table)
+    assert "| open-loop acc. |" in table and "| one-step acc. |" in table
+    extract = SimpleNamespace(stages="extract", keys=("seed", "merge"), aggregate="merge")
+    both = sweep_table(extract, [{**row, "merge": m} for m in ("support", "output")])
+    for part in both.split("Every run:"):
+        _table_rows_match_the_delimiter(part)

@@ -44,6 +44,7 @@ from experiments.report.figures import Figure, pyplot, save_figure
 from experiments.report.states import StateInfo, label_key, visit_order
 
 __all__ = [
+    "EDGE_SHARE",
     "MAIN_EDGES",
     "MAIN_SHARE",
     "RARE",
@@ -58,6 +59,9 @@ __all__ = [
     "main_edges",
 ]
 
+# What an edge q -> q' between distinct states is drawn by (width, opacity) and labelled with:
+# the share of the events leaving q that go to q' (Edge.leave; the self-loop's p(q|q) is ↺).
+EDGE_SHARE = "p(q′ | leaving q)"
 # An edge that takes less than this share of the events leaving its state is "rare": thin,
 # dashed, faded, and left out of Graphviz's ranking so that it does not bend the left-to-right
 # reading. Measured on the paper run's machine (seed 0, 32 states): 89 of its 272 edges between
@@ -226,8 +230,9 @@ def automaton_dot(
     fallen: float,
 ) -> str:
     """Graphviz text of the drawn states: ranks by time of first entry (left to right), nodes with
-    description and (Moore) outputs on entry, edges weighted by p(q'|q) with rare ones faded and
-    left out of the ranking (``constraint=false``)."""
+    description and (Moore) outputs on entry, edges weighted and labelled by p(q' | leaving q)
+    (the self-loop by p(q|q)) with rare ones faded and left out of the ranking
+    (``constraint=false``)."""
     from experiments.report.states import short_text
 
     sset = set(states)
@@ -544,8 +549,10 @@ def draw_automaton(
             else ""
         )
     )
+    # no line break inside the definition (textwrap breaks at ASCII spaces only)
+    share = EDGE_SHARE.replace(" ", "\u00a0")
     legend = (
-        f"{reading}; edge width ~ p(q' | leaving q)"
+        f"{reading}; p on an edge q → q′ and its width = {share}"
         + ("" if big else f", dashed < {RARE:g}")
         + "; ↺ p(q|q); thick ring = resting state"
     )

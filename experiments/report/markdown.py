@@ -47,6 +47,7 @@ from experiments.evaluate import (
 from experiments.events import resting_state
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.report.automaton import (
+    EDGE_SHARE,
     automaton_dot,
     draw_automaton,
     drawn_states,
@@ -856,7 +857,9 @@ def _markdown(
         "## Automaton",
         "",
         f"{n_states} states; the resting pose quantizes to q{initial}. {reading} "
-        f"(`[report] automaton`). Edge width and opacity grow with p(q'|q). Graphviz source: "
+        f"(`[report] automaton`). Edge width, opacity and the p written on an edge q → q′ are "
+        f"{EDGE_SHARE}, the share of the events leaving q that go to q′; ↺ under a state is "
+        "its self-loop's p(q|q). Graphviz source: "
         "`machine.dot`; the states' descriptions, poses and statistics: `states.json`; reload "
         "the machine with `cx.Machine.from_json`.",
         "",

@@ -302,11 +302,12 @@ def test_a_big_machine_draws_each_states_main_edges_only(smoke_states):
 @pytest.mark.parametrize("kind", ["moore", "mealy"])
 def test_the_automaton_title_is_inside_the_picture(smoke_states, tmp_path, monkeypatch, kind):
     _, machine, infos = smoke_states
-    boxes = []
+    boxes, texts = [], []
     save = automaton.save_figure
 
     def spy(fig, path, **kw):
         boxes.append((fig.axes[0].title.get_window_extent(fig.canvas.get_renderer()), fig.bbox))
+        texts.append(fig.axes[0].title.get_text())
         return save(fig, path, **kw)
 
     monkeypatch.setattr(automaton, "save_figure", spy)
@@ -328,6 +329,23 @@ def test_the_automaton_title_is_inside_the_picture(smoke_states, tmp_path, monke
     )
     title, canvas = boxes[0]
     assert canvas.x0 <= title.x0 and title.x1 <= canvas.x1 and title.y1 <= canvas.y1
+    # the edges are drawn and labelled by where a push goes when it leaves q, and say so
+    text = " ".join(texts[0].replace("\u00a0", " ").split())
+    assert f"p on an edge q → q′ and its width = {automaton.EDGE_SHARE}" in text
+    labels = [
+        automaton._edge_text(e, kind)
+        for e in edges
+        if e.q != e.q2 and e.leave >= automaton.LABELLED
+    ]
+    shares = {f"{e.leave:.2f}" for e in edges if e.q != e.q2}
+    assert all(lab.rsplit(" ", 1)[1] in shares for lab in labels)
+
+
+def test_the_report_says_what_the_automatons_edges_show(smoke):
+    _, out, _ = smoke
+    report = (out / "report.md").read_text()
+    assert f"the p written on an edge q → q′ are {automaton.EDGE_SHARE}, the share of" in report
+    assert "p(q|q)" in report
 
 
 def test_layouts(smoke_states, monkeypatch):

@@ -16,6 +16,8 @@ from pathlib import Path
 
 from experiments.config import CompareConfig
 from experiments.evaluate import (
+    BASE_NEAREST,
+    LOOKUPS,
     METHOD_MACHINE,
     MODE_NEXT_STATE,
     MODE_TRAINING,
@@ -28,7 +30,7 @@ from experiments.evaluate import (
 from experiments.peers import ENCODINGS, PEERS
 from experiments.rundir import RunDir, RunDirError
 
-__all__ = ["PEER_METHODS", "compare_markdown", "compare_run", "has_peers"]
+__all__ = ["PEER_METHODS", "SIZE_NOTE", "compare_markdown", "compare_run", "has_peers", "size_text"]
 
 PEER_METHODS = tuple(PEERS)  # the peers' rows' method: their registry keys
 _ALPHA = 0.05  # the verdict's significance level (two-sided paired test over the folds)
@@ -45,10 +47,26 @@ def _pm(mean: float, sd: float, digits: int = 3) -> str:
     return f"{mean:.{digits}f}" if not math.isfinite(sd) else f"{mean:.{digits}f} ± {sd:.{digits}f}"
 
 
-def _size(r: EvalRecord) -> str:
+# Methods that keep the training pushes themselves: no machine, no size.
+_NO_SIZE = (*LOOKUPS, BASE_NEAREST)
+# What the size cells (:func:`size_text`) count, per method.
+SIZE_NOTE = (
+    "*Size*: the states of CrySSMEx's and IOAlergia's machines and of a baseline's machine over "
+    "its targets (majority and per-symbol: one; persistence and Markov, whose state is the "
+    "previous target: the number of targets plus one), the parameters and hidden units of a "
+    "recurrent network; fold means. – for the lookups and the nearest neighbour, which keep the "
+    "training pushes and have no size."
+)
+
+
+def size_text(r: EvalRecord) -> str:
+    """A record's size cell (:data:`SIZE_NOTE`): "n params (h units)" for a network, "n states"
+    for a machine, "–" for a method without a size."""
+    if r.method in _NO_SIZE or not math.isfinite(r.n_states.mean):
+        return "–"
     if "n_parameters" in r.details:
         return f"{r.details['n_parameters']:,.0f} params ({r.n_states.mean:.0f} units)"
-    return "–" if not math.isfinite(r.n_states.mean) else f"{r.n_states.mean:.1f} states"
+    return f"{r.n_states.mean:.1f} states"
 
 
 def _seconds(r: EvalRecord, timings: Mapping[str, float]) -> str:
@@ -93,7 +111,7 @@ def compare_markdown(
 ) -> str:
     """Markdown: one table, per mode (and per results table, when there are several: the mode
     is then prefixed with its split) every method with accuracy, log-likelihood per step,
-    no-mass fraction (mean ± sd over folds), size (states or parameters), learning time, and
+    no-mass fraction (mean ± sd over folds), size (:func:`size_text`), learning time, and
     CrySSMEx's paired test against it (:data:`experiments.evaluate.PAIRED_TEST`): "wins" /
     "loses" at p < 0.05, else "tie". Then one line per mode saying where CrySSMEx wins and loses.
     Next state and training are left out (no peer has them)."""
@@ -116,7 +134,7 @@ def compare_markdown(
         "observed state to reset to). The recurrent network reads the same normalised state "
         "vector, the motor features and its previous label; forecast, open loop and outcome feed "
         "its own predictions back. Learning time: seconds per fold (CrySSMEx: the extraction "
-        "from all pushes, timings.json).",
+        "from all pushes, timings.json). " + SIZE_NOTE,
         "",
         "| mode | method | setting | accuracy | log-lik./step | smoothed log-lik. | no-mass "
         "| size | learning s | vs CrySSMEx acc. (p) | vs CrySSMEx log-lik. (p) "
@@ -137,7 +155,7 @@ def compare_markdown(
                 f"| {label} | {name} | {_setting(r)} | {_pm(r.accuracy.mean, r.accuracy.sd)} "
                 f"| {_pm(r.log_likelihood.mean, r.log_likelihood.sd, 2)} "
                 f"| {_pm(r.log_likelihood_smoothed.mean, r.log_likelihood_smoothed.sd, 2)} "
-                f"| {_pm(r.no_mass_fraction.mean, math.nan)} | {_size(r)} | {_seconds(r, timings)} "
+                f"| {_pm(r.no_mass_fraction.mean, math.nan)} | {size_text(r)} | {_seconds(r, timings)} "
                 f"| {va} {f'({_p(pa)})' if _p(pa) else ''} | {vl} {f'({_p(pl)})' if _p(pl) else ''} "
                 f"| {vs} {f'({_p(ps)})' if _p(ps) else ''} |"
             )

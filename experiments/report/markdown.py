@@ -56,7 +56,7 @@ from experiments.report.automaton import (
     graphviz_positions,
     machine_edges,
 )
-from experiments.report.compare import compare_markdown, has_peers
+from experiments.report.compare import SIZE_NOTE, compare_markdown, has_peers, size_text
 from experiments.report.figures import Figure, caption, plot_iterations, plot_outcomes
 from experiments.report.forecasts import PushForecast, held_out_forecasts, plot_forecasts
 from experiments.report.gallery import render_gallery
@@ -560,7 +560,7 @@ def evaluation_markdown(
         lines += ["`[evaluation] folds = 0`: no held-out evaluation, only the training fit.", ""]
     lines += [
         "| mode | method | accuracy | acc. (common steps) | log-lik./step "
-        "| smoothed log-lik. (λ) | no-mass | p accuracy | p log-lik. | p smoothed | states |",
+        "| smoothed log-lik. (λ) | no-mass | p accuracy | p log-lik. | p smoothed | size |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
@@ -574,8 +574,9 @@ def evaluation_markdown(
             f"| {_p(r.versus_accuracy, r.p_accuracy)} "
             f"| {_p(r.versus_log_likelihood, r.p_log_likelihood)} "
             f"| {_p(r.versus_log_likelihood_smoothed, r.p_log_likelihood_smoothed)} "
-            f"| {_fmt(r.n_states.mean, 1)} |"
+            f"| {size_text(r)} |"
         )
+    lines += ["", SIZE_NOTE]
     gap = [r for r in records if "unseen_pair" in r.details]
     for r in gap:
         d = r.details

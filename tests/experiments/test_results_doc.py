@@ -163,3 +163,37 @@ def test_sweep_section_is_the_sweep_table_stamped_from_its_first_run(run_dir, tm
     assert "## sweep smoke (`fake-sweep`)" in text and "commit `0123456789ab`" in text
     assert "| 00 | 0 | 24 | 14 | 50 % | 5 | 4 | yes | 0.625 |" in text
     assert "wall time 4.0 s; 1 runs" in text
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in line.strip().strip("|").split("|")]
+
+
+def test_size_column_says_what_each_method_counts_and_dashes_the_lookups(run_dir):
+    import dataclasses
+
+    from experiments.evaluate import BASE_PERSISTENCE, LOOKUP_PUSH_K1, label
+    from experiments.report.compare import SIZE_NOTE, compare_markdown
+    from experiments.report.markdown import evaluation_markdown
+
+    size = {METHOD_MACHINE: 4.0, "lstm": 64.0, BASE_PERSISTENCE: 6.0, LOOKUP_PUSH_K1: 0.0}
+    records = [
+        dataclasses.replace(
+            _record(m, MODE_ONE_STEP, [0.6, 0.62, 0.61]),
+            n_states=Stat.of([n] * 3),
+            details={"n_parameters": 17_000.0} if m == "lstm" else {},
+        )
+        for m, n in size.items()
+    ]
+    events = EventsRecord.from_dict(json.loads((run_dir / "events.json").read_text()))
+    report = "\n".join(evaluation_markdown(load_config(SMOKE), events, records))
+    for md in (report, compare_markdown(records)):
+        rows = [ln for ln in md.splitlines() if ln.startswith("|")]
+        head, delim, body = _cells(rows[0]), _cells(rows[1]), [_cells(ln) for ln in rows[2:]]
+        assert set(delim) == {"---"} and all(len(r) == len(delim) == len(head) for r in body)
+        assert "size" in head and "states" not in head
+        sizes = {r[1].strip("*"): r[head.index("size")] for r in body}
+        assert sizes[METHOD_MACHINE] == "4.0 states" and sizes[BASE_PERSISTENCE] == "6.0 states"
+        assert sizes["LSTM"] == "17,000 params (64 units)"
+        assert sizes.get(label(LOOKUP_PUSH_K1), sizes.get(LOOKUP_PUSH_K1)) == "–"
+        assert SIZE_NOTE in md

@@ -710,9 +710,10 @@ def split_tables_markdown(
     lines = ["## Results per split", ""]
     lines += [
         "Accuracy per method (rows) and mode (columns), mean ± sd over the folds of each split; "
-        f"p: {PAIRED_TEST} of the method against CrySSMEx over the folds. The folds share "
-        "most of their training pushes, so the fold values are not independent and p is "
-        "optimistic. Lookups: " + "; ".join(f"`{k}` = {label(k)}" for k in LOOKUPS) + ".",
+        f"p: {PAIRED_TEST} of the method against CrySSMEx over the folds (how far the folds' "
+        "training sets overlap: under each table's title). Lookups: "
+        + "; ".join(f"`{k}` = {label(k)}" for k in LOOKUPS)
+        + ".",
         "",
     ]
     groups = {}
@@ -729,6 +730,9 @@ def split_tables_markdown(
             lines += ["Folds: " + "; ".join(groups[table]) + ".", ""]
         if n_folds < 2:
             lines += [f"{n_folds} fold: no paired test over folds is possible.", ""]
+        else:
+            overlap = _overlap_text(ev, table, n_folds)
+            lines += [overlap, ""] if overlap else []
         head = [
             "forecast to end"
             if m == "forecast" and h is None
@@ -767,6 +771,51 @@ def split_tables_markdown(
             lines += ["", split_verdict(rows)]
         lines.append("")
     return lines
+
+
+def _fold_tests(ev: EventsRecord, table: str) -> list[set[int]]:
+    """The held-out pushes of each fold of results table `table` (``ev.folds`` for "pushes",
+    the ``test`` of ``ev.splits`` for the others; [] where they are not recorded)."""
+    if table == "pushes":
+        return [set(f) for f in ev.folds]
+    tests = [d.get("test") for d in ev.splits if d["table"] == table]
+    return [set(t) for t in tests] if tests and all(t is not None for t in tests) else []
+
+
+def _overlap_text(ev: EventsRecord, table: str, k: int) -> str:
+    """How much the training sets of the `k` folds of `table` share, and what that means for the
+    paired test: disjoint (k = 2 folds partitioning the pushes), else the mean share of a
+    fold's training pushes that another fold trains on too ((k - 2)/(k - 1) for k equal folds
+    partitioning the pushes, the "pushes" table). "" where the folds are not recorded."""
+    tests = _fold_tests(ev, table)
+    if len(tests) != k:
+        if table != "pushes":
+            return ""
+        share = (k - 2) / (k - 1)  # a seeded k-fold partition of the pushes
+    else:
+        every = set(ev.train).union(*tests)
+        trains = [every - t for t in tests]
+        share = float(
+            np.mean(
+                [
+                    len(a & b) / max(len(a), 1)
+                    for i, a in enumerate(trains)
+                    for j, b in enumerate(trains)
+                    if i != j
+                ]
+            )
+        )
+    if share == 0:
+        return (
+            f"The {k} folds' training sets share no pushes, and neither do their test sets "
+            "(each fold trains on the other's test pushes)."
+            if k == 2
+            else f"The {k} folds' training sets share no pushes."
+        )
+    return (
+        f"Two training sets of the {k} folds share {100 * share:.0f} % of their pushes (mean over "
+        "the pairs), so the fold values are not independent and p is optimistic."
+    )
 
 
 def _description(config: ExperimentConfig) -> str:

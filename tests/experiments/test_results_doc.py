@@ -197,3 +197,40 @@ def test_size_column_says_what_each_method_counts_and_dashes_the_lookups(run_dir
         assert sizes["LSTM"] == "17,000 params (64 units)"
         assert sizes.get(label(LOOKUP_PUSH_K1), sizes.get(LOOKUP_PUSH_K1)) == "–"
         assert SIZE_NOTE in md
+
+
+@pytest.mark.parametrize(
+    ("folds", "splits", "said"),
+    [
+        # 2 folds partitioning the pushes: each trains on the other's test set
+        (((0, 1), (2, 3)), (), "The 2 folds' training sets share no pushes, and neither do"),
+        # 4 equal folds: (k - 2)/(k - 1) of a training set is in another
+        (((0,), (1,), (2,), (3,)), (), "Two training sets of the 4 folds share 67 % of"),
+        # 2 held-out groups that leave the rest trained by both: not disjoint
+        (
+            (),
+            tuple(
+                {"kind": "angle_bands", "index": i, "group": g, "table": "angle_extrapolation"}
+                | {"test": [i * 3]}
+                for i, g in enumerate(("low", "high"))
+            ),
+            "Two training sets of the 2 folds share 67 % of",
+        ),
+    ],
+)
+def test_fold_overlap_is_stated_for_the_folds_of_the_run(run_dir, folds, splits, said):
+    import dataclasses
+
+    from experiments.report.markdown import split_tables_markdown
+
+    events = EventsRecord.from_dict(json.loads((run_dir / "events.json").read_text()))
+    events = dataclasses.replace(events, folds=folds, splits=splits)
+    table = "angle_extrapolation" if splits else "pushes"
+    k = len(folds or splits)
+    records = [
+        _record(m, MODE_ONE_STEP, [0.5 + 0.01 * i for i in range(k)], table)
+        for m in (METHOD_MACHINE, BASE_MARKOV)
+    ]
+    text = " ".join(split_tables_markdown(records, events))
+    assert said in text
+    assert ("p is optimistic" in text) == ("share no pushes" not in said)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import stats
 
 import mjx_polyflap as mp
 from experiments.active.stats import (
@@ -21,10 +22,26 @@ from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
 from experiments.summary import ActiveSummary
 
-__all__ = ["curve_file", "metric_label", "pick_mix", "plot_curves", "report_markdown"]
+__all__ = [
+    "band_halfwidth",
+    "curve_file",
+    "metric_label",
+    "pick_mix",
+    "plot_curves",
+    "report_markdown",
+]
 
-# The band of every curve: the 95 % interval of the mean over seeds (normal approximation).
-BAND_Z = 1.96
+# The band of every curve: this two-sided t-interval of the mean over the seeds.
+BAND_LEVEL = 0.95
+
+
+def band_halfwidth(curve: dict) -> np.ndarray:
+    """Half the :data:`BAND_LEVEL` t-interval of the mean at each point of one strategy's curve
+    (``experiments.active.stats.curves_of``): t_{n-1} quantile x sd / sqrt(n), n the seeds with
+    a value at that point; 0 where fewer than two have one."""
+    n = np.isfinite(np.asarray(curve["per_seed"], float)).sum(axis=0)
+    t = stats.t.ppf(0.5 + BAND_LEVEL / 2, np.maximum(n - 1, 1))
+    return np.where(n > 1, t * np.nan_to_num(np.asarray(curve["sem"], float)), 0.0)
 
 
 def metric_label(metric: str, horizon: int) -> str:
@@ -38,7 +55,8 @@ def metric_label(metric: str, horizon: int) -> str:
         "forecast_log_likelihood": f"forecast h={horizon} log-lik, smoothed (nats/step)",
         "outcome_accuracy": "outcome accuracy",
         "outcome_log_likelihood": "outcome log-lik, smoothed (nats/push)",
-        "rare_outcome_log_likelihood": "rare-outcome (tilted, flipped) log-lik, smoothed",
+        "rare_outcome_log_likelihood": "rare-outcome (tilted, flipped) log-lik, smoothed "
+        "(nats/push)",
         "one_step_no_mass": "one-step no-mass share",
     }.get(metric, metric.replace("_", " "))
 
@@ -51,7 +69,7 @@ def curve_file(metric: str) -> str:
 def _draw(ax, curves: dict, metric: str, tests: dict) -> None:
     for strategy, c in curves[metric].items():
         x, mu = np.array(c["n_pushes"]), np.array(c["mean"], float)
-        band = BAND_Z * np.nan_to_num(np.array(c["sem"], float))
+        band = band_halfwidth(c)
         (line,) = ax.plot(x, mu, marker="o", ms=3, label=strategy)
         ax.fill_between(x, mu - band, mu + band, alpha=0.15, color=line.get_color())
         rows = tests.get(metric, {}).get(strategy, [])
@@ -66,14 +84,14 @@ def plot_curves(
     curves: dict, tests: dict, horizon: int, rd: RunDir, name: str, dpi: int
 ) -> list[str]:
     """One figure per curve metric (``curve_file``) and all of them in ``name``: mean over seeds,
-    the 95 % band of the mean, a star where a strategy beats the reference (corrected test).
-    Returns the files written."""
+    the 95 % t-interval of the mean (:func:`band_halfwidth`), a star where a strategy beats the
+    reference (corrected test). Returns the files written."""
     plt = pyplot()
     (rd / "curves").mkdir(parents=True, exist_ok=True)
     n_seeds = len(next(iter(curves[CURVE_METRICS[0]].values()))["per_seed"])
     note = (
-        f"mean over {n_seeds} seeds, band: 95 % of the mean; * beats {REFERENCE} "
-        f"(Holm-corrected p < {ALPHA})"
+        f"mean over {n_seeds} seeds, band: {100 * BAND_LEVEL:.0f} % t-interval of the mean; "
+        f"* beats {REFERENCE} (Holm-corrected p < {ALPHA})"
     )
     files = []
     for metric in CURVE_METRICS:

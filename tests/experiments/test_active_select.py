@@ -404,3 +404,28 @@ def test_rare_outcome_log_likelihood_scores_only_the_rare_pushes_smoothed():
     raw, _ = rare_outcome_log_likelihood(pred, math.nan, np.array([2, 3]))
     assert raw == pytest.approx((math.log(0.8) + math.log(0.25)) / 2)
     assert math.isnan(rare_outcome_log_likelihood(pred, 0.5, np.array([1]))[0])
+
+
+def test_the_band_is_the_t_interval_of_the_mean_over_the_seeds_with_a_value():
+    from scipy import stats
+
+    from experiments.active.stats import curves_of
+    from experiments.report.active import band_halfwidth, metric_label
+
+    vals = [[0.1, 1.0], [0.2, math.nan], [0.6, 3.0]]  # 3 seeds, 2 budgets; one seed lacks one
+    recs = [
+        [{"n_pushes": n, "metrics": {"m": v}} for n, v in zip((4, 8), seed, strict=True)]
+        for seed in vals
+    ]
+    c = curves_of({"random": recs}, "m")["random"]
+    sd0 = np.std([0.1, 0.2, 0.6], ddof=1)
+    assert band_halfwidth(c) == pytest.approx(
+        [
+            stats.t.ppf(0.975, 2) * sd0 / math.sqrt(3),
+            stats.t.ppf(0.975, 1) * math.sqrt(2) / math.sqrt(2),
+        ]
+    )
+    one = curves_of({"random": recs[:1]}, "m")["random"]
+    assert band_halfwidth(one).tolist() == [0.0, 0.0]  # one seed: no interval
+    assert metric_label("rare_outcome_log_likelihood", 5).endswith("(nats/push)")
+    assert metric_label("outcome_log_likelihood", 5).endswith("(nats/push)")

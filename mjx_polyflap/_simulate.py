@@ -336,12 +336,13 @@ def _simulate_round(config, actions, n_frames, batch, devices, bar):
     }
 
 
+# {pushes} / {are}: "push" / "is" for one excluded action, "pushes" / "are" for several.
 _EXCLUSION_WARNINGS = {
-    "unreachable": "{k} of {n} actions are out of the arm's reach (IK error > {tol} m) and are "
-    "excluded: {which}",
-    "non-finite": "{k} pushes went non-finite and are flagged as failed: {which}",
-    "arm base": "{k} pushes pressed the polyflap more than {base:g} mm into the arm's base "
-    "(jammed by the finger) and are excluded: {which}",
+    "unreachable": "{k} of {n} {actions} {are} out of the arm's reach (IK error > {tol} m) and "
+    "{are} excluded: {which}",
+    "non-finite": "{k} {pushes} went non-finite and {are} flagged as failed: {which}",
+    "arm base": "{k} {pushes} pressed the polyflap more than {base:g} mm into the arm's base "
+    "(jammed by the finger) and {are} excluded: {which}",
 }
 
 
@@ -351,9 +352,13 @@ def _warn_excluded(excluded, n_drawn: int, replaced: str) -> None:
     for reason, template in _EXCLUSION_WARNINGS.items():
         which = [a for a, r in excluded if r == reason]
         if which:
+            one = len(which) == 1
             msg = template.format(
                 k=len(which),
                 n=n_drawn,
+                actions="action" if n_drawn == 1 else "actions",
+                pushes="push" if one else "pushes",
+                are="is" if one else "are",
                 tol=_ik.REACH_TOLERANCE,
                 base=BASE_TOLERANCE * 1e3,
                 which=which,

@@ -263,3 +263,18 @@ def test_a_file_from_before_a_config_field_was_added_loads_and_an_edited_config_
     )
     with pytest.raises(ValueError, match="content hash mismatch"):
         mp.load_dataset(tmp_path / "edited.npz")
+
+
+def test_exclusion_warnings_agree_in_number_with_the_excluded_actions():
+    from mjx_polyflap import _simulate
+
+    one = [((11, 1, 110), "arm base"), ((4, 2, 90), "unreachable"), ((13, 2, 80), "non-finite")]
+    with pytest.warns(UserWarning) as caught:
+        _simulate._warn_excluded(one, 5, "")
+    msgs = " ".join(str(w.message) for w in caught)
+    assert "1 push pressed the polyflap" in msgs and "and is excluded: [(11, 1, 110)]" in msgs
+    assert "1 of 5 actions is out of the arm's reach" in msgs
+    assert "1 push went non-finite and is flagged as failed" in msgs
+    two = [((11, 1, 110), "arm base"), ((11, 2, 110), "arm base")]
+    with pytest.warns(UserWarning, match=r"^2 pushes pressed .* and are excluded"):
+        _simulate._warn_excluded(two, 5, "")

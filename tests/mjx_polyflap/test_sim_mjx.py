@@ -189,7 +189,7 @@ def test_simulate_excludes_failed_pushes(monkeypatch):
         return out
 
     monkeypatch.setattr(_simulate, "run_native", poisoned)
-    with pytest.warns(UserWarning, match=r"1 pushes went non-finite .*\(13, 2, 80\)"):
+    with pytest.warns(UserWarning, match=r"1 push went non-finite and is flagged .*\(13, 2, 80\)"):
         ds = mp.simulate(short_config("mujoco"), progress=False)
     assert len(ds) == 3 and ds.failed == [(13, 2, 80)]
     assert ds.excluded == [((13, 2, 80), "non-finite")]

@@ -126,7 +126,7 @@ def machine_edges(machine: cx.Machine) -> list[Edge]:
 
 
 def drawn_states(infos: Sequence[StateInfo], limit: int, initial: int) -> list[int]:
-    """The ``limit`` most visited states (the resting state always among them), sorted by id."""
+    """The ``limit`` most visited states (the initial state, where most pushes start, always among them), sorted by id."""
     top = visit_order(infos)[:limit]
     if initial not in top and top:
         top = [initial, *top[:-1]]
@@ -554,7 +554,7 @@ def draw_automaton(
     legend = (
         f"{reading}; p on an edge q → q′ and its width = {share}"
         + ("" if big else f", dashed < {RARE:g}")
-        + "; ↺ p(q|q); thick ring = resting state"
+        + "; ↺ p(q|q); thick ring = where most pushes start"
     )
     title = ax.set_title("", fontsize=8.5)
     from matplotlib.colors import TwoSlopeNorm  # lazy: matplotlib is heavy

@@ -44,7 +44,7 @@ from experiments.evaluate import (
     label,
     paired_p,
 )
-from experiments.events import resting_state
+from experiments.events import push_states
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.report.automaton import (
     EDGE_SHARE,
@@ -233,14 +233,14 @@ def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tup
     infos = describe_states(inp.machine, inp.dataset, config, inp.events.train)
     rd.write_json("states.json", states_json(infos))
     files.append("states.json")
-    initial, n_states, hover = _draw_automaton(
+    starts, n_states, hover = _draw_automaton(
         config, rd, inp.machine, inp.dataset, infos, files, notes, add
     )
     _draw_gallery(config, rd, infos, files, notes, add, hover)
     forecasts = _draw_forecasts(config, rd, inp, notes, add)
     files += ["summary.json", "report.md", "report.html"]
     summary = _summary(config, rd, inp, notes, files, figs, infos, forecasts)
-    text = _markdown(config, rd, inp, summary, files, scene, initial, n_states, infos, figs)
+    text = _markdown(config, rd, inp, summary, files, scene, starts, n_states, infos, figs)
     rd.write_text("report.md", text)
     rd.write_text(
         "report.html",
@@ -307,6 +307,27 @@ def _render_scene(
     return i, True
 
 
+def start_counts(machine: cx.Machine, dataset: mp.Dataset, config: ExperimentConfig) -> np.ndarray:
+    """int64 [|Q|]: how many of the dataset's pushes start (their first frame, at rest) in each
+    state of ``machine``."""
+    firsts = [s[0] for s in push_states(dataset, config.events, range(len(dataset)))]
+    q = np.asarray(machine.quantize(np.stack(firsts)), np.int64)  # raw units: the machine
+    return np.bincount(q, minlength=int(machine.n_states))  # holds its normaliser
+
+
+def _start_text(starts: np.ndarray, listed: int = 5) -> str:
+    """Where the pushes start, for the automaton's paragraph (:func:`start_counts`)."""
+    used = [int(q) for q in np.argsort(-starts, kind="stable") if starts[q] > 0]
+    if len(used) == 1:
+        return f"every push starts at rest in q{used[0]} (ringed)"
+    shown = ", ".join(f"q{q} {starts[q]}" for q in used[:listed])
+    more = ", …" if len(used) > listed else ""
+    return (
+        f"the pushes' first frames, at rest, fall in {len(used)} states (pushes per state: "
+        f"{shown}{more}); the ring marks q{used[0]}, where most start"
+    )
+
+
 def _draw_automaton(
     config: ExperimentConfig,
     rd: RunDir,
@@ -317,14 +338,16 @@ def _draw_automaton(
     notes: list[str],
     add,
 ) -> tuple[int, int, dict[int, tuple[str, str | None]]]:
-    """machine.dot, machine.png, machine.svg; returns (initial state, |Q|, the drawn states'
-    hover texts)."""
+    """machine.dot, machine.png, machine.svg; returns (the pushes starting in each state, |Q|,
+    the drawn states' hover texts)."""
     rep = config.report
     n_states = int(machine.n_states)
     edges = machine_edges(machine)
-    # Initial state = the quantized resting pose (first frame of the first push).
-    start = resting_state(dataset, config.events)  # raw units: the machine holds its normaliser
-    initial = int(np.asarray(machine.quantize(start[None, :]))[0])
+    # Every push starts at rest, but its first frame holds its own finger start (and the action's
+    # motor features, where the state has them), so the first frames can fall in several cells:
+    # the ringed initial state is the one most pushes start in.
+    starts = start_counts(machine, dataset, config)
+    initial = int(np.argmax(starts))
     states = drawn_states(infos, rep.max_drawn_states, initial)
     fallen = config.labels.flipped_fraction * (math.pi - math.radians(config.scene.fold_angle_deg))
     dot = automaton_dot(infos, edges, states, kind=rep.automaton, initial=initial, fallen=fallen)
@@ -364,12 +387,12 @@ def _draw_automaton(
             if engine == "graphviz"
             else "in each column by mean tilt θ, then next to the states it links to"
         )
-        + ": follow the thick arrows from the ringed resting state to read a typical push"
+        + ": follow the thick arrows from the ringed start state to read a typical push"
         + (f"; {left} rarely visited states left out." if left else "."),
     )
     files.append("machine.svg")
     hover = {q: (short_text(infos[q]), None) for q in states}
-    return initial, n_states, hover
+    return starts, n_states, hover
 
 
 def _draw_gallery(
@@ -855,7 +878,7 @@ def _markdown(
     summary: ReportSummary,
     files: list[str],
     scene: tuple[int | None, bool],
-    initial: int,
+    starts: np.ndarray,
     n_states: int,
     infos: Sequence[StateInfo],
     figs: dict[str, Figure],
@@ -906,7 +929,7 @@ def _markdown(
     lines += [
         "## Automaton",
         "",
-        f"{n_states} states; the resting pose quantizes to q{initial}. {reading} "
+        f"{n_states} states; {_start_text(starts)}. {reading} "
         f"(`[report] automaton`). Edge width, opacity and the p written on an edge q → q′ are "
         f"{EDGE_SHARE}, the share of the events leaving q that go to q′; ↺ under a state is "
         "its self-loop's p(q|q). Graphviz source: "

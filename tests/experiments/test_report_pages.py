@@ -348,6 +348,24 @@ def test_the_report_says_what_the_automatons_edges_show(smoke):
     assert "p(q|q)" in report
 
 
+def test_the_ringed_initial_state_is_where_most_pushes_start(smoke):
+    """The automaton's initial state is the commonest state of the pushes' first frames, and
+    the report says how the first frames spread over the states."""
+    from experiments.report.markdown import _start_text, start_counts
+
+    config, out, _ = smoke
+    machine = cx.Machine.from_json((out / "machine.json").read_text())
+    ds = mp.load_dataset(out / "dataset.npz")
+    starts = start_counts(machine, ds, config)
+    assert starts.sum() == len(ds) and starts.shape == (machine.n_states,)
+    assert _start_text(starts) in (out / "report.md").read_text()
+    assert _start_text(np.array([0, 4, 0])) == "every push starts at rest in q1 (ringed)"
+    assert _start_text(np.array([2, 9, 0, 2])) == (
+        "the pushes' first frames, at rest, fall in 3 states (pushes per state: q1 9, q0 2, "
+        "q3 2); the ring marks q1, where most start"
+    )
+
+
 def test_layouts(smoke_states, monkeypatch):
     _, machine, infos = smoke_states
     states = list(range(machine.n_states))

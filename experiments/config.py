@@ -65,6 +65,7 @@ __all__ = [
     "load_config",
     "load_table",
     "parse_override",
+    "run_description",
     "with_defaults",
 ]
 
@@ -840,3 +841,44 @@ def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") ->
         elif va != vb:
             out.append(dotted)
     return out
+
+
+def _shipped_config_described(config: ExperimentConfig) -> tuple[Path, ExperimentConfig] | None:
+    """The shipped config whose description ``config`` carries: the one of its name, else one it
+    inherited the description from (``extends``); ``None`` for a description of the user's own."""
+    named = SHIPPED_CONFIGS / f"{config.name}.toml"
+    for path in (named, *sorted(p for p in SHIPPED_CONFIGS.glob("*.toml") if p != named)):
+        if not path.is_file():
+            continue
+        try:
+            base = load_config(path)
+        except ConfigError:
+            continue
+        if base.description == config.description:
+            return path, base
+    return None
+
+
+def run_description(config: ExperimentConfig) -> str:
+    """The config's description, and where the run's settings differ from the shipped config
+    that description was written for (``--set`` overrides, or a config that ``extends`` a
+    shipped one and inherits its description: a ``--set actions.n=30`` run of a "90 sampled
+    actions" config names ``actions.n = 30``), so a report never claims settings the run did
+    not use. A description of the user's own is kept as it is."""
+    text = config.description
+    found = _shipped_config_described(config) if text else None
+    if found is None:
+        return text
+    shipped, base = found
+    ours, theirs = json.loads(canonical_json(config)), json.loads(canonical_json(base))
+    keys = [k for k in config_diff(ours, theirs) if k != "name"]
+    if not keys:
+        return text
+
+    def value(tree: dict, key: str) -> str:
+        for part in key.split("."):
+            tree = tree.get(part, "<absent>") if isinstance(tree, dict) else "<absent>"
+        return json.dumps(tree)
+
+    changed = ", ".join(f"`{k}` = {value(ours, k)} (the config: {value(theirs, k)})" for k in keys)
+    return f"{text}\n\nThis run differs from `configs/{shipped.name}` in {changed}."

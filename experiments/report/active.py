@@ -16,7 +16,7 @@ from experiments.active.stats import (
     RARE_OUTCOMES,
     REFERENCE,
 )
-from experiments.config import ExperimentConfig
+from experiments.config import ExperimentConfig, run_description
 from experiments.evaluate import PROB_FLOOR
 from experiments.report.figures import pyplot
 from experiments.rundir import RunDir
@@ -183,7 +183,7 @@ def report_markdown(
     lines = [
         f"# Active learning: {config.name}",
         "",
-        config.description or "",
+        run_description(config),
         "",
         f"Pool: {summary.n_pool} simulated pushes (the `[actions]` selection, simulated once; a pick is "
         f"a lookup of its recorded push). Held out per seed: {_split_text(config)} "

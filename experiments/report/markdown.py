@@ -13,7 +13,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import importlib.metadata
-import json
 import math
 import platform
 from collections.abc import Sequence
@@ -23,14 +22,7 @@ import numpy as np
 
 import cryssmex_jax as cx
 import mjx_polyflap as mp
-from experiments.config import (
-    SHIPPED_CONFIGS,
-    ConfigError,
-    ExperimentConfig,
-    canonical_json,
-    config_diff,
-    load_config,
-)
+from experiments.config import ExperimentConfig, run_description
 from experiments.evaluate import (
     LOOKUPS,
     METHOD_MACHINE,
@@ -841,36 +833,6 @@ def _overlap_text(ev: EventsRecord, table: str, k: int) -> str:
     )
 
 
-def _description(config: ExperimentConfig) -> str:
-    """The config's description, and where the run's settings differ from the shipped config
-    that description was written for (``--set`` overrides: a ``--set actions.n=30`` run of a
-    "90 sampled actions" config names ``actions.n = 30``), so the text never claims settings the
-    run did not use. A config of the user's own (no shipped config of its name and
-    description) keeps its description as it is."""
-    text = config.description
-    shipped = SHIPPED_CONFIGS / f"{config.name}.toml"
-    if not text or not shipped.is_file():
-        return text
-    try:
-        base = load_config(shipped)
-    except ConfigError:
-        return text
-    if base.description != text:
-        return text
-    ours, theirs = json.loads(canonical_json(config)), json.loads(canonical_json(base))
-    keys = config_diff(ours, theirs)
-    if not keys:
-        return text
-
-    def value(tree: dict, key: str) -> str:
-        for part in key.split("."):
-            tree = tree.get(part, "<absent>") if isinstance(tree, dict) else "<absent>"
-        return json.dumps(tree)
-
-    changed = ", ".join(f"`{k}` = {value(ours, k)} (the config: {value(theirs, k)})" for k in keys)
-    return f"{text}\n\nThis run differs from `configs/{shipped.name}` in {changed}."
-
-
 def _markdown(
     config: ExperimentConfig,
     rd: RunDir,
@@ -892,7 +854,7 @@ def _markdown(
         return [f"![{alt}]({name})", "", f"*{figs[name].caption}*", ""]
 
     timings, notes = rd.timings, summary.notes
-    lines = [f"# {config.name}", "", _description(config), ""]
+    lines = [f"# {config.name}", "", run_description(config), ""]
     lines += [
         "## Result beside the paper",
         "",

@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from experiments.config import run_description
+
 if TYPE_CHECKING:
     from experiments.sweep import Sweep
 
@@ -34,7 +36,7 @@ def sweep_markdown(
 ) -> str:
     """sweep.md: title, description, (stages = "extract": what ran and this invocation's
     `seconds`) and :func:`sweep_table`."""
-    head = f"# sweep {sweep.base.name}\n\n{sweep.base.description}\n\n"
+    head = f"# sweep {sweep.base.name}\n\n{run_description(sweep.base)}\n\n"
     if sweep.stages == "extract":
         head += (
             f"Extraction from all pushes of each sample (stages = extract). "

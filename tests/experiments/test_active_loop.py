@@ -127,6 +127,9 @@ def test_two_rounds_run_and_write_everything(reference):
     assert "## Result" in report and "| pushes | strategy |" in report
     assert "information_gain − stratified" in report and "Target" in report
     assert "Holm" in report
+    assert (
+        "This run differs from `configs/smoke.toml` in " in report
+    )  # the description's own config
     # what each strategy picked: 2 pushes per seed (one round of 2), and the whole pool's mix
     assert "| stratified | 2 | " in report and f"| the pool | {len(pool.actions)} | " in report
     rare = np.isin(pool.outcome, [mp.OUTCOMES.index("tilted"), mp.OUTCOMES.index("flipped")])

@@ -369,22 +369,34 @@ def test_configs_that_cannot_run_are_refused_before_simulating(tmp_path, overrid
 def test_the_report_description_names_the_runs_own_overrides(tmp_path):
     """A ``--set actions.n=30 --set encoding.angle="bin"`` run of the paper config (its
     description: "90 sampled actions", "input = (speed, time step)") names both overrides beside
-    the description; the shipped config itself, and a config of the user's own, keep theirs."""
-    from experiments.report.markdown import _description
+    the description, and so does a config of another name that extends the paper config and
+    inherits its description; the shipped config itself, and a description of the user's own,
+    are kept as they are. The sweep and active-learning reports say the same."""
+    from experiments.config import run_description
+    from experiments.report.sweep import sweep_markdown
+    from experiments.sweep import load_sweep
 
     paper = ROOT / "configs" / "paper.toml"
     assert "90 sampled actions" in load_config(paper).description
-    text = _description(load_config(paper, ["actions.n=30", 'encoding.angle="bin"']))
+    text = run_description(load_config(paper, ["actions.n=30", 'encoding.angle="bin"']))
     assert text.startswith(load_config(paper).description)
-    assert "This run differs from `configs/paper.toml` in `actions.n` = 30 (the config: 90), "
-    assert "`actions.n` = 30 (the config: 90)" in text
+    assert (
+        "This run differs from `configs/paper.toml` in `actions.n` = 30 (the config: 90), " in text
+    )
     assert '`encoding.angle` = "bin" (the config: "none")' in text
     for name in ("paper.toml", "smoke.toml"):
         shipped = load_config(ROOT / "configs" / name)
-        assert _description(shipped) == shipped.description
+        assert run_description(shipped) == shipped.description
     own = tmp_path / "paper.toml"  # the shipped name, a description of the user's own
     own.write_text('name = "paper"\ndescription = "mine"\n[actions]\nmode = "sample"\nn = 12\n')
-    assert _description(load_config(own)) == "mine"
+    assert run_description(load_config(own)) == "mine"
+    small = tmp_path / "small.toml"  # another name, the paper's description inherited
+    small.write_text(f'extends = "{paper}"\nname = "small"\n[actions]\nn = 12\n')
+    assert run_description(load_config(small)).endswith(
+        "This run differs from `configs/paper.toml` in `actions.n` = 12 (the config: 90)."
+    )
+    sweep = load_sweep(ROOT / "configs" / "reproduce.toml", ["actions.n=12"])
+    assert "in `actions.n` = 12 (the config: 90)" in sweep_markdown(sweep, [], seconds=1.0)
 
 
 def test_the_report_says_how_many_input_symbols_recur():

@@ -136,18 +136,30 @@ def _parser() -> argparse.ArgumentParser:
         help="also train the recurrent peer per fold (recomputes the peers)",
     )
     s = sub.add_parser(
-        "results", help="docs/results.md (and docs/benchmarks.md) from run directories"
+        "results",
+        help="docs/results.md (and docs/benchmarks.md) from run directories",
+        description="The results Markdown (docs/results.md) of run directories and the "
+        "benchmarks Markdown (docs/benchmarks.md) of benchmark outputs. Without --out "
+        "(--benchmarks-out) the document is printed on stdout and no file is written; "
+        "e.g. --out docs/results.md replaces the committed one.",
     )
     s.add_argument("run_dirs", nargs="*", type=Path, metavar="RUN_DIR", help="run directories")
-    s.add_argument("--out", type=Path, default=Path("docs/results.md"), help="results Markdown")
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="MD",
+        help="write the results Markdown to MD (default: print it)",
+    )
     s.add_argument(
         "--benchmarks", nargs="+", type=Path, default=[], metavar="JSON", help="benchmark outputs"
     )
     s.add_argument(
         "--benchmarks-out",
         type=Path,
-        default=Path("docs/benchmarks.md"),
-        help="benchmarks Markdown (written when --benchmarks is given)",
+        default=None,
+        metavar="MD",
+        help="write the benchmarks Markdown of --benchmarks to MD (default: print it)",
     )
     return p
 
@@ -215,11 +227,18 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _results(args: argparse.Namespace) -> int:
-    written = write_results(
+    docs = write_results(
         args.run_dirs, out=args.out, benchmarks=args.benchmarks, benchmarks_out=args.benchmarks_out
     )
-    for path, n_lines in written:
-        print(f"wrote {path} ({n_lines} lines)")
+    printed = [text for path, text in docs if path is None]
+    for text in printed:
+        print(text, end="")
+    for path, text in docs:  # on stderr where stdout carries a document
+        if path is not None:
+            print(
+                f"wrote {path} ({len(text.splitlines())} lines)",
+                file=sys.stderr if printed else sys.stdout,
+            )
     return 0
 
 

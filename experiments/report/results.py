@@ -3,6 +3,8 @@
     python -m experiments results RUN_DIR [RUN_DIR ...] [--out docs/results.md]
         [--benchmarks JSON ...] [--benchmarks-out docs/benchmarks.md]
 
+Without ``--out`` (``--benchmarks-out``) the document is printed, not written.
+
 Every section is stamped with the config, the commit and the machine it came from (what the run
 recorded with ``experiments.provenance`` in ``provenance.json``, older runs in ``summary.json``;
 a benchmark JSON's ``stamp``), so that nothing in these documents is copied by hand. The tables are the report's own (``markdown``,
@@ -31,6 +33,7 @@ __all__ = [
     "ResultsError",
     "benchmarks_markdown",
     "results_command",
+    "results_documents",
     "results_markdown",
     "run_kind",
     "write_results",
@@ -386,33 +389,69 @@ def benchmarks_markdown(outputs: Sequence[str | Path], command: str) -> str:
 # --------------------------------------------------------------------------- the documents
 
 
-def results_command(run_dirs: Sequence[str | Path], benchmarks: Sequence[str | Path] = ()) -> str:
-    """The command line that regenerates the documents, as printed under their title."""
-    cmd = ["python", "-m", "experiments", "results", *[Path(d).name for d in run_dirs]]
+def _as_given(path: str | Path) -> str:
+    """A path for the stamp: as the user gave it where relative, its file name where absolute
+    (no machine paths in the documents)."""
+    return Path(path).name if Path(path).is_absolute() else str(path)
+
+
+def results_command(
+    run_dirs: Sequence[str | Path],
+    benchmarks: Sequence[str | Path] = (),
+    *,
+    out: str | Path | None = None,
+    benchmarks_out: str | Path | None = None,
+) -> str:
+    """The command line that regenerates the documents, as printed under their title: the run
+    directories, benchmark outputs and output files as given (absolute ones by file name)."""
+    cmd = ["python", "-m", "experiments", "results", *map(_as_given, run_dirs)]
+    if run_dirs and out is not None:
+        cmd += ["--out", _as_given(out)]
     if benchmarks:
-        cmd += ["--benchmarks", *[Path(b).name for b in benchmarks]]
+        cmd += ["--benchmarks", *map(_as_given, benchmarks)]
+        if benchmarks_out is not None:
+            cmd += ["--benchmarks-out", _as_given(benchmarks_out)]
     return shlex.join(cmd)
+
+
+def results_documents(
+    run_dirs: Sequence[str | Path],
+    *,
+    out: str | Path | None = None,
+    benchmarks: Sequence[str | Path] = (),
+    benchmarks_out: str | Path | None = None,
+) -> list[tuple[Path | None, str]]:
+    """(file, Markdown) of docs/results.md from `run_dirs` (if any) and of docs/benchmarks.md
+    from `benchmarks` (if any); the file is ``None`` where no `out` / `benchmarks_out` is given.
+    Writes nothing; raises ResultsError (or ConfigError) naming the unreadable input, or when
+    given none."""
+    if not run_dirs and not benchmarks:
+        raise ResultsError("results: give at least one RUN_DIR or --benchmarks JSON")
+    command = results_command(run_dirs, benchmarks, out=out, benchmarks_out=benchmarks_out)
+    docs: list[tuple[Path | None, str]] = []
+    if run_dirs:
+        docs.append((None if out is None else Path(out), results_markdown(run_dirs, command)))
+    if benchmarks:
+        path = None if benchmarks_out is None else Path(benchmarks_out)
+        docs.append((path, benchmarks_markdown(benchmarks, command)))
+    return docs
 
 
 def write_results(
     run_dirs: Sequence[str | Path],
     *,
-    out: Path,
+    out: str | Path | None = None,
     benchmarks: Sequence[str | Path] = (),
-    benchmarks_out: Path,
-) -> list[tuple[Path, int]]:
-    """Write `out` from `run_dirs` (if any) and `benchmarks_out` from `benchmarks` (if any);
-    returns (file, lines) per document written. Nothing is written unless every input reads;
-    raises ResultsError (or ConfigError) naming the unreadable input, or when given none."""
-    if not run_dirs and not benchmarks:
-        raise ResultsError("results: give at least one RUN_DIR or --benchmarks JSON")
-    command = results_command(run_dirs, benchmarks)
-    docs = []
-    if run_dirs:
-        docs.append((Path(out), results_markdown(run_dirs, command)))
-    if benchmarks:
-        docs.append((Path(benchmarks_out), benchmarks_markdown(benchmarks, command)))
+    benchmarks_out: str | Path | None = None,
+) -> list[tuple[Path | None, str]]:
+    """Write each document of :func:`results_documents` that has a file; returns them all,
+    (file or ``None``, Markdown), the unwritten ones for the caller to print. Nothing is written
+    unless every input reads."""
+    docs = results_documents(
+        run_dirs, out=out, benchmarks=benchmarks, benchmarks_out=benchmarks_out
+    )
     for path, text in docs:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text, encoding="utf-8")
-    return [(path, len(text.splitlines())) for path, text in docs]
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text, encoding="utf-8")
+    return docs

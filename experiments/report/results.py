@@ -105,7 +105,9 @@ def _provenance(path: Path) -> dict[str, Any]:
     return {}
 
 
-def _stamp(name: str, description: str, prov: dict[str, Any], extra: str) -> list[str]:
+def _stamp(name: str, description: str, prov: dict[str, Any], extra: str, files: str) -> list[str]:
+    """The section's stamp: config, commit, machine, ``extra`` (wall time and the like) and
+    ``files``, the run directory's files that hold its report and figures."""
     m = prov.get("machine")
     lines = [
         f"Config `{name}`" + (f": {description}" if description else ""),
@@ -118,6 +120,7 @@ def _stamp(name: str, description: str, prov: dict[str, Any], extra: str) -> lis
             else ""
         ),
         f"- {extra}",
+        f"- in the run directory: {files}",
         "",
     ]
     return lines
@@ -155,6 +158,7 @@ def _experiment(path: Path) -> list[str]:
         cfg.get("description", ""),
         _provenance(path),
         f"{_wall(timings)}; {e.get('folds')} folds, seed {e.get('seed')}",
+        "`report.html` (the report with its figures), `report.md`",
     )
     if not any(r.mode != MODE_TRAINING for r in records):
         return [
@@ -184,7 +188,15 @@ def _sweep(path: Path) -> list[str]:
     wall = f"wall time {seconds:.1f} s" if seconds is not None else "wall time not recorded"
     lines = [f"## sweep {base.name} (`{path.name}`)", ""]
     prov = _provenance(path) or (_provenance(path / str(rows[0]["run"])) if rows else {})
-    lines += _stamp(base.name, base.description, prov, f"{wall}; {len(rows)} runs")
+    first = f"`{rows[0]['run']}`" + (", …" if len(rows) > 1 else "") if rows else "none yet"
+    lines += _stamp(
+        base.name,
+        base.description,
+        prov,
+        f"{wall}; {len(rows)} runs",
+        f"`sweep.md` (this table; a sweep draws no figures), each run's own report in its "
+        f"directory ({first})",
+    )
     return [*lines, table, ""]
 
 
@@ -239,6 +251,7 @@ def _active(path: Path) -> list[str]:
         config.description,
         _provenance(path),
         f"wall time {summary.seconds:.1f} s; seeds {list(summary.seeds)}",
+        "`report.md` (the report with its figures: `learning_curves.png`, `curves/`)",
     )
     return [*lines, *_demote(body, 1)]
 
@@ -259,8 +272,8 @@ def results_markdown(run_dirs: Sequence[str | Path], command: str) -> str:
     lines = ["# Results", "", *_generated(command)]
     lines += [
         "Each section: the config, the commit and the machine the run recorded, then its results "
-        "tables as the run's own report writes them (the figures are in the run directory's "
-        "`report.html`).",
+        "tables as the run's own report writes them (its stamp names the run directory's "
+        "files that hold the report and its figures).",
         "",
     ]
     for d in run_dirs:

@@ -56,12 +56,19 @@ def _read(path: Path, what: str = "") -> Any:
 
 
 def run_kind(path: Path) -> str:
-    """``experiment``, ``sweep`` or ``active``, by the files the run directory holds."""
+    """``experiment``, ``sweep`` or ``active``, by the files the run directory holds: a sweep's
+    ``sweep.json`` or its config (the base config and the swept values, stored from its start),
+    else an ``[active]`` table in the config."""
     if not (path / "config.json").is_file():
         raise ResultsError(f"{path / 'config.json'}: missing (not a run directory)")
     if (path / "sweep.json").is_file():
         return "sweep"
-    return "active" if _read(path / "config.json").get("active") else "experiment"
+    config = _read(path / "config.json")
+    if not isinstance(config, dict):
+        raise ResultsError(f"{path / 'config.json'}: not a JSON object")
+    if {"base", "sweep"} <= config.keys():
+        return "sweep"
+    return "active" if config.get("active") else "experiment"
 
 
 # --------------------------------------------------------------------------- stamps

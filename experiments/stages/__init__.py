@@ -153,6 +153,38 @@ class LoadedRun:
     rows: tuple[EvalRecord, ...]  # evaluation.json's records; () if evaluate has not run
 
 
+MEMBERS_SHOWN = 3  # a sweep's member directories named in the error for its root
+
+
+def _refuse_other_kinds(path: Path) -> None:
+    """Raise RunDirError where ``path`` is a sweep's or an active-learning run's directory,
+    which hold no experiment of their own (a sweep's members each are one)."""
+    from experiments.report.results import ResultsError, run_kind  # lazy: results reads reports
+
+    try:
+        kind = run_kind(path)
+    except ResultsError:
+        return  # no readable config.json: the missing-file error says what to do
+    if kind == "sweep":
+        members = sorted(p.name for p in path.iterdir() if p.is_dir() and p.name.isdigit())
+        shown = ", ".join(str(path / m) for m in members[:MEMBERS_SHOWN])
+        more = len(members) - MEMBERS_SHOWN
+        raise RunDirError(
+            f"RUN_DIR {path}: a sweep directory; pass one of its members' run directories"
+            + (
+                f" ({shown}" + (f" and {more} more" if more > 0 else "") + ")"
+                if members
+                else " (none has started yet)"
+            )
+        )
+    if kind == "active":
+        raise RunDirError(
+            f"RUN_DIR {path}: an active-learning directory; rank and compare work on an "
+            "experiment's run directory (its results: report.md, or `python -m experiments "
+            "results`)"
+        )
+
+
 def load_run(run_dir: str | Path) -> LoadedRun:
     """Read config.json, dataset.npz, machine.json, events.json (and evaluation.json) of a run.
 
@@ -163,6 +195,7 @@ def load_run(run_dir: str | Path) -> LoadedRun:
         raise RunDirError(f"RUN_DIR {rd.path}: not a directory")
     for name in ("config.json", "dataset.npz", "events.json", "machine.json"):
         if not rd.exists(name):
+            _refuse_other_kinds(rd.path)
             raise RunDirError(
                 f"RUN_DIR {rd.path}: no {name} (run `python -m experiments run CONFIG` "
                 "to its extract stage first)"

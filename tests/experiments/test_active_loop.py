@@ -277,6 +277,21 @@ def test_uncertainty_ranking_command_over_the_grid(reference, tmp_path, capsys):
     assert ranking["n_actions"] == 3294 and ranking["ranking"][0]["rank"] == 1
 
 
+def test_rank_compare_and_results_on_the_active_directory(reference, capsys):
+    """rank and compare say the directory is an active-learning one (not that its extract
+    stage is missing); results names report.md, the file with its figures."""
+    _, out, _, _ = reference
+    for command in ("rank", "compare"):
+        assert cli_main([command, str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"error: RUN_DIR {out}: an active-learning directory; rank and ")
+        assert "\n" not in err and "dataset.npz" not in err
+    assert cli_main(["results", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "- in the run directory: `report.md` (the report with its figures: " in text
+    assert "report.html" not in text
+
+
 def test_aalpy_row_for_a_run_directory(reference, tmp_path, capsys):
     """python -m experiments compare RUN_DIR: IOAlergia on the run's own split."""
     from experiments.config import CompareConfig

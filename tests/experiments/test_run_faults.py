@@ -322,6 +322,27 @@ def test_a_misspelt_command_and_a_rank_picture_that_is_no_png_are_usage_errors(t
     _clean(r.stderr)
 
 
+@pytest.mark.parametrize("command", ["rank", "compare"])
+def test_rank_and_compare_on_a_sweep_directory_name_its_members(tmp_path, command):
+    """A sweep's root holds no experiment: the error says so and names member directories to
+    pass, instead of asking for the extract stage; one whose sweep.json is not written yet
+    (its first members still running) is told apart by its config."""
+    from experiments import load_config
+    from experiments.config import canonical_json
+
+    sweep = tmp_path / "sw"
+    for member in ("00", "01", "02", "03", "04"):
+        (sweep / member).mkdir(parents=True)
+    base = json.loads(canonical_json(load_config(SMOKE)))
+    (sweep / "config.json").write_text(json.dumps({"base": base, "sweep": {"seed": ["0"]}}))
+    r = run_main([command, str(sweep)])
+    _refused(r, f"RUN_DIR {sweep}: a sweep directory; pass one of its members' run directories")
+    assert f"({sweep / '00'}, {sweep / '01'}, {sweep / '02'} and 2 more)" in r.stderr
+    assert "dataset.npz" not in r.stderr
+    (sweep / "sweep.json").write_text(json.dumps({"keys": ["seed"], "rows": []}))
+    assert "a sweep directory" in run_main([command, str(sweep)]).stderr
+
+
 def test_the_extraction_bar_counts_iterations_and_ends_on_the_stop_reason(monkeypatch):
     """No total (an extraction stops long before max_iterations); the count is the iteration,
     also when resumed past the first; the last line names the stop reason."""

@@ -212,10 +212,16 @@ def _run(args: argparse.Namespace) -> int:
 def _rank(args: argparse.Namespace) -> int:
     r = rank_run(args.run_dir, args.out)
     print(f"ranked {r.n_actions} actions in {r.seconds:.2f} s; most uncertain:")
-    for row in r.top[:5]:
+    for row, tied in zip(r.top[:5], r.tied, strict=False):
         print(
             f"  #{row['rank']}: position {row['position']} ({row['position_name']}), speed "
             f"{row['speed']}, angle {row['angle']}: {row['uncertainty']:.3f} nats"
+            + (f" (tied with {tied:,} other actions at this value)" if tied else "")
+        )
+    if r.n_distinct < r.n_actions:
+        print(
+            f"  {r.n_distinct:,} distinct values among {r.n_actions:,} actions (ties ranked in "
+            "action order)"
         )
     print(f"wrote {r.csv}, {r.json}, {r.png}")
     return 0

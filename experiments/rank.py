@@ -267,7 +267,9 @@ def _symbol_note(config: ExperimentConfig) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class RankResult:
-    """Where ``rank_run`` wrote, the ten most uncertain actions, and the ranking's seconds."""
+    """Where ``rank_run`` wrote, the ten most uncertain actions, and the ranking's seconds;
+    ``tied``: per row of ``top``, how many other actions have its uncertainty (to 1e-9 nats, as
+    the ranking rounds); ``n_distinct``: the number of distinct uncertainties over the grid."""
 
     csv: Path
     json: Path
@@ -275,6 +277,8 @@ class RankResult:
     n_actions: int
     top: tuple[dict, ...]
     seconds: float
+    tied: tuple[int, ...]
+    n_distinct: int
 
 
 def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
@@ -298,7 +302,10 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
             for p, s, a in zip(res.position, res.speed, res.angle, strict=True)
         ]
     )
-    order = np.lexsort((np.arange(len(res.uncertainty)), -np.round(res.uncertainty, 9)))
+    rounded = np.round(res.uncertainty, 9)
+    order = np.lexsort((np.arange(len(res.uncertainty)), -rounded))
+    values, counts = np.unique(rounded, return_counts=True)
+    tied = tuple(int(counts[np.searchsorted(values, rounded[i])]) - 1 for i in order[:10])
     rows = [
         {
             "rank": k + 1,
@@ -345,4 +352,6 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
             title=f"Action uncertainty, machine of {rd.path.name} "
             f"({int(machine.n_states)} states; dots: its training pushes)" + _symbol_note(config),
         )
-    return RankResult(csv_path, json_path, out_png, len(rows), tuple(rows[:10]), seconds)
+    return RankResult(
+        csv_path, json_path, out_png, len(rows), tuple(rows[:10]), seconds, tied, len(values)
+    )

@@ -122,3 +122,26 @@ def test_the_ranking_reads_the_outcome_as_the_run_evaluates_it(smoke):
     # the outputs' part and the masses are the machine's own under either readout
     np.testing.assert_array_equal(shown.observed_steps, final.observed_steps)
     assert shown.uncertainty.shape == final.uncertainty.shape
+
+
+def test_the_printed_top_says_how_many_actions_it_ties_with(smoke, tmp_path, capsys):
+    """The smoke machine gives few distinct uncertainties: the top five tie with many other
+    actions, and the terminal says so (their order among ties is only the action order)."""
+    import csv
+    from collections import Counter
+
+    from experiments.__main__ import main as cli_main
+
+    _, out, _ = smoke
+    assert cli_main(["rank", str(out), "--out", str(tmp_path / "u.png")]) == 0
+    printed = capsys.readouterr().out
+    with open(tmp_path / "uncertainty_ranking.csv") as f:
+        values = [round(float(r["uncertainty"]), 9) for r in csv.DictReader(f)]
+    counts = Counter(values)
+    assert len(counts) < len(values)  # the smoke run's ties
+    lines = [ln for ln in printed.splitlines() if ln.startswith("  #")]
+    assert len(lines) == 5
+    for line, value in zip(lines, values, strict=False):
+        others = counts[value] - 1
+        assert (f"(tied with {others:,} other actions at this value)" in line) == (others > 0)
+    assert f"  {len(counts):,} distinct values among {len(values):,} actions" in printed

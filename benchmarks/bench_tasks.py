@@ -6,12 +6,13 @@ would give on this run's tasks.
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_tasks.py configs/paper.toml
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_tasks.py configs/full_grid.toml --workers 1 2
 
-Each run is a process of its own with a fresh run directory and (unless ``--warm-cache``) an empty JAX compilation cache,
-so a later run does not load what an earlier one compiled. The critical path is the stages that
-run in the driver (simulate, events, the all-pushes extraction, the aggregation and the report)
-plus the longest task; ``10 workers`` is the makespan of the tasks scheduled longest first on 10
-workers. Results are printed and written as JSON to ``benchmarks/out/bench_tasks_<config>.json``
-(stamped with the commit, machine and load, for ``python -m experiments results --benchmarks``).
+Each run is a process of its own with a fresh run directory and (unless ``--warm-cache``) an
+empty JAX compilation cache, so a later run does not load what an earlier one compiled. The
+critical path is the stages that run in the driver (simulate, events, the all-pushes
+extraction, the aggregation and the report) plus the longest task; ``10 workers`` is the
+makespan of the tasks scheduled longest first on 10 workers. Results are printed and written
+as JSON to ``benchmarks/out/bench_tasks_<config>.json`` (stamped with the commit, machine and
+load, for ``python -m experiments results --benchmarks``).
 """
 
 from __future__ import annotations
@@ -86,9 +87,22 @@ def one_run(config, run_dir: Path, workers: int, cache: Path | None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("config", nargs="?", default="configs/paper.toml")
-    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p = argparse.ArgumentParser(
+        prog="benchmarks/bench_tasks.py",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "config", nargs="?", default="configs/paper.toml", help="config file (configs/paper.toml)"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        nargs="+",
+        default=[1, 2],
+        metavar="N",
+        help="local worker counts, one run each (1 2)",
+    )
     p.add_argument("--out", type=Path, default=None, help="parent of the run directories")
     p.add_argument("--warm-cache", action="store_true", help="one compilation cache for all runs")
     p.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # a child's run

@@ -1,6 +1,7 @@
 """python -m experiments run CONFIG | rank RUN_DIR | compare RUN_DIR | results RUN_DIR...
 
     python -m experiments run CONFIG [--out DIR] [--set section.key=value ...] [--force]
+        [--workers N | --scheduler ADDRESS]
     python -m experiments CONFIG ...            (short form of run)
     python -m experiments --list                (the shipped configs)
     python -m experiments rank RUN_DIR [--out PNG]
@@ -62,19 +63,29 @@ def _parser() -> argparse.ArgumentParser:
         prog="python -m experiments",
         description="Simulate polyflap pushes, extract a CrySSMEx automaton, evaluate it on "
         "held-out pushes and write a report (run); rank the grid by a run's action uncertainty "
-        "(rank); the table of CrySSMEx against its peers on a run's folds (compare). "
+        "(rank); the table of CrySSMEx against its peers on a run's folds (compare); the "
+        "results and benchmarks Markdown (docs/results.md, docs/benchmarks.md) of run "
+        "directories and benchmark outputs (results). "
         "`python -m experiments CONFIG` is short for `run CONFIG`.",
         epilog="usage of the commands:\n"
         "  python -m experiments run CONFIG [--out DIR] [--set SECTION.KEY=VALUE ...] [--force]\n"
+        "                                   [--workers N | --scheduler ADDRESS]\n"
         "  python -m experiments --list\n"
         "  python -m experiments rank RUN_DIR [--out PNG]\n"
         "  python -m experiments compare RUN_DIR [--eps E ...] [--recurrent]\n"
         "  python -m experiments results RUN_DIR ... [--out MD] [--benchmarks JSON ...]\n"
+        "                                   [--benchmarks-out MD]\n"
         "(python -m experiments COMMAND --help for each command's options)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         DEBUG, action="store_true", help="show an error's traceback instead of its one line"
+    )
+    p.add_argument(  # shown here; main() reads a leading --list as `run --list`
+        "--list",
+        action="store_true",
+        dest="list_shipped",
+        help="list the shipped configs and exit (short for run --list)",
     )
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run (or resume) a config: experiment, sweep, active, compare")

@@ -262,6 +262,33 @@ def test_cli_help_and_list():
         assert load_table(p)["description"] in line
 
 
+def test_the_top_level_help_names_every_command_and_the_run_options():
+    from support.cli import run_main
+
+    r = run_main(["--help"])
+    assert r.returncode == 0
+    description, rest = r.stdout.split("positional arguments:")
+    options, epilog = rest.split("usage of the commands:")
+    assert all(f"({c})" in " ".join(description.split()) for c in ("run", "rank", "compare"))
+    assert "(results)" in " ".join(description.split())
+    assert "  --list " in options
+    run_usage = " ".join(epilog.split("python -m experiments --list")[0].split())
+    assert "[--workers N | --scheduler ADDRESS]" in run_usage
+
+
+def test_the_tasks_benchmark_help_is_its_whole_description():
+    r = subprocess.run(
+        [sys.executable, "benchmarks/bench_tasks.py", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+        check=True,
+    )
+    assert "the speed-up a cluster of more workers\nwould give on this run's tasks." in r.stdout
+    assert "--workers N [N ...]  local worker counts" in r.stdout
+
+
 def test_extends_merges_tables_key_by_key(tmp_path):
     (tmp_path / "base.toml").write_text(
         'name = "base"\ndescription = "b"\n[actions]\nmode = "sample"\nn = 12\nseed = 3\n'

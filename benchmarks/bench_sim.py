@@ -15,8 +15,8 @@ commit, machine and load for ``python -m experiments results --benchmarks``). St
 actually simulated: every push runs its own speed's duration + settle (chunks are grouped by
 speed).
 
-Tables: ``python -m experiments results --benchmarks benchmarks/out/bench_sim.json`` writes them
-into docs/benchmarks.md.
+Tables: ``python -m experiments results --benchmarks benchmarks/out/bench_sim.json
+--benchmarks-out docs/benchmarks.md`` writes them into docs/benchmarks.md.
 """
 
 from __future__ import annotations

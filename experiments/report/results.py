@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from experiments.config import config_from_dict
+from experiments.config import config_from_dict, run_description
 from experiments.evaluate import MODE_TRAINING, records_of
 from experiments.provenance import commit, machine
 from experiments.records import EventsRecord
@@ -162,7 +162,7 @@ def _experiment(path: Path) -> list[str]:
     lines = [f"## {cfg['name']} (`{path.name}`)", ""]
     lines += _stamp(
         cfg["name"],
-        cfg.get("description", ""),
+        run_description(config_from_dict(cfg, str(path / "config.json"))),
         _provenance(path),
         f"{_wall(timings)}; {e.get('folds')} folds, seed {e.get('seed')}",
         "`report.html` (the report with its figures), `report.md`",
@@ -198,9 +198,9 @@ def _sweep(path: Path) -> list[str]:
     first = f"`{rows[0]['run']}`" + (", …" if len(rows) > 1 else "") if rows else "none yet"
     lines += _stamp(
         base.name,
-        base.description,
+        run_description(base),
         prov,
-        f"{wall}; {len(rows)} runs",
+        f"{wall}; {len(rows)} run{'' if len(rows) == 1 else 's'}",
         f"`sweep.md` (this table; a sweep draws no figures), each run's own report in its "
         f"directory ({first})",
     )
@@ -251,11 +251,13 @@ def _active(path: Path) -> list[str]:
         }
     )
     text = report_markdown(config, summary, _pool(path))
-    body = text.splitlines()[4:]  # after the title and the description, which the stamp gives
+    description = run_description(config)
+    # after the title and the description, which the stamp gives
+    body = text.splitlines()[4 + description.count("\n") :]
     lines = [f"## Active learning: {config.name} (`{path.name}`)", ""]
     lines += _stamp(
         config.name,
-        config.description,
+        description,
         _provenance(path),
         f"wall time {summary.seconds:.1f} s; seeds {list(summary.seeds)}",
         "`report.md` (the report with its figures: `learning_curves.png`, `curves/`)",

@@ -162,7 +162,7 @@ def test_sweep_section_is_the_sweep_table_stamped_from_its_first_run(run_dir, tm
     text = out.read_text()
     assert "## sweep smoke (`fake-sweep`)" in text and "commit `0123456789ab`" in text
     assert "| 00 | 0 | 24 | 14 | 50 % | 5 | 4 | yes | 0.625 |" in text
-    assert "wall time 4.0 s; 1 runs" in text
+    assert "wall time 4.0 s; 1 run\n" in text  # one run, in the singular
     assert "- in the run directory: `sweep.md` (this table; a sweep draws no figures)" in text
     assert "report.html" not in text.split("## sweep")[1]
 

@@ -203,6 +203,8 @@ def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tup
         "extraction.json",
         "evaluation.json",
         "timings.json",
+        "provenance.json",
+        *(["folds/"] if (rd.path / "folds").is_dir() else []),
     ]
     notes: list[str] = []
     figs: dict[str, Figure] = {}

@@ -66,6 +66,8 @@ def test_smoke_run_writes_every_file_loadably(smoke):
     assert s["iterations"] == len(json.loads((out / "extraction.json").read_text())["history"]) - 1
     for f in s["files"]:
         assert (out / f).exists(), f
+    listed = {f.split("/")[0] for f in s["files"]}
+    assert {p.name for p in out.iterdir() if not p.name.startswith(".")} <= listed
     for png in out.glob("*.png"):
         with Image.open(png) as im:
             im.verify()

@@ -1,8 +1,8 @@
 """Compiled units that a later process loads from disk instead of tracing, lowering and
 compiling them again.
 
-:func:`cached_jit` is ``jax.jit`` for the package's compiled units (the extractor's five units,
-``Machine.quantize``). While no module cache directory is set (always with
+:func:`cached_jit` is ``jax.jit`` for the package's compiled units (the extractor's four units
+and ``Machine.quantize``). While no module cache directory is set (always with
 ``POLYFLAP_JAX_CACHE=off``, as in the tests) a call is exactly the plain ``jax.jit`` call. By
 default the first call of a unit sets one (``cryssmex_jax.cache.enable_default``);
 :func:`set_cache_dir` chooses another or turns it off. With one set, the first call with a new

@@ -102,8 +102,9 @@ class EventsConfig:
                angle" (the push's motor command, one value per push, repeated on every frame),
                "output.tilts_back|tilts_over|no_movement|moves_backwards|moves_forwards" (0/1
                indicators of the previous output y_t at frame t, frame 0 = "no movement": what
-               persistence and the Markov baseline read) and "push.time" (s since the push began:
-               the time step as a state feature).
+               persistence and the Markov baseline read), "push.time" (s since the push began:
+               the time step as a state feature) and "rel.*" (the finger and the polyflap in the
+               polyflap's own frame; list, units and frames in ``mjx_polyflap._dataset``).
                The bare pose names "x" .. "yaw" mean "flap.x" .. "flap.yaw".
     normalize: "zscore" (default; the paper normalises every feature to mean 0, sd 1): the mean
                and sd of each component over the TRAINING pushes' frames, stored with the machine

@@ -1,7 +1,8 @@
 """Batched inverse kinematics of the Katana finger, within the joint limits.
 
-The seed paper applies a straight-line finger trajectory; the simulation moves
-a mocap ball along it (``docs/scenario.md``, "Driving the finger"), and this
+The seed paper applies a straight-line finger trajectory; the simulation drives
+a ball along it (a dynamic ball held to a mocap target, ``docs/scenario.md``,
+"Driving the finger"), and this
 module finds, for every recorded frame, Katana joint angles that put the
 finger's ball centre on the ball: it shows the arm in pictures and proves
 each push reachable (the position error is recorded per frame).

@@ -22,8 +22,10 @@ public ROS URDF (``katana_description/urdf/katana_300_6m180.urdf.xacro`` of
 
 With these conventions the URDF's joint limits (radians, ``JOINT_LIMITS``)
 mean what they mean on the robot. Every geom is a visual capsule/sphere
-(``contype=0 conaffinity=0``); the physics model pushes with a separate mocap
-ball, so the arm never takes part in the contact dynamics.
+(``contype=0 conaffinity=0``); the physics model pushes with a separate ball
+(a dynamic ball held to a mocap target on the push line, docs/scenario.md "Driving the
+finger"), so the arm's links never take part in the contact dynamics; only its base is a
+collider (``SceneConfig.arm_base``).
 """
 
 from __future__ import annotations

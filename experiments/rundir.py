@@ -43,7 +43,7 @@ from experiments.config import (
 )
 from experiments.provenance import provenance
 
-__all__ = ["DAMAGED", "RunDir", "RunDirError", "RunDirLocked", "damage_reason", "log"]
+__all__ = ["DAMAGED", "RunDir", "RunDirError", "RunDirLocked", "damage_reason", "log", "show_bars"]
 
 T = TypeVar("T")
 LOCK_NAME = ".lock"
@@ -84,6 +84,13 @@ class RunDirLocked(RunDirError):
 def log(msg: str) -> None:
     """Progress line on stderr (stdout carries the summary)."""
     print(msg, file=sys.stderr, flush=True)
+
+
+def show_bars() -> bool:
+    """Whether this process draws progress bars: not where ``TQDM_DISABLE`` is set, as in a Dask
+    worker (``experiments.cluster._worker``), whose driver draws one bar over all tasks. Read at
+    each bar, since tqdm reads the variable only when it is imported."""
+    return os.environ.get("TQDM_DISABLE", "").lower() in ("", "0", "false")
 
 
 def damage_reason(e: BaseException) -> str:

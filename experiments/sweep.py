@@ -58,7 +58,7 @@ from experiments.evaluate import (
 from experiments.events import fit_normalizer, sequences_from_dataset
 from experiments.report import REPORT_FILES
 from experiments.report.sweep import short_value, sweep_markdown, sweep_table
-from experiments.rundir import RunDir, log
+from experiments.rundir import RunDir, log, show_bars
 from experiments.stages import run_experiment
 from experiments.stages.simulate import load_dataset_for, physics_key, with_encoding
 from experiments.summary import ExperimentSummary, SweepSummary
@@ -299,7 +299,7 @@ def _dataset_for(
                 ds = None
         if ds is None:
             log(f"simulate: {config.actions.mode} actions, backend {config.simulation.backend}")
-            ds = mp.simulate(config.sim_config(), progress=True)
+            ds = mp.simulate(config.sim_config(), progress=show_bars())
             root.write_with(name, ds.save)
         datasets[key] = ds
     return with_encoding(ds, config)

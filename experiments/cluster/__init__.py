@@ -23,7 +23,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
@@ -113,6 +115,37 @@ def map_units(
             f.cancel()
 
 
+class _InterruptedCall(logging.Filter):
+    """Drops the traceback Dask logs when Ctrl-C stops a blocking client call: the cancel
+    callback of ``distributed.utils.sync`` then reads a variable the interrupt left unset (a
+    NameError, logged through tornado), which would print after the one-line exit."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "sync.<locals>.cancel" not in record.getMessage()
+
+
+def _quiet_interrupts() -> None:
+    tornado = logging.getLogger("tornado.application")
+    if not any(isinstance(f, _InterruptedCall) for f in tornado.filters):
+        tornado.addFilter(_InterruptedCall())
+
+
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c() -> Iterator[None]:
+    """SIGINT ignored while local worker processes start, so they inherit it ignored (Python
+    keeps an ignored SIGINT at startup): Ctrl-C reaches every process of the terminal's group,
+    and only the driver should answer it (one line, then it shuts the cluster down); a worker
+    would print its own KeyboardInterrupt traceback."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 @contextlib.contextmanager
 def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
     """The executor for :func:`map_units`: ``None`` (in-process) when neither is given, a
@@ -135,10 +168,11 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
     # The scheduler of a local cluster runs in this process: its INFO lines (every connection,
     # every plugin) would bury the progress bar.
     logging.getLogger("distributed").setLevel(logging.WARNING)
+    _quiet_interrupts()
     with contextlib.ExitStack() as stack:
         if workers is not None:
-            local = stack.enter_context(
-                distributed.LocalCluster(
+            with _workers_ignore_ctrl_c():
+                local = distributed.LocalCluster(
                     n_workers=workers,
                     threads_per_worker=1,
                     processes=True,
@@ -150,7 +184,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
                     scheduler_kwargs={"dashboard_address": ":0", "worker_ttl": "30 minutes"},
                     silence_logs=logging.ERROR,
                 )
-            )
+            stack.enter_context(local)
             client = stack.enter_context(distributed.Client(local))
             log(f"cluster: {workers} local worker processes")
         else:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,11 @@ class WorkerSettings(WorkerPlugin):
 
     def setup(self, worker: Any = None) -> None:
         os.environ["TQDM_DISABLE"] = "1"
+        # A worker process ends without the interpreter's finalization: torn down there, a
+        # thread of XLA's that is still running aborts the process with a C++ runtime message
+        # ("FATAL: exception not rethrown") after the driver's last line. The driver holds the
+        # results; the worker has nothing left to flush.
+        atexit.register(os._exit, 0)
         if self.xla_flags is not None:
             os.environ["XLA_FLAGS"] = self.xla_flags
         import jax

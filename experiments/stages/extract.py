@@ -19,7 +19,7 @@ from experiments.config import ExperimentConfig
 from experiments.evaluate import fold_data
 from experiments.events import Sequences
 from experiments.records import ExtractionRecord
-from experiments.rundir import RunDir, log
+from experiments.rundir import RunDir, log, show_bars
 
 __all__ = ["IterationHook", "extract_events", "progress_bar", "run"]
 
@@ -30,7 +30,9 @@ def progress_bar(config: ExperimentConfig, hook: IterationHook | None):
     """The extraction's bar: a count of iterations (it stops when no split helps, long before
     ``max_iterations``), the states and remaining entropy, and at the end the stop reason as
     the report says it (``ExtractionRecord.stop_text``)."""
-    bar = tqdm(desc="extract", unit="it", file=sys.stderr, dynamic_ncols=True)
+    bar = tqdm(
+        desc="extract", unit="it", file=sys.stderr, dynamic_ncols=True, disable=not show_bars()
+    )
 
     def progress(rec: cx.IterationRecord) -> None:
         bar.update(rec.iteration - bar.n)  # the iteration count, also when resumed

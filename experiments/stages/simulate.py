@@ -13,7 +13,7 @@ from pathlib import Path
 
 import mjx_polyflap as mp
 from experiments.config import ExperimentConfig, canonical_json
-from experiments.rundir import RunDir, damage_reason, log
+from experiments.rundir import RunDir, damage_reason, log, show_bars
 
 __all__ = ["load_dataset_for", "physics_key", "run", "with_encoding"]
 
@@ -88,6 +88,6 @@ def run(
         return ds, False
     if dataset is None:
         log(f"simulate: {config.actions.mode} actions, backend {config.simulation.backend}")
-        dataset = mp.simulate(config.sim_config(), progress=True)
+        dataset = mp.simulate(config.sim_config(), progress=show_bars())
     rd.write_with("dataset.npz", dataset.save)
     return dataset, False

@@ -343,6 +343,22 @@ def test_rank_and_compare_on_a_sweep_directory_name_its_members(tmp_path, comman
     assert "a sweep directory" in run_main([command, str(sweep)]).stderr
 
 
+def test_a_worker_draws_no_bars(monkeypatch):
+    """TQDM_DISABLE, which the Dask worker plugin sets after tqdm was imported, turns the bars
+    off (tqdm itself reads the variable only at import)."""
+    err = io.StringIO()
+    monkeypatch.setattr(extract_stage.sys, "stderr", err)
+    monkeypatch.setenv("TQDM_DISABLE", "1")
+    progress, close = extract_stage.progress_bar(extract_stage.ExperimentConfig(), None)
+    progress(cx.IterationRecord(3, 4, 1.0, 2.0, 0))
+    close()
+    assert err.getvalue() == ""
+    monkeypatch.setenv("TQDM_DISABLE", "0")
+    progress, close = extract_stage.progress_bar(extract_stage.ExperimentConfig(), None)
+    close()
+    assert "extract" in err.getvalue()
+
+
 def test_the_extraction_bar_counts_iterations_and_ends_on_the_stop_reason(monkeypatch):
     """No total (an extraction stops long before max_iterations); the count is the iteration,
     also when resumed past the first; the last line names the stop reason."""

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support.cli import ROOT, SMOKE
+from support.cli import ROOT, SMOKE, cli_env, run_and_interrupt
 
 import mjx_polyflap as mp
 from experiments import load_config, run
@@ -187,3 +187,16 @@ def test_sweep_members_as_tasks_reuse_the_first_members_pushes(tmp_path, smoke, 
     a, b = (mp.load_dataset(out / f"{i:02d}" / "dataset.npz") for i in (0, 1))
     assert a.content_hash != b.content_hash and a.n_input_symbols < b.n_input_symbols
     np.testing.assert_array_equal(a.poses, b.poses)
+
+
+@pytest.mark.slow
+@pytest.mark.cluster
+def test_ctrl_c_with_local_workers_ends_in_one_line(tmp_path):
+    """Ctrl-C reaches the whole process group, the workers too: only the driver answers, with
+    its one line; no worker prints a KeyboardInterrupt traceback, nor Dask one of its own."""
+    pytest.importorskip("distributed")
+    args = [str(SMOKE), "--out", str(tmp_path / "run"), "--workers", "2"]
+    r = run_and_interrupt(args, cli_env(), lambda err: "tasks:" in err)
+    assert r.returncode == 130, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr and "KeyboardInterrupt" not in r.stderr, r.stderr[-3000:]
+    assert r.stderr.rstrip().splitlines()[-1] == "interrupted; rerun to resume"

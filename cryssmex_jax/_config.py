@@ -41,9 +41,7 @@ class ExtractConfig:
     patience: int = 20  # iterations without a new maximum of |Q| before stopping ("patience"), >= 1
     max_iterations: int = 200  # iterations (split + merge) before stopping ("max_iterations"), >= 0
     max_states: int = 500  # |Q| above this stops the run ("exploded"), >= 1
-    max_split_tries: int = (
-        64  # candidate splits tried per phase of an iteration before "split undone by merge"
-    )
+    max_split_tries: int = 64  # candidate splits tried per phase before "split undone by merge"
     min_split_events: int = 2  # noise rule (module docstring): >= 1; 1 = the paper's rule, no noise
     min_split_fraction: float = 0.02  # relative noise floor ρ (module docstring): in [0, 0.5)
     next_state_fallback: bool = True  # try next-state splits when every output split fails

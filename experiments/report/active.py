@@ -132,8 +132,9 @@ def pick_mix(dataset: mp.Dataset, picks: dict[str, dict[str, list[list[int]]]]) 
     """A table of what each strategy picked, every round of every seed pooled (``picks``:
     ``ActiveSummary.picks``, indices into the pool ``dataset``), against the whole pool: the
     share of rare outcomes (:data:`RARE_OUTCOMES`), the spread of a seed's push angles and the
-    start positions its picks cover (means over the seeds), and the share of each speed. Does a strategy seek out the
-    rare consequences, or spread its pushes wider than the pool is spread?"""
+    start positions its picks cover (means over the seeds), and the share of each speed. Does a
+    strategy seek out the rare consequences, or spread its pushes wider than the pool is
+    spread?"""
     outcome = np.asarray(dataset.outcome, np.int64)
     angle = np.asarray(dataset.actions.angle, np.float64)
     start = np.asarray(dataset.actions.start_position, np.int64)
@@ -185,8 +186,8 @@ def report_markdown(
         "",
         run_description(config),
         "",
-        f"Pool: {summary.n_pool} simulated pushes (the `[actions]` selection, simulated once; a pick is "
-        f"a lookup of its recorded push). Held out per seed: {_split_text(config)} "
+        f"Pool: {summary.n_pool} simulated pushes (the `[actions]` selection, simulated once; a "
+        f"pick is a lookup of its recorded push). Held out per seed: {_split_text(config)} "
         f"({summary.n_held_out} pushes for the first seed); {a.initial_pushes} pushes start the "
         f"training set; both the same for every strategy of a seed. Then {a.rounds} rounds add "
         f"{a.batch_size} pushes each. Strategies: {', '.join(strategies)}; {len(a.seeds)} seeds. "

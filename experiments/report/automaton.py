@@ -126,7 +126,8 @@ def machine_edges(machine: cx.Machine) -> list[Edge]:
 
 
 def drawn_states(infos: Sequence[StateInfo], limit: int, initial: int) -> list[int]:
-    """The ``limit`` most visited states (the initial state, where most pushes start, always among them), sorted by id."""
+    """The ``limit`` most visited states (the initial state, where most pushes start, always
+    among them), sorted by id."""
     top = visit_order(infos)[:limit]
     if initial not in top and top:
         top = [initial, *top[:-1]]

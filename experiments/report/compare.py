@@ -155,7 +155,8 @@ def compare_markdown(
                 f"| {label} | {name} | {_setting(r)} | {_pm(r.accuracy.mean, r.accuracy.sd)} "
                 f"| {_pm(r.log_likelihood.mean, r.log_likelihood.sd, 2)} "
                 f"| {_pm(r.log_likelihood_smoothed.mean, r.log_likelihood_smoothed.sd, 2)} "
-                f"| {_pm(r.no_mass_fraction.mean, math.nan)} | {size_text(r)} | {_seconds(r, timings)} "
+                f"| {_pm(r.no_mass_fraction.mean, math.nan)} | {size_text(r)} "
+                f"| {_seconds(r, timings)} "
                 f"| {va} {f'({_p(pa)})' if _p(pa) else ''} | {vl} {f'({_p(pl)})' if _p(pl) else ''} "
                 f"| {vs} {f'({_p(ps)})' if _p(ps) else ''} |"
             )

@@ -33,7 +33,6 @@ __all__ = [
     "ResultsError",
     "benchmarks_markdown",
     "results_command",
-    "results_documents",
     "results_markdown",
     "run_kind",
     "write_results",
@@ -436,7 +435,7 @@ def results_command(
     return shlex.join(cmd)
 
 
-def results_documents(
+def write_results(
     run_dirs: Sequence[str | Path],
     *,
     out: str | Path | None = None,
@@ -444,8 +443,9 @@ def results_documents(
     benchmarks_out: str | Path | None = None,
 ) -> list[tuple[Path | None, str]]:
     """(file, Markdown) of docs/results.md from `run_dirs` (if any) and of docs/benchmarks.md
-    from `benchmarks` (if any); the file is ``None`` where no `out` / `benchmarks_out` is given.
-    Writes nothing; raises ResultsError (or ConfigError) naming the unreadable input, or when
+    from `benchmarks` (if any), each written to `out` / `benchmarks_out` where given; the file
+    is ``None`` (nothing written) where not, for the caller to print. Nothing is written unless
+    every input reads; raises ResultsError (or ConfigError) naming the unreadable input, or when
     given none."""
     if not run_dirs and not benchmarks:
         raise ResultsError("results: give at least one RUN_DIR or --benchmarks JSON")
@@ -456,22 +456,6 @@ def results_documents(
     if benchmarks:
         path = None if benchmarks_out is None else Path(benchmarks_out)
         docs.append((path, benchmarks_markdown(benchmarks, command)))
-    return docs
-
-
-def write_results(
-    run_dirs: Sequence[str | Path],
-    *,
-    out: str | Path | None = None,
-    benchmarks: Sequence[str | Path] = (),
-    benchmarks_out: str | Path | None = None,
-) -> list[tuple[Path | None, str]]:
-    """Write each document of :func:`results_documents` that has a file; returns them all,
-    (file or ``None``, Markdown), the unwritten ones for the caller to print. Nothing is written
-    unless every input reads."""
-    docs = results_documents(
-        run_dirs, out=out, benchmarks=benchmarks, benchmarks_out=benchmarks_out
-    )
     for path, text in docs:
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)

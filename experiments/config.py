@@ -830,15 +830,27 @@ def with_defaults(stored: Mapping[str, Any], defaults: Mapping[str, Any]) -> dic
     return out
 
 
+_ABSENT = object()  # a key one config dict lacks (config_diff)
+
+
 def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ between two plain config dicts (sorted)."""
+    """Dotted keys whose values differ between two plain config dicts (sorted). A key absent on
+    one side equals ``None`` on the other, and a table absent on one side is compared with an
+    empty one, so its keys are named (a table of options stores only those not at their
+    defaults)."""
     keys = sorted(set(a) | set(b))
     out: list[str] = []
     for k in keys:
         dotted = f"{prefix}{k}"
-        va, vb = a.get(k, "<absent>"), b.get(k, "<absent>")
+        va, vb = a.get(k, _ABSENT), b.get(k, _ABSENT)
+        if va is _ABSENT and isinstance(vb, Mapping):
+            va = {}
+        if vb is _ABSENT and isinstance(va, Mapping):
+            vb = {}
         if isinstance(va, Mapping) and isinstance(vb, Mapping):
             out.extend(config_diff(va, vb, dotted + "."))
+        elif {id(va), id(vb)} == {id(None), id(_ABSENT)}:
+            continue  # absent on one side, None on the other
         elif va != vb:
             out.append(dotted)
     return out

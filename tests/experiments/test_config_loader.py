@@ -230,6 +230,18 @@ def test_canonical_json_and_diff(tmp_path):
     assert config_diff(config_to_dict(a), config_to_dict(c)) == ["compare"]
 
 
+def test_diff_names_the_keys_of_a_table_stored_on_one_side():
+    # A sweep stores its options only when they differ from the defaults: switching one option
+    # names that option, not the table or the options left at their default (None).
+    old = {"base": {"name": "t"}}
+    new = {"base": {"name": "t"}, "options": {"stages": "extract", "aggregate": None}}
+    assert config_diff(old, new) == ["options.stages"]
+    assert config_diff(new, old) == ["options.stages"]
+    assert config_diff({"a": None}, {}) == []
+    assert config_diff({"a": 0}, {}) == ["a"]
+    assert config_diff({"a": None}, {"a": {"x": 1}}) == ["a"]
+
+
 def test_sweep_errors_name_the_combination(tmp_path):
     p = _write(tmp_path, '[sweep]\n"encoding.angle" = ["exact", "sideways"]\n')
     with pytest.raises(ConfigError, match=r"sweep combination 1: encoding\.angle=\"sideways\""):

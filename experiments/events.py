@@ -31,7 +31,6 @@ __all__ = [
     "fit_normalizer",
     "fold_sequences",
     "push_states",
-    "resting_state",
     "sequences_from_dataset",
     "split_actions",
     "state_frames",
@@ -146,12 +145,6 @@ def push_states(dataset: mp.Dataset, cfg: EventsConfig, index: Sequence[int]) ->
 def state_frames(dataset: mp.Dataset, cfg: EventsConfig, i: int) -> np.ndarray:
     """float64 [T_i + 1, D]: push ``i``'s frames (:func:`push_states` of one push)."""
     return push_states(dataset, cfg, [i])[0]
-
-
-def resting_state(dataset: mp.Dataset, cfg: EventsConfig) -> np.ndarray:
-    """float64 [D]: the raw state of the first recorded frame of push 0 (the resting pose every
-    push starts from; its motor features are push 0's)."""
-    return state_frames(dataset, cfg, 0)[0]
 
 
 def sequences_from_dataset(

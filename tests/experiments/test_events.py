@@ -7,7 +7,7 @@ import pytest
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ConfigError, EventsConfig, from_table
-from experiments.events import fit_normalizer, fold_sequences, resting_state, state_frames
+from experiments.events import fit_normalizer, fold_sequences, state_frames
 from experiments.stages import load_run
 from tests.mjx_polyflap._sim_util import short_native
 
@@ -33,10 +33,6 @@ def test_components_come_from_the_recorded_arrays(smoke):
     np.testing.assert_array_equal(s[:, 2], ds.flap_velocity[2, : t + 1, 0])  # the sim's qvel
     np.testing.assert_array_equal(s[:, 4], ds.finger[2, : t + 1, 2])
     np.testing.assert_array_equal(s[:, 6], ds.motor_features[2, 4])  # one value per push
-    np.testing.assert_array_equal(
-        resting_state(ds, EventsConfig(state=STATE)),
-        state_frames(ds, EventsConfig(state=STATE), 0)[0],
-    )
 
 
 def test_fold_normaliser_is_fitted_on_the_training_frames_only(smoke):

@@ -20,7 +20,7 @@ from PIL import Image
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.config import ReportConfig
-from experiments.events import resting_state
+from experiments.events import state_frames
 from experiments.report import automaton
 from experiments.report.forecasts import ROWS, held_out_forecasts
 from experiments.report.gallery import thumb_caption
@@ -90,8 +90,8 @@ def test_states_are_described_from_their_events(smoke):
             assert 3 * s["outcomes"][s["leads_to"]] >= 2 * s["pushes"]
         else:
             assert all(3 * n < 2 * s["pushes"] for n in s["outcomes"].values())
-    # the resting pose's state: entered mostly with "no movement", described so, entered at t = 0
-    rest = int(machine.quantize(resting_state(ds, config.events)[None, :])[0])
+    # push 0's first state, at rest: entered mostly with "no movement", described so, at t = 0
+    rest = int(machine.quantize(state_frames(ds, config.events, 0)[:1])[0])
     assert states[rest]["description"] == "resting"
     assert max(states[rest]["entry_outputs"], key=states[rest]["entry_outputs"].get) == "0"
     assert states[rest]["first_time_s"] == 0.0  # every push starts there

@@ -270,9 +270,12 @@ class ReportConfig:
     render_frame:  render a scene frame with mjx_polyflap.render_frame (needs an OpenGL context).
     animation:     also render that push as a GIF (push.gif, one frame per record, real time);
                    only with render_frame.
-    frame_push:    index (into the dataset) of the push whose frame is rendered, >= 0
-                   (clipped to the dataset size).
-    frame_index:   frame of that push to render, -1 = the last recorded frame.
+    frame_push:    index (into the dataset) of the push whose frame is rendered (clipped to
+                   the dataset size); -1 = the push that tilts the polyflap furthest (|θ|), so
+                   the picture shows a push doing something (push 0 of the paper grid never
+                   touches the flap).
+    frame_index:   frame of that push to render; -1 = the frame of its largest |θ|, or its last
+                   frame when |θ| stays below ``[labels] tilted`` (the outcome's threshold).
     max_drawn_states: the automaton picture (machine.png / .svg / .dot) shows at most this many
                    states, the most visited (the resting state always), and says how many are
                    left out, in [1, 200]. 40: every state of the paper config's machines
@@ -297,7 +300,7 @@ class ReportConfig:
 
     render_frame: bool = True
     animation: bool = True
-    frame_push: int = 0
+    frame_push: int = -1
     frame_index: int = -1
     max_drawn_states: int = 40
     dpi: int = 110
@@ -308,8 +311,8 @@ class ReportConfig:
     layout: Literal["auto", "dynamics"] = "auto"
 
     def __post_init__(self) -> None:
-        if self.frame_push < 0:
-            raise ValueError(f"frame_push: must be >= 0, got {self.frame_push}")
+        if self.frame_push < -1:
+            raise ValueError(f"frame_push: must be >= -1, got {self.frame_push}")
         if self.frame_index < -1:
             raise ValueError(f"frame_index: must be >= -1, got {self.frame_index}")
         if not (1 <= self.max_drawn_states <= 200):

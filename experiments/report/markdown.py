@@ -252,6 +252,22 @@ def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tup
     return files, False
 
 
+def scene_frame(dataset: mp.Dataset, push: int, frame: int, tilted: float) -> tuple[int, int]:
+    """The (push, frame) that ``[report] frame_push`` and ``frame_index`` name (-1: see
+    ReportConfig): the push that tilts the polyflap furthest; the frame of a push's largest
+    tilt, or its last frame where the tilt stays below ``tilted`` rad."""
+    tilt = np.abs(np.asarray(dataset.component("flap.tilt"), np.float64))  # [P, T + 1]
+    length = np.asarray(dataset.length)
+    live = np.arange(tilt.shape[1])[None, :] <= length[:, None]
+    tilt = np.where(live, tilt, 0.0)
+    i = int(np.argmax(tilt.max(axis=1))) if push < 0 else min(push, len(length) - 1)
+    if frame >= 0:
+        return i, min(frame, int(length[i]))
+    if tilt[i].max() < tilted:
+        return i, int(length[i])
+    return i, int(np.argmax(tilt[i]))
+
+
 def _render_scene(
     config: ExperimentConfig,
     rd: RunDir,
@@ -264,12 +280,7 @@ def _render_scene(
     rep = config.report
     if not (rep.render_frame and len(dataset.actions)):
         return None, False
-    i = min(rep.frame_push, len(dataset.actions) - 1)
-    f = (
-        int(dataset.length[i])
-        if rep.frame_index < 0
-        else min(rep.frame_index, int(dataset.length[i]))
-    )
+    i, f = scene_frame(dataset, rep.frame_push, rep.frame_index, config.labels.tilted)
     try:
         rd.write_with("frame.png", lambda p: mp.render_frame(config.sim_config(), dataset, i, f, p))
     except Exception as e:  # rendering needs an OpenGL context; the report says why it is absent

@@ -24,6 +24,7 @@ from experiments.events import state_frames
 from experiments.report import automaton
 from experiments.report.forecasts import ROWS, held_out_forecasts
 from experiments.report.gallery import thumb_caption
+from experiments.report.markdown import scene_frame
 from experiments.report.states import (
     _tilt_of_pose,
     describe_states,
@@ -394,6 +395,22 @@ def test_report_config_new_keys_are_checked():
         ReportConfig(gallery_states=-1)
     with pytest.raises(ValueError, match="layout"):
         ReportConfig(layout="ring")  # type: ignore[arg-type]
+
+
+def test_the_scene_frame_shows_the_push_that_tilts_the_flap_furthest(smoke):
+    ds = mp.load_dataset(smoke[1] / "dataset.npz")
+    tilt = np.abs(ds.component("flap.tilt"))
+    length = np.asarray(ds.length)
+    peak = [tilt[i, : length[i] + 1].max() for i in range(len(length))]
+    i = int(np.argmax(peak))
+    assert peak[i] > 0.1  # the smoke grid tilts the flap
+    assert scene_frame(ds, -1, -1, 0.1) == (i, int(np.argmax(tilt[i, : length[i] + 1])))
+    assert scene_frame(ds, 0, 3, 0.1) == (0, 3)
+    assert scene_frame(ds, 10**6, 10**6, 0.1)[1] == int(length[-1])  # clipped to the dataset
+    # a push that never reaches the threshold is shown at its last frame
+    assert scene_frame(ds, i, -1, peak[i] + 1.0) == (i, int(length[i]))
+    with pytest.raises(ValueError, match="frame_push"):
+        ReportConfig(frame_push=-2)
 
 
 _HOVER_PROBE = """<script>

@@ -6,8 +6,8 @@ Cases, each in its own subprocess (so peak RSS is per case):
 * ``paper``: the training pushes of fold 0 of configs/paper.toml (5-fold split of the 88 kept
   pushes: 3,450 events, D = 11, z-scored on them), simulated with the native MuJoCo backend and
   cached in ``benchmarks/out/events_paper.npz``;
-* ``full_grid``: the same for configs/full_grid.toml (fold 0 of all 3,294 grid pushes: the
-  issue's ~165k events a fold), cached in ``benchmarks/out/events_full_grid.npz``;
+* ``full_grid``: the same for configs/full_grid.toml (fold 0 of all 3,294 grid pushes:
+  ~165k events a fold), cached in ``benchmarks/out/events_full_grid.npz``;
 * synthetic: a random 20-state, 4-output Mealy machine with |X| inputs, states as noisy clusters
   in R^D, sequences of 50 steps (``--events``, ``--grid DxX``).
 
@@ -583,7 +583,7 @@ def _table(args, start: dict) -> None:
         first = pair[0]
         ref = {"error": "not run"}
         # The paper only: the full grid's reference would take minutes of the 25-minute budget
-        # (~15 s an iteration at 88 states) and the issue races it on the synthetic rows.
+        # (~15 s an iteration at 88 states); the race against it runs on the synthetic rows.
         if case == "paper" and "error" not in first:
             ref = _run("reference", case, args.timeout)
         rows.append(_row(first, ref))

@@ -101,7 +101,7 @@ class ActiveSummary:
             one_step_accuracy, one_step_log_likelihood, forecast_*, outcome_accuracy, ...)
     comparison: {"uncertainty vs random" | "uncertainty vs stratified": {metric: [one paired
             test per budget]}} (``experiments.active.stats.paired_tests``)
-    verdict: {"target": the issue's target worded, "<pair>: <metric>": one worded line}
+    verdict: {"target": the active-learning target worded, "<pair>: <metric>": one worded line}
     reach: {metric: pushes each strategy needs to reach random's final mean} (``stats.reach``)
     picks: {strategy: {seed: [picks per round]}}.
     """

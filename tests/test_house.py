@@ -16,7 +16,7 @@ SUFFIXES = ("*.py", "*.toml", "*.md")
 _ORDINAL = "first|second|third|fourth|fifth|sixth|seventh|eighth|ninth|tenth|earlier|previous"
 # kind -> pattern; each names a reference a clone cannot resolve.
 PATTERNS = {
-    "issue number": re.compile(r"\bissues? ?#?[0-9]+", re.IGNORECASE),
+    "issue number": re.compile(r"\bissues? ?#?[0-9]+|\b(?:the|this|that) issue\b", re.IGNORECASE),
     "date": re.compile(r"\b(?:19|20)[0-9]{2}-[01][0-9]-[0-3][0-9]\b"),
     "machine path": re.compile(r"(?<![\w.~])/(?:work|root|home)/"),
     "outside docs": re.compile("shared" + "/docs"),  # split so this line is no match itself
@@ -63,6 +63,7 @@ def test_the_scan_finds_each_kind_of_planted_line(tmp_path):
     # Assembled from pieces so this file does not match itself.
     planted = {
         "issue number": "# see iss" + "ue #12 for the reason",
+        "issue number (unnamed)": "# the iss" + "ue asks for 5x",
         "date": "# measured 20" + "26-12-16 on the grid",
         "machine path": "DATA = '/wo" + "rk/runs/fg_sim/dataset.npz'",
         "outside docs": "# (../shar" + "ed/docs/scenario.md)",
@@ -71,5 +72,5 @@ def test_the_scan_finds_each_kind_of_planted_line(tmp_path):
     clean = "# the back-off fills unseen pairs (docs/design/backoff-and-smoothing.md)\n"
     (tmp_path / "planted.py").write_text(clean + "\n".join(planted.values()) + "\n")
     found = history_matches([("planted.py", (tmp_path / "planted.py").read_text())])
-    assert sorted(k for _, _, k, _ in found) == sorted(planted)
+    assert sorted(k for _, _, k, _ in found) == sorted(k.split(" (")[0] for k in planted)
     assert all(n > 1 for _, n, _, _ in found)  # the clean first line matched nothing

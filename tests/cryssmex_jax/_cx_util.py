@@ -131,8 +131,8 @@ def stochastic_sequences(
 
 
 def make_case(seed: int, dim: int, n_sequences: int = 80, length: int = 25):
-    """Ground-truth case ``seed``: (truth, events, rng for fresh data). Sizes drawn like the issue:
-    3-30 states, 2-6 inputs, 2-5 outputs."""
+    """Ground-truth case ``seed``: (truth, events, rng for fresh data). Sizes drawn at
+    random: 3-30 states, 2-6 inputs, 2-5 outputs."""
     import cryssmex_jax as cx
 
     rng = np.random.default_rng(seed)

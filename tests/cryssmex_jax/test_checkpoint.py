@@ -100,7 +100,9 @@ def test_a_checkpoint_saved_before_a_config_field_existed_resumes(case, tmp_path
         cx.extract(
             events, dataclasses.replace(cfg, next_state_fallback=False), checkpoint_dir=tmp_path
         )
-    resumed = cx.extract(events, cfg, checkpoint_dir=tmp_path)
+    records = []
+    resumed = cx.extract(events, cfg, checkpoint_dir=tmp_path, progress=records.append)
+    assert records[0].iteration == 2  # from the saved step, not from iteration 0
     assert resumed.machine.to_json() == cx.extract(events, cfg).machine.to_json()
 
 

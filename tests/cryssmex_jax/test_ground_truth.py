@@ -82,14 +82,27 @@ def test_support_merge_does_not_livelock():
 
 
 def test_no_partition_repeats_in_history():
-    """Every accepted iteration gives a new event partition, so the loop cannot cycle."""
+    """Every accepted iteration gives a new event partition, so the loop cannot cycle: the
+    partitions of the accepted iterations, stepped one by one, are pairwise distinct, and the
+    loop is the one ``extract`` runs."""
+    from cryssmex_jax import _extract
+
     gt, events, _ = make_case(8, 2)
     seen = []
     result = cx.extract(events, CFG, progress=seen.append)
     assert [r.iteration for r in seen] == list(range(result.iterations + 1))
     assert seen == list(result.history)
-    n = np.array([r.n_states for r in result.history])
-    assert n[-1] == gt.n_states
+    assert result.history[-1].n_states == gt.n_states
+    ctx, st = _extract.init(events, CFG)
+    partitions = [st.host.fingerprint]
+    while True:
+        st, stop = _extract.step(ctx, st)
+        if stop is not None:
+            break
+        partitions.append(st.host.fingerprint)
+    assert len(partitions) == result.iterations + 1 >= 3
+    assert len(set(partitions)) == len(partitions)
+    assert st.seen == tuple(partitions)
 
 
 def test_pose_scale_clusters_1e5_apart_quantize_exactly():
@@ -132,14 +145,14 @@ def test_stray_vectors_are_noise_not_states(kind, seed):
 
 def test_min_split_events_1_is_the_spec_rule():
     """The paper's rule is two settings away: with ``min_split_events=1`` and no relative floor
-    (``min_split_fraction=0``) nothing is noise and a stray vector forces splits (the issue's
-    889-state explosion), as in the reference."""
+    (``min_split_fraction=0``) nothing is noise and a stray vector forces splits, as in the reference."""
     cfg = cx.ExtractConfig(min_split_events=1, min_split_fraction=0.0, max_states=60)
     gt, events, _ = make_noisy_case(2, 2, "stray")
     result = cx.extract(events, cfg)
     assert_matches_reference(events, cfg, result)
     assert all(h.n_noise == 0 for h in result.history)
-    assert result.machine.n_states != gt.n_states or not result.converged
+    # the stray vector is a state of its own, or keeps the run from converging
+    assert result.machine.n_states > gt.n_states or not result.converged
 
 
 @pytest.mark.parametrize("seed", [1, 2])

@@ -36,7 +36,7 @@ def test_default_floor_is_above_the_case_noise():
 
 @pytest.mark.parametrize("seed", [5, 6])
 def test_relative_floor_recovers_the_stray_heavy_case(seed):
-    """Default rule: "deterministic", the true 4 states, >= 99.9 % of fresh steps right, equal
+    """Default rule: "deterministic", the true 3 states, >= 99.9 % of fresh steps right, equal
     to the reference; the flicker is counted as noise."""
     gt, events, rng = heavy_noise_case(seed)
     cfg = cx.ExtractConfig()
@@ -47,8 +47,8 @@ def test_relative_floor_recovers_the_stray_heavy_case(seed):
 
 
 def test_fixed_floor_explodes_on_the_same_case():
-    """``min_split_fraction = 0`` (the rule before: the exact previous behaviour) splits on the
-    flicker: far more states than the truth, as the reference does."""
+    """``min_split_fraction = 0`` (no relative floor, only the fixed one) splits on
+    the flicker: far more states than the truth, as the reference does."""
     gt, events, _ = heavy_noise_case(3)
     cfg = cx.ExtractConfig(min_split_fraction=0.0, max_states=8)  # the cap: a short test
     result = cx.extract(events, cfg)

@@ -68,7 +68,7 @@ def _rounds(out: Path) -> dict:
     return recs
 
 
-def test_two_rounds_run_and_write_everything(reference):
+def test_a_round_runs_and_writes_everything(reference):
     _config, out, summary, _ = reference
     names = ("summary.json", "report.md", "learning_curves.png", "config.json")
     for name in (
@@ -331,7 +331,7 @@ def _run_dir_of(config, ref_out: Path, tmp_path: Path, rec: dict, machine_json: 
     return run_dir
 
 
-def test_the_stored_pool_is_judged_by_its_datasets_config(reference, tmp_path):
+def test_the_stored_pool_is_judged_by_its_datasets_config(reference, tmp_path, monkeypatch):
     """A stored pool whose recorded config hash differs (written before a config field
     existed) but whose dataset was simulated with the requested config is reused; a pool of
     another simulation config is refused naming both hashes."""
@@ -345,7 +345,9 @@ def test_the_stored_pool_is_judged_by_its_datasets_config(reference, tmp_path):
         (rd / "active").mkdir()
         shutil.copy(out / "active/pool.npz", rd / "active/pool.npz")
         (rd / "active/pool.json").write_text(json.dumps({"sim_hash": "0123456789abcdef"}))
-        pool = build_pool(config, rd, progress=False)
+        with monkeypatch.context() as m:
+            m.setattr(mp, "simulate", lambda *a, **k: pytest.fail("a stored pool is reused"))
+            pool = build_pool(config, rd, progress=False)
         assert len(pool.dataset.actions) == len(POOL)
         other = dataclasses.replace(config, push=dataclasses.replace(config.push, distance=0.15))
         with pytest.raises(ValueError, match="pool simulated with config hash 0123456789abcdef"):

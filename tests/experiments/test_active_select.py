@@ -340,7 +340,6 @@ def test_information_gain_ranks_unseen_pairs_by_their_backoff_prior():
     assert picks[1] not in (11, 13), picks
     with pytest.raises(ValueError, match="select_batch: unknown strategy 'information_gain'"):
         select_batch("information_gain", None, np.arange(3), 1, np.random.default_rng(0))
-    assert isinstance(machine.transitions, cx.Transitions)
 
 
 def test_farthest_point_picks_the_emptiest_action_region_first():

@@ -194,9 +194,36 @@ def test_folds_of_about_one_size_share_the_compiled_programs():
     assert [f._cache_size() for f in jitted] == compiled
 
 
+def _shown_labels_fold(n_train: int, n_test: int) -> FoldData:
+    """Pushes of 6 steps that all end at rest (label 0): kind 0 never moves, kind 1 shows label 1
+    and kind 2 label 2 on the way; the outcome is the kind, the input (time step, kind)."""
+
+    def pushes(n, offset):
+        kinds = (np.arange(n) + offset) % 3
+        outputs = tuple(np.array([0, k, k, 0, 0, 0], np.int64) for k in kinds)
+        inputs = tuple(np.arange(6, dtype=np.int64) * 3 + k for k in kinds)
+        states = tuple(np.zeros((7, 2)) + k for k in kinds)
+        return Sequences(states, inputs, outputs, np.arange(n)), kinds.astype(np.int64)
+
+    (tr, o_tr), (te, o_te) = pushes(n_train, 0), pushes(n_test, 1)
+    r = np.random.default_rng(0)
+    return FoldData(
+        train=tr,
+        test=te,
+        outcome_train=o_tr,
+        outcome_test=o_te,
+        actions_train=r.normal(size=(n_train, 5)),
+        actions_test=r.normal(size=(n_test, 5)),
+        n_outputs=3,
+        n_outcomes=3,
+        rest_output=0,
+    )
+
+
 def test_ioalergia_reads_the_outcome_as_the_evaluation_says():
-    fd = _fold(24, 8)
-    fitted = PEERS["ioalergia"].build(CFG).fit(fd, inner=_inner(fd), seed=0)
+    fd = _shown_labels_fold(30, 9)
+    cfg = dataclasses.replace(CFG, encodings=("run",))
+    fitted = PEERS["ioalergia"].build(cfg).fit(fd, inner=_inner(fd), seed=0)
     kw = {"horizons": (1,), "filter_outputs": True, "backoff": "none"}
     rows = {}
     for readout in ("final_state", "label_set"):
@@ -210,5 +237,8 @@ def test_ioalergia_reads_the_outcome_as_the_evaluation_says():
     other = [p for p in fitted.predict(fd, outcome="label_set", **kw) if p.mode != "outcome"]
     for a, b in zip(same, other, strict=True):
         np.testing.assert_array_equal(a.probs, b.probs)
+    # every push ends at rest; only the labels shown on the way tell its outcome
+    hit = {k: np.mean(p.probs[:, 0].argmax(axis=-1) == fd.outcome_test) for k, p in rows.items()}
+    assert hit["label_set"] == 1.0 and hit["final_state"] < 1.0, hit
     with pytest.raises(ValueError, match="readout 'bogus'"):
         fitted.predict(fd, outcome="bogus", **kw)

@@ -122,6 +122,8 @@ def test_the_ranking_reads_the_outcome_as_the_run_evaluates_it(smoke):
     # the outputs' part and the masses are the machine's own under either readout
     np.testing.assert_array_equal(shown.observed_steps, final.observed_steps)
     assert shown.uncertainty.shape == final.uncertainty.shape
+    # the outcome's part is the readout's: the two rank some actions differently
+    assert np.any(np.abs(shown.uncertainty - final.uncertainty) > 1e-6)
 
 
 def test_the_printed_top_says_how_many_actions_it_ties_with(smoke, tmp_path, capsys):

@@ -288,7 +288,7 @@ def test_outputs_are_named_not_coded(smoke_states):
         assert automaton._edge_text(e, "mealy", short=True).rsplit(" ", 1)[0] in mp.LABEL_NAMES
 
 
-def test_a_big_machine_draws_each_states_main_edges_only(smoke_states):
+def test_the_automaton_draws_each_states_main_edges_only(smoke_states):
     _, machine, _ = smoke_states
     edges = automaton.machine_edges(machine)
     states = list(range(machine.n_states))

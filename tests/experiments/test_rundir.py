@@ -93,6 +93,9 @@ def test_run_subcommand_equals_the_short_form(smoke):
     r = run_cli(["run", str(SMOKE), "--out", str(out)], cli_env())
     assert r.returncode == 0, r.stderr[-2000:]
     assert "reused: simulate, events, extract, evaluate, report" in r.stdout
+    short = run_cli([str(SMOKE), "--out", str(out)], cli_env())
+    assert short.returncode == 0, short.stderr[-2000:]
+    assert short.stdout == r.stdout  # the same run directory, reused the same way
     r = run_cli(["--help"], cli_env())
     assert r.returncode == 0 and "rank RUN_DIR" in r.stdout and "compare RUN_DIR" in r.stdout
 

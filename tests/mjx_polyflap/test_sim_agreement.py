@@ -10,8 +10,8 @@ import pytest
 import mjx_polyflap as mp
 from tests.mjx_polyflap._sim_util import agreement_pair
 
-# Stated tolerances over the first second (frames 0..10, contact starts after 0.5-0.8 s): float32
-# MJX vs float64 C MuJoCo, measured max 4.0 mm / 0.016 rad, 95th percentile 1.2 mm.
+# Stated tolerances over the first second (frames 0..10, contact starts after 0.5-0.8 s): MJX
+# vs C MuJoCo, measured max 4.0 mm / 0.016 rad, 95th percentile 1.2 mm.
 POSITION_TOL = 5e-3  # m, polyflap position, every push
 POSITION_TOL_P95 = 1.5e-3  # m, 95th percentile over pushes
 TILT_TOL = 0.02  # rad, tilt θ, every push

@@ -59,11 +59,6 @@ def prefix_sum(a: jax.Array) -> jax.Array:
     return _blocked_scan(a, jax.lax.cumsum, jnp.add, 0)
 
 
-def _cummax(a: jax.Array) -> jax.Array:
-    """Inclusive running maximum of an int vector."""
-    return _blocked_scan(a, jax.lax.cummax, jnp.maximum, jnp.iinfo(a.dtype).min)
-
-
 def compact(mask: jax.Array, size: int, fill: int) -> jax.Array:
     """``jnp.nonzero(mask, size=size, fill_value=fill)[0]`` (int32) with :func:`prefix_sum`."""
     pos = prefix_sum(mask.astype(jnp.int32)) - 1

@@ -9,25 +9,37 @@ Library entry points: ``experiments.load(path, overrides=()) -> ExperimentConfig
 ``experiments.stages`` (simulate, events, extract, evaluate, report).
 """
 
-from experiments.config import ConfigError, ExperimentConfig, load_config
-from experiments.rundir import RunDir, RunDirError, RunDirLocked
-from experiments.runner import Config, load, run
-from experiments.summary import ActiveSummary, ExperimentSummary, Summary, SweepSummary
-from experiments.sweep import Sweep
+import importlib
 
-__all__ = [
-    "ActiveSummary",
-    "Config",
-    "ConfigError",
-    "ExperimentConfig",
-    "ExperimentSummary",
-    "RunDir",
-    "RunDirError",
-    "RunDirLocked",
-    "Summary",
-    "Sweep",
-    "SweepSummary",
-    "load",
-    "load_config",
-    "run",
-]
+# name -> the module that defines it. Loaded when first asked for (PEP 562), so that
+# ``python -m experiments`` reaches its Ctrl-C handler before JAX and MuJoCo load.
+_EXPORTS = {
+    "ActiveSummary": "experiments.summary",
+    "Config": "experiments.runner",
+    "ConfigError": "experiments.config",
+    "ExperimentConfig": "experiments.config",
+    "ExperimentSummary": "experiments.summary",
+    "RunDir": "experiments.rundir",
+    "RunDirError": "experiments.rundir",
+    "RunDirLocked": "experiments.rundir",
+    "Summary": "experiments.summary",
+    "Sweep": "experiments.sweep",
+    "SweepSummary": "experiments.summary",
+    "load": "experiments.runner",
+    "load_config": "experiments.config",
+    "run": "experiments.runner",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'experiments' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -24,8 +24,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside `path` (same suffix); on success rename it onto `path`.
 
     A process killed inside the block leaves at most a stray ``.tmp-*`` file, never a partial
-    `path`: a rerun sees either the old complete file or none. An OSError that names no file
-    (a full disk, a file-size limit hit by a library's writer) is re-raised naming `path`.
+    `path`: a rerun sees either the old complete file or none. An OSError is re-raised naming
+    `path`: it names no file (a full disk, a file-size limit hit by a library's writer) or the
+    temporary one, which the user never asked for.
     """
     path = Path(path)
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
@@ -37,7 +38,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         os.replace(tmp, path)
         _fsync_dir(path.parent)
     except OSError as e:
-        if e.filename is None:
+        if e.filename is None or str(e.filename) == str(tmp):
             e.filename = str(path)
         raise
     finally:

@@ -5,7 +5,7 @@ Two XLA host devices make the sharded code paths (batch axis split with
 must be set before JAX initialises its backends, hence at import time here.
 
 The tests never touch the persistent compilation cache in the user's home: the CLI tests call
-``experiments.__main__.main``, which turns the cache on for the whole process, and an entry another process wrote could
+``experiments.cli.main``, which turns the cache on for the whole process, and an entry another process wrote could
 change what a test runs (XLA can abort deserialising a cached MJX rollout). ``POLYFLAP_JAX_CACHE=off`` keeps the suite hermetic; the cache's own test points it at a
 temporary directory explicitly.
 

@@ -17,7 +17,7 @@ import pytest
 import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments import ActiveSummary, RunDirError, run
-from experiments.__main__ import main as cli_main
+from experiments.cli import main as cli_main
 from experiments.config import load_config
 from experiments.stages import load_run
 from experiments.stages.events import events_record

@@ -13,7 +13,7 @@ from support.cli import SMOKE
 
 import mjx_polyflap as mp
 from experiments import load_config
-from experiments.__main__ import main as cli_main
+from experiments.cli import main as cli_main
 from experiments.config import CompareConfig, ConfigError, RecurrentConfig
 from experiments.evaluate import (
     METHOD_MACHINE,

@@ -326,7 +326,7 @@ def test_extends_and_the_command_line_find_shipped_configs_from_anywhere(tmp_pat
     """A config of one's own outside configs/ can extend a shipped config by its name (the
     empty-file error suggests exactly that), and the command line takes a shipped config's
     name, so the names --list prints work from any directory."""
-    from experiments.__main__ import config_path, list_configs
+    from experiments.cli import config_path, list_configs
 
     mine = tmp_path / "mine.toml"
     mine.write_text('extends = "smoke.toml"\nname = "mine"\n')

@@ -12,7 +12,7 @@ import pytest
 from support.cli import SMOKE
 
 from experiments import load_config
-from experiments.__main__ import main as cli_main
+from experiments.cli import main as cli_main
 from experiments.config import CompareConfig, ConfigError, RecurrentConfig
 from experiments.evaluate import (
     MODE_FILTERED,

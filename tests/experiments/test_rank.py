@@ -132,7 +132,7 @@ def test_the_printed_top_says_how_many_actions_it_ties_with(smoke, tmp_path, cap
     import csv
     from collections import Counter
 
-    from experiments.__main__ import main as cli_main
+    from experiments.cli import main as cli_main
 
     _, out, _ = smoke
     assert cli_main(["rank", str(out), "--out", str(tmp_path / "u.png")]) == 0

@@ -10,7 +10,7 @@ import pytest
 from support.cli import SMOKE
 
 from experiments import load_config
-from experiments.__main__ import main as cli_main
+from experiments.cli import main as cli_main
 from experiments.config import canonical_json
 from experiments.evaluate import (
     BASE_MARKOV,

@@ -152,6 +152,57 @@ def test_an_out_under_a_file_or_an_unwritable_lock_is_refused_naming_it(tmp_path
     _refused(run_main([*ARGS, "--out", str(tmp_path / "ro")]), str(tmp_path / "ro" / ".lock"))
 
 
+def test_a_write_error_names_the_file_asked_for_not_its_temporary(tmp_path):
+    from experiments import _io
+
+    target = tmp_path / "summary.json"
+
+    def refused(tmp):
+        raise PermissionError(13, "Permission denied", str(tmp))
+
+    with pytest.raises(PermissionError) as e:
+        _io.write_with(target, refused)
+    assert e.value.filename == str(target)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_rank_into_a_path_under_a_file_names_it_and_offers_no_resume(reference, tmp_path):
+    (tmp_path / "file").write_text("x")
+    r = run_main(["rank", str(reference), "--out", str(tmp_path / "file" / "u.png")])
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip() == (
+        f"error: {tmp_path / 'file'}: a file stands where a directory is needed "
+        "(choose another path)"
+    )
+
+
+def test_ctrl_c_while_the_cli_starts_is_one_line():
+    import time
+
+    t0 = time.monotonic()  # importing the CLI (JAX, MuJoCo) takes seconds; 0.3 s is within it
+    r = run_and_interrupt([str(SMOKE)], cli_env(), lambda _: time.monotonic() - t0 > 0.3, 60)
+    assert (r.returncode, r.stderr) == (130, "interrupted\n")
+
+
+def test_output_cut_off_by_a_closed_pipe_is_no_error():
+    import subprocess
+    import sys
+
+    from support.cli import ROOT
+
+    cli = subprocess.Popen(
+        [sys.executable, "-m", "experiments", "--list"],
+        cwd=ROOT,
+        env=cli_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    cli.stdout.close()  # as `| head -0` does
+    with cli.stderr:
+        err = cli.stderr.read().decode()
+    assert cli.wait(timeout=120) == 0 and err == "", err
+
+
 @pytest.mark.slow
 def test_a_file_size_limit_mid_run_is_one_line_and_the_rerun_recovers(reference, tmp_path):
     """A write that fails (a full disk, a file-size limit): exit 1 naming the file; the rerun
@@ -202,7 +253,7 @@ def test_ctrl_c_ends_in_one_line_and_the_rerun_resumes(reference, tmp_path):
 # callback, would see every signal again inside a collection.)
 INTERRUPTED_INSIDE = """
 import gc, os, signal, sys, time
-from experiments.__main__ import _guarded
+from experiments.cli import _guarded
 
 def interrupt_here(where):
     try:  # os.kill runs the handler at once, in this code
@@ -260,7 +311,7 @@ def test_an_interrupt_where_python_would_drop_it_still_ends_the_command(where, t
 # it then ends by sending itself SIGINT, although the command caught the interrupt.
 INTERRUPT_IN_EXEC = """
 import sys
-from experiments.__main__ import _guarded
+from experiments.cli import _guarded
 
 def command(args):
     exec("import os, signal\\nos.kill(os.getpid(), signal.SIGINT)\\nfor _ in range(10**7): pass")

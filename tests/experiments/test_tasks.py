@@ -19,7 +19,7 @@ from support.cli import ROOT, SMOKE, cli_env, run_and_interrupt
 
 import mjx_polyflap as mp
 from experiments import load_config, run
-from experiments.__main__ import main
+from experiments.cli import main
 from experiments.cluster import ClusterError, cluster, map_units, task_dir
 from experiments.cluster.units import fold_unit
 from experiments.rundir import RunDir, RunDirError, RunDirLocked

@@ -60,7 +60,7 @@ def run_cli(
 def run_main(args: list[str]) -> subprocess.CompletedProcess:
     """The CLI's ``main(args)`` in this process (its compiled functions stay warm across calls):
     its exit status (a usage error's too) and what it printed on stdout and stderr."""
-    from experiments.__main__ import main
+    from experiments.cli import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

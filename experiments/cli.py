@@ -23,6 +23,7 @@ import argparse
 import contextlib
 import difflib
 import gc
+import logging
 import os
 import signal
 import sys
@@ -39,7 +40,7 @@ from experiments.rank import rank_run
 from experiments.report.compare import compare_run
 from experiments.report.results import ResultsError, write_results
 from experiments.report.summary import summary_text
-from experiments.rundir import RunDirError
+from experiments.rundir import RunDirError, log
 from experiments.runner import default_run_dir, load, run
 
 COMMANDS = ("run", "rank", "compare", "results")
@@ -259,9 +260,32 @@ def _results(args: argparse.Namespace) -> int:
     return 0
 
 
-def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
-    """A Python warning as one line, without its source line (the CLI's warnings format)."""
-    return f"warning: {message}\n"
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A Python warning as one line, without its source line, above any progress bar (the
+    CLI's ``warnings.showwarning``)."""
+    log(f"warning: {message}")
+
+
+class _LibraryWarnings(logging.Handler):
+    """The libraries' log records of WARNING and above (e.g. a damaged checkpoint step the
+    extraction falls back from) as the CLI's own warning lines, above any progress bar."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        log(f"{record.levelname.lower()}: {record.getMessage()}")
+
+
+@contextlib.contextmanager
+def _library_warnings_as_lines():
+    loggers = [logging.getLogger(name) for name in ("cryssmex_jax", "mjx_polyflap")]
+    handler = _LibraryWarnings(logging.WARNING)
+    saved = [(lg.propagate, lg.handlers) for lg in loggers]
+    for lg in loggers:
+        lg.handlers, lg.propagate = [handler], False
+    try:
+        yield
+    finally:
+        for lg, (propagate, handlers) in zip(loggers, saved, strict=True):
+            lg.handlers, lg.propagate = handlers, propagate
 
 
 def _misspelt_command(word: str) -> None:
@@ -297,13 +321,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "compare": _compare,
         "results": _results,
     }[args.command]
-    previous = warnings.formatwarning
+    previous = warnings.showwarning
     if not debug:
-        warnings.formatwarning = _one_line_warning
+        warnings.showwarning = _one_line_warning
     try:
-        return _guarded(command, args, debug)
+        with _library_warnings_as_lines():
+            return _guarded(command, args, debug)
     finally:
-        warnings.formatwarning = previous
+        warnings.showwarning = previous
 
 
 # Seconds between re-raises of an interrupt that has not reached the command's handler yet.

@@ -82,8 +82,12 @@ class RunDirLocked(RunDirError):
 
 
 def log(msg: str) -> None:
-    """Progress line on stderr (stdout carries the summary)."""
-    print(msg, file=sys.stderr, flush=True)
+    """Progress line on stderr (stdout carries the summary), on a line of its own above any
+    progress bar being drawn (tqdm lifts the bar and draws it again below)."""
+    from tqdm import tqdm
+
+    tqdm.write(msg, file=sys.stderr)
+    sys.stderr.flush()
 
 
 def show_bars() -> bool:

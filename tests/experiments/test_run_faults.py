@@ -103,6 +103,24 @@ def test_a_damaged_result_is_recomputed_with_one_warning_naming_it(reference, tm
         assert summary["n_states"] == json.loads((out / "machine.json").read_text())["n_states"]
 
 
+@pytest.mark.slow
+def test_a_damaged_checkpoint_step_is_one_warning_line_and_the_rest_recomputes(reference, tmp_path):
+    """The library's warning (a step it falls back from) is the CLI's own line, not a logging
+    record glued to a progress bar."""
+    out = _copy(reference, tmp_path)
+    steps = sorted(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())
+    last = out / "checkpoints" / str(steps[-1])
+    (last / "meta" / "metadata").write_bytes(b"\xc7 not JSON")
+    (out / "machine.json").unlink()
+    r = run_main([*ARGS, "--out", str(out)])
+    assert r.returncode == 0, r.stderr[-3000:]
+    _clean(r.stderr)
+    assert "WARNING:" not in r.stderr, r.stderr[-3000:]
+    warnings = _lines(r.stderr, "warning:")
+    assert len(warnings) == 1 and str(last) in warnings[0], r.stderr[-3000:]
+    _same_results(out, reference, (*RESULTS, "machine.json"))
+
+
 def _refused(r, name: str) -> None:
     _clean(r.stderr)
     assert r.returncode == 2, r.stderr[-3000:]
@@ -434,3 +452,15 @@ def test_the_extraction_bar_counts_iterations_and_ends_on_the_stop_reason(monkey
     extract_stage.progress_bar(extract_stage.ExperimentConfig(), None)[1](result("deterministic"))
     last = err.getvalue().replace("\r", "\n").strip().splitlines()[-1]
     assert "stopped: deterministic up to the noise rule: 40 events on 3 stochastic" in last
+
+
+def test_a_python_warning_is_one_line_without_its_source(capsys):
+    import warnings
+
+    from experiments.cli import _one_line_warning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = _one_line_warning
+        warnings.warn("1 push is excluded", stacklevel=1)
+    assert capsys.readouterr().err == "warning: 1 push is excluded\n"

@@ -754,12 +754,18 @@ def check_runnable(config: ExperimentConfig, where: str = "<config>") -> None:
         )
     folds = config.evaluation.folds
     if config.active is None and folds:
-        n = len(mp.select_actions(config.actions))
+        from experiments.evaluate.engine import unit_shortfall  # it imports this module
+
+        actions = mp.select_actions(config.actions)
+        n = len(actions)
         if folds > n:
             raise ConfigError(
                 f"{where}: evaluation.folds: {folds} folds need at least {folds} pushes, but "
                 f"[actions] gives {n}; lower folds (2 <= folds <= pushes, or 0) or add actions"
             )
+        short = unit_shortfall(config, actions)
+        if short is not None:
+            raise ConfigError(f"{where}: {short}; lower folds or add actions")
 
 
 def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentConfig:

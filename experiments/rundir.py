@@ -105,6 +105,8 @@ def damage_reason(e: BaseException) -> str:
         return "not UTF-8 text"
     if isinstance(e, KeyError):
         return f"missing key {e}"
+    if isinstance(e, TypeError | AttributeError | IndexError):  # JSON, of the wrong shape
+        return "JSON, but not of the layout the run writes there"
     return (str(e) or type(e).__name__).splitlines()[0]
 
 

@@ -29,7 +29,14 @@ from experiments.evaluate.scoring import (
     attach_inner,
     fold_scores,
 )
-from experiments.evaluate.splits import SPLIT_TABLES, Fold, outer_folds, unit_name
+from experiments.evaluate.splits import (
+    SPLIT_TABLES,
+    Fold,
+    inner_split,
+    outer_folds,
+    selection_split,
+    unit_name,
+)
 from experiments.events import Sequences
 from experiments.records import ExtractionRecord
 from experiments.rundir import RunDir, log
@@ -157,6 +164,34 @@ def evaluation_units(config: ExperimentConfig, actions: mp.Actions) -> tuple[Fol
     return tuple(
         f for kind in ev.split_kinds for f in outer_folds(actions, kind, ev.folds, ev.seed)
     )
+
+
+def unit_shortfall(config: ExperimentConfig, actions: mp.Actions) -> str | None:
+    """What keeps ``actions`` from being evaluated as ``[evaluation]`` asks, in one sentence, or
+    None: every outer fold needs training pushes whose inner split has a push (or group) to
+    fit and one to score. Checked on the config's actions before simulating and on the
+    simulated pushes after (an excluded action can leave a fold short)."""
+    ev = config.evaluation
+    try:
+        units = evaluation_units(config, actions)
+    except ValueError as e:
+        return str(e)
+    n = len(actions.angle)
+    for fold in units:
+        train = np.setdiff1d(np.arange(n), fold.test)
+        try:
+            if fold.kind == "pushes":
+                selection_split(len(train), ev.selection_fraction, ev.seed)
+            else:
+                inner_split(actions, train, fold.kind, ev.selection_fraction, ev.seed)
+        except ValueError:
+            return (
+                f"evaluation: fold {fold.index} of split {fold.kind!r} ({fold.group} held out) "
+                f"leaves {len(train)} training push{'' if len(train) == 1 else 'es'}, too few "
+                "to fit on some and choose "
+                "settings on others"
+            )
+    return None
 
 
 def run_fold(

@@ -130,7 +130,8 @@ def outer_folds(actions: mp.Actions, kind: str, folds: int, seed: int) -> tuple[
     if kind == "pushes":
         parts = kfold_split(n, folds, seed)
         return tuple(
-            Fold(kind, k, t, f"{len(t)} random pushes", "pushes") for k, t in enumerate(parts)
+            Fold(kind, k, t, f"{len(t)} random push{'' if len(t) == 1 else 'es'}", "pushes")
+            for k, t in enumerate(parts)
         )
     group = fold_groups(actions, kind)
     if kind == "start_positions":

@@ -44,6 +44,7 @@ import mjx_polyflap as mp
 from experiments import _io
 from experiments.config import ConfigError, ExperimentConfig, config_from_dict
 from experiments.evaluate import EvalRecord, FoldScore, evaluation_units, records_of, unit_name
+from experiments.evaluate.engine import unit_shortfall
 from experiments.records import EventsRecord
 from experiments.rundir import DAMAGED, RunDir, RunDirError, damage_reason
 from experiments.stages import evaluate, events, extract, report, simulate
@@ -136,6 +137,12 @@ def _check_pushes(config: ExperimentConfig, ds: mp.Dataset) -> None:
         raise ConfigError(
             f"evaluation.folds: {folds} folds need at least {folds} pushes, but {n} were "
             f"simulated ({len(ds.excluded_actions)} actions excluded); lower folds or add actions"
+        )
+    short = unit_shortfall(config, ds.actions) if folds else None
+    if short is not None:
+        raise ConfigError(
+            f"{short} ({n} pushes simulated, {len(ds.excluded_actions)} actions excluded); "
+            "lower folds or add actions"
         )
 
 

@@ -83,9 +83,15 @@ def run(
     if stored is not None and record is not None:
         if record.matches(*stored):
             return (stored[1], record), True
+        m = stored[1]
+        why = (
+            f"{m.n_states} states, {record.n_states} there"
+            if m.n_states != record.n_states
+            else "its bytes differ from the recorded SHA-256"
+        )
         log(
             f"warning: {rd / 'machine.json'}: not the machine {rd / 'extraction.json'} "
-            f"describes ({stored[1].n_states} states, {record.n_states} there); recomputing it"
+            f"describes ({why}); recomputing it"
         )
     if had:  # the report (and a folds = 0 evaluation) may show the damaged machine: redo them
         rd.remove(*rd.report_files, *(() if config.evaluation.folds else ("evaluation.json",)))

@@ -77,6 +77,13 @@ RECOMPUTED = {
     "events.json not JSON": ("events.json", _write("events.json", '{"train": [0, 1')),
     "extraction.json not JSON": ("extraction.json", _write("extraction.json", "\x00\x01")),
     "evaluation.json not JSON": ("evaluation.json", _write("evaluation.json", "[")),
+    "evaluation.json a list": ("evaluation.json", _write("evaluation.json", "[1]")),
+    "machine.json altered": (
+        "machine.json",
+        lambda out: (out / "machine.json").write_text(
+            (out / "machine.json").read_text().replace('"dim"', '"dim" ', 1)
+        ),
+    ),
     "fold scores not JSON": ("folds/0/scores.json", _write("folds/0/scores.json", "nope")),
     "summary.json not JSON": ("summary.json", _write("summary.json", "")),
     "timings.json not JSON": ("timings.json", _write("timings.json", "{1}")),
@@ -354,6 +361,11 @@ BAD_CONFIGS = {
         ["--set", "evaluation.folds=7"],
         "evaluation.folds",
     ),
+    "folds too small to choose settings": (
+        lambda p: shutil.copy(SMOKE, p),
+        ["--set", "actions.actions=[[4,2,90],[7,2,90]]", "--set", "evaluation.folds=2"],
+        "leaves 1 training push, too few",
+    ),
     "sample period > push": (
         lambda p: shutil.copy(SMOKE, p),
         ["--set", "push.sample_period=5.0"],
@@ -464,3 +476,13 @@ def test_a_python_warning_is_one_line_without_its_source(capsys):
         warnings.showwarning = _one_line_warning
         warnings.warn("1 push is excluded", stacklevel=1)
     assert capsys.readouterr().err == "warning: 1 push is excluded\n"
+
+
+@pytest.mark.filterwarnings("default:.*out of the arm's reach:UserWarning")
+def test_exclusions_that_leave_a_fold_too_few_pushes_are_one_line_after_simulating(tmp_path):
+    # 4 of the smoke config's 6 actions are out of reach at this distance: 2 pushes, 2 folds
+    r = run_main([str(SMOKE), "--out", str(tmp_path / "r"), "--set", "push.distance=0.6"])
+    _clean(r.stderr)
+    assert r.returncode == 2, r.stderr[-3000:]
+    (error,) = _lines(r.stderr, "error:")
+    assert "too few" in error and "4 actions excluded" in error, error

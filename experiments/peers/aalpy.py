@@ -74,7 +74,7 @@ def learn_ioalergia(traces: Sequence[Trace], eps: float) -> StochasticMealyMachi
         from aalpy.learning_algs import run_Alergia
     except ImportError as e:
         raise ImportError(
-            "the AALpy comparison needs the optional extra: pip install 'polyflap-automata[aalpy]'"
+            "the AALpy comparison needs the optional extra: pip install -e '.[aalpy]' in the checkout"
         ) from e
     return run_Alergia(data, automaton_type="smm", eps=float(eps), print_info=False)
 

@@ -64,7 +64,7 @@ try:
     from flax import nnx
 except ImportError as e:  # an optional extra: say which
     raise ImportError(
-        "experiments.peers.network needs flax (the 'peers' extra): pip install 'polyflap-automata[peers]'"
+        "experiments.peers.network needs flax (the 'peers' extra): pip install -e '.[peers]' in the checkout"
     ) from e
 
 # The config lives with the other configs (flax-free, so [compare] loads without the extra).

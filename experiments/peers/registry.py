@@ -50,7 +50,7 @@ class PeerSpec:
     @property
     def install(self) -> str:
         """The command that installs its extra."""
-        return f"pip install 'polyflap-automata[{self.extra}]'"
+        return f"pip install -e '.[{self.extra}]' in the checkout"
 
 
 class Registry:

@@ -166,7 +166,7 @@ def test_a_missing_extra_fails_once_on_loading_the_config(
 ):
     monkeypatch.setitem(sys.modules, module, None)  # import of it fails, find_spec says absent
     overrides = [override] if module == "aalpy" else [override, "compare.aalpy=false"]
-    with pytest.raises(ConfigError, match=rf"polyflap-automata\[{extra}\]"):
+    with pytest.raises(ConfigError, match=rf"pip install -e '\.\[{extra}\]' in the checkout"):
         load_config(SMOKE, overrides)
     args = [str(SMOKE), "--out", str(tmp_path / "run")]
     for o in overrides:

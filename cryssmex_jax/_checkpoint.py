@@ -10,14 +10,19 @@ against ``jax.eval_shape`` of arrays of the stored capacity; the state's analysi
 recomputed from the restored arrays.
 
 A step that cannot be restored (data failing orbax's checksum, metadata that is not JSON or
-lacks a field, missing files) is damaged: :meth:`Checkpointer.latest` logs one warning line
+lacks a field, an orbax step record ``_CHECKPOINT_METADATA`` that is not a JSON object, missing
+files) is damaged: :meth:`Checkpointer.latest` logs one warning line
 naming its directory, deletes it (so the resumed run can write that step again) and falls back
-to the step before; with no intact step the extraction starts over.
+to the step before; with no intact step the extraction starts over. The manager is opened with
+``lightweight_initialize``, so orbax itself never reads the step records (it would log a record it
+cannot parse through absl and go on); :meth:`Checkpointer._restore` checks the record of the step
+it restores instead.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import os
 
@@ -43,6 +48,8 @@ _META_KEYS = (
     "events",
     "config",
 )
+# orbax's record of a step (its items' handlers, timestamps), a JSON object in the step directory.
+_STEP_RECORD = "_CHECKPOINT_METADATA"
 
 
 class Checkpointer:
@@ -50,9 +57,13 @@ class Checkpointer:
 
     def __init__(self, directory: str | os.PathLike):
         path = os.path.abspath(os.fspath(directory))
+        # lightweight_initialize: the step records are not read on opening (only their times and
+        # metrics would be, which nothing here uses); a damaged one would be logged by absl.
         self._mgr = ocp.CheckpointManager(
             path,
-            options=ocp.CheckpointManagerOptions(max_to_keep=MAX_TO_KEEP, create=True),
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=MAX_TO_KEEP, create=True, lightweight_initialize=True
+            ),
         )
 
     def latest(self) -> tuple[dict, dict] | None:
@@ -71,6 +82,7 @@ class Checkpointer:
         return None
 
     def _restore(self, step: int) -> tuple[dict, dict]:
+        _check_step_record(self._step_dir(step))
         meta = self._mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
         missing = [k for k in _META_KEYS if not isinstance(meta, dict) or k not in meta]
         if missing:
@@ -116,6 +128,19 @@ class Checkpointer:
     def close(self) -> None:
         self._mgr.wait_until_finished()
         self._mgr.close()
+
+
+def _check_step_record(step_dir: str) -> None:
+    """Raise unless the step's ``_CHECKPOINT_METADATA`` is a JSON object."""
+    try:
+        with open(os.path.join(step_dir, _STEP_RECORD), encoding="utf-8") as f:
+            record = json.loads(f.read())
+    except OSError as err:
+        raise ValueError(f"its {_STEP_RECORD} is unreadable ({err.strerror})") from None
+    except ValueError as err:  # JSONDecodeError, UnicodeDecodeError
+        raise ValueError(f"its {_STEP_RECORD} is not JSON ({err})") from None
+    if not isinstance(record, dict):
+        raise ValueError(f"its {_STEP_RECORD} is not a JSON object")
 
 
 def _read_arrays(state_dir: str, abstract) -> None:

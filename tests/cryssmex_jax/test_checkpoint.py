@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -151,8 +152,10 @@ def _damage_data(step_dir):
         p.write_bytes(bytes(data))
 
 
-@pytest.mark.parametrize("damage", ["data", "meta", "both", "all"])
-def test_damaged_steps_fall_back_to_the_latest_intact_one(case, tmp_path, caplog, damage):
+@pytest.mark.parametrize("damage", ["data", "meta", "both", "all", "record"])
+def test_damaged_steps_fall_back_to_the_latest_intact_one(case, tmp_path, caplog, capfd, damage):
+    """Each damaged step after the latest intact one is named in one warning of ours and
+    skipped; nothing reaches the user through absl (orbax's logger)."""
     events, cfg, full = case
     with pytest.raises(_Stop):
         cx.extract(events, cfg, checkpoint_dir=tmp_path, progress=_stop_after(3))
@@ -163,19 +166,35 @@ def test_damaged_steps_fall_back_to_the_latest_intact_one(case, tmp_path, caplog
     if damage == "all":
         for step in "321":
             (tmp_path / step / "meta" / "metadata").write_bytes(b"\x00\xff")
-    bad = {"data": ["3"], "meta": ["2"], "both": ["3", "2"], "all": ["3", "2", "1"]}[damage]
+    if damage == "record":  # orbax's own record of the step
+        (tmp_path / "3" / "_CHECKPOINT_METADATA").write_text("garbage{")
+    bad = {
+        "data": ["3"],
+        "meta": ["2"],
+        "both": ["3", "2"],
+        "all": ["3", "2", "1"],
+        "record": ["3"],
+    }
+    bad = bad[damage]
+    capfd.readouterr()
     resumed = []
     with caplog.at_level("WARNING", logger="cryssmex_jax._checkpoint"):
         again = cx.extract(events, cfg, checkpoint_dir=tmp_path, progress=resumed.append)
-    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    ours = [r for r in caplog.records if r.name == "cryssmex_jax._checkpoint"]
+    warned = [r.getMessage() for r in ours if r.levelname == "WARNING"]
+    absl = [r for r in caplog.records if r.name == "absl" and r.levelno >= logging.WARNING]
+    assert [r.getMessage() for r in absl] == []
+    assert "absl" not in capfd.readouterr().err
     if damage == "meta":  # step 3 is the latest and intact: step 2 is never read
         assert warned == [] and resumed[0].iteration == 4
     else:
         assert len(warned) == len(bad)
         for msg, step in zip(warned, bad, strict=True):
             assert str(tmp_path / step) in msg and "\n" not in msg
+        if damage == "record":
+            assert "_CHECKPOINT_METADATA is not JSON" in warned[0]
         # Resumed after the latest intact step (none intact: from the start, iteration 0).
-        first = {"data": 3, "both": 2, "all": 0}[damage]
+        first = {"data": 3, "both": 2, "all": 0, "record": 3}[damage]
         assert resumed[0].iteration == first
     assert again.machine.to_json() == full.machine.to_json()
     assert again.history == full.history and again.stop_reason == full.stop_reason

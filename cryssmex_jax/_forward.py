@@ -152,23 +152,26 @@ class Transitions:
 def check_symbols(table: Transitions, inputs, unseen: str = "error") -> np.ndarray:
     """``inputs`` (any shape, ``-1`` = padding) as int64, checked against ``table``'s symbols.
 
-    ``unseen="error"``: a symbol no row has raises ``cx.InputError`` naming it and its position
-    (a query the machine cannot answer, e.g. a wrong encoding); ``"no_mass"``: allowed, its
-    transitions carry no mass (the uncertainty rule counts them as ``log|Y|``). Below -1 is
-    always an error."""
+    ``unseen="error"``: a symbol no row has raises ``cx.InputError`` naming it (as given) and its
+    position (a query the machine cannot answer, e.g. a wrong encoding); ``"no_mass"``: allowed,
+    its transitions carry no mass (the uncertainty rule counts them as ``log|Y|``), and every such
+    symbol is returned as one code the table lacks (one past its largest symbol), so a uint64
+    beyond int64 or a code near the int64 limit reaches :func:`forward` as an ordinary unseen
+    symbol. Below -1 is always an error."""
     if unseen not in ("error", "no_mass"):
         raise ValueError(f"unseen={unseen!r}; allowed values are 'error', 'no_mass'")
-    xs = np.asarray(inputs)
-    if xs.size and xs.dtype.kind not in "iu":
-        raise InputError(f"input symbols must be integers, got dtype {xs.dtype}")
-    xs = xs.astype(np.int64)
-    bad = xs < -1
-    if unseen == "error":
-        bad |= (xs >= 0) & ~np.isin(xs, table.input_symbols)
+    raw = np.asarray(inputs)
+    if raw.size and raw.dtype.kind not in "iu":
+        raise InputError(f"input symbols must be integers, got dtype {raw.dtype}")
+    sym = table.input_symbols
+    # A uint64 beyond int64 is no table's symbol (and, cast, would read as negative).
+    big = raw > np.iinfo(np.int64).max if raw.dtype.kind == "u" else np.zeros(raw.shape, bool)
+    xs = np.where(big, 0, raw).astype(np.int64)
+    new = big | ((xs >= 0) & ~np.isin(xs, sym))
+    bad = (xs < -1) | (new if unseen == "error" else False)
     if np.any(bad):
         at = [int(i) for i in np.argwhere(bad)[0]]
-        x = int(xs[tuple(at)])
-        sym = table.input_symbols
+        x = raw[tuple(at)].item()  # a Python int: the symbol as given
         why = (
             "below -1 (the padding symbol)"
             if x < -1
@@ -177,6 +180,8 @@ def check_symbols(table: Transitions, inputs, unseen: str = "error") -> np.ndarr
             "unseen='no_mass' gives it no mass)"
         )
         raise InputError(f"input symbol {x} at {at} is {why}")
+    if np.any(new):
+        xs = np.where(new, int(sym.max()) + 1 if len(sym) else 0, xs)
     return xs
 
 

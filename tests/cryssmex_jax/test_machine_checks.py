@@ -132,3 +132,17 @@ def test_scaled_machine_quantizes_in_its_units():
     assert '"scale_exponent":-100' in m.to_json()
     assert cx.Machine.from_json(m.to_json()).quantize(v).tolist() == [0, 1]
     assert "scale_exponent" not in _machine().to_json()
+
+
+def test_a_uint64_symbol_is_named_as_given():
+    m = _machine()
+    big = np.array([0, 2**63], np.uint64)  # cast to int64 it reads -2**63
+    with pytest.raises(cx.InputError, match=rf"input symbol {2**63} at \[0, 1\] is never observed"):
+        cx.predict(m, np.zeros(2), big)
+    with pytest.raises(cx.InputError, match=f"input symbol {2**64 - 1} at"):
+        cx.action_uncertainty(m, np.zeros(2), np.array([[2**64 - 1]], np.uint64))
+    # With no_mass it is an unseen symbol like any other: no mass, log|Y| to the uncertainty.
+    r = cx.predict(m, np.zeros(2), big, unseen="no_mass")
+    assert r.mass.tolist() == [[1.0, 0.0]]
+    u = cx.action_uncertainty(m, np.zeros(2), big, unseen="no_mass")
+    assert u[0] == pytest.approx(np.log(2))

@@ -19,6 +19,7 @@ __all__ = ["NORMALIZE_MODES", "Normalizer"]
 
 NormalizeMode = Literal["zscore", "none"]
 NORMALIZE_MODES: tuple[str, ...] = ("zscore", "none")
+_DICT_KEYS = ("names", "offset", "scale")  # Normalizer.to_dict's, in its order
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -142,12 +143,39 @@ class Normalizer:
 
     @classmethod
     def from_dict(cls, d) -> Normalizer:
+        """Inverse of :meth:`to_dict`: exactly the keys ``names`` (a list of strings), ``offset``
+        and ``scale`` (lists of numbers); anything else raises ``ValueError`` naming the key."""
         if not isinstance(d, dict):
             raise ValueError(f"Normalizer.from_dict: expected a dict, got {type(d).__name__}")
-        try:
-            return cls(np.asarray(d["offset"]), np.asarray(d["scale"]), tuple(d["names"]))
-        except KeyError as err:
-            raise ValueError(f"Normalizer.from_dict: missing key {err}") from None
+        missing = [k for k in _DICT_KEYS if k not in d]
+        unknown = sorted(set(d) - set(_DICT_KEYS), key=str)
+        if missing or unknown:
+            what = f"missing key {missing[0]!r}" if missing else f"unknown key {unknown[0]!r}"
+            raise ValueError(f"Normalizer.from_dict: {what}")
+        names = d["names"]
+        if not isinstance(names, list):
+            raise ValueError(
+                f"Normalizer.from_dict: 'names' must be a list, got {type(names).__name__}"
+            )
+        for i, n in enumerate(names):
+            if not isinstance(n, str):
+                raise ValueError(f"Normalizer.from_dict: 'names'[{i}] = {n!r} is not a string")
+        for key in ("offset", "scale"):
+            v = d[key]
+            if not isinstance(v, list):
+                raise ValueError(
+                    f"Normalizer.from_dict: {key!r} must be a list, got {type(v).__name__}"
+                )
+            for i, x in enumerate(v):
+                if isinstance(x, bool) or not isinstance(x, (int, float)):
+                    raise ValueError(f"Normalizer.from_dict: {key!r}[{i}] = {x!r} is not a number")
+                try:
+                    float(x)
+                except OverflowError:  # an integer beyond float64
+                    raise ValueError(
+                        f"Normalizer.from_dict: {key!r}[{i}] is beyond float64"
+                    ) from None
+        return cls(np.asarray(d["offset"], np.float64), np.asarray(d["scale"], np.float64), names)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Normalizer):

@@ -134,6 +134,27 @@ def test_scaled_machine_quantizes_in_its_units():
     assert "scale_exponent" not in _machine().to_json()
 
 
+_NORM = {"names": ["p", "r"], "offset": [0.5, -1.0], "scale": [2.0, 0.25]}
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"names": [1, "r"]}, r"'names'\[0\] = 1 is not a string"),
+        ({"names": ["p", None]}, r"'names'\[1\] = None is not a string"),
+        ({"names": "pr"}, "'names' must be a list, got str"),
+        ({"colour": "red"}, "unknown key 'colour'"),
+        ({"offset": [0.5, "a"]}, r"'offset'\[1\] = 'a' is not a number"),
+        ({"scale": [True, 1.0]}, r"'scale'\[0\] = True is not a number"),
+    ],
+)
+def test_malformed_normalizer_is_named(doc, change, match):
+    with pytest.raises(cx.MachineError, match=match) as err:
+        _load({**doc, "normalizer": {**_NORM, **change}})
+    assert str(err.value).startswith("Machine.from_json: 'normalizer': ")
+    assert "\n" not in str(err.value)
+
+
 def test_a_uint64_symbol_is_named_as_given():
     m = _machine()
     big = np.array([0, 2**63], np.uint64)  # cast to int64 it reads -2**63

@@ -80,7 +80,11 @@ class Machine:
         self._kind = np.asarray(kind, np.int32)
         self._mv_start = np.asarray(mv_start, np.int32)
         self._mv_count = np.asarray(mv_count, np.int32)
-        self._vectors = np.asarray(vectors, np.float32)
+        # Checked as given (float64: exact for float32 input), so a value beyond float32 is named
+        # as it is, not as the inf of its cast.
+        given = np.asarray(vectors, np.float64)
+        with np.errstate(over="ignore"):
+            self._vectors = given.astype(np.float32)
         self._child = np.asarray(child, np.int32)
         for a in (self._kind, self._mv_start, self._mv_count, self._vectors, self._child):
             a.setflags(write=False)
@@ -94,7 +98,7 @@ class Machine:
         self.n_states = int(live.sum())
         self._leaf_state = np.where(live, np.cumsum(live) - 1, -1)
         self._state_node = np.flatnonzero(live)
-        self._check_arrays()
+        self._check_arrays(given)
         t = transitions
         self._pair_start, self._pair_end = t.pair_start, t.pair_end
         self._pair_n = t.pair_total
@@ -102,9 +106,10 @@ class Machine:
         self._pair_x = t.x[self._pair_start]
         self._normalizer = Normalizer.identity(self.dim)
 
-    def _check_arrays(self) -> None:
+    def _check_arrays(self, given: np.ndarray) -> None:
         """Shapes, index ranges, finiteness and an acyclic quantizer (the descent must end at a
-        live leaf for every vector); raises :class:`MachineError` naming the array and value."""
+        live leaf for every vector); raises :class:`MachineError` naming the array and value
+        (the model vectors' values as ``given``, float64)."""
         kind, start, count, vec, child = (
             self._kind,
             self._mv_start,
@@ -136,14 +141,14 @@ class Machine:
             raise MachineError("Machine: the root node (kind[0]) is a dead leaf")
         if self.n_states == 0:
             raise MachineError("Machine: the quantizer has no live leaf (no state)")
-        if not np.all(np.isfinite(vec)):
-            r, c = (int(i) for i in np.argwhere(~np.isfinite(vec))[0])
-            raise MachineError(f"Machine: vectors[{r}][{c}] = {float(vec[r, c])!r} is not finite")
+        if not np.all(np.isfinite(given)):
+            r, c = (int(i) for i in np.argwhere(~np.isfinite(given))[0])
+            raise MachineError(f"Machine: vectors[{r}][{c}] = {float(given[r, c])!r} is not finite")
         lim = component_limit(vec.shape[1])
-        if vec.size and np.abs(vec).max() > lim:
-            r, c = (int(i) for i in np.argwhere(np.abs(vec) > lim)[0])
+        if given.size and np.abs(given).max() > lim:
+            r, c = (int(i) for i in np.argwhere(np.abs(given) > lim)[0])
             raise MachineError(
-                f"Machine: vectors[{r}][{c}] = {float(vec[r, c])!r} exceeds {lim:.3g} (float32 "
+                f"Machine: vectors[{r}][{c}] = {float(given[r, c])!r} exceeds {lim:.3g} (float32 "
                 "squared distances would overflow)"
             )
         inner = np.flatnonzero(kind == INTERNAL)
@@ -405,7 +410,7 @@ class Machine:
             raise MachineError(
                 f"Machine.from_json: 'transitions' must have exactly the keys {list(_TRANSITION_KEYS)}, got {keys}"
             )
-        vectors = _array(d["vectors"], "vectors", float)
+        vectors = _array(d["vectors"], "vectors", float)  # float64: checked before float32
         n_mv = len(d["vectors"]) if isinstance(d["vectors"], list) else 0
         if vectors.shape != (n_mv, ints["dim"]) and not (n_mv == 0 and vectors.size == 0):
             raise MachineError(
@@ -426,7 +431,7 @@ class Machine:
             kind=_array(d["kind"], "kind", int),
             mv_start=_array(d["mv_start"], "mv_start", int),
             mv_count=_array(d["mv_count"], "mv_count", int),
-            vectors=vectors.reshape(-1, ints["dim"]).astype(np.float32),
+            vectors=vectors.reshape(-1, ints["dim"]),
             child=_array(d["child"], "child", int),
             transitions=table,
             n_inputs=ints["n_inputs"],

@@ -2,6 +2,7 @@
 (unseen input symbols, vectors too large for float32 distances, NaN) are refused in one line."""
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -153,6 +154,18 @@ def test_malformed_normalizer_is_named(doc, change, match):
         _load({**doc, "normalizer": {**_NORM, **change}})
     assert str(err.value).startswith("Machine.from_json: 'normalizer': ")
     assert "\n" not in str(err.value)
+
+
+def test_a_vector_beyond_float32_is_named_as_written(doc):
+    """1e39 overflows float32: the error names 1e+39 (not the inf of a cast), warning-free."""
+    text = json.dumps({**doc, "vectors": [[0.0, 0.0], [1e39, 1.0]]})
+    assert "1e+39" in text
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(cx.MachineError, match=r"vectors\[1\]\[0\] = 1e\+39 exceeds"):
+            cx.Machine.from_json(text)
+        with pytest.raises(cx.MachineError, match=r"vectors\[0\]\[1\] = -1e\+39 exceeds"):
+            _machine(vectors=np.array([[0.0, -1e39], [1.0, 1.0]]))
 
 
 def test_a_uint64_symbol_is_named_as_given():

@@ -22,9 +22,11 @@ from cryssmex_jax._quantizer import quantize as _quantize_kernel
 from cryssmex_jax._scale import component_limit, rescale
 
 _FORMAT = "cryssmex_jax.Machine"
-_VERSION = 1
-# The keys of a machine document: every one required, the optional ones written only when they
-# differ from their default (so machines without them keep their bytes).
+_VERSION = 2
+# Versions from_json reads: 1 wrote the normaliser and the scale exponent only away from their
+# defaults (identity, 0), so a file without them reads as those; 2 writes and requires both.
+_READ_VERSIONS = (1, _VERSION)
+# The keys every version requires.
 _KEYS = (
     "capacity",
     "child",
@@ -41,7 +43,8 @@ _KEYS = (
     "vectors",
     "version",
 )
-_OPTIONAL_KEYS = ("normalizer", "scale_exponent")
+# Keys version 2 requires and version 1 may omit.
+_V2_KEYS = ("normalizer", "scale_exponent")
 _TRANSITION_KEYS = ("count", "next_q", "q", "x", "y")
 _MAX_EXPONENT = 300  # |scale_exponent|: 2**k stays a finite, normal float64
 
@@ -366,13 +369,10 @@ class Machine:
                 "next_q": t.next_q.tolist(),
                 "count": t.count.tolist(),
             },
+            # null: the identity (a raw vector is quantized as it is).
+            "normalizer": None if self._normalizer.is_identity else self._normalizer.to_dict(),
+            "scale_exponent": self.scale_exponent,
         }
-        # Only a non-identity normaliser is written: machines without one keep their bytes,
-        # and files without the key load as identity.
-        if not self._normalizer.is_identity:
-            d["normalizer"] = self._normalizer.to_dict()
-        if self.scale_exponent != 0:
-            d["scale_exponent"] = self.scale_exponent
         return d
 
     def to_json(self) -> str:
@@ -382,7 +382,10 @@ class Machine:
     @classmethod
     def from_json(cls, text: str) -> Machine:
         """Inverse of :meth:`to_json`. Every key, type, shape and index is checked: a malformed
-        document raises :class:`MachineError` (a ``ValueError``) with one line naming the key."""
+        document raises :class:`MachineError` (a ``ValueError``) with one line naming the key.
+
+        Reads the current version and version 1, where ``normalizer`` and ``scale_exponent``
+        may be absent (identity, 0)."""
         try:
             d = json.loads(text)
         except (json.JSONDecodeError, TypeError) as err:
@@ -393,10 +396,14 @@ class Machine:
             raise MachineError(
                 f"Machine.from_json: 'format' must be {_FORMAT!r}, got {d.get('format')!r}"
             )
-        if d.get("version") != _VERSION:
-            raise MachineError(f"Machine.from_json: unsupported version {d.get('version')!r}")
-        missing = [k for k in _KEYS if k not in d]
-        unknown = sorted(set(d) - set(_KEYS) - set(_OPTIONAL_KEYS))
+        version = d.get("version")
+        if type(version) is not int or version not in _READ_VERSIONS:  # not true, not 1.0
+            raise MachineError(
+                f"Machine.from_json: unsupported version {version!r} (reads {list(_READ_VERSIONS)})"
+            )
+        required = _KEYS if version == 1 else sorted(_KEYS + _V2_KEYS)
+        missing = [k for k in required if k not in d]
+        unknown = sorted(set(d) - set(_KEYS) - set(_V2_KEYS))
         if missing or unknown:
             what = f"missing key {missing[0]!r}" if missing else f"unknown key {unknown[0]!r}"
             raise MachineError(f"Machine.from_json: {what}")
@@ -444,7 +451,7 @@ class Machine:
             raise MachineError(
                 f"Machine.from_json: 'n_states' is {ints['n_states']}, the quantizer has {m.n_states} live leaves"
             )
-        if "normalizer" in d:
+        if d.get("normalizer") is not None:
             try:
                 norm = Normalizer.from_dict(d["normalizer"])
             except ValueError as err:

@@ -132,10 +132,40 @@ def test_scaled_machine_quantizes_in_its_units():
     assert np.array_equal(m.model_vectors(1), np.array([[2.0**100, 2.0**100]]))
     assert '"scale_exponent":-100' in m.to_json()
     assert cx.Machine.from_json(m.to_json()).quantize(v).tolist() == [0, 1]
-    assert "scale_exponent" not in _machine().to_json()
+    assert '"scale_exponent":0' in _machine().to_json()
 
 
 _NORM = {"names": ["p", "r"], "offset": [0.5, -1.0], "scale": [2.0, 0.25]}
+
+
+def test_normalizer_and_scale_exponent_are_always_written(doc):
+    assert doc["version"] == 2 and doc["normalizer"] is None and doc["scale_exponent"] == 0
+    m = _load({**doc, "normalizer": _NORM})
+    assert m.normalizer == cx.Normalizer.from_dict(_NORM) and not m.normalizer.is_identity
+    assert json.loads(m.to_json())["normalizer"] == _NORM
+
+
+@pytest.mark.parametrize("key", ["normalizer", "scale_exponent"])
+def test_the_current_version_requires_normalizer_and_scale_exponent(doc, key):
+    """A deleted normaliser must not read as the identity (raw vectors quantized as if
+    normalised): the current version names the missing key."""
+    d = {k: v for k, v in {**doc, "normalizer": _NORM}.items() if k != key}
+    with pytest.raises(cx.MachineError, match=f"missing key '{key}'") as err:
+        _load(d)
+    assert "\n" not in str(err.value)
+
+
+def test_a_version_1_machine_without_them_still_loads(doc):
+    """Version 1 wrote the normaliser and the scale exponent only away from identity and 0."""
+    old = {k: v for k, v in doc.items() if k not in ("normalizer", "scale_exponent")}
+    m = _load({**old, "version": 1})
+    assert m.normalizer.is_identity and m.scale_exponent == 0
+    assert m.to_json() == _machine().to_json()  # written again in the current version
+    m = _load({**old, "version": 1, "normalizer": _NORM, "scale_exponent": -3})
+    assert m.normalizer == cx.Normalizer.from_dict(_NORM) and m.scale_exponent == -3
+    for version in (0, 3, True, 2.0, "2"):
+        with pytest.raises(cx.MachineError, match=f"unsupported version {version!r}"):
+            _load({**doc, "version": version})
 
 
 @pytest.mark.parametrize(

@@ -78,11 +78,11 @@ def test_machine_with_normalizer_takes_raw_vectors(case):
         cx.predict(mn, raw[0], events.input[:5]).output_probs,
         cx.predict(m, events.state[0], events.input[:5]).output_probs,
     )
-    # machine.json stores it; a file without one (older machines) loads as the identity.
+    # machine.json stores it; the identity is stored as null.
     back = cx.Machine.from_json(mn.to_json())
     assert back.normalizer == n
     np.testing.assert_array_equal(back.quantize(raw), m.quantize(events.state))
-    assert "normalizer" not in json.loads(m.to_json())
+    assert json.loads(m.to_json())["normalizer"] is None
     assert cx.Machine.from_json(m.to_json()).normalizer.is_identity
     with pytest.raises(ValueError, match="components"):
         m.with_normalizer(cx.Normalizer.identity(3))

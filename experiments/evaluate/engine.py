@@ -222,8 +222,9 @@ def run_fold(
     )
     log(f"evaluate: {what}, {len(train_idx)} training pushes")
     result = _extract(config, fd.train, rd / name / "checkpoints", hook)
-    rd.write_text(f"{name}/machine.json", result.machine.with_normalizer(normalizer).to_json())
-    rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result).to_dict())
+    machine_json = result.machine.with_normalizer(normalizer).to_json()
+    rd.write_text(f"{name}/machine.json", machine_json)
+    rd.write_json(f"{name}/extraction.json", ExtractionRecord.of(result, machine_json).to_dict())
     # Scored with the machine as its JSON holds it, so a fresh fold and a resumed one agree.
     scoring = cx.Machine.from_json(result.machine.to_json())
     scores = score_fold(config, rd, name, scoring, fd, hook)

@@ -85,6 +85,11 @@ RECOMPUTED = {
         ),
     ),
     "fold scores not JSON": ("folds/0/scores.json", _write("folds/0/scores.json", "nope")),
+    "fold machine garbage": ("folds/0/machine.json", _write("folds/0/machine.json", "\x8f")),
+    "fold machine of another fold": (
+        "folds/0/machine.json",
+        lambda out: shutil.copy(out / "folds/1/machine.json", out / "folds/0/machine.json"),
+    ),
     "summary.json not JSON": ("summary.json", _write("summary.json", "")),
     "timings.json not JSON": ("timings.json", _write("timings.json", "{1}")),
     "dataset.npz garbage": ("dataset.npz", _write("dataset.npz", "PK not a zip")),

@@ -233,7 +233,7 @@ def _rank(args: argparse.Namespace) -> int:
     if r.n_distinct < r.n_actions:
         print(
             f"  {r.n_distinct:,} distinct values among {r.n_actions:,} actions (ties ranked in "
-            "action order)"
+            "action order)" + (f"; {r.note}" if r.note else "")
         )
     print(f"wrote {r.csv}, {r.json}, {r.png}")
     return 0

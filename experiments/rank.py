@@ -269,7 +269,8 @@ def _symbol_note(config: ExperimentConfig) -> str:
 class RankResult:
     """Where ``rank_run`` wrote, the ten most uncertain actions, and the ranking's seconds;
     ``tied``: per row of ``top``, how many other actions have its uncertainty (to 1e-9 nats, as
-    the ranking rounds); ``n_distinct``: the number of distinct uncertainties over the grid."""
+    the ranking rounds); ``n_distinct``: the number of distinct uncertainties over the grid;
+    ``note``: which action parts the machine cannot tell apart (empty when it can tell all)."""
 
     csv: Path
     json: Path
@@ -279,6 +280,7 @@ class RankResult:
     seconds: float
     tied: tuple[int, ...]
     n_distinct: int
+    note: str = ""
 
 
 def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
@@ -353,5 +355,13 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
             f"({int(machine.n_states)} states; dots: its training pushes)" + _symbol_note(config),
         )
     return RankResult(
-        csv_path, json_path, out_png, len(rows), tuple(rows[:10]), seconds, tied, len(values)
+        csv_path,
+        json_path,
+        out_png,
+        len(rows),
+        tuple(rows[:10]),
+        seconds,
+        tied,
+        len(values),
+        _symbol_note(config).strip(),
     )

@@ -147,3 +147,5 @@ def test_the_printed_top_says_how_many_actions_it_ties_with(smoke, tmp_path, cap
         others = counts[value] - 1
         assert (f"(tied with {others:,} other actions at this value)" in line) == (others > 0)
     assert f"  {len(counts):,} distinct values among {len(values):,} actions" in printed
+    # and why: the smoke state holds the polyflap's pose only, the symbol the time step
+    assert "start position, angle in neither the input symbol nor the start state" in printed

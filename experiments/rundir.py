@@ -83,11 +83,16 @@ class RunDirLocked(RunDirError):
 
 def log(msg: str) -> None:
     """Progress line on stderr (stdout carries the summary), on a line of its own above any
-    progress bar being drawn (tqdm lifts the bar and draws it again below)."""
-    from tqdm import tqdm
+    progress bar this process draws (tqdm lifts the bar and draws it again below). A process
+    without bars (a Dask worker) prints it plainly: tqdm's write takes a lock it would first
+    have to create, late enough to print after its driver's last line."""
+    if show_bars():
+        from tqdm import tqdm
 
-    tqdm.write(msg, file=sys.stderr)
-    sys.stderr.flush()
+        tqdm.write(msg, file=sys.stderr)
+        sys.stderr.flush()
+    else:
+        print(msg, file=sys.stderr, flush=True)
 
 
 def show_bars() -> bool:

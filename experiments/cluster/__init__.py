@@ -131,11 +131,12 @@ def _quiet_interrupts() -> None:
 
 
 @contextlib.contextmanager
-def _workers_ignore_ctrl_c() -> Iterator[None]:
-    """SIGINT ignored while local worker processes start, so they inherit it ignored (Python
-    keeps an ignored SIGINT at startup): Ctrl-C reaches every process of the terminal's group,
-    and only the driver should answer it (one line, then it shuts the cluster down); a worker
-    would print its own KeyboardInterrupt traceback."""
+def _ctrl_c_ignored() -> Iterator[None]:
+    """SIGINT ignored in the block (in the main thread; elsewhere Python delivers none). While
+    local worker processes start, so that they inherit it ignored (Python keeps an ignored
+    SIGINT at startup): Ctrl-C reaches every process of the terminal's group, and only the
+    driver should answer it (one line, then it shuts the cluster down); a worker would print
+    its own KeyboardInterrupt traceback. And while the cluster closes after an interrupt."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -171,7 +172,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
     _quiet_interrupts()
     with contextlib.ExitStack() as stack:
         if workers is not None:
-            with _workers_ignore_ctrl_c():
+            with _ctrl_c_ignored():
                 local = distributed.LocalCluster(
                     n_workers=workers,
                     threads_per_worker=1,
@@ -200,4 +201,12 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
         from experiments.cluster._worker import WorkerSettings
 
         client.register_plugin(WorkerSettings())
-        yield client
+        try:
+            yield client
+        except BaseException:
+            # Closed whole, Ctrl-C ignored meanwhile: a second one (or the CLI's resend of the
+            # first) would cut the close short and leave workers running, which print after the
+            # driver's last line ("interrupted; rerun to resume").
+            with _ctrl_c_ignored():
+                stack.close()
+            raise

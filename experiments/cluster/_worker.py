@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import atexit
 import os
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,12 @@ class WorkerSettings(WorkerPlugin):
 
     def setup(self, worker: Any = None) -> None:
         os.environ["TQDM_DISABLE"] = "1"
+        # tqdm's default lock is a multiprocessing semaphore: a worker ended mid-task (the
+        # cluster closing after Ctrl-C) would leak it, and the resource tracker would warn
+        # after the driver's last line.
+        from tqdm import tqdm
+
+        tqdm.set_lock(threading.RLock())
         # A worker process ends without the interpreter's finalization: torn down there, a
         # thread of XLA's that is still running aborts the process with a C++ runtime message
         # ("FATAL: exception not rethrown") after the driver's last line. The driver holds the

@@ -73,6 +73,14 @@ LABELLED = 0.2
 LABELLED_BIG = 0.5  # the same for pictures of more than _FADED_UP_TO states
 _TIME_RANKS = 8  # Graphviz ranks: the typical time of first entry cut into this many columns
 _FADED_UP_TO = 12  # drawn states up to which rare edges are drawn faded (beyond: left out)
+
+
+def drawn_in_full(n_drawn: int) -> bool:
+    """Whether a picture of ``n_drawn`` states draws every edge with its input symbols (else
+    each state's main edges with short labels: :func:`main_edges`)."""
+    return n_drawn <= _FADED_UP_TO
+
+
 # Pictures of more than _FADED_UP_TO states draw of each state's leaving edges only its main
 # ones: at most MAIN_EDGES, each taking at least MAIN_SHARE of the events leaving the state (the
 # strongest always); labels only on edges of at least LABELLED_BIG seen LABEL_COUNT times or more.
@@ -126,7 +134,7 @@ def machine_edges(machine: cx.Machine) -> list[Edge]:
 
 
 def drawn_states(infos: Sequence[StateInfo], limit: int, initial: int) -> list[int]:
-    """The ``limit`` most visited states (the initial state, where most pushes start, always
+    """The ``limit`` most visited states (the initial state, the commonest start state, always
     among them), sorted by id."""
     top = visit_order(infos)[:limit]
     if initial not in top and top:
@@ -345,7 +353,7 @@ def dynamics_positions(
     pos = _grid(infos, states, lambda q: (-infos[q].mean_tilt_rad, q))
     if not edges:
         return pos
-    drawn = main_edges(edges, states) if len(states) > _FADED_UP_TO else edges
+    drawn = edges if drawn_in_full(len(states)) else main_edges(edges, states)
     sset = set(states)
     nbrs: dict[int, list[tuple[int, float]]] = collections.defaultdict(list)
     for e in drawn:
@@ -411,7 +419,7 @@ def draw_automaton(
     node_pt = 24.0 if n <= 12 else 17.0  # marker radius in points
     shown = [e for e in edges if e.q in sset and e.q2 in sset]
     loops = {e.q: e.prob for e in shown if e.q == e.q2}
-    big = n > _FADED_UP_TO
+    big = not drawn_in_full(n)
     # Big machines: only each state's main edges (main_edges; all are in machine.dot); drawn
     # faded, the 272 edges of the 32-state paper machine hid the paths the pushes take.
     drawn_edges = main_edges(edges, states) if big else [e for e in shown if e.q != e.q2]
@@ -555,7 +563,7 @@ def draw_automaton(
     legend = (
         f"{reading}; p on an edge q → q′ and its width = {share}"
         + ("" if big else f", dashed < {RARE:g}")
-        + "; ↺ p(q|q); thick ring = where most pushes start"
+        + "; ↺ p(q|q); thick ring = the commonest start state"
     )
     title = ax.set_title("", fontsize=8.5)
     from matplotlib.colors import TwoSlopeNorm  # lazy: matplotlib is heavy

@@ -30,7 +30,7 @@ from experiments.evaluate import (
 from experiments.peers import ENCODINGS, PEERS
 from experiments.rundir import RunDir, RunDirError
 
-__all__ = ["PEER_METHODS", "SIZE_NOTE", "compare_markdown", "compare_run", "has_peers", "size_text"]
+__all__ = ["PEER_METHODS", "compare_markdown", "compare_run", "has_peers", "size_note", "size_text"]
 
 PEER_METHODS = tuple(PEERS)  # the peers' rows' method: their registry keys
 _ALPHA = 0.05  # the verdict's significance level (two-sided paired test over the folds)
@@ -49,18 +49,28 @@ def _pm(mean: float, sd: float, digits: int = 3) -> str:
 
 # Methods that keep the training pushes themselves: no machine, no size.
 _NO_SIZE = (*LOOKUPS, BASE_NEAREST)
+
+
 # What the size cells (:func:`size_text`) count, per method.
-SIZE_NOTE = (
-    "*Size*: the states of CrySSMEx's and IOAlergia's machines and of a baseline's machine over "
-    "its targets (majority and per-symbol: one; persistence and Markov, whose state is the "
-    "previous target: the number of targets plus one), the parameters and hidden units of a "
-    "recurrent network; fold means. – for the lookups and the nearest neighbour, which keep the "
-    "training pushes and have no size."
-)
+def size_note(records: Sequence[EvalRecord]) -> str:
+    """What the size cells (:func:`size_text`) of ``records`` count, for the methods present."""
+    methods = {r.method for r in records}
+    machines = (
+        "CrySSMEx's and IOAlergia's machines" if "ioalergia" in methods else "CrySSMEx's machine"
+    )
+    networks = any("n_parameters" in r.details for r in records)
+    return (
+        f"*Size*: the states of {machines} and of a baseline's machine over its targets "
+        "(majority and per-symbol: one; persistence and Markov, whose state is the previous "
+        "target: the number of targets plus one)"
+        + (", the parameters and hidden units of a recurrent network" if networks else "")
+        + "; fold means. – for the lookups and the nearest neighbour, which keep the training "
+        "pushes and have no size."
+    )
 
 
 def size_text(r: EvalRecord) -> str:
-    """A record's size cell (:data:`SIZE_NOTE`): "n params (h units)" for a network, "n states"
+    """A record's size cell (:func:`size_note`): "n params (h units)" for a network, "n states"
     for a machine, "–" for a method without a size."""
     if r.method in _NO_SIZE or not math.isfinite(r.n_states.mean):
         return "–"
@@ -134,7 +144,7 @@ def compare_markdown(
         "observed state to reset to). The recurrent network reads the same normalised state "
         "vector, the motor features and its previous label; forecast, open loop and outcome feed "
         "its own predictions back. Learning time: seconds per fold (CrySSMEx: the extraction "
-        "from all pushes, timings.json). " + SIZE_NOTE,
+        "from all pushes, timings.json). " + size_note(records),
         "",
         "| mode | method | setting | accuracy | log-lik./step | smoothed log-lik. | no-mass "
         "| size | learning s | vs CrySSMEx acc. (p) | vs CrySSMEx log-lik. (p) "

@@ -40,15 +40,20 @@ from experiments.events import push_states
 from experiments.records import EventsRecord, ExtractionRecord
 from experiments.report.automaton import (
     EDGE_SHARE,
+    LABEL_COUNT,
+    LABELLED_BIG,
+    MAIN_EDGES,
+    MAIN_SHARE,
     automaton_dot,
     draw_automaton,
+    drawn_in_full,
     drawn_states,
     dynamics_positions,
     graphviz_grid,
     graphviz_positions,
     machine_edges,
 )
-from experiments.report.compare import SIZE_NOTE, compare_markdown, has_peers, size_text
+from experiments.report.compare import compare_markdown, has_peers, size_note, size_text
 from experiments.report.figures import Figure, caption, plot_iterations, plot_outcomes
 from experiments.report.forecasts import PushForecast, held_out_forecasts, plot_forecasts
 from experiments.report.gallery import render_gallery
@@ -215,8 +220,10 @@ def write_report(config: ExperimentConfig, rd: RunDir, inp: ReportInputs) -> tup
 
     add(
         plot_iterations(inp.extraction.history, rd / "iterations.png", rep.dpi),
-        "States and remaining entropy per extraction iteration: the machine grows while a split "
-        "lowers the entropy of outputs and next states, and stops when none does.",
+        "States and remaining entropy per extraction iteration: each iteration splits (state, "
+        "input) pairs whose outputs or next states part, then merges equivalent states; the "
+        "entropy can rise when a split adds states, and the run stops for the reason in the "
+        "table above.",
     )
     add(
         plot_outcomes(inp.dataset, rd / "outcomes.png", rep.dpi),
@@ -329,7 +336,7 @@ def _start_text(starts: np.ndarray, listed: int = 5) -> str:
     more = ", …" if len(used) > listed else ""
     return (
         f"the pushes' first frames, at rest, fall in {len(used)} states (pushes per state: "
-        f"{shown}{more}); the ring marks q{used[0]}, where most start"
+        f"{shown}{more}); the ring marks q{used[0]}, the commonest"
     )
 
 
@@ -392,7 +399,7 @@ def _draw_automaton(
             if engine == "graphviz"
             else "in each column by mean tilt θ, then next to the states it links to"
         )
-        + ": follow the thick arrows from the ringed start state to read a typical push"
+        + "; an arrow's width is the share of the pushes leaving its state that take it"
         + (f"; {left} rarely visited states left out." if left else "."),
     )
     files.append("machine.svg")
@@ -431,7 +438,9 @@ def _draw_gallery(
     add(
         fig,
         "Each state as the polyflap pose it stands for (the mean pose of its frames, rendered), most "
-        "visited first: what the machine means by 'resting', 'tilting', 'fallen'"
+        "visited first, captioned with its description ("
+        + ", ".join(sorted({f"'{infos[q].description}'" for q in top}))
+        + ")"
         + (f"; {left} less visited states left out." if left else "."),
     )
     files += [thumbs[q] for q in top]
@@ -487,7 +496,8 @@ def _summary(
         stop_reason=ex.stop_reason,
         outcomes={mp.OUTCOMES[k]: outcome_counts.get(k, 0) for k in range(len(mp.OUTCOMES))},
         evaluation=tuple(inp.rows),
-        timings=dict(rd.timings),
+        # the stages before this one (the report's own seconds reach timings.json after it)
+        timings={k: v for k, v in rd.timings.items() if k != "report"},
         resumed_stages=tuple(inp.resumed),
         package_versions=package_versions(),
         dataset_hash=ev.dataset_hash,
@@ -565,6 +575,8 @@ def evaluation_markdown(
             + (" and output" if config.evaluation.filter_outputs else "")
             + "; *forecast h* predicts y_{t+h} open loop from the observed state at every t "
             "(*to end*: every later step of the push); *open loop* from the first pose only; "
+            "*training* is open loop on the fold's own training pushes (how well the machine "
+            "fits what it was extracted from); "
             "*outcome* the push's outcome class before the push, the machine's read off its "
             + (
                 "final state crossed with the labels the open loop has shown"
@@ -573,8 +585,9 @@ def evaluation_markdown(
             )
             + ". Accuracy: the most probable "
             "target is the true one. Log-likelihood: mean ln max(p(true), eps) per step, "
-            f"eps = {PROB_FLOOR:g}. A step where a method has no mass (unseen (state, symbol) or "
-            "symbol) gets the per-symbol distribution of training, else the majority, for every "
+            f"eps = {PROB_FLOOR:g}. A step where a method has no mass (an unseen symbol, or an "
+            "unseen (state, symbol) pair the back-off below leaves empty) gets the per-symbol "
+            "distribution of training, else the majority, for every "
             "method alike; *no-mass* is the fraction of such steps before that fallback, *common* "
             "scores only the steps where every method of the mode has mass. *Smoothed*: the "
             "log-likelihood of (1 − λ) p + λ p_fallback at the steps with mass (the same fallback "
@@ -604,7 +617,7 @@ def evaluation_markdown(
             f"| {_p(r.versus_log_likelihood_smoothed, r.p_log_likelihood_smoothed)} "
             f"| {size_text(r)} |"
         )
-    lines += ["", SIZE_NOTE]
+    lines += ["", size_note(records)]
     gap = [r for r in records if "unseen_pair" in r.details]
     for r in gap:
         d = r.details
@@ -878,7 +891,7 @@ def _markdown(
         f"| input symbols observed | – | {ev.n_inputs_observed} |",
         f"| iterations | {PAPER['iterations']} | {ex.iterations} |",
         f"| states | {PAPER['n_states']} | {ex.n_states} |",
-        f"| converged (deterministic) | yes | {_fmt(ex.converged)} ({ex.stop_text}) |",
+        f"| converged | yes | {_fmt(ex.converged)} ({ex.stop_text}) |",
         "",
     ]
     lines += ["## Extraction", "", *image("iterations.png", "|Q| and remaining entropy")]
@@ -895,11 +908,21 @@ def _markdown(
             "",
             *image("push.gif", "animation of one push"),
         ]
+    big = not drawn_in_full(min(n_states, config.report.max_drawn_states))
     reading = (
         "Moore reading (the seed paper's Fig. 2): each state shows the outputs with which it is "
-        "entered, each edge the box of input symbols that take it"
+        "entered, each edge " + ("its p" if big else "the box of input symbols that take it")
         if config.report.automaton == "moore"
-        else "Mealy reading: each edge shows output: input symbols"
+        else "Mealy reading: each edge shows "
+        + (
+            f"its commonest output and p, where p is at least {LABELLED_BIG:g} and the edge "
+            f"was seen {LABEL_COUNT} times or more; of each state's leaving edges the picture "
+            f"draws the {MAIN_EDGES} strongest taking at least {MAIN_SHARE:g}, and machine.dot "
+            "has every edge "
+            "with its input symbols"
+            if big
+            else "output: input symbols"
+        )
     )
     lines += [
         "## Automaton",
@@ -938,10 +961,13 @@ def _markdown(
     if config.report.note:
         lines += [config.report.note.strip(), ""]
     lines += ["## Timings", "", "| stage | seconds |", "|---|---|"]
+    # The report's own time is known only after this page is written (timings.json has it).
     for k in sorted(
-        timings, key=lambda k: STAGE_ORDER.index(k) if k in STAGE_ORDER else len(STAGE_ORDER)
+        (k for k in timings if k != "report"),
+        key=lambda k: STAGE_ORDER.index(k) if k in STAGE_ORDER else len(STAGE_ORDER),
     ):
         lines.append(f"| {k} | {timings[k]:.1f} |")
+    lines.append("| report | this page: in timings.json |")
     if inp.resumed:
         lines += ["", f"Resumed: {', '.join(inp.resumed)} reused from an earlier run."]
     versions = summary.package_versions

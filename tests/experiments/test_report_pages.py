@@ -363,7 +363,7 @@ def test_the_ringed_initial_state_is_where_most_pushes_start(smoke):
     assert _start_text(np.array([0, 4, 0])) == "every push starts at rest in q1 (ringed)"
     assert _start_text(np.array([2, 9, 0, 2])) == (
         "the pushes' first frames, at rest, fall in 3 states (pushes per state: q1 9, q0 2, "
-        "q3 2); the ring marks q1, where most start"
+        "q3 2); the ring marks q1, the commonest"
     )
 
 

@@ -175,7 +175,7 @@ def test_size_column_says_what_each_method_counts_and_dashes_the_lookups(run_dir
     import dataclasses
 
     from experiments.evaluate import BASE_PERSISTENCE, LOOKUP_PUSH_K1, label
-    from experiments.report.compare import SIZE_NOTE, compare_markdown
+    from experiments.report.compare import compare_markdown, size_note
     from experiments.report.markdown import evaluation_markdown
 
     size = {METHOD_MACHINE: 4.0, "lstm": 64.0, BASE_PERSISTENCE: 6.0, LOOKUP_PUSH_K1: 0.0}
@@ -198,7 +198,10 @@ def test_size_column_says_what_each_method_counts_and_dashes_the_lookups(run_dir
         assert sizes[METHOD_MACHINE] == "4.0 states" and sizes[BASE_PERSISTENCE] == "6.0 states"
         assert sizes["LSTM"] == "17,000 params (64 units)"
         assert sizes.get(label(LOOKUP_PUSH_K1), sizes.get(LOOKUP_PUSH_K1)) == "–"
-        assert SIZE_NOTE in md
+        assert size_note(records) in md
+    # the note names only the methods present: a recurrent network here, no IOAlergia
+    assert "recurrent network" in size_note(records) and "IOAlergia" not in size_note(records)
+    assert "recurrent network" not in size_note(records[:1])
 
 
 @pytest.mark.parametrize(

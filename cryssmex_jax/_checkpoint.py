@@ -57,6 +57,9 @@ class Checkpointer:
 
     def __init__(self, directory: str | os.PathLike):
         path = os.path.abspath(os.fspath(directory))
+        if os.path.exists(path) and not os.path.isdir(path):
+            raise ValueError(f"checkpoint_dir {path}: a file, not a directory")
+        self.path = path
         # lightweight_initialize: the step records are not read on opening (only their times and
         # metrics would be, which nothing here uses); a damaged one would be logged by absl.
         self._mgr = ocp.CheckpointManager(
@@ -194,4 +197,8 @@ def check_compatible(
                 f"config field {key!r} differs (checkpoint {stored.get(key)!r}, now {config_fields.get(key)!r})"
             )
     if problems:
-        raise ValueError("checkpoint does not belong to this extraction: " + "; ".join(problems))
+        raise ValueError(
+            "checkpoint does not belong to this extraction: "
+            + "; ".join(problems)
+            + " (give another checkpoint_dir, or delete this one to start over)"
+        )

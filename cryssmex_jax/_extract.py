@@ -705,6 +705,8 @@ def extract(
     cfg = ExtractConfig() if cfg is None else cfg
     if not isinstance(cfg, ExtractConfig):
         raise ValueError(f"extract: cfg must be an ExtractConfig, got {type(cfg).__name__}")
+    if progress is not None and not callable(progress):
+        raise ValueError(f"extract: progress must be callable, got {type(progress).__name__}")
     release_if_crowded()  # a long-lived process (folds, sweeps) must not run out of mappings
     ctx = ExtractContext.build(events, cfg)
     ckpt = Checkpointer(checkpoint_dir) if checkpoint_dir is not None else None
@@ -712,14 +714,17 @@ def extract(
         restored = ckpt.latest() if ckpt is not None else None
         if restored is not None:
             arrays, meta = restored
-            check_compatible(
-                meta,
-                cfg.result_fields(),
-                events.fingerprint,
-                events.n_events,
-                events.dim,
-                ExtractConfig().result_fields(),
-            )
+            try:
+                check_compatible(
+                    meta,
+                    cfg.result_fields(),
+                    events.fingerprint,
+                    events.n_events,
+                    events.dim,
+                    ExtractConfig().result_fields(),
+                )
+            except ValueError as e:
+                raise ValueError(f"checkpoint_dir {ckpt.path}: {e}") from None
             st = restore(
                 ctx,
                 arrays["quantizer"],

@@ -77,8 +77,16 @@ def test_foreign_checkpoint_is_refused(case, tmp_path):
     with pytest.raises(_Stop):
         cx.extract(events, cfg, checkpoint_dir=tmp_path, progress=_stop_after(1))
     _, other, _ = make_case(4, 2)
-    with pytest.raises(ValueError, match="event set differs"):
+    with pytest.raises(ValueError, match="event set differs") as e:
         cx.extract(other, cfg, checkpoint_dir=tmp_path)
+    # names the directory and the way out
+    assert str(e.value).startswith(f"checkpoint_dir {tmp_path}: ")
+    assert str(e.value).endswith("(give another checkpoint_dir, or delete this one to start over)")
+    (tmp_path / "a file").write_text("x")
+    with pytest.raises(ValueError, match="a file, not a directory"):
+        cx.extract(events, cfg, checkpoint_dir=tmp_path / "a file")
+    with pytest.raises(ValueError, match="progress must be callable, got int"):
+        cx.extract(events, cfg, None, 5)
     with pytest.raises(
         ValueError, match=r"config field 'split' differs \(checkpoint 'all', now 'weakest'\)"
     ):

@@ -275,8 +275,12 @@ class Machine:
         squared distances overflow float32 (naming the row, component and value)."""
         raw = np.asarray(vectors)
         if raw.ndim != 2 or raw.shape[1] != self.dim or raw.dtype.kind not in "fiub":
+            hint = (
+                " (one vector: pass it as [1, D], v[None, :])" if raw.shape == (self.dim,) else ""
+            )
             raise InputError(
-                f"quantize: expected numeric vectors [N, {self.dim}], got {raw.dtype} {raw.shape}"
+                f"quantize: expected numeric vectors [N, {self.dim}], got {raw.dtype} "
+                f"{raw.shape}{hint}"
             )
         v = raw if self._normalizer.is_identity else self._normalizer.apply(raw)
         a = np.abs(np.asarray(v, np.float64)) * 2.0**self.scale_exponent

@@ -84,10 +84,12 @@ class Normalizer:
         """
         names = tuple(names)
         v = np.asarray(vectors, dtype=np.float64)
-        if v.ndim != 2 or v.shape[1] != len(names):
+        if v.ndim != 2:
+            raise ValueError(f"Normalizer.fit: vectors must be [N, D], got shape {v.shape}")
+        if v.shape[1] != len(names):
             raise ValueError(
-                f"Normalizer.fit: vectors must be [N, {len(names)}] (one column per name), "
-                f"got shape {v.shape}"
+                f"Normalizer.fit: {len(names)} names for vectors of {v.shape[1]} components "
+                "(one name per column)"
             )
         if mode not in NORMALIZE_MODES:
             raise ValueError(f"Normalizer.fit: mode={mode!r}; allowed values are {NORMALIZE_MODES}")

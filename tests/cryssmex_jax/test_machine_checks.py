@@ -122,6 +122,12 @@ def test_quantize_refuses_what_float32_cannot_compare():
         m.quantize(np.array([[0.0, np.nan]]))
     with pytest.raises(cx.InputError, match="out of range"):
         m.model_vectors(2)
+    with pytest.raises(
+        cx.InputError, match=r"got float64 \(2,\) \(one vector: pass it as \[1, D\]"
+    ):
+        m.quantize(np.array([0.1, 0.0]))
+    with pytest.raises(cx.InputError, match=r"got float64 \(1, 3\)$"):
+        m.quantize(np.zeros((1, 3)))
 
 
 def test_scaled_machine_quantizes_in_its_units():

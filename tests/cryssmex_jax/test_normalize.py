@@ -53,7 +53,8 @@ def test_dict_round_trip_is_exact():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"vectors": np.zeros((3, 2)), "names": "abc"}, r"\[N, 3\]"),
+        ({"vectors": np.zeros((3, 2)), "names": "abc"}, r"3 names for vectors of 2 components"),
+        ({"vectors": np.zeros(3), "names": "abc"}, r"vectors must be \[N, D\], got shape \(3,\)"),
         ({"vectors": np.zeros((3, 3)), "names": "abc", "mode": "minmax"}, "minmax"),
         ({"vectors": np.full((3, 3), np.nan), "names": "abc"}, "NaN"),
         ({"vectors": np.zeros((3, 3)), "names": "abc", "scales": (1.0, 0.0, 1.0)}, "scales"),

@@ -886,14 +886,15 @@ def run_description(config: ExperimentConfig) -> str:
     that description was written for (``--set`` overrides, or a config that ``extends`` a
     shipped one and inherits its description: a ``--set actions.n=30`` run of a "90 sampled
     actions" config names ``actions.n = 30``), so a report never claims settings the run did
-    not use. A description of the user's own is kept as it is."""
+    not use. ``report.*`` settings, which change no result, are not named; a description of
+    the user's own is kept as it is."""
     text = config.description
     found = _shipped_config_described(config) if text else None
     if found is None:
         return text
     shipped, base = found
     ours, theirs = json.loads(canonical_json(config)), json.loads(canonical_json(base))
-    keys = [k for k in config_diff(ours, theirs) if k != "name"]
+    keys = [k for k in config_diff(ours, theirs) if k != "name" and not k.startswith("report.")]
     if not keys:
         return text
 

@@ -459,3 +459,12 @@ def test_the_report_says_how_many_input_symbols_recur():
     assert "Every input symbol occurs in one push only" in text(42)
     assert "Most input symbols (67 %) occur in one push only" in text(28)
     assert "Symbols recur across pushes" in text(5) and "Most" not in text(5)
+
+
+def test_a_run_that_differs_only_in_report_settings_is_described_as_shipped():
+    from experiments.config import SHIPPED_CONFIGS, run_description
+
+    path = SHIPPED_CONFIGS / "paper.toml"
+    shipped = load_config(path)
+    assert run_description(load_config(path, ["report.frame_push=0"])) == shipped.description
+    assert "actions.n" in run_description(load_config(path, ["actions.n=30"]))

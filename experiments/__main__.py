@@ -17,7 +17,15 @@ def _interrupted_while_starting(signum, frame) -> None:
 
 if __name__ == "__main__":
     signal.signal(signal.SIGINT, _interrupted_while_starting)
-    from experiments.cli import main
+    from experiments.cli import EXIT_INTERRUPTED, main
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    sys.exit(main())
+    status = main()
+    if status == EXIT_INTERRUPTED:
+        # Every file is written whole or not at all; the interpreter's finalization could only
+        # add a crash of an extension the interrupt cut short (a half-imported module, a thread
+        # of XLA's) after the one line.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)

@@ -416,9 +416,20 @@ def _guarded(command, args: argparse.Namespace, debug: bool) -> int:
             return _one_line(e, debug, getattr(args, "command", "run"))
 
 
+def _interrupted(e: BaseException | None) -> bool:
+    """Whether ``e`` is a Ctrl-C, or an error it caused: an extension module whose import it
+    cut short raises ImportError("initialization failed") from it (pybind11)."""
+    seen = 0
+    while e is not None and seen < 10:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        e, seen = e.__cause__ or e.__context__, seen + 1
+    return False
+
+
 def _one_line(e: BaseException, debug: bool, command: str = "run") -> int:
     """Print the exception ``e`` of ``command`` as one line; the exit status it gets."""
-    if isinstance(e, KeyboardInterrupt):
+    if _interrupted(e):
         if debug:
             traceback.print_exception(e)
         print("interrupted; rerun to resume", file=sys.stderr)

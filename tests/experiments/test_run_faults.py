@@ -491,3 +491,17 @@ def test_exclusions_that_leave_a_fold_too_few_pushes_are_one_line_after_simulati
     assert r.returncode == 2, r.stderr[-3000:]
     (error,) = _lines(r.stderr, "error:")
     assert "too few" in error and "4 actions excluded" in error, error
+
+
+def test_an_import_that_ctrl_c_cut_short_is_an_interrupt(capsys):
+    # pybind11 turns an exception in a module's init into ImportError("initialization failed")
+    from experiments.cli import _one_line
+
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as k:
+            raise ImportError("initialization failed") from k
+    except ImportError as e:
+        assert _one_line(e, False) == 130
+    assert capsys.readouterr().err == "interrupted; rerun to resume\n"

@@ -104,10 +104,15 @@ def _pose(state_probs: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     return np.where(tot > 0, pose, np.nan)
 
 
-def _batch(start_vectors, inputs) -> tuple[np.ndarray, np.ndarray]:
-    """(float64[N, D], int[N, T]); a start [D] with inputs [T] is the batch of one."""
-    sv = np.asarray(start_vectors, dtype=np.float64)
-    xs = np.asarray(inputs)
+def _batch(start_vectors, inputs, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """(float64[N, D], int[N, T]); a start [D] with inputs [T] is the batch of one. ``dim``: the
+    machine's D."""
+    try:
+        sv = np.asarray(start_vectors, dtype=np.float64)
+        xs = np.asarray(inputs)
+    except (TypeError, ValueError) as e:  # ragged lists, non-numbers
+        raise ValueError(f"start_vectors / inputs: not arrays of numbers ({e})") from None
+    given = xs.shape
     if xs.ndim == 1:
         xs = xs[None, :]
         if sv.ndim == 1:
@@ -116,10 +121,10 @@ def _batch(start_vectors, inputs) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"inputs: expected int[N, T] or int[T], got shape {xs.shape}")
     if sv.ndim == 1:
         sv = np.broadcast_to(sv, (xs.shape[0], sv.shape[0]))
-    if sv.ndim != 2 or sv.shape[0] != xs.shape[0]:
+    if sv.ndim != 2 or sv.shape[0] != xs.shape[0] or sv.shape[1] != dim:
         raise ValueError(
-            f"start_vectors: expected [{xs.shape[0]}, D] or [D] for inputs of shape "
-            f"{xs.shape}, got {sv.shape}"
+            f"start_vectors: expected [{xs.shape[0]}, {dim}] or [{dim}] for inputs of shape "
+            f"{given}, got {np.shape(start_vectors)}"
         )
     return sv, xs
 
@@ -147,7 +152,7 @@ def predict(
     Returns:
         ``PredictResult`` whose fields carry a leading ``[N]`` axis.
     """
-    sv, xs = _batch(start_vectors, inputs)
+    sv, xs = _batch(start_vectors, inputs, machine.dim)
     xs = check_symbols(machine.transitions, xs, unseen)
     centroids = _centroids(machine) if pose else np.zeros((machine.n_states, 0))
     q0 = np.asarray(machine.quantize(np.ascontiguousarray(sv)), dtype=np.int64).reshape(-1)
@@ -188,5 +193,5 @@ def action_uncertainty(
     [D] with inputs int[T] is the batch of one. ``unseen``: as in :func:`predict`
     (``"no_mass"`` to rank actions with new symbols).
     """
-    sv, xs = _batch(start_vectors, inputs)
+    sv, xs = _batch(start_vectors, inputs, machine.dim)
     return predict(machine, sv, xs, pose=False, unseen=unseen).uncertainty(xs)

@@ -78,6 +78,7 @@ _PACKAGES = (
     "mujoco",
     "mujoco-mjx",
     "numpy",
+    "scipy",
     "orbax-checkpoint",
     "matplotlib",
     "polyflap-automata",

@@ -127,6 +127,15 @@ def test_bad_shapes_are_value_errors():
         cx.predict(m, np.zeros(2), np.zeros((1, 2, 1), dtype=int))
     with pytest.raises(ValueError, match="start_vectors"):
         cx.predict(m, np.zeros((3, 2)), np.zeros((2, 4), dtype=int))
+    # one vector of the wrong size names start_vectors and the inputs as given
+    with pytest.raises(
+        ValueError,
+        match=r"start_vectors: expected \[1, 2\] or \[2\] for "
+        r"inputs of shape \(4,\), got \(3,\)",
+    ):
+        cx.predict(m, np.zeros(3), np.zeros(4, dtype=int))
+    with pytest.raises(ValueError, match="start_vectors / inputs: not arrays of numbers"):
+        cx.predict(m, np.zeros((2, 2)), [[0, 1], [1]])
 
 
 def test_one_action_is_the_batch_of_one():

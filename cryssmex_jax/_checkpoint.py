@@ -178,10 +178,11 @@ def check_compatible(
     n_events: int,
     dim: int,
     defaults: dict | None = None,
+    directory: str = "",
 ) -> None:
-    """Refuse a checkpoint from other events or another config, saying what differs. A field
-    the checkpoint's config lacks (saved before the field existed) counts as its value in
-    ``defaults``, the config's defaults."""
+    """Refuse a checkpoint from other events or another config, saying what differs and naming
+    ``directory``, the checkpoints'. A field the checkpoint's config lacks (saved before the
+    field existed) counts as its value in ``defaults``, the config's defaults."""
     problems = []
     if meta.get("events") != events_fp:
         problems.append(
@@ -198,7 +199,7 @@ def check_compatible(
             )
     if problems:
         raise ValueError(
-            "checkpoint does not belong to this extraction: "
+            f"checkpoint_dir {directory}: checkpoint does not belong to this extraction: "
             + "; ".join(problems)
             + " (give another checkpoint_dir, or delete this one to start over)"
         )

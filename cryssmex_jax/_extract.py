@@ -714,17 +714,15 @@ def extract(
         restored = ckpt.latest() if ckpt is not None else None
         if restored is not None:
             arrays, meta = restored
-            try:
-                check_compatible(
-                    meta,
-                    cfg.result_fields(),
-                    events.fingerprint,
-                    events.n_events,
-                    events.dim,
-                    ExtractConfig().result_fields(),
-                )
-            except ValueError as e:
-                raise ValueError(f"checkpoint_dir {ckpt.path}: {e}") from None
+            check_compatible(
+                meta,
+                cfg.result_fields(),
+                events.fingerprint,
+                events.n_events,
+                events.dim,
+                ExtractConfig().result_fields(),
+                ckpt.path,
+            )
             st = restore(
                 ctx,
                 arrays["quantizer"],

@@ -858,8 +858,8 @@ def config_diff(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str = "") ->
             vb = {}
         if isinstance(va, Mapping) and isinstance(vb, Mapping):
             out.extend(config_diff(va, vb, dotted + "."))
-        elif {id(va), id(vb)} == {id(None), id(_ABSENT)}:
-            continue  # absent on one side, None on the other
+        elif (va is None and vb is _ABSENT) or (va is _ABSENT and vb is None):
+            continue
         elif va != vb:
             out.append(dotted)
     return out

@@ -880,7 +880,7 @@ def _markdown(
             return []
         return [f"![{alt}]({name})", "", f"*{figs[name].caption}*", ""]
 
-    timings, notes = rd.timings, summary.notes
+    timings, notes = summary.timings, summary.notes
     lines = [f"# {config.name}", "", run_description(config), ""]
     lines += [
         "## Result beside the paper",
@@ -962,10 +962,10 @@ def _markdown(
     if config.report.note:
         lines += [config.report.note.strip(), ""]
     lines += ["## Timings", "", "| stage | seconds |", "|---|---|"]
-    # The report's own time is known only after this page is written (timings.json has it).
+    # The summary's timings are the stages before this one: the report's own seconds are
+    # known only after this page is written.
     for k in sorted(
-        (k for k in timings if k != "report"),
-        key=lambda k: STAGE_ORDER.index(k) if k in STAGE_ORDER else len(STAGE_ORDER),
+        timings, key=lambda k: STAGE_ORDER.index(k) if k in STAGE_ORDER else len(STAGE_ORDER)
     ):
         lines.append(f"| {k} | {timings[k]:.1f} |")
     lines.append("| report | this page: in timings.json |")

@@ -45,8 +45,8 @@ from experiments import _io
 from experiments.config import ConfigError, ExperimentConfig, config_from_dict
 from experiments.evaluate import EvalRecord, FoldScore, evaluation_units, records_of, unit_name
 from experiments.evaluate.engine import unit_shortfall
-from experiments.records import EventsRecord, ExtractionRecord
-from experiments.rundir import DAMAGED, RunDir, RunDirError, damage_reason, log
+from experiments.records import EventsRecord
+from experiments.rundir import DAMAGED, RunDir, RunDirError, damage_reason
 from experiments.stages import evaluate, events, extract, report, simulate
 from experiments.stages.extract import IterationHook
 from experiments.summary import ExperimentSummary
@@ -115,32 +115,12 @@ def _drop_damaged(config: ExperimentConfig, rd: RunDir, ds: mp.Dataset) -> None:
         name = unit_name(unit)
         if not rd.exists(f"{name}/scores.json"):
             continue
-        if rd.read_or_drop(f"{name}/scores.json", _fold_scores) is None or not _fold_machine_ok(
-            rd, name
-        ):
+        scores = rd.read_or_drop(f"{name}/scores.json", _fold_scores)
+        if scores is None or extract.stored_machine(rd, name) is None:
             rd.remove(f"{name}/scores.json")  # the unit is done again, its machine rewritten
             rd.remove("evaluation.json", *rd.report_files)  # they read the fold's files
     if rd.read_or_drop("summary.json", lambda d: list(d["files"])) is None:
         rd.remove(*rd.report_files)
-
-
-def _fold_machine_ok(rd: RunDir, name: str) -> bool:
-    """Whether a finished unit's machine.json is the machine its extraction.json describes
-    (else one warning line names the file, which is removed)."""
-    record = rd.read_or_drop(f"{name}/extraction.json", ExtractionRecord.from_dict)
-    stored = rd.read_or_drop(
-        f"{name}/machine.json", lambda t: (t, cx.Machine.from_json(t)), json_file=False
-    )
-    if record is None or stored is None:
-        return False
-    if record.matches(*stored):
-        return True
-    log(
-        f"warning: {rd / name / 'machine.json'}: not the machine {rd / name / 'extraction.json'} "
-        "describes; recomputing it"
-    )
-    rd.remove(f"{name}/machine.json")
-    return False
 
 
 def _fold_scores(d: list) -> list[FoldScore]:

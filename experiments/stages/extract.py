@@ -21,7 +21,7 @@ from experiments.events import Sequences
 from experiments.records import ExtractionRecord
 from experiments.rundir import RunDir, log, show_bars
 
-__all__ = ["IterationHook", "extract_events", "progress_bar", "run"]
+__all__ = ["IterationHook", "extract_events", "progress_bar", "run", "stored_machine"]
 
 IterationHook = Callable[[cx.IterationRecord], None]
 
@@ -70,29 +70,41 @@ def extract_events(
         close(result)
 
 
+def stored_machine(rd: RunDir, unit: str = "") -> tuple[cx.Machine, ExtractionRecord] | None:
+    """The machine ``unit``/machine.json (the run's own for ``""``, a fold's for its
+    sub-directory) and its ``extraction.json``, or None when either is missing or damaged, or
+    the machine is not the one the record describes (then one warning line names it)."""
+    where = f"{unit}/" if unit else ""
+    record = rd.read_or_drop(f"{where}extraction.json", ExtractionRecord.from_dict)
+    stored = rd.read_or_drop(
+        f"{where}machine.json", lambda t: (t, cx.Machine.from_json(t)), json_file=False
+    )
+    if stored is None or record is None:
+        return None
+    if record.matches(*stored):
+        return stored[1], record
+    m = stored[1]
+    why = (
+        f"{m.n_states} states, {record.n_states} there"
+        if m.n_states != record.n_states
+        else "its bytes differ from the recorded SHA-256"
+    )
+    log(
+        f"warning: {rd / where / 'machine.json'}: not the machine {rd / where / 'extraction.json'} "
+        f"describes ({why}); recomputing it"
+    )
+    return None
+
+
 def run(
     config: ExperimentConfig, rd: RunDir, ds: mp.Dataset, hook: IterationHook | None = None
 ) -> tuple[tuple[cx.Machine, ExtractionRecord], bool]:
     """((the machine, its extraction record), reused): machine.json + extraction.json kept when
     they agree, else extracted from all pushes (resuming from rd/checkpoints) and written."""
     had = rd.exists("machine.json", "extraction.json")
-    record = rd.read_or_drop("extraction.json", ExtractionRecord.from_dict)
-    stored = rd.read_or_drop(
-        "machine.json", lambda t: (t, cx.Machine.from_json(t)), json_file=False
-    )
-    if stored is not None and record is not None:
-        if record.matches(*stored):
-            return (stored[1], record), True
-        m = stored[1]
-        why = (
-            f"{m.n_states} states, {record.n_states} there"
-            if m.n_states != record.n_states
-            else "its bytes differ from the recorded SHA-256"
-        )
-        log(
-            f"warning: {rd / 'machine.json'}: not the machine {rd / 'extraction.json'} "
-            f"describes ({why}); recomputing it"
-        )
+    stored = stored_machine(rd)
+    if stored is not None:
+        return stored, True
     if had:  # the report (and a folds = 0 evaluation) may show the damaged machine: redo them
         rd.remove(*rd.report_files, *(() if config.evaluation.folds else ("evaluation.json",)))
     fd, normalizer = fold_data(ds, config, np.arange(len(ds.actions)), [])

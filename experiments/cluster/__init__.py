@@ -207,6 +207,35 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
             # Closed whole, Ctrl-C ignored meanwhile: a second one (or the CLI's resend of the
             # first) would cut the close short and leave workers running, which print after the
             # driver's last line ("interrupted; rerun to resume").
-            with _ctrl_c_ignored():
+            with _ctrl_c_ignored(), _dask_logs_silenced():
+                if workers is not None:
+                    _stop_local_workers(local)
                 stack.close()
             raise
+
+
+def _stop_local_workers(local: Any) -> None:
+    """Ends the local cluster's worker processes at once, for a run that stops (Ctrl-C, or a
+    unit's error): asked to close, a worker busy in a unit finishes it first, printing its
+    lines, and its heartbeat to a scheduler that is going away logs a traceback. A unit writes
+    each file whole, so a killed one leaves nothing a rerun cannot resume from. Each nanny is
+    told first that its worker is not to be restarted."""
+    for nanny in list(local.workers.values()):
+        pid = getattr(nanny, "pid", None)
+        nanny.close_gracefully(reason="run stopped")
+        if pid:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+@contextlib.contextmanager
+def _dask_logs_silenced() -> Iterator[None]:
+    """Dask's own log lines off in the block: closing a cluster whose workers were killed logs
+    each lost worker and task, after the run has said why it stops."""
+    dask_logger = logging.getLogger("distributed")
+    level = dask_logger.level
+    dask_logger.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        dask_logger.setLevel(level)

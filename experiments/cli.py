@@ -221,6 +221,14 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+# Dataset.excluded's reasons, as the ranking's last line words them
+_WHY_NOT = {
+    "unreachable": "out of the arm's reach",
+    "non-finite": "gone non-finite",
+    "arm base": "jammed against the arm's base",
+}
+
+
 def _rank(args: argparse.Namespace) -> int:
     r = rank_run(args.run_dir, args.out)
     print(f"ranked {r.n_actions} actions in {r.seconds:.2f} s; most uncertain:")
@@ -235,6 +243,9 @@ def _rank(args: argparse.Namespace) -> int:
             f"  {r.n_distinct:,} distinct values among {r.n_actions:,} actions (ties ranked in "
             "action order)" + (f"; {r.note}" if r.note else "")
         )
+    if r.excluded:
+        kinds = ", ".join(f"{n:,} {_WHY_NOT.get(why, why)}" for why, n in r.excluded.items())
+        print(f"  ranked last, as the run could not push them: {kinds}")
     print(f"wrote {r.csv}, {r.json}, {r.png}")
     return 0
 

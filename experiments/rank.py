@@ -23,10 +23,13 @@ Writes beside the run (or where ``--out`` says):
 
 * ``uncertainty_ranking.csv`` / ``.json`` -- every action, most uncertain first (ties by
   action order), with its start position, speed, angle, uncertainty in nats, number of
-  steps, the expected steps on observed transitions, and whether the run trained on it
-  (its stored training split, ``events.json``);
+  steps, the expected steps on observed transitions, whether the run trained on it
+  (its stored training split, ``events.json``) and, for an action the run's own simulation
+  could not push (``Dataset.excluded``: out of reach, non-finite, jammed against the arm's
+  base), why: those come last, after every action that can be tried;
 * ``uncertainty.png`` -- the uncertainty over the grid: one panel per speed, start
-  position (rows) × push angle (columns); trained actions are marked with dots.
+  position (rows) × push angle (columns); trained actions are marked with dots, actions
+  the run could not push with white crosses.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import csv
 import dataclasses
 import io
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -198,8 +202,11 @@ def plot_grid(
     *,
     title: str = "",
     dpi: int = 110,
+    excluded: np.ndarray | None = None,
 ) -> None:
-    """One panel per speed: start position (rows) × angle (columns), colour = uncertainty (nats)."""
+    """One panel per speed: start position (rows) × angle (columns), colour = uncertainty (nats);
+    red dots on ``trained`` actions, white crosses on ``excluded`` ones (bool [N], grid order)."""
+    excluded = np.zeros(len(result.speed), bool) if excluded is None else excluded
     plt = pyplot()
     angles = np.arange(60, 121)
     vmax = float(np.max(result.uncertainty)) if result.uncertainty.size else 1.0
@@ -227,17 +234,24 @@ def plot_grid(
             marker="o",
             label="trained on",
         )
+        xsel = sel & excluded
+        ax.scatter(result.angle[xsel], result.position[xsel], s=16, c="white", marker="x", lw=1.2)
         ax.set_title(f"speed {s} ({SPEED_NAMES[s]})")
         ax.set_xlabel("push angle Θ (deg)")
         if s == 0:
             ax.set_yticks(range(18))
             ax.set_yticklabels([f"{i}: {n}" for i, n in enumerate(POSITION_NAMES)], fontsize=7)
             ax.set_ylabel("start position")
-    if np.any(trained):  # below the panels, where it covers no action
-        from matplotlib.lines import Line2D
+    from matplotlib.lines import Line2D
 
-        dot = Line2D([], [], color="red", marker="o", ls="", markersize=3, label="trained on")
-        fig.legend(handles=[dot], loc="lower left", fontsize=8, frameon=False)
+    marks = []
+    if np.any(trained):
+        marks.append(Line2D([], [], color="red", marker="o", ls="", ms=3, label="trained on"))
+    if np.any(excluded):
+        cross = Line2D([], [], color="0.4", marker="x", ls="", ms=4, label="the run could not push")
+        marks.append(cross)
+    if marks:  # below the panels, where they cover no action
+        fig.legend(handles=marks, loc="lower left", fontsize=8, frameon=False)
     fig.subplots_adjust(top=0.84 if "\n" in title else 0.9)  # the title above the panels'
     fig.colorbar(im, ax=list(axes), label="action uncertainty (nats)")
     fig.suptitle(title or "Action uncertainty over the grid")
@@ -270,7 +284,8 @@ class RankResult:
     """Where ``rank_run`` wrote, the ten most uncertain actions, and the ranking's seconds;
     ``tied``: per row of ``top``, how many other actions have its uncertainty (to 1e-9 nats, as
     the ranking rounds); ``n_distinct``: the number of distinct uncertainties over the grid;
-    ``note``: which action parts the machine cannot tell apart (empty when it can tell all)."""
+    ``note``: which action parts the machine cannot tell apart (empty when it can tell all);
+    ``excluded``: how many actions the run could not push, per reason (they are ranked last)."""
 
     csv: Path
     json: Path
@@ -281,6 +296,7 @@ class RankResult:
     tied: tuple[int, ...]
     n_distinct: int
     note: str = ""
+    excluded: dict[str, int] = dataclasses.field(default_factory=dict)
 
 
 def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
@@ -304,8 +320,15 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
             for p, s, a in zip(res.position, res.speed, res.angle, strict=True)
         ]
     )
+    # an action the run's own simulation could not push is no candidate to try: ranked last
+    known = dict(dataset.excluded)
+    why = [
+        known.get((int(p), int(s), int(a)), "")
+        for p, s, a in zip(res.position, res.speed, res.angle, strict=True)
+    ]
+    excluded = np.array([bool(w) for w in why])
     rounded = np.round(res.uncertainty, 9)
-    order = np.lexsort((np.arange(len(res.uncertainty)), -rounded))
+    order = np.lexsort((np.arange(len(res.uncertainty)), -rounded, excluded))
     values, counts = np.unique(rounded, return_counts=True)
     tied = tuple(int(counts[np.searchsorted(values, rounded[i])]) - 1 for i in order[:10])
     rows = [
@@ -319,6 +342,7 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
             "steps": int(res.length[i]),
             "observed_steps": float(res.observed_steps[i]),
             "trained_on": bool(trained[i]),
+            "excluded": why[i],
         }
         for k, i in enumerate(order)
     ]
@@ -342,7 +366,8 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
                 "n_states": int(machine.n_states),
                 "state_components": list(config.events.components),
                 "rule": "U = sum_t [mass_t * H(p_t) + (1 - mass_t) * log|Y|] nats "
-                "(cryssmex_jax.action_uncertainty)",
+                "(cryssmex_jax.action_uncertainty); actions the run could not push last",
+                "n_excluded": int(excluded.sum()),
                 "seconds": seconds,
                 "ranking": rows,
             },
@@ -353,6 +378,7 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
             out_png,
             title=f"Action uncertainty, machine of {rd.path.name} "
             f"({int(machine.n_states)} states; dots: its training pushes)" + _symbol_note(config),
+            excluded=excluded,
         )
     return RankResult(
         csv_path,
@@ -364,4 +390,5 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
         tied,
         len(values),
         _symbol_note(config).strip(),
+        dict(sorted(Counter(w for w in why if w).items())),
     )

@@ -4,6 +4,7 @@ machine's start cells tell apart."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -149,3 +150,37 @@ def test_the_printed_top_says_how_many_actions_it_ties_with(smoke, tmp_path, cap
     assert f"  {len(counts):,} distinct values among {len(values):,} actions" in printed
     # and why: the smoke state holds the polyflap's pose only, the symbol the time step
     assert "start position, angle in neither the input symbol nor the start state" in printed
+
+
+def test_actions_the_run_could_not_push_are_ranked_last_with_the_reason(smoke, tmp_path, capsys):
+    """An action the run's simulation excluded (here: two the smoke run never drew, marked as
+    jammed against the arm's base) is no candidate to try: after every other action, with why."""
+    import csv
+    import shutil
+
+    from experiments.cli import main as cli_main
+
+    _, out, _ = smoke
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    ds = mp.load_dataset(run / "dataset.npz")
+    drawn = {tuple(int(v) for v in a) for a in ds.actions}
+    grid = mp.select_actions(mp.ActionConfig(mode="grid"))
+    jammed = [tuple(int(v) for v in a) for a in grid if tuple(int(v) for v in a) not in drawn][:2]
+    ds = dataclasses.replace(
+        ds, excluded_actions=np.array(jammed, np.int64), excluded_reasons=("arm base",) * 2
+    )
+    ds.save(run / "dataset.npz")
+    assert cli_main(["rank", str(run), "--out", str(tmp_path / "r" / "u.png")]) == 0
+    assert "ranked last, as the run could not push them: 2 jammed against the arm's base" in (
+        capsys.readouterr().out
+    )
+    with open(tmp_path / "r" / "uncertainty_ranking.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(grid)
+    last = {(int(r["position"]), int(r["speed"]), int(r["angle"])) for r in rows[-2:]}
+    assert last == set(jammed) and {r["excluded"] for r in rows[-2:]} == {"arm base"}
+    assert not any(r["excluded"] for r in rows[:-2])
+    # the rest keep the machine's order: most uncertain first
+    u = [float(r["uncertainty"]) for r in rows[:-2]]
+    assert all(a >= b - 1e-9 for a, b in itertools.pairwise(u))

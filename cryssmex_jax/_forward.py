@@ -201,7 +201,8 @@ def forward(
         table: the machine's transitions; states ``0..Q-1`` with ``Q = init_belief.shape[1]``.
         init_belief: float[B, Q] state distributions before step 1 (rows sum to <= 1).
         inputs: int[B, T] input symbols; ``-1`` = padding (the step is skipped: zero output
-            row, belief and mass carried). A symbol the table never saw has no mass.
+            row, belief and mass carried); below -1 is an error (``cx.InputError``). A symbol
+            the table never saw (a uint64 beyond int64 too) has no mass.
         n_outputs: ``Y``, the output alphabet size.
         outputs: optional int[B, T] observed outputs, ``-1`` = not observed. Where observed,
             the belief after step ``t`` is conditioned on ``y_t`` (filtering); the returned
@@ -237,7 +238,8 @@ def forward(
         raise ValueError(f"forward: n_outputs={n_outputs} must be >= 1")
     if xs.ndim != 2 or xs.shape[0] != n_b or (xs.size and xs.dtype.kind not in "iu"):
         raise ValueError(f"forward: inputs must be int[{n_b}, T], got {xs.dtype} {xs.shape}")
-    xs = xs.astype(np.int64)
+    # below -1 refused; a uint64 beyond int64 (which a cast would read as negative) is unseen
+    xs = check_symbols(table, xs, unseen="no_mass")
     ys = _optional(outputs, xs.shape, "outputs", n_y)
     qs = _optional(observed_states, xs.shape, "observed_states", n_q)
     if len(table) and (table.q.max() >= n_q or table.next_q.max() >= n_q):
@@ -246,6 +248,12 @@ def forward(
         raise ValueError(f"forward: the table refers to an output >= n_outputs = {n_y}")
     if np.any(b < 0) or not np.all(np.isfinite(b)):
         raise ValueError("forward: init_belief must be finite and >= 0")
+    if n_b and b.sum(axis=1).max() > 1.0 + 1e-9:
+        row = int(np.argmax(b.sum(axis=1)))
+        raise ValueError(
+            f"forward: init_belief rows must sum to <= 1 (a distribution over the states, or "
+            f"less); row {row} sums to {b[row].sum():.6g}"
+        )
 
     order = table._by_input
     tx, tq, ty, tn = table.x[order], table.q[order], table.y[order], table.next_q[order]

@@ -140,3 +140,19 @@ def test_bad_arguments_name_the_argument():
         )
     with pytest.raises(ValueError, match="n_outputs"):
         cx.forward(m.transitions, b0, np.zeros((1, 3), int), n_outputs=2)
+    with pytest.raises(ValueError, match=r"init_belief rows must sum to <= 1.*row 0 sums to 2"):
+        cx.forward(m.transitions, np.array([[1.0, 1.0]]), np.zeros((1, 3), int), n_outputs=3)
+    with pytest.raises(cx.InputError, match=r"input symbol -5 at \[0, 1\] is below -1"):
+        cx.forward(m.transitions, b0, np.array([[0, -5, 0]]), n_outputs=3)
+
+
+def test_a_uint64_symbol_beyond_int64_is_unseen_not_padding():
+    """Cast to int64, 2**63 would read as a negative code; it is a symbol the table lacks: the
+    step has no mass (padding would have carried the belief and its mass)."""
+    m = HandMachine(ROWS, VECS, n_outputs=3)
+    b0 = np.array([[1.0, 0.0]])
+    xs = np.array([[0, 2**63, 0]], dtype=np.uint64)
+    _, _, mass = cx.forward(m.transitions, b0, xs, n_outputs=3)
+    assert mass[0, 0] == 1.0 and mass[0, 1] == 0.0 and mass[0, 2] == 0.0
+    _, _, padded = cx.forward(m.transitions, b0, np.array([[0, -1, 0]]), n_outputs=3)
+    assert padded[0, 1] == 1.0

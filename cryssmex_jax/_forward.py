@@ -238,8 +238,13 @@ def forward(
         raise ValueError(f"forward: n_outputs={n_outputs} must be >= 1")
     if xs.ndim != 2 or xs.shape[0] != n_b or (xs.size and xs.dtype.kind not in "iu"):
         raise ValueError(f"forward: inputs must be int[{n_b}, T], got {xs.dtype} {xs.shape}")
-    # below -1 refused; a uint64 beyond int64 (which a cast would read as negative) is unseen
-    xs = check_symbols(table, xs, unseen="no_mass")
+    if xs.dtype.kind == "u" and xs.size and xs.max() > np.iinfo(np.int64).max:
+        # no table's symbol (cast, it would read as negative: padding): a code the table lacks
+        xs = np.where(xs > np.iinfo(np.int64).max, int(table.x.max()) + 1 if len(table) else 0, xs)
+    xs = xs.astype(np.int64)
+    if xs.size and xs.min() < -1:
+        at = [int(i) for i in np.argwhere(xs < -1)[0]]
+        raise InputError(f"input symbol {xs[tuple(at)]} at {at} is below -1 (the padding symbol)")
     ys = _optional(outputs, xs.shape, "outputs", n_y)
     qs = _optional(observed_states, xs.shape, "observed_states", n_q)
     if len(table) and (table.q.max() >= n_q or table.next_q.max() >= n_q):

@@ -17,11 +17,11 @@ def _interrupted_while_starting(signum, frame) -> None:
 
 if __name__ == "__main__":
     signal.signal(signal.SIGINT, _interrupted_while_starting)
-    from experiments.cli import EXIT_INTERRUPTED, main
+    from experiments.cli import EXIT_INTERRUPTED, EXIT_TERMINATED, main
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
     status = main()
-    if status == EXIT_INTERRUPTED:
+    if status in (EXIT_INTERRUPTED, EXIT_TERMINATED):
         # Every file is written whole or not at all; the interpreter's finalization could only
         # add a crash of an extension the interrupt cut short (a half-imported module, a thread
         # of XLA's) after the one line.

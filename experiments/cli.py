@@ -13,8 +13,8 @@ Thin CLI (house style): parse arguments, pick the run directory, call one librar
 (``experiments.run``, ``experiments.rank.rank_run``, ``experiments.report.compare_run``,
 ``experiments.report.results.write_results``), print one screen. Every error is one line on stderr; exit status 2 for a bad config or flag, or an
 unusable (differing, locked, damaged, unwritable) run directory; 1 for a failed write (a full
-disk, a file-size limit: rerun to resume) or an unexpected error; 130 when interrupted (Ctrl-C;
-rerun to resume).
+disk, a file-size limit: rerun to resume) or an unexpected error; 130 when interrupted (Ctrl-C),
+143 when terminated (SIGTERM, as a batch system sends at its time limit): rerun to resume.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from experiments.runner import default_run_dir, load, run
 
 COMMANDS = ("run", "rank", "compare", "results")
 DEBUG = "--debug"
-EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 2, 1, 130
+EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED = 2, 1, 130, 143
 
 
 def _eps(text: str) -> float:
@@ -348,7 +348,8 @@ INTERRUPT_RESEND_S = 0.1
 
 @contextlib.contextmanager
 def _one_interrupt():
-    """Ctrl-C as one KeyboardInterrupt that reaches the command; yields the acknowledgement.
+    """Ctrl-C, or SIGTERM, as one KeyboardInterrupt that reaches the command; yields the
+    acknowledgement, which returns the signal that stopped the command (None if none did).
 
     Python raises the interrupt in whatever code runs when the signal arrives; where that is a
     garbage-collector callback or a finalizer, the exception is printed and dropped
@@ -356,11 +357,13 @@ def _one_interrupt():
     again every ``INTERRUPT_RESEND_S`` until the command's handler calls the acknowledgement;
     one that arrives while the collector runs (its callbacks, the finalizers it calls) waits for
     the next, and one dropped elsewhere (a finalizer run outside a collection) is not printed.
-    From then on SIGINT is ignored, so the one-line exit cannot itself be interrupted."""
+    From then on SIGINT and SIGTERM are ignored, so the one-line exit cannot itself be cut short.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield lambda: None  # signal handlers can only be set from the main thread
         return
     caught = threading.Event()
+    first: list[int] = []  # the signal that stopped the command
     resender: list[threading.Thread] = []
     collecting = [False]  # between the collector's first "start" and last "stop" callback
 
@@ -379,29 +382,34 @@ def _one_interrupt():
     def on_sigint(signum, frame):
         if caught.is_set():
             return  # sent just before the resender stopped
+        if not first:
+            first.append(signum)
         if not resender:
             resender.append(threading.Thread(target=resend, daemon=True))
             resender[0].start()
         if not collecting[0]:  # raised inside the collector it would be dropped
             raise KeyboardInterrupt
 
-    def acknowledge() -> None:
+    def acknowledge() -> int | None:
         caught.set()
         for th in resender:
             th.join()
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # also through interpreter shutdown
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if resender:
             # An interrupt raised inside code run from a string (exec or eval of text: a
             # dataclass's generated methods, a namedtuple) marks the interpreter even when it is
             # caught, and under `python -m` CPython then ends the process with SIGINT instead of
             # the command's exit status. Every string evaluation clears the mark as it starts.
             exec("pass")
+        return first[0] if first else None
 
     def unraisable(u) -> None:
         if not isinstance(u.exc_value, KeyboardInterrupt):  # a dropped one is sent again
             unraisable_before(u)
 
     previous, unraisable_before = signal.signal(signal.SIGINT, on_sigint), sys.unraisablehook
+    previous_term = signal.signal(signal.SIGTERM, on_sigint)
     sys.unraisablehook = unraisable
     gc.callbacks.insert(0, collection_starts)  # around the callbacks registered so far (JAX's)
     gc.callbacks.append(collection_stops)
@@ -415,6 +423,7 @@ def _one_interrupt():
         sys.unraisablehook = unraisable_before
         if not interrupted:
             signal.signal(signal.SIGINT, previous)
+            signal.signal(signal.SIGTERM, previous_term)
 
 
 def _guarded(command, args: argparse.Namespace, debug: bool) -> int:
@@ -423,8 +432,10 @@ def _guarded(command, args: argparse.Namespace, debug: bool) -> int:
         try:
             return command(args)
         except BaseException as e:
-            acknowledge()  # an interrupt not yet delivered must not cut the line short
-            return _one_line(e, debug, getattr(args, "command", "run"))
+            stopped_by = acknowledge()  # an interrupt not yet delivered must not cut the line short
+            return _one_line(
+                e, debug, getattr(args, "command", "run"), stopped_by == signal.SIGTERM
+            )
 
 
 def _interrupted(e: BaseException | None) -> bool:
@@ -438,13 +449,14 @@ def _interrupted(e: BaseException | None) -> bool:
     return False
 
 
-def _one_line(e: BaseException, debug: bool, command: str = "run") -> int:
-    """Print the exception ``e`` of ``command`` as one line; the exit status it gets."""
+def _one_line(e: BaseException, debug: bool, command: str = "run", terminated: bool = False) -> int:
+    """Print the exception ``e`` of ``command`` as one line; the exit status it gets.
+    ``terminated``: the interrupt was a SIGTERM's."""
     if _interrupted(e):
         if debug:
             traceback.print_exception(e)
-        print("interrupted; rerun to resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        print(f"{'terminated' if terminated else 'interrupted'}; rerun to resume", file=sys.stderr)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     if not isinstance(e, Exception):
         raise e  # SystemExit and the like: not an error of the command's
     if isinstance(e, ConfigError | RunDirError | ResultsError):

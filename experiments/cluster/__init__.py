@@ -131,20 +131,23 @@ def _quiet_interrupts() -> None:
 
 
 @contextlib.contextmanager
-def _ctrl_c_ignored() -> Iterator[None]:
-    """SIGINT ignored in the block (in the main thread; elsewhere Python delivers none). While
-    local worker processes start, so that they inherit it ignored (Python keeps an ignored
-    SIGINT at startup): Ctrl-C reaches every process of the terminal's group, and only the
-    driver should answer it (one line, then it shuts the cluster down); a worker would print
-    its own KeyboardInterrupt traceback. And while the cluster closes after an interrupt."""
+def _stop_signals_ignored() -> Iterator[None]:
+    """SIGINT and SIGTERM ignored in the block (in the main thread; elsewhere Python delivers
+    none). While local worker processes start, so that they inherit them ignored (Python keeps an
+    ignored SIGINT at startup): Ctrl-C reaches every process of the terminal's group, a batch
+    system's SIGTERM every process of the job, and only the driver should answer (one line, then
+    it ends the workers and shuts the cluster down); a worker would print its own
+    KeyboardInterrupt traceback, or die and be restarted by its nanny. And while the cluster
+    closes after an interrupt."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 @contextlib.contextmanager
@@ -172,7 +175,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
     _quiet_interrupts()
     with contextlib.ExitStack() as stack:
         if workers is not None:
-            with _ctrl_c_ignored():
+            with _stop_signals_ignored():
                 local = distributed.LocalCluster(
                     n_workers=workers,
                     threads_per_worker=1,
@@ -207,7 +210,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
             # Closed whole, Ctrl-C ignored meanwhile: a second one (or the CLI's resend of the
             # first) would cut the close short and leave workers running, which print after the
             # driver's last line ("interrupted; rerun to resume").
-            with _ctrl_c_ignored(), _dask_logs_silenced():
+            with _stop_signals_ignored(), _dask_logs_silenced():
                 if workers is not None:
                     _stop_local_workers(local)
                 stack.close()

@@ -13,6 +13,7 @@ import io
 import json
 import resource
 import shutil
+import signal
 import types
 from collections.abc import Callable
 from pathlib import Path
@@ -259,16 +260,24 @@ def test_a_file_size_limit_mid_run_is_one_line_and_the_rerun_recovers(reference,
 
 
 @pytest.mark.slow
-def test_ctrl_c_ends_in_one_line_and_the_rerun_resumes(reference, tmp_path):
+@pytest.mark.parametrize(
+    ("sig", "status", "line"),
+    [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
+    ids=["ctrl-c", "sigterm"],
+)
+def test_a_stop_signal_ends_in_one_line_and_the_rerun_resumes(
+    reference, tmp_path, sig, status, line
+):
+    """Ctrl-C, and the SIGTERM a batch system sends at its time limit: one line, then resume."""
     out = _copy(reference, tmp_path)
     for name in REPORT:
         (out / name).unlink()
     r = run_and_interrupt(
-        [*ARGS, "--out", str(out)], cli_env(), lambda err: "evaluate: already done" in err
+        [*ARGS, "--out", str(out)], cli_env(), lambda err: "evaluate: already done" in err, sig=sig
     )
-    assert r.returncode == 130, r.stderr[-3000:]
+    assert r.returncode == status, r.stderr[-3000:]
     assert "Traceback" not in r.stderr, r.stderr[-3000:]
-    assert r.stderr.rstrip().splitlines()[-1] == "interrupted; rerun to resume"
+    assert r.stderr.rstrip().splitlines()[-1] == f"{line}; rerun to resume"
     r = run_main([*ARGS, "--out", str(out)])
     assert r.returncode == 0, r.stderr[-3000:]
     assert (out / "report.md").is_file()

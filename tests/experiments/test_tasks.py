@@ -191,14 +191,20 @@ def test_sweep_members_as_tasks_reuse_the_first_members_pushes(tmp_path, smoke, 
 
 @pytest.mark.slow
 @pytest.mark.cluster
-def test_ctrl_c_with_local_workers_ends_in_one_line(tmp_path):
-    """Ctrl-C reaches the whole process group, the workers too, while they are busy in their
-    units: only the driver answers, with its one line; no worker prints a KeyboardInterrupt
-    traceback, nor Dask one of its own (a closing worker's heartbeat), nor a log line."""
+@pytest.mark.parametrize(
+    ("sig", "status", "line"),
+    [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
+    ids=["ctrl-c", "sigterm"],
+)
+def test_a_stop_signal_with_local_workers_ends_in_one_line(tmp_path, sig, status, line):
+    """Ctrl-C (or a batch system's SIGTERM) reaches the whole process group, the workers too,
+    while they are busy in their units: only the driver answers, with its one line; no worker
+    prints a KeyboardInterrupt traceback, nor Dask one of its own (a closing worker's
+    heartbeat), nor a log line (a nanny restarting a worker the signal ended)."""
     pytest.importorskip("distributed")
     args = [str(SMOKE), "--out", str(tmp_path / "run"), "--workers", "2"]
-    r = run_and_interrupt(args, cli_env(), lambda err: "evaluate: fold" in err)
-    assert r.returncode == 130, r.stderr[-3000:]
+    r = run_and_interrupt(args, cli_env(), lambda err: "evaluate: fold" in err, sig=sig)
+    assert r.returncode == status, r.stderr[-3000:]
     assert "Traceback" not in r.stderr and "KeyboardInterrupt" not in r.stderr, r.stderr[-3000:]
-    assert "distributed." not in r.stderr, r.stderr[-3000:]
-    assert r.stderr.rstrip().splitlines()[-1] == "interrupted; rerun to resume"
+    assert "distributed." not in r.stderr and "leaked" not in r.stderr, r.stderr[-3000:]
+    assert r.stderr.rstrip().splitlines()[-1] == f"{line}; rerun to resume"

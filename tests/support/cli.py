@@ -93,12 +93,17 @@ def run_and_kill(
 
 
 def run_and_interrupt(
-    args: list[str], env: dict[str, str], when: Callable[[str], bool], timeout: float = 300
+    args: list[str],
+    env: dict[str, str],
+    when: Callable[[str], bool],
+    timeout: float = 300,
+    sig: int = signal.SIGINT,
 ) -> subprocess.CompletedProcess:
-    """Start the CLI with Ctrl-C's default action, send SIGINT to it (as a terminal does) as
-    soon as `when(stderr so far)` is true, and let it end: its exit status and whole stderr."""
+    """Start the CLI with Ctrl-C's default action, send `sig` to its process group (SIGINT: as a
+    terminal does; SIGTERM: as a batch system does) as soon as `when(stderr so far)` is true,
+    and let it end: its exit status and whole stderr."""
     cmd = [sys.executable, "-m", "experiments", *args]
-    return _signal_when(cmd, env, when, signal.SIGINT, timeout)
+    return _signal_when(cmd, env, when, sig, timeout)
 
 
 def _signal_when(

@@ -379,7 +379,7 @@ def _one_interrupt():
         while not caught.wait(INTERRUPT_RESEND_S):
             os.kill(os.getpid(), signal.SIGINT)
 
-    def on_sigint(signum, frame):
+    def on_stop_signal(signum, frame):
         if caught.is_set():
             return  # sent just before the resender stopped
         if not first:
@@ -408,8 +408,8 @@ def _one_interrupt():
         if not isinstance(u.exc_value, KeyboardInterrupt):  # a dropped one is sent again
             unraisable_before(u)
 
-    previous, unraisable_before = signal.signal(signal.SIGINT, on_sigint), sys.unraisablehook
-    previous_term = signal.signal(signal.SIGTERM, on_sigint)
+    previous, unraisable_before = signal.signal(signal.SIGINT, on_stop_signal), sys.unraisablehook
+    previous_term = signal.signal(signal.SIGTERM, on_stop_signal)
     sys.unraisablehook = unraisable
     gc.callbacks.insert(0, collection_starts)  # around the callbacks registered so far (JAX's)
     gc.callbacks.append(collection_stops)

@@ -149,6 +149,22 @@ class Transitions:
         return np.argsort(self.x, kind="stable")
 
 
+_BELOW_PADDING = "below -1 (the padding symbol)"
+
+
+def _unseen_code(table: Transitions) -> int:
+    """A symbol ``table`` has no row for: one past its largest."""
+    return int(table.x.max()) + 1 if len(table) else 0
+
+
+def _as_codes(raw: np.ndarray, table: Transitions) -> np.ndarray:
+    """Integer symbols as int64; a uint64 beyond int64, no table's symbol (cast, it would read
+    as negative: padding or an error), becomes :func:`_unseen_code`."""
+    if raw.dtype.kind == "u" and raw.size and raw.max() > np.iinfo(np.int64).max:
+        raw = np.where(raw > np.iinfo(np.int64).max, _unseen_code(table), raw)
+    return raw.astype(np.int64)
+
+
 def check_symbols(table: Transitions, inputs, unseen: str = "error") -> np.ndarray:
     """``inputs`` (any shape, ``-1`` = padding) as int64, checked against ``table``'s symbols.
 
@@ -164,16 +180,14 @@ def check_symbols(table: Transitions, inputs, unseen: str = "error") -> np.ndarr
     if raw.size and raw.dtype.kind not in "iu":
         raise InputError(f"input symbols must be integers, got dtype {raw.dtype}")
     sym = table.input_symbols
-    # A uint64 beyond int64 is no table's symbol (and, cast, would read as negative).
-    big = raw > np.iinfo(np.int64).max if raw.dtype.kind == "u" else np.zeros(raw.shape, bool)
-    xs = np.where(big, 0, raw).astype(np.int64)
-    new = big | ((xs >= 0) & ~np.isin(xs, sym))
+    xs = _as_codes(raw, table)
+    new = (xs >= 0) & ~np.isin(xs, sym)
     bad = (xs < -1) | (new if unseen == "error" else False)
     if np.any(bad):
         at = [int(i) for i in np.argwhere(bad)[0]]
         x = raw[tuple(at)].item()  # a Python int: the symbol as given
         why = (
-            "below -1 (the padding symbol)"
+            _BELOW_PADDING
             if x < -1
             else f"never observed (the machine's {len(sym)} input symbols lie in "
             f"{int(sym.min()) if len(sym) else 0}..{int(sym.max()) if len(sym) else -1}; "
@@ -181,7 +195,7 @@ def check_symbols(table: Transitions, inputs, unseen: str = "error") -> np.ndarr
         )
         raise InputError(f"input symbol {x} at {at} is {why}")
     if np.any(new):
-        xs = np.where(new, int(sym.max()) + 1 if len(sym) else 0, xs)
+        xs = np.where(new, _unseen_code(table), xs)
     return xs
 
 
@@ -238,13 +252,11 @@ def forward(
         raise ValueError(f"forward: n_outputs={n_outputs} must be >= 1")
     if xs.ndim != 2 or xs.shape[0] != n_b or (xs.size and xs.dtype.kind not in "iu"):
         raise ValueError(f"forward: inputs must be int[{n_b}, T], got {xs.dtype} {xs.shape}")
-    if xs.dtype.kind == "u" and xs.size and xs.max() > np.iinfo(np.int64).max:
-        # no table's symbol (cast, it would read as negative: padding): a code the table lacks
-        xs = np.where(xs > np.iinfo(np.int64).max, int(table.x.max()) + 1 if len(table) else 0, xs)
-    xs = xs.astype(np.int64)
+    # check_symbols' conversion without its membership test: an unseen symbol has no rows here
+    xs = _as_codes(xs, table)
     if xs.size and xs.min() < -1:
         at = [int(i) for i in np.argwhere(xs < -1)[0]]
-        raise InputError(f"input symbol {xs[tuple(at)]} at {at} is below -1 (the padding symbol)")
+        raise InputError(f"input symbol {xs[tuple(at)]} at {at} is {_BELOW_PADDING}")
     ys = _optional(outputs, xs.shape, "outputs", n_y)
     qs = _optional(observed_states, xs.shape, "observed_states", n_q)
     if len(table) and (table.q.max() >= n_q or table.next_q.max() >= n_q):

@@ -313,20 +313,14 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
     t0 = time.perf_counter()
     res = grid_uncertainty(machine, config, dataset)
     seconds = time.perf_counter() - t0
+    grid = [tuple(map(int, a)) for a in zip(res.position, res.speed, res.angle, strict=True)]
     trained_set = {tuple(int(v) for v in dataset.actions[int(i)]) for i in run.events.train}
-    trained = np.array(
-        [
-            (p, s, a) in trained_set
-            for p, s, a in zip(res.position, res.speed, res.angle, strict=True)
-        ]
-    )
+    trained = np.array([a in trained_set for a in grid])
     # an action the run's own simulation could not push is no candidate to try: ranked last
     known = dict(dataset.excluded)
-    why = [
-        known.get((int(p), int(s), int(a)), "")
-        for p, s, a in zip(res.position, res.speed, res.angle, strict=True)
-    ]
+    why = [known.get(a, "") for a in grid]
     excluded = np.array([bool(w) for w in why])
+    note = _symbol_note(config)
     rounded = np.round(res.uncertainty, 9)
     order = np.lexsort((np.arange(len(res.uncertainty)), -rounded, excluded))
     values, counts = np.unique(rounded, return_counts=True)
@@ -377,7 +371,7 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
             trained,
             out_png,
             title=f"Action uncertainty, machine of {rd.path.name} "
-            f"({int(machine.n_states)} states; dots: its training pushes)" + _symbol_note(config),
+            f"({int(machine.n_states)} states; dots: its training pushes)" + note,
             excluded=excluded,
         )
     return RankResult(
@@ -389,6 +383,6 @@ def rank_run(run_dir: str | Path, png: str | Path | None = None) -> RankResult:
         seconds,
         tied,
         len(values),
-        _symbol_note(config).strip(),
+        note.strip(),
         dict(sorted(Counter(w for w in why if w).items())),
     )

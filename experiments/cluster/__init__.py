@@ -224,7 +224,7 @@ def _stop_local_workers(local: Any) -> None:
     each file whole, so a killed one leaves nothing a rerun cannot resume from. Each nanny is
     told first that its worker is not to be restarted."""
     for nanny in list(local.workers.values()):
-        pid = getattr(nanny, "pid", None)
+        pid = nanny.pid  # None once its process is gone
         nanny.close_gracefully(reason="run stopped")
         if pid:
             with contextlib.suppress(ProcessLookupError):

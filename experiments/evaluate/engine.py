@@ -188,8 +188,7 @@ def unit_shortfall(config: ExperimentConfig, actions: mp.Actions) -> str | None:
             return (
                 f"evaluation: fold {fold.index} of split {fold.kind!r} ({fold.group} held out) "
                 f"leaves {len(train)} training push{'' if len(train) == 1 else 'es'}, too few "
-                "to fit on some and choose "
-                "settings on others"
+                "to fit on some and choose settings on others"
             )
     return None
 

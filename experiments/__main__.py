@@ -1,7 +1,8 @@
 """``python -m experiments``: the command line of :mod:`experiments.cli`.
 
-Importing the CLI loads JAX, MuJoCo and the pipeline (seconds); a Ctrl-C in that time ends the
-process with one line, as it does once the CLI runs, instead of an import's traceback.
+Importing the CLI loads JAX, MuJoCo and the pipeline (seconds); a Ctrl-C or SIGTERM in that time
+ends the process with one line and the status the CLI gives them, instead of an import's
+traceback or death by the signal.
 """
 
 import os
@@ -9,14 +10,16 @@ import signal
 import sys
 
 
-def _interrupted_while_starting(signum, frame) -> None:
-    sys.stderr.write("interrupted\n")
+def _stopped_while_starting(signum, frame) -> None:
+    term = signum == signal.SIGTERM
+    sys.stderr.write("terminated\n" if term else "interrupted\n")
     sys.stderr.flush()
-    os._exit(130)  # nothing has started: no file to finish, nothing to resume
+    os._exit(143 if term else 130)  # nothing has started: no file to finish, nothing to resume
 
 
 if __name__ == "__main__":
-    signal.signal(signal.SIGINT, _interrupted_while_starting)
+    signal.signal(signal.SIGINT, _stopped_while_starting)
+    signal.signal(signal.SIGTERM, _stopped_while_starting)  # until the CLI installs its own
     from experiments.cli import EXIT_INTERRUPTED, EXIT_TERMINATED, main
 
     signal.signal(signal.SIGINT, signal.default_int_handler)

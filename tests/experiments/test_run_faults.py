@@ -207,12 +207,19 @@ def test_rank_into_a_path_under_a_file_names_it_and_offers_no_resume(reference, 
     )
 
 
-def test_ctrl_c_while_the_cli_starts_is_one_line():
+@pytest.mark.parametrize(
+    ("sig", "status", "line"),
+    [(signal.SIGINT, 130, "interrupted\n"), (signal.SIGTERM, 143, "terminated\n")],
+    ids=["ctrl-c", "sigterm"],
+)
+def test_a_stop_signal_while_the_cli_starts_is_one_line(sig, status, line):
     import time
 
     t0 = time.monotonic()  # importing the CLI (JAX, MuJoCo) takes seconds; 0.3 s is within it
-    r = run_and_interrupt([str(SMOKE)], cli_env(), lambda _: time.monotonic() - t0 > 0.3, 60)
-    assert (r.returncode, r.stderr) == (130, "interrupted\n")
+    r = run_and_interrupt(
+        [str(SMOKE)], cli_env(), lambda _: time.monotonic() - t0 > 0.3, 60, sig=sig
+    )
+    assert (r.returncode, r.stderr) == (status, line)
 
 
 def test_output_cut_off_by_a_closed_pipe_is_no_error():

@@ -72,7 +72,6 @@ POSITION_NAMES = tuple(
     for height in ("low", "centre", "top")
     for lat in ("left", "middle", "right")
 )  # pos = lateral + 3 * height + 9 * side (contracts.md)
-SPEED_NAMES = ("low", "medium", "high")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,7 +235,7 @@ def plot_grid(
         )
         xsel = sel & excluded
         ax.scatter(result.angle[xsel], result.position[xsel], s=16, c="white", marker="x", lw=1.2)
-        ax.set_title(f"speed {s} ({SPEED_NAMES[s]})")
+        ax.set_title(f"speed {s} ({mp.SPEED_NAMES[s]})")
         ax.set_xlabel("push angle Θ (deg)")
         if s == 0:
             ax.set_yticks(range(18))

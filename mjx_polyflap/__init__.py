@@ -11,7 +11,7 @@ the seed paper). Public API (usage in the project README):
   (the scene), ``frames_per_speed`` (recorded steps per speed)
 * data: ``Dataset``, ``load_dataset``, ``LABELS``, ``LABEL_NAMES``, ``OUTCOMES``, ``COLUMNS`` /
   ``COMPONENTS`` (array columns, "flap.roll" -> (array, column); "rel.*" in the polyflap's own
-  frame), ``encode_inputs``,
+  frame), ``encode_inputs`` / ``decode_inputs`` (input symbols and their parts), ``SPEED_NAMES``,
   ``contact_rates`` (per start position)
 * arm: ``solve_ik``, ``REACH_TOLERANCE``, ``IKConfig``; pictures: ``render_frame``, ``render_frames``,
   ``render_images``, ``render_pose``, ``render_animation``
@@ -19,6 +19,7 @@ the seed paper). Public API (usage in the project README):
 
 from mjx_polyflap._actions import Actions, push_lines, select_actions
 from mjx_polyflap._config import (
+    SPEED_NAMES,
     ActionConfig,
     EncodingConfig,
     LabelConfig,
@@ -32,6 +33,7 @@ from mjx_polyflap._labels import (
     LABELS,
     OUTCOMES,
     contact_rates,
+    decode_inputs,
     encode_inputs,
     frames_per_speed,
     rpy_to_matrix,
@@ -47,6 +49,7 @@ __all__ = [
     "LABELS",
     "LABEL_NAMES",
     "OUTCOMES",
+    "SPEED_NAMES",
     "ActionConfig",
     "Actions",
     "Dataset",
@@ -59,6 +62,7 @@ __all__ = [
     "build_mjcf",
     "build_model",
     "contact_rates",
+    "decode_inputs",
     "encode_inputs",
     "frames_per_speed",
     "load_dataset",

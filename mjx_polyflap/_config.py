@@ -19,6 +19,7 @@ from typed_config import from_table, to_plain
 
 N_POSITIONS = 18  # {front, back} x {low, centre, top} x {left, middle, right}
 N_SPEEDS = 3  # 0 = low (slowest) .. 2 = high
+SPEED_NAMES = ("low", "medium", "high")  # of speeds 0, 1, 2
 ANGLE_MIN = 60  # deg
 ANGLE_MAX = 120  # deg
 

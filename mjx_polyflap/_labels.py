@@ -249,10 +249,11 @@ def input_radices(encoding: EncodingConfig, push: PushConfig) -> list[tuple[str,
 def contact_phase_radix(encoding: EncodingConfig, push: PushConfig) -> int:
     """Codes of the contact phase: the advance bins over [-distance, distance) and one code per
     settling step (:func:`contact_phase`)."""
-    return _advance_bins(encoding, push) + round(push.settle / push.sample_period)
+    return advance_bins(encoding, push) + round(push.settle / push.sample_period)
 
 
-def _advance_bins(encoding: EncodingConfig, push: PushConfig) -> int:
+def advance_bins(encoding: EncodingConfig, push: PushConfig) -> int:
+    """Contact-phase codes of the motion (below them, the settling steps' codes begin)."""
     return math.ceil(2 * push.distance / (encoding.contact_bin_mm * 1e-3) - 1e-9)
 
 
@@ -273,7 +274,7 @@ def contact_phase(
 
     t_max = max(frames_per_speed(push))
     advance, moving = planned_advance(actions, scene, push, t_max)
-    bins = _advance_bins(encoding, push)
+    bins = advance_bins(encoding, push)
     w = encoding.contact_bin_mm * 1e-3
     rel = np.where(np.isfinite(advance), advance + push.distance, 0.0)
     b = np.clip(np.floor(rel / w + 1e-9), 0, bins - 1).astype(np.int64)
@@ -325,6 +326,24 @@ def encode_inputs(
         n_symbols *= radix
     code = np.where(t < length[:, None], code, -1)
     return code, int(n_symbols)
+
+
+def decode_inputs(
+    codes: np.ndarray, encoding: EncodingConfig, push: PushConfig
+) -> dict[str, np.ndarray]:
+    """The digits of input symbols (the inverse of :func:`encode_inputs`' mixed radix): {part
+    name of :func:`input_radices`: int64 array of ``codes``' shape}, most significant first.
+    Padding (-1) is -1 in every part."""
+    codes = np.asarray(codes, dtype=np.int64)
+    radices = input_radices(encoding, push)
+    n_symbols = math.prod(r for _, r in radices)
+    if (codes >= n_symbols).any() or (codes < -1).any():
+        raise ValueError(f"decode_inputs: codes must lie in [-1, {n_symbols}) for this encoding")
+    rest, digits = np.maximum(codes, 0), {}
+    for name, radix in reversed(radices):
+        digits[name] = np.where(codes >= 0, rest % radix, -1)
+        rest = rest // radix
+    return dict(reversed(digits.items()))
 
 
 MOTOR_FEATURES = ("start_x", "start_y", "start_z", "speed", "angle")

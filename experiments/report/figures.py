@@ -88,7 +88,7 @@ def plot_outcomes(dataset: mp.Dataset, path: Path, dpi: int = 110) -> Figure:
             extent=(59.5, 120.5, -0.5, 17.5),
             interpolation="nearest",
         )
-        ax.set_title(f"speed {s} ({('low', 'medium', 'high')[s]})")
+        ax.set_title(f"speed {s} ({mp.SPEED_NAMES[s]})")
         ax.set_xlabel("push angle Θ (deg)")
         ax.axhline(8.5, color="k", lw=0.5)
     axes[0].set_yticks(range(18))

@@ -326,6 +326,46 @@ def test_contact_phase_codes():
         mp.encode_inputs(left, length, enc, push)
 
 
+@pytest.mark.parametrize(
+    "enc",
+    [
+        mp.EncodingConfig(),
+        mp.EncodingConfig(position=False, angle="bin", angle_bin_deg=7),
+        mp.EncodingConfig(position=False, speed=False, angle="none"),
+        mp.EncodingConfig(angle="none", time_step=False, contact_phase=True),
+        mp.EncodingConfig(position=False, angle="exact", contact_phase=True),
+    ],
+)
+def test_decode_inputs_inverts_encode_inputs(enc):
+    """Each part's digit comes back from the code: the action's own, the step t-1, the contact
+    phase; padding is -1 in every part."""
+    scene, push = mp.SceneConfig(), mp.PushConfig()
+    acts = mp.select_actions(mp.ActionConfig(mode="sample", n=40, seed=1))
+    fps = np.asarray(rec.frames_per_speed(push))
+    codes, n_sym = mp.encode_inputs(acts, fps[acts.speed], enc, push, scene)
+    parts = mp.decode_inputs(codes, enc, push)
+    assert list(parts) == [name for name, _ in rec.input_radices(enc, push)]
+    valid = codes >= 0
+    steps = np.broadcast_to(np.arange(codes.shape[1]), codes.shape)
+    angle = acts.angle - 60 if enc.angle == "exact" else (acts.angle - 60) // enc.angle_bin_deg
+    expected = {
+        "position": np.broadcast_to(acts.start_position[:, None], codes.shape),
+        "speed": np.broadcast_to(acts.speed[:, None], codes.shape),
+        "angle": np.broadcast_to(angle[:, None], codes.shape),
+        "contact_phase": rec.contact_phase(acts, enc, push, scene),
+        "time_step": steps,
+    }
+    for name, digits in parts.items():
+        assert digits.shape == codes.shape and (digits[~valid] == -1).all(), name
+        np.testing.assert_array_equal(digits[valid], expected[name][valid], err_msg=name)
+    code = np.zeros_like(codes)
+    for name, radix in rec.input_radices(enc, push):  # and the parts encode back to the code
+        code = code * radix + parts[name]
+    np.testing.assert_array_equal(code[valid], codes[valid])
+    with pytest.raises(ValueError, match="must lie in"):
+        mp.decode_inputs(np.array([n_sym]), enc, push)
+
+
 def test_motor_features_normalised():
     scene, push = mp.SceneConfig(), mp.PushConfig()
     acts = mp.select_actions(mp.ActionConfig(mode="sample", n=50, seed=0))

@@ -5,8 +5,9 @@ Edges are aggregated per state pair, ``p(q' | q) = Σ_{x,y} n(q, x, y, q') / Σ 
 p(q'|q) of every other edge is small; an edge is therefore drawn by where the push goes when it
 leaves q, ``p(q' | q, q' != q)`` (width and opacity grow with it), and the self-loop's p(q|q) is
 written beside the state (↺). States carry their description (``experiments.report.states``)
-and are coloured by their tilt θ; outputs are written by name (``mp.LABEL_NAMES``). Two
-readings, ``[report] automaton``:
+and are coloured by their tilt θ; outputs are written by name (``mp.LABEL_NAMES``), input
+symbols by their parts ("low t 4-9", :func:`symbols_text`; the callers that pass no writer get
+the codes' runs). Two readings, ``[report] automaton``:
 
 * ``"moore"`` (the seed paper's Fig. 2): each state shows the outputs with which it is entered,
   each edge a box of the input symbols that take it;
@@ -16,8 +17,8 @@ A picture of up to ``_FADED_UP_TO`` states draws every edge (rare ones, below ``
 dashed and faded). A bigger one draws of each state only its main leaving edges
 (:func:`main_edges`) and labels only the strong, often seen ones with their share (and, Mealy,
 the commonest output): drawn all with their symbols, a machine of a few dozen states is a
-wall of crossing lines and text. ``machine.dot`` (every edge, with the descriptions and symbols as tooltips) is
-always written.
+wall of crossing lines and text. ``machine.dot`` (every edge between the drawn states, with the
+descriptions and symbols as tooltips) is always written.
 
 Layout: columns by the time a push typically first enters a state (left to right, so a push
 reads left to right); within a column the order Graphviz ``dot`` gives when it is on PATH
@@ -33,7 +34,7 @@ import math
 import shutil
 import subprocess
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,8 @@ import cryssmex_jax as cx
 import mjx_polyflap as mp
 from experiments.report.figures import Figure, pyplot, save_figure
 from experiments.report.states import StateInfo, label_key, visit_order
+from mjx_polyflap._config import ANGLE_MAX, ANGLE_MIN
+from mjx_polyflap._labels import advance_bins, input_radices
 
 __all__ = [
     "EDGE_SHARE",
@@ -57,6 +60,8 @@ __all__ = [
     "graphviz_positions",
     "machine_edges",
     "main_edges",
+    "symbols_key",
+    "symbols_text",
 ]
 
 # What an edge q -> q' between distinct states is drawn by (width, opacity) and labelled with:
@@ -147,21 +152,107 @@ def _label(y: int) -> str:
     return mp.LABEL_NAMES[int(y)]
 
 
+def _runs(xs: Sequence[int]) -> list[tuple[int, int]]:
+    """Sorted integers as runs (first, last): 3,4,5,9 -> [(3, 5), (9, 9)]."""
+    runs: list[tuple[int, int]] = []
+    for x in xs:
+        if runs and x == runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], x)
+        else:
+            runs.append((x, x))
+    return runs
+
+
+def _runs_text(runs: Sequence[tuple[int, int]], n: int, run=None) -> str:
+    """Runs written by ``run(first, last)`` (default "3-5", "9") and joined by commas; more than
+    4 keep their first 3 and the count ``n`` of what they hold."""
+    run = run or (lambda a, b: str(a) if a == b else f"{a}-{b}")
+    texts = [run(a, b) for a, b in runs]
+    return ",".join(texts[:3]) + f",… ({n})" if len(texts) > 4 else ",".join(texts)
+
+
 def _inputs_text(xs: Sequence[int]) -> str:
-    """Input symbols as runs: 3,4,5,9 -> "3-5,9"; long lists keep their first runs and a count."""
-    runs: list[str] = []
-    start = prev = None
-    for x in [*list(xs), None]:
-        if x is not None and prev is not None and x == prev + 1:
-            prev = x
-            continue
-        if start is not None:
-            runs.append(str(start) if start == prev else f"{start}-{prev}")
-        start = prev = x
-    text = ",".join(runs)
-    if len(runs) > 4:
-        text = ",".join(runs[:3]) + f",… ({len(xs)})"
+    """Input symbols as runs of their codes: 3,4,5,9 -> "3-5,9"; long lists keep their first runs
+    and a count."""
+    return _runs_text(_runs(xs), len(xs))
+
+
+def symbols_text(
+    encoding: mp.EncodingConfig, push: mp.PushConfig
+) -> Callable[[Sequence[int]], str]:
+    """Input symbols written by their parts (``mp.decode_inputs``), e.g. "low t 4-9; high t 2-5":
+    the symbols sharing every part but the clock in one group, the clock (time step, contact
+    phase; without either, the last part) as runs. Time steps 1-based ("t 1-5": x_1..x_5), the
+    contact phase as advance bins ("phase 30-33") and settling steps ("settle 1-3", 1-based),
+    angles in degrees, start positions as "pos 4" (0..17, as docs/scenario.md numbers them).
+    More than 4 groups keep their first 3 and the count of symbols."""
+    bins, width = advance_bins(encoding, push), encoding.angle_bin_deg
+
+    def span(a: int, b: int, unit: str = "") -> str:
+        return f"{a}{unit}" if a == b else f"{a}-{b}{unit}"
+
+    def runs(digits: Sequence[int], run=span) -> str:
+        return _runs_text(_runs(sorted(digits)), len(digits), run)
+
+    def angle(a: int, b: int) -> str:
+        if encoding.angle == "exact":
+            return span(ANGLE_MIN + a, ANGLE_MIN + b, "°")
+        return span(ANGLE_MIN + a * width, min(ANGLE_MIN + (b + 1) * width - 1, ANGLE_MAX), "°")
+
+    def speed(a: int, b: int) -> str:
+        names = mp.SPEED_NAMES
+        return names[a] if a == b else f"{names[a]}-{names[b]}"
+
+    def phase(digits: Sequence[int]) -> str:
+        moving = [d for d in digits if d < bins]
+        settling = [d - bins + 1 for d in digits if d >= bins]
+        texts = [f"phase {runs(moving)}"] if moving else []
+        return ", ".join(texts + ([f"settle {runs(settling)}"] if settling else []))
+
+    write = {
+        "position": lambda ds: "pos " + runs(ds),
+        "speed": lambda ds: runs(ds, speed),
+        "angle": lambda ds: runs(ds, angle),
+        "contact_phase": phase,
+        "time_step": lambda ds: "t " + runs(ds, lambda a, b: span(a + 1, b + 1)),
+    }
+
+    def text(xs: Sequence[int]) -> str:
+        parts = mp.decode_inputs(np.asarray(xs, dtype=np.int64), encoding, push)
+        if not parts or not len(xs):
+            return _inputs_text(xs)
+        clocks = [n for n in parts if n in ("contact_phase", "time_step")] or list(parts)[-1:]
+        keys = [n for n in parts if n not in clocks]
+        groups: dict[tuple[int, ...], list[int]] = collections.defaultdict(list)
+        for k in range(len(xs)):
+            groups[tuple(int(parts[n][k]) for n in keys)].append(k)
+        texts = [
+            " ".join(
+                [write[n]([d]) for n, d in zip(keys, key, strict=True)]
+                + [write[n](sorted(set(parts[n][ks].tolist()))) for n in clocks]
+            )
+            for key, ks in sorted(groups.items())
+        ]
+        return "; ".join(texts[:3]) + f"; … ({len(xs)})" if len(texts) > 4 else "; ".join(texts)
+
     return text
+
+
+def symbols_key(encoding: mp.EncodingConfig, push: mp.PushConfig) -> str:
+    """What each part :func:`symbols_text` writes stands for, most significant first."""
+    n_settle = round(push.settle / push.sample_period)
+    texts = {
+        "position": '"pos 4" the start position (0..17)',
+        "speed": f"the speed ({', '.join(mp.SPEED_NAMES)})",
+        "angle": '"90°" the push angle'
+        if encoding.angle == "exact"
+        else f'"{ANGLE_MIN}-{ANGLE_MIN + encoding.angle_bin_deg - 1}°" a bin of the push angle',
+        "contact_phase": f'"phase 30-33" the contact phase, bins of {encoding.contact_bin_mm} mm '
+        f"of the push's advance past its first touch (bin 0 from {-push.distance * 1e3:g} mm), "
+        f'"settle 1-{n_settle}" the settling steps after the motion',
+        "time_step": '"t 4-9" the time steps x_4..x_9 (t counted from 1)',
+    }
+    return "; ".join(texts[n] for n, _ in input_radices(encoding, push))
 
 
 def _entry_text(info: StateInfo) -> str:
@@ -175,10 +266,15 @@ def _entry_text(info: StateInfo) -> str:
     return "entered: " + ", ".join(f"{names[k]} {n / total:.0%}" for k, n in outs[:2]) + more
 
 
-def _edge_text(e: Edge, kind: str, short: bool = False) -> str:
-    """An edge's label: its input symbols (Moore) or "output: input symbols" (Mealy) and its
-    share; ``short``: the share alone, after the commonest output's name for Mealy (the
-    symbols of a big machine's edges are in machine.dot and the SVG's tooltips)."""
+def _edge_text(
+    e: Edge,
+    kind: str,
+    short: bool = False,
+    inputs_text: Callable[[Sequence[int]], str] = _inputs_text,
+) -> str:
+    """An edge's label: its input symbols (Moore) or "output: input symbols" (Mealy), written by
+    ``inputs_text``, and its share; ``short``: the share alone, after the commonest output's name
+    for Mealy (the symbols of a big machine's edges are in machine.dot's tooltips)."""
     w = e.prob if e.q == e.q2 else e.leave
     if short:
         if kind == "moore":
@@ -186,8 +282,8 @@ def _edge_text(e: Edge, kind: str, short: bool = False) -> str:
         y = max(e.by_output, key=lambda y: (len(e.by_output[y]), -y))
         return f"{_label(y)} {w:.2f}"
     if kind == "moore":
-        return f"[{_inputs_text(e.inputs)}] {w:.2f}"
-    lines = [f"{_label(y)}: {_inputs_text(xs)}" for y, xs in e.by_output.items()]
+        return f"[{inputs_text(e.inputs)}] {w:.2f}"
+    lines = [f"{_label(y)}: {inputs_text(xs)}" for y, xs in e.by_output.items()]
     return "\n".join(lines) + f"\np {w:.2f}"
 
 
@@ -237,11 +333,12 @@ def automaton_dot(
     kind: str,
     initial: int,
     fallen: float,
+    inputs_text: Callable[[Sequence[int]], str] = _inputs_text,
 ) -> str:
     """Graphviz text of the drawn states: ranks by time of first entry (left to right), nodes with
     description and (Moore) outputs on entry, edges weighted and labelled by p(q' | leaving q)
     (the self-loop by p(q|q)) with rare ones faded and left out of the ranking
-    (``constraint=false``)."""
+    (``constraint=false``); every edge's input symbols (``inputs_text``) in its tooltip."""
     from experiments.report.states import short_text
 
     sset = set(states)
@@ -278,13 +375,13 @@ def automaton_dot(
             "penwidth": f"{0.5 + 3.5 * w:.2f}",
             "color": f"#333333{alpha:02x}",
             "tooltip": f"q{e.q} -> q{e.q2}: p {e.prob:.3f} ({w:.3f} of the events leaving "
-            f"q{e.q}), {e.count} events",
+            f"q{e.q}), {e.count} events; input symbols {inputs_text(e.inputs)}",
         }
         if w < RARE:
             attrs["style"] = "dashed"
             attrs["constraint"] = "false"
         if w >= LABELLED:
-            attrs["label"] = _edge_text(e, kind)
+            attrs["label"] = _edge_text(e, kind, inputs_text=inputs_text)
         lines.append(
             f"  q{e.q} -> q{e.q2} [{', '.join(f'{k}={_dot_quote(v)}' for k, v in attrs.items())}];"
         )
@@ -407,9 +504,11 @@ def draw_automaton(
     png: Path,
     svg: Path,
     dpi: int,
+    inputs_text: Callable[[Sequence[int]], str] = _inputs_text,
 ) -> Figure:
     """machine.png and machine.svg (the same drawing; each state a ``<g id="state-q<k>">`` in
-    the SVG, for the HTML report's hover); returns the PNG's Figure record."""
+    the SVG, for the HTML report's hover; edge symbols written by ``inputs_text``); returns the
+    PNG's Figure record."""
     plt = pyplot()
     n = len(states)
     sset = set(states)
@@ -468,7 +567,7 @@ def draw_automaton(
             t = _LABEL_AT
             mx, my = to_data((1 - t) ** 2 * a_ + 2 * t * (1 - t) * c + t**2 * b_)
             ax.annotate(
-                _edge_text(e, kind, short=big),
+                _edge_text(e, kind, short=big, inputs_text=inputs_text),
                 (mx, my),
                 fontsize=6.5 if big else 7,
                 ha="center",

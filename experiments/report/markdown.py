@@ -52,6 +52,8 @@ from experiments.report.automaton import (
     graphviz_grid,
     graphviz_positions,
     machine_edges,
+    symbols_key,
+    symbols_text,
 )
 from experiments.report.compare import compare_markdown, has_peers, size_note, size_text
 from experiments.report.figures import Figure, caption, plot_iterations, plot_outcomes
@@ -363,7 +365,16 @@ def _draw_automaton(
     initial = int(np.argmax(starts))
     states = drawn_states(infos, rep.max_drawn_states, initial)
     fallen = config.labels.flipped_fraction * (math.pi - math.radians(config.scene.fold_angle_deg))
-    dot = automaton_dot(infos, edges, states, kind=rep.automaton, initial=initial, fallen=fallen)
+    inputs_text = symbols_text(config.encoding, config.push)
+    dot = automaton_dot(
+        infos,
+        edges,
+        states,
+        kind=rep.automaton,
+        initial=initial,
+        fallen=fallen,
+        inputs_text=inputs_text,
+    )
     rd.write_text("machine.dot", dot)
     files.append("machine.dot")
     pos = graphviz_positions(dot) if rep.layout == "auto" else None
@@ -390,6 +401,7 @@ def _draw_automaton(
         png=rd / "machine.png",
         svg=rd / "machine.svg",
         dpi=rep.dpi,
+        inputs_text=inputs_text,
     )
     left = n_states - len(states)
     add(
@@ -929,7 +941,8 @@ def _markdown(
         "## Automaton",
         "",
         f"{n_states} states; {_start_text(starts)}. {reading} "
-        f"(`[report] automaton`). Edge width, opacity and the p written on an edge q → q′ are "
+        f"(`[report] automaton`). Input symbols are written by their parts: "
+        f"{symbols_key(config.encoding, config.push)}. Edge width, opacity and the p written on an edge q → q′ are "
         f"{EDGE_SHARE}, the share of the events leaving q that go to q′; ↺ under a state is "
         "its self-loop's p(q|q). Graphviz source: "
         "`machine.dot`; the states' descriptions, poses and statistics: `states.json`; reload "

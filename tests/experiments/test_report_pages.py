@@ -288,6 +288,78 @@ def test_outputs_are_named_not_coded(smoke_states):
         assert automaton._edge_text(e, "mealy", short=True).rsplit(" ", 1)[0] in mp.LABEL_NAMES
 
 
+def _listed(label: str) -> set[int]:
+    """The numbers a label's runs list ("t 4-6,10" -> {4, 5, 6, 10}), before any "…"."""
+    found = set()
+    for a, b in re.findall(r"(\d+)(?:-(\d+))?", label.split("…")[0]):
+        found |= set(range(int(a), int(b or a) + 1))
+    return found
+
+
+def test_edge_symbols_are_written_by_their_parts(smoke, smoke_states):
+    """The smoke run's symbol is the time step alone (code t - 1): machine.dot's edges list
+    1-based steps, "t 1-5", not the codes, a Moore box too, and the report says so."""
+    config, out, _ = smoke
+    _, machine, _ = smoke_states
+    assert list(mp.decode_inputs([0], config.encoding, config.push)) == ["time_step"]
+    text = automaton.symbols_text(config.encoding, config.push)
+    dot = (out / "machine.dot").read_text().splitlines()
+    edges = {(e.q, e.q2): e for e in automaton.machine_edges(machine)}
+    seen = 0
+    for line in dot:
+        m = re.match(r"  q(\d+) -> q(\d+) ", line)
+        if not m:
+            continue
+        e = edges[int(m[1]), int(m[2])]
+        tip = re.search(r'tooltip="[^"]*; input symbols ([^"]*)"', line)[1]
+        assert tip.startswith("t ") and _listed(tip) <= {x + 1 for x in e.inputs}  # not {x}
+        assert min(e.inputs) + 1 in _listed(tip)
+        if "label=" in line:  # Mealy: "output: t ..." a line
+            assert all(f"{mp.LABEL_NAMES[y]}: t " in line for y in e.by_output)
+        moore = automaton._edge_text(e, "moore", inputs_text=text)
+        assert moore == f"[{tip}] {e.prob if e.q == e.q2 else e.leave:.2f}"
+        seen += 1
+    assert seen
+    report = (out / "report.md").read_text()
+    assert 'Input symbols are written by their parts: "t 4-9" the time steps' in report
+
+
+@pytest.mark.parametrize(
+    ("encoding", "codes", "label"),
+    [
+        (mp.EncodingConfig(position=False, speed=False, angle="none"), [3, 4, 5, 9], "t 4-6,10"),
+        (
+            mp.EncodingConfig(position=False, angle="none"),
+            [3, 4, 5, 2 * 60 + 1, 2 * 60 + 2],
+            "low t 4-6; high t 2-3",
+        ),
+        (
+            mp.EncodingConfig(angle="bin", angle_bin_deg=10),
+            [((17 * 3 + 1) * 7 + 5) * 60 + 59],
+            "pos 17 medium 110-119° t 60",
+        ),
+        (
+            mp.EncodingConfig(position=False, angle="none", time_step=False, contact_phase=True),
+            [66, 67, 68, 77],
+            "low phase 66, settle 1-2; medium phase 0",
+        ),
+        (
+            mp.EncodingConfig(speed=False, angle="none"),
+            [k * 60 for k in range(6)],
+            "pos 0 t 1; pos 1 t 1; pos 2 t 1; … (6)",
+        ),
+    ],
+)
+def test_a_moore_edge_box_names_the_symbols_parts(encoding, codes, label):
+    push = mp.PushConfig()  # 60 steps; 67 advance bins and 10 settling steps
+    e = automaton.Edge(0, 1, 5, 0.2, 0.4, {2: tuple(codes)})
+    text = automaton.symbols_text(encoding, push)
+    assert automaton._edge_text(e, "moore", inputs_text=text) == f"[{label}] 0.40"
+    assert automaton._edge_text(e, "mealy", inputs_text=text) == (
+        f"{mp.LABEL_NAMES[2]}: {label}\np 0.40"
+    )
+
+
 def test_the_automaton_draws_each_states_main_edges_only(smoke_states):
     _, machine, _ = smoke_states
     edges = automaton.machine_edges(machine)

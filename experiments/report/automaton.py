@@ -567,7 +567,8 @@ def draw_automaton(
             t = _LABEL_AT
             mx, my = to_data((1 - t) ** 2 * a_ + 2 * t * (1 - t) * c + t**2 * b_)
             ax.annotate(
-                _edge_text(e, kind, short=big, inputs_text=inputs_text),
+                # a group of symbols a line: one line of several groups ran over the states
+                _edge_text(e, kind, short=big, inputs_text=inputs_text).replace("; ", ";\n"),
                 (mx, my),
                 fontsize=6.5 if big else 7,
                 ha="center",

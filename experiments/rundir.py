@@ -29,7 +29,7 @@ import os
 import shutil
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -204,13 +204,7 @@ class RunDir:
         stored = self.path / CONFIG_NAME
         if force and any(not _is_bookkeeping(c) for c in self.path.iterdir()):
             log(f"--force: removing the previous run in {self.path}")
-            for child in self.path.iterdir():
-                if _is_bookkeeping(child):
-                    continue
-                if child.is_dir() and not child.is_symlink():
-                    shutil.rmtree(child)
-                else:
-                    child.unlink()
+            self.clear()
         if stored.is_file():
             try:
                 previous = _io.read_json(stored)
@@ -241,6 +235,21 @@ class RunDir:
         if had and not self.exists(TIMINGS_NAME):  # damaged: the stages' times are lost
             self.write_json(TIMINGS_NAME, self.timings)
         self.resumed = []
+
+    def clear(self, only: Collection[str] | None = None) -> None:
+        """Remove every file of the run, its config.json too (the lock stays); with ``only``,
+        nothing where the directory holds a file not named there."""
+        self._require_lock()
+        names = {c.name for c in self.path.iterdir() if not _is_bookkeeping(c)}
+        if only is not None and not names <= set(only):
+            return
+        for child in self.path.iterdir():
+            if _is_bookkeeping(child):
+                continue
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child)
+            else:
+                child.unlink()
 
     # ----------------------------------------------------------------- files
     def __truediv__(self, name: str) -> Path:

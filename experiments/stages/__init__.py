@@ -54,6 +54,8 @@ from experiments.summary import ExperimentSummary
 __all__ = ["STAGES", "IterationHook", "LoadedRun", "load_run", "run_experiment"]
 
 STAGES = ("simulate", "events", "extract", "evaluate", "report")
+# What a run directory holds up to the simulate stage.
+_UP_TO_SIMULATE = ("config.json", "provenance.json", "timings.json", "dataset.npz")
 
 
 def run_experiment(
@@ -72,11 +74,20 @@ def run_experiment(
              run down in a kill test (in this process only: not on a cluster's workers).
     executor: None (every fold in this process) or a ``distributed.Client``: each fold one task
              (``experiments.cluster``).
+    Pushes the config cannot run on (every action excluded, too few for its folds) are a
+    ConfigError after simulating; a directory holding nothing past the simulate stage is then
+    emptied, so the corrected config can run in it.
     """
     if dataset is not None and dataset.config != config.sim_config():
         raise ConfigError("run: the dataset passed in was simulated with another config")
     ds = rd.stage("simulate", lambda: simulate.run(config, rd, dataset))
-    _check_pushes(config, ds)
+    try:
+        _check_pushes(config, ds)
+    except ConfigError:
+        # Kept, the dataset would be refused again and config.json would refuse the corrected
+        # config; a directory with later stages' results too (a check since made stricter) stays.
+        rd.clear(only=_UP_TO_SIMULATE)
+        raise
     record = rd.stage("events", lambda: events.run(config, rd, ds))
     machine, extraction = rd.stage("extract", lambda: extract.run(config, rd, ds, on_iteration))
     _drop_damaged(config, rd, ds)

@@ -501,12 +501,23 @@ def test_a_python_warning_is_one_line_without_its_source(capsys):
 
 @pytest.mark.filterwarnings("default:.*out of the arm's reach:UserWarning")
 def test_exclusions_that_leave_a_fold_too_few_pushes_are_one_line_after_simulating(tmp_path):
+    """Every action out of reach, then (the same --out, another config) too few for the folds:
+    each one error line, and the directory left without a file of the refused config (an
+    empty dataset.npz, a config.json that would refuse the corrected config)."""
+    out = tmp_path / "r"
+    r = run_main([str(SMOKE), "--out", str(out), "--set", "push.distance=1.0"])
+    _clean(r.stderr)
+    assert r.returncode == 2, r.stderr[-3000:]
+    (error,) = _lines(r.stderr, "error:")
+    assert "every one of the 6 actions is excluded (unreachable)" in error, error
+    assert [p.name for p in out.iterdir()] == [".lock"]
     # 4 of the smoke config's 6 actions are out of reach at this distance: 2 pushes, 2 folds
-    r = run_main([str(SMOKE), "--out", str(tmp_path / "r"), "--set", "push.distance=0.6"])
+    r = run_main([str(SMOKE), "--out", str(out), "--set", "push.distance=0.6"])
     _clean(r.stderr)
     assert r.returncode == 2, r.stderr[-3000:]
     (error,) = _lines(r.stderr, "error:")
     assert "too few" in error and "4 actions excluded" in error, error
+    assert [p.name for p in out.iterdir()] == [".lock"]
 
 
 def test_an_import_that_ctrl_c_cut_short_is_an_interrupt(capsys):

@@ -271,6 +271,42 @@ def test_study_fold_joint_output_sums_back_to_the_label_machine(smoke):
     assert label_machine(joint, 2, machine.n_outputs).to_json() == machine.to_json()
 
 
+def test_study_committee_of_members_that_see_every_push_is_the_one_machine(smoke):
+    """``study_committee.py``: members given every training push are the machine of all of them
+    (the same extraction), so the committee's mean scores as that machine does; a member given
+    part of the pushes keeps every test push."""
+    from support.cli import SMOKE
+
+    from benchmarks.study_committee import _part, main
+
+    _, rd, _ = smoke
+    args = [str(SMOKE), "--dataset", str(rd / "dataset.npz"), "--members", "2"]
+    whole = main([*args, "--keep", "1.0"])
+    assert whole["states_members"] == [whole["states_full"]] * 2
+    assert whole["accuracy"]
+    for row in whole["accuracy"].values():
+        assert row["committee"] == row["full"] == row["committee_and_full"]
+    fd = dataclasses.make_dataclass(
+        "F",
+        ["train", "test", "outcome_train", "actions_train", "grid_train", "inner"],
+    )(
+        Sequences(
+            (np.zeros((2, 1)),) * 3,
+            (np.zeros(1, np.int64),) * 3,
+            (np.zeros(1, np.int64),) * 3,
+            np.arange(3),
+        ),
+        "test",
+        np.arange(3),
+        np.eye(3),
+        np.arange(9).reshape(3, 3),
+        None,
+    )
+    part = _part(fd, np.array([2, 0]))
+    assert part.test == "test" and part.train.index.tolist() == [2, 0]
+    assert part.outcome_train.tolist() == [2, 0] and part.grid_train[:, 0].tolist() == [6, 0]
+
+
 def test_study_forecast_crosses_the_cells_with_the_previous_output():
     """``study_forecast.py``'s "by y_t" row: state s_t becomes (Λ(s_t), y_t), y_0 the resting
     label, and the transitions are counted again between the crossed states."""

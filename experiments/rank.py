@@ -71,7 +71,7 @@ POSITION_NAMES = tuple(
     for side in ("front", "back")
     for height in ("low", "centre", "top")
     for lat in ("left", "middle", "right")
-)  # pos = lateral + 3 * height + 9 * side (contracts.md)
+)  # pos = lateral + 3 * height + 9 * back (docs/scenario.md, "18 start positions")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -365,16 +365,14 @@ def _draw_automaton(
     initial = int(np.argmax(starts))
     states = drawn_states(infos, rep.max_drawn_states, initial)
     fallen = config.labels.flipped_fraction * (math.pi - math.radians(config.scene.fold_angle_deg))
-    inputs_text = symbols_text(config.encoding, config.push)
-    dot = automaton_dot(
-        infos,
-        edges,
-        states,
-        kind=rep.automaton,
-        initial=initial,
-        fallen=fallen,
-        inputs_text=inputs_text,
-    )
+    # what the Graphviz text and the picture both draw by
+    drawing = {
+        "kind": rep.automaton,
+        "initial": initial,
+        "fallen": fallen,
+        "inputs_text": symbols_text(config.encoding, config.push),
+    }
+    dot = automaton_dot(infos, edges, states, **drawing)
     rd.write_text("machine.dot", dot)
     files.append("machine.dot")
     pos = graphviz_positions(dot) if rep.layout == "auto" else None
@@ -392,16 +390,13 @@ def _draw_automaton(
         infos,
         edges,
         states,
-        kind=rep.automaton,
-        initial=initial,
-        fallen=fallen,
+        **drawing,
         positions=pos,
         engine=engine,
         n_states=n_states,
         png=rd / "machine.png",
         svg=rd / "machine.svg",
         dpi=rep.dpi,
-        inputs_text=inputs_text,
     )
     left = n_states - len(states)
     add(

@@ -44,7 +44,7 @@ import mjx_polyflap as mp
 from experiments.report.figures import Figure, pyplot, save_figure
 from experiments.report.states import StateInfo, label_key, visit_order
 from mjx_polyflap._config import ANGLE_MAX, ANGLE_MIN
-from mjx_polyflap._labels import advance_bins, input_radices
+from mjx_polyflap._labels import advance_bins, contact_phase_radix, input_radices
 
 __all__ = [
     "EDGE_SHARE",
@@ -240,7 +240,7 @@ def symbols_text(
 
 def symbols_key(encoding: mp.EncodingConfig, push: mp.PushConfig) -> str:
     """What each part :func:`symbols_text` writes stands for, most significant first."""
-    n_settle = round(push.settle / push.sample_period)
+    n_settle = contact_phase_radix(encoding, push) - advance_bins(encoding, push)
     texts = {
         "position": '"pos 4" the start position (0..17)',
         "speed": f"the speed ({', '.join(mp.SPEED_NAMES)})",

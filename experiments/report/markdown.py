@@ -937,8 +937,9 @@ def _markdown(
         "",
         f"{n_states} states; {_start_text(starts)}. {reading} "
         f"(`[report] automaton`). Input symbols are written by their parts: "
-        f"{symbols_key(config.encoding, config.push)}. Edge width, opacity and the p written on an edge q → q′ are "
-        f"{EDGE_SHARE}, the share of the events leaving q that go to q′; ↺ under a state is "
+        f"{symbols_key(config.encoding, config.push)}. Edge width, opacity and the p written on "
+        f"an edge q → q′ are {EDGE_SHARE}, the share of the events leaving q that go to q′; ↺ "
+        "under a state is "
         "its self-loop's p(q|q). Graphviz source: "
         "`machine.dot`; the states' descriptions, poses and statistics: `states.json`; reload "
         "the machine with `cx.Machine.from_json`.",

@@ -81,11 +81,12 @@ def main(argv=None) -> dict:
         members, states = [], []
         for k in range(a.members):
             if a.by == "positions":
-                kept = np.unique(positions)
-                kept = rng.choice(kept, size=max(1, round(a.keep * len(kept))), replace=False)
+                groups = np.unique(positions)
+                kept = rng.choice(groups, size=max(1, round(a.keep * len(groups))), replace=False)
                 idx = np.flatnonzero(np.isin(positions, kept))
             else:
-                idx = np.sort(rng.choice(len(fd.train), round(a.keep * len(fd.train)), False))
+                n_train = len(fd.train)
+                idx = np.sort(rng.choice(n_train, size=round(a.keep * n_train), replace=False))
             m, n = _filled(cfg, _part(fd, idx), rd, f"member{k}")
             members.append(m)
             states.append(n)
